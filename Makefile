@@ -1,0 +1,53 @@
+# TopoField — the README's commands. Every target installs what it needs on a fresh clone.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# Nothing may try a model hub at run time (the build machines reach only package registries).
+export HF_HUB_OFFLINE := 1
+export TRANSFORMERS_OFFLINE := 1
+export TOKENIZERS_PARALLELISM := false
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup demo test test-fast bench load lint format openapi fuzz clean
+
+$(STAMP): pyproject.toml
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	# torch first: the CPU build on this machine's disk. A bare `torch` would pull a CUDA build.
+	$(VENV)/bin/pip install -q torch==2.13.0
+	$(VENV)/bin/pip install -q -e '.[dev]'
+	@touch $@
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/topofield demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow"
+
+bench: $(STAMP)
+	$(PY) -m benchmarks
+
+load: $(STAMP)
+	$(PY) -m benchmarks load
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+openapi: $(STAMP)
+	$(PY) -m topofield_service.openapi_export openapi
+
+fuzz: $(STAMP)
+	TOPOFIELD_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/robustness -k fuzz
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,11 @@
+"""TopoField: Layout-Object-Position neural fields and topometric maps (Hou et al.).
+
+The core library: scans in, targets, the field, queries, the topometric map, evaluation and
+scene bundles. It never imports the web service, zenoh or the clients.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

@@ -1,0 +1,206 @@
+"""Atomic file writes and image io with clear errors.
+
+Everything the library writes to disk goes through these helpers: a file is written beside its
+destination, flushed and fsynced, then renamed over it, so a crash leaves the old file or the new
+one, never half of either. Directories are built under a temporary name and renamed into place.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from topofield.errors import ScanFormatError
+
+__all__ = [
+    "atomic_directory",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "decode_rgb",
+    "fsync_dir",
+    "read_depth_png",
+    "read_label_png",
+    "read_rgb",
+    "write_depth_png",
+    "write_label_png",
+    "write_rgb",
+]
+
+Image.MAX_IMAGE_PIXELS = 64_000_000  # refuse decompression bombs (~8k x 8k)
+
+
+def fsync_dir(path: Path) -> None:
+    """fsync a directory so a rename inside it is durable."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    fsync_dir(path.parent)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def atomic_directory(dest: Path, overwrite: bool = True) -> Iterator[Path]:
+    """Build a directory under a temporary name; on success swap it in for ``dest``.
+
+    Yields the temporary directory to write into. Files written inside should be fsynced by the
+    caller (``atomic_write_bytes`` does it; this helper fsyncs every file once more before the
+    rename). On an exception the temporary directory is removed and ``dest`` is untouched.
+
+    The swap renames the old ``dest`` aside, renames the new one in, then deletes the old: a
+    crash between the two renames leaves ``dest`` missing but ``.<name>.old-*`` complete, which
+    :func:`recover_directory` restores.
+    """
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    if dest.exists() and not overwrite:
+        raise FileExistsError(f"{dest} exists")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.new-", dir=dest.parent))
+    try:
+        yield tmp
+        for root, _dirs, files in os.walk(tmp):
+            for name in files:
+                fd = os.open(os.path.join(root, name), os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+            fsync_dir(Path(root))
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    old = None
+    if dest.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
+        os.rmdir(old)
+        os.replace(dest, old)
+    os.replace(tmp, dest)
+    fsync_dir(dest.parent)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def recover_directory(dest: Path) -> None:
+    """Undo a swap that a crash interrupted: restore ``.<name>.old-*`` when ``dest`` is missing,
+    and delete leftover ``.<name>.new-*`` / ``.old-*`` directories."""
+    dest = Path(dest)
+    parent = dest.parent
+    if not parent.is_dir():
+        return
+    olds = sorted(parent.glob(f".{dest.name}.old-*"), key=lambda p: p.stat().st_mtime)
+    if not dest.exists() and olds:
+        os.replace(olds.pop(), dest)
+        fsync_dir(parent)
+    for leftover in [*olds, *parent.glob(f".{dest.name}.new-*")]:
+        shutil.rmtree(leftover, ignore_errors=True)
+
+
+# --- images -----------------------------------------------------------------------------------
+def _open_image(path: Path) -> Image.Image:
+    if not path.is_file():
+        raise ScanFormatError("image file not found", path)
+    try:
+        img = Image.open(path)
+        img.load()
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ScanFormatError(f"cannot decode image ({exc})", path) from exc
+    except Image.DecompressionBombError as exc:
+        raise ScanFormatError(f"image too large ({exc})", path) from exc
+    return img
+
+
+def decode_rgb(data: bytes, where: str = "image") -> np.ndarray:
+    """Decode PNG/JPEG bytes to (H, W, 3) uint8; raise ScanFormatError on anything else."""
+    try:
+        img = Image.open(io.BytesIO(data))
+        img.load()
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        raise ScanFormatError(f"cannot decode image ({exc})", where) from exc
+    return np.asarray(img.convert("RGB"), dtype=np.uint8)
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """Read a colour image as (H, W, 3) uint8 (grey and RGBA are converted)."""
+    return np.asarray(_open_image(Path(path)).convert("RGB"), dtype=np.uint8)
+
+
+def write_rgb(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
+    buf = io.BytesIO()
+    img = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB")
+    if Path(path).suffix.lower() in (".jpg", ".jpeg"):
+        img.save(buf, format="JPEG", quality=quality)
+    else:
+        img.save(buf, format="PNG", compress_level=1)
+    atomic_write_bytes(Path(path), buf.getvalue())
+
+
+def _read_uint16(path: Path, what: str) -> np.ndarray:
+    img = _open_image(path)
+    if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
+        raise ScanFormatError(
+            f"{what} must be a single-channel 16-bit PNG, got PIL mode {img.mode!r}", path
+        )
+    arr = np.asarray(img)
+    if arr.ndim != 2:
+        raise ScanFormatError(f"{what} must be single-channel, got shape {arr.shape}", path)
+    if arr.dtype != np.uint16:
+        if arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
+            raise ScanFormatError(f"{what} values outside uint16 range", path)
+        arr = arr.astype(np.uint16)
+    return arr
+
+
+def read_depth_png(path: Path, depth_scale: float) -> np.ndarray:
+    """Read a uint16 depth PNG as float32 metres (value / depth_scale; 0 = missing)."""
+    raw = _read_uint16(Path(path), "depth image")
+    return (raw.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
+
+
+def write_depth_png(path: Path, depth_m: np.ndarray, depth_scale: float) -> None:
+    """Write float metres as uint16 PNG (clipped to the representable range; NaN -> 0)."""
+    d = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    raw = np.clip(np.round(d * depth_scale), 0, 65535).astype(np.uint16)
+    write_label_png(path, raw)
+
+
+def read_label_png(path: Path) -> np.ndarray:
+    """Read a uint16 label PNG (instance ids) as int32."""
+    return _read_uint16(Path(path), "instance image").astype(np.int32)
+
+
+def write_label_png(path: Path, labels: np.ndarray) -> None:
+    arr = np.asarray(labels)
+    if arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
+        raise ValueError("label values must fit uint16")
+    buf = io.BytesIO()
+    Image.fromarray(arr.astype(np.uint16)).save(buf, format="PNG", compress_level=1)
+    atomic_write_bytes(Path(path), buf.getvalue())

@@ -1,0 +1,97 @@
+"""Ground truth that synthetic scans carry beside the scan (for evaluation, never training).
+
+Files in a scan directory: ``entrances.json`` (doors and the two regions each connects),
+``occupancy.png`` + ``occupancy.json`` (free space at robot height), and the 3D boxes in
+``instances.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topofield.errors import ScanFormatError
+from topofield.scan.instances import InstanceTable
+from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.regions import RegionLayout
+
+__all__ = ["Entrance", "GroundTruth", "load_entrances", "save_entrances"]
+
+
+@dataclass(frozen=True)
+class Entrance:
+    """A door opening between two regions."""
+
+    id: int
+    center: tuple[float, float, float]
+    """World position of the middle of the opening at floor level, metres."""
+    width: float
+    """Opening width, metres."""
+    regions: tuple[int, int]
+    """Ids of the two regions it connects."""
+    normal_axis: str
+    """'x' when the wall runs along y (crossing the door moves in x), else 'y'."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "center": list(self.center),
+            "width": self.width,
+            "regions": list(self.regions),
+            "normal_axis": self.normal_axis,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Entrance:
+        return cls(
+            id=int(d["id"]),
+            center=tuple(float(x) for x in d["center"]),
+            width=float(d["width"]),
+            regions=(int(d["regions"][0]), int(d["regions"][1])),
+            normal_axis=str(d.get("normal_axis", "x")),
+        )
+
+
+def save_entrances(path: Path, entrances: list[Entrance]) -> None:
+    from topofield.io import atomic_write_text
+
+    atomic_write_text(Path(path), json.dumps({"entrances": [e.to_dict() for e in entrances]}, indent=1))
+
+
+def load_entrances(path: Path) -> list[Entrance]:
+    try:
+        data = json.loads(Path(path).read_text())
+        return [Entrance.from_dict(d) for d in data["entrances"]]
+    except FileNotFoundError as exc:
+        raise ScanFormatError("entrances file not found", path) from exc
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError, IndexError) as exc:
+        raise ScanFormatError(f"malformed entrances file: {exc}", path) from exc
+
+
+@dataclass
+class GroundTruth:
+    """What a synthetic scan knows about itself."""
+
+    regions: RegionLayout
+    instances: InstanceTable
+    entrances: list[Entrance]
+    occupancy: OccupancyGrid | None
+
+    @classmethod
+    def load(cls, scan_dir: str | Path) -> GroundTruth:
+        d = Path(scan_dir)
+        regions = RegionLayout.load(d / "regions.json")
+        instances = InstanceTable.load(d / "instances.json") if (d / "instances.json").exists() else InstanceTable()
+        entrances = load_entrances(d / "entrances.json") if (d / "entrances.json").exists() else []
+        occ = None
+        if (d / "occupancy.png").exists():
+            occ = OccupancyGrid.load(d / "occupancy.png", d / "occupancy.json")
+        return cls(regions, instances, entrances, occ)
+
+    def object_boxes(self) -> dict[int, tuple[np.ndarray, np.ndarray, str]]:
+        """Instance id -> (min, max, label) for every instance with a box."""
+        return {i.id: (np.array(i.bbox_min), np.array(i.bbox_max), i.label) for i in self.instances if i.bbox_min is not None}

@@ -1,0 +1,192 @@
+"""Region layouts: labelled 2D polygons in world (x, y) with an optional z range.
+
+This is the only annotation Topo-Field needs (paper: "drawing lines from top-down view according
+to walls"). ``region_of`` labels millions of points per second.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+
+from topofield.errors import ScanFormatError
+
+__all__ = ["Region", "RegionLayout"]
+
+
+@dataclass(frozen=True)
+class Region:
+    """One labelled region: a simple polygon in world (x, y), metres."""
+
+    id: int
+    """Unique id within the layout (>= 0)."""
+    label: str
+    """Region class, e.g. ``"kitchen"``; several regions may share a label."""
+    polygon: np.ndarray = field(compare=False)
+    """(K, 2) float64 vertices in order (either winding), K >= 3."""
+    z_min: float | None = None
+    """Lower z bound (metres) or None for unbounded."""
+    z_max: float | None = None
+    """Upper z bound (metres) or None for unbounded."""
+
+    def __post_init__(self) -> None:
+        poly = np.asarray(self.polygon, dtype=np.float64)
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+            raise ValueError(f"region {self.id} ({self.label}): polygon must be (K>=3, 2), got {poly.shape}")
+        if not np.all(np.isfinite(poly)):
+            raise ValueError(f"region {self.id} ({self.label}): polygon holds NaN/inf")
+        if not self.label.strip():
+            raise ValueError(f"region {self.id}: empty label")
+        object.__setattr__(self, "polygon", poly)
+
+    @property
+    def area(self) -> float:
+        """Polygon area in square metres (shoelace)."""
+        x, y = self.polygon[:, 0], self.polygon[:, 1]
+        return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min_xy, max_xy) of the polygon."""
+        return self.polygon.min(axis=0), self.polygon.max(axis=0)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "label": self.label,
+            "polygon": self.polygon.tolist(),
+            "z_min": self.z_min,
+            "z_max": self.z_max,
+        }
+
+
+class RegionLayout:
+    """An ordered set of regions; the first region containing a point wins on overlaps."""
+
+    def __init__(self, regions: Iterable[Region]) -> None:
+        self.regions: list[Region] = list(regions)
+        ids = [r.id for r in self.regions]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"region ids must be unique, got {ids}")
+        if any(i < 0 for i in ids):
+            raise ValueError("region ids must be >= 0 (-1 means outside every region)")
+        self._paths = [MplPath(r.polygon) for r in self.regions]
+        self._by_id = {r.id: r for r in self.regions}
+
+    def __len__(self) -> int:
+        return len(self.regions)
+
+    def __iter__(self):
+        return iter(self.regions)
+
+    def __getitem__(self, region_id: int) -> Region:
+        return self._by_id[region_id]
+
+    @property
+    def ids(self) -> list[int]:
+        return [r.id for r in self.regions]
+
+    @property
+    def labels(self) -> list[str]:
+        """Distinct region labels in first-seen order (the region "vocabulary")."""
+        return list(dict.fromkeys(r.label for r in self.regions))
+
+    def label_of_id(self, region_id: int) -> str | None:
+        r = self._by_id.get(int(region_id))
+        return r.label if r else None
+
+    def region_of(self, points: np.ndarray) -> np.ndarray:
+        """Region id of each point, -1 where no region contains it.
+
+        Args:
+            points: (N, 2) or (N, 3) world coordinates; z is checked against each region's
+                z range when given.
+
+        Returns:
+            (N,) int64 region ids.
+        """
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] not in (2, 3):
+            raise ValueError(f"points must be (N, 2) or (N, 3), got {pts.shape}")
+        out = np.full(len(pts), -1, dtype=np.int64)
+        xy = pts[:, :2]
+        for region, path in zip(self.regions, self._paths, strict=True):
+            lo, hi = region.bounds
+            todo = out == -1
+            cand = todo & np.all(xy >= lo, axis=1) & np.all(xy <= hi, axis=1)
+            if pts.shape[1] == 3:
+                if region.z_min is not None:
+                    cand &= pts[:, 2] >= region.z_min
+                if region.z_max is not None:
+                    cand &= pts[:, 2] <= region.z_max
+            idx = np.flatnonzero(cand)
+            if idx.size:
+                inside = path.contains_points(xy[idx])
+                out[idx[inside]] = region.id
+        return out
+
+    def label_index_of(self, points: np.ndarray) -> np.ndarray:
+        """Index into :attr:`labels` of each point's region label, -1 outside."""
+        ids = self.region_of(points)
+        lut = {r.id: self.labels.index(r.label) for r in self.regions}
+        out = np.full(len(ids), -1, dtype=np.int64)
+        for rid, li in lut.items():
+            out[ids == rid] = li
+        return out
+
+    # --- io -----------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {"regions": [r.to_dict() for r in self.regions]}
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str | Path = "regions") -> RegionLayout:
+        if not isinstance(data, dict) or not isinstance(data.get("regions"), list):
+            raise ScanFormatError('expected {"regions": [...]}', where)
+        regions = []
+        for i, item in enumerate(data["regions"]):
+            try:
+                regions.append(
+                    Region(
+                        id=int(item["id"]),
+                        label=str(item["label"]),
+                        polygon=np.asarray(item["polygon"], dtype=np.float64),
+                        z_min=None if item.get("z_min") is None else float(item["z_min"]),
+                        z_max=None if item.get("z_max") is None else float(item["z_max"]),
+                    )
+                )
+            except (KeyError, TypeError, ValueError) as exc:
+                raise ScanFormatError(f"region #{i} is malformed: {exc}", where) from exc
+        try:
+            return cls(regions)
+        except ValueError as exc:
+            raise ScanFormatError(str(exc), where) from exc
+
+    @classmethod
+    def load(cls, path: str | Path) -> RegionLayout:
+        path = Path(path)
+        if not path.is_file():
+            raise ScanFormatError("region layout file not found", path)
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ScanFormatError(f"not valid JSON: {exc}", path) from exc
+        return cls.from_dict(data, path)
+
+    def save(self, path: str | Path) -> None:
+        from topofield.io import atomic_write_text
+
+        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def from_boxes(cls, boxes: Sequence[tuple[str, float, float, float, float]]) -> RegionLayout:
+        """Convenience: axis-aligned rectangles ``(label, x0, y0, x1, y1)``."""
+        return cls(
+            Region(i, lab, np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64))
+            for i, (lab, x0, y0, x1, y1) in enumerate(boxes)
+        )
