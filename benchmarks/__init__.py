@@ -1,0 +1,2 @@
+"""Reproducible speed / scale measurements. Each ``bench_*.py`` module has ``run(argv) -> None``
+that prints markdown tables; ``python -m benchmarks [NAME ...]`` runs them (all by default)."""
