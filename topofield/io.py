@@ -143,7 +143,13 @@ def decode_rgb(data: bytes, where: str = "image") -> np.ndarray:
     try:
         img = Image.open(io.BytesIO(data))
         img.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+    except (
+        UnidentifiedImageError,
+        OSError,
+        SyntaxError,
+        ValueError,
+        Image.DecompressionBombError,
+    ) as exc:
         raise ScanFormatError(f"cannot decode image ({exc})", where) from exc
     return np.asarray(img.convert("RGB"), dtype=np.uint8)
 
@@ -193,7 +199,10 @@ def write_depth_png(path: Path, depth_m: np.ndarray, depth_scale: float) -> None
 
 
 def read_label_png(path: Path) -> np.ndarray:
-    """Read a uint16 label PNG (instance ids) as int32."""
+    """Read a label PNG (instance ids; 16-bit, or 8-bit as some datasets store them) as int32."""
+    img = _open_image(Path(path))
+    if img.mode in ("L", "P"):
+        return np.asarray(img, dtype=np.uint8).astype(np.int32)
     return _read_uint16(Path(path), "instance image").astype(np.int32)
 
 

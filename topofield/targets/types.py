@@ -7,14 +7,14 @@ embeddings per head (one row per distinct image crop / view / text), not a copy 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
 __all__ = ["Head", "HeadTargets", "LOPTargets"]
 
 
-class Head(str, Enum):
+class Head(StrEnum):
     """The field's output heads (paper: vision-language f_v, semantic f_s, plus region)."""
 
     VISUAL = "visual"
@@ -57,7 +57,9 @@ class HeadTargets:
         return int(self.table.shape[1])
 
     def subset(self, keep: np.ndarray) -> HeadTargets:
-        return HeadTargets(self.table, self.index[keep], self.weight[keep], self.label[keep], self.texts)
+        return HeadTargets(
+            self.table, self.index[keep], self.weight[keep], self.label[keep], self.texts
+        )
 
 
 @dataclass
@@ -112,7 +114,12 @@ class LOPTargets:
         return {k: h.dim for k, h in self.heads.items()}
 
     def nbytes(self) -> int:
-        total = self.xyz.nbytes + self.region_id.nbytes + self.instance_id.nbytes + self.frame_index.nbytes
+        total = (
+            self.xyz.nbytes
+            + self.region_id.nbytes
+            + self.instance_id.nbytes
+            + self.frame_index.nbytes
+        )
         for h in self.heads.values():
             total += h.table.nbytes + h.index.nbytes + h.weight.nbytes + h.label.nbytes
         return total

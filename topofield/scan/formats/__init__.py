@@ -15,14 +15,23 @@ from topofield.scan.formats.native import NativeScanWriter, is_native, read_nati
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 
-__all__ = ["FORMATS", "NativeScanWriter", "detect_format", "open_scan", "read_native", "write_native"]
+__all__ = [
+    "FORMATS",
+    "NativeScanWriter",
+    "detect_format",
+    "open_scan",
+    "read_native",
+    "write_native",
+]
 
 
 def _lazy(module: str, func: str) -> Callable[..., Scan]:
     def call(*args: Any, **kwargs: Any) -> Scan:
         import importlib
 
-        return getattr(importlib.import_module(f"topofield.scan.formats.{module}"), func)(*args, **kwargs)
+        return getattr(importlib.import_module(f"topofield.scan.formats.{module}"), func)(
+            *args, **kwargs
+        )
 
     return call
 

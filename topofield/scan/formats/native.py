@@ -59,7 +59,9 @@ def read_poses_txt(path: Path, expected: int | None = None) -> np.ndarray:
         raise ScanFormatError(f"pose file holds {values.size} numbers, not a multiple of 16", path)
     poses = values.reshape(-1, 4, 4)
     if expected is not None and len(poses) != expected:
-        raise ScanFormatError(f"pose file has {len(poses)} poses but the scan lists {expected} frames", path)
+        raise ScanFormatError(
+            f"pose file has {len(poses)} poses but the scan lists {expected} frames", path
+        )
     for i, pose in enumerate(poses):
         check_pose(pose, f"{path} (pose {i})")
     return poses
@@ -84,7 +86,9 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScanFormatError(f"not valid JSON: {exc}", meta_path) from exc
     if meta.get("format") != FORMAT_NAME:
-        raise ScanFormatError(f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", meta_path)
+        raise ScanFormatError(
+            f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", meta_path
+        )
     if meta.get("version") != FORMAT_VERSION:
         raise ScanFormatError(
             f"scan format version {meta.get('version')} is not supported (this reader reads {FORMAT_VERSION})",
@@ -107,10 +111,16 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
             raise ScanFormatError(f"{sub}/ directory missing", root / sub)
     n_depth = sum(1 for _ in (root / "depth").glob("*.png"))
     if n_depth < len(names):
-        raise ScanFormatError(f"depth/ holds {n_depth} PNGs but scan.json lists {len(names)} frames", root / "depth")
+        raise ScanFormatError(
+            f"depth/ holds {n_depth} PNGs but scan.json lists {len(names)} frames", root / "depth"
+        )
     if regions is None and (root / "regions.json").exists():
         regions = RegionLayout.load(root / "regions.json")
-    table = InstanceTable.load(root / "instances.json") if (root / "instances.json").exists() else InstanceTable()
+    table = (
+        InstanceTable.load(root / "instances.json")
+        if (root / "instances.json").exists()
+        else InstanceTable()
+    )
     has_instances = (root / "instances").is_dir()
 
     def load(i: int) -> Frame:
