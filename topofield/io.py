@@ -76,8 +76,9 @@ def atomic_directory(dest: Path, overwrite: bool = True) -> Iterator[Path]:
     caller (``atomic_write_bytes`` does it; this helper fsyncs every file once more before the
     rename). On an exception the temporary directory is removed and ``dest`` is untouched.
 
-    The swap renames the old ``dest`` aside, renames the new one in, then deletes the old: a
-    crash between the two renames leaves ``dest`` missing but ``.<name>.old-*`` complete, which
+    On Linux the swap is one ``renameat2(RENAME_EXCHANGE)``: ``dest`` is never missing. Elsewhere
+    it renames the old ``dest`` aside, renames the new one in, then deletes the old; a crash
+    between the two renames leaves ``dest`` missing but ``.<name>.old-*`` complete, which
     :func:`recover_directory` restores.
     """
     dest = Path(dest)
@@ -98,6 +99,11 @@ def atomic_directory(dest: Path, overwrite: bool = True) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if dest.exists() and _exchange(tmp, dest):
+        # tmp now holds the previous version; dest never went missing
+        fsync_dir(dest.parent)
+        shutil.rmtree(tmp, ignore_errors=True)
+        return
     old = None
     if dest.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{dest.name}.old-", dir=dest.parent))
@@ -107,6 +113,26 @@ def atomic_directory(dest: Path, overwrite: bool = True) -> Iterator[Path]:
     fsync_dir(dest.parent)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths with Linux renameat2(RENAME_EXCHANGE); False if unsupported."""
+    if not hasattr(os, "uname") or os.uname().sysname != "Linux":
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    rc = fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
 
 
 def recover_directory(dest: Path) -> None:

@@ -1,0 +1,264 @@
+"""Compute LOP targets from a scan (paper: "Target Feature Processing").
+
+For every sampled pixel of every training frame:
+
+- object pixels (inside a detection mask): visual target = image embedding of the object's box
+  crop; semantic target = sentence embedding of "<label> in the <region>" with the region of
+  that pixel's 3D point (CLIP-Field mode: "<label>");
+- background pixels: visual target = image embedding of the whole view; semantic target =
+  sentence embedding of the region name (CLIP-Field mode: none, weight 0);
+- region target (Topo-Field mode only) = text embedding of the region name in the region
+  head's space (CLIP text when the image encoder has a text tower, else the sentence encoder).
+
+Weights: visual exp(-c * distance to camera), semantic = detector confidence, region 1.
+Label ids (negatives with the same id are masked in the loss): same crop/view (visual), same
+text (semantic), same region (region).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
+from topofield.scan.scan import Scan
+from topofield.targets.config import TargetConfig
+from topofield.targets.types import Head, HeadTargets, LOPTargets
+
+__all__ = ["Encoders", "build_targets"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Encoders:
+    """The foundation models that produce the targets."""
+
+    text: TextEncoder
+    """Sentence encoder: semantic head targets."""
+    image: ImageEncoder
+    """Image encoder: visual head targets."""
+    region_text: TextEncoder
+    """Text encoder of the region head (CLIP text when available, else ``text``)."""
+    detector: Detector
+    """Object masks for object pixels."""
+
+    @classmethod
+    def from_config(cls, config: TargetConfig, device: str = "cpu") -> Encoders:
+        from topofield.perception import get_detector, get_image_encoder, get_text_encoder
+
+        text = get_text_encoder(config.text_encoder, device=device, **config.text_encoder_options)
+        image = get_image_encoder(
+            config.image_encoder, device=device, **config.image_encoder_options
+        )
+        region_text: TextEncoder = image if getattr(image, "supports_text", False) else text  # type: ignore[assignment]
+        detector = get_detector(
+            config.detector, min_score=config.min_score, **config.detector_options
+        )
+        return cls(text=text, image=image, region_text=region_text, detector=detector)
+
+    def describe(self) -> dict[str, dict[str, object]]:
+        return {
+            "text": {"name": self.text.name, "dim": self.text.dim},
+            "image": {
+                "name": self.image.name,
+                "dim": self.image.dim,
+                "supports_text": bool(self.image.supports_text),
+            },
+            "region_text": {"name": self.region_text.name, "dim": self.region_text.dim},
+            "detector": {"name": self.detector.name},
+        }
+
+
+class _TextTable:
+    """Unique texts -> rows, encoded in one batch at the end."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, int] = {}
+
+    def row(self, text: str) -> int:
+        r = self.rows.get(text)
+        if r is None:
+            r = self.rows[text] = len(self.rows)
+        return r
+
+    def rows_for(self, texts: Sequence[str]) -> np.ndarray:
+        return np.array([self.row(t) for t in texts], dtype=np.int32)
+
+    def texts(self) -> list[str]:
+        return list(self.rows)
+
+
+def build_targets(
+    scan: Scan,
+    config: TargetConfig,
+    encoders: Encoders,
+    frames: Sequence[int] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> LOPTargets:
+    """Sample pixels of ``frames`` (default: the config's training split) and compute targets.
+
+    In Topo-Field mode the scan needs a region layout; points outside every region are dropped.
+    """
+    topo = config.mode == "topofield"
+    layout = scan.regions
+    if topo and layout is None:
+        raise ValueError(
+            f"scan {scan.name} has no region layout: pass a regions.json (Topo-Field needs one) "
+            "or use mode='clipfield'"
+        )
+    if frames is None:
+        frames, _ = scan.split(config.frame_step, config.holdout_every)
+    frames = list(frames)
+    if not frames:
+        raise ValueError("no frames selected for targets")
+    rng = np.random.default_rng(config.seed)
+    region_labels = layout.labels if layout is not None else []
+    region_label_of_id = {r.id: r.label for r in layout} if layout is not None else {}
+
+    sem = _TextTable()
+    visual_rows: list[np.ndarray] = []  # one (k, D) block per frame: [view, crops...]
+    n_visual = 0
+    chunks: dict[str, list[np.ndarray]] = {
+        k: [] for k in ("xyz", "vis", "vis_w", "sem", "sem_w", "reg", "rid", "iid", "frame")
+    }
+    object_labels: dict[str, None] = {}
+
+    for done, fi in enumerate(frames):
+        frame = scan[fi]
+        pts, valid, pix = frame.points(1, *scan.depth_range)
+        keep = valid & (rng.random(len(valid)) < config.pixel_probability)
+        rid = layout.region_of(pts) if layout is not None else np.full(len(pts), -1, np.int64)
+        if topo:
+            keep &= rid >= 0
+        idx = np.flatnonzero(keep)
+        dets = [
+            d
+            for d in encoders.detector.detect(frame, scan.instance_table)
+            if d.score >= config.min_score and d.area >= config.min_mask_pixels
+        ]
+        # pixel -> detection (largest first, so smaller objects drawn later win on overlap)
+        det_map = np.full((frame.height, frame.width), -1, dtype=np.int32)
+        for k, d in enumerate(dets):
+            det_map[d.mask] = k
+        u, v = pix[idx, 0], pix[idx, 1]
+        det_of = det_map[v, u]
+        crops = [d.crop(frame.rgb, config.crop_padding) for d in dets]
+        emb = encoders.image.encode_images([frame.rgb, *crops])  # (1 + n_det, D)
+        visual_rows.append(emb)
+        vis = np.where(det_of >= 0, n_visual + 1 + det_of, n_visual).astype(np.int32)
+        n_visual += len(emb)
+
+        p_rid = rid[idx]
+        p_region = [region_label_of_id.get(int(r), "") for r in p_rid]
+        texts: list[str | None] = []
+        sem_w = np.ones(len(idx), dtype=np.float32)
+        for j, (k, reg) in enumerate(zip(det_of.tolist(), p_region, strict=True)):
+            if k >= 0:
+                label = dets[k].label
+                object_labels[label] = None
+                texts.append(config.prompt.format(label=label, region=reg) if topo else label)
+                sem_w[j] = dets[k].score
+            elif topo:
+                texts.append(reg)
+            else:
+                texts.append(None)  # CLIP-Field: background has no semantic text
+                sem_w[j] = 0.0
+        placeholder = "background"
+        sem_rows = sem.rows_for([t if t is not None else placeholder for t in texts])
+
+        dist = np.linalg.norm(pts[idx] - frame.camera_center[None, :].astype(np.float32), axis=1)
+        chunks["xyz"].append(pts[idx])
+        chunks["vis"].append(vis)
+        chunks["vis_w"].append(np.exp(-config.distance_decay * dist).astype(np.float32))
+        chunks["sem"].append(sem_rows)
+        chunks["sem_w"].append(sem_w)
+        chunks["rid"].append(p_rid)
+        if topo:
+            chunks["reg"].append(
+                np.array([region_labels.index(r) for r in p_region], dtype=np.int32)
+            )
+        iid = np.zeros(len(idx), dtype=np.int64)
+        for k, d in enumerate(dets):
+            if d.instance_id is not None:
+                iid[det_of == k] = d.instance_id
+        chunks["iid"].append(iid)
+        chunks["frame"].append(np.full(len(idx), fi, dtype=np.int32))
+        if progress is not None:
+            progress((done + 1) / len(frames))
+
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in chunks.items()}
+    sem_texts = sem.texts()
+    heads: dict[str, HeadTargets] = {
+        Head.VISUAL.value: HeadTargets(
+            table=np.concatenate(visual_rows).astype(np.float32),
+            index=cat["vis"].astype(np.int32),
+            weight=cat["vis_w"].astype(np.float32),
+            label=cat["vis"].astype(np.int64),
+        ),
+        Head.SEMANTIC.value: HeadTargets(
+            table=encoders.text.encode_texts(sem_texts).astype(np.float32),
+            index=cat["sem"].astype(np.int32),
+            weight=cat["sem_w"].astype(np.float32),
+            label=cat["sem"].astype(np.int64),
+            texts=sem_texts,
+        ),
+    }
+    if topo:
+        heads[Head.REGION.value] = HeadTargets(
+            table=encoders.region_text.encode_texts(region_labels).astype(np.float32),
+            index=cat["reg"].astype(np.int32),
+            weight=np.ones(len(cat["reg"]), dtype=np.float32),
+            label=cat["reg"].astype(np.int64),
+            texts=list(region_labels),
+        )
+    targets = LOPTargets(
+        xyz=cat["xyz"].astype(np.float32).reshape(-1, 3),
+        heads=heads,
+        region_id=cat["rid"].astype(np.int64),
+        instance_id=cat["iid"].astype(np.int64),
+        frame_index=cat["frame"].astype(np.int32),
+        region_labels=list(region_labels),
+        object_labels=sorted(object_labels),
+        mode=config.mode,
+    )
+    if config.voxel_size is not None:
+        targets = voxel_merge(targets, config.voxel_size)
+    log.info(
+        "targets: %d points from %d frames, %.1f MB",
+        len(targets),
+        len(frames),
+        targets.nbytes() / 1e6,
+    )
+    return targets
+
+
+def voxel_merge(targets: LOPTargets, voxel_size: float) -> LOPTargets:
+    """Merge samples in the same voxel that share every head's target: one sample each, at the
+    mean position with the mean weights (the paper's averaged, distilled point cloud)."""
+    if len(targets) == 0:
+        return targets
+    vox = np.floor(targets.xyz / voxel_size).astype(np.int64)
+    cols = [vox[:, 0], vox[:, 1], vox[:, 2]] + [
+        h.index.astype(np.int64) for h in targets.heads.values()
+    ]
+    key = np.stack(cols, axis=1)
+    _, first, inverse, counts = np.unique(
+        key, axis=0, return_index=True, return_inverse=True, return_counts=True
+    )
+    inverse = inverse.ravel()
+    n = len(first)
+
+    def mean(values: np.ndarray) -> np.ndarray:
+        out = np.zeros((n, *values.shape[1:]), dtype=np.float64)
+        np.add.at(out, inverse, values)
+        return (out / counts.reshape(-1, *([1] * (values.ndim - 1)))).astype(np.float32)
+
+    merged = targets.subset(first)
+    merged.xyz = mean(targets.xyz.astype(np.float64))
+    for name, head in targets.heads.items():
+        merged.heads[name].weight = mean(head.weight.astype(np.float64))
+    return merged

@@ -1,0 +1,69 @@
+"""Configuration of LOP target processing."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+__all__ = ["TargetConfig"]
+
+
+@dataclass
+class TargetConfig:
+    """How per-pixel LOP targets are computed from a scan (paper: "Target Feature Processing")."""
+
+    mode: Literal["topofield", "clipfield"] = "topofield"
+    """"topofield": layout-aware targets ("<label> in the <region>", region head, background
+    pixels labelled with their region). "clipfield": the CLIP-Field baseline — semantic target
+    "<label>", no region head, background without region text."""
+    frame_step: int = 2
+    """Every ``frame_step``-th frame is used for training; the others can be held out."""
+    holdout_every: int = 2
+    """Every ``holdout_every``-th of the remaining frames is held out for evaluation (0 = none)."""
+    pixel_probability: float = 0.12
+    """Share of each frame's valid pixels sampled as training points."""
+    voxel_size: float | None = None
+    """When set (metres), samples in the same voxel with the same targets are merged into one
+    (mean position and weight) — the paper's "averagely counted" distilled point cloud."""
+    text_encoder: str = "sbert"
+    """Registry name of the sentence encoder (semantic head targets)."""
+    text_encoder_options: dict[str, Any] = field(default_factory=dict)
+    """Options for the text encoder (e.g. ``{"model": "/path/to/all-mpnet-base-v2"}``)."""
+    image_encoder: str = "appearance"
+    """Registry name of the image encoder (visual head targets): "clip" or "appearance"."""
+    image_encoder_options: dict[str, Any] = field(default_factory=dict)
+    """Options for the image encoder (e.g. ``{"model": "openai/clip-vit-base-patch32"}``)."""
+    detector: str = "annotations"
+    """Registry name of the detector that yields object masks."""
+    detector_options: dict[str, Any] = field(default_factory=dict)
+    """Options for the detector."""
+    min_score: float = 0.3
+    """Detections below this confidence are ignored for targets (the map uses 0.6)."""
+    min_mask_pixels: int = 20
+    """Detections with fewer mask pixels are ignored."""
+    crop_padding: float = 0.1
+    """Object crops grow by this share of the box size per side before encoding."""
+    distance_decay: float = 0.5
+    """c in the visual weight exp(-c * distance to camera) (metres^-1; 0.5 upstream)."""
+    prompt: str = "{label} in the {region}"
+    """Semantic prompt of object pixels in topofield mode."""
+    seed: int = 0
+    """Seed of the pixel sampling."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("topofield", "clipfield"):
+            raise ValueError(f"mode must be 'topofield' or 'clipfield', got {self.mode!r}")
+        if not 0.0 < self.pixel_probability <= 1.0:
+            raise ValueError("pixel_probability must be in (0, 1]")
+        if self.frame_step < 1:
+            raise ValueError("frame_step must be >= 1")
+        if self.voxel_size is not None and self.voxel_size <= 0:
+            raise ValueError("voxel_size must be positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TargetConfig:
+        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
+        return cls(**known)
