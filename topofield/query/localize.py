@@ -1,0 +1,267 @@
+"""Localization with text and image queries (paper: "Localization with Text/Image Query").
+
+The query is embedded (sentence encoder for the semantic head, CLIP text/image tower or the
+appearance descriptor for the visual head), compared with every indexed point's cached head
+outputs, and the best points are clustered into boxes with their predicted regions.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from topofield.errors import InputError
+from topofield.query.index import QueryIndex
+
+__all__ = [
+    "Cluster",
+    "Heatmap",
+    "LocalizeConfig",
+    "Localization",
+    "cluster_points",
+    "heatmap",
+    "localize",
+]
+
+
+@dataclass
+class LocalizeConfig:
+    """Output shape of a localization."""
+
+    top_k: int = 256
+    """Best points kept (and clustered)."""
+    cluster_radius: float = 0.2
+    """Points closer than this (metres) join one cluster."""
+    min_cluster_points: int = 3
+    """Smaller clusters are dropped (unless nothing else remains)."""
+    max_clusters: int = 5
+    """Clusters returned, best first."""
+    heatmap_resolution: float = 0.1
+    """Top-down heatmap cell size (metres)."""
+
+
+@dataclass
+class Cluster:
+    """A group of high-similarity points."""
+
+    center: np.ndarray
+    """(3,) mean position, metres."""
+    bbox_min: np.ndarray
+    bbox_max: np.ndarray
+    score: float
+    """Mean similarity of its points."""
+    weight: float
+    """Sum of its points' similarities (ranking key)."""
+    n_points: int
+    region: str | None
+    """Predicted region (majority of its points' predicted regions)."""
+    point_index: np.ndarray = field(repr=False)
+    """Indices into the localization's top points."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "center": self.center.tolist(),
+            "bbox_min": self.bbox_min.tolist(),
+            "bbox_max": self.bbox_max.tolist(),
+            "score": self.score,
+            "n_points": self.n_points,
+            "region": self.region,
+        }
+
+
+@dataclass
+class Heatmap:
+    """Top-down similarity map: ``values[iy, ix]`` in [0, 1], NaN where no point falls."""
+
+    values: np.ndarray
+    origin: tuple[float, float]
+    resolution: float
+
+    def to_dict(self) -> dict[str, Any]:
+        vals = np.round(self.values, 3)
+        return {
+            "origin": list(self.origin),
+            "resolution": self.resolution,
+            "width": int(vals.shape[1]),
+            "height": int(vals.shape[0]),
+            "values": [[None if np.isnan(v) else float(v) for v in row] for row in vals],
+        }
+
+    def to_png_bytes(self, points: np.ndarray | None = None, title: str = "") -> bytes:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        h, w = self.values.shape
+        extent = (
+            self.origin[0],
+            self.origin[0] + w * self.resolution,
+            self.origin[1],
+            self.origin[1] + h * self.resolution,
+        )
+        fig, ax = plt.subplots(figsize=(7, 7 * h / max(w, 1) + 0.5), dpi=100)
+        cmap = plt.get_cmap("inferno").copy()
+        cmap.set_bad("#dddddd")
+        im = ax.imshow(
+            np.ma.masked_invalid(self.values),
+            origin="lower",
+            extent=extent,
+            cmap=cmap,
+            vmin=0,
+            vmax=1,
+        )
+        if points is not None and len(points):
+            ax.scatter(points[:, 0], points[:, 1], s=4, c="#00e5ff", label="best points")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(title)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        fig.colorbar(im, ax=ax, fraction=0.04, label="similarity (scaled)")
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        plt.close(fig)
+        return buf.getvalue()
+
+    def save_png(self, path: str | Path, points: np.ndarray | None = None, title: str = "") -> None:
+        from topofield.io import atomic_write_bytes
+
+        atomic_write_bytes(Path(path), self.to_png_bytes(points, title))
+
+
+@dataclass
+class Localization:
+    """The answer to a text or image query."""
+
+    query: str
+    """The text, or a description of the image."""
+    kind: str
+    """"text" or "image"."""
+    heads: dict[str, float]
+    """Heads used and their weights."""
+    points: np.ndarray
+    """(k, 3) best points, best first."""
+    scores: np.ndarray
+    """(k,) their fused similarities."""
+    clusters: list[Cluster]
+    heatmap: Heatmap | None = None
+    view_region: str | None = None
+    """Image queries: the region the view most likely shows."""
+    region_scores: dict[str, float] | None = None
+
+    @property
+    def best(self) -> Cluster | None:
+        return self.clusters[0] if self.clusters else None
+
+
+def cluster_points(
+    points: np.ndarray,
+    scores: np.ndarray,
+    regions: list[str | None],
+    config: LocalizeConfig,
+) -> list[Cluster]:
+    """Connected components of points within ``cluster_radius``, ranked by summed similarity."""
+    n = len(points)
+    if n == 0:
+        return []
+    tree = cKDTree(points)
+    pairs = tree.query_pairs(config.cluster_radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    ncomp, labels = connected_components(graph, directed=False)
+    weights = np.clip(scores, 0, None) + 1e-6
+    clusters: list[Cluster] = []
+    for c in range(ncomp):
+        idx = np.flatnonzero(labels == c)
+        pts = points[idx]
+        regs = [regions[i] for i in idx if regions[i] is not None]
+        region = max(set(regs), key=regs.count) if regs else None
+        clusters.append(
+            Cluster(
+                center=pts.mean(axis=0),
+                bbox_min=pts.min(axis=0),
+                bbox_max=pts.max(axis=0),
+                score=float(scores[idx].mean()),
+                weight=float(weights[idx].sum()),
+                n_points=len(idx),
+                region=region,
+                point_index=idx,
+            )
+        )
+    clusters.sort(key=lambda c: -c.weight)
+    big = [c for c in clusters if c.n_points >= config.min_cluster_points]
+    return (big or clusters)[: config.max_clusters]
+
+
+def heatmap(points: np.ndarray, scores: torch.Tensor, resolution: float) -> Heatmap:
+    """Max similarity per top-down cell, scaled to [0, 1] over the occupied cells."""
+    lo = points[:, :2].min(axis=0)
+    cells = np.floor((points[:, :2] - lo) / resolution).astype(np.int64)
+    w, h = int(cells[:, 0].max()) + 1, int(cells[:, 1].max()) + 1
+    flat = torch.from_numpy(cells[:, 1] * w + cells[:, 0])
+    out = torch.full((h * w,), float("-inf"))
+    out = out.scatter_reduce(0, flat, scores.float().cpu(), reduce="amax", include_self=True)
+    vals = out.numpy().reshape(h, w)
+    occupied = np.isfinite(vals)
+    v = np.full(vals.shape, np.nan, dtype=np.float32)
+    if occupied.any():
+        lo_v, hi_v = vals[occupied].min(), vals[occupied].max()
+        v[occupied] = (vals[occupied] - lo_v) / max(hi_v - lo_v, 1e-6)
+    return Heatmap(v, (float(lo[0]), float(lo[1])), resolution)
+
+
+def localize(
+    index: QueryIndex,
+    queries: dict[str, tuple[float, np.ndarray]],
+    region_labels: list[str],
+    config: LocalizeConfig | None = None,
+    query: str = "",
+    kind: str = "text",
+    with_heatmap: bool = False,
+) -> Localization:
+    """Rank indexed points by the weighted sum of per-head cosine similarities.
+
+    Args:
+        index: the scene's query index.
+        queries: head name -> (weight, (D,) L2-normalised query vector in that head's space).
+        region_labels: names of the index's predicted region ids.
+    """
+    config = config or LocalizeConfig()
+    if len(index) == 0:
+        raise InputError("the scene's query index is empty")
+    total: torch.Tensor | None = None
+    weights: dict[str, float] = {}
+    for head, (w, vec) in queries.items():
+        if head not in index.features or w <= 0:
+            continue
+        s = index.similarity(head, vec)[0] * float(w)
+        total = s if total is None else total + s
+        weights[head] = float(w)
+    if total is None:
+        raise InputError(f"none of the heads {sorted(queries)} is in the index ({index.heads})")
+    k = min(config.top_k, len(index))
+    top = torch.topk(total, k)
+    sel = top.indices.numpy()
+    pts = index.points[sel]
+    sc = top.values.numpy().astype(np.float32)
+    regs: list[str | None] = (
+        [
+            region_labels[int(r)] if 0 <= int(r) < len(region_labels) else None
+            for r in index.region[sel]
+        ]
+        if index.region is not None
+        else [None] * k
+    )
+    clusters = cluster_points(pts, sc, regs, config)
+    hm = heatmap(index.points, total, config.heatmap_resolution) if with_heatmap else None
+    return Localization(
+        query=query, kind=kind, heads=weights, points=pts, scores=sc, clusters=clusters, heatmap=hm
+    )
