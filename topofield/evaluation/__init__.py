@@ -1,0 +1,1 @@
+"""The paper's metrics and tables: region inference, text / image localization, topometric map."""
