@@ -85,7 +85,206 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=_scan_check)
 
 
-REGISTRARS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scan]
+DEFAULT_STORE = "store"
+
+
+def _store(args: argparse.Namespace):
+    import os
+
+    from topofield.store import SceneStore
+
+    return SceneStore(args.store or os.environ.get("TOPOFIELD_STORE_PATH", DEFAULT_STORE))
+
+
+def _build(args: argparse.Namespace) -> int:
+    import logging
+
+    from tqdm import tqdm
+
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import open_scan
+    from topofield.targets.config import TargetConfig
+
+    logging.basicConfig(level=logging.WARNING)
+    scan = open_scan(args.scan, format=args.format, regions=args.regions)
+    targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder)
+    if args.clip_model:
+        targets.image_encoder_options = {"model": args.clip_model}
+    if args.text_model:
+        targets.text_encoder_options = {"model": args.text_model}
+    overrides = {}
+    if args.max_seconds is not None:
+        overrides["max_seconds"] = args.max_seconds
+    config = BuildConfig(
+        preset=args.preset,
+        targets=targets,
+        field_overrides=overrides,
+        validator=args.validator,
+        llm_url=args.llm_url,
+        llm_model=args.llm_model,
+        device=args.device,
+        evaluate=not args.no_eval,
+    )
+    bar = tqdm(total=100, desc=f"build {args.scene_id}", unit="%", disable=args.quiet)
+    state = {"stage": ""}
+
+    def progress(stage: str, frac: float) -> bool:
+        if stage != state["stage"]:
+            state["stage"] = stage
+            bar.set_postfix_str(stage)
+        bar.update(int(frac * 100) - bar.n)
+        return True
+
+    res = build_scene(scan, args.scene_id, _store(args), config, progress)
+    bar.close()
+    ev = res.metrics.get("evaluation", {})
+    print(
+        f"built scene {args.scene_id} ({args.mode}, preset {args.preset}) in {res.bundle.manifest['build_seconds']:.1f} s: "
+        f"{res.metrics['targets']['points']} target points, {res.metrics['train']['samples_per_second']:.0f} samples/s, "
+        f"{res.metrics['topomap']['vertices']} map vertices; bundle {res.bundle.size_bytes / 1e6:.1f} MB at {res.bundle.path}"
+    )
+    if ev:
+        print(f"  held-out region accuracy {ev.get('region_accuracy', float('nan')):.3f}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from topofield.evaluation.report import evaluate_scene, markdown_tables
+    from topofield.scan.formats import open_scan
+    from topofield.scene import Scene
+
+    store = _store(args)
+    results = []
+    for sid in args.scene_id:
+        scene = Scene.load(store, sid)
+        m = scene.manifest
+        src = m["scan"]["source"]
+        scan = open_scan(src, format=m["scan"]["format"])
+        planner = scene.planner() if scene.topomap is not None else None
+        ev = evaluate_scene(
+            scene.query,
+            scan,
+            m["scan"]["train_frames"],
+            m["scan"]["test_frames"],
+            scene.topomap,
+            planner,
+        )
+        ev.pop("text_results", None)
+        results.append(
+            {"scene_id": sid, "mode": m["mode"], "build_seconds": m.get("build_seconds"), **ev}
+        )
+    if args.json:
+        print(json.dumps(results[0] if len(results) == 1 else results, indent=1, default=float))
+    else:
+        print(markdown_tables(results))
+    return 0
+
+
+def _parse_xyz(values: list[str]) -> list[list[float]]:
+    nums = [float(v) for v in values]
+    if len(nums) % 3:
+        raise SystemExit("topofield: error: give points as X Y Z triples")
+    return [nums[i : i + 3] for i in range(0, len(nums), 3)]
+
+
+def _query(args: argparse.Namespace) -> int:
+    from topofield.io import read_rgb
+    from topofield.scene import Scene
+
+    scene = Scene.load(_store(args), args.scene_id)
+    q = scene.query
+    if args.kind == "region":
+        pts = _parse_xyz(args.args)
+        pred = q.regions(pts)
+        rows = [
+            {
+                "point": p,
+                "region": pred.label[i],
+                "scores": dict(
+                    zip(pred.labels, pred.probabilities[i].round(4).tolist(), strict=True)
+                ),
+            }
+            for i, p in enumerate(pts)
+        ]
+        if args.json:
+            print(json.dumps(rows, indent=1))
+        else:
+            for r in rows:
+                print(f"{r['point']}: {r['region']}")
+        return 0
+    if len(args.args) != 1:
+        raise SystemExit(f"topofield: error: query {args.kind} takes one argument")
+    if args.kind == "text":
+        loc = q.localize_text(args.args[0], with_heatmap=bool(args.png))
+    else:
+        loc = q.localize_image(read_rgb(Path(args.args[0])), with_heatmap=bool(args.png))
+    out = {
+        "query": loc.query,
+        "view_region": loc.view_region,
+        "clusters": [c.to_dict() for c in loc.clusters],
+        "top_points": loc.points[:10].round(3).tolist(),
+    }
+    if args.png and loc.heatmap is not None:
+        loc.heatmap.save_png(args.png, loc.points, title=f"{args.kind}: {loc.query}")
+        out["png"] = args.png
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        if loc.view_region:
+            print(f"view region: {loc.view_region}")
+        for i, c in enumerate(loc.clusters):
+            print(
+                f"#{i + 1} {c.region or '?'}: centre {[round(v, 2) for v in c.center.tolist()]}, score {c.score:.3f}, {c.n_points} points"
+            )
+        if args.png:
+            print(f"heatmap: {args.png}")
+    return 0
+
+
+def _add_library_commands(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("build", help="targets -> field -> index -> map, saved as a scene bundle")
+    b.add_argument("scan")
+    b.add_argument("--scene-id", required=True)
+    b.add_argument(
+        "--store",
+        default=None,
+        help="scene store directory (default $TOPOFIELD_STORE_PATH or ./store)",
+    )
+    b.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
+    b.add_argument("--mode", default="topofield", choices=["topofield", "clipfield"])
+    b.add_argument("--format", default="auto")
+    b.add_argument("--regions", default=None)
+    b.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
+    b.add_argument(
+        "--clip-model", default=None, help="CLIP directory or hub id (with --image-encoder clip)"
+    )
+    b.add_argument("--text-model", default=None, help="sentence-transformers directory or hub id")
+    b.add_argument("--validator", default="prior", choices=["prior", "llm"])
+    b.add_argument("--llm-url", default=None)
+    b.add_argument("--llm-model", default=None)
+    b.add_argument("--max-seconds", type=float, default=None, help="training time budget")
+    b.add_argument("--device", default="cpu")
+    b.add_argument("--no-eval", action="store_true")
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(func=_build)
+
+    e = sub.add_parser("eval", help="the paper's metrics of built scenes, side by side")
+    e.add_argument("scene_id", nargs="+")
+    e.add_argument("--store", default=None)
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=_eval)
+
+    q = sub.add_parser("query", help='ask a built scene: region X Y Z ..., text "...", image PATH')
+    q.add_argument("scene_id")
+    q.add_argument("kind", choices=["region", "text", "image"])
+    q.add_argument("args", nargs="+")
+    q.add_argument("--store", default=None)
+    q.add_argument("--json", action="store_true")
+    q.add_argument("--png", default=None, help="write the top-down heatmap here")
+    q.set_defaults(func=_query)
+
+
+REGISTRARS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scan, _add_library_commands]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -28,8 +28,11 @@ EmbedFn = Callable[[np.ndarray], dict[str, np.ndarray]]
 class IndexConfig:
     """How P* is chosen and stored."""
 
-    voxel_size: float = 0.04
+    voxel_size: float = 0.06
     """Keep one training point per voxel of this size (metres)."""
+    heads: tuple[str, ...] = ("semantic", "visual")
+    """Heads whose outputs are cached (text and image queries use these; region inference of
+    indexed points is precomputed into ``region``, so the region head need not be stored)."""
     max_points: int = 200_000
     """Upper bound on indexed points (uniform subsample beyond it)."""
     dtype: str = "bfloat16"
@@ -102,6 +105,8 @@ class QueryIndex:
         for s in range(0, len(pts), batch):
             feats = embed(pts[s : s + batch])
             for k, v in feats.items():
+                if k not in config.heads:
+                    continue
                 chunks.setdefault(k, []).append(
                     torch.from_numpy(np.ascontiguousarray(v)).to(_DTYPES[config.dtype])
                 )
