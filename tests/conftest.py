@@ -22,3 +22,32 @@ def tiny_scan_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_synthetic_scan(
         out, SyntheticConfig(seed=11, rooms=4, frames=16, width=96, height=72)
     )
+
+
+@pytest.fixture(scope="session")
+def small_scan_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A synthetic apartment big enough for a usable map (4 rooms, 40 frames at 128x96)."""
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    out = tmp_path_factory.mktemp("scans") / "small"
+    return write_synthetic_scan(out, SyntheticConfig(seed=5, rooms=4, frames=40, width=128, height=96))
+
+
+@pytest.fixture(scope="session")
+def scene_store(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A scene store holding scene "small": the small scan built with a short training budget
+    (the real pipeline: targets, field, index, map). Tests that change the store copy it first
+    (``shutil.copytree``)."""
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import read_native
+    from topofield.store import SceneStore
+    from topofield.targets.config import TargetConfig
+
+    root = tmp_path_factory.mktemp("store")
+    config = BuildConfig(
+        targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
+        field_overrides={"max_seconds": 12.0, "batch_size": 2048},
+        evaluate=False,
+    )
+    build_scene(read_native(small_scan_dir), "small", SceneStore(root), config)
+    return root
