@@ -109,8 +109,7 @@ class Heatmap:
             self.origin[1] + h * self.resolution,
         )
         fig, ax = plt.subplots(figsize=(7, 7 * h / max(w, 1) + 0.5), dpi=100)
-        cmap = plt.get_cmap("inferno").copy()
-        cmap.set_bad("#dddddd")
+        cmap = plt.get_cmap("inferno").with_extremes(bad="#dddddd")
         im = ax.imshow(
             np.ma.masked_invalid(self.values),
             origin="lower",
