@@ -166,10 +166,11 @@ def evaluate_text_queries(
     layout = scan.regions
     assert layout is not None
     obj_pts = _instance_points(scan, frames if frames is not None else range(len(scan)))
-    dists, hits, rows = [], [], []
+    dists, hits, rows, unseen = [], [], [], []
     for q in queries:
         gt = [obj_pts[i] for i in q.instance_ids if i in obj_pts]
         if not gt:
+            unseen.append(q.text)  # no frame shows the object: nothing to measure against
             continue
         tree = cKDTree(np.concatenate(gt))
         loc = query.localize_text(q.text)
@@ -194,6 +195,7 @@ def evaluate_text_queries(
         "text_accuracy": float(np.mean(hits)) if hits else float("nan"),
         "text_distance_m": float(np.mean(dists)) if dists else float("nan"),
         "text_queries": len(rows),
+        "text_queries_unseen": unseen,
         "text_results": rows,
     }
 

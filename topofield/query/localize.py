@@ -46,6 +46,14 @@ class LocalizeConfig:
     """Clusters returned, best first."""
     heatmap_resolution: float = 0.1
     """Top-down heatmap cell size (metres)."""
+    score_window: float = 0.1
+    """Only points within this cosine similarity of the best point are clustered (at least
+    ``min_cluster_points``); the rest of the top-k are still returned as points."""
+    rank_temperature: float = 0.02
+    """Clusters are ranked by the sum of exp((s - s_max) / rank_temperature) over their points:
+    a few points at the best similarity outweigh many that are merely close to it (a large
+    wall of "bathroom" points must not beat the small toilet that "toilet in the bathroom"
+    names)."""
 
 
 @dataclass
@@ -59,12 +67,12 @@ class Cluster:
     score: float
     """Mean similarity of its points."""
     weight: float
-    """Sum of its points' similarities (ranking key)."""
+    """Ranking key: sum over its points of exp((s - s_max) / rank_temperature)."""
     n_points: int
     region: str | None
     """Predicted region (majority of its points' predicted regions)."""
     point_index: np.ndarray = field(repr=False)
-    """Indices into the localization's top points."""
+    """Indices into the localization's top points (``Localization.points``)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -168,7 +176,8 @@ def cluster_points(
     regions: list[str | None],
     config: LocalizeConfig,
 ) -> list[Cluster]:
-    """Connected components of points within ``cluster_radius``, ranked by summed similarity."""
+    """Connected components of points within ``cluster_radius``, ranked by their softmax weight
+    (see :attr:`LocalizeConfig.rank_temperature`)."""
     n = len(points)
     if n == 0:
         return []
@@ -176,7 +185,7 @@ def cluster_points(
     pairs = tree.query_pairs(config.cluster_radius, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     ncomp, labels = connected_components(graph, directed=False)
-    weights = np.clip(scores, 0, None) + 1e-6
+    weights = np.exp((scores - scores.max()) / max(config.rank_temperature, 1e-6))
     clusters: list[Cluster] = []
     for c in range(ncomp):
         idx = np.flatnonzero(labels == c)
@@ -259,7 +268,12 @@ def localize(
         if index.region is not None
         else [None] * k
     )
-    clusters = cluster_points(pts, sc, regs, config)
+    near = np.flatnonzero(sc >= sc[0] - config.score_window)
+    if len(near) < config.min_cluster_points:
+        near = np.arange(min(len(sc), config.min_cluster_points))
+    clusters = cluster_points(pts[near], sc[near], [regs[i] for i in near], config)
+    for c in clusters:
+        c.point_index = near[c.point_index]
     hm = heatmap(index.points, total, config.heatmap_resolution) if with_heatmap else None
     return Localization(
         query=query, kind=kind, heads=weights, points=pts, scores=sc, clusters=clusters, heatmap=hm
