@@ -42,7 +42,9 @@ class Frame:
                 f"got {self.rgb.shape} {self.rgb.dtype}"
             )
         if self.depth.dtype != np.float32:
-            raise ValueError(f"frame {self.name}: depth must be float32 metres, got {self.depth.dtype}")
+            raise ValueError(
+                f"frame {self.name}: depth must be float32 metres, got {self.depth.dtype}"
+            )
         if (w, h) != (self.intrinsics.width, self.intrinsics.height):
             raise ValueError(
                 f"frame {self.name}: image is {w}x{h} but intrinsics are for "
@@ -74,5 +76,7 @@ class Frame:
         Returns ``(points (N, 3) float32 world, valid (N,) bool, pixels (N, 2) int (u, v))``.
         """
         pixels = pixel_grid(self.width, self.height, stride)
-        pts, valid = backproject(self.depth, self.intrinsics, self.pose, pixels, min_depth, max_depth)
+        pts, valid = backproject(
+            self.depth, self.intrinsics, self.pose, pixels, min_depth, max_depth
+        )
         return pts, valid, pixels

@@ -59,7 +59,9 @@ class Entrance:
 def save_entrances(path: Path, entrances: list[Entrance]) -> None:
     from topofield.io import atomic_write_text
 
-    atomic_write_text(Path(path), json.dumps({"entrances": [e.to_dict() for e in entrances]}, indent=1))
+    atomic_write_text(
+        Path(path), json.dumps({"entrances": [e.to_dict() for e in entrances]}, indent=1)
+    )
 
 
 def load_entrances(path: Path) -> list[Entrance]:
@@ -85,7 +87,11 @@ class GroundTruth:
     def load(cls, scan_dir: str | Path) -> GroundTruth:
         d = Path(scan_dir)
         regions = RegionLayout.load(d / "regions.json")
-        instances = InstanceTable.load(d / "instances.json") if (d / "instances.json").exists() else InstanceTable()
+        instances = (
+            InstanceTable.load(d / "instances.json")
+            if (d / "instances.json").exists()
+            else InstanceTable()
+        )
         entrances = load_entrances(d / "entrances.json") if (d / "entrances.json").exists() else []
         occ = None
         if (d / "occupancy.png").exists():
@@ -94,4 +100,8 @@ class GroundTruth:
 
     def object_boxes(self) -> dict[int, tuple[np.ndarray, np.ndarray, str]]:
         """Instance id -> (min, max, label) for every instance with a box."""
-        return {i.id: (np.array(i.bbox_min), np.array(i.bbox_max), i.label) for i in self.instances if i.bbox_min is not None}
+        return {
+            i.id: (np.array(i.bbox_min), np.array(i.bbox_max), i.label)
+            for i in self.instances
+            if i.bbox_min is not None
+        }

@@ -92,7 +92,9 @@ class InstanceTable:
                     label=value["label"],
                     bbox_min=tuple(float(x) for x in bmin) if bmin is not None else None,
                     bbox_max=tuple(float(x) for x in bmax) if bmax is not None else None,
-                    region_id=int(value["region_id"]) if value.get("region_id") is not None else None,
+                    region_id=int(value["region_id"])
+                    if value.get("region_id") is not None
+                    else None,
                 )
             except (TypeError, ValueError) as exc:
                 raise ScanFormatError(f"instance {key!r}: {exc}", where) from exc

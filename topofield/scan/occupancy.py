@@ -177,7 +177,9 @@ class OccupancyGrid:
         atomic_write_text(Path(json_path), json.dumps(self.meta(), indent=1))
 
     @classmethod
-    def from_png_bytes(cls, data: bytes, meta: dict[str, Any], where: str = "occupancy") -> OccupancyGrid:
+    def from_png_bytes(
+        cls, data: bytes, meta: dict[str, Any], where: str = "occupancy"
+    ) -> OccupancyGrid:
         try:
             arr = np.asarray(Image.open(io.BytesIO(data)).convert("L"))
         except Exception as exc:

@@ -38,7 +38,9 @@ class Region:
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygon, dtype=np.float64)
         if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
-            raise ValueError(f"region {self.id} ({self.label}): polygon must be (K>=3, 2), got {poly.shape}")
+            raise ValueError(
+                f"region {self.id} ({self.label}): polygon must be (K>=3, 2), got {poly.shape}"
+            )
         if not np.all(np.isfinite(poly)):
             raise ValueError(f"region {self.id} ({self.label}): polygon holds NaN/inf")
         if not self.label.strip():

@@ -1,0 +1,112 @@
+"""Configuration of the synthetic apartment (floor plan, furniture, camera, renderer)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+__all__ = ["SyntheticConfig"]
+
+
+@dataclass
+class SyntheticConfig:
+    """Everything that decides a synthetic scan. Same config -> byte-identical scan."""
+
+    seed: int = 0
+    """Random seed of the floor plan, furniture, looks and trajectory."""
+    rooms: int = 6
+    """Number of rooms (4..8); each gets a distinct room type."""
+    frames: int = 150
+    """Number of frames rendered along the trajectory."""
+    width: int = 320
+    """Image width, pixels."""
+    height: int = 240
+    """Image height, pixels."""
+
+    # --- floor plan -------------------------------------------------------------------------
+    area_per_room: tuple[float, float] = (12.0, 16.0)
+    """Range of the floor area drawn per room, square metres; the total is clipped to
+    ``total_area``."""
+    total_area: tuple[float, float] = (60.0, 120.0)
+    """Allowed total floor area of the apartment, square metres."""
+    min_room_side: float = 2.5
+    """Shortest side a room may have, metres (wall centreline to centreline)."""
+    wall_thickness: float = 0.1
+    """Wall thickness, metres (walls are centred on the room boundaries)."""
+    wall_height: float = 2.6
+    """Floor-to-ceiling height, metres; walls reach the ceiling."""
+    door_width: float = 0.9
+    """Width of a door opening, metres."""
+    door_height: float = 2.1
+    """Height of a door opening, metres (wall above it up to the ceiling)."""
+    extra_doors: int = 1
+    """Doors added beyond the spanning tree of adjacent rooms (creates loops), when possible."""
+
+    # --- furniture --------------------------------------------------------------------------
+    objects_per_room: tuple[int, int] = (3, 7)
+    """Fewest and most objects per room."""
+    door_clearance: float = 0.9
+    """Depth of the keep-out zone in front of every door (inside each room), metres."""
+    walk_radius: float = 0.25
+    """Robot radius used to keep doors and the room centre reachable, metres."""
+    hub_clearance: float = 0.6
+    """Free radius kept around each room's look-around point, metres."""
+
+    # --- camera -----------------------------------------------------------------------------
+    hfov_deg: float = 70.0
+    """Horizontal field of view, degrees."""
+    camera_height: float = 1.3
+    """Camera height above the floor, metres."""
+    pitch_deg: float = 18.0
+    """Downward pitch of the camera, degrees."""
+    speed: float = 0.5
+    """Walking speed along the path, metres per second (sets how frames spread over the path)."""
+    turn_rate_deg: float = 45.0
+    """Turning rate during look-around spins, degrees per second."""
+    smoothing_s: float = 0.6
+    """Gaussian smoothing of the path and heading over time, seconds (standard deviation)."""
+
+    # --- rendering --------------------------------------------------------------------------
+    max_depth: float = 10.0
+    """Depth readings beyond this (metres) are stored as missing (0)."""
+    workers: int = 2
+    """Threads that render frames in parallel (results do not depend on it)."""
+
+    def __post_init__(self) -> None:
+        if not 4 <= self.rooms <= 8:
+            raise ValueError(f"rooms must be 4..8, got {self.rooms}")
+        if self.frames < 1:
+            raise ValueError(f"frames must be >= 1, got {self.frames}")
+        if self.width < 8 or self.height < 8:
+            raise ValueError(f"image must be at least 8x8, got {self.width}x{self.height}")
+        if not 10.0 <= self.hfov_deg <= 150.0:
+            raise ValueError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
+        if not 0.5 <= self.camera_height < self.wall_height:
+            raise ValueError("camera_height must lie between 0.5 m and the ceiling")
+        if not self.door_height < self.wall_height:
+            raise ValueError("door_height must be below wall_height")
+        if not self.door_width + 0.6 <= self.min_room_side:
+            raise ValueError(
+                "door_width must leave 0.3 m of wall either side on the shortest room side"
+            )
+        lo, hi = self.objects_per_room
+        if not 0 <= lo <= hi:
+            raise ValueError(
+                f"objects_per_room must be (lo, hi) with 0 <= lo <= hi, got {self.objects_per_room}"
+            )
+        if self.workers < 1:
+            raise ValueError("workers must be >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly dict (tuples become lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SyntheticConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown synthetic config keys {sorted(unknown)}")
+        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**kwargs)

@@ -1,0 +1,362 @@
+"""Floor plans: recursive splits of a rectangle into axis-aligned rooms, doors, walls.
+
+Coordinates are world metres, z up, snapped to a 5 cm lattice so that wall faces fall on the
+edges of 5 cm occupancy cells. Rooms are rectangles at the wall centrelines; walls of
+``wall_thickness`` are centred on the room boundaries; door openings cut them from the floor to
+``door_height`` with wall above up to the ceiling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from topofield.scan.synthetic.config import SyntheticConfig
+from topofield.scan.synthetic.plausibility import CORE_ROOMS, ROOM_SIZE_PREFERENCE, ROOM_TYPES
+
+__all__ = ["GRID", "Door", "FloorPlan", "Room", "Wall", "make_floor_plan"]
+
+GRID = 0.05
+"""Lattice the floor plan snaps to, metres."""
+
+_CORNER_MARGIN = 0.3
+"""Least wall between a door opening and the nearest wall junction, metres."""
+
+
+def _snap(x: float) -> float:
+    return round(round(x / GRID) * GRID, 6)
+
+
+@dataclass
+class Room:
+    """One room: a rectangle at the wall centrelines, world metres."""
+
+    id: int
+    """Room id == region id."""
+    label: str
+    """Room type, one of :data:`~topofield.scan.synthetic.plausibility.ROOM_TYPES`."""
+    rect: tuple[float, float, float, float]
+    """(x0, y0, x1, y1) at the wall centrelines."""
+    hub: tuple[float, float] | None = None
+    """Look-around point of the trajectory (x, y), set when the room is furnished."""
+
+    @property
+    def area(self) -> float:
+        x0, y0, x1, y1 = self.rect
+        return (x1 - x0) * (y1 - y0)
+
+    @property
+    def center(self) -> tuple[float, float]:
+        x0, y0, x1, y1 = self.rect
+        return ((x0 + x1) / 2, (y0 + y1) / 2)
+
+    def interior(self, wall_thickness: float) -> tuple[float, float, float, float]:
+        """(x0, y0, x1, y1) of the floor inside the walls' faces."""
+        h = wall_thickness / 2
+        x0, y0, x1, y1 = self.rect
+        return (round(x0 + h, 6), round(y0 + h, 6), round(x1 - h, 6), round(y1 - h, 6))
+
+    def polygon(self) -> np.ndarray:
+        """(4, 2) counter-clockwise corners of :attr:`rect`."""
+        x0, y0, x1, y1 = self.rect
+        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class Door:
+    """A door opening in the wall between two rooms."""
+
+    id: int
+    """Entrance id."""
+    rooms: tuple[int, int]
+    """The two rooms it connects (lower id first)."""
+    normal_axis: str
+    """``"x"`` when the wall runs along y (walking through moves in x), else ``"y"``."""
+    center: tuple[float, float]
+    """Middle of the opening on the wall centreline, world (x, y) metres."""
+    width: float
+    """Opening width, metres."""
+    height: float
+    """Opening height, metres."""
+
+    @property
+    def along(self) -> tuple[float, float]:
+        """Interval of the opening along the wall, metres."""
+        c = self.center[1] if self.normal_axis == "x" else self.center[0]
+        return (round(c - self.width / 2, 6), round(c + self.width / 2, 6))
+
+    def opening_box(self, wall_thickness: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) world corners of the hole the door cuts through its wall."""
+        a0, a1 = self.along
+        h = wall_thickness / 2
+        if self.normal_axis == "x":
+            c = self.center[0]
+            return np.array([c - h, a0, 0.0]), np.array([c + h, a1, self.height])
+        c = self.center[1]
+        return np.array([a0, c - h, 0.0]), np.array([a1, c + h, self.height])
+
+    def approach(self, room: Room, distance: float) -> tuple[float, float]:
+        """Point ``distance`` metres from the wall centreline into ``room``, opposite the door."""
+        cx, cy = room.center
+        x, y = self.center
+        if self.normal_axis == "x":
+            return (x + distance * (1.0 if cx > x else -1.0), y)
+        return (x, y + distance * (1.0 if cy > y else -1.0))
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A box of wall, world metres."""
+
+    lo: np.ndarray = field(compare=False)
+    """(3,) minimum corner."""
+    hi: np.ndarray = field(compare=False)
+    """(3,) maximum corner."""
+    rooms: tuple[int, ...]
+    """Rooms whose faces this box bounds (for visibility culling)."""
+
+
+@dataclass
+class FloorPlan:
+    """Rooms, doors and wall boxes of one apartment."""
+
+    rooms: list[Room]
+    doors: list[Door]
+    walls: list[Wall]
+    outer: tuple[float, float, float, float]
+    """(x0, y0, x1, y1) of the apartment at the outer wall centrelines."""
+
+
+def _split(
+    rng: np.random.Generator, n: int, width: float, depth: float, min_side: float
+) -> list[tuple] | None:
+    rects = [(0.0, 0.0, width, depth)]
+    while len(rects) < n:
+        splittable = [
+            i
+            for i, (x0, y0, x1, y1) in enumerate(rects)
+            if max(x1 - x0, y1 - y0) >= 2 * min_side + GRID
+        ]
+        if not splittable:
+            return None
+        areas = np.array(
+            [(rects[i][2] - rects[i][0]) * (rects[i][3] - rects[i][1]) for i in splittable]
+        )
+        weights = areas**2 / np.sum(areas**2)
+        i = splittable[int(rng.choice(len(splittable), p=weights))]
+        x0, y0, x1, y1 = rects.pop(i)
+        along_x = (x1 - x0) >= (y1 - y0)
+        lo, hi = (x0, x1) if along_x else (y0, y1)
+        length = hi - lo
+        frac = float(rng.uniform(0.35, 0.65))
+        cut = _snap(lo + np.clip(frac * length, min_side, length - min_side))
+        if cut - lo < min_side - 1e-9:
+            cut = _snap(lo + min_side + GRID / 2)
+        if hi - cut < min_side - 1e-9:
+            cut = _snap(hi - min_side - GRID / 2)
+        if cut - lo < min_side - 1e-9 or hi - cut < min_side - 1e-9:
+            return None
+        if along_x:
+            rects += [(x0, y0, cut, y1), (cut, y0, x1, y1)]
+        else:
+            rects += [(x0, y0, x1, cut), (x0, cut, x1, y1)]
+    return rects
+
+
+def _shared_edge(a: tuple, b: tuple) -> tuple[str, float, float, float] | None:
+    """(normal_axis, line coordinate, lo, hi) of the boundary two rectangles share, if any."""
+    ax0, ay0, ax1, ay1 = a
+    bx0, by0, bx1, by1 = b
+    for c_a, c_b, axis in ((ax1, bx0, "x"), (bx1, ax0, "x"), (ay1, by0, "y"), (by1, ay0, "y")):
+        if abs(c_a - c_b) < 1e-6:
+            lo, hi = (
+                (max(ay0, by0), min(ay1, by1)) if axis == "x" else (max(ax0, bx0), min(ax1, bx1))
+            )
+            if hi - lo > 1e-6:
+                return axis, c_a, lo, hi
+    return None
+
+
+def _assign_types(rng: np.random.Generator, rects: list[tuple]) -> list[str]:
+    n = len(rects)
+    extra = [t for t in ROOM_TYPES if t not in CORE_ROOMS]
+    chosen = list(CORE_ROOMS[:n]) + [
+        extra[i] for i in rng.permutation(len(extra))[: max(0, n - len(CORE_ROOMS))]
+    ]
+    score = {t: ROOM_SIZE_PREFERENCE.get(t, 0.5) + float(rng.uniform(-0.2, 0.2)) for t in chosen}
+    by_size = sorted(
+        range(n), key=lambda i: -(rects[i][2] - rects[i][0]) * (rects[i][3] - rects[i][1])
+    )
+    types = sorted(chosen, key=lambda t: -score[t])
+    out = [""] * n
+    for i, t in zip(by_size, types, strict=True):
+        out[i] = t
+    return out
+
+
+def _spanning_doors(
+    rng: np.random.Generator,
+    n: int,
+    edges: dict[tuple[int, int], tuple],
+    labels: list[str],
+    extra: int,
+) -> list[tuple[int, int]]:
+    """Random spanning tree over the adjacency (Kruskal), plus up to ``extra`` more edges.
+
+    Edge weights make wet rooms and bedrooms / offices leaves where the plan allows, and the
+    hallway and living room the hubs; extra doors never open into those quiet rooms."""
+    private = {"bathroom", "laundry room"}
+    quiet = {"bedroom", "office"}
+    hubs = {"hallway", "living room"}
+    weights = {}
+    for i, j in edges:
+        w = float(rng.uniform(0, 1))
+        if labels[i] in private or labels[j] in private:
+            w += 1.0
+        if labels[i] in quiet or labels[j] in quiet:
+            w += 0.5
+        if labels[i] in hubs or labels[j] in hubs:
+            w -= 0.4
+        weights[(i, j)] = w
+    parent = list(range(n))
+
+    def find(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    tree = []
+    for e in sorted(edges, key=lambda e: weights[e]):
+        ri, rj = find(e[0]), find(e[1])
+        if ri != rj:
+            parent[ri] = rj
+            tree.append(e)
+    rest = [
+        e
+        for e in sorted(edges)
+        if e not in tree and not ({labels[e[0]], labels[e[1]]} & (private | quiet))
+    ]
+    order = rng.permutation(len(rest)) if rest else []
+    return tree + [rest[k] for k in list(order)[:extra]]
+
+
+def _build_walls(rooms: list[Room], doors: list[Door], t: float, height: float) -> list[Wall]:
+    lines: dict[tuple[str, float], list[tuple[float, float, int]]] = {}
+    for r in rooms:
+        x0, y0, x1, y1 = r.rect
+        for axis, c, lo, hi in (
+            ("x", x0, y0, y1),
+            ("x", x1, y0, y1),
+            ("y", y0, x0, x1),
+            ("y", y1, x0, x1),
+        ):
+            lines.setdefault((axis, round(c, 6)), []).append((lo, hi, r.id))
+    walls: list[Wall] = []
+    h = t / 2
+
+    def box(
+        axis: str, c: float, a0: float, a1: float, z0: float, z1: float, owners: set[int]
+    ) -> Wall:
+        if axis == "x":  # wall runs along y at x = c
+            lo, hi = np.array([c - h, a0, z0]), np.array([c + h, a1, z1])
+        else:
+            lo, hi = np.array([a0, c - h, z0]), np.array([a1, c + h, z1])
+        return Wall(lo, hi, tuple(sorted(owners)))
+
+    for (axis, c), intervals in sorted(lines.items()):
+        intervals.sort()
+        merged: list[list[float]] = []
+        for lo, hi, _ in intervals:
+            if merged and lo <= merged[-1][1] + 1e-6:
+                merged[-1][1] = max(merged[-1][1], hi)
+            else:
+                merged.append([lo, hi])
+        line_doors = sorted(
+            (
+                d
+                for d in doors
+                if d.normal_axis == axis
+                and abs((d.center[0] if axis == "x" else d.center[1]) - c) < 1e-6
+            ),
+            key=lambda d: d.along[0],
+        )
+        for s0, s1 in merged:
+            cuts = [d.along for d in line_doors if d.along[0] > s0 and d.along[1] < s1]
+            pieces = []
+            start, start_ext = s0, -h
+            for a0, a1 in cuts:
+                pieces.append((start + start_ext, a0))
+                start, start_ext = a1, 0.0
+            pieces.append((start + start_ext, s1 + h))
+            for p0, p1 in pieces:
+                owners = {rid for lo, hi, rid in intervals if min(hi, p1) - max(lo, p0) > 1e-6}
+                walls.append(box(axis, c, p0, p1, 0.0, height, owners))
+        for d in line_doors:
+            a0, a1 = d.along
+            walls.append(box(axis, c, a0, a1, d.height, height, set(d.rooms)))
+    return walls
+
+
+def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorPlan:
+    """Draw a connected floor plan of ``config.rooms`` rooms.
+
+    Raises ``RuntimeError`` when no valid plan turns up in 200 tries (only for configs whose
+    area cannot hold the rooms).
+    """
+    n = config.rooms
+    t = config.wall_thickness
+    min_overlap = config.door_width + 2 * (_CORNER_MARGIN + t / 2)
+    for _ in range(200):
+        area = float(np.clip(n * rng.uniform(*config.area_per_room), *config.total_area))
+        aspect = float(rng.uniform(1.0, 1.6))
+        width = _snap(np.sqrt(area * aspect))
+        depth = _snap(area / width)
+        rects = _split(rng, n, width, depth, config.min_room_side)
+        if rects is None:
+            continue
+        rects.sort(key=lambda r: (r[1], r[0]))
+        edges = {}
+        for i in range(n):
+            for j in range(i + 1, n):
+                e = _shared_edge(rects[i], rects[j])
+                if e is not None and e[3] - e[2] >= min_overlap - 1e-9:
+                    edges[(i, j)] = e
+        # connected?
+        seen, stack = {0}, [0]
+        while stack:
+            k = stack.pop()
+            for i, j in edges:
+                for a, b in ((i, j), (j, i)):
+                    if a == k and b not in seen:
+                        seen.add(b)
+                        stack.append(b)
+        if len(seen) < n:
+            continue
+        labels = _assign_types(rng, rects)
+        rooms = [Room(i, labels[i], tuple(round(v, 6) for v in rects[i])) for i in range(n)]
+        pairs = _spanning_doors(rng, n, edges, labels, config.extra_doors)
+        doors = []
+        m = _CORNER_MARGIN + t / 2 + config.door_width / 2
+        for k, (i, j) in enumerate(sorted(pairs)):
+            axis, c, lo, hi = edges[(i, j)]
+            along = _snap(float(rng.uniform(lo + m, hi - m)))
+            along = min(max(along, _snap(lo + m + GRID / 2)), _snap(hi - m - GRID / 2))
+            center = (c, along) if axis == "x" else (along, c)
+            doors.append(
+                Door(
+                    k,
+                    (i, j),
+                    axis,
+                    (round(center[0], 6), round(center[1], 6)),
+                    config.door_width,
+                    config.door_height,
+                )
+            )
+        walls = _build_walls(rooms, doors, t, config.wall_height)
+        return FloorPlan(rooms, doors, walls, (0.0, 0.0, width, depth))
+    raise RuntimeError(
+        f"could not draw a floor plan of {n} rooms with sides >= {config.min_room_side} m "
+        f"within {config.total_area} m²; raise total_area or lower min_room_side"
+    )

@@ -1,0 +1,111 @@
+"""Write a synthetic apartment as a native scan with its ground truth beside it."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from topofield.io import atomic_write_text
+from topofield.scan.formats.native import NativeScanWriter
+from topofield.scan.ground_truth import save_entrances
+from topofield.scan.synthetic.apartment import Apartment, generate_apartment
+from topofield.scan.synthetic.config import SyntheticConfig
+from topofield.scan.synthetic.render import camera_intrinsics, render_frames
+from topofield.scan.synthetic.trajectory import plan_trajectory
+
+__all__ = ["GENERATOR_VERSION", "SyntheticTimings", "write_synthetic_scan"]
+
+GENERATOR_VERSION = 1
+"""Bumped whenever the same config would produce different images."""
+
+
+@dataclass
+class SyntheticTimings:
+    """Seconds spent per stage of :func:`write_synthetic_scan` (filled in when passed)."""
+
+    layout: float = 0.0
+    """Floor plan, furniture and trajectory."""
+    render: float = 0.0
+    """Ray casting (wall time the frames took to come out of the renderer)."""
+    write: float = 0.0
+    """Encoding and writing files, including the ground truth and the final rename."""
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def _summary(apartment: Apartment) -> dict:
+    return {
+        "rooms": [
+            {"id": r.id, "label": r.label, "rect": list(r.rect), "hub": list(r.hub or ())}
+            for r in apartment.rooms
+        ],
+        "doors": len(apartment.doors),
+        "objects": len(apartment.objects),
+        "outer": list(apartment.outer),
+    }
+
+
+def write_synthetic_scan(
+    out: Path,
+    config: SyntheticConfig,
+    progress: Callable[[float], None] | None = None,
+    timings: SyntheticTimings | None = None,
+) -> Path:
+    """Generate, render and write a synthetic apartment scan to ``out`` (a directory).
+
+    Writes the native scan (``rgb/``, ``depth/``, ``instances/``, ``poses.txt``, ``scan.json``,
+    ``regions.json``, ``instances.json`` with labels, 3D boxes and region ids) and beside it the
+    ground truth: ``entrances.json``, ``occupancy.png`` + ``occupancy.json`` (exact, at robot
+    height, 5 cm cells) and ``synthetic.json`` (the config used). The directory appears
+    atomically: an interrupted generation leaves nothing at ``out`` (an old scan there is
+    replaced only on success).
+
+    Args:
+        out: destination directory.
+        config: what to generate.
+        progress: called with the fraction done in [0, 1].
+        timings: filled with the seconds per stage when given.
+    """
+    report = progress or (lambda _f: None)
+    tm = timings if timings is not None else SyntheticTimings()
+    t0 = time.perf_counter()
+    apartment = generate_apartment(config)
+    poses = plan_trajectory(apartment, config)
+    tm.layout = time.perf_counter() - t0
+    report(0.05)
+    n = len(poses)
+    writer = NativeScanWriter(
+        Path(out),
+        camera_intrinsics(config),
+        depth_scale=1000.0,
+        depth_range=(0.1, config.max_depth),
+    )
+    with writer:
+        frames = render_frames(apartment, config, poses)
+        for k in range(n):
+            t1 = time.perf_counter()
+            frame = next(frames)
+            t2 = time.perf_counter()
+            writer.add(frame)
+            tm.render += t2 - t1
+            tm.write += time.perf_counter() - t2
+            report(0.05 + 0.9 * (k + 1) / n)
+        t3 = time.perf_counter()
+        writer.set_regions(apartment.regions)
+        writer.set_instances(apartment.instance_table())
+        save_entrances(writer.extra_path("entrances.json"), apartment.entrances())
+        apartment.occupancy().save(
+            writer.extra_path("occupancy.png"), writer.extra_path("occupancy.json")
+        )
+        meta = {
+            "generator": "topofield.scan.synthetic",
+            "version": GENERATOR_VERSION,
+            "config": config.to_dict(),
+            "summary": _summary(apartment),
+        }
+        atomic_write_text(writer.extra_path("synthetic.json"), json.dumps(meta, indent=1))
+    tm.write += time.perf_counter() - t3
+    report(1.0)
+    return Path(out)
