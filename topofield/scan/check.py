@@ -144,9 +144,11 @@ def check_scan(
 
     pairs, errs, shares = 0, [], []
     step = max(1, n // max(1, min(n - 1, 20)))
+    k = scan.intrinsics[0]
+    rstride = max(1, round(np.sqrt(k.width * k.height / 3000)))  # ~3000 pixels per frame
     for i in range(0, n - 1, step):
         j = i + 1
-        cnt, med, share = reprojection_consistency(scan, i, j, stride * 2)
+        cnt, med, share = reprojection_consistency(scan, i, j, rstride)
         if cnt >= 20:
             pairs += 1
             errs.append(med)

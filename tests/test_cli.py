@@ -1,0 +1,111 @@
+"""The ``topofield`` command line, run in-process on real scans and a real scene store."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from topofield.cli import main
+
+
+def test_scan_synth_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "apt"
+    assert (
+        main(
+            [
+                "scan",
+                "synth",
+                str(out),
+                "--seed",
+                "3",
+                "--rooms",
+                "4",
+                "--frames",
+                "12",
+                "--width",
+                "80",
+                "--height",
+                "60",
+            ]
+        )
+        == 0
+    )
+    assert "wrote" in capsys.readouterr().out
+    assert (out / "scan.json").is_file() and (out / "entrances.json").is_file()
+    assert main(["scan", "check", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["ok"] and report["frames"] == 12 and report["region_count"] == 4
+    assert report["reprojection_consistent_share"] > 0.7
+    png = Path(report["png"])
+    assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
+
+
+def test_scan_check_catches_world_to_camera_poses(
+    tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = Path(shutil.copytree(tiny_scan_dir, tmp_path / "bad"))
+    poses = np.loadtxt(bad / "poses.txt").reshape(-1, 4, 4)
+    inverted = np.linalg.inv(poses)  # a common mistake: world-to-camera given as camera-to-world
+    np.savetxt(bad / "poses.txt", inverted.reshape(-1, 16))
+    assert main(["scan", "check", str(bad), "--no-png"]) == 1
+    out = capsys.readouterr().out
+    assert "PROBLEMS" in out and "world-to-camera" in out
+
+
+def test_scan_check_reports_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["scan", "check", str(tmp_path / "nope")]) == 2
+    assert "scan directory not found" in capsys.readouterr().err
+
+
+def test_query_and_eval_on_a_built_scene(
+    scene_store: Path, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    store = ["--store", str(scene_store)]
+    assert (
+        main(
+            ["query", "small", "region", "1.0", "1.0", "1.0", "2.5", "2.0", "0.5", "--json", *store]
+        )
+        == 0
+    )
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 2 and all(abs(sum(r["scores"].values()) - 1.0) < 1e-3 for r in rows)
+    png = tmp_path / "heat.png"
+    assert (
+        main(["query", "small", "text", "sink in the kitchen", "--json", "--png", str(png), *store])
+        == 0
+    )
+    loc = json.loads(capsys.readouterr().out)
+    assert loc["clusters"] and png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["eval", "small", "--json", *store]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    for key in (
+        "scene_id",
+        "mode",
+        "region_accuracy",
+        "build_seconds",
+        "text_accuracy",
+        "text_distance_m",
+        "image_distance_m",
+        "per_region",
+        "topomap",
+    ):
+        assert key in ev, key
+    for key in (
+        "region_iou_mean",
+        "entrance_recall",
+        "entrance_precision",
+        "object_recall",
+        "object_region_edge_accuracy",
+        "plan_success_rate",
+        "plan_length_ratio",
+    ):
+        assert key in ev["topomap"], key
+    assert 0.0 <= ev["region_accuracy"] <= 1.0
+    assert main(["query", "nope", "region", "0", "0", "0", *store]) == 2
+    assert "no scene 'nope'" in capsys.readouterr().err
