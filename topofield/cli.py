@@ -106,7 +106,8 @@ def _build(args: argparse.Namespace) -> int:
     from topofield.targets.config import TargetConfig
 
     logging.basicConfig(level=logging.WARNING)
-    scan = open_scan(args.scan, format=args.format, regions=args.regions)
+    options = {"intrinsics": args.intrinsics} if args.intrinsics else {}
+    scan = open_scan(args.scan, format=args.format, regions=args.regions, **options)
     targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder)
     if args.clip_model:
         targets.image_encoder_options = {"model": args.clip_model}
@@ -253,7 +254,8 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
     b.add_argument("--mode", default="topofield", choices=["topofield", "clipfield"])
     b.add_argument("--format", default="auto")
-    b.add_argument("--regions", default=None)
+    b.add_argument("--regions", default=None, help="a separately drawn regions.json")
+    b.add_argument("--intrinsics", default=None, help="intrinsics JSON (Replica scans carry none)")
     b.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
     b.add_argument(
         "--clip-model", default=None, help="CLIP directory or hub id (with --image-encoder clip)"
