@@ -1,0 +1,148 @@
+"""Query latency: position inference through the field, and text / image localization over
+indexes of 10k, 100k and 1M points, beside the memory-bound floor of one pass over the features.
+
+``python -m benchmarks query [--quick]``. The field is the ``cpu`` preset at its real size with
+random weights (latency does not depend on the weights); the index holds random unit vectors
+of the real head widths (semantic 384, visual 350) in bf16.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import torch
+
+from benchmarks.common import pct, table, time_calls
+
+
+def _bandwidth_gbs(nbytes: int = 1 << 29) -> float:
+    """Measured copy bandwidth (bytes read + written per second), GB/s."""
+    a = torch.empty(nbytes // 2, dtype=torch.bfloat16)
+    b = torch.empty_like(a)
+    a.fill_(1.0)
+    times = time_calls(lambda: b.copy_(a), repeat=5, warmup=1)
+    return 2 * a.numel() * a.element_size() / float(np.min(times)) / 1e9
+
+
+def run(argv: list[str]) -> None:
+    from topofield.field.model import TopoFieldModel
+    from topofield.field.train import get_preset
+    from topofield.perception import get_image_encoder, get_text_encoder
+    from topofield.query import QueryIndex, SceneQuery, Vocabulary
+    from topofield.query.localize import LocalizeConfig, localize
+
+    quick = "--quick" in argv
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    threads = torch.get_num_threads()
+    fc, _ = get_preset("cpu")
+    dims = {"visual": 350, "region": 384, "semantic": 384}
+    model = TopoFieldModel(fc, dims, (np.zeros(3), np.array([10.0, 8.0, 2.6])))
+    model.eval()
+    text = get_text_encoder("sbert")
+    image = get_image_encoder("appearance")
+    regions = ["kitchen", "bathroom", "bedroom", "living room", "hallway", "office"]
+    vocab = Vocabulary.build(regions, ["sink", "bed"], text, text, None, list(dims))
+
+    def embed(p: np.ndarray) -> dict[str, np.ndarray]:
+        return {k: v.numpy() for k, v in model.embed(p).items()}
+
+    bw = _bandwidth_gbs()
+    print(f"threads: {threads}; measured copy bandwidth {bw:.1f} GB/s\n")
+
+    # --- position inference ---------------------------------------------------------------
+    small = QueryIndex(
+        np.zeros((1, 3), np.float32), {"semantic": torch.zeros(1, 384, dtype=torch.bfloat16)}
+    )
+    sq = SceneQuery(embed, small, vocab, text, image)
+    rows = []
+    for n in (1, 1000, 100_000):
+        pts = rng.uniform([0, 0, 0], [10, 8, 2.6], size=(n, 3)).astype(np.float32)
+        reps = 5 if n >= 100_000 else 50
+        t = time_calls(lambda pts=pts: sq.regions(pts), repeat=3 if quick else reps, warmup=1)
+        rows.append(
+            [
+                "position -> region",
+                f"{n:,} points",
+                pct(t, 50) * 1e3,
+                pct(t, 99) * 1e3,
+                n / pct(t, 50),
+            ]
+        )
+    print(table(["query", "size", "p50 ms", "p99 ms", "points/s"], rows))
+
+    # --- localization ------------------------------------------------------------------------
+    print()
+    rows = []
+    qvec = text.encode_texts(["sink in the bathroom"])[0]
+    view = image.encode_images([rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)])[0]
+    t_text = time_calls(
+        lambda: text.encode_texts([f"cup in the room {time.perf_counter()}"]), repeat=20
+    )
+    t_img = time_calls(
+        lambda: image.encode_images([rng.integers(0, 255, (240, 320, 3), dtype=np.uint8)]),
+        repeat=10,
+    )
+    sizes = (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000)
+    for m in sizes:
+        feats = {}
+        for head, d in (("semantic", 384), ("visual", 350)):
+            f = torch.randn(m, d)
+            feats[head] = torch.nn.functional.normalize(f, dim=1).to(torch.bfloat16)
+        index = QueryIndex(
+            rng.uniform([0, 0, 0], [10, 8, 2.6], size=(m, 3)).astype(np.float32),
+            feats,
+            rng.integers(0, 6, m).astype(np.int16),
+        )
+        cfg = LocalizeConfig()
+        for kind, head, vec in (("text", "semantic", qvec), ("image", "visual", view)):
+            f = feats[head]
+            floor_ms = (
+                f.numel() * f.element_size() / (bw / 2 * 1e9) * 1e3
+            )  # one read pass at the read share of bw
+            mv = time_calls(
+                lambda index=index, head=head, vec=vec: index.similarity(head, vec),
+                repeat=5 if quick else 20,
+            )
+            loc = time_calls(
+                lambda index=index, head=head, vec=vec, cfg=cfg: localize(
+                    index, {head: (1.0, vec)}, regions, cfg
+                ),
+                repeat=5 if quick else 20,
+            )
+            rows.append(
+                [
+                    f"{kind} localization",
+                    f"{m:,}",
+                    f"{f.numel() * f.element_size() / 1e6:.0f}",
+                    floor_ms,
+                    pct(mv, 50) * 1e3,
+                    pct(loc, 50) * 1e3,
+                    pct(loc, 99) * 1e3,
+                    pct(loc, 50) * 1e3 / floor_ms,
+                ]
+            )
+    print(
+        table(
+            [
+                "query",
+                "indexed points",
+                "features MB",
+                "floor ms",
+                "matvec p50 ms",
+                "localize p50 ms",
+                "localize p99 ms",
+                "ratio to floor",
+            ],
+            rows,
+        )
+    )
+    print(
+        f"\nquery encoding (not in the rows above): sentence encoder p50 {pct(t_text, 50) * 1e3:.1f} ms, appearance 320x240 p50 {pct(t_img, 50) * 1e3:.1f} ms"
+    )
+
+
+if __name__ == "__main__":
+    run(sys.argv[1:])
