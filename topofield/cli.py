@@ -242,6 +242,85 @@ def _query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _map(args: argparse.Namespace) -> int:
+    from topofield.scene import Scene
+    from topofield.topomap import render_topomap
+
+    scene = Scene.load(_store(args), args.scene_id)
+    if scene.topomap is None:
+        raise SystemExit(f"topofield: error: scene {args.scene_id} has no map")
+    if args.png:
+        render_topomap(
+            scene.topomap, args.png, scene.occupancy, title=f"{args.scene_id}: topometric map"
+        )
+    if args.json:
+        print(scene.topomap.to_json())
+    elif args.node_link:
+        print(json.dumps(scene.topomap.to_node_link(), indent=1))
+    else:
+        c = scene.topomap.counts()
+        print(
+            f"scene {args.scene_id} map revision {scene.topomap.meta.revision}: {c['region']} regions, "
+            f"{c['entrance']} entrances, {c['object']} objects; {c['edges']} edges "
+            f"({c['object_region']} object-region, {c['object_object']} object-object, "
+            f"{c['region_region']} region-region, {c['region_entrance']} region-entrance)"
+        )
+        for v in scene.topomap.regions():
+            objs = ", ".join(o.class_name for o in scene.topomap.objects_in_region(v.id))
+            print(f"  [{v.id}] {v.class_name}: {objs or 'no objects'}")
+        if args.png:
+            print(f"picture: {args.png}")
+    return 0
+
+
+def _parse_place(text: str) -> object:
+    """'X,Y,Z' -> position, an integer -> vertex id, anything else -> text."""
+    parts = text.split(",")
+    if len(parts) in (2, 3):
+        try:
+            return tuple(float(p) for p in parts)
+        except ValueError:
+            pass
+    if text.strip().isdigit():
+        return int(text)
+    return text
+
+
+def _plan(args: argparse.Namespace) -> int:
+    from topofield.errors import PlanningError
+    from topofield.scene import Scene
+    from topofield.topomap import render_topomap
+
+    scene = Scene.load(_store(args), args.scene_id)
+    goal = _parse_place(args.to)
+    if isinstance(goal, tuple):
+        raise SystemExit("topofield: error: --to takes a vertex id or a text, not a position")
+    try:
+        result = scene.planner().plan(_parse_place(args.start), goal)
+    except PlanningError as exc:
+        print(f"topofield: no path ({exc.reason}): {exc}", file=sys.stderr)
+        return 1
+    if args.png:
+        render_topomap(
+            scene.topomap,
+            args.png,
+            scene.occupancy,
+            plan=result,
+            title=f"{args.start} -> {args.to}",
+        )
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=1, default=float))
+    else:
+        route = " -> ".join(f"{s.class_name}[{s.id}]" for s in result.route)
+        print(f"route: {route}")
+        print(f"{len(result.waypoints)} waypoints, {result.length:.2f} m")
+        regions = [w.region for w in result.waypoints]
+        print("regions along the way: " + " -> ".join(r or "?" for r in dict.fromkeys(regions)))
+        if args.png:
+            print(f"picture: {args.png}")
+    return 0
+
+
 def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser("build", help="targets -> field -> index -> map, saved as a scene bundle")
     b.add_argument("scan")
@@ -285,14 +364,47 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--png", default=None, help="write the top-down heatmap here")
     q.set_defaults(func=_query)
 
+    mp = sub.add_parser("map", help="the scene's topometric map: summary, JSON or picture")
+    mp.add_argument("scene_id")
+    mp.add_argument("--store", default=None)
+    mp.add_argument("--json", action="store_true", help="our topomap JSON")
+    mp.add_argument("--node-link", action="store_true", help="networkx node-link JSON")
+    mp.add_argument("--png", default=None, help="write a top-down picture here")
+    mp.set_defaults(func=_map)
+
+    pl = sub.add_parser("plan", help="plan a route: --from X,Y,Z|VERTEX|TEXT --to VERTEX|TEXT")
+    pl.add_argument("scene_id")
+    pl.add_argument("--from", dest="start", required=True)
+    pl.add_argument("--to", required=True)
+    pl.add_argument("--store", default=None)
+    pl.add_argument("--json", action="store_true")
+    pl.add_argument("--png", default=None, help="draw the route on the map")
+    pl.set_defaults(func=_plan)
+
 
 REGISTRARS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scan, _add_library_commands]
+
+PLUGIN_GROUP = "topofield.cli"
+"""Entry-point group of extra subcommand registrars (the service adds ``serve`` and ``demo``):
+each entry point is a function ``register(subparsers)``."""
+
+
+def _plugin_registrars() -> list[Callable[[argparse._SubParsersAction], None]]:
+    from importlib.metadata import entry_points
+
+    out = []
+    for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+        try:
+            out.append(ep.load())
+        except Exception as exc:  # a broken plugin must not break the core commands
+            print(f"topofield: warning: cannot load CLI plugin {ep.name!r}: {exc}", file=sys.stderr)
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="topofield", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
-    for register in REGISTRARS:
+    for register in [*REGISTRARS, *_plugin_registrars()]:
         register(sub)
     return parser
 
