@@ -85,9 +85,6 @@ class _TextTable:
             r = self.rows[text] = len(self.rows)
         return r
 
-    def rows_for(self, texts: Sequence[str]) -> np.ndarray:
-        return np.array([self.row(t) for t in texts], dtype=np.int32)
-
     def texts(self) -> list[str]:
         return list(self.rows)
 
@@ -117,7 +114,6 @@ def build_targets(
         raise ValueError("no frames selected for targets")
     rng = np.random.default_rng(config.seed)
     region_labels = layout.labels if layout is not None else []
-    region_label_of_id = {r.id: r.label for r in layout} if layout is not None else {}
 
     sem = _TextTable()
     visual_rows: list[np.ndarray] = []  # one (k, D) block per frame: [view, crops...]
@@ -127,14 +123,24 @@ def build_targets(
     }
     object_labels: dict[str, None] = {}
 
+    # region id -> index into region_labels (vectorised lookups below)
+    max_id = max((r.id for r in layout), default=-1) if layout is not None else -1
+    label_index_of_id = np.full(max_id + 2, -1, dtype=np.int64)  # last slot: id -1
+    if layout is not None:
+        for r in layout:
+            label_index_of_id[r.id] = region_labels.index(r.label)
+
     for done, fi in enumerate(frames):
         frame = scan[fi]
         pts, valid, pix = frame.points(1, *scan.depth_range)
-        keep = valid & (rng.random(len(valid)) < config.pixel_probability)
-        rid = layout.region_of(pts) if layout is not None else np.full(len(pts), -1, np.int64)
+        idx = np.flatnonzero(valid & (rng.random(len(valid)) < config.pixel_probability))
+        p_rid = (
+            layout.region_of(pts[idx]) if layout is not None else np.full(len(idx), -1, np.int64)
+        )
         if topo:
-            keep &= rid >= 0
-        idx = np.flatnonzero(keep)
+            inside = p_rid >= 0
+            idx, p_rid = idx[inside], p_rid[inside]
+        p_li = label_index_of_id[p_rid]  # (n,) region label index, -1 outside
         dets = [
             d
             for d in encoders.detector.detect(frame, scan.instance_table)
@@ -144,48 +150,44 @@ def build_targets(
         det_map = np.full((frame.height, frame.width), -1, dtype=np.int32)
         for k, d in enumerate(dets):
             det_map[d.mask] = k
-        u, v = pix[idx, 0], pix[idx, 1]
-        det_of = det_map[v, u]
+        det_of = det_map[pix[idx, 1], pix[idx, 0]]
         crops = [d.crop(frame.rgb, config.crop_padding) for d in dets]
         emb = encoders.image.encode_images([frame.rgb, *crops])  # (1 + n_det, D)
         visual_rows.append(emb)
         vis = np.where(det_of >= 0, n_visual + 1 + det_of, n_visual).astype(np.int32)
         n_visual += len(emb)
 
-        p_rid = rid[idx]
-        p_region = [region_label_of_id.get(int(r), "") for r in p_rid]
-        texts: list[str | None] = []
-        sem_w = np.ones(len(idx), dtype=np.float32)
-        for j, (k, reg) in enumerate(zip(det_of.tolist(), p_region, strict=True)):
+        # semantic text per (detection, region) pair, built once per distinct pair
+        pairs, inverse = np.unique(np.stack([det_of, p_li], axis=1), axis=0, return_inverse=True)
+        pair_rows = np.empty(len(pairs), dtype=np.int32)
+        pair_w = np.empty(len(pairs), dtype=np.float32)
+        for j, (k, li) in enumerate(pairs.tolist()):
+            region = region_labels[li] if li >= 0 else ""
             if k >= 0:
                 label = dets[k].label
                 object_labels[label] = None
-                texts.append(config.prompt.format(label=label, region=reg) if topo else label)
-                sem_w[j] = dets[k].score
+                text = config.prompt.format(label=label, region=region) if topo else label
+                pair_w[j] = dets[k].score
             elif topo:
-                texts.append(reg)
+                text = region
+                pair_w[j] = 1.0
             else:
-                texts.append(None)  # CLIP-Field: background has no semantic text
-                sem_w[j] = 0.0
-        placeholder = "background"
-        sem_rows = sem.rows_for([t if t is not None else placeholder for t in texts])
+                text = "background"  # CLIP-Field: background has no semantic text (weight 0)
+                pair_w[j] = 0.0
+            pair_rows[j] = sem.row(text)
+        inverse = inverse.ravel()
 
         dist = np.linalg.norm(pts[idx] - frame.camera_center[None, :].astype(np.float32), axis=1)
         chunks["xyz"].append(pts[idx])
         chunks["vis"].append(vis)
         chunks["vis_w"].append(np.exp(-config.distance_decay * dist).astype(np.float32))
-        chunks["sem"].append(sem_rows)
-        chunks["sem_w"].append(sem_w)
+        chunks["sem"].append(pair_rows[inverse])
+        chunks["sem_w"].append(pair_w[inverse])
         chunks["rid"].append(p_rid)
         if topo:
-            chunks["reg"].append(
-                np.array([region_labels.index(r) for r in p_region], dtype=np.int32)
-            )
-        iid = np.zeros(len(idx), dtype=np.int64)
-        for k, d in enumerate(dets):
-            if d.instance_id is not None:
-                iid[det_of == k] = d.instance_id
-        chunks["iid"].append(iid)
+            chunks["reg"].append(p_li.astype(np.int32))
+        ids = np.array([d.instance_id or 0 for d in dets] + [0], dtype=np.int64)
+        chunks["iid"].append(ids[det_of])  # det_of = -1 picks the trailing 0
         chunks["frame"].append(np.full(len(idx), fi, dtype=np.int32))
         if progress is not None:
             progress((done + 1) / len(frames))

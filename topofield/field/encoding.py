@@ -1,0 +1,421 @@
+"""Multiresolution hash encoding (Instant-NGP, Müller et al. 2022) in pure PyTorch.
+
+A point ``x`` in the unit cube is looked up in ``L`` grids of growing resolution. On each level the
+8 vertices of the cell around ``x`` are mapped to rows of a table of learned ``F``-dim features --
+directly (dense indexing) while the level's grid has no more vertices than the table has rows,
+by the Instant-NGP spatial hash ``(x * 1) ^ (y * 2654435761) ^ (z * 805459861) mod T`` above that
+-- and the 8 rows are blended trilinearly. The per-level features are concatenated:
+``(N, 3) -> (N, L * F)``.
+
+Level ``l`` uses the tiny-cuda-nn conventions: ``scale_l = base_resolution * b**l - 1`` with the
+per-level growth ``b``, and a vertex lattice offset by half a cell (``pos = x * scale_l + 0.5``),
+so that levels do not all share a vertex at the origin.
+
+Speed on the CPU (see ``benchmarks/bench_train.py``): the forward is one ``embedding_bag`` (a
+fused gather + weighted sum). The backward of a plain lookup allocates and zero-fills a dense
+gradient as large as the table (513 MB at the paper's size) every step; the default
+``backward="buffered"`` instead scatter-adds the touched rows into a gradient buffer that is kept
+between steps and re-zeroes only the rows the previous step touched. The result is exactly the
+dense gradient (the buffer is handed to the optimizer as ``table.grad``), without the fill. Levels
+own disjoint row ranges of the table, so their scatter-adds run in parallel threads.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["PRIMES", "HashGridEncoding", "LevelLayout", "hash_corners"]
+
+PRIMES: tuple[int, int, int] = (1, 2654435761, 805459861)
+"""Instant-NGP's spatial hash primes for x, y, z (the first is 1 for cache coherence)."""
+
+
+@dataclass(frozen=True)
+class LevelLayout:
+    """Geometry and table slice of one level."""
+
+    scale: float
+    """Grid scale: ``pos = x * scale + 0.5`` in vertex units."""
+    vertices: int
+    """Vertices per axis of this level's lattice."""
+    dense: bool
+    """True when all ``vertices**3`` vertices have their own row (no hashing)."""
+    rows: int
+    """Rows of the table this level owns."""
+    offset: int
+    """First row of this level in the flat table."""
+
+
+def hash_corners(corners: Tensor, table_size: int) -> Tensor:
+    """Instant-NGP spatial hash of integer vertex coordinates.
+
+    Args:
+        corners: (..., 3) int64 vertex coordinates (non-negative).
+        table_size: rows of the level's table, a power of two.
+
+    Returns:
+        (...,) int64 rows in ``[0, table_size)``. The products are taken in int64; since the
+        table size is a power of two, the low bits equal those of the uint32 products of the
+        reference implementation.
+    """
+    h = corners[..., 0] * PRIMES[0]
+    h = h ^ (corners[..., 1] * PRIMES[1])
+    h = h ^ (corners[..., 2] * PRIMES[2])
+    return h & (table_size - 1)
+
+
+def level_layouts(
+    levels: int, log2_hashmap_size: int, base_resolution: float, per_level_scale: float
+) -> list[LevelLayout]:
+    """The lattice and table slice of every level (coarse to fine)."""
+    table_size = 2**log2_hashmap_size
+    out: list[LevelLayout] = []
+    offset = 0
+    for level in range(levels):
+        scale = base_resolution * per_level_scale**level - 1.0
+        # pos = x * scale + 0.5 lies in [0.5, scale + 0.5]; its floor is at most floor(scale + 0.5),
+        # and the cell's upper corner one more.
+        vertices = math.floor(scale + 0.5) + 2
+        dense = vertices**3 <= table_size
+        rows = vertices**3 if dense else table_size
+        out.append(LevelLayout(scale, vertices, dense, rows, offset))
+        offset += rows
+    return out
+
+
+class _Scatter:
+    """Scatter-adds per-level row gradients; levels in parallel threads on the CPU."""
+
+    _pool: ThreadPoolExecutor | None = None
+    _pool_workers = 0
+    _lock = threading.Lock()
+
+    @classmethod
+    def pool(cls, workers: int) -> ThreadPoolExecutor:
+        with cls._lock:
+            if cls._pool is None or cls._pool_workers != workers:
+                if cls._pool is not None:
+                    cls._pool.shutdown(wait=True)
+                cls._pool = ThreadPoolExecutor(workers, thread_name_prefix="hashgrid-scatter")
+                cls._pool_workers = workers
+            return cls._pool
+
+    @classmethod
+    def run(cls, jobs: Sequence[tuple[int, object]], fn, device: torch.device) -> None:  # type: ignore[no-untyped-def]
+        """Run ``fn(level, payload)`` for every job; on the CPU spread over torch's thread count.
+
+        Jobs touch disjoint row ranges, so the order across threads does not change the result;
+        within a level the accumulation order is fixed, so results are deterministic.
+        """
+        workers = min(torch.get_num_threads(), len(jobs))
+        if device.type != "cpu" or workers <= 1:
+            for level, payload in jobs:
+                fn(level, payload)
+            return
+        # Round-robin over levels: every level does the same number of lookups.
+        buckets: list[list[tuple[int, object]]] = [[] for _ in range(workers)]
+        for i, job in enumerate(jobs):
+            buckets[i % workers].append(job)
+
+        def work(bucket: list[tuple[int, object]]) -> None:
+            for level, payload in bucket:
+                fn(level, payload)
+
+        futures = [cls.pool(workers).submit(work, b) for b in buckets]
+        for f in futures:
+            f.result()
+
+
+class _BufferedLookup(torch.autograd.Function):
+    """Trilinear lookup whose backward accumulates into the encoding's kept gradient buffer."""
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: torch.autograd.function.FunctionCtx,
+        table: Tensor,  # (R, F)
+        index: Tensor,  # (N, L, 8) int64 flat table rows
+        weight: Tensor,  # (N, L, 8) float32 trilinear weights
+        owner: HashGridEncoding,
+    ) -> Tensor:
+        n, levels, _ = index.shape
+        out = F.embedding_bag(
+            index.reshape(n * levels, 8),
+            table,
+            per_sample_weights=weight.reshape(n * levels, 8),
+            mode="sum",
+        )  # (N * L, F)
+        ctx.save_for_backward(index, weight)
+        ctx.owner = owner  # type: ignore[attr-defined]
+        ctx.table = table  # type: ignore[attr-defined]
+        return out.view(n, levels * table.shape[1])
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):  # type: ignore[no-untyped-def, override]
+        index, weight = ctx.saved_tensors
+        owner: HashGridEncoding = ctx.owner
+        owner._accumulate(ctx.table, index, weight, grad_out)
+        # The gradient went straight into table.grad; nothing for autograd to accumulate.
+        return None, None, None, None
+
+
+class HashGridEncoding(nn.Module):
+    """Instant-NGP multiresolution hash encoding, ``(N, 3)`` in ``[0, 1]^3`` to ``(N, L * F)``.
+
+    Args:
+        levels: number of grid levels ``L``.
+        features_per_level: features per level ``F``.
+        log2_hashmap_size: log2 of the table rows per level ``T`` (hashed levels use all ``T``;
+            coarse dense levels use ``vertices**3 <= T``).
+        base_resolution: coarsest grid resolution ``N_min``.
+        per_level_scale: growth ``b`` of the resolution from level to level (default 2 when
+            neither this nor ``finest_resolution`` is given).
+        finest_resolution: ``N_max`` instead of ``per_level_scale``:
+            ``b = exp((ln N_max - ln N_min) / (L - 1))``.
+        backward: ``"buffered"`` (default) writes the exact dense gradient into ``table.grad``
+            through a kept buffer, touching only the looked-up rows; it does not support
+            ``torch.autograd.grad`` on the table. ``"autograd"`` is a plain differentiable
+            ``embedding_bag`` (a fresh zero-filled dense gradient every step).
+        init_scale: table entries start uniform in ``[-init_scale, init_scale]`` (Instant-NGP: 1e-4).
+    """
+
+    def __init__(
+        self,
+        levels: int = 16,
+        features_per_level: int = 2,
+        log2_hashmap_size: int = 19,
+        base_resolution: float = 16,
+        per_level_scale: float | None = None,
+        finest_resolution: float | None = None,
+        backward: Literal["buffered", "autograd"] = "buffered",
+        init_scale: float = 1e-4,
+    ) -> None:
+        super().__init__()
+        if levels < 1 or features_per_level < 1:
+            raise ValueError("levels and features_per_level must be >= 1")
+        if base_resolution < 2:
+            raise ValueError(f"base_resolution must be >= 2, got {base_resolution}")
+        if not 1 <= log2_hashmap_size <= 30:
+            raise ValueError(f"log2_hashmap_size must be in [1, 30], got {log2_hashmap_size}")
+        if backward not in ("buffered", "autograd"):
+            raise ValueError(f"backward must be 'buffered' or 'autograd', got {backward!r}")
+        if per_level_scale is None:
+            if finest_resolution is None:
+                per_level_scale = 2.0
+            elif levels == 1:
+                per_level_scale = 1.0
+            else:
+                per_level_scale = math.exp(
+                    (math.log(finest_resolution) - math.log(base_resolution)) / (levels - 1)
+                )
+        elif finest_resolution is not None:
+            raise ValueError("give per_level_scale or finest_resolution, not both")
+        if per_level_scale < 1.0:
+            raise ValueError(f"per_level_scale must be >= 1, got {per_level_scale}")
+
+        self.levels = levels
+        self.features_per_level = features_per_level
+        self.log2_hashmap_size = log2_hashmap_size
+        self.base_resolution = float(base_resolution)
+        self.per_level_scale = float(per_level_scale)
+        self.backward_mode = backward
+        self.layouts = level_layouts(levels, log2_hashmap_size, base_resolution, per_level_scale)
+        self.n_dense = sum(1 for lay in self.layouts if lay.dense)  # dense levels are a prefix
+        total_rows = sum(lay.rows for lay in self.layouts)
+
+        self.table = nn.Parameter(
+            torch.empty(total_rows, features_per_level).uniform_(-init_scale, init_scale)
+        )  # (R, F)
+        self.register_buffer(
+            "_scales",
+            torch.tensor([lay.scale for lay in self.layouts], dtype=torch.float32),
+            persistent=False,
+        )  # (L,)
+        self.register_buffer(
+            "_offsets",
+            torch.tensor([lay.offset for lay in self.layouts], dtype=torch.long),
+            persistent=False,
+        )  # (L,)
+        self.register_buffer(
+            "_max_cell",
+            torch.tensor([lay.vertices - 2 for lay in self.layouts], dtype=torch.float32),
+            persistent=False,
+        )  # (L,)
+        strides = torch.tensor(
+            [[1, lay.vertices, lay.vertices**2] for lay in self.layouts[: self.n_dense]],
+            dtype=torch.long,
+        ).reshape(-1, 3)
+        self.register_buffer("_dense_strides", strides, persistent=False)  # (L_dense, 3)
+
+        # Buffered backward state: the kept gradient and the rows the last backward wrote.
+        self._grad_buffer: Tensor | None = None
+        self._touched: list[Tensor] = []  # (N, L, 8) index tensors since the buffer was clean
+        self._last_index: Tensor | None = None  # (N, L, 8) rows looked up by the latest backward
+
+    # ----------------------------------------------------------------------------- geometry
+
+    @property
+    def out_dim(self) -> int:
+        """Output features per point, ``L * F``."""
+        return self.levels * self.features_per_level
+
+    @property
+    def num_parameters(self) -> int:
+        return self.table.numel()
+
+    def extra_repr(self) -> str:
+        return (
+            f"levels={self.levels}, features_per_level={self.features_per_level}, "
+            f"log2_hashmap_size={self.log2_hashmap_size}, base_resolution={self.base_resolution:g}, "
+            f"per_level_scale={self.per_level_scale:.4g}, dense_levels={self.n_dense}, "
+            f"rows={self.table.shape[0]}, backward={self.backward_mode!r}"
+        )
+
+    @torch.no_grad()
+    def corners(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Table rows and trilinear weights of the 8 cell corners on every level.
+
+        Args:
+            x: (N, 3) float points in ``[0, 1]^3`` (clamped).
+
+        Returns:
+            index: (N, L, 8) int64 rows of the flat table.
+            weight: (N, L, 8) float32 trilinear weights (sum to 1 over the corners).
+        """
+        x = x.float().clamp(0.0, 1.0)
+        pos = x[:, None, :] * self._scales[None, :, None] + 0.5  # (N, L, 3)
+        cell = torch.minimum(pos.floor(), self._max_cell[None, :, None])  # (N, L, 3)
+        frac = pos - cell  # (N, L, 3) in [0, 1]
+        cell_i = cell.long()
+
+        # Everything is separable per axis: build (N, L, 2) terms for the lower/upper corner along
+        # each axis and combine them by broadcasting into the 8 corners, c = dx + 2 dy + 4 dz.
+        def corners8(ax: Tensor, ay: Tensor, az: Tensor, op) -> Tensor:  # type: ignore[no-untyped-def]
+            xy = op(ay[..., :, None], ax[..., None, :]).flatten(-2)  # (N, L, 4)
+            return op(az[..., :, None], xy[..., None, :]).flatten(-2)  # (N, L, 8)
+
+        w = torch.stack((1.0 - frac, frac), dim=-1)  # (N, L, 3, 2)
+        weight = corners8(w[..., 0, :], w[..., 1, :], w[..., 2, :], torch.mul)  # (N, L, 8)
+
+        lo_hi = torch.stack((cell_i, cell_i + 1), dim=-1)  # (N, L, 3, 2)
+        parts = []
+        nd = self.n_dense
+        if nd:
+            st = self._dense_strides  # (Ld, 3)
+            d = lo_hi[:, :nd] * st[None, :, :, None]  # (N, Ld, 3, 2)
+            d[..., 0, :] += self._offsets[None, :nd, None]
+            parts.append(
+                corners8(d[..., 0, :], d[..., 1, :], d[..., 2, :], torch.add)
+            )  # (N, Ld, 8)
+        if nd < self.levels:
+            hsh = lo_hi[:, nd:]  # (N, Lh, 3, 2)
+            hx = hsh[..., 0, :] * PRIMES[0]
+            hy = hsh[..., 1, :] * PRIMES[1]
+            hz = hsh[..., 2, :] * PRIMES[2]
+            h = corners8(hx, hy, hz, torch.bitwise_xor)  # (N, Lh, 8)
+            h &= 2**self.log2_hashmap_size - 1
+            h += self._offsets[None, nd:, None]
+            parts.append(h)
+        index = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)  # (N, L, 8)
+        return index, weight
+
+    # ----------------------------------------------------------------------------- forward
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Encode points.
+
+        Args:
+            x: (N, 3) points in ``[0, 1]^3``; values outside are clamped to the cube.
+
+        Returns:
+            (N, L * F) float32 features, level-major (level 0's F features first).
+        """
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"x must be (N, 3), got {tuple(x.shape)}")
+        index, weight = self.corners(x)
+        n = x.shape[0]
+        if self.backward_mode == "autograd" or not (
+            torch.is_grad_enabled() and self.table.requires_grad
+        ):
+            out = F.embedding_bag(
+                index.reshape(n * self.levels, 8),
+                self.table,
+                per_sample_weights=weight.reshape(n * self.levels, 8),
+                mode="sum",
+            )  # (N * L, F)
+            return out.view(n, self.out_dim)
+        return _BufferedLookup.apply(self.table, index, weight, self)
+
+    # ----------------------------------------------------------------------------- backward
+
+    def _accumulate(self, table: Tensor, index: Tensor, weight: Tensor, grad_out: Tensor) -> None:
+        """Add this lookup's exact gradient into ``table.grad`` (the kept buffer when possible)."""
+        n, levels, _ = index.shape
+        feat = table.shape[1]
+        g = grad_out.reshape(n, levels, feat).to(table.dtype)  # (N, L, F)
+
+        buf = self._grad_buffer
+        if (
+            buf is None
+            or buf.shape != table.shape
+            or buf.device != table.device
+            or buf.dtype != table.dtype
+        ):
+            buf = self._grad_buffer = torch.zeros_like(table)
+            self._touched = []
+        if table.grad is None:
+            # The optimizer consumed the buffer and dropped it: clear what the last steps wrote.
+            stale = self._touched
+            self._touched = [index]
+            target = buf
+            table.grad = buf
+        elif table.grad is buf:
+            stale = []  # accumulating across several backward passes before a step
+            self._touched.append(index)
+            target = buf
+        else:  # somebody else's gradient tensor: add into it exactly, leave our buffer alone
+            stale = []
+            target = table.grad
+        self._last_index = index
+
+        def level_job(level: int, _: object) -> None:
+            lay = self.layouts[level]
+            for old in stale:
+                old_rows = old[:, level].reshape(-1)
+                if old_rows.numel() * 4 > lay.rows:
+                    target[lay.offset : lay.offset + lay.rows].zero_()
+                    break
+                target.index_fill_(0, old_rows, 0.0)
+            rows = weight[:, level, :, None] * g[:, level, None, :]  # (N, 8, F)
+            target.index_add_(0, index[:, level].reshape(-1), rows.reshape(-1, feat))
+
+        _Scatter.run([(level, None) for level in range(levels)], level_job, table.device)
+
+    def touched_rows(self) -> Tensor:
+        """(K,) int64 sorted unique rows looked up by the latest backward pass (for lazy optimizers)."""
+        if self._last_index is None:
+            return torch.empty(0, dtype=torch.long, device=self.table.device)
+        mark = torch.zeros(self.table.shape[0], dtype=torch.bool, device=self.table.device)
+        mark[self._last_index.reshape(-1)] = True
+        return mark.nonzero().squeeze(1)
+
+    def release_buffers(self) -> None:
+        """Drop the kept gradient buffer (it is as large as the table)."""
+        if self.table.grad is self._grad_buffer:
+            self.table.grad = None
+        self._grad_buffer = None
+        self._touched = []
+        self._last_index = None
+
+    def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
+        # Moving the module (.to(device)) invalidates the buffer.
+        self.release_buffers()
+        return super()._apply(fn, recurse)
