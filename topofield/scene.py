@@ -178,7 +178,7 @@ class Scene:
         model = TopoFieldModel.load(bundle.file("field.safetensors"), device=device)
         index = QueryIndex.load(
             bundle.file("index.safetensors"),
-            m.get("config", {}).get("index", {}).get("dtype", "bfloat16"),
+            m.get("config", {}).get("index", {}).get("dtype", "auto"),
             device,
         )
         vocab = vocab_from_bytes(bundle.read_bytes("vocab.safetensors"))

@@ -1,8 +1,8 @@
 """The query index: sampled scene points P* with cached, normalised head outputs.
 
 Queries then cost one matrix-vector product per head over the index instead of evaluating the
-field over the whole scene. Features are stored fp16 on disk and held as bf16 in memory (the
-fastest matmul dtype on the CPUs we measured, and half the memory of fp32).
+field over the whole scene. Features are stored fp16 on disk and held as bf16 in memory where
+the device computes bf16 natively, else as fp32 (see :class:`IndexConfig`).
 """
 
 from __future__ import annotations
@@ -35,8 +35,11 @@ class IndexConfig:
     indexed points is precomputed into ``region``, so the region head need not be stored)."""
     max_points: int = 200_000
     """Upper bound on indexed points (uniform subsample beyond it)."""
-    dtype: str = "bfloat16"
-    """In-memory feature dtype: "bfloat16", "float16" or "float32"."""
+    dtype: str = "auto"
+    """In-memory feature dtype: "bfloat16", "float16", "float32", or "auto" = bf16 where the
+    device computes it natively (AVX512-BF16/AMX CPUs, most GPUs), else float32 — on an AVX2
+    CPU a bf16 matrix-vector product is ~2x slower than fp32 (measured), so the halved memory
+    would cost latency. Always fp16 on disk."""
     seed: int = 0
 
 
@@ -53,6 +56,17 @@ def voxel_thin(points: np.ndarray, voxel_size: float, max_points: int, seed: int
 
 
 _DTYPES = {"bfloat16": torch.bfloat16, "float16": torch.float16, "float32": torch.float32}
+
+
+def resolve_dtype(name: str, device: str = "cpu") -> torch.dtype:
+    """The torch dtype of a feature-dtype name ("auto" picks by the device, see IndexConfig)."""
+    if name == "auto":
+        from topofield.field.train import bf16_supported
+
+        return torch.bfloat16 if bf16_supported(device) else torch.float32
+    if name not in _DTYPES:
+        raise ValueError(f"unknown index dtype {name!r}; known: auto, {', '.join(_DTYPES)}")
+    return _DTYPES[name]
 
 
 class QueryIndex:
@@ -100,6 +114,7 @@ class QueryIndex:
         config = config or IndexConfig()
         keep = voxel_thin(candidates, config.voxel_size, config.max_points, config.seed)
         pts = candidates[keep].astype(np.float32)
+        dtype = resolve_dtype(config.dtype, device)
         chunks: dict[str, list[torch.Tensor]] = {}
         regions: list[np.ndarray] = []
         for s in range(0, len(pts), batch):
@@ -107,9 +122,7 @@ class QueryIndex:
             for k, v in feats.items():
                 if k not in config.heads:
                     continue
-                chunks.setdefault(k, []).append(
-                    torch.from_numpy(np.ascontiguousarray(v)).to(_DTYPES[config.dtype])
-                )
+                chunks.setdefault(k, []).append(torch.from_numpy(np.ascontiguousarray(v)).to(dtype))
             if region_fn is not None:
                 regions.append(region_fn(feats).astype(np.int16))
         features = {k: torch.cat(v).to(device) for k, v in chunks.items()}
@@ -139,18 +152,19 @@ class QueryIndex:
         atomic_write_bytes(Path(path), self.to_bytes())
 
     @classmethod
-    def from_bytes(cls, data: bytes, dtype: str = "bfloat16", device: str = "cpu") -> QueryIndex:
+    def from_bytes(cls, data: bytes, dtype: str = "auto", device: str = "cpu") -> QueryIndex:
         from safetensors.torch import load
 
         try:
             t = load(data)
             heads = [k[len("features.") :] for k in t if k.startswith("features.")]
-            feats = {h: t[f"features.{h}"].to(_DTYPES[dtype]).to(device) for h in heads}
+            dt = resolve_dtype(dtype, device)
+            feats = {h: t[f"features.{h}"].to(dt).to(device) for h in heads}
             region = t["region"].numpy().astype(np.int16) if "region" in t else None
             return cls(t["points"].numpy(), feats, region, device)
         except (KeyError, ValueError, RuntimeError) as exc:
             raise BundleError(f"cannot read the query index ({exc})") from exc
 
     @classmethod
-    def load(cls, path: str | Path, dtype: str = "bfloat16", device: str = "cpu") -> QueryIndex:
+    def load(cls, path: str | Path, dtype: str = "auto", device: str = "cpu") -> QueryIndex:
         return cls.from_bytes(Path(path).read_bytes(), dtype, device)
