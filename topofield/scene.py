@@ -91,8 +91,9 @@ DEFAULT_POOL = EncoderPool()
 def embed_fn(model: Any) -> Any:
     """A numpy-in, numpy-out embedding function of a field model."""
 
-    def embed(points: np.ndarray) -> dict[str, np.ndarray]:
-        return {k: v.cpu().numpy() for k, v in model.embed(points).items()}
+    def embed(points: np.ndarray, heads: list[str] | None = None) -> dict[str, np.ndarray]:
+        names = [h for h in heads if h in model.head_names] if heads is not None else None
+        return {k: v.cpu().numpy() for k, v in model.embed(points, heads=names).items()}
 
     return embed
 

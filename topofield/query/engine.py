@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -65,20 +66,37 @@ class SceneQuery:
         self.image_encoder = image_encoder
         self.config = config or QueryConfig()
         self._lock = threading.Lock()
+        try:
+            self._takes_heads = "heads" in inspect.signature(embed).parameters
+        except (TypeError, ValueError):
+            self._takes_heads = False
 
     @property
     def region_labels(self) -> list[str]:
         return self.vocab.region_labels
 
-    def embed(self, points: np.ndarray) -> dict[str, np.ndarray]:
-        """Head outputs (normalised float32) of the field at (N, 3) world points."""
+    def embed(self, points: np.ndarray, heads: list[str] | None = None) -> dict[str, np.ndarray]:
+        """Head outputs (normalised float32) of the field at (N, 3) world points (all heads, or
+        only ``heads`` when the embedding function accepts that argument)."""
         pts = check_points(points, self.config.max_points)
         out: dict[str, list[np.ndarray]] = {}
         with self._lock:
             for s in range(0, len(pts), self.config.batch_size):
-                for k, v in self._embed(pts[s : s + self.config.batch_size]).items():
+                chunk = pts[s : s + self.config.batch_size]
+                res = (
+                    self._embed(chunk, heads)
+                    if heads is not None and self._takes_heads
+                    else self._embed(chunk)
+                )
+                for k, v in res.items():
                     out.setdefault(k, []).append(v)
         return {k: np.concatenate(v) for k, v in out.items()}
+
+    def _inference_heads(self) -> list[str]:
+        heads = [Head.REGION.value, Head.SEMANTIC.value]
+        if self.config.inference.visual_weight > 0:
+            heads.append(Head.VISUAL.value)
+        return heads
 
     # RegionOracle protocol (topomap): scores over the region vocabulary
     def region_scores(self, points: np.ndarray) -> np.ndarray:
@@ -86,11 +104,15 @@ class SceneQuery:
 
     def regions(self, points: np.ndarray) -> RegionPrediction:
         """Region of each point (paper: position attribute inference)."""
-        return region_scores(self.embed(points), self.vocab, self.config.inference)
+        return region_scores(
+            self.embed(points, self._inference_heads()), self.vocab, self.config.inference
+        )
 
     def objects(self, points: np.ndarray) -> ObjectPrediction:
         """Object label of each point (None = background)."""
-        return object_scores(self.embed(points), self.vocab, self.config.inference)
+        return object_scores(
+            self.embed(points, self._inference_heads()), self.vocab, self.config.inference
+        )
 
     def localize_text(
         self, text: str, top_k: int | None = None, with_heatmap: bool = False
