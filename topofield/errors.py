@@ -14,8 +14,8 @@ __all__ = [
     "InputError",
     "ModelNotFoundError",
     "PlanningError",
-    "SceneNotFoundError",
     "ScanFormatError",
+    "SceneNotFoundError",
     "TopoFieldError",
     "UnknownNameError",
 ]

@@ -1,0 +1,281 @@
+"""Service latency and throughput, HTTP and zenoh, beside the in-process library call.
+
+Starts ``topofield serve`` in its own process (HTTP on loopback, zenoh peer on a loopback
+endpoint, multicast off) over a store holding the demo scene (``apartment``, built by
+``topofield demo``); without it, a small synthetic scene is built first (and the table says
+so). Then, per query — position inference of 1 and 1,000 points, text localization,
+planning — it times the library call in this process, the same query over HTTP
+(``TopoFieldClient``, keep-alive) and over zenoh (``ZenohTopoFieldClient``): p50 / p99 latency,
+sequential requests per second, the overhead (p50 minus the in-process p50), and for HTTP the
+time the service itself spent in its query workers (its ``Server-Timing`` header). Everything
+runs on one fresh worker thread, as the service runs queries (on the 2-core build machines
+torch's OpenMP made a 1-point field evaluation ~8 ms on the main thread, ~1 ms on a fresh
+one), and the three paths take turns call by call, so that each sees the same background
+load. Last: the
+service process's resident memory with the scene loaded, and the bundle's size on disk.
+
+Usage: ``python -m benchmarks service [--store DIR] [--scene ID] [--repeat N] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.common import pct, table
+
+DEMO_SCENE = "apartment"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _rss_mb(pid: int) -> tuple[float, float]:
+    """(current, peak) resident set size of a process, MiB."""
+    fields = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        k, _, v = line.partition(":")
+        fields[k] = v.strip()
+    return int(fields["VmRSS"].split()[0]) / 1024, int(fields["VmHWM"].split()[0]) / 1024
+
+
+def _prepare(store: Path, scene_id: str) -> tuple[Path, str, str]:
+    """(store, scene id, note): the demo scene when it exists, else a small one built now."""
+    from topofield.store import SceneStore
+
+    if SceneStore(store).exists(scene_id):
+        return store, scene_id, f"scene {scene_id!r} from {store}"
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import open_scan
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-service-"))
+    cfg = SyntheticConfig(seed=3, rooms=4, frames=40, width=128, height=96)
+    print(
+        f"(no scene {scene_id!r} in {store}: building a small one — {cfg.rooms} rooms, "
+        f"{cfg.frames} frames at {cfg.width}x{cfg.height}, 15 s of training)",
+        flush=True,
+    )
+    scan = write_synthetic_scan(tmp / "scans" / "small", cfg)
+    config = BuildConfig(field_overrides={"max_seconds": 15.0}, evaluate=False)
+    build_scene(open_scan(scan), "small", SceneStore(tmp / "store"), config)
+    return tmp / "store", "small", "a small synthetic scene built for this run (no demo scene)"
+
+
+def _start_service(store: Path, scene_id: str) -> tuple[subprocess.Popen[bytes], str, str]:
+    import httpx
+
+    port, zport = _free_port(), _free_port()
+    env = {
+        **os.environ,
+        "TOPOFIELD_PRELOAD_SCENES": scene_id,
+        "TOPOFIELD_ZENOH_MULTICAST": "false",
+        "HF_HUB_OFFLINE": "1",
+    }
+    cmd = [sys.executable, "-m", "topofield.cli", "serve", "--store", str(store)]
+    cmd += ["--port", str(port), "--log-level", "warning"]
+    cmd += ["--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(
+                f"the service exited: {proc.stderr.read().decode() if proc.stderr else ''}"
+            )
+        try:
+            if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:
+                return proc, base, f"tcp/127.0.0.1:{zport}"
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    proc.kill()
+    raise RuntimeError("the service did not become ready in 180 s")
+
+
+def _interleaved(
+    paths: dict[str, Callable[[], object]], n: int, warmup: int = 3
+) -> dict[str, np.ndarray]:
+    """Seconds per call of each path, the paths taking turns call by call."""
+    for _ in range(warmup):
+        for fn in paths.values():
+            fn()
+    out: dict[str, list[float]] = {p: [] for p in paths}
+    for _ in range(n):
+        for p, fn in paths.items():
+            t0 = time.perf_counter()
+            fn()
+            out[p].append(time.perf_counter() - t0)
+    return {p: np.asarray(v) for p, v in out.items()}
+
+
+def _plannable(scene: Any) -> tuple[list[float], int | str]:
+    from topofield.errors import PlanningError
+
+    tm, planner = scene.topomap, scene.planner()
+    regions = tm.regions()
+    tries: list[tuple[list[float], int | str]] = []
+    for a in regions:
+        tries += [([*map(float, a.bbox_center)], b.id) for b in regions if b.id != a.id]
+    for o in tm.objects():
+        r = tm.region_of_object(o.id)
+        if r is not None:
+            tries.append(([*map(float, r.bbox_center)], o.id))
+    best = None
+    for start, goal in tries:
+        try:
+            res = planner.plan(start, goal)
+        except PlanningError:
+            continue
+        if best is None or res.length > best[2]:
+            best = (start, goal, res.length)
+    if best is None:
+        raise RuntimeError("no plannable start/goal in the scene's map")
+    return best[0], best[1]
+
+
+def run(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks service")
+    parser.add_argument("--store", default=os.environ.get("TOPOFIELD_STORE_PATH", "store"))
+    parser.add_argument("--scene", default=DEMO_SCENE)
+    parser.add_argument("--repeat", type=int, default=200, help="requests per cell (1 point)")
+    parser.add_argument("--quick", action="store_true", help="fewer requests")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    # as `topofield serve` does (see topofield_service.cli): idle OpenMP threads sleep
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    omp_note = "" if "torch" not in sys.modules else " (torch was imported before: OpenMP spins)"
+
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+    from topofield_client import TopoFieldClient
+    from topofield_client.zenoh import ZenohTopoFieldClient
+
+    store, sid, note = _prepare(Path(args.store), args.scene)
+    scene = Scene.load(SceneStore(store), sid)
+    rng = np.random.default_rng(0)
+    lo, hi = (np.array(b) for b in scene.manifest["scan"]["bounds"])
+    one = rng.uniform(lo, hi, size=(1, 3))
+    many = rng.uniform(lo, hi, size=(1000, 3))
+    text = "sofa in the living room"
+    start, goal = _plannable(scene)
+    planner = scene.planner()
+
+    proc, base, endpoint = _start_service(store, sid)
+    try:
+        compute: list[float] = []  # the service's own time per HTTP request (Server-Timing)
+
+        def on_response(r: Any) -> None:
+            st = r.headers.get("server-timing", "")
+            if st.startswith("compute;dur="):
+                compute.append(float(st.split("=", 1)[1]))
+
+        http = TopoFieldClient(base, timeout=60, event_hooks={"response": [on_response]})
+        zen = ZenohTopoFieldClient(connect=[endpoint], multicast=False, timeout=60)
+        time.sleep(0.5)
+        n1 = 30 if args.quick else args.repeat
+        work: list[tuple[str, int, dict[str, Callable[[], object]]]] = [
+            (
+                "regions, 1 point",
+                n1,
+                {
+                    "in-process": lambda: scene.query.regions(one),
+                    "HTTP": lambda: http.regions(sid, one),
+                    "zenoh": lambda: zen.regions(sid, one),
+                },
+            ),
+            (
+                "regions, 1k points",
+                max(10, n1 // 4),
+                {
+                    "in-process": lambda: scene.query.regions(many),
+                    "HTTP": lambda: http.regions(sid, many),
+                    "zenoh": lambda: zen.regions(sid, many),
+                },
+            ),
+            (
+                "localize text",
+                max(10, n1 // 4),
+                {
+                    "in-process": lambda: scene.query.localize_text(text),
+                    "HTTP": lambda: http.localize_text(sid, text),
+                    "zenoh": lambda: zen.localize_text(sid, text),
+                },
+            ),
+            (
+                "plan",
+                max(10, n1 // 8),
+                {
+                    "in-process": lambda: planner.plan(start, goal),
+                    "HTTP": lambda: http.plan(sid, start, goal),
+                    "zenoh": lambda: zen.plan(sid, start, goal),
+                },
+            ),
+        ]
+
+        # all on one fresh worker thread (as the service runs queries), interleaved so that each
+        # path sees the same background load
+        def measure() -> list[tuple[str, dict[str, np.ndarray], np.ndarray]]:
+            out = []
+            for name, n, paths in work:
+                compute.clear()
+                times = _interleaved(paths, n)
+                out.append((name, times, np.asarray(compute[-n:]) / 1e3))
+            return out
+
+        with ThreadPoolExecutor(1) as ex:
+            timed = ex.submit(measure).result()
+        rows = []
+        for name, times, served in timed:
+            base_p50 = pct(times["in-process"], 50) * 1e3
+            for path, t in times.items():
+                p50 = pct(t, 50) * 1e3
+                over = "" if path == "in-process" else f"{p50 - base_p50:.2f}"
+                inside = f"{pct(served, 50) * 1e3:.2f}" if path == "HTTP" and len(served) else ""
+                rows.append(
+                    [name, path, p50, pct(t, 99) * 1e3, len(t) / float(t.sum()), over, inside]
+                )
+        rss, peak = _rss_mb(proc.pid)
+        size = sum(p.stat().st_size for p in (store / sid).iterdir() if p.is_file())
+        http.close()
+        zen.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    print(f"scene: {note}; {len(scene.query.index)} indexed points, map {scene.topomap!r}")
+    print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}{omp_note}")
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    print(f"{os.cpu_count()} CPUs, load average {load} at the end")
+    print(f"plan: start {[round(x, 2) for x in start]} -> vertex {goal}\n")
+    headers = ["query", "path", "p50 ms", "p99 ms", "req/s (1 client)", "overhead p50 ms"]
+    print(table([*headers, "service compute p50 ms"], rows))
+    print()
+    print(
+        table(
+            ["service process", "value"],
+            [
+                ["RSS with the scene loaded, MiB", rss],
+                ["peak RSS, MiB", peak],
+                ["bundle on disk, MB", size / 1e6],
+            ],
+        )
+    )
+    print(json.dumps({"rss_mb": round(rss, 1), "bundle_mb": round(size / 1e6, 2)}))

@@ -1,0 +1,666 @@
+"""HTTP clients of the TopoField service over httpx: :class:`TopoFieldClient` (sync) and
+:class:`AsyncTopoFieldClient` (asyncio).
+
+Results are the wire models of :mod:`topofield_client.models`; error answers raise the
+:class:`~topofield_client.errors.TopoFieldAPIError` subclass of their status, carrying the
+service's problem detail. Connection failures (refused, connect timeout) are retried with a
+short backoff; nothing else is (a request that reached the service is never sent twice).
+
+```python
+from topofield_client import TopoFieldClient
+
+with TopoFieldClient("http://127.0.0.1:8000") as tf:
+    print(tf.regions("apartment", [[1.0, 2.0, 1.0]]).region)
+    route = tf.plan("apartment", start=[1.0, 2.0, 1.0], goal="sink in the kitchen")
+```
+
+A transport can be passed (``httpx.ASGITransport(app=app)`` runs the async client against an
+app in the same process, without a server).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import socket
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+from urllib.parse import quote
+
+import httpx
+from pydantic import BaseModel
+
+from topofield_client.errors import (
+    TopoFieldConnectionError,
+    TopoFieldTimeoutError,
+    error_for,
+)
+from topofield_client.models import (
+    BuildOptions,
+    EdgePublic,
+    FrameIn,
+    FramesUpdate,
+    Health,
+    JobPublic,
+    JobsPublic,
+    LocalizeResult,
+    ObjectResult,
+    PlanResult,
+    Readiness,
+    RegionResult,
+    SceneCreate,
+    ScenePublic,
+    ScenesPublic,
+    SyntheticSpec,
+    TopoMapPublic,
+    VertexPublic,
+)
+
+__all__ = ["AsyncTopoFieldClient", "TopoFieldClient"]
+
+T = TypeVar("T")
+M = TypeVar("M", bound=BaseModel)
+
+DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
+_RETRYABLE = (httpx.ConnectError, httpx.ConnectTimeout)
+_USER_AGENT = "topofield-client/0.1"
+_NODELAY = [(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)]
+"""Requests go out at once (httpx writes a POST's headers and body separately; Nagle would
+hold the body back until the headers are acknowledged)."""
+
+
+@dataclass
+class _Call:
+    """One request and how to read its answer."""
+
+    method: str
+    path: str
+    parse: Callable[[httpx.Response], Any]
+    json: Any = None
+    params: dict[str, Any] | None = None
+    files: dict[str, Any] | None = None
+    data: dict[str, Any] | None = None
+    ok_statuses: tuple[int, ...] = field(default=())
+    """Statuses >= 400 that are answers, not errors (readiness: 503)."""
+
+
+def _model(cls: type[M]) -> Callable[[httpx.Response], M]:
+    return lambda r: cls.model_validate_json(r.content)
+
+
+def _none(_: httpx.Response) -> None:
+    return None
+
+
+def _raise_for(resp: httpx.Response, ok: tuple[int, ...]) -> None:
+    if resp.status_code < 400 or resp.status_code in ok:
+        return
+    body: Any
+    try:
+        body = resp.json()
+    except ValueError:
+        body = resp.text
+    raise error_for(resp.status_code, body, resp.reason_phrase)
+
+
+def _seg(value: str | int) -> str:
+    return quote(str(value), safe="")
+
+
+def _points(points: Any) -> list[list[float]]:
+    """Numpy arrays and sequences of (x, y, z) to JSON lists (validation is the server's)."""
+    if hasattr(points, "tolist"):
+        points = points.tolist()
+    if (
+        isinstance(points, Sequence)
+        and len(points) == 3
+        and all(isinstance(v, int | float) for v in points)
+    ):
+        points = [points]
+    return [list(p) for p in points]
+
+
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode("ascii")
+
+
+def _dump(model: BaseModel) -> Any:
+    return model.model_dump(mode="json", exclude_unset=False)
+
+
+class _Requests:
+    """The service's API as requests (shared by the sync and async clients)."""
+
+    def health(self) -> _Call:
+        return _Call("GET", "/healthz", _model(Health))
+
+    def ready(self) -> _Call:
+        return _Call("GET", "/readyz", _model(Readiness), ok_statuses=(503,))
+
+    def list_scenes(self) -> _Call:
+        return _Call(
+            "GET", "/v1/scenes", lambda r: ScenesPublic.model_validate_json(r.content).scenes
+        )
+
+    def get_scene(self, scene_id: str) -> _Call:
+        return _Call("GET", f"/v1/scenes/{_seg(scene_id)}", _model(ScenePublic))
+
+    def delete_scene(self, scene_id: str) -> _Call:
+        return _Call("DELETE", f"/v1/scenes/{_seg(scene_id)}", _none)
+
+    def create_scene(
+        self,
+        scene_id: str | SceneCreate,
+        scan_path: str | None,
+        synthetic: SyntheticSpec | Mapping[str, Any] | None,
+        build: BuildOptions | Mapping[str, Any] | None,
+        replace: bool,
+    ) -> _Call:
+        if isinstance(scene_id, SceneCreate):
+            body = scene_id
+        else:
+            body = SceneCreate(
+                scene_id=scene_id,
+                scan_path=scan_path,
+                synthetic=SyntheticSpec.model_validate(synthetic)
+                if synthetic is not None
+                else None,
+                build=BuildOptions.model_validate(build or {}),
+                replace=replace,
+            )
+        return _Call("POST", "/v1/scenes", _model(JobPublic), json=_dump(body))
+
+    def list_jobs(self, scene_id: str | None, state: str | None) -> _Call:
+        params = {k: v for k, v in (("scene_id", scene_id), ("state", state)) if v is not None}
+        return _Call(
+            "GET",
+            "/v1/jobs",
+            lambda r: JobsPublic.model_validate_json(r.content).jobs,
+            params=params or None,
+        )
+
+    def get_job(self, job_id: str) -> _Call:
+        return _Call("GET", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
+
+    def cancel_job(self, job_id: str) -> _Call:
+        return _Call("DELETE", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
+
+    def regions(self, scene_id: str, points: Any, probabilities: bool) -> _Call:
+        return _Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/regions",
+            _model(RegionResult),
+            json={"points": _points(points), "probabilities": probabilities},
+        )
+
+    def objects(self, scene_id: str, points: Any, scores: bool) -> _Call:
+        return _Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/objects",
+            _model(ObjectResult),
+            json={"points": _points(points), "scores": scores},
+        )
+
+    def localize_text(self, scene_id: str, text: str, top_k: int | None, heatmap: bool) -> _Call:
+        body = {"text": text, "heatmap": heatmap}
+        if top_k is not None:
+            body["top_k"] = top_k
+        return _Call(
+            "POST", f"/v1/scenes/{_seg(scene_id)}/localize", _model(LocalizeResult), json=body
+        )
+
+    def localize_image(
+        self, scene_id: str, image: bytes, top_k: int | None, heatmap: bool, multipart: bool
+    ) -> _Call:
+        path = f"/v1/scenes/{_seg(scene_id)}/localize"
+        if multipart:
+            data = {"heatmap": "true" if heatmap else "false"}
+            if top_k is not None:
+                data["top_k"] = str(top_k)
+            return _Call(
+                "POST",
+                path,
+                _model(LocalizeResult),
+                files={"image": ("image", image, "application/octet-stream")},
+                data=data,
+            )
+        body: dict[str, Any] = {"image_base64": _b64(image), "heatmap": heatmap}
+        if top_k is not None:
+            body["top_k"] = top_k
+        return _Call("POST", path, _model(LocalizeResult), json=body)
+
+    def topomap(self, scene_id: str) -> _Call:
+        return _Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap", _model(TopoMapPublic))
+
+    def topomap_node_link(self, scene_id: str) -> _Call:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap",
+            lambda r: r.json(),
+            params={"format": "node-link"},
+        )
+
+    def vertex(self, scene_id: str, vertex_id: int) -> _Call:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices/{_seg(vertex_id)}",
+            _model(VertexPublic),
+        )
+
+    def edge(self, scene_id: str, edge_id: int) -> _Call:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/edges/{_seg(edge_id)}",
+            _model(EdgePublic),
+        )
+
+    def topomap_png(self, scene_id: str) -> _Call:
+        return _Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap.png", lambda r: r.content)
+
+    def plan(self, scene_id: str, start: Any, goal: int | str) -> _Call:
+        if hasattr(start, "tolist"):
+            start = start.tolist()
+        if hasattr(goal, "item"):
+            goal = goal.item()
+        return _Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/plan",
+            _model(PlanResult),
+            json={"start": start, "goal": goal},
+        )
+
+    def add_frames(
+        self,
+        scene_id: str,
+        frames: Sequence[FrameIn | Mapping[str, Any]],
+        instance_labels: Mapping[int | str, str] | None,
+    ) -> _Call:
+        body = FramesUpdate(
+            frames=[FrameIn.model_validate(f) for f in frames],
+            instance_labels={str(k): v for k, v in (instance_labels or {}).items()},
+        )
+        return _Call(
+            "POST", f"/v1/scenes/{_seg(scene_id)}/frames", _model(JobPublic), json=_dump(body)
+        )
+
+
+def _headers(token: str | None, extra: Mapping[str, str] | None) -> dict[str, str]:
+    h = {"User-Agent": _USER_AGENT, "Accept": "application/json"}
+    if token:
+        h["Authorization"] = f"Bearer {token}"
+    h.update(extra or {})
+    return h
+
+
+class TopoFieldClient:
+    """Synchronous client of the TopoField service.
+
+    Args:
+        base_url: where the service listens, e.g. ``http://127.0.0.1:8000``.
+        token: the service's API token (sent as ``Authorization: Bearer``), when it has one.
+        timeout: seconds (or an ``httpx.Timeout``) per request.
+        retries: extra attempts after a connection failure (refused / connect timeout).
+        transport: an ``httpx.BaseTransport`` to use instead of the network.
+        headers: more headers for every request.
+        event_hooks: httpx event hooks (``{"response": [fn]}``; responses carry the service's
+            ``Server-Timing: compute;dur=<ms>``).
+    """
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        *,
+        token: str | None = None,
+        timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
+        retries: int = 2,
+        transport: httpx.BaseTransport | None = None,
+        headers: Mapping[str, str] | None = None,
+        event_hooks: Mapping[str, list[Callable[..., Any]]] | None = None,
+    ) -> None:
+        self._http = httpx.Client(
+            base_url=base_url,
+            timeout=timeout,
+            transport=transport or httpx.HTTPTransport(socket_options=_NODELAY),
+            headers=_headers(token, headers),
+            event_hooks=event_hooks,
+        )
+        self._req = _Requests()
+        self.retries = max(0, int(retries))
+
+    # --- plumbing ----------------------------------------------------------------------------
+    def _send(self, call: _Call) -> Any:
+        for attempt in range(self.retries + 1):
+            try:
+                resp = self._http.request(
+                    call.method,
+                    call.path,
+                    json=call.json,
+                    params=call.params,
+                    files=call.files,
+                    data=call.data,
+                )
+                break
+            except _RETRYABLE as exc:
+                if attempt == self.retries:
+                    raise TopoFieldConnectionError(
+                        f"cannot reach {self._http.base_url}: {exc}"
+                    ) from exc
+                time.sleep(0.1 * 2**attempt)
+            except httpx.TimeoutException as exc:
+                raise TopoFieldTimeoutError(f"{call.method} {call.path}: {exc}") from exc
+            except httpx.TransportError as exc:
+                raise TopoFieldConnectionError(f"{call.method} {call.path}: {exc}") from exc
+        _raise_for(resp, call.ok_statuses)
+        return call.parse(resp)
+
+    def close(self) -> None:
+        """Close the connection pool."""
+        self._http.close()
+
+    def __enter__(self) -> TopoFieldClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- service -----------------------------------------------------------------------------
+    def health(self) -> Health:
+        """Liveness (``GET /healthz``)."""
+        return self._send(self._req.health())
+
+    def ready(self) -> Readiness:
+        """Readiness (``GET /readyz``); ``ready`` is False while the service starts."""
+        return self._send(self._req.ready())
+
+    # --- scenes ------------------------------------------------------------------------------
+    def list_scenes(self) -> list[ScenePublic]:
+        """Every scene in the store."""
+        return self._send(self._req.list_scenes())
+
+    def get_scene(self, scene_id: str) -> ScenePublic:
+        """One scene's manifest summary."""
+        return self._send(self._req.get_scene(scene_id))
+
+    def delete_scene(self, scene_id: str) -> None:
+        """Delete a scene (409 while a job builds or updates it)."""
+        self._send(self._req.delete_scene(scene_id))
+
+    def create_scene(
+        self,
+        scene_id: str | SceneCreate,
+        *,
+        scan_path: str | None = None,
+        synthetic: SyntheticSpec | Mapping[str, Any] | None = None,
+        build: BuildOptions | Mapping[str, Any] | None = None,
+        replace: bool = False,
+    ) -> JobPublic:
+        """Start building a scene from a server-side scan or a synthetic spec; returns the job."""
+        return self._send(self._req.create_scene(scene_id, scan_path, synthetic, build, replace))
+
+    # --- jobs --------------------------------------------------------------------------------
+    def list_jobs(self, scene_id: str | None = None, state: str | None = None) -> list[JobPublic]:
+        """Jobs, newest first (optionally of one scene / in one state)."""
+        return self._send(self._req.list_jobs(scene_id, state))
+
+    def get_job(self, job_id: str) -> JobPublic:
+        """A job's state, stage and progress."""
+        return self._send(self._req.get_job(job_id))
+
+    def cancel_job(self, job_id: str) -> JobPublic:
+        """Ask a job to stop (a queued one is cancelled at once)."""
+        return self._send(self._req.cancel_job(job_id))
+
+    def wait_for_job(self, job_id: str, timeout: float = 600.0, poll: float = 0.25) -> JobPublic:
+        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            job = self.get_job(job_id)
+            if job.done:
+                return job
+            if time.monotonic() > deadline:
+                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
+            time.sleep(poll)
+
+    # --- queries -----------------------------------------------------------------------------
+    def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
+        """Region of each (x, y, z) point, metres."""
+        return self._send(self._req.regions(scene_id, points, probabilities))
+
+    def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
+        """Object at each (x, y, z) point (None = background)."""
+        return self._send(self._req.objects(scene_id, points, scores))
+
+    def localize_text(
+        self, scene_id: str, text: str, top_k: int | None = None, heatmap: bool = False
+    ) -> LocalizeResult:
+        """Where is ``text`` ("sink in the kitchen")?"""
+        return self._send(self._req.localize_text(scene_id, text, top_k, heatmap))
+
+    def localize_image(
+        self,
+        scene_id: str,
+        image: bytes,
+        top_k: int | None = None,
+        heatmap: bool = False,
+        multipart: bool = False,
+    ) -> LocalizeResult:
+        """Where was this view (PNG/JPEG bytes) taken? ``multipart`` uploads it as a file."""
+        return self._send(self._req.localize_image(scene_id, image, top_k, heatmap, multipart))
+
+    # --- map ---------------------------------------------------------------------------------
+    def topomap(self, scene_id: str) -> TopoMapPublic:
+        """The topometric map."""
+        return self._send(self._req.topomap(scene_id))
+
+    def topomap_node_link(self, scene_id: str) -> dict[str, Any]:
+        """The map as networkx node-link data."""
+        return self._send(self._req.topomap_node_link(scene_id))
+
+    def vertex(self, scene_id: str, vertex_id: int) -> VertexPublic:
+        """One vertex of the map."""
+        return self._send(self._req.vertex(scene_id, vertex_id))
+
+    def edge(self, scene_id: str, edge_id: int) -> EdgePublic:
+        """One edge of the map."""
+        return self._send(self._req.edge(scene_id, edge_id))
+
+    def topomap_png(self, scene_id: str) -> bytes:
+        """A top-down picture of the map (PNG bytes)."""
+        return self._send(self._req.topomap_png(scene_id))
+
+    def plan(self, scene_id: str, start: Any, goal: int | str) -> PlanResult:
+        """Route from a position / vertex id / text to a vertex id / text."""
+        return self._send(self._req.plan(scene_id, start, goal))
+
+    def add_frames(
+        self,
+        scene_id: str,
+        frames: Sequence[FrameIn | Mapping[str, Any]],
+        instance_labels: Mapping[int | str, str] | None = None,
+    ) -> JobPublic:
+        """Queue posed RGB-D frames for a map update; returns the job."""
+        return self._send(self._req.add_frames(scene_id, frames, instance_labels))
+
+
+class AsyncTopoFieldClient:
+    """asyncio client of the TopoField service; the same methods as :class:`TopoFieldClient`,
+    awaited. ``transport`` may be ``httpx.ASGITransport(app=app)``."""
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        *,
+        token: str | None = None,
+        timeout: float | httpx.Timeout = DEFAULT_TIMEOUT,
+        retries: int = 2,
+        transport: httpx.AsyncBaseTransport | None = None,
+        headers: Mapping[str, str] | None = None,
+        event_hooks: Mapping[str, list[Callable[..., Any]]] | None = None,
+    ) -> None:
+        self._http = httpx.AsyncClient(
+            base_url=base_url,
+            timeout=timeout,
+            transport=transport or httpx.AsyncHTTPTransport(socket_options=_NODELAY),
+            headers=_headers(token, headers),
+            event_hooks=event_hooks,
+        )
+        self._req = _Requests()
+        self.retries = max(0, int(retries))
+
+    async def _send(self, call: _Call) -> Any:
+        for attempt in range(self.retries + 1):
+            try:
+                resp = await self._http.request(
+                    call.method,
+                    call.path,
+                    json=call.json,
+                    params=call.params,
+                    files=call.files,
+                    data=call.data,
+                )
+                break
+            except _RETRYABLE as exc:
+                if attempt == self.retries:
+                    raise TopoFieldConnectionError(
+                        f"cannot reach {self._http.base_url}: {exc}"
+                    ) from exc
+                await asyncio.sleep(0.1 * 2**attempt)
+            except httpx.TimeoutException as exc:
+                raise TopoFieldTimeoutError(f"{call.method} {call.path}: {exc}") from exc
+            except httpx.TransportError as exc:
+                raise TopoFieldConnectionError(f"{call.method} {call.path}: {exc}") from exc
+        _raise_for(resp, call.ok_statuses)
+        return call.parse(resp)
+
+    async def aclose(self) -> None:
+        """Close the connection pool."""
+        await self._http.aclose()
+
+    async def __aenter__(self) -> AsyncTopoFieldClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def health(self) -> Health:
+        """Liveness (``GET /healthz``)."""
+        return await self._send(self._req.health())
+
+    async def ready(self) -> Readiness:
+        """Readiness (``GET /readyz``)."""
+        return await self._send(self._req.ready())
+
+    async def list_scenes(self) -> list[ScenePublic]:
+        """Every scene in the store."""
+        return await self._send(self._req.list_scenes())
+
+    async def get_scene(self, scene_id: str) -> ScenePublic:
+        """One scene's manifest summary."""
+        return await self._send(self._req.get_scene(scene_id))
+
+    async def delete_scene(self, scene_id: str) -> None:
+        """Delete a scene (409 while a job builds or updates it)."""
+        await self._send(self._req.delete_scene(scene_id))
+
+    async def create_scene(
+        self,
+        scene_id: str | SceneCreate,
+        *,
+        scan_path: str | None = None,
+        synthetic: SyntheticSpec | Mapping[str, Any] | None = None,
+        build: BuildOptions | Mapping[str, Any] | None = None,
+        replace: bool = False,
+    ) -> JobPublic:
+        """Start building a scene; returns the job."""
+        return await self._send(
+            self._req.create_scene(scene_id, scan_path, synthetic, build, replace)
+        )
+
+    async def list_jobs(
+        self, scene_id: str | None = None, state: str | None = None
+    ) -> list[JobPublic]:
+        """Jobs, newest first."""
+        return await self._send(self._req.list_jobs(scene_id, state))
+
+    async def get_job(self, job_id: str) -> JobPublic:
+        """A job's state, stage and progress."""
+        return await self._send(self._req.get_job(job_id))
+
+    async def cancel_job(self, job_id: str) -> JobPublic:
+        """Ask a job to stop."""
+        return await self._send(self._req.cancel_job(job_id))
+
+    async def wait_for_job(
+        self, job_id: str, timeout: float = 600.0, poll: float = 0.25
+    ) -> JobPublic:
+        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            job = await self.get_job(job_id)
+            if job.done:
+                return job
+            if time.monotonic() > deadline:
+                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
+            await asyncio.sleep(poll)
+
+    async def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
+        """Region of each (x, y, z) point, metres."""
+        return await self._send(self._req.regions(scene_id, points, probabilities))
+
+    async def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
+        """Object at each point."""
+        return await self._send(self._req.objects(scene_id, points, scores))
+
+    async def localize_text(
+        self, scene_id: str, text: str, top_k: int | None = None, heatmap: bool = False
+    ) -> LocalizeResult:
+        """Where is ``text``?"""
+        return await self._send(self._req.localize_text(scene_id, text, top_k, heatmap))
+
+    async def localize_image(
+        self,
+        scene_id: str,
+        image: bytes,
+        top_k: int | None = None,
+        heatmap: bool = False,
+        multipart: bool = False,
+    ) -> LocalizeResult:
+        """Where was this view taken?"""
+        return await self._send(
+            self._req.localize_image(scene_id, image, top_k, heatmap, multipart)
+        )
+
+    async def topomap(self, scene_id: str) -> TopoMapPublic:
+        """The topometric map."""
+        return await self._send(self._req.topomap(scene_id))
+
+    async def topomap_node_link(self, scene_id: str) -> dict[str, Any]:
+        """The map as networkx node-link data."""
+        return await self._send(self._req.topomap_node_link(scene_id))
+
+    async def vertex(self, scene_id: str, vertex_id: int) -> VertexPublic:
+        """One vertex of the map."""
+        return await self._send(self._req.vertex(scene_id, vertex_id))
+
+    async def edge(self, scene_id: str, edge_id: int) -> EdgePublic:
+        """One edge of the map."""
+        return await self._send(self._req.edge(scene_id, edge_id))
+
+    async def topomap_png(self, scene_id: str) -> bytes:
+        """A top-down picture of the map (PNG bytes)."""
+        return await self._send(self._req.topomap_png(scene_id))
+
+    async def plan(self, scene_id: str, start: Any, goal: int | str) -> PlanResult:
+        """Route from a position / vertex id / text to a vertex id / text."""
+        return await self._send(self._req.plan(scene_id, start, goal))
+
+    async def add_frames(
+        self,
+        scene_id: str,
+        frames: Sequence[FrameIn | Mapping[str, Any]],
+        instance_labels: Mapping[int | str, str] | None = None,
+    ) -> JobPublic:
+        """Queue posed RGB-D frames for a map update; returns the job."""
+        return await self._send(self._req.add_frames(scene_id, frames, instance_labels))

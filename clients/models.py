@@ -1,0 +1,586 @@
+"""The wire contract of the TopoField service: request and response models, split by direction.
+
+One definition, used by the service (FastAPI validates requests and documents responses with
+these) and by the clients (HTTP and zenoh results are parsed into them). Nothing here imports
+torch or the core library, so a robot can ``pip install ./clients`` and use them.
+
+Naming: ``...Create`` / ``...Query`` / ``...Request`` go to the service, ``...Public`` /
+``...Result`` come back. Geometry is in the scene's world frame: metres, z up, x = east,
+y = north. Numbers must be finite: NaN and infinities are refused (Python's ``json`` reads
+``NaN`` tokens, so the models reject them explicitly).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StrictInt,
+    StrictStr,
+    model_validator,
+)
+
+__all__ = [
+    "MAX_COORD",
+    "SCENE_ID_PATTERN",
+    "BuildOptions",
+    "ClusterPublic",
+    "EdgePublic",
+    "FrameIn",
+    "FramesUpdate",
+    "Health",
+    "HeatmapPublic",
+    "IntrinsicsIn",
+    "JobKind",
+    "JobPublic",
+    "JobState",
+    "JobsPublic",
+    "LocalizeRequest",
+    "LocalizeResult",
+    "MapMetaPublic",
+    "ObjectQuery",
+    "ObjectResult",
+    "PlanRequest",
+    "PlanResult",
+    "Point",
+    "Problem",
+    "Readiness",
+    "RegionQuery",
+    "RegionResult",
+    "RobotPose",
+    "RobotRegion",
+    "RouteStepPublic",
+    "SceneCreate",
+    "ScenePublic",
+    "ScenesPublic",
+    "SyntheticSpec",
+    "TextMatchPublic",
+    "TopoMapPublic",
+    "ValidationPublic",
+    "VertexPublic",
+    "WaypointPublic",
+    "WireError",
+]
+
+SCENE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+"""Scene ids: 1-64 letters, digits, ``_``, ``-`` or ``.``, starting with a letter or digit."""
+
+SceneId = Annotated[str, Field(pattern=SCENE_ID_PATTERN, examples=["apartment"])]
+MAX_COORD = 1e6
+"""Largest coordinate magnitude accepted, metres (beyond it float32 loses the metre)."""
+Coord = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
+Point = Annotated[list[Coord], Field(min_length=3, max_length=3, examples=[[1.0, 2.0, 1.0]])]
+"""A 3D point (x, y, z), metres, world frame."""
+Point2or3 = Annotated[list[Coord], Field(min_length=2, max_length=3)]
+
+
+class _Wire(BaseModel):
+    """Base of every wire model: finite numbers only, unknown fields refused on requests."""
+
+    model_config = ConfigDict(
+        allow_inf_nan=False, extra="forbid", validate_by_name=True, serialize_by_alias=True
+    )
+
+
+class _Out(BaseModel):
+    """Base of response models: unknown fields are ignored (newer servers may add some)."""
+
+    model_config = ConfigDict(
+        allow_inf_nan=False, extra="ignore", validate_by_name=True, serialize_by_alias=True
+    )
+
+
+# --- errors ---------------------------------------------------------------------------------
+class Problem(BaseModel):
+    """An error (RFC 9457 ``application/problem+json``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    type: str = "about:blank"
+    """A URI naming the kind of problem (``urn:topofield:problem:<slug>``)."""
+    title: str
+    """Short summary of the kind of problem."""
+    status: int
+    """The HTTP status code."""
+    detail: str = ""
+    """What went wrong in this case, in words."""
+    instance: str | None = None
+    """The request path (HTTP) or key expression (zenoh) it happened on."""
+    reason: str | None = None
+    """A machine-readable cause where one exists (planning: ``unreachable``,
+    ``unknown_target``, ``unknown_start``, ``start_not_free``, ``goal_not_free``)."""
+    errors: list[dict[str, Any]] | None = None
+    """Validation errors: where (``loc``), what (``msg``) and the error ``type``."""
+
+
+class WireError(BaseModel):
+    """The error object a zenoh queryable replies with: ``{"error": {...}}``."""
+
+    error: Problem
+
+
+# --- health ---------------------------------------------------------------------------------
+class Health(_Out):
+    """Liveness: the process answers."""
+
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class Readiness(_Out):
+    """Readiness: the store is readable, workers run, zenoh (when enabled) is open."""
+
+    ready: bool
+    checks: dict[str, str]
+    """Check name -> ``"ok"`` or what is wrong."""
+
+
+# --- scenes ---------------------------------------------------------------------------------
+class SyntheticSpec(_Wire):
+    """A procedural apartment to generate and build (the embedded default scene)."""
+
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    rooms: int = Field(6, ge=4, le=8)
+    frames: int = Field(150, ge=1, le=5000)
+    width: int = Field(320, ge=8, le=2048)
+    height: int = Field(240, ge=8, le=2048)
+
+
+class BuildOptions(_Wire):
+    """How to build a scene."""
+
+    preset: Literal["cpu", "paper"] = "cpu"
+    """Field + training preset: ``cpu`` (minutes on 2 cores) or ``paper``."""
+    mode: Literal["topofield", "clipfield"] = "topofield"
+    """``topofield`` (layout-aware targets) or the ``clipfield`` baseline."""
+    max_seconds: float | None = Field(None, gt=0, le=7 * 24 * 3600)
+    """Training time budget, seconds (None = the preset's)."""
+    evaluate: bool = True
+    """Measure the metrics the scan's ground truth supports (stored in the manifest)."""
+    validator: Literal["prior", "llm"] = "prior"
+    """Edge validator: the offline prior, or the LLM the service is configured with."""
+    scan_format: str = Field("auto", pattern=r"^[a-z0-9_-]{1,32}$")
+    """Reader of a server-side scan: ``auto``, ``native``, ``replica``, ``scannet``, ..."""
+
+
+class SceneCreate(_Wire):
+    """Build a scene, as a job: from a scan on the server or from a synthetic spec."""
+
+    model_config = ConfigDict(
+        **_Wire.model_config,
+        json_schema_extra={"oneOf": [{"required": ["scan_path"]}, {"required": ["synthetic"]}]},
+    )
+
+    scene_id: SceneId
+    scan_path: str | None = Field(None, min_length=1, max_length=4096)
+    """A scan directory on the server, inside its allowed scan root."""
+    synthetic: SyntheticSpec | None = None
+    """Generate a synthetic apartment instead of reading a scan."""
+    build: BuildOptions = Field(default_factory=BuildOptions)
+    replace: bool = False
+    """Rebuild a scene that exists (it keeps serving its old bundle until the new one is
+    written). Without it an existing id is a conflict (409)."""
+
+    @model_validator(mode="after")
+    def _one_source(self) -> SceneCreate:
+        if (self.scan_path is None) == (self.synthetic is None):
+            raise ValueError("give exactly one of scan_path and synthetic")
+        return self
+
+
+class ScenePublic(_Out):
+    """A scene as the service reports it (its manifest summarised)."""
+
+    scene_id: str
+    mode: str | None = None
+    """``topofield`` or ``clipfield``."""
+    preset: str | None = None
+    revision: int = 0
+    """Bundle revision: bumped by every rebuild and map update."""
+    created: str | None = None
+    """ISO 8601 UTC time the scene was first written."""
+    updated: str | None = None
+    """ISO 8601 UTC time of the latest revision."""
+    size_bytes: int = 0
+    """Size of the bundle on disk."""
+    encoders: dict[str, Any] = Field(default_factory=dict)
+    """The encoders the field was built with (role -> name, dims, options)."""
+    metrics: dict[str, Any] = Field(default_factory=dict)
+    """Build metrics (targets, training, index, map counts, evaluation)."""
+    region_labels: list[str] = Field(default_factory=list)
+    object_labels: list[str] = Field(default_factory=list)
+    build_seconds: float | None = None
+    loaded: bool = False
+    """Whether the scene is in memory now."""
+    memory_bytes: int | None = None
+    """Resident size of the loaded field + index (when loaded)."""
+    active_job: str | None = None
+    """The job building or updating this scene now, if any."""
+
+
+class ScenesPublic(_Out):
+    """All scenes in the store."""
+
+    scenes: list[ScenePublic]
+    count: int
+
+
+# --- jobs -----------------------------------------------------------------------------------
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+JobKind = Literal["build", "update"]
+
+
+class JobPublic(_Out):
+    """Long work (a build, a map update) and where it stands."""
+
+    id: str
+    kind: JobKind
+    scene_id: str
+    state: JobState
+    stage: str | None = None
+    """Current stage (build: encoders, targets, train, index, map, evaluate, write, done)."""
+    progress: float = Field(0.0, ge=0.0, le=1.0)
+    error: str | None = None
+    """Why it failed (state ``failed``)."""
+    result: dict[str, Any] | None = None
+    """What it produced (state ``succeeded``)."""
+    created: datetime
+    started: datetime | None = None
+    finished: datetime | None = None
+    cancel_requested: bool = False
+
+    @property
+    def done(self) -> bool:
+        """Whether the job has finished (succeeded, failed or cancelled)."""
+        return self.state in ("succeeded", "failed", "cancelled")
+
+
+class JobsPublic(_Out):
+    """Jobs, newest first."""
+
+    jobs: list[JobPublic]
+    count: int
+
+
+# --- position inference ---------------------------------------------------------------------
+class RegionQuery(_Wire):
+    """Points whose region to infer (paper: position attribute inference)."""
+
+    points: list[Point] = Field(min_length=1)
+    """(N, 3) world points, metres."""
+    probabilities: bool = True
+    """Return the per-region probabilities of every point."""
+
+
+class RegionResult(_Out):
+    """The region of each point."""
+
+    labels: list[str]
+    """The scene's region vocabulary (the columns of ``probabilities``)."""
+    region: list[str]
+    """Predicted region label per point."""
+    index: list[int]
+    """Index of the predicted label in ``labels`` per point (the region id)."""
+    vertex: list[int | None]
+    """The map's region vertex of that label holding the point (None when none is near)."""
+    confidence: list[float]
+    """Probability of the predicted label per point."""
+    probabilities: list[list[float]] | None = None
+    """(N, R) probabilities over ``labels`` (when asked for)."""
+    revision: int
+    """Bundle revision that answered."""
+
+
+class ObjectQuery(_Wire):
+    """Points whose object to infer."""
+
+    points: list[Point] = Field(min_length=1)
+    scores: bool = False
+    """Return the (N, O) similarity to every object label."""
+
+
+class ObjectResult(_Out):
+    """The object at each point (None = background)."""
+
+    labels: list[str]
+    """The scene's object vocabulary."""
+    object: list[str | None]
+    index: list[int]
+    """Index into ``labels``, -1 for background."""
+    score: list[float]
+    """Best object similarity per point."""
+    background_score: list[float]
+    """Best similarity to a region name (what background points were trained to)."""
+    scores: list[list[float]] | None = None
+    revision: int
+
+
+# --- localization ---------------------------------------------------------------------------
+class LocalizeRequest(_Wire):
+    """Where in the scene is this text, or this view? Give exactly one of ``text`` and
+    ``image_base64`` (a PNG or JPEG)."""
+
+    model_config = ConfigDict(
+        **_Wire.model_config,
+        json_schema_extra={"oneOf": [{"required": ["text"]}, {"required": ["image_base64"]}]},
+    )
+
+    text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
+    image_base64: str | None = None
+    top_k: int | None = Field(None, ge=1, le=10_000)
+    """Best points kept (default: the scene's, 256)."""
+    heatmap: bool = False
+    """Also return a top-down similarity heatmap."""
+
+    @model_validator(mode="after")
+    def _one_query(self) -> LocalizeRequest:
+        if (self.text is None) == (self.image_base64 is None):
+            raise ValueError("give exactly one of text and image_base64")
+        return self
+
+
+class ClusterPublic(_Out):
+    """A group of best points: a box, its score and predicted region."""
+
+    center: Point
+    bbox_min: Point
+    bbox_max: Point
+    score: float
+    """Mean similarity of its points."""
+    n_points: int
+    region: str | None = None
+
+
+class HeatmapPublic(_Out):
+    """Top-down similarity map: ``values[iy][ix]`` in [0, 1], null where no point falls; cell
+    (0, 0) has its corner at ``origin`` (x, y)."""
+
+    origin: list[float]
+    resolution: float
+    """Cell size, metres."""
+    width: int
+    height: int
+    values: list[list[float | None]]
+
+
+class LocalizeResult(_Out):
+    """The answer to a text or image query."""
+
+    query: str
+    kind: Literal["text", "image"]
+    heads: dict[str, float]
+    """Field heads compared with the query and their weights."""
+    points: list[Point]
+    """Best points, best first."""
+    scores: list[float]
+    clusters: list[ClusterPublic]
+    """Boxes of best points, best first."""
+    view_region: str | None = None
+    """Image queries: the region the view most likely shows."""
+    region_scores: dict[str, float] | None = None
+    heatmap: HeatmapPublic | None = None
+    revision: int
+
+
+# --- planning -------------------------------------------------------------------------------
+class PlanRequest(_Wire):
+    """Plan a route. ``start``: a position (x, y[, z]) in metres, a vertex id or a text;
+    ``goal``: a vertex id or a text ("sink in the kitchen")."""
+
+    start: Point2or3 | StrictInt | StrictStr = Field(examples=[[1.0, 1.0, 1.0]])
+    goal: StrictInt | StrictStr = Field(examples=["kitchen"])
+
+    @model_validator(mode="after")
+    def _check(self) -> PlanRequest:
+        for name, v in (("start", self.start), ("goal", self.goal)):
+            if isinstance(v, int) and v < 0:
+                raise ValueError(f"{name} vertex id must be >= 0")
+            if isinstance(v, str) and not v.strip():
+                raise ValueError(f"{name} text is empty")
+            if isinstance(v, str) and len(v) > 1000:
+                raise ValueError(f"{name} text is longer than 1000 characters")
+        return self
+
+
+class RouteStepPublic(_Out):
+    """A vertex on the route."""
+
+    id: int
+    node_type: str
+    class_name: str = Field(alias="class")
+
+
+class WaypointPublic(_Out):
+    """A metric waypoint with the region the field predicts there."""
+
+    x: float
+    y: float
+    z: float
+    region: str | None = None
+    region_vertex: int | None = None
+
+
+class TextMatchPublic(_Out):
+    """How a text goal was matched to a vertex."""
+
+    text: str
+    vertex: int
+    kind: str
+    """``region`` or ``object``."""
+    score: float
+    region_named: str | None = None
+
+
+class PlanResult(_Out):
+    """A planned route: vertices to visit and metric waypoints."""
+
+    start: list[float]
+    """Start position (snapped to free space), metres."""
+    start_vertex: int
+    goal_vertex: int
+    goal_position: list[float]
+    route: list[RouteStepPublic]
+    waypoints: list[WaypointPublic]
+    length: float
+    """Length of the waypoint path in x-y, metres."""
+    goal_match: TextMatchPublic | None = None
+    revision: int
+
+
+# --- the topometric map (mirror of the core's document; openapi/topomap.schema.json) --------
+class VertexPublic(_Out):
+    """A region, object or entrance vertex."""
+
+    id: int
+    node_type: Literal["region", "object", "entrance"]
+    class_name: str = Field(alias="class")
+    caption: str = ""
+    bbox_center: list[float]
+    bbox_extent: list[float]
+    """Full box size along x, y, z, metres."""
+    regions: list[int] = Field(default_factory=list)
+    observations: int = 0
+    confidence: float = 1.0
+
+
+class ValidationPublic(_Out):
+    """Which validator kept an edge, and why."""
+
+    source: str
+    reason: str = ""
+    fallback: str | None = None
+
+
+class EdgePublic(_Out):
+    """An edge between two vertices."""
+
+    id: int
+    edge_type: Literal["object_object", "object_region", "region_region", "region_entrance"]
+    start_node: int
+    end_node: int
+    relationship: str
+    position_relation: str = ""
+    caption: str = ""
+    validation: ValidationPublic | None = None
+
+
+class MapMetaPublic(BaseModel):
+    """Map metadata (revision, region vocabulary, frames seen, more keys allowed)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    revision: int = 0
+    region_labels: list[str] = Field(default_factory=list)
+    frames_seen: int = 0
+
+
+class TopoMapPublic(_Out):
+    """The topometric map document (schema version 1)."""
+
+    schema_version: int = 1
+    vertices: list[VertexPublic]
+    edges: list[EdgePublic]
+    meta: MapMetaPublic = Field(default_factory=MapMetaPublic)
+
+    def vertex(self, vertex_id: int) -> VertexPublic:
+        """The vertex with this id (KeyError when absent)."""
+        for v in self.vertices:
+            if v.id == vertex_id:
+                return v
+        raise KeyError(f"no vertex {vertex_id} in the map")
+
+
+# --- map updates ----------------------------------------------------------------------------
+class IntrinsicsIn(_Wire):
+    """Pinhole intrinsics in pixels (width/height default to the image's)."""
+
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float
+    cy: float
+    width: int | None = Field(None, ge=1)
+    height: int | None = Field(None, ge=1)
+
+
+class FrameIn(_Wire):
+    """One posed RGB-D frame."""
+
+    name: str | None = Field(None, max_length=64)
+    rgb_base64: str = Field(min_length=1)
+    """PNG or JPEG colour image."""
+    depth_base64: str = Field(min_length=1)
+    """uint16 PNG depth; metres = value / ``depth_scale``, 0 = missing."""
+    depth_scale: float = Field(1000.0, gt=0)
+    pose: list[Coord] = Field(min_length=16, max_length=16)
+    """4x4 camera-to-world, row-major, OpenCV camera axes (x right, y down, z forward)."""
+    intrinsics: IntrinsicsIn
+    instances_base64: str | None = None
+    """Optional uint16 PNG of instance ids per pixel (0 = none), labelled by
+    ``FramesUpdate.instance_labels`` (what the annotations detector needs)."""
+
+
+class FramesUpdate(_Wire):
+    """New frames to fold into the scene's map (paper: "Updating"), as a job."""
+
+    frames: list[FrameIn] = Field(min_length=1, max_length=256)
+    instance_labels: dict[str, str] = Field(default_factory=dict)
+    """Instance id (as a string) -> object class, for the frames' instance masks."""
+
+
+# --- zenoh robot streams --------------------------------------------------------------------
+class RobotPose(_Wire):
+    """A robot's pose on ``topofield/<scene>/robot/<robot>/pose``: a position, or a 4x4
+    camera/base-to-world pose (row-major 16 numbers or 4 rows)."""
+
+    model_config = ConfigDict(
+        **_Wire.model_config,
+        json_schema_extra={"oneOf": [{"required": ["position"]}, {"required": ["pose"]}]},
+    )
+
+    position: Point | None = None
+    pose: list[Coord] | list[list[Coord]] | None = None
+    stamp: float | None = None
+    """Sender's timestamp (seconds), echoed back."""
+
+    @model_validator(mode="after")
+    def _one(self) -> RobotPose:
+        if (self.position is None) == (self.pose is None):
+            raise ValueError("give exactly one of position and pose")
+        return self
+
+
+class RobotRegion(_Out):
+    """The answer on ``topofield/<scene>/robot/<robot>/region``."""
+
+    robot: str
+    position: Point
+    region: str
+    index: int
+    vertex: int | None = None
+    confidence: float
+    stamp: float | None = None
+    revision: int

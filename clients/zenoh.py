@@ -1,0 +1,350 @@
+"""zenoh client of the TopoField service: queries, map and region streams, robot poses.
+
+The service declares, per scene it holds, queryables that mirror the HTTP query endpoints and
+speak the same JSON (the wire models of :mod:`topofield_client.models`)::
+
+    topofield/<scene>/regions    get  RegionQuery     -> RegionResult
+    topofield/<scene>/objects    get  ObjectQuery     -> ObjectResult
+    topofield/<scene>/localize   get  LocalizeRequest -> LocalizeResult
+    topofield/<scene>/plan       get  PlanRequest     -> PlanResult
+    topofield/<scene>/topomap    get  {"format": "node-link"} (optional) -> the map document
+    topofield/<scene>/topomap    sub  the map document, published whenever the map changes
+    topofield/<scene>/robot/<robot>/pose    put  RobotPose
+    topofield/<scene>/robot/<robot>/region  sub  RobotRegion (the answer to each pose)
+
+Errors come back as an error reply ``{"error": {problem}}`` and raise the same
+:class:`~topofield_client.errors.TopoFieldAPIError` subclasses as the HTTP client. Several
+service processes can share one zenoh network, each holding different scenes: a get for a scene
+reaches the process that serves it.
+
+```python
+from topofield_client.zenoh import ZenohTopoFieldClient
+
+with ZenohTopoFieldClient(connect=["tcp/127.0.0.1:7447"]) as tf:
+    print(tf.regions("apartment", [[1.0, 2.0, 1.0]]).region)
+    tf.subscribe_region("apartment", "robot1", lambda r: print(r.region))
+    tf.publish_pose("apartment", "robot1", position=[1.0, 2.0, 1.0])
+```
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import re
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from topofield_client.errors import TopoFieldClientError, TopoFieldTimeoutError, error_for
+from topofield_client.models import (
+    LocalizeResult,
+    ObjectResult,
+    PlanResult,
+    RegionResult,
+    RobotRegion,
+    TopoMapPublic,
+)
+
+__all__ = [
+    "DEFAULT_PREFIX",
+    "Subscription",
+    "ZenohTopoFieldClient",
+    "key",
+    "make_config",
+]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PREFIX = "topofield"
+M = TypeVar("M", bound=BaseModel)
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+def make_config(
+    mode: str = "peer",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    multicast: bool = False,
+    gossip: bool = True,
+    extra: Mapping[str, Any] | None = None,
+) -> zenoh.Config:
+    """A zenoh config from the flags the service and the clients share.
+
+    Args:
+        mode: ``peer`` or ``client``.
+        connect: endpoints to connect to (``tcp/127.0.0.1:7447``).
+        listen: endpoints to listen on.
+        multicast: multicast scouting (off on shared networks and in tests).
+        gossip: gossip scouting over the links it has (lets peers find each other through a
+            common peer without multicast).
+        extra: more config keys as ``{"dotted/key": json_value}``.
+    """
+    if mode not in ("peer", "client"):
+        raise ValueError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
+    doc: dict[str, Any] = {
+        "mode": mode,
+        "scouting": {
+            "multicast": {"enabled": bool(multicast)},
+            "gossip": {"enabled": bool(gossip)},
+        },
+    }
+    if connect:
+        doc["connect"] = {"endpoints": list(connect)}
+    if listen:
+        doc["listen"] = {"endpoints": list(listen)}
+    config = zenoh.Config.from_json5(json.dumps(doc))
+    for k, v in (extra or {}).items():
+        config.insert_json5(k, json.dumps(v))
+    return config
+
+
+def key(scene_id: str, *parts: str, prefix: str = DEFAULT_PREFIX) -> str:
+    """The key expression ``<prefix>/<scene>/<parts...>`` (names are checked: no wildcards)."""
+    if not _NAME.match(scene_id):
+        raise ValueError(f"invalid scene id {scene_id!r}")
+    return "/".join([prefix, scene_id, *parts])
+
+
+def _check_robot(robot: str, wildcard: bool = False) -> str:
+    if wildcard and robot == "*":
+        return robot
+    if not _NAME.match(robot):
+        raise ValueError(f"invalid robot name {robot!r}: use 1-64 letters, digits, '_', '-' or '.'")
+    return robot
+
+
+def _points(points: Any) -> list[list[float]]:
+    if hasattr(points, "tolist"):
+        points = points.tolist()
+    if (
+        isinstance(points, Sequence)
+        and len(points) == 3
+        and all(isinstance(v, int | float) for v in points)
+    ):
+        points = [points]
+    return [list(p) for p in points]
+
+
+class Subscription:
+    """A live subscription; :meth:`close` stops it."""
+
+    def __init__(self, subscriber: Any) -> None:
+        self._subscriber = subscriber
+
+    def close(self) -> None:
+        """Undeclare the subscriber."""
+        if self._subscriber is not None:
+            self._subscriber.undeclare()
+            self._subscriber = None
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class ZenohTopoFieldClient:
+    """Queries and streams of TopoField services on a zenoh network.
+
+    Args:
+        connect: endpoints to connect to (a service's listen endpoint, or a router).
+        listen: endpoints to listen on (peer mode).
+        mode: ``peer`` or ``client``.
+        multicast: multicast scouting (default off).
+        gossip: gossip scouting (default on: finds the other services through the one it
+            connects to).
+        timeout: seconds to wait for a query's reply.
+        prefix: key prefix (``topofield``).
+        session: an open zenoh session to use (not closed by :meth:`close`).
+    """
+
+    def __init__(
+        self,
+        connect: Sequence[str] = (),
+        listen: Sequence[str] = (),
+        *,
+        mode: str = "peer",
+        multicast: bool = False,
+        gossip: bool = True,
+        timeout: float = 10.0,
+        prefix: str = DEFAULT_PREFIX,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.timeout = float(timeout)
+        self.prefix = prefix
+        self._own = session is None
+        self.session = session or zenoh.open(
+            make_config(mode, connect, listen, multicast=multicast, gossip=gossip)
+        )
+        self._subs: list[Subscription] = []
+
+    # --- plumbing ----------------------------------------------------------------------------
+    def key(self, scene_id: str, *parts: str) -> str:
+        """The key expression of a scene's resource."""
+        return key(scene_id, *parts, prefix=self.prefix)
+
+    def get_json(self, scene_id: str, resource: str, body: Any = None) -> Any:
+        """Query ``<prefix>/<scene>/<resource>`` with a JSON body; the first reply's JSON.
+
+        Raises the TopoFieldAPIError subclass of an error reply, or TopoFieldTimeoutError when
+        nobody answers (no service holds the scene, or it took longer than ``timeout``).
+        """
+        k = self.key(scene_id, resource)
+        payload = json.dumps(body) if body is not None else None
+        replies = self.session.get(
+            k,
+            payload=payload,
+            encoding=zenoh.Encoding.APPLICATION_JSON if payload is not None else None,
+            timeout=self.timeout,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return json.loads(reply.ok.payload.to_bytes())
+            raw = reply.err.payload.to_bytes()
+            try:
+                doc = json.loads(raw)
+            except ValueError:
+                doc = {
+                    "error": {
+                        "title": "Error",
+                        "status": 500,
+                        "detail": raw.decode(errors="replace"),
+                    }
+                }
+            err = doc.get("error", {}) if isinstance(doc, dict) else {}
+            raise error_for(int(err.get("status", 500)), err, "zenoh error")
+        raise TopoFieldTimeoutError(
+            f"no reply on {k} within {self.timeout:g} s (is a service holding scene "
+            f"{scene_id!r} on this zenoh network?)"
+        )
+
+    def _get(self, scene_id: str, resource: str, body: Any, model: type[M]) -> M:
+        return model.model_validate(self.get_json(scene_id, resource, body))
+
+    def close(self) -> None:
+        """Stop the subscriptions and close the session (when this client opened it)."""
+        for s in self._subs:
+            s.close()
+        self._subs.clear()
+        if self._own and not self.session.is_closed():
+            self.session.close()
+
+    def __enter__(self) -> ZenohTopoFieldClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- queries -----------------------------------------------------------------------------
+    def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
+        """Region of each (x, y, z) point, metres."""
+        body = {"points": _points(points), "probabilities": probabilities}
+        return self._get(scene_id, "regions", body, RegionResult)
+
+    def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
+        """Object at each (x, y, z) point (None = background)."""
+        return self._get(
+            scene_id, "objects", {"points": _points(points), "scores": scores}, ObjectResult
+        )
+
+    def localize_text(
+        self, scene_id: str, text: str, top_k: int | None = None, heatmap: bool = False
+    ) -> LocalizeResult:
+        """Where is ``text``?"""
+        body: dict[str, Any] = {"text": text, "heatmap": heatmap}
+        if top_k is not None:
+            body["top_k"] = top_k
+        return self._get(scene_id, "localize", body, LocalizeResult)
+
+    def localize_image(
+        self, scene_id: str, image: bytes, top_k: int | None = None, heatmap: bool = False
+    ) -> LocalizeResult:
+        """Where was this view (PNG/JPEG bytes) taken?"""
+        body: dict[str, Any] = {
+            "image_base64": base64.b64encode(image).decode("ascii"),
+            "heatmap": heatmap,
+        }
+        if top_k is not None:
+            body["top_k"] = top_k
+        return self._get(scene_id, "localize", body, LocalizeResult)
+
+    def plan(self, scene_id: str, start: Any, goal: int | str) -> PlanResult:
+        """Route from a position / vertex id / text to a vertex id / text."""
+        if hasattr(start, "tolist"):
+            start = start.tolist()
+        return self._get(scene_id, "plan", {"start": start, "goal": goal}, PlanResult)
+
+    def topomap(self, scene_id: str) -> TopoMapPublic:
+        """The topometric map."""
+        return self._get(scene_id, "topomap", None, TopoMapPublic)
+
+    def topomap_node_link(self, scene_id: str) -> dict[str, Any]:
+        """The map as networkx node-link data."""
+        return self.get_json(scene_id, "topomap", {"format": "node-link"})
+
+    # --- streams -----------------------------------------------------------------------------
+    def _subscribe(
+        self, k: str, parse: Callable[[bytes], Any], callback: Callable[[Any], None]
+    ) -> Subscription:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                value = parse(sample.payload.to_bytes())
+            except (ValueError, TypeError) as exc:
+                log.warning("ignoring a malformed message on %s: %s", sample.key_expr, exc)
+                return
+            try:
+                callback(value)
+            except Exception:  # a user callback must not kill the subscriber
+                log.exception("subscriber callback on %s failed", sample.key_expr)
+
+        sub = Subscription(self.session.declare_subscriber(k, on_sample))
+        self._subs.append(sub)
+        return sub
+
+    def subscribe_topomap(
+        self, scene_id: str, callback: Callable[[TopoMapPublic], None]
+    ) -> Subscription:
+        """Call ``callback(map)`` (on a zenoh thread) every time the scene's map changes."""
+        return self._subscribe(
+            self.key(scene_id, "topomap"), TopoMapPublic.model_validate_json, callback
+        )
+
+    def subscribe_region(
+        self, scene_id: str, robot: str, callback: Callable[[RobotRegion], None]
+    ) -> Subscription:
+        """Call ``callback(answer)`` for each region answer to ``robot``'s poses (``"*"``: every
+        robot's)."""
+        k = self.key(scene_id, "robot", _check_robot(robot, wildcard=True), "region")
+        return self._subscribe(k, RobotRegion.model_validate_json, callback)
+
+    def publish_pose(
+        self,
+        scene_id: str,
+        robot: str,
+        position: Sequence[float] | None = None,
+        pose: Any = None,
+        stamp: float | None = None,
+    ) -> None:
+        """Publish a robot's position (x, y, z) or 4x4 pose; the service answers on
+        ``.../robot/<robot>/region``."""
+        if (position is None) == (pose is None):
+            raise TopoFieldClientError("give exactly one of position and pose")
+        body: dict[str, Any] = {}
+        if position is not None:
+            body["position"] = [
+                float(v) for v in (position.tolist() if hasattr(position, "tolist") else position)
+            ]  # type: ignore[union-attr]
+        else:
+            body["pose"] = pose.tolist() if hasattr(pose, "tolist") else pose
+        if stamp is not None:
+            body["stamp"] = stamp
+        self.session.put(
+            self.key(scene_id, "robot", _check_robot(robot), "pose"),
+            json.dumps(body),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+        )

@@ -1,0 +1,152 @@
+"""Dependencies of the routers, as ``Annotated`` aliases: ``SettingsDep``, ``StateDep``,
+``SceneDep``, and the token checks ``WriteAuth`` / ``ReadAuth``."""
+
+from __future__ import annotations
+
+import asyncio
+import contextvars
+import hmac
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Annotated, Any, TypeVar
+
+from fastapi import Depends, Path, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from topofield.scene import Scene
+from topofield_client.models import SCENE_ID_PATTERN
+from topofield_service.jobs import JobManager
+from topofield_service.operations import Limits
+from topofield_service.problems import ServiceError
+from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.settings import Settings
+from topofield_service.tasks import MapUpdates
+
+__all__ = [
+    "COMPUTE_SECONDS",
+    "ReadAuth",
+    "SceneDep",
+    "SceneIdPath",
+    "ServiceState",
+    "SettingsDep",
+    "StateDep",
+    "WriteAuth",
+    "get_scene",
+    "get_settings",
+    "get_state",
+]
+
+
+T = TypeVar("T")
+
+COMPUTE_SECONDS: contextvars.ContextVar[list[float] | None] = contextvars.ContextVar(
+    "topofield_compute_seconds", default=None
+)
+"""Seconds the current request spent in query workers (the ``Server-Timing`` header)."""
+
+
+def _timed(fn: Callable[..., T], args: tuple[Any, ...], sink: list[float] | None) -> T:
+    t0 = time.perf_counter()
+    try:
+        return fn(*args)
+    finally:
+        if sink is not None:
+            sink.append(time.perf_counter() - t0)
+
+
+@dataclass
+class ServiceState:
+    """What the lifespan builds and the routes use."""
+
+    settings: Settings
+    store: ServiceStore
+    registry: SceneRegistry
+    jobs: JobManager
+    updates: MapUpdates
+    limits: Limits
+    executor: ThreadPoolExecutor
+    """Worker threads of the queries (HTTP and zenoh alike); loads and jobs run elsewhere."""
+    bridge: object | None = None
+    """The :class:`~topofield_service.zenoh_bridge.ZenohBridge` when zenoh is enabled."""
+    checks: dict[str, str] = field(default_factory=dict)
+    """Readiness checks: name -> ``ok`` or what is wrong."""
+
+    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)`` on a query worker thread, awaited (the event loop stays free); the
+        time it takes goes into the response's ``Server-Timing: compute;dur=<ms>``."""
+        sink = COMPUTE_SECONDS.get()
+        return await asyncio.wrap_future(self.executor.submit(_timed, fn, args, sink))
+
+
+async def get_settings(request: Request) -> Settings:
+    """The app's settings (``async``: FastAPI would run a plain function on a thread)."""
+    return request.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+async def get_state(request: Request) -> ServiceState:
+    """The running service's state (503 before the lifespan started it)."""
+    state = getattr(request.app.state, "topofield", None)
+    if state is None:
+        raise ServiceError("the service is not started", status=503, slug="not-started")
+    return state
+
+
+StateDep = Annotated[ServiceState, Depends(get_state)]
+
+SceneIdPath = Annotated[
+    str, Path(pattern=SCENE_ID_PATTERN, description="Scene id", examples=["apartment"])
+]
+
+
+async def get_scene(scene_id: SceneIdPath, state: StateDep) -> Scene:
+    """The scene of the path, loaded (off the event loop) if needed; 404 when unknown."""
+    return await state.registry.aget(scene_id)
+
+
+SceneDep = Annotated[Scene, Depends(get_scene)]
+
+_bearer = HTTPBearer(auto_error=False, description="The service's API token (when it has one)")
+
+
+def _check_token(settings: Settings, token: str | None) -> None:
+    if settings.api_token is None:
+        return
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if not token:
+        raise ServiceError(
+            "this route needs the API token: send 'Authorization: Bearer <token>'",
+            status=401,
+            slug="unauthorized",
+            headers=challenge,
+        )
+    expected = settings.api_token.get_secret_value().encode()
+    if not hmac.compare_digest(token.encode(), expected):
+        raise ServiceError(
+            "the API token is not valid", status=403, slug="forbidden", headers=challenge
+        )
+
+
+async def require_write_token(
+    settings: SettingsDep,
+    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> None:
+    """Mutating routes: the token when one is set (documented as bearer auth)."""
+    _check_token(settings, creds.credentials if creds is not None else None)
+
+
+async def require_read_token(request: Request, settings: SettingsDep) -> None:
+    """Reads and queries: the token when one is set and ``protect_reads`` is on (read from the
+    header directly, so the schema does not mark reads as needing auth: by default they
+    do not)."""
+    if settings.protect_reads:
+        scheme, _, token = request.headers.get("authorization", "").partition(" ")
+        _check_token(settings, token.strip() if scheme.lower() == "bearer" else None)
+
+
+WriteAuth = Depends(require_write_token)
+ReadAuth = Depends(require_read_token)

@@ -1,0 +1,440 @@
+"""What every query does, between the wire models and the library — shared by the HTTP routers
+and the zenoh bridge, so both validate alike, refuse alike and answer alike.
+
+Blocking (the field, encoders, planning): call these from worker threads, never the event loop.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import io
+import json
+import math
+import threading
+import weakref
+from typing import Any
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from topofield.errors import InputError
+from topofield.io import decode_rgb
+from topofield.scan import Frame
+from topofield.scan.camera import Intrinsics, check_pose
+from topofield.scene import Scene
+from topofield_client.models import (
+    EdgePublic,
+    FramesUpdate,
+    LocalizeRequest,
+    LocalizeResult,
+    ObjectQuery,
+    ObjectResult,
+    PlanRequest,
+    PlanResult,
+    RegionQuery,
+    RegionResult,
+    RobotPose,
+    RobotRegion,
+    VertexPublic,
+)
+from topofield_service.problems import NotFoundError, TooLargeError
+
+__all__ = [
+    "Limits",
+    "decode_frames",
+    "decode_image",
+    "infer_objects",
+    "infer_regions",
+    "loads_strict",
+    "localize",
+    "plan_route",
+    "read_edge",
+    "read_vertex",
+    "robot_region",
+    "topomap_bytes",
+    "topomap_png",
+]
+
+REGION_REACH = 0.5
+"""A point farther than this (metres) from every box of its label gets no region vertex."""
+
+
+class Limits:
+    """The request limits of the service's settings."""
+
+    def __init__(self, max_points: int, max_image_bytes: int) -> None:
+        self.max_points = max_points
+        self.max_image_bytes = max_image_bytes
+
+
+def _reject_constant(name: str) -> float:
+    raise InputError(f"JSON has no {name}: numbers must be finite")
+
+
+def loads_strict(data: bytes | str) -> Any:
+    """Parse JSON, refusing ``NaN`` / ``Infinity`` tokens (Python's json would accept them)."""
+    try:
+        return json.loads(data, parse_constant=_reject_constant)
+    except (ValueError, UnicodeDecodeError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"the body is not valid JSON: {exc}") from exc
+
+
+def _check_count(n: int, limits: Limits) -> None:
+    if n > limits.max_points:
+        raise TooLargeError(
+            f"too many points: {n} > {limits.max_points} per request (split the request)"
+        )
+
+
+def _b64decode(data: str, what: str, limit: int) -> bytes:
+    if len(data) > (limit + 2) // 3 * 4 + 4:
+        raise TooLargeError(f"{what} is larger than {limit} bytes")
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except (binascii.Error, ValueError) as exc:
+        raise InputError(f"{what} is not valid base64: {exc}") from exc
+    if len(raw) > limit:
+        raise TooLargeError(f"{what} is {len(raw)} bytes, more than {limit}")
+    if not raw:
+        raise InputError(f"{what} is empty")
+    return raw
+
+
+def decode_image(data: bytes, limits: Limits, what: str = "image") -> np.ndarray:
+    """PNG/JPEG bytes -> (H, W, 3) uint8; 413 when too large, 422 when undecodable."""
+    if len(data) > limits.max_image_bytes:
+        raise TooLargeError(f"{what} is {len(data)} bytes, more than {limits.max_image_bytes}")
+    if not data:
+        raise InputError(f"{what} is empty")
+    try:
+        return decode_rgb(data, what)
+    except ValueError as exc:  # ScanFormatError: undecodable
+        raise InputError(str(exc)) from exc
+
+
+# --- position inference ---------------------------------------------------------------------
+_BOXES: weakref.WeakKeyDictionary[Any, tuple[int, Any]] = weakref.WeakKeyDictionary()
+_BOXES_LOCK = threading.Lock()
+
+
+def _region_boxes(topomap: Any) -> tuple[list[int], list[str], np.ndarray, np.ndarray]:
+    """(ids, labels, lo (R, 2), hi (R, 2)) of the map's region vertices, cached per revision."""
+    rev = topomap.meta.revision
+    with _BOXES_LOCK:
+        hit = _BOXES.get(topomap)
+        if hit is not None and hit[0] == rev:
+            return hit[1]
+    regions = topomap.regions()
+    value = (
+        [r.id for r in regions],
+        [r.class_name for r in regions],
+        np.array([r.bbox_min[:2] for r in regions], dtype=np.float64).reshape(-1, 2),
+        np.array([r.bbox_max[:2] for r in regions], dtype=np.float64).reshape(-1, 2),
+    )
+    with _BOXES_LOCK:
+        _BOXES[topomap] = (rev, value)
+    return value
+
+
+def region_vertices(scene: Scene, labels: list[str], xy: np.ndarray) -> list[int | None]:
+    """For each point (N, 2) with predicted label ``labels[i]``: the region vertex of that label
+    whose box holds it (the smallest), else the nearest within :data:`REGION_REACH`."""
+    tm = scene.topomap
+    n = len(xy)
+    if tm is None or n == 0:
+        return [None] * n
+    ids, names, lo, hi = _region_boxes(tm)
+    if not ids:
+        return [None] * n
+    gap = np.maximum(0.0, np.maximum(lo[None] - xy[:, None], xy[:, None] - hi[None]))
+    dist = np.linalg.norm(gap, axis=2)  # (N, R)
+    area = np.prod(hi - lo, axis=1)  # (R,)
+    label_of = {lab: i for i, lab in enumerate(dict.fromkeys(labels))}
+    point_label = np.array([label_of[lab] for lab in labels])
+    region_label = np.array([label_of.get(lab, -1) for lab in names])
+    cost = np.where(region_label[None] == point_label[:, None], dist, np.inf)
+    cost = cost + np.where(dist == 0, area[None] * 1e-9, 0.0)
+    best = np.argmin(cost, axis=1)
+    ok = cost[np.arange(n), best] <= REGION_REACH
+    return [ids[b] if o else None for b, o in zip(best.tolist(), ok.tolist(), strict=True)]
+
+
+def _round(a: np.ndarray, decimals: int = 5) -> Any:
+    """float32 arrays as JSON-friendly lists of short float64s."""
+    return np.round(np.asarray(a, dtype=np.float64), decimals).tolist()
+
+
+def infer_regions(scene: Scene, req: RegionQuery, limits: Limits) -> RegionResult:
+    """Region label, index, vertex and probabilities of each point."""
+    _check_count(len(req.points), limits)
+    pts = np.asarray(req.points, dtype=np.float64)
+    pred = scene.query.regions(pts)
+    n = len(pts)
+    conf = pred.probabilities[np.arange(n), pred.index]
+    labels = pred.label
+    return RegionResult(
+        labels=pred.labels,
+        region=labels,
+        index=pred.index.tolist(),
+        vertex=region_vertices(scene, labels, pts[:, :2]),
+        confidence=_round(conf),
+        probabilities=_round(pred.probabilities) if req.probabilities else None,
+        revision=scene.revision,
+    )
+
+
+def infer_objects(scene: Scene, req: ObjectQuery, limits: Limits) -> ObjectResult:
+    """Object label (None = background) and scores of each point."""
+    _check_count(len(req.points), limits)
+    pts = np.asarray(req.points, dtype=np.float64)
+    pred = scene.query.objects(pts)
+    n = len(pts)
+    best = pred.scores[np.arange(n), np.maximum(pred.index, 0)] if pred.scores.size else np.zeros(n)
+    bg = np.where(np.isfinite(pred.background_score), pred.background_score, -1.0)
+    return ObjectResult(
+        labels=pred.labels,
+        object=pred.label,
+        index=pred.index.tolist(),
+        score=_round(best),
+        background_score=_round(bg),
+        scores=_round(pred.scores) if req.scores else None,
+        revision=scene.revision,
+    )
+
+
+# --- localization ---------------------------------------------------------------------------
+def localize(
+    scene: Scene,
+    req: LocalizeRequest | None,
+    limits: Limits,
+    image: bytes | None = None,
+    top_k: int | None = None,
+    heatmap: bool = False,
+) -> LocalizeResult:
+    """Text or image localization: the request's text / base64 image, or raw ``image`` bytes
+    (multipart uploads)."""
+    q = scene.query
+    if req is not None:
+        top_k, heatmap = req.top_k, req.heatmap
+        if req.image_base64 is not None:
+            image = _b64decode(req.image_base64, "image_base64", limits.max_image_bytes)
+    if req is not None and req.text is not None:
+        loc = q.localize_text(req.text, top_k=top_k, with_heatmap=heatmap)
+    elif image is not None:
+        loc = q.localize_image(decode_image(image, limits), top_k=top_k, with_heatmap=heatmap)
+    else:
+        raise InputError("give a text or an image")
+    return LocalizeResult(
+        query=loc.query,
+        kind=loc.kind,  # type: ignore[arg-type]
+        heads={k: float(v) for k, v in loc.heads.items()},
+        points=_round(loc.points, 4),
+        scores=_round(loc.scores),
+        clusters=[_finite(c.to_dict()) for c in loc.clusters],
+        view_region=loc.view_region,
+        region_scores={k: float(v) for k, v in loc.region_scores.items()}
+        if loc.region_scores
+        else None,
+        heatmap=loc.heatmap.to_dict() if loc.heatmap is not None else None,
+        revision=scene.revision,
+    )
+
+
+def _finite(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, list):
+            out[k] = [round(float(x), 4) for x in v]
+        elif isinstance(v, float | np.floating):
+            out[k] = float(v) if math.isfinite(v) else 0.0
+        else:
+            out[k] = v
+    return out
+
+
+# --- planning -------------------------------------------------------------------------------
+def plan_route(scene: Scene, req: PlanRequest) -> PlanResult:
+    """Route + waypoints; PlanningError (422 with its reason) when there is none."""
+    planner = scene.planner()
+    start = req.start
+    if isinstance(start, list) and len(start) == 2:
+        start = [*start, 0.0]
+    with scene.lock:
+        result = planner.plan(start, req.goal)
+    d = result.to_dict()
+    d["revision"] = scene.revision
+    return PlanResult.model_validate(d)
+
+
+# --- the map --------------------------------------------------------------------------------
+_DOCS: weakref.WeakKeyDictionary[Any, dict[tuple[str, int, int], bytes]] = (
+    weakref.WeakKeyDictionary()
+)
+_DOCS_LOCK = threading.Lock()
+
+
+def _topomap(scene: Scene) -> Any:
+    if scene.topomap is None:
+        raise NotFoundError(f"scene {scene.scene_id} has no topometric map", slug="no-topomap")
+    return scene.topomap
+
+
+def topomap_bytes(scene: Scene, fmt: str = "topofield") -> bytes:
+    """The map as JSON bytes (``topofield`` document or ``node-link``), cached per revision."""
+    tm = _topomap(scene)
+    key = (fmt, tm.meta.revision, tm.meta.frames_seen)
+    with _DOCS_LOCK:
+        hit = _DOCS.get(tm, {}).get(key)
+    if hit is not None:
+        return hit
+    with scene.lock:
+        doc = tm.to_node_link() if fmt == "node-link" else tm.to_dict()
+    data = json.dumps(doc, separators=(",", ":")).encode()
+    with _DOCS_LOCK:
+        _DOCS.setdefault(tm, {})[key] = data
+    return data
+
+
+def topomap_png(scene: Scene) -> bytes:
+    """A top-down picture of the map (PNG), cached per revision."""
+    from topofield.topomap.render import render_topomap_png
+
+    tm = _topomap(scene)
+    key = ("png", tm.meta.revision, tm.meta.frames_seen)
+    with _DOCS_LOCK:
+        hit = _DOCS.get(tm, {}).get(key)
+    if hit is not None:
+        return hit
+    with scene.lock:
+        data = render_topomap_png(
+            tm, scene.occupancy, title=f"{scene.scene_id} (revision {scene.revision})"
+        )
+    with _DOCS_LOCK:
+        _DOCS.setdefault(tm, {})[key] = data
+    return data
+
+
+def read_vertex(scene: Scene, vertex_id: int) -> VertexPublic:
+    """One vertex (404 when absent)."""
+    tm = _topomap(scene)
+    try:
+        v = tm.vertex(vertex_id)
+    except KeyError:
+        raise NotFoundError(f"no vertex {vertex_id} in the map of {scene.scene_id}") from None
+    return VertexPublic.model_validate(v.model_dump(mode="json", by_alias=True))
+
+
+def read_edge(scene: Scene, edge_id: int) -> EdgePublic:
+    """One edge (404 when absent)."""
+    tm = _topomap(scene)
+    for e in tm.edges:
+        if e.id == edge_id:
+            return EdgePublic.model_validate(e.model_dump(mode="json"))
+    raise NotFoundError(f"no edge {edge_id} in the map of {scene.scene_id}")
+
+
+# --- robots ---------------------------------------------------------------------------------
+def pose_position(pose: RobotPose) -> list[float]:
+    """The position of a RobotPose (a 4x4 pose's translation)."""
+    if pose.position is not None:
+        return list(pose.position)
+    m = np.asarray(pose.pose, dtype=np.float64)
+    if m.size != 16:
+        raise InputError(f"pose must be 16 numbers (4x4, row-major), got {m.size}")
+    return m.reshape(4, 4)[:3, 3].tolist()
+
+
+def robot_region(scene: Scene, robot: str, pose: RobotPose) -> RobotRegion:
+    """The region a robot is in."""
+    pos = pose_position(pose)
+    res = infer_regions(scene, RegionQuery(points=[pos], probabilities=False), Limits(1, 1))
+    return RobotRegion(
+        robot=robot,
+        position=pos,
+        region=res.region[0],
+        index=res.index[0],
+        vertex=res.vertex[0],
+        confidence=res.confidence[0],
+        stamp=pose.stamp,
+        revision=res.revision,
+    )
+
+
+# --- frames ---------------------------------------------------------------------------------
+def _uint16_png(raw: bytes, what: str) -> np.ndarray:
+    try:
+        img = Image.open(io.BytesIO(raw))
+        img.load()
+    except (
+        UnidentifiedImageError,
+        OSError,
+        SyntaxError,
+        ValueError,
+        Image.DecompressionBombError,
+    ) as exc:
+        raise InputError(f"{what}: cannot decode image ({exc})") from exc
+    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
+        raise InputError(f"{what} must be a single-channel 16-bit PNG, got mode {img.mode!r}")
+    arr = np.asarray(img)
+    if arr.ndim != 2 or arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
+        raise InputError(f"{what} must be single-channel uint16")
+    return arr.astype(np.uint16)
+
+
+def decode_frames(
+    update: FramesUpdate, limits: Limits, first_index: int
+) -> tuple[list[Frame], dict[int, str]]:
+    """Wire frames -> library frames (422 on anything malformed, 413 on too large images)."""
+    labels: dict[int, str] = {}
+    for k, v in update.instance_labels.items():
+        try:
+            iid = int(k)
+        except ValueError:
+            raise InputError(f"instance_labels key {k!r} is not an integer id") from None
+        if iid <= 0 or not v.strip():
+            raise InputError(f"instance_labels: id {k} must be > 0 with a non-empty label")
+        labels[iid] = v.strip()
+    frames = []
+    for i, f in enumerate(update.frames):
+        where = f"frames[{i}]"
+        rgb = decode_image(
+            _b64decode(f.rgb_base64, f"{where}.rgb_base64", limits.max_image_bytes),
+            limits,
+            f"{where}.rgb",
+        )
+        raw = _uint16_png(
+            _b64decode(f.depth_base64, f"{where}.depth_base64", limits.max_image_bytes),
+            f"{where}.depth",
+        )
+        depth = (raw.astype(np.float32) / np.float32(f.depth_scale)).astype(np.float32)
+        inst = None
+        if f.instances_base64 is not None:
+            inst = _uint16_png(
+                _b64decode(f.instances_base64, f"{where}.instances_base64", limits.max_image_bytes),
+                f"{where}.instances",
+            ).astype(np.int32)
+        try:
+            pose = check_pose(np.asarray(f.pose, dtype=np.float64).reshape(4, 4), f"{where}.pose")
+        except ValueError as exc:
+            raise InputError(str(exc)) from exc
+        h, w = depth.shape
+        k = f.intrinsics
+        try:
+            intr = Intrinsics(k.fx, k.fy, k.cx, k.cy, k.width or w, k.height or h)
+            frames.append(
+                Frame(
+                    index=first_index + i,
+                    name=f.name or f"update-{first_index + i}",
+                    rgb=rgb,
+                    depth=depth,
+                    pose=pose,
+                    intrinsics=intr,
+                    instances=inst,
+                )
+            )
+        except ValueError as exc:
+            raise InputError(f"{where}: {exc}") from exc
+    return frames, labels

@@ -1,0 +1,112 @@
+"""``/v1/scenes/{id}/regions|objects|localize``: position inference and localization."""
+
+from __future__ import annotations
+
+from email.message import Message
+
+from fastapi import APIRouter, Request
+from starlette.datastructures import UploadFile
+
+from topofield.errors import InputError
+from topofield_client.models import (
+    LocalizeRequest,
+    LocalizeResult,
+    ObjectQuery,
+    ObjectResult,
+    RegionQuery,
+    RegionResult,
+)
+from topofield_service import operations as ops
+from topofield_service.deps import ReadAuth, SceneDep, StateDep
+from topofield_service.problems import PROBLEM_RESPONSES, ServiceError, TooLargeError
+
+__all__ = ["router"]
+
+router = APIRouter(
+    prefix="/v1/scenes", tags=["queries"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
+)
+
+
+@router.post("/{scene_id}/regions")
+async def infer_regions(body: RegionQuery, scene: SceneDep, state: StateDep) -> RegionResult:
+    """Region of each point (paper: position attribute inference): label, label index, the
+    map's region vertex and per-region probabilities. 413 beyond the per-request point limit."""
+    return await state.run(ops.infer_regions, scene, body, state.limits)
+
+
+@router.post("/{scene_id}/objects")
+async def infer_objects(body: ObjectQuery, scene: SceneDep, state: StateDep) -> ObjectResult:
+    """Object at each point (None = background) with its score."""
+    return await state.run(ops.infer_objects, scene, body, state.limits)
+
+
+_MULTIPART_SCHEMA = {
+    "type": "object",
+    "properties": {
+        "image": {"type": "string", "format": "binary", "description": "PNG or JPEG"},
+        "top_k": {"type": "integer", "minimum": 1, "maximum": 10000},
+        "heatmap": {"type": "boolean", "default": False},
+    },
+    "required": ["image"],
+}
+
+
+def _form_bool(value: object, name: str) -> bool:
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off", ""):
+        return False
+    raise InputError(f"{name} must be true or false, got {value!r}")
+
+
+def _form_int(value: object, name: str) -> int:
+    try:
+        return int(str(value))
+    except ValueError:
+        raise InputError(f"{name} must be an integer, got {value!r}") from None
+
+
+@router.post(
+    "/{scene_id}/localize",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": "#/components/schemas/LocalizeRequest"}},
+                "multipart/form-data": {"schema": _MULTIPART_SCHEMA},
+            },
+        }
+    },
+)
+async def localize(request: Request, scene: SceneDep, state: StateDep) -> LocalizeResult:
+    """Where is this text ("sink in the kitchen") or this view? JSON with ``text`` or
+    ``image_base64``, or a multipart upload with an ``image`` file: the best points, clusters
+    (boxes with their regions), the view's region and optionally a top-down heatmap."""
+    msg = Message()
+    msg["content-type"] = request.headers.get("content-type", "application/json")
+    ctype = msg.get_content_type()
+    limits = state.limits
+    if ctype == "multipart/form-data":
+        async with request.form(max_files=1, max_fields=8) as form:
+            upload = form.get("image")
+            if not isinstance(upload, UploadFile):
+                raise InputError("multipart localize needs an 'image' file field")
+            if upload.size is not None and upload.size > limits.max_image_bytes:
+                raise TooLargeError(
+                    f"image is {upload.size} bytes, more than {limits.max_image_bytes}"
+                )
+            data = await upload.read(limits.max_image_bytes + 1)
+            top_k = _form_int(form["top_k"], "top_k") if "top_k" in form else None
+            heatmap = _form_bool(form.get("heatmap", "false"), "heatmap")
+        if top_k is not None and not 1 <= top_k <= 10_000:
+            raise InputError("top_k must be between 1 and 10000")
+        return await state.run(ops.localize, scene, None, limits, data, top_k, heatmap)
+    if ctype != "application/json":
+        raise ServiceError(
+            f"send application/json or multipart/form-data, not {ctype}",
+            status=415,
+            slug="unsupported-media-type",
+        )
+    body = LocalizeRequest.model_validate(ops.loads_strict(await request.body()))
+    return await state.run(ops.localize, scene, body, limits)

@@ -1,0 +1,176 @@
+"""``/v1/scenes``: list, read, create (a build job) and delete scenes."""
+
+from __future__ import annotations
+
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, Response, status
+from starlette.concurrency import run_in_threadpool
+
+from topofield.errors import SceneNotFoundError
+from topofield.scan.formats import FORMATS
+from topofield.store import SceneBundle
+from topofield_client.models import JobPublic, SceneCreate, ScenePublic, ScenesPublic
+from topofield_service.deps import ReadAuth, SceneIdPath, ServiceState, StateDep, WriteAuth
+from topofield_service.problems import PROBLEM_RESPONSES, BusyError, ServiceError
+from topofield_service.tasks import SCANS_DIR, build_task
+
+__all__ = ["router", "scene_public"]
+
+router = APIRouter(prefix="/v1/scenes", tags=["scenes"], responses=PROBLEM_RESPONSES)
+
+
+def scene_public(
+    state: ServiceState, bundle: SceneBundle, with_metrics: bool = True
+) -> ScenePublic:
+    """The manifest summary of a bundle, with whether it is loaded and busy."""
+    m = bundle.manifest
+    loaded = state.registry.loaded()
+    active = state.jobs.active_for(bundle.scene_id)
+    metrics: dict[str, Any] = dict(m.get("metrics", {})) if with_metrics else {}
+    if "evaluation" in metrics and isinstance(metrics["evaluation"], dict):
+        metrics["evaluation"] = {
+            k: v for k, v in metrics["evaluation"].items() if k != "text_results"
+        }
+    return ScenePublic(
+        scene_id=bundle.scene_id,
+        mode=m.get("mode"),
+        preset=m.get("preset"),
+        revision=int(m.get("revision", 0)),
+        created=m.get("created"),
+        updated=m.get("updated"),
+        size_bytes=bundle.size_bytes,
+        encoders=m.get("encoders", {}),
+        metrics=metrics,
+        region_labels=m.get("region_labels", []),
+        object_labels=m.get("object_labels", []),
+        build_seconds=m.get("build_seconds"),
+        loaded=bundle.scene_id in loaded,
+        memory_bytes=loaded.get(bundle.scene_id),
+        active_job=active.id if active else None,
+    )
+
+
+def _list(state: ServiceState) -> ScenesPublic:
+    scenes = []
+    for sid in state.store.list():
+        try:
+            scenes.append(scene_public(state, state.store.open(sid), with_metrics=False))
+        except SceneNotFoundError:  # deleted meanwhile
+            continue
+    return ScenesPublic(scenes=scenes, count=len(scenes))
+
+
+@router.get("", dependencies=[ReadAuth])
+async def list_scenes(state: StateDep) -> ScenesPublic:
+    """Every scene in the store (without metrics; read one scene for those)."""
+    return await run_in_threadpool(_list, state)
+
+
+@router.get("/{scene_id}", dependencies=[ReadAuth])
+async def read_scene(scene_id: SceneIdPath, state: StateDep) -> ScenePublic:
+    """One scene: mode, encoders, metrics, revision, timestamps, size, whether it is loaded."""
+    scene = state.registry.peek(scene_id)
+    bundle = (
+        scene.bundle if scene is not None else await run_in_threadpool(state.store.open, scene_id)
+    )
+    return scene_public(state, bundle)
+
+
+def _scan_path(state: ServiceState, raw: str) -> Path:
+    root = state.settings.effective_scan_root
+    path = Path(raw)
+    if not path.is_absolute():
+        path = root / path
+    path = path.resolve()
+    if not path.is_relative_to(root):
+        raise ServiceError(
+            f"scan path {raw!r} is outside the allowed scan root {root}",
+            status=403,
+            slug="scan-path-forbidden",
+        )
+    if not path.is_dir():
+        raise ServiceError(
+            f"scan path {raw!r} is not a directory", status=422, slug="invalid-input"
+        )
+    return path
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    dependencies=[WriteAuth],
+    responses={202: {"description": "The build job, queued"}},
+)
+async def create_scene(body: SceneCreate, state: StateDep, response: Response) -> JobPublic:
+    """Build a scene from a scan on the server (inside the allowed scan root) or a synthetic
+    spec, as a job. 409 when the scene exists (without ``replace``) or a job runs on it."""
+    if body.scene_id == SCANS_DIR:
+        raise ServiceError(f"scene id {SCANS_DIR!r} is reserved", status=422, slug="invalid-input")
+    scan_path = _scan_path(state, body.scan_path) if body.scan_path is not None else None
+    if body.build.scan_format != "auto" and body.build.scan_format not in FORMATS:
+        raise ServiceError(
+            f"unknown scan format {body.build.scan_format!r}; known: auto, {', '.join(sorted(FORMATS))}",
+            status=422,
+            slug="invalid-input",
+        )
+    store = state.store
+
+    def check() -> None:
+        active = state.jobs.active_for(body.scene_id)
+        if active is not None:
+            raise BusyError(
+                f"scene {body.scene_id} is busy: job {active.id} ({active.kind}) is {active.state}",
+                job=active.id,
+            )
+        if not body.replace and store.exists(body.scene_id):
+            raise BusyError(
+                f"scene {body.scene_id} exists; send replace: true to rebuild it",
+                slug="exists",
+            )
+
+    job = state.jobs.submit(
+        "build",
+        body.scene_id,
+        partial(
+            build_task,
+            scene_id=body.scene_id,
+            scan_path=scan_path,
+            synthetic=body.synthetic,
+            options=body.build,
+            settings=state.settings,
+            store=store,
+            registry=state.registry,
+        ),
+        check=check,
+    )
+    response.headers["Location"] = f"/v1/jobs/{job.id}"
+    return job.public()
+
+
+@router.delete(
+    "/{scene_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    dependencies=[WriteAuth],
+    response_class=Response,
+)
+async def delete_scene(scene_id: SceneIdPath, state: StateDep) -> Response:
+    """Delete a scene's bundle (409 while a job builds or updates it)."""
+
+    def delete() -> None:
+        with state.jobs.lock:  # no job can start on the scene meanwhile
+            active = state.jobs.active_for(scene_id)
+            if active is not None:
+                raise BusyError(
+                    f"scene {scene_id} is busy: job {active.id} ({active.kind}) is {active.state}",
+                    job=active.id,
+                )
+            state.store.delete(scene_id)
+
+    await run_in_threadpool(delete)
+    state.registry.unload(scene_id)
+    state.updates.forget(scene_id)
+    state.registry.notify("deleted", scene_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,163 @@
+"""Service settings from ``TOPOFIELD_*`` environment variables (pydantic-settings), validated at
+start: an invalid setting stops the service with a message naming it.
+
+Lists (``TOPOFIELD_ZENOH_LISTEN``, ``TOPOFIELD_ZENOH_CONNECT``, ``TOPOFIELD_PRELOAD_SCENES``)
+are JSON arrays or comma-separated.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Settings", "load_settings"]
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+_DEVICE = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+
+
+def _split_list(value: Any) -> Any:
+    if isinstance(value, str):
+        text = value.strip()
+        if not text:
+            return []
+        if text.startswith("["):
+            return json.loads(text)
+        return [v.strip() for v in text.split(",") if v.strip()]
+    return value
+
+
+class Settings(BaseSettings):
+    """Everything the service is configured with."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="TOPOFIELD_", extra="forbid", validate_default=True, frozen=True
+    )
+
+    store_path: Path = Path("store")
+    """Directory of the scene store (created when missing)."""
+    host: str = "127.0.0.1"
+    """Interface to listen on (``0.0.0.0`` in containers)."""
+    port: int = Field(8000, ge=0, le=65535)
+    """HTTP port (0 = any free port)."""
+    max_loaded_scenes: int = Field(4, ge=1, le=1024)
+    """Scenes kept in memory at once (least recently used ones are unloaded)."""
+    memory_budget_mb: float = Field(4096.0, gt=0)
+    """Memory the loaded scenes may take together (field + index), MiB; the most recently used
+    scene stays loaded even when it alone is larger."""
+    max_points_per_request: int = Field(100_000, ge=1, le=10_000_000)
+    """Most points one regions / objects request may carry (more: 413)."""
+    max_image_bytes: int = Field(8 * 1024 * 1024, ge=1024)
+    """Largest image a request may carry, bytes (decoded; more: 413)."""
+    max_body_bytes: int = Field(64 * 1024 * 1024, ge=4096)
+    """Largest request body, bytes (more: 413, refused before the body is read)."""
+    api_token: SecretStr | None = None
+    """When set, mutating routes need ``Authorization: Bearer <token>`` (401 without, 403 when
+    wrong)."""
+    protect_reads: bool = False
+    """Also require the token on reads and queries."""
+    scan_root: Path | None = None
+    """Server-side scan paths must lie inside this directory (default: the store's parent)."""
+    device: str = "cpu"
+    """Torch device of the fields (``cpu``, ``cuda``, ``cuda:1``)."""
+    job_workers: int = Field(1, ge=1, le=32)
+    """Worker threads running builds and map updates."""
+    query_workers: int = Field(4, ge=1, le=256)
+    """Worker threads answering zenoh queries and robot poses."""
+    max_jobs_kept: int = Field(200, ge=10)
+    """Finished job records kept (oldest removed first)."""
+    preload_scenes: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Scenes loaded at start (readiness waits for them); ``*`` = every scene in the store."""
+    zenoh_enabled: bool = False
+    """Serve queries and streams over zenoh too."""
+    zenoh_mode: Literal["peer", "client"] = "peer"
+    zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``."""
+    zenoh_connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Endpoints to connect to (other services, a router)."""
+    zenoh_multicast: bool = False
+    """Multicast scouting (finds peers on the LAN)."""
+    zenoh_gossip: bool = True
+    """Gossip scouting over existing links (peers find each other through a common peer)."""
+    zenoh_prefix: str = Field("topofield", pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
+    """First part of every key."""
+    llm_url: str | None = None
+    """OpenAI-compatible chat-completions base URL of the edge validator (builds with
+    ``validator: llm`` and map updates use it)."""
+    llm_model: str | None = None
+    llm_api_key: SecretStr | None = None
+
+    @field_validator("preload_scenes", "zenoh_listen", "zenoh_connect", mode="before")
+    @classmethod
+    def _lists(cls, value: Any) -> Any:
+        return _split_list(value)
+
+    @field_validator("zenoh_listen", "zenoh_connect")
+    @classmethod
+    def _endpoints(cls, value: list[str]) -> list[str]:
+        for e in value:
+            if not _ENDPOINT.match(e):
+                raise ValueError(f"{e!r} is not a zenoh endpoint like tcp/127.0.0.1:7447")
+        return value
+
+    @field_validator("device")
+    @classmethod
+    def _device(cls, value: str) -> str:
+        if not _DEVICE.match(value):
+            raise ValueError(f"device must be cpu, cuda, cuda:N or mps, got {value!r}")
+        return value
+
+    @field_validator("llm_url")
+    @classmethod
+    def _url(cls, value: str | None) -> str | None:
+        if value is not None and not re.match(r"^https?://\S+$", value):
+            raise ValueError(f"llm_url must be an http(s) URL, got {value!r}")
+        return value
+
+    @field_validator("api_token")
+    @classmethod
+    def _token(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value()) < 8:
+            raise ValueError("api_token must be at least 8 characters")
+        return value
+
+    @field_validator("scan_root")
+    @classmethod
+    def _scan_root(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_dir():
+            raise ValueError(f"scan_root {value} is not a directory")
+        return value
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Settings:
+        if self.store_path.exists() and not self.store_path.is_dir():
+            raise ValueError(f"store_path {self.store_path} exists and is not a directory")
+        if self.max_body_bytes < self.max_image_bytes:
+            raise ValueError("max_body_bytes must be at least max_image_bytes")
+        if (self.llm_url is None) != (self.llm_model is None):
+            raise ValueError("set both llm_url and llm_model, or neither")
+        if self.zenoh_enabled and self.zenoh_mode == "client" and not self.zenoh_connect:
+            raise ValueError("zenoh client mode needs zenoh_connect endpoints")
+        return self
+
+    @property
+    def effective_scan_root(self) -> Path:
+        """The directory server-side scan paths must lie in (resolved)."""
+        root = self.scan_root if self.scan_root is not None else self.store_path.parent
+        return Path(root).resolve()
+
+    def public(self) -> dict[str, Any]:
+        """The settings without secrets (for logs)."""
+        out = self.model_dump(mode="json", exclude={"api_token", "llm_api_key"})
+        out["api_token"] = "set" if self.api_token else None
+        return out
+
+
+def load_settings(**overrides: Any) -> Settings:
+    """Settings from the environment, with explicit overrides (the CLI's flags)."""
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})

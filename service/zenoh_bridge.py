@@ -1,0 +1,305 @@
+"""The service on zenoh: queryables mirroring the query endpoints, map publication, robot poses.
+
+Per scene in the store (and every scene created later) the bridge declares::
+
+    <prefix>/<scene>/regions | objects | localize | plan | topomap     queryables (JSON)
+    <prefix>/<scene>/robot/*/pose                                       subscriber
+
+Queries are validated with the same wire models and limits as HTTP and answered by the same
+code (:mod:`topofield_service.operations`); an error is an error reply ``{"error": {problem}}``.
+zenoh calls the callbacks on its own threads: they only hand the query to a worker pool, which
+replies and then drops the query (that finalises it for the querier). No exception leaves a
+callback, so a bad query never kills a queryable.
+
+The map is published on ``<prefix>/<scene>/topomap`` whenever it changes (rebuild, update).
+Each pose on ``.../robot/<robot>/pose`` is answered with the robot's region on
+``.../robot/<robot>/region`` (poses of one robot are coalesced: a slow answer never queues a
+backlog, the newest pose wins); a malformed pose gets ``{"error": ...}`` on
+``.../robot/<robot>/error``.
+
+Scale-out: several service processes on one zenoh network, each with its own store, declare
+queryables only for their own scenes, so a get for a scene reaches the process holding it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
+from typing import Any
+
+import zenoh
+
+from topofield.errors import InputError
+from topofield.scene import Scene
+from topofield_client.models import (
+    LocalizeRequest,
+    ObjectQuery,
+    PlanRequest,
+    RegionQuery,
+    RobotPose,
+)
+from topofield_client.zenoh import key as make_key
+from topofield_client.zenoh import make_config
+from topofield_service import operations as ops
+from topofield_service.problems import TooLargeError, problem_for
+from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.settings import Settings
+
+__all__ = ["RESOURCES", "ZenohBridge"]
+
+log = logging.getLogger(__name__)
+
+RESOURCES = ("regions", "objects", "localize", "plan", "topomap")
+_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+def _handlers(limits: ops.Limits) -> dict[str, Callable[[Scene, Any], bytes]]:
+    def regions(scene: Scene, body: Any) -> bytes:
+        return (
+            ops.infer_regions(scene, RegionQuery.model_validate(body), limits)
+            .model_dump_json()
+            .encode()
+        )
+
+    def objects(scene: Scene, body: Any) -> bytes:
+        return (
+            ops.infer_objects(scene, ObjectQuery.model_validate(body), limits)
+            .model_dump_json()
+            .encode()
+        )
+
+    def localize(scene: Scene, body: Any) -> bytes:
+        req = LocalizeRequest.model_validate(body)
+        return ops.localize(scene, req, limits).model_dump_json().encode()
+
+    def plan(scene: Scene, body: Any) -> bytes:
+        return ops.plan_route(scene, PlanRequest.model_validate(body)).model_dump_json().encode()
+
+    def topomap(scene: Scene, body: Any) -> bytes:
+        fmt = (body or {}).get("format", "topofield") if isinstance(body, dict) else "topofield"
+        if fmt not in ("topofield", "node-link"):
+            raise InputError(f"format must be 'topofield' or 'node-link', got {fmt!r}")
+        return ops.topomap_bytes(scene, fmt)
+
+    return {
+        "regions": regions,
+        "objects": objects,
+        "localize": localize,
+        "plan": plan,
+        "topomap": topomap,
+    }
+
+
+class ZenohBridge:
+    """One zenoh session serving the scenes of one service process."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        store: ServiceStore,
+        registry: SceneRegistry,
+        limits: ops.Limits,
+        executor: ThreadPoolExecutor,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.registry = registry
+        self.limits = limits
+        self.prefix = settings.zenoh_prefix
+        self.session: zenoh.Session | None = None
+        self._handlers = _handlers(limits)
+        self._declared: dict[str, list[Any]] = {}
+        self._lock = threading.Lock()
+        self._pool = executor  # the service's query workers (shared with HTTP)
+        self._poses: dict[tuple[str, str], bytes] = {}
+        self._pose_busy: set[tuple[str, str]] = set()
+        self.published = 0
+        """Map publications so far."""
+
+    def key(self, scene_id: str, *parts: str) -> str:
+        return make_key(scene_id, *parts, prefix=self.prefix)
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the session, declare every scene of the store, follow scene changes."""
+        s = self.settings
+        config = make_config(
+            s.zenoh_mode, s.zenoh_connect, s.zenoh_listen, s.zenoh_multicast, s.zenoh_gossip
+        )
+        self.session = zenoh.open(config)
+        for scene_id in self.store.list():
+            self.declare(scene_id)
+        self.registry.add_listener(self._on_scene)
+        log.info(
+            "zenoh %s session %s: listen %s, connect %s, %d scenes",
+            s.zenoh_mode,
+            self.session.zid(),
+            s.zenoh_listen,
+            s.zenoh_connect,
+            len(self._declared),
+        )
+
+    @property
+    def is_open(self) -> bool:
+        return self.session is not None and not self.session.is_closed()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+        with self._lock:
+            declared, self._declared = self._declared, {}
+        for entities in declared.values():
+            for e in entities:
+                self._undeclare(e)
+        if self.session is not None and not self.session.is_closed():
+            self.session.close()
+
+    @staticmethod
+    def _undeclare(entity: Any) -> None:
+        try:
+            entity.undeclare()
+        except Exception:  # already gone with the session
+            log.debug("undeclare failed", exc_info=True)
+
+    # --- scenes ------------------------------------------------------------------------------
+    def scenes(self) -> list[str]:
+        """Scene ids with declared queryables."""
+        with self._lock:
+            return sorted(self._declared)
+
+    def declare(self, scene_id: str) -> None:
+        """Declare the queryables and the pose subscriber of a scene (once)."""
+        assert self.session is not None
+        with self._lock:
+            if scene_id in self._declared:
+                return
+            entities: list[Any] = [
+                self.session.declare_queryable(
+                    self.key(scene_id, r), partial(self._on_query, scene_id, r)
+                )
+                for r in RESOURCES
+            ]
+            entities.append(
+                self.session.declare_subscriber(
+                    self.key(scene_id, "robot", "*", "pose"), partial(self._on_pose, scene_id)
+                )
+            )
+            self._declared[scene_id] = entities
+
+    def undeclare(self, scene_id: str) -> None:
+        """Stop serving a scene (it was deleted)."""
+        with self._lock:
+            entities = self._declared.pop(scene_id, [])
+        for e in entities:
+            self._undeclare(e)
+
+    def _on_scene(self, event: str, scene_id: str, scene: Scene | None) -> None:
+        if not self.is_open:
+            return
+        if event == "deleted":
+            self.undeclare(scene_id)
+            return
+        self.declare(scene_id)
+        if event == "changed" and scene is not None:
+            self.publish_topomap(scene)
+
+    def publish_topomap(self, scene: Scene) -> None:
+        """Put the scene's current map on ``<prefix>/<scene>/topomap``."""
+        if not self.is_open or scene.topomap is None:
+            return
+        assert self.session is not None
+        self.session.put(
+            self.key(scene.scene_id, "topomap"), ops.topomap_bytes(scene), encoding=_JSON
+        )
+        self.published += 1
+
+    # --- queries -----------------------------------------------------------------------------
+    def _on_query(self, scene_id: str, resource: str, query: zenoh.Query) -> None:
+        """zenoh thread: hand the query to the pool (never block here, never raise)."""
+        try:
+            self._pool.submit(self._answer, scene_id, resource, query)
+        except RuntimeError:  # shutting down
+            self._reply_error(query, self.key(scene_id, resource), RuntimeError("shutting down"))
+
+    def _body(self, query: zenoh.Query) -> Any:
+        if query.payload is None:
+            return None
+        raw = query.payload.to_bytes()
+        if len(raw) > self.settings.max_body_bytes:
+            raise TooLargeError(
+                f"query payload is {len(raw)} bytes, more than {self.settings.max_body_bytes}"
+            )
+        return ops.loads_strict(raw) if raw.strip() else None
+
+    def _answer(self, scene_id: str, resource: str, query: zenoh.Query) -> None:
+        k = self.key(scene_id, resource)
+        try:
+            with query:
+                try:
+                    body = self._body(query)
+                    if resource == "topomap" and body is None:
+                        fmt = query.parameters.get("format")
+                        body = {"format": fmt} if fmt else None
+                    scene = self.registry.get(scene_id)
+                    data = self._handlers[resource](scene, body)
+                except Exception as exc:
+                    self._reply_error(query, k, exc)
+                else:
+                    query.reply(k, data, encoding=_JSON)
+        except Exception:  # the query itself failed (e.g. the querier is gone)
+            log.debug("zenoh reply on %s failed", k, exc_info=True)
+
+    @staticmethod
+    def _reply_error(query: zenoh.Query, k: str, exc: BaseException) -> None:
+        p = problem_for(exc, k)
+        doc = {"error": p.model_dump(mode="json", exclude_none=True)}
+        try:
+            query.reply_err(json.dumps(doc), encoding=_JSON)
+        except Exception:
+            log.debug("zenoh error reply on %s failed", k, exc_info=True)
+
+    # --- robot poses -------------------------------------------------------------------------
+    def _on_pose(self, scene_id: str, sample: zenoh.Sample) -> None:
+        """zenoh thread: keep the newest pose per robot, answer from the pool."""
+        try:
+            parts = str(sample.key_expr).split("/")
+            robot = parts[-2]
+            slot = (scene_id, robot)
+            with self._lock:
+                self._poses[slot] = sample.payload.to_bytes()
+                if slot in self._pose_busy:
+                    return
+                self._pose_busy.add(slot)
+            self._pool.submit(self._answer_poses, slot)
+        except Exception:
+            log.exception("pose on %s dropped", sample.key_expr)
+
+    def _answer_poses(self, slot: tuple[str, str]) -> None:
+        scene_id, robot = slot
+        while True:
+            with self._lock:
+                raw = self._poses.pop(slot, None)
+                if raw is None:
+                    self._pose_busy.discard(slot)
+                    return
+            try:
+                if len(raw) > 64 * 1024:
+                    raise TooLargeError("a pose message is larger than 64 KiB")
+                pose = RobotPose.model_validate(ops.loads_strict(raw))
+                answer = ops.robot_region(self.registry.get(scene_id), robot, pose)
+                out = self.key(scene_id, "robot", robot, "region")
+                data = answer.model_dump_json().encode()
+            except Exception as exc:
+                p = problem_for(exc, self.key(scene_id, "robot", robot, "pose"))
+                log.warning("bad pose from robot %s in %s: %s", robot, scene_id, p.detail)
+                out = self.key(scene_id, "robot", robot, "error")
+                data = json.dumps({"error": p.model_dump(mode="json", exclude_none=True)}).encode()
+            try:
+                if self.is_open:
+                    assert self.session is not None
+                    self.session.put(out, data, encoding=_JSON)
+            except Exception:
+                log.exception("cannot publish on %s", out)

@@ -1,0 +1,47 @@
+"""Fixtures of the service tests: the shared live service, HTTP and zenoh clients."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.service.live import Live, get_live, stop_live
+
+
+@pytest.fixture(scope="session")
+def live(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    """The real service (uvicorn + zenoh on loopback) over a copy of ``scene_store``."""
+    service, started = get_live(scene_store, tmp_path_factory.mktemp("live"))
+    yield service
+    if started:
+        stop_live()
+
+
+@pytest.fixture(scope="session")
+def http(live: Live) -> Iterator[httpx.Client]:
+    """A plain httpx client of the live service (exact statuses and headers)."""
+    with httpx.Client(base_url=live.base_url, timeout=60) as c:
+        yield c
+
+
+@pytest.fixture(scope="session")
+def topomap_doc(http: httpx.Client) -> dict[str, Any]:
+    """The "small" scene's map as served at the start."""
+    r = http.get("/v1/scenes/small/topomap")
+    assert r.status_code == 200
+    return r.json()
+
+
+@pytest.fixture(scope="session")
+def zclient(live: Live) -> Iterator[Any]:
+    """A zenoh client peer connected to the live service's endpoint (multicast off)."""
+    from topofield_client.zenoh import ZenohTopoFieldClient
+
+    with ZenohTopoFieldClient(connect=[live.zenoh_endpoint], multicast=False, timeout=30) as z:
+        time.sleep(0.3)  # let the declarations propagate
+        yield z

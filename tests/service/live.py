@@ -1,0 +1,186 @@
+"""A real service for the tests: uvicorn in a thread on a loopback port, zenoh on a loopback
+endpoint (multicast scouting off), over a copy of the session's scene store. Started once per
+test run and shared by tests/service and tests/clients."""
+
+from __future__ import annotations
+
+import base64
+import json
+import shutil
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+
+from topofield_service.app import create_app
+from topofield_service.settings import Settings
+
+__all__ = [
+    "Live",
+    "find_plannable",
+    "free_port",
+    "frames_payload",
+    "get_live",
+    "stop_live",
+    "wait_until",
+]
+
+MAX_POINTS = 5000
+MAX_IMAGE_BYTES = 2_000_000
+MAX_BODY_BYTES = 16_000_000
+
+
+def free_port() -> int:
+    """A free TCP port on the loopback interface."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_until(predicate: Any, timeout: float, interval: float = 0.05) -> Any:
+    """Poll ``predicate()`` until truthy (returned) or raise AssertionError after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"condition not met within {timeout} s")
+        time.sleep(interval)
+
+
+@dataclass
+class Live:
+    """The running service."""
+
+    root: Path
+    settings: Settings
+    app: Any
+    server: uvicorn.Server
+    thread: threading.Thread
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.settings.port}"
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        return self.settings.zenoh_listen[0]
+
+    @property
+    def store(self) -> Path:
+        return Path(self.settings.store_path)
+
+    @property
+    def state(self) -> Any:
+        return self.app.state.topofield
+
+
+_LIVE: Live | None = None
+_LOCK = threading.Lock()
+
+
+def start_server(app: Any, port: int) -> tuple[uvicorn.Server, threading.Thread]:
+    """uvicorn serving ``app`` on 127.0.0.1:``port`` in a thread, started."""
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="on")
+    )
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
+    thread.start()
+    wait_until(lambda: server.started or not thread.is_alive(), 120)
+    assert server.started, "uvicorn did not start"
+    return server, thread
+
+
+def get_live(scene_store: Path, root: Path) -> tuple[Live, bool]:
+    """The shared service (started on first call); the bool says whether this call started it."""
+    global _LIVE
+    with _LOCK:
+        if _LIVE is not None:
+            return _LIVE, False
+        store = root / "store"
+        shutil.copytree(scene_store, store)
+        port = free_port()
+        settings = Settings(
+            store_path=store,
+            host="127.0.0.1",
+            port=port,
+            scan_root=root,
+            zenoh_enabled=True,
+            zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"],
+            zenoh_multicast=False,
+            max_points_per_request=MAX_POINTS,
+            max_image_bytes=MAX_IMAGE_BYTES,
+            max_body_bytes=MAX_BODY_BYTES,
+            job_workers=1,
+        )
+        app = create_app(settings)
+        server, thread = start_server(app, port)
+        _LIVE = Live(root, settings, app, server, thread)
+        return _LIVE, True
+
+
+def stop_live() -> None:
+    """Shut the shared service down."""
+    global _LIVE
+    with _LOCK:
+        if _LIVE is None:
+            return
+        _LIVE.server.should_exit = True
+        _LIVE.thread.join(60)
+        _LIVE = None
+
+
+def frames_payload(
+    scan_dir: Path, indices: list[int]
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """Frames of a native scan as the frames endpoint takes them, and the instance labels."""
+    meta = json.loads((scan_dir / "scan.json").read_text())
+    poses = [
+        [float(x) for x in line.split()]
+        for line in (scan_dir / "poses.txt").read_text().splitlines()
+    ]
+    labels = {
+        k: v["label"] for k, v in json.loads((scan_dir / "instances.json").read_text()).items()
+    }
+
+    def b64(p: Path) -> str:
+        return base64.b64encode(p.read_bytes()).decode()
+
+    frames = []
+    for i in indices:
+        name = meta["frames"][i]
+        frames.append(
+            {
+                "name": name,
+                "rgb_base64": b64(scan_dir / "rgb" / f"{name}.png"),
+                "depth_base64": b64(scan_dir / "depth" / f"{name}.png"),
+                "depth_scale": meta["depth_scale"],
+                "pose": poses[i],
+                "intrinsics": {k: meta["intrinsics"][k] for k in ("fx", "fy", "cx", "cy")},
+                "instances_base64": b64(scan_dir / "instances" / f"{name}.png"),
+            }
+        )
+    return frames, labels
+
+
+def find_plannable(scene: Any) -> tuple[list[float], int, str]:
+    """(start, goal object id, goal text) that the library plans in-process on ``scene``."""
+    from topofield.errors import PlanningError
+
+    tm, planner = scene.topomap, scene.planner()
+    for o in tm.objects():
+        r = tm.region_of_object(o.id)
+        if r is None:
+            continue
+        start = [float(x) for x in r.bbox_center]
+        try:
+            planner.plan(start, o.id)
+        except PlanningError:
+            continue
+        return start, o.id, f"{o.class_name} in the {r.class_name}"
+    raise AssertionError("the test scene's map has no object the planner can reach")

@@ -1,0 +1,81 @@
+"""The API token: 401 without it on mutating routes, 403 when wrong, never in the logs."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from topofield_service.app import create_app
+from topofield_service.settings import Settings
+
+TOKEN = "s3cret-token-value"
+
+
+def run(
+    store: Path, protect_reads: bool, calls: list[tuple[str, str, dict[str, Any]]]
+) -> list[httpx.Response]:
+    async def go() -> list[httpx.Response]:
+        app = create_app(Settings(store_path=store, api_token=TOKEN, protect_reads=protect_reads))
+        out = []
+        async with app.router.lifespan_context(app):
+            transport = httpx.ASGITransport(app=app)
+            async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+                for method, path, kw in calls:
+                    out.append(await c.request(method, path, **kw))
+        return out
+
+    return asyncio.run(go())
+
+
+def bearer(token: str) -> dict[str, Any]:
+    return {"headers": {"Authorization": f"Bearer {token}"}}
+
+
+MUTATING = [
+    ("POST", "/v1/scenes", {"json": {"scene_id": "x"}}),  # no scan: 422 once past the token
+    ("DELETE", "/v1/scenes/x", {}),
+    ("DELETE", "/v1/jobs/abc", {}),
+    ("POST", "/v1/scenes/x/frames", {"json": {"frames": []}}),
+]
+
+
+def test_mutating_routes_need_the_token(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.DEBUG)
+    calls = []
+    for method, path, kw in MUTATING:
+        calls.append((method, path, kw))
+        calls.append((method, path, {**kw, **bearer("wrong-token-123")}))
+        calls.append((method, path, {**kw, **bearer(TOKEN)}))
+    calls.append(("GET", "/v1/scenes", {}))
+    calls.append(("POST", "/v1/scenes/x/regions", {"json": {"points": [[0, 0, 0]]}}))
+    responses = run(tmp_path / "store", False, calls)
+    for i in range(len(MUTATING)):
+        missing, wrong, right = responses[3 * i : 3 * i + 3]
+        assert missing.status_code == 401, missing.text
+        assert missing.headers["www-authenticate"] == "Bearer"
+        assert missing.headers["content-type"].startswith("application/problem+json")
+        assert wrong.status_code == 403, wrong.text
+        assert right.status_code not in (401, 403), right.text  # past the check: 404 / 422
+    reads = responses[-2:]
+    assert reads[0].status_code == 200
+    assert reads[1].status_code == 404  # reads are open: the unknown scene answers
+    assert TOKEN not in caplog.text
+    assert all(TOKEN not in r.text for r in responses)
+
+
+def test_protect_reads(tmp_path: Path) -> None:
+    a, b, c = run(
+        tmp_path / "store",
+        True,
+        [
+            ("GET", "/v1/scenes", {}),
+            ("GET", "/v1/scenes", bearer(TOKEN)),
+            ("POST", "/v1/scenes/x/regions", {"json": {"points": [[0, 0, 0]]}}),
+        ],
+    )
+    assert a.status_code == 401 and b.status_code == 200 and c.status_code == 401

@@ -1,0 +1,88 @@
+"""Scale-out over zenoh: a second service process holds another scene on the same zenoh
+network; a client connected to the first process only reaches both scenes, each answered by
+the process that holds it."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+from tests.service.live import Live, free_port, wait_until
+
+
+@pytest.fixture(scope="module")
+def second_service(
+    live: Live, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[dict[str, str]]:
+    root = tmp_path_factory.mktemp("second")
+    store = root / "store"
+    store.mkdir()
+    shutil.copytree(live.store / "small", store / "annex", ignore=shutil.ignore_patterns(".*"))
+    manifest = json.loads((store / "annex" / "manifest.json").read_text())
+    manifest["scene_id"] = "annex"
+    (store / "annex" / "manifest.json").write_text(json.dumps(manifest))
+    port, zport = free_port(), free_port()
+    env = {
+        **os.environ,
+        "TOPOFIELD_ZENOH_MULTICAST": "false",
+        "TOPOFIELD_PRELOAD_SCENES": "annex",
+    }
+    log = (root / "service.log").open("w")
+    cmd = [
+        sys.executable, "-m", "topofield.cli", "serve",  # through the CLI plugin hook
+        "--store", str(store), "--port", str(port), "--log-level", "warning",
+        "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--zenoh-connect", live.zenoh_endpoint,
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+
+    def ready() -> bool:
+        assert proc.poll() is None, (root / "service.log").read_text()
+        try:
+            return httpx.get(f"{base}/readyz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    try:
+        wait_until(ready, 120, interval=0.25)
+        yield {"base_url": base, "zenoh": f"tcp/127.0.0.1:{zport}"}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+        log.close()
+
+
+def test_each_scene_is_answered_by_its_process(live: Live, second_service: dict[str, str]) -> None:
+    from topofield_client.zenoh import ZenohTopoFieldClient
+
+    # the first process knows nothing of "annex" over HTTP; the second only of "annex"
+    assert httpx.get(f"{live.base_url}/v1/scenes/annex").status_code == 404
+    listed = httpx.get(f"{second_service['base_url']}/v1/scenes").json()
+    assert [s["scene_id"] for s in listed["scenes"]] == ["annex"]
+
+    main_zid = str(live.state.bridge.session.zid())
+    with ZenohTopoFieldClient(connect=[live.zenoh_endpoint], multicast=False, timeout=20) as z:
+        time.sleep(1.0)  # discovery of the second process through the first (gossip)
+        body = json.dumps({"points": [[1.0, 1.0, 1.0]], "probabilities": False})
+        repliers = {}
+        for scene in ("small", "annex"):
+            replies = list(z.session.get(f"topofield/{scene}/regions", payload=body, timeout=20))
+            assert len(replies) == 1 and replies[0].ok is not None, scene
+            repliers[scene] = str(replies[0].replier_id.zid)
+        assert repliers["small"] == main_zid
+        assert repliers["annex"] != main_zid
+        # the typed client reaches both; the same field gives the same answer
+        a, s = z.regions("annex", [[1.0, 1.0, 1.0]]), z.regions("small", [[1.0, 1.0, 1.0]])
+        assert a.region == s.region and a.labels == s.labels
