@@ -1,0 +1,231 @@
+"""Topometric mapping (paper, "Mapping"): a scan + the trained field -> a :class:`TopoMap`.
+
+Stages (timed separately in ``meta["build_seconds"]``):
+
+1. objects — detections with confidence above ``min_detection_score`` in every
+   ``frame_stride``-th frame are back-projected and merged across frames into instances; those
+   seen in at least ``min_observations`` frames become object vertices. This pass also measures
+   the floor and ceiling heights from the frames' points.
+2. regions — free space sampled on a grid just above the floor, labelled by the field, split into
+   connected pieces per label (see :mod:`topofield.topomap.layout`).
+3. entrances — where two region vertices meet on walkable space.
+4. edges — candidates from geometry (:mod:`topofield.topomap.edges`), validated by an
+   :class:`~topofield.topomap.validators.EdgeValidator`, then template captions.
+
+World frame: metres, z up, x = east, y = north.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from topofield.perception.protocols import Detector, TextEncoder
+from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.scan import Scan
+from topofield.topomap.config import MapConfig, RegionOracle
+from topofield.topomap.edges import (
+    add_validated,
+    assign_objects,
+    object_object_candidates,
+    object_region_votes,
+    refresh_captions,
+    region_edges,
+)
+from topofield.topomap.layout import (
+    FreeSpaceLabels,
+    add_entrance_vertices,
+    add_region_vertices,
+    find_entrances,
+    find_region_pieces,
+    label_free_space,
+    refine_region_boxes,
+)
+from topofield.topomap.objects import ObjectTracker, observe_detection, track_vertex
+from topofield.topomap.schema import MapMeta, TopoMap
+from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
+
+__all__ = ["BuildState", "build_topomap", "default_detector", "track_objects"]
+
+
+@dataclass
+class BuildState:
+    """What mapping learned beside the map (for updating and diagnostics)."""
+
+    labels: FreeSpaceLabels | None = None
+    """The labelled free-space samples."""
+    tracker: ObjectTracker | None = None
+    """All object tracks (also those seen too rarely to be vertices)."""
+    floor_z: float = 0.0
+    """Floor height, metres."""
+    height: float = 2.5
+    """Floor-to-ceiling height used for region boxes, metres."""
+    rejected: list[tuple[object, EdgeDecision]] = field(default_factory=list)
+    """Candidate edges the validator refused, with its decisions."""
+
+
+def default_detector(scan: Scan, config: MapConfig) -> Detector | None:
+    """The scan's own instance annotations as detector, or None when it has none."""
+    if len(scan.instance_table) == 0:
+        return None
+    from topofield.perception import get_detector
+
+    return get_detector(
+        "annotations", min_score=config.min_detection_score, instance_table=scan.instance_table
+    )
+
+
+def track_objects(
+    scan: Scan,
+    frame_indices: Sequence[int],
+    detector: Detector | None,
+    config: MapConfig,
+    tracker: ObjectTracker | None = None,
+) -> tuple[ObjectTracker, np.ndarray]:
+    """Detect, back-project and merge objects over the frames; also returns a sample (K,) of
+    the frames' point heights (z, metres) for floor / ceiling estimates."""
+    tracker = tracker or ObjectTracker(config)
+    heights = []
+    for frame in scan.frames(frame_indices):
+        pts, valid, _ = frame.points(16, *scan.depth_range)
+        heights.append(pts[valid, 2])
+        if detector is None:
+            continue
+        for det in detector.detect(frame, scan.instance_table):
+            if det.score < config.min_detection_score:
+                continue
+            obs = observe_detection(frame, det, config, scan.depth_range)
+            if obs is not None:
+                tracker.add(obs)
+    tracker.consolidate()
+    z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
+    return tracker, z
+
+
+def build_topomap(
+    scan: Scan,
+    oracle: RegionOracle,
+    occupancy: OccupancyGrid,
+    text_encoder: TextEncoder | None = None,
+    validator: EdgeValidator | None = None,
+    config: MapConfig | None = None,
+    detector: Detector | None = None,
+    frame_indices: Sequence[int] | None = None,
+    state: BuildState | None = None,
+) -> TopoMap:
+    """Build the topometric map of a scan from the field.
+
+    Args:
+        scan: posed RGB-D frames (objects are detected in them).
+        oracle: the field's region inference (:class:`~topofield.topomap.config.RegionOracle`).
+        occupancy: free space at robot height (world x-y).
+        text_encoder: sentence encoder for the default :class:`PriorValidator`.
+        validator: edge validator; None = ``PriorValidator(text_encoder)``.
+        config: mapping parameters.
+        detector: object detector; None = the scan's instance annotations (no objects when the
+            scan has none).
+        frame_indices: frames to use (default all).
+        state: filled with the labelled samples, object tracks and rejected edges when given.
+
+    Returns:
+        The map, ``meta.revision`` 0, with ``meta["build_seconds"]`` per stage.
+    """
+    config = config or MapConfig()
+    state = state if state is not None else BuildState()
+    validator = validator if validator is not None else PriorValidator(text_encoder)
+    frames = list(range(len(scan))) if frame_indices is None else [int(i) for i in frame_indices]
+    used = frames[:: config.frame_stride]
+    if detector is None:
+        detector = default_detector(scan, config)
+    timings: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+    tracker, heights = track_objects(scan, used, detector, config)
+    timings["objects"] = time.perf_counter() - t0
+    if config.floor_z is not None:
+        floor_z = float(config.floor_z)
+    else:
+        floor_z = float(np.percentile(heights, 1.0)) if len(heights) else 0.0
+    if config.region_height is not None:
+        height = float(config.region_height)
+    else:
+        height = float(np.percentile(heights, 99.5)) - floor_z if len(heights) else 2.5
+        height = max(height, 2.0)
+
+    topomap = TopoMap(
+        MapMeta(
+            revision=0,
+            region_labels=list(oracle.region_labels),
+            frames_seen=len(used),
+        )
+    )
+    t0 = time.perf_counter()
+    labels = label_free_space(occupancy, oracle, floor_z, config)
+    pieces = find_region_pieces(labels, config)
+    add_region_vertices(topomap, labels, pieces, floor_z, height, config)
+    timings["regions"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    add_entrance_vertices(topomap, find_entrances(labels, config), floor_z, config)
+    timings["entrances"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    points: dict[int, np.ndarray] = {}
+    for track in tracker.tracks:
+        if track.observations < config.min_observations:
+            continue
+        v = topomap.add_vertex(track_vertex(topomap, track))
+        track.vertex_id = v.id
+        points[v.id] = track.points
+    timings["object_vertices"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    objects = topomap.objects()
+    # provisional members (best vote) trim the region boxes; then vote again and validate
+    votes = object_region_votes(topomap, objects, oracle, config, points)
+    members: dict[int, list] = {}
+    for o in objects:
+        if votes.get(o.id):
+            members.setdefault(votes[o.id][0][0], []).append(o)
+    refine_region_boxes(topomap, labels, config, members)
+    votes = object_region_votes(topomap, objects, oracle, config, points)
+    _, rejected = assign_objects(topomap, objects, votes, validator, config)
+    _, rejected2 = add_validated(
+        topomap, object_object_candidates(topomap, config), validator, config
+    )
+    add_validated(topomap, region_edges(topomap), validator, config)
+    refresh_captions(topomap, config)
+    timings["edges"] = time.perf_counter() - t0
+
+    state.labels, state.tracker, state.floor_z, state.height = labels, tracker, floor_z, height
+    state.rejected = [*rejected, *rejected2]
+    meta = topomap.meta
+    extra = {
+        "scan": scan.name,
+        "floor_z": floor_z,
+        "region_height": height,
+        "validator": validator.name,
+        "build_seconds": {k: round(v, 4) for k, v in timings.items()},
+        "rejected_edges": [
+            {
+                "edge_type": e.edge_type,
+                "start_node": e.start_node,
+                "end_node": e.end_node,
+                "reason": d.reason,
+                "source": d.source,
+            }
+            for e, d in state.rejected
+        ],
+        "config": _jsonable(dataclasses.asdict(config)),
+    }
+    for k, v in extra.items():
+        setattr(meta, k, v)
+    return topomap
+
+
+def _jsonable(d: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}

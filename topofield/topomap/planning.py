@@ -1,0 +1,865 @@
+"""Planning on the topometric map (paper: "Topometric search for planning", supplement A.5).
+
+1. Resolve the start (a position, a vertex id or a text) and the goal (a vertex id or a text).
+   A text is matched to region vertices first (the supplement: "if the region of destination
+   object is declared, the search ... directly search among region nodes"), then to object
+   vertices by the similarity of its sentence embedding to "<class> in the <region>"; a text
+   that names only a region means that region.
+2. A* (the supplement's pseudocode, :func:`astar`) over the region and entrance vertices ->
+   the vertex route. ``PlannerConfig.route_cost="centers"`` is the supplement's cost (the
+   distance between box centres); the default ``"doors"`` runs the same A* from the start
+   position through entrance centres to the goal (straight-line costs and heuristic), which
+   does not make a route through a large room pay for a detour to its centre.
+3. Metric waypoints: 8-connected A* (:func:`grid_astar`, octile heuristic, no corner
+   cutting) on the occupancy grid inflated by the robot radius, inside the corridor of the
+   route's region and entrance boxes, to the goal (for an object: the first free cell beside it
+   along the way); line-of-sight shortcutting; densified to ``waypoint_spacing``; every waypoint
+   carries the region the field predicts there.
+
+World frame: metres, x = east, y = north, z up. Failures raise
+:class:`~topofield.errors.PlanningError` with ``reason`` one of ``unknown_start``,
+``unknown_target``, ``start_not_free``, ``goal_not_free``, ``unreachable``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from topofield.errors import InputError, PlanningError
+from topofield.perception.protocols import TextEncoder
+from topofield.scan.occupancy import OccupancyGrid
+from topofield.topomap.config import RegionOracle, oracle_labels
+from topofield.topomap.edges import region_for_point
+from topofield.topomap.schema import TopoMap, Vertex
+
+__all__ = [
+    "PlanResult",
+    "Planner",
+    "PlannerConfig",
+    "RouteStep",
+    "TextMatch",
+    "Waypoint",
+    "astar",
+    "grid_astar",
+    "path_length",
+]
+
+_SQRT2 = math.sqrt(2.0)
+_STOP = {
+    "the",
+    "a",
+    "an",
+    "in",
+    "at",
+    "of",
+    "to",
+    "go",
+    "near",
+    "inside",
+    "into",
+    "on",
+    "find",
+    "me",
+    "please",
+    "room",
+}
+
+
+@dataclass
+class PlannerConfig:
+    """Parameters of :class:`Planner`. Lengths in metres."""
+
+    robot_radius: float = 0.2
+    """Obstacles grow by this radius before metric planning (robot footprint)."""
+    resolution: float | None = 0.1
+    """Cell size of the planning grid (the occupancy grid is coarsened conservatively: a cell
+    is free only when all its fine cells are); None = the occupancy grid's own."""
+    corridor_pad: float = 0.5
+    """Route entrance boxes grow by this much to form, with the route's region boxes, the
+    corridor the metric path stays in (free space connected to the start when the corridor
+    does not connect)."""
+    region_pad: float = 0.1
+    """Route region boxes grow by this much in the corridor (beyond the wall face, not into
+    the next room)."""
+    approach: float = 0.3
+    """A path to an object ends at the first free cell within ``robot_radius + approach`` of
+    its box (the nearest one along the way)."""
+    waypoint_spacing: float = 0.25
+    """Longest distance between consecutive waypoints (the path is densified to it)."""
+    snap_distance: float = 0.6
+    """A start (or goal) in an obstacle moves to the nearest free cell within this distance."""
+    min_text_similarity: float = 0.3
+    """A text must reach this cosine similarity with a vertex text to name it."""
+    waypoint_height: float = 1.0
+    """Height of waypoints above the floor (``meta.floor_z`` of the map, else 0), metres."""
+    query_height: float = 0.05
+    """Height above the floor at which the field is asked for a waypoint's region (the
+    observed floor; see :attr:`MapConfig.sample_height`), metres."""
+    smooth: bool = True
+    """Shortcut the grid path where the straight line stays free."""
+    route_cost: str = "doors"
+    """How the vertex route is searched. ``"centers"``: the supplement's A* over region and
+    entrance vertices with the distance between box centres as cost; ``"doors"`` (default):
+    A* from the start position through entrance centres to the goal, with straight-line costs
+    (a route through a big room no longer pays for a detour to its centre, so the route is
+    also the short one on the floor)."""
+
+
+@dataclass
+class RouteStep:
+    """One vertex on the route."""
+
+    id: int
+    node_type: str
+    class_name: str
+
+
+@dataclass
+class Waypoint:
+    """A metric waypoint, world frame, metres."""
+
+    x: float
+    y: float
+    z: float
+    region: str | None
+    """Region label the field predicts at the waypoint (None when unsure)."""
+    region_vertex: int | None = None
+    """The region vertex holding the waypoint, when one does."""
+
+    def as_tuple(self) -> tuple[float, float, float, str | None]:
+        return (self.x, self.y, self.z, self.region)
+
+
+@dataclass
+class PlanResult:
+    """A planned route: vertices to visit and metric waypoints."""
+
+    start: tuple[float, float, float]
+    """Start position (snapped to free space), metres."""
+    start_vertex: int
+    """Region vertex the route starts in."""
+    goal_vertex: int
+    """The target vertex (object, region or entrance)."""
+    goal_position: tuple[float, float, float]
+    """Where the waypoints end (for an object: the free cell nearest to it)."""
+    route: list[RouteStep]
+    """Vertices from the start region to the goal (regions and entrances, then the object)."""
+    waypoints: list[Waypoint]
+    """Metric path, start to goal, at most ``waypoint_spacing`` apart."""
+    length: float
+    """Length of the waypoint path in x-y, metres."""
+    goal_match: TextMatch | None = None
+    """How a text goal was matched, when it was a text."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["route"] = [
+            {"id": s.id, "node_type": s.node_type, "class": s.class_name} for s in self.route
+        ]
+        return d
+
+
+@dataclass
+class TextMatch:
+    """How a text was resolved to a vertex."""
+
+    text: str
+    vertex: int
+    kind: str
+    """``"region"`` or ``"object"``."""
+    score: float
+    """Cosine similarity of the text with the vertex text (1.0 for an exact region name)."""
+    region_named: str | None = None
+    """The region label the text names, if any."""
+
+
+def path_length(xy: np.ndarray) -> float:
+    """Length of a polyline (N, 2), metres."""
+    xy = np.asarray(xy, dtype=np.float64)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+
+
+def astar(
+    neighbors: dict[int, list[int]],
+    positions: dict[int, np.ndarray],
+    start: int,
+    goal: int,
+) -> list[int] | None:
+    """A* of the supplement (Algorithm 1): cost d and heuristic h are Euclidean distances
+    between node positions. Returns the node path, or None ("No path found")."""
+
+    def h(n: int) -> float:
+        return float(np.linalg.norm(positions[n] - positions[goal]))
+
+    g = {start: 0.0}
+    came_from: dict[int, int] = {}
+    open_heap = [(h(start), 0, start)]
+    closed: set[int] = set()
+    tie = 1
+    while open_heap:
+        _, _, current = heapq.heappop(open_heap)
+        if current == goal:
+            path = [current]
+            while current in came_from:
+                current = came_from[current]
+                path.insert(0, current)
+            return path
+        if current in closed:
+            continue
+        closed.add(current)
+        for n in neighbors.get(current, ()):
+            tentative = g[current] + float(np.linalg.norm(positions[current] - positions[n]))
+            if tentative < g.get(n, math.inf):
+                came_from[n] = current
+                g[n] = tentative
+                heapq.heappush(open_heap, (tentative + h(n), tie, n))
+                tie += 1
+    return None
+
+
+def grid_astar(
+    free: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    goal_mask: np.ndarray | None = None,
+    slack: float = 0.0,
+) -> list[tuple[int, int]] | None:
+    """Shortest 8-connected path on a grid (octile heuristic, no corner cutting).
+
+    Args:
+        free: (H, W) bool, True where the robot may be.
+        start: (iy, ix) start cell (must be free).
+        goal: (iy, ix) goal cell; with ``goal_mask``, the centre the heuristic aims at.
+        goal_mask: optional (H, W) bool: the search ends at the first free cell of the mask it
+            reaches (the geodesically nearest one), e.g. every cell beside an object.
+        slack: with ``goal_mask``, the largest octile distance (cells) from ``goal`` to a cell of
+            the mask; the heuristic subtracts it and stays admissible.
+
+    Returns:
+        The cells from start to the goal, or None when unreachable. Step costs are 1 and
+        sqrt(2) cells.
+    """
+    h, w = free.shape
+    if not free[start]:
+        return None
+    if goal_mask is None:
+        if not free[goal]:
+            return None
+        targets = None
+        t = goal[0] * w + goal[1]
+    else:
+        targets = (goal_mask & free).ravel().tolist()
+        t = -1
+        if not any(targets):
+            return None
+    flat = free.ravel().tolist()  # python lists index faster than numpy scalars
+    s = start[0] * w + start[1]
+    gy, gx = goal
+    g = [math.inf] * (h * w)
+    parent = [-1] * (h * w)
+    closed = [False] * (h * w)
+    g[s] = 0.0
+    steps = [
+        (-1, 0, 1.0),
+        (1, 0, 1.0),
+        (0, -1, 1.0),
+        (0, 1, 1.0),
+        (-1, -1, _SQRT2),
+        (-1, 1, _SQRT2),
+        (1, -1, _SQRT2),
+        (1, 1, _SQRT2),
+    ]
+
+    def octile(y: int, x: int) -> float:
+        dy, dx = abs(y - gy), abs(x - gx)
+        return max(0.0, (dx + dy) + (_SQRT2 - 2.0) * min(dx, dy) - slack)
+
+    heap = [(octile(*start), 0.0, s)]
+    while heap:
+        _, gc, c = heapq.heappop(heap)
+        if closed[c]:
+            continue
+        if c == t or (targets is not None and targets[c]):
+            out = []
+            while c != -1:
+                out.append((c // w, c % w))
+                c = parent[c]
+            return out[::-1]
+        closed[c] = True
+        cy, cx = divmod(c, w)
+        for dy, dx, cost in steps:
+            ny, nx = cy + dy, cx + dx
+            if ny < 0 or ny >= h or nx < 0 or nx >= w:
+                continue
+            n = ny * w + nx
+            if not flat[n] or closed[n]:
+                continue
+            if dy and dx and not (flat[cy * w + nx] and flat[ny * w + cx]):
+                continue  # no cutting corners
+            ng = gc + cost
+            if ng < g[n]:
+                g[n] = ng
+                parent[n] = c
+                heapq.heappush(heap, (ng + octile(ny, nx), ng, n))
+    return None
+
+
+def _coarsen(free: np.ndarray, factor: int) -> np.ndarray:
+    """Coarse cell free only when all its fine cells are."""
+    if factor <= 1:
+        return free.copy()
+    h, w = free.shape
+    H, W = -(-h // factor), -(-w // factor)
+    pad = np.zeros((H * factor, W * factor), dtype=bool)
+    pad[:h, :w] = free
+    return pad.reshape(H, factor, W, factor).all(axis=(1, 3))
+
+
+class Planner:
+    """Routes on a :class:`TopoMap` with metric waypoints on an occupancy grid."""
+
+    def __init__(
+        self,
+        topomap: TopoMap,
+        occupancy: OccupancyGrid,
+        oracle: RegionOracle,
+        text_encoder: TextEncoder | None = None,
+        config: PlannerConfig | None = None,
+    ) -> None:
+        """Args:
+        topomap: the map (region, entrance and object vertices; region-entrance edges).
+        occupancy: free space at robot height.
+        oracle: region inference for the waypoints' regions (the field).
+        text_encoder: for text starts / goals; None loads the default sentence encoder when a
+            text first needs it.
+        config: planning parameters.
+        """
+        self.topomap = topomap
+        self.oracle = oracle
+        self.config = config or PlannerConfig()
+        self._encoder = text_encoder
+        self._emb: dict[str, np.ndarray] = {}
+        cfg = self.config
+        inflated = occupancy.inflated(cfg.robot_radius)
+        factor = 1
+        if cfg.resolution is not None and cfg.resolution > occupancy.resolution:
+            factor = max(1, round(cfg.resolution / occupancy.resolution))
+        self.resolution = occupancy.resolution * factor
+        self.origin = np.asarray(occupancy.origin, dtype=np.float64)
+        self.free = _coarsen(inflated.free, factor)
+        # 4-connected pieces of free space: what the 8-connected, corner-respecting A* can reach
+        self._pieces, n = ndimage.label(self.free)
+        sizes = np.bincount(self._pieces.ravel(), minlength=n + 1)
+        sizes[0] = 0
+        self._main = self._pieces == int(np.argmax(sizes)) if n else self.free.copy()
+        floor = getattr(topomap.meta, "floor_z", None)
+        floor_z = float(floor if isinstance(floor, int | float) else 0.0)
+        self.z = floor_z + cfg.waypoint_height
+        self.query_z = floor_z + cfg.query_height
+        # topological layer: regions and entrances joined by region-entrance edges
+        self.positions: dict[int, np.ndarray] = {}
+        self.neighbors: dict[int, list[int]] = {}
+        for v in topomap.iter_vertices():
+            if v.node_type in ("region", "entrance"):
+                self.positions[v.id] = np.asarray(v.bbox_center[:2], dtype=np.float64)
+                self.neighbors.setdefault(v.id, [])
+        for e in topomap.edges_of_type("region_entrance"):
+            self.neighbors[e.start_node].append(e.end_node)
+            self.neighbors[e.end_node].append(e.start_node)
+
+    # --- geometry helpers --------------------------------------------------------------------
+    def _cell(self, xy: np.ndarray) -> tuple[int, int]:
+        c = np.floor((np.asarray(xy[:2], dtype=np.float64) - self.origin) / self.resolution).astype(
+            int
+        )
+        return int(c[1]), int(c[0])
+
+    def _world(self, cells: np.ndarray) -> np.ndarray:
+        cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)  # (iy, ix)
+        return self.origin + (cells[:, ::-1] + 0.5) * self.resolution
+
+    def _box_mask(self, lo: np.ndarray, hi: np.ndarray, pad: float) -> np.ndarray:
+        h, w = self.free.shape
+        mask = np.zeros((h, w), dtype=bool)
+        c0 = np.floor((np.asarray(lo[:2]) - pad - self.origin) / self.resolution).astype(int)
+        c1 = np.ceil((np.asarray(hi[:2]) + pad - self.origin) / self.resolution).astype(int)
+        x0, y0 = max(0, c0[0]), max(0, c0[1])
+        x1, y1 = min(w, c1[0]), min(h, c1[1])
+        if x0 < x1 and y0 < y1:
+            mask[y0:y1, x0:x1] = True
+        return mask
+
+    def _nearest_free(
+        self, xy: np.ndarray, allowed: np.ndarray, max_distance: float
+    ) -> tuple[int, int] | None:
+        """Free cell of ``allowed`` nearest to ``xy`` within ``max_distance``."""
+        cy, cx = self._cell(xy)
+        h, w = allowed.shape
+        if 0 <= cy < h and 0 <= cx < w and allowed[cy, cx]:
+            return cy, cx
+        r = math.ceil(max_distance / self.resolution)
+        y0, y1, x0, x1 = max(0, cy - r), min(h, cy + r + 1), max(0, cx - r), min(w, cx + r + 1)
+        if y0 >= y1 or x0 >= x1:
+            return None
+        ys, xs = np.nonzero(allowed[y0:y1, x0:x1])
+        if len(ys) == 0:
+            return None
+        d = (ys + y0 - cy) ** 2 + (xs + x0 - cx) ** 2
+        k = int(np.argmin(d))
+        if d[k] > r * r:
+            return None
+        return int(ys[k] + y0), int(xs[k] + x0)
+
+    def _nearest_free_to_box(
+        self, lo: np.ndarray, hi: np.ndarray, allowed: np.ndarray, max_distance: float
+    ) -> tuple[int, int] | None:
+        """Free cell of ``allowed`` nearest to the x-y box ``lo``-``hi`` (within ``max_distance``
+        of the box)."""
+        mask = self._box_mask(lo, hi, max_distance) & allowed
+        ys, xs = np.nonzero(mask)
+        if len(ys) == 0:
+            return None
+        p = self._world(np.stack([ys, xs], axis=1))
+        gap = np.maximum(0.0, np.maximum(lo[:2] - p, p - hi[:2]))
+        d = np.linalg.norm(gap, axis=1)
+        centre = (np.asarray(lo[:2]) + np.asarray(hi[:2])) / 2
+        k = int(np.lexsort((np.linalg.norm(p - centre, axis=1), d))[0])
+        return int(ys[k]), int(xs[k])
+
+    # --- text -------------------------------------------------------------------------------
+    @property
+    def encoder(self) -> TextEncoder:
+        if self._encoder is None:
+            from topofield.perception import get_text_encoder
+
+            self._encoder = get_text_encoder("sbert")
+        return self._encoder
+
+    def _embed(self, texts: Sequence[str]) -> np.ndarray:
+        todo = [t for t in dict.fromkeys(texts) if t not in self._emb]
+        if todo:
+            for t, e in zip(todo, self.encoder.encode_texts(todo), strict=True):
+                self._emb[t] = e
+        return np.stack([self._emb[t] for t in texts])
+
+    def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
+        """The vertex a text names (see the module docstring); ``near`` (x, y) breaks ties by
+        distance. Raises ``PlanningError(reason="unknown_target")``."""
+        if not isinstance(text, str) or not text.strip():
+            raise InputError("a text target must be a non-empty string")
+        t = " ".join(re.findall(r"[a-z0-9]+", text.lower()))
+        regions = self.topomap.regions()
+        objects = self.topomap.objects()
+        labels = sorted({r.class_name for r in regions}, key=lambda s: -len(s))
+        named = next(
+            (lab for lab in labels if re.search(rf"\b{re.escape(lab.lower())}\b", t)), None
+        )
+        rest = t
+        if named is not None:
+            rest = re.sub(rf"\b{re.escape(named.lower())}\b", " ", rest)
+        rest_words = [w for w in rest.split() if w not in _STOP]
+        if named is None and regions:
+            sims = self._embed([t]) @ self._embed([r.lower() for r in labels]).T
+            k = int(np.argmax(sims[0]))
+            if not objects and sims[0, k] >= self.config.min_text_similarity:
+                named, rest_words = labels[k], []
+        if named is not None and not rest_words:
+            cands = [r for r in regions if r.class_name == named]
+            v = self._closest(cands, near)
+            return TextMatch(text, v.id, "region", 1.0, named)
+        pool = objects
+        if named is not None:
+            pool = [
+                o
+                for o in objects
+                if o.regions and self.topomap.vertex(o.regions[0]).class_name == named
+            ]
+            if not pool:
+                raise PlanningError(
+                    f"the map has no objects in a {named} to match {text!r}", "unknown_target"
+                )
+        classes = sorted({o.class_name for o in pool}, key=lambda s: -len(s))
+        said = next(
+            (
+                c
+                for c in classes
+                if re.search(rf"\b{re.escape(c.lower())}s?\b", " ".join(rest_words))
+            ),
+            None,
+        )
+        if said is None:
+            known = sorted({o.class_name for o in objects})
+            mentioned = next(
+                (
+                    c
+                    for c in known
+                    if re.search(rf"\b{re.escape(c.lower())}s?\b", " ".join(rest_words))
+                ),
+                None,
+            )
+            if mentioned is not None and named is not None:
+                where = sorted(
+                    {
+                        self.topomap.vertex(o.regions[0]).class_name
+                        for o in objects
+                        if o.class_name == mentioned and o.regions
+                    }
+                )
+                raise PlanningError(
+                    f"the map has no {mentioned} in the {named} (it has one in: {', '.join(where) or 'no region'})",
+                    "unknown_target",
+                )
+        else:
+            pool = [o for o in pool if o.class_name == said]
+        if not pool:
+            raise PlanningError(f"nothing in the map matches {text!r}", "unknown_target")
+        texts = [self._object_text(o) for o in pool]
+        sims = (self._embed([t]) @ self._embed(texts).T)[0]
+        best = float(sims.max())
+        if said is None and best < self.config.min_text_similarity:
+            raise PlanningError(
+                f"nothing in the map matches {text!r} (best: {texts[int(np.argmax(sims))]!r}, similarity {best:.2f})",
+                "unknown_target",
+            )
+        top = [o for o, s in zip(pool, sims, strict=True) if s >= best - 1e-4]
+        v = self._closest(top, near)
+        return TextMatch(text, v.id, "object", best, named)
+
+    def _object_text(self, o: Vertex) -> str:
+        r = self.topomap.vertex(o.regions[0]).class_name if o.regions else None
+        return f"{o.class_name} in the {r}" if r else o.class_name
+
+    def _closest(self, cands: Sequence[Vertex], near: np.ndarray | None) -> Vertex:
+        if near is None or len(cands) == 1:
+            return cands[0]
+        d = [float(np.linalg.norm(np.asarray(c.bbox_center[:2]) - near[:2])) for c in cands]
+        return cands[int(np.argmin(d))]
+
+    # --- regions ---------------------------------------------------------------------------
+    def region_at(self, xy: np.ndarray) -> tuple[str | None, int | None]:
+        """(label the field predicts, region vertex) at a position."""
+        pts = np.array([[xy[0], xy[1], self.query_z]])
+        li = int(oracle_labels(self.oracle, pts)[0])
+        label = self.oracle.region_labels[li] if li >= 0 else None
+        return label, self._region_vertex(np.asarray(xy[:2]), label)
+
+    def _region_vertex(self, xy: np.ndarray, label: str | None) -> int | None:
+        regions = self.topomap.regions()
+        same = [r for r in regions if r.class_name == label] if label else []
+        rid = region_for_point(xy, same) if same else None
+        if rid is None:
+            rid = region_for_point(xy, regions, pad=0.0)
+        return rid
+
+    def _vertex_region(self, v: Vertex) -> int:
+        """The region vertex a vertex lies in (itself for a region)."""
+        if v.node_type == "region":
+            return v.id
+        if v.node_type == "object" and v.regions:
+            return v.regions[0]
+        if v.node_type == "entrance" and v.regions:
+            return v.regions[0]
+        _, rid = self.region_at(np.asarray(v.bbox_center))
+        if rid is None:
+            raise PlanningError(
+                f"vertex {v.id} ({v.class_name}) lies in no region of the map", "unreachable"
+            )
+        return rid
+
+    # --- planning --------------------------------------------------------------------------
+    def _resolve_start(self, start: Any) -> tuple[np.ndarray | None, Vertex | None]:
+        if isinstance(start, str):
+            m = self.match_text(start)
+            return None, self.topomap.vertex(m.vertex)
+        if isinstance(start, int | np.integer) and not isinstance(start, bool):
+            if int(start) not in self.topomap:
+                raise PlanningError(f"start vertex {int(start)} is not in the map", "unknown_start")
+            return None, self.topomap.vertex(int(start))
+        try:
+            p = np.asarray(start, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as exc:
+            raise InputError(
+                f"start must be a position (x, y, z), a vertex id or a text, got {start!r}"
+            ) from exc
+        if p.shape not in ((2,), (3,)) or not np.all(np.isfinite(p)):
+            raise InputError(f"start position must be 2 or 3 finite numbers, got {start!r}")
+        return p, None
+
+    def _resolve_goal(self, goal: Any, near: np.ndarray | None) -> tuple[Vertex, TextMatch | None]:
+        if isinstance(goal, str):
+            m = self.match_text(goal, near)
+            return self.topomap.vertex(m.vertex), m
+        if isinstance(goal, int | np.integer) and not isinstance(goal, bool):
+            if int(goal) not in self.topomap:
+                raise PlanningError(f"goal vertex {int(goal)} is not in the map", "unknown_target")
+            return self.topomap.vertex(int(goal)), None
+        raise InputError(f"goal must be a vertex id or a text, got {goal!r}")
+
+    def plan(self, start: Any, goal: Any) -> PlanResult:
+        """Plan from ``start`` (position (x, y[, z]) in metres, vertex id, or text) to ``goal``
+        (vertex id or text)."""
+        cfg = self.config
+        start_pos, start_v = self._resolve_start(start)
+        if start_pos is not None:
+            cell = self._nearest_free(start_pos, self.free, cfg.snap_distance)
+            if cell is None:
+                raise PlanningError(
+                    f"start ({start_pos[0]:.2f}, {start_pos[1]:.2f}) is not in free space (no free cell "
+                    f"within {cfg.snap_distance:g} m for a robot of radius {cfg.robot_radius:g} m)",
+                    "start_not_free",
+                )
+            start_xy = self._world([cell])[0]
+            label, start_region = self.region_at(start_xy)
+            if start_region is None:
+                raise PlanningError(
+                    f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies in no region of the map",
+                    "start_not_free",
+                )
+        else:
+            assert start_v is not None
+            start_region = self._vertex_region(start_v)
+            cell = self._anchor_cell(start_v, self._main) or self._anchor_cell(start_v, self.free)
+            if cell is None:
+                raise PlanningError(
+                    f"no free space near start vertex {start_v.id} ({start_v.class_name})",
+                    "start_not_free",
+                )
+            start_xy = self._world([cell])[0]
+        goal_v, match = self._resolve_goal(goal, start_xy)
+        goal_region = self._vertex_region(goal_v)
+
+        if cfg.route_cost == "centers":
+            topo = astar(self.neighbors, self.positions, start_region, goal_region)
+        else:
+            goal_xy = np.asarray(goal_v.bbox_center[:2], dtype=np.float64)
+            topo = self._door_route(start_region, start_xy, goal_region, goal_xy)
+        if topo is None:
+            a, b = self.topomap.vertex(start_region), self.topomap.vertex(goal_region)
+            raise PlanningError(
+                f"no route through the map's entrances from the {a.class_name} (vertex {a.id}) to the "
+                f"{b.class_name} (vertex {b.id})",
+                "unreachable",
+            )
+        corridor = np.zeros_like(self.free)
+        for vid in topo:
+            v = self.topomap.vertex(vid)
+            pad = cfg.corridor_pad if v.node_type == "entrance" else cfg.region_pad
+            corridor |= self._box_mask(v.bbox_min, v.bbox_max, pad)
+        reach = self._pieces == self._pieces[cell]  # free space connected to the start
+        allowed = reach & corridor
+        if allowed[cell]:
+            pieces, _ = ndimage.label(allowed)
+            allowed = pieces == pieces[cell]
+        grid_path, within = None, allowed
+        if allowed[cell]:
+            grid_path = self._path_to(goal_v, cell, allowed)
+        if grid_path is None:
+            within = reach
+            grid_path = self._path_to(goal_v, cell, reach)
+        if grid_path is None and self._anchor_cell(goal_v, self.free) is None:
+            raise PlanningError(
+                f"no free space near the {goal_v.class_name} (vertex {goal_v.id}) for a robot of "
+                f"radius {cfg.robot_radius:g} m",
+                "goal_not_free",
+            )
+        if grid_path is None:
+            raise PlanningError(
+                f"no free space near the {goal_v.class_name} (vertex {goal_v.id}) is connected "
+                f"to the start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) for a robot of radius "
+                f"{cfg.robot_radius:g} m (route: {[self.topomap.vertex(v).class_name for v in topo]})",
+                "unreachable",
+            )
+        cells = np.array(grid_path)
+        if cfg.smooth and len(cells) > 2:
+            cells = _shortcut(cells, within)
+        xy = self._world(cells)
+        xy = _densify(xy, cfg.waypoint_spacing)
+        li = oracle_labels(self.oracle, np.column_stack([xy, np.full(len(xy), self.query_z)]))
+        waypoints = []
+        for p, k in zip(xy, li, strict=True):
+            label = self.oracle.region_labels[int(k)] if k >= 0 else None
+            waypoints.append(
+                Waypoint(float(p[0]), float(p[1]), self.z, label, self._region_vertex(p, label))
+            )
+        route = [
+            RouteStep(v.id, v.node_type, v.class_name)
+            for v in (self.topomap.vertex(i) for i in topo)
+        ]
+        if goal_v.id != topo[-1]:
+            route.append(RouteStep(goal_v.id, goal_v.node_type, goal_v.class_name))
+        if start_v is not None and start_v.id != topo[0]:
+            route.insert(0, RouteStep(start_v.id, start_v.node_type, start_v.class_name))
+        end = xy[-1]
+        return PlanResult(
+            start=(float(start_xy[0]), float(start_xy[1]), self.z),
+            start_vertex=start_region,
+            goal_vertex=goal_v.id,
+            goal_position=(float(end[0]), float(end[1]), self.z),
+            route=route,
+            waypoints=waypoints,
+            length=path_length(xy),
+            goal_match=match,
+        )
+
+    def _door_route(
+        self, start_region: int, start_xy: np.ndarray, goal_region: int, goal_xy: np.ndarray
+    ) -> list[int] | None:
+        """A* from the start position to the goal through entrances: a state is "through
+        entrance e, now in region r", placed at e's centre; costs and heuristic are straight-line
+        distances (start -> first entrance -> ... -> last entrance -> goal). Returns the vertex
+        route [start region, entrance, region, ..., goal region]."""
+        if start_region == goal_region:
+            return [start_region]
+        entrances = [v for v in self.topomap.entrances() if len(v.regions) == 2]
+        doors_of: dict[int, list[Vertex]] = {}
+        for e in entrances:
+            for r in e.regions:
+                if self.topomap.edge_between(r, e.id) is not None:
+                    doors_of.setdefault(r, []).append(e)
+        states: dict[tuple[int, int], int] = {}
+        positions: dict[int, np.ndarray] = {
+            0: np.asarray(start_xy[:2], dtype=np.float64),
+            1: goal_xy,
+        }
+        for r, doors in doors_of.items():  # only through doors joined to both their regions
+            for e in doors:
+                k = states.setdefault((e.id, r), len(states) + 2)
+                positions[k] = np.asarray(e.bbox_center[:2], dtype=np.float64)
+        neighbors: dict[int, list[int]] = {0: [], 1: []}
+
+        def other(e: Vertex, r: int) -> int:
+            return e.regions[1] if e.regions[0] == r else e.regions[0]
+
+        for e in doors_of.get(start_region, []):
+            if (e.id, other(e, start_region)) in states:
+                neighbors[0].append(states[(e.id, other(e, start_region))])
+        for (eid, r), k in states.items():
+            nxt = neighbors.setdefault(k, [])
+            if r == goal_region:
+                nxt.append(1)
+            for e2 in doors_of.get(r, []):
+                if e2.id != eid and (e2.id, other(e2, r)) in states:
+                    nxt.append(states[(e2.id, other(e2, r))])
+        path = astar(neighbors, positions, 0, 1)
+        if path is None:
+            return None
+        inverse = {k: key for key, k in states.items()}
+        route = [start_region]
+        for k in path[1:-1]:
+            eid, r = inverse[k]
+            route += [eid, r]
+        return route
+
+    def _path_to(
+        self, v: Vertex, start: tuple[int, int], allowed: np.ndarray
+    ) -> list[tuple[int, int]] | None:
+        """Grid path from ``start`` to where a route to ``v`` ends, within ``allowed``: for an
+        object the free cell beside it that is nearest along the way (any cell within
+        ``robot_radius + approach`` of its box, or 0.5 / 1.0 m farther when furniture keeps the
+        robot away), for a region or an entrance the free cell nearest to its centre (within
+        its box)."""
+        if v.node_type == "object":
+            lo, hi = v.bbox_min, v.bbox_max
+            base = self.config.robot_radius + self.config.approach
+            # furniture may keep the robot away (a picture above a sofa): stand farther off
+            for reach in (base, base + 0.5, base + 1.0):
+                mask = self._box_mask(lo, hi, reach) & allowed
+                ys, xs = np.nonzero(mask)
+                if len(ys) == 0:
+                    continue
+                p = self._world(np.stack([ys, xs], axis=1))
+                gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo[:2] - p, p - hi[:2])), axis=1)
+                near = gap <= reach
+                if not near.any():
+                    continue
+                beside = np.zeros_like(mask)
+                beside[ys[near], xs[near]] = True
+                goal = self._cell(np.asarray(v.bbox_center))
+                dy, dx = np.abs(ys[near] - goal[0]), np.abs(xs[near] - goal[1])
+                slack = float(np.max(dx + dy + (_SQRT2 - 2.0) * np.minimum(dx, dy)))
+                path = grid_astar(allowed, start, goal, beside, slack)
+                if path is not None:
+                    return path
+            return None
+        goal_cell = self._anchor_cell(v, allowed)
+        return None if goal_cell is None else grid_astar(allowed, start, goal_cell)
+
+    def _anchor_cell(self, v: Vertex, allowed: np.ndarray) -> tuple[int, int] | None:
+        """The free cell of ``allowed`` a route from / to a vertex starts or ends at: for an
+        object the one nearest to its box, for a region or an entrance the one nearest to its
+        centre (within its box when possible)."""
+        lo, hi = v.bbox_min, v.bbox_max
+        if v.node_type == "object":
+            return self._nearest_free_to_box(lo, hi, allowed, 1.5)
+        inside = allowed & self._box_mask(lo, hi, 0.0)
+        size = float(np.max(hi[:2] - lo[:2]))
+        return self._nearest_free(np.asarray(v.bbox_center), inside, size) or self._nearest_free(
+            np.asarray(v.bbox_center), allowed, size
+        )
+
+
+def _line_free(free: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the straight segment between cells a and b (iy, ix) crosses only free cells
+    (sampled every third of a cell, with the cells beside diagonal steps checked too)."""
+    n = int(np.ceil(np.max(np.abs(b - a)) * 3)) + 1
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    p = a[None, :] + t * (b - a)[None, :]
+    cells = np.floor(p + 0.5).astype(int)
+    lo = np.floor(p + 0.5 - 0.35).astype(int)
+    hi = np.floor(p + 0.5 + 0.35).astype(int)
+    h, w = free.shape
+    for c in (cells, lo, hi, np.stack([lo[:, 0], hi[:, 1]], 1), np.stack([hi[:, 0], lo[:, 1]], 1)):
+        if np.any(c < 0) or np.any(c[:, 0] >= h) or np.any(c[:, 1] >= w):
+            return False
+        if not free[c[:, 0], c[:, 1]].all():
+            return False
+    return True
+
+
+def _shortcut(cells: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Greedy line-of-sight shortcutting of a cell path."""
+    out = [cells[0]]
+    i = 0
+    n = len(cells)
+    while i < n - 1:
+        j = i + 1
+        # advance while the straight line stays free (checked at growing strides, then refined)
+        step = 1
+        while j + step < n and _line_free(
+            free, cells[i].astype(float), cells[j + step].astype(float)
+        ):
+            j += step
+            step *= 2
+        while step > 1:
+            step //= 2
+            if j + step < n and _line_free(
+                free, cells[i].astype(float), cells[j + step].astype(float)
+            ):
+                j += step
+        out.append(cells[j])
+        i = j
+    return np.array(out)
+
+
+def _densify(xy: np.ndarray, spacing: float) -> np.ndarray:
+    """Insert points so that consecutive points are at most ``spacing`` apart (corners kept)."""
+    if len(xy) < 2:
+        return xy
+    out = [xy[0]]
+    for a, b in itertools.pairwise(xy):
+        d = float(np.linalg.norm(b - a))
+        k = max(1, int(np.ceil(d / spacing)))
+        for s in range(1, k + 1):
+            out.append(a + (b - a) * (s / k))
+    return np.array(out)
