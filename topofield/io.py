@@ -155,12 +155,16 @@ def _open_image(path: Path) -> Image.Image:
     if not path.is_file():
         raise ScanFormatError("image file not found", path)
     try:
-        img = Image.open(path)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ScanFormatError(f"cannot read image ({exc})", path) from exc
+    try:
+        img = Image.open(io.BytesIO(data))
         img.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ScanFormatError(f"cannot decode image ({exc})", path) from exc
     except Image.DecompressionBombError as exc:
         raise ScanFormatError(f"image too large ({exc})", path) from exc
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ScanFormatError(f"cannot decode image ({exc})", path) from exc
     return img
 
 

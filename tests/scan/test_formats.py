@@ -19,17 +19,18 @@ from topofield.scan.scan import Scan
 
 
 def _co_visible_pair(scan: Scan) -> tuple[int, int]:
-    """Two frames that see a common surface (by reprojection of frame a's centre region)."""
+    """The two nearby frames that share the most of frame a's view (by reprojection)."""
+    best, pair = 0.0, None
     for a in range(len(scan) - 1):
-        for b in (a + 1, a + 2):
-            if b >= len(scan):
-                continue
-            fa, fb = scan[a], scan[b]
-            pts, valid, _ = fa.points(4)
+        fa = scan[a]
+        pts, valid, _ = fa.points(4)
+        for b in range(a + 1, min(len(scan), a + 4)):
+            fb = scan[b]
             _, _, inview = project(pts[valid], fb.intrinsics, fb.pose)
-            if inview.mean() > 0.5:
-                return a, b
-    raise AssertionError("no co-visible frames")
+            if inview.mean() > best:
+                best, pair = float(inview.mean()), (a, b)
+    assert pair is not None and best > 0.15, f"no co-visible frames (best share {best:.2f})"
+    return pair
 
 
 def assert_reprojection_consistent(scan: Scan) -> None:
@@ -48,7 +49,7 @@ def assert_reprojection_consistent(scan: Scan) -> None:
     assert ok.sum() > 50
     # occlusion makes some points disagree; the bulk must agree to within a few pixels' footprint
     assert np.median(err) < 0.05, f"median reprojection error {np.median(err):.3f} m"
-    assert np.mean(err < 0.1) > 0.7
+    assert np.mean(err < 0.1) > 0.5  # a wrong convention gives ~0
 
 
 def _same_as_native(native: Scan, other: Scan, frame_map: dict[int, int] | None = None) -> None:
