@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import io
 import json
 import math
 import threading
@@ -16,10 +15,9 @@ import weakref
 from typing import Any
 
 import numpy as np
-from PIL import Image, UnidentifiedImageError
 
 from topofield.errors import InputError
-from topofield.io import decode_rgb
+from topofield.io import decode_depth_png, decode_label_png, decode_rgb
 from topofield.scan import Frame
 from topofield.scan.camera import Intrinsics, check_pose
 from topofield.scene import Scene
@@ -42,6 +40,7 @@ from topofield_service.problems import NotFoundError, TooLargeError
 
 __all__ = [
     "Limits",
+    "check_image_format",
     "decode_frames",
     "decode_image",
     "infer_objects",
@@ -76,6 +75,8 @@ def loads_strict(data: bytes | str) -> Any:
     """Parse JSON, refusing ``NaN`` / ``Infinity`` tokens (Python's json would accept them)."""
     try:
         return json.loads(data, parse_constant=_reject_constant)
+    except RecursionError:  # e.g. 100k nested "[": the decoder gives up
+        raise InputError("the body is not valid JSON: nested too deeply") from None
     except (ValueError, UnicodeDecodeError) as exc:
         if isinstance(exc, InputError):
             raise
@@ -103,12 +104,26 @@ def _b64decode(data: str, what: str, limit: int) -> bytes:
     return raw
 
 
+_PNG = b"\x89PNG\r\n\x1a\n"
+_JPEG = b"\xff\xd8\xff"
+
+
+def check_image_format(data: bytes, what: str, jpeg: bool = True) -> None:
+    """Only PNG (and JPEG) reach the decoder: PIL would open many more formats (some through
+    external programs), which a network service has no reason to parse (422 otherwise)."""
+    if data.startswith(_PNG) or (jpeg and data.startswith(_JPEG)):
+        return
+    kinds = "a PNG or JPEG" if jpeg else "a PNG"
+    raise InputError(f"{what} must be {kinds} image (it starts with {data[:8]!r})")
+
+
 def decode_image(data: bytes, limits: Limits, what: str = "image") -> np.ndarray:
     """PNG/JPEG bytes -> (H, W, 3) uint8; 413 when too large, 422 when undecodable."""
     if len(data) > limits.max_image_bytes:
         raise TooLargeError(f"{what} is {len(data)} bytes, more than {limits.max_image_bytes}")
     if not data:
         raise InputError(f"{what} is empty")
+    check_image_format(data, what)
     try:
         return decode_rgb(data, what)
     except ValueError as exc:  # ScanFormatError: undecodable
@@ -364,24 +379,7 @@ def robot_region(scene: Scene, robot: str, pose: RobotPose) -> RobotRegion:
 
 
 # --- frames ---------------------------------------------------------------------------------
-def _uint16_png(raw: bytes, what: str) -> np.ndarray:
-    try:
-        img = Image.open(io.BytesIO(raw))
-        img.load()
-    except (
-        UnidentifiedImageError,
-        OSError,
-        SyntaxError,
-        ValueError,
-        Image.DecompressionBombError,
-    ) as exc:
-        raise InputError(f"{what}: cannot decode image ({exc})") from exc
-    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
-        raise InputError(f"{what} must be a single-channel 16-bit PNG, got mode {img.mode!r}")
-    arr = np.asarray(img)
-    if arr.ndim != 2 or arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
-        raise InputError(f"{what} must be single-channel uint16")
-    return arr.astype(np.uint16)
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def decode_frames(
@@ -405,17 +403,19 @@ def decode_frames(
             limits,
             f"{where}.rgb",
         )
-        raw = _uint16_png(
-            _b64decode(f.depth_base64, f"{where}.depth_base64", limits.max_image_bytes),
-            f"{where}.depth",
-        )
-        depth = (raw.astype(np.float32) / np.float32(f.depth_scale)).astype(np.float32)
+        scale32 = float(np.float32(f.depth_scale))  # what the division uses
+        if scale32 <= 0.0 or 65535.0 / scale32 > _FLOAT32_MAX:
+            raise InputError(f"{where}.depth_scale {f.depth_scale:g} gives non-finite depths")
+        raw_depth = _b64decode(f.depth_base64, f"{where}.depth_base64", limits.max_image_bytes)
+        check_image_format(raw_depth, f"{where}.depth", jpeg=False)
+        depth = decode_depth_png(raw_depth, f.depth_scale, f"{where}.depth")
         inst = None
         if f.instances_base64 is not None:
-            inst = _uint16_png(
-                _b64decode(f.instances_base64, f"{where}.instances_base64", limits.max_image_bytes),
-                f"{where}.instances",
-            ).astype(np.int32)
+            raw = _b64decode(
+                f.instances_base64, f"{where}.instances_base64", limits.max_image_bytes
+            )
+            check_image_format(raw, f"{where}.instances", jpeg=False)
+            inst = decode_label_png(raw, f"{where}.instances")
         try:
             pose = check_pose(np.asarray(f.pose, dtype=np.float64).reshape(4, 4), f"{where}.pose")
         except ValueError as exc:

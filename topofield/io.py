@@ -24,7 +24,10 @@ __all__ = [
     "atomic_directory",
     "atomic_write_bytes",
     "atomic_write_text",
+    "decode_depth_png",
+    "decode_label_png",
     "decode_rgb",
+    "decode_uint16_png",
     "fsync_dir",
     "read_depth_png",
     "read_label_png",
@@ -151,42 +154,48 @@ def recover_directory(dest: Path) -> None:
 
 
 # --- images -----------------------------------------------------------------------------------
-def _open_image(path: Path) -> Image.Image:
-    if not path.is_file():
-        raise ScanFormatError("image file not found", path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ScanFormatError(f"cannot read image ({exc})", path) from exc
+# Every decoder works on bytes (files are read whole first, so a corrupt file leaks no handle)
+# and raises ScanFormatError naming ``where`` (a path or a request field) and what is wrong.
+def _decode(data: bytes, where: str | Path) -> Image.Image:
     try:
         img = Image.open(io.BytesIO(data))
         img.load()
     except Image.DecompressionBombError as exc:
-        raise ScanFormatError(f"image too large ({exc})", path) from exc
+        raise ScanFormatError(f"image too large ({exc})", where) from exc
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ScanFormatError(f"cannot decode image ({exc})", path) from exc
+        raise ScanFormatError(f"cannot decode image ({exc})", where) from exc
     return img
 
 
-def decode_rgb(data: bytes, where: str = "image") -> np.ndarray:
-    """Decode PNG/JPEG bytes to (H, W, 3) uint8; raise ScanFormatError on anything else."""
+def _read(path: Path) -> bytes:
+    if not path.is_file():
+        raise ScanFormatError("image file not found", path)
     try:
-        img = Image.open(io.BytesIO(data))
-        img.load()
-    except (
-        UnidentifiedImageError,
-        OSError,
-        SyntaxError,
-        ValueError,
-        Image.DecompressionBombError,
-    ) as exc:
-        raise ScanFormatError(f"cannot decode image ({exc})", where) from exc
+        return path.read_bytes()
+    except OSError as exc:
+        raise ScanFormatError(f"cannot read image ({exc})", path) from exc
+
+
+_WIDE_MODES = ("I", "I;16", "I;16B", "I;16L", "F")
+"""PIL modes of 16/32-bit single-channel images: depth or labels, never colour."""
+
+
+def decode_rgb(data: bytes, where: str | Path = "image") -> np.ndarray:
+    """PNG/JPEG bytes -> (H, W, 3) uint8 (grey and RGBA are converted; a 16/32-bit
+    single-channel image, e.g. a depth map given as colour, is an error, not clipped to 255)."""
+    img = _decode(data, where)
+    if img.mode in _WIDE_MODES:
+        raise ScanFormatError(
+            f"colour image must be 8-bit (RGB, RGBA, grey or palette), got PIL mode {img.mode!r}"
+            " (a depth or label image?)",
+            where,
+        )
     return np.asarray(img.convert("RGB"), dtype=np.uint8)
 
 
 def read_rgb(path: Path) -> np.ndarray:
     """Read a colour image as (H, W, 3) uint8 (grey and RGBA are converted)."""
-    return np.asarray(_open_image(Path(path)).convert("RGB"), dtype=np.uint8)
+    return decode_rgb(_read(Path(path)), path)
 
 
 def write_rgb(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
@@ -199,26 +208,32 @@ def write_rgb(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
     atomic_write_bytes(Path(path), buf.getvalue())
 
 
-def _read_uint16(path: Path, what: str) -> np.ndarray:
-    img = _open_image(path)
+def decode_uint16_png(data: bytes, where: str | Path, what: str = "image") -> np.ndarray:
+    """Single-channel 16-bit PNG bytes -> (H, W) uint16; anything else is an error."""
+    img = _decode(data, where)
     if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
         raise ScanFormatError(
-            f"{what} must be a single-channel 16-bit PNG, got PIL mode {img.mode!r}", path
+            f"{what} must be a single-channel 16-bit PNG, got PIL mode {img.mode!r}", where
         )
     arr = np.asarray(img)
     if arr.ndim != 2:
-        raise ScanFormatError(f"{what} must be single-channel, got shape {arr.shape}", path)
+        raise ScanFormatError(f"{what} must be single-channel, got shape {arr.shape}", where)
     if arr.dtype != np.uint16:
         if arr.min(initial=0) < 0 or arr.max(initial=0) > 65535:
-            raise ScanFormatError(f"{what} values outside uint16 range", path)
+            raise ScanFormatError(f"{what} values outside uint16 range", where)
         arr = arr.astype(np.uint16)
     return arr
 
 
+def decode_depth_png(data: bytes, depth_scale: float, where: str | Path = "depth") -> np.ndarray:
+    """uint16 depth PNG bytes -> float32 metres (value / depth_scale; 0 = missing)."""
+    raw = decode_uint16_png(data, where, "depth image")
+    return (raw.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
+
+
 def read_depth_png(path: Path, depth_scale: float) -> np.ndarray:
     """Read a uint16 depth PNG as float32 metres (value / depth_scale; 0 = missing)."""
-    raw = _read_uint16(Path(path), "depth image")
-    return (raw.astype(np.float32) / np.float32(depth_scale)).astype(np.float32)
+    return decode_depth_png(_read(Path(path)), depth_scale, path)
 
 
 def write_depth_png(path: Path, depth_m: np.ndarray, depth_scale: float) -> None:
@@ -228,12 +243,17 @@ def write_depth_png(path: Path, depth_m: np.ndarray, depth_scale: float) -> None
     write_label_png(path, raw)
 
 
-def read_label_png(path: Path) -> np.ndarray:
-    """Read a label PNG (instance ids; 16-bit, or 8-bit as some datasets store them) as int32."""
-    img = _open_image(Path(path))
+def decode_label_png(data: bytes, where: str | Path = "instances") -> np.ndarray:
+    """Label PNG bytes (instance ids; 16-bit, or 8-bit as some datasets store them) -> int32."""
+    img = _decode(data, where)
     if img.mode in ("L", "P"):
         return np.asarray(img, dtype=np.uint8).astype(np.int32)
-    return _read_uint16(Path(path), "instance image").astype(np.int32)
+    return decode_uint16_png(data, where, "instance image").astype(np.int32)
+
+
+def read_label_png(path: Path) -> np.ndarray:
+    """Read a label PNG (instance ids; 16-bit, or 8-bit as some datasets store them) as int32."""
+    return decode_label_png(_read(Path(path)), path)
 
 
 def write_label_png(path: Path, labels: np.ndarray) -> None:

@@ -14,7 +14,9 @@ Metrics of :func:`evaluate_topomap` (synthetic scans carry the ground truth):
 - ``object_region_edge_accuracy``: share of matched objects whose object-region edge points to
   the region vertex matched to the object's GT room.
 - ``plan_success_rate``: for every pair of rooms (both orders when ``ordered_pairs``), plan from
-  the free cell nearest the GT room centre to the region vertex of the other room; success when
+  the free cell nearest the GT room centre that can reach the rest of the flat (largest
+  connected piece of the GT free space inflated by the robot radius; a centre can lie in a
+  pocket behind furniture) to the region vertex of the other room; success when
   a plan comes back and its last waypoint lies in that room.
 - ``plan_length_ratio``: mean over successes of the waypoint path length over the shortest
   8-connected path on the GT occupancy grid (inflated by the planner's robot radius) between
@@ -31,6 +33,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -391,11 +394,28 @@ def _evaluate_plans(
         raise ValueError("planning metrics need the ground-truth occupancy grid")
     inflated: OccupancyGrid = occ.inflated(planner.config.robot_radius)
     ids = [r.id for r in gt.regions]
+    # Starts stand where the robot can reach the rest of the flat: the free cell nearest to
+    # the room's centre inside the room and in the largest connected piece of the inflated
+    # ground-truth free space (a room centre can lie in a pocket behind furniture).
+    pieces, n_pieces = ndimage.label(inflated.free, structure=np.ones((3, 3)))
+    main = (
+        pieces == (int(np.argmax(np.bincount(pieces.ravel())[1:])) + 1)
+        if n_pieces
+        else inflated.free
+    )
+    h, w = main.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    centres = inflated.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1))
+    cell_region = gt.regions.region_of(centres).reshape(h, w)
     starts = {}
     for rid in ids:
-        p = inflated.nearest_free(_room_centre(gt.regions, rid), max_distance=3.0)
-        if p is not None:
-            starts[rid] = p
+        cand = np.flatnonzero((main & (cell_region == rid)).ravel())
+        if len(cand) == 0:
+            failures.append(f"room {rid}: no free cell reachable from the rest of the flat")
+            continue
+        c = _room_centre(gt.regions, rid)
+        k = cand[int(np.argmin(np.linalg.norm(centres[cand] - c, axis=1)))]
+        starts[rid] = centres[k]
     free = inflated.free
     ok, ratios, n = 0, [], 0
     for a in ids:

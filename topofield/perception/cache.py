@@ -111,3 +111,15 @@ class CachedTextEncoder:
 
     def __repr__(self) -> str:
         return f"CachedTextEncoder({self.encoder!r}, max_entries={self.max_entries})"
+
+
+def cached(encoder: TextEncoder | None, max_entries: int = 10_000) -> CachedTextEncoder:
+    """``encoder`` behind a :class:`CachedTextEncoder` (unchanged when it already is one);
+    None gives the default sentence encoder (``get_text_encoder("sbert")``, cached)."""
+    if encoder is None:
+        from topofield.perception.registry import get_text_encoder
+
+        encoder = get_text_encoder("sbert")
+    if isinstance(encoder, CachedTextEncoder):
+        return encoder
+    return CachedTextEncoder(encoder, max_entries=max_entries)

@@ -35,6 +35,7 @@ import numpy as np
 from scipy import ndimage
 
 from topofield.errors import InputError, PlanningError
+from topofield.perception.cache import CachedTextEncoder, cached
 from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.topomap.config import RegionOracle, oracle_labels
@@ -349,7 +350,6 @@ class Planner:
         self.oracle = oracle
         self.config = config or PlannerConfig()
         self._encoder = text_encoder
-        self._emb: dict[str, np.ndarray] = {}
         cfg = self.config
         inflated = occupancy.inflated(cfg.robot_radius)
         factor = 1
@@ -440,18 +440,13 @@ class Planner:
     # --- text -------------------------------------------------------------------------------
     @property
     def encoder(self) -> TextEncoder:
-        if self._encoder is None:
-            from topofield.perception import get_text_encoder
-
-            self._encoder = get_text_encoder("sbert")
+        """The sentence encoder (loaded on first use when none was given), behind a cache."""
+        if not isinstance(self._encoder, CachedTextEncoder):
+            self._encoder = cached(self._encoder)
         return self._encoder
 
     def _embed(self, texts: Sequence[str]) -> np.ndarray:
-        todo = [t for t in dict.fromkeys(texts) if t not in self._emb]
-        if todo:
-            for t, e in zip(todo, self.encoder.encode_texts(todo), strict=True):
-                self._emb[t] = e
-        return np.stack([self._emb[t] for t in texts])
+        return self.encoder.encode_texts(list(texts))
 
     def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
         """The vertex a text names (see the module docstring); ``near`` (x, y) breaks ties by

@@ -24,6 +24,7 @@ import httpx
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
+from topofield.perception.cache import CachedTextEncoder, cached
 from topofield.perception.protocols import TextEncoder
 from topofield.topomap.relations import article
 from topofield.topomap.schema import Edge, Vertex
@@ -243,22 +244,16 @@ class PriorValidator:
         self._encoder = text_encoder
         self.min_margin = float(min_margin)
         self.vocabulary = [_norm(v) for v in vocabulary]
-        self._cache: dict[str, np.ndarray] = {}
 
     @property
     def encoder(self) -> TextEncoder:
-        if self._encoder is None:
-            from topofield.perception import get_text_encoder
-
-            self._encoder = get_text_encoder("sbert")
+        """The sentence encoder (loaded on first use when none was given), behind a cache."""
+        if not isinstance(self._encoder, CachedTextEncoder):
+            self._encoder = cached(self._encoder)
         return self._encoder
 
     def _embed(self, texts: Sequence[str]) -> np.ndarray:
-        todo = [t for t in dict.fromkeys(texts) if t not in self._cache]
-        if todo:
-            for t, e in zip(todo, self.encoder.encode_texts(todo), strict=True):
-                self._cache[t] = e
-        return np.stack([self._cache[t] for t in texts])
+        return self.encoder.encode_texts(list(texts))
 
     def rule(self, obj: str, region: str) -> bool | None:
         """The explicit rule for the pair, or None."""
