@@ -3,7 +3,7 @@ indexes of 10k, 100k and 1M points, beside the memory-bound floor of one pass ov
 
 ``python -m benchmarks query [--quick]``. The field is the ``cpu`` preset at its real size with
 random weights (latency does not depend on the weights); the index holds random unit vectors
-of the real head widths (semantic 384, visual 350) in bf16.
+of the real head widths (semantic 384, visual 350) in the index's "auto" dtype.
 """
 
 from __future__ import annotations
@@ -17,13 +17,11 @@ import torch
 from benchmarks.common import pct, table, time_calls
 
 
-def _bandwidth_gbs(nbytes: int = 1 << 29) -> float:
-    """Measured copy bandwidth (bytes read + written per second), GB/s."""
-    a = torch.empty(nbytes // 2, dtype=torch.bfloat16)
-    b = torch.empty_like(a)
-    a.fill_(1.0)
-    times = time_calls(lambda: b.copy_(a), repeat=5, warmup=1)
-    return 2 * a.numel() * a.element_size() / float(np.min(times)) / 1e9
+def _read_bandwidth_gbs(nbytes: int = 1 << 29) -> float:
+    """Measured read bandwidth (bytes read per second by a sum over a large buffer), GB/s."""
+    a = torch.ones(nbytes // 4, dtype=torch.float32)
+    times = time_calls(lambda: a.sum(), repeat=7, warmup=2)
+    return a.numel() * a.element_size() / float(np.min(times)) / 1e9
 
 
 def run(argv: list[str]) -> None:
@@ -31,6 +29,7 @@ def run(argv: list[str]) -> None:
     from topofield.field.train import get_preset
     from topofield.perception import get_image_encoder, get_text_encoder
     from topofield.query import QueryIndex, SceneQuery, Vocabulary
+    from topofield.query.index import resolve_dtype
     from topofield.query.localize import LocalizeConfig, localize
 
     quick = "--quick" in argv
@@ -49,8 +48,9 @@ def run(argv: list[str]) -> None:
     def embed(p: np.ndarray) -> dict[str, np.ndarray]:
         return {k: v.numpy() for k, v in model.embed(p).items()}
 
-    bw = _bandwidth_gbs()
-    print(f"threads: {threads}; measured copy bandwidth {bw:.1f} GB/s\n")
+    bw = _read_bandwidth_gbs()
+    dtype = resolve_dtype("auto")
+    print(f"threads: {threads}; measured read bandwidth {bw:.1f} GB/s; index dtype {dtype}\n")
 
     # --- position inference ---------------------------------------------------------------
     small = QueryIndex(
@@ -90,7 +90,7 @@ def run(argv: list[str]) -> None:
         feats = {}
         for head, d in (("semantic", 384), ("visual", 350)):
             f = torch.randn(m, d)
-            feats[head] = torch.nn.functional.normalize(f, dim=1).to(torch.bfloat16)
+            feats[head] = torch.nn.functional.normalize(f, dim=1).to(dtype)
         index = QueryIndex(
             rng.uniform([0, 0, 0], [10, 8, 2.6], size=(m, 3)).astype(np.float32),
             feats,
@@ -99,9 +99,7 @@ def run(argv: list[str]) -> None:
         cfg = LocalizeConfig()
         for kind, head, vec in (("text", "semantic", qvec), ("image", "visual", view)):
             f = feats[head]
-            floor_ms = (
-                f.numel() * f.element_size() / (bw / 2 * 1e9) * 1e3
-            )  # one read pass at the read share of bw
+            floor_ms = f.numel() * f.element_size() / (bw * 1e9) * 1e3  # one read pass
             mv = time_calls(
                 lambda index=index, head=head, vec=vec: index.similarity(head, vec),
                 repeat=5 if quick else 20,

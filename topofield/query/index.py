@@ -2,7 +2,7 @@
 
 Queries then cost one matrix-vector product per head over the index instead of evaluating the
 field over the whole scene. Features are stored fp16 on disk and held as bf16 in memory where
-the device computes bf16 natively, else as fp32 (see :class:`IndexConfig`).
+the device computes bf16 natively, else as fp16 (see :class:`IndexConfig`).
 """
 
 from __future__ import annotations
@@ -39,9 +39,10 @@ class IndexConfig:
     """Upper bound on indexed points (uniform subsample beyond it)."""
     dtype: str = "auto"
     """In-memory feature dtype: "bfloat16", "float16", "float32", or "auto" = bf16 where the
-    device computes it natively (AVX512-BF16/AMX CPUs, most GPUs), else float32 — on an AVX2
-    CPU a bf16 matrix-vector product is ~2x slower than fp32 (measured), so the halved memory
-    would cost latency. Always fp16 on disk."""
+    device computes it natively (AVX512-BF16/AMX CPUs, GPUs), else fp16. Measured on a 2-core
+    AVX2 EPYC, 100k x 384 matrix-vector product (``torch.mv``): fp16 6.0 ms, bf16 7.1 ms,
+    fp32 12.8 ms (and twice the memory); one read of the fp16 matrix at the measured 20 GB/s
+    takes 3.8 ms. Always fp16 on disk."""
     seed: int = 0
 
 
@@ -65,7 +66,7 @@ def resolve_dtype(name: str, device: str = "cpu") -> torch.dtype:
     if name == "auto":
         from topofield.field.train import bf16_supported
 
-        return torch.bfloat16 if bf16_supported(device) else torch.float32
+        return torch.bfloat16 if bf16_supported(device) else torch.float16
     if name not in _DTYPES:
         raise ValueError(f"unknown index dtype {name!r}; known: auto, {', '.join(_DTYPES)}")
     return _DTYPES[name]
@@ -135,6 +136,8 @@ class QueryIndex:
         """(Q, M) float32 cosine similarities of Q normalised query vectors with every point."""
         f = self.features[head]
         q = torch.as_tensor(np.atleast_2d(query), dtype=f.dtype, device=f.device)
+        if q.shape[0] == 1:  # one query: a matrix-vector product streams f once
+            return torch.mv(f, q[0]).float()[None, :]
         return (q @ f.T).float()
 
     # --- io -----------------------------------------------------------------------------------
