@@ -186,8 +186,13 @@ def cluster_points(
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     ncomp, labels = connected_components(graph, directed=False)
     weights = np.exp((scores - scores.max()) / max(config.rank_temperature, 1e-6))
+    comp_weight = np.bincount(labels, weights=weights, minlength=ncomp)
+    comp_size = np.bincount(labels, minlength=ncomp)
+    order = np.argsort(-comp_weight, kind="stable")
+    big = order[comp_size[order] >= config.min_cluster_points]
+    chosen = (big if len(big) else order)[: config.max_clusters]  # only these become clusters
     clusters: list[Cluster] = []
-    for c in range(ncomp):
+    for c in chosen:
         idx = np.flatnonzero(labels == c)
         pts = points[idx]
         regs = [regions[i] for i in idx if regions[i] is not None]
@@ -198,15 +203,13 @@ def cluster_points(
                 bbox_min=pts.min(axis=0),
                 bbox_max=pts.max(axis=0),
                 score=float(scores[idx].mean()),
-                weight=float(weights[idx].sum()),
+                weight=float(comp_weight[c]),
                 n_points=len(idx),
                 region=region,
                 point_index=idx,
             )
         )
-    clusters.sort(key=lambda c: -c.weight)
-    big = [c for c in clusters if c.n_points >= config.min_cluster_points]
-    return (big or clusters)[: config.max_clusters]
+    return clusters
 
 
 def heatmap(points: np.ndarray, scores: torch.Tensor, resolution: float) -> Heatmap:
