@@ -227,8 +227,12 @@ def render_topdown(scan: Scan, points: np.ndarray, path: Path, max_points: int =
             )
         else:
             colors = np.tile(np.array([[0.4, 0.6, 0.9, 1.0]]), (len(pts), 1))
-        ax.scatter(pts[low, 0], pts[low, 1], s=0.3, c=colors[low], alpha=0.5, linewidths=0)
-        ax.scatter(pts[high, 0], pts[high, 1], s=0.3, c="#222222", alpha=0.6, linewidths=0)
+        ax.scatter(
+            pts[low, 0], pts[low, 1], s=2.0, c=colors[low], alpha=0.35, linewidths=0, zorder=1
+        )
+        ax.scatter(
+            pts[high, 0], pts[high, 1], s=0.6, c="#222222", alpha=0.7, linewidths=0, zorder=2
+        )
     if scan.regions is not None:
         for k, r in enumerate(scan.regions):
             poly = np.vstack([r.polygon, r.polygon[:1]])
@@ -245,7 +249,7 @@ def render_topdown(scan: Scan, points: np.ndarray, path: Path, max_points: int =
                 bbox={"facecolor": "white", "alpha": 0.7, "edgecolor": "none", "pad": 1},
             )
     c = scan.camera_centers
-    ax.plot(c[:, 0], c[:, 1], "-", color="#d62728", lw=1.0, label="camera trajectory")
+    ax.plot(c[:, 0], c[:, 1], "-", color="#d62728", lw=1.2, label="camera trajectory", zorder=4)
     fwd = scan.poses[:, :3, 2]
     step = max(1, len(c) // 40)
     ax.quiver(
@@ -258,7 +262,7 @@ def render_topdown(scan: Scan, points: np.ndarray, path: Path, max_points: int =
         width=0.003,
         alpha=0.8,
     )
-    ax.plot(c[0, 0], c[0, 1], "o", color="#2ca02c", ms=8, label="start")
+    ax.plot(c[0, 0], c[0, 1], "o", color="#2ca02c", ms=9, label="start", zorder=5)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
