@@ -86,11 +86,14 @@ def run(argv: list[str]) -> None:
         repeat=10,
     )
     sizes = (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000)
-    for m in sizes:
+    runs = [(m, dtype) for m in sizes]
+    if dtype != torch.float32:
+        runs.append((100_000, torch.float32))  # the option that trades memory for bandwidth
+    for m, dt in runs:
         feats = {}
         for head, d in (("semantic", 384), ("visual", 350)):
             f = torch.randn(m, d)
-            feats[head] = torch.nn.functional.normalize(f, dim=1).to(dtype)
+            feats[head] = torch.nn.functional.normalize(f, dim=1).to(dt)
         index = QueryIndex(
             rng.uniform([0, 0, 0], [10, 8, 2.6], size=(m, 3)).astype(np.float32),
             feats,
@@ -114,6 +117,7 @@ def run(argv: list[str]) -> None:
                 [
                     f"{kind} localization",
                     f"{m:,}",
+                    str(dt).replace("torch.", ""),
                     f"{f.numel() * f.element_size() / 1e6:.0f}",
                     floor_ms,
                     pct(mv, 50) * 1e3,
@@ -127,6 +131,7 @@ def run(argv: list[str]) -> None:
             [
                 "query",
                 "indexed points",
+                "dtype",
                 "features MB",
                 "floor ms",
                 "matvec p50 ms",
