@@ -46,8 +46,11 @@ format: $(STAMP)
 openapi: $(STAMP)
 	$(PY) -m topofield_service.openapi_export openapi
 
+# The fuzz runs of `make test` (50 cases per operation and mode, derandomised), longer and
+# with fresh random cases: HTTP (schemathesis from openapi/openapi.json) and the zenoh queryables.
+FUZZ_EXAMPLES ?= 2000
 fuzz: $(STAMP)
-	TOPOFIELD_FUZZ_EXAMPLES=2000 $(PY) -m pytest -q tests/robustness -k fuzz
+	TOPOFIELD_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q tests/robustness -k fuzz --timeout 3600
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

@@ -19,6 +19,8 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    Strict,
+    StrictBool,
     StrictInt,
     StrictStr,
     model_validator,
@@ -59,6 +61,7 @@ __all__ = [
     "ScenesPublic",
     "SyntheticSpec",
     "TextMatchPublic",
+    "TopoMapNodeLink",
     "TopoMapPublic",
     "ValidationPublic",
     "VertexPublic",
@@ -72,10 +75,18 @@ SCENE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 SceneId = Annotated[str, Field(pattern=SCENE_ID_PATTERN, examples=["apartment"])]
 MAX_COORD = 1e6
 """Largest coordinate magnitude accepted, metres (beyond it float32 loses the metre)."""
-Coord = Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]
+Coord = Annotated[float, Strict(), Field(ge=-MAX_COORD, le=MAX_COORD)]
+"""A coordinate, metres: a JSON number (strict: ``true`` or ``"1"`` are refused, not coerced)."""
+StrictNumber = Annotated[float, Strict()]
+"""A JSON number (an integer is fine; booleans and numeric strings are refused)."""
 Point = Annotated[list[Coord], Field(min_length=3, max_length=3, examples=[[1.0, 2.0, 1.0]])]
 """A 3D point (x, y, z), metres, world frame."""
 Point2or3 = Annotated[list[Coord], Field(min_length=2, max_length=3)]
+
+
+def _given(name: str, json_type: str) -> dict[str, Any]:
+    """A ``oneOf`` branch: ``name`` present and not null (null counts as absent)."""
+    return {"required": [name], "properties": {name: {"type": json_type}}}
 
 
 class _Wire(BaseModel):
@@ -143,11 +154,11 @@ class Readiness(_Out):
 class SyntheticSpec(_Wire):
     """A procedural apartment to generate and build (the embedded default scene)."""
 
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    rooms: int = Field(6, ge=4, le=8)
-    frames: int = Field(150, ge=1, le=5000)
-    width: int = Field(320, ge=8, le=2048)
-    height: int = Field(240, ge=8, le=2048)
+    seed: StrictInt = Field(0, ge=0, le=2**31 - 1)
+    rooms: StrictInt = Field(6, ge=4, le=8)
+    frames: StrictInt = Field(150, ge=1, le=5000)
+    width: StrictInt = Field(320, ge=8, le=2048)
+    height: StrictInt = Field(240, ge=8, le=2048)
 
 
 class BuildOptions(_Wire):
@@ -157,9 +168,9 @@ class BuildOptions(_Wire):
     """Field + training preset: ``cpu`` (minutes on 2 cores) or ``paper``."""
     mode: Literal["topofield", "clipfield"] = "topofield"
     """``topofield`` (layout-aware targets) or the ``clipfield`` baseline."""
-    max_seconds: float | None = Field(None, gt=0, le=7 * 24 * 3600)
+    max_seconds: StrictNumber | None = Field(None, gt=0, le=7 * 24 * 3600)
     """Training time budget, seconds (None = the preset's)."""
-    evaluate: bool = True
+    evaluate: StrictBool = True
     """Measure the metrics the scan's ground truth supports (stored in the manifest)."""
     validator: Literal["prior", "llm"] = "prior"
     """Edge validator: the offline prior, or the LLM the service is configured with."""
@@ -172,7 +183,7 @@ class SceneCreate(_Wire):
 
     model_config = ConfigDict(
         **_Wire.model_config,
-        json_schema_extra={"oneOf": [{"required": ["scan_path"]}, {"required": ["synthetic"]}]},
+        json_schema_extra={"oneOf": [_given("scan_path", "string"), _given("synthetic", "object")]},
     )
 
     scene_id: SceneId
@@ -181,7 +192,7 @@ class SceneCreate(_Wire):
     synthetic: SyntheticSpec | None = None
     """Generate a synthetic apartment instead of reading a scan."""
     build: BuildOptions = Field(default_factory=BuildOptions)
-    replace: bool = False
+    replace: StrictBool = False
     """Rebuild a scene that exists (it keeps serving its old bundle until the new one is
     written). Without it an existing id is a conflict (409)."""
 
@@ -272,7 +283,7 @@ class RegionQuery(_Wire):
 
     points: list[Point] = Field(min_length=1)
     """(N, 3) world points, metres."""
-    probabilities: bool = True
+    probabilities: StrictBool = True
     """Return the per-region probabilities of every point."""
 
 
@@ -299,7 +310,7 @@ class ObjectQuery(_Wire):
     """Points whose object to infer."""
 
     points: list[Point] = Field(min_length=1)
-    scores: bool = False
+    scores: StrictBool = False
     """Return the (N, O) similarity to every object label."""
 
 
@@ -326,14 +337,14 @@ class LocalizeRequest(_Wire):
 
     model_config = ConfigDict(
         **_Wire.model_config,
-        json_schema_extra={"oneOf": [{"required": ["text"]}, {"required": ["image_base64"]}]},
+        json_schema_extra={"oneOf": [_given("text", "string"), _given("image_base64", "string")]},
     )
 
     text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
     image_base64: str | None = None
-    top_k: int | None = Field(None, ge=1, le=10_000)
+    top_k: StrictInt | None = Field(None, ge=1, le=10_000)
     """Best points kept (default: the scene's, 256)."""
-    heatmap: bool = False
+    heatmap: StrictBool = False
     """Also return a top-down similarity heatmap."""
 
     @model_validator(mode="after")
@@ -514,16 +525,28 @@ class TopoMapPublic(_Out):
         raise KeyError(f"no vertex {vertex_id} in the map")
 
 
+class TopoMapNodeLink(_Out):
+    """The topometric map as networkx node-link data (``format=node-link``): vertex fields
+    flat on each node, edge fields flat on each link, ``graph`` holding the schema version and
+    the map's meta."""
+
+    directed: bool
+    multigraph: bool
+    graph: dict[str, Any]
+    nodes: list[dict[str, Any]]
+    links: list[dict[str, Any]]
+
+
 # --- map updates ----------------------------------------------------------------------------
 class IntrinsicsIn(_Wire):
     """Pinhole intrinsics in pixels (width/height default to the image's)."""
 
-    fx: float = Field(gt=0)
-    fy: float = Field(gt=0)
-    cx: float
-    cy: float
-    width: int | None = Field(None, ge=1)
-    height: int | None = Field(None, ge=1)
+    fx: StrictNumber = Field(gt=0)
+    fy: StrictNumber = Field(gt=0)
+    cx: StrictNumber
+    cy: StrictNumber
+    width: StrictInt | None = Field(None, ge=1)
+    height: StrictInt | None = Field(None, ge=1)
 
 
 class FrameIn(_Wire):
@@ -534,7 +557,7 @@ class FrameIn(_Wire):
     """PNG or JPEG colour image."""
     depth_base64: str = Field(min_length=1)
     """uint16 PNG depth; metres = value / ``depth_scale``, 0 = missing."""
-    depth_scale: float = Field(1000.0, gt=0)
+    depth_scale: StrictNumber = Field(1000.0, gt=0)
     pose: list[Coord] = Field(min_length=16, max_length=16)
     """4x4 camera-to-world, row-major, OpenCV camera axes (x right, y down, z forward)."""
     intrinsics: IntrinsicsIn
@@ -558,12 +581,12 @@ class RobotPose(_Wire):
 
     model_config = ConfigDict(
         **_Wire.model_config,
-        json_schema_extra={"oneOf": [{"required": ["position"]}, {"required": ["pose"]}]},
+        json_schema_extra={"oneOf": [_given("position", "array"), _given("pose", "array")]},
     )
 
     position: Point | None = None
     pose: list[Coord] | list[list[Coord]] | None = None
-    stamp: float | None = None
+    stamp: StrictNumber | None = None
     """Sender's timestamp (seconds), echoed back."""
 
     @model_validator(mode="after")

@@ -104,7 +104,7 @@ def make_config(
 
 def key(scene_id: str, *parts: str, prefix: str = DEFAULT_PREFIX) -> str:
     """The key expression ``<prefix>/<scene>/<parts...>`` (names are checked: no wildcards)."""
-    if not _NAME.match(scene_id):
+    if not _NAME.fullmatch(scene_id):
         raise ValueError(f"invalid scene id {scene_id!r}")
     return "/".join([prefix, scene_id, *parts])
 
@@ -112,7 +112,7 @@ def key(scene_id: str, *parts: str, prefix: str = DEFAULT_PREFIX) -> str:
 def _check_robot(robot: str, wildcard: bool = False) -> str:
     if wildcard and robot == "*":
         return robot
-    if not _NAME.match(robot):
+    if not _NAME.fullmatch(robot):
         raise ValueError(f"invalid robot name {robot!r}: use 1-64 letters, digits, '_', '-' or '.'")
     return robot
 

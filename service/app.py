@@ -32,6 +32,8 @@ from topofield_client.models import (
     Readiness,
     RobotPose,
     RobotRegion,
+    TopoMapNodeLink,
+    TopoMapPublic,
     WireError,
 )
 from topofield_service.deps import COMPUTE_SECONDS, ServiceState, StateDep
@@ -184,9 +186,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def _extra_schemas() -> dict[str, Any]:
     """Schemas the routes reference without a body model of their own (problem documents, the
-    JSON localize body, the zenoh payloads)."""
+    JSON localize body, the map's two formats, the zenoh payloads)."""
+    models = (Problem, WireError, LocalizeRequest, TopoMapPublic, TopoMapNodeLink)
     _, defs = models_json_schema(
-        [(m, "validation") for m in (Problem, WireError, LocalizeRequest, RobotPose, RobotRegion)],
+        [(m, "validation") for m in (*models, RobotPose, RobotRegion)],
         ref_template="#/components/schemas/{model}",
     )
     return defs.get("$defs", {})

@@ -196,7 +196,17 @@ def install_problem_handlers(app: FastAPI) -> None:
     async def on_http(request: Request, exc: Exception) -> ProblemResponse:
         assert isinstance(exc, StarletteHTTPException)
         detail = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
-        p = problem(exc.status_code, detail, None, request.url.path)
+        if exc.status_code == 400:
+            # the framework could not parse the body (bytes that are not UTF-8 JSON, broken
+            # multipart): bad input like any other, 422 as documented
+            p = problem(
+                422,
+                f"the request body cannot be parsed: {detail}",
+                "invalid-body",
+                request.url.path,
+            )
+        else:
+            p = problem(exc.status_code, detail, None, request.url.path)
         return problem_response(p, dict(exc.headers) if exc.headers else None)
 
     app.add_exception_handler(ServiceError, on_service)

@@ -101,21 +101,21 @@ class Settings(BaseSettings):
     @classmethod
     def _endpoints(cls, value: list[str]) -> list[str]:
         for e in value:
-            if not _ENDPOINT.match(e):
+            if not _ENDPOINT.fullmatch(e):
                 raise ValueError(f"{e!r} is not a zenoh endpoint like tcp/127.0.0.1:7447")
         return value
 
     @field_validator("device")
     @classmethod
     def _device(cls, value: str) -> str:
-        if not _DEVICE.match(value):
+        if not _DEVICE.fullmatch(value):
             raise ValueError(f"device must be cpu, cuda, cuda:N or mps, got {value!r}")
         return value
 
     @field_validator("llm_url")
     @classmethod
     def _url(cls, value: str | None) -> str | None:
-        if value is not None and not re.match(r"^https?://\S+$", value):
+        if value is not None and not re.fullmatch(r"https?://\S+", value):
             raise ValueError(f"llm_url must be an http(s) URL, got {value!r}")
         return value
 

@@ -186,16 +186,18 @@ class MapUpdates:
 
             try:
                 report = updater.add_frames(stream())
+                ctx.check()
+                ctx.progress("write", 0.95)
+                bundle = self.store.update_files(
+                    scene_id,
+                    {"topomap.json": working.to_json().encode()},
+                    {"map_revision": working.meta.revision},
+                )
             except BaseException:
-                self.forget(scene_id)  # its tracker saw part of the frames
+                # its tracker saw frames whose map was never saved (failed, cancelled or the
+                # write failed): the next update starts afresh from the saved map
+                self.forget(scene_id)
                 raise
-            ctx.check()
-            ctx.progress("write", 0.95)
-            bundle = self.store.update_files(
-                scene_id,
-                {"topomap.json": working.to_json().encode()},
-                {"map_revision": working.meta.revision},
-            )
             with scene.lock:
                 scene.topomap = working
                 scene.bundle = bundle

@@ -30,7 +30,9 @@ def small_scan_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
     out = tmp_path_factory.mktemp("scans") / "small"
-    return write_synthetic_scan(out, SyntheticConfig(seed=5, rooms=4, frames=40, width=128, height=96))
+    return write_synthetic_scan(
+        out, SyntheticConfig(seed=5, rooms=4, frames=40, width=128, height=96)
+    )
 
 
 @pytest.fixture(scope="session")

@@ -69,6 +69,14 @@ def _form_int(value: object, name: str) -> int:
 
 @router.post(
     "/{scene_id}/localize",
+    responses={
+        415: {
+            "description": "Unsupported media type (send JSON or multipart)",
+            "content": {
+                "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
+            },
+        }
+    },
     openapi_extra={
         "requestBody": {
             "required": True,

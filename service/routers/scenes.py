@@ -81,17 +81,24 @@ async def read_scene(scene_id: SceneIdPath, state: StateDep) -> ScenePublic:
 
 def _scan_path(state: ServiceState, raw: str) -> Path:
     root = state.settings.effective_scan_root
-    path = Path(raw)
-    if not path.is_absolute():
-        path = root / path
-    path = path.resolve()
-    if not path.is_relative_to(root):
+    try:
+        path = Path(raw)
+        if not path.is_absolute():
+            path = root / path
+        path = path.resolve()  # follows symlinks: one pointing outside the root is outside
+        inside = path.is_relative_to(root)
+        is_dir = inside and path.is_dir()
+    except (ValueError, OSError):  # NUL bytes, names too long, ... (no server paths echoed)
+        raise ServiceError(
+            f"scan path {raw!r} is not a usable path", status=422, slug="invalid-input"
+        ) from None
+    if not inside:
         raise ServiceError(
             f"scan path {raw!r} is outside the allowed scan root {root}",
             status=403,
             slug="scan-path-forbidden",
         )
-    if not path.is_dir():
+    if not is_dir:
         raise ServiceError(
             f"scan path {raw!r} is not a directory", status=422, slug="invalid-input"
         )

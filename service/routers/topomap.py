@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Path, Query, Response
 
-from topofield_client.models import EdgePublic, TopoMapPublic, VertexPublic
+from topofield_client.models import EdgePublic, VertexPublic
 from topofield_service import operations as ops
 from topofield_service.deps import ReadAuth, SceneDep, StateDep
 from topofield_service.problems import PROBLEM_RESPONSES
@@ -20,11 +20,21 @@ router = APIRouter(
 
 @router.get(
     "/{scene_id}/topomap",
-    response_model=TopoMapPublic,
+    response_class=Response,
     responses={
         200: {
             "description": "The map: our document (openapi/topomap.schema.json), or networkx "
-            "node-link data with ``format=node-link``"
+            "node-link data with ``format=node-link``",
+            "content": {
+                "application/json": {
+                    "schema": {
+                        "anyOf": [
+                            {"$ref": "#/components/schemas/TopoMapPublic"},
+                            {"$ref": "#/components/schemas/TopoMapNodeLink"},
+                        ]
+                    }
+                }
+            },
         }
     },
 )

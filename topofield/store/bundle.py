@@ -39,7 +39,8 @@ _FILE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 def validate_scene_id(scene_id: str) -> str:
     """Return ``scene_id`` or raise InputError: 1-64 chars of letters, digits, ``_.-``, starting
     with a letter or digit, no ``..`` (so it can never leave the store directory)."""
-    if not isinstance(scene_id, str) or not _SCENE_ID.match(scene_id) or ".." in scene_id:
+    # fullmatch: with match, "$" would also accept a trailing newline ("abc\n")
+    if not isinstance(scene_id, str) or not _SCENE_ID.fullmatch(scene_id) or ".." in scene_id:
         raise InputError(
             f"invalid scene id {scene_id!r}: use 1-64 letters, digits, '_', '-' or '.', "
             "starting with a letter or digit"
@@ -172,7 +173,7 @@ class SceneStore:
         """
         validate_scene_id(scene_id)
         for name in files:
-            if not _FILE_NAME.match(name) or name == "manifest.json":
+            if not _FILE_NAME.fullmatch(name) or name == "manifest.json":
                 raise ValueError(f"invalid bundle file name {name!r}")
         with self._lock(scene_id):
             dest = self.path(scene_id)

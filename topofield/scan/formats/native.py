@@ -111,8 +111,11 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
             raise ScanFormatError(f"{sub}/ directory missing", root / sub)
     n_depth = sum(1 for _ in (root / "depth").glob("*.png"))
     if n_depth < len(names):
+        missing = next((n for n in names if not (root / "depth" / f"{n}.png").is_file()), None)
         raise ScanFormatError(
-            f"depth/ holds {n_depth} PNGs but scan.json lists {len(names)} frames", root / "depth"
+            f"depth/ holds {n_depth} PNGs but scan.json lists {len(names)} frames"
+            + (f" (no {missing}.png)" if missing else ""),
+            root / "depth",
         )
     if regions is None and (root / "regions.json").exists():
         regions = RegionLayout.load(root / "regions.json")
@@ -125,12 +128,13 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
 
     def load(i: int) -> Frame:
         name = names[i]
-        rgb = read_rgb(_find_image(root / "rgb", name))
+        rgb_path = _find_image(root / "rgb", name)
+        rgb = read_rgb(rgb_path)
         depth = read_depth_png(root / "depth" / f"{name}.png", depth_scale)
         if rgb.shape[:2] != depth.shape:
             raise ScanFormatError(
                 f"colour is {rgb.shape[1]}x{rgb.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}",
-                root / "rgb" / name,
+                rgb_path,
             )
         if depth.shape != (intr.height, intr.width):
             raise ScanFormatError(

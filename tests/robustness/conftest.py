@@ -1,0 +1,54 @@
+"""Fixtures of the robustness tests: a service of their own (token configured, zenoh on
+loopback) over a copy of the session's scene store; the fuzz counts in the run's summary."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.robustness.service import STATS, TOKEN, Served, start_service
+
+
+@pytest.fixture(scope="session")
+def robust(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
+    """The robustness service (uvicorn in a thread, zenoh peer on a loopback endpoint)."""
+    served = start_service(scene_store, tmp_path_factory.mktemp("robust"))
+    yield served
+    served.stop()
+
+
+@pytest.fixture(scope="session")
+def rhttp(robust: Served) -> Iterator[httpx.Client]:
+    """A plain httpx client of the robustness service (no token)."""
+    with httpx.Client(base_url=robust.base_url, timeout=60) as c:
+        yield c
+
+
+@pytest.fixture(scope="session")
+def auth() -> dict[str, str]:
+    """The headers of an authorised request."""
+    return {"Authorization": f"Bearer {TOKEN}"}
+
+
+@pytest.fixture(scope="session")
+def rzenoh(robust: Served) -> Iterator[Any]:
+    """A zenoh client peer connected to the robustness service (multicast off)."""
+    import time
+
+    from topofield_client.zenoh import ZenohTopoFieldClient
+
+    with ZenohTopoFieldClient(connect=[robust.zenoh_endpoint], multicast=False, timeout=30) as z:
+        time.sleep(0.3)  # let the declarations propagate
+        yield z
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    if not STATS:
+        return
+    terminalreporter.section("robustness: cases run")
+    for kind, n in sorted(STATS.items()):
+        terminalreporter.write_line(f"{kind}: {n}")
