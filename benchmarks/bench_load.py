@@ -26,7 +26,6 @@ import json
 import os
 import random
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,47 +37,20 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import pct, table
+from benchmarks.common import demo_or_small_scene, pct, process_rss_mib, start_service, table
 
 DEMO_SCENE = "apartment"
 KINDS = ("regions, 1 point", "regions, 100 points", "localize text", "topomap", "plan")
 TEXTS = ("sofa in the living room", "bed in the bedroom", "sink in the kitchen", "a table")
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _start(store: Path) -> tuple[subprocess.Popen[bytes], str]:
+    env = {"TOPOFIELD_PRELOAD_SCENES": "*", "TOPOFIELD_MAX_LOADED_SCENES": "16"}
+    return start_service(store, env)
 
 
 def _rss_mib(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for process {pid}")
-
-
-def _source_scene(store: Path, scene_id: str, work: Path) -> tuple[Path, str, str]:
-    """(store, scene id, note): the demo scene when ``store`` has it, else one built now."""
-    from topofield.store import SceneStore
-
-    if (store / scene_id / "manifest.json").is_file():  # (SceneStore() would create the folder)
-        SceneStore(store).open(scene_id)
-        return store, scene_id, f"copies of the demo scene {scene_id!r} from {store}"
-    from topofield.pipeline import BuildConfig, build_scene
-    from topofield.scan.formats import open_scan
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
-    cfg = SyntheticConfig(seed=3, rooms=4, frames=40, width=128, height=96)
-    print(
-        f"(no scene {scene_id!r} in {store}: building a small synthetic one — {cfg.rooms} rooms, "
-        f"{cfg.frames} frames at {cfg.width}x{cfg.height}, 15 s of training)",
-        flush=True,
-    )
-    scan = write_synthetic_scan(work / "scans" / "small", cfg)
-    config = BuildConfig(field_overrides={"max_seconds": 15.0}, evaluate=False)
-    build_scene(open_scan(scan), "small", SceneStore(work / "built"), config)
-    return work / "built", "small", "copies of a small synthetic scene built for this run"
+    return process_rss_mib(pid)[0]
 
 
 def _copy_scenes(src_store: Path, sid: str, dest: Path, n: int) -> list[str]:
@@ -92,36 +64,6 @@ def _copy_scenes(src_store: Path, sid: str, dest: Path, n: int) -> list[str]:
         (dest / new / "manifest.json").write_text(json.dumps(m))
         ids.append(new)
     return ids
-
-
-def _start(store: Path) -> tuple[subprocess.Popen[bytes], str]:
-    import httpx
-
-    port = _free_port()
-    env = {
-        **os.environ,
-        "TOPOFIELD_PRELOAD_SCENES": "*",
-        "TOPOFIELD_MAX_LOADED_SCENES": "16",
-        "HF_HUB_OFFLINE": "1",
-        "TRANSFORMERS_OFFLINE": "1",
-    }
-    cmd = [sys.executable, "-m", "topofield.cli", "serve", "--store", str(store)]
-    cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            err = proc.stderr.read().decode() if proc.stderr else ""
-            raise RuntimeError(f"the service exited: {err[-2000:]}")
-        try:
-            if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:
-                return proc, base
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("the service did not become ready in 180 s")
 
 
 def _requests(
@@ -253,7 +195,7 @@ def run(argv: list[str]) -> None:
     rng = random.Random(0)
     with tempfile.TemporaryDirectory(prefix="bench-load-") as tmp:
         work = Path(tmp)
-        src, sid, note = _source_scene(Path(args.store), args.scene, work)
+        src, sid, note = demo_or_small_scene(Path(args.store), args.scene, work)
         store = work / "store"
         store.mkdir()
         ids = _copy_scenes(src, sid, store, args.scenes)

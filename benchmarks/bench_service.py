@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,78 +33,23 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import pct, table
+from benchmarks.common import (
+    demo_or_small_scene,
+    free_port,
+    pct,
+    process_rss_mib,
+    start_service,
+    table,
+)
 
 DEMO_SCENE = "apartment"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _rss_mb(pid: int) -> tuple[float, float]:
-    """(current, peak) resident set size of a process, MiB."""
-    fields = {}
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        k, _, v = line.partition(":")
-        fields[k] = v.strip()
-    return int(fields["VmRSS"].split()[0]) / 1024, int(fields["VmHWM"].split()[0]) / 1024
-
-
-def _prepare(store: Path, scene_id: str) -> tuple[Path, str, str]:
-    """(store, scene id, note): the demo scene when it exists, else a small one built now."""
-    from topofield.store import SceneStore
-
-    if SceneStore(store).exists(scene_id):
-        return store, scene_id, f"scene {scene_id!r} from {store}"
-    from topofield.pipeline import BuildConfig, build_scene
-    from topofield.scan.formats import open_scan
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
-    tmp = Path(tempfile.mkdtemp(prefix="bench-service-"))
-    cfg = SyntheticConfig(seed=3, rooms=4, frames=40, width=128, height=96)
-    print(
-        f"(no scene {scene_id!r} in {store}: building a small one — {cfg.rooms} rooms, "
-        f"{cfg.frames} frames at {cfg.width}x{cfg.height}, 15 s of training)",
-        flush=True,
-    )
-    scan = write_synthetic_scan(tmp / "scans" / "small", cfg)
-    config = BuildConfig(field_overrides={"max_seconds": 15.0}, evaluate=False)
-    build_scene(open_scan(scan), "small", SceneStore(tmp / "store"), config)
-    return tmp / "store", "small", "a small synthetic scene built for this run (no demo scene)"
-
-
 def _start_service(store: Path, scene_id: str) -> tuple[subprocess.Popen[bytes], str, str]:
-    import httpx
-
-    port, zport = _free_port(), _free_port()
-    env = {
-        **os.environ,
-        "TOPOFIELD_PRELOAD_SCENES": scene_id,
-        "TOPOFIELD_ZENOH_MULTICAST": "false",
-        "HF_HUB_OFFLINE": "1",
-    }
-    cmd = [sys.executable, "-m", "topofield.cli", "serve", "--store", str(store)]
-    cmd += ["--port", str(port), "--log-level", "warning"]
-    cmd += ["--zenoh-listen", f"tcp/127.0.0.1:{zport}"]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(
-                f"the service exited: {proc.stderr.read().decode() if proc.stderr else ''}"
-            )
-        try:
-            if httpx.get(f"{base}/readyz", timeout=2).status_code == 200:
-                return proc, base, f"tcp/127.0.0.1:{zport}"
-        except httpx.TransportError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("the service did not become ready in 180 s")
+    zport = free_port()
+    env = {"TOPOFIELD_PRELOAD_SCENES": scene_id, "TOPOFIELD_ZENOH_MULTICAST": "false"}
+    proc, base = start_service(store, env, ["--zenoh-listen", f"tcp/127.0.0.1:{zport}"])
+    return proc, base, f"tcp/127.0.0.1:{zport}"
 
 
 def _interleaved(
@@ -166,7 +110,9 @@ def run(argv: list[str]) -> None:
     from topofield_client import TopoFieldClient
     from topofield_client.zenoh import ZenohTopoFieldClient
 
-    store, sid, note = _prepare(Path(args.store), args.scene)
+    store, sid, note = demo_or_small_scene(
+        Path(args.store), args.scene, Path(tempfile.mkdtemp(prefix="bench-service-"))
+    )
     scene = Scene.load(SceneStore(store), sid)
     rng = np.random.default_rng(0)
     lo, hi = (np.array(b) for b in scene.manifest["scan"]["bounds"])
@@ -250,7 +196,7 @@ def run(argv: list[str]) -> None:
                 rows.append(
                     [name, path, p50, pct(t, 99) * 1e3, len(t) / float(t.sum()), over, inside]
                 )
-        rss, peak = _rss_mb(proc.pid)
+        rss, peak = process_rss_mib(proc.pid)
         size = sum(p.stat().st_size for p in (store / sid).iterdir() if p.is_file())
         http.close()
         zen.close()

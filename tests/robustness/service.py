@@ -19,7 +19,7 @@ from typing import Any
 
 import httpx
 
-from tests.service.live import free_port, start_server, wait_until
+from tests.service.live import Live, free_port, start_server, wait_until
 from topofield_service.app import create_app
 from topofield_service.jobs import JobContext
 from topofield_service.settings import Settings
@@ -56,31 +56,10 @@ def fuzz_examples(default: int = 50) -> int:
 
 
 @dataclass
-class Served:
-    """A service running in this process."""
+class Served(Live):
+    """A service running in this process (the live service's shape, plus a stop)."""
 
-    root: Path
-    settings: Settings
-    app: Any
-    server: Any
-    thread: threading.Thread
     log: list[str] = field(default_factory=list)
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.settings.port}"
-
-    @property
-    def zenoh_endpoint(self) -> str:
-        return self.settings.zenoh_listen[0]
-
-    @property
-    def store(self) -> Path:
-        return Path(self.settings.store_path)
-
-    @property
-    def state(self) -> Any:
-        return self.app.state.topofield
 
     def stop(self) -> None:
         self.server.should_exit = True

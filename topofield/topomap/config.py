@@ -100,6 +100,9 @@ class MapConfig:
     furniture and other labels: their cores) and then regrow through free space, so that wrong
     labels near walls and doors (where fields err) and thin leaks through doors do not decide
     the partition; narrow pieces use 60% of their largest depth."""
+    object_extent_margin: float = 0.6
+    """A region box grows to cover its objects' footprints, beyond its free-space samples by
+    at most this much (furniture against a wall leaves no free floor to sample beside it)."""
     extent_opening: float = 0.2
     """Radius of the morphological opening that trims protrusions from region boxes once
     objects are assigned (wrong labels leaking through a door are narrow; furniture strips the

@@ -312,13 +312,18 @@ def refine_region_boxes(
         iy, ix = np.nonzero(opened)
         xy = labels.cell_centers(iy, ix)
         lo0, hi0 = v.bbox_min, v.bbox_max
-        lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
+        lo = np.maximum(xy.min(axis=0) - pad, lo0[:2])
+        hi = np.minimum(xy.max(axis=0) + pad, hi0[:2])
+        # the region's objects belong to it: their footprints extend the box, also beyond the
+        # free-space samples (a bed against the wall leaves no free floor beside it), by at
+        # most ``object_extent_margin``
+        margin = config.object_extent_margin
         objs = members.get(v.id, []) if members is not None else topomap.objects_in_region(v.id)
         for o in objs:
             c = np.asarray(o.bbox_center[:2])
             if np.all(c >= lo0[:2]) and np.all(c <= hi0[:2]):
-                lo, hi = np.minimum(lo, o.bbox_min[:2]), np.maximum(hi, o.bbox_max[:2])
-        lo, hi = np.maximum(lo, lo0[:2]), np.minimum(hi, hi0[:2])
+                lo = np.minimum(lo, np.maximum(o.bbox_min[:2], lo0[:2] - margin))
+                hi = np.maximum(hi, np.minimum(o.bbox_max[:2], hi0[:2] + margin))
         if np.all(hi > lo):
             v.set_box(np.array([*lo, lo0[2]]), np.array([*hi, hi0[2]]))
 
