@@ -3,7 +3,8 @@ indexes of 10k, 100k and 1M points, beside the memory-bound floor of one pass ov
 
 ``python -m benchmarks query [--quick]``. The field is the ``cpu`` preset at its real size with
 random weights (latency does not depend on the weights); the index holds random unit vectors
-of the real head widths (semantic 384, visual 350) in the index's "auto" dtype.
+of the real head widths (semantic 384, visual 350) in the index's "auto" dtype, or (the
+``hidden`` layout the ``cpu`` preset gets) random hidden features with the model's heads.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def run(argv: list[str]) -> None:
     from topofield.field.train import get_preset
     from topofield.perception import get_image_encoder, get_text_encoder
     from topofield.query import QueryIndex, SceneQuery, Vocabulary
-    from topofield.query.index import resolve_dtype
+    from topofield.query.index import LinearHead, resolve_dtype
     from topofield.query.localize import LocalizeConfig, localize
 
     quick = "--quick" in argv
@@ -86,23 +87,44 @@ def run(argv: list[str]) -> None:
         repeat=10,
     )
     sizes = (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000)
-    runs = [(m, dtype) for m in sizes]
-    if dtype != torch.float32:
-        runs.append((100_000, torch.float32))  # the option that trades memory for bandwidth
-    for m, dt in runs:
-        feats = {}
-        for head, d in (("semantic", 384), ("visual", 350)):
-            f = torch.randn(m, d)
-            feats[head] = torch.nn.functional.normalize(f, dim=1).to(dt)
-        index = QueryIndex(
-            rng.uniform([0, 0, 0], [10, 8, 2.6], size=(m, 3)).astype(np.float32),
-            feats,
-            rng.integers(0, 6, m).astype(np.int16),
-        )
+    width = model.heads["semantic"].in_features
+    # the default layout for this preset ("hidden": the field's last hidden features, fp32) at
+    # every size; the per-head layout at 100k in the device's half dtype and in fp32 beside it
+    runs = [(m, "hidden", torch.float32) for m in sizes]
+    runs += [(100_000, "heads", dtype)] + (
+        [(100_000, "heads", torch.float32)] if dtype != torch.float32 else []
+    )
+    for m, layout, dt in runs:
+        pts = rng.uniform([0, 0, 0], [10, 8, 2.6], size=(m, 3)).astype(np.float32)
+        reg = rng.integers(0, 6, m).astype(np.int16)
+        if layout == "hidden":
+            hidden = torch.relu(torch.randn(m, width))
+            linear = {
+                head: LinearHead(
+                    model.heads[head].weight.detach().float(),
+                    model.heads[head].bias.detach().float(),
+                    torch.rand(m) + 0.5,
+                )
+                for head in ("semantic", "visual")
+            }
+            index = QueryIndex(pts, None, reg, hidden=hidden, linear=linear)
+        else:
+            feats = {
+                head: torch.nn.functional.normalize(torch.randn(m, d), dim=1).to(dt)
+                for head, d in (("semantic", 384), ("visual", 350))
+            }
+            index = QueryIndex(pts, feats, reg)
         cfg = LocalizeConfig()
         for kind, head, vec in (("text", "semantic", qvec), ("image", "visual", view)):
-            f = feats[head]
-            floor_ms = f.numel() * f.element_size() / (bw * 1e9) * 1e3  # one read pass
+            if layout == "hidden":
+                assert index.hidden_t is not None
+                nbytes = index.hidden_t.numel() * index.hidden_t.element_size()
+                what = f"hidden {width} x fp32"
+            else:
+                f = index.features[head]
+                nbytes = f.numel() * f.element_size()
+                what = f"{head} {f.shape[1]} x {str(dt).replace('torch.', '')}"
+            floor_ms = nbytes / (bw * 1e9) * 1e3  # one read pass over what the query reads
             mv = time_calls(
                 lambda index=index, head=head, vec=vec: index.similarity(head, vec),
                 repeat=5 if quick else 20,
@@ -117,8 +139,8 @@ def run(argv: list[str]) -> None:
                 [
                     f"{kind} localization",
                     f"{m:,}",
-                    str(dt).replace("torch.", ""),
-                    f"{f.numel() * f.element_size() / 1e6:.0f}",
+                    what,
+                    f"{nbytes / 1e6:.0f}",
                     floor_ms,
                     pct(mv, 50) * 1e3,
                     pct(loc, 50) * 1e3,
@@ -131,8 +153,8 @@ def run(argv: list[str]) -> None:
             [
                 "query",
                 "indexed points",
-                "dtype",
-                "features MB",
+                "matrix read",
+                "MB",
                 "floor ms",
                 "matvec p50 ms",
                 "localize p50 ms",

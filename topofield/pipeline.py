@@ -197,6 +197,7 @@ def build_scene(
         config.index,
         region_fn=lambda feats: region_scores(feats, vocab, config.query.inference).index,
         device=config.device,
+        model=model,
     )
     query = SceneQuery(embed, index, vocab, enc.text, enc.image, config.query)
     timings["index"] = time.perf_counter() - t0

@@ -43,7 +43,7 @@ def evaluate_scene(
         text
         and scan.regions is not None
         and len(scan.instance_table)
-        and "semantic" in query.index.features
+        and query.index.has_head("semantic")
     ):
         tq = text_queries_from_ground_truth(scan)
         out.update(evaluate_text_queries(query, scan, tq, train_frames + test_frames))

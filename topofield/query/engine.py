@@ -123,10 +123,10 @@ class SceneQuery:
         if len(text) > 1000:
             raise InputError("text query is longer than 1000 characters")
         queries: dict[str, tuple[float, np.ndarray]] = {}
-        if Head.SEMANTIC.value in self.index.features:
+        if self.index.has_head(Head.SEMANTIC.value):
             queries[Head.SEMANTIC.value] = (1.0, self.text_encoder.encode_texts([text])[0])
         enc = self.image_encoder
-        if enc is not None and enc.supports_text and Head.VISUAL.value in self.index.features:
+        if enc is not None and enc.supports_text and self.index.has_head(Head.VISUAL.value):
             queries[Head.VISUAL.value] = (
                 self.config.text_visual_weight,
                 enc.encode_texts([text])[0],
@@ -139,7 +139,7 @@ class SceneQuery:
         self, image: np.ndarray, top_k: int | None = None, with_heatmap: bool = False
     ) -> Localization:
         """Where was this view taken / what does it show? Visual head against the image."""
-        if self.image_encoder is None or Head.VISUAL.value not in self.index.features:
+        if self.image_encoder is None or not self.index.has_head(Head.VISUAL.value):
             raise InputError("this scene has no visual head / image encoder for image queries")
         (img,) = check_images([image])
         vec = self.image_encoder.encode_images([img])[0]

@@ -14,8 +14,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from topofield.errors import InputError
@@ -27,6 +25,7 @@ __all__ = [
     "LocalizeConfig",
     "Localization",
     "cluster_points",
+    "connected_labels",
     "heatmap",
     "localize",
 ]
@@ -181,35 +180,70 @@ def cluster_points(
     n = len(points)
     if n == 0:
         return []
-    tree = cKDTree(points)
-    pairs = tree.query_pairs(config.cluster_radius, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    ncomp, labels = connected_components(graph, directed=False)
+    if n <= 32:  # few points: dense distances beat building a tree
+        d2 = ((points[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+        pairs = np.argwhere(np.triu(d2 <= config.cluster_radius**2, 1))
+    else:
+        pairs = cKDTree(points).query_pairs(config.cluster_radius, output_type="ndarray")
+    ncomp, labels = connected_labels(n, pairs)
     weights = np.exp((scores - scores.max()) / max(config.rank_temperature, 1e-6))
     comp_weight = np.bincount(labels, weights=weights, minlength=ncomp)
     comp_size = np.bincount(labels, minlength=ncomp)
     order = np.argsort(-comp_weight, kind="stable")
     big = order[comp_size[order] >= config.min_cluster_points]
     chosen = (big if len(big) else order)[: config.max_clusters]  # only these become clusters
+    # per-component statistics in one pass (points grouped by component)
+    by_comp = np.argsort(labels, kind="stable")
+    starts = np.concatenate(([0], np.cumsum(comp_size)[:-1]))
+    grouped = points[by_comp]
+    lo = np.minimum.reduceat(grouped, starts, axis=0)
+    hi = np.maximum.reduceat(grouped, starts, axis=0)
+    center = np.add.reduceat(grouped.astype(np.float64), starts, axis=0) / comp_size[:, None]
+    mean_score = np.add.reduceat(scores[by_comp].astype(np.float64), starts) / comp_size
     clusters: list[Cluster] = []
-    for c in chosen:
-        idx = np.flatnonzero(labels == c)
-        pts = points[idx]
-        regs = [regions[i] for i in idx if regions[i] is not None]
-        region = max(set(regs), key=regs.count) if regs else None
+    for c in chosen.tolist():
+        idx = by_comp[starts[c] : starts[c] + comp_size[c]]
+        regs = [regions[i] for i in idx.tolist() if regions[i] is not None]
+        region = max(sorted(set(regs)), key=regs.count) if regs else None
         clusters.append(
             Cluster(
-                center=pts.mean(axis=0),
-                bbox_min=pts.min(axis=0),
-                bbox_max=pts.max(axis=0),
-                score=float(scores[idx].mean()),
+                center=center[c].astype(points.dtype),
+                bbox_min=lo[c],
+                bbox_max=hi[c],
+                score=float(mean_score[c]),
                 weight=float(comp_weight[c]),
-                n_points=len(idx),
+                n_points=int(comp_size[c]),
                 region=region,
                 point_index=idx,
             )
         )
     return clusters
+
+
+def connected_labels(n: int, pairs: np.ndarray) -> tuple[int, np.ndarray]:
+    """Connected components of the graph on ``n`` vertices with edges ``pairs`` (E, 2):
+    (count, (n,) labels 0..count-1 numbered by their smallest vertex). Min-label hooking with
+    pointer jumping, vectorised (scipy's csgraph costs ~1 ms of sparse-matrix set-up for the
+    few hundred points a localization clusters)."""
+    labels = np.arange(n)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        while True:
+            li, lj = labels[i], labels[j]
+            low = np.minimum(li, lj)
+            new = labels.copy()
+            np.minimum.at(new, li, low)  # hook both roots onto the smaller label
+            np.minimum.at(new, lj, low)
+            while True:  # pointer jumping: every vertex points at its root
+                nxt = new[new]
+                if np.array_equal(nxt, new):
+                    break
+                new = nxt
+            if np.array_equal(new, labels):
+                break
+            labels = new
+    roots, labels = np.unique(labels, return_inverse=True)
+    return len(roots), labels.reshape(-1)
 
 
 def heatmap(points: np.ndarray, scores: torch.Tensor, resolution: float) -> Heatmap:
@@ -227,6 +261,20 @@ def heatmap(points: np.ndarray, scores: torch.Tensor, resolution: float) -> Heat
         lo_v, hi_v = vals[occupied].min(), vals[occupied].max()
         v[occupied] = (vals[occupied] - lo_v) / max(hi_v - lo_v, 1e-6)
     return Heatmap(v, (float(lo[0]), float(lo[1])), resolution)
+
+
+def _top_k(scores: torch.Tensor, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices and float32 values of the k best scores, best first (ties: lower index first on
+    the CPU path). On the CPU numpy's partition is faster than torch.topk right after a BLAS
+    call (0.36 against 0.54 ms for 100k scores on 2 cores)."""
+    if scores.device.type != "cpu":
+        top = torch.topk(scores, k)
+        return top.indices.cpu().numpy(), top.values.float().cpu().numpy()
+    a = scores.float().numpy()
+    part = np.argpartition(-a, k - 1)[:k] if k < len(a) else np.arange(len(a))
+    order = np.lexsort((part, -a[part]))
+    sel = part[order]
+    return sel, a[sel].astype(np.float32)
 
 
 def localize(
@@ -251,30 +299,29 @@ def localize(
     total: torch.Tensor | None = None
     weights: dict[str, float] = {}
     for head, (w, vec) in queries.items():
-        if head not in index.features or w <= 0:
+        if not index.has_head(head) or w <= 0:
             continue
-        s = index.similarity(head, vec)[0] * float(w)
+        s = index.similarity(head, vec)[0]
+        if w != 1.0:
+            s = s * float(w)
         total = s if total is None else total + s
         weights[head] = float(w)
     if total is None:
         raise InputError(f"none of the heads {sorted(queries)} is in the index ({index.heads})")
     k = min(config.top_k, len(index))
-    top = torch.topk(total, k)
-    sel = top.indices.numpy()
+    sel, sc = _top_k(total, k)
     pts = index.points[sel]
-    sc = top.values.numpy().astype(np.float32)
-    regs: list[str | None] = (
-        [
-            region_labels[int(r)] if 0 <= int(r) < len(region_labels) else None
-            for r in index.region[sel]
-        ]
-        if index.region is not None
-        else [None] * k
-    )
     near = np.flatnonzero(sc >= sc[0] - config.score_window)
     if len(near) < config.min_cluster_points:
         near = np.arange(min(len(sc), config.min_cluster_points))
-    clusters = cluster_points(pts[near], sc[near], [regs[i] for i in near], config)
+    regs: list[str | None] = [None] * len(near)
+    if index.region is not None:
+        n_labels = len(region_labels)
+        regs = [
+            region_labels[r] if 0 <= r < n_labels else None
+            for r in index.region[sel[near]].tolist()
+        ]
+    clusters = cluster_points(pts[near], sc[near], regs, config)
     for c in clusters:
         c.point_index = near[c.point_index]
     hm = heatmap(index.points, total, config.heatmap_resolution) if with_heatmap else None
