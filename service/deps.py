@@ -12,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Annotated, Any, TypeVar
 
-from fastapi import Depends, Path, Request
+from fastapi import Depends, Path, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from topofield.scene import Scene
@@ -47,6 +47,11 @@ COMPUTE_SECONDS: contextvars.ContextVar[list[float] | None] = contextvars.Contex
 """Seconds the current request spent in query workers (the ``Server-Timing`` header)."""
 
 
+def _as_json(fn: Callable[..., Any], *args: Any) -> Response:
+    """``fn(*args)`` (a pydantic model) serialised where it was computed, as JSON."""
+    return Response(fn(*args).model_dump_json(by_alias=True), media_type="application/json")
+
+
 def _timed(fn: Callable[..., T], args: tuple[Any, ...], sink: list[float] | None) -> T:
     t0 = time.perf_counter()
     try:
@@ -79,6 +84,13 @@ class ServiceState:
         sink = COMPUTE_SECONDS.get()
         return await asyncio.wrap_future(self.executor.submit(_timed, fn, args, sink))
 
+    async def run_json(self, fn: Callable[..., Any], *args: Any) -> Response:
+        """As :meth:`run`, for an ``fn`` that returns the route's response model: it is
+        serialised on the worker thread and returned as is (the route declares
+        ``response_model`` for the schema; FastAPI does not validate the model it built a
+        second time on the event loop)."""
+        return await self.run(_as_json, fn, *args)
+
 
 async def get_settings(request: Request) -> Settings:
     """The app's settings (``async``: FastAPI would run a plain function on a thread)."""
@@ -103,8 +115,10 @@ SceneIdPath = Annotated[
 ]
 
 
-async def get_scene(scene_id: SceneIdPath, state: StateDep) -> Scene:
-    """The scene of the path, loaded (off the event loop) if needed; 404 when unknown."""
+async def get_scene(scene_id: SceneIdPath, request: Request) -> Scene:
+    """The scene of the path, loaded (off the event loop) if needed; 404 when unknown.
+    (The state is read here directly: each dependency FastAPI solves costs every request.)"""
+    state = await get_state(request)
     return await state.registry.aget(scene_id)
 
 
@@ -139,10 +153,11 @@ async def require_write_token(
     _check_token(settings, creds.credentials if creds is not None else None)
 
 
-async def require_read_token(request: Request, settings: SettingsDep) -> None:
+async def require_read_token(request: Request) -> None:
     """Reads and queries: the token when one is set and ``protect_reads`` is on (read from the
     header directly, so the schema does not mark reads as needing auth: by default they
     do not)."""
+    settings: Settings = request.app.state.settings
     if settings.protect_reads:
         scheme, _, token = request.headers.get("authorization", "").partition(" ")
         _check_token(settings, token.strip() if scheme.lower() == "bearer" else None)

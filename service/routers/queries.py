@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from email.message import Message
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
 from starlette.datastructures import UploadFile
 
 from topofield.errors import InputError
@@ -27,17 +27,17 @@ router = APIRouter(
 )
 
 
-@router.post("/{scene_id}/regions")
-async def infer_regions(body: RegionQuery, scene: SceneDep, state: StateDep) -> RegionResult:
+@router.post("/{scene_id}/regions", response_model=RegionResult)
+async def infer_regions(body: RegionQuery, scene: SceneDep, state: StateDep) -> Response:
     """Region of each point (paper: position attribute inference): label, label index, the
     map's region vertex and per-region probabilities. 413 beyond the per-request point limit."""
-    return await state.run(ops.infer_regions, scene, body, state.limits)
+    return await state.run_json(ops.infer_regions, scene, body, state.limits)
 
 
-@router.post("/{scene_id}/objects")
-async def infer_objects(body: ObjectQuery, scene: SceneDep, state: StateDep) -> ObjectResult:
+@router.post("/{scene_id}/objects", response_model=ObjectResult)
+async def infer_objects(body: ObjectQuery, scene: SceneDep, state: StateDep) -> Response:
     """Object at each point (None = background) with its score."""
-    return await state.run(ops.infer_objects, scene, body, state.limits)
+    return await state.run_json(ops.infer_objects, scene, body, state.limits)
 
 
 _MULTIPART_SCHEMA = {
@@ -69,6 +69,7 @@ def _form_int(value: object, name: str) -> int:
 
 @router.post(
     "/{scene_id}/localize",
+    response_model=LocalizeResult,
     responses={
         415: {
             "description": "Unsupported media type (send JSON or multipart)",
@@ -87,7 +88,7 @@ def _form_int(value: object, name: str) -> int:
         }
     },
 )
-async def localize(request: Request, scene: SceneDep, state: StateDep) -> LocalizeResult:
+async def localize(request: Request, scene: SceneDep, state: StateDep) -> Response:
     """Where is this text ("sink in the kitchen") or this view? JSON with ``text`` or
     ``image_base64``, or a multipart upload with an ``image`` file: the best points, clusters
     (boxes with their regions), the view's region and optionally a top-down heatmap."""
@@ -109,7 +110,7 @@ async def localize(request: Request, scene: SceneDep, state: StateDep) -> Locali
             heatmap = _form_bool(form.get("heatmap", "false"), "heatmap")
         if top_k is not None and not 1 <= top_k <= 10_000:
             raise InputError("top_k must be between 1 and 10000")
-        return await state.run(ops.localize, scene, None, limits, data, top_k, heatmap)
+        return await state.run_json(ops.localize, scene, None, limits, data, top_k, heatmap)
     if ctype != "application/json":
         raise ServiceError(
             f"send application/json or multipart/form-data, not {ctype}",
@@ -117,4 +118,4 @@ async def localize(request: Request, scene: SceneDep, state: StateDep) -> Locali
             slug="unsupported-media-type",
         )
     body = LocalizeRequest.model_validate(ops.loads_strict(await request.body()))
-    return await state.run(ops.localize, scene, body, limits)
+    return await state.run_json(ops.localize, scene, body, limits)

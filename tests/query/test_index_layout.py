@@ -167,3 +167,19 @@ def test_clusters_are_right_on_a_known_layout() -> None:
     line = np.stack([np.arange(40) * 0.15, np.zeros(40), np.zeros(40)], axis=1)
     (only,) = cluster_points(line, np.ones(40, np.float32), [None] * 40, cfg)
     assert only.n_points == 40 and only.region is None
+
+
+def test_importing_topofield_first_shortens_the_blas_spin() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import os; os.environ.pop('OPENBLAS_THREAD_TIMEOUT', None); import topofield, numpy; "
+        "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "4"
+    late = "import os; os.environ.pop('OPENBLAS_THREAD_TIMEOUT', None); import numpy, topofield; "
+    late += "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))"
+    out = subprocess.run([sys.executable, "-c", late], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "None"  # too late to matter: left alone
