@@ -60,6 +60,7 @@ def test_acceptance(apartments, prior, text_encoder, name: str, oracle_kind: str
     assert len(tm.regions()) == len(gt.regions), why
     _, ious = match_regions(tm, gt.regions)
     assert min(ious.values()) >= bars["iou_each"], why
+    assert m["region_iou_min"] == min(ious.values())
     assert m["region_iou_mean"] >= bars["iou_mean"], why
     assert m["entrance_recall"] >= bars["ent_recall"], why
     assert m["entrance_precision"] >= bars["ent_precision"], why

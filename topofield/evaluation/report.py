@@ -109,6 +109,7 @@ def markdown_tables(results: list[dict[str, Any]]) -> str:
         lines.append("|---|" + "---|" * len(cols))
         keys = [
             "region_iou_mean",
+            "region_iou_min",
             "entrance_recall",
             "entrance_precision",
             "object_recall",

@@ -251,7 +251,8 @@ def evaluate_topomap(
             :func:`instance_visibility`); without either every GT object counts.
 
     Returns:
-        The seven metrics (floats), ``"plan_length_ratio_max"`` (the worst pair), ``"counts"``
+        The seven metrics (floats), ``"region_iou_min"`` (the worst room, 0 when a room has
+        no region vertex), ``"plan_length_ratio_max"`` (the worst pair), ``"counts"``
         (dict) and ``"failures"`` (list of str, one line per miss).
     """
     gt = ground_truth
@@ -349,6 +350,7 @@ def evaluate_topomap(
 
     return {
         "region_iou_mean": region_iou_mean,
+        "region_iou_min": float(min(ious.values())) if ious else 0.0,
         "entrance_recall": entrance_recall,
         "entrance_precision": entrance_precision,
         "object_recall": object_recall,

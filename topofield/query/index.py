@@ -38,8 +38,9 @@ class IndexConfig:
 
     voxel_size: float = 0.08
     """Keep one training point per voxel of this size (metres). Measured on a default synthetic
-    apartment: 0.06 m -> 70k points, 119 MB bundle; 0.08 m -> 40k points, 77 MB, the same
-    text-query accuracy (1.0) and distance (0.005 m); 0.1 m -> 29k points, text accuracy 0.97."""
+    apartment (bundle sizes with the fp16 ``heads`` layout; the ``hidden`` layout halves them):
+    0.06 m -> 70k points, 119 MB bundle; 0.08 m -> 40k points, 77 MB, the same text-query
+    accuracy (1.0) and distance (0.005 m); 0.1 m -> 29k points, text accuracy 0.97."""
     heads: tuple[str, ...] = ("semantic", "visual")
     """Heads whose outputs are cached (text and image queries use these; region inference of
     indexed points is precomputed into ``region``, so the region head need not be stored)."""
