@@ -51,7 +51,7 @@ class IndexConfig:
     device computes it natively (AVX512-BF16/AMX CPUs, GPUs), else fp16. Measured on a 2-core
     AVX2 EPYC, 100k x 384 matrix-vector product (``torch.mv``): fp16 6.0 ms, bf16 7.1 ms,
     fp32 12.8 ms (and twice the memory); one read of the fp16 matrix at the measured 20 GB/s
-    takes 3.8 ms. Always fp16 on disk."""
+    takes 3.8 ms. Always fp16 on disk. (The ``hidden`` layout keeps its features fp32.)"""
     layout: str = "auto"
     """"heads", "hidden", or "auto" = the one with fewer bytes per point (hidden fp32 against
     the cached heads in ``dtype``; the ``cpu`` preset: hidden 512 B against 1,468 B, the paper
