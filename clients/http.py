@@ -56,6 +56,7 @@ from topofield_client.models import (
     SyntheticSpec,
     TopoMapPublic,
     VertexPublic,
+    point_lists,
 )
 
 __all__ = ["AsyncTopoFieldClient", "TopoFieldClient"]
@@ -107,19 +108,6 @@ def _raise_for(resp: httpx.Response, ok: tuple[int, ...]) -> None:
 
 def _seg(value: str | int) -> str:
     return quote(str(value), safe="")
-
-
-def _points(points: Any) -> list[list[float]]:
-    """Numpy arrays and sequences of (x, y, z) to JSON lists (validation is the server's)."""
-    if hasattr(points, "tolist"):
-        points = points.tolist()
-    if (
-        isinstance(points, Sequence)
-        and len(points) == 3
-        and all(isinstance(v, int | float) for v in points)
-    ):
-        points = [points]
-    return [list(p) for p in points]
 
 
 def _b64(data: bytes) -> str:
@@ -192,7 +180,7 @@ class _Requests:
             "POST",
             f"/v1/scenes/{_seg(scene_id)}/regions",
             _model(RegionResult),
-            json={"points": _points(points), "probabilities": probabilities},
+            json={"points": point_lists(points), "probabilities": probabilities},
         )
 
     def objects(self, scene_id: str, points: Any, scores: bool) -> _Call:
@@ -200,7 +188,7 @@ class _Requests:
             "POST",
             f"/v1/scenes/{_seg(scene_id)}/objects",
             _model(ObjectResult),
-            json={"points": _points(points), "scores": scores},
+            json={"points": point_lists(points), "scores": scores},
         )
 
     def localize_text(self, scene_id: str, text: str, top_k: int | None, heatmap: bool) -> _Call:

@@ -12,6 +12,7 @@ y = north. Numbers must be finite: NaN and infinities are refused (Python's ``js
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
@@ -27,6 +28,7 @@ from pydantic import (
 )
 
 __all__ = [
+    "point_lists",
     "MAX_COORD",
     "SCENE_ID_PATTERN",
     "BuildOptions",
@@ -607,3 +609,16 @@ class RobotRegion(_Out):
     confidence: float
     stamp: float | None = None
     revision: int
+
+
+def point_lists(points: Any) -> list[list[float]]:
+    """Numpy arrays and sequences of (x, y, z) to JSON lists (validation is the server's)."""
+    if hasattr(points, "tolist"):
+        points = points.tolist()
+    if (
+        isinstance(points, Sequence)
+        and len(points) == 3
+        and all(isinstance(v, int | float) for v in points)
+    ):
+        points = [points]
+    return [list(p) for p in points]

@@ -47,6 +47,7 @@ from topofield_client.models import (
     RegionResult,
     RobotRegion,
     TopoMapPublic,
+    point_lists,
 )
 
 __all__ = [
@@ -115,18 +116,6 @@ def _check_robot(robot: str, wildcard: bool = False) -> str:
     if not _NAME.fullmatch(robot):
         raise ValueError(f"invalid robot name {robot!r}: use 1-64 letters, digits, '_', '-' or '.'")
     return robot
-
-
-def _points(points: Any) -> list[list[float]]:
-    if hasattr(points, "tolist"):
-        points = points.tolist()
-    if (
-        isinstance(points, Sequence)
-        and len(points) == 3
-        and all(isinstance(v, int | float) for v in points)
-    ):
-        points = [points]
-    return [list(p) for p in points]
 
 
 class Subscription:
@@ -243,13 +232,13 @@ class ZenohTopoFieldClient:
     # --- queries -----------------------------------------------------------------------------
     def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
         """Region of each (x, y, z) point, metres."""
-        body = {"points": _points(points), "probabilities": probabilities}
+        body = {"points": point_lists(points), "probabilities": probabilities}
         return self._get(scene_id, "regions", body, RegionResult)
 
     def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each (x, y, z) point (None = background)."""
         return self._get(
-            scene_id, "objects", {"points": _points(points), "scores": scores}, ObjectResult
+            scene_id, "objects", {"points": point_lists(points), "scores": scores}, ObjectResult
         )
 
     def localize_text(
