@@ -200,7 +200,7 @@ def run(argv: list[str]) -> None:
         store.mkdir()
         ids = _copy_scenes(src, sid, store, args.scenes)
         scene = Scene.load(SceneStore(src), sid)
-        lo, hi = scene.manifest["scan"]["bounds"]
+        lo, hi = scene.manifest.scan.bounds
         info = {"bounds": (lo, hi), "plans": _plans(scene)}
         scenes = {i: info for i in ids}
         del scene

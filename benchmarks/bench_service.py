@@ -115,7 +115,7 @@ def run(argv: list[str]) -> None:
     )
     scene = Scene.load(SceneStore(store), sid)
     rng = np.random.default_rng(0)
-    lo, hi = (np.array(b) for b in scene.manifest["scan"]["bounds"])
+    lo, hi = (np.array(b) for b in scene.manifest.scan.bounds)
     one = rng.uniform(lo, hi, size=(1, 3))
     many = rng.uniform(lo, hi, size=(1000, 3))
     text = "sofa in the living room"

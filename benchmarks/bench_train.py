@@ -266,8 +266,14 @@ def run(argv: list[str]) -> None:
 
     import torch
 
+    from topofield.field.train import bf16_supported, resolve_bf16
+
     print(
-        f"\n{os.cpu_count()} CPUs ({torch.backends.cpu.get_cpu_capability()}), torch {torch.__version__}, "
+        f"\nbf16: native on this CPU {'yes' if bf16_supported('cpu') else 'no'}; the trainer's "
+        f"default (bf16=None) is {'on' if resolve_bf16('cpu') else 'off'} here."
+    )
+    print(
+        f"{os.cpu_count()} CPUs ({torch.backends.cpu.get_cpu_capability()}), torch {torch.__version__}, "
         f"{args.threads or torch.get_num_threads()} threads; {args.points:,} target points. "
         "Variants are cumulative top to bottom, except +bf16, which adds bf16 autocast to the "
         "default settings (lazy table Adam off)."

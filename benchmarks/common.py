@@ -85,7 +85,7 @@ def demo_or_small_scene(store, scene_id: str, work):
         flush=True,
     )
     scan = write_synthetic_scan(work / "scans" / "small", cfg)
-    config = BuildConfig(field_overrides={"max_seconds": 15.0}, evaluate=False)
+    config = BuildConfig(max_seconds=15.0, evaluate=False)
     build_scene(open_scan(scan), "small", SceneStore(work / "built"), config)
     return work / "built", "small", "a small synthetic scene built for this run (no demo scene)"
 

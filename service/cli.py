@@ -175,8 +175,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             write_synthetic_scan(scan_dir, cfg)
             print(f"demo: scan written in {time.perf_counter() - t0:.1f} s", flush=True)
-        overrides = {"max_seconds": args.max_seconds} if args.max_seconds else {}
-        config = BuildConfig(preset="cpu", field_overrides=overrides, device=settings.device)
+        config = BuildConfig(
+            preset="cpu", max_seconds=args.max_seconds or None, device=settings.device
+        )
         last = {"stage": "", "pct": -10}
 
         def progress(stage: str, frac: float) -> bool:

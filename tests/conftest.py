@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
-os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")  # as importing topofield sets it
+os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")  # as the entry points set it
 
 from pathlib import Path
 
@@ -41,6 +42,7 @@ def scene_store(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) 
     """A scene store holding scene "small": the small scan built with a short training budget
     (the real pipeline: targets, field, index, map). Tests that change the store copy it first
     (``shutil.copytree``)."""
+    from topofield.field.train import get_preset
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import read_native
     from topofield.store import SceneStore
@@ -49,7 +51,8 @@ def scene_store(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) 
     root = tmp_path_factory.mktemp("store")
     config = BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        field_overrides={"max_seconds": 12.0, "batch_size": 2048},
+        max_seconds=12.0,
+        train_config=dataclasses.replace(get_preset("cpu")[1], batch_size=2048),
         evaluate=False,
     )
     build_scene(read_native(small_scan_dir), "small", SceneStore(root), config)

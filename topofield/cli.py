@@ -104,6 +104,7 @@ def _build(args: argparse.Namespace) -> int:
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import open_scan
     from topofield.targets.config import TargetConfig
+    from topofield.topomap.validators import ValidatorConfig
 
     logging.basicConfig(level=logging.WARNING)
     options = {"intrinsics": args.intrinsics} if args.intrinsics else {}
@@ -113,16 +114,11 @@ def _build(args: argparse.Namespace) -> int:
         targets.image_encoder_options = {"model": args.clip_model}
     if args.text_model:
         targets.text_encoder_options = {"model": args.text_model}
-    overrides = {}
-    if args.max_seconds is not None:
-        overrides["max_seconds"] = args.max_seconds
     config = BuildConfig(
         preset=args.preset,
         targets=targets,
-        field_overrides=overrides,
-        validator=args.validator,
-        llm_url=args.llm_url,
-        llm_model=args.llm_model,
+        max_seconds=args.max_seconds,
+        validator=ValidatorConfig(args.validator, args.llm_url, args.llm_model),
         device=args.device,
         evaluate=not args.no_eval,
     )
@@ -140,7 +136,7 @@ def _build(args: argparse.Namespace) -> int:
     bar.close()
     ev = res.metrics.get("evaluation", {})
     print(
-        f"built scene {args.scene_id} ({args.mode}, preset {args.preset}) in {res.bundle.manifest['build_seconds']:.1f} s: "
+        f"built scene {args.scene_id} ({args.mode}, preset {args.preset}) in {res.timings['total'] - res.timings.get('evaluate', 0.0):.1f} s: "
         f"{res.metrics['targets']['points']} target points, {res.metrics['train']['samples_per_second']:.0f} samples/s, "
         f"{res.metrics['topomap']['vertices']} map vertices; bundle {res.bundle.size_bytes / 1e6:.1f} MB at {res.bundle.path}"
     )
@@ -159,25 +155,58 @@ def _eval(args: argparse.Namespace) -> int:
     for sid in args.scene_id:
         scene = Scene.load(store, sid)
         m = scene.manifest
-        src = m["scan"]["source"]
-        scan = open_scan(src, format=m["scan"]["format"])
+        if m.scan.source is None:
+            raise TopoFieldError(f"scene {sid} does not record where its scan is")
+        scan = open_scan(m.scan.source, format=m.scan.format)
         planner = scene.planner() if scene.topomap is not None else None
         ev = evaluate_scene(
-            scene.query,
-            scan,
-            m["scan"]["train_frames"],
-            m["scan"]["test_frames"],
-            scene.topomap,
-            planner,
+            scene.query, scan, m.scan.train_frames, m.scan.test_frames, scene.topomap, planner
         )
         ev.pop("text_results", None)
-        results.append(
-            {"scene_id": sid, "mode": m["mode"], "build_seconds": m.get("build_seconds"), **ev}
-        )
+        results.append({"scene_id": sid, "mode": m.mode, "build_seconds": m.build_seconds, **ev})
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=1, default=float))
     else:
         print(markdown_tables(results))
+    return 0
+
+
+def _update(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from topofield.scan.formats import open_scan
+    from topofield.topomap.validators import ValidatorConfig
+    from topofield.update import SceneUpdateConfig, update_scene
+
+    frames_scan = open_scan(args.frames, format=args.format)
+    validator = ValidatorConfig(args.validator, args.llm_url, args.llm_model)
+    config = SceneUpdateConfig(validator=validator, device=args.device)
+    with tqdm(
+        total=len(frames_scan),
+        desc=f"update {args.scene_id}",
+        unit="frame",
+        disable=args.quiet or args.json,
+    ) as bar:
+        result = update_scene(
+            _store(args),
+            args.scene_id,
+            frames_scan.frames(range(len(frames_scan))),
+            config,
+            labels=frames_scan.instance_table,
+            progress=lambda done: bar.update(done - bar.n),
+        )
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    else:
+        r = result.report
+        print(
+            f"updated scene {args.scene_id} with {r.frames} frames: bundle revision "
+            f"{summary['revision']}, map revision {r.revision}; {len(r.new_vertices)} new "
+            f"objects, {len(r.observed_vertices)} seen again, {len(r.grown_regions)} regions "
+            f"grown, {len(r.edges_added)} edges added, {len(r.edges_removed)} removed, "
+            f"{r.pending_candidates} candidates pending"
+        )
     return 0
 
 
@@ -349,6 +378,21 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(func=_build)
 
+    u = sub.add_parser(
+        "update", help="fold new posed RGB-D frames (a scan folder) into a built scene's map"
+    )
+    u.add_argument("scene_id")
+    u.add_argument("frames", help="a scan folder of the new frames (any format `build` reads)")
+    u.add_argument("--store", default=None)
+    u.add_argument("--format", default="auto")
+    u.add_argument("--validator", default="prior", choices=["prior", "llm"])
+    u.add_argument("--llm-url", default=None)
+    u.add_argument("--llm-model", default=None)
+    u.add_argument("--device", default="cpu")
+    u.add_argument("--json", action="store_true", help="print what changed as JSON")
+    u.add_argument("--quiet", action="store_true")
+    u.set_defaults(func=_update)
+
     e = sub.add_parser("eval", help="the paper's metrics of built scenes, side by side")
     e.add_argument("scene_id", nargs="+")
     e.add_argument("--store", default=None)
@@ -410,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from topofield.runtime import configure_threads
+
+    configure_threads()  # before anything loads numpy
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

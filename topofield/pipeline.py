@@ -1,40 +1,68 @@
 """scan -> targets -> field -> query index -> topometric map -> scene bundle.
 
-``build_scene`` runs the whole path of the method for one scan and writes the scene bundle
-atomically; ``topofield build`` and the service's build jobs call it.
+``build_scene`` runs the method's stages for one scan — targets, train, index, map, evaluate,
+write — each a function with a typed result, run by one helper (:class:`StageRunner`) that
+reports progress and measures time. ``topofield build`` and the service's build jobs call it.
+Updating a built scene with new frames is :func:`topofield.update.update_scene`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
-from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary
+from topofield.configs import config_to_dict
+from topofield.field.model import FieldConfig, TopoFieldModel
+from topofield.field.train import TrainConfig, TrainProgress, TrainResult
+from topofield.perception.pool import DEFAULT_POOL, EncoderPool
+from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.scan import Scan
-from topofield.scene import DEFAULT_POOL, EncoderPool, embed_fn, vocab_to_bytes
-from topofield.store import SceneBundle, SceneStore, validate_scene_id
+from topofield.store import (
+    BuildRecord,
+    ScanRecord,
+    SceneBundle,
+    SceneManifest,
+    SceneParts,
+    SceneStore,
+    validate_scene_id,
+    write_scene,
+)
+from topofield.targets.build import Encoders
 from topofield.targets.config import TargetConfig
+from topofield.targets.types import LOPTargets
+from topofield.topomap.config import MapConfig
+from topofield.topomap.schema import TopoMap
+from topofield.topomap.validators import ValidatorConfig, build_validator
 
-__all__ = ["BuildConfig", "BuildResult", "build_scene", "occupancy_from_scan"]
+__all__ = [
+    "BuildCancelled",
+    "BuildConfig",
+    "BuildResult",
+    "Progress",
+    "StageRunner",
+    "build_scene",
+    "occupancy_from_scan",
+]
 
 log = logging.getLogger(__name__)
 
+T = TypeVar("T")
+
 Progress = Callable[[str, float], bool | None]
-"""``progress(stage, fraction)``; returning False cancels the build."""
+"""``progress(stage, fraction of the whole job)``; returning False cancels it."""
 
 
 class BuildCancelled(Exception):
-    """Raised inside :func:`build_scene` when the progress callback asks to stop."""
+    """Raised inside a pipeline when the progress callback asks to stop."""
 
 
 @dataclass
@@ -45,32 +73,93 @@ class BuildConfig:
     """Field + training preset: "cpu" (small, minutes on 2 cores) or "paper"."""
     targets: TargetConfig = field(default_factory=TargetConfig)
     """LOP target processing (mode, encoders, sampling)."""
-    field_overrides: dict[str, Any] = field(default_factory=dict)
-    """Overrides of the preset's FieldConfig / TrainConfig fields (e.g. ``{"max_seconds": 20}``)."""
+    field_config: FieldConfig | None = None
+    """The field's architecture; None: the preset's."""
+    train_config: TrainConfig | None = None
+    """Training; None: the preset's."""
+    max_seconds: float | None = None
+    """Training time budget, seconds (replaces ``train_config.max_seconds``); None: as
+    configured."""
     index: IndexConfig = field(default_factory=IndexConfig)
+    """The query index (voxel, layout, dtype)."""
     query: QueryConfig = field(default_factory=QueryConfig)
-    map_options: dict[str, Any] = field(default_factory=dict)
-    """Overrides of :class:`topofield.topomap.MapConfig` fields."""
-    validator: str = "prior"
-    """Edge validator: "prior" (offline) or "llm" (needs ``llm_url`` and ``llm_model``)."""
-    llm_url: str | None = None
-    """Base URL of an OpenAI-compatible chat-completions server (e.g. http://localhost:8080/v1)."""
-    llm_model: str | None = None
-    llm_api_key: str | None = None
+    """Query-time settings stored with the scene."""
+    map: MapConfig = field(default_factory=MapConfig)
+    """Topometric map construction."""
+    validator: ValidatorConfig = field(default_factory=ValidatorConfig)
+    """Edge validator: the offline prior, or an LLM server."""
     occupancy_resolution: float = 0.05
     """Cell size of the occupancy grid built from the scan (metres)."""
     evaluate: bool = True
     """Measure the metrics the scan's ground truth supports and store them in the manifest."""
     device: str = "cpu"
+    """Torch device of targets, training and the index."""
 
     @property
     def mode(self) -> str:
         return self.targets.mode
 
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d.pop("llm_api_key", None)
-        return d
+    def field_and_train(self) -> tuple[FieldConfig, TrainConfig]:
+        """The field and training configs this build uses (preset, then this config's)."""
+        from topofield.field.train import get_preset
+
+        fc, tc = get_preset(self.preset)
+        fc = self.field_config or fc
+        tc = dataclasses.replace(self.train_config or tc, progress=False)
+        if self.max_seconds is not None:
+            tc = dataclasses.replace(tc, max_seconds=self.max_seconds)
+        return fc, tc
+
+    def record(self) -> dict[str, Any]:
+        """The build-level options for the manifest (no secrets)."""
+        return {
+            "preset": self.preset,
+            "max_seconds": self.max_seconds,
+            "validator": self.validator.public(),
+            "occupancy_resolution": self.occupancy_resolution,
+            "evaluate": self.evaluate,
+            "device": self.device,
+        }
+
+
+# --- stage results --------------------------------------------------------------------------
+
+
+@dataclass
+class TargetsResult:
+    """The targets stage: the encoders used and the targets of the training frames."""
+
+    encoders: Encoders
+    targets: LOPTargets
+    train_frames: list[int]
+    test_frames: list[int]
+
+
+@dataclass
+class TrainedField:
+    """The train stage: the field (in eval mode) and how training went."""
+
+    model: TopoFieldModel
+    field_config: FieldConfig
+    train_config: TrainConfig
+    result: TrainResult
+
+
+@dataclass
+class IndexedField:
+    """The index stage: the vocabulary, the query index and a query engine over them."""
+
+    vocab: Vocabulary
+    index: QueryIndex
+    query: SceneQuery
+
+
+@dataclass
+class MapResult:
+    """The map stage: occupancy at robot height and the validated topometric map."""
+
+    occupancy: OccupancyGrid
+    topomap: TopoMap
 
 
 @dataclass
@@ -78,6 +167,44 @@ class BuildResult:
     bundle: SceneBundle
     metrics: dict[str, Any]
     timings: dict[str, float]
+
+
+# --- the runner -----------------------------------------------------------------------------
+
+
+class StageRunner:
+    """Runs named stages in order, each over its share of the job's progress, and times them.
+
+    ``run(name, share, fn)`` calls ``fn(report)`` where ``report(fraction)`` reports progress
+    within the stage; the callback's False cancels with :class:`BuildCancelled`.
+    """
+
+    def __init__(self, job: str, progress: Progress | None = None, start: float = 0.0) -> None:
+        self.job = job
+        self.progress = progress
+        self.done = start
+        self.timings: dict[str, float] = {}
+        self._t0 = time.perf_counter()
+
+    def report(self, stage: str, fraction: float) -> None:
+        if self.progress is not None and self.progress(stage, fraction) is False:
+            raise BuildCancelled(f"{self.job} cancelled during {stage}")
+
+    def run(self, name: str, share: float, fn: Callable[[Callable[[float], None]], T]) -> T:
+        start = self.done
+        self.report(name, start)
+        t0 = time.perf_counter()
+        out = fn(lambda f: self.report(name, start + share * min(1.0, max(0.0, f))))
+        self.timings[name] = time.perf_counter() - t0
+        self.done = start + share
+        return out
+
+    @property
+    def total_seconds(self) -> float:
+        return time.perf_counter() - self._t0
+
+
+# --- the stages -----------------------------------------------------------------------------
 
 
 def occupancy_from_scan(
@@ -97,97 +224,50 @@ def occupancy_from_scan(
     return OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
 
 
-def _validator(config: BuildConfig, text_encoder: Any) -> Any:
-    from topofield.topomap.validators import LLMValidator, PriorValidator
-
-    prior = PriorValidator(text_encoder)
-    if config.validator == "prior":
-        return prior
-    if config.validator == "llm":
-        if not config.llm_url or not config.llm_model:
-            raise ValueError("validator 'llm' needs llm_url and llm_model")
-        return LLMValidator(
-            config.llm_url, config.llm_model, api_key=config.llm_api_key, fallback=prior
-        )
-    raise ValueError(f"unknown validator {config.validator!r}; known: prior, llm")
-
-
-def build_scene(
-    scan: Scan,
-    scene_id: str,
-    store: SceneStore,
-    config: BuildConfig | None = None,
-    progress: Progress | None = None,
-    pool: EncoderPool | None = None,
-) -> BuildResult:
-    """Build a scene from a scan and write its bundle (replacing an older one atomically)."""
-    from topofield.field.model import TopoFieldModel
-    from topofield.field.train import Trainer, get_preset
+def build_targets_stage(
+    scan: Scan, config: BuildConfig, pool: EncoderPool, report: Callable[[float], None]
+) -> TargetsResult:
     from topofield.targets.build import build_targets
-    from topofield.topomap.config import MapConfig
-    from topofield.topomap.mapping import build_topomap
 
-    validate_scene_id(scene_id)
-    config = config or BuildConfig()
-    pool = pool or DEFAULT_POOL
-    timings: dict[str, float] = {}
-    t_all = time.perf_counter()
-
-    def report(stage: str, frac: float) -> None:
-        if progress is not None and progress(stage, frac) is False:
-            raise BuildCancelled(f"build of {scene_id} cancelled during {stage}")
-
-    report("encoders", 0.0)
-    t0 = time.perf_counter()
     enc = pool.encoders(config.targets, config.device)
-    timings["encoders"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
     train_frames, test_frames = scan.split(config.targets.frame_step, config.targets.holdout_every)
-    targets = build_targets(
-        scan,
-        config.targets,
-        enc,
-        train_frames,
-        progress=lambda f: report("targets", 0.02 + 0.23 * f),
-    )
-    timings["targets"] = time.perf_counter() - t0
+    targets = build_targets(scan, config.targets, enc, train_frames, progress=report)
+    return TargetsResult(enc, targets, train_frames, test_frames)
 
-    t0 = time.perf_counter()
-    fc, tc = get_preset(config.preset)
-    fkeys = {f.name for f in dataclasses.fields(fc)}
-    tkeys = {f.name for f in dataclasses.fields(tc)}
-    unknown = set(config.field_overrides) - fkeys - tkeys
-    if unknown:
-        raise ValueError(f"unknown field/training options {sorted(unknown)}")
-    fc = dataclasses.replace(fc, **{k: v for k, v in config.field_overrides.items() if k in fkeys})
-    tc = dataclasses.replace(
-        tc, **{k: v for k, v in config.field_overrides.items() if k in tkeys}, progress=False
-    )
+
+def train_stage(
+    targets: LOPTargets, config: BuildConfig, report: Callable[[float], None]
+) -> TrainedField:
+    from topofield.field.train import Trainer
+
+    fc, tc = config.field_and_train()
     lo, hi = targets.xyz.min(axis=0), targets.xyz.max(axis=0)
     model = TopoFieldModel(fc, targets.head_dims(), (lo, hi), device=config.device, seed=tc.seed)
     trainer = Trainer(model, targets, tc, config.device)
 
-    def on_step(p: Any) -> bool:
+    def on_step(p: TrainProgress) -> bool:
         frac = p.step / max(1, p.total_steps)
         if tc.max_seconds:
             frac = max(frac, min(1.0, p.elapsed_s / tc.max_seconds))
-        report("train", 0.25 + 0.55 * frac)
+        report(frac)
         return True
 
     result = trainer.fit(progress_callback=on_step)
     model.eval()
-    timings["train"] = time.perf_counter() - t0
+    return TrainedField(model, fc, tc, result)
 
-    report("index", 0.8)
-    t0 = time.perf_counter()
+
+def index_stage(
+    trained: TrainedField, t: TargetsResult, config: BuildConfig, _: Callable[[float], None]
+) -> IndexedField:
+    model, enc, targets = trained.model, t.encoders, t.targets
     embed = embed_fn(model)
     vocab = Vocabulary.build(
         targets.region_labels,
         targets.object_labels,
         enc.text,
         enc.region_text if "region" in targets.heads else None,
-        enc.image if getattr(enc.image, "supports_text", False) else None,
+        enc.image if getattr(enc.image, "supports_text", False) else None,  # type: ignore[arg-type]
         model.head_names,
         prompt=config.targets.prompt,
     )
@@ -200,92 +280,119 @@ def build_scene(
         model=model,
     )
     query = SceneQuery(embed, index, vocab, enc.text, enc.image, config.query)
-    timings["index"] = time.perf_counter() - t0
+    return IndexedField(vocab, index, query)
 
-    report("map", 0.85)
-    t0 = time.perf_counter()
-    occupancy = occupancy_from_scan(scan, train_frames, config.occupancy_resolution)
-    map_config = dataclasses.replace(MapConfig(), **config.map_options)
-    validator = _validator(config, enc.text)
+
+def map_stage(
+    scan: Scan, t: TargetsResult, indexed: IndexedField, config: BuildConfig, _: Any
+) -> MapResult:
+    from topofield.topomap.mapping import build_topomap
+
+    occupancy = occupancy_from_scan(scan, t.train_frames, config.occupancy_resolution)
     topomap = build_topomap(
         scan,
-        query,
+        indexed.query,
         occupancy,
-        enc.text,
-        validator,
-        map_config,
-        detector=enc.detector,
-        frame_indices=train_frames,
+        t.encoders.text,
+        build_validator(config.validator, t.encoders.text),
+        config.map,
+        detector=t.encoders.detector,
+        frame_indices=t.train_frames,
     )
-    timings["map"] = time.perf_counter() - t0
+    return MapResult(occupancy, topomap)
 
+
+def evaluate_stage(
+    scan: Scan, t: TargetsResult, indexed: IndexedField, mapped: MapResult, _: Any
+) -> dict[str, Any]:
+    from topofield.evaluation.report import evaluate_scene
+    from topofield.topomap.planning import Planner
+
+    planner = Planner(mapped.topomap, mapped.occupancy, indexed.query, t.encoders.text)
+    return evaluate_scene(
+        indexed.query, scan, t.train_frames, t.test_frames, mapped.topomap, planner
+    )
+
+
+def build_scene(
+    scan: Scan,
+    scene_id: str,
+    store: SceneStore,
+    config: BuildConfig | None = None,
+    progress: Progress | None = None,
+    pool: EncoderPool | None = None,
+) -> BuildResult:
+    """Build a scene from a scan and write its bundle (replacing an older one atomically)."""
+    validate_scene_id(scene_id)
+    config = config or BuildConfig()
+    pool = pool or DEFAULT_POOL
+    stages = StageRunner(f"build of {scene_id}", progress)
+
+    t = stages.run("targets", 0.25, lambda r: build_targets_stage(scan, config, pool, r))
+    trained = stages.run("train", 0.55, lambda r: train_stage(t.targets, config, r))
+    indexed = stages.run("index", 0.05, lambda r: index_stage(trained, t, config, r))
+    mapped = stages.run("map", 0.08, lambda r: map_stage(scan, t, indexed, config, r))
+
+    train = trained.result
     metrics: dict[str, Any] = {
         "train": {
-            "steps": result.steps,
-            "samples": result.samples,
-            "seconds": round(result.seconds, 2),
-            "samples_per_second": round(result.samples_per_second, 1),
-            "final_loss": result.final_loss,
-            "stop_reason": result.stop_reason,
+            "steps": train.steps,
+            "samples": train.samples,
+            "seconds": round(train.seconds, 2),
+            "samples_per_second": round(train.samples_per_second, 1),
+            "final_loss": train.final_loss,
+            "stop_reason": train.stop_reason,
         },
-        "targets": {"points": len(targets), "megabytes": round(targets.nbytes() / 1e6, 2)},
-        "index": {"points": len(index), "megabytes": round(index.nbytes / 1e6, 2)},
-        "topomap": topomap.counts(),
+        "targets": {"points": len(t.targets), "megabytes": round(t.targets.nbytes() / 1e6, 2)},
+        "index": {"points": len(indexed.index), "megabytes": round(indexed.index.nbytes / 1e6, 2)},
+        "topomap": mapped.topomap.counts(),
     }
     if config.evaluate:
-        report("evaluate", 0.93)
-        t0 = time.perf_counter()
-        from topofield.evaluation.report import evaluate_scene
-        from topofield.topomap.planning import Planner
+        metrics["evaluation"] = stages.run(
+            "evaluate", 0.05, lambda r: evaluate_stage(scan, t, indexed, mapped, r)
+        )
+    build_seconds = stages.total_seconds - stages.timings.get("evaluate", 0.0)
 
-        planner = Planner(topomap, occupancy, query, enc.text)
-        ev = evaluate_scene(query, scan, train_frames, test_frames, topomap, planner)
-        metrics["evaluation"] = ev
-        timings["evaluate"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - t_all
-    build_seconds = timings["total"] - timings.get("evaluate", 0.0)
+    lo, hi = t.targets.xyz.min(axis=0), t.targets.xyz.max(axis=0)
+    manifest = SceneManifest(
+        mode=config.mode,
+        preset=config.preset,
+        encoders=t.encoders.describe(),
+        heads=trained.model.head_dims,
+        config=BuildRecord(
+            build=config.record(),
+            targets=config_to_dict(config.targets),
+            field=config_to_dict(trained.field_config),
+            train=config_to_dict(trained.train_config),
+            index=config_to_dict(config.index),
+            query=config_to_dict(config.query),
+            map=config_to_dict(config.map),
+        ),
+        scan=ScanRecord(
+            name=scan.name,
+            source=str(Path(scan.source).resolve()) if scan.source else None,
+            format=scan.format,
+            frames=len(scan),
+            train_frames=t.train_frames,
+            test_frames=t.test_frames,
+            bounds=(lo.tolist(), hi.tolist()),
+        ),
+        region_labels=t.targets.region_labels,
+        object_labels=t.targets.object_labels,
+        metrics=metrics,
+        build_seconds=round(build_seconds, 2),
+    )
+    parts = SceneParts(
+        trained.model, indexed.index, indexed.vocab, mapped.topomap, mapped.occupancy
+    )
 
-    report("write", 0.98)
-    files: dict[str, Any] = {
-        "field.safetensors": lambda p: model.save(p),
-        "index.safetensors": index.to_bytes(),
-        "vocab.safetensors": vocab_to_bytes(vocab),
-        "topomap.json": topomap.to_json().encode(),
-        "occupancy.png": occupancy.to_png_bytes(),
-        "occupancy.json": json.dumps(occupancy.meta(), indent=1).encode(),
-    }
-    manifest = {
-        "mode": config.mode,
-        "preset": config.preset,
-        "encoders": enc.describe(),
-        "heads": model.head_dims,
-        "config": {
-            "build": {
-                k: v for k, v in config.to_dict().items() if k not in ("targets", "index", "query")
-            },
-            "targets": config.targets.to_dict(),
-            "field": fc.to_dict(),
-            "train": tc.to_dict(),
-            "index": dataclasses.asdict(config.index),
-            "query": dataclasses.asdict(config.query),
-            "map": dataclasses.asdict(map_config),
-        },
-        "scan": {
-            "name": scan.name,
-            "source": str(Path(scan.source).resolve()) if scan.source else None,
-            "format": scan.format,
-            "frames": len(scan),
-            "train_frames": train_frames,
-            "test_frames": test_frames,
-            "bounds": [lo.tolist(), hi.tolist()],
-        },
-        "region_labels": targets.region_labels,
-        "object_labels": targets.object_labels,
-        "metrics": metrics,
-        "build_seconds": round(build_seconds, 2),
-        "timings": {k: round(v, 2) for k, v in timings.items()},
-    }
-    bundle = store.write(scene_id, files, manifest)
-    report("done", 1.0)
+    def write(_: Callable[[float], None]) -> SceneBundle:
+        manifest.timings = {k: round(v, 2) for k, v in stages.timings.items()}
+        manifest.timings["total"] = round(stages.total_seconds, 2)
+        return write_scene(store, scene_id, parts, manifest)
+
+    bundle = stages.run("write", 0.02, write)
+    stages.report("done", 1.0)
+    timings = {**stages.timings, "total": stages.total_seconds}
     log.info("built scene %s in %.1f s", scene_id, timings["total"])
     return BuildResult(bundle, metrics, timings)

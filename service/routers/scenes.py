@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 
 from topofield.errors import SceneNotFoundError
 from topofield.scan.formats import FORMATS
-from topofield.store import SceneBundle
+from topofield.store import SceneBundle, read_manifest
 from topofield_client.models import JobPublic, SceneCreate, ScenePublic, ScenesPublic
 from topofield_service.deps import ReadAuth, SceneIdPath, ServiceState, StateDep, WriteAuth
 from topofield_service.problems import PROBLEM_RESPONSES, BusyError, ServiceError
@@ -26,27 +26,27 @@ def scene_public(
     state: ServiceState, bundle: SceneBundle, with_metrics: bool = True
 ) -> ScenePublic:
     """The manifest summary of a bundle, with whether it is loaded and busy."""
-    m = bundle.manifest
+    m = read_manifest(bundle)
     loaded = state.registry.loaded()
     active = state.jobs.active_for(bundle.scene_id)
-    metrics: dict[str, Any] = dict(m.get("metrics", {})) if with_metrics else {}
-    if "evaluation" in metrics and isinstance(metrics["evaluation"], dict):
+    metrics: dict[str, Any] = dict(m.metrics) if with_metrics else {}
+    if isinstance(metrics.get("evaluation"), dict):
         metrics["evaluation"] = {
             k: v for k, v in metrics["evaluation"].items() if k != "text_results"
         }
     return ScenePublic(
         scene_id=bundle.scene_id,
-        mode=m.get("mode"),
-        preset=m.get("preset"),
-        revision=int(m.get("revision", 0)),
-        created=m.get("created"),
-        updated=m.get("updated"),
+        mode=m.mode,
+        preset=m.preset,
+        revision=m.revision,
+        created=m.created,
+        updated=m.updated,
         size_bytes=bundle.size_bytes,
-        encoders=m.get("encoders", {}),
+        encoders=m.encoders,
         metrics=metrics,
-        region_labels=m.get("region_labels", []),
-        object_labels=m.get("object_labels", []),
-        build_seconds=m.get("build_seconds"),
+        region_labels=m.region_labels,
+        object_labels=m.object_labels,
+        build_seconds=m.build_seconds,
         loaded=bundle.scene_id in loaded,
         memory_bytes=loaded.get(bundle.scene_id),
         active_job=active.id if active else None,

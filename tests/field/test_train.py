@@ -13,13 +13,16 @@ import torch
 from tests.field.toy import apartment_targets, region_accuracy
 from topofield.errors import UnknownNameError
 from topofield.field import (
+    BF16_ENV,
     PRESETS,
     FieldConfig,
     TopoFieldModel,
     TrainConfig,
     Trainer,
     TrainProgress,
+    bf16_supported,
     get_preset,
+    resolve_bf16,
     train_field,
 )
 from topofield.targets.types import Head, LOPTargets
@@ -215,8 +218,10 @@ def test_learning_rate_schedule() -> None:
 
 
 def test_factored_heads_match_explicit_heads(tiny_targets: LOPTargets) -> None:
-    a = make_trainer(tiny_targets, factored_heads=True)
-    b = make_trainer(tiny_targets, factored_heads=False)
+    # fp32 on every machine: under bf16 autocast the two orders of the head matmul round
+    # differently (seen: 21.2385 vs 21.2415 on an AVX-512 CPU that emulates bf16)
+    a = make_trainer(tiny_targets, factored_heads=True, bf16=False)
+    b = make_trainer(tiny_targets, factored_heads=False, bf16=False)
     la, _ = a.train_step()
     lb, _ = b.train_step()
     assert la == pytest.approx(lb, rel=1e-5)
@@ -226,6 +231,39 @@ def test_bf16_autocast_path_runs(tiny_targets: LOPTargets) -> None:
     t = make_trainer(tiny_targets, bf16=True, epochs=1, samples_per_epoch=64)
     r = t.fit()
     assert r.steps == 1 and math.isfinite(r.final_loss)
+
+
+def test_bf16_decision_follows_config_then_environment(
+    tiny_targets: LOPTargets, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for value, expected in (("on", True), ("1", True), ("off", False), ("0", False)):
+        monkeypatch.setenv(BF16_ENV, value)
+        assert resolve_bf16("cpu") is expected
+        assert make_trainer(tiny_targets).bf16 is expected
+        # an explicit config wins over the environment
+        assert make_trainer(tiny_targets, bf16=not expected).bf16 is (not expected)
+    monkeypatch.setenv(BF16_ENV, "auto")
+    assert resolve_bf16("cpu") is bf16_supported("cpu")
+    monkeypatch.setenv(BF16_ENV, "sometimes")
+    with pytest.raises(ValueError, match=BF16_ENV):
+        resolve_bf16("cpu")
+
+
+def test_native_bf16_reads_the_instruction_flags() -> None:
+    """Native bf16 on the CPU means the avx512_bf16 / amx_bf16 (x86) or bf16 (Arm) flags;
+    oneDNN's answer is True on AVX-512 CPUs that only emulate bf16."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        pytest.skip("no /proc/cpuinfo on this system")
+    flags: set[str] = set()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            flags = set(value.split())
+            break
+    native = bool(flags & {"avx512_bf16", "amx_bf16", "bf16"})
+    assert bf16_supported("cpu") is native
 
 
 def test_argument_errors(tiny_targets: LOPTargets) -> None:

@@ -21,7 +21,7 @@ from topofield.field.train import get_preset
 from topofield.query import IndexConfig, QueryIndex
 from topofield.query.index import LinearHead, resolve_layout
 from topofield.query.localize import LocalizeConfig, cluster_points, connected_labels, localize
-from topofield.scene import embed_fn
+from topofield.query import embed_fn
 
 DIMS = {"visual": 40, "region": 24, "semantic": 24}
 
@@ -169,17 +169,24 @@ def test_clusters_are_right_on_a_known_layout() -> None:
     assert only.n_points == 40 and only.region is None
 
 
-def test_importing_topofield_first_shortens_the_blas_spin() -> None:
+def test_importing_topofield_changes_no_environment_but_the_cli_shortens_the_blas_spin() -> None:
     import subprocess
     import sys
 
-    code = (
-        "import os; os.environ.pop('OPENBLAS_THREAD_TIMEOUT', None); import topofield, numpy; "
-        "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "4"
-    late = "import os; os.environ.pop('OPENBLAS_THREAD_TIMEOUT', None); import numpy, topofield; "
-    late += "print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))"
-    out = subprocess.run([sys.executable, "-c", late], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "None"  # too late to matter: left alone
+    def run(code: str) -> str:
+        pre = "import os; os.environ.pop('OPENBLAS_THREAD_TIMEOUT', None); "
+        post = "; print(os.environ.get('OPENBLAS_THREAD_TIMEOUT'))"
+        out = subprocess.run(
+            [sys.executable, "-c", pre + code + post], capture_output=True, text=True, check=True
+        )
+        return out.stdout.strip().splitlines()[-1]
+
+    assert run("import topofield, topofield.query, numpy") == "None"  # a library leaves it alone
+    # the entry points set it before numpy loads (OpenBLAS reads it once, at load)
+    assert run("from topofield.runtime import configure_threads; configure_threads()") == "4"
+    late = "import numpy; from topofield.runtime import configure_threads; configure_threads()"
+    assert run(late) == "None"  # too late to matter: left alone
+    cli = "import contextlib, io\nfrom topofield.cli import main\n"
+    cli += "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+    cli += "    main(['--help'])\n"
+    assert run(cli + "pass") == "4"

@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -225,17 +226,18 @@ class ChatServer:
 
 
 def test_llm_server_going_away_mid_build_falls_back(small_scan_dir: Path, tmp_path: Path) -> None:
+    from topofield.field.train import get_preset
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import read_native
     from topofield.targets.config import TargetConfig
+    from topofield.topomap.validators import ValidatorConfig
 
     with ChatServer(answers=1) as llm:
         config = BuildConfig(
             targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-            validator="llm",
-            llm_url=llm.url,
-            llm_model="tiny-llm",
-            field_overrides={"max_seconds": 5, "batch_size": 2048},
+            validator=ValidatorConfig("llm", llm.url, "tiny-llm"),
+            max_seconds=5,
+            train_config=dataclasses.replace(get_preset("cpu")[1], batch_size=2048),
             evaluate=False,
         )
         result = build_scene(read_native(small_scan_dir), "llm", SceneStore(tmp_path), config)

@@ -17,6 +17,7 @@ from topofield.field.loss import (
 )
 from topofield.field.model import FieldConfig, TopoFieldModel, build_encoding
 from topofield.field.train import (
+    BF16_ENV,
     PRESETS,
     LazyRowAdam,
     TrainConfig,
@@ -25,10 +26,12 @@ from topofield.field.train import (
     TrainResult,
     bf16_supported,
     get_preset,
+    resolve_bf16,
     train_field,
 )
 
 __all__ = [
+    "BF16_ENV",
     "PRESETS",
     "ContrastiveLoss",
     "FieldConfig",
@@ -47,5 +50,6 @@ __all__ = [
     "contrastive_loss",
     "dense_contrastive_loss",
     "get_preset",
+    "resolve_bf16",
     "train_field",
 ]

@@ -13,7 +13,6 @@ so :meth:`TopoFieldModel.load` rebuilds the model without pickles.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import logging
 from collections.abc import Iterator, Mapping, Sequence
@@ -28,6 +27,7 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 from torch import Tensor, nn
 
+from topofield.configs import config_from_dict, config_to_dict
 from topofield.errors import BundleError
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.tcnn import TcnnHashGridEncoding, tcnn_unavailable_reason
@@ -120,15 +120,11 @@ class FieldConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return config_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> FieldConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown FieldConfig keys: {sorted(unknown)}")
-        return cls(**dict(data))
+        return config_from_dict(cls, data)
 
 
 def build_encoding(config: FieldConfig, device: torch.device) -> nn.Module:

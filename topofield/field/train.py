@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
+import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -32,6 +34,7 @@ from safetensors.torch import save as safetensors_save
 from torch import Tensor
 from tqdm import tqdm
 
+from topofield.configs import config_from_dict, config_to_dict
 from topofield.errors import BundleError, UnknownNameError
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.loss import ContrastiveLoss, HeadBatch, LinearHeadInput
@@ -47,7 +50,9 @@ __all__ = [
     "TrainProgress",
     "TrainResult",
     "Trainer",
+    "BF16_ENV",
     "bf16_supported",
+    "resolve_bf16",
     "get_preset",
     "train_field",
 ]
@@ -89,9 +94,11 @@ class TrainConfig:
     max_temperature: float = 100.0
     """tau is clamped at this (CLIP, CLIP-Field: 100)."""
     bf16: bool | None = None
-    """bf16 autocast of the MLP and heads (the encoding and the loss stay float32). None: on where
-    the device computes bf16 natively (CUDA with bf16; CPUs whose oneDNN reports bf16 support,
-    i.e. AVX-512/AMX); it is several times slower on AVX2-only CPUs."""
+    """bf16 autocast of the MLP and heads (the encoding and the loss stay float32). None: the
+    ``TOPOFIELD_BF16`` environment override (on/off/auto), else on where the device computes
+    bf16 natively (CUDA with bf16; CPUs with the avx512_bf16/amx_bf16 or Arm bf16 instructions,
+    see :func:`bf16_supported`): emulated bf16 is slower than fp32 (~7x on AVX2, about even on
+    AVX-512F without bf16)."""
     fused_adam: bool = True
     """Use ``torch.optim.Adam(fused=True)`` (where the device supports it); False is torch's
     default implementation (a per-parameter loop on the CPU)."""
@@ -148,18 +155,11 @@ class TrainConfig:
         return self.lr * self.lr_decay ** (step / self.steps_per_epoch)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return config_to_dict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown TrainConfig keys: {sorted(unknown)}")
-        data = dict(data)
-        if "betas" in data:
-            data["betas"] = tuple(data["betas"])
-        return cls(**data)
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        return config_from_dict(cls, data)
 
 
 PRESETS: dict[str, tuple[FieldConfig, TrainConfig]] = {
@@ -218,17 +218,61 @@ def get_preset(name: str) -> tuple[FieldConfig, TrainConfig]:
     return dataclasses.replace(fc), dataclasses.replace(tc)
 
 
+BF16_ENV = "TOPOFIELD_BF16"
+"""Environment override of the trainer's bf16 autocast when ``TrainConfig.bf16`` is None:
+``on``/``1``, ``off``/``0`` or ``auto`` (the default: native bf16 only). The test suite runs
+with it both ways."""
+
+_X86_BF16_FLAGS = frozenset({"avx512_bf16", "amx_bf16"})
+
+
+@functools.cache
+def _cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags from /proc/cpuinfo (x86 ``flags``, Arm ``Features``); empty
+    where there is no such file."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):
+            return frozenset(value.split())
+    return frozenset()
+
+
 def bf16_supported(device: torch.device | str) -> bool:
-    """Whether ``device`` computes bf16 matmuls natively (where autocast pays off)."""
+    """Whether ``device`` computes bf16 matmuls natively (where autocast pays off).
+
+    CUDA: ``torch.cuda.is_bf16_supported()``. CPU: the instruction flags — x86 ``avx512_bf16``
+    or ``amx_bf16``, Arm ``bf16``. oneDNN's own answer
+    (``torch.ops.mkldnn._is_mkldnn_bf16_supported()``) is not used: it is True on AVX-512 CPUs
+    that only emulate bf16 (measured on a 2-core AVX-512F Xeon without those flags: bf16
+    autocast 15.2-16.6k samples/s against fp32 16.5-17.0k, and results that differ from fp32
+    beyond 1e-5).
+    """
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
     if device.type == "cpu":
-        try:
-            return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-        except (AttributeError, RuntimeError):
-            return False
+        flags = _cpu_flags()
+        return bool(flags & _X86_BF16_FLAGS) or "bf16" in flags
     return False
+
+
+def resolve_bf16(device: torch.device | str, requested: bool | None = None) -> bool:
+    """The trainer's autocast decision: ``requested`` when given, else the ``TOPOFIELD_BF16``
+    environment override, else :func:`bf16_supported`."""
+    if requested is not None:
+        return bool(requested)
+    env = os.environ.get(BF16_ENV, "auto").strip().lower()
+    if env in ("1", "on", "true", "yes"):
+        return True
+    if env in ("0", "off", "false", "no"):
+        return False
+    if env not in ("", "auto"):
+        raise ValueError(f"{BF16_ENV} must be on, off or auto, got {env!r}")
+    return bf16_supported(device)
 
 
 class LazyRowAdam:
@@ -433,7 +477,7 @@ class Trainer:
             )
         ).to(self.device)
 
-        self.bf16 = bf16_supported(self.device) if config.bf16 is None else bool(config.bf16)
+        self.bf16 = resolve_bf16(self.device, config.bf16)
         width = model.heads[self.heads[0]].in_features
         self.factored = {
             h: (model.head_dims[h] > width)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from topofield.query.engine import QueryConfig, SceneQuery
+from topofield.query.engine import QueryConfig, SceneQuery, embed_fn
 from topofield.query.index import IndexConfig, QueryIndex
 from topofield.query.inference import (
     InferenceConfig,
@@ -27,4 +27,5 @@ __all__ = [
     "SceneQuery",
     "Vocabulary",
     "check_points",
+    "embed_fn",
 ]

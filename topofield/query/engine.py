@@ -6,6 +6,7 @@ import inspect
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,9 +25,22 @@ from topofield.query.localize import Localization, LocalizeConfig, localize
 from topofield.query.vocab import Vocabulary
 from topofield.targets.types import Head
 
-__all__ = ["QueryConfig", "SceneQuery"]
+if TYPE_CHECKING:
+    from topofield.field.model import TopoFieldModel
+
+__all__ = ["QueryConfig", "SceneQuery", "embed_fn"]
 
 EmbedFn = Callable[[np.ndarray], dict[str, np.ndarray]]
+
+
+def embed_fn(model: TopoFieldModel) -> Callable[..., dict[str, np.ndarray]]:
+    """A numpy-in, numpy-out embedding function of a field model (``heads``: a subset)."""
+
+    def embed(points: np.ndarray, heads: list[str] | None = None) -> dict[str, np.ndarray]:
+        names = [h for h in heads if h in model.head_names] if heads is not None else None
+        return {k: v.cpu().numpy() for k, v in model.embed(points, heads=names).items()}
+
+    return embed
 
 
 @dataclass

@@ -7,14 +7,19 @@ object labels. Computed once per scene and stored in its bundle.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from topofield.errors import BundleError
 from topofield.perception.protocols import TextEncoder
 from topofield.targets.types import Head
 
 __all__ = ["Vocabulary"]
+
+_EMPTY = "empty"
+"""Placeholder tensor of a vocabulary without embeddings (safetensors needs one tensor)."""
 
 
 @dataclass
@@ -104,3 +109,30 @@ class Vocabulary:
             elif k == "object_in_region":
                 voc.object_in_region = v
         return voc
+
+    def to_bytes(self) -> bytes:
+        """safetensors: the embeddings as float32 tensors, labels and prompt in the metadata."""
+        from safetensors.numpy import save
+
+        tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in self.tensors().items()}
+        return save(
+            tensors or {_EMPTY: np.zeros(1, np.float32)},
+            metadata={"vocab": json.dumps(self.meta())},
+        )
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Vocabulary:
+        """The inverse of :meth:`to_bytes`; raises :class:`BundleError` on unreadable data."""
+        import safetensors
+        from safetensors.numpy import load
+
+        try:
+            tensors = load(data)
+            # safetensors.numpy.load does not return the metadata: read the header directly
+            n = int.from_bytes(data[:8], "little")
+            header = json.loads(data[8 : 8 + n])
+            meta = json.loads(header["__metadata__"]["vocab"])
+            tensors.pop(_EMPTY, None)
+            return cls.from_parts(meta, tensors)
+        except (KeyError, TypeError, ValueError, safetensors.SafetensorError) as exc:
+            raise BundleError(f"cannot read the vocabulary ({exc})") from exc

@@ -25,12 +25,6 @@ class ScanBounds:
     hi: np.ndarray
     """(3,) maximum corner."""
 
-    def padded(self, margin: float) -> ScanBounds:
-        return ScanBounds(self.lo - margin, self.hi + margin)
-
-    def to_list(self) -> list[list[float]]:
-        return [self.lo.tolist(), self.hi.tolist()]
-
 
 @dataclass
 class Scan:

@@ -46,20 +46,6 @@ class Encoders:
     detector: Detector
     """Object masks for object pixels."""
 
-    @classmethod
-    def from_config(cls, config: TargetConfig, device: str = "cpu") -> Encoders:
-        from topofield.perception import get_detector, get_image_encoder, get_text_encoder
-
-        text = get_text_encoder(config.text_encoder, device=device, **config.text_encoder_options)
-        image = get_image_encoder(
-            config.image_encoder, device=device, **config.image_encoder_options
-        )
-        region_text: TextEncoder = image if getattr(image, "supports_text", False) else text  # type: ignore[assignment]
-        detector = get_detector(
-            config.detector, min_score=config.min_score, **config.detector_options
-        )
-        return cls(text=text, image=image, region_text=region_text, detector=detector)
-
     def describe(self) -> dict[str, dict[str, object]]:
         return {
             "text": {"name": self.text.name, "dim": self.text.dim},

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any, Literal
+
+from topofield.configs import config_from_dict, config_to_dict
 
 __all__ = ["TargetConfig"]
 
@@ -61,9 +64,9 @@ class TargetConfig:
             raise ValueError("voxel_size must be positive")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return config_to_dict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TargetConfig:
-        known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        return cls(**known)
+    def from_dict(cls, d: Mapping[str, Any]) -> TargetConfig:
+        """Unknown keys are dropped (manifests of other versions)."""
+        return config_from_dict(cls, d, strict=False)

@@ -13,7 +13,6 @@ World frame, metres, z up.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -282,10 +281,6 @@ class ObjectTracker:
             pass
         t.add(obs, self.config)
         return t
-
-    def add_all(self, observations: Iterable[ObjectObservation]) -> None:
-        for obs in observations:
-            self.add(obs)
 
     def consolidate(self) -> int:
         """Merge tracks of the same class that turned out to be one object; returns merges."""

@@ -16,9 +16,9 @@ import json
 import re
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 import httpx
 import numpy as np
@@ -40,6 +40,8 @@ __all__ = [
     "LLMError",
     "LLMValidator",
     "PriorValidator",
+    "ValidatorConfig",
+    "build_validator",
     "load_rules",
     "parse_llm_reply",
 ]
@@ -559,3 +561,39 @@ class LLMValidator:
         self.failures.append(why)
         fb = self.fallback.validate(batch, vertices)
         return [replace(d, source=f"{d.source} (llm fallback: {why})", fallback=why) for d in fb]
+
+
+@dataclass
+class ValidatorConfig:
+    """Which edge validator checks the map's edges."""
+
+    kind: Literal["prior", "llm"] = "prior"
+    """``prior`` (offline: sentence-encoder plausibility + rules) or ``llm`` (an
+    OpenAI-compatible chat-completions server, falling back to the prior when it fails)."""
+    llm_url: str | None = None
+    """Base URL of the chat-completions server (e.g. ``http://localhost:8080/v1``)."""
+    llm_model: str | None = None
+    """Model name the server is asked for."""
+    llm_api_key: str | None = field(default=None, repr=False)
+    """Bearer key of the server (never written to a manifest)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("prior", "llm"):
+            raise ValueError(f"unknown validator {self.kind!r}; known: prior, llm")
+        if self.kind == "llm" and (not self.llm_url or not self.llm_model):
+            raise ValueError("validator 'llm' needs llm_url and llm_model")
+
+    def public(self) -> dict[str, Any]:
+        """The config without the key (for manifests and logs)."""
+        return {"kind": self.kind, "llm_url": self.llm_url, "llm_model": self.llm_model}
+
+
+def build_validator(config: ValidatorConfig, text_encoder: TextEncoder | None) -> EdgeValidator:
+    """The validator of ``config``; the LLM one falls back to the prior with ``text_encoder``."""
+    prior = PriorValidator(text_encoder)
+    if config.kind == "prior":
+        return prior
+    assert config.llm_url is not None and config.llm_model is not None  # __post_init__
+    return LLMValidator(
+        config.llm_url, config.llm_model, api_key=config.llm_api_key, fallback=prior
+    )

@@ -1,0 +1,93 @@
+"""Encoders built once per process and shared by every scene and build.
+
+A sentence-transformers model costs ~90 MB and seconds to load; scenes built with the same
+encoder (the usual case) share one instance. The pool is also the one place that turns a
+:class:`~topofield.targets.config.TargetConfig` into the encoders of a build.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeVar
+
+from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
+
+if TYPE_CHECKING:
+    from topofield.targets.build import Encoders
+    from topofield.targets.config import TargetConfig
+
+__all__ = ["DEFAULT_POOL", "EncoderPool"]
+
+T = TypeVar("T")
+
+
+class EncoderPool:
+    """Encoders built once per (kind, name, options, device) and shared (thread-safe)."""
+
+    def __init__(self) -> None:
+        self._items: dict[str, Any] = {}
+        self._lock = threading.Lock()
+
+    def _get(
+        self, kind: str, name: str, options: dict[str, Any], device: str, factory: Callable[[], T]
+    ) -> T:
+        key = json.dumps([kind, name, options, device], sort_keys=True, default=str)
+        with self._lock:
+            if key not in self._items:
+                self._items[key] = factory()
+            item: T = self._items[key]
+            return item
+
+    def text(self, name: str, options: dict[str, Any], device: str = "cpu") -> TextEncoder:
+        from topofield.perception import get_text_encoder
+
+        return self._get(
+            "text", name, options, device, lambda: get_text_encoder(name, device=device, **options)
+        )
+
+    def image(self, name: str, options: dict[str, Any], device: str = "cpu") -> ImageEncoder:
+        from topofield.perception import get_image_encoder
+
+        return self._get(
+            "image",
+            name,
+            options,
+            device,
+            lambda: get_image_encoder(name, device=device, **options),
+        )
+
+    def detector(self, name: str, options: dict[str, Any], min_score: float) -> Detector:
+        from topofield.perception import get_detector
+
+        return self._get(
+            "detector",
+            name,
+            {**options, "min_score": min_score},
+            "-",
+            lambda: get_detector(name, min_score=min_score, **options),
+        )
+
+    def encoders(self, config: TargetConfig, device: str = "cpu") -> Encoders:
+        """The text / image / region-text encoders and the detector of a target config."""
+        from topofield.targets.build import Encoders
+
+        text = self.text(config.text_encoder, config.text_encoder_options, device)
+        image = self.image(config.image_encoder, config.image_encoder_options, device)
+        region_text: TextEncoder = image if getattr(image, "supports_text", False) else text  # type: ignore[assignment]
+        detector = self.detector(config.detector, config.detector_options, config.min_score)
+        return Encoders(text=text, image=image, region_text=region_text, detector=detector)
+
+    def query_encoders(
+        self, config: TargetConfig, device: str = "cpu"
+    ) -> tuple[TextEncoder, ImageEncoder]:
+        """The text and image encoders a built scene answers queries with (no detector)."""
+        return (
+            self.text(config.text_encoder, config.text_encoder_options, device),
+            self.image(config.image_encoder, config.image_encoder_options, device),
+        )
+
+
+DEFAULT_POOL = EncoderPool()
+"""The process-wide pool (the CLI, the service and the benchmarks use it)."""

@@ -1,0 +1,224 @@
+"""The scene bundle: its files, its manifest, and reading / writing / updating it.
+
+This module is the one place that names a bundle's files; the pipeline, :class:`~topofield.scene.Scene`
+and the service call its functions. On disk (``<store>/<scene_id>/``, written atomically by
+:class:`~topofield.store.bundle.SceneStore`)::
+
+    manifest.json       SceneManifest (below) + the store's own keys (schema_version, scene_id,
+                        created, updated, revision, files: name -> size + sha256)
+    field.safetensors   the trained field (weights; its FieldConfig and head dims in the metadata)
+    index.safetensors   the query index (points, region per point, features; see query/index.py)
+    vocab.safetensors   region / object names embedded in every head's space
+    topomap.json        the topometric map (schema in openapi/topomap.schema.json)
+    occupancy.png       the occupancy grid at robot height (8-bit, Nav2 map_server values)
+    occupancy.json      its origin, resolution and size
+
+A map update replaces ``topomap.json`` alone (a new revision; the other files are copied).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from topofield.errors import BundleError
+from topofield.store.bundle import FileSource, SceneBundle, SceneStore
+
+if TYPE_CHECKING:
+    from topofield.field.model import TopoFieldModel
+    from topofield.query.index import QueryIndex
+    from topofield.query.vocab import Vocabulary
+    from topofield.scan.occupancy import OccupancyGrid
+    from topofield.topomap.schema import TopoMap
+
+__all__ = [
+    "FIELD_FILE",
+    "INDEX_FILE",
+    "OCCUPANCY_JSON_FILE",
+    "OCCUPANCY_PNG_FILE",
+    "TOPOMAP_FILE",
+    "VOCAB_FILE",
+    "BuildRecord",
+    "ScanRecord",
+    "SceneManifest",
+    "SceneParts",
+    "read_manifest",
+    "read_scene_parts",
+    "write_scene",
+    "write_topomap",
+]
+
+FIELD_FILE = "field.safetensors"
+INDEX_FILE = "index.safetensors"
+VOCAB_FILE = "vocab.safetensors"
+TOPOMAP_FILE = "topomap.json"
+OCCUPANCY_PNG_FILE = "occupancy.png"
+OCCUPANCY_JSON_FILE = "occupancy.json"
+
+_STORE_KEYS = frozenset({"schema_version", "scene_id", "created", "updated", "revision", "files"})
+"""Manifest keys that :meth:`SceneStore.write` sets itself."""
+
+
+class _Record(BaseModel):
+    # extra="allow": a manifest written by a newer version keeps what this one does not know
+    model_config = ConfigDict(extra="allow")
+
+
+class ScanRecord(_Record):
+    """Where a scene's scan came from and how it was split."""
+
+    name: str
+    """The scan's name (usually its directory name)."""
+    source: str | None = None
+    """Absolute path of the scan when it was built (``topofield eval`` reads it again)."""
+    format: str
+    """The reader that opened it (``native``, ``replica``, ``scannet``, ``matterport3d``)."""
+    frames: int = Field(ge=0)
+    """Frames in the scan."""
+    train_frames: list[int]
+    """Frames the targets and the map were built from."""
+    test_frames: list[int]
+    """Held-out frames (evaluation)."""
+    bounds: tuple[list[float], list[float]]
+    """(min, max) corners of the target points, metres, world frame."""
+
+
+class BuildRecord(_Record):
+    """The config of every stage, as each config class writes itself (``config_to_dict``);
+    each is read back by its own class."""
+
+    build: dict[str, Any] = Field(default_factory=dict)
+    """Build-level options (preset, time budget, validator without its key, device, ...)."""
+    targets: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.targets.config.TargetConfig`."""
+    field: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.field.model.FieldConfig`."""
+    train: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.field.train.TrainConfig`."""
+    index: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.query.index.IndexConfig`."""
+    query: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.query.engine.QueryConfig`."""
+    map: dict[str, Any] = Field(default_factory=dict)
+    """:class:`~topofield.topomap.config.MapConfig`."""
+
+
+class SceneManifest(_Record):
+    """What a scene bundle says about itself (``manifest.json``)."""
+
+    mode: str
+    """``topofield`` or ``clipfield`` (the baseline)."""
+    preset: str
+    """Field + training preset (``cpu``, ``paper``)."""
+    encoders: dict[str, dict[str, Any]]
+    """Role (text, image, region_text, detector) -> name, dim, ..."""
+    heads: dict[str, int]
+    """Head name -> output dimension."""
+    config: BuildRecord
+    scan: ScanRecord
+    region_labels: list[str]
+    object_labels: list[str]
+    metrics: dict[str, Any] = Field(default_factory=dict)
+    """Training, target, index and map figures; ``evaluation`` when the scan had ground truth."""
+    build_seconds: float | None = None
+    """Wall time of the build without the evaluation, seconds."""
+    timings: dict[str, float] = Field(default_factory=dict)
+    """Seconds per stage."""
+    map_revision: int | None = None
+    """The map's own revision after the latest update (None: never updated)."""
+
+    # set by the store on every write
+    schema_version: int | None = None
+    scene_id: str | None = None
+    created: str | None = None
+    updated: str | None = None
+    revision: int = 0
+    files: dict[str, dict[str, Any]] = Field(default_factory=dict)
+
+    def content(self) -> dict[str, Any]:
+        """The JSON the build writes (without the keys the store sets)."""
+        out: dict[str, Any] = self.model_dump(mode="json", exclude=set(_STORE_KEYS))
+        return out
+
+
+def read_manifest(bundle: SceneBundle) -> SceneManifest:
+    """The bundle's manifest, checked; raises :class:`BundleError` naming what is wrong."""
+    try:
+        return SceneManifest.model_validate(bundle.manifest)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise BundleError(
+            f"scene {bundle.scene_id}: manifest.json is not a scene manifest "
+            f"({where}: {first['msg']}; {exc.error_count()} problem(s))"
+        ) from exc
+
+
+@dataclass
+class SceneParts:
+    """What a scene bundle holds, in memory."""
+
+    model: TopoFieldModel
+    index: QueryIndex
+    vocab: Vocabulary
+    topomap: TopoMap | None
+    occupancy: OccupancyGrid | None
+
+
+def write_scene(
+    store: SceneStore, scene_id: str, parts: SceneParts, manifest: SceneManifest
+) -> SceneBundle:
+    """Write a whole bundle (a new revision, atomically)."""
+
+    def write_field(path: Path) -> None:
+        parts.model.save(path)
+
+    files: dict[str, FileSource] = {
+        FIELD_FILE: write_field,
+        INDEX_FILE: parts.index.to_bytes(),
+        VOCAB_FILE: parts.vocab.to_bytes(),
+    }
+    if parts.topomap is not None:
+        files[TOPOMAP_FILE] = parts.topomap.to_json().encode()
+    if parts.occupancy is not None:
+        files[OCCUPANCY_PNG_FILE] = parts.occupancy.to_png_bytes()
+        files[OCCUPANCY_JSON_FILE] = json.dumps(parts.occupancy.meta(), indent=1).encode()
+    return store.write(scene_id, files, manifest.content())
+
+
+def read_scene_parts(
+    bundle: SceneBundle, manifest: SceneManifest, device: str = "cpu"
+) -> SceneParts:
+    """Load the field, the index (in the dtype its config asks for), the vocabulary, and the
+    map and occupancy grid when the bundle has them."""
+    from topofield.field.model import TopoFieldModel
+    from topofield.query.index import QueryIndex
+    from topofield.query.vocab import Vocabulary
+    from topofield.scan.occupancy import OccupancyGrid
+    from topofield.topomap.schema import TopoMap
+
+    model = TopoFieldModel.load(bundle.file(FIELD_FILE), device=device)
+    dtype = str(manifest.config.index.get("dtype", "auto"))
+    index = QueryIndex.load(bundle.file(INDEX_FILE), dtype, device)
+    vocab = Vocabulary.from_bytes(bundle.read_bytes(VOCAB_FILE))
+    topomap = (
+        TopoMap.from_json(bundle.read_bytes(TOPOMAP_FILE)) if bundle.has(TOPOMAP_FILE) else None
+    )
+    occupancy = None
+    if bundle.has(OCCUPANCY_PNG_FILE):
+        meta: dict[str, Any] = bundle.read_json(OCCUPANCY_JSON_FILE)
+        occupancy = OccupancyGrid.from_png_bytes(bundle.read_bytes(OCCUPANCY_PNG_FILE), meta)
+    return SceneParts(model, index, vocab, topomap, occupancy)
+
+
+def write_topomap(store: SceneStore, scene_id: str, topomap: TopoMap) -> SceneBundle:
+    """A new revision of the bundle with ``topomap`` in place of its map (the rest copied)."""
+    return store.update_files(
+        scene_id,
+        {TOPOMAP_FILE: topomap.to_json().encode()},
+        {"map_revision": topomap.meta.revision},
+    )
