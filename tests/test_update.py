@@ -46,9 +46,7 @@ def test_cli_update_folds_a_scan_folder_into_the_map(
     assert bundle.read_bytes("field.safetensors") == before.bundle.read_bytes("field.safetensors")
 
 
-def test_update_scene_adds_an_object_it_sees_again(
-    store: SceneStore, small_scan_dir: Path
-) -> None:
+def test_update_scene_adds_an_object_it_sees_again(store: SceneStore, small_scan_dir: Path) -> None:
     scene = Scene.load(store, "small")
     assert scene.topomap is not None
     gone = max(scene.topomap.objects(), key=lambda v: v.observations)

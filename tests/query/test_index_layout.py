@@ -18,10 +18,9 @@ from scipy.spatial import cKDTree
 from topofield.errors import BundleError
 from topofield.field.model import TopoFieldModel
 from topofield.field.train import get_preset
-from topofield.query import IndexConfig, QueryIndex
+from topofield.query import IndexConfig, QueryIndex, embed_fn
 from topofield.query.index import LinearHead, resolve_layout
 from topofield.query.localize import LocalizeConfig, cluster_points, connected_labels, localize
-from topofield.query import embed_fn
 
 DIMS = {"visual": 40, "region": 24, "semantic": 24}
 
