@@ -68,13 +68,7 @@ def build_task(
     if synthetic is not None:
         share = 0.1
         ctx.progress("scan", 0.0)
-        cfg = SyntheticConfig(
-            seed=synthetic.seed,
-            rooms=synthetic.rooms,
-            frames=synthetic.frames,
-            width=synthetic.width,
-            height=synthetic.height,
-        )
+        cfg = SyntheticConfig(**synthetic.model_dump())
         scan_path = write_synthetic_scan(synthetic_scan_dir(store.root, scene_id), cfg)
         ctx.check()
     assert scan_path is not None

@@ -112,14 +112,8 @@ class BuildConfig:
 
     def record(self) -> dict[str, Any]:
         """The build-level options for the manifest (no secrets)."""
-        return {
-            "preset": self.preset,
-            "max_seconds": self.max_seconds,
-            "validator": self.validator.public(),
-            "occupancy_resolution": self.occupancy_resolution,
-            "evaluate": self.evaluate,
-            "device": self.device,
-        }
+        plain = ("preset", "max_seconds", "occupancy_resolution", "evaluate", "device")
+        return {"validator": self.validator.public(), **{k: getattr(self, k) for k in plain}}
 
 
 # --- stage results --------------------------------------------------------------------------
@@ -288,16 +282,11 @@ def map_stage(
 ) -> MapResult:
     from topofield.topomap.mapping import build_topomap
 
-    occupancy = occupancy_from_scan(scan, t.train_frames, config.occupancy_resolution)
+    enc, frames = t.encoders, t.train_frames
+    occupancy = occupancy_from_scan(scan, frames, config.occupancy_resolution)
+    validator = build_validator(config.validator, enc.text)
     topomap = build_topomap(
-        scan,
-        indexed.query,
-        occupancy,
-        t.encoders.text,
-        build_validator(config.validator, t.encoders.text),
-        config.map,
-        detector=t.encoders.detector,
-        frame_indices=t.train_frames,
+        scan, indexed.query, occupancy, enc.text, validator, config.map, enc.detector, frames
     )
     return MapResult(occupancy, topomap)
 

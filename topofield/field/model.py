@@ -127,6 +127,28 @@ class FieldConfig:
         return config_from_dict(cls, data)
 
 
+def read_tensors(path: str | Path, what: str) -> tuple[dict[str, Tensor], dict[str, str]]:
+    """Every tensor (on the CPU) and the metadata of a safetensors file; a missing or unreadable
+    file is a :class:`BundleError` naming it as ``what``."""
+    path = Path(path)
+    if not path.is_file():
+        raise BundleError(f"{path}: no such {what}")
+    try:
+        with safe_open(str(path), framework="pt", device="cpu") as fh:
+            metadata = fh.metadata() or {}
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118 -- safe_open API
+    except Exception as exc:  # safetensors raises its own error types
+        raise BundleError(f"{path}: not a readable safetensors file ({exc})") from exc
+    return tensors, metadata
+
+
+def write_tensors(path: str | Path, tensors: dict[str, Tensor], metadata: dict[str, str]) -> Path:
+    """Write a safetensors file atomically."""
+    path = Path(path)
+    atomic_write_bytes(path, safetensors_save(tensors, metadata=metadata))
+    return path
+
+
 def build_encoding(config: FieldConfig, device: torch.device) -> nn.Module:
     """The hash-grid encoding of ``config`` for ``device``; tcnn falls back to torch with a warning."""
     scale = config.resolved_per_level_scale()
@@ -355,9 +377,7 @@ class TopoFieldModel(nn.Module):
 
     def save(self, path: str | Path) -> Path:
         """Write weights + metadata to ``path`` (safetensors, atomically)."""
-        path = Path(path)
-        atomic_write_bytes(path, safetensors_save(self.tensors(), metadata=self.metadata()))
-        return path
+        return write_tensors(path, self.tensors(), self.metadata())
 
     @classmethod
     def from_metadata(
@@ -392,15 +412,7 @@ class TopoFieldModel(nn.Module):
     @classmethod
     def load(cls, path: str | Path, device: torch.device | str = "cpu") -> TopoFieldModel:
         """Rebuild a model saved by :meth:`save` (no pickles) on ``device``."""
-        path = Path(path)
-        if not path.is_file():
-            raise BundleError(f"{path}: no such field file")
-        try:
-            with safe_open(str(path), framework="pt", device="cpu") as fh:
-                metadata = fh.metadata() or {}
-                tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118 -- safe_open API
-        except Exception as exc:  # safetensors raises its own error types
-            raise BundleError(f"{path}: not a readable safetensors file ({exc})") from exc
+        tensors, metadata = read_tensors(path, "field file")
         model = cls.from_metadata(metadata, device=device, source=str(path))
         try:
             model.load_state_dict(tensors, strict=True)

@@ -29,8 +29,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from safetensors import safe_open
-from safetensors.torch import save as safetensors_save
 from torch import Tensor
 from tqdm import tqdm
 
@@ -38,8 +36,7 @@ from topofield.configs import config_from_dict, config_to_dict
 from topofield.errors import BundleError, UnknownNameError
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.loss import ContrastiveLoss, HeadBatch, LinearHeadInput
-from topofield.field.model import FieldConfig, TopoFieldModel
-from topofield.io import atomic_write_bytes
+from topofield.field.model import FieldConfig, TopoFieldModel, read_tensors, write_tensors
 from topofield.targets.types import LOPTargets
 
 __all__ = [
@@ -163,25 +160,10 @@ class TrainConfig:
 
 
 PRESETS: dict[str, tuple[FieldConfig, TrainConfig]] = {
-    "paper": (
-        FieldConfig(
-            levels=18,
-            features_per_level=8,
-            log2_hashmap_size=20,
-            base_resolution=16,
-            per_level_scale=2.0,
-            mlp_depth=1,
-            mlp_width=600,
-        ),
-        TrainConfig(
-            epochs=100,
-            samples_per_epoch=3_000_000,
-            batch_size=12544,
-            lr=1e-4,
-            weight_decay=3e-3,
-            lr_decay=1.0,
-        ),
-    ),
+    # the defaults of both configs are the paper's: 18 levels x 8 features, 2^20 entries per
+    # level, base resolution 16, scale 2, one hidden layer of 600; 100 epochs of 3e6 points,
+    # batch 12544, lr 1e-4, weight decay 3e-3
+    "paper": (FieldConfig(), TrainConfig()),
     "cpu": (
         FieldConfig(
             levels=12,
@@ -717,22 +699,12 @@ class Trainer:
 
     def save_checkpoint(self, path: str | Path) -> Path:
         """Write model + optimizer state + step + RNG to ``path`` (safetensors, atomically)."""
-        path = Path(path)
         tensors, metadata = self.checkpoint_tensors()
-        atomic_write_bytes(path, safetensors_save(tensors, metadata=metadata))
-        return path
+        return write_tensors(path, tensors, metadata)
 
     @staticmethod
     def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, str]]:
-        path = Path(path)
-        if not path.is_file():
-            raise BundleError(f"{path}: no such checkpoint")
-        try:
-            with safe_open(str(path), framework="pt", device="cpu") as fh:
-                metadata = fh.metadata() or {}
-                tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118 -- safe_open API
-        except Exception as exc:
-            raise BundleError(f"{path}: not a readable safetensors file ({exc})") from exc
+        tensors, metadata = read_tensors(path, "checkpoint")
         if metadata.get("format") != CHECKPOINT_FORMAT or metadata.get("version") != str(
             CHECKPOINT_VERSION
         ):

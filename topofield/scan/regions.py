@@ -17,7 +17,20 @@ from matplotlib.path import Path as MplPath
 
 from topofield.errors import ScanFormatError
 
-__all__ = ["Region", "RegionLayout"]
+__all__ = ["HOME_ROOM_TYPES", "Region", "RegionLayout"]
+
+HOME_ROOM_TYPES: tuple[str, ...] = (
+    "living room",
+    "kitchen",
+    "bedroom",
+    "bathroom",
+    "dining room",
+    "office",
+    "hallway",
+    "laundry room",
+)
+"""The room types of a home that the project names regions with (the synthetic apartment draws
+from them; the edge prior compares against them)."""
 
 
 @dataclass(frozen=True)

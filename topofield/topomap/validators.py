@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from topofield.perception.cache import CachedTextEncoder, cached
 from topofield.perception.protocols import TextEncoder
+from topofield.scan.regions import HOME_ROOM_TYPES
 from topofield.topomap.relations import article
 from topofield.topomap.schema import Edge, Vertex
 
@@ -91,14 +92,7 @@ class KeepAllValidator:
 # --- the prior ----------------------------------------------------------------------------------
 
 DEFAULT_REGION_VOCABULARY: tuple[str, ...] = (
-    "living room",
-    "kitchen",
-    "bedroom",
-    "bathroom",
-    "dining room",
-    "office",
-    "hallway",
-    "laundry room",
+    *HOME_ROOM_TYPES,
     "garage",
     "closet",
     "balcony",
@@ -164,21 +158,16 @@ PLAUSIBILITY_RULES: dict[str, dict[str, bool]] = {
         "office": False,
         "living room": False,
     },
-    "bike": {
-        "garage": True,
-        "hallway": True,
-        "bedroom": False,
-        "bathroom": False,
-        "kitchen": False,
-        "dining room": False,
-    },
-    "bicycle": {
-        "garage": True,
-        "hallway": True,
-        "bedroom": False,
-        "bathroom": False,
-        "kitchen": False,
-        "dining room": False,
+    **{
+        bike: {
+            "garage": True,
+            "hallway": True,
+            "bedroom": False,
+            "bathroom": False,
+            "kitchen": False,
+            "dining room": False,
+        }
+        for bike in ("bike", "bicycle")
     },
     "car": {"garage": True, "*": False},
     "sofa": {"bathroom": False, "kitchen": False},

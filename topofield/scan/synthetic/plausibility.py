@@ -13,18 +13,11 @@ region context that Topo-Field learns.
 
 from __future__ import annotations
 
+from topofield.scan.regions import HOME_ROOM_TYPES
+
 __all__ = ["CORE_ROOMS", "FURNITURE", "ROOM_SIZE_PREFERENCE", "ROOM_TYPES", "shared_classes"]
 
-ROOM_TYPES: tuple[str, ...] = (
-    "living room",
-    "kitchen",
-    "bedroom",
-    "bathroom",
-    "dining room",
-    "office",
-    "hallway",
-    "laundry room",
-)
+ROOM_TYPES: tuple[str, ...] = HOME_ROOM_TYPES
 """Region labels (exact strings) the generator draws room types from, without repetition."""
 
 CORE_ROOMS: tuple[str, ...] = ("kitchen", "bathroom", "living room", "bedroom")
