@@ -10,7 +10,7 @@ and the service call its functions. On disk (``<store>/<scene_id>/``, written at
     index.safetensors   the query index (points, region per point, features; see query/index.py)
     vocab.safetensors   region / object names embedded in every head's space
     topomap.json        the topometric map (schema in openapi/topomap.schema.json)
-    occupancy.png       the occupancy grid at robot height (8-bit, Nav2 map_server values)
+    occupancy.png       the occupancy grid at robot height (255 free, 0 occupied, 128 unknown)
     occupancy.json      its origin, resolution and size
 
 A map update replaces ``topomap.json`` alone (a new revision; the other files are copied).
