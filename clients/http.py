@@ -26,7 +26,7 @@ import socket
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Generic, TypeVar
 from urllib.parse import quote
 
 import httpx
@@ -73,12 +73,12 @@ hold the body back until the headers are acknowledged)."""
 
 
 @dataclass
-class _Call:
-    """One request and how to read its answer."""
+class _Call(Generic[T]):
+    """One request and how to read its answer (a ``T``)."""
 
     method: str
     path: str
-    parse: Callable[[httpx.Response], Any]
+    parse: Callable[[httpx.Response], T]
     json: Any = None
     params: dict[str, Any] | None = None
     files: dict[str, Any] | None = None
@@ -121,21 +121,21 @@ def _dump(model: BaseModel) -> Any:
 class _Requests:
     """The service's API as requests (shared by the sync and async clients)."""
 
-    def health(self) -> _Call:
+    def health(self) -> _Call[Health]:
         return _Call("GET", "/healthz", _model(Health))
 
-    def ready(self) -> _Call:
+    def ready(self) -> _Call[Readiness]:
         return _Call("GET", "/readyz", _model(Readiness), ok_statuses=(503,))
 
-    def list_scenes(self) -> _Call:
+    def list_scenes(self) -> _Call[list[ScenePublic]]:
         return _Call(
             "GET", "/v1/scenes", lambda r: ScenesPublic.model_validate_json(r.content).scenes
         )
 
-    def get_scene(self, scene_id: str) -> _Call:
+    def get_scene(self, scene_id: str) -> _Call[ScenePublic]:
         return _Call("GET", f"/v1/scenes/{_seg(scene_id)}", _model(ScenePublic))
 
-    def delete_scene(self, scene_id: str) -> _Call:
+    def delete_scene(self, scene_id: str) -> _Call[None]:
         return _Call("DELETE", f"/v1/scenes/{_seg(scene_id)}", _none)
 
     def create_scene(
@@ -145,7 +145,7 @@ class _Requests:
         synthetic: SyntheticSpec | Mapping[str, Any] | None,
         build: BuildOptions | Mapping[str, Any] | None,
         replace: bool,
-    ) -> _Call:
+    ) -> _Call[JobPublic]:
         if isinstance(scene_id, SceneCreate):
             body = scene_id
         else:
@@ -160,7 +160,7 @@ class _Requests:
             )
         return _Call("POST", "/v1/scenes", _model(JobPublic), json=_dump(body))
 
-    def list_jobs(self, scene_id: str | None, state: str | None) -> _Call:
+    def list_jobs(self, scene_id: str | None, state: str | None) -> _Call[list[JobPublic]]:
         params = {k: v for k, v in (("scene_id", scene_id), ("state", state)) if v is not None}
         return _Call(
             "GET",
@@ -169,13 +169,13 @@ class _Requests:
             params=params or None,
         )
 
-    def get_job(self, job_id: str) -> _Call:
+    def get_job(self, job_id: str) -> _Call[JobPublic]:
         return _Call("GET", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
 
-    def cancel_job(self, job_id: str) -> _Call:
+    def cancel_job(self, job_id: str) -> _Call[JobPublic]:
         return _Call("DELETE", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
 
-    def regions(self, scene_id: str, points: Any, probabilities: bool) -> _Call:
+    def regions(self, scene_id: str, points: Any, probabilities: bool) -> _Call[RegionResult]:
         return _Call(
             "POST",
             f"/v1/scenes/{_seg(scene_id)}/regions",
@@ -183,7 +183,7 @@ class _Requests:
             json={"points": point_lists(points), "probabilities": probabilities},
         )
 
-    def objects(self, scene_id: str, points: Any, scores: bool) -> _Call:
+    def objects(self, scene_id: str, points: Any, scores: bool) -> _Call[ObjectResult]:
         return _Call(
             "POST",
             f"/v1/scenes/{_seg(scene_id)}/objects",
@@ -191,7 +191,9 @@ class _Requests:
             json={"points": point_lists(points), "scores": scores},
         )
 
-    def localize_text(self, scene_id: str, text: str, top_k: int | None, heatmap: bool) -> _Call:
+    def localize_text(
+        self, scene_id: str, text: str, top_k: int | None, heatmap: bool
+    ) -> _Call[LocalizeResult]:
         body = {"text": text, "heatmap": heatmap}
         if top_k is not None:
             body["top_k"] = top_k
@@ -201,7 +203,7 @@ class _Requests:
 
     def localize_image(
         self, scene_id: str, image: bytes, top_k: int | None, heatmap: bool, multipart: bool
-    ) -> _Call:
+    ) -> _Call[LocalizeResult]:
         path = f"/v1/scenes/{_seg(scene_id)}/localize"
         if multipart:
             data = {"heatmap": "true" if heatmap else "false"}
@@ -219,10 +221,10 @@ class _Requests:
             body["top_k"] = top_k
         return _Call("POST", path, _model(LocalizeResult), json=body)
 
-    def topomap(self, scene_id: str) -> _Call:
+    def topomap(self, scene_id: str) -> _Call[TopoMapPublic]:
         return _Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap", _model(TopoMapPublic))
 
-    def topomap_node_link(self, scene_id: str) -> _Call:
+    def topomap_node_link(self, scene_id: str) -> _Call[dict[str, Any]]:
         return _Call(
             "GET",
             f"/v1/scenes/{_seg(scene_id)}/topomap",
@@ -230,24 +232,24 @@ class _Requests:
             params={"format": "node-link"},
         )
 
-    def vertex(self, scene_id: str, vertex_id: int) -> _Call:
+    def vertex(self, scene_id: str, vertex_id: int) -> _Call[VertexPublic]:
         return _Call(
             "GET",
             f"/v1/scenes/{_seg(scene_id)}/topomap/vertices/{_seg(vertex_id)}",
             _model(VertexPublic),
         )
 
-    def edge(self, scene_id: str, edge_id: int) -> _Call:
+    def edge(self, scene_id: str, edge_id: int) -> _Call[EdgePublic]:
         return _Call(
             "GET",
             f"/v1/scenes/{_seg(scene_id)}/topomap/edges/{_seg(edge_id)}",
             _model(EdgePublic),
         )
 
-    def topomap_png(self, scene_id: str) -> _Call:
+    def topomap_png(self, scene_id: str) -> _Call[bytes]:
         return _Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap.png", lambda r: r.content)
 
-    def plan(self, scene_id: str, start: Any, goal: int | str) -> _Call:
+    def plan(self, scene_id: str, start: Any, goal: int | str) -> _Call[PlanResult]:
         if hasattr(start, "tolist"):
             start = start.tolist()
         if hasattr(goal, "item"):
@@ -264,7 +266,7 @@ class _Requests:
         scene_id: str,
         frames: Sequence[FrameIn | Mapping[str, Any]],
         instance_labels: Mapping[int | str, str] | None,
-    ) -> _Call:
+    ) -> _Call[JobPublic]:
         body = FramesUpdate(
             frames=[FrameIn.model_validate(f) for f in frames],
             instance_labels={str(k): v for k, v in (instance_labels or {}).items()},
@@ -318,7 +320,7 @@ class TopoFieldClient:
         self.retries = max(0, int(retries))
 
     # --- plumbing ----------------------------------------------------------------------------
-    def _send(self, call: _Call) -> Any:
+    def _send(self, call: _Call[T]) -> T:
         for attempt in range(self.retries + 1):
             try:
                 resp = self._http.request(
@@ -497,7 +499,7 @@ class AsyncTopoFieldClient:
         self._req = _Requests()
         self.retries = max(0, int(retries))
 
-    async def _send(self, call: _Call) -> Any:
+    async def _send(self, call: _Call[T]) -> T:
         for attempt in range(self.retries + 1):
             try:
                 resp = await self._http.request(

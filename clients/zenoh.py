@@ -194,6 +194,8 @@ class ZenohTopoFieldClient:
         for reply in replies:
             if reply.ok is not None:
                 return json.loads(reply.ok.payload.to_bytes())
+            if reply.err is None:  # zenoh's replies are one or the other
+                continue
             raw = reply.err.payload.to_bytes()
             try:
                 doc = json.loads(raw)
@@ -274,7 +276,10 @@ class ZenohTopoFieldClient:
 
     def topomap_node_link(self, scene_id: str) -> dict[str, Any]:
         """The map as networkx node-link data."""
-        return self.get_json(scene_id, "topomap", {"format": "node-link"})
+        doc = self.get_json(scene_id, "topomap", {"format": "node-link"})
+        if not isinstance(doc, dict):
+            raise TopoFieldClientError(f"the node-link map of {scene_id!r} is not an object")
+        return doc
 
     # --- streams -----------------------------------------------------------------------------
     def _subscribe(
@@ -327,7 +332,7 @@ class ZenohTopoFieldClient:
         if position is not None:
             body["position"] = [
                 float(v) for v in (position.tolist() if hasattr(position, "tolist") else position)
-            ]  # type: ignore[union-attr]
+            ]
         else:
             body["pose"] = pose.tolist() if hasattr(pose, "tolist") else pose
         if stamp is not None:
