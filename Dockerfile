@@ -1,15 +1,21 @@
-# TopoField service image: the steps of `make setup` (CPU torch first, then the package), then
-# `topofield serve` on 0.0.0.0:8000 with the scene store on a volume.
+# TopoField service image: the steps of `make setup` (CPU torch first, pinned by
+# constraints.txt; the clients; the package), then `topofield serve` on 0.0.0.0:8000 with the
+# scene store on a volume.
+#
+# The image listens on every interface, so mutating routes must not be open by accident: give
+# the service an API token (RFC 6750 bearer), or it refuses to start. Opening them without a
+# token takes the explicit TOPOFIELD_ALLOW_OPEN_MUTATIONS=true (a trusted network only).
 #
 #   docker build -t topofield .                       # add --build-arg DEMO=1 to bake the demo scene
-#   docker run -p 8000:8000 -p 7447:7447 -v topofield-store:/data/store topofield
-#   docker run ... -e TOPOFIELD_ZENOH_ENABLED=true -e TOPOFIELD_ZENOH_LISTEN=tcp/0.0.0.0:7447 topofield
+#   docker run -p 8000:8000 -e TOPOFIELD_API_TOKEN=change-me -v topofield-store:/data/store topofield
+#   docker run ... -p 7447:7447 -e TOPOFIELD_ZENOH_ENABLED=true -e TOPOFIELD_ZENOH_LISTEN=tcp/0.0.0.0:7447 topofield
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_CONSTRAINT=/app/constraints.txt \
     HF_HUB_OFFLINE=1 \
     TRANSFORMERS_OFFLINE=1 \
     TOKENIZERS_PARALLELISM=false \
@@ -20,14 +26,24 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# torch first, the CPU wheel: a bare `torch` would pull a multi-GB CUDA build
-RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+# torch first, the CPU wheel of the version constraints.txt pins (every pip below keeps it:
+# PIP_CONSTRAINT): a bare `torch` would pull a multi-GB CUDA build
+COPY constraints.txt ./
+RUN pip install torch --index-url https://download.pytorch.org/whl/cpu
 
-COPY pyproject.toml README.md* ./
+# The dependencies before the sources, so that a code change reinstalls only the package: the
+# clients (./clients, the topofield-client distribution, which is on no index: named in the same
+# install, pip takes this folder for it) and the main package's dependency list from
+# pyproject.toml.
+COPY pyproject.toml README.md ./
+COPY clients ./clients
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+    && pip install ./clients -r /tmp/requirements.txt \
+    && rm /tmp/requirements.txt
+
 COPY topofield ./topofield
 COPY service ./service
-COPY clients ./clients
-RUN pip install . && topofield --help > /dev/null
+RUN pip install --no-deps . && pip check && topofield --help > /dev/null
 
 RUN useradd --create-home --uid 10001 topofield \
     && mkdir -p /data/store \
@@ -40,7 +56,9 @@ RUN if [ "$DEMO" = "1" ]; then topofield demo --no-serve; fi
 
 VOLUME ["/data/store"]
 EXPOSE 8000 7447
+# /healthz on the port the service was given (TOPOFIELD_PORT), on loopback unless it was bound
+# to one address
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
-    CMD python -c "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=3)"
+    CMD python -c "import os, urllib.request as u; h = os.environ.get('TOPOFIELD_HOST', '0.0.0.0'); h = {'0.0.0.0': '127.0.0.1', '': '127.0.0.1', '::': '[::1]'}.get(h, '[%s]' % h if ':' in h else h); u.urlopen('http://%s:%s/healthz' % (h, os.environ.get('TOPOFIELD_PORT', '8000')), timeout=3)"
 
 CMD ["topofield", "serve"]

@@ -1,19 +1,27 @@
-"""The clients install and import without torch, numpy or the core; the wheel says so too."""
+"""The clients install and import without torch, numpy or the core; the wheel says so too. The
+main package ships only the core and the service and depends on the clients' distribution; every
+third-party package the sources import is declared."""
 
 from __future__ import annotations
 
 import ast
 import email
+import importlib.metadata
+import re
 import shutil
 import subprocess
 import sys
 import tomllib
 import zipfile
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 CLIENTS = REPO / "clients"
 ALLOWED = {"httpx", "pydantic", "zenoh", "topofield_client"}
+FIRST_PARTY = {"topofield", "topofield_service", "topofield_client"}
+# imported only behind a check that it is installed (not a dependency)
+OPTIONAL = {"tinycudann"}  # topofield/field/tcnn.py: the optional CUDA hash-grid backend
 
 BLOCKER = """
 import importlib.abc, sys
@@ -88,3 +96,67 @@ def test_every_package_folder_is_listed_in_pyproject() -> None:
             rel = init.parent.relative_to(REPO / folder)
             found.add(".".join([name, *rel.parts]))
     assert found == listed, f"add to [tool.setuptools] packages: {sorted(found - listed)}"
+
+
+def _pyproject(path: Path) -> dict[str, Any]:
+    return tomllib.loads(path.read_text())["project"]
+
+
+def _names(requirements: list[str]) -> set[str]:
+    """Normalised distribution names (PEP 503) of requirement strings."""
+    return {
+        re.sub(r"[-_.]+", "-", re.split(r"[\s<>=!~;\[(@]", r, maxsplit=1)[0]).lower()
+        for r in requirements
+    }
+
+
+def _third_party_imports(folder: Path) -> dict[str, str]:
+    """Top-level names the sources under ``folder`` import (absolute imports, not the standard
+    library, not first-party), each with one place that imports it."""
+    stdlib = set(sys.stdlib_module_names) | {"__future__"}
+    found: dict[str, str] = {}
+    for path in sorted(folder.rglob("*.py")):
+        tree = ast.parse(path.read_text(), str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                roots = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                roots = [node.module.split(".")[0]]
+            else:
+                continue
+            for root in roots:
+                if root not in stdlib | FIRST_PARTY | OPTIONAL:
+                    found.setdefault(root, f"{path.relative_to(REPO)}:{node.lineno}")
+    return found
+
+
+def test_every_third_party_import_is_declared() -> None:
+    dists = importlib.metadata.packages_distributions()
+    main, client = _pyproject(REPO / "pyproject.toml"), _pyproject(CLIENTS / "pyproject.toml")
+    declared_main = _names(main["dependencies"])
+    declared_client = _names(
+        client["dependencies"] + [r for rs in client["optional-dependencies"].values() for r in rs]
+    )
+    missing = []
+    for folders, declared, where in (
+        (("topofield", "service"), declared_main, "pyproject.toml"),
+        (("clients",), declared_client, "clients/pyproject.toml"),
+    ):
+        for folder in folders:
+            for name, site in _third_party_imports(REPO / folder).items():
+                assert name in dists, f"{site} imports {name}, which no installed package provides"
+                if not _names(dists[name]) & declared:
+                    missing.append(f"{site}: {name} ({'/'.join(dists[name])}) not in {where}")
+    assert not missing, "declare the packages the code imports:\n" + "\n".join(missing)
+
+
+def test_the_main_package_depends_on_the_clients_distribution() -> None:
+    main, client = _pyproject(REPO / "pyproject.toml"), _pyproject(CLIENTS / "pyproject.toml")
+    assert f"topofield-client=={client['version']}" in main["dependencies"]
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "topofield_client" not in cfg["packages"]
+    assert "clients" not in cfg["package-dir"].values()
+    # the environment runs the clients from that distribution, not from a copy in topofield's
+    installed = importlib.metadata.distribution("topofield")
+    assert not [f for f in installed.files or [] if str(f).startswith("topofield_client/")]
+    assert importlib.metadata.version("topofield-client") == client["version"]

@@ -11,6 +11,7 @@ import httpx
 import pytest
 
 from tests.robustness.service import STATS, TOKEN, Served, start_service
+from tests.zenoh_wait import wait_for_scenes
 
 
 @pytest.fixture(scope="session")
@@ -37,12 +38,11 @@ def auth() -> dict[str, str]:
 @pytest.fixture(scope="session")
 def rzenoh(robust: Served) -> Iterator[Any]:
     """A zenoh client peer connected to the robustness service (multicast off)."""
-    import time
-
     from topofield_client.zenoh import ZenohTopoFieldClient
 
     with ZenohTopoFieldClient(connect=[robust.zenoh_endpoint], multicast=False, timeout=30) as z:
-        time.sleep(0.3)  # let the declarations propagate
+        # the service's declarations have reached this peer
+        wait_for_scenes(z.session, robust.state.bridge.scenes(), robust.settings.zenoh_prefix)
         yield z
 
 

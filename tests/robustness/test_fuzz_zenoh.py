@@ -13,7 +13,6 @@ from __future__ import annotations
 import base64
 import json
 import queue
-import time
 from typing import Any
 
 import httpx
@@ -23,6 +22,7 @@ from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
 from tests.robustness.service import MAX_POINTS, STATS, Served, fuzz_examples
+from tests.zenoh_wait import wait_for_subscriber
 from topofield_client.errors import InvalidInputError
 from topofield_client.models import (
     LocalizeResult,
@@ -179,8 +179,11 @@ def test_fuzz_zenoh_robot_poses(robust: Served, rzenoh: Any) -> None:
         if kind != "pose":  # our own puts come back too
             answers.put((kind, sample.payload.to_bytes()))
 
+    # this peer knows the service's pose subscriber, and the service this subscription
+    wait_for_subscriber(session, f"topofield/{SCENE}/robot/fuzzbot/pose")
     sub = session.declare_subscriber(f"topofield/{SCENE}/robot/fuzzbot/*", on_answer)
-    time.sleep(0.3)  # let the subscription propagate
+    for what in ("region", "error"):
+        wait_for_subscriber(robust.state.bridge.session, f"topofield/{SCENE}/robot/fuzzbot/{what}")
     pose = st.fixed_dictionaries(
         {},
         optional={

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -11,6 +10,7 @@ import httpx
 import pytest
 
 from tests.service.live import Live, get_live, stop_live
+from tests.zenoh_wait import wait_for_scenes
 
 
 @pytest.fixture(scope="session")
@@ -43,5 +43,6 @@ def zclient(live: Live) -> Iterator[Any]:
     from topofield_client.zenoh import ZenohTopoFieldClient
 
     with ZenohTopoFieldClient(connect=[live.zenoh_endpoint], multicast=False, timeout=30) as z:
-        time.sleep(0.3)  # let the declarations propagate
+        # the service's declarations have reached this peer
+        wait_for_scenes(z.session, live.state.bridge.scenes(), live.settings.zenoh_prefix)
         yield z

@@ -9,13 +9,13 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 
 import httpx
 import pytest
 
 from tests.service.live import Live, free_port, wait_until
+from tests.zenoh_wait import REGION_PROBE, wait_for_queryable
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,9 @@ def test_each_scene_is_answered_by_its_process(live: Live, second_service: dict[
 
     main_zid = str(live.state.bridge.session.zid())
     with ZenohTopoFieldClient(connect=[live.zenoh_endpoint], multicast=False, timeout=20) as z:
-        time.sleep(1.0)  # discovery of the second process through the first (gossip)
+        # the second process is discovered through the first (gossip): its queryable answers
+        wait_for_queryable(z.session, "topofield/annex/regions", REGION_PROBE, timeout=60)
+        wait_for_queryable(z.session, "topofield/small/regions", REGION_PROBE)
         body = json.dumps({"points": [[1.0, 1.0, 1.0]], "probabilities": False})
         repliers = {}
         for scene in ("small", "annex"):

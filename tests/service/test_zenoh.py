@@ -6,7 +6,6 @@ from __future__ import annotations
 import base64
 import json
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +14,7 @@ import pytest
 import zenoh
 
 from tests.service.live import MAX_POINTS, Live, find_plannable, frames_payload, wait_until
+from tests.zenoh_wait import wait_for_subscriber
 from topofield_client.errors import (
     InvalidInputError,
     PayloadTooLargeError,
@@ -98,7 +98,7 @@ def test_nobody_serves_an_unknown_scene(live: Live) -> None:
 
 
 def test_robot_pose_gets_its_region(
-    zclient: Any, http: httpx.Client, topomap_doc: dict[str, Any]
+    zclient: Any, http: httpx.Client, live: Live, topomap_doc: dict[str, Any]
 ) -> None:
     region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
     x, y, z = region["bbox_center"]
@@ -117,7 +117,11 @@ def test_robot_pose_gets_its_region(
         lambda s: errors.append(json.loads(s.payload.to_bytes())),
     )
     try:
-        time.sleep(0.3)  # let the subscriptions propagate
+        # the service knows both subscriptions, and this peer the service's pose subscriber
+        service: zenoh.Session = live.state.bridge.session
+        for what in ("region", "error"):
+            wait_for_subscriber(service, f"topofield/small/robot/r2d2/{what}")
+        wait_for_subscriber(zclient.session, "topofield/small/robot/r2d2/pose")
         zclient.publish_pose("small", "r2d2", position=[x, y, z], stamp=1.5)
         assert wait_until(lambda: answers, 20)
         zclient.publish_pose(
@@ -143,6 +147,7 @@ def test_frames_update_is_saved_and_published(
 ) -> None:
     maps: list[TopoMapPublic] = []
     zclient.subscribe_topomap("small", maps.append)
+    wait_for_subscriber(live.state.bridge.session, "topofield/small/topomap")
     before = http.get("/v1/scenes/small").json()["revision"]
     before_map = http.get("/v1/scenes/small/topomap").json()["meta"]
     frames, labels = frames_payload(small_scan_dir, [1, 3, 5, 7, 9, 11])
