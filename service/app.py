@@ -1,8 +1,13 @@
 """The FastAPI application: ``create_app(settings)``.
 
 Nothing heavy happens at import or in ``create_app``: the lifespan opens the store, recovers
-job records, starts the job workers and (when enabled) the zenoh bridge, and preloads the
-scenes it is told to. Scenes otherwise load on first use.
+job records, starts the job workers and (when enabled) the zenoh bridge, and starts preloading
+scenes on a background thread (by default the store's most recently updated ones, within the
+count and memory limits; ``/readyz`` answers 503 until they are in). Other scenes load on first
+use.
+
+Every request passes :class:`RequestMiddleware` first: request id (``X-Request-ID``), the
+access log line and the ``/metrics`` counters.
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
+import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
@@ -17,10 +23,11 @@ from typing import Any
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic.json_schema import models_json_schema
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import topofield
@@ -36,18 +43,30 @@ from topofield_client.models import (
     TopoMapPublic,
     WireError,
 )
-from topofield_service.deps import COMPUTE_SECONDS, ServiceState, StateDep
+from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, StateDep
 from topofield_service.jobs import JobManager
+from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
+from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics
 from topofield_service.operations import Limits
-from topofield_service.problems import install_problem_handlers, problem, problem_response
+from topofield_service.problems import (
+    PROBLEM_RESPONSES,
+    SERVER_PROBLEM_RESPONSES,
+    install_problem_handlers,
+    problem,
+    problem_for,
+    problem_response,
+)
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.routers import frames, jobs, plan, queries, scenes, topomap
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
-__all__ = ["BodyLimitMiddleware", "ServerTimingMiddleware", "create_app"]
+__all__ = ["BodyLimitMiddleware", "RequestMiddleware", "ServerTimingMiddleware", "create_app"]
 
 log = logging.getLogger(__name__)
+access_log = logging.getLogger(ACCESS_LOGGER)
+
+_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS"})
 
 JOBS_DIR = ".jobs"
 """Folder of the store holding the job records."""
@@ -76,6 +95,92 @@ class ServerTimingMiddleware:
             await send(message)
 
         await self.app(scope, receive, timed_send)
+
+
+def _route_template(app: ASGIApp, scope: Scope) -> str:
+    """The path template of the route that matched (``/v1/scenes/{scene_id}``): Starlette puts
+    the route in the scope; else (older Starlette) match the app's routes again."""
+    route = scope.get("route")
+    if route is not None:
+        return str(getattr(route, "path", UNMATCHED))
+    for r in getattr(app, "routes", ()):
+        match, _ = r.matches(scope)
+        if match != Match.NONE:
+            return str(getattr(r, "path", UNMATCHED))
+    return UNMATCHED
+
+
+class RequestMiddleware:
+    """The outermost layer of every HTTP request:
+
+    - the request id: the client's ``X-Request-ID`` when sane (1-128 visible ASCII characters),
+      else a new one; set for the log lines of the request, echoed in the response;
+    - one access log line (``topofield_service.access``, INFO) with method, path, status and
+      duration;
+    - the ``/metrics`` request counter and latency histogram, by route template;
+    - an exception nothing handled becomes a 500 problem document here (with the request id),
+      not a bare text error from the server.
+    """
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics, routes: ASGIApp) -> None:
+        self.app = app
+        self.metrics = metrics
+        self.routes = routes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        rid_in = None
+        for name, value in scope.get("headers", ()):
+            if name == b"x-request-id":
+                rid_in = value
+                break
+        rid = request_id_from(rid_in)
+        token = REQUEST_ID.set(rid)
+        status = 500
+        started = False
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal status, started
+            if message["type"] == "http.response.start":
+                status = message["status"]
+                started = True
+                message = {
+                    **message,
+                    "headers": [*message.get("headers", []), (b"x-request-id", rid.encode())],
+                }
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except Exception as exc:
+            if started:
+                raise
+            path = scope.get("path")
+            await problem_response(problem_for(exc, path))(scope, receive, send_with_id)
+        finally:
+            seconds = time.perf_counter() - t0
+            method = scope.get("method", "GET")
+            method = method if method in _METHODS else "other"
+            self.metrics.observe(method, _route_template(self.routes, scope), status, seconds)
+            if access_log.isEnabledFor(logging.INFO):
+                access_log.info(
+                    '%s "%s %s" %d %.1f ms',
+                    (scope.get("client") or ("-",))[0],
+                    method,
+                    scope.get("path"),
+                    status,
+                    seconds * 1e3,
+                    extra={
+                        "method": method,
+                        "path": scope.get("path"),
+                        "status": status,
+                        "duration_ms": round(seconds * 1e3, 3),
+                    },
+                )
+            REQUEST_ID.reset(token)
 
 
 class BodyLimitMiddleware:
@@ -140,11 +245,59 @@ def _start(settings: Settings) -> ServiceState:
     return state
 
 
-def _preload(state: ServiceState) -> None:
+def _recency(store: ServiceStore, scene_id: str) -> str:
+    """When a scene was last written: its manifest's ``updated`` timestamp (ISO 8601, UTC),
+    else its directory's mtime in the same form."""
+    try:
+        updated = store.open(scene_id).manifest.get("updated")
+        if isinstance(updated, str):
+            return updated
+    except Exception:
+        pass
+    try:
+        mtime = store.path(scene_id).stat().st_mtime
+    except OSError:
+        return ""
+    return time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime(mtime))
+
+
+def _estimate_bytes(store: ServiceStore, scene_id: str) -> int:
+    """A scene's memory before loading it: the bytes of its field and index files."""
+    try:
+        files = store.open(scene_id).manifest.get("files", {})
+        return sum(int(files[n]["size"]) for n in ("field.safetensors", "index.safetensors"))
+    except Exception:
+        return 0
+
+
+def preload_order(state: ServiceState) -> list[str]:
+    """The scenes to preload: ``preload_scenes`` (``*``: the store's, most recently updated
+    first; ties by id) cut where the next one would pass ``max_loaded_scenes`` or the memory
+    budget (judged by its file sizes)."""
     wanted = state.settings.preload_scenes
-    ids = state.store.list() if wanted == ["*"] else list(wanted)
+    if wanted == ["*"]:
+        ids = sorted(state.store.list())
+        ids.sort(key=lambda sid: _recency(state.store, sid), reverse=True)
+    else:
+        ids = list(dict.fromkeys(wanted))
+    registry = state.registry
+    out: list[str] = []
+    total = 0
+    for sid in ids[: registry.max_loaded]:
+        size = _estimate_bytes(state.store, sid)
+        if out and total + size > registry.memory_budget_bytes:
+            break
+        out.append(sid)
+        total += size
+    return out
+
+
+def _preload(state: ServiceState, ids: list[str]) -> None:
+    """Load the scenes ``ids`` (with their encoders), one at a time; the ``preload`` readiness
+    check says which is loading."""
+    t0 = time.perf_counter()
     for i, sid in enumerate(ids):
-        state.checks["preload"] = f"loading {sid} ({i + 1}/{len(ids)})"
+        state.checks["preload"] = f"loading scene {sid} ({i + 1}/{len(ids)})"
         try:
             state.registry.get(sid)
         except Exception as exc:
@@ -152,6 +305,7 @@ def _preload(state: ServiceState) -> None:
             log.error("preloading scene %s failed: %s", sid, exc)
             return
     state.checks["preload"] = "ok"
+    log.info("preloaded %d scene(s) in %.1f s", len(ids), time.perf_counter() - t0)
 
 
 @asynccontextmanager
@@ -167,11 +321,25 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await run_in_threadpool(bridge.start)
         state.bridge = bridge
         state.checks["zenoh"] = "ok"
+    if not settings.loopback and settings.api_token is None:
+        log.warning(
+            "serving on %s without an API token (allow_open_mutations): anyone who reaches "
+            "the port can build, update and delete scenes",
+            settings.host,
+        )
     if settings.preload_scenes:
-        state.checks["preload"] = "pending"
-        threading.Thread(
-            target=_preload, args=(state,), name="topofield-preload", daemon=True
-        ).start()
+        ids = await run_in_threadpool(preload_order, state)
+        if settings.preload_scenes == ["*"] and len(ids) < len(state.store.list()):
+            log.info(
+                "preloading %d of the store's scenes (max_loaded_scenes / memory budget); "
+                "the others load on first use",
+                len(ids),
+            )
+        state.checks["preload"] = f"{len(ids)} scene(s) to load" if ids else "ok"
+        if ids:
+            threading.Thread(
+                target=_preload, args=(state, ids), name="topofield-preload", daemon=True
+            ).start()
     app.state.topofield = state
     log.info("TopoField service ready: store %s", state.store.root)
     try:
@@ -212,13 +380,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.topofield = None
+    metrics = ServiceMetrics(lambda: app.state.topofield)
+    app.state.metrics = metrics
     install_problem_handlers(app)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(ServerTimingMiddleware)
+    app.add_middleware(RequestMiddleware, metrics=metrics, routes=app.router)  # outermost
     for module in (scenes, jobs, queries, topomap, plan, frames):
         app.include_router(module.router)
 
-    @app.get("/healthz", tags=["health"])
+    @app.get("/healthz", tags=["health"], responses=SERVER_PROBLEM_RESPONSES)
     async def read_health() -> Health:
         """Liveness: the process answers."""
         return Health(version=topofield.__version__)
@@ -227,7 +398,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "/readyz",
         tags=["health"],
         response_model=Readiness,
-        responses={503: {"model": Readiness, "description": "Not ready (checks say why)"}},
+        responses={
+            **SERVER_PROBLEM_RESPONSES,
+            503: {
+                "description": "Not ready (checks say why; a problem document before the "
+                "service started)",
+                "content": {
+                    "application/json": {"schema": {"$ref": "#/components/schemas/Readiness"}},
+                    "application/problem+json": {
+                        "schema": {"$ref": "#/components/schemas/Problem"}
+                    },
+                },
+            },
+        },
     )
     async def read_readiness(state: StateDep) -> JSONResponse:
         """Readiness: store open, job workers up, zenoh open (when enabled), preloads done."""
@@ -239,6 +422,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ready = all(v == "ok" for v in checks.values())
         body = Readiness(ready=ready, checks=checks)
         return JSONResponse(body.model_dump(mode="json"), status_code=200 if ready else 503)
+
+    @app.get(
+        "/metrics",
+        tags=["health"],
+        dependencies=[ReadAuth],
+        response_class=Response,
+        responses={
+            **SERVER_PROBLEM_RESPONSES,
+            200: {
+                "description": "The Prometheus text exposition format",
+                "content": {CONTENT_TYPE_LATEST.split(";")[0]: {"schema": {"type": "string"}}},
+            },
+            401: PROBLEM_RESPONSES[401],
+        },
+    )
+    async def read_metrics() -> Response:
+        """Metrics for Prometheus: requests by route template and status, their latency,
+        loaded scenes and their memory, process memory, job states, zenoh queries."""
+        return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:

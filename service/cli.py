@@ -56,20 +56,28 @@ def _settings(args: argparse.Namespace, **more: Any) -> Any:
         raise SystemExit(2) from None
 
 
-def _serve(settings: Any, log_level: str) -> int:
-    import logging
+def _serve(settings: Any, log_level: str, access_log: bool | None = None) -> int:
+    """uvicorn with the service's log config: ``settings.log_format`` (text or JSON lines) for
+    every logger, request ids on the lines; the access log (the service's own, with duration
+    and request id) when ``access_log``, by default at ``--log-level debug``."""
+    import logging.config
 
     import uvicorn
 
     from topofield_service.app import create_app
+    from topofield_service.logs import log_config
 
-    logging.basicConfig(level=getattr(logging, log_level.upper(), logging.INFO))
+    if access_log is None:
+        access_log = log_level == "debug"
+    config = log_config(settings.log_format, log_level, access_log)
+    logging.config.dictConfig(config)
     uvicorn.run(
         create_app(settings),
         host=settings.host,
         port=settings.port,
         log_level=log_level,
-        access_log=log_level == "debug",
+        log_config=config,
+        access_log=False,  # the service logs each request itself (RequestMiddleware)
     )
     return 0
 
@@ -91,7 +99,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         + (" and zenoh" if settings.zenoh_enabled else ""),
         flush=True,
     )
-    return _serve(settings, args.log_level)
+    return _serve(settings, args.log_level, args.access_log)
 
 
 def demo_examples(scene: Any, base_url: str, token: bool = False) -> list[str]:
@@ -208,7 +216,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     del scene
     if args.no_serve:
         return 0
-    return _serve(settings, args.log_level)
+    return _serve(settings, args.log_level, args.access_log)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -223,6 +231,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT")
     s.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT")
     s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    s.add_argument(
+        "--access-log",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="one log line per request (default: on at --log-level debug)",
+    )
     s.set_defaults(func=_cmd_serve)
 
     d = sub.add_parser(
@@ -241,6 +255,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--max-seconds", type=float, default=None, help="training time budget")
     d.add_argument("--no-serve", action="store_true", help="only prepare the scene (and print)")
     d.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    d.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=None)
     d.set_defaults(func=_cmd_demo)
 
 

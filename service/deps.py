@@ -82,7 +82,10 @@ class ServiceState:
         """``fn(*args)`` on a query worker thread, awaited (the event loop stays free); the
         time it takes goes into the response's ``Server-Timing: compute;dur=<ms>``."""
         sink = COMPUTE_SECONDS.get()
-        return await asyncio.wrap_future(self.executor.submit(_timed, fn, args, sink))
+        # the request's context (its request id for the log lines) goes along: a plain
+        # executor.submit would run fn without the caller's context variables
+        ctx = contextvars.copy_context()
+        return await asyncio.wrap_future(self.executor.submit(ctx.run, _timed, fn, args, sink))
 
     async def run_json(self, fn: Callable[..., Any], *args: Any) -> Response:
         """As :meth:`run`, for an ``fn`` that returns the route's response model: it is
@@ -128,20 +131,25 @@ _bearer = HTTPBearer(auto_error=False, description="The service's API token (whe
 
 
 def _check_token(settings: Settings, token: str | None) -> None:
+    """Bearer token auth as RFC 6750 §3 has it: no credentials -> 401 with a bare
+    ``WWW-Authenticate: Bearer`` challenge (§3.1: no error code when the request lacks
+    authentication); a wrong token -> 401 with ``error="invalid_token"``."""
     if settings.api_token is None:
         return
-    challenge = {"WWW-Authenticate": "Bearer"}
     if not token:
         raise ServiceError(
             "this route needs the API token: send 'Authorization: Bearer <token>'",
             status=401,
             slug="unauthorized",
-            headers=challenge,
+            headers={"WWW-Authenticate": "Bearer"},
         )
     expected = settings.api_token.get_secret_value().encode()
     if not hmac.compare_digest(token.encode(), expected):
         raise ServiceError(
-            "the API token is not valid", status=403, slug="forbidden", headers=challenge
+            "the API token is not valid",
+            status=401,
+            slug="invalid-token",
+            headers={"WWW-Authenticate": 'Bearer error="invalid_token"'},
         )
 
 

@@ -8,6 +8,7 @@ back; a job that was queued or running when the service stopped is reported as f
 
 from __future__ import annotations
 
+import contextvars
 import json
 import logging
 import threading
@@ -204,7 +205,9 @@ class JobManager:
             ctx = JobContext(self, job)
             self._jobs[job.id] = job
             self._contexts[job.id] = ctx
-            self._futures[job.id] = self._pool.submit(self._run, ctx, fn)
+            # the submitting request's context (its request id for the job's log lines)
+            run = contextvars.copy_context().run
+            self._futures[job.id] = self._pool.submit(run, self._run, ctx, fn)
             pruned = self._prune()
         self._persist(job)
         for job_id in pruned:

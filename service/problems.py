@@ -31,6 +31,7 @@ from topofield_client.models import Problem
 
 __all__ = [
     "PROBLEM_RESPONSES",
+    "SERVER_PROBLEM_RESPONSES",
     "BusyError",
     "ProblemResponse",
     "ServiceError",
@@ -221,8 +222,25 @@ def _problem_schema() -> dict[str, Any]:
     return {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
 
 
+SERVER_PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
+    500: {
+        "description": "Internal error: an unusable scene bundle, or a bug (see the service log "
+        "under the response's X-Request-ID)",
+        "content": _problem_schema(),
+    },
+    503: {
+        "description": "Unavailable: the service is starting or stopping, or a model the scene "
+        "needs is not installed",
+        "content": _problem_schema(),
+    },
+}
+"""``responses=`` of every route: what the server itself may answer, as problem documents."""
+
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
-    status: {"description": _TITLES[status], "content": _problem_schema()}
-    for status in (401, 403, 404, 409, 413, 422)
+    **{
+        status: {"description": _TITLES[status], "content": _problem_schema()}
+        for status in (401, 403, 404, 409, 413, 422)
+    },
+    **SERVER_PROBLEM_RESPONSES,
 }
 """``responses=`` for routes: the error statuses, documented as problem documents."""

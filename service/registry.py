@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import contextvars
 import logging
 import threading
 import time
@@ -69,10 +70,11 @@ def _on_fresh_thread(fn: Callable[[], Scene]) -> Scene:
     point), while fresh threads were not; so loads never run on a query worker.
     """
     box: dict[str, Any] = {}
+    ctx = contextvars.copy_context()  # the caller's request id, for the load's log lines
 
     def run() -> None:
         try:
-            box["value"] = fn()
+            box["value"] = ctx.run(fn)
         except BaseException as exc:
             box["error"] = exc
 

@@ -3,10 +3,15 @@ start: an invalid setting stops the service with a message naming it.
 
 Lists (``TOPOFIELD_ZENOH_LISTEN``, ``TOPOFIELD_ZENOH_CONNECT``, ``TOPOFIELD_PRELOAD_SCENES``)
 are JSON arrays or comma-separated.
+
+Safe by default: a service listening beyond loopback (``host`` not ``127.0.0.0/8``, ``::1`` or
+``localhost``) needs an ``api_token``, else it refuses to start, unless
+``TOPOFIELD_ALLOW_OPEN_MUTATIONS=true`` says that open mutating routes are wanted.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import re
 from pathlib import Path
@@ -57,8 +62,12 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=4096)
     """Largest request body, bytes (more: 413, refused before the body is read)."""
     api_token: SecretStr | None = None
-    """When set, mutating routes need ``Authorization: Bearer <token>`` (401 without, 403 when
-    wrong)."""
+    """When set, mutating routes need ``Authorization: Bearer <token>`` (RFC 6750: 401 with
+    ``WWW-Authenticate: Bearer`` without it, 401 with ``error="invalid_token"`` when wrong)."""
+    allow_open_mutations: bool = False
+    """Allow listening on a non-loopback ``host`` without an ``api_token`` (anyone who reaches
+    the port may then build and delete scenes; a warning is logged at start). Without it such
+    a service refuses to start."""
     protect_reads: bool = False
     """Also require the token on reads and queries."""
     scan_root: Path | None = None
@@ -71,8 +80,12 @@ class Settings(BaseSettings):
     """Worker threads answering zenoh queries and robot poses."""
     max_jobs_kept: int = Field(200, ge=10)
     """Finished job records kept (oldest removed first)."""
-    preload_scenes: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    """Scenes loaded at start (readiness waits for them); ``*`` = every scene in the store."""
+    preload_scenes: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["*"])
+    """Scenes loaded at start on a background thread, with their encoders (``/readyz`` answers
+    503 until they are in). ``*`` (the default): the store's scenes, most recently updated
+    first, as many as fit in ``max_loaded_scenes`` and ``memory_budget_mb``; a list of ids:
+    those (in order, within the same limits); empty (``TOPOFIELD_PRELOAD_SCENES=""``): none,
+    every scene loads on first use."""
     zenoh_enabled: bool = False
     """Serve queries and streams over zenoh too."""
     zenoh_mode: Literal["peer", "client"] = "peer"
@@ -91,6 +104,10 @@ class Settings(BaseSettings):
     ``validator: llm`` and map updates use it)."""
     llm_model: str | None = None
     llm_api_key: SecretStr | None = None
+    log_format: Literal["text", "json"] = "text"
+    """``topofield serve``'s log lines (application and access log): ``text``, or ``json``: one
+    JSON object per line (time, level, logger, message, request_id; access lines also method,
+    path, status, duration_ms)."""
 
     @field_validator("preload_scenes", "zenoh_listen", "zenoh_connect", mode="before")
     @classmethod
@@ -143,7 +160,24 @@ class Settings(BaseSettings):
             raise ValueError("set both llm_url and llm_model, or neither")
         if self.zenoh_enabled and self.zenoh_mode == "client" and not self.zenoh_connect:
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
+        if not self.loopback and self.api_token is None and not self.allow_open_mutations:
+            raise ValueError(
+                f"host {self.host} is reachable beyond this machine and no api_token is set: "
+                "anyone could build and delete scenes. Set TOPOFIELD_API_TOKEN, listen on "
+                "127.0.0.1, or set TOPOFIELD_ALLOW_OPEN_MUTATIONS=true to serve without a token"
+            )
         return self
+
+    @property
+    def loopback(self) -> bool:
+        """Whether ``host`` is a loopback address (``127.0.0.0/8``, ``::1``, ``localhost``)."""
+        host = self.host.strip("[]").lower()
+        if host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            return False
 
     @property
     def effective_scan_root(self) -> Path:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from collections import Counter
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
@@ -119,6 +120,9 @@ class ZenohBridge:
         self._pose_busy: set[tuple[str, str]] = set()
         self.published = 0
         """Map publications so far."""
+        self.queries: Counter[str] = Counter()
+        """Queries received so far by kind (``regions``, ..., ``pose``: the ``/metrics``)."""
+        self._count_lock = threading.Lock()
 
     def key(self, scene_id: str, *parts: str) -> str:
         return make_key(scene_id, *parts, prefix=self.prefix)
@@ -219,6 +223,8 @@ class ZenohBridge:
     # --- queries -----------------------------------------------------------------------------
     def _on_query(self, scene_id: str, resource: str, query: zenoh.Query) -> None:
         """zenoh thread: hand the query to the pool (never block here, never raise)."""
+        with self._count_lock:
+            self.queries[resource] += 1
         try:
             self._pool.submit(self._answer, scene_id, resource, query)
         except RuntimeError:  # shutting down
@@ -264,6 +270,8 @@ class ZenohBridge:
     # --- robot poses -------------------------------------------------------------------------
     def _on_pose(self, scene_id: str, sample: zenoh.Sample) -> None:
         """zenoh thread: keep the newest pose per robot, answer from the pool."""
+        with self._count_lock:
+            self.queries["pose"] += 1
         try:
             parts = str(sample.key_expr).split("/")
             robot = parts[-2]

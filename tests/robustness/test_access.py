@@ -1,6 +1,7 @@
 """Who may change what: with an API token configured, every mutating route of the app
 (enumerated from the app itself, so a new route cannot be forgotten) refuses a missing token
-(401) and a wrong one (403); reads stay open unless ``protect_reads``; the token is compared
+(401 with a bare ``Bearer`` challenge) and a wrong one (401, ``error="invalid_token"``, RFC 6750
+§3.1); reads stay open unless ``protect_reads``; the token is compared
 with ``hmac.compare_digest`` and appears in no log and no response. Scene ids and scan paths
 stay inside the store and the allowed scan root (``..``, absolute paths, symlinks out,
 ``%2e%2e``, NUL bytes, slashes, unicode, a trailing newline)."""
@@ -89,11 +90,12 @@ def test_mutating_route_needs_the_token(
     assert missing.headers["www-authenticate"] == "Bearer"
     assert missing.headers["content-type"].startswith("application/problem+json")
     wrong = send(rhttp, method, url, WRONG)
-    assert wrong.status_code == 403, wrong.text
+    assert wrong.status_code == 401, wrong.text
+    assert wrong.headers["www-authenticate"] == 'Bearer error="invalid_token"'
     near = send(rhttp, method, url, TOKEN[:-1] + ("x" if TOKEN[-1] != "x" else "y"))
-    assert near.status_code == 403  # one character off
+    assert near.status_code == 401  # one character off
     longer = send(rhttp, method, url, TOKEN + "0")
-    assert longer.status_code == 403  # a prefix match is no match
+    assert longer.status_code == 401  # a prefix match is no match
     basic = rhttp.request(method, url, headers={"Authorization": f"Basic {TOKEN}"})
     assert basic.status_code == 401
     # the right token gets past the check (on a scene that does not exist: nothing changes)
@@ -139,7 +141,10 @@ def test_protect_reads_covers_every_read(tmp_path: Path) -> None:
     out = _in_process(True, calls, tmp_path / "store")
     n = len(protected)
     assert [r.status_code for r in out[:n]] == [401] * n
-    assert [r.status_code for r in out[n : 2 * n]] == [403] * n
+    assert [r.status_code for r in out[n : 2 * n]] == [401] * n
+    assert all(
+        r.headers["www-authenticate"] == 'Bearer error="invalid_token"' for r in out[n : 2 * n]
+    )
     assert all(r.status_code not in (401, 403) for r in out[2 * n : 3 * n])
     assert all(r.status_code == 200 for r in out[3 * n :])  # liveness / readiness stay open
 
@@ -160,7 +165,7 @@ def test_the_token_is_compared_in_constant_time(
         [("DELETE", "/v1/scenes/x", WRONG), ("DELETE", "/v1/scenes/x", TOKEN)],
         tmp_path / "store",
     )
-    assert [r.status_code for r in out] == [403, 404]
+    assert [r.status_code for r in out] == [401, 404]
     assert calls == [(WRONG.encode(), TOKEN.encode()), (TOKEN.encode(), TOKEN.encode())]
 
 
@@ -204,7 +209,7 @@ def test_the_token_is_never_logged_nor_echoed(
         assert r.status_code == 202, r.text
         jobs.append(r.json()["id"])
         responses.append(r)
-    assert [x.status_code for x in responses] == [401, 403, 404, 422, 202]
+    assert [x.status_code for x in responses] == [401, 401, 404, 422, 202]
     assert all_logs  # the capture works (requests and jobs log)
     text = "\n".join(all_logs)
     assert TOKEN not in text and WRONG not in text

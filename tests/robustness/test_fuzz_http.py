@@ -147,7 +147,7 @@ def test_fuzz_http(robust: Served, label: str, mode: GenerationMode) -> None:
         STATS[f"http {mode.value}"] += 1
         case.validate_response(response, checks=checks_for(case))
         if mutating:  # never accepted without the token (422 / 413: refused before it)
-            assert response.status_code in (401, 403, 413, 422), response.text
+            assert response.status_code in (401, 413, 422), response.text
 
     with session:
         run()

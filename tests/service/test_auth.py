@@ -1,4 +1,5 @@
-"""The API token: 401 without it on mutating routes, 403 when wrong, never in the logs."""
+"""The API token (RFC 6750): 401 without it on mutating routes (a bare ``Bearer`` challenge),
+401 with ``error="invalid_token"`` when wrong, never in the logs."""
 
 from __future__ import annotations
 
@@ -59,7 +60,9 @@ def test_mutating_routes_need_the_token(tmp_path: Path, caplog: pytest.LogCaptur
         assert missing.status_code == 401, missing.text
         assert missing.headers["www-authenticate"] == "Bearer"
         assert missing.headers["content-type"].startswith("application/problem+json")
-        assert wrong.status_code == 403, wrong.text
+        assert wrong.status_code == 401, wrong.text
+        assert wrong.headers["www-authenticate"] == 'Bearer error="invalid_token"'
+        assert wrong.json()["type"].endswith("invalid-token")
         assert right.status_code not in (401, 403), right.text  # past the check: 404 / 422
     reads = responses[-2:]
     assert reads[0].status_code == 200
