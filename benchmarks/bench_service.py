@@ -14,7 +14,13 @@ one), and the three paths take turns call by call, so that each sees the same ba
 load. Last: the
 service process's resident memory with the scene loaded, and the bundle's size on disk.
 
-Usage: ``python -m benchmarks service [--store DIR] [--scene ID] [--repeat N] [--quick]``.
+Then the cold start: ``topofield serve`` started afresh with its default settings (the store's
+scenes preloaded on a background thread), ``/readyz`` polled until it turns ready, and the
+first query of each kind timed right after; beside it the same with preloading off
+(``TOPOFIELD_PRELOAD_SCENES=""``: the first query loads the scene and its encoders).
+
+Usage: ``python -m benchmarks service [--store DIR] [--scene ID] [--repeat N] [--quick]
+[--cold-only] [--cold-runs N]``.
 """
 
 from __future__ import annotations
@@ -50,6 +56,78 @@ def _start_service(store: Path, scene_id: str) -> tuple[subprocess.Popen[bytes],
     env = {"TOPOFIELD_PRELOAD_SCENES": scene_id, "TOPOFIELD_ZENOH_MULTICAST": "false"}
     proc, base = start_service(store, env, ["--zenoh-listen", f"tcp/127.0.0.1:{zport}"])
     return proc, base, f"tcp/127.0.0.1:{zport}"
+
+
+def _cold_start(
+    store: Path, sid: str, preload: bool, text: str, one: Any, plan: tuple[Any, Any]
+) -> dict[str, float]:
+    """Seconds from starting ``topofield serve`` to a listening port and to ``/readyz`` 200,
+    and of the first regions / text localization / plan request after that."""
+    import httpx
+
+    port = free_port()
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "TRANSFORMERS_OFFLINE": "1"}
+    env.pop("TOPOFIELD_PRELOAD_SCENES", None)
+    if not preload:
+        env["TOPOFIELD_PRELOAD_SCENES"] = ""
+    cmd = [sys.executable, "-m", "topofield.cli", "serve", "--store", str(store)]
+    cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"]
+    base = f"http://127.0.0.1:{port}"
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    out: dict[str, float] = {}
+    try:
+        with httpx.Client(base_url=base, timeout=120) as c:
+            while True:
+                if proc.poll() is not None:
+                    err = proc.stderr.read().decode() if proc.stderr else ""
+                    raise RuntimeError(f"the service exited: {err[-2000:]}")
+                try:
+                    r = c.get("/readyz", timeout=2)
+                except httpx.TransportError:
+                    time.sleep(0.05)
+                    continue
+                out.setdefault("listening", time.perf_counter() - t0)
+                if r.status_code == 200:
+                    out["ready"] = time.perf_counter() - t0
+                    break
+                time.sleep(0.05)
+            url = f"/v1/scenes/{sid}"
+            calls = [
+                ("regions", lambda: c.post(f"{url}/regions", json={"points": one.tolist()})),
+                ("localize text", lambda: c.post(f"{url}/localize", json={"text": text})),
+                ("plan", lambda: c.post(f"{url}/plan", json={"start": plan[0], "goal": plan[1]})),
+            ]
+            for name, fn in calls:
+                t1 = time.perf_counter()
+                r = fn()
+                out[name] = time.perf_counter() - t1
+                assert r.status_code == 200, r.text
+            t1 = time.perf_counter()
+            assert c.post(f"{url}/localize", json={"text": text}).status_code == 200
+            out["localize text, 2nd"] = time.perf_counter() - t1
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return out
+
+
+def _cold_table(
+    store: Path, sid: str, runs: int, text: str, one: Any, plan: tuple[Any, Any]
+) -> None:
+    rows = []
+    for preload in (True, False):
+        results = [_cold_start(store, sid, preload, text, one, plan) for _ in range(runs)]
+        label = "preload (default)" if preload else 'TOPOFIELD_PRELOAD_SCENES=""'
+        for key in results[0]:
+            vals = np.array([r[key] for r in results])
+            rows.append([label, key, float(np.median(vals)), float(vals.max())])
+    print(f"\ncold start of `topofield serve` ({runs} run(s) each; seconds after the start for")
+    print("listening / ready, else the request's own time right after /readyz turned ready)\n")
+    print(table(["setting", "step", "median s", "max s"], rows))
 
 
 def _interleaved(
@@ -99,6 +177,8 @@ def run(argv: list[str]) -> None:
     parser.add_argument("--scene", default=DEMO_SCENE)
     parser.add_argument("--repeat", type=int, default=200, help="requests per cell (1 point)")
     parser.add_argument("--quick", action="store_true", help="fewer requests")
+    parser.add_argument("--cold-only", action="store_true", help="only the cold start")
+    parser.add_argument("--cold-runs", type=int, default=3, help="cold starts per setting")
     args = parser.parse_args(argv)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     # as `topofield serve` does (see topofield_service.cli): idle OpenMP threads sleep
@@ -121,6 +201,10 @@ def run(argv: list[str]) -> None:
     text = "sofa in the living room"
     start, goal = _plannable(scene)
     planner = scene.planner()
+    if args.cold_only:
+        print(f"scene: {note}")
+        _cold_table(store, sid, args.cold_runs, text, one, (start, goal))
+        return
 
     proc, base, endpoint = _start_service(store, sid)
     try:
@@ -225,3 +309,4 @@ def run(argv: list[str]) -> None:
         )
     )
     print(json.dumps({"rss_mb": round(rss, 1), "bundle_mb": round(size / 1e6, 2)}))
+    _cold_table(store, sid, 1 if args.quick else args.cold_runs, text, one, (start, goal))
