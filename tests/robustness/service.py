@@ -19,7 +19,7 @@ from typing import Any
 
 import httpx
 
-from tests.service.live import Live, free_port, start_server, wait_until
+from tests.service.live import Live, free_port, start_server, wait_ready, wait_until
 from topofield_service.app import create_app
 from topofield_service.jobs import JobContext
 from topofield_service.settings import Settings
@@ -91,6 +91,7 @@ def start_service(scene_store: Path, root: Path, **overrides: Any) -> Served:
     settings = Settings(**kw)
     app = create_app(settings)
     server, thread = start_server(app, port)
+    wait_ready(f"http://127.0.0.1:{port}")  # the store's scenes preloaded
     return Served(root, settings, app, server, thread)
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "frames_payload",
     "get_live",
     "stop_live",
+    "wait_ready",
     "wait_until",
 ]
 
@@ -84,6 +85,19 @@ _LIVE: Live | None = None
 _LOCK = threading.Lock()
 
 
+def wait_ready(base_url: str, timeout: float = 120) -> None:
+    """Wait until ``/readyz`` answers 200 (the scenes of the store preloaded)."""
+    import httpx
+
+    def ready() -> bool:
+        try:
+            return httpx.get(f"{base_url}/readyz", timeout=5).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    wait_until(ready, timeout, interval=0.05)
+
+
 def start_server(app: Any, port: int) -> tuple[uvicorn.Server, threading.Thread]:
     """uvicorn serving ``app`` on 127.0.0.1:``port`` in a thread, started."""
     server = uvicorn.Server(
@@ -120,6 +134,7 @@ def get_live(scene_store: Path, root: Path) -> tuple[Live, bool]:
         )
         app = create_app(settings)
         server, thread = start_server(app, port)
+        wait_ready(f"http://127.0.0.1:{port}")
         _LIVE = Live(root, settings, app, server, thread)
         return _LIVE, True
 

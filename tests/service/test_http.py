@@ -49,7 +49,8 @@ def test_health_and_readiness(http: httpx.Client) -> None:
     assert http.get("/healthz").json() == {"status": "ok", "version": "0.1.0"}
     r = http.get("/readyz")
     assert r.status_code == 200
-    assert r.json() == {"ready": True, "checks": {"store": "ok", "jobs": "ok", "zenoh": "ok"}}
+    checks = {"store": "ok", "jobs": "ok", "zenoh": "ok", "preload": "ok"}  # "small" preloaded
+    assert r.json() == {"ready": True, "checks": checks}
 
 
 def test_list_and_read_scenes(http: httpx.Client, live: Live) -> None:
