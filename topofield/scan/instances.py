@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from topofield.errors import ScanFormatError
+from topofield.scan._files import JsonFile
 
 __all__ = ["InstanceInfo", "InstanceTable"]
 
@@ -40,8 +40,10 @@ class InstanceInfo:
         return out
 
 
-class InstanceTable:
+class InstanceTable(JsonFile):
     """Mapping of instance id -> :class:`InstanceInfo` (``instances.json``)."""
+
+    missing_message = "instance annotation file not found"
 
     def __init__(self, items: dict[int, InstanceInfo] | None = None) -> None:
         self._items: dict[int, InstanceInfo] = dict(items or {})
@@ -99,22 +101,6 @@ class InstanceTable:
             except (TypeError, ValueError) as exc:
                 raise ScanFormatError(f"instance {key!r}: {exc}", where) from exc
         return cls(items)
-
-    @classmethod
-    def load(cls, path: str | Path) -> InstanceTable:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError as exc:
-            raise ScanFormatError("instance annotation file not found", path) from exc
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ScanFormatError(f"not valid JSON: {exc}", path) from exc
-        return cls.from_dict(data, path)
-
-    def save(self, path: str | Path) -> None:
-        from topofield.io import atomic_write_text
-
-        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1))
 
     def boxes(self) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Instance id -> (min, max) for the instances whose box is known."""

@@ -6,7 +6,6 @@ to walls"). ``region_of`` labels millions of points per second.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,6 +15,7 @@ import numpy as np
 from matplotlib.path import Path as MplPath
 
 from topofield.errors import ScanFormatError
+from topofield.scan._files import JsonFile
 
 __all__ = ["Region", "RegionLayout"]
 
@@ -68,8 +68,10 @@ class Region:
         }
 
 
-class RegionLayout:
+class RegionLayout(JsonFile):
     """An ordered set of regions; the first region containing a point wins on overlaps."""
+
+    missing_message = "region layout file not found"
 
     def __init__(self, regions: Iterable[Region]) -> None:
         self.regions: list[Region] = list(regions)
@@ -168,22 +170,6 @@ class RegionLayout:
             return cls(regions)
         except ValueError as exc:
             raise ScanFormatError(str(exc), where) from exc
-
-    @classmethod
-    def load(cls, path: str | Path) -> RegionLayout:
-        path = Path(path)
-        if not path.is_file():
-            raise ScanFormatError("region layout file not found", path)
-        try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ScanFormatError(f"not valid JSON: {exc}", path) from exc
-        return cls.from_dict(data, path)
-
-    def save(self, path: str | Path) -> None:
-        from topofield.io import atomic_write_text
-
-        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1))
 
     @classmethod
     def from_boxes(cls, boxes: Sequence[tuple[str, float, float, float, float]]) -> RegionLayout:

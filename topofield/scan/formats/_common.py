@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +13,20 @@ from PIL import Image
 
 from topofield.errors import ScanFormatError
 from topofield.scan.camera import Intrinsics
+from topofield.scan.frame import Frame
+from topofield.scan.instances import InstanceTable
+from topofield.scan.regions import RegionLayout
+from topofield.scan.scan import Scan
 
-__all__ = ["load_intrinsics_arg", "numeric_sort", "resize_labels", "resize_rgb"]
+__all__ = [
+    "check_depth_size",
+    "directory_scan",
+    "load_intrinsics_arg",
+    "numeric_sort",
+    "read_numbers",
+    "resize_labels",
+    "resize_rgb",
+]
 
 
 def numeric_sort(paths: list[Path]) -> list[Path]:
@@ -70,3 +83,59 @@ def load_intrinsics_arg(
         raise ScanFormatError(f"malformed intrinsics: {exc}", where) from exc
     scale = data.get("depth_scale", data.get("scale"))
     return intr, (float(scale) if scale is not None else None)
+
+
+def read_numbers(path: Path, what: str = "file") -> np.ndarray:
+    """The whitespace-separated numbers of a text file (float64, flat); ``what`` names the file
+    in the error messages."""
+    if not path.is_file():
+        raise ScanFormatError(f"{what} not found", path)
+    try:
+        return np.array(path.read_text().split(), dtype=np.float64)
+    except ValueError as exc:
+        raise ScanFormatError(f"{what} holds a non-number ({exc})", path) from exc
+
+
+def check_depth_size(
+    depth: np.ndarray, width: int, height: int, where: Path, expected: str = "intrinsics say"
+) -> np.ndarray:
+    """``depth`` when it is ``width`` x ``height``, else an error that says what ``expected`` it."""
+    if depth.shape != (height, width):
+        raise ScanFormatError(
+            f"depth is {depth.shape[1]}x{depth.shape[0]} but {expected} {width}x{height}", where
+        )
+    return depth
+
+
+def directory_scan(
+    root: Path,
+    format: str,
+    frame_names: list[str],
+    poses: np.ndarray,
+    intrinsics: Intrinsics | list[Intrinsics],
+    loader: Callable[[int], Frame],
+    regions: RegionLayout | None,
+    depth_range: tuple[float, float],
+    instance_table: InstanceTable | None = None,
+) -> Scan:
+    """The :class:`Scan` read from the directory ``root`` and named after it.
+
+    ``intrinsics``: one camera per frame, or one for all. ``regions``: the layout, None for
+    ``root/regions.json`` when there is one.
+    """
+    if regions is None and (root / "regions.json").is_file():
+        regions = RegionLayout.load(root / "regions.json")
+    if isinstance(intrinsics, Intrinsics):
+        intrinsics = [intrinsics] * len(frame_names)
+    return Scan(
+        name=root.name,
+        frame_names=frame_names,
+        poses=poses,
+        intrinsics=intrinsics,
+        loader=loader,
+        regions=regions,
+        instance_table=InstanceTable() if instance_table is None else instance_table,
+        depth_range=depth_range,
+        source=root,
+        format=format,
+    )

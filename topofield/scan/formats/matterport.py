@@ -15,6 +15,7 @@ describes. Region labels follow the documented one-letter codes ('a' bathroom, '
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ import numpy as np
 from topofield.errors import ScanFormatError
 from topofield.io import read_depth_png, read_rgb
 from topofield.scan.camera import Intrinsics, check_pose
-from topofield.scan.formats._common import resize_rgb
+from topofield.scan.formats._common import check_depth_size, directory_scan, resize_rgb
 from topofield.scan.frame import Frame
 from topofield.scan.regions import Region, RegionLayout
 from topofield.scan.scan import Scan
@@ -66,6 +67,14 @@ REGION_CODES: dict[str, str] = {
 """Matterport3D region label codes (dataset documentation) -> our region names."""
 
 
+def _records(path: Path) -> Iterator[tuple[int, str, list[str]]]:
+    """(line number from 1, line, its fields) of each non-blank line of a text file."""
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        fields = line.split()
+        if fields:
+            yield lineno, line, fields
+
+
 def _find(root: Path, sub: str, pattern: str) -> list[Path]:
     return (
         sorted((root / sub).glob(pattern)) if (root / sub).is_dir() else sorted(root.glob(pattern))
@@ -85,10 +94,7 @@ def read_house_regions(path: str | Path, level: int | None = None) -> RegionLayo
     regions: dict[int, tuple[str, int, float, float]] = {}
     surfaces: dict[int, int] = {}  # surface index -> region index
     verts: dict[int, list[tuple[int, float, float]]] = {}  # surface -> (vertex index, x, y)
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
-        f = line.split()
-        if not f:
-            continue
+    for lineno, line, f in _records(path):
         try:
             if f[0] == "R":
                 # R region_index level_index 0 0 label px py pz xlo ylo zlo xhi yhi zhi height ...
@@ -167,10 +173,7 @@ def read_matterport(
     poses: list[np.ndarray] = []
     ks: list[np.ndarray] = []
     k = None
-    for lineno, line in enumerate(conf.read_text().splitlines(), 1):
-        f = line.split()
-        if not f:
-            continue
+    for lineno, _line, f in _records(conf):
         try:
             if f[0] == "intrinsics_matrix":
                 k = np.array(f[1:10], dtype=np.float64).reshape(3, 3)
@@ -205,27 +208,20 @@ def read_matterport(
             house = houses[0] if houses else None
         if house is not None:
             regions = read_house_regions(house, level)
-        elif (root / "regions.json").is_file():
-            regions = RegionLayout.load(root / "regions.json")
 
     def load(i: int) -> Frame:
         dname, cname = names[i]
-        depth = read_depth_png(depth_dir / dname, depth_scale)
-        if depth.shape != (h, w):
-            raise ScanFormatError(
-                f"depth is {depth.shape[1]}x{depth.shape[0]}, expected {w}x{h}", depth_dir / dname
-            )
+        depth = check_depth_size(
+            read_depth_png(depth_dir / dname, depth_scale),
+            w,
+            h,
+            depth_dir / dname,
+            expected="the first frame's is",
+        )
         rgb = resize_rgb(read_rgb(color_dir / cname), w, h)
         return Frame(i, Path(cname).stem, rgb, depth, poses[i], intrinsics[i])
 
-    return Scan(
-        name=root.name,
-        frame_names=[Path(c).stem for _, c in names],
-        poses=np.stack(poses),
-        intrinsics=intrinsics,
-        loader=load,
-        regions=regions,
-        depth_range=depth_range,
-        source=root,
-        format="matterport3d",
+    frame_names = [Path(c).stem for _, c in names]
+    return directory_scan(
+        root, "matterport3d", frame_names, np.stack(poses), intrinsics, load, regions, depth_range
     )

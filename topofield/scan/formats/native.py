@@ -30,7 +30,9 @@ from topofield.io import (
     write_label_png,
     write_rgb,
 )
+from topofield.scan._files import read_json
 from topofield.scan.camera import Intrinsics, check_pose
+from topofield.scan.formats._common import check_depth_size, directory_scan, read_numbers
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceTable
 from topofield.scan.regions import RegionLayout
@@ -49,12 +51,7 @@ def is_native(path: Path) -> bool:
 def read_poses_txt(path: Path, expected: int | None = None) -> np.ndarray:
     """Read a text file of poses: 16 numbers per pose, row-major (one or four lines each)."""
     path = Path(path)
-    if not path.is_file():
-        raise ScanFormatError("pose file not found", path)
-    try:
-        values = np.array(path.read_text().split(), dtype=np.float64)
-    except ValueError as exc:
-        raise ScanFormatError(f"pose file holds a non-number ({exc})", path) from exc
+    values = read_numbers(path, "pose file")
     if values.size % 16:
         raise ScanFormatError(f"pose file holds {values.size} numbers, not a multiple of 16", path)
     poses = values.reshape(-1, 4, 4)
@@ -79,12 +76,7 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
     """Open a native scan. ``regions`` overrides the scan's own ``regions.json``."""
     root = Path(path)
     meta_path = root / "scan.json"
-    if not meta_path.is_file():
-        raise ScanFormatError("not a topofield scan (scan.json missing)", meta_path)
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ScanFormatError(f"not valid JSON: {exc}", meta_path) from exc
+    meta = read_json(meta_path, "not a topofield scan (scan.json missing)")
     if meta.get("format") != FORMAT_NAME:
         raise ScanFormatError(
             f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", meta_path
@@ -117,8 +109,6 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
             + (f" (no {missing}.png)" if missing else ""),
             root / "depth",
         )
-    if regions is None and (root / "regions.json").exists():
-        regions = RegionLayout.load(root / "regions.json")
     table = (
         InstanceTable.load(root / "instances.json")
         if (root / "instances.json").exists()
@@ -136,11 +126,7 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
                 f"colour is {rgb.shape[1]}x{rgb.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}",
                 rgb_path,
             )
-        if depth.shape != (intr.height, intr.width):
-            raise ScanFormatError(
-                f"depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics say {intr.width}x{intr.height}",
-                root / "depth" / f"{name}.png",
-            )
+        check_depth_size(depth, intr.width, intr.height, root / "depth" / f"{name}.png")
         inst = None
         inst_path = root / "instances" / f"{name}.png"
         if has_instances and inst_path.is_file():
@@ -149,17 +135,8 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
                 raise ScanFormatError("instance image size differs from depth", inst_path)
         return Frame(i, name, rgb, depth, poses[i], intr, inst)
 
-    return Scan(
-        name=root.name,
-        frame_names=names,
-        poses=poses,
-        intrinsics=[intr] * len(names),
-        loader=load,
-        regions=regions,
-        instance_table=table,
-        depth_range=(depth_range[0], depth_range[1]),
-        source=root,
-        format="native",
+    return directory_scan(
+        root, "native", names, poses, intr, load, regions, (depth_range[0], depth_range[1]), table
     )
 
 

@@ -20,7 +20,13 @@ from typing import Any
 from topofield.errors import ScanFormatError
 from topofield.io import read_depth_png, read_rgb
 from topofield.scan.camera import Intrinsics
-from topofield.scan.formats._common import load_intrinsics_arg, numeric_sort, resize_rgb
+from topofield.scan.formats._common import (
+    check_depth_size,
+    directory_scan,
+    load_intrinsics_arg,
+    numeric_sort,
+    resize_rgb,
+)
 from topofield.scan.formats.native import read_poses_txt
 from topofield.scan.frame import Frame
 from topofield.scan.regions import RegionLayout
@@ -72,28 +78,13 @@ def read_replica(
         )
     intr, file_scale = load_intrinsics_arg(intrinsics)
     scale = float(depth_scale or file_scale or REPLICA_DEPTH_SCALE)
-    if regions is None and (root / "regions.json").is_file():
-        regions = RegionLayout.load(root / "regions.json")
     names = [p.stem.replace("frame", "") for p in colors]
 
     def load(i: int) -> Frame:
-        depth = read_depth_png(depths[i], scale)
-        if depth.shape != (intr.height, intr.width):
-            raise ScanFormatError(
-                f"depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics say {intr.width}x{intr.height}",
-                depths[i],
-            )
+        depth = check_depth_size(
+            read_depth_png(depths[i], scale), intr.width, intr.height, depths[i]
+        )
         rgb = resize_rgb(read_rgb(colors[i]), intr.width, intr.height)
         return Frame(i, names[i], rgb, depth, poses[i], intr)
 
-    return Scan(
-        name=root.name,
-        frame_names=names,
-        poses=poses,
-        intrinsics=[intr] * len(names),
-        loader=load,
-        regions=regions,
-        depth_range=depth_range,
-        source=root,
-        format="replica",
-    )
+    return directory_scan(root, "replica", names, poses, intr, load, regions, depth_range)

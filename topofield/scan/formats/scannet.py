@@ -23,7 +23,14 @@ import numpy as np
 from topofield.errors import ScanFormatError
 from topofield.io import read_depth_png, read_label_png, read_rgb
 from topofield.scan.camera import Intrinsics, check_pose
-from topofield.scan.formats._common import numeric_sort, resize_labels, resize_rgb
+from topofield.scan.formats._common import (
+    check_depth_size,
+    directory_scan,
+    numeric_sort,
+    read_numbers,
+    resize_labels,
+    resize_rgb,
+)
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceInfo, InstanceTable
 from topofield.scan.regions import RegionLayout
@@ -35,12 +42,7 @@ log = logging.getLogger(__name__)
 
 
 def _read_matrix(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise ScanFormatError("file not found", path)
-    try:
-        m = np.array(path.read_text().split(), dtype=np.float64)
-    except ValueError as exc:
-        raise ScanFormatError(f"holds a non-number ({exc})", path) from exc
+    m = read_numbers(path)
     if m.size != 16:
         raise ScanFormatError(f"expected a 4x4 matrix (16 numbers), got {m.size}", path)
     return m.reshape(4, 4)
@@ -112,35 +114,25 @@ def read_scannet(
         log.warning("%s: skipped %d frames whose pose is not finite (lost tracking)", root, skipped)
     if not keep:
         raise ScanFormatError("no frame has a valid pose", root / "pose")
-    if regions is None and (root / "regions.json").is_file():
-        regions = RegionLayout.load(root / "regions.json")
     table = _instance_table(root)
     inst_dir = root / "instance-filt"
     color_by_stem = dict(zip(stems, colors, strict=True))
 
     def load(i: int) -> Frame:
         s = keep[i]
-        depth = read_depth_png(depth_files[s], depth_scale)
-        if depth.shape != (intr.height, intr.width):
-            raise ScanFormatError(
-                f"depth is {depth.shape[1]}x{depth.shape[0]}, the first frame's is {intr.width}x{intr.height}",
-                depth_files[s],
-            )
+        depth = check_depth_size(
+            read_depth_png(depth_files[s], depth_scale),
+            intr.width,
+            intr.height,
+            depth_files[s],
+            expected="the first frame's is",
+        )
         rgb = resize_rgb(read_rgb(color_by_stem[s]), intr.width, intr.height)
         inst = None
         if (inst_dir / f"{s}.png").is_file():
             inst = resize_labels(read_label_png(inst_dir / f"{s}.png"), intr.width, intr.height)
         return Frame(i, s, rgb, depth, poses[i], intr, inst)
 
-    return Scan(
-        name=root.name,
-        frame_names=keep,
-        poses=np.stack(poses),
-        intrinsics=[intr] * len(keep),
-        loader=load,
-        regions=regions,
-        instance_table=table,
-        depth_range=depth_range,
-        source=root,
-        format="scannet",
+    return directory_scan(
+        root, "scannet", keep, np.stack(poses), intr, load, regions, depth_range, table
     )
