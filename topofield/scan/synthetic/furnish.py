@@ -85,6 +85,8 @@ _FALLBACK = {"near": "wall", "beside": "wall", "front": "free", "free": "wall"}
 _SIDES = ("xmin", "xmax", "ymin", "ymax")
 _SIDE_FACING = {"xmin": "+x", "xmax": "-x", "ymin": "+y", "ymax": "-y"}
 _OPPOSITE = {"+x": "-x", "-x": "+x", "+y": "-y", "-y": "+y"}
+_TARGET_GAP = {"front": (0.35, 0.5), "beside": (0.03, 0.1)}
+"""Range of the gap (metres) to the target of a "front" or "beside" placement."""
 
 
 class _RoomState:
@@ -299,21 +301,17 @@ def _candidates(
             ox = round(float(rng.uniform(x0 + m, x1 - m - sx)), 3)
             oy = round(float(rng.uniform(y0 + m, y1 - m - sy)), 3)
             yield facing, (ox, oy, 0.0)
-        elif kind == "front":
+        elif kind in ("front", "beside"):
+            # facing the way the target faces: centred in front of it, or beside it
             t = targets[int(rng.integers(len(targets)))]
             facing = t.facing
             sx, sy = footprint_size(parts, facing)
             tlo, thi = t.bbox_min, t.bbox_max
-            g = float(rng.uniform(0.35, 0.5))
-            cx, cy = ((tlo + thi) / 2)[:2]
-            if facing == "+y":
-                ox, oy = cx - sx / 2, thi[1] + g
-            elif facing == "-y":
-                ox, oy = cx - sx / 2, tlo[1] - g - sy
-            elif facing == "+x":
-                ox, oy = thi[0] + g, cy - sy / 2
+            g = float(rng.uniform(*_TARGET_GAP[kind]))
+            if kind == "front":
+                ox, oy = _in_front(facing, tlo, thi, sx, sy, g)
             else:
-                ox, oy = tlo[0] - g - sx, cy - sy / 2
+                ox, oy = _beside(facing, tlo, thi, sx, sy, g, left=rng.random() < 0.5)
             yield facing, (round(ox, 3), round(oy, 3), 0.0)
         elif kind == "near":
             t = targets[int(rng.integers(len(targets)))]
@@ -337,22 +335,37 @@ def _candidates(
                 )
                 ox = thi[0] + g if out_dir == "+x" else tlo[0] - g - sx
             yield facing, (round(ox, 3), round(oy, 3), 0.0)
-        elif kind == "beside":
-            t = targets[int(rng.integers(len(targets)))]
-            facing = t.facing
-            sx, sy = footprint_size(parts, facing)
-            tlo, thi = t.bbox_min, t.bbox_max
-            g = float(rng.uniform(0.03, 0.1))
-            left = rng.random() < 0.5
-            if facing in ("+y", "-y"):
-                ox = tlo[0] - g - sx if left else thi[0] + g
-                oy = tlo[1] if facing == "+y" else thi[1] - sy
-            else:
-                oy = tlo[1] - g - sy if left else thi[1] + g
-                ox = tlo[0] if facing == "+x" else thi[0] - sx
-            yield facing, (round(ox, 3), round(oy, 3), 0.0)
         else:
             raise ValueError(f"unknown placement {kind!r} for {label!r}")
+
+
+def _in_front(
+    facing: str, tlo: np.ndarray, thi: np.ndarray, sx: float, sy: float, g: float
+) -> tuple[float, float]:
+    """Origin of an ``sx`` x ``sy`` footprint centred ``g`` in front of the box ``tlo``-``thi``
+    that faces ``facing``."""
+    cx, cy = ((tlo + thi) / 2)[:2]
+    if facing == "+y":
+        return cx - sx / 2, thi[1] + g
+    if facing == "-y":
+        return cx - sx / 2, tlo[1] - g - sy
+    if facing == "+x":
+        return thi[0] + g, cy - sy / 2
+    return tlo[0] - g - sx, cy - sy / 2
+
+
+def _beside(
+    facing: str, tlo: np.ndarray, thi: np.ndarray, sx: float, sy: float, g: float, left: bool
+) -> tuple[float, float]:
+    """Origin of an ``sx`` x ``sy`` footprint ``g`` to the left (or right) of the box
+    ``tlo``-``thi`` that faces ``facing``, flush with its back."""
+    if facing in ("+y", "-y"):
+        ox = tlo[0] - g - sx if left else thi[0] + g
+        oy = tlo[1] if facing == "+y" else thi[1] - sy
+    else:
+        oy = tlo[1] - g - sy if left else thi[1] + g
+        ox = tlo[0] if facing == "+x" else thi[0] - sx
+    return ox, oy
 
 
 def _place_one(
