@@ -26,7 +26,7 @@ from topofield.topomap.relations import (
     position_relative,
     region_caption,
 )
-from topofield.topomap.schema import Edge, TopoMap, Validation, Vertex
+from topofield.topomap.schema import Edge, EdgeType, TopoMap, Validation, Vertex
 from topofield.topomap.validators import EdgeDecision, EdgeValidator
 
 __all__ = [
@@ -212,34 +212,28 @@ def region_edges(topomap: TopoMap) -> list[Edge]:
             continue
         a, b = (topomap.vertex(r) for r in ent.regions)
         for here, there in ((a, b), (b, a)):
-            out.append(
-                Edge(
-                    id=topomap.new_edge_id(),
-                    edge_type="region_entrance",
-                    start_node=here.id,
-                    end_node=ent.id,
-                    relationship="connected",
-                    position_relation=position_relative(here.bbox_center, ent.bbox_center),
-                    caption=f"The pathway from {here.class_name} to {there.class_name}.",
-                )
-            )
+            out.append(_pathway(topomap, "region_entrance", here, ent, there))
         key = (min(a.id, b.id), max(a.id, b.id))
         if key in joined:
             continue
         joined.add(key)
         first, second = topomap.vertex(key[0]), topomap.vertex(key[1])
-        out.append(
-            Edge(
-                id=topomap.new_edge_id(),
-                edge_type="region_region",
-                start_node=first.id,
-                end_node=second.id,
-                relationship="connected",
-                position_relation=position_relative(first.bbox_center, second.bbox_center),
-                caption=f"The pathway from {first.class_name} to {second.class_name}.",
-            )
-        )
+        out.append(_pathway(topomap, "region_region", first, second, second))
     return out
+
+
+def _pathway(topomap: TopoMap, edge_type: EdgeType, start: Vertex, end: Vertex, to: Vertex) -> Edge:
+    """A "connected" edge from ``start`` to ``end``, captioned as the pathway from ``start`` to
+    the region ``to``."""
+    return Edge(
+        id=topomap.new_edge_id(),
+        edge_type=edge_type,
+        start_node=start.id,
+        end_node=end.id,
+        relationship="connected",
+        position_relation=position_relative(start.bbox_center, end.bbox_center),
+        caption=f"The pathway from {start.class_name} to {to.class_name}.",
+    )
 
 
 def _apply(edge: Edge, d: EdgeDecision) -> Edge:
