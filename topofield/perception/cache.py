@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from topofield.errors import InputError
 from topofield.perception.protocols import TextEncoder, check_texts
 
-__all__ = ["CacheInfo", "CachedTextEncoder"]
+__all__ = ["CacheInfo", "CachedEncoderMixin", "CachedTextEncoder"]
 
 
 class CacheInfo(NamedTuple):
@@ -123,3 +124,21 @@ def cached(encoder: TextEncoder | None, max_entries: int = 10_000) -> CachedText
     if isinstance(encoder, CachedTextEncoder):
         return encoder
     return CachedTextEncoder(encoder, max_entries=max_entries)
+
+
+class CachedEncoderMixin:
+    """Base of the classes that embed texts with the encoder they were given: they set
+    ``self._encoder`` (None: the default sentence encoder, loaded when a text first needs it)
+    and embed through :attr:`encoder`, behind a :class:`CachedTextEncoder`."""
+
+    _encoder: TextEncoder | None
+
+    @property
+    def encoder(self) -> TextEncoder:
+        """The sentence encoder (loaded on first use when none was given), behind a cache."""
+        if not isinstance(self._encoder, CachedTextEncoder):
+            self._encoder = cached(self._encoder)
+        return self._encoder
+
+    def _embed(self, texts: Sequence[str]) -> np.ndarray:
+        return self.encoder.encode_texts(list(texts))

@@ -35,7 +35,7 @@ import numpy as np
 from scipy import ndimage
 
 from topofield.errors import InputError, PlanningError
-from topofield.perception.cache import CachedTextEncoder, cached
+from topofield.perception.cache import CachedEncoderMixin
 from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.topomap.config import RegionOracle, oracle_labels
@@ -327,7 +327,7 @@ def _coarsen(free: np.ndarray, factor: int) -> np.ndarray:
     return pad.reshape(H, factor, W, factor).all(axis=(1, 3))
 
 
-class Planner:
+class Planner(CachedEncoderMixin):
     """Routes on a :class:`TopoMap` with metric waypoints on an occupancy grid."""
 
     def __init__(
@@ -437,17 +437,7 @@ class Planner:
         k = int(np.lexsort((np.linalg.norm(p - centre, axis=1), d))[0])
         return int(ys[k]), int(xs[k])
 
-    # --- text -------------------------------------------------------------------------------
-    @property
-    def encoder(self) -> TextEncoder:
-        """The sentence encoder (loaded on first use when none was given), behind a cache."""
-        if not isinstance(self._encoder, CachedTextEncoder):
-            self._encoder = cached(self._encoder)
-        return self._encoder
-
-    def _embed(self, texts: Sequence[str]) -> np.ndarray:
-        return self.encoder.encode_texts(list(texts))
-
+    # --- text (``encoder`` and ``_embed`` come from CachedEncoderMixin) ------------------------
     def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
         """The vertex a text names (see the module docstring); ``near`` (x, y) breaks ties by
         distance. Raises ``PlanningError(reason="unknown_target")``."""
