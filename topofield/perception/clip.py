@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -135,53 +135,54 @@ class ClipEncoder:
         Each image is resized (shortest side) and centre-cropped to the model's input size by
         the checkpoint's image processor.
         """
-        import torch
-
-        imgs = check_images(images)
-        if not imgs:
-            return np.zeros((0, self.dim), dtype=np.float32)
-        out = np.empty((len(imgs), self.dim), dtype=np.float32)
-        clip = self._clip
-        for start in range(0, len(imgs), self.batch_size):
-            batch = imgs[start : start + self.batch_size]
-            # resize + centre crop + normalise: (b, 3, S, S) float32; stateless, so unlocked
-            pixels = clip.processor(
-                images=batch, return_tensors="pt", input_data_format="channels_last"
-            )["pixel_values"]
-            with clip.lock, torch.inference_mode():
-                feats = _features(
-                    clip.model.get_image_features(pixel_values=pixels.to(self.device))
-                )
-                out[start : start + len(batch)] = feats.float().cpu().numpy()
-        return l2_normalise(out)
+        return self._encode(check_images(images), self._image_features)
 
     def encode_texts(self, texts: list[str]) -> np.ndarray:
         """Texts -> ``(n, dim)`` float32 L2-normalised, comparable with :meth:`encode_images`."""
+        return self._encode(check_texts(texts), self._text_features)
+
+    def _encode(
+        self, items: Sequence[Any], features: Callable[[Sequence[Any]], np.ndarray]
+    ) -> np.ndarray:
+        """``(len(items), dim)`` float32 L2-normalised: ``features`` of ``batch_size`` items at a
+        time."""
+        out = np.empty((len(items), self.dim), dtype=np.float32)
+        for start in range(0, len(items), self.batch_size):
+            batch = items[start : start + self.batch_size]
+            out[start : start + len(batch)] = features(batch)
+        return l2_normalise(out)
+
+    def _image_features(self, batch: Sequence[np.ndarray]) -> np.ndarray:
         import torch
 
-        texts = check_texts(texts)
-        if not texts:
-            return np.zeros((0, self.dim), dtype=np.float32)
-        out = np.empty((len(texts), self.dim), dtype=np.float32)
         clip = self._clip
-        for start in range(0, len(texts), self.batch_size):
-            batch = texts[start : start + self.batch_size]
-            with clip.lock, torch.inference_mode():
-                tok = clip.tokenizer(
-                    batch,
-                    padding=True,
-                    truncation=True,
-                    max_length=self.max_text_tokens,
-                    return_tensors="pt",
+        # resize + centre crop + normalise: (b, 3, S, S) float32; stateless, so unlocked
+        pixels = clip.processor(
+            images=batch, return_tensors="pt", input_data_format="channels_last"
+        )["pixel_values"]
+        with clip.lock, torch.inference_mode():
+            feats = _features(clip.model.get_image_features(pixel_values=pixels.to(self.device)))
+            return feats.float().cpu().numpy()
+
+    def _text_features(self, batch: Sequence[str]) -> np.ndarray:
+        import torch
+
+        clip = self._clip
+        with clip.lock, torch.inference_mode():
+            tok = clip.tokenizer(
+                list(batch),
+                padding=True,
+                truncation=True,
+                max_length=self.max_text_tokens,
+                return_tensors="pt",
+            )
+            feats = _features(
+                clip.model.get_text_features(
+                    input_ids=tok["input_ids"].to(self.device),
+                    attention_mask=tok["attention_mask"].to(self.device),
                 )
-                feats = _features(
-                    clip.model.get_text_features(
-                        input_ids=tok["input_ids"].to(self.device),
-                        attention_mask=tok["attention_mask"].to(self.device),
-                    )
-                )
-                out[start : start + len(batch)] = feats.float().cpu().numpy()
-        return l2_normalise(out)
+            )
+            return feats.float().cpu().numpy()
 
     def __repr__(self) -> str:
         return f"ClipEncoder({self.model_id!r}, dim={self.dim}, device={self.device!r})"
