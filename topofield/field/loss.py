@@ -21,6 +21,7 @@ The cost is O(B * P) for P distinct pairs (typically tens to hundreds) instead o
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -125,6 +126,7 @@ def contrastive_loss(
     weight: Tensor | None,
     temperature: Tensor | float,
     reduction: Literal["mean", "none"] = "mean",
+    implementation: Literal["grouped", "dense"] = "grouped",
 ) -> Tensor:
     """Masked, weighted symmetric contrastive loss, grouped by distinct targets (exact).
 
@@ -138,18 +140,40 @@ def contrastive_loss(
         weight: (B,) per-sample weights (None: all 1).
         temperature: tau, a scalar (tensor for a learned one).
         reduction: "mean" over the batch, or "none" for the (B,) per-sample terms.
+        implementation: "grouped" (O(B * P), see the module docstring) or "dense" (the literal
+            B x B matrix, :func:`dense_contrastive_loss`).
 
     Returns:
         The scalar loss (or (B,) terms), equal to :func:`dense_contrastive_loss` up to rounding.
     """
+    if implementation not in ("grouped", "dense"):
+        raise ValueError(f"implementation must be 'grouped' or 'dense', got {implementation!r}")
     f, table, index, label, weight = _prepare(pred, table, index, label, weight)
-    used, inv = torch.unique(index, return_inverse=True)  # (U_b,), (B,)
-    e = F.normalize(table[used].float(), dim=-1)  # (U_b, D)
-    sim = temperature * _cosines(f, e)  # (B, U_b): Sim[i, j] == sim[i, inv[j]]
-    diag = sim.gather(1, inv[:, None]).squeeze(1)  # (B,)
+    if implementation == "dense":
+        terms = _dense_terms(_similarities(f, table, index, temperature), label)
+    else:
+        used, inv = torch.unique(index, return_inverse=True)  # (U_b,), (B,)
+        terms = _grouped_terms(_similarities(f, table, used, temperature), inv, label)
+    terms = weight * terms  # (B,)
+    return terms.mean() if reduction == "mean" else terms
+
+
+def _similarities(
+    f: Tensor | LinearHeadInput, table: Tensor, rows: Tensor, temperature: Tensor | float
+) -> Tensor:
+    """(B, len(rows)) ``temperature`` x the cosines between the predictions and ``table[rows]``."""
+    return temperature * _cosines(f, F.normalize(table[rows].float(), dim=-1))
+
+
+def _grouped_terms(sim: Tensor, inv: Tensor, label: Tensor | None) -> Tensor:
+    """(B,) unweighted per-sample terms from ``sim`` (B, U_b), the logits of the batch's distinct
+    targets (point i's target is column ``inv[i]``), grouped by (target, label) pairs."""
+    diag = sim.gather(1, inv[:, None]).squeeze(1)  # (B,); Sim[i, j] == sim[i, inv[j]]
 
     if label is None:
-        counts = torch.bincount(inv, minlength=len(used)).to(sim.dtype)  # (U_b,) columns per target
+        counts = torch.bincount(inv, minlength=sim.shape[1]).to(
+            sim.dtype
+        )  # (U_b,) columns per target
         row_lse = torch.logsumexp(sim + counts.log(), dim=1)  # (B,)
         col_lse = torch.logsumexp(sim, dim=0)[inv]  # (B,)
     else:
@@ -171,23 +195,12 @@ def contrastive_loss(
         col_lse_p = torch.logsumexp(torch.cat((col_terms, floor), dim=0), dim=0)  # (P,)
         col_lse = torch.logaddexp(col_lse_p[pair_inv], diag)  # (B,)
 
-    terms = weight * ((row_lse - diag) + (col_lse - diag))  # (B,)
-    return terms.mean() if reduction == "mean" else terms
+    return (row_lse - diag) + (col_lse - diag)
 
 
-def dense_contrastive_loss(
-    pred: Tensor | LinearHeadInput,
-    table: Tensor,
-    index: Tensor,
-    label: Tensor | None,
-    weight: Tensor | None,
-    temperature: Tensor | float,
-    reduction: Literal["mean", "none"] = "mean",
-) -> Tensor:
-    """The literal B x B formulation of :func:`contrastive_loss` (reference; O(B^2) memory)."""
-    f, table, index, label, weight = _prepare(pred, table, index, label, weight)
-    e = F.normalize(table[index].float(), dim=-1)  # (B, D)
-    sim = temperature * _cosines(f, e)  # (B, B)
+def _dense_terms(sim: Tensor, label: Tensor | None) -> Tensor:
+    """(B,) unweighted per-sample terms from the literal B x B matrix ``sim`` (point i's target
+    is column i)."""
     b = sim.shape[0]
     if label is not None:
         eye = torch.eye(b, dtype=torch.bool, device=sim.device)
@@ -195,8 +208,12 @@ def dense_contrastive_loss(
     target = torch.arange(b, device=sim.device)
     rows = F.cross_entropy(sim, target, reduction="none")  # (B,)
     cols = F.cross_entropy(sim.T, target, reduction="none")  # (B,)
-    terms = weight * (rows + cols)
-    return terms.mean() if reduction == "mean" else terms
+    return rows + cols
+
+
+dense_contrastive_loss = functools.partial(contrastive_loss, implementation="dense")
+"""The literal B x B formulation of :func:`contrastive_loss` (reference; O(B^2) memory): the same
+arguments, ``implementation="dense"``."""
 
 
 @dataclass
@@ -271,14 +288,19 @@ class ContrastiveLoss(nn.Module):
         self, pred: Mapping[str, Tensor | LinearHeadInput], batch: Mapping[str, HeadBatch]
     ) -> LossOutput:
         """Loss over the heads present in both ``pred`` and ``batch`` (all of this loss's heads)."""
-        fn = contrastive_loss if self.implementation == "grouped" else dense_contrastive_loss
         per_head: dict[str, Tensor] = {}
         for name in self.head_names:
             if name not in pred or name not in batch:
                 raise KeyError(f"head {name!r} missing from predictions or batch")
             hb = batch[name]
-            per_head[name] = fn(
-                pred[name], hb.table, hb.index, hb.label, hb.weight, self.temperature(name)
+            per_head[name] = contrastive_loss(
+                pred[name],
+                hb.table,
+                hb.index,
+                hb.label,
+                hb.weight,
+                self.temperature(name),
+                implementation=self.implementation,
             )
         total = sum(
             (self.head_weights[n] * v for n, v in per_head.items()),
