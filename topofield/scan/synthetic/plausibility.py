@@ -15,18 +15,6 @@ from __future__ import annotations
 
 __all__ = ["CORE_ROOMS", "FURNITURE", "ROOM_SIZE_PREFERENCE", "ROOM_TYPES", "shared_classes"]
 
-ROOM_TYPES: tuple[str, ...] = (
-    "living room",
-    "kitchen",
-    "bedroom",
-    "bathroom",
-    "dining room",
-    "office",
-    "hallway",
-    "laundry room",
-)
-"""Region labels (exact strings) the generator draws room types from, without repetition."""
-
 CORE_ROOMS: tuple[str, ...] = ("kitchen", "bathroom", "living room", "bedroom")
 """Room types every apartment has (4 rooms at least); the rest are drawn from :data:`ROOM_TYPES`.
 Kitchen and bathroom together guarantee the sink-in-two-regions case."""
@@ -120,6 +108,10 @@ FURNITURE: dict[str, dict[str, tuple[float, int, int]]] = {
     },
 }
 """Room type -> object class -> (probability, min_count, max_count)."""
+
+ROOM_TYPES: tuple[str, ...] = tuple(FURNITURE)
+"""Region labels (exact strings) the generator draws room types from, without repetition: the
+room types of :data:`FURNITURE`, in its order."""
 
 
 def shared_classes(
