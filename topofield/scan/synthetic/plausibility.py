@@ -13,12 +13,7 @@ region context that Topo-Field learns.
 
 from __future__ import annotations
 
-from topofield.scan.regions import HOME_ROOM_TYPES
-
 __all__ = ["CORE_ROOMS", "FURNITURE", "ROOM_SIZE_PREFERENCE", "ROOM_TYPES", "shared_classes"]
-
-ROOM_TYPES: tuple[str, ...] = HOME_ROOM_TYPES
-"""Region labels (exact strings) the generator draws room types from, without repetition."""
 
 CORE_ROOMS: tuple[str, ...] = ("kitchen", "bathroom", "living room", "bedroom")
 """Room types every apartment has (4 rooms at least); the rest are drawn from :data:`ROOM_TYPES`.
@@ -113,6 +108,10 @@ FURNITURE: dict[str, dict[str, tuple[float, int, int]]] = {
     },
 }
 """Room type -> object class -> (probability, min_count, max_count)."""
+
+ROOM_TYPES: tuple[str, ...] = tuple(FURNITURE)
+"""Region labels (exact strings) the generator draws room types from, without repetition: the
+room types of :data:`FURNITURE`, in its order."""
 
 
 def shared_classes(
