@@ -21,7 +21,7 @@ def run(argv: list[str]) -> None:
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import read_native
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-    from topofield.store import SceneStore
+    from topofield.store import SceneStore, read_manifest
     from topofield.targets.config import TargetConfig
 
     args = dict(a.split("=", 1) for a in argv if "=" in a)
@@ -42,12 +42,12 @@ def run(argv: list[str]) -> None:
                 )
                 ev = res.metrics.get("evaluation", {})
                 tm = ev.get("topomap", {})
-                m = res.bundle.manifest
+                m = read_manifest(res.bundle)
                 results.append(
                     {
                         "scene_id": f"apt{seed}",
                         "mode": mode,
-                        "build_seconds": m["build_seconds"],
+                        "build_seconds": m.build_seconds,
                         **ev,
                     }
                 )
@@ -56,12 +56,12 @@ def run(argv: list[str]) -> None:
                         seed,
                         mode,
                         round(t_scan, 1),
-                        m["timings"]["targets"],
-                        m["timings"]["train"],
+                        m.timings["targets"],
+                        m.timings["train"],
                         res.metrics["train"]["samples_per_second"],
-                        m["timings"]["index"],
-                        m["timings"]["map"],
-                        m["build_seconds"],
+                        m.timings["index"],
+                        m.timings["map"],
+                        m.build_seconds,
                         ev.get("region_accuracy"),
                         ev.get("text_accuracy"),
                         ev.get("text_distance_m"),

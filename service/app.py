@@ -72,8 +72,9 @@ JOBS_DIR = ".jobs"
 """Folder of the store holding the job records."""
 
 
-class ServerTimingMiddleware:
-    """``Server-Timing: compute;dur=<ms>``: the time a request spent in the query workers."""
+class HTTPMiddleware:
+    """Base of the service's pure-ASGI middlewares: other scopes (lifespan) pass through to the
+    app; HTTP requests go to :meth:`handle`."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -82,6 +83,16 @@ class ServerTimingMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        await self.handle(scope, receive, send)
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        raise NotImplementedError
+
+
+class ServerTimingMiddleware(HTTPMiddleware):
+    """``Server-Timing: compute;dur=<ms>``: the time a request spent in the query workers."""
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         spent: list[float] = []
         COMPUTE_SECONDS.set(spent)
 
@@ -110,7 +121,7 @@ def _route_template(app: ASGIApp, scope: Scope) -> str:
     return UNMATCHED
 
 
-class RequestMiddleware:
+class RequestMiddleware(HTTPMiddleware):
     """The outermost layer of every HTTP request:
 
     - the request id: the client's ``X-Request-ID`` when sane (1-128 visible ASCII characters),
@@ -123,14 +134,11 @@ class RequestMiddleware:
     """
 
     def __init__(self, app: ASGIApp, metrics: ServiceMetrics, routes: ASGIApp) -> None:
-        self.app = app
+        super().__init__(app)
         self.metrics = metrics
         self.routes = routes
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         t0 = time.perf_counter()
         rid_in = None
         for name, value in scope.get("headers", ()):
@@ -183,18 +191,15 @@ class RequestMiddleware:
             REQUEST_ID.reset(token)
 
 
-class BodyLimitMiddleware:
+class BodyLimitMiddleware(HTTPMiddleware):
     """Refuse request bodies over ``max_bytes`` with 413: at once when Content-Length says so
     (the body is never read), else as soon as the streamed body passes the limit."""
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
-        self.app = app
+        super().__init__(app)
         self.max_bytes = max_bytes
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         length = None
         for name, value in scope.get("headers", ()):
             if name == b"content-length":

@@ -196,7 +196,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             return True
 
         t0 = time.perf_counter()
-        res = build_scene(open_scan(scan_dir), sid, store, config, progress)
+        res = build_scene(open_scan(scan_dir), sid, store, config, progress=progress)
         print(
             f"demo: built scene {sid} in {time.perf_counter() - t0:.1f} s "
             f"({res.metrics['topomap']['vertices']} map vertices, "

@@ -86,7 +86,7 @@ def build_task(
         return ctx.progress(stage, share + (1.0 - share) * fraction)
 
     try:
-        result = build_scene(scan, scene_id, store, config, progress, pool=registry.pool)
+        result = build_scene(scan, scene_id, store, config, progress=progress, pool=registry.pool)
     except BuildCancelled as exc:
         raise JobCancelled(str(exc)) from exc
     registry.reload(scene_id)

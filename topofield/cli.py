@@ -132,7 +132,7 @@ def _build(args: argparse.Namespace) -> int:
         bar.update(int(frac * 100) - bar.n)
         return True
 
-    res = build_scene(scan, args.scene_id, _store(args), config, progress)
+    res = build_scene(scan, args.scene_id, _store(args), config, progress=progress)
     bar.close()
     ev = res.metrics.get("evaluation", {})
     print(

@@ -308,6 +308,7 @@ def build_scene(
     scene_id: str,
     store: SceneStore,
     config: BuildConfig | None = None,
+    *,
     progress: Progress | None = None,
     pool: EncoderPool | None = None,
 ) -> BuildResult:

@@ -24,7 +24,7 @@ import httpx
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from topofield.perception.cache import CachedTextEncoder, cached
+from topofield.perception.cache import CachedEncoderMixin
 from topofield.perception.protocols import TextEncoder
 from topofield.scan.regions import HOME_ROOM_TYPES
 from topofield.topomap.relations import article
@@ -198,7 +198,7 @@ def _norm(label: str) -> str:
     return " ".join(label.lower().replace("_", " ").split())
 
 
-class PriorValidator:
+class PriorValidator(CachedEncoderMixin):
     """Offline plausibility of object-region edges; every other edge type passes.
 
     An explicit rule (object, region) or (object, ``"*"``) decides first. Otherwise the
@@ -235,16 +235,6 @@ class PriorValidator:
         self._encoder = text_encoder
         self.min_margin = float(min_margin)
         self.vocabulary = [_norm(v) for v in vocabulary]
-
-    @property
-    def encoder(self) -> TextEncoder:
-        """The sentence encoder (loaded on first use when none was given), behind a cache."""
-        if not isinstance(self._encoder, CachedTextEncoder):
-            self._encoder = cached(self._encoder)
-        return self._encoder
-
-    def _embed(self, texts: Sequence[str]) -> np.ndarray:
-        return self.encoder.encode_texts(list(texts))
 
     def rule(self, obj: str, region: str) -> bool | None:
         """The explicit rule for the pair, or None."""
