@@ -25,6 +25,13 @@ def _read_bandwidth_gbs(nbytes: int = 1 << 29) -> float:
     return a.numel() * a.element_size() / float(np.min(times)) / 1e9
 
 
+def _matmul_gflops(n: int = 2048) -> float:
+    """Measured float32 matrix-multiply rate (an n x n x n product), GFLOP/s."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    times = time_calls(lambda: a @ b, repeat=5, warmup=2)
+    return 2 * n**3 / float(np.min(times)) / 1e9
+
+
 def run(argv: list[str]) -> None:
     from topofield.field.model import TopoFieldModel
     from topofield.field.train import get_preset
@@ -57,22 +64,62 @@ def run(argv: list[str]) -> None:
     small = QueryIndex(
         np.zeros((1, 3), np.float32), {"semantic": torch.zeros(1, 384, dtype=torch.bfloat16)}
     )
-    sq = SceneQuery(embed, small, vocab, text, image)
+    by_heads = SceneQuery(embed, small, vocab, text, image)  # head outputs, then cosines
+    by_hidden = SceneQuery(embed, small, vocab, text, image, model=model)  # the default
+    gflops = _matmul_gflops()
+    enc = model.encoding
+    levels, feats = enc.levels, enc.features_per_level
+    width = model.heads["semantic"].in_features
+    mlp_in = levels * feats
+    # multiply-adds per point: the MLP (input -> width per hidden layer) and the one product
+    # of the hidden features with [R^T per compared head | W^T V for every label]
+    n_heads = 2  # region + semantic (the default fusion)
+    labels = len(regions) * n_heads
+    macs = mlp_in * width + (fc.mlp_depth - 1) * width * width + width * (n_heads * width + labels)
+    gather_bytes = levels * 8 * feats * 4  # the 8 corner rows of every level
+    print(
+        f"position inference floor per point: {gather_bytes} B gathered from the hash table "
+        f"({levels} levels x 8 corners x {feats} floats) at the read bandwidth + "
+        f"{2 * macs / 1e3:.1f} kFLOP at the measured matmul rate {gflops:.0f} GFLOP/s\n"
+    )
     rows = []
-    for n in (1, 1000, 100_000):
+    sizes = (1, 1000, 100_000) if quick else (1, 1000, 10_000, 100_000)
+    for n in sizes:
         pts = rng.uniform([0, 0, 0], [10, 8, 2.6], size=(n, 3)).astype(np.float32)
-        reps = 5 if n >= 100_000 else 50
-        t = time_calls(lambda pts=pts: sq.regions(pts), repeat=3 if quick else reps, warmup=1)
-        rows.append(
-            [
-                "position -> region",
-                f"{n:,} points",
-                pct(t, 50) * 1e3,
-                pct(t, 99) * 1e3,
-                n / pct(t, 50),
-            ]
+        reps = 3 if quick else (7 if n >= 100_000 else 30 if n >= 10_000 else 200)
+        floor_ms = (n * gather_bytes / (bw * 1e9) + n * 2 * macs / (gflops * 1e9)) * 1e3
+        for name, sq_ in (("head outputs", by_heads), ("hidden features", by_hidden)):
+            t = time_calls(lambda pts=pts, sq_=sq_: sq_.regions(pts), repeat=reps, warmup=2)
+            rows.append(
+                [
+                    "position -> region",
+                    name,
+                    f"{n:,}",
+                    pct(t, 50) * 1e3,
+                    pct(t, 99) * 1e3,
+                    n / pct(t, 50),
+                    floor_ms,
+                    pct(t, 50) * 1e3 / floor_ms,
+                ]
+            )
+        # where the time of the default path goes (largest size only)
+        if n == sizes[-1]:
+            x = torch.from_numpy(pts)
+            with torch.no_grad():
+                t_enc = time_calls(lambda x=x: enc(model.normalise(x)), repeat=reps)
+                e = enc(model.normalise(x))
+                t_mlp = time_calls(lambda e=e: model.mlp(e), repeat=reps)
+    print(
+        table(
+            ["query", "path", "points", "p50 ms", "p99 ms", "points/s", "floor ms", "x floor"],
+            rows,
         )
-    print(table(["query", "size", "p50 ms", "p99 ms", "points/s"], rows))
+    )
+    print(
+        f"\nAt {sizes[-1]:,} points the hidden-feature path spends {pct(t_enc, 50) * 1e3:.1f} ms "
+        f"in the hash-grid encoding and {pct(t_mlp, 50) * 1e3:.1f} ms in the MLP (p50); the rest "
+        "is the label product, the softmax and the checks."
+    )
 
     # --- localization ------------------------------------------------------------------------
     print()

@@ -273,7 +273,7 @@ def index_stage(
         device=config.device,
         model=model,
     )
-    query = SceneQuery(embed, index, vocab, enc.text, enc.image, config.query)
+    query = SceneQuery(embed, index, vocab, enc.text, enc.image, config.query, model=model)
     return IndexedField(vocab, index, query)
 
 

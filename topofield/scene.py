@@ -79,6 +79,7 @@ class Scene:
             text,
             image,
             config_from_dict(QueryConfig, manifest.config.query, strict=False),
+            model=parts.model,
         )
         return cls(
             scene_id,

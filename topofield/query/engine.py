@@ -9,17 +9,23 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
 
 from topofield.errors import InputError
 from topofield.perception.protocols import ImageEncoder, TextEncoder, check_images
+from topofield.query.factored import HeadCosines, LabelSet
 from topofield.query.index import QueryIndex
 from topofield.query.inference import (
     InferenceConfig,
     ObjectPrediction,
     RegionPrediction,
     check_points,
+    object_label_sets,
     object_scores,
+    objects_from_cosines,
     region_scores,
+    region_weights,
+    regions_from_cosines,
 )
 from topofield.query.localize import Localization, LocalizeConfig, localize
 from topofield.query.vocab import Vocabulary
@@ -72,8 +78,22 @@ class SceneQuery:
         text_encoder: TextEncoder,
         image_encoder: ImageEncoder | None,
         config: QueryConfig | None = None,
+        model: TopoFieldModel | None = None,
     ) -> None:
+        """Args:
+        embed: the field's embedding function (:func:`embed_fn`).
+        index: the query index.
+        vocab: the scene's vocabularies.
+        text_encoder: encodes text queries (the semantic head's space).
+        image_encoder: encodes image queries (the visual head's space), or None.
+        config: query settings.
+        model: the field itself; with it, region and object inference compute label cosines
+            from the last hidden features (:mod:`topofield.query.factored`) instead of the
+            head outputs (the same numbers, fewer operations).
+        """
         self._embed = embed
+        self.model = model
+        self._cosines: dict[str, HeadCosines] = {}
         self.index = index
         self.vocab = vocab
         self.text_encoder = text_encoder
@@ -112,18 +132,55 @@ class SceneQuery:
             heads.append(Head.VISUAL.value)
         return heads
 
+    def _label_sets(self, kind: str) -> list[LabelSet]:
+        assert self.model is not None
+        heads = [h for h in self._inference_heads() if h in self.model.head_names]
+        if kind == "region":
+            weights = region_weights(heads, self.vocab, self.config.inference)
+            return [LabelSet(h, "region", self.vocab.region[h]) for h in weights]
+        sets = object_label_sets(heads, self.vocab, self.config.inference)
+        return [LabelSet(h, key, v) for key, (h, v) in sets.items()]
+
+    def label_cosines(self, points: np.ndarray, kind: str) -> dict[str, np.ndarray]:
+        """Cosines of the field's outputs at (N, 3) points with the labels that ``kind``
+        (``region`` or ``object``) inference compares, from the hidden features; needs the
+        model. Keys: the head (region) or the label-set key (object)."""
+        if self.model is None:
+            raise ValueError("label cosines need the field model")
+        pts = check_points(points, self.config.max_points)
+        with self._lock:
+            hc = self._cosines.get(kind)
+            if hc is None:
+                heads = {h: self.model.heads[h] for h in self.model.head_names}
+                hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))  # type: ignore[misc]
+            parts: dict[str, list[np.ndarray]] = {}
+            device = self.model.device
+            for s in range(0, len(pts), self.config.batch_size):
+                x = torch.from_numpy(pts[s : s + self.config.batch_size]).to(device)
+                with torch.no_grad():
+                    res = hc(self.model.features(x))
+                for (head, name), v in res.items():
+                    parts.setdefault(head if kind == "region" else name, []).append(v)
+        return {k: np.concatenate(v) if len(v) > 1 else v[0] for k, v in parts.items()}
+
     # RegionOracle protocol (topomap): scores over the region vocabulary
     def region_scores(self, points: np.ndarray) -> np.ndarray:
         return self.regions(points).scores
 
     def regions(self, points: np.ndarray) -> RegionPrediction:
         """Region of each point (paper: position attribute inference)."""
+        if self.model is not None:
+            cos = self.label_cosines(points, "region")
+            return regions_from_cosines(cos, self.vocab, self.config.inference)
         return region_scores(
             self.embed(points, self._inference_heads()), self.vocab, self.config.inference
         )
 
     def objects(self, points: np.ndarray) -> ObjectPrediction:
         """Object label of each point (None = background)."""
+        if self.model is not None:
+            cos = self.label_cosines(points, "object")
+            return objects_from_cosines(cos, self.vocab, self.config.inference)
         return object_scores(
             self.embed(points, self._inference_heads()), self.vocab, self.config.inference
         )

@@ -21,8 +21,12 @@ __all__ = [
     "ObjectPrediction",
     "RegionPrediction",
     "check_points",
+    "object_label_sets",
     "object_scores",
+    "objects_from_cosines",
     "region_scores",
+    "region_weights",
+    "regions_from_cosines",
 ]
 
 
@@ -112,6 +116,16 @@ def _weights(heads: dict[str, np.ndarray], config: InferenceConfig) -> dict[str,
     return {k: v / total for k, v in w.items() if v > 0} if total > 0 else {}
 
 
+def region_weights(heads: object, vocab: Vocabulary, config: InferenceConfig) -> dict[str, float]:
+    """The heads (of those in ``heads``) region inference compares, with their fusion weights;
+    raises :class:`InputError` when none can be compared with region names."""
+    avail = {h: vocab.region[h] for h in heads if h in vocab.region}  # type: ignore[attr-defined]
+    weights = _weights(avail, config)
+    if not weights:
+        raise InputError("the field has no head that can be compared with region names")
+    return weights
+
+
 def region_scores(
     features: dict[str, np.ndarray], vocab: Vocabulary, config: InferenceConfig | None = None
 ) -> RegionPrediction:
@@ -122,14 +136,21 @@ def region_scores(
         vocab: the scene's vocabularies.
     """
     config = config or InferenceConfig()
-    avail = {h: vocab.region[h] for h in features if h in vocab.region}
-    weights = _weights(avail, config)
-    if not weights:
-        raise InputError("the field has no head that can be compared with region names")
-    n = len(next(iter(features.values())))
+    weights = region_weights(features, vocab, config)
+    cosines = {h: features[h].astype(np.float32) @ vocab.region[h].T for h in weights}
+    return regions_from_cosines(cosines, vocab, config)
+
+
+def regions_from_cosines(
+    cosines: dict[str, np.ndarray], vocab: Vocabulary, config: InferenceConfig | None = None
+) -> RegionPrediction:
+    """The region prediction from each compared head's (N, R) cosines with the region names."""
+    config = config or InferenceConfig()
+    weights = region_weights(cosines, vocab, config)
+    n = len(next(iter(cosines.values())))
     scores = np.zeros((n, len(vocab.region_labels)), dtype=np.float32)
     for head, w in weights.items():
-        scores += w * (features[head].astype(np.float32) @ avail[head].T)
+        scores += w * cosines[head]
     z = config.temperature * (scores - scores.max(axis=1, keepdims=True))
     p = np.exp(z)
     p /= p.sum(axis=1, keepdims=True)
@@ -141,6 +162,32 @@ def region_scores(
     )
 
 
+def object_label_sets(
+    heads: object, vocab: Vocabulary, config: InferenceConfig
+) -> dict[str, tuple[str, np.ndarray]]:
+    """What object inference compares: key -> (head, (K, D) label embeddings). Keys:
+    ``object`` (semantic head: "<object> in the <region>" as (O*R) rows in Topo-Field mode,
+    "<object>" otherwise), ``background`` (semantic head: the region names), ``visual`` (the
+    visual head against the object labels, when it is weighted)."""
+    if not vocab.object_labels:
+        raise InputError("this scene has no object vocabulary")
+    sem, vis = Head.SEMANTIC.value, Head.VISUAL.value
+    out: dict[str, tuple[str, np.ndarray]] = {}
+    if sem in heads:  # type: ignore[operator]
+        if vocab.object_in_region is not None:
+            o, r, d = vocab.object_in_region.shape
+            out["object"] = (sem, vocab.object_in_region.reshape(o * r, d))
+        else:
+            out["object"] = (sem, vocab.object[sem])
+        if sem in vocab.region:
+            out["background"] = (sem, vocab.region[sem])
+    if vis in heads and vis in vocab.object and config.visual_weight > 0:  # type: ignore[operator]
+        out["visual"] = (vis, vocab.object[vis])
+    if not out or ("object" not in out and "visual" not in out):
+        raise InputError("the field has no head that can be compared with object labels")
+    return out
+
+
 def object_scores(
     features: dict[str, np.ndarray], vocab: Vocabulary, config: InferenceConfig | None = None
 ) -> ObjectPrediction:
@@ -150,31 +197,29 @@ def object_scores(
     score is its best match over the regions; in CLIP-Field mode it learned "<object>".
     """
     config = config or InferenceConfig()
-    if not vocab.object_labels:
-        raise InputError("this scene has no object vocabulary")
-    sem = features.get(Head.SEMANTIC.value)
-    n = len(next(iter(features.values())))
+    sets = object_label_sets(features, vocab, config)
+    cosines = {k: features[h].astype(np.float32) @ v.T for k, (h, v) in sets.items()}
+    return objects_from_cosines(cosines, vocab, config)
+
+
+def objects_from_cosines(
+    cosines: dict[str, np.ndarray], vocab: Vocabulary, config: InferenceConfig | None = None
+) -> ObjectPrediction:
+    """The object prediction from the cosines of :func:`object_label_sets`' keys."""
+    config = config or InferenceConfig()
+    n = len(next(iter(cosines.values())))
     scores = np.zeros((n, len(vocab.object_labels)), dtype=np.float32)
     background = np.full(n, -np.inf, dtype=np.float32)
-    used = 0.0
-    if sem is not None:
+    if "object" in cosines:
+        sim = cosines["object"]
         if vocab.object_in_region is not None:
-            o, r, d = vocab.object_in_region.shape
-            sim = sem.astype(np.float32) @ vocab.object_in_region.reshape(o * r, d).T  # (N, O*R)
-            scores += sim.reshape(n, o, r).max(axis=2)
-        else:
-            scores += sem.astype(np.float32) @ vocab.object[Head.SEMANTIC.value].T
-        if Head.SEMANTIC.value in vocab.region:
-            background = (sem.astype(np.float32) @ vocab.region[Head.SEMANTIC.value].T).max(axis=1)
-        used += 1.0
-    vis = features.get(Head.VISUAL.value)
-    if vis is not None and Head.VISUAL.value in vocab.object and config.visual_weight > 0:
-        scores = scores * (1 - config.visual_weight) + config.visual_weight * (
-            vis @ vocab.object[Head.VISUAL.value].T
-        )
-        used += 1.0
-    if used == 0:
-        raise InputError("the field has no head that can be compared with object labels")
+            o, r, _ = vocab.object_in_region.shape
+            sim = sim.reshape(n, o, r).max(axis=2)
+        scores += sim
+        if "background" in cosines:
+            background = cosines["background"].max(axis=1)
+    if "visual" in cosines:
+        scores = scores * (1 - config.visual_weight) + config.visual_weight * cosines["visual"]
     best = scores.argmax(axis=1)
     best_score = scores[np.arange(n), best]
     index = np.where(best_score >= background, best, -1).astype(np.int64)
