@@ -201,3 +201,43 @@ def test_rejects_bad_input(small: HashGridEncoding) -> None:
         small(torch.rand(4, 2))
     with pytest.raises(ValueError):
         HashGridEncoding(base_resolution=1)
+
+
+@pytest.mark.parametrize("index_dtype", [torch.int32, torch.int64])
+def test_inference_lookup_equals_the_training_forward(
+    small: HashGridEncoding, index_dtype: torch.dtype
+) -> None:
+    """Without gradients the encoding runs level-major (``_lookup``, int32 indices where they
+    fit): bit for bit the result of the training forward (``corners`` + ``embedding_bag``)."""
+    x = torch.rand(5000, 3)
+    x[:3] = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.3, -0.2, 0.5]])
+    small._index_dtype = index_dtype
+    with torch.no_grad():
+        fast = small(x)
+    train = small(x)  # grad enabled: the corners path
+    assert train.requires_grad and not fast.requires_grad
+    assert torch.equal(fast, train.detach())
+
+
+def test_index_dtype_follows_what_fits() -> None:
+    cpu_size = HashGridEncoding(
+        levels=12,
+        features_per_level=4,
+        log2_hashmap_size=17,
+        base_resolution=8,
+        finest_resolution=512,
+    )
+    assert cpu_size._index_dtype == torch.int32  # 513 vertices x 2^17 < 2^31
+    paper = HashGridEncoding(
+        levels=18,
+        features_per_level=2,
+        log2_hashmap_size=20,
+        base_resolution=16,
+        per_level_scale=1.5,
+    )
+    assert max(lay.vertices for lay in paper.layouts) * 2**20 >= 2**31
+    assert paper._index_dtype == torch.int64
+    x = torch.rand(300, 3)
+    with torch.no_grad():
+        fast = paper(x)
+    assert torch.equal(fast, paper(x).detach())

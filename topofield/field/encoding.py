@@ -33,7 +33,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["PRIMES", "HashGridEncoding", "LevelLayout", "hash_corners"]
+__all__ = ["INFERENCE_CHUNK", "PRIMES", "HashGridEncoding", "LevelLayout", "hash_corners"]
+
+INFERENCE_CHUNK = 16384
+"""Points per lookup without gradients: the temporaries of a chunk stay small (measured on
+100k points, 2 cores: 16k per chunk 200 ms, all at once 236 ms, 4k 380 ms)."""
 
 PRIMES: tuple[int, int, int] = (1, 2654435761, 805459861)
 """Instant-NGP's spatial hash primes for x, y, z (the first is 1 for cache coherence)."""
@@ -230,6 +234,10 @@ class HashGridEncoding(nn.Module):
         self.layouts = level_layouts(levels, log2_hashmap_size, base_resolution, per_level_scale)
         self.n_dense = sum(1 for lay in self.layouts if lay.dense)  # dense levels are a prefix
         total_rows = sum(lay.rows for lay in self.layouts)
+        # int32 indices where every intermediate of _lookup fits: the rows, and the hashed
+        # levels' coordinate x reduced-prime products (coordinates < vertices)
+        top = max(lay.vertices for lay in self.layouts) * 2**log2_hashmap_size
+        self._index_dtype = torch.int32 if max(top, total_rows) < 2**31 else torch.int64
 
         self.table = nn.Parameter(
             torch.empty(total_rows, features_per_level).uniform_(-init_scale, init_scale)
@@ -340,11 +348,16 @@ class HashGridEncoding(nn.Module):
         """
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"x must be (N, 3), got {tuple(x.shape)}")
+        if not (torch.is_grad_enabled() and self.table.requires_grad):
+            return torch.cat(
+                [
+                    self._lookup(x[s : s + INFERENCE_CHUNK])
+                    for s in range(0, len(x), INFERENCE_CHUNK)
+                ]
+            )
         index, weight = self.corners(x)
         n = x.shape[0]
-        if self.backward_mode == "autograd" or not (
-            torch.is_grad_enabled() and self.table.requires_grad
-        ):
+        if self.backward_mode == "autograd":
             out = F.embedding_bag(
                 index.reshape(n * self.levels, 8),
                 self.table,
@@ -353,6 +366,61 @@ class HashGridEncoding(nn.Module):
             )  # (N * L, F)
             return out.view(n, self.out_dim)
         return _BufferedLookup.apply(self.table, index, weight, self)
+
+    @torch.no_grad()
+    def _lookup(self, x: Tensor) -> Tensor:
+        """The forward without gradients, level-major: (N, 3) -> (N, L * F), equal to the
+        training forward bit for bit.
+
+        The corners are built per level and axis with the points as the innermost (contiguous)
+        dimension, so every elementwise op is a plain vector loop; :meth:`corners` broadcasts
+        over trailing size-2 axes, which torch runs element by element (measured on 100k points,
+        2 cores: 560 ms for its corners against ~120 ms here). Indices are int32 where they fit:
+        the hash needs only the low ``log2_hashmap_size`` bits of each product, so the primes are
+        reduced modulo the table size first and the products stay below 2^31.
+        """
+        x = x.float().clamp(0.0, 1.0)
+        n, levels, nd = x.shape[0], self.levels, self.n_dense
+        pos = x.t()[None, :, :] * self._scales[:, None, None] + 0.5  # (L, 3, N)
+        cell = torch.minimum(pos.floor(), self._max_cell[:, None, None])
+        frac = pos - cell  # (L, 3, N)
+        w = (1.0 - frac, frac)
+        itype = self._index_dtype
+        cell_i = cell.to(itype)
+        ends = (cell_i, cell_i + 1)  # lower / upper corner coordinate per axis
+        index = torch.empty(levels, n, 8, dtype=itype, device=x.device)
+        weight = torch.empty(levels, n, 8, dtype=torch.float32, device=x.device)
+        if nd:
+            st = self._dense_strides.to(itype)
+            dx_ = [e[:nd, 0] for e in ends]
+            dy_ = [e[:nd, 1] * st[:, 1, None] for e in ends]
+            dz_ = [e[:nd, 2] * st[:, 2, None] + self._offsets[:nd, None].to(itype) for e in ends]
+        if nd < levels:
+            mask = 2**self.log2_hashmap_size - 1
+            hx_ = [e[nd:, 0] * (PRIMES[0] & mask) for e in ends]
+            hy_ = [e[nd:, 1] * (PRIMES[1] & mask) for e in ends]
+            hz_ = [e[nd:, 2] * (PRIMES[2] & mask) for e in ends]
+            off_h = self._offsets[nd:, None].to(itype)
+        for dz in (0, 1):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    c = dx + 2 * dy + 4 * dz  # the corner order of :meth:`corners`
+                    # z * (y * x): the same products, in the same order, as corners()
+                    torch.mul(w[dz][:, 2], w[dy][:, 1] * w[dx][:, 0], out=weight[..., c])
+                    if nd:
+                        torch.add(dx_[dx] + dy_[dy], dz_[dz], out=index[:nd, :, c])
+                    if nd < levels:
+                        h = hx_[dx] ^ hy_[dy]
+                        h ^= hz_[dz]
+                        h &= mask
+                        torch.add(h, off_h, out=index[nd:, :, c])
+        out = F.embedding_bag(
+            index.view(levels * n, 8),
+            self.table,
+            per_sample_weights=weight.view(levels * n, 8),
+            mode="sum",
+        )  # (L * N, F)
+        return out.view(levels, n, -1).transpose(0, 1).reshape(n, self.out_dim)
 
     # ----------------------------------------------------------------------------- backward
 

@@ -38,6 +38,12 @@ __all__ = ["QueryConfig", "SceneQuery", "embed_fn"]
 
 EmbedFn = Callable[[np.ndarray], dict[str, np.ndarray]]
 
+HIDDEN_BATCH = 8192
+"""Points per field evaluation of the hidden-feature inference path: its temporaries (the
+(B, H) features, the (B, K') label product) stay a few MB, which the allocator reuses instead of
+mapping fresh pages per batch (measured, 100k points on 2 cores: 8k per batch 390 ms, 64k
+550 ms)."""
+
 
 def embed_fn(model: TopoFieldModel) -> Callable[..., dict[str, np.ndarray]]:
     """A numpy-in, numpy-out embedding function of a field model (``heads``: a subset)."""
@@ -155,8 +161,9 @@ class SceneQuery:
                 hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))  # type: ignore[misc]
             parts: dict[str, list[np.ndarray]] = {}
             device = self.model.device
-            for s in range(0, len(pts), self.config.batch_size):
-                x = torch.from_numpy(pts[s : s + self.config.batch_size]).to(device)
+            step = min(self.config.batch_size, HIDDEN_BATCH)
+            for s in range(0, len(pts), step):
+                x = torch.from_numpy(pts[s : s + step]).to(device)
                 with torch.no_grad():
                     res = hc(self.model.features(x))
                 for (head, name), v in res.items():
