@@ -101,10 +101,10 @@ class HeadCosines:
         z = torch.addmm(self.offset, hidden.float(), self.matrix)  # (N, K')
         inv = {}
         for name, (a, e, residual) in self._norm.items():
-            sq = (z[:, a:e] * z[:, a:e]).sum(dim=1)
+            norm = torch.linalg.vector_norm(z[:, a:e], dim=1)  # ||R h + Q^T b||, fused
             if residual:
-                sq += residual
-            inv[name] = sq.clamp_min(1e-24).rsqrt_()[:, None]  # 1 / max(||y||, 1e-12)
+                norm = torch.sqrt(norm.square_().add_(residual))
+            inv[name] = norm.clamp_min_(1e-12).reciprocal_()[:, None]  # 1 / max(||y||, 1e-12)
         out: dict[tuple[str, str], np.ndarray] = {}
         for key, (name, a, e) in self._slices.items():
             out[key] = (z[:, a:e] * inv[name]).cpu().numpy()
