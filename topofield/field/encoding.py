@@ -33,7 +33,19 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-__all__ = ["INFERENCE_CHUNK", "PRIMES", "HashGridEncoding", "LevelLayout", "hash_corners"]
+__all__ = [
+    "INFERENCE_CHUNK",
+    "PRIMES",
+    "SMALL_BATCH",
+    "HashGridEncoding",
+    "LevelLayout",
+    "hash_corners",
+]
+
+SMALL_BATCH = 128
+"""Below this many points the forward takes the :meth:`corners` path even without gradients:
+it runs half as many torch ops, and op overhead, not data, is the cost there (measured, 2
+cores: 1 point 1.1 ms against 2.1 ms level-major; 256 points 4.3 ms against 3.0 ms)."""
 
 INFERENCE_CHUNK = 16384
 """Points per lookup without gradients: the temporaries of a chunk stay small (measured on
@@ -348,16 +360,13 @@ class HashGridEncoding(nn.Module):
         """
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"x must be (N, 3), got {tuple(x.shape)}")
-        if not (torch.is_grad_enabled() and self.table.requires_grad):
-            return torch.cat(
-                [
-                    self._lookup(x[s : s + INFERENCE_CHUNK])
-                    for s in range(0, len(x), INFERENCE_CHUNK)
-                ]
-            )
+        training = torch.is_grad_enabled() and self.table.requires_grad
+        if not training and len(x) >= SMALL_BATCH:
+            chunks = range(0, len(x), INFERENCE_CHUNK)
+            return torch.cat([self._lookup(x[s : s + INFERENCE_CHUNK]) for s in chunks])
         index, weight = self.corners(x)
         n = x.shape[0]
-        if self.backward_mode == "autograd":
+        if self.backward_mode == "autograd" or not training:
             out = F.embedding_bag(
                 index.reshape(n * self.levels, 8),
                 self.table,
