@@ -78,7 +78,7 @@ def run(argv: list[str]) -> None:
                     ]
                 )
                 print(
-                    f"seed {seed} {mode}: built in {m['build_seconds']:.1f} s, region accuracy {ev.get('region_accuracy', float('nan')):.3f}",
+                    f"seed {seed} {mode}: built in {m.build_seconds:.1f} s, region accuracy {ev.get('region_accuracy', float('nan')):.3f}",
                     flush=True,
                 )
     print()
