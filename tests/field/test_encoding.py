@@ -7,7 +7,13 @@ import math
 import pytest
 import torch
 
-from topofield.field.encoding import PRIMES, HashGridEncoding, hash_corners, level_layouts
+from topofield.field.encoding import (
+    NUMPY_BATCH,
+    PRIMES,
+    HashGridEncoding,
+    hash_corners,
+    level_layouts,
+)
 
 
 def direct_encoding(enc: HashGridEncoding, x: torch.Tensor) -> torch.Tensor:
@@ -184,9 +190,9 @@ def test_buffered_gradient_accumulates_and_honours_zero_grad(small: HashGridEnco
 def test_no_grad_path_and_touched_rows(small: HashGridEncoding) -> None:
     x = torch.rand(10, 3)
     with torch.no_grad():
-        a = small(x)
+        a = small(x)  # 10 points: the numpy lookup, its 8-corner sum rounded its own way
     b = small(x).detach()
-    assert torch.equal(a, b)
+    assert torch.allclose(a, b, rtol=0, atol=8 * 2**-23)
     small.table.grad = None
     small(x).sum().backward()
     rows = small.touched_rows()
@@ -241,3 +247,19 @@ def test_index_dtype_follows_what_fits() -> None:
     with torch.no_grad():
         fast = paper(x)
     assert torch.equal(fast, paper(x).detach())
+
+
+def test_few_points_lookup_in_numpy_equals_the_training_forward(small: HashGridEncoding) -> None:
+    """Fewer than NUMPY_BATCH points without gradients: the numpy lookup. Same rows and
+    weights as corners(); the 8-corner sum in another order, so within float32 rounding of a
+    sum of 8 terms of |value| <= 1 (table entries in [-1, 1], weights summing to 1)."""
+    x = torch.rand(NUMPY_BATCH - 1, 3)
+    x[:3] = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.3, -0.2, 0.5]])
+    with torch.no_grad():
+        fast = small(x)
+    train = small(x).detach()
+    assert fast.shape == train.shape and fast.dtype == torch.float32
+    assert float((fast - train).abs().max()) <= 8 * 2**-23
+    one = x[5:6]
+    with torch.no_grad():
+        assert torch.allclose(small(one), train[5:6], rtol=0, atol=8 * 2**-23)

@@ -29,12 +29,14 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 __all__ = [
     "INFERENCE_CHUNK",
+    "NUMPY_BATCH",
     "PRIMES",
     "SMALL_BATCH",
     "HashGridEncoding",
@@ -46,6 +48,11 @@ SMALL_BATCH = 128
 """Below this many points the forward takes the :meth:`corners` path even without gradients:
 it runs half as many torch ops, and op overhead, not data, is the cost there (measured, 2
 cores: 1 point 1.1 ms against 2.1 ms level-major; 256 points 4.3 ms against 3.0 ms)."""
+
+NUMPY_BATCH = 32
+"""Below this many points (on the CPU, without gradients) the lookup runs in numpy: per call
+overhead is what a robot's one-point query pays (measured, one point: 0.30 ms against 1.1 ms
+of torch ops; 16 points 0.64 ms)."""
 
 INFERENCE_CHUNK = 16384
 """Points per lookup without gradients: the temporaries of a chunk stay small (measured on
@@ -364,6 +371,8 @@ class HashGridEncoding(nn.Module):
         if not training and len(x) >= SMALL_BATCH:
             chunks = range(0, len(x), INFERENCE_CHUNK)
             return torch.cat([self._lookup(x[s : s + INFERENCE_CHUNK]) for s in chunks])
+        if not training and len(x) < NUMPY_BATCH and x.device.type == "cpu":
+            return self._lookup_small(x)
         index, weight = self.corners(x)
         n = x.shape[0]
         if self.backward_mode == "autograd" or not training:
@@ -430,6 +439,48 @@ class HashGridEncoding(nn.Module):
             mode="sum",
         )  # (L * N, F)
         return out.view(levels, n, -1).transpose(0, 1).reshape(n, self.out_dim)
+
+    @torch.no_grad()
+    def _lookup_small(self, x: Tensor) -> Tensor:
+        """The forward without gradients for a few points on the CPU, in numpy: the same
+        arithmetic as :meth:`corners` (indices exact; weights the same products in the same
+        order), blended by one weighted sum whose order of addition differs from
+        ``embedding_bag``'s (results within a few float32 ulps), at ~1 us per numpy call
+        instead of ~20 us per torch op."""
+        n, levels, nd = x.shape[0], self.levels, self.n_dense
+        pts = np.clip(x.detach().float().numpy(), 0.0, 1.0)
+        scales = self._scales.numpy()
+        pos = pts[:, None, :] * scales[None, :, None] + np.float32(0.5)  # (N, L, 3)
+        cell = np.minimum(np.floor(pos), self._max_cell.numpy()[None, :, None])
+        frac = pos - cell
+        ci = cell.astype(np.int64)
+        w = (np.float32(1.0) - frac, frac)
+        bit = np.arange(8)
+        dxyz = np.stack((bit & 1, (bit >> 1) & 1, (bit >> 2) & 1), axis=1)  # (8, 3) corner offsets
+        # (N, L, 8): z * (y * x), as corners() multiplies them
+        wx = np.where(dxyz[:, 0], w[1][..., 0:1], w[0][..., 0:1])
+        wy = np.where(dxyz[:, 1], w[1][..., 1:2], w[0][..., 1:2])
+        wz = np.where(dxyz[:, 2], w[1][..., 2:3], w[0][..., 2:3])
+        weight = wz * (wy * wx)
+        c = ci[:, :, None, :] + dxyz[None, None, :, :]  # (N, L, 8, 3)
+        offsets = self._offsets.numpy()
+        index = np.empty((n, levels, 8), dtype=np.int64)
+        if nd:
+            st = self._dense_strides.numpy()  # (Ld, 3)
+            index[:, :nd] = (c[:, :nd] * st[None, :, None, :]).sum(-1) + offsets[None, :nd, None]
+        if nd < levels:
+            h = (
+                c[:, nd:, :, 0] * PRIMES[0]
+                ^ c[:, nd:, :, 1] * PRIMES[1]
+                ^ c[:, nd:, :, 2] * PRIMES[2]
+            )
+            index[:, nd:] = (h & (2**self.log2_hashmap_size - 1)) + offsets[None, nd:, None]
+        table = self.table.detach().numpy()
+        rows = table[index]  # (N, L, 8, F)
+        out = weight[..., 0, None] * rows[:, :, 0]
+        for k in range(1, 8):  # corner by corner, the order embedding_bag adds them in
+            out += weight[..., k, None] * rows[:, :, k]
+        return torch.from_numpy(out.reshape(n, self.out_dim))
 
     # ----------------------------------------------------------------------------- backward
 
