@@ -37,7 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import demo_or_small_scene, pct, process_rss_mib, start_service, table
+from benchmarks.common import (
+    demo_or_small_scene,
+    pct,
+    process_rss_mib,
+    start_service,
+    stop_process,
+    table,
+)
 
 DEMO_SCENE = "apartment"
 KINDS = ("regions, 1 point", "regions, 100 points", "localize text", "topomap", "plan")
@@ -217,11 +224,7 @@ def run(argv: list[str]) -> None:
             rss_after = _rss_mib(proc.pid)
             alive = proc.poll() is None
         finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop_process(proc)
 
     done = sum(len(v) for v in lat.values())
     n_err = sum(errors.values()) + sum(warm_errors.values())

@@ -45,6 +45,7 @@ from benchmarks.common import (
     pct,
     process_rss_mib,
     start_service,
+    stop_process,
     table,
 )
 
@@ -107,11 +108,7 @@ def _cold_start(
             assert c.post(f"{url}/localize", json={"text": text}).status_code == 200
             out["localize text, 2nd"] = time.perf_counter() - t1
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
     return out
 
 
@@ -285,11 +282,7 @@ def run(argv: list[str]) -> None:
         http.close()
         zen.close()
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
     print(f"scene: {note}; {len(scene.query.index)} indexed points, map {scene.topomap!r}")
     print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}{omp_note}")
     load = ", ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -117,3 +117,14 @@ def start_service(store, env: dict[str, str], args: Sequence[str] = (), timeout:
         time.sleep(0.2)
     proc.kill()
     raise RuntimeError(f"the service did not become ready in {timeout:.0f} s")
+
+
+def stop_process(proc, timeout: float = 20) -> None:  # type: ignore[no-untyped-def]
+    """Terminate a started service; kill it when it has not exited after ``timeout`` s."""
+    import subprocess
+
+    proc.terminate()
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
