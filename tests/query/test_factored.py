@@ -119,3 +119,24 @@ def test_head_cosines_match_the_normalised_head_outputs(model: TopoFieldModel, p
         HeadCosines({"region": model.heads["region"]}, [LabelSet("region", "x", np.ones((2, 5)))])
     with pytest.raises(ValueError, match="hidden features must be"):
         hc(torch.zeros(3, 7))
+
+
+@pytest.mark.parametrize("n", [1, 5, 31])
+def test_few_points_take_the_numpy_path_with_the_same_answers(
+    model: TopoFieldModel, points: np.ndarray, n: int
+) -> None:
+    """Under NUMPY_POINTS points, features and label cosines are computed in numpy (no torch
+    ops): the same predictions as the head outputs' to the same tolerances."""
+    voc = _vocab(np.random.default_rng(3), True)
+    heads, hidden = _queries(model, points, voc)
+    pts = points[:n]
+    assert model.features_numpy(pts) is not None  # the numpy path applies to this field
+    h_np = model.features_numpy(pts)
+    with torch.no_grad():
+        h_torch = model.features(torch.from_numpy(pts)).numpy()
+    np.testing.assert_allclose(h_np, h_torch, rtol=0, atol=1e-5)
+    want, got = heads.regions(pts), hidden.regions(pts)
+    np.testing.assert_allclose(got.scores, want.scores, rtol=0, atol=ATOL_SCORES)
+    np.testing.assert_allclose(got.probabilities, want.probabilities, rtol=0, atol=ATOL_PROB)
+    want_o, got_o = heads.objects(pts), hidden.objects(pts)
+    np.testing.assert_allclose(got_o.scores, want_o.scores, rtol=0, atol=ATOL_SCORES)

@@ -27,7 +27,7 @@ import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -286,6 +286,7 @@ class HashGridEncoding(nn.Module):
         self._grad_buffer: Tensor | None = None
         self._touched: list[Tensor] = []  # (N, L, 8) index tensors since the buffer was clean
         self._last_index: Tensor | None = None  # (N, L, 8) rows looked up by the latest backward
+        self._np_constants: dict[str, Any] | None = None  # lookup_numpy's buffers, as numpy
 
     # ----------------------------------------------------------------------------- geometry
 
@@ -442,45 +443,60 @@ class HashGridEncoding(nn.Module):
 
     @torch.no_grad()
     def _lookup_small(self, x: Tensor) -> Tensor:
+        """:meth:`lookup_numpy` for a tensor (see there)."""
+        return torch.from_numpy(self.lookup_numpy(x.detach().float().numpy()))
+
+    @torch.no_grad()
+    def lookup_numpy(self, pts: np.ndarray) -> np.ndarray:
         """The forward without gradients for a few points on the CPU, in numpy: the same
         arithmetic as :meth:`corners` (indices exact; weights the same products in the same
         order), blended by one weighted sum whose order of addition differs from
         ``embedding_bag``'s (results within a few float32 ulps), at ~1 us per numpy call
         instead of ~20 us per torch op."""
-        n, levels, nd = x.shape[0], self.levels, self.n_dense
-        pts = np.clip(x.detach().float().numpy(), 0.0, 1.0)
-        scales = self._scales.numpy()
-        pos = pts[:, None, :] * scales[None, :, None] + np.float32(0.5)  # (N, L, 3)
-        cell = np.minimum(np.floor(pos), self._max_cell.numpy()[None, :, None])
+        k = self._numpy_constants()
+        n, nd = pts.shape[0], self.n_dense
+        pts = np.clip(np.asarray(pts, dtype=np.float32), 0.0, 1.0)
+        pos = pts[:, None, :] * k["scales"] + np.float32(0.5)  # (N, L, 3)
+        cell = np.minimum(np.floor(pos), k["max_cell"])
         frac = pos - cell
         ci = cell.astype(np.int64)
-        w = (np.float32(1.0) - frac, frac)
-        bit = np.arange(8)
-        dxyz = np.stack((bit & 1, (bit >> 1) & 1, (bit >> 2) & 1), axis=1)  # (8, 3) corner offsets
-        # (N, L, 8): z * (y * x), as corners() multiplies them
-        wx = np.where(dxyz[:, 0], w[1][..., 0:1], w[0][..., 0:1])
-        wy = np.where(dxyz[:, 1], w[1][..., 1:2], w[0][..., 1:2])
-        wz = np.where(dxyz[:, 2], w[1][..., 2:3], w[0][..., 2:3])
-        weight = wz * (wy * wx)
-        c = ci[:, :, None, :] + dxyz[None, None, :, :]  # (N, L, 8, 3)
-        offsets = self._offsets.numpy()
-        index = np.empty((n, levels, 8), dtype=np.int64)
-        if nd:
-            st = self._dense_strides.numpy()  # (Ld, 3)
-            index[:, :nd] = (c[:, :nd] * st[None, :, None, :]).sum(-1) + offsets[None, :nd, None]
-        if nd < levels:
-            h = (
-                c[:, nd:, :, 0] * PRIMES[0]
-                ^ c[:, nd:, :, 1] * PRIMES[1]
-                ^ c[:, nd:, :, 2] * PRIMES[2]
-            )
-            index[:, nd:] = (h & (2**self.log2_hashmap_size - 1)) + offsets[None, nd:, None]
-        table = self.table.detach().numpy()
-        rows = table[index]  # (N, L, 8, F)
-        out = weight[..., 0, None] * rows[:, :, 0]
-        for k in range(1, 8):  # corner by corner, the order embedding_bag adds them in
-            out += weight[..., k, None] * rows[:, :, k]
-        return torch.from_numpy(out.reshape(n, self.out_dim))
+        w = np.stack((np.float32(1.0) - frac, frac), axis=-1)  # (N, L, 3, 2)
+        dx, dy, dz = k["dx"], k["dy"], k["dz"]  # (8,) corner offsets, c = dx + 2 dy + 4 dz
+        weight = w[:, :, 2, dz] * (w[:, :, 1, dy] * w[:, :, 0, dx])  # z * (y * x), as corners()
+        index = np.empty((n, self.levels, 8), dtype=np.int64)
+        if nd:  # x + y V + z V^2 of each corner: the cell's, plus each corner's offset
+            base = np.einsum("nlk,lk->nl", ci[:, :nd], k["strides"])
+            index[:, :nd] = base[:, :, None] + k["dense_corner"]
+        if nd < self.levels:
+            h = (ci[:, nd:, :, None] + np.arange(2)) * k["primes"]  # (N, Lh, 3, 2)
+            hashed = h[:, :, 0, dx] ^ h[:, :, 1, dy] ^ h[:, :, 2, dz]
+            index[:, nd:] = (hashed & k["mask"]) + k["hash_offsets"]
+        rows = self.table.detach().numpy()[index]  # (N, L, 8, F)
+        out = np.einsum("nlc,nlcf->nlf", weight, rows)
+        return out.reshape(n, self.out_dim)
+
+    def _numpy_constants(self) -> dict[str, Any]:
+        """The buffers :meth:`lookup_numpy` needs, as numpy arrays (built once)."""
+        if self._np_constants is None:
+            nd = self.n_dense
+            bit = np.arange(8)
+            dx, dy, dz = bit & 1, (bit >> 1) & 1, (bit >> 2) & 1
+            offsets = self._offsets.cpu().numpy()
+            strides = self._dense_strides.cpu().numpy()  # (Ld, 3)
+            corner = np.stack((dx, dy, dz), axis=1) @ strides.T  # (8, Ld)
+            self._np_constants = {
+                "scales": self._scales.cpu().numpy()[None, :, None],
+                "max_cell": self._max_cell.cpu().numpy()[None, :, None],
+                "dx": dx,
+                "dy": dy,
+                "dz": dz,
+                "strides": strides,
+                "dense_corner": (corner.T + offsets[:nd, None])[None],  # (1, Ld, 8)
+                "primes": np.array(PRIMES, dtype=np.int64)[None, None, :, None],
+                "mask": 2**self.log2_hashmap_size - 1,
+                "hash_offsets": offsets[None, nd:, None],
+            }
+        return self._np_constants
 
     # ----------------------------------------------------------------------------- backward
 
@@ -544,6 +560,7 @@ class HashGridEncoding(nn.Module):
         self._last_index = None
 
     def _apply(self, fn, recurse=True):  # type: ignore[no-untyped-def]
-        # Moving the module (.to(device)) invalidates the buffer.
+        # Moving the module (.to(device)) invalidates the buffer and the numpy constants.
         self.release_buffers()
+        self._np_constants = None
         return super()._apply(fn, recurse)

@@ -286,6 +286,34 @@ class TopoFieldModel(nn.Module):
             enc = self.encoding(self.normalise(xyz))  # (N, L * F)
         return self.mlp(enc)
 
+    @torch.no_grad()
+    def features_numpy(self, xyz: np.ndarray) -> np.ndarray | None:
+        """:meth:`features` in numpy for a few points on the CPU (what a robot's one-point
+        query costs is call overhead: ~1 us per numpy call against ~20 us per torch op), or
+        None where it does not apply (another device, the tcnn encoding). Equal to
+        :meth:`features` within float32 rounding."""
+        if self.device.type != "cpu" or not isinstance(self.encoding, HashGridEncoding):
+            return None
+        origin, inv = self._origin.numpy(), self._inv_extent.numpy()
+        unit = np.clip((np.asarray(xyz, dtype=np.float32) - origin) * inv, 0.0, 1.0)
+        h = self.encoding.lookup_numpy(unit)  # (N, L * F)
+        for layer in self.mlp:
+            if isinstance(layer, nn.Linear):
+                h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
+            elif isinstance(layer, nn.ReLU):
+                h = np.maximum(h, 0.0)
+            elif isinstance(layer, nn.Tanh):
+                h = np.tanh(h)
+            elif isinstance(layer, nn.SiLU):
+                h = h / (1.0 + np.exp(-h))
+            elif isinstance(layer, nn.GELU):
+                from scipy.special import erf
+
+                h = 0.5 * h * (1.0 + erf(h / np.float32(np.sqrt(2.0))))
+            else:
+                return None
+        return np.asarray(h, dtype=np.float32)
+
     def forward(self, xyz: Tensor, heads: Sequence[str] | None = None) -> dict[str, Tensor]:
         """Raw (unnormalised) head outputs.
 

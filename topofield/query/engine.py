@@ -38,6 +38,10 @@ __all__ = ["QueryConfig", "SceneQuery", "embed_fn"]
 
 EmbedFn = Callable[[np.ndarray], dict[str, np.ndarray]]
 
+NUMPY_POINTS = 32
+"""Fewer points than this take the numpy path (features and label cosines without torch ops):
+a robot's one-point query pays call overhead, not arithmetic."""
+
 HIDDEN_BATCH = 8192
 """Points per field evaluation of the hidden-feature inference path: its temporaries (the
 (B, H) features, the (B, K') label product) stay a few MB, which the allocator reuses instead of
@@ -159,6 +163,13 @@ class SceneQuery:
             if hc is None:
                 heads = {h: self.model.heads[h] for h in self.model.head_names}
                 hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))  # type: ignore[misc]
+            if len(pts) < NUMPY_POINTS:
+                h = self.model.features_numpy(pts)
+                if h is not None:
+                    return {
+                        (head if kind == "region" else name): v
+                        for (head, name), v in hc.numpy(h).items()
+                    }
             parts: dict[str, list[np.ndarray]] = {}
             device = self.model.device
             step = min(self.config.batch_size, HIDDEN_BATCH)

@@ -90,6 +90,8 @@ class HeadCosines:
         self.matrix = torch.cat(cols, dim=1).float().contiguous().to(device)  # (H, K')
         self.offset = torch.cat(offsets).float().to(device)  # (K',)
         self.width = int(self.matrix.shape[0])
+        self._matrix_np = self.matrix.cpu().numpy()
+        self._offset_np = self.offset.cpu().numpy()
 
     @torch.no_grad()
     def __call__(self, hidden: Tensor) -> dict[tuple[str, str], np.ndarray]:
@@ -109,3 +111,14 @@ class HeadCosines:
         for key, (name, a, e) in self._slices.items():
             out[key] = (z[:, a:e] * inv[name]).cpu().numpy()
         return out
+
+    def numpy(self, hidden: np.ndarray) -> dict[tuple[str, str], np.ndarray]:
+        """:meth:`__call__` in numpy (a few points: no torch op overhead)."""
+        if hidden.ndim != 2 or hidden.shape[1] != self.width:
+            raise ValueError(f"hidden features must be (N, {self.width}), got {hidden.shape}")
+        z = hidden.astype(np.float32, copy=False) @ self._matrix_np + self._offset_np
+        inv = {}
+        for name, (a, e, residual) in self._norm.items():
+            sq = np.einsum("ij,ij->i", z[:, a:e], z[:, a:e]) + np.float32(residual)
+            inv[name] = (1.0 / np.maximum(np.sqrt(sq), 1e-12))[:, None].astype(np.float32)
+        return {key: z[:, a:e] * inv[name] for key, (name, a, e) in self._slices.items()}
