@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 from topofield.configs import config_from_dict
 from topofield.errors import BundleError
+from topofield.field import kernels
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import QueryConfig, SceneQuery, embed_fn
 from topofield.scan.occupancy import OccupancyGrid
@@ -65,6 +66,7 @@ class Scene:
         manifest = read_manifest(bundle)
         targets = TargetConfig.from_dict(manifest.config.targets)
         parts = read_scene_parts(bundle, manifest, device)
+        kernels.warm_up()  # compile (or load from numba's cache) before the first query
         text, image = pool.query_encoders(targets, device)
         for role, enc in (("text", text), ("image", image)):
             want = manifest.encoders.get(role, {}).get("name")

@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from topofield.field import kernels
 from topofield.field.encoding import (
     NUMPY_BATCH,
     PRIMES,
@@ -213,13 +214,13 @@ def test_rejects_bad_input(small: HashGridEncoding) -> None:
 def test_inference_lookup_equals_the_training_forward(
     small: HashGridEncoding, index_dtype: torch.dtype
 ) -> None:
-    """Without gradients the encoding runs level-major (``_lookup``, int32 indices where they
-    fit): bit for bit the result of the training forward (``corners`` + ``embedding_bag``)."""
+    """Without gradients and without the compiled kernel the encoding runs level-major
+    (``_lookup``, int32 indices where they fit): bit for bit the result of the training forward
+    (``corners`` + ``embedding_bag``)."""
     x = torch.rand(5000, 3)
     x[:3] = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.3, -0.2, 0.5]])
     small._index_dtype = index_dtype
-    with torch.no_grad():
-        fast = small(x)
+    fast = small._lookup(x)
     train = small(x)  # grad enabled: the corners path
     assert train.requires_grad and not fast.requires_grad
     assert torch.equal(fast, train.detach())
@@ -244,9 +245,7 @@ def test_index_dtype_follows_what_fits() -> None:
     assert max(lay.vertices for lay in paper.layouts) * 2**20 >= 2**31
     assert paper._index_dtype == torch.int64
     x = torch.rand(300, 3)
-    with torch.no_grad():
-        fast = paper(x)
-    assert torch.equal(fast, paper(x).detach())
+    assert torch.equal(paper._lookup(x), paper(x).detach())
 
 
 def test_few_points_lookup_in_numpy_equals_the_training_forward(small: HashGridEncoding) -> None:
@@ -263,3 +262,46 @@ def test_few_points_lookup_in_numpy_equals_the_training_forward(small: HashGridE
     one = x[5:6]
     with torch.no_grad():
         assert torch.allclose(small(one), train[5:6], rtol=0, atol=8 * 2**-23)
+
+
+@pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
+@pytest.mark.parametrize("n", [1, 31, 5000, kernels.CHUNK * 2 + 17])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_compiled_kernel_equals_the_training_forward(
+    small: HashGridEncoding, n: int, threads: int
+) -> None:
+    """The compiled CPU kernel computes the same rows and weights as ``corners`` and blends
+    them in the same order; whether its fused multiply-adds round like ``embedding_bag``'s
+    depends on the CPU's kernels, so it is compared within float32 rounding of a sum of 8 terms
+    of |value| <= 1 (table entries in [-1, 1], weights summing to 1). Points outside the cube
+    and on its faces are clamped like the torch forward's."""
+    x = torch.rand(n, 3)
+    x[: min(n, 3)] = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [1.3, -0.2, 0.5]])[: min(n, 3)]
+    got = torch.from_numpy(small.lookup_compiled(x.numpy(), threads=threads))
+    train = small(x).detach()
+    assert got.shape == train.shape and got.dtype == torch.float32
+    assert float((got - train).abs().max()) <= 8 * 2**-23
+    with torch.no_grad():
+        assert torch.equal(small(x), got)  # the no-gradient forward takes the kernel
+
+
+@pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
+def test_compiled_kernel_on_dense_only_and_hashed_only_grids() -> None:
+    torch.manual_seed(1)
+    for enc in (
+        HashGridEncoding(levels=2, features_per_level=2, log2_hashmap_size=12, base_resolution=4),
+        HashGridEncoding(levels=3, features_per_level=5, log2_hashmap_size=4, base_resolution=8),
+    ):
+        with torch.no_grad():
+            enc.table.uniform_(-1, 1)
+        x = torch.rand(700, 3)
+        got = torch.from_numpy(enc.lookup_compiled(x.numpy()))
+        assert float((got - enc(x).detach()).abs().max()) <= 8 * 2**-23
+
+
+def test_kernels_can_be_turned_off(small: HashGridEncoding, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TOPOFIELD_KERNELS", "off")
+    assert not kernels.available()
+    x = torch.rand(500, 3)
+    with torch.no_grad():
+        assert torch.equal(small(x), small._lookup(x))  # the torch forward

@@ -34,6 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from topofield.field import kernels
+
 __all__ = [
     "INFERENCE_CHUNK",
     "NUMPY_BATCH",
@@ -369,6 +371,8 @@ class HashGridEncoding(nn.Module):
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"x must be (N, 3), got {tuple(x.shape)}")
         training = torch.is_grad_enabled() and self.table.requires_grad
+        if not training and self._use_kernel(x):
+            return self._lookup_kernel(x)
         if not training and len(x) >= SMALL_BATCH:
             chunks = range(0, len(x), INFERENCE_CHUNK)
             return torch.cat([self._lookup(x[s : s + INFERENCE_CHUNK]) for s in chunks])
@@ -441,6 +445,37 @@ class HashGridEncoding(nn.Module):
         )  # (L * N, F)
         return out.view(levels, n, -1).transpose(0, 1).reshape(n, self.out_dim)
 
+    def _use_kernel(self, x: Tensor) -> bool:
+        return (
+            x.device.type == "cpu"
+            and self.table.dtype == torch.float32
+            and len(x) > 0
+            and kernels.available()
+        )
+
+    @torch.no_grad()
+    def _lookup_kernel(self, x: Tensor) -> Tensor:
+        """The forward without gradients through the compiled CPU kernel
+        (:mod:`topofield.field.kernels`): the same indices and weights as :meth:`corners`, the
+        blend within a few float32 ulps of ``embedding_bag``'s."""
+        return torch.from_numpy(self.lookup_compiled(x.detach().float().numpy()))
+
+    def lookup_compiled(self, pts: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """(N, 3) float32 points in ``[0, 1]^3`` -> (N, L * F) features, through the compiled
+        kernel (needs :func:`topofield.field.kernels.available`)."""
+        k = self._numpy_constants()
+        return kernels.hashgrid_forward(
+            pts,
+            k["scales"].reshape(-1),
+            k["max_cell"].reshape(-1),
+            k["offsets"],
+            k["strides"],
+            k["primes"].reshape(-1),
+            k["mask"],
+            self.table.detach().numpy(),
+            threads=torch.get_num_threads() if threads is None else threads,
+        )
+
     @torch.no_grad()
     def _lookup_small(self, x: Tensor) -> Tensor:
         """:meth:`lookup_numpy` for a tensor (see there)."""
@@ -495,6 +530,7 @@ class HashGridEncoding(nn.Module):
                 "primes": np.array(PRIMES, dtype=np.int64)[None, None, :, None],
                 "mask": 2**self.log2_hashmap_size - 1,
                 "hash_offsets": offsets[None, nd:, None],
+                "offsets": np.ascontiguousarray(offsets, dtype=np.int64),
             }
         return self._np_constants
 

@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from topofield.configs import config_from_dict, config_to_dict
 from topofield.errors import BundleError
+from topofield.field import kernels
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.tcnn import TcnnHashGridEncoding, tcnn_unavailable_reason
 from topofield.io import atomic_write_bytes
@@ -294,9 +295,34 @@ class TopoFieldModel(nn.Module):
         :meth:`features` within float32 rounding."""
         if self.device.type != "cpu" or not isinstance(self.encoding, HashGridEncoding):
             return None
-        origin, inv = self._origin.numpy(), self._inv_extent.numpy()
-        unit = np.clip((np.asarray(xyz, dtype=np.float32) - origin) * inv, 0.0, 1.0)
-        h = self.encoding.lookup_numpy(unit)  # (N, L * F)
+        unit = self.unit_numpy(xyz)
+        if kernels.available():
+            h = self.encoding.lookup_compiled(unit, threads=1)  # (N, L * F)
+        else:
+            h = self.encoding.lookup_numpy(unit)
+        return self.mlp_numpy(h)
+
+    def unit_numpy(self, xyz: np.ndarray) -> np.ndarray:
+        """(N, 3) world metres -> (N, 3) float32 in the unit cube (:meth:`normalise`, clamped)."""
+        origin, inv = self._origin.cpu().numpy(), self._inv_extent.cpu().numpy()
+        return np.clip((np.asarray(xyz, dtype=np.float32) - origin) * inv, 0.0, 1.0)
+
+    @torch.no_grad()
+    def encode_compiled(self, xyz: np.ndarray) -> np.ndarray | None:
+        """(N, 3) world metres -> (N, L * F) encodings through the compiled CPU kernel on all
+        of torch's threads, or None where it does not apply (no numba, another device, the tcnn
+        encoding, a non-float32 table)."""
+        if (
+            self.device.type != "cpu"
+            or not isinstance(self.encoding, HashGridEncoding)
+            or self.encoding.table.dtype != torch.float32
+            or not kernels.available()
+        ):
+            return None
+        return self.encoding.lookup_compiled(self.unit_numpy(xyz))
+
+    def mlp_numpy(self, h: np.ndarray) -> np.ndarray | None:
+        """The MLP in numpy (a few rows), or None for a layer it does not know."""
         for layer in self.mlp:
             if isinstance(layer, nn.Linear):
                 h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()

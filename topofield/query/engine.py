@@ -158,26 +158,31 @@ class SceneQuery:
         if self.model is None:
             raise ValueError("label cosines need the field model")
         pts = check_points(points, self.config.max_points)
-        with self._lock:
+        with self._lock:  # only the cache: concurrent queries run the field side by side
             hc = self._cosines.get(kind)
             if hc is None:
                 heads = {h: self.model.heads[h] for h in self.model.head_names}
                 hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))  # type: ignore[misc]
-            if len(pts) < NUMPY_POINTS:
-                h = self.model.features_numpy(pts)
-                if h is not None:
-                    return {
-                        (head if kind == "region" else name): v
-                        for (head, name), v in hc.numpy(h).items()
-                    }
-            parts: dict[str, list[np.ndarray]] = {}
-            device = self.model.device
-            step = min(self.config.batch_size, HIDDEN_BATCH)
+        if len(pts) < NUMPY_POINTS:
+            h = self.model.features_numpy(pts)
+            if h is not None:
+                return {
+                    (head if kind == "region" else name): v
+                    for (head, name), v in hc.numpy(h).items()
+                }
+        # the hash grid for every point at once (the compiled kernel, on all threads), then
+        # the MLP and the label product in batches that stay in the cache
+        encoded = self.model.encode_compiled(pts) if len(pts) > HIDDEN_BATCH else None
+        parts: dict[str, list[np.ndarray]] = {}
+        device = self.model.device
+        step = min(self.config.batch_size, HIDDEN_BATCH)
+        with torch.no_grad():
             for s in range(0, len(pts), step):
-                x = torch.from_numpy(pts[s : s + step]).to(device)
-                with torch.no_grad():
-                    res = hc(self.model.features(x))
-                for (head, name), v in res.items():
+                if encoded is not None:
+                    hidden = self.model.mlp(torch.from_numpy(encoded[s : s + step]))
+                else:
+                    hidden = self.model.features(torch.from_numpy(pts[s : s + step]).to(device))
+                for (head, name), v in hc(hidden).items():
                     parts.setdefault(head if kind == "region" else name, []).append(v)
         return {k: np.concatenate(v) if len(v) > 1 else v[0] for k, v in parts.items()}
 
