@@ -299,7 +299,9 @@ def test_compiled_kernel_on_dense_only_and_hashed_only_grids() -> None:
         assert float((got - enc(x).detach()).abs().max()) <= 8 * 2**-23
 
 
-def test_kernels_can_be_turned_off(small: HashGridEncoding, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_kernels_can_be_turned_off(
+    small: HashGridEncoding, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("TOPOFIELD_KERNELS", "off")
     assert not kernels.available()
     x = torch.rand(500, 3)

@@ -85,7 +85,6 @@ if _HAVE_NUMBA:
         one = np.float32(1.0)
         half = np.float32(0.5)
         zero = np.float32(0.0)
-        pos = np.empty(3, np.float32)
         w = np.empty((3, 2), np.float32)
         ci = np.empty(3, np.int64)
         acc = np.empty(feat, np.float32)
