@@ -195,6 +195,7 @@ def run(argv: list[str]) -> None:
     lo, hi = (np.array(b) for b in scene.manifest.scan.bounds)
     one = rng.uniform(lo, hi, size=(1, 3))
     many = rng.uniform(lo, hi, size=(1000, 3))
+    grid = rng.uniform(lo, hi, size=(100_000, 3))
     text = "sofa in the living room"
     start, goal = _plannable(scene)
     planner = scene.planner()
@@ -233,6 +234,15 @@ def run(argv: list[str]) -> None:
                     "in-process": lambda: scene.query.regions(many),
                     "HTTP": lambda: http.regions(sid, many),
                     "zenoh": lambda: zen.regions(sid, many),
+                },
+            ),
+            (
+                "regions, 100k points",
+                3 if args.quick else 10,
+                {
+                    "in-process": lambda: scene.query.regions(grid),
+                    "HTTP": lambda: http.regions(sid, grid),
+                    "zenoh": lambda: zen.regions(sid, grid),
                 },
             ),
             (

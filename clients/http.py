@@ -56,7 +56,9 @@ from topofield_client.models import (
     SyntheticSpec,
     TopoMapPublic,
     VertexPublic,
+    dumps_json,
     point_lists,
+    points_payload,
 )
 
 __all__ = ["AsyncTopoFieldClient", "TopoFieldClient"]
@@ -83,8 +85,13 @@ class _Call(Generic[T]):
     params: dict[str, Any] | None = None
     files: dict[str, Any] | None = None
     data: dict[str, Any] | None = None
+    content: bytes | None = None
+    """A JSON body already serialised (instead of ``json``)."""
     ok_statuses: tuple[int, ...] = field(default=())
     """Statuses >= 400 that are answers, not errors (readiness: 503)."""
+
+
+_JSON_HEADERS = {"content-type": "application/json"}
 
 
 def _model(cls: type[M]) -> Callable[[httpx.Response], M]:
@@ -175,12 +182,19 @@ class _Requests:
     def cancel_job(self, job_id: str) -> _Call[JobPublic]:
         return _Call("DELETE", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
 
-    def regions(self, scene_id: str, points: Any, probabilities: bool) -> _Call[RegionResult]:
+    def regions(
+        self, scene_id: str, points: Any, probabilities: bool | None, compact: bool
+    ) -> _Call[RegionResult]:
+        body: dict[str, Any] = {"points": points_payload(points)}
+        if probabilities is not None:
+            body["probabilities"] = probabilities
+        if compact:
+            body["compact"] = True
         return _Call(
             "POST",
             f"/v1/scenes/{_seg(scene_id)}/regions",
             _model(RegionResult),
-            json={"points": point_lists(points), "probabilities": probabilities},
+            content=dumps_json(body),
         )
 
     def objects(self, scene_id: str, points: Any, scores: bool) -> _Call[ObjectResult]:
@@ -327,6 +341,8 @@ class TopoFieldClient:
                     call.method,
                     call.path,
                     json=call.json,
+                    content=call.content,
+                    headers=_JSON_HEADERS if call.content is not None else None,
                     params=call.params,
                     files=call.files,
                     data=call.data,
@@ -414,9 +430,17 @@ class TopoFieldClient:
             time.sleep(poll)
 
     # --- queries -----------------------------------------------------------------------------
-    def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
-        """Region of each (x, y, z) point, metres."""
-        return self._send(self._req.regions(scene_id, points, probabilities))
+    def regions(
+        self,
+        scene_id: str,
+        points: Any,
+        probabilities: bool | None = None,
+        compact: bool = False,
+    ) -> RegionResult:
+        """Region of each (x, y, z) point, metres. ``compact``: no label string per point
+        (:meth:`RegionResult.region_labels` gives them) and probabilities only when asked for
+        (``probabilities``: default yes, or no when compact)."""
+        return self._send(self._req.regions(scene_id, points, probabilities, compact))
 
     def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each (x, y, z) point (None = background)."""
@@ -506,6 +530,8 @@ class AsyncTopoFieldClient:
                     call.method,
                     call.path,
                     json=call.json,
+                    content=call.content,
+                    headers=_JSON_HEADERS if call.content is not None else None,
                     params=call.params,
                     files=call.files,
                     data=call.data,
@@ -595,9 +621,15 @@ class AsyncTopoFieldClient:
                 raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
             await asyncio.sleep(poll)
 
-    async def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
-        """Region of each (x, y, z) point, metres."""
-        return await self._send(self._req.regions(scene_id, points, probabilities))
+    async def regions(
+        self,
+        scene_id: str,
+        points: Any,
+        probabilities: bool | None = None,
+        compact: bool = False,
+    ) -> RegionResult:
+        """Region of each (x, y, z) point, metres (``compact``: as the sync client's)."""
+        return await self._send(self._req.regions(scene_id, points, probabilities, compact))
 
     async def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each point."""

@@ -12,6 +12,7 @@ y = north. Numbers must be finite: NaN and infinities are refused (Python's ``js
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Literal
@@ -27,8 +28,15 @@ from pydantic import (
     model_validator,
 )
 
+try:  # the fast JSON writer of request bodies, when installed (the `fast` extra)
+    import orjson as _orjson
+except ImportError:  # pragma: no cover - depends on the install
+    _orjson = None
+
 __all__ = [
+    "dumps_json",
     "point_lists",
+    "points_payload",
     "MAX_COORD",
     "SCENE_ID_PATTERN",
     "BuildOptions",
@@ -285,8 +293,17 @@ class RegionQuery(_Wire):
 
     points: list[Point] = Field(min_length=1)
     """(N, 3) world points, metres."""
-    probabilities: StrictBool = True
-    """Return the per-region probabilities of every point."""
+    probabilities: StrictBool | None = None
+    """Return the per-region probabilities of every point (default: yes, or no with
+    ``compact``)."""
+    compact: StrictBool = False
+    """The compact response for many points (a dashboard's region map): no label string per
+    point (``region`` is omitted: the label is ``labels[index[i]]``) and probabilities only when
+    asked for. For 100k points it is about a fifth of the full response's bytes."""
+
+    @property
+    def wants_probabilities(self) -> bool:
+        return (not self.compact) if self.probabilities is None else self.probabilities
 
 
 class RegionResult(_Out):
@@ -294,8 +311,9 @@ class RegionResult(_Out):
 
     labels: list[str]
     """The scene's region vocabulary (the columns of ``probabilities``)."""
-    region: list[str]
-    """Predicted region label per point."""
+    region: list[str] | None = None
+    """Predicted region label per point (omitted in the compact response:
+    :meth:`region_labels` gives it from ``index``)."""
     index: list[int]
     """Index of the predicted label in ``labels`` per point (the region id)."""
     vertex: list[int | None]
@@ -306,6 +324,12 @@ class RegionResult(_Out):
     """(N, R) probabilities over ``labels`` (when asked for)."""
     revision: int
     """Bundle revision that answered."""
+
+    def region_labels(self) -> list[str]:
+        """The predicted label per point, in the full response and the compact one alike."""
+        if self.region is not None:
+            return self.region
+        return [self.labels[i] for i in self.index]
 
 
 class ObjectQuery(_Wire):
@@ -609,6 +633,40 @@ class RobotRegion(_Out):
     confidence: float
     stamp: float | None = None
     revision: int
+
+
+def dumps_json(doc: Any) -> bytes:
+    """A request body as JSON bytes. A numpy array in ``doc`` (from :func:`points_payload`)
+    is written by orjson straight from its memory (100k points in ~10 ms, against ~280 ms for
+    lists through the standard library); anything else by the standard library, which writes
+    a NaN as ``NaN`` so that the server's refusal names it (orjson would write ``null``)."""
+    if _orjson is not None and any(hasattr(v, "ndim") for v in doc.values()):
+        try:
+            return _orjson.dumps(doc, option=_orjson.OPT_SERIALIZE_NUMPY)
+        except TypeError:
+            pass  # an array orjson does not write (non-native byte order, ...): lists below
+    return json.dumps(doc, default=_tolist).encode()
+
+
+def _tolist(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+def points_payload(points: Any) -> Any:
+    """Points for a request body: a finite numeric numpy array as an (N, 3) C-contiguous array
+    (for :func:`dumps_json`), anything else as :func:`point_lists`."""
+    dtype = getattr(points, "dtype", None)
+    ndim = getattr(points, "ndim", None)
+    if _orjson is not None and dtype is not None and dtype.kind in "fiu" and ndim in (1, 2):
+        arr = points.reshape(1, -1) if ndim == 1 else points
+        if arr.dtype.kind == "f" and arr.dtype.itemsize not in (4, 8):
+            arr = arr.astype("float64")
+        # only finite arrays (NaN != NaN; inf - inf is NaN): others go as lists, see dumps_json
+        if arr.dtype.kind != "f" or bool(((arr - arr) == 0).all()):
+            return arr if arr.flags.c_contiguous else arr.copy(order="C")
+    return point_lists(points)
 
 
 def point_lists(points: Any) -> list[list[float]]:

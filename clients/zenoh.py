@@ -47,7 +47,9 @@ from topofield_client.models import (
     RegionResult,
     RobotRegion,
     TopoMapPublic,
+    dumps_json,
     point_lists,
+    points_payload,
 )
 
 __all__ = [
@@ -183,8 +185,12 @@ class ZenohTopoFieldClient:
         Raises the TopoFieldAPIError subclass of an error reply, or TopoFieldTimeoutError when
         nobody answers (no service holds the scene, or it took longer than ``timeout``).
         """
+        return json.loads(self._query(scene_id, resource, body))
+
+    def _query(self, scene_id: str, resource: str, body: Any) -> bytes:
+        """The first ok reply's payload (errors raised as :meth:`get_json` says)."""
         k = self.key(scene_id, resource)
-        payload = json.dumps(body) if body is not None else None
+        payload = dumps_json(body) if body is not None else None
         replies = self.session.get(
             k,
             payload=payload,
@@ -193,7 +199,7 @@ class ZenohTopoFieldClient:
         )
         for reply in replies:
             if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+                return bytes(reply.ok.payload.to_bytes())
             if reply.err is None:  # zenoh's replies are one or the other
                 continue
             raw = reply.err.payload.to_bytes()
@@ -215,7 +221,7 @@ class ZenohTopoFieldClient:
         )
 
     def _get(self, scene_id: str, resource: str, body: Any, model: type[M]) -> M:
-        return model.model_validate(self.get_json(scene_id, resource, body))
+        return model.model_validate_json(self._query(scene_id, resource, body))
 
     def close(self) -> None:
         """Stop the subscriptions and close the session (when this client opened it)."""
@@ -232,9 +238,19 @@ class ZenohTopoFieldClient:
         self.close()
 
     # --- queries -----------------------------------------------------------------------------
-    def regions(self, scene_id: str, points: Any, probabilities: bool = True) -> RegionResult:
-        """Region of each (x, y, z) point, metres."""
-        body = {"points": point_lists(points), "probabilities": probabilities}
+    def regions(
+        self,
+        scene_id: str,
+        points: Any,
+        probabilities: bool | None = None,
+        compact: bool = False,
+    ) -> RegionResult:
+        """Region of each (x, y, z) point, metres (``compact``: as the HTTP client's)."""
+        body: dict[str, Any] = {"points": points_payload(points)}
+        if probabilities is not None:
+            body["probabilities"] = probabilities
+        if compact:
+            body["compact"] = True
         return self._get(scene_id, "regions", body, RegionResult)
 
     def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:

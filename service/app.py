@@ -37,6 +37,7 @@ from topofield_client.models import (
     LocalizeRequest,
     Problem,
     Readiness,
+    RegionQuery,
     RobotPose,
     RobotRegion,
     TopoMapNodeLink,
@@ -360,7 +361,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 def _extra_schemas() -> dict[str, Any]:
     """Schemas the routes reference without a body model of their own (problem documents, the
     JSON localize body, the map's two formats, the zenoh payloads)."""
-    models = (Problem, WireError, LocalizeRequest, TopoMapPublic, TopoMapNodeLink)
+    models = (Problem, WireError, LocalizeRequest, RegionQuery, TopoMapPublic, TopoMapNodeLink)
     _, defs = models_json_schema(
         [(m, "validation") for m in (*models, RobotPose, RobotRegion)],
         ref_template="#/components/schemas/{model}",

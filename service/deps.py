@@ -47,6 +47,11 @@ COMPUTE_SECONDS: contextvars.ContextVar[list[float] | None] = contextvars.Contex
 """Seconds the current request spent in query workers (the ``Server-Timing`` header)."""
 
 
+def json_bytes_response(data: bytes) -> Response:
+    """JSON already serialised (by orjson from arrays, say) as the response."""
+    return Response(data, media_type="application/json")
+
+
 def _as_json(fn: Callable[..., Any], *args: Any) -> Response:
     """``fn(*args)`` (a pydantic model) serialised where it was computed, as JSON."""
     return Response(fn(*args).model_dump_json(by_alias=True), media_type="application/json")
@@ -78,6 +83,9 @@ class ServiceState:
     checks: dict[str, str] = field(default_factory=dict)
     """Readiness checks: name -> ``ok`` or what is wrong."""
 
+    busy: int = 0
+    """Queries running on the worker threads now (read and written on the event loop only)."""
+
     async def run(self, fn: Callable[..., T], *args: Any) -> T:
         """``fn(*args)`` on a query worker thread, awaited (the event loop stays free); the
         time it takes goes into the response's ``Server-Timing: compute;dur=<ms>``."""
@@ -85,7 +93,19 @@ class ServiceState:
         # the request's context (its request id for the log lines) goes along: a plain
         # executor.submit would run fn without the caller's context variables
         ctx = contextvars.copy_context()
-        return await asyncio.wrap_future(self.executor.submit(ctx.run, _timed, fn, args, sink))
+        self.busy += 1
+        try:
+            return await asyncio.wrap_future(self.executor.submit(ctx.run, _timed, fn, args, sink))
+        finally:
+            self.busy -= 1
+
+    async def run_small(self, fn: Callable[..., T], *args: Any) -> T:
+        """As :meth:`run` for a query known to be tiny (a robot's one point: ~0.1 ms of work):
+        run on the event loop itself when no other query is running, saving the hop to a worker
+        thread and back (~0.2 ms, measured by ``benchmarks service``); else as :meth:`run`."""
+        if self.busy:
+            return await self.run(fn, *args)
+        return _timed(fn, args, COMPUTE_SECONDS.get())
 
     async def run_json(self, fn: Callable[..., Any], *args: Any) -> Response:
         """As :meth:`run`, for an ``fn`` that returns the route's response model: it is

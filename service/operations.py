@@ -15,6 +15,7 @@ import weakref
 from typing import Any
 
 import numpy as np
+import orjson
 
 from topofield.errors import InputError
 from topofield.io import decode_depth_png, decode_label_png, decode_rgb
@@ -22,6 +23,7 @@ from topofield.scan import Frame
 from topofield.scan.camera import Intrinsics, check_pose
 from topofield.scene import Scene
 from topofield_client.models import (
+    MAX_COORD,
     EdgePublic,
     FramesUpdate,
     LocalizeRequest,
@@ -47,9 +49,11 @@ __all__ = [
     "infer_regions",
     "loads_strict",
     "localize",
+    "parse_region_query",
     "plan_route",
     "read_edge",
     "read_vertex",
+    "regions_json",
     "robot_region",
     "topomap_bytes",
     "topomap_png",
@@ -154,9 +158,11 @@ def _region_boxes(topomap: Any) -> tuple[list[int], list[str], np.ndarray, np.nd
     return value
 
 
-def region_vertices(scene: Scene, labels: list[str], xy: np.ndarray) -> list[int | None]:
-    """For each point (N, 2) with predicted label ``labels[i]``: the region vertex of that label
-    whose box holds it (the smallest), else the nearest within :data:`REGION_REACH`."""
+def region_vertices_of(
+    scene: Scene, vocab: list[str], index: np.ndarray, xy: np.ndarray
+) -> list[int | None]:
+    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the region vertex of that
+    label whose box holds it (the smallest), else the nearest within :data:`REGION_REACH`."""
     tm = scene.topomap
     n = len(xy)
     if tm is None or n == 0:
@@ -164,17 +170,23 @@ def region_vertices(scene: Scene, labels: list[str], xy: np.ndarray) -> list[int
     ids, names, lo, hi = _region_boxes(tm)
     if not ids:
         return [None] * n
-    gap = np.maximum(0.0, np.maximum(lo[None] - xy[:, None], xy[:, None] - hi[None]))
-    dist = np.linalg.norm(gap, axis=2)  # (N, R)
+    of = {lab: i for i, lab in enumerate(vocab)}
+    region_label = np.array([of.get(name, -1) for name in names])  # (R,) vocabulary index
     area = np.prod(hi - lo, axis=1)  # (R,)
-    label_of = {lab: i for i, lab in enumerate(dict.fromkeys(labels))}
-    point_label = np.array([label_of[lab] for lab in labels])
-    region_label = np.array([label_of.get(lab, -1) for lab in names])
-    cost = np.where(region_label[None] == point_label[:, None], dist, np.inf)
-    cost = cost + np.where(dist == 0, area[None] * 1e-9, 0.0)
-    best = np.argmin(cost, axis=1)
-    ok = cost[np.arange(n), best] <= REGION_REACH
-    return [ids[b] if o else None for b, o in zip(best.tolist(), ok.tolist(), strict=True)]
+    best = np.zeros(n, np.int64)
+    ok = np.zeros(n, bool)
+    step = 16384  # (N, R) temporaries in the cache
+    for s in range(0, n, step):
+        p = xy[s : s + step]
+        gap = np.maximum(0.0, np.maximum(lo[None] - p[:, None], p[:, None] - hi[None]))
+        dist = np.sqrt(np.einsum("nrk,nrk->nr", gap, gap))  # (n, R)
+        cost = np.where(region_label[None] == index[s : s + step, None], dist, np.inf)
+        cost += np.where(dist == 0, area[None] * 1e-9, 0.0)
+        b = np.argmin(cost, axis=1)
+        best[s : s + step] = b
+        ok[s : s + step] = cost[np.arange(len(p)), b] <= REGION_REACH
+    vid = np.asarray(ids, dtype=np.int64)[best]
+    return [int(v) if o else None for v, o in zip(vid.tolist(), ok.tolist(), strict=True)]
 
 
 def _round(a: np.ndarray, decimals: int = 5) -> Any:
@@ -186,19 +198,80 @@ def infer_regions(scene: Scene, req: RegionQuery, limits: Limits) -> RegionResul
     """Region label, index, vertex and probabilities of each point."""
     _check_count(len(req.points), limits)
     pts = np.asarray(req.points, dtype=np.float64)
+    return RegionResult.model_validate_json(
+        _regions_answer(scene, pts, req.wants_probabilities, req.compact)
+    )
+
+
+_REGION_KEYS = frozenset(RegionQuery.model_fields)
+
+
+def _fast_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:
+    """A :class:`RegionQuery` body read straight into numpy (orjson, then checks that accept
+    exactly what the model accepts), or None when anything about it is unusual — the model
+    then reads it and says what is wrong. The model refuses booleans and strings as
+    coordinates, which numpy would convert: no string may appear but the keys (the body's
+    quote marks are counted) and no ``true`` / ``false`` but the flags' own."""
+    try:
+        doc = orjson.loads(raw)
+    except orjson.JSONDecodeError:
+        return None
+    if type(doc) is not dict or not doc.keys() <= _REGION_KEYS:
+        return None
+    prob, compact, pts = doc.get("probabilities"), doc.get("compact", False), doc.get("points")
+    if (prob is not None and type(prob) is not bool) or type(compact) is not bool:
+        return None
+    if type(pts) is not list or not pts or raw.count(b'"') != 2 * len(doc):
+        return None
+    if raw.count(b"true") + raw.count(b"false") != (prob is not None) + ("compact" in doc):
+        return None
+    try:
+        arr = np.array(pts, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    if arr.ndim != 2 or arr.shape[1] != 3 or not np.isfinite(arr).all():
+        return None
+    if np.abs(arr).max() > MAX_COORD:
+        return None
+    return arr, (not compact) if prob is None else prob, compact
+
+
+def parse_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool]:
+    """A region query's JSON body -> ``(points (N, 3) float64, probabilities, compact)``, with
+    the model's checks and errors."""
+    fast = _fast_region_query(raw)
+    if fast is not None:
+        return fast
+    req = RegionQuery.model_validate_json(raw)  # says what is wrong, NaN and bad JSON too
+    return np.asarray(req.points, dtype=np.float64), req.wants_probabilities, req.compact
+
+
+def _regions_answer(scene: Scene, pts: np.ndarray, probabilities: bool, compact: bool) -> bytes:
+    """The :class:`RegionResult` JSON of the points, written by orjson from the arrays (the
+    model's fields, checked against the model in the tests)."""
     pred = scene.query.regions(pts)
     n = len(pts)
     conf = pred.probabilities[np.arange(n), pred.index]
-    labels = pred.label
-    return RegionResult(
-        labels=pred.labels,
-        region=labels,
-        index=pred.index.tolist(),
-        vertex=region_vertices(scene, labels, pts[:, :2]),
-        confidence=_round(conf),
-        probabilities=_round(pred.probabilities) if req.probabilities else None,
-        revision=scene.revision,
-    )
+    labels = list(pred.labels)
+    doc = {
+        "labels": labels,
+        "region": None if compact else [labels[i] for i in pred.index.tolist()],
+        "index": pred.index,
+        "vertex": region_vertices_of(scene, labels, pred.index, pts[:, :2]),
+        "confidence": np.round(conf.astype(np.float64), 5),
+        "probabilities": (
+            np.round(pred.probabilities.astype(np.float64), 5) if probabilities else None
+        ),
+        "revision": scene.revision,
+    }
+    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def regions_json(scene: Scene, raw: bytes, limits: Limits) -> bytes:
+    """A region query from its raw JSON body to the JSON answer (HTTP and zenoh alike)."""
+    pts, probabilities, compact = parse_region_query(raw)
+    _check_count(len(pts), limits)
+    return _regions_answer(scene, pts, probabilities, compact)
 
 
 def infer_objects(scene: Scene, req: ObjectQuery, limits: Limits) -> ObjectResult:
@@ -369,7 +442,7 @@ def robot_region(scene: Scene, robot: str, pose: RobotPose) -> RobotRegion:
     return RobotRegion(
         robot=robot,
         position=pos,
-        region=res.region[0],
+        region=res.region_labels()[0],
         index=res.index[0],
         vertex=res.vertex[0],
         confidence=res.confidence[0],

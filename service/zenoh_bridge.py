@@ -40,7 +40,6 @@ from topofield_client.models import (
     LocalizeRequest,
     ObjectQuery,
     PlanRequest,
-    RegionQuery,
     RobotPose,
 )
 from topofield_client.zenoh import key as make_key
@@ -55,16 +54,14 @@ __all__ = ["RESOURCES", "ZenohBridge"]
 log = logging.getLogger(__name__)
 
 RESOURCES = ("regions", "objects", "localize", "plan", "topomap")
+RAW_BODY = frozenset({"regions"})
+"""Resources whose handler reads the raw payload itself (the fast JSON path of many points)."""
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 
 def _handlers(limits: ops.Limits) -> dict[str, Callable[[Scene, Any], bytes]]:
-    def regions(scene: Scene, body: Any) -> bytes:
-        return (
-            ops.infer_regions(scene, RegionQuery.model_validate(body), limits)
-            .model_dump_json()
-            .encode()
-        )
+    def regions(scene: Scene, raw: Any) -> bytes:  # the raw payload (RAW_BODY)
+        return ops.regions_json(scene, raw or b"", limits)
 
     def objects(scene: Scene, body: Any) -> bytes:
         return (
@@ -230,7 +227,7 @@ class ZenohBridge:
         except RuntimeError:  # shutting down
             self._reply_error(query, self.key(scene_id, resource), RuntimeError("shutting down"))
 
-    def _body(self, query: zenoh.Query) -> Any:
+    def _raw(self, query: zenoh.Query) -> bytes | None:
         if query.payload is None:
             return None
         raw = query.payload.to_bytes()
@@ -238,14 +235,18 @@ class ZenohBridge:
             raise TooLargeError(
                 f"query payload is {len(raw)} bytes, more than {self.settings.max_body_bytes}"
             )
-        return ops.loads_strict(raw) if raw.strip() else None
+        return raw
+
+    def _body(self, query: zenoh.Query) -> Any:
+        raw = self._raw(query)
+        return ops.loads_strict(raw) if raw is not None and raw.strip() else None
 
     def _answer(self, scene_id: str, resource: str, query: zenoh.Query) -> None:
         k = self.key(scene_id, resource)
         try:
             with query:
                 try:
-                    body = self._body(query)
+                    body = self._raw(query) if resource in RAW_BODY else self._body(query)
                     if resource == "topomap" and body is None:
                         fmt = query.parameters.get("format")
                         body = {"format": fmt} if fmt else None

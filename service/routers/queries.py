@@ -13,11 +13,10 @@ from topofield_client.models import (
     LocalizeResult,
     ObjectQuery,
     ObjectResult,
-    RegionQuery,
     RegionResult,
 )
 from topofield_service import operations as ops
-from topofield_service.deps import ReadAuth, SceneDep, StateDep
+from topofield_service.deps import ReadAuth, SceneDep, StateDep, json_bytes_response
 from topofield_service.problems import PROBLEM_RESPONSES, ServiceError, TooLargeError
 
 __all__ = ["router"]
@@ -27,11 +26,51 @@ router = APIRouter(
 )
 
 
-@router.post("/{scene_id}/regions", response_model=RegionResult)
-async def infer_regions(body: RegionQuery, scene: SceneDep, state: StateDep) -> Response:
+SMALL_BODY = 512
+"""Region queries with a body up to this many bytes (a few points) may run on the event loop
+(:meth:`ServiceState.run_small`)."""
+
+
+def _json_body_type(request: Request) -> None:
+    """415 unless the body is JSON (no Content-Type is taken as JSON, as FastAPI does)."""
+    ctype = request.headers.get("content-type")
+    if ctype is None:
+        return
+    msg = Message()
+    msg["content-type"] = ctype
+    sub = msg.get_content_subtype()
+    if msg.get_content_maintype() != "application" or not (sub == "json" or sub.endswith("+json")):
+        raise ServiceError(
+            f"send application/json, not {msg.get_content_type()}",
+            status=415,
+            slug="unsupported-media-type",
+        )
+
+
+@router.post(
+    "/{scene_id}/regions",
+    response_model=RegionResult,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": "#/components/schemas/RegionQuery"}}
+            },
+        }
+    },
+)
+async def infer_regions(request: Request, scene: SceneDep, state: StateDep) -> Response:
     """Region of each point (paper: position attribute inference): label, label index, the
-    map's region vertex and per-region probabilities. 413 beyond the per-request point limit."""
-    return await state.run_json(ops.infer_regions, scene, body, state.limits)
+    map's region vertex and per-region probabilities (``compact``: no label string per point,
+    probabilities only when asked for). 413 beyond the per-request point limit."""
+    # The body is read as bytes and parsed on the worker thread straight into arrays (orjson,
+    # with the RegionQuery model's checks), and the answer is written from the arrays: for
+    # 100k points FastAPI's body parsing and the model's validation cost more than the field.
+    _json_body_type(request)
+    raw = await request.body()
+    run = state.run_small if len(raw) <= SMALL_BODY else state.run
+    data = await run(ops.regions_json, scene, raw, state.limits)
+    return json_bytes_response(data)
 
 
 @router.post("/{scene_id}/objects", response_model=ObjectResult)

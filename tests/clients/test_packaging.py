@@ -18,7 +18,7 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 CLIENTS = REPO / "clients"
-ALLOWED = {"httpx", "pydantic", "zenoh", "topofield_client"}
+ALLOWED = {"httpx", "pydantic", "zenoh", "orjson", "topofield_client"}  # zenoh, orjson: extras
 FIRST_PARTY = {"topofield", "topofield_service", "topofield_client"}
 # imported only behind a check that it is installed (not a dependency)
 OPTIONAL = {"tinycudann"}  # topofield/field/tcnn.py: the optional CUDA hash-grid backend

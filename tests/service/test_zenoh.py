@@ -75,7 +75,7 @@ def test_plan_and_its_errors(zclient: Any, live: Live, topomap_doc: dict[str, An
 def test_errors_reply_and_the_queryable_survives(zclient: Any) -> None:
     with pytest.raises(InvalidInputError) as err:
         zclient.regions("small", [[float("nan"), 0.0, 1.0]])  # json.dumps writes NaN
-    assert "NaN" in err.value.detail
+    assert "points.0.0" in err.value.detail and "finite" in err.value.detail
     with pytest.raises(InvalidInputError):
         zclient.regions("small", [[1.0, 2.0]])
     with pytest.raises(PayloadTooLargeError):
