@@ -41,15 +41,28 @@ FORMATS: dict[str, Callable[..., Scan]] = {
     "replica": _lazy("replica", "read_replica"),
     "scannet": _lazy("scannet", "read_scannet"),
     "matterport3d": _lazy("matterport", "read_matterport"),
+    "rosbag": _lazy("rosbag", "read_rosbag"),
+    "record3d": _lazy("record3d", "read_record3d"),
 }
 """Format name -> reader ``(path, regions=None, **options) -> Scan``."""
 
 
 def detect_format(path: str | Path) -> str:
-    """Guess a scan directory's format from the files it holds."""
+    """Guess a scan's format from the files it holds (a directory, a ``.bag`` or ``.r3d``)."""
     p = Path(path)
     if not p.exists():
         raise ScanFormatError("scan directory not found", p)
+    if p.is_file():
+        if p.suffix == ".bag":
+            return "rosbag"
+        if p.suffix == ".r3d":
+            return "record3d"
+        raise ScanFormatError(
+            "a scan file must be a ROS 1 .bag or a Record3D .r3d (other scans are directories)",
+            p,
+        )
+    if (p / "metadata.yaml").is_file():
+        return "rosbag"
     if is_native(p):
         return "native"
     if (p / "traj.txt").is_file() and (p / "results").is_dir():
