@@ -144,3 +144,50 @@ def write_matterport(scan: Scan, out: Path, house: str = "house0") -> Path:
             vid += 1
     (out / "house_segmentations" / f"{house}.house").write_text("\n".join(rec) + "\n")
     return out
+
+
+def write_record3d(scan: Scan, out: Path, color_scale: int = 2) -> Path:
+    """A Record3D ``.r3d`` zip: colour JPEGs at ``color_scale`` x the depth size, K of the
+    colour image column-major, ARKit poses (OpenGL camera axes, y-up world) as quaternion +
+    position, LZFSE float32 depth and uint8 confidence (2 where there is depth, one low-
+    confidence patch per frame whose depth is garbage)."""
+    import io
+    import zipfile
+
+    import lzfse
+    from PIL import Image
+
+    from topofield.scan.formats.record3d import ARKIT_TO_WORLD, GL_TO_CV
+    from topofield.scan.formats.rosbag import matrix_to_quat
+
+    k = scan.intrinsics[0]
+    kc = k.scaled(k.width * color_scale, k.height * color_scale)
+    poses = []
+    for p in scan.poses:
+        arkit = ARKIT_TO_WORLD.T @ p @ GL_TO_CV
+        poses.append([*matrix_to_quat(arkit[:3, :3]).tolist(), *arkit[:3, 3].tolist()])
+    meta = {
+        "w": kc.width,
+        "h": kc.height,
+        "dw": k.width,
+        "dh": k.height,
+        "fps": 30,
+        "K": [kc.fx, 0.0, 0.0, 0.0, kc.fy, 0.0, kc.cx, kc.cy, 1.0],
+        "initPose": poses[0],
+        "poses": poses,
+        "cameraType": 1,
+    }
+    with zipfile.ZipFile(out, "w") as zf:
+        zf.writestr("metadata", json.dumps(meta))
+        for i, frame in enumerate(scan):
+            big = np.repeat(np.repeat(frame.rgb, color_scale, axis=0), color_scale, axis=1)
+            buf = io.BytesIO()
+            Image.fromarray(big).save(buf, format="JPEG", quality=95)
+            zf.writestr(f"rgbd/{i}.jpg", buf.getvalue())
+            depth = frame.depth.astype("<f4").copy()
+            conf = np.where(depth > 0, 2, 0).astype(np.uint8)
+            depth[:8, :8] = 7.5  # a low-confidence patch: must be dropped
+            conf[:8, :8] = 0
+            zf.writestr(f"rgbd/{i}.depth", lzfse.compress(depth.tobytes()))
+            zf.writestr(f"rgbd/{i}.conf", lzfse.compress(conf.tobytes()))
+    return out

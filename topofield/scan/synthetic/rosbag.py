@@ -172,7 +172,7 @@ def write_scan_bag(
     scan: Scan,
     out: str | Path,
     storage: Literal["mcap", "sqlite3", "ros1"] = "mcap",
-    depth: Literal["32FC1", "16UC1", "compressedDepth"] = "32FC1",
+    depth: Literal["32FC1", "16UC1", "compressedDepth", "mono8"] = "32FC1",
     color: Literal["rgb8", "bgr8", "jpeg", "png"] = "rgb8",
     color_scale: int = 1,
     rate: float = 15.0,
@@ -262,6 +262,9 @@ def write_scan_bag(
                 if depth == "32FC1":
                     arr = np.where(d > 0, d, np.nan).astype(np.float32)
                     bag.write(DEPTH_TOPIC, "sensor_msgs/msg/Image", t, _image(bag, stamp, OPTICAL_FRAME, arr, "32FC1"))
+                elif depth == "mono8":  # a depth visualisation, not depth: readers refuse it
+                    arr = np.clip(d * 25.0, 0, 255).astype(np.uint8)
+                    bag.write(DEPTH_TOPIC, "sensor_msgs/msg/Image", t, _image(bag, stamp, OPTICAL_FRAME, arr, "mono8"))
                 elif depth == "16UC1":
                     arr = np.rint(d * 1000.0).astype(np.uint16)
                     bag.write(DEPTH_TOPIC, "sensor_msgs/msg/Image", t, _image(bag, stamp, OPTICAL_FRAME, arr, "16UC1"))

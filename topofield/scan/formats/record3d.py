@@ -1,0 +1,156 @@
+"""Record3D ``.r3d`` captures (iPhone / iPad LiDAR) as scans.
+
+An ``.r3d`` file is a zip archive:
+
+```
+metadata            JSON: "w", "h" (colour size), "dw", "dh" (depth size), "fps",
+                    "K" (3x3 intrinsics of the colour image, column-major, 9 numbers),
+                    "poses": one [qx, qy, qz, qw, px, py, pz] per frame
+rgbd/<i>.jpg        colour
+rgbd/<i>.depth      LZFSE-compressed float32 depth, metres, dh x dw
+rgbd/<i>.conf       LZFSE-compressed uint8 confidence (0 low, 1 medium, 2 high), dh x dw
+```
+
+Poses are ARKit's: camera-to-world with OpenGL camera axes (x right, y up, z backward) in a
+world whose y axis points up (against gravity). They are converted once here to ours (OpenCV
+camera axes, z up): ``pose = W @ pose_arkit @ diag(1, -1, -1, 1)`` with ``W`` taking ARKit's
+(x, y, z) to our (x, -z, y). Depth readings whose confidence is below ``min_confidence`` count
+as missing; colour is resized to the depth's size and K scaled with it. LZFSE comes from the
+``lzfse`` package (bindings of Apple's reference implementation).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from topofield.errors import ScanFormatError
+from topofield.io import decode_rgb
+from topofield.scan.camera import Intrinsics, check_pose
+from topofield.scan.formats._common import resize_rgb
+from topofield.scan.frame import Frame
+from topofield.scan.regions import RegionLayout
+from topofield.scan.scan import Scan
+
+__all__ = ["ARKIT_TO_WORLD", "GL_TO_CV", "read_record3d"]
+
+ARKIT_TO_WORLD = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+)
+"""ARKit's y-up world to our z-up world."""
+GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+"""OpenGL camera axes to OpenCV camera axes (either way)."""
+
+
+def _decompress(data: bytes, where: str) -> bytes:
+    import lzfse
+
+    try:
+        return bytes(lzfse.decompress(data))
+    except Exception as exc:
+        raise ScanFormatError(f"cannot LZFSE-decompress ({exc})", where) from exc
+
+
+def _pose(values: Any, where: str) -> np.ndarray:
+    from topofield.scan.formats.rosbag import quat_to_matrix
+
+    v = np.asarray(values, dtype=np.float64)
+    if v.shape != (7,) or not np.all(np.isfinite(v)) or np.linalg.norm(v[:4]) < 1e-6:
+        raise ScanFormatError(
+            "a pose must be 7 finite numbers [qx, qy, qz, qw, px, py, pz]", where
+        )
+    m = np.eye(4)
+    m[:3, :3] = quat_to_matrix(v[:4])
+    m[:3, 3] = v[4:]
+    return check_pose(ARKIT_TO_WORLD @ m @ GL_TO_CV, where)
+
+
+def read_record3d(
+    path: str | Path, regions: RegionLayout | None = None, min_confidence: int = 2
+) -> Scan:
+    """Open a Record3D ``.r3d`` file. ``min_confidence``: the lowest depth confidence kept
+    (0, 1 or 2). A ``regions.json`` beside the file (``<name>.regions.json``) is used when
+    ``regions`` is None."""
+    path = Path(path)
+    where = str(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            if "metadata" not in names:
+                raise ScanFormatError("not a Record3D capture (no metadata entry)", path)
+            meta = json.loads(zf.read("metadata").decode("utf-8"))
+    except zipfile.BadZipFile as exc:
+        raise ScanFormatError(f"not a Record3D .r3d file (not a zip archive: {exc})", path) from exc
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ScanFormatError(f"metadata is not valid JSON ({exc})", path) from exc
+    if not isinstance(meta, dict):
+        raise ScanFormatError("metadata must be a JSON object", path)
+    try:
+        w, h = int(meta["w"]), int(meta["h"])
+        dw, dh = int(meta.get("dw", w)), int(meta.get("dh", h))
+        k = np.asarray(meta["K"], dtype=np.float64).reshape(3, 3).T  # column-major
+        color_intr = Intrinsics.from_matrix(k, w, h)
+        raw_poses = list(meta["poses"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ScanFormatError(f"malformed metadata ({type(exc).__name__}: {exc})", path) from exc
+    intr = color_intr.scaled(dw, dh) if (dw, dh) != (w, h) else color_intr
+    frames = sorted(
+        int(n[5:-6]) for n in names if n.startswith("rgbd/") and n.endswith(".depth")
+        and n[5:-6].isdigit()
+    )  # fmt: skip
+    if not frames:
+        raise ScanFormatError("the capture holds no rgbd/<i>.depth frames", path)
+    if len(raw_poses) < frames[-1] + 1:
+        raise ScanFormatError(
+            f"metadata has {len(raw_poses)} poses but frames go up to {frames[-1]}", path
+        )
+    for i in frames:
+        if f"rgbd/{i}.jpg" not in names:
+            raise ScanFormatError(f"frame {i} has depth but no rgbd/{i}.jpg", path)
+    poses = np.stack([_pose(raw_poses[i], f"{where} (pose {i})") for i in frames])
+    if regions is None:
+        side = path.with_name(path.stem + ".regions.json")
+        if side.is_file():
+            regions = RegionLayout.load(side)
+
+    def load(j: int) -> Frame:
+        i = frames[j]
+        loc = f"{where}: rgbd/{i}"
+        with zipfile.ZipFile(path) as zf:
+            rgb = decode_rgb(zf.read(f"rgbd/{i}.jpg"), f"{loc}.jpg")
+            depth_raw = _decompress(zf.read(f"rgbd/{i}.depth"), f"{loc}.depth")
+            conf_raw = (
+                _decompress(zf.read(f"rgbd/{i}.conf"), f"{loc}.conf")
+                if f"rgbd/{i}.conf" in names
+                else None
+            )
+        if len(depth_raw) != dw * dh * 4:
+            raise ScanFormatError(
+                f"depth holds {len(depth_raw)} bytes, not {dw}x{dh} float32", f"{loc}.depth"
+            )
+        depth = np.frombuffer(depth_raw, dtype="<f4").reshape(dh, dw).astype(np.float32)
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
+        if conf_raw is not None:
+            if len(conf_raw) != dw * dh:
+                raise ScanFormatError(
+                    f"confidence holds {len(conf_raw)} bytes, not {dw}x{dh}", f"{loc}.conf"
+                )
+            conf = np.frombuffer(conf_raw, dtype=np.uint8).reshape(dh, dw)
+            depth = np.where(conf >= min_confidence, depth, 0.0).astype(np.float32)
+        return Frame(j, f"{i:06d}", resize_rgb(rgb, dw, dh), depth, poses[j], intr)
+
+    return Scan(
+        name=path.stem,
+        frame_names=[f"{i:06d}" for i in frames],
+        poses=poses,
+        intrinsics=[intr] * len(frames),
+        loader=load,
+        regions=regions,
+        depth_range=(0.05, 6.0),
+        source=path,
+        format="record3d",
+    )
