@@ -57,6 +57,81 @@ def _scan_check(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def _bag_options(args: argparse.Namespace) -> dict[str, object]:
+    """The rosbag reader's options given on the command line (others keep their defaults)."""
+    names = {
+        "color_topic": "color_topic",
+        "depth_topic": "depth_topic",
+        "info_topic": "info_topic",
+        "pose_topic": "pose_topic",
+        "frame": "fixed_frame",
+        "camera_frame": "camera_frame",
+        "pair_tolerance": "pair_tolerance",
+        "min_interval": "min_interval",
+        "min_translation": "min_translation",
+        "min_rotation": "min_rotation_deg",
+        "max_frames": "max_frames",
+    }
+    return {
+        opt: getattr(args, arg) for arg, opt in names.items() if getattr(args, arg, None) is not None
+    }
+
+
+def _add_bag_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("ROS bags (see `topofield scan topics BAG`)")
+    g.add_argument("--color-topic", default=None, help="sensor_msgs/Image or CompressedImage")
+    g.add_argument("--depth-topic", default=None, help="depth registered to the colour camera")
+    g.add_argument("--info-topic", default=None, help="sensor_msgs/CameraInfo of that camera")
+    g.add_argument("--pose-topic", default=None, help="optional PoseStamped / Odometry topic")
+    g.add_argument("--frame", default=None, help="fixed TF frame of the poses (default: map)")
+    g.add_argument("--camera-frame", default=None, help="default: the depth images' frame_id")
+    g.add_argument("--pair-tolerance", type=float, default=None, help="seconds (default 0.02)")
+    g.add_argument("--min-interval", type=float, default=None, help="seconds between frames")
+    g.add_argument("--min-translation", type=float, default=None, help="metres between frames")
+    g.add_argument("--min-rotation", type=float, default=None, help="degrees between frames")
+    g.add_argument("--max-frames", type=int, default=None)
+
+
+def _scan_import(args: argparse.Namespace) -> int:
+    from topofield.scan.formats import detect_format, open_scan, write_native
+
+    fmt = detect_format(args.source) if args.format == "auto" else args.format
+    if fmt == "rosbag":
+        from topofield.scan.formats.rosbag import BagImportConfig, import_rosbag
+        from topofield.scan.regions import RegionLayout
+
+        cfg = BagImportConfig(**_bag_options(args), progress=not args.quiet)  # type: ignore[arg-type]
+        regions = RegionLayout.load(args.regions) if args.regions else None
+        rep = import_rosbag(args.source, args.out, cfg, regions)
+        print(
+            f"wrote {args.out}: {rep.frames} frames ({rep.pairs} colour/depth pairs, "
+            f"{rep.without_pose} without a pose) from {rep.color_topic} + {rep.depth_topic}, "
+            f"camera {rep.camera_frame} in {rep.fixed_frame}; {rep.frames / max(rep.seconds, 1e-9):.1f} "
+            f"frames/s, {rep.bytes_read / 1e6 / max(rep.seconds, 1e-9):.1f} MB/s"
+        )
+        return 0
+    scan = open_scan(args.source, format=fmt, regions=args.regions)
+    write_native(scan, args.out)
+    print(f"wrote {args.out}: {len(scan)} frames from {fmt} {args.source}")
+    return 0
+
+
+def _scan_topics(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from topofield.scan.formats.rosbag import bag_topics
+
+    topics = bag_topics(args.bag)
+    if args.json:
+        print(json.dumps([asdict(t) for t in topics], indent=1))
+        return 0
+    width = max((len(t.topic) for t in topics), default=5)
+    for t in topics:
+        mark = "" if t.kind == "other" else f"  [{t.kind}]"
+        print(f"{t.topic:<{width}}  {t.count:>7}  {t.msgtype}{mark}")
+    return 0
+
+
 def _add_scan(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="create and validate scans")
     ss = p.add_subparsers(dest="scan_cmd", required=True)
@@ -83,6 +158,20 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--max-frames", type=int, default=60)
     c.add_argument("--json", action="store_true")
     c.set_defaults(func=_scan_check)
+    im = ss.add_parser(
+        "import", help="write a ROS bag, Record3D .r3d or dataset scan as a native scan"
+    )
+    im.add_argument("source", help="a .bag file, ROS 2 bag directory, .r3d or scan directory")
+    im.add_argument("out", help="output native scan directory")
+    im.add_argument("--format", default="auto")
+    im.add_argument("--regions", default=None, help="a regions.json to store with the scan")
+    im.add_argument("--quiet", action="store_true")
+    _add_bag_arguments(im)
+    im.set_defaults(func=_scan_import)
+    tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")
+    tp.add_argument("bag")
+    tp.add_argument("--json", action="store_true")
+    tp.set_defaults(func=_scan_topics)
 
 
 DEFAULT_STORE = "store"
@@ -107,7 +196,8 @@ def _build(args: argparse.Namespace) -> int:
     from topofield.topomap.validators import ValidatorConfig
 
     logging.basicConfig(level=logging.WARNING)
-    options = {"intrinsics": args.intrinsics} if args.intrinsics else {}
+    options: dict[str, object] = {"intrinsics": args.intrinsics} if args.intrinsics else {}
+    options.update(_bag_options(args))
     scan = open_scan(args.scan, format=args.format, regions=args.regions, **options)
     targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder)
     if args.clip_model:
@@ -376,6 +466,7 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-eval", action="store_true")
     b.add_argument("--quiet", action="store_true")
+    _add_bag_arguments(b)
     b.set_defaults(func=_build)
 
     u = sub.add_parser(

@@ -241,3 +241,25 @@ def test_bag_build_matches_the_native_build(
     assert acc["native"] > 0.4, acc  # well above chance (4 rooms), so the comparison means something
     assert abs(acc["bag"] - acc["native"]) <= 0.01, acc
     shutil.rmtree(tmp_path / "store")
+
+
+def test_cli_scan_topics_and_import(
+    bags: dict[str, Path], tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from topofield.cli import main
+    from topofield.scan.synthetic.rosbag import _inverse, _odom_in_map
+
+    assert main(["scan", "topics", str(bags["sqlite3"])]) == 0
+    out = capsys.readouterr().out
+    assert "/camera/color/image_raw/compressed" in out and "[compressed_image]" in out
+    assert "[camera_info]" in out and "/tf_static" in out
+    args = ["scan", "import", str(bags["sqlite3"]), str(tmp_path / "odom"), "--quiet"]
+    assert main([*args, "--frame", "odom", "--depth-topic", DEPTH_TOPIC, "--max-frames", "8"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    scan = read_native(tmp_path / "odom")
+    native = read_native(tiny_scan_dir)
+    assert len(scan) == 8
+    # in odom, not map: the REP 105 map -> odom transform is left out
+    np.testing.assert_allclose(scan.poses[0], _inverse(_odom_in_map()) @ native.poses[0], atol=1e-6)
+    assert main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
+    assert "no TF path" in capsys.readouterr().err
