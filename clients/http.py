@@ -22,10 +22,15 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
+import os
 import socket
+import tarfile
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Generic, TypeVar
 from urllib.parse import quote
 
@@ -50,6 +55,8 @@ from topofield_client.models import (
     PlanResult,
     Readiness,
     RegionResult,
+    ScanPublic,
+    ScansPublic,
     SceneCreate,
     ScenePublic,
     ScenesPublic,
@@ -472,6 +479,71 @@ class TopoFieldClient:
     ) -> JobPublic:
         """Queue posed RGB-D frames for a map update; returns the job."""
         return self._send(self._req.add_frames(scene_id, frames, instance_labels))
+
+    # --- uploaded scans ------------------------------------------------------------------------
+    def upload_scan(
+        self,
+        path: str | os.PathLike[str],
+        progress: Callable[[int, int], Any] | None = None,
+        chunk_size: int = 1 << 20,
+    ) -> ScanPublic:
+        """Upload a scan (``POST /v1/scans``): a ROS 1 ``.bag``, a Record3D ``.r3d``, a
+        ``.tar`` / ``.tar.gz`` of a scan, or a directory (a native scan or a ROS 2 bag; sent as
+        a tar written to a temporary file first). The file is streamed in ``chunk_size``
+        pieces, never read whole; ``progress(sent_bytes, total_bytes)`` is called after each.
+        Returns the accepted scan with its check report (build it with
+        ``create_scene(scene_id, scan_id=...)``)."""
+        src = Path(path)
+        with contextlib.ExitStack() as stack:
+            if src.is_dir():
+                tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="topofield-up-"))
+                archive = Path(tmp) / f"{src.name}.tar"
+                with tarfile.open(archive, "w") as tf:
+                    tf.add(src, arcname=src.name)
+                src_file = archive
+            else:
+                src_file = src
+            total = src_file.stat().st_size
+
+            def body() -> Any:
+                sent = 0
+                with open(src_file, "rb") as f:
+                    while chunk := f.read(chunk_size):
+                        sent += len(chunk)
+                        yield chunk
+                        if progress is not None:
+                            progress(sent, total)
+
+            try:
+                resp = self._http.post(
+                    "/v1/scans",
+                    params={"filename": Path(path).name[:255]},
+                    content=body(),
+                    headers={
+                        "Content-Type": "application/octet-stream",
+                        "Content-Length": str(total),
+                    },
+                )
+            except httpx.TimeoutException as exc:
+                raise TopoFieldTimeoutError(f"POST /v1/scans: {exc}") from exc
+            except httpx.TransportError as exc:
+                raise TopoFieldConnectionError(f"POST /v1/scans: {exc}") from exc
+        _raise_for(resp, ())
+        return ScanPublic.model_validate_json(resp.content)
+
+    def list_scans(self) -> list[ScanPublic]:
+        """The uploaded scans (``GET /v1/scans``)."""
+        return self._send(
+            _Call("GET", "/v1/scans", lambda r: ScansPublic.model_validate_json(r.content).scans)
+        )
+
+    def get_scan(self, scan_id: str) -> ScanPublic:
+        """One uploaded scan with its check report."""
+        return self._send(_Call("GET", f"/v1/scans/{_seg(scan_id)}", _model(ScanPublic)))
+
+    def delete_scan(self, scan_id: str) -> None:
+        """Delete an uploaded scan."""
+        return self._send(_Call("DELETE", f"/v1/scans/{_seg(scan_id)}", _none))
 
 
 class AsyncTopoFieldClient:

@@ -61,6 +61,8 @@ __all__ = [
     "SceneCreate",
     "ScenePublic",
     "ScenesPublic",
+    "ScanPublic",
+    "ScansPublic",
     "SyntheticSpec",
     "TextMatchPublic",
     "TopoMapNodeLink",
@@ -185,7 +187,13 @@ class SceneCreate(_Wire):
 
     model_config = ConfigDict(
         **_Wire.model_config,
-        json_schema_extra={"oneOf": [_given("scan_path", "string"), _given("synthetic", "object")]},
+        json_schema_extra={
+            "oneOf": [
+                _given("scan_path", "string"),
+                _given("synthetic", "object"),
+                _given("scan_id", "string"),
+            ]
+        },
     )
 
     scene_id: SceneId
@@ -193,6 +201,8 @@ class SceneCreate(_Wire):
     """A scan directory on the server, inside its allowed scan root."""
     synthetic: SyntheticSpec | None = None
     """Generate a synthetic apartment instead of reading a scan."""
+    scan_id: SceneId | None = None
+    """A scan uploaded with ``POST /v1/scans``."""
     build: BuildOptions = Field(default_factory=BuildOptions)
     replace: StrictBool = False
     """Rebuild a scene that exists (it keeps serving its old bundle until the new one is
@@ -200,8 +210,9 @@ class SceneCreate(_Wire):
 
     @model_validator(mode="after")
     def _one_source(self) -> SceneCreate:
-        if (self.scan_path is None) == (self.synthetic is None):
-            raise ValueError("give exactly one of scan_path and synthetic")
+        given = [x is not None for x in (self.scan_path, self.synthetic, self.scan_id)]
+        if sum(given) != 1:
+            raise ValueError("give exactly one of scan_path, synthetic and scan_id")
         return self
 
 
@@ -622,3 +633,32 @@ def point_lists(points: Any) -> list[list[float]]:
     ):
         points = [points]
     return [list(p) for p in points]
+
+
+# --- uploaded scans -------------------------------------------------------------------------
+
+
+class ScanPublic(_Out):
+    """A scan uploaded with ``POST /v1/scans`` (kept as a native scan on the server)."""
+
+    scan_id: str
+    """Pass it as ``scan_id`` to ``POST /v1/scenes`` to build a scene from this scan."""
+    filename: str | None = None
+    """The name the client gave the upload (informational)."""
+    source_format: str
+    """What was uploaded: ``native``, ``rosbag1``, ``rosbag2`` or ``record3d``."""
+    frames: int
+    upload_bytes: int
+    size_bytes: int
+    """Size of the native scan kept on the server."""
+    created: str
+    report: dict[str, Any] | None = None
+    """The ``scan check`` report (depth, trajectory, reprojection, regions); left out of
+    lists."""
+
+
+class ScansPublic(_Out):
+    """The uploaded scans."""
+
+    scans: list[ScanPublic]
+    count: int

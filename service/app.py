@@ -58,6 +58,7 @@ from topofield_service.problems import (
 )
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.routers import frames, jobs, plan, queries, scenes, topomap
+from topofield_service.routers import scans
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
@@ -195,11 +196,16 @@ class BodyLimitMiddleware(HTTPMiddleware):
     """Refuse request bodies over ``max_bytes`` with 413: at once when Content-Length says so
     (the body is never read), else as soon as the streamed body passes the limit."""
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    def __init__(
+        self, app: ASGIApp, max_bytes: int, overrides: dict[str, int] | None = None
+    ) -> None:
         super().__init__(app)
         self.max_bytes = max_bytes
+        self.overrides = overrides or {}
+        """Path -> its own limit (the scan upload route streams larger bodies to disk)."""
 
     async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        limit = self.overrides.get(scope.get("path", ""), self.max_bytes)
         length = None
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
@@ -207,7 +213,6 @@ class BodyLimitMiddleware(HTTPMiddleware):
                     length = int(value)
                 except ValueError:
                     length = None
-        limit = self.max_bytes
         if length is not None and length > limit:
             p = problem(
                 413,
@@ -388,11 +393,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     metrics = ServiceMetrics(lambda: app.state.topofield)
     app.state.metrics = metrics
     install_problem_handlers(app)
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.max_body_bytes,
+        overrides={"/v1/scans": settings.max_upload_bytes},
+    )
     app.add_middleware(ServerTimingMiddleware)
     app.add_middleware(RequestMiddleware, metrics=metrics, routes=app.router)  # outermost
     for module in (scenes, jobs, queries, topomap, plan, frames):
         app.include_router(module.router)
+    app.include_router(scans.router)
 
     @app.get("/healthz", tags=["health"], responses=SERVER_PROBLEM_RESPONSES)
     async def read_health() -> Health:

@@ -61,6 +61,13 @@ class Settings(BaseSettings):
     """Largest image a request may carry, bytes (decoded; more: 413)."""
     max_body_bytes: int = Field(64 * 1024 * 1024, ge=4096)
     """Largest request body, bytes (more: 413, refused before the body is read)."""
+    max_upload_bytes: int = Field(4 * 1024**3, ge=4096)
+    """Largest scan upload (``POST /v1/scans``), bytes; it is streamed to disk, never held in
+    memory (more: 413). This route alone is exempt from ``max_body_bytes``."""
+    max_unpacked_bytes: int = Field(16 * 1024**3, ge=4096)
+    """Most bytes an uploaded archive may unpack to (a tar bomb stops there: 422)."""
+    max_archive_members: int = Field(200_000, ge=1)
+    """Most members (files and folders) an uploaded archive may hold (more: 422)."""
     api_token: SecretStr | None = None
     """When set, mutating routes need ``Authorization: Bearer <token>`` (RFC 6750: 401 with
     ``WWW-Authenticate: Bearer`` without it, 401 with ``error="invalid_token"`` when wrong)."""

@@ -117,6 +117,12 @@ async def create_scene(body: SceneCreate, state: StateDep, response: Response) -
     if body.scene_id == SCANS_DIR:
         raise ServiceError(f"scene id {SCANS_DIR!r} is reserved", status=422, slug="invalid-input")
     scan_path = _scan_path(state, body.scan_path) if body.scan_path is not None else None
+    if body.scan_id is not None:  # an uploaded scan (POST /v1/scans)
+        from topofield_service.routers.scans import uploads_of
+
+        uploads = uploads_of(state.store.root, state.settings)
+        await run_in_threadpool(uploads.record, body.scan_id)  # 404 when unknown
+        scan_path = uploads.path(body.scan_id)
     if body.build.scan_format != "auto" and body.build.scan_format not in FORMATS:
         raise ServiceError(
             f"unknown scan format {body.build.scan_format!r}; known: auto, {', '.join(sorted(FORMATS))}",
