@@ -57,8 +57,7 @@ from topofield_service.problems import (
     problem_response,
 )
 from topofield_service.registry import SceneRegistry, ServiceStore
-from topofield_service.routers import frames, jobs, plan, queries, scenes, topomap
-from topofield_service.routers import scans
+from topofield_service.routers import frames, jobs, plan, queries, scans, scenes, topomap
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 

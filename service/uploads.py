@@ -231,8 +231,9 @@ class UploadStore:
             scan = open_scan(native, format="native")
             report = check_scan(scan, max_frames=30)
         except TopoFieldError as exc:
-            raise UploadError(f"not a usable scan: {exc}".replace(str(work), "<upload>"),
-                              slug="invalid-scan") from exc
+            raise UploadError(
+                f"not a usable scan: {exc}".replace(str(work), "<upload>"), slug="invalid-scan"
+            ) from exc
         if not report.ok:
             raise UploadError(
                 "the scan fails `scan check`: " + "; ".join(report.problems),

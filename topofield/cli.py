@@ -73,7 +73,9 @@ def _bag_options(args: argparse.Namespace) -> dict[str, object]:
         "max_frames": "max_frames",
     }
     return {
-        opt: getattr(args, arg) for arg, opt in names.items() if getattr(args, arg, None) is not None
+        opt: getattr(args, arg)
+        for arg, opt in names.items()
+        if getattr(args, arg, None) is not None
     }
 
 

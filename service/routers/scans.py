@@ -12,7 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
-from topofield_client.models import SCENE_ID_PATTERN, ScanPublic, ScansPublic
+from topofield_client.models import ScanPublic, ScansPublic
 from topofield_service.deps import ReadAuth, StateDep, WriteAuth
 from topofield_service.problems import PROBLEM_RESPONSES
 from topofield_service.settings import Settings
@@ -41,8 +41,6 @@ def uploads_of(store_root: Path, settings: Settings) -> UploadStore:
         return _STORES[root]
 
 
-
-
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
@@ -51,7 +49,9 @@ def uploads_of(store_root: Path, settings: Settings) -> UploadStore:
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
         }
     },
 )

@@ -14,7 +14,7 @@ import pytest
 from tests.scan.fixtures import write_record3d
 from tests.scan.test_formats import assert_reprojection_consistent
 from topofield.errors import ScanFormatError
-from topofield.scan.camera import backproject, project
+from topofield.scan.camera import project
 from topofield.scan.formats import detect_format, open_scan, read_native
 from topofield.scan.formats.rosbag import (
     BagImportConfig,
@@ -130,7 +130,10 @@ def test_bad_bags_say_what_is_wrong(
     path = bags["mcap"]
     with pytest.raises(ScanFormatError, match=r"depth topic /nope is not in the bag.*image_raw"):
         import_rosbag(path, tmp_path / "a", BagImportConfig(depth_topic="/nope"))
-    with pytest.raises(ScanFormatError, match=r"no TF path from the fixed frame 'earth' to the camera frame 'camera_color_optical_frame'"):
+    with pytest.raises(
+        ScanFormatError,
+        match=r"no TF path from the fixed frame 'earth' to the camera frame 'camera_color_optical_frame'",
+    ):
         import_rosbag(path, tmp_path / "a", BagImportConfig(fixed_frame="earth"))
     with pytest.raises(ScanFormatError, match=r"within 0 ms"):
         import_rosbag(path, tmp_path / "a", BagImportConfig(pair_tolerance=1e-6))
@@ -219,7 +222,7 @@ def test_bag_build_matches_the_native_build(
     from topofield.targets.config import TargetConfig
 
     native = read_native(tiny_scan_dir)
-    fc, tc = get_preset("cpu")
+    _fc, tc = get_preset("cpu")
     config = BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=1, pixel_probability=0.2),
         train_config=dataclasses.replace(tc, batch_size=1024, epochs=1, samples_per_epoch=8192),
@@ -238,7 +241,9 @@ def test_bag_build_matches_the_native_build(
         res = build_scene(scan, sid, store, config)
         acc[sid] = res.metrics["evaluation"]["region_accuracy"]
     print("region accuracy", acc)
-    assert acc["native"] > 0.4, acc  # well above chance (4 rooms), so the comparison means something
+    assert acc["native"] > 0.4, (
+        acc
+    )  # well above chance (4 rooms), so the comparison means something
     assert abs(acc["bag"] - acc["native"]) <= 0.01, acc
     shutil.rmtree(tmp_path / "store")
 
@@ -261,5 +266,7 @@ def test_cli_scan_topics_and_import(
     assert len(scan) == 8
     # in odom, not map: the REP 105 map -> odom transform is left out
     np.testing.assert_allclose(scan.poses[0], _inverse(_odom_in_map()) @ native.poses[0], atol=1e-6)
-    assert main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
+    assert (
+        main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
+    )
     assert "no TF path" in capsys.readouterr().err

@@ -104,7 +104,12 @@ def test_uploads_of_each_kind_are_accepted(
     r3d = write_record3d(native, tmp_path / "phone.r3d")
     seen: list[tuple[int, int]] = []
     got = {}
-    for name, path in (("native", tmp_path / "native.tar.gz"), ("rosbag1", bag), ("rosbag2", ros2), ("record3d", r3d)):
+    for name, path in (
+        ("native", tmp_path / "native.tar.gz"),
+        ("rosbag1", bag),
+        ("rosbag2", ros2),
+        ("record3d", r3d),
+    ):
         scan = client.upload_scan(path, progress=lambda s, t: seen.append((s, t)), chunk_size=65536)
         assert scan.source_format == name and scan.frames == len(native)
         assert scan.report is not None and scan.report["ok"]
@@ -146,14 +151,30 @@ def _hostile(tiny_scan_dir: Path, tmp_path: Path) -> dict[str, tuple[bytes, int,
     return {
         "traversal": (_tar([_file("../evil.txt", b"x")]), 422, "unsafe-archive"),
         "absolute": (_tar([_file("/tmp/evil.txt", b"x")]), 422, "unsafe-archive"),
-        "symlink": (_tar([_special("tiny/link", tarfile.SYMTYPE, "/etc/passwd")]), 422, "unsafe-archive"),
-        "hardlink": (_tar([_file("a", b"x"), _special("tiny/b", tarfile.LNKTYPE, "/etc/passwd")]), 422, "unsafe-archive"),
+        "symlink": (
+            _tar([_special("tiny/link", tarfile.SYMTYPE, "/etc/passwd")]),
+            422,
+            "unsafe-archive",
+        ),
+        "hardlink": (
+            _tar([_file("a", b"x"), _special("tiny/b", tarfile.LNKTYPE, "/etc/passwd")]),
+            422,
+            "unsafe-archive",
+        ),
         "device": (_tar([_special("tiny/dev", tarfile.CHRTYPE)]), 422, "unsafe-archive"),
         "tar_bomb": (zeros, 422, "unpacked-too-large"),
-        "truncated_gzip": (gzip.compress(good)[: len(gzip.compress(good)) // 2], 422, "corrupt-archive"),
+        "truncated_gzip": (
+            gzip.compress(good)[: len(gzip.compress(good)) // 2],
+            422,
+            "corrupt-archive",
+        ),
         "wrong_magic": (b"\x89PNG\r\n\x1a\n" + b"\0" * 600, 415, "unsupported-upload"),
         "empty": (b"", 422, "empty-upload"),
-        "many_members": (_tar([_file(f"tiny/f{i}", b"") for i in range(MAX_MEMBERS + 5)]), 422, "too-many-members"),
+        "many_members": (
+            _tar([_file(f"tiny/f{i}", b"") for i in range(MAX_MEMBERS + 5)]),
+            422,
+            "too-many-members",
+        ),
         "bag_without_images": (nobag.read_bytes(), 422, "invalid-scan"),
         "r3d_bad_header": (b"PK\x03\x04" + b"\xff" * 200, 422, "invalid-scan"),
     }
@@ -224,7 +245,9 @@ def test_large_upload_streams_with_bounded_memory(
     peak.append(_rss_mb())
     assert scan.frames == 16 and scan.upload_bytes == path.stat().st_size
     grown = max(peak) - before
-    assert grown < 50, f"RSS grew by {grown:.0f} MB during a {scan.upload_bytes / 1e6:.0f} MB upload"
+    assert grown < 50, (
+        f"RSS grew by {grown:.0f} MB during a {scan.upload_bytes / 1e6:.0f} MB upload"
+    )
     client.delete_scan(scan.scan_id)
     # over the limit: 413 before the body is read (a raw request that never sends its body)
     import socket

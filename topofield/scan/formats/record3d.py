@@ -60,9 +60,7 @@ def _pose(values: Any, where: str) -> np.ndarray:
 
     v = np.asarray(values, dtype=np.float64)
     if v.shape != (7,) or not np.all(np.isfinite(v)) or np.linalg.norm(v[:4]) < 1e-6:
-        raise ScanFormatError(
-            "a pose must be 7 finite numbers [qx, qy, qz, qw, px, py, pz]", where
-        )
+        raise ScanFormatError("a pose must be 7 finite numbers [qx, qy, qz, qw, px, py, pz]", where)
     m = np.eye(4)
     m[:3, :3] = quat_to_matrix(v[:4])
     m[:3, 3] = v[4:]

@@ -41,6 +41,7 @@ it is asked to.
 from __future__ import annotations
 
 import io
+import itertools
 import shutil
 import struct
 import tempfile
@@ -217,9 +218,7 @@ def bag_topics(path: str | Path) -> list[TopicSummary]:
             counts[(c.topic, c.msgtype)] += int(c.msgcount)
     finally:
         reader.close()
-    return [
-        TopicSummary(t, m, n, _KINDS.get(m, "other")) for (t, m), n in sorted(counts.items())
-    ]
+    return [TopicSummary(t, m, n, _KINDS.get(m, "other")) for (t, m), n in sorted(counts.items())]
 
 
 def _describe(topics: list[TopicSummary], kinds: Iterable[str]) -> str:
@@ -230,8 +229,13 @@ def _describe(topics: list[TopicSummary], kinds: Iterable[str]) -> str:
 
 
 def _pick(
-    topics: list[TopicSummary], given: str | None, kinds: tuple[str, ...], what: str, flag: str,
-    path: Path, accept: Callable[[str], bool] = lambda _t: True,
+    topics: list[TopicSummary],
+    given: str | None,
+    kinds: tuple[str, ...],
+    what: str,
+    flag: str,
+    path: Path,
+    accept: Callable[[str], bool] = lambda _t: True,
 ) -> TopicSummary:
     if given is not None:
         for t in topics:
@@ -239,18 +243,22 @@ def _pick(
                 if t.kind not in kinds:
                     raise ScanFormatError(
                         f"{what} topic {given} is a {t.msgtype}, not one of "
-                        f"{', '.join(k for k in kinds)} topics", path
+                        f"{', '.join(k for k in kinds)} topics",
+                        path,
                     )
                 return t
         raise ScanFormatError(
             f"{what} topic {given} is not in the bag; {what} candidates: "
-            f"{_describe(topics, kinds)}", path
+            f"{_describe(topics, kinds)}",
+            path,
         )
     cands = [t for t in topics if t.kind in kinds and accept(t.topic)]
     if len(cands) == 1:
         return cands[0]
     if not cands:
-        raise ScanFormatError(f"the bag has no {what} topic; candidates: {_describe(topics, kinds)}", path)
+        raise ScanFormatError(
+            f"the bag has no {what} topic; candidates: {_describe(topics, kinds)}", path
+        )
     raise ScanFormatError(
         f"several {what} topics, pass {flag}: " + ", ".join(c.topic for c in cands), path
     )
@@ -407,14 +415,16 @@ class TransformTree:
                     queue.append(n)
         return None
 
-    def lookup(self, fixed: str, frame: str, stamp_ns: int, path: list[str] | None = None) -> np.ndarray | None:
+    def lookup(
+        self, fixed: str, frame: str, stamp_ns: int, path: list[str] | None = None
+    ) -> np.ndarray | None:
         """``frame``'s pose in ``fixed`` (4x4) at ``stamp_ns``; None when a moving edge on the
         way has no transform near that time (or the frames are unconnected)."""
         path = path if path is not None else self.path(fixed, frame)
         if path is None:
             return None
         out = np.eye(4)
-        for a, b in zip(path[:-1], path[1:], strict=True):
+        for a, b in itertools.pairwise(path):
             if (a, b) in self._static or (a, b) in self._samples:
                 m = self._at((a, b), stamp_ns)
             else:
@@ -451,8 +461,10 @@ def _image_array(msg: Any, where: str) -> np.ndarray:
             f"image data is {data.size} bytes, too short for {w}x{h} {enc} (step {step})", where
         )
     rows = data[: step * h].reshape(h, step)[:, :row]
-    arr = np.ascontiguousarray(rows).view(dtype).reshape(h, w, ch) if ch > 1 else (
-        np.ascontiguousarray(rows).view(dtype).reshape(h, w)
+    arr = (
+        np.ascontiguousarray(rows).view(dtype).reshape(h, w, ch)
+        if ch > 1
+        else (np.ascontiguousarray(rows).view(dtype).reshape(h, w))
     )
     return arr.astype(dtype.newbyteorder("="), copy=False)
 
@@ -553,7 +565,9 @@ class Undistorter:
             v, u = np.mgrid[0 : k.height, 0 : k.width].astype(np.float64)
             x, y = (u - k.cx) / k.fx, (v - k.cy) / k.fy
             r2 = x * x + y * y
-            radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (1 + k4 * r2 + k5 * r2**2 + k6 * r2**3)
+            radial = (1 + k1 * r2 + k2 * r2**2 + k3 * r2**3) / (
+                1 + k4 * r2 + k5 * r2**2 + k6 * r2**3
+            )
             xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
             yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
             self._map = (k.fx * xd + k.cx, k.fy * yd + k.cy)
@@ -711,7 +725,11 @@ def import_rosbag(
         def of(topic: str) -> list[Any]:
             return [c for c in reader.connections if c.topic == topic]
 
-        tf_conns = [c for c in reader.connections if c.msgtype == TF and c.topic in ("/tf", "/tf_static", "tf", "tf_static")]
+        tf_conns = [
+            c
+            for c in reader.connections
+            if c.msgtype == TF and c.topic in ("/tf", "/tf_static", "tf", "tf_static")
+        ]
         pose_conns = of(cfg.pose_topic) if cfg.pose_topic else []
         color_ids = {c.id for c in of(color_t.topic)}
         depth_ids = {c.id for c in of(depth_t.topic)}
@@ -846,7 +864,8 @@ def import_rosbag(
                 if (w, h) != (cam.intrinsics.width, cam.intrinsics.height):
                     raise ScanFormatError(
                         f"depth image is {w}x{h} but earlier ones are "
-                        f"{cam.intrinsics.width}x{cam.intrinsics.height}", loc
+                        f"{cam.intrinsics.width}x{cam.intrinsics.height}",
+                        loc,
                     )
                 rgb = cam.color(resize_rgb(rgb, w, h))
                 depth = cam.depth(depth)
