@@ -43,7 +43,9 @@ def run(argv: list[str]) -> None:
         bag = tmp / ("bag.bag" if args.storage == "ros1" else "bag")
         frames = [i % len(scan) for i in range(pairs)]
         write_scan_bag(scan, bag, args.storage, "32FC1", "rgb8", frames=frames)  # type: ignore[arg-type]
-        size = sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.rglob("*")) if f.is_file())
+        size = sum(
+            f.stat().st_size for f in ([bag] if bag.is_file() else bag.rglob("*")) if f.is_file()
+        )
         t_write = time.perf_counter() - t0
         rep = import_rosbag(bag, tmp / "scan", BagImportConfig())
         s = rep.seconds
