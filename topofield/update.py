@@ -160,6 +160,6 @@ def update_scene(
                 progress(i + 1)
 
     report = updater.add_frames(numbered())
-    bundle = write_topomap(store, scene_id, working)
+    bundle = write_topomap(store, scene_id, working, previous=scene.topomap)
     scene.replace_map(working, bundle)
     return SceneUpdateResult(scene, bundle, report, updater)

@@ -12,6 +12,7 @@ from topofield.store.scene_bundle import (
     read_manifest,
     read_scene_parts,
     write_scene,
+    read_changes,
     write_topomap,
 )
 
@@ -27,5 +28,6 @@ __all__ = [
     "read_scene_parts",
     "validate_scene_id",
     "write_scene",
+    "read_changes",
     "write_topomap",
 ]

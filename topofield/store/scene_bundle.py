@@ -12,8 +12,10 @@ and the service call its functions. On disk (``<store>/<scene_id>/``, written at
     topomap.json        the topometric map (schema in openapi/topomap.schema.json)
     occupancy.png       the occupancy grid at robot height (255 free, 0 occupied, 128 unknown)
     occupancy.json      its origin, resolution and size
+    changes.json        the latest map change records (bounded history; see write_topomap)
 
-A map update replaces ``topomap.json`` alone (a new revision; the other files are copied).
+A map update replaces ``topomap.json`` (and ``changes.json``) alone (a new revision; the other
+files are copied).
 """
 
 from __future__ import annotations
@@ -36,7 +38,9 @@ if TYPE_CHECKING:
     from topofield.topomap.schema import TopoMap
 
 __all__ = [
+    "CHANGES_FILE",
     "FIELD_FILE",
+    "MAX_CHANGE_RECORDS",
     "INDEX_FILE",
     "OCCUPANCY_JSON_FILE",
     "OCCUPANCY_PNG_FILE",
@@ -46,6 +50,7 @@ __all__ = [
     "ScanRecord",
     "SceneManifest",
     "SceneParts",
+    "read_changes",
     "read_manifest",
     "read_scene_parts",
     "write_scene",
@@ -58,6 +63,9 @@ VOCAB_FILE = "vocab.safetensors"
 TOPOMAP_FILE = "topomap.json"
 OCCUPANCY_PNG_FILE = "occupancy.png"
 OCCUPANCY_JSON_FILE = "occupancy.json"
+CHANGES_FILE = "changes.json"
+MAX_CHANGE_RECORDS = 64
+"""Change records a bundle keeps (older ones are dropped: "too old, fetch the whole map")."""
 
 _STORE_KEYS = frozenset({"schema_version", "scene_id", "created", "updated", "revision", "files"})
 """Manifest keys that :meth:`SceneStore.write` sets itself."""
@@ -215,10 +223,57 @@ def read_scene_parts(
     return SceneParts(model, index, vocab, topomap, occupancy)
 
 
-def write_topomap(store: SceneStore, scene_id: str, topomap: TopoMap) -> SceneBundle:
-    """A new revision of the bundle with ``topomap`` in place of its map (the rest copied)."""
+def write_topomap(
+    store: SceneStore,
+    scene_id: str,
+    topomap: TopoMap,
+    previous: TopoMap | None = None,
+) -> SceneBundle:
+    """A new revision of the bundle with ``topomap`` in place of its map (the rest copied).
+
+    The change record from the current revision's map (``previous``, else the one on disk) to
+    ``topomap`` is appended to ``changes.json`` (the latest :data:`MAX_CHANGE_RECORDS`), in
+    the same atomic write; records are keyed by bundle revision (``from_revision`` ->
+    ``to_revision``)."""
+    from topofield.topomap.retrieval import diff_maps
+    from topofield.topomap.schema import TopoMap
+
+    old = store.open(scene_id)
+    old_rev = int(old.manifest.get("revision", 0))
+    if previous is not None:
+        old_doc = previous.to_dict()
+    elif old.has(TOPOMAP_FILE):
+        old_doc = TopoMap.from_json(old.read_bytes(TOPOMAP_FILE)).to_dict()
+    else:
+        old_doc = {"vertices": [], "edges": [], "meta": {}}
+    history = read_changes(old)
+    record = diff_maps(old_doc, topomap.to_dict(), old_rev, old_rev + 1)
+    history = [*history, record.to_dict()][-MAX_CHANGE_RECORDS:]
     return store.update_files(
         scene_id,
-        {TOPOMAP_FILE: topomap.to_json().encode()},
+        {
+            TOPOMAP_FILE: topomap.to_json().encode(),
+            CHANGES_FILE: json.dumps({"records": history}, separators=(",", ":")).encode(),
+        },
         {"map_revision": topomap.meta.revision},
     )
+
+
+def read_changes(bundle: SceneBundle) -> list[dict[str, Any]]:
+    """The bundle's change records, oldest first, as far back as they follow each other up to
+    the bundle's revision (a record from an interleaved write is not trusted: the history then
+    starts after it). Empty when the bundle keeps none (a fresh build)."""
+    if not bundle.has(CHANGES_FILE):
+        return []
+    try:
+        records = list(bundle.read_json(CHANGES_FILE)["records"])
+    except (KeyError, TypeError, ValueError, BundleError):
+        return []
+    out: list[dict[str, Any]] = []
+    want = int(bundle.manifest.get("revision", 0))
+    for r in reversed(records):
+        if not isinstance(r, dict) or r.get("to_revision") != want:
+            break
+        out.append(r)
+        want = int(r.get("from_revision", -1))
+    return out[::-1]

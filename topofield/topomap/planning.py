@@ -26,7 +26,6 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-import re
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -40,6 +39,7 @@ from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.topomap.config import RegionOracle, oracle_labels
 from topofield.topomap.edges import region_for_point
+from topofield.topomap.retrieval import object_text, resolve_text
 from topofield.topomap.schema import TopoMap, Vertex
 
 __all__ = [
@@ -55,24 +55,6 @@ __all__ = [
 ]
 
 _SQRT2 = math.sqrt(2.0)
-_STOP = {
-    "the",
-    "a",
-    "an",
-    "in",
-    "at",
-    "of",
-    "to",
-    "go",
-    "near",
-    "inside",
-    "into",
-    "on",
-    "find",
-    "me",
-    "please",
-    "room",
-}
 
 
 @dataclass
@@ -439,91 +421,20 @@ class Planner(CachedEncoderMixin):
 
     # --- text (``encoder`` and ``_embed`` come from CachedEncoderMixin) ------------------------
     def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
-        """The vertex a text names (see the module docstring); ``near`` (x, y) breaks ties by
+        """The vertex a text names (:func:`~topofield.topomap.retrieval.resolve_text`, the one
+        implementation the map's text search shares); ``near`` (x, y) breaks ties by
         distance. Raises ``PlanningError(reason="unknown_target")``."""
-        if not isinstance(text, str) or not text.strip():
-            raise InputError("a text target must be a non-empty string")
-        t = " ".join(re.findall(r"[a-z0-9]+", text.lower()))
-        regions = self.topomap.regions()
-        objects = self.topomap.objects()
-        labels = sorted({r.class_name for r in regions}, key=lambda s: -len(s))
-        named = next(
-            (lab for lab in labels if re.search(rf"\b{re.escape(lab.lower())}\b", t)), None
-        )
-        rest = t
-        if named is not None:
-            rest = re.sub(rf"\b{re.escape(named.lower())}\b", " ", rest)
-        rest_words = [w for w in rest.split() if w not in _STOP]
-        if named is None and regions:
-            sims = self._embed([t]) @ self._embed([r.lower() for r in labels]).T
-            k = int(np.argmax(sims[0]))
-            if not objects and sims[0, k] >= self.config.min_text_similarity:
-                named, rest_words = labels[k], []
-        if named is not None and not rest_words:
-            cands = [r for r in regions if r.class_name == named]
-            v = self._closest(cands, near)
-            return TextMatch(text, v.id, "region", 1.0, named)
-        pool = objects
-        if named is not None:
-            pool = [
-                o
-                for o in objects
-                if o.regions and self.topomap.vertex(o.regions[0]).class_name == named
-            ]
-            if not pool:
-                raise PlanningError(
-                    f"the map has no objects in a {named} to match {text!r}", "unknown_target"
-                )
-        classes = sorted({o.class_name for o in pool}, key=lambda s: -len(s))
-        said = next(
-            (
-                c
-                for c in classes
-                if re.search(rf"\b{re.escape(c.lower())}s?\b", " ".join(rest_words))
-            ),
-            None,
-        )
-        if said is None:
-            known = sorted({o.class_name for o in objects})
-            mentioned = next(
-                (
-                    c
-                    for c in known
-                    if re.search(rf"\b{re.escape(c.lower())}s?\b", " ".join(rest_words))
-                ),
-                None,
-            )
-            if mentioned is not None and named is not None:
-                where = sorted(
-                    {
-                        self.topomap.vertex(o.regions[0]).class_name
-                        for o in objects
-                        if o.class_name == mentioned and o.regions
-                    }
-                )
-                raise PlanningError(
-                    f"the map has no {mentioned} in the {named} (it has one in: {', '.join(where) or 'no region'})",
-                    "unknown_target",
-                )
-        else:
-            pool = [o for o in pool if o.class_name == said]
-        if not pool:
-            raise PlanningError(f"nothing in the map matches {text!r}", "unknown_target")
-        texts = [self._object_text(o) for o in pool]
-        sims = (self._embed([t]) @ self._embed(texts).T)[0]
-        best = float(sims.max())
-        if said is None and best < self.config.min_text_similarity:
-            raise PlanningError(
-                f"nothing in the map matches {text!r} (best: {texts[int(np.argmax(sims))]!r}, similarity {best:.2f})",
-                "unknown_target",
-            )
-        top = [o for o, s in zip(pool, sims, strict=True) if s >= best - 1e-4]
+        res = resolve_text(self.topomap, text, self._embed, self.config.min_text_similarity)
+        if res.kind == "region":
+            v = self._closest(res.candidates, near)
+            return TextMatch(text, v.id, "region", 1.0, res.region_named)
+        best = max(res.scores)
+        top = [o for o, s in zip(res.candidates, res.scores, strict=True) if s >= best - 1e-4]
         v = self._closest(top, near)
-        return TextMatch(text, v.id, "object", best, named)
+        return TextMatch(text, v.id, "object", best, res.region_named)
 
     def _object_text(self, o: Vertex) -> str:
-        r = self.topomap.vertex(o.regions[0]).class_name if o.regions else None
-        return f"{o.class_name} in the {r}" if r else o.class_name
+        return object_text(self.topomap, o)
 
     def _closest(self, cands: Sequence[Vertex], near: np.ndarray | None) -> Vertex:
         if near is None or len(cands) == 1:
