@@ -71,7 +71,7 @@ def test_combined_filters_and_near(tm: TopoMap) -> None:
     region = next(r for r in tm.regions() if tm.objects_in_region(r.id))
     p = np.asarray(region.bbox_center) + np.array([0.3, -0.2, 0.1])
     hits = find_vertices(tm, VertexFilter(node_type="object", near=tuple(p)))
-    brute = sorted(((_box_gap(p, o), o.id) for o in tm.objects()))
+    brute = sorted((_box_gap(p, o), o.id) for o in tm.objects())
     assert [h.vertex.id for h in hits] == [i for _, i in brute]
     assert np.allclose([h.distance for h in hits], [d for d, _ in brute], atol=1e-9)
     k3 = find_vertices(tm, VertexFilter(node_type="object", near=tuple(p), k=3))

@@ -9,10 +9,10 @@ from topofield.store.scene_bundle import (
     ScanRecord,
     SceneManifest,
     SceneParts,
+    read_changes,
     read_manifest,
     read_scene_parts,
     write_scene,
-    read_changes,
     write_topomap,
 )
 
