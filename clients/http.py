@@ -39,23 +39,32 @@ from topofield_client.errors import (
 )
 from topofield_client.models import (
     BuildOptions,
+    EdgePage,
     EdgePublic,
+    EdgeQuery,
     FrameIn,
     FramesUpdate,
+    GraphSearch,
+    GraphSearchResult,
     Health,
     JobPublic,
     JobsPublic,
     LocalizeResult,
+    NeighborsResult,
     ObjectResult,
     PlanResult,
     Readiness,
+    RegionContentsPublic,
     RegionResult,
     SceneCreate,
     ScenePublic,
     ScenesPublic,
     SyntheticSpec,
+    TopoMapChanges,
     TopoMapPublic,
+    VertexPage,
     VertexPublic,
+    VertexQuery,
     point_lists,
 )
 
@@ -275,6 +284,67 @@ class _Requests:
             "POST", f"/v1/scenes/{_seg(scene_id)}/frames", _model(JobPublic), json=_dump(body)
         )
 
+    # --- graph retrieval -----------------------------------------------------------------
+    def vertices(self, scene_id: str, query: VertexQuery) -> _Call[VertexPage]:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices",
+            _model(VertexPage),
+            params=_query_params(query),
+        )
+
+    def edges(self, scene_id: str, query: EdgeQuery) -> _Call[EdgePage]:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/edges",
+            _model(EdgePage),
+            params=_query_params(query),
+        )
+
+    def neighbors(
+        self, scene_id: str, vertex_id: int, depth: int, edge_type: Sequence[str] | None
+    ) -> _Call[NeighborsResult]:
+        params: dict[str, Any] = {"depth": depth}
+        if edge_type:
+            params["edge_type"] = list(edge_type)
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices/{_seg(vertex_id)}/neighbors",
+            _model(NeighborsResult),
+            params=params,
+        )
+
+    def region_contents(self, scene_id: str, region_id: int) -> _Call[RegionContentsPublic]:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/regions/{_seg(region_id)}/contents",
+            _model(RegionContentsPublic),
+        )
+
+    def search(self, scene_id: str, body: GraphSearch) -> _Call[GraphSearchResult]:
+        return _Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/search",
+            _model(GraphSearchResult),
+            json=body.model_dump(mode="json", exclude_none=True),
+        )
+
+    def changes(self, scene_id: str, since: int) -> _Call[TopoMapChanges]:
+        return _Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/changes",
+            _model(TopoMapChanges),
+            params={"since": since},
+        )
+
+
+def _query_params(model: BaseModel) -> dict[str, Any]:
+    """A query model as query-string parameters (``near`` as ``x,y,z``)."""
+    out = model.model_dump(mode="json", by_alias=True, exclude_none=True, exclude_defaults=True)
+    if "near" in out:
+        out["near"] = ",".join(repr(float(x)) for x in out["near"])
+    return out
+
 
 def _headers(token: str | None, extra: Mapping[str, str] | None) -> dict[str, str]:
     h = {"User-Agent": _USER_AGENT, "Accept": "application/json"}
@@ -473,6 +543,102 @@ class TopoFieldClient:
         """Queue posed RGB-D frames for a map update; returns the job."""
         return self._send(self._req.add_frames(scene_id, frames, instance_labels))
 
+    # --- graph retrieval ---------------------------------------------------------------------
+    def vertices(
+        self,
+        scene_id: str,
+        *,
+        node_type: str | None = None,
+        class_name: str | None = None,
+        class_match: str = "exact",
+        region: int | str | None = None,
+        near: Sequence[float] | None = None,
+        radius: float | None = None,
+        k: int | None = None,
+        min_confidence: float | None = None,
+        limit: int = 100,
+        cursor: str | None = None,
+    ) -> VertexPage:
+        """One page of the vertices passing the filters (``next_cursor`` for the next)."""
+        q = VertexQuery.model_validate(
+            {
+                "node_type": node_type,
+                "class": class_name,
+                "class_match": class_match,
+                "region": region,
+                "near": list(near) if near is not None else None,
+                "radius": radius,
+                "k": k,
+                "min_confidence": min_confidence,
+                "limit": limit,
+                "cursor": cursor,
+            }
+        )
+        return self._send(self._req.vertices(scene_id, q))
+
+    def edges(
+        self,
+        scene_id: str,
+        *,
+        edge_type: str | None = None,
+        start: int | None = None,
+        end: int | None = None,
+        vertex: int | None = None,
+        relationship: str | None = None,
+        limit: int = 100,
+        cursor: str | None = None,
+    ) -> EdgePage:
+        """One page of the edges passing the filters."""
+        q = EdgeQuery.model_validate(
+            {
+                "edge_type": edge_type,
+                "start": start,
+                "end": end,
+                "vertex": vertex,
+                "relationship": relationship,
+                "limit": limit,
+                "cursor": cursor,
+            }
+        )
+        return self._send(self._req.edges(scene_id, q))
+
+    def neighbors(
+        self,
+        scene_id: str,
+        vertex_id: int,
+        depth: int = 1,
+        edge_type: Sequence[str] | None = None,
+    ) -> NeighborsResult:
+        """The subgraph within ``depth`` hops of a vertex."""
+        return self._send(self._req.neighbors(scene_id, vertex_id, depth, edge_type))
+
+    def region_contents(self, scene_id: str, region_id: int) -> RegionContentsPublic:
+        """A region with its objects, entrances and adjacent regions."""
+        return self._send(self._req.region_contents(scene_id, region_id))
+
+    def search(
+        self,
+        scene_id: str,
+        text: str,
+        node_type: str | None = None,
+        near: Sequence[float] | None = None,
+        limit: int = 10,
+    ) -> GraphSearchResult:
+        """Vertices ranked for a text (those it names first)."""
+        body = GraphSearch.model_validate(
+            {
+                "text": text,
+                "node_type": node_type,
+                "near": list(near) if near is not None else None,
+                "limit": limit,
+            }
+        )
+        return self._send(self._req.search(scene_id, body))
+
+    def changes(self, scene_id: str, since: int) -> TopoMapChanges:
+        """The map's change records since revision ``since`` (or ``too_old``)."""
+        return self._send(self._req.changes(scene_id, since))
+
 
 class AsyncTopoFieldClient:
     """asyncio client of the TopoField service; the same methods as :class:`TopoFieldClient`,
@@ -654,3 +820,99 @@ class AsyncTopoFieldClient:
     ) -> JobPublic:
         """Queue posed RGB-D frames for a map update; returns the job."""
         return await self._send(self._req.add_frames(scene_id, frames, instance_labels))
+
+    # --- graph retrieval ---------------------------------------------------------------------
+    async def vertices(
+        self,
+        scene_id: str,
+        *,
+        node_type: str | None = None,
+        class_name: str | None = None,
+        class_match: str = "exact",
+        region: int | str | None = None,
+        near: Sequence[float] | None = None,
+        radius: float | None = None,
+        k: int | None = None,
+        min_confidence: float | None = None,
+        limit: int = 100,
+        cursor: str | None = None,
+    ) -> VertexPage:
+        """One page of the vertices passing the filters (``next_cursor`` for the next)."""
+        q = VertexQuery.model_validate(
+            {
+                "node_type": node_type,
+                "class": class_name,
+                "class_match": class_match,
+                "region": region,
+                "near": list(near) if near is not None else None,
+                "radius": radius,
+                "k": k,
+                "min_confidence": min_confidence,
+                "limit": limit,
+                "cursor": cursor,
+            }
+        )
+        return await self._send(self._req.vertices(scene_id, q))
+
+    async def edges(
+        self,
+        scene_id: str,
+        *,
+        edge_type: str | None = None,
+        start: int | None = None,
+        end: int | None = None,
+        vertex: int | None = None,
+        relationship: str | None = None,
+        limit: int = 100,
+        cursor: str | None = None,
+    ) -> EdgePage:
+        """One page of the edges passing the filters."""
+        q = EdgeQuery.model_validate(
+            {
+                "edge_type": edge_type,
+                "start": start,
+                "end": end,
+                "vertex": vertex,
+                "relationship": relationship,
+                "limit": limit,
+                "cursor": cursor,
+            }
+        )
+        return await self._send(self._req.edges(scene_id, q))
+
+    async def neighbors(
+        self,
+        scene_id: str,
+        vertex_id: int,
+        depth: int = 1,
+        edge_type: Sequence[str] | None = None,
+    ) -> NeighborsResult:
+        """The subgraph within ``depth`` hops of a vertex."""
+        return await self._send(self._req.neighbors(scene_id, vertex_id, depth, edge_type))
+
+    async def region_contents(self, scene_id: str, region_id: int) -> RegionContentsPublic:
+        """A region with its objects, entrances and adjacent regions."""
+        return await self._send(self._req.region_contents(scene_id, region_id))
+
+    async def search(
+        self,
+        scene_id: str,
+        text: str,
+        node_type: str | None = None,
+        near: Sequence[float] | None = None,
+        limit: int = 10,
+    ) -> GraphSearchResult:
+        """Vertices ranked for a text (those it names first)."""
+        body = GraphSearch.model_validate(
+            {
+                "text": text,
+                "node_type": node_type,
+                "near": list(near) if near is not None else None,
+                "limit": limit,
+            }
+        )
+        return await self._send(self._req.search(scene_id, body))
+
+    async def changes(self, scene_id: str, since: int) -> TopoMapChanges:
+        """The map's change records since revision ``since`` (or ``too_old``)."""
+        return await self._send(self._req.changes(scene_id, since))

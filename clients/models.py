@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     Strict,
@@ -622,3 +623,252 @@ def point_lists(points: Any) -> list[list[float]]:
     ):
         points = [points]
     return [list(p) for p in points]
+
+
+# --- graph retrieval (issue 18) -------------------------------------------------------------
+# Revisions here are the scene's bundle revision (``revision`` of every answer), which every
+# write of the map bumps.
+NodeTypeName = Literal["region", "object", "entrance"]
+
+
+def _xyz(v: Any) -> Any:
+    """``near`` as ``"x,y,z"`` (a query string) or a list of 3 numbers."""
+    if isinstance(v, str):
+        v = [v]
+    if isinstance(v, list) and all(isinstance(x, str) for x in v):
+        parts = [p for x in v for p in x.split(",")]
+        try:
+            return [float(p) for p in parts]
+        except ValueError:
+            raise ValueError(f"near must be x,y,z numbers, got {','.join(v)!r}") from None
+    return v
+
+
+Near = Annotated[
+    list[Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]] | None,
+    BeforeValidator(_xyz),
+    Field(min_length=3, max_length=3),
+]
+EdgeTypeName = Literal["object_object", "object_region", "region_region", "region_entrance"]
+
+
+class VertexQuery(_Wire):
+    """Filters of ``GET .../topomap/vertices`` (every given filter must hold)."""
+
+    node_type: NodeTypeName | None = None
+    class_name: str | None = Field(None, alias="class", min_length=1, max_length=200)
+    """The class: equal (case-insensitive) with ``class_match=exact``, or with a sentence
+    similarity of at least ``class_similarity`` with ``similar``."""
+    class_match: Literal["exact", "similar"] = "exact"
+    class_similarity: float = Field(0.6, ge=-1.0, le=1.0)
+    region: int | str | None = None
+    """A region vertex id or a region name: the objects and entrances of that region."""
+    near: Near = None
+    """(x, y, z), metres (``near=x,y,z`` in a query string): nearest first (distance to the
+    vertex box)."""
+    radius: float | None = Field(None, ge=0.0, le=MAX_COORD)
+    """With ``near``: within this distance, metres."""
+    k: int | None = Field(None, ge=1, le=1000)
+    """With ``near``: the k nearest."""
+    min_confidence: float | None = Field(None, ge=0.0, le=1.0)
+    limit: int = Field(100, ge=1, le=1000)
+    cursor: str | None = Field(None, max_length=400)
+    """``next_cursor`` of the previous page (bound to its revision and filters)."""
+
+
+class VertexHitPublic(VertexPublic):
+    """A vertex of a filtered list."""
+
+    distance: float | None = None
+    """Distance from ``near`` to its box, metres (with ``near``)."""
+    similarity: float | None = None
+    """Class similarity (with ``class_match=similar``)."""
+
+
+class VertexPage(_Out):
+    """A page of vertices."""
+
+    vertices: list[VertexHitPublic]
+    next_cursor: str | None = None
+    """Pass it as ``cursor`` for the next page (None: the last page)."""
+    total: int
+    """Vertices in the whole list."""
+    revision: int
+    """The revision the list is of (every page of one listing: the same)."""
+
+
+class EdgeQuery(_Wire):
+    """Filters of ``GET .../topomap/edges``."""
+
+    edge_type: EdgeTypeName | None = None
+    start: int | None = Field(None, ge=0)
+    end: int | None = Field(None, ge=0)
+    vertex: int | None = Field(None, ge=0)
+    """Either endpoint."""
+    relationship: str | None = Field(None, min_length=1, max_length=200)
+    limit: int = Field(100, ge=1, le=1000)
+    cursor: str | None = Field(None, max_length=400)
+
+
+class EdgePage(_Out):
+    """A page of edges."""
+
+    edges: list[EdgePublic]
+    next_cursor: str | None = None
+    total: int
+    revision: int
+
+
+class NeighborsQuery(_Wire):
+    """``GET .../topomap/vertices/{vid}/neighbors``."""
+
+    depth: int = Field(1, ge=0)
+    """Hops (at most the service's limit, 5)."""
+    edge_type: list[EdgeTypeName] | None = None
+    """Only through edges of these types."""
+
+
+class NeighborVertex(VertexPublic):
+    """A vertex of a neighbourhood."""
+
+    hops: int
+    """Edges from the centre (the centre: 0)."""
+
+
+class NeighborsResult(_Out):
+    """The subgraph within ``depth`` hops of a vertex (``networkx.ego_graph``)."""
+
+    center: int
+    depth: int
+    vertices: list[NeighborVertex]
+    edges: list[EdgePublic]
+    revision: int
+
+
+class RegionContentsPublic(_Out):
+    """A region with its objects, entrances and adjacent regions, and the edges among them."""
+
+    region: VertexPublic
+    objects: list[VertexPublic]
+    entrances: list[VertexPublic]
+    adjacent: list[VertexPublic]
+    edges: list[EdgePublic]
+    revision: int
+
+
+class GraphSearch(_Wire):
+    """``POST .../topomap/search``: vertices ranked for a text."""
+
+    text: str = Field(min_length=1, max_length=1000, examples=["chair in the kitchen"])
+    node_type: NodeTypeName | None = None
+    near: Near = None
+    """(x, y, z): breaks ties between equally good matches by distance, metres."""
+    limit: int = Field(10, ge=1, le=1000)
+
+
+class SearchHitPublic(VertexPublic):
+    """A vertex found by a text search."""
+
+    score: float
+    """Cosine similarity of the text with the vertex's text (1.0: a region named exactly)."""
+    matched: bool
+    """Whether the text names this vertex (the planner's goal matching), not only resembles it."""
+    distance: float | None = None
+
+
+class GraphSearchResult(_Out):
+    """Ranked vertices: those the text names first, then the others by similarity."""
+
+    text: str
+    hits: list[SearchHitPublic]
+    kind: Literal["region", "object"] | None = None
+    """What the text names (None: nothing; ``unresolved`` says why)."""
+    region_named: str | None = None
+    unresolved: str | None = None
+    revision: int
+
+
+class VertexChanges(_Out):
+    added: list[VertexPublic] = Field(default_factory=list)
+    changed: list[VertexPublic] = Field(default_factory=list)
+    """Whole vertices, as they are now."""
+    removed: list[int] = Field(default_factory=list)
+
+
+class EdgeChanges(_Out):
+    added: list[EdgePublic] = Field(default_factory=list)
+    changed: list[EdgePublic] = Field(default_factory=list)
+    removed: list[int] = Field(default_factory=list)
+
+
+class ChangeRecordPublic(_Out):
+    """What one write of the map changed (revision ``from_revision`` -> ``to_revision``)."""
+
+    from_revision: int
+    to_revision: int
+    vertices: VertexChanges
+    edges: EdgeChanges
+    meta: MapMetaPublic
+    """The map's whole ``meta`` after the change."""
+
+
+class TopoMapChanges(_Out):
+    """``GET .../topomap/changes?since=REV``: the records from ``since`` to ``revision``."""
+
+    since: int
+    revision: int
+    too_old: bool = False
+    """The service no longer keeps records that far back: fetch the whole map."""
+    detail: str | None = None
+    changes: list[ChangeRecordPublic] = Field(default_factory=list)
+
+
+def apply_changes(doc: dict[str, Any], changes: Sequence[ChangeRecordPublic]) -> dict[str, Any]:
+    """Replay change records onto a map document (``GET .../topomap`` JSON, as a dict); returns
+    the new document (``doc`` is left as it was). The records must follow each other."""
+    vertices = {int(v["id"]): v for v in doc["vertices"]}
+    edges = {int(e["id"]): e for e in doc["edges"]}
+    meta = dict(doc.get("meta", {}))
+    last: int | None = None
+    for c in changes:
+        if last is not None and c.from_revision != last:
+            raise ValueError(
+                f"change records do not follow each other: {last} then {c.from_revision}"
+            )
+        last = c.to_revision
+        for i in c.edges.removed:
+            edges.pop(i, None)
+        for i in c.vertices.removed:
+            vertices.pop(i, None)
+        for v in (*c.vertices.added, *c.vertices.changed):
+            vertices[v.id] = v.model_dump(mode="json", by_alias=True)
+        for e in (*c.edges.added, *c.edges.changed):
+            edges[e.id] = e.model_dump(mode="json", by_alias=True)
+        meta = c.meta.model_dump(mode="json")
+    return {
+        **{k: v for k, v in doc.items() if k not in ("vertices", "edges", "meta")},
+        "vertices": [vertices[i] for i in sorted(vertices)],
+        "edges": [edges[i] for i in sorted(edges)],
+        "meta": meta,
+    }
+
+
+__all__ += [
+    "ChangeRecordPublic",
+    "EdgeChanges",
+    "EdgePage",
+    "EdgeQuery",
+    "GraphSearch",
+    "GraphSearchResult",
+    "NeighborVertex",
+    "NeighborsQuery",
+    "NeighborsResult",
+    "RegionContentsPublic",
+    "SearchHitPublic",
+    "TopoMapChanges",
+    "VertexChanges",
+    "VertexHitPublic",
+    "VertexPage",
+    "VertexQuery",
+    "apply_changes",
+]

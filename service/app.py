@@ -57,7 +57,7 @@ from topofield_service.problems import (
     problem_response,
 )
 from topofield_service.registry import SceneRegistry, ServiceStore
-from topofield_service.routers import frames, jobs, plan, queries, scenes, topomap
+from topofield_service.routers import frames, graph, jobs, plan, queries, scenes, topomap
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
@@ -391,7 +391,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(ServerTimingMiddleware)
     app.add_middleware(RequestMiddleware, metrics=metrics, routes=app.router)  # outermost
-    for module in (scenes, jobs, queries, topomap, plan, frames):
+    for module in (scenes, jobs, queries, graph, topomap, plan, frames):
         app.include_router(module.router)
 
     @app.get("/healthz", tags=["health"], responses=SERVER_PROBLEM_RESPONSES)
