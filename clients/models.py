@@ -644,11 +644,10 @@ def _xyz(v: Any) -> Any:
     return v
 
 
-Near = Annotated[
-    list[Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]] | None,
-    BeforeValidator(_xyz),
-    Field(min_length=3, max_length=3),
+_Xyz = Annotated[
+    list[Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]], Field(min_length=3, max_length=3)
 ]
+Near = Annotated[_Xyz | None, BeforeValidator(_xyz)]
 EdgeTypeName = Literal["object_object", "object_region", "region_region", "region_entrance"]
 
 

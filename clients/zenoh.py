@@ -41,12 +41,21 @@ from pydantic import BaseModel
 
 from topofield_client.errors import TopoFieldClientError, TopoFieldTimeoutError, error_for
 from topofield_client.models import (
+    EdgePage,
+    EdgeQuery,
+    GraphSearch,
+    GraphSearchResult,
     LocalizeResult,
+    NeighborsResult,
     ObjectResult,
     PlanResult,
+    RegionContentsPublic,
     RegionResult,
     RobotRegion,
+    TopoMapChanges,
     TopoMapPublic,
+    VertexPage,
+    VertexQuery,
     point_lists,
 )
 
@@ -342,3 +351,70 @@ class ZenohTopoFieldClient:
             json.dumps(body),
             encoding=zenoh.Encoding.APPLICATION_JSON,
         )
+
+    # --- graph retrieval (``<prefix>/<scene>/graph/...``) ------------------------------------
+    def vertices(self, scene_id: str, **filters: Any) -> VertexPage:
+        """One page of vertices; ``filters`` are :class:`VertexQuery`'s fields (``class`` as
+        ``class_name``)."""
+        q = VertexQuery.model_validate(filters)
+        return self._get(scene_id, "graph/vertices", _body(q), VertexPage)
+
+    def edges(self, scene_id: str, **filters: Any) -> EdgePage:
+        """One page of edges; ``filters`` are :class:`EdgeQuery`'s fields."""
+        q = EdgeQuery.model_validate(filters)
+        return self._get(scene_id, "graph/edges", _body(q), EdgePage)
+
+    def neighbors(
+        self,
+        scene_id: str,
+        vertex_id: int,
+        depth: int = 1,
+        edge_type: Sequence[str] | None = None,
+    ) -> NeighborsResult:
+        """The subgraph within ``depth`` hops of a vertex."""
+        body: dict[str, Any] = {"vertex": vertex_id, "depth": depth}
+        if edge_type:
+            body["edge_type"] = list(edge_type)
+        return self._get(scene_id, "graph/neighbors", body, NeighborsResult)
+
+    def region_contents(self, scene_id: str, region_id: int) -> RegionContentsPublic:
+        """A region with its objects, entrances and adjacent regions."""
+        return self._get(scene_id, "graph/contents", {"region": region_id}, RegionContentsPublic)
+
+    def search(
+        self,
+        scene_id: str,
+        text: str,
+        node_type: str | None = None,
+        near: Sequence[float] | None = None,
+        limit: int = 10,
+    ) -> GraphSearchResult:
+        """Vertices ranked for a text (those it names first)."""
+        q = GraphSearch.model_validate(
+            {
+                "text": text,
+                "node_type": node_type,
+                "near": list(near) if near is not None else None,
+                "limit": limit,
+            }
+        )
+        return self._get(scene_id, "graph/search", _body(q), GraphSearchResult)
+
+    def changes(self, scene_id: str, since: int) -> TopoMapChanges:
+        """The map's change records since revision ``since`` (or ``too_old``)."""
+        return self._get(scene_id, "graph/changes", {"since": since}, TopoMapChanges)
+
+    def subscribe_changes(
+        self, scene_id: str, callback: Callable[[TopoMapChanges], None]
+    ) -> Subscription:
+        """Call ``callback(changes)`` with the change record of every write of the map (on
+        ``<prefix>/<scene>/topomap/changes``; replay it with
+        :func:`~topofield_client.models.apply_changes`)."""
+        return self._subscribe(
+            self.key(scene_id, "topomap", "changes"), TopoMapChanges.model_validate_json, callback
+        )
+
+
+def _body(model: Any) -> dict[str, Any]:
+    out: dict[str, Any] = model.model_dump(mode="json", by_alias=True, exclude_none=True)
+    return out

@@ -3,6 +3,8 @@
 Per scene in the store (and every scene created later) the bridge declares::
 
     <prefix>/<scene>/regions | objects | localize | plan | topomap     queryables (JSON)
+    <prefix>/<scene>/graph/vertices | edges | neighbors | contents | search | changes
+                                                                        queryables (JSON)
     <prefix>/<scene>/robot/*/pose                                       subscriber
 
 Queries are validated with the same wire models and limits as HTTP and answered by the same
@@ -11,7 +13,9 @@ zenoh calls the callbacks on its own threads: they only hand the query to a work
 replies and then drops the query (that finalises it for the querier). No exception leaves a
 callback, so a bad query never kills a queryable.
 
-The map is published on ``<prefix>/<scene>/topomap`` whenever it changes (rebuild, update).
+The map is published on ``<prefix>/<scene>/topomap`` whenever it changes (rebuild, update),
+and the change record of that write (a ``TopoMapChanges`` document) on
+``<prefix>/<scene>/topomap/changes``, so a robot keeps its copy in sync without re-downloading.
 Each pose on ``.../robot/<robot>/pose`` is answered with the robot's region on
 ``.../robot/<robot>/region`` (poses of one robot are coalesced: a slow answer never queues a
 backlog, the newest pose wins); a malformed pose gets ``{"error": ...}`` on
@@ -37,14 +41,19 @@ import zenoh
 from topofield.errors import InputError
 from topofield.scene import Scene
 from topofield_client.models import (
+    EdgeQuery,
+    GraphSearch,
     LocalizeRequest,
+    NeighborsQuery,
     ObjectQuery,
     PlanRequest,
     RegionQuery,
     RobotPose,
+    VertexQuery,
 )
 from topofield_client.zenoh import key as make_key
 from topofield_client.zenoh import make_config
+from topofield_service import graph
 from topofield_service import operations as ops
 from topofield_service.problems import TooLargeError, problem_for
 from topofield_service.registry import SceneRegistry, ServiceStore
@@ -55,6 +64,8 @@ __all__ = ["RESOURCES", "ZenohBridge"]
 log = logging.getLogger(__name__)
 
 RESOURCES = ("regions", "objects", "localize", "plan", "topomap")
+GRAPH_RESOURCES = ("vertices", "edges", "neighbors", "contents", "search", "changes")
+"""Queryables under ``<prefix>/<scene>/graph/``."""
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 
@@ -92,6 +103,63 @@ def _handlers(limits: ops.Limits) -> dict[str, Callable[[Scene, Any], bytes]]:
         "localize": localize,
         "plan": plan,
         "topomap": topomap,
+        **_graph_handlers(),
+    }
+
+
+def _take_int(body: Any, name: str) -> tuple[int, dict[str, Any]]:
+    """``body[name]`` (a vertex id) and the rest of the body."""
+    if not isinstance(body, dict) or name not in body:
+        raise InputError(f"the query needs a JSON object with {name!r}")
+    rest = dict(body)
+    value = rest.pop(name)
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise InputError(f"{name} must be a vertex id (an integer >= 0), got {value!r}")
+    return value, rest
+
+
+def _graph_handlers() -> dict[str, Callable[[Scene, Any], bytes]]:
+    """``graph/<resource>`` bodies: the JSON the HTTP routes take as query parameters."""
+
+    def vertices(scene: Scene, body: Any) -> bytes:
+        q = VertexQuery.model_validate(body or {})
+        return graph.find_vertices(scene, q).model_dump_json(by_alias=True).encode()
+
+    def edges(scene: Scene, body: Any) -> bytes:
+        q = EdgeQuery.model_validate(body or {})
+        return graph.find_edges(scene, q).model_dump_json(by_alias=True).encode()
+
+    def neighbors(scene: Scene, body: Any) -> bytes:
+        vid, rest = _take_int(body, "vertex")
+        q = NeighborsQuery.model_validate(rest)
+        return graph.neighbors(scene, vid, q).model_dump_json(by_alias=True).encode()
+
+    def contents(scene: Scene, body: Any) -> bytes:
+        rid, rest = _take_int(body, "region")
+        if rest:
+            raise InputError(f"unknown fields {sorted(rest)}: contents takes 'region' only")
+        return graph.region_contents(scene, rid).model_dump_json(by_alias=True).encode()
+
+    def search(scene: Scene, body: Any) -> bytes:
+        q = GraphSearch.model_validate(body)
+        return graph.search(scene, q).model_dump_json(by_alias=True).encode()
+
+    def changes(scene: Scene, body: Any) -> bytes:
+        since, rest = _take_int(body, "since")
+        if rest:
+            raise InputError(f"unknown fields {sorted(rest)}: changes takes 'since' only")
+        return graph.topomap_changes(scene, since).model_dump_json(by_alias=True).encode()
+
+    return {
+        f"graph/{name}": fn
+        for name, fn in (
+            ("vertices", vertices),
+            ("edges", edges),
+            ("neighbors", neighbors),
+            ("contents", contents),
+            ("search", search),
+            ("changes", changes),
+        )
     }
 
 
@@ -186,6 +254,12 @@ class ZenohBridge:
                 )
                 for r in RESOURCES
             ]
+            entities += [
+                self.session.declare_queryable(
+                    self.key(scene_id, "graph", r), partial(self._on_query, scene_id, f"graph/{r}")
+                )
+                for r in GRAPH_RESOURCES
+            ]
             entities.append(
                 self.session.declare_subscriber(
                     self.key(scene_id, "robot", "*", "pose"), partial(self._on_pose, scene_id)
@@ -219,6 +293,23 @@ class ZenohBridge:
             self.key(scene.scene_id, "topomap"), ops.topomap_bytes(scene), encoding=_JSON
         )
         self.published += 1
+        self.publish_changes(scene)
+
+    def publish_changes(self, scene: Scene) -> None:
+        """Put the change record of the scene's latest map write on
+        ``<prefix>/<scene>/topomap/changes`` (nothing after a rebuild: no record)."""
+        from topofield.store import read_changes
+
+        records = read_changes(scene.bundle)
+        if not self.is_open or not records:
+            return
+        assert self.session is not None
+        doc = graph.topomap_changes(scene, int(records[-1]["from_revision"]))
+        self.session.put(
+            self.key(scene.scene_id, "topomap", "changes"),
+            doc.model_dump_json(by_alias=True),
+            encoding=_JSON,
+        )
 
     # --- queries -----------------------------------------------------------------------------
     def _on_query(self, scene_id: str, resource: str, query: zenoh.Query) -> None:

@@ -16,10 +16,13 @@ import httpx
 import networkx as nx
 import pytest
 
-from tests.service.live import Live
+from tests.service.live import Live, wait_until
+from tests.zenoh_wait import wait_for_subscriber
 from topofield.store import write_topomap
 from topofield.topomap import TopoMap
 from topofield.topomap.retrieval import encode_cursor
+from topofield_client import TopoFieldClient
+from topofield_client.errors import InvalidInputError
 from topofield_client.models import TopoMapChanges, apply_changes
 
 BASE = "/v1/scenes/small"
@@ -264,3 +267,77 @@ def test_changes_replay_onto_an_old_copy(http: httpx.Client, live: Live, mut: st
     assert too_old["too_old"] and "fetch the whole map" in too_old["detail"]
     r = http.get(f"{base}/topomap/changes", params={"since": changes.revision + 5})
     assert r.status_code == 422
+
+
+# --- the same over zenoh, and the typed HTTP client ------------------------------------------
+def test_zenoh_graph_queryables_answer_as_rest(
+    zclient: Any, http: httpx.Client, topomap_doc: dict[str, Any]
+) -> None:
+    obj = next(v for v in topomap_doc["vertices"] if v["node_type"] == "object" and v["regions"])
+    near = obj["bbox_center"]
+    rest = http.get(
+        f"{BASE}/topomap/vertices", params={"near": ",".join(map(str, near)), "k": 4}
+    ).json()
+    z = zclient.vertices("small", near=near, k=4)
+    assert z.model_dump(mode="json", by_alias=True) == rest
+    rid = obj["regions"][0]
+    assert zclient.region_contents("small", rid).model_dump(mode="json", by_alias=True) == (
+        http.get(f"{BASE}/regions/{rid}/contents").json()
+    )
+    nb = zclient.neighbors("small", obj["id"], depth=2)
+    assert nb.model_dump(mode="json", by_alias=True) == (
+        http.get(f"{BASE}/topomap/vertices/{obj['id']}/neighbors", params={"depth": 2}).json()
+    )
+    text = "something to sit on"
+    assert zclient.search("small", text, limit=5).model_dump(mode="json", by_alias=True) == (
+        http.post(f"{BASE}/topomap/search", json={"text": text, "limit": 5}).json()
+    )
+    assert (
+        zclient.edges("small", edge_type="object_region").total
+        == (
+            http.get(f"{BASE}/topomap/edges", params={"edge_type": "object_region"}).json()["total"]
+        )
+    )
+    rev = http.get(BASE).json()["revision"]
+    assert zclient.changes("small", rev).changes == []
+    with pytest.raises(InvalidInputError, match="matches no region"):
+        zclient.vertices("small", region="ballroom")
+    with pytest.raises(InvalidInputError, match="depth"):
+        zclient.neighbors("small", obj["id"], depth=9)
+    with pytest.raises(InvalidInputError):
+        zclient.get_json("small", "graph/vertices", {"colour": "red"})
+
+
+def test_changes_stream_on_zenoh(zclient: Any, live: Live, mut: str) -> None:
+    got: list[TopoMapChanges] = []
+    zclient.subscribe_changes(mut, got.append)
+    wait_for_subscriber(live.state.bridge.session, f"topofield/{mut}/topomap/changes")
+    before = zclient.topomap(mut).model_dump(mode="json", by_alias=True)
+    rev = _edit(live, mut, _drop_object)
+    assert wait_until(lambda: any(c.revision == rev for c in got), 20)
+    record = next(c for c in got if c.revision == rev)
+    after = zclient.topomap(mut).model_dump(mode="json", by_alias=True)
+    assert apply_changes(before, record.changes) == after
+
+
+def test_typed_http_client(live: Live, topomap_doc: dict[str, Any]) -> None:
+    with TopoFieldClient(live.base_url) as tf:
+        page = tf.vertices("small", node_type="object", limit=3)
+        assert page.total == sum(v["node_type"] == "object" for v in topomap_doc["vertices"])
+        ids = [v.id for v in page.vertices]
+        while page.next_cursor:
+            page = tf.vertices("small", node_type="object", limit=3, cursor=page.next_cursor)
+            ids += [v.id for v in page.vertices]
+        assert ids == [v["id"] for v in topomap_doc["vertices"] if v["node_type"] == "object"]
+        hit = tf.search("small", "chair", node_type="object").hits
+        assert all(h.node_type == "object" for h in hit)
+        v0 = topomap_doc["vertices"][0]["id"]
+        assert tf.neighbors("small", v0, depth=1).center == v0
+        assert tf.edges("small", vertex=v0).total == sum(
+            v0 in (e["start_node"], e["end_node"]) for e in topomap_doc["edges"]
+        )
+        region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
+        assert tf.region_contents("small", region["id"]).region.id == region["id"]
+        assert tf.changes("small", tf.get_scene("small").revision).too_old is False
+        with pytest.raises(InvalidInputError, match="matches no region"):
+            tf.vertices("small", region="ballroom")
