@@ -259,6 +259,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--access-log", action=argparse.BooleanOptionalAction, default=None)
     d.set_defaults(func=_cmd_demo)
 
+    m = sub.add_parser("mcp", help="serve the store's scenes to LLM agents over MCP (stdio)")
+    m.add_argument("--store", required=True, help="scene store directory")
+    m.set_defaults(func=_cmd_mcp)
+
+
+def _cmd_mcp(args: argparse.Namespace) -> int:
+    """``topofield mcp --store DIR``: the MCP tools over stdio (stdout is the protocol's)."""
+    import logging
+
+    from topofield_service.mcp_server import run_stdio
+
+    logging.basicConfig(level=logging.WARNING)  # stderr
+    run_stdio(args.store)
+    return 0
+
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m topofield_service.cli serve ...`` (the same as ``topofield serve``)."""
