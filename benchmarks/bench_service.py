@@ -168,6 +168,39 @@ def _plannable(scene: Any) -> tuple[list[float], int | str]:
     return best[0], best[1]
 
 
+def _graph_work(
+    scene: Any, http: Any, zen: Any, sid: str, one: np.ndarray, n1: int
+) -> list[tuple[str, int, dict[str, Callable[[], object]]]]:
+    """Graph retrieval rows (issue 18): ``vertices?near=`` (k = 5) and ``search``."""
+    from topofield.perception.cache import cached
+    from topofield.topomap import retrieval as rt
+
+    near = [float(x) for x in one[0]]
+    text = "chair in the kitchen"
+    embed = cached(scene.query.text_encoder).encode_texts
+    flt = rt.VertexFilter(near=(near[0], near[1], near[2]), k=5)
+    return [
+        (
+            "vertices?near= (k 5)",
+            n1,
+            {
+                "in-process": lambda: rt.find_vertices(scene.topomap, flt),
+                "HTTP": lambda: http.vertices(sid, near=near, k=5),
+                "zenoh": lambda: zen.vertices(sid, near=near, k=5),
+            },
+        ),
+        (
+            "search",
+            max(10, n1 // 4),
+            {
+                "in-process": lambda: rt.search(scene.topomap, text, embed),
+                "HTTP": lambda: http.search(sid, text),
+                "zenoh": lambda: zen.search(sid, text),
+            },
+        ),
+    ]
+
+
 def run(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks service")
     parser.add_argument("--store", default=os.environ.get("TOPOFIELD_STORE_PATH", "store"))
@@ -254,6 +287,8 @@ def run(argv: list[str]) -> None:
                 },
             ),
         ]
+
+        work += _graph_work(scene, http, zen, sid, one, n1)
 
         # all on one fresh worker thread (as the service runs queries), interleaved so that each
         # path sees the same background load
