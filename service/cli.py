@@ -268,8 +268,11 @@ def _cmd_mcp(args: argparse.Namespace) -> int:
     """``topofield mcp --store DIR``: the MCP tools over stdio (stdout is the protocol's)."""
     import logging
 
-    from topofield_service.mcp_server import run_stdio
-
+    try:
+        from topofield_service.mcp_server import run_stdio
+    except ImportError as exc:
+        print(f"topofield mcp needs the mcp extra: pip install 'topofield[mcp]' ({exc})")
+        return 2
     logging.basicConfig(level=logging.WARNING)  # stderr
     run_stdio(args.store)
     return 0

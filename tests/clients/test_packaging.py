@@ -21,7 +21,9 @@ CLIENTS = REPO / "clients"
 ALLOWED = {"httpx", "pydantic", "zenoh", "topofield_client"}
 FIRST_PARTY = {"topofield", "topofield_service", "topofield_client"}
 # imported only behind a check that it is installed (not a dependency)
-OPTIONAL = {"tinycudann"}  # topofield/field/tcnn.py: the optional CUDA hash-grid backend
+OPTIONAL = {"tinycudann", "mcp"}
+"""tinycudann: topofield/field/tcnn.py, the optional CUDA hash-grid backend; mcp:
+service/mcp_server.py, the extra ``mcp`` (``topofield mcp``)."""
 
 BLOCKER = """
 import importlib.abc, sys
