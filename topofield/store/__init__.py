@@ -9,6 +9,7 @@ from topofield.store.scene_bundle import (
     ScanRecord,
     SceneManifest,
     SceneParts,
+    read_changes,
     read_manifest,
     read_scene_parts,
     write_scene,
@@ -27,5 +28,6 @@ __all__ = [
     "read_scene_parts",
     "validate_scene_id",
     "write_scene",
+    "read_changes",
     "write_topomap",
 ]
