@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, Response, status
+from fastapi import Path as PathParam
 from starlette.concurrency import run_in_threadpool
 
 from topofield_client.models import ScanPublic, ScansPublic
@@ -41,11 +42,24 @@ def uploads_of(store_root: Path, settings: Settings) -> UploadStore:
         return _STORES[root]
 
 
+ScanIdPath = Annotated[
+    str, PathParam(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$", description="Scan id")
+]
+
+
 @router.post(
     "",
     status_code=status.HTTP_201_CREATED,
     dependencies=[WriteAuth],
-    responses={201: {"description": "The scan, accepted, with its check report"}},
+    responses={
+        201: {"description": "The scan, accepted, with its check report"},
+        415: {
+            "description": "Not a scan archive, bag or .r3d (unrecognised first bytes)",
+            "content": {
+                "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
+            },
+        },
+    },
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -95,7 +109,7 @@ async def list_scans(state: StateDep) -> ScansPublic:
 
 
 @router.get("/{scan_id}", dependencies=[ReadAuth])
-async def read_scan(scan_id: str, state: StateDep) -> ScanPublic:
+async def read_scan(scan_id: ScanIdPath, state: StateDep) -> ScanPublic:
     """One uploaded scan with its check report."""
     uploads = uploads_of(state.store.root, state.settings)
     return ScanPublic.model_validate(await run_in_threadpool(uploads.record, scan_id))
@@ -107,7 +121,7 @@ async def read_scan(scan_id: str, state: StateDep) -> ScanPublic:
     dependencies=[WriteAuth],
     response_class=Response,
 )
-async def delete_scan(scan_id: str, state: StateDep) -> Response:
+async def delete_scan(scan_id: ScanIdPath, state: StateDep) -> Response:
     """Delete an uploaded scan (scenes built from it keep their bundles)."""
     uploads = uploads_of(state.store.root, state.settings)
     await run_in_threadpool(uploads.delete, scan_id)

@@ -35,11 +35,18 @@ QUERY_ROUTES = {
     "/v1/scenes/{scene_id}/objects",
     "/v1/scenes/{scene_id}/localize",
     "/v1/scenes/{scene_id}/plan",
+    "/v1/scenes/{scene_id}/topomap/search",
 }
 """POST routes that only read (queries); every other POST / PUT / PATCH / DELETE mutates."""
 OPEN_ALWAYS = {"/healthz", "/readyz"}
 WRONG = "wrong-token-0123456789"
-FILL = {"scene_id": "small", "job_id": "0123abcd", "vertex_id": "0", "edge_id": "0"}
+FILL = {
+    "scene_id": "small",
+    "job_id": "0123abcd",
+    "vertex_id": "0",
+    "edge_id": "0",
+    "scan_id": "0123abcd",
+}
 
 
 def app_routes() -> list[tuple[str, str]]:

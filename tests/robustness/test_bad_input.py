@@ -325,7 +325,11 @@ def test_failed_map_update_leaves_the_bundle(
     assert job["state"] == "failed" and "disk full" in job["error"], job
     assert _snapshot(robust)[:2] == before
     assert rhttp.get(f"/v1/scenes/{SCENE}/topomap").json()["meta"] == meta
-    assert not [p for p in robust.store.iterdir() if p.name.startswith(".") and p.name != ".jobs"]
+    assert not [
+        p
+        for p in robust.store.iterdir()
+        if p.name.startswith(".") and p.name not in (".jobs", ".scans")
+    ]
     # the updater whose tracker saw the unsaved frames is dropped (service/tasks.py)
     assert SCENE not in robust.state.updates._updaters
     assert (

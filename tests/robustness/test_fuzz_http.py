@@ -130,6 +130,8 @@ def test_the_document_lists_every_route() -> None:
         "DELETE /v1/scenes/{scene_id}",
         "POST /v1/scenes/{scene_id}/frames",
         "DELETE /v1/jobs/{job_id}",
+        "POST /v1/scans",
+        "DELETE /v1/scans/{scan_id}",
     }
 
 
