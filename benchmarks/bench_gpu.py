@@ -131,10 +131,12 @@ def _training_step(device: str, steps: int, **field: Any) -> dict[str, Any]:
     return out
 
 
-def _throughput(preset: str, device: str, seconds: float, points: int) -> dict[str, Any]:
+def _throughput(
+    preset: str, device: str, seconds: float, points: int, **field: Any
+) -> dict[str, Any]:
     import torch
 
-    trainer, _ = _trainer(preset, device, points)
+    trainer, _ = _trainer(preset, device, points, **field)
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     for _ in range(3):
         trainer.train_step()
@@ -153,6 +155,7 @@ def _throughput(preset: str, device: str, seconds: float, points: int) -> dict[s
         "samples_per_s": round(rate),
         "aim_on_h100": AIMS[preset],
         "bf16": trainer.bf16,
+        **({"field_overrides": field} if field else {}),
     }
 
 
@@ -238,7 +241,12 @@ def run(argv: list[str]) -> None:
         steps.rows.append({"step": "tcnn training step", "ok": None, "skipped": reason})
         print(f"\n### tcnn training step\nskipped: {reason}")
     steps.run("throughput cpu preset", lambda: _throughput("cpu", device, cpu_s, points))
-    steps.run("throughput paper preset", lambda: _throughput("paper", device, paper_s, points))
+    # --quick (the CPU self-check) shrinks the paper preset's 18 x 2^20-row table, which with
+    # Adam's state needs ~2.4 GB; its rate is then not the paper preset's (the row says so)
+    small = {"log2_hashmap_size": 14} if quick else {}
+    steps.run(
+        "throughput paper preset", lambda: _throughput("paper", device, paper_s, points, **small)
+    )
     if not args.skip_build:
         with tempfile.TemporaryDirectory(prefix="bench-gpu-") as tmp:
             steps.run("build default apartment", lambda: _build(device, quick, Path(tmp)))
