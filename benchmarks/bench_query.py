@@ -78,16 +78,32 @@ def run(argv: list[str]) -> None:
     macs = mlp_in * width + (fc.mlp_depth - 1) * width * width + width * (n_heads * width + labels)
     gather_bytes = levels * 8 * feats * 4  # the 8 corner rows of every level
     print(
-        f"position inference floor per point: {gather_bytes} B gathered from the hash table "
-        f"({levels} levels x 8 corners x {feats} floats) at the read bandwidth + "
+        f"position inference floor per point: the {levels} levels x 8 corner rows "
+        f"({gather_bytes} B of {feats} floats) gathered from the hash table at the rate this "
+        "machine gathers those very rows (an unweighted embedding_bag over the points' real "
+        "corner indices, in cache-sized chunks: random rows cost whole cache lines, so this is "
+        "slower than the read bandwidth) + "
         f"{2 * macs / 1e3:.1f} kFLOP at the measured matmul rate {gflops:.0f} GFLOP/s\n"
     )
+
+    def gather_seconds(x: torch.Tensor, reps: int) -> float:
+        """p50 seconds of gathering (and summing, 8 rows at a time) the corner rows of x."""
+        with torch.no_grad():
+            idx = enc.corners(x.float().clamp(0, 1))[0].reshape(-1, 8)
+        chunk = 16384 * levels
+
+        def gather() -> None:
+            for s in range(0, len(idx), chunk):
+                torch.nn.functional.embedding_bag(idx[s : s + chunk], enc.table, mode="sum")
+
+        return pct(time_calls(gather, repeat=reps, warmup=1), 50)
     rows = []
     sizes = (1, 1000, 100_000) if quick else (1, 1000, 10_000, 100_000)
     for n in sizes:
         pts = rng.uniform([0, 0, 0], [10, 8, 2.6], size=(n, 3)).astype(np.float32)
         reps = 3 if quick else (7 if n >= 100_000 else 30 if n >= 10_000 else 200)
-        floor_ms = (n * gather_bytes / (bw * 1e9) + n * 2 * macs / (gflops * 1e9)) * 1e3
+        unit = model.normalise(torch.from_numpy(pts))
+        floor_ms = (gather_seconds(unit, reps) + n * 2 * macs / (gflops * 1e9)) * 1e3
         for name, sq_ in (("head outputs", by_heads), ("hidden features", by_hidden)):
             t = time_calls(lambda pts=pts, sq_=sq_: sq_.regions(pts), repeat=reps, warmup=2)
             rows.append(
