@@ -375,6 +375,18 @@ def _headers(token: str | None, extra: Mapping[str, str] | None) -> dict[str, st
     return h
 
 
+def _tar_directory(src: Path, tmp: Path) -> Path:
+    """A directory (a native scan or a ROS 2 bag) as an uncompressed tar in ``tmp``."""
+    archive = tmp / f"{src.name}.tar"
+    with tarfile.open(archive, "w") as tf:
+        tf.add(src, arcname=src.name)
+    return archive
+
+
+def _upload_headers(total: int) -> dict[str, str]:
+    return {"Content-Type": "application/octet-stream", "Content-Length": str(total)}
+
+
 class TopoFieldClient:
     """Synchronous client of the TopoField service.
 
@@ -581,9 +593,9 @@ class TopoFieldClient:
         progress: Callable[[int, int], Any] | None = None,
         chunk_size: int = 1 << 20,
     ) -> ScanPublic:
-        """Upload a scan (``POST /v1/scans``): a ROS 1 ``.bag``, a Record3D ``.r3d``, a
-        ``.tar`` / ``.tar.gz`` of a scan, or a directory (a native scan or a ROS 2 bag; sent as
-        a tar written to a temporary file first). The file is streamed in ``chunk_size``
+        """Upload a scan (``POST /v1/scans``): a ROS 1 ``.bag``, a ROS 2 ``.mcap`` file, a
+        Record3D ``.r3d``, a ``.tar`` / ``.tar.gz`` of a scan, or a directory (a native scan or
+        a ROS 2 bag; sent as a tar written to a temporary file first). The file is streamed in ``chunk_size``
         pieces, never read whole; ``progress(sent_bytes, total_bytes)`` is called after each.
         Returns the accepted scan with its check report (build it with
         ``create_scene(scene_id, scan_id=...)``)."""
@@ -591,10 +603,7 @@ class TopoFieldClient:
         with contextlib.ExitStack() as stack:
             if src.is_dir():
                 tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="topofield-up-"))
-                archive = Path(tmp) / f"{src.name}.tar"
-                with tarfile.open(archive, "w") as tf:
-                    tf.add(src, arcname=src.name)
-                src_file = archive
+                src_file = _tar_directory(src, Path(tmp))
             else:
                 src_file = src
             total = src_file.stat().st_size
@@ -611,12 +620,9 @@ class TopoFieldClient:
             try:
                 resp = self._http.post(
                     "/v1/scans",
-                    params={"filename": Path(path).name[:255]},
+                    params={"filename": src.name[:255]},
                     content=body(),
-                    headers={
-                        "Content-Type": "application/octet-stream",
-                        "Content-Length": str(total),
-                    },
+                    headers=_upload_headers(total),
                 )
             except httpx.TimeoutException as exc:
                 raise TopoFieldTimeoutError(f"POST /v1/scans: {exc}") from exc
@@ -1020,3 +1026,61 @@ class AsyncTopoFieldClient:
     async def changes(self, scene_id: str, since: int) -> TopoMapChanges:
         """The map's change records since revision ``since`` (or ``too_old``)."""
         return await self._send(self._req.changes(scene_id, since))
+
+    # --- uploaded scans ------------------------------------------------------------------------
+    async def upload_scan(
+        self,
+        path: str | os.PathLike[str],
+        progress: Callable[[int, int], Any] | None = None,
+        chunk_size: int = 1 << 20,
+    ) -> ScanPublic:
+        """Upload a scan (``POST /v1/scans``), as the sync client's :meth:`~TopoFieldClient.
+        upload_scan`: a file (``.bag``, ``.mcap``, ``.r3d``, ``.tar`` / ``.tar.gz``) or a
+        directory (tarred to a temporary file first), streamed in ``chunk_size`` pieces read
+        on a worker thread (the event loop never waits on the disk, the file is never read
+        whole); ``progress(sent_bytes, total_bytes)`` after each piece."""
+        src = Path(path)
+        with contextlib.ExitStack() as stack:
+            if await asyncio.to_thread(src.is_dir):
+                tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="topofield-up-"))
+                src_file = await asyncio.to_thread(_tar_directory, src, Path(tmp))
+            else:
+                src_file = src
+            total = (await asyncio.to_thread(src_file.stat)).st_size
+            f = stack.enter_context(open(src_file, "rb"))  # read on worker threads below
+
+            async def body() -> Any:
+                sent = 0
+                while chunk := await asyncio.to_thread(f.read, chunk_size):
+                    sent += len(chunk)
+                    yield chunk
+                    if progress is not None:
+                        progress(sent, total)
+
+            try:
+                resp = await self._http.post(
+                    "/v1/scans",
+                    params={"filename": src.name[:255]},
+                    content=body(),
+                    headers=_upload_headers(total),
+                )
+            except httpx.TimeoutException as exc:
+                raise TopoFieldTimeoutError(f"POST /v1/scans: {exc}") from exc
+            except httpx.TransportError as exc:
+                raise TopoFieldConnectionError(f"POST /v1/scans: {exc}") from exc
+        _raise_for(resp, ())
+        return ScanPublic.model_validate_json(resp.content)
+
+    async def list_scans(self) -> list[ScanPublic]:
+        """The uploaded scans (``GET /v1/scans``)."""
+        return await self._send(
+            _Call("GET", "/v1/scans", lambda r: ScansPublic.model_validate_json(r.content).scans)
+        )
+
+    async def get_scan(self, scan_id: str) -> ScanPublic:
+        """One uploaded scan with its check report."""
+        return await self._send(_Call("GET", f"/v1/scans/{_seg(scan_id)}", _model(ScanPublic)))
+
+    async def delete_scan(self, scan_id: str) -> None:
+        """Delete an uploaded scan."""
+        return await self._send(_Call("DELETE", f"/v1/scans/{_seg(scan_id)}", _none))

@@ -2,7 +2,7 @@
 
 An upload is streamed to a file in ``<store>/.scans/.incoming-*`` (never held in memory),
 then recognised by its first bytes: a tar (optionally gzip) of a native scan or of a ROS 2 bag
-directory, a ROS 1 ``.bag``, or a Record3D ``.r3d`` (zip). Archives are unpacked with path
+directory, a ROS 1 ``.bag``, a bare ROS 2 ``.mcap`` file, or a Record3D ``.r3d`` (zip). Archives are unpacked with path
 confinement (no absolute names, no ``..``, only regular files and directories: no symbolic or
 hard links, no devices or FIFOs) and a limit on the unpacked bytes and the member count (a tar
 bomb stops at the limit). Bags and captures are imported to the native format. The result must
@@ -53,10 +53,13 @@ def _kind(head: bytes) -> str:
         return "tar"
     if head.startswith(b"#ROSBAG V2.0"):
         return "bag"
+    if head.startswith(b"\x89MCAP0\r\n"):
+        return "mcap"
     if head[:4] == b"PK\x03\x04":
         return "r3d"
     raise ServiceError(
-        "the upload is neither a tar / tar.gz archive, a ROS 1 bag nor a Record3D .r3d "
+        "the upload is neither a tar / tar.gz archive, a ROS 1 bag, a ROS 2 .mcap nor a "
+        "Record3D .r3d "
         "(unrecognised first bytes)",
         status=415,
         slug="unsupported-upload",
@@ -216,12 +219,12 @@ class UploadStore:
                     from topofield.scan.formats.rosbag import import_rosbag
 
                     import_rosbag(root, native)
-            elif kind == "bag":
+            elif kind in ("bag", "mcap"):
                 from topofield.scan.formats.rosbag import import_rosbag
 
-                bag = upload.with_suffix(".bag")
+                bag = upload.with_suffix(f".{kind}")
                 upload.rename(bag)
-                source_format = "rosbag1"
+                source_format = "rosbag1" if kind == "bag" else "rosbag2"
                 import_rosbag(bag, native)
             else:
                 r3d = upload.with_suffix(".r3d")

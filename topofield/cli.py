@@ -163,7 +163,9 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     im = ss.add_parser(
         "import", help="write a ROS bag, Record3D .r3d or dataset scan as a native scan"
     )
-    im.add_argument("source", help="a .bag file, ROS 2 bag directory, .r3d or scan directory")
+    im.add_argument(
+        "source", help="a .bag / .mcap file, ROS 2 bag directory, .r3d or scan directory"
+    )
     im.add_argument("out", help="output native scan directory")
     im.add_argument("--format", default="auto")
     im.add_argument("--regions", default=None, help="a regions.json to store with the scan")
@@ -201,7 +203,14 @@ def _build(args: argparse.Namespace) -> int:
     options: dict[str, object] = {"intrinsics": args.intrinsics} if args.intrinsics else {}
     options.update(_bag_options(args))
     scan = open_scan(args.scan, format=args.format, regions=args.regions, **options)
-    targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder)
+    if args.mode == "topofield" and scan.regions is None:
+        from topofield.errors import InputError
+
+        raise InputError(
+            f"scan {args.scan} has no region layout (bags and .r3d captures carry none): pass "
+            "--regions regions.json, or --mode clipfield"
+        )
+    targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder, detector=args.detector)
     if args.clip_model:
         targets.image_encoder_options = {"model": args.clip_model}
     if args.text_model:
@@ -457,6 +466,12 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--regions", default=None, help="a separately drawn regions.json")
     b.add_argument("--intrinsics", default=None, help="intrinsics JSON (Replica scans carry none)")
     b.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
+    b.add_argument(
+        "--detector",
+        default="annotations",
+        help="object detector by registry name: annotations (the scan's instance masks), none "
+        "(regions only: for bags and .r3d captures, which carry no masks) or a plugin's",
+    )
     b.add_argument(
         "--clip-model", default=None, help="CLIP directory or hub id (with --image-encoder clip)"
     )

@@ -5,6 +5,7 @@ users hit."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 from pathlib import Path
 
@@ -270,3 +271,57 @@ def test_cli_scan_topics_and_import(
         main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
     )
     assert "no TF path" in capsys.readouterr().err
+
+
+def test_bare_mcap_file_reads_like_its_bag_directory(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
+    """A ROS 2 ``.mcap`` file without its bag directory (no metadata.yaml) is read directly."""
+    (inner,) = bags["mcap"].glob("*.mcap")
+    bare = tmp_path / "robot.mcap"
+    shutil.copyfile(inner, bare)
+    assert detect_format(bare) == "rosbag"
+    assert bag_topics(bare) == bag_topics(bags["mcap"])
+    a, b = open_scan(bags["mcap"]), open_scan(bare)
+    assert len(b) == len(a) and b.name == "robot"
+    np.testing.assert_allclose(b.poses, a.poses, atol=1e-6)
+    np.testing.assert_array_equal(b[3].depth, a[3].depth)
+    np.testing.assert_array_equal(b[3].rgb, a[3].rgb)
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(ScanFormatError, match=r"\.mcap"):
+        detect_format(tmp_path / "notes.txt")
+
+
+def test_cli_build_reads_a_bag_directly(
+    bags: dict[str, Path], tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``topofield build BAG``: the bag is opened by the scan formats (no import step). A bag
+    carries neither a region layout nor instance masks: without ``--regions`` / ``--detector``
+    the build stops with an error naming the option; with them it builds a scene of regions."""
+    from topofield.cli import main
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+
+    store = tmp_path / "store"
+    args = ["build", str(bags["ros1"]), "--scene-id", "robot", "--store", str(store)]
+    quick = ["--max-seconds", "1", "--no-eval", "--quiet"]
+    assert main([*args, *quick]) == 2
+    assert "--regions" in capsys.readouterr().err
+    regions = ["--regions", str(tiny_scan_dir / "regions.json")]
+    assert main([*args, *quick, *regions]) == 2
+    assert "no instance mask" in (err := capsys.readouterr().err) and "--detector none" in err
+    assert main([*args, *quick, *regions, "--detector", "none"]) == 0
+    assert "built scene robot" in capsys.readouterr().out
+    scene = Scene.load(SceneStore(store), "robot")
+    native = read_native(tiny_scan_dir)
+    m = scene.manifest
+    assert m.scan.format == "rosbag" and m.scan.frames == len(native)
+    labels = set(native.regions.labels)
+    assert m.config.targets["detector"] == "none"
+    assert scene.topomap is not None
+    types = {str(v.node_type) for v in scene.topomap.vertices.values()}
+    assert scene.topomap.regions() and not list(scene.topomap.iter_vertices("object")), types
+    pts, valid, _ = native[0].points(4, *native.depth_range)
+    xyz = [str(float(x)) for x in pts[valid][0]]
+    assert main(["query", "robot", "region", *xyz, "--store", str(store), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)[0]["region"] in labels

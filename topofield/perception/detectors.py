@@ -1,8 +1,10 @@
-"""Detectors (registry name ``"annotations"``): where the objects in a frame are.
+"""Detectors (registry names ``"annotations"`` and ``"none"``): where the objects in a frame are.
 
 :class:`AnnotationDetector` reads the scan's own instance masks (synthetic scenes, Replica,
 ScanNet, Matterport3D all ship them) and labels each instance from the scan's
-:class:`~topofield.scan.instances.InstanceTable`, with score 1.0.
+:class:`~topofield.scan.instances.InstanceTable`, with score 1.0. :class:`NoDetector` finds
+nothing: for captures with no instance masks (ROS bags, Record3D) when no open-vocabulary
+detector is installed, it builds a scene of regions only (the map has no object vertices).
 
 Adding an open-vocabulary detector (e.g. Grounding DINO + SAM, once weights exist): write a class
 with ``name``, ``min_score`` and ``detect(frame, instance_table=None) -> list[Detection]`` that
@@ -33,7 +35,7 @@ if TYPE_CHECKING:  # the scan package imports scipy; keep `import topofield.perc
     from topofield.scan.frame import Frame
     from topofield.scan.instances import InstanceTable
 
-__all__ = ["AnnotationDetector", "mask_bbox"]
+__all__ = ["AnnotationDetector", "NoDetector", "mask_bbox"]
 
 
 def mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int]:
@@ -95,7 +97,8 @@ class AnnotationDetector:
         if frame.instances is None:
             raise InputError(
                 f"frame {frame.name} has no instance mask; the 'annotations' detector needs a scan "
-                "with instance annotations (or register an open-vocabulary detector)"
+                "with instance annotations (or register an open-vocabulary detector, or choose "
+                "the detector 'none' for a scene of regions only: `build --detector none`)"
             )
         inst = frame.instances
         if self.score < self.min_score:
@@ -114,3 +117,24 @@ class AnnotationDetector:
 
     def __repr__(self) -> str:
         return f"AnnotationDetector(min_pixels={self.min_pixels}, min_score={self.min_score})"
+
+
+class NoDetector:
+    """No detections in any frame: a scene of regions only, for scans without instance masks
+    (robot bags, phone captures) when no open-vocabulary detector is registered. Chosen
+    explicitly (``TargetConfig(detector="none")``, ``topofield build --detector none``), never
+    as a silent fallback of ``"annotations"``."""
+
+    name: str = "none"
+
+    def __init__(self, *, min_score: float = 0.6, **_: object) -> None:
+        """Args: ``min_score`` is kept for a uniform factory signature (nothing to filter);
+        other options (``device``, ``instance_table``...) are accepted and ignored."""
+        self.min_score = float(min_score)
+
+    def detect(self, frame: Frame, instance_table: InstanceTable | None = None) -> list[Detection]:
+        """Always ``[]``."""
+        return []
+
+    def __repr__(self) -> str:
+        return "NoDetector()"

@@ -100,6 +100,12 @@ def _annotations(**kw: Any) -> Detector:
     return AnnotationDetector(**kw)
 
 
+def _no_detector(**kw: Any) -> Detector:
+    from topofield.perception.detectors import NoDetector
+
+    return NoDetector(**kw)
+
+
 TEXT_ENCODERS: Registry[TextEncoder] = Registry("text encoder")
 IMAGE_ENCODERS: Registry[ImageEncoder] = Registry("image encoder")
 DETECTORS: Registry[Detector] = Registry("detector")
@@ -108,6 +114,7 @@ TEXT_ENCODERS.register("clip", _clip)
 IMAGE_ENCODERS.register("appearance", _appearance)
 IMAGE_ENCODERS.register("clip", _clip)
 DETECTORS.register("annotations", _annotations)
+DETECTORS.register("none", _no_detector)
 
 
 def get_text_encoder(

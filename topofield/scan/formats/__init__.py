@@ -48,17 +48,19 @@ FORMATS: dict[str, Callable[..., Scan]] = {
 
 
 def detect_format(path: str | Path) -> str:
-    """Guess a scan's format from the files it holds (a directory, a ``.bag`` or ``.r3d``)."""
+    """Guess a scan's format from the files it holds (a directory, a ``.bag``, ``.mcap`` or
+    ``.r3d``)."""
     p = Path(path)
     if not p.exists():
         raise ScanFormatError("scan directory not found", p)
     if p.is_file():
-        if p.suffix == ".bag":
+        if p.suffix in (".bag", ".mcap"):
             return "rosbag"
         if p.suffix == ".r3d":
             return "record3d"
         raise ScanFormatError(
-            "a scan file must be a ROS 1 .bag or a Record3D .r3d (other scans are directories)",
+            "a scan file must be a ROS 1 .bag, a ROS 2 .mcap or a Record3D .r3d (other scans "
+            "are directories)",
             p,
         )
     if (p / "metadata.yaml").is_file():

@@ -186,9 +186,14 @@ _KINDS = {
 
 
 def is_rosbag(path: Path) -> bool:
-    """A ROS 1 ``.bag`` file or a ROS 2 bag directory (``metadata.yaml``)."""
+    """A ROS 1 ``.bag`` file, a ROS 2 bag directory (``metadata.yaml``) or a bare ROS 2 MCAP
+    file (``.mcap`` without the bag directory around it: rosbags reads it directly, the
+    topics, types and counts come from the file's own schemas and summary, so no
+    ``metadata.yaml`` is needed)."""
     p = Path(path)
-    return (p.is_file() and p.suffix == ".bag") or (p.is_dir() and (p / "metadata.yaml").is_file())
+    return (p.is_file() and p.suffix in (".bag", ".mcap")) or (
+        p.is_dir() and (p / "metadata.yaml").is_file()
+    )
 
 
 def _reader(path: Path) -> Any:
@@ -199,7 +204,9 @@ def _reader(path: Path) -> Any:
         raise ScanFormatError("reading ROS bags needs the rosbags package", path) from exc
     if not is_rosbag(path):
         raise ScanFormatError(
-            "not a ROS bag (a ROS 1 .bag file, or a ROS 2 bag directory with metadata.yaml)", path
+            "not a ROS bag (a ROS 1 .bag file, a ROS 2 bag directory with metadata.yaml, or a "
+            "ROS 2 .mcap file)",
+            path,
         )
     try:
         reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
