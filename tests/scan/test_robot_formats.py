@@ -273,9 +273,7 @@ def test_cli_scan_topics_and_import(
     assert "no TF path" in capsys.readouterr().err
 
 
-def test_bare_mcap_file_reads_like_its_bag_directory(
-    bags: dict[str, Path], tmp_path: Path
-) -> None:
+def test_bare_mcap_file_reads_like_its_bag_directory(bags: dict[str, Path], tmp_path: Path) -> None:
     """A ROS 2 ``.mcap`` file without its bag directory (no metadata.yaml) is read directly."""
     (inner,) = bags["mcap"].glob("*.mcap")
     bare = tmp_path / "robot.mcap"
