@@ -353,7 +353,13 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.topofield = state
     log.info("TopoField service ready: store %s", state.store.root)
     try:
-        yield
+        if app.state.mcp is not None:  # the MCP endpoint's session manager (mcp_http_enabled)
+            from topofield_service.mcp_http import mcp_lifespan
+
+            async with mcp_lifespan(app.state.mcp):
+                yield
+        else:
+            yield
     finally:
         app.state.topofield = None
         state.jobs.shutdown(wait=False)
@@ -403,6 +409,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (scenes, jobs, queries, graph, topomap, plan, frames):
         app.include_router(module.router)
     app.include_router(scans.router)
+    app.state.mcp = None
+    if settings.mcp_http_enabled:
+        from starlette.routing import Route
+
+        from topofield_service.mcp_http import MCP_PATH, McpEndpoint, build_service_mcp
+
+        app.state.mcp = build_service_mcp(lambda: app.state.topofield, settings)
+        app.router.routes.append(
+            Route(MCP_PATH, McpEndpoint(app.state.mcp, settings), include_in_schema=False)
+        )
 
     @app.get("/healthz", tags=["health"], responses=SERVER_PROBLEM_RESPONSES)
     async def read_health() -> Health:

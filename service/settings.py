@@ -11,6 +11,7 @@ Safe by default: a service listening beyond loopback (``host`` not ``127.0.0.0/8
 
 from __future__ import annotations
 
+import importlib.util
 import ipaddress
 import json
 import re
@@ -111,6 +112,10 @@ class Settings(BaseSettings):
     ``validator: llm`` and map updates use it)."""
     llm_model: str | None = None
     llm_api_key: SecretStr | None = None
+    mcp_http_enabled: bool = False
+    """Serve the MCP tools (``topofield mcp``'s, plus ``list_jobs`` / ``cancel_job``) over
+    streamable HTTP at ``/mcp``; needs the ``mcp`` extra. Read-only unless the request carries
+    the API token (``cancel_job``); with ``protect_reads`` every MCP request needs it."""
     log_format: Literal["text", "json"] = "text"
     """``topofield serve``'s log lines (application and access log): ``text``, or ``json``: one
     JSON object per line (time, level, logger, message, request_id; access lines also method,
@@ -167,6 +172,8 @@ class Settings(BaseSettings):
             raise ValueError("set both llm_url and llm_model, or neither")
         if self.zenoh_enabled and self.zenoh_mode == "client" and not self.zenoh_connect:
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
+        if self.mcp_http_enabled and importlib.util.find_spec("mcp") is None:
+            raise ValueError("mcp_http_enabled needs the MCP SDK: pip install 'topofield[mcp]'")
         if not self.loopback and self.api_token is None and not self.allow_open_mutations:
             raise ValueError(
                 f"host {self.host} is reachable beyond this machine and no api_token is set: "

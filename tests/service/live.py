@@ -131,6 +131,7 @@ def get_live(scene_store: Path, root: Path) -> tuple[Live, bool]:
             max_image_bytes=MAX_IMAGE_BYTES,
             max_body_bytes=MAX_BODY_BYTES,
             job_workers=1,
+            mcp_http_enabled=True,
         )
         app = create_app(settings)
         server, thread = start_server(app, port)

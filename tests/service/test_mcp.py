@@ -1,5 +1,6 @@
 """The MCP server with the SDK's own client over stdio (``topofield mcp --store DIR`` as a
-subprocess): it lists the tools, calls each, and its answers agree with REST's."""
+subprocess) and over streamable HTTP (the service's ``/mcp``): it lists the tools, calls each,
+and its answers agree with REST's; the endpoint's bearer-token rules."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import asyncio
 import json
 import os
 import sys
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
@@ -46,11 +49,9 @@ async def _session_calls(
         return tools, out
 
 
-def test_mcp_over_stdio_agrees_with_rest(
-    live: Live, http: httpx.Client, topomap_doc: dict[str, Any]
-) -> None:
-    from mcp.client.stdio import StdioServerParameters
-
+def _calls(topomap_doc: dict[str, Any]) -> tuple[list[tuple[str, dict[str, Any]]], Any, Any]:
+    """A call of each tool on the "small" scene (and one bad region), with the object and region
+    they are about."""
     by_id = {v["id"]: v for v in topomap_doc["vertices"]}
     obj = next(v for v in topomap_doc["vertices"] if v["node_type"] == "object" and v["regions"])
     region = by_id[obj["regions"][0]]
@@ -64,13 +65,12 @@ def test_mcp_over_stdio_agrees_with_rest(
         ("region_at", {"scene": "small", "position": region["bbox_center"]}),
         ("describe_region", {"scene": "small", "region": "ballroom"}),
     ]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    server = StdioServerParameters(
-        command=str(Path(sys.executable).with_name("topofield")),
-        args=["mcp", "--store", str(live.store)],
-        env=env,
-    )
-    tools, results = asyncio.run(_session_calls(server, calls))
+    return calls, obj, region
+
+
+def _check_agrees_with_rest(
+    http: httpx.Client, tools: Any, results: list[Any], obj: Any, region: Any
+) -> None:
     listed = {t.name: t for t in tools.tools}
     assert set(listed) >= TOOLS
     assert listed["find_objects"].input_schema["properties"]["near"]
@@ -101,3 +101,97 @@ def test_mcp_over_stdio_agrees_with_rest(
     assert _json(where)["region"] == rest_r["region"][0]
     assert _json(where)["vertex"] == rest_r["vertex"][0]
     assert bad.is_error and "matches no region" in bad.content[0].text
+
+
+def test_mcp_over_stdio_agrees_with_rest(
+    live: Live, http: httpx.Client, topomap_doc: dict[str, Any]
+) -> None:
+    from mcp.client.stdio import StdioServerParameters
+
+    calls, obj, region = _calls(topomap_doc)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    server = StdioServerParameters(
+        command=str(Path(sys.executable).with_name("topofield")),
+        args=["mcp", "--store", str(live.store)],
+        env=env,
+    )
+    tools, results = asyncio.run(_session_calls(server, calls))
+    _check_agrees_with_rest(http, tools, results, obj, region)
+
+
+@asynccontextmanager
+async def _http_transport(url: str, token: str | None = None) -> AsyncIterator[Any]:
+    """The SDK's streamable-HTTP client transport, with a bearer token when given."""
+    import httpx2
+    from mcp.client.streamable_http import streamable_http_client
+
+    headers = {"Authorization": f"Bearer {token}"} if token is not None else None
+    timeout = httpx2.Timeout(60.0, read=120.0)
+    async with (
+        httpx2.AsyncClient(headers=headers, timeout=timeout) as client,
+        streamable_http_client(url, http_client=client) as streams,
+    ):
+        yield streams
+
+
+def test_mcp_over_http_agrees_with_rest(
+    live: Live, http: httpx.Client, topomap_doc: dict[str, Any]
+) -> None:
+    """The service's own ``/mcp`` endpoint (``mcp_http_enabled``): the same tools, the same
+    answers as REST; ``cancel_job`` refused on a service without an API token (read-only)."""
+    calls, obj, region = _calls(topomap_doc)
+    calls.append(("cancel_job", {"job_id": "abc"}))
+    tools, results = asyncio.run(_session_calls(_http_transport(f"{live.base_url}/mcp"), calls))
+    *same, cancel = results
+    _check_agrees_with_rest(http, tools, same, obj, region)
+    assert {"list_jobs", "cancel_job"} <= {t.name for t in tools.tools}
+    assert cancel.is_error and "read-only" in cancel.content[0].text
+
+
+TOKEN = "mcp-test-token-1"
+
+
+def test_mcp_http_token(tmp_path: Path) -> None:
+    """On a service with an API token: a wrong token is a 401 (``invalid_token``) before MCP
+    sees the request; without a token the tools read but ``cancel_job`` is refused; with it,
+    ``cancel_job`` runs (and answers that there is no such job). With ``protect_reads`` every
+    request needs the token (a bare ``Bearer`` challenge)."""
+    from tests.service.live import free_port, start_server
+    from topofield_service.app import create_app
+    from topofield_service.settings import Settings
+
+    port = free_port()
+    settings = Settings(
+        store_path=tmp_path / "store",
+        port=port,
+        api_token=TOKEN,
+        mcp_http_enabled=True,
+        preload_scenes=[],
+    )
+    server, thread = start_server(create_app(settings), port)
+    url = f"http://127.0.0.1:{port}/mcp"
+    try:
+        init = {"jsonrpc": "2.0", "id": 1, "method": "initialize", "params": {}}
+        wrong = httpx.post(url, json=init, headers={"Authorization": "Bearer not-the-token"})
+        assert wrong.status_code == 401
+        assert wrong.headers["www-authenticate"] == 'Bearer error="invalid_token"'
+        assert wrong.headers["content-type"].startswith("application/problem+json")
+
+        calls = [("list_scenes", {}), ("cancel_job", {"job_id": "abc"})]
+        _, (scenes, refused) = asyncio.run(_session_calls(_http_transport(url), calls))
+        assert _json(scenes) == {"scenes": []}
+        assert refused.is_error and "401 Unauthorized" in refused.content[0].text
+        _, (_, allowed) = asyncio.run(_session_calls(_http_transport(url, TOKEN), calls))
+        assert allowed.is_error and "no job abc" in allowed.content[0].text
+    finally:
+        server.should_exit = True
+        thread.join(30)
+
+    async def guarded_post() -> httpx.Response:
+        app = create_app(settings.model_copy(update={"protect_reads": True}))
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as c:
+            return await c.post("/mcp", json=init)
+
+    r = asyncio.run(guarded_post())
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
