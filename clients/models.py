@@ -871,6 +871,10 @@ class SearchHitPublic(VertexPublic):
     matched: bool
     """Whether the text names this vertex (the planner's goal matching), not only resembles it."""
     distance: float | None = None
+    field: float | None = None
+    """For a named object among several: how well the field's text localization backs it, 0-1
+    (1: its best cluster of matching points inside the object's box, 1/e at 0.5 m); ``score``
+    includes a quarter of it."""
 
 
 class GraphSearchResult(_Out):

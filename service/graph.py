@@ -99,6 +99,15 @@ def _embed(scene: Scene) -> rt.Embed:
     return hit.encode_texts
 
 
+def _locate(scene: Scene) -> rt.Locate:
+    """The field's text localization of the scene, as the map's text matching asks it."""
+
+    def locate(text: str) -> list[Any]:
+        return list(scene.query.localize_text(text).clusters)
+
+    return locate
+
+
 def _vertex(v: Vertex) -> dict[str, Any]:
     return v.model_dump(mode="json", by_alias=True)
 
@@ -198,7 +207,7 @@ def search(scene: Scene, q: GraphSearch) -> GraphSearchResult:
     """Vertices ranked for a text: those it names first (the planner's goal matching), then
     the rest by similarity."""
     rev, tm = _current(scene)
-    res = rt.search(tm, q.text, _embed(scene), q.node_type, q.near)
+    res = rt.search(tm, q.text, _embed(scene), q.node_type, q.near, locate=_locate(scene))
     return GraphSearchResult(
         text=q.text,
         hits=[
@@ -208,6 +217,7 @@ def search(scene: Scene, q: GraphSearch) -> GraphSearchResult:
                     "score": round(h.score, 5),
                     "matched": h.matched,
                     "distance": h.distance,
+                    "field": None if h.field is None else round(h.field, 5),
                 }
             )
             for h in res.hits[: q.limit]

@@ -14,6 +14,7 @@ from typing import Any
 
 import httpx
 import networkx as nx
+import numpy as np
 import pytest
 
 from tests.service.live import Live, wait_until
@@ -341,3 +342,31 @@ def test_typed_http_client(live: Live, topomap_doc: dict[str, Any]) -> None:
         assert tf.changes("small", tf.get_scene("small").revision).too_old is False
         with pytest.raises(InvalidInputError, match="matches no region"):
             tf.vertices("small", region="ballroom")
+
+
+def test_search_uses_the_field_localization(
+    http: httpx.Client, topomap_doc: dict[str, Any]
+) -> None:
+    """A class said alone names its objects in every region: the search adds the field's
+    text localization, so the object nearest the best cluster of ``/localize`` comes first,
+    with the most ``field`` support."""
+    by_id = {v["id"]: v for v in topomap_doc["vertices"]}
+    regions_of: dict[str, set[str]] = {}
+    for o in topomap_doc["vertices"]:
+        if o["node_type"] == "object" and o["regions"]:
+            regions_of.setdefault(o["class"], set()).add(by_id[o["regions"][0]]["class"])
+    cls = next(c for c, rs in sorted(regions_of.items()) if len(rs) > 1)
+    r = http.post(f"{BASE}/topomap/search", json={"text": cls, "node_type": "object"})
+    assert r.status_code == 200, r.text
+    named = [h for h in r.json()["hits"] if h["matched"]]
+    assert len(named) >= 2 and all(h["field"] is not None for h in named)
+    assert named[0]["field"] == max(h["field"] for h in named) > named[1]["field"]
+    loc = http.post(f"{BASE}/localize", json={"text": cls}).json()
+    best = np.asarray(loc["clusters"][0]["center"])
+
+    def gap(h: dict[str, Any]) -> float:
+        c, half = np.asarray(h["bbox_center"]), np.asarray(h["bbox_extent"]) / 2
+        lo, hi = c - half, c + half
+        return float(np.linalg.norm(np.maximum(0.0, np.maximum(lo - best, best - hi))))
+
+    assert gap(named[0]) == min(gap(h) for h in named)

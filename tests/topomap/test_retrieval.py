@@ -265,3 +265,41 @@ def test_bundle_keeps_change_records(tm: TopoMap, tmp_path: Path) -> None:
     # a whole rewrite (a rebuild) starts the history afresh
     store.write("s", {"topomap.json": new.to_json().encode()}, {})
     assert read_changes(store.open("s")) == []
+
+
+def test_search_field_localization_decides_between_regions(tm: TopoMap, embed) -> None:
+    """A class said alone ("cabinet") names objects of that class in several regions: the
+    words rank them by a small margin, the field's localization (clusters of matching points)
+    decides: whichever object the clusters lie in comes first."""
+    from topofield.query.localize import Cluster
+
+    by_class: dict[str, list[Vertex]] = {}
+    for o in tm.objects():
+        if o.regions:
+            by_class.setdefault(o.class_name, []).append(o)
+    cls, objs = next(
+        (c, os_)
+        for c, os_ in sorted(by_class.items())
+        if len({tm.vertex(o.regions[0]).class_name for o in os_}) > 1
+    )
+    words = search(tm, cls, embed, node_type="object")
+    assert words.hits[0].field is None  # no field asked
+    checked = 0
+    for target in objs:
+        if (
+            sum(
+                tm.vertex(o.regions[0]).class_name == tm.vertex(target.regions[0]).class_name
+                for o in objs
+            )
+            > 1
+        ):
+            continue  # the field tells descriptions apart, not twins in one region
+        c = np.asarray(target.bbox_center, dtype=np.float64)
+        cluster = Cluster(c, c, c, 0.9, 1.0, 10, None, np.arange(10))
+        res = search(tm, cls, embed, node_type="object", locate=lambda _t, c=cluster: [c])
+        named = [h for h in res.hits if h.matched]
+        assert named[0].vertex.id == target.id, (cls, target.id)
+        assert named[0].field == pytest.approx(1.0)
+        assert all(h.field is not None and h.field < 1.0 for h in named[1:])
+        checked += 1
+    assert checked >= 2

@@ -422,9 +422,12 @@ class Planner(CachedEncoderMixin):
     # --- text (``encoder`` and ``_embed`` come from CachedEncoderMixin) ------------------------
     def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
         """The vertex a text names (:func:`~topofield.topomap.retrieval.resolve_text`, the one
-        implementation the map's text search shares); ``near`` (x, y) breaks ties by
-        distance. Raises ``PlanningError(reason="unknown_target")``."""
-        res = resolve_text(self.topomap, text, self._embed, self.config.min_text_similarity)
+        implementation the map's text search shares, with the field's text localization when
+        the oracle has one); ``near`` (x, y) breaks ties by distance. Raises
+        ``PlanningError(reason="unknown_target")``."""
+        localize = getattr(self.oracle, "localize_text", None)
+        locate = (lambda t: localize(t).clusters) if callable(localize) else None
+        res = resolve_text(self.topomap, text, self._embed, self.config.min_text_similarity, locate)
         if res.kind == "region":
             v = self._closest(res.candidates, near)
             return TextMatch(text, v.id, "region", 1.0, res.region_named)

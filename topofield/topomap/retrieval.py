@@ -34,7 +34,7 @@ import json
 import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, Protocol, TypeVar
 
 import networkx as nx
 import numpy as np
@@ -43,11 +43,15 @@ from topofield.errors import InputError, PlanningError
 from topofield.topomap.schema import EDGE_TYPES, NODE_TYPES, Edge, TopoMap, Vertex
 
 __all__ = [
+    "FIELD_SCALE",
+    "FIELD_WEIGHT",
     "MAX_DEPTH",
     "MAX_LIMIT",
     "STOP_WORDS",
     "ChangeRecord",
     "Embed",
+    "FieldCluster",
+    "Locate",
     "Neighborhood",
     "Page",
     "RegionContents",
@@ -58,6 +62,7 @@ __all__ = [
     "apply_changes",
     "box_distance3",
     "diff_maps",
+    "field_support",
     "find_edges",
     "find_vertices",
     "neighborhood",
@@ -76,6 +81,29 @@ MAX_LIMIT = 1000
 
 Embed = Callable[[Sequence[str]], np.ndarray]
 """Texts -> (N, D) L2-normalised float32 embeddings (a sentence encoder)."""
+
+
+class FieldCluster(Protocol):
+    """A cluster of the field's text localization
+    (:class:`~topofield.query.localize.Cluster`): where the points matching a text are."""
+
+    @property
+    def center(self) -> Any:
+        """(3,) mean position, metres."""
+
+    @property
+    def weight(self) -> float:
+        """Ranking weight (larger: more, and better matching, points)."""
+
+
+Locate = Callable[[str], Sequence[FieldCluster]]
+"""Text -> the clusters of the field's text localization (``scene.query.localize_text``)."""
+
+FIELD_WEIGHT = 0.25
+"""How much the field's localization adds to a candidate object's text similarity (at full
+support: the best cluster inside its box)."""
+FIELD_SCALE = 0.5
+"""Distance from a cluster to an object's box at which its support falls to 1/e, metres."""
 
 STOP_WORDS = frozenset(
     {
@@ -441,6 +469,21 @@ def region_contents(topomap: TopoMap, region_id: int) -> RegionContents:
 
 
 # --- text -----------------------------------------------------------------------------------
+def field_support(clusters: Sequence[FieldCluster], vertices: Sequence[Vertex]) -> np.ndarray:
+    """(N,) how well the field's localization clusters back each vertex, in [0, 1]: over the
+    clusters, the most of (its weight / the best cluster's weight) * exp(-d / FIELD_SCALE),
+    where d is the distance from the cluster's centre to the vertex's box (0 inside)."""
+    out = np.zeros(len(vertices))
+    weights = [float(c.weight) for c in clusters]
+    if not vertices or not clusters or max(weights) <= 0:
+        return out
+    top = max(weights)
+    for c, w in zip(clusters, weights, strict=True):
+        d = box_distance3(np.asarray(c.center, dtype=np.float64).reshape(3), vertices)
+        out = np.maximum(out, (w / top) * np.exp(-d / FIELD_SCALE))
+    return out
+
+
 def object_text(topomap: TopoMap, o: Vertex) -> str:
     """The text an object is matched by: "<class> in the <region>" (or its class alone)."""
     r = topomap.vertex(o.regions[0]).class_name if o.regions and o.regions[0] in topomap else None
@@ -461,6 +504,11 @@ class TextResolution:
     """The region label the text names, if any."""
     class_said: str | None = None
     """The object class the text names, if any."""
+    field: list[float] | None = None
+    """Per candidate: the support of the field's text localization (:func:`field_support`;
+    None when the field was not asked: no ``locate``, or the candidates share one description;
+    objects of one description share its best support). ``scores`` include ``FIELD_WEIGHT``
+    times it."""
 
 
 def _words(text: str) -> str:
@@ -468,13 +516,20 @@ def _words(text: str) -> str:
 
 
 def resolve_text(
-    topomap: TopoMap, text: str, embed: Embed, min_similarity: float = 0.3
+    topomap: TopoMap,
+    text: str,
+    embed: Embed,
+    min_similarity: float = 0.3,
+    locate: Locate | None = None,
 ) -> TextResolution:
     """The vertices a text names. A text naming a region (a word-exact label) constrains the
     objects to those in such a region; a text naming only a region means that region; an
     object class said in the text narrows to that class; the rest is ranked by the sentence
-    similarity of the text with "<class> in the <region>". Raises
-    ``PlanningError(reason="unknown_target")`` when nothing matches."""
+    similarity of the text with "<class> in the <region>", plus, with ``locate`` (the field's
+    text localization) and candidates of more than one description, ``FIELD_WEIGHT`` times the
+    best :func:`field_support` of the candidate's description: the field tells apart objects
+    the text's words do not.
+    Raises ``PlanningError(reason="unknown_target")`` when nothing matches."""
     if not isinstance(text, str) or not text.strip():
         raise InputError("a text target must be a non-empty string")
     t = _words(text)
@@ -535,7 +590,18 @@ def resolve_text(
             f"nothing in the map matches {text!r} (best: {texts[int(np.argmax(sims))]!r}, similarity {best:.2f})",
             "unknown_target",
         )
-    return TextResolution(text, "object", pool, [float(s) for s in sims], named, said)
+    scores = [float(s) for s in sims]
+    support: list[float] | None = None
+    if locate is not None and len(set(texts)) > 1:
+        # the field decides between descriptions ("chair in the kitchen" or "... bedroom");
+        # objects of one description share its best support (ties stay ties: near breaks them)
+        raw = field_support(locate(text), pool)
+        best_of: dict[str, float] = {}
+        for t_o, f in zip(texts, raw.tolist(), strict=True):
+            best_of[t_o] = max(best_of.get(t_o, 0.0), f)
+        support = [best_of[t_o] for t_o in texts]
+        scores = [s + FIELD_WEIGHT * f for s, f in zip(scores, support, strict=True)]
+    return TextResolution(text, "object", pool, scores, named, said, support)
 
 
 @dataclass
@@ -551,6 +617,9 @@ class SearchHit:
     only similar to it."""
     distance: float | None = None
     """Distance from ``near`` to its box, metres (when ``near`` was given)."""
+    field: float | None = None
+    """The field localization's support of a named object (:func:`field_support`), when it
+    was asked; ``score`` includes ``FIELD_WEIGHT`` times it."""
 
 
 @dataclass
@@ -571,16 +640,18 @@ def search(
     node_type: str | None = None,
     near: Sequence[float] | None = None,
     min_similarity: float = 0.3,
+    locate: Locate | None = None,
 ) -> SearchResult:
     """Every vertex (of ``node_type``) ranked for ``text``: first those the text names (by
-    :func:`resolve_text`: score, then distance to ``near``, then id), then the others by the
-    similarity of the text with their text and caption."""
+    :func:`resolve_text`, with the field's localization ``locate`` when given: score, then
+    distance to ``near``, then id), then the others by the similarity of the text with their
+    text and caption."""
     if node_type is not None and node_type not in NODE_TYPES:
         raise InputError(f"unknown node_type {node_type!r}: one of {', '.join(NODE_TYPES)}")
     if near is not None and (len(near) != 3 or not np.all(np.isfinite(near))):
         raise InputError(f"near must be 3 finite numbers x,y,z, got {near!r}")
     try:
-        res: TextResolution | None = resolve_text(topomap, text, embed, min_similarity)
+        res: TextResolution | None = resolve_text(topomap, text, embed, min_similarity, locate)
         why = None
     except PlanningError as exc:
         res, why = None, str(exc)
@@ -590,9 +661,10 @@ def search(
     hits: list[SearchHit] = []
     seen: set[int] = set()
     if res is not None:
+        field_of = res.field or [None] * len(res.candidates)
         named = [
-            SearchHit(v, s, True, dist_of.get(v.id))
-            for v, s in zip(res.candidates, res.scores, strict=True)
+            SearchHit(v, s, True, dist_of.get(v.id), f)
+            for v, s, f in zip(res.candidates, res.scores, field_of, strict=True)
             if node_type is None or v.node_type == node_type
         ]
         named.sort(key=lambda h: (-round(h.score, 4), h.distance or 0.0, h.vertex.id))
