@@ -97,6 +97,7 @@ def run(argv: list[str]) -> None:
                 torch.nn.functional.embedding_bag(idx[s : s + chunk], enc.table, mode="sum")
 
         return pct(time_calls(gather, repeat=reps, warmup=1), 50)
+
     rows = []
     sizes = (1, 1000, 100_000) if quick else (1, 1000, 10_000, 100_000)
     for n in sizes:
