@@ -239,12 +239,15 @@ def run(argv: list[str]) -> None:
 
     proc, base, endpoint = _start_service(store, sid)
     try:
-        compute: list[float] = []  # the service's own time per HTTP request (Server-Timing)
+        # the service's own time per HTTP request (Server-Timing), by path ("HTTP compact" for
+        # the compact region answers)
+        compute: dict[str, list[float]] = {"HTTP": [], "HTTP compact": []}
 
         def on_response(r: Any) -> None:
             st = r.headers.get("server-timing", "")
             if st.startswith("compute;dur="):
-                compute.append(float(st.split("=", 1)[1]))
+                path = "HTTP compact" if b'"compact":true' in r.request.content else "HTTP"
+                compute[path].append(float(st.split("=", 1)[1]))
 
         http = TopoFieldClient(base, timeout=60, event_hooks={"response": [on_response]})
         zen = ZenohTopoFieldClient(connect=[endpoint], multicast=False, timeout=60)
@@ -275,7 +278,9 @@ def run(argv: list[str]) -> None:
                 {
                     "in-process": lambda: scene.query.regions(grid),
                     "HTTP": lambda: http.regions(sid, grid),
+                    "HTTP compact": lambda: http.regions(sid, grid, compact=True),
                     "zenoh": lambda: zen.regions(sid, grid),
+                    "zenoh compact": lambda: zen.regions(sid, grid, compact=True),
                 },
             ),
             (
@@ -302,12 +307,14 @@ def run(argv: list[str]) -> None:
 
         # all on one fresh worker thread (as the service runs queries), interleaved so that each
         # path sees the same background load
-        def measure() -> list[tuple[str, dict[str, np.ndarray], np.ndarray]]:
+        def measure() -> list[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]]:
             out = []
             for name, n, paths in work:
-                compute.clear()
+                for v in compute.values():
+                    v.clear()
                 times = _interleaved(paths, n)
-                out.append((name, times, np.asarray(compute[-n:]) / 1e3))
+                served = {k: np.asarray(v[-n:]) / 1e3 for k, v in compute.items()}
+                out.append((name, times, served))
             return out
 
         with ThreadPoolExecutor(1) as ex:
@@ -318,7 +325,8 @@ def run(argv: list[str]) -> None:
             for path, t in times.items():
                 p50 = pct(t, 50) * 1e3
                 over = "" if path == "in-process" else f"{p50 - base_p50:.2f}"
-                inside = f"{pct(served, 50) * 1e3:.2f}" if path == "HTTP" and len(served) else ""
+                got = served.get(path)
+                inside = f"{pct(got, 50) * 1e3:.2f}" if got is not None and len(got) else ""
                 rows.append(
                     [name, path, p50, pct(t, 99) * 1e3, len(t) / float(t.sum()), over, inside]
                 )

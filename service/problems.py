@@ -236,6 +236,12 @@ SERVER_PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 """``responses=`` of every route: what the server itself may answer, as problem documents."""
 
+
+def problem_response_doc(description: str) -> dict[str, Any]:
+    """An OpenAPI response entry whose body is a problem document (for a route's own codes)."""
+    return {"description": description, "content": _problem_schema()}
+
+
 PROBLEM_RESPONSES: dict[int | str, dict[str, Any]] = {
     **{
         status: {"description": _TITLES[status], "content": _problem_schema()}

@@ -17,7 +17,12 @@ from topofield_client.models import (
 )
 from topofield_service import operations as ops
 from topofield_service.deps import ReadAuth, SceneDep, StateDep, json_bytes_response
-from topofield_service.problems import PROBLEM_RESPONSES, ServiceError, TooLargeError
+from topofield_service.problems import (
+    PROBLEM_RESPONSES,
+    ServiceError,
+    TooLargeError,
+    problem_response_doc,
+)
 
 __all__ = ["router"]
 
@@ -50,6 +55,7 @@ def _json_body_type(request: Request) -> None:
 @router.post(
     "/{scene_id}/regions",
     response_model=RegionResult,
+    responses={415: problem_response_doc("Unsupported media type (send JSON)")},
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -110,12 +116,7 @@ def _form_int(value: object, name: str) -> int:
     "/{scene_id}/localize",
     response_model=LocalizeResult,
     responses={
-        415: {
-            "description": "Unsupported media type (send JSON or multipart)",
-            "content": {
-                "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
-            },
-        }
+        415: problem_response_doc("Unsupported media type (send JSON or multipart)"),
     },
     openapi_extra={
         "requestBody": {

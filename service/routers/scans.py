@@ -15,7 +15,7 @@ from starlette.concurrency import run_in_threadpool
 
 from topofield_client.models import ScanPublic, ScansPublic
 from topofield_service.deps import ReadAuth, StateDep, WriteAuth
-from topofield_service.problems import PROBLEM_RESPONSES
+from topofield_service.problems import PROBLEM_RESPONSES, problem_response_doc
 from topofield_service.settings import Settings
 from topofield_service.uploads import UploadLimits, UploadStore, too_large
 
@@ -53,12 +53,7 @@ ScanIdPath = Annotated[
     dependencies=[WriteAuth],
     responses={
         201: {"description": "The scan, accepted, with its check report"},
-        415: {
-            "description": "Not a scan archive, bag or .r3d (unrecognised first bytes)",
-            "content": {
-                "application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}
-            },
-        },
+        415: problem_response_doc("Not a scan archive, bag or .r3d (unrecognised first bytes)"),
     },
     openapi_extra={
         "requestBody": {
