@@ -1,0 +1,133 @@
+"""The region query's array path: the raw body read straight into numpy must accept exactly
+what the ``RegionQuery`` model accepts (and leave every refusal to the model's errors), the
+answer written from the arrays must be the model's answer, and the compact answer the same
+numbers without the label strings."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from tests.service.live import Live
+from topofield_client import TopoFieldClient
+from topofield_client.models import RegionQuery, RegionResult
+from topofield_service import operations as ops
+
+ACCEPTED = [
+    b'{"points": [[1, 2, 1]]}',
+    b'{"points": [[1.5, -0.0, 1e-3], [2E0, 3, 0.5]], "probabilities": false}',
+    b'{"points": [[1000000, -1000000, 0]], "compact": true}',
+    b'{"points": [[1, 2, 3]], "probabilities": null, "compact": false}',
+    b'{"compact": true, "probabilities": true, "points": [[0.1, 0.2, 0.3]]}',
+    b' {\n "points" : [ [ 1 , 2 , 1 ] ] } ',
+    b'{"\\u0070oints": [[1, 2, 1]]}',  # an escaped key is the same key
+]
+REFUSED = [
+    b'{"points": [[true, 2, 1]]}',  # numpy would read true as 1.0
+    b'{"points": [[1, 2, 1]], "compact": true, "x": [false]}',
+    b'{"points": [["1", 2, 1]]}',  # numpy would parse the string
+    b'{"points": [[null, 2, 1]]}',
+    b'{"points": [[1, 2]]}',
+    b'{"points": [[1, 2, 3, 4]]}',
+    b'{"points": [[[1, 2, 3]]]}',
+    b'{"points": [[1, 2, 3], [1, 2]]}',
+    b'{"points": []}',
+    b'{"points": [[1000000.5, 0, 0]]}',
+    b'{"points": [[1e400, 0, 0]]}',
+    b'{"points": [[NaN, 0, 0]]}',
+    b'{"points": [[1, 2, 3]], "probabilities": 1}',
+    b'{"points": [[1, 2, 3]], "compact": "yes"}',
+    b'{"points": [[1, 2, 3]], "extra": 1}',
+    b'{"points": {"0": [1, 2, 3]}}',
+    b"[[1, 2, 3]]",
+    b"not json",
+    b"",
+]
+
+
+@pytest.mark.parametrize("raw", ACCEPTED)
+def test_the_array_path_reads_what_the_model_reads(raw: bytes) -> None:
+    fast = ops._fast_region_query(raw)
+    assert fast is not None, raw
+    pts, probabilities, compact = fast
+    model = RegionQuery.model_validate_json(raw)
+    np.testing.assert_array_equal(pts, np.asarray(model.points, dtype=np.float64))
+    assert probabilities == model.wants_probabilities and compact == model.compact
+    assert ops.parse_region_query(raw)[0].dtype == np.float64
+
+
+@pytest.mark.parametrize("raw", REFUSED)
+def test_what_the_model_refuses_goes_to_the_model(raw: bytes) -> None:
+    assert ops._fast_region_query(raw) is None, raw
+    with pytest.raises(ValidationError):
+        ops.parse_region_query(raw)
+
+
+def test_the_written_answer_is_the_models(live: Live) -> None:
+    """The orjson answer validates as RegionResult and equals the library's prediction."""
+    scene = live.state.registry.get("small")
+    lo, hi = (np.array(b) for b in scene.manifest.scan.bounds)
+    pts = np.random.default_rng(4).uniform(lo, hi, size=(257, 3))
+    raw = json.dumps({"points": pts.tolist()}).encode()
+    res = RegionResult.model_validate_json(ops.regions_json(scene, raw, ops.Limits(1000, 1)))
+    pred = scene.query.regions(pts)
+    assert res.region == pred.label and res.index == pred.index.tolist()
+    assert res.labels == pred.labels and res.revision == scene.revision
+    assert res.probabilities is not None
+    np.testing.assert_allclose(res.probabilities, pred.probabilities, atol=5e-6)
+    conf = pred.probabilities[np.arange(len(pts)), pred.index]
+    np.testing.assert_allclose(res.confidence, conf, atol=5e-6)
+    assert len(res.vertex) == len(pts)
+
+
+def test_compact_answer(http: httpx.Client, topomap_doc: dict[str, Any]) -> None:
+    pts = [v["bbox_center"] for v in topomap_doc["vertices"] if v["node_type"] == "region"]
+    full = http.post("/v1/scenes/small/regions", json={"points": pts}).json()
+    r = http.post("/v1/scenes/small/regions", json={"points": pts, "compact": True})
+    assert r.status_code == 200, r.text
+    compact = r.json()
+    assert compact["region"] is None and compact["probabilities"] is None
+    for key in ("labels", "index", "vertex", "confidence", "revision"):
+        assert compact[key] == full[key]
+    assert RegionResult.model_validate(compact).region_labels() == full["region"]
+    asked = http.post(
+        "/v1/scenes/small/regions", json={"points": pts, "compact": True, "probabilities": True}
+    ).json()
+    assert asked["region"] is None and asked["probabilities"] == full["probabilities"]
+    assert len(r.content) < len(json.dumps(full))
+
+
+def test_region_queries_refuse_other_media_types(http: httpx.Client) -> None:
+    r = http.post(
+        "/v1/scenes/small/regions",
+        content=b'{"points": [[1, 2, 1]]}',
+        headers={"content-type": "text/plain"},
+    )
+    assert r.status_code == 415 and "application/json" in r.json()["detail"]
+    ok = http.post(
+        "/v1/scenes/small/regions",
+        content=b'{"points": [[1, 2, 1]]}',
+        headers={"content-type": "application/json; charset=utf-8"},
+    )
+    assert ok.status_code == 200, ok.text
+
+
+def test_client_sends_arrays_and_lists_alike(live: Live) -> None:
+    scene = live.state.registry.get("small")
+    lo, hi = (np.array(b) for b in scene.manifest.scan.bounds)
+    pts = np.random.default_rng(5).uniform(lo, hi, size=(40, 3))
+    with TopoFieldClient(live.base_url, timeout=60) as c:
+        as_array = c.regions("small", pts, compact=True)
+        as_f32 = c.regions("small", pts.astype(np.float32)[::1], compact=True)
+        as_lists = c.regions("small", pts.tolist(), compact=True)
+        one = c.regions("small", pts[0])  # one (x, y, z): a 1-point query (the event loop's)
+        strided = c.regions("small", np.asfortranarray(pts), compact=True)
+    assert as_array.index == as_lists.index == strided.index
+    assert as_array.region_labels() == scene.query.regions(pts).label
+    assert len(as_f32.index) == 40
+    assert one.region == [as_array.region_labels()[0]] and one.probabilities is not None
