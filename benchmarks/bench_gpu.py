@@ -191,7 +191,7 @@ def _build(device: str, quick: bool, workdir: Path) -> dict[str, Any]:
     top_b = lb.clusters[0].region if lb.clusters else None
     return {
         "render_s": round(render_s, 1),
-        "build_s": round(sum(res.timings.values()), 1),
+        "build_s": round(res.timings.get("total", sum(res.timings.values())), 1),
         "timings": {k: round(v, 1) for k, v in res.timings.items()},
         "train_samples_per_s": res.metrics.get("train", {}).get("samples_per_second"),
         "region_accuracy": ev.get("region_accuracy"),
