@@ -1,0 +1,92 @@
+"""A proposed region layout against a drawn one: rooms matched one to one (Hungarian on IoU),
+per-room IoU, rooms found / extra / missed, and how many matched rooms carry the true name."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from topofield.scan.regions import RegionLayout
+
+__all__ = ["evaluate_layout", "layout_iou"]
+
+
+def _raster(layout: RegionLayout, lo: np.ndarray, shape: tuple[int, int], res: float) -> np.ndarray:
+    """(H, W) int64 region id of each cell centre (first region wins), -1 outside."""
+    h, w = shape
+    iy, ix = np.mgrid[0:h, 0:w]
+    xy = np.stack([lo[0] + (ix.ravel() + 0.5) * res, lo[1] + (iy.ravel() + 0.5) * res], axis=1)
+    return layout.region_of(xy).reshape(h, w)
+
+
+def layout_iou(
+    proposed: RegionLayout, truth: RegionLayout, resolution: float = 0.05
+) -> tuple[np.ndarray, list[int], list[int]]:
+    """IoU of every (true, proposed) pair of regions on a common grid: ``(iou (T, P), true ids,
+    proposed ids)``."""
+    boxes = [r.bounds for r in [*proposed, *truth]]
+    lo = np.min([b[0] for b in boxes], axis=0) - resolution
+    hi = np.max([b[1] for b in boxes], axis=0) + resolution
+    shape = tuple((np.ceil((hi - lo) / resolution).astype(int) + 1)[::-1].tolist())
+    t = _raster(truth, lo, shape, resolution).ravel()  # type: ignore[arg-type]
+    p = _raster(proposed, lo, shape, resolution).ravel()  # type: ignore[arg-type]
+    tid, pid = truth.ids, proposed.ids
+    ti = {r: i for i, r in enumerate(tid)}
+    pi = {r: i for i, r in enumerate(pid)}
+    tt = np.array([ti.get(int(r), -1) for r in range(int(max(tid)) + 1)])[np.maximum(t, 0)]
+    pp = np.array([pi.get(int(r), -1) for r in range(int(max(pid)) + 1)])[np.maximum(p, 0)]
+    tt[t < 0], pp[p < 0] = -1, -1
+    both = (tt >= 0) & (pp >= 0)
+    inter = np.zeros((len(tid), len(pid)))
+    np.add.at(inter, (tt[both], pp[both]), 1)
+    t_area = np.bincount(tt[tt >= 0], minlength=len(tid)).astype(np.float64)
+    p_area = np.bincount(pp[pp >= 0], minlength=len(pid)).astype(np.float64)
+    union = t_area[:, None] + p_area[None, :] - inter
+    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    return iou, tid, pid
+
+
+def evaluate_layout(
+    proposed: RegionLayout, truth: RegionLayout, resolution: float = 0.05, min_iou: float = 0.1
+) -> dict[str, Any]:
+    """Match each true room to at most one proposed room (Hungarian on IoU; a pair below
+    ``min_iou`` is no match) and report IoU, counts and name accuracy.
+
+    Returns a JSON-ready dict: ``rooms_true``, ``rooms_proposed``, ``matched``, ``extra``
+    (proposed rooms matched to nothing), ``missed``, ``mean_iou`` and ``worst_iou`` (over the
+    true rooms, a missed one counting 0), ``name_accuracy`` (matched rooms whose proposed label
+    is the true one) and ``pairs`` (true id, proposed id, IoU, true label, proposed label).
+    """
+    if len(truth) == 0 or len(proposed) == 0:
+        raise ValueError("both layouts need at least one region")
+    iou, tid, pid = layout_iou(proposed, truth, resolution)
+    rows, cols = linear_sum_assignment(-iou)
+    pairs = []
+    per_true = np.zeros(len(tid))
+    for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+        if iou[r, c] < min_iou:
+            continue
+        per_true[r] = iou[r, c]
+        pairs.append(
+            {
+                "true": tid[r],
+                "proposed": pid[c],
+                "iou": round(float(iou[r, c]), 4),
+                "true_label": truth[tid[r]].label,
+                "proposed_label": proposed[pid[c]].label,
+            }
+        )
+    named = sum(p["true_label"] == p["proposed_label"] for p in pairs)
+    return {
+        "rooms_true": len(tid),
+        "rooms_proposed": len(pid),
+        "matched": len(pairs),
+        "extra": len(pid) - len(pairs),
+        "missed": len(tid) - len(pairs),
+        "mean_iou": round(float(per_true.mean()), 4),
+        "worst_iou": round(float(per_true.min()), 4),
+        "name_accuracy": round(named / len(pairs), 4) if pairs else 0.0,
+        "pairs": pairs,
+    }

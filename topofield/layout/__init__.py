@@ -1,0 +1,1 @@
+"""Region layouts proposed from the scan itself: rooms from geometry, names from what the room holds."""

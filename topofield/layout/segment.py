@@ -1,0 +1,465 @@
+"""Rooms from geometry: a region layout proposed from the occupancy grid alone.
+
+The distance-transform / watershed family of room segmentation (the survey of the ROS
+``ipa_room_segmentation`` package, Bormann et al. 2016; HOV-SG segments floors into rooms the
+same way): walls and furniture at robot height are obstacles, and doors are the narrow passages
+between free-space basins.
+
+1. Free space (unknown counts as blocked); specks smaller than ``min_room_area`` are dropped.
+2. The Euclidean distance of every free cell to the nearest blocked one. Cells farther than
+   half the widest door (``door_width / 2``) are room *cores*: a door is too narrow to hold one,
+   so the cores of two rooms joined by a door are apart. Cores smaller than ``min_core_area``
+   (a nook behind furniture) are dropped.
+3. The cores flood the free space as markers of a watershed on the negated distance
+   (``scipy.ndimage.watershed_ift``): basins meet on the distance's ridges of lowest clearance,
+   i.e. in the doors.
+4. Rooms too small (``min_room_area``) merge into the neighbour they touch most; two rooms that
+   touch along more than ``max_door_width`` of free space are one room (a wide opening is not a
+   door). A free component without a core (a narrow corridor) is a room of its own when large
+   enough.
+5. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
+   room of its nearest free cell, so walls split at their middle and a room's polygon reaches
+   the wall centreline, like a drawn layout. Each room's outline is traced along cell edges and
+   simplified (Ramer-Douglas-Peucker, ``simplify`` metres).
+
+The output is an ordinary :class:`~topofield.scan.regions.RegionLayout` labelled ``room 1..N``
+(names come later: :mod:`topofield.layout.naming`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+
+from topofield.errors import InputError
+from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from topofield.scan.scan import Scan
+from topofield.scan.regions import Region, RegionLayout
+
+__all__ = [
+    "RoomSegmentation",
+    "SegmentConfig",
+    "mask_outline",
+    "propose_layout",
+    "segment_rooms",
+    "structure_grid",
+    "structure_grid_from_scan",
+]
+
+_FOUR = ndimage.generate_binary_structure(2, 1)
+_EIGHT = ndimage.generate_binary_structure(2, 2)
+
+
+@dataclass
+class SegmentConfig:
+    """How rooms are cut out of the occupancy grid."""
+
+    door_width: float = 1.1
+    """Widest passage that still separates two rooms, metres (doors are 0.8-1.0 m). Cores are
+    the cells farther than half of it from any obstacle."""
+    max_door_width: float = 1.6
+    """Two rooms touching along more free space than this (metres, the longest straight run of
+    their boundary) are merged: the opening is too wide for a door."""
+    min_core_area: float = 0.5
+    """Smallest core that seeds a room, square metres."""
+    min_room_area: float = 2.0
+    """Smallest room, square metres; smaller ones merge into a neighbour."""
+    close_gaps: float = 0.3
+    """Unseen gaps narrower than this (metres) in what the scan saw are closed before the
+    apartment's footprint (everything enclosed by what was seen) is taken."""
+    simplify: float = 0.08
+    """Tolerance of the outline simplification, metres."""
+    resolution: float = 0.05
+    """Cell size of the structure grid built from a scan (metres)."""
+    wall_band: tuple[float, float] = (1.0, 2.0)
+    """Heights above the floor (metres) whose points are structure: walls and tall furniture,
+    not beds, tables or sofas (below) nor the wall above a door (above)."""
+    z_range: tuple[float, float] | None = None
+    """The z range of every proposed region (floor, ceiling), metres; None: unbounded."""
+
+    def __post_init__(self) -> None:
+        if not self.door_width > 0 or not self.max_door_width >= self.door_width:
+            raise ValueError("need 0 < door_width <= max_door_width")
+        if self.min_core_area < 0 or self.min_room_area < 0 or self.simplify < 0:
+            raise ValueError("areas and the simplification tolerance must be >= 0")
+
+
+@dataclass
+class RoomSegmentation:
+    """The proposed rooms, on the occupancy grid's cells."""
+
+    layout: RegionLayout
+    """One region per room, ids 0..N-1, labels ``room 1..N``."""
+    rooms: np.ndarray
+    """(H, W) int64 room index (the region id) per cell of the footprint, -1 elsewhere."""
+    free_rooms: np.ndarray
+    """(H, W) int64 room index of the free cells only, -1 elsewhere."""
+    doors: list[tuple[int, int, tuple[float, float]]] = field(default_factory=list)
+    """Where two rooms meet in free space: (room a, room b, world (x, y) of the middle)."""
+
+
+def segment_rooms(occupancy: OccupancyGrid, config: SegmentConfig | None = None) -> RoomSegmentation:
+    """Propose one region per room of ``occupancy`` (see the module docstring).
+
+    Raises:
+        InputError: the grid has no free space big enough for a room.
+    """
+    cfg = config or SegmentConfig()
+    res = float(occupancy.resolution)
+    cell_area = res * res
+    wall = occupancy.cells == OCCUPIED
+    seen = occupancy.cells != UNKNOWN
+    gap = max(1, int(round(cfg.close_gaps / res)))
+    footprint = ndimage.binary_fill_holes(
+        ndimage.binary_closing(np.pad(seen, gap), structure=_disk(gap))
+    )[gap:-gap, gap:-gap]
+    free = _clean_free(footprint & ~wall, max(1, int(round(cfg.min_room_area / cell_area))))
+    if not free.any():
+        raise InputError(
+            f"no free space of at least {cfg.min_room_area} m² in the occupancy grid: "
+            "cannot propose rooms (is the floor visible in the depth?)"
+        )
+    dist = ndimage.distance_transform_edt(free) * res  # metres to the nearest blocked cell
+    cores, n_cores = ndimage.label(dist > cfg.door_width / 2, structure=_EIGHT)
+    if n_cores:
+        sizes = ndimage.sum_labels(np.ones_like(cores), cores, index=np.arange(1, n_cores + 1))
+        keep = np.flatnonzero(sizes * cell_area >= cfg.min_core_area) + 1
+        lut = np.zeros(n_cores + 1, np.int64)
+        lut[keep] = np.arange(1, len(keep) + 1)
+        cores, n_cores = lut[cores], len(keep)
+    # free components that hold no core (narrow corridors): their own seed
+    comps, n_comps = ndimage.label(free, structure=_EIGHT)
+    with_core = np.unique(comps[cores > 0])
+    for c in range(1, n_comps + 1):
+        if c not in with_core:
+            n_cores += 1
+            cores[comps == c] = n_cores
+    rooms = _watershed(dist, cores, free)
+    rooms = _merge(rooms, free, cfg, res)
+    full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
+    layout_regions = []
+    for k in range(int(rooms.max()) + 1):
+        poly = mask_outline(full == k, occupancy.origin, res, cfg.simplify)
+        if poly is None:
+            continue
+        zr = cfg.z_range or (None, None)
+        layout_regions.append(
+            Region(len(layout_regions), f"room {len(layout_regions) + 1}", poly, zr[0], zr[1])
+        )
+    if not layout_regions:
+        raise InputError("no room could be outlined in the occupancy grid")
+    layout = RegionLayout(layout_regions)
+    return RoomSegmentation(layout, full, rooms, _doors(rooms, occupancy))
+
+
+def structure_grid(
+    points: np.ndarray,
+    resolution: float = 0.05,
+    band: tuple[float, float] = (1.0, 2.0),
+    floor_z: float | None = None,
+    min_hits: int = 2,
+) -> OccupancyGrid:
+    """A grid of the building's structure from world points (back-projected depth).
+
+    OCCUPIED where at least ``min_hits`` points lie ``band`` metres above the floor (walls and
+    the tallest furniture; beds, tables and sofas stay below it, so the gaps between them do not
+    look like doors), FREE where anything else was seen, UNKNOWN where nothing was. The floor
+    is the 2nd percentile of z unless given.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if len(pts) == 0:
+        raise InputError("no points to build a structure grid from (no valid depth)")
+    fz = float(np.percentile(pts[:, 2], 2)) if floor_z is None else float(floor_z)
+    lo = pts[:, :2].min(axis=0) - 2 * resolution
+    hi = pts[:, :2].max(axis=0) + 2 * resolution
+    w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
+    cxy = np.floor((pts[:, :2] - lo) / resolution).astype(np.int64)
+    flat = cxy[:, 1] * w + cxy[:, 0]
+    z = pts[:, 2] - fz
+    in_band = (z > band[0]) & (z < band[1])
+    hits = np.bincount(flat[in_band], minlength=w * h).reshape(h, w)
+    seen = np.bincount(flat, minlength=w * h).reshape(h, w) > 0
+    cells = np.full((h, w), UNKNOWN, dtype=np.uint8)
+    cells[seen] = FREE
+    cells[hits >= min_hits] = OCCUPIED
+    return OccupancyGrid(cells, resolution, (float(lo[0]), float(lo[1])))
+
+
+def structure_grid_from_scan(
+    scan: Scan,
+    frames: list[int] | None = None,
+    resolution: float = 0.05,
+    stride: int = 2,
+    band: tuple[float, float] = (1.0, 2.0),
+) -> OccupancyGrid:
+    """:func:`structure_grid` of the back-projected depth of ``frames`` (default: all)."""
+    pts = []
+    for frame in scan.frames(range(len(scan)) if frames is None else frames):
+        p, valid, _ = frame.points(stride, *scan.depth_range)
+        pts.append(p[valid])
+    if not pts:
+        raise InputError(f"scan {scan.name} has no frames to propose rooms from")
+    return structure_grid(np.concatenate(pts), resolution, band)
+
+
+def propose_layout(
+    scan: Scan, frames: list[int] | None = None, config: SegmentConfig | None = None
+) -> RoomSegmentation:
+    """Rooms of ``scan`` from its depth alone (:func:`structure_grid_from_scan` +
+    :func:`segment_rooms`), each region spanning the scan's floor to ceiling."""
+    cfg = config or SegmentConfig()
+    grid = structure_grid_from_scan(scan, frames, cfg.resolution, band=cfg.wall_band)
+    if cfg.z_range is None:
+        b = scan.bounds(stride=8, frame_step=max(1, len(scan) // 40))
+        cfg = dataclasses.replace(cfg, z_range=(float(b.lo[2]), float(b.hi[2])))
+    return segment_rooms(grid, cfg)
+
+
+# --- steps ----------------------------------------------------------------------------------
+
+
+def _clean_free(free: np.ndarray, min_cells: int) -> np.ndarray:
+    """Free space without one-cell specks and without components smaller than ``min_cells``."""
+    free = ndimage.binary_opening(free, structure=_FOUR)
+    comps, n = ndimage.label(free, structure=_EIGHT)
+    if n == 0:
+        return free
+    sizes = np.bincount(comps.ravel(), minlength=n + 1)
+    big = sizes >= min_cells
+    big[0] = False
+    return big[comps]
+
+
+def _watershed(dist: np.ndarray, cores: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Flood ``free`` from the core markers, highest clearance first (a priority-flood
+    watershed on the negated distance): (H, W) room index, -1 outside the free space."""
+    import heapq
+
+    h, w = free.shape
+    out = np.where(cores > 0, cores - 1, -1).astype(np.int64)
+    out[~free] = -1
+    flat_out = out.ravel()
+    flat_free = free.ravel()
+    flat_dist = dist.ravel()
+    heap: list[tuple[float, int]] = []
+    seeds = np.flatnonzero(flat_out >= 0)
+    # start from the seeds' boundary cells only (their inner cells are labelled already)
+    for i in seeds.tolist():
+        heap.append((-float(flat_dist[i]), i))
+    heapq.heapify(heap)
+    while heap:
+        _, i = heapq.heappop(heap)
+        y, x = divmod(i, w)
+        lab = flat_out[i]
+        for j, ok in (
+            (i - 1, x > 0),
+            (i + 1, x < w - 1),
+            (i - w, y > 0),
+            (i + w, y < h - 1),
+        ):
+            if ok and flat_free[j] and flat_out[j] < 0:
+                flat_out[j] = lab
+                heapq.heappush(heap, (-float(flat_dist[j]), j))
+    return _compact(out)
+
+
+def _compact(rooms: np.ndarray) -> np.ndarray:
+    """Room indices renumbered 0..N-1 in order of first appearance (row-major), -1 kept."""
+    ids = np.unique(rooms[rooms >= 0])
+    lut = np.full(int(rooms.max(initial=-1)) + 2, -1, np.int64)
+    lut[ids + 1] = np.arange(len(ids))
+    return lut[rooms + 1]
+
+
+def _contacts(rooms: np.ndarray) -> dict[tuple[int, int], int]:
+    """Pairs of rooms whose free cells touch (4-neighbours) -> number of touching cell pairs."""
+    out: dict[tuple[int, int], int] = {}
+    for a, b in (
+        (rooms[:, :-1], rooms[:, 1:]),
+        (rooms[:-1, :], rooms[1:, :]),
+    ):
+        m = (a >= 0) & (b >= 0) & (a != b)
+        if not m.any():
+            continue
+        lo, hi = np.minimum(a[m], b[m]), np.maximum(a[m], b[m])
+        pairs, counts = np.unique(np.stack([lo, hi], axis=1), axis=0, return_counts=True)
+        for (i, j), c in zip(pairs.tolist(), counts.tolist(), strict=True):
+            out[(i, j)] = out.get((i, j), 0) + c
+    return out
+
+
+def _merge(rooms: np.ndarray, free: np.ndarray, cfg: SegmentConfig, res: float) -> np.ndarray:
+    """Merge rooms joined by a wide opening, then rooms too small, until nothing changes."""
+    rooms = rooms.copy()
+    for _ in range(256):
+        n = int(rooms.max()) + 1
+        if n <= 1:
+            break
+        areas = np.bincount(rooms[rooms >= 0], minlength=n) * res * res
+        contacts = _contacts(rooms)
+        wide = [(c, p) for p, c in contacts.items() if c * res > cfg.max_door_width]
+        if wide:
+            _, (i, j) = max(wide)
+            rooms[rooms == j] = i
+            rooms = _compact(rooms)
+            continue
+        small = int(np.argmin(areas))
+        if areas[small] >= cfg.min_room_area:
+            break
+        touching = [(c, p) for p, c in contacts.items() if small in p]
+        if not touching:
+            if n > 1 and areas[small] < cfg.min_room_area:
+                rooms[rooms == small] = -1  # an isolated speck: not a room
+                rooms = _compact(rooms)
+                continue
+            break
+        _, (i, j) = max(touching)
+        other = j if i == small else i
+        rooms[rooms == small] = other
+        rooms = _compact(rooms)
+    return rooms
+
+
+def _disk(r: int) -> np.ndarray:
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx**2 + yy**2) <= r * r
+
+
+def _near(mask: np.ndarray, cells: int) -> np.ndarray:
+    return ndimage.binary_dilation(mask, structure=_EIGHT, iterations=cells)
+
+
+def _spread(rooms: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """Every footprint cell takes the room of its nearest free cell."""
+    _, idx = ndimage.distance_transform_edt(rooms < 0, return_indices=True)
+    out = rooms[idx[0], idx[1]]
+    out[~footprint] = -1
+    return out
+
+
+def _doors(rooms: np.ndarray, occupancy: OccupancyGrid) -> list[tuple[int, int, tuple[float, float]]]:
+    """The middle of every piece of free-space boundary between two rooms."""
+    out = []
+    for (i, j), _ in sorted(_contacts(rooms).items()):
+        a = rooms == i
+        b = ndimage.binary_dilation(rooms == j, structure=_FOUR)
+        touch = a & b
+        lab, n = ndimage.label(ndimage.binary_dilation(touch, structure=_EIGHT, iterations=2))
+        for k in range(1, n + 1):
+            ys, xs = np.nonzero(touch & (lab == k))
+            if len(xs) == 0:
+                continue
+            xy = occupancy.cell_to_world(np.array([[xs.mean(), ys.mean()]]))[0]
+            out.append((i, j, (float(xy[0]), float(xy[1]))))
+    return out
+
+
+# --- outlines -------------------------------------------------------------------------------
+
+
+def mask_outline(
+    mask: np.ndarray, origin: tuple[float, float], resolution: float, simplify: float = 0.0
+) -> np.ndarray | None:
+    """The outer outline of the largest piece of ``mask`` as a (K, 2) world polygon (holes
+    filled), traced along cell edges and simplified to ``simplify`` metres; None when empty."""
+    comps, n = ndimage.label(mask, structure=_FOUR)
+    if n == 0:
+        return None
+    sizes = np.bincount(comps.ravel(), minlength=n + 1)
+    sizes[0] = 0
+    piece = ndimage.binary_fill_holes(comps == int(np.argmax(sizes)))
+    loop = _trace(piece)
+    if len(loop) < 3:
+        return None
+    pts = np.asarray(origin) + np.asarray(loop, dtype=np.float64) * resolution
+    if simplify > 0:
+        pts = _rdp_closed(pts, simplify)
+    return pts if len(pts) >= 3 else None
+
+
+def _trace(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Corner points (x, y) of the outer boundary of one 4-connected, hole-free piece, walked
+    counter-clockwise along cell edges; collinear corners dropped."""
+    m = np.pad(mask, 1)
+    inside = m[1:-1, 1:-1]
+    h, w = inside.shape
+    nxt: dict[tuple[int, int], list[tuple[int, int]]] = {}
+
+    def add(sel: np.ndarray, d0: tuple[int, int], d1: tuple[int, int]) -> None:
+        ys, xs = np.nonzero(sel)
+        for x, y in zip(xs.tolist(), ys.tolist(), strict=True):
+            nxt.setdefault((x + d0[0], y + d0[1]), []).append((x + d1[0], y + d1[1]))
+
+    add(inside & ~m[:-2, 1:-1], (0, 0), (1, 0))  # below free: bottom edge, east
+    add(inside & ~m[1:-1, 2:], (1, 0), (1, 1))  # right free: right edge, north
+    add(inside & ~m[2:, 1:-1], (1, 1), (0, 1))  # above free: top edge, west
+    add(inside & ~m[1:-1, :-2], (0, 1), (0, 0))  # left free: left edge, south
+    if not nxt:
+        return []
+    start = min(nxt)
+    loop = [start]
+    prev_dir = (1, 0)
+    cur = start
+    for _ in range(4 * (h + 2) * (w + 2)):
+        options = nxt.get(cur)
+        if not options:
+            break
+        if len(options) > 1:  # a pinch: take the left-most turn to stay on this piece
+            options.sort(key=lambda p: _turn(prev_dir, (p[0] - cur[0], p[1] - cur[1])))
+        step = options.pop(0)
+        prev_dir = (step[0] - cur[0], step[1] - cur[1])
+        cur = step
+        if cur == start:
+            break
+        loop.append(cur)
+    return _drop_collinear(loop)
+
+
+def _turn(a: tuple[int, int], b: tuple[int, int]) -> int:
+    """0 left, 1 straight, 2 right, 3 back for unit steps a then b."""
+    cross = a[0] * b[1] - a[1] * b[0]
+    dot = a[0] * b[0] + a[1] * b[1]
+    return 0 if cross > 0 else 1 if dot > 0 else 2 if cross < 0 else 3
+
+
+def _drop_collinear(loop: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    out = []
+    n = len(loop)
+    for i in range(n):
+        a, b, c = loop[i - 1], loop[i], loop[(i + 1) % n]
+        if (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]) != 0:
+            out.append(b)
+    return out
+
+
+def _rdp(pts: np.ndarray, tol: float) -> np.ndarray:
+    if len(pts) < 3:
+        return pts
+    a, b = pts[0], pts[-1]
+    ab = b - a
+    norm = float(np.hypot(*ab))
+    rel = pts - a
+    d = (
+        np.abs(ab[0] * rel[:, 1] - ab[1] * rel[:, 0]) / norm
+        if norm > 0
+        else np.hypot(rel[:, 0], rel[:, 1])
+    )
+    k = int(np.argmax(d))
+    if d[k] <= tol:
+        return np.stack([a, b])
+    return np.concatenate([_rdp(pts[: k + 1], tol)[:-1], _rdp(pts[k:], tol)])
+
+
+def _rdp_closed(pts: np.ndarray, tol: float) -> np.ndarray:
+    """Ramer-Douglas-Peucker on a closed polygon: split at the two farthest-apart vertices."""
+    if len(pts) <= 4:
+        return pts
+    i = 0
+    j = int(np.argmax(np.hypot(*(pts - pts[0]).T)))
+    first = _rdp(pts[i : j + 1], tol)
+    second = _rdp(np.concatenate([pts[j:], pts[:1]]), tol)
+    return np.concatenate([first[:-1], second[:-1]])
