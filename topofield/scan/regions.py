@@ -47,6 +47,11 @@ class Region:
     """Lower z bound (metres) or None for unbounded."""
     z_max: float | None = None
     """Upper z bound (metres) or None for unbounded."""
+    name_method: str | None = None
+    """How the label was decided when it was proposed (``clip``, ``objects``, ``none``, ...);
+    None: drawn by hand. Written to ``regions.json`` only when set."""
+    name_confidence: float | None = None
+    """Confidence of a proposed label in [0, 1]; None: drawn by hand."""
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygon, dtype=np.float64)
@@ -72,13 +77,18 @@ class Region:
         return self.polygon.min(axis=0), self.polygon.max(axis=0)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "id": self.id,
             "label": self.label,
             "polygon": self.polygon.tolist(),
             "z_min": self.z_min,
             "z_max": self.z_max,
         }
+        if self.name_method is not None:
+            out["name_method"] = self.name_method
+        if self.name_confidence is not None:
+            out["name_confidence"] = self.name_confidence
+        return out
 
 
 class RegionLayout(JsonFile):
@@ -86,8 +96,10 @@ class RegionLayout(JsonFile):
 
     missing_message = "region layout file not found"
 
-    def __init__(self, regions: Iterable[Region]) -> None:
+    def __init__(self, regions: Iterable[Region], meta: dict[str, Any] | None = None) -> None:
         self.regions: list[Region] = list(regions)
+        self.meta: dict[str, Any] = dict(meta or {})
+        """Free-form notes written beside the regions (e.g. how a proposed layout was made)."""
         ids = [r.id for r in self.regions]
         if len(set(ids)) != len(ids):
             raise ValueError(f"region ids must be unique, got {ids}")
@@ -159,7 +171,10 @@ class RegionLayout(JsonFile):
 
     # --- io -----------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        return {"regions": [r.to_dict() for r in self.regions]}
+        out: dict[str, Any] = {"regions": [r.to_dict() for r in self.regions]}
+        if self.meta:
+            out["meta"] = self.meta
+        return out
 
     @classmethod
     def from_dict(cls, data: Any, where: str | Path = "regions") -> RegionLayout:
@@ -175,12 +190,23 @@ class RegionLayout(JsonFile):
                         polygon=np.asarray(item["polygon"], dtype=np.float64),
                         z_min=None if item.get("z_min") is None else float(item["z_min"]),
                         z_max=None if item.get("z_max") is None else float(item["z_max"]),
+                        name_method=(
+                            None if item.get("name_method") is None else str(item["name_method"])
+                        ),
+                        name_confidence=(
+                            None
+                            if item.get("name_confidence") is None
+                            else float(item["name_confidence"])
+                        ),
                     )
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise ScanFormatError(f"region #{i} is malformed: {exc}", where) from exc
+        meta = data.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            raise ScanFormatError('"meta" must be an object', where)
         try:
-            return cls(regions)
+            return cls(regions, meta)
         except ValueError as exc:
             raise ScanFormatError(str(exc), where) from exc
 
