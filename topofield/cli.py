@@ -134,6 +134,102 @@ def _scan_topics(args: argparse.Namespace) -> int:
     return 0
 
 
+def _room_types(value: str | None) -> tuple[str, ...] | None:
+    """``--room-types``: a comma-separated list, or a text file of one room type a line."""
+    from topofield.errors import InputError
+
+    if value is None:
+        return None
+    path = Path(value)
+    if path.is_file():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"{value}: cannot read room types (one per line): {exc}") from exc
+        names = [line.strip() for line in text.splitlines() if line.strip()]
+    else:
+        names = [n.strip() for n in value.split(",") if n.strip()]
+    if not names:
+        raise InputError(f"--room-types {value!r} names no room type")
+    return tuple(names)
+
+
+def _layout_config(args: argparse.Namespace, source: str):
+    from topofield.layout import LayoutConfig, NamingConfig
+
+    types = _room_types(getattr(args, "room_types", None))
+    naming = NamingConfig(room_types=types) if types else NamingConfig()
+    return LayoutConfig(source=source, naming=naming)
+
+
+def _scan_regions(args: argparse.Namespace) -> int:
+    from topofield.evaluation.layout import evaluate_layout
+    from topofield.layout import propose_regions
+    from topofield.layout.render import render_layout
+    from topofield.perception.pool import DEFAULT_POOL
+    from topofield.scan.formats import open_scan
+    from topofield.targets.config import TargetConfig
+
+    scan = open_scan(args.scan, format=args.format)
+    targets = TargetConfig(detector=args.detector, image_encoder=args.image_encoder)
+    if args.clip_model:
+        targets.image_encoder_options = {"model": args.clip_model}
+    enc = DEFAULT_POOL.encoders(targets)
+    image = enc.image if getattr(enc.image, "supports_text", False) else None
+    proposal = propose_regions(
+        scan, _layout_config(args, "auto"), text=enc.text, image=image, detector=enc.detector
+    )
+    out = Path(args.out) if args.out else Path(args.scan) / "regions.proposed.json"
+    proposal.layout.save(out)
+    report: dict[str, object] = {
+        "regions": str(out),
+        "rooms": [
+            {
+                "id": r.id,
+                "label": r.label,
+                "method": n.method,
+                "confidence": n.confidence,
+                "area_m2": round(r.area, 2),
+                "objects": n.objects,
+            }
+            for r, n in zip(proposal.layout, proposal.names, strict=True)
+        ],
+    }
+    if scan.regions is not None:
+        ev = evaluate_layout(proposal.layout, scan.regions)
+        report["against_scan_layout"] = {k: v for k, v in ev.items() if k != "pairs"}
+    if args.png:
+        render_layout(
+            proposal.layout,
+            args.png,
+            proposal.segmentation.grid,
+            truth=scan.regions,
+            title=f"{scan.name}: proposed rooms",
+            doors=proposal.segmentation.doors,
+        )
+        report["png"] = args.png
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"proposed {len(proposal.layout)} rooms -> {out}")
+    for room in report["rooms"]:  # type: ignore[attr-defined]
+        print(
+            f"  [{room['id']}] {room['label']} ({room['method']}, confidence "
+            f"{room['confidence']:.2f}, {room['area_m2']} m²)"
+        )
+    if "against_scan_layout" in report:
+        ev = report["against_scan_layout"]
+        print(
+            f"  against the scan's own layout: mean IoU {ev['mean_iou']:.3f}, worst "  # type: ignore[index]
+            f"{ev['worst_iou']:.3f}, {ev['matched']}/{ev['rooms_true']} rooms matched, "  # type: ignore[index]
+            f"{ev['extra']} extra, names {ev['name_accuracy']:.2f}"  # type: ignore[index]
+        )
+    if args.png:
+        print(f"picture: {args.png}")
+    print(f"edit it if need be, then: topofield build {args.scan} --regions {out} ...")
+    return 0
+
+
 def _add_scan(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scan", help="create and validate scans")
     ss = p.add_subparsers(dest="scan_cmd", required=True)
@@ -172,6 +268,25 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     im.add_argument("--quiet", action="store_true")
     _add_bag_arguments(im)
     im.set_defaults(func=_scan_import)
+    rg = ss.add_parser(
+        "regions", help="propose a region layout from the scan's depth (rooms, named) and draw it"
+    )
+    rg.add_argument("scan")
+    rg.add_argument("--format", default="auto")
+    rg.add_argument(
+        "--out", default=None, help="where to write it (default <scan>/regions.proposed.json)"
+    )
+    rg.add_argument("--png", default=None, help="draw the proposed layout here")
+    rg.add_argument(
+        "--detector", default="annotations", help="finds the objects that name the rooms"
+    )
+    rg.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
+    rg.add_argument("--clip-model", default=None)
+    rg.add_argument(
+        "--room-types", default=None, help="room names: comma-separated, or a file (one a line)"
+    )
+    rg.add_argument("--json", action="store_true")
+    rg.set_defaults(func=_scan_regions)
     tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")
     tp.add_argument("bag")
     tp.add_argument("--json", action="store_true")
@@ -202,14 +317,9 @@ def _build(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING)
     options: dict[str, object] = {"intrinsics": args.intrinsics} if args.intrinsics else {}
     options.update(_bag_options(args))
-    scan = open_scan(args.scan, format=args.format, regions=args.regions, **options)
-    if args.mode == "topofield" and scan.regions is None:
-        from topofield.errors import InputError
-
-        raise InputError(
-            f"scan {args.scan} has no region layout (bags and .r3d captures carry none): pass "
-            "--regions regions.json, or --mode clipfield"
-        )
+    source = args.regions if args.regions in ("auto", "scan") else "default"
+    regions = None if args.regions in ("auto", "scan") else args.regions
+    scan = open_scan(args.scan, format=args.format, regions=regions, **options)
     targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder, detector=args.detector)
     if args.clip_model:
         targets.image_encoder_options = {"model": args.clip_model}
@@ -222,6 +332,7 @@ def _build(args: argparse.Namespace) -> int:
         validator=ValidatorConfig(args.validator, args.llm_url, args.llm_model),
         device=args.device,
         evaluate=not args.no_eval,
+        layout=_layout_config(args, source),
     )
     bar = tqdm(total=100, desc=f"build {args.scene_id}", unit="%", disable=args.quiet)
     state = {"stage": ""}
@@ -241,8 +352,19 @@ def _build(args: argparse.Namespace) -> int:
         f"{res.metrics['targets']['points']} target points, {res.metrics['train']['samples_per_second']:.0f} samples/s, "
         f"{res.metrics['topomap']['vertices']} map vertices; bundle {res.bundle.size_bytes / 1e6:.1f} MB at {res.bundle.path}"
     )
+    lay = res.metrics.get("layout")
+    if lay:
+        names = ", ".join(f"{n['label']} ({n['method']})" for n in lay["names"])
+        print(f"  proposed {lay['rooms']} rooms: {names}")
     if ev:
         print(f"  held-out region accuracy {ev.get('region_accuracy', float('nan')):.3f}")
+        if "layout" in ev:
+            le = ev["layout"]
+            print(
+                f"  proposed layout vs the scan's: mean IoU {le['mean_iou']:.3f}, worst "
+                f"{le['worst_iou']:.3f}, {le['matched']}/{le['rooms_true']} rooms, "
+                f"{le['extra']} extra, names {le['name_accuracy']:.2f}"
+            )
     return 0
 
 
@@ -463,7 +585,16 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--preset", default="cpu", choices=["cpu", "paper"])
     b.add_argument("--mode", default="topofield", choices=["topofield", "clipfield"])
     b.add_argument("--format", default="auto")
-    b.add_argument("--regions", default=None, help="a separately drawn regions.json")
+    b.add_argument(
+        "--regions",
+        default=None,
+        help="a separately drawn regions.json, 'auto' (rooms proposed from the depth, see "
+        "`topofield scan regions`) or 'scan' (the scan's own, an error without one); default: "
+        "the scan's layout when it has one, else auto",
+    )
+    b.add_argument(
+        "--room-types", default=None, help="room names for auto regions: comma list or file"
+    )
     b.add_argument("--intrinsics", default=None, help="intrinsics JSON (Replica scans carry none)")
     b.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
     b.add_argument(

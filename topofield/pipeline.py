@@ -21,6 +21,7 @@ import numpy as np
 from topofield.configs import config_to_dict
 from topofield.field.model import FieldConfig, TopoFieldModel
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
+from topofield.layout import LayoutConfig
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
@@ -90,6 +91,9 @@ class BuildConfig:
     """Edge validator: the offline prior, or an LLM server."""
     occupancy_resolution: float = 0.05
     """Cell size of the occupancy grid built from the scan (metres)."""
+    layout: LayoutConfig = field(default_factory=LayoutConfig)
+    """Where the regions come from: the scan's layout, or proposed from its depth (``source``
+    ``auto``; also when the scan has none, by default)."""
     evaluate: bool = True
     """Measure the metrics the scan's ground truth supports and store them in the manifest."""
     device: str = "cpu"
@@ -113,7 +117,11 @@ class BuildConfig:
     def record(self) -> dict[str, Any]:
         """The build-level options for the manifest (no secrets)."""
         plain = ("preset", "max_seconds", "occupancy_resolution", "evaluate", "device")
-        return {"validator": self.validator.public(), **{k: getattr(self, k) for k in plain}}
+        return {
+            "validator": self.validator.public(),
+            **{k: getattr(self, k) for k in plain},
+            "layout": config_to_dict(self.layout),
+        }
 
 
 # --- stage results --------------------------------------------------------------------------
@@ -218,6 +226,21 @@ def occupancy_from_scan(
     return OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
 
 
+def layout_stage(
+    scan: Scan, config: BuildConfig, pool: EncoderPool, _: Callable[[float], None]
+) -> Any:
+    """Propose the scan's regions (:func:`topofield.layout.propose_regions`): rooms from the
+    depth, named from the views (when the image encoder embeds text) and the objects the
+    build's detector finds."""
+    from topofield.layout import propose_regions
+
+    enc = pool.encoders(config.targets, config.device)
+    image = enc.image if getattr(enc.image, "supports_text", False) else None
+    return propose_regions(
+        scan, config.layout, text=enc.text, image=image, detector=enc.detector
+    )
+
+
 def build_targets_stage(
     scan: Scan, config: BuildConfig, pool: EncoderPool, report: Callable[[float], None]
 ) -> TargetsResult:
@@ -318,6 +341,19 @@ def build_scene(
     pool = pool or DEFAULT_POOL
     stages = StageRunner(f"build of {scene_id}", progress)
 
+    truth_scan = scan  # the scan as given: its layout (if any) is ground truth for evaluation
+    proposal = None
+    if config.mode == "topofield" and config.layout.proposes(scan):
+        proposal = stages.run("layout", 0.02, lambda r: layout_stage(scan, config, pool, r))
+        scan = dataclasses.replace(scan, regions=proposal.layout)
+    elif config.mode == "topofield" and scan.regions is None:
+        from topofield.errors import InputError
+
+        raise InputError(
+            f"scan {scan.name} has no region layout and the build was told to use the scan's "
+            "(regions source 'scan'): pass a regions.json or use regions 'auto'"
+        )
+
     t = stages.run("targets", 0.25, lambda r: build_targets_stage(scan, config, pool, r))
     trained = stages.run("train", 0.55, lambda r: train_stage(t.targets, config, r))
     indexed = stages.run("index", 0.05, lambda r: index_stage(trained, t, config, r))
@@ -337,10 +373,27 @@ def build_scene(
         "index": {"points": len(indexed.index), "megabytes": round(indexed.index.nbytes / 1e6, 2)},
         "topomap": mapped.topomap.counts(),
     }
+    if proposal is not None:
+        metrics["layout"] = {
+            "source": "auto",
+            "rooms": len(proposal.layout),
+            "names": [
+                {"id": r.id, "label": n.label, "method": n.method, "confidence": n.confidence}
+                for r, n in zip(proposal.layout, proposal.names, strict=True)
+            ],
+        }
     if config.evaluate:
+        # against the scan's own layout when it had one (a proposal is measured, not itself)
+        eval_scan = truth_scan if truth_scan.regions is not None else scan
         metrics["evaluation"] = stages.run(
-            "evaluate", 0.05, lambda r: evaluate_stage(scan, t, indexed, mapped, r)
+            "evaluate", 0.05, lambda r: evaluate_stage(eval_scan, t, indexed, mapped, r)
         )
+        if proposal is not None and truth_scan.regions is not None:
+            from topofield.evaluation.layout import evaluate_layout
+
+            metrics["evaluation"]["layout"] = evaluate_layout(
+                proposal.layout, truth_scan.regions
+            )
     build_seconds = stages.total_seconds - stages.timings.get("evaluate", 0.0)
 
     lo, hi = t.targets.xyz.min(axis=0), t.targets.xyz.max(axis=0)

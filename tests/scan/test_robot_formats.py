@@ -294,8 +294,11 @@ def test_cli_build_reads_a_bag_directly(
     bags: dict[str, Path], tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """``topofield build BAG``: the bag is opened by the scan formats (no import step). A bag
-    carries neither a region layout nor instance masks: without ``--regions`` / ``--detector``
-    the build stops with an error naming the option; with them it builds a scene of regions."""
+    carries neither a region layout nor instance masks: its regions are proposed from the depth
+    (``--regions auto``, the default without a layout), but the default detector needs masks,
+    so the build stops with an error naming ``--detector none``; with it (and a drawn layout, or
+    the proposed one, or ``--regions scan``: an error naming ``--regions``) it builds a scene
+    of regions."""
     from topofield.cli import main
     from topofield.scene import Scene
     from topofield.store import SceneStore
@@ -304,7 +307,15 @@ def test_cli_build_reads_a_bag_directly(
     args = ["build", str(bags["ros1"]), "--scene-id", "robot", "--store", str(store)]
     quick = ["--max-seconds", "1", "--no-eval", "--quiet"]
     assert main([*args, *quick]) == 2
-    assert "--regions" in capsys.readouterr().err
+    assert "--detector none" in capsys.readouterr().err
+    assert main([*args, *quick, "--regions", "scan", "--detector", "none"]) == 2
+    assert "regions" in capsys.readouterr().err
+    assert main([*args, *quick, "--detector", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "proposed" in out and "room 1 (none)" in out, out
+    auto = Scene.load(SceneStore(store), "robot")
+    assert auto.manifest.metrics["layout"]["rooms"] >= 2
+    assert all(n["method"] == "none" for n in auto.manifest.metrics["layout"]["names"])
     regions = ["--regions", str(tiny_scan_dir / "regions.json")]
     assert main([*args, *quick, *regions]) == 2
     assert "no instance mask" in (err := capsys.readouterr().err) and "--detector none" in err

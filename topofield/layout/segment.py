@@ -99,6 +99,8 @@ class RoomSegmentation:
     """(H, W) int64 room index of the free cells only, -1 elsewhere."""
     doors: list[tuple[int, int, tuple[float, float]]] = field(default_factory=list)
     """Where two rooms meet in free space: (room a, room b, world (x, y) of the middle)."""
+    grid: OccupancyGrid | None = None
+    """The grid the rooms were cut from."""
 
 
 def segment_rooms(occupancy: OccupancyGrid, config: SegmentConfig | None = None) -> RoomSegmentation:
@@ -152,7 +154,7 @@ def segment_rooms(occupancy: OccupancyGrid, config: SegmentConfig | None = None)
     if not layout_regions:
         raise InputError("no room could be outlined in the occupancy grid")
     layout = RegionLayout(layout_regions)
-    return RoomSegmentation(layout, full, rooms, _doors(rooms, occupancy))
+    return RoomSegmentation(layout, full, rooms, _doors(rooms, occupancy), occupancy)
 
 
 def structure_grid(

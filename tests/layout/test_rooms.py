@@ -1,0 +1,209 @@
+"""Rooms from geometry and their names, measured against the synthetic apartments' drawn
+layouts (per-room IoU after a Hungarian matching, rooms found, names), plus the edge cases:
+toy grids (a door, no door, a wide opening, one room, no free space) and the file format."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from topofield.errors import InputError
+from topofield.evaluation.layout import evaluate_layout
+from topofield.layout import LayoutConfig, NamingConfig, propose_regions
+from topofield.layout.segment import SegmentConfig, mask_outline, segment_rooms
+from topofield.scan import open_scan
+from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from topofield.scan.regions import RegionLayout
+
+HELD_OUT = {
+    # seeds no threshold of the segmentation was chosen on: (seed, rooms, frames, w, h)
+    "five": (41, 5, 56, 128, 96),
+}
+
+
+@pytest.fixture(scope="module")
+def apartments(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    out = {"small": small_scan_dir}
+    for name, (seed, rooms, frames, w, h) in HELD_OUT.items():
+        out[name] = write_synthetic_scan(
+            tmp_path_factory.mktemp("layout") / name,
+            SyntheticConfig(seed=seed, rooms=rooms, frames=frames, width=w, height=h),
+        )
+    return out
+
+
+@pytest.fixture(scope="module")
+def proposals(apartments: dict[str, Path]) -> dict[str, tuple]:
+    """Each apartment's proposal (names from the annotated objects and the sentence encoder)
+    and its drawn layout."""
+    from topofield.perception import get_detector, get_text_encoder
+
+    text = get_text_encoder("sbert")
+    out = {}
+    for name, path in apartments.items():
+        scan = open_scan(path)
+        truth = scan.regions
+        detector = get_detector("annotations", min_score=0.6)
+        out[name] = (propose_regions(scan, text=text, detector=detector), truth)
+    return out
+
+
+@pytest.mark.parametrize("name", ["small", *HELD_OUT])
+def test_rooms_match_the_drawn_layout(proposals: dict[str, tuple], name: str) -> None:
+    proposal, truth = proposals[name]
+    ev = evaluate_layout(proposal.layout, truth)
+    assert ev["matched"] == len(truth), ev
+    assert ev["extra"] <= 1, ev
+    assert ev["mean_iou"] >= 0.8 and ev["worst_iou"] >= 0.6, ev
+    # each room's polygon is simple enough to edit by hand
+    assert all(len(r.polygon) <= 40 for r in proposal.layout)
+
+
+@pytest.mark.parametrize("name", ["small", *HELD_OUT])
+def test_names_from_objects(proposals: dict[str, tuple], name: str) -> None:
+    proposal, truth = proposals[name]
+    ev = evaluate_layout(proposal.layout, truth)
+    assert ev["name_accuracy"] >= 0.75, ev["pairs"]
+    for region, room in zip(proposal.layout, proposal.names, strict=True):
+        assert region.label == room.label
+        assert region.name_method in ("objects", "none")
+        assert 0.0 <= (region.name_confidence or 0.0) <= 1.0
+        if room.method == "objects":
+            assert room.objects and room.scores and region.label in room.scores
+
+
+def test_proposal_round_trips_through_regions_json(
+    proposals: dict[str, tuple], tmp_path: Path
+) -> None:
+    """The proposal is an ordinary regions.json (plus optional keys); an edited file (a room
+    renamed by hand, the extra keys dropped as an older file has none) loads again."""
+    proposal, _ = proposals["small"]
+    path = tmp_path / "regions.json"
+    proposal.layout.save(path)
+    back = RegionLayout.load(path)
+    assert back.labels == proposal.layout.labels and back.meta["proposed"] is True
+    assert [r.name_method for r in back] == [r.name_method for r in proposal.layout]
+    data = json.loads(path.read_text())
+    data.pop("meta")
+    for r in data["regions"]:
+        r.pop("name_method"), r.pop("name_confidence")
+    data["regions"][0]["label"] = "studio"
+    path.write_text(json.dumps(data))
+    edited = RegionLayout.load(path)
+    assert edited.labels[0] == "studio" and edited.regions[0].name_method is None
+    np.testing.assert_allclose(edited.regions[1].polygon, proposal.layout.regions[1].polygon)
+
+
+def test_names_fall_back_to_room_numbers(apartments: dict[str, Path]) -> None:
+    """Without a detector or a text-capable image encoder a room keeps ``room N`` (method
+    ``none``); the room-type vocabulary is the caller's."""
+    scan = open_scan(apartments["small"])
+    proposal = propose_regions(scan)
+    assert [r.label for r in proposal.layout] == [f"room {i + 1}" for i in range(len(proposal.layout))]
+    assert {r.name_method for r in proposal.layout} == {"none"}
+    with pytest.raises(ValueError, match="repeat"):
+        NamingConfig(room_types=("kitchen", "kitchen"))
+    with pytest.raises(ValueError, match="region source"):
+        LayoutConfig(source="drawn")
+
+
+# --- toy grids ------------------------------------------------------------------------------
+
+
+def _grid(width_m: float, height_m: float, walls: list[tuple[float, float, float, float]],
+          res: float = 0.05) -> OccupancyGrid:
+    """Free inside [0, w] x [0, h] with 0.1 m outer walls and the given wall boxes."""
+    origin = (-0.3, -0.3)
+    w, h = int((width_m + 0.6) / res), int((height_m + 0.6) / res)
+    ys, xs = np.mgrid[0:h, 0:w]
+    x, y = origin[0] + (xs + 0.5) * res, origin[1] + (ys + 0.5) * res
+    cells = np.full((h, w), UNKNOWN, np.uint8)
+    inside = (x > -0.05) & (x < width_m + 0.05) & (y > -0.05) & (y < height_m + 0.05)
+    cells[inside] = FREE
+    ring = inside & ((x < 0.05) | (x > width_m - 0.05) | (y < 0.05) | (y > height_m - 0.05))
+    cells[ring] = OCCUPIED
+    for x0, y0, x1, y1 in walls:
+        cells[(x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)] = OCCUPIED
+    return OccupancyGrid(cells, res, origin)
+
+
+def _two_rooms(door: float | None) -> OccupancyGrid:
+    """Rooms x 0-4 and 4-8 (y 0-3); a wall at x = 4 with an opening of ``door`` metres."""
+    if door is None:
+        return _grid(8, 3, [(3.95, 0, 4.05, 3)])
+    lo, hi = 1.5 - door / 2, 1.5 + door / 2
+    return _grid(8, 3, [(3.95, 0, 4.05, lo), (3.95, hi, 4.05, 3)])
+
+
+@pytest.mark.parametrize(
+    ("door", "rooms"), [(0.9, 2), (None, 2), (2.5, 1)], ids=["door", "no door", "wide opening"]
+)
+def test_toy_rooms(door: float | None, rooms: int) -> None:
+    seg = segment_rooms(_two_rooms(door))
+    assert len(seg.layout) == rooms
+    truth = RegionLayout.from_boxes([("a", 0, 0, 4, 3), ("b", 4, 0, 8, 3)])
+    if rooms == 2:
+        ev = evaluate_layout(seg.layout, truth)
+        assert ev["worst_iou"] >= 0.9, ev
+        assert len(seg.doors) == (1 if door else 0)
+        if door:
+            a, b, (dx, dy) = seg.doors[0]
+            assert {a, b} == {0, 1} and abs(dx - 4) < 0.2 and abs(dy - 1.5) < 0.3
+    else:
+        assert abs(seg.layout.regions[0].area - 8.1 * 3.1) < 0.3  # to the outer walls' faces
+
+
+def test_one_room_and_no_free_space() -> None:
+    seg = segment_rooms(_grid(4, 3, []))
+    assert len(seg.layout) == 1 and abs(seg.layout.regions[0].area - 4.1 * 3.1) < 0.3
+    # a rectangle's outline is its four corners
+    assert len(seg.layout.regions[0].polygon) == 4
+    blocked = OccupancyGrid(np.full((40, 40), OCCUPIED, np.uint8), 0.05, (0.0, 0.0))
+    with pytest.raises(InputError, match="no free space"):
+        segment_rooms(blocked)
+    tiny = _grid(1.0, 1.0, [])
+    with pytest.raises(InputError, match="no free space"):
+        segment_rooms(tiny, SegmentConfig(min_room_area=2.0))
+
+
+def test_mask_outline_traces_an_l_shape() -> None:
+    mask = np.zeros((10, 10), bool)
+    mask[1:9, 1:4] = True
+    mask[1:4, 1:9] = True
+    poly = mask_outline(mask, (0.0, 0.0), 1.0)
+    assert poly is not None and len(poly) == 6
+    from topofield.scan.regions import Region
+
+    area = Region(0, "l", poly).area
+    assert area == pytest.approx(mask.sum())
+
+
+def test_cli_scan_regions_then_build_with_the_edited_file(
+    small_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``topofield scan regions SCAN --png`` on a scan without a layout writes the proposal and
+    its picture; the file is what ``build --regions`` takes."""
+    from topofield.cli import main
+
+    bare = tmp_path / "bare"
+    shutil.copytree(small_scan_dir, bare)
+    (bare / "regions.json").unlink()
+    png = tmp_path / "rooms.png"
+    assert main(["scan", "regions", str(bare), "--png", str(png), "--room-types",
+                 "kitchen,bathroom,bedroom,living room"]) == 0
+    out = capsys.readouterr().out
+    assert "proposed" in out and png.stat().st_size > 1000
+    proposed = RegionLayout.load(bare / "regions.proposed.json")
+    assert set(proposed.labels) <= {"kitchen", "bathroom", "bedroom", "living room"} | {
+        f"room {i}" for i in range(1, 10)
+    }
+    types = tmp_path / "types.txt"
+    types.write_bytes(b"\xff\xfe\x00")
+    assert main(["scan", "regions", str(bare), "--room-types", str(types)]) == 2
+    assert "room types" in capsys.readouterr().err
