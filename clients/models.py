@@ -189,6 +189,10 @@ class BuildOptions(_Wire):
     """Edge validator: the offline prior, or the LLM the service is configured with."""
     scan_format: str = Field("auto", pattern=r"^[a-z0-9_-]{1,32}$")
     """Reader of a server-side scan: ``auto``, ``native``, ``replica``, ``scannet``, ..."""
+    regions: Literal["default", "scan", "auto"] = "default"
+    """Where the regions come from: ``default`` the scan's layout when it has one, else
+    proposed from its depth; ``scan`` the scan's (an error without one); ``auto`` proposed
+    (rooms from geometry, named from the objects found in them)."""
 
 
 class SceneCreate(_Wire):

@@ -59,6 +59,7 @@ def build_task(
     registry: SceneRegistry,
 ) -> dict[str, Any]:
     """Generate (synthetic) or open the scan, build the scene, swap it in."""
+    from topofield.layout import LayoutConfig
     from topofield.pipeline import BuildCancelled, BuildConfig, build_scene
     from topofield.scan.formats import open_scan
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
@@ -80,6 +81,7 @@ def build_task(
         validator=llm_validator(settings, options.validator),
         evaluate=options.evaluate,
         device=settings.device,
+        layout=LayoutConfig(source=options.regions),
     )
 
     def progress(stage: str, fraction: float) -> bool:

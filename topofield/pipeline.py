@@ -236,9 +236,7 @@ def layout_stage(
 
     enc = pool.encoders(config.targets, config.device)
     image = enc.image if getattr(enc.image, "supports_text", False) else None
-    return propose_regions(
-        scan, config.layout, text=enc.text, image=image, detector=enc.detector
-    )
+    return propose_regions(scan, config.layout, text=enc.text, image=image, detector=enc.detector)
 
 
 def build_targets_stage(
@@ -391,9 +389,7 @@ def build_scene(
         if proposal is not None and truth_scan.regions is not None:
             from topofield.evaluation.layout import evaluate_layout
 
-            metrics["evaluation"]["layout"] = evaluate_layout(
-                proposal.layout, truth_scan.regions
-            )
+            metrics["evaluation"]["layout"] = evaluate_layout(proposal.layout, truth_scan.regions)
     build_seconds = stages.total_seconds - stages.timings.get("evaluate", 0.0)
 
     lo, hi = t.targets.xyz.min(axis=0), t.targets.xyz.max(axis=0)

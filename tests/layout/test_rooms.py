@@ -105,7 +105,9 @@ def test_names_fall_back_to_room_numbers(apartments: dict[str, Path]) -> None:
     ``none``); the room-type vocabulary is the caller's."""
     scan = open_scan(apartments["small"])
     proposal = propose_regions(scan)
-    assert [r.label for r in proposal.layout] == [f"room {i + 1}" for i in range(len(proposal.layout))]
+    assert [r.label for r in proposal.layout] == [
+        f"room {i + 1}" for i in range(len(proposal.layout))
+    ]
     assert {r.name_method for r in proposal.layout} == {"none"}
     with pytest.raises(ValueError, match="repeat"):
         NamingConfig(room_types=("kitchen", "kitchen"))
@@ -116,8 +118,12 @@ def test_names_fall_back_to_room_numbers(apartments: dict[str, Path]) -> None:
 # --- toy grids ------------------------------------------------------------------------------
 
 
-def _grid(width_m: float, height_m: float, walls: list[tuple[float, float, float, float]],
-          res: float = 0.05) -> OccupancyGrid:
+def _grid(
+    width_m: float,
+    height_m: float,
+    walls: list[tuple[float, float, float, float]],
+    res: float = 0.05,
+) -> OccupancyGrid:
     """Free inside [0, w] x [0, h] with 0.1 m outer walls and the given wall boxes."""
     origin = (-0.3, -0.3)
     w, h = int((width_m + 0.6) / res), int((height_m + 0.6) / res)
@@ -195,8 +201,20 @@ def test_cli_scan_regions_then_build_with_the_edited_file(
     shutil.copytree(small_scan_dir, bare)
     (bare / "regions.json").unlink()
     png = tmp_path / "rooms.png"
-    assert main(["scan", "regions", str(bare), "--png", str(png), "--room-types",
-                 "kitchen,bathroom,bedroom,living room"]) == 0
+    assert (
+        main(
+            [
+                "scan",
+                "regions",
+                str(bare),
+                "--png",
+                str(png),
+                "--room-types",
+                "kitchen,bathroom,bedroom,living room",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "proposed" in out and png.stat().st_size > 1000
     proposed = RegionLayout.load(bare / "regions.proposed.json")

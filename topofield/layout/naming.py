@@ -107,7 +107,9 @@ def objects_by_room(
     return out
 
 
-def _mask_point(frame: Any, mask: np.ndarray, depth_range: tuple[float, float]) -> np.ndarray | None:
+def _mask_point(
+    frame: Any, mask: np.ndarray, depth_range: tuple[float, float]
+) -> np.ndarray | None:
     """World position (median of the back-projected pixels) of a detection mask."""
     from topofield.scan.camera import backproject
 
@@ -229,8 +231,12 @@ def name_rooms(
         else:
             label = types[int(choice[k])]
         top = np.argsort(-post[k])[:3]
-        scores = {types[i]: round(float(post[k, i]), 4) for i in top} if methods[k] != "none" else {}
-        names.append(RoomName(label, method, round(conf, 4), scores, sorted(found.get(region.id, {}))))
+        scores = (
+            {types[i]: round(float(post[k, i]), 4) for i in top} if methods[k] != "none" else {}
+        )
+        names.append(
+            RoomName(label, method, round(conf, 4), scores, sorted(found.get(region.id, {})))
+        )
         regions.append(
             dataclasses.replace(
                 region, label=label, name_method=method, name_confidence=round(conf, 4)

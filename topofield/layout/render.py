@@ -53,9 +53,7 @@ def render_layout(
         ax.text(cx, cy, f"{region.id}: {region.label}", ha="center", va="center", fontsize=9)
     if truth is not None:
         for region in truth:
-            ax.add_patch(
-                Polygon(region.polygon, closed=True, fill=False, ec="red", lw=1, ls="--")
-            )
+            ax.add_patch(Polygon(region.polygon, closed=True, fill=False, ec="red", lw=1, ls="--"))
     for _, _, (x, y) in doors or []:
         ax.plot([x], [y], marker="s", color="orange", ms=6)
     ax.set_aspect("equal")

@@ -36,8 +36,8 @@ from scipy import ndimage
 
 from topofield.errors import InputError
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
-from topofield.scan.scan import Scan
 from topofield.scan.regions import Region, RegionLayout
+from topofield.scan.scan import Scan
 
 __all__ = [
     "RoomSegmentation",
@@ -103,7 +103,9 @@ class RoomSegmentation:
     """The grid the rooms were cut from."""
 
 
-def segment_rooms(occupancy: OccupancyGrid, config: SegmentConfig | None = None) -> RoomSegmentation:
+def segment_rooms(
+    occupancy: OccupancyGrid, config: SegmentConfig | None = None
+) -> RoomSegmentation:
     """Propose one region per room of ``occupancy`` (see the module docstring).
 
     Raises:
@@ -114,11 +116,11 @@ def segment_rooms(occupancy: OccupancyGrid, config: SegmentConfig | None = None)
     cell_area = res * res
     wall = occupancy.cells == OCCUPIED
     seen = occupancy.cells != UNKNOWN
-    gap = max(1, int(round(cfg.close_gaps / res)))
+    gap = max(1, round(cfg.close_gaps / res))
     footprint = ndimage.binary_fill_holes(
         ndimage.binary_closing(np.pad(seen, gap), structure=_disk(gap))
     )[gap:-gap, gap:-gap]
-    free = _clean_free(footprint & ~wall, max(1, int(round(cfg.min_room_area / cell_area))))
+    free = _clean_free(footprint & ~wall, max(1, round(cfg.min_room_area / cell_area)))
     if not free.any():
         raise InputError(
             f"no free space of at least {cfg.min_room_area} m² in the occupancy grid: "
@@ -343,7 +345,9 @@ def _spread(rooms: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     return out
 
 
-def _doors(rooms: np.ndarray, occupancy: OccupancyGrid) -> list[tuple[int, int, tuple[float, float]]]:
+def _doors(
+    rooms: np.ndarray, occupancy: OccupancyGrid
+) -> list[tuple[int, int, tuple[float, float]]]:
     """The middle of every piece of free-space boundary between two rooms."""
     out = []
     for (i, j), _ in sorted(_contacts(rooms).items()):
