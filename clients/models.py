@@ -64,6 +64,7 @@ __all__ = [
     "Readiness",
     "RegionQuery",
     "RegionResult",
+    "OccupancyPublic",
     "RobotPose",
     "RobotRegion",
     "RouteStepPublic",
@@ -613,6 +614,20 @@ class FramesUpdate(_Wire):
 
 
 # --- zenoh robot streams --------------------------------------------------------------------
+class OccupancyPublic(_Out):
+    """Where ``GET /v1/scenes/{id}/occupancy.png`` lies in the world (x east, y north, metres)."""
+
+    resolution: float
+    """Cell size, metres."""
+    origin: list[float]
+    """World x, y of the lower-left corner of cell (0, 0)."""
+    width: int
+    """Cells along x (image columns)."""
+    height: int
+    """Cells along y (image rows; row 0 = the lowest y)."""
+    encoding: str = ""
+
+
 class RobotPose(_Wire):
     """A robot's pose on ``topofield/<scene>/robot/<robot>/pose``: a position, or a 4x4
     camera/base-to-world pose (row-major 16 numbers or 4 rows)."""

@@ -12,6 +12,7 @@ access log line and the ``/metrics`` counters.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import threading
@@ -45,6 +46,8 @@ from topofield_client.models import (
     WireError,
 )
 from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, StateDep
+from topofield_service.events import EventHub
+from topofield_service.dashboard import install_dashboard
 from topofield_service.jobs import JobManager
 from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
 from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics
@@ -58,7 +61,17 @@ from topofield_service.problems import (
     problem_response,
 )
 from topofield_service.registry import SceneRegistry, ServiceStore
-from topofield_service.routers import frames, graph, jobs, plan, queries, scans, scenes, topomap
+from topofield_service.routers import (
+    events,
+    frames,
+    graph,
+    jobs,
+    plan,
+    queries,
+    scans,
+    scenes,
+    topomap,
+)
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
@@ -252,6 +265,11 @@ def _start(settings: Settings) -> ServiceState:
     executor = ThreadPoolExecutor(settings.query_workers, thread_name_prefix="topofield-query")
     state = ServiceState(settings, store, registry, jobs_, updates, limits, executor)
     state.checks = {"store": "ok", "jobs": "ok"}
+    hub = EventHub(settings.events_queue_size)
+    registry.add_listener(hub.on_scene)
+    jobs_.add_listener(hub.on_job)
+    jobs_.add_progress_listener(hub.on_job)
+    state.events = hub
     return state
 
 
@@ -323,12 +341,15 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the service's parts; stop them on shutdown."""
     settings: Settings = app.state.settings
     state = await run_in_threadpool(_start, settings)
+    assert state.events is not None
+    state.events.bind(asyncio.get_running_loop())
     if settings.zenoh_enabled:
         from topofield_service.zenoh_bridge import ZenohBridge
 
         bridge = ZenohBridge(settings, state.store, state.registry, state.limits, state.executor)
         state.checks["zenoh"] = "starting"
         await run_in_threadpool(bridge.start)
+        bridge.robot_listeners.append(state.events.on_robot)
         state.bridge = bridge
         state.checks["zenoh"] = "ok"
     if not settings.loopback and settings.api_token is None:
@@ -393,6 +414,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "`application/problem+json`. World frame: metres, z up, x east, y north."
         ),
         lifespan=lifespan,
+        docs_url=None,  # /docs and /redoc are served with local assets (dashboard.py)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.topofield = None
@@ -405,10 +428,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         overrides={"/v1/scans": settings.max_upload_bytes},
     )
     app.add_middleware(ServerTimingMiddleware)
+    if settings.cors_allow_origins:  # off unless configured
+        from starlette.middleware.cors import CORSMiddleware
+
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_allow_origins,
+            allow_methods=["GET", "POST", "PUT", "DELETE", "OPTIONS"],
+            allow_headers=[
+                "Authorization",
+                "Content-Type",
+                "If-None-Match",
+                "Last-Event-ID",
+                "X-Request-ID",
+            ],
+            expose_headers=["ETag", "Location", "Server-Timing", "X-Request-ID"],
+            max_age=600,
+        )
     app.add_middleware(RequestMiddleware, metrics=metrics, routes=app.router)  # outermost
     for module in (scenes, jobs, queries, graph, topomap, plan, frames):
         app.include_router(module.router)
     app.include_router(scans.router)
+    app.include_router(events.router)
+    install_dashboard(app)
     app.state.mcp = None
     if settings.mcp_http_enabled:
         from starlette.routing import Route

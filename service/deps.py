@@ -17,6 +17,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from topofield.scene import Scene
 from topofield_client.models import SCENE_ID_PATTERN
+from topofield_service.events import EventHub
 from topofield_service.jobs import JobManager
 from topofield_service.operations import Limits
 from topofield_service.problems import ServiceError
@@ -82,6 +83,8 @@ class ServiceState:
     """The :class:`~topofield_service.zenoh_bridge.ZenohBridge` when zenoh is enabled."""
     checks: dict[str, str] = field(default_factory=dict)
     """Readiness checks: name -> ``ok`` or what is wrong."""
+    events: EventHub | None = None
+    """The dashboards' event streams (``GET /v1/scenes/{id}/events``)."""
 
     busy: int = 0
     """Queries running on the worker threads now (read and written on the event loop only)."""

@@ -110,6 +110,7 @@ class JobManager:
         self._io_lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="topofield-job")
         self._listeners: list[Callable[[Job], None]] = []
+        self._progress_listeners: list[Callable[[Job], None]] = []
         self._stopping = False
         self._recover()
 
@@ -188,6 +189,10 @@ class JobManager:
         """Call ``fn(job)`` whenever a job changes state (not on progress)."""
         self._listeners.append(fn)
 
+    def add_progress_listener(self, fn: Callable[[Job], None]) -> None:
+        """Call ``fn(job)`` on every progress report (on the job's thread: keep it quick)."""
+        self._progress_listeners.append(fn)
+
     # --- running -----------------------------------------------------------------------------
     def submit(
         self,
@@ -232,6 +237,11 @@ class JobManager:
             due = time.monotonic() - self._persisted.get(job.id, 0.0) >= _PERSIST_EVERY
         if due:
             self._persist(job)
+        for fn in self._progress_listeners:
+            try:
+                fn(job)
+            except Exception:
+                log.exception("job progress listener failed")
 
     def _run(self, ctx: JobContext, fn: JobFn) -> None:
         job = ctx.job

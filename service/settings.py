@@ -24,6 +24,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 __all__ = ["Settings", "load_settings"]
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+_ORIGIN = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(:\d+)?$")
 _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 
 
@@ -116,15 +117,40 @@ class Settings(BaseSettings):
     """Serve the MCP tools (``topofield mcp``'s, plus ``list_jobs`` / ``cancel_job``) over
     streamable HTTP at ``/mcp``; needs the ``mcp`` extra. Read-only unless the request carries
     the API token (``cancel_job``); with ``protect_reads`` every MCP request needs it."""
+    cors_allow_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Origins whose pages may call the API from a browser (CORS), e.g.
+    ``https://dash.example.org``; ``*`` for any. Empty (the default): CORS off, only pages the
+    service serves itself (the dashboard at ``/``) use the API from a browser."""
+    events_heartbeat_s: float = Field(15.0, gt=0, le=300)
+    """Seconds of quiet after which an event stream sends a comment line (keeps proxies and
+    idle-connection timeouts from closing it)."""
+    events_max_seconds: float = Field(600.0, gt=0, le=86400)
+    """An event stream ends after this long (browsers' ``EventSource`` reconnects by itself);
+    bounds how long an open stream holds up a graceful shutdown."""
+    events_queue_size: int = Field(256, ge=1, le=100_000)
+    """Events kept per stream for a slow client (beyond: the oldest are dropped, the stream
+    says how many)."""
     log_format: Literal["text", "json"] = "text"
     """``topofield serve``'s log lines (application and access log): ``text``, or ``json``: one
     JSON object per line (time, level, logger, message, request_id; access lines also method,
     path, status, duration_ms)."""
 
-    @field_validator("preload_scenes", "zenoh_listen", "zenoh_connect", mode="before")
+    @field_validator(
+        "preload_scenes", "zenoh_listen", "zenoh_connect", "cors_allow_origins", mode="before"
+    )
     @classmethod
     def _lists(cls, value: Any) -> Any:
         return _split_list(value)
+
+    @field_validator("cors_allow_origins")
+    @classmethod
+    def _origins(cls, value: list[str]) -> list[str]:
+        for o in value:
+            if o != "*" and not _ORIGIN.fullmatch(o):
+                raise ValueError(
+                    f"{o!r} is not an origin like https://dash.example.org or http://localhost:3000"
+                )
+        return value
 
     @field_validator("zenoh_listen", "zenoh_connect")
     @classmethod

@@ -188,6 +188,9 @@ class ZenohBridge:
         self.queries: Counter[str] = Counter()
         """Queries received so far by kind (``regions``, ..., ``pose``: the ``/metrics``)."""
         self._count_lock = threading.Lock()
+        self.robot_listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        """Called with ``(scene_id, RobotRegion as a dict)`` for every pose answered (the
+        dashboards' event streams)."""
 
     def key(self, scene_id: str, *parts: str) -> str:
         return make_key(scene_id, *parts, prefix=self.prefix)
@@ -392,6 +395,11 @@ class ZenohBridge:
                 answer = ops.robot_region(self.registry.get(scene_id), robot, pose)
                 out = self.key(scene_id, "robot", robot, "region")
                 data = answer.model_dump_json().encode()
+                for fn in self.robot_listeners:
+                    try:
+                        fn(scene_id, answer.model_dump(mode="json"))
+                    except Exception:
+                        log.exception("robot listener failed")
             except Exception as exc:
                 p = problem_for(exc, self.key(scene_id, "robot", robot, "pose"))
                 log.warning("bad pose from robot %s in %s: %s", robot, scene_id, p.detail)

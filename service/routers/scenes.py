@@ -6,7 +6,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Request, Response, status
 from starlette.concurrency import run_in_threadpool
 
 from topofield.errors import SceneNotFoundError
@@ -14,6 +14,7 @@ from topofield.scan.formats import FORMATS
 from topofield.store import SceneBundle, read_manifest
 from topofield_client.models import JobPublic, SceneCreate, ScenePublic, ScenesPublic
 from topofield_service.deps import ReadAuth, SceneIdPath, ServiceState, StateDep, WriteAuth
+from topofield_service.etags import NOT_MODIFIED, cached_response
 from topofield_service.problems import PROBLEM_RESPONSES, BusyError, ServiceError
 from topofield_service.tasks import SCANS_DIR, build_task
 
@@ -63,20 +64,26 @@ def _list(state: ServiceState) -> ScenesPublic:
     return ScenesPublic(scenes=scenes, count=len(scenes))
 
 
-@router.get("", dependencies=[ReadAuth])
-async def list_scenes(state: StateDep) -> ScenesPublic:
-    """Every scene in the store (without metrics; read one scene for those)."""
-    return await run_in_threadpool(_list, state)
+@router.get("", dependencies=[ReadAuth], response_model=ScenesPublic, responses=NOT_MODIFIED)
+async def list_scenes(state: StateDep, request: Request) -> Response:
+    """Every scene in the store (without metrics; read one scene for those). Carries an
+    ``ETag`` (``If-None-Match`` -> 304)."""
+    body = await run_in_threadpool(_list, state)
+    return cached_response(request, body.model_dump_json().encode(), "application/json")
 
 
-@router.get("/{scene_id}", dependencies=[ReadAuth])
-async def read_scene(scene_id: SceneIdPath, state: StateDep) -> ScenePublic:
-    """One scene: mode, encoders, metrics, revision, timestamps, size, whether it is loaded."""
+@router.get(
+    "/{scene_id}", dependencies=[ReadAuth], response_model=ScenePublic, responses=NOT_MODIFIED
+)
+async def read_scene(scene_id: SceneIdPath, state: StateDep, request: Request) -> Response:
+    """One scene: mode, encoders, metrics, revision, timestamps, size, whether it is loaded.
+    Carries an ``ETag`` (``If-None-Match`` -> 304; it changes with any of these)."""
     scene = state.registry.peek(scene_id)
     bundle = (
         scene.bundle if scene is not None else await run_in_threadpool(state.store.open, scene_id)
     )
-    return scene_public(state, bundle)
+    body = scene_public(state, bundle).model_dump_json().encode()
+    return cached_response(request, body, "application/json")
 
 
 def _scan_path(state: ServiceState, raw: str) -> Path:
