@@ -3,7 +3,8 @@
 A map's tag hashes what identifies its content: the bundle's ``created`` and ``updated``
 timestamps, its revision, the sha256 of its ``topomap.json`` (from the manifest), the map's
 own revision and frame count, and the representation (format). So the tag changes whenever
-the map does, and a scene deleted and built again never repeats an old tag (a new ``created``).
+the map does, and a scene deleted and built again never repeats an old tag (a new ``created``
+and a new manifest file).
 Other reads hash their response body (which carries those timestamps too).
 """
 
@@ -16,8 +17,9 @@ from typing import Any
 from fastapi import Request, Response
 
 from topofield.scene import Scene
+from topofield.store import SceneBundle
 
-__all__ = ["NOT_MODIFIED", "body_tag", "cached_response", "map_tag", "matches", "not_modified"]
+__all__ = ["NOT_MODIFIED", "body_tag", "bundle_tag", "cached_response", "map_tag", "matches", "not_modified"]
 
 NOT_MODIFIED = {
     304: {"description": "Not modified: the request's ``If-None-Match`` holds the current ETag"}
@@ -33,25 +35,40 @@ def _tag(parts: Any) -> str:
     return '"' + hashlib.sha256(key).hexdigest()[:32] + '"'
 
 
-def map_tag(scene: Scene, representation: str) -> str:
-    """The strong ETag of ``scene``'s map in ``representation`` (``topofield``, ``png``, ...)."""
-    with scene.lock:
-        m = scene.bundle.manifest
-        tm = scene.topomap
-        meta = (tm.meta.revision, tm.meta.frames_seen) if tm is not None else None
+def bundle_tag(bundle: SceneBundle, map_meta: Any, representation: str) -> str:
+    """The strong ETag of a bundle's map (``map_meta``: what identifies the map held in
+    memory) in ``representation``. Besides the manifest's timestamps, revision and the map's
+    sha256 it hashes the manifest file's inode and mtime (ns): a scene deleted and built again
+    within the same second still gets a new tag."""
+    m = bundle.manifest
     files = m.get("files", {})
     digest = files.get("topomap.json", {}).get("sha256") if isinstance(files, dict) else None
+    try:
+        st = (bundle.path / "manifest.json").stat()
+        identity: Any = (st.st_ino, st.st_mtime_ns)
+    except OSError:
+        identity = None
     return _tag(
         [
-            scene.scene_id,
+            bundle.scene_id,
             m.get("created"),
             m.get("updated"),
             m.get("revision"),
             digest,
-            meta,
+            identity,
+            map_meta,
             representation,
         ]
     )
+
+
+def map_tag(scene: Scene, representation: str) -> str:
+    """The strong ETag of ``scene``'s map in ``representation`` (``topofield``, ``png``, ...)."""
+    with scene.lock:
+        bundle = scene.bundle
+        tm = scene.topomap
+        meta = (tm.meta.revision, tm.meta.frames_seen) if tm is not None else None
+    return bundle_tag(bundle, meta, representation)
 
 
 def body_tag(body: bytes) -> str:
