@@ -1,0 +1,142 @@
+"""The dashboard in a real headless Chromium (Debian's ``chromium``, driven by playwright's
+Python package; no browser is downloaded) against the live service: the page loads with no
+console errors and no request leaving loopback, draws one element per map vertex, answers a
+click with the region the API gives for that point, draws a text query's clusters and a
+plan's waypoints, and shows a robot pose put over zenoh within 1 s. Each test saves a
+screenshot under ``build/screenshots/``."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.service.live import Live, find_plannable
+from tests.zenoh_wait import wait_for_subscriber
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None:
+    pytest.skip(
+        "browser tests skipped: no chromium (apt-get install -y chromium)", allow_module_level=True
+    )
+sync_api = pytest.importorskip("playwright.sync_api", reason="browser tests need playwright")
+
+SHOTS = Path(__file__).resolve().parents[2] / "build" / "screenshots"
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser: Any, live: Live, request: pytest.FixtureRequest) -> Iterator[Any]:
+    """The dashboard on scene "small"; after the test: no console errors, every request to
+    the live service, a screenshot."""
+    pg = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    urls: list[str] = []
+    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("request", lambda r: urls.append(r.url))
+    pg.goto(f"{live.base_url}/?scene=small")
+    pg.wait_for_selector("#map [data-vertex-id]")
+    yield pg
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    pg.screenshot(path=str(SHOTS / f"{request.node.name}.png"))
+    pg.close()
+    assert not errors, errors
+    outside = [u for u in urls if not u.startswith(live.base_url + "/") and u != "data:,"]
+    assert not outside, outside
+
+
+def world_to_screen(page: Any, x: float, y: float) -> tuple[float, float]:
+    return tuple(
+        page.evaluate(
+            """([x, y]) => { const svg = document.querySelector('#map');
+            const p = new DOMPoint(x, -y).matrixTransform(svg.getScreenCTM());
+            return [p.x, p.y]; }""",
+            [x, y],
+        )
+    )
+
+
+def test_page_lists_scenes_and_draws_every_vertex(
+    page: Any, topomap_doc: dict[str, Any], http: httpx.Client
+) -> None:
+    listed = page.eval_on_selector_all("#scenes tbody tr", "rows => rows.map(r => r.dataset.sceneId)")
+    assert listed == [s["scene_id"] for s in http.get("/v1/scenes").json()["scenes"]]
+    drawn = page.eval_on_selector_all(
+        "#map [data-vertex-id]", "els => els.map(e => Number(e.dataset.vertexId))"
+    )
+    assert sorted(drawn) == sorted(v["id"] for v in topomap_doc["vertices"])
+    regions = page.locator("#map rect.region[data-vertex-id]").count()
+    assert regions == sum(v["node_type"] == "region" for v in topomap_doc["vertices"])
+
+
+def test_click_answers_the_region_the_api_gives(
+    page: Any, topomap_doc: dict[str, Any], http: httpx.Client
+) -> None:
+    region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
+    sx, sy = world_to_screen(page, region["bbox_center"][0], region["bbox_center"][1])
+    page.mouse.click(sx, sy)
+    answer = page.wait_for_selector("#point-answer")
+    point = json.loads(answer.get_attribute("data-point"))
+    want = http.post("/v1/scenes/small/regions", json={"points": [point]}).json()
+    assert answer.get_attribute("data-region") == want["region"][0]
+    vertex = want["vertex"][0]
+    assert answer.get_attribute("data-vertex") == ("" if vertex is None else str(vertex))
+
+
+def test_text_query_draws_its_clusters(page: Any, http: httpx.Client) -> None:
+    page.fill("#query-text", "sink")
+    page.click("#query-form button[type=submit]")
+    page.wait_for_selector("#localize-answer")
+    want = http.post(
+        "/v1/scenes/small/localize", json={"text": "sink", "heatmap": True, "top_k": 200}
+    ).json()
+    assert page.locator("#map .cluster").count() == len(want["clusters"]) > 0
+    assert page.locator("#map .heat").count() > 0
+
+
+def test_plan_draws_the_api_waypoints(page: Any, live: Live, http: httpx.Client) -> None:
+    start, goal, _ = find_plannable(live.state.registry.get("small"))
+    page.check("input[name=mode][value=start]")
+    sx, sy = world_to_screen(page, start[0], start[1])
+    page.mouse.click(sx, sy)
+    page.fill("#goal-text", str(goal))
+    page.click("#plan-button")
+    answer = page.wait_for_selector("#plan-answer")
+    used = json.loads(answer.get_attribute("data-start"))
+    want = http.post("/v1/scenes/small/plan", json={"start": used, "goal": goal}).json()
+    points = page.get_attribute("#map polyline.route", "points").split()
+    drawn = [tuple(float(c) for c in p.split(",")) for p in points]
+    assert len(drawn) == len(want["waypoints"])
+    for (x, y), w in zip(drawn, want["waypoints"], strict=True):
+        assert abs(x - w["x"]) < 1e-9 and abs(-y - w["y"]) < 1e-9
+    route = page.get_attribute("#map polyline.route", "data-route")
+    assert route == ",".join(str(s["id"]) for s in want["route"])
+
+
+def test_robot_pose_over_zenoh_reaches_the_page_within_a_second(
+    page: Any, zclient: Any, live: Live, topomap_doc: dict[str, Any]
+) -> None:
+    page.wait_for_function("document.body.dataset.events === 'open'")
+    region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
+    x, y, z = region["bbox_center"]
+    wait_for_subscriber(zclient.session, "topofield/small/robot/pagebot/pose")
+    t0 = time.monotonic()
+    zclient.publish_pose("small", "pagebot", position=[x, y, z])
+    page.wait_for_selector('#map [data-robot="pagebot"]', timeout=1000)
+    assert time.monotonic() - t0 < 1.0
+    cx = float(page.get_attribute('#map circle[data-robot="pagebot"]', "cx"))
+    assert abs(cx - x) < 1e-6
