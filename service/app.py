@@ -45,9 +45,9 @@ from topofield_client.models import (
     TopoMapPublic,
     WireError,
 )
+from topofield_service.dashboard import install_dashboard
 from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, StateDep
 from topofield_service.events import EventHub
-from topofield_service.dashboard import install_dashboard
 from topofield_service.jobs import JobManager
 from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
 from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics

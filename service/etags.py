@@ -19,7 +19,15 @@ from fastapi import Request, Response
 from topofield.scene import Scene
 from topofield.store import SceneBundle
 
-__all__ = ["NOT_MODIFIED", "body_tag", "bundle_tag", "cached_response", "map_tag", "matches", "not_modified"]
+__all__ = [
+    "NOT_MODIFIED",
+    "body_tag",
+    "bundle_tag",
+    "cached_response",
+    "map_tag",
+    "matches",
+    "not_modified",
+]
 
 NOT_MODIFIED = {
     304: {"description": "Not modified: the request's ``If-None-Match`` holds the current ETag"}

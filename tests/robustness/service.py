@@ -86,6 +86,8 @@ def start_service(scene_store: Path, root: Path, **overrides: Any) -> Served:
         "max_image_bytes": MAX_IMAGE_BYTES,
         "max_body_bytes": MAX_BODY_BYTES,
         "job_workers": 1,
+        # event streams end soon: the fuzzers and the access checks read them to the end
+        "events_max_seconds": 0.5,
     }
     kw.update(overrides)
     settings = Settings(**kw)

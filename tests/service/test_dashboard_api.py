@@ -156,7 +156,9 @@ def test_cors_allows_the_configured_origins_only(cors_service: str) -> None:
 def test_cors_setting_refuses_a_non_origin() -> None:
     with pytest.raises(ValueError, match="not an origin"):
         Settings(cors_allow_origins=["dash.example.org/path"])
-    assert Settings(cors_allow_origins="http://a.example, https://b.example:8443").cors_allow_origins == [
+    assert Settings(
+        cors_allow_origins="http://a.example, https://b.example:8443"
+    ).cors_allow_origins == [
         "http://a.example",
         "https://b.example:8443",
     ]

@@ -73,7 +73,9 @@ def world_to_screen(page: Any, x: float, y: float) -> tuple[float, float]:
 def test_page_lists_scenes_and_draws_every_vertex(
     page: Any, topomap_doc: dict[str, Any], http: httpx.Client
 ) -> None:
-    listed = page.eval_on_selector_all("#scenes tbody tr", "rows => rows.map(r => r.dataset.sceneId)")
+    listed = page.eval_on_selector_all(
+        "#scenes tbody tr", "rows => rows.map(r => r.dataset.sceneId)"
+    )
     assert listed == [s["scene_id"] for s in http.get("/v1/scenes").json()["scenes"]]
     drawn = page.eval_on_selector_all(
         "#map [data-vertex-id]", "els => els.map(e => Number(e.dataset.vertexId))"
