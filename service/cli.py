@@ -78,6 +78,8 @@ def _serve(settings: Any, log_level: str, access_log: bool | None = None) -> int
         log_level=log_level,
         log_config=config,
         access_log=False,  # the service logs each request itself (RequestMiddleware)
+        # open event streams (dashboards) would hold a graceful shutdown up to their time limit
+        timeout_graceful_shutdown=10,
     )
     return 0
 
