@@ -37,7 +37,20 @@ Comment lines (``: heartbeat``) keep a quiet stream open."""
     responses={
         200: {
             "description": EVENTS_DOC,
-            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            "content": {
+                "text/event-stream": {
+                    "schema": {
+                        "type": "object",
+                        "description": "One server-sent event (its data: one JSON document)",
+                        "properties": {
+                            "event": {"type": "string"},
+                            "data": {"type": "string"},
+                            "id": {"type": "string"},
+                            "retry": {"type": "integer"},
+                        },
+                    }
+                }
+            },
         }
     },
 )
