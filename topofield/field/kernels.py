@@ -5,7 +5,7 @@ corners' rows and weights of every level as tensors, then blends them with ``emb
 about sixty elementwise passes over ``(L, N)`` arrays and one gather. This kernel does the same
 arithmetic per point and level in registers (cell, weights, the hash, the eight-row blend) and
 writes only the output: one pass over the points, the table rows gathered once. Points are
-split in chunks run on a small thread pool (the kernel releases the GIL), so concurrent callers
+split in shares run on a small thread pool (the kernel releases the GIL), so concurrent callers
 never share numba's own parallel runtime.
 
 The arithmetic is the torch forward's: float32 ``x * scale + 0.5``, ``floor``, the cell clamped
@@ -20,6 +20,7 @@ numba is optional at run time: :func:`available` says whether it imported, and
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -29,7 +30,9 @@ import numpy as np
 __all__ = ["CHUNK", "available", "hashgrid_forward", "warm_up"]
 
 CHUNK = 8192
-"""Points per kernel call (one thread's share of a large request)."""
+"""A size past which requests are worth splitting across threads (tests use it)."""
+MIN_SHARE = 1024
+"""The fewest points worth a thread of their own (~0.5 ms of work here; a hop costs ~50 us)."""
 
 try:  # pragma: no cover - depends on the install
     import numba
@@ -134,9 +137,9 @@ if _HAVE_NUMBA:
 def _get_pool(workers: int) -> ThreadPoolExecutor:
     global _pool, _pool_workers
     with _pool_lock:
-        if _pool is None or _pool_workers != workers:
-            if _pool is not None:
-                _pool.shutdown(wait=False)
+        # only ever grows; an older, smaller pool is left to its callers (never shut down
+        # under a caller that is submitting to it) and exits once it is unreferenced
+        if _pool is None or _pool_workers < workers:
             _pool = ThreadPoolExecutor(workers, thread_name_prefix="hashgrid-kernel")
             _pool_workers = workers
         return _pool
@@ -155,20 +158,21 @@ def hashgrid_forward(
 ) -> np.ndarray:
     """The hash-grid forward of ``(N, 3)`` float32 points in ``[0, 1]^3`` -> ``(N, L * F)``.
 
-    ``threads`` > 1 splits the points in chunks of :data:`CHUNK` over a thread pool."""
+    ``threads`` > 1 splits the points in up to that many shares of at least :data:`MIN_SHARE`
+    points, run on a thread pool (this thread takes the first)."""
     if not _HAVE_NUMBA:
         raise RuntimeError("the compiled hash-grid kernel needs numba")
     pts = np.ascontiguousarray(pts, dtype=np.float32)
     n = pts.shape[0]
     out = np.empty((n, scales.shape[0] * table.shape[1]), dtype=np.float32)
     args = (scales, max_cell, offsets, strides, primes, np.int64(mask), table)
-    if threads <= 1 or n <= CHUNK:
+    parts = min(threads, n // MIN_SHARE)
+    if parts <= 1:
         _forward(pts, *args, out)
         return out
-    # at most `threads` jobs, each a contiguous run of whole chunks
-    chunks = -(-n // CHUNK)
-    per = -(-chunks // threads)
-    bounds = [(s * CHUNK, min(n, (s + per) * CHUNK)) for s in range(0, chunks, per)]
+    # `parts` contiguous shares of about equal size, one per thread
+    edges = [n * i // parts for i in range(parts + 1)]
+    bounds = list(itertools.pairwise(edges))
     pool = _get_pool(threads)
     futures = [pool.submit(_forward, pts[a:b], *args, out[a:b]) for a, b in bounds[1:]]
     a, b = bounds[0]
