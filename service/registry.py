@@ -33,7 +33,7 @@ __all__ = ["SceneEvent", "SceneRegistry", "ServiceStore"]
 log = logging.getLogger(__name__)
 
 SceneEvent = str
-"""``created``, ``changed`` or ``deleted``."""
+"""``created``, ``changed``, ``loaded`` (into memory, the bundle unchanged) or ``deleted``."""
 Listener = Callable[[SceneEvent, str, Scene | None], None]
 
 
@@ -150,7 +150,8 @@ class SceneRegistry:
                 return scene
             scene = self._load(scene_id)
             self._insert(scene_id, scene)
-            return scene
+        self.notify("loaded", scene_id, scene)
+        return scene
 
     async def aget(self, scene_id: str) -> Scene:
         """The scene; loads in a worker thread when it is not in memory."""
