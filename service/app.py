@@ -331,6 +331,20 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await run_in_threadpool(bridge.start)
         state.bridge = bridge
         state.checks["zenoh"] = "ok"
+    if settings.ros2_enabled:
+        from topofield_service.ros2 import Ros2Bridge
+
+        ros2 = Ros2Bridge(
+            settings,
+            state.store,
+            state.registry,
+            state.executor,
+            session=state.bridge.session if state.bridge is not None else None,  # type: ignore[attr-defined]
+        )
+        state.checks["ros2"] = "starting"
+        await run_in_threadpool(ros2.start)
+        state.ros2 = ros2
+        state.checks["ros2"] = "ok"
     if not settings.loopback and settings.api_token is None:
         log.warning(
             "serving on %s without an API token (allow_open_mutations): anyone who reaches "
@@ -357,6 +371,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     finally:
         app.state.topofield = None
         state.jobs.shutdown(wait=False)
+        if state.ros2 is not None:
+            await run_in_threadpool(state.ros2.close)  # type: ignore[attr-defined]
         if state.bridge is not None:
             await run_in_threadpool(state.bridge.close)  # type: ignore[attr-defined]
         state.executor.shutdown(wait=False, cancel_futures=True)

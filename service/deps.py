@@ -80,6 +80,8 @@ class ServiceState:
     """Worker threads of the queries (HTTP and zenoh alike); loads and jobs run elsewhere."""
     bridge: object | None = None
     """The :class:`~topofield_service.zenoh_bridge.ZenohBridge` when zenoh is enabled."""
+    ros2: object | None = None
+    """The :class:`~topofield_service.ros2.Ros2Bridge` when ``ros2_enabled``."""
     checks: dict[str, str] = field(default_factory=dict)
     """Readiness checks: name -> ``ok`` or what is wrong."""
 

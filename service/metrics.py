@@ -69,7 +69,13 @@ class _StateCollector(Collector):
             if bridge is not None:
                 for kind, n in sorted(dict(bridge.queries).items()):
                     zenoh.add_metric([kind], n)
-        yield from (loaded, memory, loads, jobs, zenoh)
+        ros2 = CounterMetricFamily(
+            "topofield_ros2_poses", "ROS 2 poses answered and inputs refused", labels=["outcome"]
+        )
+        if state is not None and state.ros2 is not None:
+            ros2.add_metric(["answered"], state.ros2.answered)
+            ros2.add_metric(["refused"], sum(state.ros2.refusals.values()))
+        yield from (loaded, memory, loads, jobs, zenoh, ros2)
 
 
 class ServiceMetrics:

@@ -106,6 +106,21 @@ class Settings(BaseSettings):
     """Gossip scouting over existing links (peers find each other through a common peer)."""
     zenoh_prefix: str = Field("topofield", pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
     """First part of every key."""
+    ros2_enabled: bool = False
+    """Be a ROS 2 node on zenoh too, in rmw_zenoh's layout (``service/ros2``): ROS 2 robots
+    with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` on the same zenoh network see its topics and
+    services. Uses the ``zenoh_*`` connection settings (and the zenoh bridge's session when
+    ``zenoh_enabled``)."""
+    ros2_domain_id: int = Field(0, ge=0, le=232)
+    """``ROS_DOMAIN_ID`` (the first chunk of every ROS key)."""
+    ros2_namespace: str = Field(
+        "/topofield", pattern=r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$"
+    )
+    """Namespace of the node and of its topics (``<ns>/<scene>/occupancy``, ...)."""
+    ros2_node_name: str = Field("topofield", pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
+    ros2_frame_id: str = Field("map", pattern=r"^[A-Za-z_][A-Za-z0-9_/]*$")
+    """The fixed frame: the frame id of everything published, and the only one a pose may be in
+    (others are refused and logged)."""
     llm_url: str | None = None
     """OpenAI-compatible chat-completions base URL of the edge validator (builds with
     ``validator: llm`` and map updates use it)."""
@@ -165,7 +180,11 @@ class Settings(BaseSettings):
             raise ValueError("max_body_bytes must be at least max_image_bytes")
         if (self.llm_url is None) != (self.llm_model is None):
             raise ValueError("set both llm_url and llm_model, or neither")
-        if self.zenoh_enabled and self.zenoh_mode == "client" and not self.zenoh_connect:
+        if (
+            (self.zenoh_enabled or self.ros2_enabled)
+            and self.zenoh_mode == "client"
+            and not self.zenoh_connect
+        ):
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
         if not self.loopback and self.api_token is None and not self.allow_open_mutations:
             raise ValueError(

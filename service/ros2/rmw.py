@@ -171,7 +171,9 @@ class Attachment:
     def parse(cls, data: bytes) -> Attachment:
         """Raises ValueError on anything but the 33-byte layout with a 16-byte GID."""
         if len(data) != _ATTACHMENT.size:
-            raise ValueError(f"an rmw_zenoh attachment is {_ATTACHMENT.size} bytes, got {len(data)}")
+            raise ValueError(
+                f"an rmw_zenoh attachment is {_ATTACHMENT.size} bytes, got {len(data)}"
+            )
         seq, stamp, n, gid = _ATTACHMENT.unpack(data)
         if n != 16:
             raise ValueError(f"an rmw_zenoh attachment's GID is 16 bytes, got length {n}")

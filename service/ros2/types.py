@@ -29,8 +29,10 @@ from rosbags.typesys.store import Typestore
 
 __all__ = [
     "SERVICES",
-    "deserialize",
     "dds_type_name",
+    "deserialize",
+    "make",
+    "register_service",
     "serialize",
     "type_hash",
     "typestore",
@@ -83,34 +85,47 @@ def _msg(text: str, name: str) -> Any:
     return fields
 
 
+def _service_types(srv: str, request: str, response: str) -> dict[str, Any]:
+    r, s, e = f"{srv}_Request", f"{srv}_Response", f"{srv}_Event"
+    return {
+        r: _msg(request, r),
+        s: _msg(response, s),
+        e: (
+            [],
+            [
+                ("info", (Nodetype.NAME, "service_msgs/msg/ServiceEventInfo")),
+                ("request", (Nodetype.SEQUENCE, ((Nodetype.NAME, r), 1))),
+                ("response", (Nodetype.SEQUENCE, ((Nodetype.NAME, s), 1))),
+            ],
+        ),
+        srv: (
+            [],
+            [
+                ("request_message", (Nodetype.NAME, r)),
+                ("response_message", (Nodetype.NAME, s)),
+                ("event_message", (Nodetype.NAME, e)),
+            ],
+        ),
+    }
+
+
 @cache
 def typestore() -> Typestore:
-    """The Jazzy typestore with the services above registered (built once)."""
+    """The Jazzy typestore with :data:`SERVICES` registered (built once)."""
     with _LOCK:
         ts = get_typestore(Stores.ROS2_JAZZY)
         types: dict[str, Any] = {}
         for srv, (req, resp) in SERVICES.items():
-            r, s, e = f"{srv}_Request", f"{srv}_Response", f"{srv}_Event"
-            types[r] = _msg(req, r)
-            types[s] = _msg(resp, s)
-            types[e] = (
-                [],
-                [
-                    ("info", (Nodetype.NAME, "service_msgs/msg/ServiceEventInfo")),
-                    ("request", (Nodetype.SEQUENCE, ((Nodetype.NAME, r), 1))),
-                    ("response", (Nodetype.SEQUENCE, ((Nodetype.NAME, s), 1))),
-                ],
-            )
-            types[srv] = (
-                [],
-                [
-                    ("request_message", (Nodetype.NAME, r)),
-                    ("response_message", (Nodetype.NAME, s)),
-                    ("event_message", (Nodetype.NAME, e)),
-                ],
-            )
+            types.update(_service_types(srv, req, resp))
         ts.register(types)
         return ts
+
+
+def register_service(srv: str, request: str, response: str) -> None:
+    """Add a service type (``pkg/srv/Name``, request and response in ``.msg`` syntax)."""
+    ts = typestore()
+    with _LOCK:
+        ts.register(_service_types(srv, request, response))
 
 
 def dds_type_name(ros_type: str) -> str:

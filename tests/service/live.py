@@ -127,6 +127,7 @@ def get_live(scene_store: Path, root: Path) -> tuple[Live, bool]:
             zenoh_enabled=True,
             zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"],
             zenoh_multicast=False,
+            ros2_enabled=True,
             max_points_per_request=MAX_POINTS,
             max_image_bytes=MAX_IMAGE_BYTES,
             max_body_bytes=MAX_BODY_BYTES,

@@ -1,0 +1,556 @@
+"""The service as a ROS 2 node on rmw_zenoh: a robot running ``rmw_zenoh_cpp`` on the same
+zenoh network sees the node, its topics and services, with no bridge in between.
+
+Per scene (``<ns>`` = ``ros2_namespace``, ``<scene>`` = the scene id as a ROS name token)::
+
+    <ns>/<scene>/occupancy            nav_msgs/msg/OccupancyGrid      out, transient local
+    <ns>/<scene>/topomap_markers      visualization_msgs/msg/MarkerArray  out, transient local
+    <ns>/<scene>/topomap              std_msgs/msg/String (our JSON)  out, transient local
+    <ns>/<scene>/robot/<r>/pose       geometry_msgs/msg/PoseStamped   in
+    <ns>/<scene>/robot/<r>/odom       nav_msgs/msg/Odometry           in
+    <ns>/<scene>/robot/<r>/region     std_msgs/msg/String (RobotRegion JSON)  out, per pose
+    <ns>/<scene>/get_map              nav_msgs/srv/GetMap             service
+    <ns>/<scene>/plan                 nav_msgs/srv/GetPlan            service
+    <ns>/<scene>/plan_to_text         topofield_msgs/srv/PlanToText   service
+
+Layout per rmw_zenoh ``docs/design.md`` (see :mod:`.rmw`): every entity has its liveliness
+token; publications and replies carry the attachment; services are complete queryables.
+Transient local is what the design document says rmw_zenoh does: an advanced publisher with a
+cache (depth 1, publisher detection, sporadic heartbeats), which a late-joining advanced
+subscriber with ``detect_late_publishers`` queries.
+
+Poses: each message's frame id must be the fixed frame (``ros2_frame_id``); a pose in another
+frame, with a non-finite position, undecodable CDR or of another type on a robot's key is
+refused and logged once per cause (then only counted in :attr:`Ros2Bridge.refusals`). Poses
+of one robot are coalesced (the newest wins, a burst never queues), zenoh's callback threads
+only store the bytes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import re
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any
+
+import zenoh
+import zenoh.ext
+
+from topofield.errors import PlanningError
+from topofield.scene import Scene
+from topofield_client.models import PlanRequest, RobotPose
+from topofield_service import operations as ops
+from topofield_service.problems import problem_for
+from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.ros2 import convert
+from topofield_service.ros2.rmw import (
+    LATCHED,
+    SENSOR,
+    Attachment,
+    EntityKind,
+    QoS,
+    entity_token,
+    gid_of,
+    node_token,
+    topic_key,
+)
+from topofield_service.ros2.types import (
+    PLAN_TO_TEXT,
+    dds_type_name,
+    deserialize,
+    make,
+    serialize,
+    type_hash,
+)
+from topofield_service.settings import Settings
+
+__all__ = ["Ros2Bridge", "ros_name"]
+
+log = logging.getLogger(__name__)
+
+OCCUPANCY = "nav_msgs/msg/OccupancyGrid"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+STRING = "std_msgs/msg/String"
+POSE = "geometry_msgs/msg/PoseStamped"
+ODOMETRY = "nav_msgs/msg/Odometry"
+GET_MAP = "nav_msgs/srv/GetMap"
+GET_PLAN = "nav_msgs/srv/GetPlan"
+POSE_INPUTS = {"pose": POSE, "odom": ODOMETRY}
+"""Robot topic -> the message type it takes."""
+MAX_POSE_BYTES = 64 * 1024
+MAX_CAUSES_LOGGED = 256
+"""Distinct refusal causes logged; beyond that they are only counted."""
+
+_NOT_NAME = re.compile(r"[^A-Za-z0-9_]")
+
+
+def ros_name(text: str) -> str:
+    """A scene id as a ROS name token (``[A-Za-z0-9_]``, not starting with a digit)."""
+    name = _NOT_NAME.sub("_", text)
+    return f"s_{name}" if not name or name[0].isdigit() else name
+
+
+@dataclass
+class _Publisher:
+    """A zenoh publisher with its liveliness token, GID and sequence numbers."""
+
+    publisher: Any
+    token: Any
+    ros_type: str
+    gid: bytes
+    seq: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def put(self, msg: Any) -> None:
+        data = serialize(msg, self.ros_type)
+        with self.lock:
+            att = Attachment.now(next(self.seq), self.gid).to_bytes()
+            self.publisher.put(data, attachment=att)
+
+    def undeclare(self) -> None:
+        for e in (self.token, self.publisher):
+            try:
+                e.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+
+
+@dataclass
+class _SceneEntities:
+    name: str
+    publishers: dict[str, _Publisher] = field(default_factory=dict)
+    others: list[Any] = field(default_factory=list)
+    """Subscribers, queryables, liveliness tokens."""
+    robots: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """robot -> its region publisher and subscription tokens."""
+
+
+class Ros2Bridge:
+    """The ROS 2 node of one service process."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        store: ServiceStore,
+        registry: SceneRegistry,
+        executor: ThreadPoolExecutor,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.registry = registry
+        self._pool = executor
+        self.session = session
+        self._own_session = session is None
+        self.domain = settings.ros2_domain_id
+        self.namespace = settings.ros2_namespace
+        self.node_name = settings.ros2_node_name
+        self.frame_id = settings.ros2_frame_id
+        self._ids = itertools.count(1)
+        self._node_token: Any = None
+        self._scenes: dict[str, _SceneEntities] = {}
+        self._lock = threading.RLock()
+        self._poses: dict[tuple[str, str], tuple[str, bytes]] = {}
+        self._pose_busy: set[tuple[str, str]] = set()
+        self.refusals: Counter[str] = Counter()
+        """Refused inputs per cause (the first of each cause is logged)."""
+        self.answered = 0
+        """Region answers published."""
+        self._count_lock = threading.Lock()
+        self.zid = ""
+
+    # --- names -------------------------------------------------------------------------------
+    def fq_name(self, scene_id: str, *parts: str) -> str:
+        """``<ns>/<scene>/<parts>``: the fully qualified ROS name of a scene's topic."""
+        ns = self.namespace.rstrip("/")
+        return "/".join([ns, ros_name(scene_id), *parts])
+
+    def key(self, fq_name: str, ros_type: str) -> str:
+        return topic_key(self.domain, fq_name, dds_type_name(ros_type), type_hash(ros_type))
+
+    def _token(self, kind: EntityKind, fq_name: str, ros_type: str, qos: QoS) -> str:
+        return entity_token(
+            self.domain,
+            self.zid,
+            0,
+            next(self._ids),
+            kind,
+            self.namespace,
+            self.node_name,
+            fq_name,
+            dds_type_name(ros_type),
+            type_hash(ros_type),
+            qos,
+        )
+
+    # --- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Open (or take) the session, announce the node, declare every scene of the store."""
+        if self.session is None:
+            from topofield_client.zenoh import make_config
+
+            s = self.settings
+            self.session = zenoh.open(
+                make_config(
+                    s.zenoh_mode, s.zenoh_connect, s.zenoh_listen, s.zenoh_multicast, s.zenoh_gossip
+                )
+            )
+        self.zid = str(self.session.zid())
+        token = node_token(self.domain, self.zid, 0, self.namespace, self.node_name)
+        self._node_token = self.session.liveliness().declare_token(token)
+        for scene_id in self.store.list():
+            self.declare(scene_id)
+            scene = self.registry.peek(scene_id)
+            if scene is not None:
+                self._pool.submit(self.publish_scene, scene)
+        self.registry.add_listener(self._on_scene)
+        log.info(
+            "ROS 2 node %s/%s on domain %d (rmw_zenoh layout), session %s, %d scenes",
+            self.namespace.rstrip("/"),
+            self.node_name,
+            self.domain,
+            self.zid,
+            len(self._scenes),
+        )
+
+    @property
+    def is_open(self) -> bool:
+        return self.session is not None and not self.session.is_closed()
+
+    def close(self) -> None:
+        with self._lock:
+            scenes, self._scenes = self._scenes, {}
+        for ents in scenes.values():
+            self._undeclare_scene(ents)
+        if self._node_token is not None:
+            _undeclare(self._node_token)
+            self._node_token = None
+        if self._own_session and self.is_open:
+            assert self.session is not None
+            self.session.close()
+
+    # --- scenes ------------------------------------------------------------------------------
+    def scenes(self) -> list[str]:
+        with self._lock:
+            return sorted(self._scenes)
+
+    def _publisher(self, fq_name: str, ros_type: str, qos: QoS) -> _Publisher:
+        assert self.session is not None
+        token = self._token("MP", fq_name, ros_type, qos)
+        k = self.key(fq_name, ros_type)
+        if qos.durability == LATCHED.durability:
+            pub: Any = zenoh.ext.declare_advanced_publisher(
+                self.session,
+                k,
+                cache=zenoh.ext.CacheConfig(max_samples=qos.depth),
+                publisher_detection=True,
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5),
+            )
+        else:
+            pub = self.session.declare_publisher(k)
+        return _Publisher(
+            pub, self.session.liveliness().declare_token(token), ros_type, gid_of(token)
+        )
+
+    def declare(self, scene_id: str) -> None:
+        """Declare a scene's publishers, pose subscribers and services (once)."""
+        assert self.session is not None
+        with self._lock:
+            if scene_id in self._scenes:
+                return
+            ents = _SceneEntities(ros_name(scene_id))
+            for topic, ros_type in (
+                ("occupancy", OCCUPANCY),
+                ("topomap_markers", MARKERS),
+                ("topomap", STRING),
+            ):
+                ents.publishers[topic] = self._publisher(
+                    self.fq_name(scene_id, topic), ros_type, LATCHED
+                )
+            for topic in POSE_INPUTS:
+                # any type on the robot's key, so that a wrong one is refused and logged
+                wild = topic_key(self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*")
+                ents.others.append(
+                    self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
+                )
+            for name, srv, handler in (
+                ("get_map", GET_MAP, self._get_map),
+                ("plan", GET_PLAN, self._get_plan),
+                ("plan_to_text", PLAN_TO_TEXT, self._plan_to_text),
+            ):
+                fq = self.fq_name(scene_id, name)
+                ents.others.append(
+                    self.session.declare_queryable(
+                        self.key(fq, srv),
+                        partial(self._on_request, scene_id, srv, handler),
+                        complete=True,
+                    )
+                )
+                ents.others.append(
+                    self.session.liveliness().declare_token(self._token("SS", fq, srv, SENSOR))
+                )
+            self._scenes[scene_id] = ents
+
+    def _undeclare_scene(self, ents: _SceneEntities) -> None:
+        for p in ents.publishers.values():
+            p.undeclare()
+        for robot in ents.robots.values():
+            robot["region"].undeclare()
+            for t in robot["tokens"]:
+                _undeclare(t)
+        for e in ents.others:
+            _undeclare(e)
+
+    def undeclare(self, scene_id: str) -> None:
+        with self._lock:
+            ents = self._scenes.pop(scene_id, None)
+        if ents is not None:
+            self._undeclare_scene(ents)
+
+    def _on_scene(self, event: str, scene_id: str, scene: Scene | None) -> None:
+        if not self.is_open:
+            return
+        if event == "deleted":
+            self.undeclare(scene_id)
+            return
+        self.declare(scene_id)
+        if event in ("changed", "loaded") and scene is not None:
+            self._pool.submit(self.publish_scene, scene)
+
+    def publish_scene(self, scene: Scene) -> None:
+        """Put the scene's occupancy grid, markers and map JSON (each latched: late joiners
+        get them from the publisher's cache)."""
+        with self._lock:
+            ents = self._scenes.get(scene.scene_id)
+        if ents is None or not self.is_open:
+            return
+        try:
+            now = time.time()
+            if scene.occupancy is not None:
+                ents.publishers["occupancy"].put(
+                    convert.occupancy_grid(scene.occupancy, self.frame_id, now)
+                )
+            if scene.topomap is not None:
+                with scene.lock:
+                    markers = convert.marker_array(scene.topomap, self.frame_id, now)
+                ents.publishers["topomap_markers"].put(markers)
+                ents.publishers["topomap"].put(convert.string(ops.topomap_bytes(scene).decode()))
+        except Exception:
+            log.exception("publishing scene %s on ROS 2 failed", scene.scene_id)
+
+    # --- refusals ----------------------------------------------------------------------------
+    def refuse(self, cause: str) -> None:
+        """Count a refused input; log its cause the first time."""
+        with self._count_lock:
+            self.refusals[cause] += 1
+            first = self.refusals[cause] == 1 and len(self.refusals) <= MAX_CAUSES_LOGGED
+        if first:
+            log.warning(
+                "ROS 2 input refused: %s (further refusals of this cause are counted)", cause
+            )
+
+    # --- robot poses -------------------------------------------------------------------------
+    def _on_pose(self, scene_id: str, topic: str, sample: zenoh.Sample) -> None:
+        """zenoh thread: check the key's type, keep the newest pose per robot."""
+        try:
+            parts = str(sample.key_expr).split("/")
+            robot, dds, thash = parts[-4], parts[-2], parts[-1]
+            want = POSE_INPUTS[topic]
+            if dds != dds_type_name(want) or thash != type_hash(want):
+                self.refuse(f"{scene_id}/{robot}/{topic}: type {dds} ({thash[:15]}...), not {want}")
+                return
+            slot = (scene_id, robot)
+            with self._lock:
+                self._poses[slot] = (topic, sample.payload.to_bytes())
+                if slot in self._pose_busy:
+                    return
+                self._pose_busy.add(slot)
+            self._pool.submit(self._answer_poses, slot)
+        except Exception:
+            log.exception("pose on %s dropped", sample.key_expr)
+
+    def _robot(self, scene_id: str, robot: str) -> _Publisher | None:
+        """The robot's region publisher, declared with its subscription tokens on first use."""
+        with self._lock:
+            ents = self._scenes.get(scene_id)
+            if ents is None:
+                return None
+            entry = ents.robots.get(robot)
+            if entry is None:
+                assert self.session is not None
+                region = self._publisher(
+                    self.fq_name(scene_id, "robot", robot, "region"), STRING, SENSOR
+                )
+                tokens = [
+                    self.session.liveliness().declare_token(
+                        self._token(
+                            "MS", self.fq_name(scene_id, "robot", robot, t), ros_type, SENSOR
+                        )
+                    )
+                    for t, ros_type in POSE_INPUTS.items()
+                ]
+                entry = ents.robots[robot] = {"region": region, "tokens": tokens}
+            return entry["region"]  # type: ignore[no-any-return]
+
+    def _answer_poses(self, slot: tuple[str, str]) -> None:
+        scene_id, robot = slot
+        while True:
+            with self._lock:
+                item = self._poses.pop(slot, None)
+                if item is None:
+                    self._pose_busy.discard(slot)
+                    return
+            topic, raw = item
+            try:
+                self._answer_pose(scene_id, robot, topic, raw)
+            except Exception:
+                log.exception("answering a pose of robot %s in %s failed", robot, scene_id)
+
+    def _answer_pose(self, scene_id: str, robot: str, topic: str, raw: bytes) -> None:
+        where = f"{scene_id}/{robot}/{topic}"
+        if len(raw) > MAX_POSE_BYTES:
+            self.refuse(f"{where}: a pose message larger than {MAX_POSE_BYTES} bytes")
+            return
+        try:
+            pose = convert.read_pose(deserialize(raw, POSE_INPUTS[topic]))
+        except Exception as exc:
+            self.refuse(f"{where}: undecodable CDR for {POSE_INPUTS[topic]} ({type(exc).__name__})")
+            return
+        if pose.frame_id != self.frame_id:
+            self.refuse(
+                f"{where}: frame {pose.frame_id!r} is not the fixed frame {self.frame_id!r}"
+            )
+            return
+        if not all(math.isfinite(v) for v in pose.position):
+            self.refuse(f"{where}: a non-finite position")
+            return
+        region = self._robot(scene_id, robot)
+        if region is None:
+            return
+        try:
+            answer = ops.robot_region(
+                self.registry.get(scene_id),
+                robot,
+                RobotPose(position=list(pose.position), stamp=pose.stamp),
+            )
+        except Exception as exc:
+            p = problem_for(exc, self.fq_name(scene_id, "robot", robot, topic))
+            self.refuse(f"{where}: {p.title}")
+            return
+        if self.is_open:
+            region.put(convert.string(answer.model_dump_json()))
+            with self._count_lock:
+                self.answered += 1
+
+    # --- services ----------------------------------------------------------------------------
+    def _on_request(
+        self, scene_id: str, srv: str, handler: Callable[[Scene, Any], Any], query: zenoh.Query
+    ) -> None:
+        """zenoh thread: hand the request to the pool."""
+        try:
+            self._pool.submit(self._serve, scene_id, srv, handler, query)
+        except RuntimeError:  # shutting down
+            _reply_err(query, "shutting down")
+
+    def _serve(
+        self, scene_id: str, srv: str, handler: Callable[[Scene, Any], Any], query: zenoh.Query
+    ) -> None:
+        where = f"{scene_id}/{srv}"
+        try:
+            with query:
+                try:
+                    att = Attachment.parse(query.attachment.to_bytes() if query.attachment else b"")
+                except ValueError as exc:
+                    self.refuse(f"{where}: request without an rmw_zenoh attachment ({exc})")
+                    _reply_err(query, f"request without an rmw_zenoh attachment: {exc}")
+                    return
+                raw = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    req = deserialize(raw, f"{srv}_Request")
+                except Exception as exc:
+                    self.refuse(f"{where}: undecodable CDR request ({type(exc).__name__})")
+                    _reply_err(query, f"undecodable CDR for {srv}_Request")
+                    return
+                try:
+                    resp = handler(self.registry.get(scene_id), req)
+                except _Refused as exc:
+                    self.refuse(f"{where}: {exc}")
+                    _reply_err(query, str(exc))
+                    return
+                reply_att = Attachment.now(att.sequence_number, att.gid).to_bytes()
+                query.reply(
+                    query.key_expr, serialize(resp, f"{srv}_Response"), attachment=reply_att
+                )
+        except Exception:
+            log.exception("ROS 2 service %s failed", where)
+
+    def _get_map(self, scene: Scene, req: Any) -> Any:
+        if scene.occupancy is None:
+            raise _Refused(f"scene {scene.scene_id} has no occupancy grid")
+        grid = convert.occupancy_grid(scene.occupancy, self.frame_id, time.time())
+        return make(f"{GET_MAP}_Response", map=grid)
+
+    def _checked(self, pose_msg: Any, what: str) -> tuple[float, float, float]:
+        pose = convert.read_pose(pose_msg)
+        if pose.frame_id != self.frame_id:
+            raise _Refused(
+                f"{what} frame {pose.frame_id!r} is not the fixed frame {self.frame_id!r}"
+            )
+        if not all(math.isfinite(v) for v in pose.position):
+            raise _Refused(f"{what} position is not finite")
+        return pose.position
+
+    def _route(self, scene: Scene, start: tuple[float, float, float], goal: Any) -> tuple[Any, str]:
+        """(nav_msgs/Path, the PlanResult JSON or the problem JSON)."""
+        now = time.time()
+        try:
+            result = ops.plan_route(scene, PlanRequest(start=list(start), goal=goal))
+        except (PlanningError, ValueError) as exc:
+            p = problem_for(exc, "plan")
+            return convert.path([], self.frame_id, now), p.model_dump_json(exclude_none=True)
+        points = [tuple(start)] + [(w.x, w.y, w.z) for w in result.waypoints]
+        return convert.path(points, self.frame_id, now), result.model_dump_json()
+
+    def _get_plan(self, scene: Scene, req: Any) -> Any:
+        start = self._checked(req.start, "start")
+        goal = self._checked(req.goal, "goal")
+        with scene.lock:
+            _, region = scene.planner().region_at(goal[:2])
+        if region is None:
+            path = convert.path([], self.frame_id, time.time())  # Nav2: an empty plan
+        else:
+            path, _ = self._route(scene, start, int(region))
+            if len(path.poses):
+                path.poses.append(convert.pose_stamped(*goal, self.frame_id, time.time()))
+        return make(f"{GET_PLAN}_Response", plan=path)
+
+    def _plan_to_text(self, scene: Scene, req: Any) -> Any:
+        start = self._checked(req.start, "start")
+        path, result = self._route(scene, start, str(req.goal))
+        return make(f"{PLAN_TO_TEXT}_Response", plan=path, result=result)
+
+
+class _Refused(Exception):
+    """A request refused for a stated cause."""
+
+
+def _undeclare(entity: Any) -> None:
+    try:
+        entity.undeclare()
+    except Exception:
+        log.debug("undeclare failed", exc_info=True)
+
+
+def _reply_err(query: zenoh.Query, text: str) -> None:
+    try:
+        query.reply_err(text)
+    except Exception:
+        log.debug("error reply failed", exc_info=True)
