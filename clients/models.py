@@ -32,7 +32,7 @@ from pydantic import (
 try:  # the fast JSON writer of request bodies, when installed (the `fast` extra)
     import orjson as _orjson
 except ImportError:  # pragma: no cover - depends on the install
-    _orjson = None
+    _orjson = None  # type: ignore[assignment]
 
 __all__ = [
     "dumps_json",
