@@ -37,6 +37,7 @@ sys.meta_path.insert(0, Block())
 import topofield_client
 from topofield_client import TopoFieldClient, AsyncTopoFieldClient, ZenohTopoFieldClient
 import topofield_client.models, topofield_client.http, topofield_client.errors, topofield_client.zenoh
+import topofield_client.ros2
 c = TopoFieldClient("http://127.0.0.1:1")
 c.close()
 print("imported", sorted(m for m in sys.modules if m.split(".")[0] in BLOCKED))
