@@ -54,7 +54,11 @@ DEMO_SCENE = "apartment"
 
 def _start_service(store: Path, scene_id: str) -> tuple[subprocess.Popen[bytes], str, str]:
     zport = free_port()
-    env = {"TOPOFIELD_PRELOAD_SCENES": scene_id, "TOPOFIELD_ZENOH_MULTICAST": "false"}
+    env = {
+        "TOPOFIELD_PRELOAD_SCENES": scene_id,
+        "TOPOFIELD_ZENOH_MULTICAST": "false",
+        "TOPOFIELD_ROS2_ENABLED": "true",
+    }
     proc, base = start_service(store, env, ["--zenoh-listen", f"tcp/127.0.0.1:{zport}"])
     return proc, base, f"tcp/127.0.0.1:{zport}"
 
@@ -201,6 +205,50 @@ def _graph_work(
     ]
 
 
+class _PoseRoundTrip:
+    """Publish a pose, wait for its region answer: over our JSON keys and over the ROS 2 ones
+    (PoseStamped in, String out, rmw_zenoh layout)."""
+
+    def __init__(self, zen: Any, sid: str, position: list[float]) -> None:
+        import threading
+
+        from topofield_client.ros2 import Ros2Robot
+
+        self.zen, self.sid, self.position = zen, sid, position
+        self.stamp = 0.0
+        self.lock = threading.Lock()
+        self.events: dict[float, threading.Event] = {}
+        zen.subscribe_region(sid, "bench_json", lambda a: self._got(a.stamp))
+        self.robot = Ros2Robot(zen.session, sid, "bench_ros2")
+        self.robot.subscribe_region(lambda a: self._got(a.stamp))
+        time.sleep(0.5)  # declarations reach the service
+
+    def _got(self, stamp: float | None) -> None:
+        with self.lock:
+            ev = self.events.pop(float(stamp or 0.0), None)
+        if ev is not None:
+            ev.set()
+
+    def _wait(self, send: Callable[[float], None]) -> None:
+        import threading
+
+        with self.lock:
+            self.stamp += 1.0
+            stamp = self.stamp
+            ev = self.events[stamp] = threading.Event()
+        send(stamp)
+        if not ev.wait(10):
+            raise TimeoutError("no region answer within 10 s")
+
+    def json(self) -> None:
+        self._wait(
+            lambda t: self.zen.publish_pose(self.sid, "bench_json", position=self.position, stamp=t)
+        )
+
+    def ros2(self) -> None:
+        self._wait(lambda t: self.robot.publish_pose(*self.position, stamp=t))
+
+
 def run(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks service")
     parser.add_argument("--store", default=os.environ.get("TOPOFIELD_STORE_PATH", "store"))
@@ -299,6 +347,18 @@ def run(argv: list[str]) -> None:
         ]
 
         work += _graph_work(scene, http, zen, sid, one, n1)
+        poses = _PoseRoundTrip(zen, sid, [float(v) for v in one[0]])
+        work.append(
+            (
+                "robot pose -> region",
+                n1,
+                {
+                    "in-process": lambda: scene.query.regions(one),
+                    "zenoh JSON keys": poses.json,
+                    "ROS 2 keys (CDR)": poses.ros2,
+                },
+            )
+        )
 
         # all on one fresh worker thread (as the service runs queries), interleaved so that each
         # path sees the same background load
