@@ -162,6 +162,8 @@ class Ros2Bridge:
         self._pose_busy: set[tuple[str, str]] = set()
         self.refusals: Counter[str] = Counter()
         """Refused inputs per cause (the first of each cause is logged)."""
+        self.published: Counter[str] = Counter()
+        """Scene publications (occupancy + markers + map) so far, per scene id."""
         self.answered = 0
         """Region answers published."""
         self._count_lock = threading.Lock()
@@ -343,6 +345,8 @@ class Ros2Bridge:
                     markers = convert.marker_array(scene.topomap, self.frame_id, now)
                 ents.publishers["topomap_markers"].put(markers)
                 ents.publishers["topomap"].put(convert.string(ops.topomap_bytes(scene).decode()))
+            with self._count_lock:
+                self.published[scene.scene_id] += 1
         except Exception:
             log.exception("publishing scene %s on ROS 2 failed", scene.scene_id)
 

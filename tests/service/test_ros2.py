@@ -426,3 +426,64 @@ def test_plan_to_text_service(robot: zenoh.Session, live: Live) -> None:
     last = resp.plan.poses[-1].pose.position
     w = result["waypoints"][-1]
     assert [last.x, last.y, last.z] == pytest.approx([w["x"], w["y"], w["z"]])
+
+
+def odometry_cdr(x: float, y: float, z: float, frame: str = "map", stamp: float = 1.0) -> bytes:
+    ps = TS.deserialize_cdr(pose_cdr(x, y, z, frame, stamp), "geometry_msgs/msg/PoseStamped")
+    m = TS.types
+    cov = np.zeros(36, dtype=np.float64)
+    odom = m["nav_msgs/msg/Odometry"](
+        header=ps.header,
+        child_frame_id="base_link",
+        pose=m["geometry_msgs/msg/PoseWithCovariance"](pose=ps.pose, covariance=cov),
+        twist=m["geometry_msgs/msg/TwistWithCovariance"](
+            twist=m["geometry_msgs/msg/Twist"](
+                linear=m["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                angular=m["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=cov,
+        ),
+    )
+    return bytes(TS.serialize_cdr(odom, "nav_msgs/msg/Odometry"))
+
+
+def test_odometry_gets_its_region(
+    robot: zenoh.Session, live: Live, topomap_doc: dict[str, Any]
+) -> None:
+    region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
+    x, y, z = region["bbox_center"]
+    regions = Regions(robot, live, "rover")
+    key = f"{NS}/robot/rover/odom/nav_msgs::msg::dds_::Odometry_/{H['nav_msgs/msg/Odometry']}"
+    wait_for_subscriber(robot, key)
+    robot.put(key, odometry_cdr(x, y, z, stamp=21.0), attachment=attachment(1))
+    answer = wait_until(lambda: regions.stamped(21.0), 20)[0]
+    assert answer["robot"] == "rover" and answer["position"] == [x, y, z]
+    regions.sub.undeclare()
+
+
+def test_map_change_is_republished(robot: zenoh.Session, live: Live) -> None:
+    """A reloaded scene (what a rebuild does) is put again on its latched topics."""
+    seqs: list[int] = []
+    sub = robot.declare_subscriber(
+        MARKERS_KEY, lambda s: seqs.append(struct.unpack_from("<q", s.attachment.to_bytes())[0])
+    )
+    try:
+        wait_for_subscriber(live.state.ros2.session, MARKERS_KEY)
+        before = live.state.ros2.published["small"]
+        live.state.registry.reload("small")
+        wait_until(lambda: live.state.ros2.published["small"] > before and seqs, 30)
+        assert seqs[-1] >= 2  # the sequence numbers of one publisher keep counting
+    finally:
+        sub.undeclare()
+
+
+def test_rviz_config_names_the_served_topics(live: Live) -> None:
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).parents[2] / "docs" / "ros2" / "topofield.rviz").read_text()
+    topics = set(re.findall(r"Value: (/topofield/\S+)", text))
+    b = live.state.ros2
+    served = {b.fq_name("small", t) for t in ("occupancy", "topomap_markers")}
+    assert served <= topics
+    assert "Fixed Frame: map" in text
