@@ -63,3 +63,23 @@ def test_serve_refuses_to_start_on_an_invalid_setting(tmp_path: Path) -> None:
     )
     assert p.returncode == 2
     assert "zenoh_listen" in p.stderr and "not a zenoh endpoint" in p.stderr
+
+
+def test_ros2_settings(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("TOPOFIELD_ROS2_ENABLED", "true")
+    monkeypatch.setenv("TOPOFIELD_ROS2_DOMAIN_ID", "7")
+    monkeypatch.setenv("TOPOFIELD_ROS2_NAMESPACE", "/fleet/maps")
+    s = Settings(store_path=tmp_path / "s")
+    assert s.ros2_enabled and s.ros2_domain_id == 7 and s.ros2_namespace == "/fleet/maps"
+    assert s.ros2_frame_id == "map" and s.ros2_node_name == "topofield"
+    for bad in (
+        {"ros2_namespace": "fleet"},  # not absolute
+        {"ros2_namespace": "/fleet/"},
+        {"ros2_namespace": "/9lives"},
+        {"ros2_domain_id": 233},
+        {"ros2_frame_id": "map frame"},
+        {"ros2_node_name": "topo-field"},
+        {"zenoh_mode": "client"},  # ROS 2 on zenoh in client mode needs a router to connect to
+    ):
+        with pytest.raises(ValidationError):
+            Settings(store_path=tmp_path / "s", **bad)
