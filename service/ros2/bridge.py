@@ -86,6 +86,8 @@ GET_PLAN = "nav_msgs/srv/GetPlan"
 POSE_INPUTS = {"pose": POSE, "odom": ODOMETRY}
 """Robot topic -> the message type it takes."""
 MAX_POSE_BYTES = 64 * 1024
+MAX_ROBOTS = 256
+"""Robots per scene the node follows (each has a region publisher); poses of more are refused."""
 MAX_CAUSES_LOGGED = 256
 """Distinct refusal causes logged; beyond that they are only counted."""
 
@@ -160,6 +162,7 @@ class Ros2Bridge:
         self._lock = threading.RLock()
         self._poses: dict[tuple[str, str], tuple[str, bytes]] = {}
         self._pose_busy: set[tuple[str, str]] = set()
+        self._robots_seen: dict[str, set[str]] = {}
         self.refusals: Counter[str] = Counter()
         """Refused inputs per cause (the first of each cause is logged)."""
         self.published: Counter[str] = Counter()
@@ -314,6 +317,7 @@ class Ros2Bridge:
     def undeclare(self, scene_id: str) -> None:
         with self._lock:
             ents = self._scenes.pop(scene_id, None)
+            self._robots_seen.pop(scene_id, None)
         if ents is not None:
             self._undeclare_scene(ents)
 
@@ -373,6 +377,12 @@ class Ros2Bridge:
                 return
             slot = (scene_id, robot)
             with self._lock:
+                seen = self._robots_seen.setdefault(scene_id, set())
+                if robot not in seen:
+                    if len(seen) >= MAX_ROBOTS:
+                        self.refuse(f"{scene_id}: more than {MAX_ROBOTS} robots")
+                        return
+                    seen.add(robot)
                 self._poses[slot] = (topic, sample.payload.to_bytes())
                 if slot in self._pose_busy:
                     return
@@ -488,6 +498,11 @@ class Ros2Bridge:
                 except _Refused as exc:
                     self.refuse(f"{where}: {exc}")
                     _reply_err(query, str(exc))
+                    return
+                except Exception as exc:
+                    p = problem_for(exc, where)
+                    self.refuse(f"{where}: {p.title}")
+                    _reply_err(query, p.detail or p.title)
                     return
                 reply_att = Attachment.now(att.sequence_number, att.gid).to_bytes()
                 query.reply(
