@@ -444,10 +444,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         },
     )
     async def read_readiness(state: StateDep) -> JSONResponse:
-        """Readiness: store open, job workers up, zenoh open (when enabled), preloads done."""
+        """Readiness: store open, job workers up, zenoh and the ROS 2 node open (when enabled),
+        preloads done."""
         checks = dict(state.checks)
         if state.bridge is not None and not state.bridge.is_open:  # type: ignore[attr-defined]
             checks["zenoh"] = "session closed"
+        if state.ros2 is not None and not state.ros2.is_open:  # type: ignore[attr-defined]
+            checks["ros2"] = "session closed"
         if not os.access(state.store.root, os.W_OK):
             checks["store"] = f"{state.store.root} is not writable"
         ready = all(v == "ok" for v in checks.values())
