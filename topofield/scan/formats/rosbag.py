@@ -68,9 +68,11 @@ __all__ = [
     "TopicSummary",
     "TransformTree",
     "bag_topics",
+    "camera_from_info",
     "import_rosbag",
     "is_rosbag",
     "read_rosbag",
+    "ros_frame",
 ]
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -625,6 +627,39 @@ def _camera(msg: Any, width: int, height: int, where: str) -> Undistorter:
     return Undistorter(intr, model or "none", d)
 
 
+def camera_from_info(msg: Any, width: int, height: int, where: str) -> Undistorter:
+    """The camera of a ``sensor_msgs/CameraInfo`` for images of ``width`` x ``height``."""
+    return _camera(msg, width, height, where)
+
+
+def ros_frame(
+    index: int,
+    color_msg: Any,
+    color_type: str,
+    depth_msg: Any,
+    depth_type: str,
+    camera: Callable[[int, int], Undistorter],
+    pose: np.ndarray,
+    depth_scale: float,
+    where: str,
+) -> Frame:
+    """The one place ROS colour + depth messages become a :class:`Frame` (the bag import and
+    the service's live frames): depth decoded to metres, colour to RGB resized to the depth
+    grid, both undistorted with ``camera(width, height)`` of the depth image; ``pose`` the
+    camera-to-world (optical axes) 4x4."""
+    depth = decode_depth(depth_msg, depth_type, depth_scale, where)
+    h, w = depth.shape
+    cam = camera(w, h)
+    if (w, h) != (cam.intrinsics.width, cam.intrinsics.height):
+        raise ScanFormatError(
+            f"depth image is {w}x{h} but the camera's is "
+            f"{cam.intrinsics.width}x{cam.intrinsics.height}",
+            where,
+        )
+    rgb = cam.color(resize_rgb(decode_color(color_msg, color_type, where), w, h))
+    return Frame(index, f"{index:06d}", rgb, cam.depth(depth), pose, cam.intrinsics)
+
+
 # --- the import -------------------------------------------------------------------------------
 
 
@@ -829,7 +864,7 @@ def import_rosbag(
         cam: Undistorter | None = None
         writer: NativeScanWriter | None = None
         done: dict[int, Frame] = {}
-        parts: dict[int, dict[str, np.ndarray]] = defaultdict(dict)
+        parts: dict[int, dict[str, tuple[Any, str]]] = defaultdict(dict)
         next_out = 0
         seen = {"color": 0, "depth": 0}
         nbytes = 0
@@ -847,29 +882,22 @@ def import_rosbag(
                 if k is None:
                     continue
                 nbytes += len(raw)
-                msg = reader.deserialize(raw, conn.msgtype)
-                loc = f"{where}: {conn.topic} message {idx}"
-                if kind == "color":
-                    parts[k]["rgb"] = decode_color(msg, conn.msgtype, loc)
-                else:
-                    parts[k]["depth"] = decode_depth(msg, conn.msgtype, cfg.depth_scale, loc)
+                parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
                 if len(parts[k]) < 2:
                     continue
                 got = parts.pop(k)
-                rgb, depth = got["rgb"], got["depth"]
-                h, w = depth.shape
-                if cam is None:
-                    cam = _camera(info_msg, w, h, f"{where}: {info_t.topic}")
-                    writer = NativeScanWriter(out, cam.intrinsics, depth_range=cfg.depth_range)
-                if (w, h) != (cam.intrinsics.width, cam.intrinsics.height):
-                    raise ScanFormatError(
-                        f"depth image is {w}x{h} but earlier ones are "
-                        f"{cam.intrinsics.width}x{cam.intrinsics.height}",
-                        loc,
-                    )
-                rgb = cam.color(resize_rgb(rgb, w, h))
-                depth = cam.depth(depth)
-                done[k] = Frame(k, f"{k:06d}", rgb, depth, kept[k][2], cam.intrinsics)
+
+                def camera(w: int, h: int) -> Undistorter:
+                    nonlocal cam, writer
+                    if cam is None:
+                        cam = _camera(info_msg, w, h, f"{where}: {info_t.topic}")
+                        writer = NativeScanWriter(out, cam.intrinsics, depth_range=cfg.depth_range)
+                    return cam
+
+                loc = f"{where}: {conn.topic} message {idx}"
+                done[k] = ros_frame(
+                    k, *got["color"], *got["depth"], camera, kept[k][2], cfg.depth_scale, loc
+                )
                 while next_out in done:
                     assert writer is not None
                     writer.add(done.pop(next_out))
