@@ -19,6 +19,7 @@ import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
+from functools import partial
 from typing import Any
 
 from fastapi import FastAPI
@@ -318,6 +319,35 @@ def _preload(state: ServiceState, ids: list[str]) -> None:
     log.info("preloaded %d scene(s) in %.1f s", len(ids), time.perf_counter() - t0)
 
 
+def _submit_live_frames(
+    state: ServiceState, scene_id: str, frames: list[Any], labels: dict[int, str]
+) -> None:
+    """Queue frames the ROS 2 node took from a robot's camera as a map update job (as
+    ``POST .../frames`` does; refused while the scene builds)."""
+    import dataclasses
+
+    from topofield_service.problems import BusyError
+
+    scene = state.registry.get(scene_id)
+    first = state.updates.reserve_frame_indices(scene, len(frames))
+    frames = [
+        dataclasses.replace(f, index=first + i, name=f"{first + i:06d}")
+        for i, f in enumerate(frames)
+    ]
+
+    def check() -> None:
+        build = state.jobs.active_for(scene_id, "build")
+        if build is not None:
+            raise BusyError(f"scene {scene_id} is being built (job {build.id})", job=build.id)
+
+    state.jobs.submit(
+        "update",
+        scene_id,
+        partial(state.updates.run, scene_id=scene_id, frames=frames, labels=labels),
+        check=check,
+    )
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the service's parts; stop them on shutdown."""
@@ -340,6 +370,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             state.registry,
             state.executor,
             session=state.bridge.session if state.bridge is not None else None,  # type: ignore[attr-defined]
+            submit_frames=partial(_submit_live_frames, state),
         )
         state.checks["ros2"] = "starting"
         await run_in_threadpool(ros2.start)

@@ -121,6 +121,16 @@ class Settings(BaseSettings):
     ros2_frame_id: str = Field("map", pattern=r"^[A-Za-z_][A-Za-z0-9_/]*$")
     """The fixed frame: the frame id of everything published, and the only one a pose may be in
     (others are refused and logged)."""
+    ros2_frames: bool = False
+    """Live frames: subscribe to each robot's ``robot/<robot>/{color,depth,camera_info}``
+    (sensor_msgs Image / CompressedImage, CameraInfo) and the domain's ``/tf`` and
+    ``/tf_static``, and fold the posed frames into the scene's map (update jobs)."""
+    ros2_frame_period_s: float = Field(1.0, gt=0.0, le=3600.0)
+    """At most one live frame per robot in this many seconds (the rest are dropped unread)."""
+    ros2_frames_per_update: int = Field(4, ge=1, le=256)
+    """Live frames gathered per map update job."""
+    ros2_depth_scale: float = Field(1000.0, gt=0.0)
+    """Units per metre of 16-bit depth images (1000: millimetres, the ROS convention)."""
     llm_url: str | None = None
     """OpenAI-compatible chat-completions base URL of the edge validator (builds with
     ``validator: llm`` and map updates use it)."""

@@ -45,6 +45,7 @@ import zenoh
 import zenoh.ext
 
 from topofield.errors import PlanningError
+from topofield.scan.frame import Frame
 from topofield.scene import Scene
 from topofield_client.models import PlanRequest, RobotPose
 from topofield_service import operations as ops
@@ -85,6 +86,24 @@ GET_MAP = "nav_msgs/srv/GetMap"
 GET_PLAN = "nav_msgs/srv/GetPlan"
 POSE_INPUTS = {"pose": POSE, "odom": ODOMETRY}
 """Robot topic -> the message type it takes."""
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+TF = "tf2_msgs/msg/TFMessage"
+CAMERA_INPUTS = {
+    "color": (IMAGE, COMPRESSED),
+    "depth": (IMAGE, COMPRESSED),
+    "camera_info": (CAMERA_INFO,),
+    "instances": (IMAGE,),
+    "instance_labels": (STRING,),
+}
+"""Robot topic -> the message types it takes (live frames, ``ros2_frames``): ``instances``
+(optional) an instance id per depth pixel (16UC1 / mono16 / 32SC1, 0 = none) at the depth
+image's stamp, ``instance_labels`` a String of JSON ``{"<id>": "<label>"}`` (what the
+``annotations`` detector needs; an open-vocabulary detector does without)."""
+PAIR_TOLERANCE_NS = 50_000_000
+"""Most a colour and a depth image of one frame may be apart (their header stamps)."""
+MAX_IMAGE_BYTES = 32 * 1024 * 1024
 MAX_POSE_BYTES = 64 * 1024
 MAX_ROBOTS = 256
 """Robots per scene the node follows (each has a region publisher); poses of more are refused."""
@@ -145,8 +164,11 @@ class Ros2Bridge:
         registry: SceneRegistry,
         executor: ThreadPoolExecutor,
         session: zenoh.Session | None = None,
+        submit_frames: Callable[[str, list[Frame], dict[int, str]], Any] | None = None,
     ) -> None:
         self.settings = settings
+        self.submit_frames = submit_frames
+        """Queues live frames for a map update (the service's frames job); None: no live frames."""
         self.store = store
         self.registry = registry
         self._pool = executor
@@ -163,6 +185,14 @@ class Ros2Bridge:
         self._poses: dict[tuple[str, str], tuple[str, bytes]] = {}
         self._pose_busy: set[tuple[str, str]] = set()
         self._robots_seen: dict[str, set[str]] = {}
+        self._camera: dict[tuple[str, str], dict[str, Any]] = {}
+        """(scene, robot) -> the newest raw colour / depth / camera info and when a frame was
+        last taken."""
+        self._frames: dict[str, list[Frame]] = {}
+        self._labels: dict[str, dict[int, str]] = {}
+        self._tf: Any = None
+        self.frames_taken = 0
+        """Live frames turned into Frames so far."""
         self.refusals: Counter[str] = Counter()
         """Refused inputs per cause (the first of each cause is logged)."""
         self.published: Counter[str] = Counter()
@@ -211,6 +241,26 @@ class Ros2Bridge:
         self.zid = str(self.session.zid())
         token = node_token(self.domain, self.zid, 0, self.namespace, self.node_name)
         self._node_token = self.session.liveliness().declare_token(token)
+        self._global: list[Any] = []
+        if self.live_frames:
+            from topofield.scan.formats.rosbag import TransformTree
+
+            self._tf = TransformTree()
+            for name, static in (("/tf", False), ("/tf_static", True)):
+                k = self.key(name, TF)
+                cb = partial(self._on_tf, static)
+                if static:  # transient local publishers: query their caches
+                    history = zenoh.ext.HistoryConfig(detect_late_publishers=True)
+                    sub: Any = zenoh.ext.declare_advanced_subscriber(
+                        self.session, k, cb, history=history, subscriber_detection=True
+                    )
+                else:
+                    sub = self.session.declare_subscriber(k, cb)
+                qos = QoS(durability=LATCHED.durability, depth=1) if static else SENSOR
+                self._global += [
+                    sub,
+                    self.session.liveliness().declare_token(self._token("MS", name, TF, qos)),
+                ]
         for scene_id in self.store.list():
             self.declare(scene_id)
             scene = self.registry.peek(scene_id)
@@ -227,6 +277,11 @@ class Ros2Bridge:
         )
 
     @property
+    def live_frames(self) -> bool:
+        """Whether robots' camera topics feed map updates (``ros2_frames`` and a job queue)."""
+        return bool(self.settings.ros2_frames) and self.submit_frames is not None
+
+    @property
     def is_open(self) -> bool:
         return self.session is not None and not self.session.is_closed()
 
@@ -235,6 +290,8 @@ class Ros2Bridge:
             scenes, self._scenes = self._scenes, {}
         for ents in scenes.values():
             self._undeclare_scene(ents)
+        for e in getattr(self, "_global", []):
+            _undeclare(e)
         if self._node_token is not None:
             _undeclare(self._node_token)
             self._node_token = None
@@ -286,6 +343,16 @@ class Ros2Bridge:
                 ents.others.append(
                     self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
                 )
+            if self.live_frames:
+                for topic in CAMERA_INPUTS:
+                    wild = topic_key(
+                        self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*"
+                    )
+                    ents.others.append(
+                        self.session.declare_subscriber(
+                            wild, partial(self._on_camera, scene_id, topic)
+                        )
+                    )
             for name, srv, handler in (
                 ("get_map", GET_MAP, self._get_map),
                 ("plan", GET_PLAN, self._get_plan),
@@ -409,10 +476,222 @@ class Ros2Bridge:
                             "MS", self.fq_name(scene_id, "robot", robot, t), ros_type, SENSOR
                         )
                     )
-                    for t, ros_type in POSE_INPUTS.items()
+                    for t, ros_type in self._robot_inputs()
                 ]
                 entry = ents.robots[robot] = {"region": region, "tokens": tokens}
             return entry["region"]  # type: ignore[no-any-return]
+
+    def _robot_inputs(self) -> list[tuple[str, str]]:
+        inputs = list(POSE_INPUTS.items())
+        if self.live_frames:
+            inputs += [(t, types[0]) for t, types in CAMERA_INPUTS.items()]
+        return inputs
+
+    # --- live frames -------------------------------------------------------------------------
+    def _on_tf(self, static: bool, sample: zenoh.Sample) -> None:
+        """zenoh thread: add the transforms of a TFMessage to the tree (small, quick)."""
+        try:
+            msg = deserialize(sample.payload.to_bytes(), TF)
+        except Exception as exc:
+            self.refuse(
+                f"{'/tf_static' if static else '/tf'}: undecodable CDR ({type(exc).__name__})"
+            )
+            return
+        import numpy as np
+
+        with self._lock:
+            for t in msg.transforms:
+                tt, rr = t.transform.translation, t.transform.rotation
+                stamp = int(t.header.stamp.sec) * 1_000_000_000 + int(t.header.stamp.nanosec)
+                values = [tt.x, tt.y, tt.z, rr.x, rr.y, rr.z, rr.w]
+                if not all(math.isfinite(v) for v in values) or not any(values[3:]):
+                    self.refuse(
+                        f"/tf: a non-finite or zero transform {t.header.frame_id}->{t.child_frame_id}"
+                    )
+                    continue
+                self._tf.add(
+                    str(t.header.frame_id), str(t.child_frame_id), stamp,
+                    np.array(values[:3]), np.array(values[3:]), static,
+                )  # fmt: skip
+
+    def _on_camera(self, scene_id: str, topic: str, sample: zenoh.Sample) -> None:
+        """zenoh thread: keep the newest colour / depth / camera info of a robot; a depth image
+        at least ``ros2_frame_period_s`` after the last frame taken starts the next one."""
+        try:
+            parts = str(sample.key_expr).split("/")
+            robot, dds, thash = parts[-4], parts[-2], parts[-1]
+            ros_type = next(
+                (
+                    t
+                    for t in CAMERA_INPUTS[topic]
+                    if dds == dds_type_name(t) and thash == type_hash(t)
+                ),
+                None,
+            )
+            if ros_type is None:
+                want = " or ".join(CAMERA_INPUTS[topic])
+                self.refuse(f"{scene_id}/{robot}/{topic}: type {dds} ({thash[:15]}...), not {want}")
+                return
+            raw = sample.payload.to_bytes()
+            if len(raw) > MAX_IMAGE_BYTES:
+                self.refuse(
+                    f"{scene_id}/{robot}/{topic}: a message larger than {MAX_IMAGE_BYTES} bytes"
+                )
+                return
+            slot = (scene_id, robot)
+            now = time.monotonic()
+            with self._lock:
+                seen = self._robots_seen.setdefault(scene_id, set())
+                if robot not in seen:
+                    if len(seen) >= MAX_ROBOTS:
+                        self.refuse(f"{scene_id}: more than {MAX_ROBOTS} robots")
+                        return
+                    seen.add(robot)
+                cam = self._camera.setdefault(slot, {"taken": -math.inf, "busy": False})
+                if topic == "instance_labels":
+                    cam["labels"] = self._parse_labels(f"{scene_id}/{robot}/{topic}", raw)
+                    return
+                cam[topic] = (raw, ros_type)
+                due = now - cam["taken"] >= self.settings.ros2_frame_period_s
+                if topic != "depth" or not due or cam["busy"] or "color" not in cam:
+                    return
+                cam["busy"] = True
+                cam["taken"] = now
+            self._pool.submit(self._take_frame, slot)
+        except Exception:
+            log.exception("camera message on %s dropped", sample.key_expr)
+
+    def _take_frame(self, slot: tuple[str, str]) -> None:
+        scene_id, robot = slot
+        where = f"{scene_id}/{robot}"
+        try:
+            with self._lock:
+                cam = dict(self._camera.get(slot, {}))
+            if "camera_info" not in cam:
+                self.refuse(f"{where}: images without a camera_info")
+                return
+            try:
+                color = deserialize(*cam["color"])
+                depth = deserialize(*cam["depth"])
+                info = deserialize(*cam["camera_info"])
+            except Exception as exc:
+                self.refuse(f"{where}: undecodable CDR image or camera info ({type(exc).__name__})")
+                return
+            frame = self._frame(where, color, cam["color"][1], depth, cam["depth"][1], info)
+            if frame is None:
+                return
+            if "instances" in cam:
+                frame = self._with_instances(where, frame, depth, cam)
+                if frame is None:
+                    return
+            self._robot(scene_id, robot)  # its subscription tokens
+            with self._lock:
+                batch = self._frames.setdefault(scene_id, [])
+                batch.append(frame)
+                self.frames_taken += 1
+                labels = self._labels.setdefault(scene_id, {})
+                labels.update(cam.get("labels", {}))
+                if len(batch) < self.settings.ros2_frames_per_update:
+                    return
+                self._frames[scene_id] = []
+                labels = dict(labels)
+            assert self.submit_frames is not None
+            try:
+                self.submit_frames(scene_id, batch, labels)
+            except Exception as exc:
+                p = problem_for(exc, where)
+                self.refuse(f"{where}: live frames not queued: {p.title}")
+        except Exception:
+            log.exception("live frame of %s failed", where)
+        finally:
+            with self._lock:
+                if slot in self._camera:
+                    self._camera[slot]["busy"] = False
+
+    def _parse_labels(self, where: str, raw: bytes) -> dict[int, str]:
+        import json
+
+        try:
+            doc = json.loads(deserialize(raw, STRING).data)
+            labels = {int(k): str(v) for k, v in doc.items() if str(v).strip()}
+        except Exception as exc:
+            self.refuse(f"{where}: not a String of JSON {{id: label}} ({type(exc).__name__})")
+            return {}
+        return {k: v for k, v in labels.items() if k > 0}
+
+    def _with_instances(
+        self, where: str, frame: Frame, depth: Any, cam: dict[str, Any]
+    ) -> Frame | None:
+        import dataclasses
+
+        import numpy as np
+
+        try:
+            msg = deserialize(*cam["instances"])
+        except Exception as exc:
+            self.refuse(f"{where}/instances: undecodable CDR ({type(exc).__name__})")
+            return None
+        dtypes = {"16UC1": "<u2", "mono16": "<u2", "32SC1": "<i4"}
+        enc = str(msg.encoding)
+        h, w = int(msg.height), int(msg.width)
+        stamp = (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))
+        if stamp != (int(depth.header.stamp.sec), int(depth.header.stamp.nanosec)):
+            return frame  # the mask of another image: the frame goes without one
+        if (
+            enc not in dtypes
+            or (h, w) != frame.depth.shape
+            or int(msg.step) != w * (4 if enc == "32SC1" else 2)
+        ):
+            self.refuse(
+                f"{where}/instances: need {frame.depth.shape[1]}x{frame.depth.shape[0]} 16UC1 / mono16 / 32SC1, got {enc} {w}x{h}"
+            )
+            return None
+        data = np.frombuffer(bytes(np.asarray(msg.data, dtype=np.uint8)), dtype=dtypes[enc])
+        if data.size != h * w:
+            self.refuse(f"{where}/instances: {data.size} pixels for {w}x{h}")
+            return None
+        return dataclasses.replace(frame, instances=data.reshape(h, w).astype(np.int32))
+
+    def _frame(
+        self, where: str, color: Any, color_type: str, depth: Any, depth_type: str, info: Any
+    ) -> Frame | None:
+        """A Frame of a colour + depth pair posed from the TF tree, or None (refused)."""
+        import numpy as np
+
+        from topofield.errors import ScanFormatError
+        from topofield.scan.formats.rosbag import BODY_TO_OPTICAL, camera_from_info, ros_frame
+
+        def ns(header: Any) -> int:
+            return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+        if abs(ns(color.header) - ns(depth.header)) > PAIR_TOLERANCE_NS:
+            self.refuse(f"{where}: colour and depth more than {PAIR_TOLERANCE_NS / 1e6:g} ms apart")
+            return None
+        camera_frame = str(depth.header.frame_id).lstrip("/")
+        with self._lock:
+            pose = self._tf.lookup(self.frame_id, camera_frame, ns(depth.header))
+        if pose is None:
+            self.refuse(
+                f"{where}: no transform {self.frame_id} -> {camera_frame!r} at the image's stamp"
+            )
+            return None
+        if "optical" not in camera_frame.lower():
+            pose = pose @ BODY_TO_OPTICAL
+        try:
+            return ros_frame(
+                0,
+                color,
+                color_type,
+                depth,
+                depth_type,
+                lambda w, h: camera_from_info(info, w, h, where),
+                np.asarray(pose, dtype=np.float64),
+                self.settings.ros2_depth_scale,
+                where,
+            )
+        except (ScanFormatError, ValueError) as exc:
+            self.refuse(f"{where}: {exc}")
+            return None
 
     def _answer_poses(self, slot: tuple[str, str]) -> None:
         scene_id, robot = slot
