@@ -104,6 +104,8 @@ image's stamp, ``instance_labels`` a String of JSON ``{"<id>": "<label>"}`` (wha
 PAIR_TOLERANCE_NS = 50_000_000
 """Most a colour and a depth image of one frame may be apart (their header stamps)."""
 MAX_IMAGE_BYTES = 32 * 1024 * 1024
+TF_HORIZON_NS = 30 * 1_000_000_000
+"""Moving transforms kept this long (by stamp) behind the newest."""
 MAX_POSE_BYTES = 64 * 1024
 MAX_ROBOTS = 256
 """Robots per scene the node follows (each has a region publisher); poses of more are refused."""
@@ -191,6 +193,8 @@ class Ros2Bridge:
         self._frames: dict[str, list[Frame]] = {}
         self._labels: dict[str, dict[int, str]] = {}
         self._tf: Any = None
+        self._tf_newest = 0
+        self._tf_count = 0
         self.frames_taken = 0
         """Live frames turned into Frames so far."""
         self.refusals: Counter[str] = Counter()
@@ -513,6 +517,10 @@ class Ros2Bridge:
                     str(t.header.frame_id), str(t.child_frame_id), stamp,
                     np.array(values[:3]), np.array(values[3:]), static,
                 )  # fmt: skip
+                self._tf_newest = max(self._tf_newest, stamp)
+            self._tf_count += 1
+            if self._tf_count % 1000 == 0:  # a live buffer: keep the last TF_HORIZON_NS
+                self._tf.prune(self._tf_newest - TF_HORIZON_NS)
 
     def _on_camera(self, scene_id: str, topic: str, sample: zenoh.Sample) -> None:
         """zenoh thread: keep the newest colour / depth / camera info of a robot; a depth image

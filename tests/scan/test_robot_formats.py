@@ -270,3 +270,17 @@ def test_cli_scan_topics_and_import(
         main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
     )
     assert "no TF path" in capsys.readouterr().err
+
+
+def test_transform_tree_prune_keeps_the_horizon() -> None:
+    from topofield.scan.formats.rosbag import TransformTree
+
+    tree = TransformTree()
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for s in range(10):
+        tree.add("map", "cam", s * 100_000_000, np.array([float(s), 0.0, 0.0]), q, False)
+    tree.prune(500_000_000)
+    assert tree.lookup("map", "cam", 400_000_000) is None  # forgotten (no extrapolation back)
+    assert tree.lookup("map", "cam", 700_000_000)[0, 3] == 7.0
+    tree.prune(10**12)  # past everything: the newest sample stays
+    assert tree.lookup("map", "cam", 900_000_000)[0, 3] == 9.0

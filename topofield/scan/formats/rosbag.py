@@ -370,6 +370,16 @@ class TransformTree:
     def frames(self) -> list[str]:
         return sorted(self._adjacent)
 
+    def prune(self, before_ns: int) -> None:
+        """Forget moving transforms stamped before ``before_ns`` (the horizon of a live buffer;
+        the newest sample of each edge is kept)."""
+        for key, samples in self._samples.items():
+            newest = max(x[0] for x in samples) if samples else 0
+            kept = [x for x in samples if x[0] >= min(before_ns, newest)]
+            if len(kept) != len(samples):
+                self._samples[key] = kept
+                self._dynamic.pop(key, None)
+
     def _edge(self, key: tuple[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if key not in self._dynamic:
             s = sorted(self._samples[key], key=lambda x: x[0])
