@@ -49,7 +49,7 @@ def test_health_and_readiness(http: httpx.Client) -> None:
     assert http.get("/healthz").json() == {"status": "ok", "version": "0.1.0"}
     r = http.get("/readyz")
     assert r.status_code == 200
-    checks = {"store": "ok", "jobs": "ok", "zenoh": "ok", "preload": "ok"}  # "small" preloaded
+    checks = {"store": "ok", "jobs": "ok", "zenoh": "ok", "ros2": "ok", "preload": "ok"}
     assert r.json() == {"ready": True, "checks": checks}
 
 
