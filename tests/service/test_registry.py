@@ -77,4 +77,4 @@ def test_reload_swaps_and_notifies(two_scene_store: Path) -> None:
     old = reg.get("a")
     new = reg.reload("a")
     assert new is not old and reg.get("a") is new
-    assert events == [("changed", "a", new)]
+    assert events == [("loaded", "a", old), ("changed", "a", new)]  # first load, then the swap
