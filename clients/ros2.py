@@ -226,12 +226,23 @@ class Ros2Robot:
     ) -> None:
         self.session = session
         self.frame_id = frame_id
-        kw = {"domain_id": domain_id, "namespace": namespace}
         self.pose_key = topic_key(
-            scene_id, "robot", robot, "pose", ros_type="geometry_msgs/msg/PoseStamped", **kw
+            scene_id,
+            "robot",
+            robot,
+            "pose",
+            ros_type="geometry_msgs/msg/PoseStamped",
+            domain_id=domain_id,
+            namespace=namespace,
         )
         self.region_key = topic_key(
-            scene_id, "robot", robot, "region", ros_type="std_msgs/msg/String", **kw
+            scene_id,
+            "robot",
+            robot,
+            "region",
+            ros_type="std_msgs/msg/String",
+            domain_id=domain_id,
+            namespace=namespace,
         )
         self.gid = os.urandom(16)
         self._seq = itertools.count(1)
