@@ -103,3 +103,24 @@ def test_a_robot_follows_its_region(live: Live) -> None:
         robot.close()
     finally:
         session.close()
+
+
+def test_the_example_follows_a_robot(live: Live) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tm = live.state.registry.get("small").topomap
+    a, b = (tm.regions()[i].bbox_center for i in (0, -1))
+    example = Path(__file__).parents[2] / "clients" / "examples" / "follow_region_ros2.py"
+    args = ["--connect", live.zenoh_endpoint, "--scene", "small", "--robot", "example"]
+    args += ["--steps", "2", "--from", ",".join(map(str, a)), "--to", ",".join(map(str, b))]
+    p = subprocess.run(
+        [sys.executable, str(example), *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 0, p.stderr
+    lines = [line for line in p.stdout.splitlines() if "->" in line]
+    assert lines and all("(vertex" in line for line in lines)
