@@ -17,13 +17,40 @@ import numpy as np
 import pytest
 import zenoh
 import zenoh.ext
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tests.service.live import Live, find_plannable, wait_until
 from tests.zenoh_wait import wait_for_subscriber
 from topofield_client.zenoh import make_config
 
 TS = get_typestore(Stores.ROS2_JAZZY)
+# rosbags' store has no services: their request / response messages, from the .srv files
+# (ros2/common_interfaces nav_msgs; PlanToText as README documents it), registered here
+SRV = {
+    # an empty request: rosidl gives it one uint8 member (and Fast CDR writes it)
+    "nav_msgs/srv/GetMap": (
+        "uint8 structure_needs_at_least_one_member",
+        "nav_msgs/OccupancyGrid map",
+    ),
+    "nav_msgs/srv/GetPlan": (
+        "geometry_msgs/PoseStamped start\ngeometry_msgs/PoseStamped goal\nfloat32 tolerance",
+        "nav_msgs/Path plan",
+    ),
+    "topofield_msgs/srv/PlanToText": (
+        "geometry_msgs/PoseStamped start\nstring goal",
+        "nav_msgs/Path plan\nstring result",
+    ),
+}
+for _srv, (_req, _resp) in SRV.items():
+    _pkg, _, _name = _srv.split("/")
+    TS.register(get_types_from_msg(_req, f"test_srv/msg/{_pkg}_{_name}_Request"))
+    TS.register(get_types_from_msg(_resp, f"test_srv/msg/{_pkg}_{_name}_Response"))
+
+
+def srv_type(srv: str, part: str) -> str:
+    pkg, _, name = srv.split("/")
+    return f"test_srv/msg/{pkg}_{name}_{part}"
+
 
 # Published type hashes, copied from outside our code:
 # - std_msgs/String and example_interfaces/srv/AddTwoInts: ros2/rmw_zenoh docs/design.md (its
@@ -71,6 +98,10 @@ def pose_key(robot: str) -> str:
 
 def region_key(robot: str) -> str:
     return f"{NS}/robot/{robot}/region/std_msgs::msg::dds_::String_/{H['std_msgs/msg/String']}"
+
+
+def cdr(msg: Any, ros_type: str) -> bytes:
+    return bytes(TS.serialize_cdr(msg, ros_type))
 
 
 def attachment(seq: int, gid: bytes = b"robot-gid-16byte") -> bytes:
@@ -343,19 +374,17 @@ def request(session: zenoh.Session, key: str, payload: bytes, seq: int) -> zenoh
 
 
 def test_get_map_and_plan_services(robot: zenoh.Session, live: Live) -> None:
-    from topofield_service.ros2.types import serialize, typestore
-
-    ts = typestore()  # the service types are not in rosbags' store: registered by our module
+    ts = TS
     reply = wait_until(
         lambda: next(
             iter(
                 robot.get(
                     GET_MAP_KEY,
-                    payload=serialize(
-                        ts.types["nav_msgs/srv/GetMap_Request"](
+                    payload=cdr(
+                        ts.types[srv_type("nav_msgs/srv/GetMap", "Request")](
                             structure_needs_at_least_one_member=0
                         ),
-                        "nav_msgs/srv/GetMap_Request",
+                        srv_type("nav_msgs/srv/GetMap", "Request"),
                     ),
                     attachment=attachment(5, b"client-gid-16byt"),
                     timeout=5,
@@ -368,59 +397,65 @@ def test_get_map_and_plan_services(robot: zenoh.Session, live: Live) -> None:
     assert reply.ok is not None
     seq, _, _, gid = struct.unpack("<qqB16s", reply.ok.attachment.to_bytes())
     assert seq == 5 and gid == b"client-gid-16byt"  # the request's, echoed
-    grid = ts.deserialize_cdr(reply.ok.payload.to_bytes(), "nav_msgs/srv/GetMap_Response").map
+    grid = ts.deserialize_cdr(
+        reply.ok.payload.to_bytes(), srv_type("nav_msgs/srv/GetMap", "Response")
+    ).map
     _, want = grid_cells(live)
     assert np.array_equal(np.asarray(grid.data).reshape(want.shape), want)
 
     scene = live.state.registry.get("small")
     start, goal_id, _ = find_plannable(scene)
     goal = scene.topomap.vertex(goal_id).bbox_center
-    req = ts.types["nav_msgs/srv/GetPlan_Request"](
+    req = ts.types[srv_type("nav_msgs/srv/GetPlan", "Request")](
         start=TS.deserialize_cdr(pose_cdr(*start), "geometry_msgs/msg/PoseStamped"),
         goal=TS.deserialize_cdr(
             pose_cdr(*[float(v) for v in goal]), "geometry_msgs/msg/PoseStamped"
         ),
         tolerance=0.0,
     )
-    reply = request(robot, PLAN_KEY, serialize(req, "nav_msgs/srv/GetPlan_Request"), 6)
+    reply = request(robot, PLAN_KEY, cdr(req, srv_type("nav_msgs/srv/GetPlan", "Request")), 6)
     assert reply.ok is not None
-    plan = ts.deserialize_cdr(reply.ok.payload.to_bytes(), "nav_msgs/srv/GetPlan_Response").plan
+    plan = ts.deserialize_cdr(
+        reply.ok.payload.to_bytes(), srv_type("nav_msgs/srv/GetPlan", "Response")
+    ).plan
     assert len(plan.poses) >= 2 and plan.header.frame_id == "map"
     first, last = plan.poses[0].pose.position, plan.poses[-1].pose.position
     assert [first.x, first.y, first.z] == pytest.approx(start)
     assert [last.x, last.y, last.z] == pytest.approx([float(v) for v in goal])
     # a request in another frame: an error reply, and the service keeps answering
-    bad = ts.types["nav_msgs/srv/GetPlan_Request"](
+    bad = ts.types[srv_type("nav_msgs/srv/GetPlan", "Request")](
         start=TS.deserialize_cdr(pose_cdr(*start, frame="odom"), "geometry_msgs/msg/PoseStamped"),
         goal=req.goal,
         tolerance=0.0,
     )
     assert (
-        request(robot, PLAN_KEY, serialize(bad, "nav_msgs/srv/GetPlan_Request"), 7).err is not None
+        request(robot, PLAN_KEY, cdr(bad, srv_type("nav_msgs/srv/GetPlan", "Request")), 7).err
+        is not None
     )
     assert request(robot, PLAN_KEY, b"\0\1\0\0\1", 8).err is not None  # truncated CDR
     assert (
-        request(robot, PLAN_KEY, serialize(req, "nav_msgs/srv/GetPlan_Request"), 9).ok is not None
+        request(robot, PLAN_KEY, cdr(req, srv_type("nav_msgs/srv/GetPlan", "Request")), 9).ok
+        is not None
     )
 
 
 def test_plan_to_text_service(robot: zenoh.Session, live: Live) -> None:
     import json
 
-    from topofield_service.ros2.types import serialize, typestore
-
-    ts = typestore()
+    ts = TS
     scene = live.state.registry.get("small")
     start, goal_id, text = find_plannable(scene)
     key = f"{NS}/plan_to_text/topofield_msgs::srv::dds_::PlanToText_/"
     from topofield_service.ros2.types import type_hash
 
     key += type_hash("topofield_msgs/srv/PlanToText")  # our own type: its hash is ours
-    req = ts.types["topofield_msgs/srv/PlanToText_Request"](
+    req = ts.types[srv_type("topofield_msgs/srv/PlanToText", "Request")](
         start=TS.deserialize_cdr(pose_cdr(*start), "geometry_msgs/msg/PoseStamped"), goal=text
     )
-    reply = request(robot, key, serialize(req, "topofield_msgs/srv/PlanToText_Request"), 1)
-    resp = ts.deserialize_cdr(reply.ok.payload.to_bytes(), "topofield_msgs/srv/PlanToText_Response")
+    reply = request(robot, key, cdr(req, srv_type("topofield_msgs/srv/PlanToText", "Request")), 1)
+    resp = ts.deserialize_cdr(
+        reply.ok.payload.to_bytes(), srv_type("topofield_msgs/srv/PlanToText", "Response")
+    )
     result = json.loads(resp.result)
     assert result["goal_vertex"] == goal_id and len(resp.plan.poses) == len(result["waypoints"]) + 1
     last = resp.plan.poses[-1].pose.position
