@@ -775,7 +775,8 @@ class Ros2Bridge:
                     return
                 raw = query.payload.to_bytes() if query.payload is not None else b""
                 try:
-                    req = deserialize(raw, f"{srv}_Request")
+                    # GetMap's request is empty (rosidl's one dummy byte, or none at all)
+                    req = None if srv == GET_MAP else deserialize(raw, f"{srv}_Request")
                 except Exception as exc:
                     self.refuse(f"{where}: undecodable CDR request ({type(exc).__name__})")
                     _reply_err(query, f"undecodable CDR for {srv}_Request")

@@ -402,6 +402,8 @@ def test_get_map_and_plan_services(robot: zenoh.Session, live: Live) -> None:
     ).map
     _, want = grid_cells(live)
     assert np.array_equal(np.asarray(grid.data).reshape(want.shape), want)
+    # an empty request written without rosidl's dummy byte is answered too
+    assert request(robot, GET_MAP_KEY, b"\x00\x01\x00\x00", 50).ok is not None
 
     scene = live.state.registry.get("small")
     start, goal_id, _ = find_plannable(scene)
