@@ -20,6 +20,7 @@ import time
 from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
+from functools import partial
 from typing import Any
 
 from fastapi import FastAPI
@@ -336,6 +337,35 @@ def _preload(state: ServiceState, ids: list[str]) -> None:
     log.info("preloaded %d scene(s) in %.1f s", len(ids), time.perf_counter() - t0)
 
 
+def _submit_live_frames(
+    state: ServiceState, scene_id: str, frames: list[Any], labels: dict[int, str]
+) -> None:
+    """Queue frames the ROS 2 node took from a robot's camera as a map update job (as
+    ``POST .../frames`` does; refused while the scene builds)."""
+    import dataclasses
+
+    from topofield_service.problems import BusyError
+
+    scene = state.registry.get(scene_id)
+    first = state.updates.reserve_frame_indices(scene, len(frames))
+    frames = [
+        dataclasses.replace(f, index=first + i, name=f"{first + i:06d}")
+        for i, f in enumerate(frames)
+    ]
+
+    def check() -> None:
+        build = state.jobs.active_for(scene_id, "build")
+        if build is not None:
+            raise BusyError(f"scene {scene_id} is being built (job {build.id})", job=build.id)
+
+    state.jobs.submit(
+        "update",
+        scene_id,
+        partial(state.updates.run, scene_id=scene_id, frames=frames, labels=labels),
+        check=check,
+    )
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the service's parts; stop them on shutdown."""
@@ -352,6 +382,21 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         bridge.robot_listeners.append(state.events.on_robot)
         state.bridge = bridge
         state.checks["zenoh"] = "ok"
+    if settings.ros2_enabled:
+        from topofield_service.ros2 import Ros2Bridge
+
+        ros2 = Ros2Bridge(
+            settings,
+            state.store,
+            state.registry,
+            state.executor,
+            session=state.bridge.session if state.bridge is not None else None,  # type: ignore[attr-defined]
+            submit_frames=partial(_submit_live_frames, state),
+        )
+        state.checks["ros2"] = "starting"
+        await run_in_threadpool(ros2.start)
+        state.ros2 = ros2
+        state.checks["ros2"] = "ok"
     if not settings.loopback and settings.api_token is None:
         log.warning(
             "serving on %s without an API token (allow_open_mutations): anyone who reaches "
@@ -384,6 +429,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     finally:
         app.state.topofield = None
         state.jobs.shutdown(wait=False)
+        if state.ros2 is not None:
+            await run_in_threadpool(state.ros2.close)  # type: ignore[attr-defined]
         if state.bridge is not None:
             await run_in_threadpool(state.bridge.close)  # type: ignore[attr-defined]
         state.executor.shutdown(wait=False, cancel_futures=True)
@@ -486,10 +533,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         },
     )
     async def read_readiness(state: StateDep) -> JSONResponse:
-        """Readiness: store open, job workers up, zenoh open (when enabled), preloads done."""
+        """Readiness: store open, job workers up, zenoh and the ROS 2 node open (when enabled),
+        preloads done."""
         checks = dict(state.checks)
         if state.bridge is not None and not state.bridge.is_open:  # type: ignore[attr-defined]
             checks["zenoh"] = "session closed"
+        if state.ros2 is not None and not state.ros2.is_open:  # type: ignore[attr-defined]
+            checks["ros2"] = "session closed"
         if not os.access(state.store.root, os.W_OK):
             checks["store"] = f"{state.store.root} is not writable"
         ready = all(v == "ok" for v in checks.values())

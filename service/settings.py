@@ -108,6 +108,31 @@ class Settings(BaseSettings):
     """Gossip scouting over existing links (peers find each other through a common peer)."""
     zenoh_prefix: str = Field("topofield", pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
     """First part of every key."""
+    ros2_enabled: bool = False
+    """Be a ROS 2 node on zenoh too, in rmw_zenoh's layout (``service/ros2``): ROS 2 robots
+    with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` on the same zenoh network see its topics and
+    services. Uses the ``zenoh_*`` connection settings (and the zenoh bridge's session when
+    ``zenoh_enabled``)."""
+    ros2_domain_id: int = Field(0, ge=0, le=232)
+    """``ROS_DOMAIN_ID`` (the first chunk of every ROS key)."""
+    ros2_namespace: str = Field(
+        "/topofield", pattern=r"^/([A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)?$"
+    )
+    """Namespace of the node and of its topics (``<ns>/<scene>/occupancy``, ...)."""
+    ros2_node_name: str = Field("topofield", pattern=r"^[A-Za-z_][A-Za-z0-9_]*$")
+    ros2_frame_id: str = Field("map", pattern=r"^[A-Za-z_][A-Za-z0-9_/]*$")
+    """The fixed frame: the frame id of everything published, and the only one a pose may be in
+    (others are refused and logged)."""
+    ros2_frames: bool = False
+    """Live frames: subscribe to each robot's ``robot/<robot>/{color,depth,camera_info}``
+    (sensor_msgs Image / CompressedImage, CameraInfo) and the domain's ``/tf`` and
+    ``/tf_static``, and fold the posed frames into the scene's map (update jobs)."""
+    ros2_frame_period_s: float = Field(1.0, gt=0.0, le=3600.0)
+    """At most one live frame per robot in this many seconds (the rest are dropped unread)."""
+    ros2_frames_per_update: int = Field(4, ge=1, le=256)
+    """Live frames gathered per map update job."""
+    ros2_depth_scale: float = Field(1000.0, gt=0.0)
+    """Units per metre of 16-bit depth images (1000: millimetres, the ROS convention)."""
     llm_url: str | None = None
     """OpenAI-compatible chat-completions base URL of the edge validator (builds with
     ``validator: llm`` and map updates use it)."""
@@ -196,7 +221,11 @@ class Settings(BaseSettings):
             raise ValueError("max_body_bytes must be at least max_image_bytes")
         if (self.llm_url is None) != (self.llm_model is None):
             raise ValueError("set both llm_url and llm_model, or neither")
-        if self.zenoh_enabled and self.zenoh_mode == "client" and not self.zenoh_connect:
+        if (
+            (self.zenoh_enabled or self.ros2_enabled)
+            and self.zenoh_mode == "client"
+            and not self.zenoh_connect
+        ):
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
         if self.mcp_http_enabled and importlib.util.find_spec("mcp") is None:
             raise ValueError("mcp_http_enabled needs the MCP SDK: pip install 'topofield[mcp]'")

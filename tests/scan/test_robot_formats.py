@@ -334,3 +334,17 @@ def test_cli_build_reads_a_bag_directly(
     xyz = [str(float(x)) for x in pts[valid][0]]
     assert main(["query", "robot", "region", *xyz, "--store", str(store), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)[0]["region"] in labels
+
+
+def test_transform_tree_prune_keeps_the_horizon() -> None:
+    from topofield.scan.formats.rosbag import TransformTree
+
+    tree = TransformTree()
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for s in range(10):
+        tree.add("map", "cam", s * 100_000_000, np.array([float(s), 0.0, 0.0]), q, False)
+    tree.prune(500_000_000)
+    assert tree.lookup("map", "cam", 400_000_000) is None  # forgotten (no extrapolation back)
+    assert tree.lookup("map", "cam", 700_000_000)[0, 3] == 7.0
+    tree.prune(10**12)  # past everything: the newest sample stays
+    assert tree.lookup("map", "cam", 900_000_000)[0, 3] == 9.0
