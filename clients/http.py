@@ -60,7 +60,10 @@ from topofield_client.models import (
     PlanResult,
     Readiness,
     RegionContentsPublic,
+    RegionLayoutPublic,
+    RegionLayoutUpdate,
     RegionResult,
+    RegionsSaved,
     ScanPublic,
     ScansPublic,
     SceneCreate,
@@ -356,6 +359,33 @@ class _Requests:
             f"/v1/scenes/{_seg(scene_id)}/topomap/changes",
             _model(TopoMapChanges),
             params={"since": since},
+        )
+
+    def region_layout(self, scene_id: str) -> _Call[RegionLayoutPublic]:
+        return _Call("GET", f"/v1/scenes/{_seg(scene_id)}/regions.json", _model(RegionLayoutPublic))
+
+    def save_region_layout(
+        self,
+        scene_id: str,
+        layout: RegionLayoutUpdate | RegionLayoutPublic | Mapping[str, Any],
+        rebuild: bool,
+        max_seconds: float | None,
+    ) -> _Call[RegionsSaved]:
+        if isinstance(layout, RegionLayoutPublic):
+            body = layout.to_update()
+        elif isinstance(layout, RegionLayoutUpdate):
+            body = layout
+        else:
+            body = RegionLayoutUpdate.model_validate(layout)
+        params: dict[str, Any] = {"rebuild": "true" if rebuild else "false"}
+        if max_seconds is not None:
+            params["max_seconds"] = max_seconds
+        return _Call(
+            "PUT",
+            f"/v1/scenes/{_seg(scene_id)}/regions.json",
+            _model(RegionsSaved),
+            json=body.model_dump(mode="json", exclude_none=True),
+            params=params,
         )
 
 
@@ -741,6 +771,24 @@ class TopoFieldClient:
         """The map's change records since revision ``since`` (or ``too_old``)."""
         return self._send(self._req.changes(scene_id, since))
 
+    def region_layout(self, scene_id: str) -> RegionLayoutPublic:
+        """The scene's region layout (``regions.json``): the one it was built with, or one
+        saved since for its next rebuild."""
+        return self._send(self._req.region_layout(scene_id))
+
+    def save_region_layout(
+        self,
+        scene_id: str,
+        layout: RegionLayoutUpdate | RegionLayoutPublic | Mapping[str, Any],
+        rebuild: bool = True,
+        max_seconds: float | None = None,
+    ) -> RegionsSaved:
+        """Save an edited region layout (a :class:`RegionLayoutUpdate`, a layout read with
+        :meth:`region_layout`, or its dict form) and, with ``rebuild``, rebuild the scene with
+        it as a job (``result.job``; wait with :meth:`wait_for_job`). ``max_seconds``: the
+        rebuild's training budget. Bad polygons raise the 422 error."""
+        return self._send(self._req.save_region_layout(scene_id, layout, rebuild, max_seconds))
+
 
 class AsyncTopoFieldClient:
     """asyncio client of the TopoField service; the same methods as :class:`TopoFieldClient`,
@@ -1026,6 +1074,26 @@ class AsyncTopoFieldClient:
     async def changes(self, scene_id: str, since: int) -> TopoMapChanges:
         """The map's change records since revision ``since`` (or ``too_old``)."""
         return await self._send(self._req.changes(scene_id, since))
+
+    async def region_layout(self, scene_id: str) -> RegionLayoutPublic:
+        """The scene's region layout (``regions.json``): the one it was built with, or one
+        saved since for its next rebuild."""
+        return await self._send(self._req.region_layout(scene_id))
+
+    async def save_region_layout(
+        self,
+        scene_id: str,
+        layout: RegionLayoutUpdate | RegionLayoutPublic | Mapping[str, Any],
+        rebuild: bool = True,
+        max_seconds: float | None = None,
+    ) -> RegionsSaved:
+        """Save an edited region layout (a :class:`RegionLayoutUpdate`, a layout read with
+        :meth:`region_layout`, or its dict form) and, with ``rebuild``, rebuild the scene with
+        it as a job (``result.job``; wait with :meth:`wait_for_job`). ``max_seconds``: the
+        rebuild's training budget. Bad polygons raise the 422 error."""
+        return await self._send(
+            self._req.save_region_layout(scene_id, layout, rebuild, max_seconds)
+        )
 
     # --- uploaded scans ------------------------------------------------------------------------
     async def upload_scan(

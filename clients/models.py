@@ -62,8 +62,16 @@ __all__ = [
     "Point",
     "Problem",
     "Readiness",
+    "MAX_LAYOUT_REGIONS",
+    "MAX_LAYOUT_VERTICES",
+    "MAX_POLYGON_VERTICES",
+    "RegionIn",
+    "RegionLayoutPublic",
+    "RegionLayoutUpdate",
+    "RegionPublic",
     "RegionQuery",
     "RegionResult",
+    "RegionsSaved",
     "OccupancyPublic",
     "RobotPose",
     "RobotRegion",
@@ -302,6 +310,95 @@ class JobsPublic(_Out):
 
     jobs: list[JobPublic]
     count: int
+
+
+# --- region layouts (regions.json) ----------------------------------------------------------
+MAX_LAYOUT_REGIONS = 256
+"""Most regions a layout sent to the service may hold."""
+MAX_POLYGON_VERTICES = 512
+"""Most vertices of one region polygon."""
+MAX_LAYOUT_VERTICES = 8192
+"""Most vertices of all the polygons of a layout together."""
+
+Vertex2 = Annotated[list[Coord], Field(min_length=2, max_length=2, examples=[[1.0, 2.0]])]
+"""A polygon vertex (x, y), metres, world frame."""
+
+
+class RegionIn(_Wire):
+    """One region (room) of a layout: a simple polygon in world (x, y), metres. The service
+    refuses (422) polygons that intersect themselves, repeat a vertex or have (almost) no
+    area."""
+
+    id: StrictInt = Field(ge=0, le=2**31 - 1)
+    """Unique within the layout."""
+    label: StrictStr = Field(min_length=1, max_length=200, pattern=r"\S")
+    """The room's name / class, e.g. ``kitchen`` (rooms may share one)."""
+    polygon: list[Vertex2] = Field(min_length=3, max_length=MAX_POLYGON_VERTICES)
+    """Vertices in order (either winding), the closing edge implied."""
+    z_min: Coord | None = None
+    """Lower z bound, metres (None: unbounded)."""
+    z_max: Coord | None = None
+    """Upper z bound, metres (None: unbounded)."""
+    name_method: StrictStr | None = Field(None, max_length=64)
+    """How a proposed label was decided (``clip``, ``objects``, ...); None: drawn by hand."""
+    name_confidence: StrictNumber | None = Field(None, ge=0.0, le=1.0)
+    """Confidence of a proposed label; None: drawn by hand."""
+
+
+class RegionLayoutUpdate(_Wire):
+    """A scene's region layout as ``regions.json`` holds it (``PUT .../regions.json``)."""
+
+    regions: list[RegionIn] = Field(min_length=1, max_length=MAX_LAYOUT_REGIONS)
+    meta: dict[str, Any] = Field(default_factory=dict)
+    """Free-form notes kept beside the regions."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RegionLayoutUpdate:
+        ids = [r.id for r in self.regions]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"region ids must be unique, got {ids}")
+        total = sum(len(r.polygon) for r in self.regions)
+        if total > MAX_LAYOUT_VERTICES:
+            raise ValueError(f"{total} polygon vertices in all; at most {MAX_LAYOUT_VERTICES}")
+        return self
+
+
+class RegionPublic(_Out):
+    """One region of a scene's layout."""
+
+    id: int
+    label: str
+    polygon: list[list[float]]
+    """(x, y) vertices, metres, world frame."""
+    z_min: float | None = None
+    z_max: float | None = None
+    name_method: str | None = None
+    """How a proposed label was decided; None: drawn by hand."""
+    name_confidence: float | None = None
+
+
+class RegionLayoutPublic(_Out):
+    """A scene's region layout (``GET .../regions.json``, the scan's ``regions.json`` form):
+    the layout it was built with, or the one saved since for its next rebuild."""
+
+    regions: list[RegionPublic]
+    meta: dict[str, Any] = Field(default_factory=dict)
+
+    def to_update(self) -> RegionLayoutUpdate:
+        """The same layout as a request body (to edit and send back)."""
+        return RegionLayoutUpdate.model_validate(self.model_dump(mode="json", exclude_none=True))
+
+
+class RegionsSaved(_Out):
+    """A region layout saved into a scene's bundle, and the rebuild that uses it."""
+
+    scene_id: str
+    revision: int
+    """The bundle revision that holds the layout."""
+    regions: int
+    """Regions in the layout."""
+    job: JobPublic | None = None
+    """The rebuild job (None when no rebuild was asked for)."""
 
 
 # --- position inference ---------------------------------------------------------------------

@@ -25,6 +25,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
+from fastapi.routing import APIRoute
 from pydantic.json_schema import models_json_schema
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -66,6 +67,7 @@ from topofield_service.routers import (
     frames,
     graph,
     jobs,
+    layout,
     plan,
     queries,
     scans,
@@ -75,7 +77,13 @@ from topofield_service.routers import (
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
-__all__ = ["BodyLimitMiddleware", "RequestMiddleware", "ServerTimingMiddleware", "create_app"]
+__all__ = [
+    "BodyLimitMiddleware",
+    "RequestMiddleware",
+    "ServerTimingMiddleware",
+    "create_app",
+    "operation_id",
+]
 
 log = logging.getLogger(__name__)
 access_log = logging.getLogger(ACCESS_LOGGER)
@@ -400,6 +408,24 @@ def _extra_schemas() -> dict[str, Any]:
     return defs.get("$defs", {})
 
 
+def operation_id(route: APIRoute) -> str:
+    """The route's OpenAPI ``operationId``: its handler's name in lower camel case
+    (``plan_route`` -> ``planRoute``), stable and readable for generated clients. Handler
+    names are unique across the app (``create_app`` checks)."""
+    head, *rest = route.name.split("_")
+    return head + "".join(w[:1].upper() + w[1:] for w in rest)
+
+
+def _check_operation_ids(app: FastAPI) -> None:
+    seen: dict[str, str] = {}
+    for route in app.routes:
+        if isinstance(route, APIRoute) and route.include_in_schema:
+            oid = operation_id(route)
+            if oid in seen and seen[oid] != route.path:
+                raise RuntimeError(f"operationId {oid} of {route.path} is {seen[oid]}'s too")
+            seen[oid] = route.path
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service as an ASGI app (``uvicorn.run(create_app(settings))``)."""
     settings = settings or Settings()
@@ -416,6 +442,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,  # /docs and /redoc are served with local assets (dashboard.py)
         redoc_url=None,
+        generate_unique_id_function=operation_id,
     )
     app.state.settings = settings
     app.state.topofield = None
@@ -450,6 +477,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.include_router(scans.router)
     app.include_router(events.router)
+    app.include_router(layout.router)
     install_dashboard(app)
     app.state.mcp = None
     if settings.mcp_http_enabled:
@@ -531,4 +559,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+    _check_operation_ids(app)
     return app

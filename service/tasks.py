@@ -14,7 +14,7 @@ from typing import Any
 
 from topofield.scan import Frame
 from topofield.scene import Scene
-from topofield.store import read_manifest
+from topofield.store import SceneManifest, read_manifest
 from topofield.topomap.updating import MapUpdater
 from topofield.topomap.validators import ValidatorConfig
 from topofield.update import SceneUpdateConfig, make_updater, next_frame_index, update_scene
@@ -23,7 +23,7 @@ from topofield_service.jobs import JobCancelled, JobContext
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
 
-__all__ = ["MapUpdates", "build_task", "synthetic_scan_dir"]
+__all__ = ["MapUpdates", "build_task", "rebuild_config", "rebuild_task", "synthetic_scan_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +98,87 @@ def build_task(
         "build_seconds": read_manifest(result.bundle).build_seconds,
         "size_bytes": result.bundle.size_bytes,
         "scan": str(scan_path),
+        "topomap": result.metrics.get("topomap"),
+        "train": result.metrics.get("train"),
+    }
+
+
+def rebuild_config(manifest: SceneManifest, settings: Settings, max_seconds: float | None) -> Any:
+    """The :class:`~topofield.pipeline.BuildConfig` a scene was built with, from its manifest
+    (every stage's config as recorded; unknown keys of other versions dropped), reading the
+    regions from the scan (``source`` ``scan``: the rebuild's scan carries the saved layout).
+    ``max_seconds`` replaces the training budget when given."""
+    from topofield.configs import config_from_dict
+    from topofield.field.model import FieldConfig
+    from topofield.field.train import TrainConfig
+    from topofield.layout import LayoutConfig
+    from topofield.pipeline import BuildConfig
+    from topofield.query import IndexConfig, QueryConfig
+    from topofield.targets.config import TargetConfig
+    from topofield.topomap.config import MapConfig
+
+    rec, build = manifest.config, manifest.config.build
+    validator = (build.get("validator") or {}).get("kind", "prior")
+    return BuildConfig(
+        preset=manifest.preset,
+        targets=TargetConfig.from_dict(rec.targets),
+        field_config=config_from_dict(FieldConfig, rec.field, strict=False) if rec.field else None,
+        train_config=config_from_dict(TrainConfig, rec.train, strict=False) if rec.train else None,
+        max_seconds=max_seconds,
+        index=config_from_dict(IndexConfig, rec.index, strict=False),
+        query=config_from_dict(QueryConfig, rec.query, strict=False),
+        map=config_from_dict(MapConfig, rec.map, strict=False),
+        validator=llm_validator(settings, "auto" if validator == "llm" else "prior"),
+        occupancy_resolution=float(build.get("occupancy_resolution", 0.05)),
+        layout=LayoutConfig(source="scan"),
+        evaluate=bool(build.get("evaluate", True)),
+        device=settings.device,
+    )
+
+
+def rebuild_task(
+    ctx: JobContext,
+    *,
+    scene_id: str,
+    scan_path: Path,
+    scan_format: str,
+    max_seconds: float | None,
+    settings: Settings,
+    store: ServiceStore,
+    registry: SceneRegistry,
+) -> dict[str, Any]:
+    """Rebuild a scene with the region layout saved in its bundle (``PUT .../regions.json``):
+    its scan read again, the layout in place of the scan's own, the configs it was built
+    with; the new bundle swapped in."""
+    import dataclasses
+
+    from topofield.errors import InputError
+    from topofield.pipeline import BuildCancelled, build_scene
+    from topofield.scan.formats import open_scan
+    from topofield.store import read_regions
+
+    ctx.progress("scan", 0.0)
+    bundle = store.open(scene_id)
+    layout = read_regions(bundle)
+    if layout is None:
+        raise InputError(f"scene {scene_id} keeps no region layout to rebuild with")
+    config = rebuild_config(read_manifest(bundle), settings, max_seconds)
+    scan = dataclasses.replace(open_scan(scan_path, format=scan_format), regions=layout)
+    ctx.check()
+    try:
+        result = build_scene(
+            scan, scene_id, store, config, progress=ctx.progress, pool=registry.pool
+        )
+    except BuildCancelled as exc:
+        raise JobCancelled(str(exc)) from exc
+    registry.reload(scene_id)
+    return {
+        "scene_id": scene_id,
+        "revision": result.bundle.manifest["revision"],
+        "build_seconds": read_manifest(result.bundle).build_seconds,
+        "size_bytes": result.bundle.size_bytes,
+        "scan": str(scan_path),
+        "regions": len(layout),
         "topomap": result.metrics.get("topomap"),
         "train": result.metrics.get("train"),
     }

@@ -422,7 +422,12 @@ def build_scene(
         build_seconds=round(build_seconds, 2),
     )
     parts = SceneParts(
-        trained.model, indexed.index, indexed.vocab, mapped.topomap, mapped.occupancy
+        trained.model,
+        indexed.index,
+        indexed.vocab,
+        mapped.topomap,
+        mapped.occupancy,
+        regions=scan.regions,  # the layout trained with: the scan's, proposed or edited
     )
 
     def write(_: Callable[[float], None]) -> SceneBundle:

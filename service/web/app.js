@@ -1,6 +1,8 @@
 // TopoField dashboard: plain JS module, no build step. Everything goes through the public /v1
 // API of the service that served this page. World frame: metres, x east, y north; the SVG
 // draws world (x, y) at (x, -y) so north is up.
+import { installRooms } from "./rooms.js";
+
 const SVG = "http://www.w3.org/2000/svg";
 const PALETTE = ["#e6194b", "#3cb44b", "#4363d8", "#f58231", "#911eb4", "#42d4f4",
   "#f032e6", "#9a6324", "#469990", "#808000", "#000075", "#bfef45"];
@@ -182,7 +184,7 @@ function drawMap() {
   const map = state.map;
   svg.replaceChildren();
   const layers = {};
-  for (const name of ["occupancy", "heat", "edges", "regions", "objects", "entrances", "overlay", "robots"]) {
+  for (const name of ["occupancy", "heat", "edges", "regions", "rooms", "objects", "entrances", "overlay", "robots"]) {
     layers[name] = el("g", { id: `layer-${name}` }, svg);
   }
   state.layers = layers;
@@ -235,6 +237,7 @@ function drawMap() {
   if (!state.view || state.view.scene !== state.scene) setView({ ...state.home, scene: state.scene });
   else setView(state.view);
   drawRobots();
+  if (state.roomsUi) state.roomsUi.draw();
 }
 
 function edgeToggles(kinds) {
@@ -287,7 +290,8 @@ function installPanZoom() {
     setView({ ...drag.v, x: drag.v.x - dx * scale, y: drag.v.y - dy * scale });
   });
   svg.addEventListener("pointerup", (evt) => {
-    const moved = drag && drag.moved;
+    if (!drag) return;  // a press that began on a room's vertex handle (rooms.js drags it)
+    const moved = drag.moved;
     drag = null;
     if (!moved && state.map) onMapClick(evt);
   });
@@ -301,6 +305,7 @@ function queryZ() { return (state.map.meta.floor_z || 0) + 1.0; }
 async function onMapClick(evt) {
   const [x, y] = toWorld(evt);
   const target = evt.target.closest ? evt.target.closest("[data-vertex-id]") : null;
+  if (state.roomsUi && state.roomsUi.onClick([x, y])) return;  // editing rooms
   if (mode() === "start") {
     state.start = [x, y, queryZ()];
     marker("start", x, y);
@@ -452,6 +457,7 @@ function follow(id) {
     if (d.change === "deleted") { say(`scene ${id} was deleted`); es.close(); await loadScenes(); return; }
     say(`map revision ${d.revision}`);
     await loadMap(id); await loadScenes(); await showSceneInfo(id);
+    if (!state.rooms.dirty) await state.roomsUi.load(id);
   });
   es.onerror = () => { document.body.dataset.events = "reconnecting"; };
 }
@@ -479,6 +485,7 @@ async function openScene(id) {
   say(`loading ${id}…`);
   try {
     await loadMap(id);
+    await state.roomsUi.load(id);
     await showSceneInfo(id);
     follow(id);
     say(`${id}: ${state.map.vertices.length} vertices, ${state.map.edges.length} edges`);
@@ -493,6 +500,7 @@ async function main() {
   $("#build-form").addEventListener("submit", submitBuild);
   $("#query-form").addEventListener("submit", localize);
   $("#plan-button").addEventListener("click", plan);
+  state.roomsUi = installRooms({ api, el, html, say, state, toWorld, regionColor, followJob, jobLine });
   installPanZoom();
   try {
     const scenes = await loadScenes();

@@ -132,6 +132,7 @@ def test_the_document_lists_every_route() -> None:
         "DELETE /v1/jobs/{job_id}",
         "POST /v1/scans",
         "DELETE /v1/scans/{scan_id}",
+        "PUT /v1/scenes/{scene_id}/regions.json",
     }
 
 
@@ -176,8 +177,10 @@ def test_fuzz_http_authorised(
             case.validate_response(response, checks=checks_for(case))
             assert response.status_code not in (401, 403, 500), response.text
             assert TOKEN not in response.text
-            if response.status_code == 202 and op.method.upper() == "POST":
+            if response.status_code == 202 and op.method.upper() in ("POST", "PUT"):
                 job = response.json()
+                if op.method.upper() == "PUT":  # a saved region layout and its rebuild
+                    job = job["job"]
                 assert response.headers["location"] == [f"/v1/jobs/{job['id']}"]
                 jobs.append(job["id"])
                 STATS["http authorised accepted (queued, then cancelled)"] += 1

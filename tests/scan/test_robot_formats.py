@@ -316,6 +316,12 @@ def test_cli_build_reads_a_bag_directly(
     auto = Scene.load(SceneStore(store), "robot")
     assert auto.manifest.metrics["layout"]["rooms"] >= 2
     assert all(n["method"] == "none" for n in auto.manifest.metrics["layout"]["names"])
+    from topofield.store import read_regions
+
+    stored = read_regions(auto.bundle)  # the proposed layout is kept in the bundle
+    assert stored is not None
+    assert [r.id for r in stored] == [n["id"] for n in auto.manifest.metrics["layout"]["names"]]
+    assert all(r.name_method == "none" for r in stored)
     regions = ["--regions", str(tiny_scan_dir / "regions.json")]
     assert main([*args, *quick, *regions]) == 2
     assert "no instance mask" in (err := capsys.readouterr().err) and "--detector none" in err

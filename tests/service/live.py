@@ -21,6 +21,7 @@ from topofield_service.settings import Settings
 
 __all__ = [
     "Live",
+    "copy_scene",
     "find_plannable",
     "free_port",
     "frames_payload",
@@ -200,3 +201,19 @@ def find_plannable(scene: Any) -> tuple[list[float], int, str]:
             continue
         return start, o.id, f"{o.class_name} in the {r.class_name}"
     raise AssertionError("the test scene's map has no object the planner can reach")
+
+
+def copy_scene(store_root: Path, src: str, dst: str) -> None:
+    """Scene ``src`` of the store at ``store_root`` copied as a new scene ``dst`` (its own
+    bundle, written atomically), for tests that change a scene without touching ``src``."""
+    from topofield.store import SceneStore
+
+    store = SceneStore(store_root)
+    bundle = store.open(src)
+
+    def copier(path: Path) -> Any:
+        return lambda out: shutil.copyfile(path, out)
+
+    files = {name: copier(bundle.path / name) for name in bundle.manifest["files"]}
+    own = {"schema_version", "scene_id", "created", "updated", "revision", "files"}
+    store.write(dst, files, {k: v for k, v in bundle.manifest.items() if k not in own})

@@ -2,7 +2,8 @@
 Python package; no browser is downloaded) against the live service: the page loads with no
 console errors and no request leaving loopback, draws one element per map vertex, answers a
 click with the region the API gives for that point, draws a text query's clusters and a
-plan's waypoints, and shows a robot pose put over zenoh within 1 s. Each test saves a
+plan's waypoints, shows a robot pose put over zenoh within 1 s, and saves a room edited on the
+map (renamed, a vertex dragged, one added) to ``regions.json`` and rebuilds the scene with it. Each test saves a
 screenshot under ``build/screenshots/``."""
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.live import Live, find_plannable
+from tests.service.live import Live, copy_scene, find_plannable, wait_until
 from tests.zenoh_wait import wait_for_subscriber
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -142,3 +143,89 @@ def test_robot_pose_over_zenoh_reaches_the_page_within_a_second(
     assert time.monotonic() - t0 < 1.0
     cx = float(page.get_attribute('#map circle[data-robot="pagebot"]', "cx"))
     assert abs(cx - x) < 1e-6
+
+
+ROOMS = "rooms"
+
+
+@pytest.fixture
+def rooms_page(browser: Any, live: Live, http: httpx.Client) -> Iterator[Any]:
+    """The dashboard on a copy of "small" (scene "rooms", removed afterwards); after the test:
+    no console errors, every request to the live service, a screenshot."""
+    copy_scene(live.store, "small", ROOMS)
+    pg = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    urls: list[str] = []
+    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("request", lambda r: urls.append(r.url))
+    pg.goto(f"{live.base_url}/?scene={ROOMS}")
+    pg.wait_for_selector("#map polygon.room")
+    yield pg
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    pg.screenshot(path=str(SHOTS / "test_room_edit_saved_through_the_page_round_trips.png"))
+    pg.close()
+    wait_until(lambda: live.state.jobs.active_for(ROOMS) is None, 120)
+    http.delete(f"/v1/scenes/{ROOMS}")
+    assert not errors, errors
+    outside = [u for u in urls if not u.startswith(live.base_url + "/") and u != "data:,"]
+    assert not outside, outside
+
+
+def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: httpx.Client) -> None:
+    pg = rooms_page
+    layout = http.get(f"/v1/scenes/{ROOMS}/regions.json").json()
+    drawn = pg.eval_on_selector_all(
+        "#map polygon.room", "els => els.map(e => JSON.parse(e.dataset.polygon))"
+    )
+    assert drawn == [r["polygon"] for r in layout["regions"]]
+    room = layout["regions"][0]
+    poly = room["polygon"]
+    cx, cy = (sum(p[0] for p in poly) / len(poly), sum(p[1] for p in poly) / len(poly))
+    pg.check("#rooms-edit")
+    pg.mouse.click(*world_to_screen(pg, cx, cy))
+    selected = f'#map polygon.room.selected[data-region-id="{room["id"]}"]'
+    pg.wait_for_selector(selected)
+    handles = f'#map circle.handle[data-region-id="{room["id"]}"]'
+    assert pg.locator(handles).count() == len(poly)
+    pg.fill("#room-name", "reading room")
+    pg.click("#room-rename")
+    # drag vertex 0 outwards by 0.3 m in x and y
+    x, y = poly[0]
+    tx, ty = x + (0.3 if x > cx else -0.3), y + (0.3 if y > cy else -0.3)
+    pg.mouse.move(*world_to_screen(pg, x, y))
+    pg.mouse.down()
+    pg.mouse.move(*world_to_screen(pg, tx, ty), steps=6)
+    pg.mouse.up()
+    # add a vertex: double-click just inside the middle of edge 1-2
+    (x1, y1), (x2, y2) = poly[1], poly[2]
+    mx, my = (x1 + x2) / 2, (y1 + y2) / 2
+    pg.mouse.dblclick(*world_to_screen(pg, mx + 0.05 * (cx - mx), my + 0.05 * (cy - my)))
+    pg.wait_for_function(
+        f"document.querySelectorAll('{handles}').length === {len(poly) + 1}", timeout=5000
+    )
+    edited = json.loads(pg.get_attribute(selected, "data-polygon"))
+    assert pg.get_attribute(selected, "data-label") == "reading room"
+    metres_per_px = pg.evaluate(
+        "() => document.querySelector('#map').viewBox.baseVal.width / "
+        "document.querySelector('#map').clientWidth"
+    )
+    assert abs(edited[0][0] - tx) < 2 * metres_per_px and abs(edited[0][1] - ty) < 2 * metres_per_px
+    assert edited[1] == poly[1] and edited[3:] == poly[2:]
+    pg.fill("#rooms-seconds", "1")
+    pg.click("#rooms-save")
+    pg.wait_for_function("document.body.dataset.roomsSaved !== undefined")
+    saved = http.get(f"/v1/scenes/{ROOMS}/regions.json").json()
+    assert saved["regions"][0]["label"] == "reading room"
+    assert saved["regions"][0]["polygon"] == edited
+    assert [r["polygon"] for r in saved["regions"][1:]] == drawn[1:]
+    # the rebuild's progress shows on the page; once it is done the page shows the rebuilt scene
+    pg.wait_for_selector(".job[data-job-id]")
+    pg.wait_for_function(
+        "[...document.querySelectorAll('.job')].some(j => j.textContent.includes('succeeded'))",
+        timeout=120_000,
+    )
+    pg.wait_for_function(
+        "document.querySelector('#map polygon.room[data-label=\"reading room\"]') !== null"
+    )
+    assert "reading room" in http.get(f"/v1/scenes/{ROOMS}").json()["region_labels"]

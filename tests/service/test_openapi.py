@@ -52,3 +52,24 @@ def test_check_mode(tmp_path: Path) -> None:
     assert main([str(tmp_path), "--check"]) == 1  # empty dir: stale
     assert main([str(tmp_path)]) == 0
     assert main([str(tmp_path), "--check"]) == 0
+
+
+def test_every_operation_has_a_stable_readable_id() -> None:
+    """operationIds are the handlers' names in lower camel case (generated clients get
+    ``planRoute``, not ``plan_route_v1_scenes__scene_id__plan_post``), unique."""
+    import re
+
+    doc = json.loads((OPENAPI_DIR / "openapi.json").read_text())
+    ids = [op["operationId"] for item in doc["paths"].values() for op in item.values()]
+    assert len(ids) == len(set(ids)), sorted(ids)
+    assert all(re.fullmatch(r"[a-z]+(?:[A-Z0-9][a-z0-9]*)*", i) for i in ids), ids
+    by_route = {
+        (path, method): op["operationId"]
+        for path, item in doc["paths"].items()
+        for method, op in item.items()
+    }
+    assert by_route[("/v1/scenes/{scene_id}/regions", "post")] == "inferRegions"
+    assert by_route[("/v1/scenes/{scene_id}/plan", "post")] == "planRoute"
+    assert by_route[("/v1/scenes/{scene_id}/localize", "post")] == "localize"
+    assert by_route[("/v1/scenes/{scene_id}/regions.json", "get")] == "readRegionLayout"
+    assert by_route[("/v1/scenes/{scene_id}/regions.json", "put")] == "saveRegionLayout"

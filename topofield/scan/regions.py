@@ -17,7 +17,7 @@ from matplotlib.path import Path as MplPath
 from topofield.errors import ScanFormatError
 from topofield.scan._files import JsonFile
 
-__all__ = ["HOME_ROOM_TYPES", "Region", "RegionLayout"]
+__all__ = ["HOME_ROOM_TYPES", "MIN_REGION_AREA", "Region", "RegionLayout", "polygon_problems"]
 
 HOME_ROOM_TYPES: tuple[str, ...] = (
     "living room",
@@ -31,6 +31,68 @@ HOME_ROOM_TYPES: tuple[str, ...] = (
 )
 """The room types of a home that the project names regions with (the synthetic apartment draws
 from them; the edge prior compares against them)."""
+
+MIN_REGION_AREA = 1e-4
+"""Smallest area of a region polygon that is not degenerate, square metres (1 cm x 1 cm)."""
+
+
+def _orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Twice the signed area of the triangles (p, q, r), row-wise: > 0 counter-clockwise."""
+    return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+
+
+def polygon_problems(polygon: np.ndarray, min_area: float = MIN_REGION_AREA) -> list[str]:
+    """Why ``polygon`` is not a simple polygon (empty: it is one).
+
+    Checks: (K >= 3, 2) finite vertices; no two consecutive vertices equal (the closing edge
+    included); area >= ``min_area`` (square metres); no two edges that are not neighbours
+    cross or touch (a vertex on another edge, collinear overlaps). Pairwise over the edges,
+    vectorised: K = 1000 is about 0.5 M pairs.
+    """
+    poly = np.asarray(polygon, dtype=np.float64)
+    if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+        return [f"a polygon needs at least 3 (x, y) vertices, got shape {poly.shape}"]
+    if not np.all(np.isfinite(poly)):
+        return ["the polygon holds NaN or infinite coordinates"]
+    k = len(poly)
+    nxt = np.roll(poly, -1, axis=0)
+    scale = max(float(np.ptp(poly, axis=0).max()), 1e-9)
+    eps = 1e-12 * scale * scale  # orientation tolerance, m^2 (rounding of the products)
+    out: list[str] = []
+    same = np.flatnonzero(np.all(np.abs(nxt - poly) <= 1e-9 * scale, axis=1))
+    if same.size:
+        out.append(f"vertices {int(same[0])} and {int((same[0] + 1) % k)} coincide")
+    if out:
+        return out
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    degenerate = f"the polygon is degenerate (area {area:.3g} m^2 < {min_area:g})"
+    if k == 3:
+        return [degenerate] if area < min_area else []
+    i, j = np.triu_indices(k, k=2)  # edges i (poly[i] -> poly[i+1]) and j, not neighbours
+    keep = ~((i == 0) & (j == k - 1))
+    i, j = i[keep], j[keep]
+    p1, p2, q1, q2 = poly[i], nxt[i], poly[j], nxt[j]
+    d1, d2 = _orient(q1, q2, p1), _orient(q1, q2, p2)
+    d3, d4 = _orient(p1, p2, q1), _orient(p1, p2, q2)
+    proper = (d1 * d2 < 0) & (d3 * d4 < 0) & (np.abs(d1) > eps) & (np.abs(d2) > eps)
+    proper &= (np.abs(d3) > eps) & (np.abs(d4) > eps)
+
+    def on(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+        # c on the segment a-b: collinear (|d| <= eps) and inside its box
+        lo, hi = np.minimum(a, b) - 1e-9 * scale, np.maximum(a, b) + 1e-9 * scale
+        return (np.abs(d) <= eps) & np.all((c >= lo) & (c <= hi), axis=1)
+
+    touch = on(q1, q2, p1, d1) | on(q1, q2, p2, d2) | on(p1, p2, q1, d3) | on(p1, p2, q2, d4)
+    bad = np.flatnonzero(proper | touch)
+    if bad.size:
+        a, b = int(i[bad[0]]), int(j[bad[0]])
+        out.append(
+            f"the polygon intersects itself: edge {a}-{(a + 1) % k} meets edge {b}-{(b + 1) % k}"
+        )
+    if area < min_area:
+        out.append(degenerate)
+    return out
 
 
 @dataclass(frozen=True)
@@ -167,6 +229,18 @@ class RegionLayout(JsonFile):
         out = np.full(len(ids), -1, dtype=np.int64)
         for rid, li in lut.items():
             out[ids == rid] = li
+        return out
+
+    def problems(self, min_area: float = MIN_REGION_AREA) -> list[str]:
+        """What keeps this layout from being a set of simple, non-degenerate rooms (empty:
+        none): each polygon's :func:`polygon_problems`, and z ranges with ``z_min >= z_max``.
+        Overlapping rooms are allowed (the first one listed wins)."""
+        out: list[str] = []
+        for r in self.regions:
+            where = f"region {r.id} ({r.label})"
+            out += [f"{where}: {p}" for p in polygon_problems(r.polygon, min_area)]
+            if r.z_min is not None and r.z_max is not None and r.z_min >= r.z_max:
+                out.append(f"{where}: z_min {r.z_min} is not below z_max {r.z_max}")
         return out
 
     # --- io -----------------------------------------------------------------------------------

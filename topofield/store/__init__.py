@@ -11,7 +11,9 @@ from topofield.store.scene_bundle import (
     SceneParts,
     read_changes,
     read_manifest,
+    read_regions,
     read_scene_parts,
+    write_regions,
     write_scene,
     write_topomap,
 )
@@ -30,4 +32,6 @@ __all__ = [
     "write_scene",
     "read_changes",
     "write_topomap",
+    "read_regions",
+    "write_regions",
 ]

@@ -13,6 +13,8 @@ and the service call its functions. On disk (``<store>/<scene_id>/``, written at
     occupancy.png       the occupancy grid at robot height (255 free, 0 occupied, 128 unknown)
     occupancy.json      its origin, resolution and size
     changes.json        the latest map change records (bounded history; see write_topomap)
+    regions.json        the region layout the scene was built with (the scan's, a proposed one,
+                        or one edited since: see write_regions), in the scan's regions.json form
 
 A map update replaces ``topomap.json`` (and ``changes.json``) alone (a new revision; the other
 files are copied).
@@ -35,6 +37,7 @@ if TYPE_CHECKING:
     from topofield.query.index import QueryIndex
     from topofield.query.vocab import Vocabulary
     from topofield.scan.occupancy import OccupancyGrid
+    from topofield.scan.regions import RegionLayout
     from topofield.topomap.schema import TopoMap
 
 __all__ = [
@@ -44,6 +47,7 @@ __all__ = [
     "INDEX_FILE",
     "OCCUPANCY_JSON_FILE",
     "OCCUPANCY_PNG_FILE",
+    "REGIONS_FILE",
     "TOPOMAP_FILE",
     "VOCAB_FILE",
     "BuildRecord",
@@ -52,7 +56,9 @@ __all__ = [
     "SceneParts",
     "read_changes",
     "read_manifest",
+    "read_regions",
     "read_scene_parts",
+    "write_regions",
     "write_scene",
     "write_topomap",
 ]
@@ -64,6 +70,7 @@ TOPOMAP_FILE = "topomap.json"
 OCCUPANCY_PNG_FILE = "occupancy.png"
 OCCUPANCY_JSON_FILE = "occupancy.json"
 CHANGES_FILE = "changes.json"
+REGIONS_FILE = "regions.json"
 MAX_CHANGE_RECORDS = 64
 """Change records a bundle keeps (older ones are dropped: "too old, fetch the whole map")."""
 
@@ -175,6 +182,8 @@ class SceneParts:
     vocab: Vocabulary
     topomap: TopoMap | None
     occupancy: OccupancyGrid | None
+    regions: RegionLayout | None = None
+    """The region layout the field was trained with (None: none, e.g. the baseline)."""
 
 
 def write_scene(
@@ -195,7 +204,36 @@ def write_scene(
     if parts.occupancy is not None:
         files[OCCUPANCY_PNG_FILE] = parts.occupancy.to_png_bytes()
         files[OCCUPANCY_JSON_FILE] = json.dumps(parts.occupancy.meta(), indent=1).encode()
+    if parts.regions is not None:
+        files[REGIONS_FILE] = _layout_bytes(parts.regions)
     return store.write(scene_id, files, manifest.content())
+
+
+def _layout_bytes(layout: RegionLayout) -> bytes:
+    return json.dumps(layout.to_dict(), indent=1).encode()
+
+
+def read_regions(bundle: SceneBundle) -> RegionLayout | None:
+    """The bundle's region layout (None: it keeps none; bundles written before layouts were
+    stored, or built without one). Raises :class:`BundleError` when the file is malformed."""
+    from topofield.errors import ScanFormatError
+    from topofield.scan.regions import RegionLayout
+
+    if not bundle.has(REGIONS_FILE):
+        return None
+    try:
+        return RegionLayout.from_dict(bundle.read_json(REGIONS_FILE), REGIONS_FILE)
+    except ScanFormatError as exc:
+        raise BundleError(f"scene {bundle.scene_id}: {exc}") from exc
+
+
+def write_regions(store: SceneStore, scene_id: str, layout: RegionLayout) -> SceneBundle:
+    """A new revision of the bundle with ``layout`` as its ``regions.json`` (the rest copied,
+    atomically). The field and the map still are those of the layout they were built with
+    until a rebuild; the manifest's ``regions_pending`` says so (a rebuild drops it)."""
+    return store.update_files(
+        scene_id, {REGIONS_FILE: _layout_bytes(layout)}, {"regions_pending": True}
+    )
 
 
 def read_scene_parts(
