@@ -201,13 +201,11 @@ export function installRooms(ctx) {
         t.textContent = r.label;
       }
       if (editing() && r.id === rooms.selected) {
-        poly.addEventListener("dblclick", (evt) => { evt.stopPropagation(); addVertex(r, toWorld(evt)); });
         r.polygon.forEach(([x, y], i) => {
           const h = el("circle", { cx: x, cy: -y, r: 0.09, class: "handle" }, top);
           h.dataset.regionId = String(r.id);
           h.dataset.vertexIndex = String(i);
           h.addEventListener("pointerdown", (evt) => startDrag(evt, r, i));
-          h.addEventListener("dblclick", (evt) => { evt.stopPropagation(); removeVertex(r, i); });
         });
       }
     }
@@ -220,13 +218,29 @@ export function installRooms(ctx) {
 
   function startDrag(evt, r, i) {
     evt.stopPropagation(); evt.preventDefault();
-    const move = (e) => { r.polygon[i] = toWorld(e); mark(); draw(); };
+    const x0 = evt.clientX, y0 = evt.clientY;
+    let moved = false;
+    const move = (e) => {
+      moved = moved || Math.abs(e.clientX - x0) + Math.abs(e.clientY - y0) > 2;
+      if (moved) { r.polygon[i] = toWorld(e); mark(); draw(); }
+    };
     const up = (e) => {
       window.removeEventListener("pointermove", move); window.removeEventListener("pointerup", up);
-      r.polygon[i] = toWorld(e); mark(); draw(); panel();
+      if (moved) { r.polygon[i] = toWorld(e); mark(); draw(); panel(); }
     };
     window.addEventListener("pointermove", move);
     window.addEventListener("pointerup", up);
+  }
+
+  function distanceToBoundary(poly, [x, y]) {
+    let best = Infinity;
+    poly.forEach((a, i) => {
+      const b = poly[(i + 1) % poly.length];
+      const dx = b[0] - a[0], dy = b[1] - a[1];
+      const t = Math.max(0, Math.min(1, ((x - a[0]) * dx + (y - a[1]) * dy) / (dx * dx + dy * dy || 1)));
+      best = Math.min(best, Math.hypot(a[0] + t * dx - x, a[1] + t * dy - y));
+    });
+    return best;
   }
 
   function addVertex(r, [x, y]) {
@@ -313,6 +327,15 @@ export function installRooms(ctx) {
     } catch (e) { say(e.message, true); }
   }
 
+  // double-click inside the selected room or near its walls (whatever is drawn there: an
+  // entrance, an object) adds a vertex on the nearest edge; on a vertex it removes it
+  document.querySelector("#map").addEventListener("dblclick", (evt) => {
+    if (!editing() || rooms.selected === null) return;
+    const r = region(rooms.selected), p = toWorld(evt);
+    const onVertex = r.polygon.findIndex(([x, y]) => Math.hypot(x - p[0], y - p[1]) < 0.14);
+    if (onVertex >= 0) removeVertex(r, onVertex);
+    else if (contains(r.polygon, p) || distanceToBoundary(r.polygon, p) < 0.3) addVertex(r, p);
+  });
   $("#rooms-edit").addEventListener("change", () => { rooms.tool = null; rooms.line = []; draw(); panel(); });
   $("#room-rename").addEventListener("click", () => {
     const r = region(rooms.selected), name = $("#room-name").value.trim();

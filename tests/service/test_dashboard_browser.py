@@ -202,7 +202,9 @@ def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: htt
     mx, my = (x1 + x2) / 2, (y1 + y2) / 2
     pg.mouse.dblclick(*world_to_screen(pg, mx + 0.05 * (cx - mx), my + 0.05 * (cy - my)))
     pg.wait_for_function(
-        f"document.querySelectorAll('{handles}').length === {len(poly) + 1}", timeout=5000
+        "([sel, n]) => document.querySelectorAll(sel).length === n",
+        arg=[handles, len(poly) + 1],
+        timeout=5000,
     )
     edited = json.loads(pg.get_attribute(selected, "data-polygon"))
     assert pg.get_attribute(selected, "data-label") == "reading room"
@@ -214,7 +216,7 @@ def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: htt
     assert edited[1] == poly[1] and edited[3:] == poly[2:]
     pg.fill("#rooms-seconds", "1")
     pg.click("#rooms-save")
-    pg.wait_for_function("document.body.dataset.roomsSaved !== undefined")
+    pg.wait_for_function("() => document.body.dataset.roomsSaved !== undefined")
     saved = http.get(f"/v1/scenes/{ROOMS}/regions.json").json()
     assert saved["regions"][0]["label"] == "reading room"
     assert saved["regions"][0]["polygon"] == edited
@@ -222,10 +224,84 @@ def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: htt
     # the rebuild's progress shows on the page; once it is done the page shows the rebuilt scene
     pg.wait_for_selector(".job[data-job-id]")
     pg.wait_for_function(
-        "[...document.querySelectorAll('.job')].some(j => j.textContent.includes('succeeded'))",
+        "() => [...document.querySelectorAll('.job')]"
+        ".some(j => j.textContent.includes('succeeded'))",
         timeout=120_000,
     )
-    pg.wait_for_function(
-        "document.querySelector('#map polygon.room[data-label=\"reading room\"]') !== null"
-    )
+    pg.wait_for_selector('#map polygon.room[data-label="reading room"]')
     assert "reading room" in http.get(f"/v1/scenes/{ROOMS}").json()["region_labels"]
+
+
+def shoelace(poly: list[list[float]]) -> float:
+    return 0.5 * abs(
+        sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True))
+    )
+
+
+def adjacent_pair(regions: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Two rooms whose bounding boxes share a stretch of wall."""
+
+    def box(r: dict[str, Any]) -> tuple[float, float, float, float]:
+        xs, ys = [p[0] for p in r["polygon"]], [p[1] for p in r["polygon"]]
+        return min(xs), min(ys), max(xs), max(ys)
+
+    for i, a in enumerate(regions):
+        for b in regions[i + 1 :]:
+            (ax0, ay0, ax1, ay1), (bx0, by0, bx1, by1) = box(a), box(b)
+            wall_x = min(abs(ax1 - bx0), abs(bx1 - ax0)) < 1e-9
+            wall_y = min(abs(ay1 - by0), abs(by1 - ay0)) < 1e-9
+            if (wall_x and min(ay1, by1) - max(ay0, by0) > 0.5) or (
+                wall_y and min(ax1, bx1) - max(ax0, bx0) > 0.5
+            ):
+                return a, b
+    raise AssertionError("no two rooms of the test scene share a wall")
+
+
+def test_rooms_merge_and_split_on_the_page(page: Any, http: httpx.Client) -> None:
+    """Merge two rooms that share a wall (the union: their areas add up), then split the
+    merged room by a line (the two parts' areas add up to it). Nothing is saved."""
+    layout = http.get("/v1/scenes/small/regions.json").json()
+    n = len(layout["regions"])
+    a, b = adjacent_pair(layout["regions"])
+
+    def centre(r: dict[str, Any]) -> tuple[float, float]:
+        p = r["polygon"]
+        return sum(v[0] for v in p) / len(p), sum(v[1] for v in p) / len(p)
+
+    def polygons() -> dict[int, list[list[float]]]:
+        return {
+            int(k): v
+            for k, v in page.eval_on_selector_all(
+                "#map polygon.room",
+                "els => els.map(e => [e.dataset.regionId, JSON.parse(e.dataset.polygon)])",
+            )
+        }
+
+    page.wait_for_selector("#map polygon.room")
+    page.check("#rooms-edit")
+    page.mouse.click(*world_to_screen(page, *centre(a)))
+    page.wait_for_selector(f'#map polygon.room.selected[data-region-id="{a["id"]}"]')
+    page.click("#room-merge")
+    page.mouse.click(*world_to_screen(page, *centre(b)))
+    page.wait_for_function(
+        "n => document.querySelectorAll('#map polygon.room').length === n", arg=n - 1
+    )
+    merged = polygons()[a["id"]]
+    want = shoelace(a["polygon"]) + shoelace(b["polygon"])
+    assert abs(shoelace(merged) - want) < 1e-9 * want
+    assert b["id"] not in polygons()
+    # split it along a vertical line through its centre
+    xs = [p[0] for p in merged]
+    cx, cy = (min(xs) + max(xs)) / 2, sum(p[1] for p in merged) / len(merged)
+    page.click("#room-split")
+    page.mouse.click(*world_to_screen(page, cx, cy - 0.3))
+    page.mouse.click(*world_to_screen(page, cx, cy + 0.3))
+    page.wait_for_function(
+        "n => document.querySelectorAll('#map polygon.room').length === n", arg=n
+    )
+    parts = polygons()
+    new_id = max(parts)
+    assert new_id not in (r["id"] for r in layout["regions"])
+    halves = shoelace(parts[a["id"]]) + shoelace(parts[new_id])
+    assert abs(halves - want) < 1e-6 * want
+    assert page.get_attribute("#rooms-save", "disabled") is None  # an unsaved edit
