@@ -2,7 +2,8 @@
 Python package; no browser is downloaded) against the live service: the page loads with no
 console errors and no request leaving loopback, draws one element per map vertex, answers a
 click with the region the API gives for that point, draws a text query's clusters and a
-plan's waypoints, and shows a robot pose put over zenoh within 1 s. Each test saves a
+plan's waypoints, shows a robot pose put over zenoh within 1 s, and saves a room edited on the
+map (renamed, a vertex dragged, one added) to ``regions.json`` and rebuilds the scene with it. Each test saves a
 screenshot under ``build/screenshots/``."""
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.live import Live, find_plannable
+from tests.service.live import Live, copy_scene, find_plannable, wait_until
 from tests.zenoh_wait import wait_for_subscriber
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -145,3 +146,165 @@ def test_robot_pose_over_zenoh_reaches_the_page_within_a_second(
     print(f"robot pose -> page: {(time.monotonic() - t0) * 1e3:.0f} ms")
     cx = float(page.get_attribute('#map circle[data-robot="pagebot"]', "cx"))
     assert abs(cx - x) < 1e-6
+
+
+ROOMS = "rooms"
+
+
+@pytest.fixture
+def rooms_page(browser: Any, live: Live, http: httpx.Client) -> Iterator[Any]:
+    """The dashboard on a copy of "small" (scene "rooms", removed afterwards); after the test:
+    no console errors, every request to the live service, a screenshot."""
+    copy_scene(live.store, "small", ROOMS)
+    pg = browser.new_page(viewport={"width": 1400, "height": 850})
+    errors: list[str] = []
+    urls: list[str] = []
+    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.on("request", lambda r: urls.append(r.url))
+    pg.goto(f"{live.base_url}/?scene={ROOMS}")
+    pg.wait_for_selector("#map polygon.room")
+    yield pg
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    pg.screenshot(path=str(SHOTS / "test_room_edit_saved_through_the_page_round_trips.png"))
+    pg.close()
+    wait_until(lambda: live.state.jobs.active_for(ROOMS) is None, 120)
+    http.delete(f"/v1/scenes/{ROOMS}")
+    assert not errors, errors
+    outside = [u for u in urls if not u.startswith(live.base_url + "/") and u != "data:,"]
+    assert not outside, outside
+
+
+def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: httpx.Client) -> None:
+    pg = rooms_page
+    layout = http.get(f"/v1/scenes/{ROOMS}/regions.json").json()
+    drawn = pg.eval_on_selector_all(
+        "#map polygon.room", "els => els.map(e => JSON.parse(e.dataset.polygon))"
+    )
+    assert drawn == [r["polygon"] for r in layout["regions"]]
+    room = layout["regions"][0]
+    poly = room["polygon"]
+    cx, cy = (sum(p[0] for p in poly) / len(poly), sum(p[1] for p in poly) / len(poly))
+    pg.check("#rooms-edit")
+    pg.mouse.click(*world_to_screen(pg, cx, cy))
+    selected = f'#map polygon.room.selected[data-region-id="{room["id"]}"]'
+    pg.wait_for_selector(selected)
+    handles = f'#map circle.handle[data-region-id="{room["id"]}"]'
+    assert pg.locator(handles).count() == len(poly)
+    pg.fill("#room-name", "reading room")
+    pg.click("#room-rename")
+    # drag vertex 0 outwards by 0.3 m in x and y
+    x, y = poly[0]
+    tx, ty = x + (0.3 if x > cx else -0.3), y + (0.3 if y > cy else -0.3)
+    pg.mouse.move(*world_to_screen(pg, x, y))
+    pg.mouse.down()
+    pg.mouse.move(*world_to_screen(pg, tx, ty), steps=6)
+    pg.mouse.up()
+    # add a vertex: double-click just inside the middle of edge 1-2
+    (x1, y1), (x2, y2) = poly[1], poly[2]
+    mx, my = (x1 + x2) / 2, (y1 + y2) / 2
+    pg.mouse.dblclick(*world_to_screen(pg, mx + 0.05 * (cx - mx), my + 0.05 * (cy - my)))
+    pg.wait_for_function(
+        "([sel, n]) => document.querySelectorAll(sel).length === n",
+        arg=[handles, len(poly) + 1],
+        timeout=5000,
+    )
+    edited = json.loads(pg.get_attribute(selected, "data-polygon"))
+    assert pg.get_attribute(selected, "data-label") == "reading room"
+    metres_per_px = pg.evaluate(
+        "() => document.querySelector('#map').viewBox.baseVal.width / "
+        "document.querySelector('#map').clientWidth"
+    )
+    assert abs(edited[0][0] - tx) < 2 * metres_per_px and abs(edited[0][1] - ty) < 2 * metres_per_px
+    assert edited[1] == poly[1] and edited[3:] == poly[2:]
+    pg.fill("#rooms-seconds", "1")
+    pg.click("#rooms-save")
+    pg.wait_for_function("() => document.body.dataset.roomsSaved !== undefined")
+    saved = http.get(f"/v1/scenes/{ROOMS}/regions.json").json()
+    assert saved["regions"][0]["label"] == "reading room"
+    assert saved["regions"][0]["polygon"] == edited
+    assert [r["polygon"] for r in saved["regions"][1:]] == drawn[1:]
+    # the rebuild's progress shows on the page; once it is done the page shows the rebuilt scene
+    pg.wait_for_selector(".job[data-job-id]")
+    pg.wait_for_function(
+        "() => [...document.querySelectorAll('.job')]"
+        ".some(j => j.textContent.includes('succeeded'))",
+        timeout=120_000,
+    )
+    pg.wait_for_selector('#map polygon.room[data-label="reading room"]')
+    assert "reading room" in http.get(f"/v1/scenes/{ROOMS}").json()["region_labels"]
+
+
+def shoelace(poly: list[list[float]]) -> float:
+    return 0.5 * abs(
+        sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True))
+    )
+
+
+def adjacent_pair(regions: list[dict[str, Any]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Two rooms whose bounding boxes share a stretch of wall."""
+
+    def box(r: dict[str, Any]) -> tuple[float, float, float, float]:
+        xs, ys = [p[0] for p in r["polygon"]], [p[1] for p in r["polygon"]]
+        return min(xs), min(ys), max(xs), max(ys)
+
+    for i, a in enumerate(regions):
+        for b in regions[i + 1 :]:
+            (ax0, ay0, ax1, ay1), (bx0, by0, bx1, by1) = box(a), box(b)
+            wall_x = min(abs(ax1 - bx0), abs(bx1 - ax0)) < 1e-9
+            wall_y = min(abs(ay1 - by0), abs(by1 - ay0)) < 1e-9
+            if (wall_x and min(ay1, by1) - max(ay0, by0) > 0.5) or (
+                wall_y and min(ax1, bx1) - max(ax0, bx0) > 0.5
+            ):
+                return a, b
+    raise AssertionError("no two rooms of the test scene share a wall")
+
+
+def test_rooms_merge_and_split_on_the_page(page: Any, http: httpx.Client) -> None:
+    """Merge two rooms that share a wall (the union: their areas add up), then split the
+    merged room by a line (the two parts' areas add up to it). Nothing is saved."""
+    layout = http.get("/v1/scenes/small/regions.json").json()
+    n = len(layout["regions"])
+    a, b = adjacent_pair(layout["regions"])
+
+    def centre(r: dict[str, Any]) -> tuple[float, float]:
+        p = r["polygon"]
+        return sum(v[0] for v in p) / len(p), sum(v[1] for v in p) / len(p)
+
+    def polygons() -> dict[int, list[list[float]]]:
+        return {
+            int(k): v
+            for k, v in page.eval_on_selector_all(
+                "#map polygon.room",
+                "els => els.map(e => [e.dataset.regionId, JSON.parse(e.dataset.polygon)])",
+            )
+        }
+
+    page.wait_for_selector("#map polygon.room")
+    page.check("#rooms-edit")
+    page.mouse.click(*world_to_screen(page, *centre(a)))
+    page.wait_for_selector(f'#map polygon.room.selected[data-region-id="{a["id"]}"]')
+    page.click("#room-merge")
+    page.mouse.click(*world_to_screen(page, *centre(b)))
+    page.wait_for_function(
+        "n => document.querySelectorAll('#map polygon.room').length === n", arg=n - 1
+    )
+    merged = polygons()[a["id"]]
+    want = shoelace(a["polygon"]) + shoelace(b["polygon"])
+    assert abs(shoelace(merged) - want) < 1e-9 * want
+    assert b["id"] not in polygons()
+    # split it along a vertical line through its centre
+    xs = [p[0] for p in merged]
+    cx, cy = (min(xs) + max(xs)) / 2, sum(p[1] for p in merged) / len(merged)
+    page.click("#room-split")
+    page.mouse.click(*world_to_screen(page, cx, cy - 0.3))
+    page.mouse.click(*world_to_screen(page, cx, cy + 0.3))
+    page.wait_for_function(
+        "n => document.querySelectorAll('#map polygon.room').length === n", arg=n
+    )
+    parts = polygons()
+    new_id = max(parts)
+    assert new_id not in (r["id"] for r in layout["regions"])
+    halves = shoelace(parts[a["id"]]) + shoelace(parts[new_id])
+    assert abs(halves - want) < 1e-6 * want
+    assert page.get_attribute("#rooms-save", "disabled") is None  # an unsaved edit
