@@ -8,7 +8,14 @@ text        ``"clip"``                               :class:`ClipEncoder` (text 
 image       ``"appearance"`` (default, weight-free)  :class:`AppearanceEncoder`
 image       ``"clip"``                               :class:`ClipEncoder`
 detector    ``"annotations"`` (default)              :class:`AnnotationDetector`
+detector    ``"none"``                               :class:`NoDetector`
+detector    ``"geometric"`` (weight-free)            :class:`GeometricDetector`
+detector    ``"owlv2"``, ``"owlvit"``                :class:`OpenVocabDetector`
+detector    ``"grounding-dino"``                     :class:`OpenVocabDetector`
 =========== ======================================== ================================
+
+``"auto"`` is not a registry entry: :func:`~topofield.perception.choice.choose_detector`
+turns it into one of these for a given scan (the build's default).
 
 Keyword arguments go to the factory (``model=``, ``device=``, ``batch_size=``, ``min_score=``...).
 An unknown name raises :class:`~topofield.errors.UnknownNameError` listing the known ones;
@@ -106,6 +113,21 @@ def _no_detector(**kw: Any) -> Detector:
     return NoDetector(**kw)
 
 
+def _geometric(**kw: Any) -> Detector:
+    from topofield.perception.geometric import GeometricDetector
+
+    return GeometricDetector(**kw)
+
+
+def _open_vocab(family: str) -> Any:
+    def factory(**kw: Any) -> Detector:
+        from topofield.perception.openvocab import OpenVocabDetector
+
+        return OpenVocabDetector(family, **kw)  # type: ignore[arg-type]
+
+    return factory
+
+
 TEXT_ENCODERS: Registry[TextEncoder] = Registry("text encoder")
 IMAGE_ENCODERS: Registry[ImageEncoder] = Registry("image encoder")
 DETECTORS: Registry[Detector] = Registry("detector")
@@ -115,6 +137,9 @@ IMAGE_ENCODERS.register("appearance", _appearance)
 IMAGE_ENCODERS.register("clip", _clip)
 DETECTORS.register("annotations", _annotations)
 DETECTORS.register("none", _no_detector)
+DETECTORS.register("geometric", _geometric)
+for _family in ("owlv2", "owlvit", "grounding-dino"):
+    DETECTORS.register(_family, _open_vocab(_family))
 
 
 def get_text_encoder(

@@ -1,0 +1,508 @@
+"""A weight-free, class-agnostic detector from depth alone (registry name ``"geometric"``).
+
+For a scan with no instance masks and no open-vocabulary model on disk. Per frame, on a pixel
+grid of every ``stride``-th pixel, in the world frame (metres, z up):
+
+1. **Structure out.** Per-pixel normals from the back-projected depth. The floor and the
+   ceiling are the lowest up-facing and highest down-facing horizontal planes seen so far (a
+   height histogram); every point within ``floor_band`` / ``ceiling_band`` of them goes.
+   Walls are vertical planes: pixels with a horizontal normal grow into planar patches (same
+   normal, same offset, 3D neighbours); coplanar patches of one frame group, and a group that
+   spans ``wall_min_width`` along the plane and reaches ``wall_min_top`` above the floor is a
+   wall (furniture fronts are narrower or lower). Walls are kept in a registry, so a wall seen
+   close up, too little of it for the test, still goes once it was seen whole from afar; points
+   within ``wall_band`` of a registered wall's plane and span are wall.
+2. **Clusters.** What is left splits into connected pieces: neighbouring pixels whose 3D points
+   lie within ``link_distance`` (grown with depth) are one piece; pieces too small or too large
+   for furniture are dropped. Each piece is one detection, its mask upsampled to the frame.
+3. **Tracks.** A piece's points, in voxels of ``track_voxel``, are compared with the voxels the
+   tracks so far own: it takes the id of the track owning the largest share of its voxels (at
+   least ``match_overlap``), else a new id. Pieces of one frame with the same id merge. The ids
+   are stable across frames and across passes over the same frames (the build's targets, its
+   map, its room naming).
+
+Labels: the class of the vocabulary whose "a photo of a <class>" text is nearest the crop in the
+image encoder's space, accumulated per track, when an encoder that embeds text is given
+(``labeler``, e.g. CLIP); else every detection is ``object``. Every detection scores ``score``.
+
+One instance per scan: the registries (floor, walls, tracks) describe one world.
+:meth:`GeometricDetector.prepare` fills the floor and wall registries from a sample of the scan's
+frames before the first :meth:`~GeometricDetector.detect` (the build does this); without it
+they are learnt along the way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+
+from topofield.errors import InputError
+from topofield.perception.detectors import mask_bbox
+from topofield.perception.protocols import Detection, ImageEncoder, filter_detections
+
+if TYPE_CHECKING:
+    from topofield.scan.frame import Frame
+    from topofield.scan.instances import InstanceTable
+    from topofield.scan.scan import Scan
+
+__all__ = ["GeometricConfig", "GeometricDetector", "UNLABELLED"]
+
+UNLABELLED = "object"
+"""The label of a geometric detection when no image encoder can name it."""
+
+
+@dataclass
+class GeometricConfig:
+    """Parameters of the geometric detector (metres unless stated)."""
+
+    stride: int | None = None
+    """Pixel step of the analysis grid; None: about 200 pixels across (1 at 128 px, 2 at 320)."""
+    max_depth: float = 6.0
+    """Points farther than this are ignored (depth is noisy and objects small there)."""
+    floor_band: float = 0.03
+    """Points up to this above the floor are floor."""
+    ceiling_band: float = 0.05
+    """Points down to this below the ceiling are ceiling."""
+    plane_share: float = 0.03
+    """A horizontal plane is floor / ceiling when it holds this share of a frame's points."""
+    wall_band: float = 0.025
+    """Points within this of a wall's plane are wall (a picture on it stands out by ~3 cm)."""
+    wall_min_width: float = 1.8
+    """A vertical plane this wide in one frame is a wall candidate (a wardrobe is <= 1.6 m)."""
+    wall_min_top: float = 1.55
+    """... and it must reach this high above the floor (a bed's or sofa's side does not)."""
+    link_distance: float = 0.05
+    """Neighbouring pixels whose points are closer than this (or 2.5 grid steps at their depth)
+    are one piece."""
+    min_pixels: int = 60
+    """Smallest piece, in frame pixels."""
+    min_extent: float = 0.06
+    """A piece must be at least this large along some axis."""
+    max_extent: float = 3.2
+    """... and at most this large horizontally (larger: structure the registry missed)."""
+    track_voxel: float = 0.08
+    """Voxel size of the track registry."""
+    match_overlap: float = 0.2
+    """Share of a piece's voxels a track must own for the piece to take its id."""
+    score: float = 0.7
+    """Confidence given to every geometric detection (above the map's 0.6)."""
+    prompt: str = "a photo of a {label}"
+    """Text of each vocabulary class for the labeller."""
+    prepare_frames: int = 40
+    """Frames :meth:`GeometricDetector.prepare` samples from the scan."""
+
+
+@dataclass
+class _Wall:
+    normal: np.ndarray  # (2,) unit, horizontal
+    offset: float  # normal . xy of the plane
+    t_lo: float  # span along the plane's direction (-n_y, n_x)
+    t_hi: float
+
+    @property
+    def tangent(self) -> np.ndarray:
+        return np.array([-self.normal[1], self.normal[0]])
+
+
+@dataclass
+class _Track:
+    id: int
+    votes: np.ndarray | None = None  # (n_classes,) summed similarities
+    frames: set[int] = field(default_factory=set)
+
+
+@dataclass
+class _Analysis:
+    """One frame on the analysis grid."""
+
+    stride: int
+    points: np.ndarray  # (h, w, 3) world
+    valid: np.ndarray  # (h, w)
+    normals: np.ndarray  # (h, w, 3) unit world normals facing the camera, 0 where unknown
+    depth: np.ndarray  # (h, w)
+
+
+def _grid_components(
+    mask: np.ndarray, link_right: np.ndarray, link_down: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Connected pieces of ``mask`` (h, w) along the allowed 4-neighbour links; labels (h, w)
+    0..n-1 inside the mask, -1 outside."""
+    h, w = mask.shape
+    idx = np.arange(h * w).reshape(h, w)
+    right = link_right & mask[:, :-1] & mask[:, 1:]
+    down = link_down & mask[:-1, :] & mask[1:, :]
+    rows = np.concatenate([idx[:, :-1][right], idx[:-1, :][down]])
+    cols = np.concatenate([idx[:, 1:][right], idx[1:, :][down]])
+    graph = sparse.coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(h * w, h * w))
+    _, lab = connected_components(graph, directed=False)
+    lab = lab.reshape(h, w)
+    out = np.full((h, w), -1, np.int64)
+    if mask.any():
+        _, compact = np.unique(lab[mask], return_inverse=True)
+        out[mask] = compact.ravel()
+        return out, int(compact.max()) + 1
+    return out, 0
+
+
+def _links(points: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """4-neighbour links whose 3D gap is below ``limit`` (h, w) of the first pixel."""
+    right = np.linalg.norm(points[:, 1:] - points[:, :-1], axis=-1) < limit[:, :-1]
+    down = np.linalg.norm(points[1:, :] - points[:-1, :], axis=-1) < limit[:-1, :]
+    return right, down
+
+
+class GeometricDetector:
+    """Class-agnostic object instances from depth: structure removed, the rest clustered and
+    tracked (module docstring). A :class:`~topofield.perception.Detector`."""
+
+    name: str = "geometric"
+    per_scan: bool = True
+    """Holds one scan's registries: build a new one per scan (the encoder pool does)."""
+
+    def __init__(
+        self,
+        *,
+        min_score: float = 0.6,
+        labeler: ImageEncoder | None = None,
+        vocabulary: Sequence[str] | None = None,
+        config: GeometricConfig | None = None,
+        device: str = "cpu",
+        **options: object,
+    ) -> None:
+        """Args:
+        min_score: detections below it are dropped (every one scores ``config.score``).
+        labeler: an image encoder with a text tower (``supports_text``) that names the
+            instances from ``vocabulary``; None: every label is ``object``.
+        vocabulary: classes for the labeller (default: the shipped indoor vocabulary).
+        config: the parameters; keyword ``options`` override single fields of it.
+        device: accepted for a uniform factory signature; unused.
+        """
+        cfg = config or GeometricConfig()
+        known = {f.name for f in dataclasses.fields(GeometricConfig)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise InputError(
+                f"unknown option(s) of the geometric detector: {', '.join(unknown)}; "
+                f"known: {', '.join(sorted(known))}"
+            )
+        self.config = dataclasses.replace(cfg, **options)  # type: ignore[arg-type]
+        if not 0.0 <= min_score <= 1.0:
+            raise InputError(f"min_score must be in [0, 1], got {min_score}")
+        if self.config.stride is not None and self.config.stride < 1:
+            raise InputError(f"stride must be >= 1, got {self.config.stride}")
+        self.min_score = float(min_score)
+        self.labeler = labeler if labeler is not None and labeler.supports_text else None
+        self.vocabulary: list[str] = []
+        self._class_emb: np.ndarray | None = None
+        if self.labeler is not None:
+            if vocabulary is None:
+                from topofield.perception.vocabulary import load_vocabulary
+
+                vocabulary = load_vocabulary()
+            self.vocabulary = list(vocabulary)
+            if not self.vocabulary:
+                raise InputError("the geometric detector's labeller needs a non-empty vocabulary")
+            prompts = [self.config.prompt.format(label=c) for c in self.vocabulary]
+            self._class_emb = self.labeler.encode_texts(prompts)  # type: ignore[attr-defined]
+        if self.labeler is not None:
+            self.name = f"geometric+{self.labeler.name}"
+        self._lock = threading.Lock()
+        self._floor: float | None = None
+        self._ceiling: float | None = None
+        self._walls: list[_Wall] = []
+        self._owner: dict[int, int] = {}  # voxel key -> track id
+        self._tracks: dict[int, _Track] = {}
+
+    # --- registries ---------------------------------------------------------------------------
+    @property
+    def floor_z(self) -> float | None:
+        """The floor height found so far, metres (None before any frame)."""
+        return self._floor
+
+    @property
+    def ceiling_z(self) -> float | None:
+        """The ceiling height found so far, metres (None while no ceiling was seen)."""
+        return self._ceiling
+
+    @property
+    def walls(self) -> int:
+        """Number of registered walls."""
+        return len(self._walls)
+
+    @property
+    def tracks(self) -> int:
+        """Number of instance ids handed out."""
+        return len(self._tracks)
+
+    def prepare(self, scan: Scan, frames: Sequence[int] | None = None) -> None:
+        """Learn the floor, the ceiling and the walls from up to ``prepare_frames`` of ``frames``
+        (default: all of the scan's) before detecting."""
+        indices = list(range(len(scan))) if frames is None else [int(i) for i in frames]
+        if not indices:
+            return
+        step = max(1, len(indices) // max(1, self.config.prepare_frames))
+        with self._lock:
+            for frame in scan.frames(indices[::step]):
+                a = self._analyse(frame, scan.depth_range)
+                self._learn_heights(a)
+            for frame in scan.frames(indices[::step]):
+                a = self._analyse(frame, scan.depth_range)
+                self._learn_walls(a, frame.camera_center, self._structure(a))
+
+    # --- per frame ----------------------------------------------------------------------------
+    def _stride(self, width: int) -> int:
+        return self.config.stride or max(1, round(width / 200))
+
+    def _analyse(self, frame: Frame, depth_range: tuple[float, float]) -> _Analysis:
+        s = self._stride(frame.width)
+        k = frame.intrinsics
+        depth = frame.depth[::s, ::s].astype(np.float64)
+        vs, us = np.mgrid[0 : frame.height : s, 0 : frame.width : s]
+        max_depth = min(float(depth_range[1]), self.config.max_depth)
+        valid = np.isfinite(depth) & (depth > depth_range[0]) & (depth <= max_depth)
+        z = np.where(valid, depth, 0.0)
+        cam = np.stack([(us - k.cx) / k.fx * z, (vs - k.cy) / k.fy * z, z], axis=-1)
+        pose = np.asarray(frame.pose, dtype=np.float64)
+        pts = cam @ pose[:3, :3].T + pose[:3, 3]  # (h, w, 3)
+        # normals from central differences, facing the camera
+        n = np.zeros_like(pts)
+        dx = pts[1:-1, 2:] - pts[1:-1, :-2]
+        dy = pts[2:, 1:-1] - pts[:-2, 1:-1]
+        cross = np.cross(dx, dy)
+        norm = np.linalg.norm(cross, axis=-1, keepdims=True)
+        ok = (
+            valid[1:-1, 2:]
+            & valid[1:-1, :-2]
+            & valid[2:, 1:-1]
+            & valid[:-2, 1:-1]
+            & (norm[..., 0] > 1e-12)
+        )
+        # a depth jump across the stencil makes the normal meaningless
+        step = np.maximum(np.linalg.norm(dx, axis=-1), np.linalg.norm(dy, axis=-1))
+        ok &= step < 0.15 * np.maximum(depth[1:-1, 1:-1], 0.3)
+        n[1:-1, 1:-1] = np.where(ok[..., None], cross / np.maximum(norm, 1e-12), 0.0)
+        to_cam = pose[:3, 3] - pts
+        flip = np.sum(n * to_cam, axis=-1) < 0
+        n[flip] *= -1
+        return _Analysis(s, pts, valid, n, depth)
+
+    def _learn_heights(self, a: _Analysis) -> None:
+        """Floor: the lowest 2 cm height bin of up-facing points holding ``plane_share`` of the
+        frame's points; ceiling: the highest of down-facing ones. Kept across frames."""
+        nz = a.normals[..., 2]
+        z = a.points[..., 2]
+        total = max(1, int(a.valid.sum()))
+        for up in (True, False):
+            sel = a.valid & ((nz > 0.9) if up else (nz < -0.9))
+            if sel.sum() < self.config.plane_share * total:
+                continue
+            zs = z[sel]
+            bins = np.floor(zs / 0.02).astype(np.int64)
+            ids, counts = np.unique(bins, return_counts=True)
+            big = ids[counts >= self.config.plane_share * total]
+            if not len(big):
+                continue
+            b = int(big.min() if up else big.max())
+            plane = zs[(bins >= b - 1) & (bins <= b + 1)]
+            h = float(np.median(plane))
+            if up:
+                self._floor = h if self._floor is None else min(self._floor, h)
+            elif self._floor is None or h > self._floor + 1.5:
+                self._ceiling = h if self._ceiling is None else max(self._ceiling, h)
+        if self._floor is None and a.valid.any():
+            self._floor = float(np.percentile(z[a.valid], 1.0))
+
+    def _structure(self, a: _Analysis) -> np.ndarray:
+        """(h, w) bool: floor, ceiling and registered walls."""
+        z = a.points[..., 2]
+        out = np.zeros(a.valid.shape, bool)
+        if self._floor is not None:
+            out |= z < self._floor + self.config.floor_band
+        if self._ceiling is not None:
+            out |= z > self._ceiling - self.config.ceiling_band
+        xy = a.points[..., :2]
+        for wall in self._walls:
+            off = np.abs(xy @ wall.normal - wall.offset)
+            t = xy @ wall.tangent
+            out |= (off < self.config.wall_band) & (t > wall.t_lo - 0.15) & (t < wall.t_hi + 0.15)
+        return out & a.valid
+
+    def _learn_walls(self, a: _Analysis, camera: np.ndarray, structure: np.ndarray) -> bool:
+        """Find this frame's walls and add them to the registry; True when one was added."""
+        cfg = self.config
+        n = a.normals
+        nxy = n[..., :2]
+        hn = np.linalg.norm(nxy, axis=-1)
+        vertical = a.valid & ~structure & (np.abs(n[..., 2]) < 0.25) & (hn > 0.5)
+        if vertical.sum() < 20:
+            return False
+        unit = nxy / np.maximum(hn, 1e-9)[..., None]
+        offset = np.sum(unit * a.points[..., :2], axis=-1)
+        limit = self._link_limit(a)
+        near_r, near_d = _links(a.points, limit)
+        right = near_r & (np.sum(unit[:, 1:] * unit[:, :-1], axis=-1) > 0.966)
+        right &= np.abs(offset[:, 1:] - offset[:, :-1]) < 0.04
+        down = near_d & (np.sum(unit[1:] * unit[:-1], axis=-1) > 0.966)
+        down &= np.abs(offset[1:] - offset[:-1]) < 0.04
+        lab, count = _grid_components(vertical, right, down)
+        if count == 0:
+            return False
+        flat = lab[vertical]
+        sizes = np.bincount(flat, minlength=count)
+        patches = []
+        min_px = max(10, cfg.min_pixels // (a.stride * a.stride))
+        pts_v, unit_v = a.points[vertical], unit[vertical]
+        for c in np.flatnonzero(sizes >= min_px):
+            sel = flat == c
+            normal = unit_v[sel].mean(axis=0)
+            normal /= max(np.linalg.norm(normal), 1e-9)
+            p = pts_v[sel]
+            d = float(np.median(p[:, :2] @ normal))
+            t = p[:, :2] @ np.array([-normal[1], normal[0]])
+            patches.append(
+                (normal, d, float(np.percentile(t, 1)), float(np.percentile(t, 99)),
+                 float(np.percentile(p[:, 2], 98)))
+            )
+        # coplanar patches of this frame form one candidate (a wall cut by a door or furniture)
+        added = False
+        used = [False] * len(patches)
+        floor = self._floor if self._floor is not None else 0.0
+        for i, (normal, d, lo, hi, top) in enumerate(patches):
+            if used[i]:
+                continue
+            used[i] = True
+            for j in range(i + 1, len(patches)):
+                n2, d2, lo2, hi2, top2 = patches[j]
+                if not used[j] and normal @ n2 > 0.99 and abs(d - d2) < 0.05:
+                    used[j] = True
+                    lo, hi, top = min(lo, lo2), max(hi, hi2), max(top, top2)
+            if hi - lo >= cfg.wall_min_width and top - floor >= cfg.wall_min_top:
+                self._add_wall(_Wall(normal, d, lo, hi))
+                added = True
+        return added
+
+    def _add_wall(self, wall: _Wall) -> None:
+        for w in self._walls:
+            if w.normal @ wall.normal > 0.996 and abs(w.offset - wall.offset) < 0.05:
+                if wall.t_lo <= w.t_hi + 0.3 and wall.t_hi >= w.t_lo - 0.3:
+                    w.t_lo, w.t_hi = min(w.t_lo, wall.t_lo), max(w.t_hi, wall.t_hi)
+                    return
+        self._walls.append(wall)
+
+    def _link_limit(self, a: _Analysis) -> np.ndarray:
+        """(h, w) largest 3D gap between neighbouring grid points of one surface."""
+        return np.maximum(self.config.link_distance, 0.012 * a.stride * a.depth)
+
+    def _pieces(self, a: _Analysis, structure: np.ndarray) -> tuple[np.ndarray, list[int]]:
+        cfg = self.config
+        keep = a.valid & ~structure
+        right, down = _links(a.points, self._link_limit(a))
+        lab, count = _grid_components(keep, right, down)
+        if count == 0:
+            return lab, []
+        flat = lab[keep]
+        sizes = np.bincount(flat, minlength=count)
+        min_px = max(4, cfg.min_pixels // (a.stride * a.stride))
+        pts = a.points[keep]
+        good = []
+        for c in np.flatnonzero(sizes >= min_px):
+            p = pts[flat == c]
+            ext = np.percentile(p, 98, axis=0) - np.percentile(p, 2, axis=0)
+            if ext.max() < cfg.min_extent or ext[:2].max() > cfg.max_extent:
+                continue
+            good.append(int(c))
+        return lab, good
+
+    def _track(self, points: np.ndarray, frame_index: int) -> int:
+        keys = np.unique(
+            (np.floor(points / self.config.track_voxel).astype(np.int64) + (1 << 20))
+            @ np.array([1 << 42, 1 << 21, 1], dtype=np.int64)
+        ).tolist()
+        owners = Counter(self._owner[k] for k in keys if k in self._owner)
+        tid = None
+        if owners:
+            best, n = owners.most_common(1)[0]
+            if n >= self.config.match_overlap * len(keys):
+                tid = best
+        if tid is None:
+            tid = len(self._tracks) + 1
+            self._tracks[tid] = _Track(tid)
+        for k in keys:
+            self._owner.setdefault(k, tid)
+        self._tracks[tid].frames.add(frame_index)
+        return tid
+
+    def detect(self, frame: Frame, instance_table: InstanceTable | None = None) -> list[Detection]:
+        """The frame's object pieces as detections (``instance_id`` = the track id), largest
+        first; ``instance_table`` is ignored."""
+        if self.config.score < self.min_score:
+            return []
+        with self._lock:
+            a = self._analyse(frame, (0.1, self.config.max_depth))
+            self._learn_heights(a)
+            structure = self._structure(a)
+            if self._learn_walls(a, frame.camera_center, structure):
+                structure = self._structure(a)
+            lab, pieces = self._pieces(a, structure)
+            masks: dict[int, np.ndarray] = {}
+            for c in pieces:
+                sub = lab == c
+                tid = self._track(a.points[sub], frame.index)
+                masks[tid] = masks[tid] | sub if tid in masks else sub
+            full = {tid: self._upsample(frame, a, m) for tid, m in masks.items()}
+            full = {tid: m for tid, m in full.items() if m.any()}
+            labels = self._labels(frame, full)
+        out = [
+            Detection(m, mask_bbox(m), labels[tid], self.config.score, instance_id=tid)
+            for tid, m in full.items()
+        ]
+        return filter_detections(out, self.min_score)
+
+    def _upsample(self, frame: Frame, a: _Analysis, sub: np.ndarray) -> np.ndarray:
+        """A grid mask at frame resolution: each pixel takes its grid cell's membership when its
+        depth agrees with the cell's (edges stay sharp)."""
+        s = a.stride
+        if s == 1:
+            return sub.copy()
+        rows = np.minimum(np.arange(frame.height) // s, sub.shape[0] - 1)
+        cols = np.minimum(np.arange(frame.width) // s, sub.shape[1] - 1)
+        mask = sub[rows[:, None], cols[None, :]]
+        ref = a.depth[rows[:, None], cols[None, :]]
+        d = frame.depth.astype(np.float64)
+        return mask & (np.abs(d - ref) < np.maximum(0.03, 0.03 * ref))
+
+    def _labels(self, frame: Frame, masks: dict[int, np.ndarray]) -> dict[int, str]:
+        if self.labeler is None or self._class_emb is None or not masks:
+            return dict.fromkeys(masks, UNLABELLED)
+        tids = list(masks)
+        crops = []
+        for tid in tids:
+            x0, y0, x1, y1 = mask_bbox(masks[tid])
+            dx, dy = round(0.1 * (x1 - x0)), round(0.1 * (y1 - y0))
+            crops.append(
+                frame.rgb[
+                    max(0, y0 - dy) : min(frame.height, y1 + dy),
+                    max(0, x0 - dx) : min(frame.width, x1 + dx),
+                ].copy()
+            )
+        sims = self.labeler.encode_images(crops) @ self._class_emb.T  # (n, classes)
+        out = {}
+        for tid, s in zip(tids, sims, strict=True):
+            track = self._tracks[tid]
+            track.votes = s.astype(np.float64) if track.votes is None else track.votes + s
+            out[tid] = self.vocabulary[int(np.argmax(track.votes))]
+        return out
+
+    def __repr__(self) -> str:
+        return (
+            f"GeometricDetector(labeler={getattr(self.labeler, 'name', None)!r}, "
+            f"walls={len(self._walls)}, tracks={len(self._tracks)})"
+        )
