@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from topofield.errors import TopoFieldError
+from topofield.errors import InputError, TopoFieldError
 
 __all__ = ["main"]
 
@@ -154,6 +154,50 @@ def _room_types(value: str | None) -> tuple[str, ...] | None:
     return tuple(names)
 
 
+def _add_detector_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--detector-model",
+        default=None,
+        help="open-vocabulary detector: FAMILY=DIR|HUB_ID (family owlv2, owlvit or "
+        "grounding-dino; a hub id must be in the local cache), or DIR|HUB_ID with --detector "
+        "FAMILY; nothing is downloaded",
+    )
+    p.add_argument(
+        "--vocabulary",
+        default="default",
+        help="object classes to detect: 'default' (the shipped indoor vocabulary) or a text "
+        "file, one class a line",
+    )
+
+
+def _detector_config(args: argparse.Namespace, targets) -> None:
+    """--detector-model and --vocabulary into the target config; a bad vocabulary file fails
+    here, before anything is built."""
+    from topofield.perception.choice import AUTO, OPEN_VOCABULARY
+    from topofield.perception.vocabulary import load_vocabulary
+
+    load_vocabulary(args.vocabulary)  # InputError: missing, empty or not text
+    targets.vocabulary = args.vocabulary
+    spec = args.detector_model
+    if not spec:
+        return
+    family, sep, model = spec.partition("=")
+    if sep and family in OPEN_VOCABULARY:
+        if args.detector not in (AUTO, family):
+            raise InputError(f"--detector-model {spec!r} is a {family} model, not {args.detector}")
+        if args.detector == AUTO:
+            targets.detector_options = {"family": family, "model": model}
+        else:
+            targets.detector_options = {"model": model}
+    elif args.detector in OPEN_VOCABULARY:
+        targets.detector_options = {"model": spec}
+    else:
+        raise InputError(
+            f"--detector-model {spec!r}: say which family it is (owlv2=DIR, owlvit=DIR, "
+            "grounding-dino=DIR) or pass --detector owlv2|owlvit|grounding-dino"
+        )
+
+
 def _layout_config(args: argparse.Namespace, source: str):
     from topofield.layout import LayoutConfig, NamingConfig
 
@@ -174,7 +218,15 @@ def _scan_regions(args: argparse.Namespace) -> int:
     targets = TargetConfig(detector=args.detector, image_encoder=args.image_encoder)
     if args.clip_model:
         targets.image_encoder_options = {"model": args.clip_model}
+    _detector_config(args, targets)
+    from topofield.perception.choice import choose_detector
+
+    chosen = choose_detector(scan, targets.detector, targets.detector_options)
+    targets.detector, targets.detector_options = chosen.name, chosen.options
     enc = DEFAULT_POOL.encoders(targets)
+    from topofield.pipeline import prepare_detector
+
+    prepare_detector(enc.detector, scan)
     image = enc.image if getattr(enc.image, "supports_text", False) else None
     proposal = propose_regions(
         scan, _layout_config(args, "auto"), text=enc.text, image=image, detector=enc.detector
@@ -278,8 +330,9 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     )
     rg.add_argument("--png", default=None, help="draw the proposed layout here")
     rg.add_argument(
-        "--detector", default="annotations", help="finds the objects that name the rooms"
+        "--detector", default="auto", help="finds the objects that name the rooms (as in build)"
     )
+    _add_detector_arguments(rg)
     rg.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
     rg.add_argument("--clip-model", default=None)
     rg.add_argument(
@@ -321,6 +374,7 @@ def _build(args: argparse.Namespace) -> int:
     regions = None if args.regions in ("auto", "scan") else args.regions
     scan = open_scan(args.scan, format=args.format, regions=regions, **options)
     targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder, detector=args.detector)
+    _detector_config(args, targets)
     if args.clip_model:
         targets.image_encoder_options = {"model": args.clip_model}
     if args.text_model:
@@ -352,6 +406,9 @@ def _build(args: argparse.Namespace) -> int:
         f"{res.metrics['targets']['points']} target points, {res.metrics['train']['samples_per_second']:.0f} samples/s, "
         f"{res.metrics['topomap']['vertices']} map vertices; bundle {res.bundle.size_bytes / 1e6:.1f} MB at {res.bundle.path}"
     )
+    det = res.metrics.get("detector")
+    if det:
+        print(f"  detector {det['chosen']} ({det['reason']})")
     lay = res.metrics.get("layout")
     if lay:
         names = ", ".join(f"{n['label']} ({n['method']})" for n in lay["names"])
@@ -599,10 +656,13 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
     b.add_argument(
         "--detector",
-        default="annotations",
-        help="object detector by registry name: annotations (the scan's instance masks), none "
-        "(regions only: for bags and .r3d captures, which carry no masks) or a plugin's",
+        default="auto",
+        help="object detector by registry name: auto (default: annotations when the scan has "
+        "instance masks, else the --detector-model open-vocabulary model, else geometric), "
+        "annotations (the scan's instance masks), geometric (weight-free, from depth), owlv2, "
+        "owlvit, grounding-dino (with --detector-model), none (regions only) or a plugin's",
     )
+    _add_detector_arguments(b)
     b.add_argument(
         "--clip-model", default=None, help="CLIP directory or hub id (with --image-encoder clip)"
     )

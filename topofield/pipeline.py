@@ -235,8 +235,16 @@ def layout_stage(
     from topofield.layout import propose_regions
 
     enc = pool.encoders(config.targets, config.device)
+    prepare_detector(enc.detector, scan)
     image = enc.image if getattr(enc.image, "supports_text", False) else None
     return propose_regions(scan, config.layout, text=enc.text, image=image, detector=enc.detector)
+
+
+def prepare_detector(detector: object, scan: Scan, frames: list[int] | None = None) -> None:
+    """Let a detector that learns the scene's structure first (``geometric``) see the scan."""
+    prepare = getattr(detector, "prepare", None)
+    if callable(prepare):
+        prepare(scan, frames)
 
 
 def build_targets_stage(
@@ -246,6 +254,7 @@ def build_targets_stage(
 
     enc = pool.encoders(config.targets, config.device)
     train_frames, test_frames = scan.split(config.targets.frame_step, config.targets.holdout_every)
+    prepare_detector(enc.detector, scan, train_frames)
     targets = build_targets(scan, config.targets, enc, train_frames, progress=report)
     return TargetsResult(enc, targets, train_frames, test_frames)
 
@@ -324,6 +333,12 @@ def evaluate_stage(
     )
 
 
+def _describe(encoders: Encoders, chosen: dict[str, Any]) -> dict[str, dict[str, object]]:
+    out = encoders.describe()
+    out["detector"] = {**out["detector"], **chosen}
+    return out
+
+
 def build_scene(
     scan: Scan,
     scene_id: str,
@@ -338,6 +353,16 @@ def build_scene(
     config = config or BuildConfig()
     pool = pool or DEFAULT_POOL
     stages = StageRunner(f"build of {scene_id}", progress)
+    from topofield.perception.choice import choose_detector
+
+    # "auto" -> the best detector this scan allows; the manifest records the choice
+    chosen = choose_detector(scan, config.targets.detector, config.targets.detector_options)
+    config = dataclasses.replace(
+        config,
+        targets=dataclasses.replace(
+            config.targets, detector=chosen.name, detector_options=chosen.options
+        ),
+    )
 
     truth_scan = scan  # the scan as given: its layout (if any) is ground truth for evaluation
     proposal = None
@@ -370,6 +395,7 @@ def build_scene(
         "targets": {"points": len(t.targets), "megabytes": round(t.targets.nbytes() / 1e6, 2)},
         "index": {"points": len(indexed.index), "megabytes": round(indexed.index.nbytes / 1e6, 2)},
         "topomap": mapped.topomap.counts(),
+        "detector": chosen.record(),
     }
     if proposal is not None:
         metrics["layout"] = {
@@ -396,7 +422,7 @@ def build_scene(
     manifest = SceneManifest(
         mode=config.mode,
         preset=config.preset,
-        encoders=t.encoders.describe(),
+        encoders=_describe(t.encoders, chosen.record()),
         heads=trained.model.head_dims,
         config=BuildRecord(
             build=config.record(),

@@ -356,7 +356,9 @@ class OpenVocabDetector:
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
-    return 1.0 / (1.0 + np.exp(-x))
+    from scipy.special import expit
+
+    return np.asarray(expit(x), dtype=np.float64)
 
 
 def _byte_level_bert_tokenizer(directory: Path) -> Any:
@@ -401,7 +403,7 @@ def save_random_detector(
                 Owlv2ImageProcessorPil,
             )
 
-            config: Any = tf.Owlv2Config(text_config=text, vision_config=vision, projection_dim=16)
+            config: Any = tf.Owlv2Config(text_config=text, vision_config=vision, projection_dim=32)
             model_cls: Any = tf.Owlv2ForObjectDetection
             processor: Any = Owlv2ImageProcessorPil(size={"height": 32, "width": 32})
         else:
@@ -409,7 +411,7 @@ def save_random_detector(
                 OwlViTImageProcessorPil,
             )
 
-            config = tf.OwlViTConfig(text_config=text, vision_config=vision, projection_dim=16)
+            config = tf.OwlViTConfig(text_config=text, vision_config=vision, projection_dim=32)
             model_cls = tf.OwlViTForObjectDetection
             processor = OwlViTImageProcessorPil(
                 size={"height": 32, "width": 32}, crop_size={"height": 32, "width": 32}
@@ -440,7 +442,7 @@ def save_random_detector(
             ),
             d_model=32,
             encoder_layers=1,
-            decoder_layers=1,
+            decoder_layers=2,  # shared box heads need a second layer to tie to
             encoder_ffn_dim=64,
             decoder_ffn_dim=64,
             encoder_attention_heads=2,

@@ -58,9 +58,37 @@ class EncoderPool:
             lambda: get_image_encoder(name, device=device, **options),
         )
 
-    def detector(self, name: str, options: dict[str, Any], min_score: float) -> Detector:
+    def detector(
+        self,
+        name: str,
+        options: dict[str, Any],
+        min_score: float,
+        *,
+        vocabulary: str | None = None,
+        labeler: ImageEncoder | None = None,
+    ) -> Detector:
+        """The detector ``name``; a vocabulary file (``"default"`` or a path) goes to the
+        detectors that take one, ``labeler`` (an image encoder with text) to ``geometric``.
+        Detectors that hold one scan's state (``geometric``) are built anew on every call."""
         from topofield.perception import get_detector
+        from topofield.perception.choice import AUTO, OPEN_VOCABULARY
 
+        if name == AUTO:
+            raise ValueError(
+                "detector 'auto' depends on the scan: resolve it first with "
+                "topofield.perception.choice.choose_detector(scan, ...)"
+            )
+        if name == "geometric":
+            extra: dict[str, Any] = {}
+            if labeler is not None and getattr(labeler, "supports_text", False):
+                from topofield.perception.vocabulary import load_vocabulary
+
+                extra = {"labeler": labeler, "vocabulary": load_vocabulary(vocabulary or "default")}
+            return get_detector(name, min_score=min_score, **options, **extra)
+        if name in OPEN_VOCABULARY and "vocabulary" not in options:
+            from topofield.perception.vocabulary import load_vocabulary
+
+            options = {**options, "vocabulary": load_vocabulary(vocabulary or "default")}
         return self._get(
             "detector",
             name,
@@ -76,7 +104,13 @@ class EncoderPool:
         text = self.text(config.text_encoder, config.text_encoder_options, device)
         image = self.image(config.image_encoder, config.image_encoder_options, device)
         region_text: TextEncoder = image if getattr(image, "supports_text", False) else text  # type: ignore[assignment]
-        detector = self.detector(config.detector, config.detector_options, config.min_score)
+        detector = self.detector(
+            config.detector,
+            config.detector_options,
+            config.min_score,
+            vocabulary=getattr(config, "vocabulary", None),
+            labeler=image,
+        )
         return Encoders(text=text, image=image, region_text=region_text, detector=detector)
 
     def query_encoders(

@@ -36,10 +36,16 @@ class TargetConfig:
     """Registry name of the image encoder (visual head targets): "clip" or "appearance"."""
     image_encoder_options: dict[str, Any] = field(default_factory=dict)
     """Options for the image encoder (e.g. ``{"model": "openai/clip-vit-base-patch32"}``)."""
-    detector: str = "annotations"
-    """Registry name of the detector that yields object masks."""
+    detector: str = "auto"
+    """Registry name of the detector that yields object masks, or "auto": the scan's
+    annotations when it has them, else a configured open-vocabulary model
+    (``detector_options={"family": "owlv2", "model": DIR}``), else "geometric"
+    (:func:`topofield.perception.choice.choose_detector`; a build records what it chose)."""
     detector_options: dict[str, Any] = field(default_factory=dict)
     """Options for the detector."""
+    vocabulary: str = "default"
+    """Object classes of the open-vocabulary detectors and of the geometric detector's labels:
+    "default" (the shipped indoor vocabulary) or a text file, one class a line."""
     min_score: float = 0.3
     """Detections below this confidence are ignored for targets (the map uses 0.6)."""
     min_mask_pixels: int = 20
