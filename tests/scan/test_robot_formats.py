@@ -295,10 +295,11 @@ def test_cli_build_reads_a_bag_directly(
 ) -> None:
     """``topofield build BAG``: the bag is opened by the scan formats (no import step). A bag
     carries neither a region layout nor instance masks: its regions are proposed from the depth
-    (``--regions auto``, the default without a layout), but the default detector needs masks,
-    so the build stops with an error naming ``--detector none``; with it (and a drawn layout, or
-    the proposed one, or ``--regions scan``: an error naming ``--regions``) it builds a scene
-    of regions."""
+    (``--regions auto``, the default without a layout) and the default detector ("auto") finds
+    no masks and no open-vocabulary model, so the geometric detector runs, and the manifest
+    says so. ``--detector annotations`` stops with an error naming ``--detector none``; with
+    ``none`` (and a drawn layout, or the proposed one, or ``--regions scan``: an error naming
+    ``--regions``) it builds a scene of regions."""
     from topofield.cli import main
     from topofield.scene import Scene
     from topofield.store import SceneStore
@@ -306,8 +307,16 @@ def test_cli_build_reads_a_bag_directly(
     store = tmp_path / "store"
     args = ["build", str(bags["ros1"]), "--scene-id", "robot", "--store", str(store)]
     quick = ["--max-seconds", "1", "--no-eval", "--quiet"]
-    assert main([*args, *quick]) == 2
-    assert "--detector none" in capsys.readouterr().err
+    assert main([*args, *quick]) == 0
+    assert "detector geometric (no instance masks" in capsys.readouterr().out
+    geo = Scene.load(SceneStore(store), "robot").manifest
+    assert geo.config.targets["detector"] == "geometric"
+    assert geo.encoders["detector"]["name"] == "geometric"
+    assert geo.metrics["detector"] == {
+        "requested": "auto",
+        "chosen": "geometric",
+        "reason": "no instance masks and no open-vocabulary model configured",
+    }
     assert main([*args, *quick, "--regions", "scan", "--detector", "none"]) == 2
     assert "regions" in capsys.readouterr().err
     assert main([*args, *quick, "--detector", "none"]) == 0
@@ -317,7 +326,7 @@ def test_cli_build_reads_a_bag_directly(
     assert auto.manifest.metrics["layout"]["rooms"] >= 2
     assert all(n["method"] == "none" for n in auto.manifest.metrics["layout"]["names"])
     regions = ["--regions", str(tiny_scan_dir / "regions.json")]
-    assert main([*args, *quick, *regions]) == 2
+    assert main([*args, *quick, *regions, "--detector", "annotations"]) == 2
     assert "no instance mask" in (err := capsys.readouterr().err) and "--detector none" in err
     assert main([*args, *quick, *regions, "--detector", "none"]) == 0
     assert "built scene robot" in capsys.readouterr().out

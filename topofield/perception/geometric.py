@@ -82,8 +82,8 @@ class GeometricConfig:
     link_distance: float = 0.05
     """Neighbouring pixels whose points are closer than this (or 2.5 grid steps at their depth)
     are one piece."""
-    min_pixels: int = 60
-    """Smallest piece, in frame pixels."""
+    min_area: float = 0.0008
+    """Smallest piece, as a share of the frame's pixels (60 pixels at 320 x 240)."""
     min_extent: float = 0.06
     """A piece must be at least this large along some axis."""
     max_extent: float = 3.2
@@ -128,6 +128,7 @@ class _Analysis:
     valid: np.ndarray  # (h, w)
     normals: np.ndarray  # (h, w, 3) unit world normals facing the camera, 0 where unknown
     depth: np.ndarray  # (h, w)
+    focal: float  # pixels, the mean of fx and fy
 
 
 def _grid_components(
@@ -292,7 +293,7 @@ class GeometricDetector:
         to_cam = pose[:3, 3] - pts
         flip = np.sum(n * to_cam, axis=-1) < 0
         n[flip] *= -1
-        return _Analysis(s, pts, valid, n, depth)
+        return _Analysis(s, pts, valid, n, depth, 0.5 * (k.fx + k.fy))
 
     def _learn_heights(self, a: _Analysis) -> None:
         """Floor: the lowest 2 cm height bin of up-facing points holding ``plane_share`` of the
@@ -358,7 +359,7 @@ class GeometricDetector:
         flat = lab[vertical]
         sizes = np.bincount(flat, minlength=count)
         patches = []
-        min_px = max(10, cfg.min_pixels // (a.stride * a.stride))
+        min_px = max(10, self._min_cells(a))
         pts_v, unit_v = a.points[vertical], unit[vertical]
         for c in np.flatnonzero(sizes >= min_px):
             sel = flat == c
@@ -397,9 +398,13 @@ class GeometricDetector:
                     return
         self._walls.append(wall)
 
+    def _min_cells(self, a: _Analysis) -> int:
+        """The smallest piece in grid cells."""
+        return int(self.config.min_area * a.valid.size)
+
     def _link_limit(self, a: _Analysis) -> np.ndarray:
         """(h, w) largest 3D gap between neighbouring grid points of one surface."""
-        return np.maximum(self.config.link_distance, 0.012 * a.stride * a.depth)
+        return np.maximum(self.config.link_distance, 2.5 * a.stride * a.depth / a.focal)
 
     def _pieces(self, a: _Analysis, structure: np.ndarray) -> tuple[np.ndarray, list[int]]:
         cfg = self.config
@@ -410,7 +415,7 @@ class GeometricDetector:
             return lab, []
         flat = lab[keep]
         sizes = np.bincount(flat, minlength=count)
-        min_px = max(4, cfg.min_pixels // (a.stride * a.stride))
+        min_px = max(4, self._min_cells(a))
         pts = a.points[keep]
         good = []
         for c in np.flatnonzero(sizes >= min_px):
