@@ -88,6 +88,10 @@ class GeometricConfig:
     """A piece must be at least this large along some axis."""
     max_extent: float = 3.2
     """... and at most this large horizontally (larger: structure the registry missed)."""
+    slab_min_height: float = 1.0
+    """A flat vertical piece this tall is a piece of wall (a mirror or picture is smaller)."""
+    slab_thickness: float = 0.05
+    """... flat: this thin across its plane."""
     track_voxel: float = 0.08
     """Voxel size of the track registry."""
     match_overlap: float = 0.2
@@ -158,6 +162,14 @@ def _links(points: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarra
     right = np.linalg.norm(points[:, 1:] - points[:, :-1], axis=-1) < limit[:, :-1]
     down = np.linalg.norm(points[1:, :] - points[:-1, :], axis=-1) < limit[:-1, :]
     return right, down
+
+
+def _vertical_slab(points: np.ndarray, thickness: float) -> bool:
+    """Whether (N, 3) points lie on one vertical plane within ``thickness``."""
+    xy = points[:, :2] - points[:, :2].mean(axis=0)
+    _, vecs = np.linalg.eigh(xy.T @ xy)
+    across = xy @ vecs[:, 0]  # the horizontal direction of least spread
+    return float(np.percentile(across, 98) - np.percentile(across, 2)) < thickness
 
 
 class GeometricDetector:
@@ -423,6 +435,8 @@ class GeometricDetector:
             ext = np.percentile(p, 98, axis=0) - np.percentile(p, 2, axis=0)
             if ext.max() < cfg.min_extent or ext[:2].max() > cfg.max_extent:
                 continue
+            if ext[2] >= cfg.slab_min_height and _vertical_slab(p, cfg.slab_thickness):
+                continue  # a piece of wall the registry does not know yet
             good.append(int(c))
         return lab, good
 

@@ -1,0 +1,110 @@
+"""The weight-free geometric detector on a synthetic apartment: structure out, objects in,
+stable ids, and a map with object vertices and object-region edges from it."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from topofield.errors import InputError
+from topofield.perception import Detector, get_detector
+from topofield.perception.geometric import UNLABELLED, GeometricDetector
+from topofield.scan.formats import read_native
+from topofield.scan.scan import Scan
+
+
+@pytest.fixture(scope="module")
+def scan(small_scan_dir: Path) -> Scan:
+    return read_native(small_scan_dir)
+
+
+@pytest.fixture(scope="module")
+def detector(scan: Scan) -> GeometricDetector:
+    det = get_detector("geometric", min_score=0.6)
+    assert isinstance(det, GeometricDetector) and isinstance(det, Detector)
+    det.prepare(scan)
+    return det
+
+
+@pytest.fixture(scope="module")
+def passes(scan: Scan, detector: GeometricDetector) -> list[list]:
+    """Two passes over every other frame: the second must repeat the first."""
+    frames = list(range(0, len(scan), 2))
+    return [[detector.detect(scan[i]) for i in frames] for _ in range(2)]
+
+
+def test_registries_from_the_scan(detector: GeometricDetector) -> None:
+    assert detector.floor_z is not None and abs(detector.floor_z) < 0.03  # floor at z = 0
+    assert detector.walls >= 4  # four rooms
+
+
+def test_detections_are_objects_not_structure(scan: Scan, passes: list[list]) -> None:
+    """Pixels of detections lie on ground-truth objects (not walls or floor), and most
+    object pixels are found."""
+    on_object = total = found = visible = 0
+    for k, dets in enumerate(passes[0]):
+        inst = scan[2 * k].instances
+        assert inst is not None
+        union = np.zeros(inst.shape, bool)
+        for d in dets:
+            assert d.label == UNLABELLED and d.score == 0.7 and d.instance_id is not None
+            union |= d.mask
+        on_object += int((inst[union] > 0).sum())
+        total += int(union.sum())
+        ids, counts = np.unique(inst, return_counts=True)
+        big = np.isin(inst, ids[(ids > 0) & (counts >= 100)])
+        found += int((big & union).sum())
+        visible += int(big.sum())
+    assert total > 0
+    # measured 0.66 at 128 x 96: close-up wall corners the registry has not seen whole remain
+    assert on_object / total >= 0.6, on_object / total
+    assert found / visible >= 0.5, found / visible
+
+
+def test_ids_are_stable(scan: Scan, passes: list[list]) -> None:
+    first, second = passes
+    for a, b in zip(first, second, strict=True):
+        assert [d.instance_id for d in a] == [d.instance_id for d in b]
+        for da, db in zip(a, b, strict=True):
+            assert np.array_equal(da.mask, db.mask)
+    # one id follows one ground-truth object from frame to frame
+    majority: dict[int, Counter] = {}
+    for k, dets in enumerate(first):
+        inst = scan[2 * k].instances
+        for d in dets:
+            ids, counts = np.unique(inst[d.mask], return_counts=True)
+            majority.setdefault(d.instance_id, Counter())[int(ids[np.argmax(counts)])] += 1
+    seen_often = {i: c for i, c in majority.items() if sum(c.values()) >= 3}
+    assert len(seen_often) >= 3
+    purity = sum(c.most_common(1)[0][1] for c in seen_often.values()) / sum(
+        sum(c.values()) for c in seen_often.values()
+    )
+    assert purity >= 0.8, purity
+
+
+def test_map_gets_object_vertices_and_edges(scan: Scan, sbert) -> None:
+    from topofield.evaluation.topomap import LayoutOracle
+    from topofield.pipeline import occupancy_from_scan
+    from topofield.topomap.mapping import build_topomap
+
+    frames = list(range(0, len(scan), 2))
+    det = get_detector("geometric", min_score=0.6)
+    det.prepare(scan, frames)  # type: ignore[attr-defined]
+    occupancy = occupancy_from_scan(scan, frames)
+    topomap = build_topomap(
+        scan, LayoutOracle(scan.regions), occupancy, sbert, detector=det, frame_indices=frames
+    )
+    objects = topomap.objects()
+    assert len(objects) >= 3 and {o.class_name for o in objects} == {UNLABELLED}
+    in_region = topomap.edges_of_type("object_region")
+    assert len(in_region) >= len(objects) // 2, (len(in_region), len(objects))
+
+
+def test_bad_options() -> None:
+    with pytest.raises(InputError, match="unknown option"):
+        get_detector("geometric", stide=2)
+    with pytest.raises(InputError, match="stride"):
+        get_detector("geometric", stride=0)
