@@ -79,7 +79,9 @@ def test_tiny_model_end_to_end(family: str, checkpoints: dict[str, Path]) -> Non
         assert d.label in VOCAB and d.instance_id is None
         x0, y0, x1, y1 = d.bbox
         inside = [
-            b for b in np.round(boxes).astype(int) if b[0] <= x0 and b[1] <= y0 and x1 <= b[2] and y1 <= b[3]
+            b
+            for b in np.round(boxes).astype(int)
+            if b[0] <= x0 and b[1] <= y0 and x1 <= b[2] and y1 <= b[3]
         ]
         assert inside, (d.bbox, boxes)
         depths = np.unique(frame.depth[d.mask])
@@ -90,7 +92,7 @@ def test_tiny_model_end_to_end(family: str, checkpoints: dict[str, Path]) -> Non
     # OWL scores each class on its own: queries in several chunks give the same boxes
     if family != "grounding-dino":
         chunked = OpenVocabDetector(family, checkpoints[family], vocabulary=VOCAB, max_queries=2)  # type: ignore[arg-type]
-        b2, s2, c2 = chunked.boxes(frame.rgb)
+        b2, s2, _ = chunked.boxes(frame.rgb)
         assert len(b2) == 2 * n
         np.testing.assert_allclose(b2[:n], boxes, atol=1e-3)
         np.testing.assert_allclose(np.maximum(s2[:n], s2[n:]), scores, atol=1e-5)
@@ -169,7 +171,9 @@ def test_auto_chooses_the_best_available(
 
     scan = read_native(tiny_scan_dir)
     assert choose_detector(scan).name == "annotations"
-    bare = dataclasses.replace(scan, loader=lambda i: dataclasses.replace(scan.loader(i), instances=None))
+    bare = dataclasses.replace(
+        scan, loader=lambda i: dataclasses.replace(scan.loader(i), instances=None)
+    )
     assert choose_detector(bare).name == "geometric"
     owl = choose_detector(bare, "auto", {"family": "owlv2", "model": str(checkpoints["owlv2"])})
     assert owl.name == "owlv2" and owl.options == {"model": str(checkpoints["owlv2"])}

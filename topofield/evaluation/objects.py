@@ -42,11 +42,7 @@ def box_recall(
     Returns ``recall``, ``objects`` (ground truth counted), ``found``, ``boxes`` (found boxes),
     ``mean_iou`` of the matches and ``missed`` (labels of the objects not found).
     """
-    gt = [
-        i
-        for i in truth
-        if i.bbox_min is not None and visibility.get(i.id, 0) >= min_frames
-    ]
+    gt = [i for i in truth if i.bbox_min is not None and visibility.get(i.id, 0) >= min_frames]
     iou = np.zeros((len(gt), len(boxes)))
     for a, g in enumerate(gt):
         for b, (lo, hi) in enumerate(boxes):

@@ -55,7 +55,9 @@ def scan_has_annotations(scan: Scan) -> bool:
     return scan[0].instances is not None
 
 
-def choose_detector(scan: Scan, name: str = AUTO, options: dict[str, Any] | None = None) -> DetectorChoice:
+def choose_detector(
+    scan: Scan, name: str = AUTO, options: dict[str, Any] | None = None
+) -> DetectorChoice:
     """Resolve ``name`` for ``scan``: ``"auto"`` as in the module docstring, any other name
     as given (its ``options`` unchanged)."""
     options = dict(options or {})

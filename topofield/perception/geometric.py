@@ -381,8 +381,13 @@ class GeometricDetector:
             d = float(np.median(p[:, :2] @ normal))
             t = p[:, :2] @ np.array([-normal[1], normal[0]])
             patches.append(
-                (normal, d, float(np.percentile(t, 1)), float(np.percentile(t, 99)),
-                 float(np.percentile(p[:, 2], 98)))
+                (
+                    normal,
+                    d,
+                    float(np.percentile(t, 1)),
+                    float(np.percentile(t, 99)),
+                    float(np.percentile(p[:, 2], 98)),
+                )
             )
         # coplanar patches of this frame form one candidate (a wall cut by a door or furniture)
         added = False
@@ -404,10 +409,10 @@ class GeometricDetector:
 
     def _add_wall(self, wall: _Wall) -> None:
         for w in self._walls:
-            if w.normal @ wall.normal > 0.996 and abs(w.offset - wall.offset) < 0.05:
-                if wall.t_lo <= w.t_hi + 0.3 and wall.t_hi >= w.t_lo - 0.3:
-                    w.t_lo, w.t_hi = min(w.t_lo, wall.t_lo), max(w.t_hi, wall.t_hi)
-                    return
+            same_plane = w.normal @ wall.normal > 0.996 and abs(w.offset - wall.offset) < 0.05
+            if same_plane and wall.t_lo <= w.t_hi + 0.3 and wall.t_hi >= w.t_lo - 0.3:
+                w.t_lo, w.t_hi = min(w.t_lo, wall.t_lo), max(w.t_hi, wall.t_hi)
+                return
         self._walls.append(wall)
 
     def _min_cells(self, a: _Analysis) -> int:

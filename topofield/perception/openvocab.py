@@ -57,7 +57,11 @@ DEFAULT_MODELS: dict[str, str] = {
 }
 """The hub id each family uses when no ``model`` is given (it must be in the local cache)."""
 
-_WHAT = {"owlv2": "OWLv2 model", "owlvit": "OWL-ViT model", "grounding-dino": "Grounding DINO model"}
+_WHAT = {
+    "owlv2": "OWLv2 model",
+    "owlvit": "OWL-ViT model",
+    "grounding-dino": "Grounding DINO model",
+}
 
 
 def depth_layer_mask(
@@ -83,7 +87,12 @@ def depth_layer_mask(
     d = depth[y0:y1, x0:x1].astype(np.float64)
     valid = np.isfinite(d) & (d > min_depth)
     bh, bw = d.shape
-    cy0, cy1, cx0, cx1 = bh // 3, max(bh // 3 + 1, 2 * bh // 3), bw // 3, max(bw // 3 + 1, 2 * bw // 3)
+    cy0, cy1, cx0, cx1 = (
+        bh // 3,
+        max(bh // 3 + 1, 2 * bh // 3),
+        bw // 3,
+        max(bw // 3 + 1, 2 * bw // 3),
+    )
     centre = np.zeros_like(valid)
     centre[cy0:cy1, cx0:cx1] = True
     seeds = valid & centre
@@ -200,7 +209,9 @@ class OpenVocabDetector:
                     f"{what} directory {directory} holds no {f}; save the model, its tokenizer "
                     "and its image processor there (save_pretrained)"
                 )
-        if not any((directory / f).is_file() for f in ("tokenizer.json", "vocab.json", "vocab.txt")):
+        if not any(
+            (directory / f).is_file() for f in ("tokenizer.json", "vocab.json", "vocab.txt")
+        ):
             raise ModelNotFoundError(f"{what} directory {directory} holds no tokenizer")
         self.directory = directory
         self.device = check_device(device)
@@ -264,9 +275,9 @@ class OpenVocabDetector:
         return np.concatenate(all_b), np.concatenate(all_s), np.concatenate(all_c)
 
     def _pixels(self, rgb: np.ndarray) -> Any:
-        return self._m.processor(images=[rgb], return_tensors="pt", input_data_format="channels_last")[
-            "pixel_values"
-        ].to(self.device)
+        return self._m.processor(
+            images=[rgb], return_tensors="pt", input_data_format="channels_last"
+        )["pixel_values"].to(self.device)
 
     def _owl(self, rgb: np.ndarray, queries: list[str]) -> tuple[np.ndarray, ...]:
         import torch
@@ -332,7 +343,9 @@ class OpenVocabDetector:
     @staticmethod
     def _corners(boxes: np.ndarray, sx: float, sy: float, w: int, h: int) -> np.ndarray:
         cx, cy, bw, bh = boxes.T
-        out = np.stack([(cx - bw / 2) * sx, (cy - bh / 2) * sy, (cx + bw / 2) * sx, (cy + bh / 2) * sy], 1)
+        out = np.stack(
+            [(cx - bw / 2) * sx, (cy - bh / 2) * sy, (cx + bw / 2) * sx, (cy + bh / 2) * sy], 1
+        )
         return np.clip(out, 0, [w, h, w, h])
 
     def detect(self, frame: Frame, instance_table: InstanceTable | None = None) -> list[Detection]:
@@ -352,7 +365,9 @@ class OpenVocabDetector:
         return filter_detections(out, self.min_score)
 
     def __repr__(self) -> str:
-        return f"OpenVocabDetector({self.family!r}, {self.model_id!r}, classes={len(self.vocabulary)})"
+        return (
+            f"OpenVocabDetector({self.family!r}, {self.model_id!r}, classes={len(self.vocabulary)})"
+        )
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:
@@ -451,9 +466,7 @@ def save_random_detector(
             max_text_len=128,
         )
         model_cls = tf.GroundingDinoForObjectDetection
-        processor = GroundingDinoImageProcessorPil(
-            size={"shortest_edge": 64, "longest_edge": 96}
-        )
+        processor = GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 96})
     else:
         raise InputError(f"unknown detector family {family!r}; known: {sorted(DEFAULT_MODELS)}")
     with torch.random.fork_rng(devices=[]):
