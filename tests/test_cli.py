@@ -109,3 +109,24 @@ def test_query_and_eval_on_a_built_scene(
     assert 0.0 <= ev["region_accuracy"] <= 1.0
     assert main(["query", "nope", "region", "0", "0", "0", *store]) == 2
     assert "no scene 'nope'" in capsys.readouterr().err
+
+
+def test_build_refuses_a_bad_vocabulary_or_detector_model(
+    tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--vocabulary`` must be text naming classes and ``--detector-model`` must say its
+    family: both fail before anything is built, with one line naming the problem."""
+    from topofield.cli import main
+
+    args = ["build", str(tiny_scan_dir), "--scene-id", "v", "--store", str(tmp_path / "s")]
+    empty = tmp_path / "empty.txt"
+    empty.write_text("# nothing here\n\n")
+    assert main([*args, "--vocabulary", str(empty)]) == 2
+    assert "names no class" in capsys.readouterr().err
+    binary = tmp_path / "vocab.png"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00")
+    assert main([*args, "--vocabulary", str(binary)]) == 2
+    assert "is not text" in capsys.readouterr().err
+    assert main([*args, "--detector-model", str(tmp_path)]) == 2
+    assert "owlv2=DIR" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()

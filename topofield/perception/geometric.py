@@ -80,7 +80,7 @@ class GeometricConfig:
     wall_min_top: float = 1.55
     """... and it must reach this high above the floor (a bed's or sofa's side does not)."""
     link_distance: float = 0.05
-    """Neighbouring pixels whose points are closer than this (or 2.5 grid steps at their depth)
+    """Neighbouring pixels whose points are closer than this (or 2.7 grid steps at their depth)
     are one piece."""
     min_area: float = 0.0008
     """Smallest piece, as a share of the frame's pixels (60 pixels at 320 x 240)."""
@@ -88,8 +88,10 @@ class GeometricConfig:
     """A piece must be at least this large along some axis."""
     max_extent: float = 3.2
     """... and at most this large horizontally (larger: structure the registry missed)."""
-    slab_min_height: float = 1.0
-    """A flat vertical piece this tall is a piece of wall (a mirror or picture is smaller)."""
+    slab_min_height: float | None = None
+    """When set (e.g. 1.0), a flat vertical piece this tall is taken for a piece of wall the
+    registry does not know yet; off by default: it also drops wardrobes and fridges seen
+    straight on (measured: recall 0.70 -> 0.65 on the default apartment)."""
     slab_thickness: float = 0.05
     """... flat: this thin across its plane."""
     track_voxel: float = 0.08
@@ -421,7 +423,7 @@ class GeometricDetector:
 
     def _link_limit(self, a: _Analysis) -> np.ndarray:
         """(h, w) largest 3D gap between neighbouring grid points of one surface."""
-        return np.maximum(self.config.link_distance, 2.5 * a.stride * a.depth / a.focal)
+        return np.maximum(self.config.link_distance, 2.7 * a.stride * a.depth / a.focal)
 
     def _pieces(self, a: _Analysis, structure: np.ndarray) -> tuple[np.ndarray, list[int]]:
         cfg = self.config
@@ -440,7 +442,8 @@ class GeometricDetector:
             ext = np.percentile(p, 98, axis=0) - np.percentile(p, 2, axis=0)
             if ext.max() < cfg.min_extent or ext[:2].max() > cfg.max_extent:
                 continue
-            if ext[2] >= cfg.slab_min_height and _vertical_slab(p, cfg.slab_thickness):
+            slab = cfg.slab_min_height
+            if slab is not None and ext[2] >= slab and _vertical_slab(p, cfg.slab_thickness):
                 continue  # a piece of wall the registry does not know yet
             good.append(int(c))
         return lab, good
