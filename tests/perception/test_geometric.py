@@ -108,3 +108,32 @@ def test_bad_options() -> None:
         get_detector("geometric", stide=2)
     with pytest.raises(InputError, match="stride"):
         get_detector("geometric", stride=0)
+
+
+def test_labels_from_an_image_encoder_with_text(scan: Scan, tiny_clip_dir: Path) -> None:
+    """With CLIP (here a tiny random one) the pieces are named from the vocabulary (votes
+    summed per track); the pool builds it so, as a build gets it."""
+    from topofield.perception.pool import EncoderPool
+    from topofield.targets.config import TargetConfig
+
+    vocab = ["chair", "table", "bed"]
+    cfg = TargetConfig(
+        detector="geometric",
+        image_encoder="clip",
+        image_encoder_options={"model": str(tiny_clip_dir)},
+        min_score=0.6,
+    )
+    pool = EncoderPool()
+    det = pool.detector("geometric", {}, 0.6, labeler=pool.image("clip", cfg.image_encoder_options))
+    assert isinstance(det, GeometricDetector) and det.name.startswith("geometric+clip:")
+    assert len(det.vocabulary) > 100  # the default vocabulary
+    named = GeometricDetector(labeler=det.labeler, vocabulary=vocab)
+    named.prepare(scan)
+    labels: dict[int, set[str]] = {}
+    for i in range(0, 12, 2):
+        for d in named.detect(scan[i]):
+            assert d.label in vocab
+            labels.setdefault(d.instance_id, set()).add(d.label)  # type: ignore[arg-type]
+    assert labels
+    # a fresh detector per call: the pool does not share one scan's registries
+    assert pool.detector("geometric", {}, 0.6) is not pool.detector("geometric", {}, 0.6)
