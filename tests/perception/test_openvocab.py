@@ -186,3 +186,13 @@ def test_auto_chooses_the_best_available(
     }
     with pytest.raises(InputError, match="open-vocabulary"):
         choose_detector(bare, "auto", {"family": "annotations"})
+
+
+def test_grounding_dino_splits_a_long_vocabulary(checkpoints: dict[str, Path]) -> None:
+    """The default vocabulary does not fit one prompt of the tiny model's 128 tokens: the
+    prompts are cut to fit and every class is asked for once."""
+    det = get_detector("grounding-dino", model=checkpoints["grounding-dino"], min_score=0.0)
+    chunks = det._chunks()  # type: ignore[attr-defined]
+    assert len(chunks) > 1
+    assert [c for _, chunk in chunks for c in chunk] == det.vocabulary  # type: ignore[attr-defined]
+    assert [s for s, _ in chunks] == list(np.cumsum([0] + [len(c) for _, c in chunks[:-1]]))

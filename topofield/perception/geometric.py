@@ -94,6 +94,8 @@ class GeometricConfig:
     straight on (measured: recall 0.70 -> 0.65 on the default apartment)."""
     slab_thickness: float = 0.05
     """... flat: this thin across its plane."""
+    touch_distance: float | None = 0.03
+    """Pieces whose points come this close in 3D are one object (None: never joined)."""
     track_voxel: float = 0.08
     """Voxel size of the track registry."""
     match_overlap: float = 0.2
@@ -448,6 +450,54 @@ class GeometricDetector:
             good.append(int(c))
         return lab, good
 
+    def _touching(self, a: _Analysis, lab: np.ndarray, pieces: list[int]) -> list[list[int]]:
+        """Pieces grouped when their points touch in 3D (voxels of ``touch_distance`` side by
+        side): a pillow on a bed or a table's legs under its top are cut from it in the image
+        by the depth step at their outline, not in space."""
+        step = self.config.touch_distance
+        if step is None or len(pieces) < 2:
+            return [[c] for c in pieces]
+        keys_of, owner_of = [], []
+        for n, c in enumerate(pieces):
+            v = np.unique(np.floor(a.points[lab == c] / step).astype(np.int64), axis=0)
+            keys_of.append(v)
+            owner_of.append(np.full(len(v), n))
+        vox = np.concatenate(keys_of)
+        owner = np.concatenate(owner_of)
+        pack = np.array([1 << 42, 1 << 21, 1], dtype=np.int64)
+        key = (vox + (1 << 20)) @ pack
+        order = np.argsort(key)
+        key, owner = key[order], owner[order]
+        parent = list(range(len(pieces)))
+
+        def root(i: int) -> int:
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    if (dx, dy, dz) <= (0, 0, 0):
+                        continue  # each neighbour pair once
+                    shifted = (vox + np.array([dx, dy, dz]) + (1 << 20)) @ pack
+                    at = np.clip(np.searchsorted(key, shifted), 0, len(key) - 1)
+                    hit = key[at] == shifted
+                    for i, j in set(
+                        zip(
+                            np.concatenate(owner_of)[hit].tolist(),
+                            owner[at][hit].tolist(),
+                            strict=True,
+                        )
+                    ):
+                        if i != j:
+                            parent[root(i)] = root(j)
+        groups: dict[int, list[int]] = {}
+        for n, c in enumerate(pieces):
+            groups.setdefault(root(n), []).append(c)
+        return list(groups.values())
+
     def _track(self, points: np.ndarray, frame_index: int) -> int:
         keys = np.unique(
             (np.floor(points / self.config.track_voxel).astype(np.int64) + (1 << 20))
@@ -480,8 +530,8 @@ class GeometricDetector:
                 structure = self._structure(a)
             lab, pieces = self._pieces(a, structure)
             masks: dict[int, np.ndarray] = {}
-            for c in pieces:
-                sub = lab == c
+            for group in self._touching(a, lab, pieces):
+                sub = np.isin(lab, group)
                 tid = self._track(a.points[sub], frame.index)
                 masks[tid] = masks[tid] | sub if tid in masks else sub
             full = {tid: self._upsample(frame, a, m) for tid, m in masks.items()}

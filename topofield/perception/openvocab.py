@@ -176,8 +176,8 @@ class OpenVocabDetector:
             min_score: the lowest box confidence kept.
             nms_iou: boxes overlapping a better one by more than this are dropped.
             min_pixels: smallest mask kept, pixels.
-            max_queries: classes per forward pass (OWL) / per prompt (Grounding DINO: the text
-                also has to fit its 256 tokens).
+            max_queries: classes per forward pass (Grounding DINO: also no more than fit
+                its text length, 256 tokens).
             device: torch device.
             cache_dir: hub cache to look in instead of the default one.
         """
@@ -261,18 +261,35 @@ class OpenVocabDetector:
         """Raw zero-shot boxes of one (H, W, 3) uint8 image over the whole vocabulary:
         ``(boxes (n, 4) x0 y0 x1 y1 pixels, scores (n,), class index (n,))`` before the score
         threshold and suppression (the best class per box)."""
-        chunks = [
-            self.vocabulary[i : i + self.max_queries]
-            for i in range(0, len(self.vocabulary), self.max_queries)
-        ]
         all_b, all_s, all_c = [], [], []
-        for k, chunk in enumerate(chunks):
+        for start, chunk in self._chunks():
             fn = self._grounding_dino if self.family == "grounding-dino" else self._owl
             b, s, c = fn(rgb, chunk)
             all_b.append(b)
             all_s.append(s)
-            all_c.append(c + k * self.max_queries)
+            all_c.append(c + start)
         return np.concatenate(all_b), np.concatenate(all_s), np.concatenate(all_c)
+
+    def _chunks(self) -> list[tuple[int, list[str]]]:
+        """(first class index, classes) per forward pass: ``max_queries`` classes, and for
+        Grounding DINO no more than its text length allows ("a . b . ..." plus two specials)."""
+        if self.family != "grounding-dino":
+            return [
+                (i, self.vocabulary[i : i + self.max_queries])
+                for i in range(0, len(self.vocabulary), self.max_queries)
+            ]
+        limit = int(self._m.model.config.max_text_len) - 2
+        out: list[tuple[int, list[str]]] = []
+        start, chunk, used = 0, [], 0
+        for i, q in enumerate(self.vocabulary):
+            n = len(self._m.tokenizer(q.lower(), add_special_tokens=False)["input_ids"]) + 1
+            if chunk and (used + n > limit or len(chunk) >= self.max_queries):
+                out.append((start, chunk))
+                start, chunk, used = i, [], 0
+            chunk.append(q)
+            used += n
+        out.append((start, chunk))
+        return out
 
     def _pixels(self, rgb: np.ndarray) -> Any:
         return self._m.processor(
