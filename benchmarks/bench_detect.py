@@ -10,6 +10,13 @@ ground-truth objects seen in >= 3 of those frames (instance masks, >= 50 pixels)
 seen >= ``min_observations`` times matches one to one with 3D box IoU >= 0.25
 (:func:`topofield.evaluation.objects.box_recall`). The annotations row is the ceiling the box
 geometry allows (thin objects, pictures and rugs, rarely reach IoU 0.25 from their visible faces).
+
+Measured 2026-12-16 (2-core Xeon, default apartment, geometric / annotations): seed 0 0.739 /
+0.913, 1 0.800 / 0.840, 2 0.667 / 0.926, 3 0.708 / 1.000 (seeds 0-3 were looked at while the
+detector was written), 4 0.577 / 0.885, 6 0.593 / 0.926 (not looked at); ~0.2 s per frame.
+What it misses: pictures, mirrors and rugs (flat on a wall or the floor), and objects cut into
+parts the views never show touching (a bed's mattress and headboard) or merged with a
+neighbour (nightstands, chairs at tables).
 """
 
 from __future__ import annotations
