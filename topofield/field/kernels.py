@@ -69,7 +69,16 @@ if _HAVE_NUMBA:
 
         return sig, codegen
 
-    @numba.njit(nogil=True, cache=True, fastmath=False, boundscheck=False)
+    def _njit(fn):  # type: ignore[no-untyped-def]
+        """numba.njit, cached on disk where numba finds a writable place (next to this file, or
+        its user-wide cache directory); compiled afresh per process where it finds none (a
+        read-only install without a home): never an import error."""
+        try:
+            return numba.njit(nogil=True, cache=True, boundscheck=False)(fn)
+        except RuntimeError:  # "cannot cache function ...: no locator available"
+            return numba.njit(nogil=True, cache=False, boundscheck=False)(fn)
+
+    @_njit
     def _forward(  # pragma: no cover - compiled
         pts: np.ndarray,  # (N, 3) float32
         scales: np.ndarray,  # (L,) float32
