@@ -44,6 +44,17 @@ def test_scan_synth_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
 
 
+def test_scan_synth_preset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "hard"
+    args = ["scan", "synth", str(out), "--preset", "hard-robot", "--frames", "4"]
+    assert main([*args, "--seed", "4", "--width", "48", "--height", "36"]) == 0
+    assert "4 frames at 48x36" in capsys.readouterr().out
+    meta = json.loads((out / "synthetic.json").read_text())
+    assert meta["config"]["camera_height"] == 0.3 and meta["config"]["trajectory"] == "glance"
+    with pytest.raises(SystemExit, match="unknown synthetic preset"):
+        main(["scan", "synth", str(tmp_path / "x"), "--preset", "nope"])
+
+
 def test_scan_check_catches_world_to_camera_poses(
     tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

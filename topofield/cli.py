@@ -24,9 +24,15 @@ def _scan_synth(args: argparse.Namespace) -> int:
 
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
-    cfg = SyntheticConfig(
-        seed=args.seed, rooms=args.rooms, frames=args.frames, width=args.width, height=args.height
-    )
+    given = {
+        k: getattr(args, k)
+        for k in ("rooms", "frames", "width", "height")
+        if getattr(args, k) is not None
+    }
+    try:
+        cfg = SyntheticConfig.preset(args.preset, seed=args.seed, **given)
+    except ValueError as exc:
+        raise SystemExit(f"topofield scan synth: {exc}") from exc
     t0 = time.perf_counter()
     out = write_synthetic_scan(Path(args.out), cfg)
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
@@ -236,10 +242,16 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     s = ss.add_parser("synth", help="generate a synthetic apartment scan (the embedded default)")
     s.add_argument("out", help="output scan directory")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--rooms", type=int, default=6)
-    s.add_argument("--frames", type=int, default=150)
-    s.add_argument("--width", type=int, default=320)
-    s.add_argument("--height", type=int, default=240)
+    s.add_argument(
+        "--preset",
+        default="default",
+        help="default | hard | hard-robot | hard-handheld (SyntheticConfig.preset); "
+        "the options below override it",
+    )
+    s.add_argument("--rooms", type=int, default=None, help="4..8 (default 6)")
+    s.add_argument("--frames", type=int, default=None, help="default 150")
+    s.add_argument("--width", type=int, default=None, help="default 320 (preset's)")
+    s.add_argument("--height", type=int, default=None, help="default 240 (preset's)")
     s.set_defaults(func=_scan_synth)
     c = ss.add_parser("check", help="validate a scan and draw it top-down")
     c.add_argument("scan", help="scan directory")

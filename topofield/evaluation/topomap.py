@@ -7,13 +7,19 @@ Metrics of :func:`evaluate_topomap` (synthetic scans carry the ground truth):
   and the room polygon's bounding box (0 for an unmatched room).
 - ``entrance_recall`` / ``entrance_precision``: an entrance vertex matches a GT door when it
   connects the region vertices matched to the door's two rooms and its box centre lies within
-  ``entrance_distance`` (x-y) of the door centre; one-to-one, nearest first.
+  ``entrance_distance`` (x-y) of the door's opening (its centre ± half its width along the
+  wall); one-to-one, nearest first.
 - ``object_recall``: share of GT objects visible in at least ``min_visible_frames`` frames
   (counted from the scan's instance masks, ``min_pixels`` pixels or more) matched to an object
   vertex of the same class whose box centre lies within ``object_distance`` (3D).
 - ``object_region_edge_accuracy``: share of matched objects whose object-region edge points to
   the region vertex matched to the object's GT room.
-- ``plan_success_rate``: for every pair of rooms (both orders when ``ordered_pairs``), plan from
+- ``one_vertex_per_room``: share of GT rooms holding the box centre of exactly one region
+  vertex, of the room's label.
+- ``entrances_through_walls``: unmatched entrance vertices centred on a GT wall (occupied
+  cells under no object), away from every door.
+- ``plan_success_rate``: for every pair of rooms that a door path connects in the ground truth
+  (both orders when ``ordered_pairs``), plan from
   the free cell nearest the GT room centre that can reach the rest of the flat (largest
   connected piece of the GT free space inflated by the robot radius; a centre can lie in a
   pocket behind furniture) to the region vertex of the other room; success when
@@ -40,7 +46,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from topofield.errors import PlanningError
 from topofield.scan.ground_truth import GroundTruth
-from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.topomap.planning import Planner
@@ -273,7 +279,7 @@ def evaluate_topomap(
         for e in ents:
             if va is None or vb is None or set(e.regions) != {va, vb}:
                 continue
-            d = float(np.linalg.norm(np.asarray(e.bbox_center[:2]) - np.asarray(door.center[:2])))
+            d = _door_distance(door, np.asarray(e.bbox_center[:2]))
             if d <= entrance_distance:
                 cand.append((d, door.id, e.id))
     matched_doors: set[int] = set()
@@ -293,6 +299,14 @@ def evaluate_topomap(
                 f"spurious entrance vertex {e.id} at {np.round(e.bbox_center[:2], 2).tolist()} {e.regions}"
             )
     entrance_recall = len(matched_doors) / len(gt.entrances) if gt.entrances else 1.0
+    through_walls = _entrances_through_walls(
+        [e for e in ents if e.id not in used], gt, entrance_distance
+    )
+    for e in through_walls:
+        failures.append(
+            f"entrance vertex {e.id} at {np.round(e.bbox_center[:2], 2).tolist()} lies in a wall"
+        )
+    one_vertex = _one_vertex_per_room(topomap, layout, failures)
     entrance_precision = len(used) / len(ents) if ents else (1.0 if not gt.entrances else 0.0)
 
     # objects
@@ -351,6 +365,8 @@ def evaluate_topomap(
     return {
         "region_iou_mean": region_iou_mean,
         "region_iou_min": float(min(ious.values())) if ious else 0.0,
+        "one_vertex_per_room": one_vertex,
+        "entrances_through_walls": len(through_walls),
         "entrance_recall": entrance_recall,
         "entrance_precision": entrance_precision,
         "object_recall": object_recall,
@@ -370,6 +386,81 @@ def evaluate_topomap(
         },
         "failures": failures,
     }
+
+
+def _door_distance(door: Any, xy: np.ndarray) -> float:
+    """Distance (x-y, metres) from a point to a door's opening (a segment of the door's width
+    along its wall; a wide open-plan opening is matched anywhere along it)."""
+    c = np.asarray(door.center[:2], dtype=np.float64)
+    along = np.array([0.0, 1.0]) if door.normal_axis == "x" else np.array([1.0, 0.0])
+    t = float(np.clip(np.dot(xy - c, along), -door.width / 2, door.width / 2))
+    return float(np.linalg.norm(xy - (c + t * along)))
+
+
+def _entrances_through_walls(ents: list, gt: GroundTruth, entrance_distance: float) -> list:
+    """Unmatched entrance vertices whose box centre lies on (within 0.1 m of) a wall of the
+    ground truth (occupied cells under no object box) and away from every door."""
+    occ = gt.occupancy
+    if occ is None or not ents:
+        return []
+    walls = occ.cells == OCCUPIED
+    h, w = occ.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    centres = occ.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1)).reshape(h, w, 2)
+    for info in gt.instances:
+        if info.bbox_min is None or info.bbox_max is None:
+            continue
+        lo, hi = np.asarray(info.bbox_min[:2]), np.asarray(info.bbox_max[:2])
+        walls &= ~np.all((centres >= lo) & (centres <= hi), axis=2)
+    near = ndimage.binary_dilation(walls, iterations=max(1, round(0.1 / occ.resolution)))
+    out = []
+    for e in ents:
+        xy = np.asarray(e.bbox_center[:2])
+        if any(_door_distance(d, xy) <= entrance_distance for d in gt.entrances):
+            continue
+        c = occ.world_to_cell(xy[None])[0]
+        if occ.inside(c[None])[0] and near[c[1], c[0]]:
+            out.append(e)
+    return out
+
+
+def _one_vertex_per_room(topomap: TopoMap, layout: RegionLayout, failures: list[str]) -> float:
+    """Share of ground-truth rooms that hold the box centre of exactly one region vertex, of
+    the room's label (a room split in two by a sofa, or two rooms merged into one vertex,
+    fails)."""
+    if len(layout) == 0:
+        return 1.0
+    verts = topomap.regions()
+    centres = np.array([v.bbox_center[:2] for v in verts]).reshape(-1, 2)
+    inside = layout.region_of(centres) if len(verts) else np.zeros(0, dtype=np.int64)
+    good = 0
+    for r in layout:
+        mine = [v for v, rid in zip(verts, inside, strict=True) if rid == r.id]
+        if len(mine) == 1 and mine[0].class_name == r.label:
+            good += 1
+        else:
+            failures.append(
+                f"room {r.id} ({r.label}): {len(mine)} region vertices "
+                f"{[(v.id, v.class_name) for v in mine]}"
+            )
+    return good / len(layout)
+
+
+def _door_components(gt: GroundTruth) -> dict[int, int]:
+    """Room id -> id of its piece of the ground-truth door graph."""
+    parent = {r.id: r.id for r in gt.regions}
+
+    def find(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for d in gt.entrances:
+        a, b = d.regions
+        if a in parent and b in parent:
+            parent[find(a)] = find(b)
+    return {k: find(k) for k in parent}
 
 
 def _room_centre(layout: RegionLayout, rid: int) -> np.ndarray:
@@ -419,6 +510,7 @@ def _evaluate_plans(
         k = cand[int(np.argmin(np.linalg.norm(centres[cand] - c, axis=1)))]
         starts[rid] = centres[k]
     free = inflated.free
+    piece_of = _door_components(gt)
     ok, ratios, n = 0, [], 0
     for a in ids:
         if a not in starts:
@@ -427,6 +519,8 @@ def _evaluate_plans(
         for b in ids:
             if a == b or (not ordered and b < a):
                 continue
+            if piece_of.get(a) != piece_of.get(b):
+                continue  # no door path between them in the ground truth
             n += 1
             if b not in match:
                 failures.append(f"plan {a}->{b}: room {b} has no region vertex")

@@ -113,6 +113,14 @@ class MapConfig:
     """Floor-to-ceiling height of region boxes; None = from the scan's points (99.5th
     percentile of z above the floor)."""
 
+    same_room_opening: float = 0.8
+    """Pieces of one label are one room (one region vertex) when the space between them, with
+    furniture (occupied cells under an object) and unobserved cells counted open and walls
+    (occupied cells under no object) closed, is wide enough for a disk of this radius (wider
+    than a double door) within the pieces' joint extent; pieces that touch only through a
+    narrow opening in walls (a door between two bedrooms) stay apart. Used when the build
+    knows the walls (:func:`~topofield.topomap.build_topomap`); 0 = off."""
+
     # --- entrances -------------------------------------------------------------------------
     entrance_robot_radius: float = 0.15
     """Free space is shrunk by this radius before region boundaries are searched, so that two
@@ -123,6 +131,15 @@ class MapConfig:
     """Boundary pieces of the same two regions closer than this form one entrance."""
     entrance_height: float = 2.1
     """Height of entrance boxes above the floor (door height)."""
+    trajectory_entrances: bool = True
+    """The camera's own path is evidence of entrances: where it crosses from one region vertex
+    into another (between two frames at most ``trajectory_max_gap`` apart along the path, never
+    through a wall) and no entrance of that pair is near, an entrance is added there."""
+    trajectory_max_gap: float = 2.5
+    """Longest path (metres) between the last frame in one region and the first in the next
+    for the crossing to count."""
+    trajectory_entrance_distance: float = 1.0
+    """A crossing this close to an entrance of the same two regions confirms it (no new one)."""
 
     # --- objects ---------------------------------------------------------------------------
     min_detection_score: float = 0.6

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.topomap.config import MapConfig, RegionOracle, oracle_labels
 from topofield.topomap.schema import TopoMap, Vertex
 
@@ -40,6 +40,9 @@ __all__ = [
     "grow_regions",
     "label_free_space",
     "refine_region_boxes",
+    "same_room_pairs",
+    "trajectory_entrances",
+    "wall_cells",
 ]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -220,6 +223,7 @@ def add_region_vertices(
     floor_z: float,
     height: float,
     config: MapConfig,
+    walls: np.ndarray | None = None,
 ) -> list[Vertex]:
     """Region vertices from the pieces.
 
@@ -230,9 +234,17 @@ def add_region_vertices(
     become one vertex; pieces of one label that only connect through other regions (two
     bedrooms off a hallway) stay apart. A vertex's box is the extent of its cells whose label
     agrees with it, padded; z from the floor up ``height``. Sets ``labels.vertex_of_cell``.
+
+    With ``walls`` ((H, W) bool on the label grid: occupied cells under no object, see
+    :func:`wall_cells`), the decision is by walls and doors instead (:func:`same_room_pairs`):
+    pieces of one label that a sofa or unobserved floor separates are one room, and two rooms of
+    one type joined by a door stay two.
     """
     res = labels.resolution
     pad = res / 2 if config.region_box_pad is None else float(config.region_box_pad)
+    by_walls = walls is not None and config.same_room_opening > 0
+    if by_walls:
+        pieces = _split_at_narrows(pieces, res, config)
     seeds = np.full(labels.shape, -1, dtype=np.int64)
     for k, piece in enumerate(pieces):
         # the piece's core: its cells deep inside it (far from walls, furniture and other
@@ -251,9 +263,17 @@ def add_region_vertices(
             i = group[i]
         return i
 
-    for i, j in sorted(_touching_pairs(grown)):
-        if pieces[i].label_index == pieces[j].label_index:
-            group[find(i)] = find(j)
+    if by_walls:
+        assert walls is not None
+        merge = same_room_pairs(labels, pieces, grown, walls, config)
+    else:
+        merge = {
+            (i, j)
+            for i, j in _touching_pairs(grown)
+            if pieces[i].label_index == pieces[j].label_index
+        }
+    for i, j in sorted(merge):
+        group[find(i)] = find(j)
     roots = sorted(
         {find(i) for i in range(len(pieces))},
         key=lambda r: min(k for k in range(len(pieces)) if find(k) == r),
@@ -286,6 +306,140 @@ def add_region_vertices(
         )
         topomap.add_vertex(v)
     return [v for v, _ in out]
+
+
+def wall_cells(
+    occupancy: OccupancyGrid,
+    labels: FreeSpaceLabels,
+    object_boxes: list[tuple[np.ndarray, np.ndarray]],
+    margin: float = 0.075,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Walls: occupied cells of the occupancy grid that no object box covers.
+
+    Args:
+        object_boxes: (lo (2+,), hi (2+,)) world x-y boxes of the objects found (furniture
+            standing on the floor), grown by ``margin`` metres (robust boxes are a little
+            smaller than the furniture's occupied cells).
+
+    Returns:
+        ((H_occ, W_occ) bool on the occupancy grid, (H, W) bool on the label grid: a label cell
+        is a wall when any occupancy cell in it is).
+    """
+    occ = occupancy.cells == OCCUPIED
+    h, w = occupancy.shape
+    if object_boxes:
+        ys, xs = np.nonzero(occ)
+        xy = occupancy.cell_to_world(np.stack([xs, ys], axis=1))
+        under = np.zeros(len(xy), dtype=bool)
+        for lo, hi in object_boxes:
+            lo2, hi2 = np.asarray(lo)[:2] - margin, np.asarray(hi)[:2] + margin
+            under |= np.all((xy >= lo2 - 1e-9) & (xy <= hi2 + 1e-9), axis=1)
+        occ = occ.copy()
+        occ[ys[under], xs[under]] = False
+    ys, xs = np.nonzero(occ)
+    out = np.zeros(labels.shape, dtype=bool)
+    if len(ys):
+        c = labels.cell_of(occupancy.cell_to_world(np.stack([xs, ys], axis=1)))
+        lh, lw = labels.shape
+        ok = (c[:, 0] >= 0) & (c[:, 0] < lw) & (c[:, 1] >= 0) & (c[:, 1] < lh)
+        out[c[ok, 1], c[ok, 0]] = True
+    return occ.reshape(h, w), out
+
+
+def _split_at_narrows(
+    pieces: list[RegionPiece], res: float, config: MapConfig
+) -> list[RegionPiece]:
+    """Split each piece where its deep cells (farther than ``config.same_room_opening`` plus a
+    cell from its border) fall apart: a door, also a double door, between two rooms of one
+    label narrows the piece below that. One piece per deep part of at least
+    ``config.min_region_area / 4``; :func:`same_room_pairs` joins those again that only
+    furniture or unobserved floor parts."""
+    out: list[RegionPiece] = []
+    cell_area = res * res
+    for piece in pieces:
+        depth = ndimage.distance_transform_edt(piece.mask) * res
+        comp, n = ndimage.label(depth > config.same_room_opening + res, structure=_FOUR)
+        if n <= 1:
+            out.append(piece)
+            continue
+        sizes = np.bincount(comp.ravel(), minlength=n + 1)[1:] * cell_area
+        keep = [k + 1 for k in range(n) if sizes[k] >= config.min_region_area / 4]
+        if len(keep) <= 1:
+            out.append(piece)
+            continue
+        seeds = np.where(np.isin(comp, keep), comp, -1)
+        parts = grow_regions(seeds, piece.mask)
+        for k in keep:
+            m = parts == k
+            out.append(RegionPiece(piece.label_index, m, float(m.sum() * cell_area)))
+    return out
+
+
+def _owners(owner: np.ndarray, share: float = 0.2) -> set[int]:
+    """Component ids (> 0) holding at least ``share`` of the given cells."""
+    ids, counts = np.unique(owner[owner > 0], return_counts=True)
+    total = max(1, int(counts.sum()))
+    return {int(k) for k, c in zip(ids, counts, strict=True) if c >= share * total}
+
+
+def same_room_pairs(
+    labels: FreeSpaceLabels,
+    pieces: list[RegionPiece],
+    grown: np.ndarray,
+    walls: np.ndarray,
+    config: MapConfig,
+) -> set[tuple[int, int]]:
+    """Pairs of same-label pieces (indices into ``pieces``) that are one room.
+
+    The open space of a pair is every cell of the pair's joint box that is no wall and not
+    held by another piece's grown cells (furniture and unobserved cells count as open). The
+    pair is one room when a disk of radius ``config.same_room_opening`` can slide within that
+    space from cells of one piece to cells of the other (nothing narrower than the disk
+    separates them: a sofa or a table in the middle of a room); or when their grown cells
+    touch and the joint space is too narrow for the disk anywhere (a hallway) or one of them is
+    small (a patch of wrong labels along a wall).
+    """
+    res = labels.resolution
+    r = max(1, round(config.same_room_opening / res))
+    disk = _disk(r)
+    touching = _touching_pairs(grown)
+    small = 4.0  # m²: a piece this small beside a room is a labelling patch, not a room
+    out: set[tuple[int, int]] = set()
+    for i in range(len(pieces)):
+        for j in range(i + 1, len(pieces)):
+            if pieces[i].label_index != pieces[j].label_index:
+                continue
+            a, b = grown == i, grown == j
+            ys, xs = np.nonzero(a | b)
+            y0, y1 = ys.min(), ys.max() + 1
+            x0, x1 = xs.min(), xs.max() + 1
+            sub = (slice(y0, y1), slice(x0, x1))
+            held = grown[sub]
+            open_ = ~walls[sub] & ((held == i) | (held == j) | (held < 0))
+            # the disk's centres: where a disk of radius r fits in the open space; two cells
+            # are joined through a wide passage when the centres that reach them connect
+            centres = ndimage.binary_erosion(
+                np.pad(open_, r, constant_values=False), structure=disk
+            )[r:-r, r:-r]
+            opened = np.zeros_like(centres)
+            if centres.any():
+                comp, _ = ndimage.label(centres, structure=_FOUR)
+                _, (iy, ix) = ndimage.distance_transform_edt(~centres, return_indices=True)
+                reach = ndimage.binary_dilation(centres, structure=disk) & open_
+                opened = reach
+                owner = np.where(reach, comp[iy, ix], 0)
+                # a piece sits in the components that own a fair share of its cells (cells the
+                # growth took through a door reach into the other room's component)
+                ca, cb = _owners(owner[a[sub] & reach]), _owners(owner[b[sub] & reach])
+                if ca & cb:
+                    out.add((i, j))
+                    continue
+            if (i, j) in touching:
+                narrow = not opened[a[sub]].any() or not opened[b[sub]].any()
+                tiny = min(pieces[i].area, pieces[j].area) < small
+                if narrow or tiny:
+                    out.add((i, j))
+    return out
 
 
 def refine_region_boxes(
@@ -425,3 +579,126 @@ def add_entrance_vertices(
         topomap.add_vertex(v)
         out.append(v)
     return out
+
+
+def _segment_cells(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
+    """(K, 2) world points every ``step`` metres from ``a`` to ``b`` (both included)."""
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+    return a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+
+
+def trajectory_entrances(
+    labels: FreeSpaceLabels,
+    occupancy: OccupancyGrid,
+    walls: np.ndarray,
+    camera_xy: np.ndarray,
+    existing: list[EntranceCandidate],
+    config: MapConfig,
+    door_width: float = 0.9,
+) -> tuple[list[EntranceCandidate], int]:
+    """Entrances where the camera's path crosses from one region vertex into another.
+
+    Frames are taken in order; between the last frame in region A and the next in region B
+    (frames over no region vertex — an unseen doorway floor — are skipped, at most
+    ``config.trajectory_max_gap`` metres of path) the straight segments of the path are the
+    crossing. A crossing through a wall cell (``walls``: occupied cells under no object, on the
+    occupancy grid) is refused: the camera passes through doors, not walls, so such a
+    segment is a gap in the poses. A crossing within ``config.trajectory_entrance_distance``
+    of an entrance of the same pair confirms it; otherwise a new entrance is placed where the
+    path leaves A, ``door_width`` wide across the direction of travel (narrowed to the free
+    and unobserved cells between walls there).
+
+    Args:
+        camera_xy: (F, 2) world x-y of the camera in time order, metres.
+        existing: the entrances found from occupancy.
+
+    Returns:
+        (new entrance candidates, crossings refused because they pass through a wall).
+    """
+    if labels.vertex_of_cell is None:
+        raise ValueError("assign region vertices before searching entrances")
+    xy = np.asarray(camera_xy, dtype=np.float64).reshape(-1, 2)
+    if len(xy) < 2:
+        return [], 0
+    vid = labels.vertex_at(xy)
+    step = occupancy.resolution / 2
+    seen: list[EntranceCandidate] = list(existing)
+    out: list[EntranceCandidate] = []
+    refused = 0
+
+    def through_wall(pts: np.ndarray) -> bool:
+        c = occupancy.world_to_cell(pts)
+        ok = occupancy.inside(c)
+        return bool(walls[c[ok, 1], c[ok, 0]].any())
+
+    last = -1
+    for k in range(len(xy)):
+        if vid[k] < 0:
+            continue
+        if last >= 0 and vid[k] != vid[last]:
+            path = xy[last : k + 1]
+            length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
+            if length <= config.trajectory_max_gap:
+                pts = np.concatenate(
+                    [_segment_cells(path[q], path[q + 1], step) for q in range(len(path) - 1)]
+                )
+                if through_wall(pts):
+                    refused += 1
+                else:
+                    pair = (int(min(vid[last], vid[k])), int(max(vid[last], vid[k])))
+                    pv = labels.vertex_at(pts)
+                    # the crossing: from where the path leaves region A to where it enters B
+                    off_a = np.flatnonzero(pv != vid[last])
+                    leave = int(off_a[0]) if len(off_a) else 0
+                    in_b = np.flatnonzero((pv == vid[k]) & (np.arange(len(pv)) >= leave))
+                    enter = int(in_b[0]) if len(in_b) else len(pv) - 1
+                    mid = pts[(leave + enter) // 2]
+                    near = [
+                        c
+                        for c in seen
+                        if c.regions == pair
+                        and np.linalg.norm((c.lo + c.hi) / 2 - mid)
+                        <= config.trajectory_entrance_distance
+                    ]
+                    if not near:
+                        d = pts[min(leave + 1, len(pts) - 1)] - pts[max(leave - 1, 0)]
+                        if np.linalg.norm(d) < 1e-9:
+                            d = path[-1] - path[0]
+                        d = d / max(float(np.linalg.norm(d)), 1e-9)
+                        cand = _crossing_box(mid, d, occupancy, walls, door_width, pair)
+                        out.append(cand)
+                        seen.append(cand)
+        last = k
+    return out, refused
+
+
+def _crossing_box(
+    mid: np.ndarray,
+    direction: np.ndarray,
+    occupancy: OccupancyGrid,
+    walls: np.ndarray,
+    door_width: float,
+    pair: tuple[int, int],
+) -> EntranceCandidate:
+    """An entrance box at a crossing: across the (axis-snapped) direction of travel, as wide as
+    the open cells between walls there (at most ``door_width`` either side of the path)."""
+    along = 0 if abs(direction[0]) >= abs(direction[1]) else 1  # axis of travel
+    across = 1 - along
+    res = occupancy.resolution
+    half = [0.0, 0.0]
+    for s, sign in enumerate((-1.0, 1.0)):
+        t = 0.0
+        while t < door_width:
+            p = mid.copy()
+            p[across] += sign * (t + res)
+            c = occupancy.world_to_cell(p[None])[0]
+            if not occupancy.inside(c[None])[0] or walls[c[1], c[0]]:
+                break
+            t += res
+        half[s] = t
+    lo, hi = mid.copy(), mid.copy()
+    lo[across] -= max(half[0], res)
+    hi[across] += max(half[1], res)
+    lo[along] -= res
+    hi[along] += res
+    return EntranceCandidate(regions=pair, lo=lo, hi=hi, crossings=1)

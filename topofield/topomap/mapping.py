@@ -8,7 +8,10 @@ Stages (timed separately in ``meta["build_seconds"]``):
    the floor and ceiling heights from the frames' points.
 2. regions — free space sampled on a grid just above the floor, labelled by the field, split into
    connected pieces per label (see :mod:`topofield.topomap.layout`).
-3. entrances — where two region vertices meet on walkable space.
+   Pieces of one label are one room unless walls (occupied cells under no object) and doors
+   part them: furniture in the middle of a room and unobserved floor do not.
+3. entrances — where two region vertices meet on walkable space, and where the camera's own
+   path crosses from one region vertex into another (never through a wall).
 4. edges — candidates from geometry (:mod:`topofield.topomap.edges`), validated by an
    :class:`~topofield.topomap.validators.EdgeValidator`, then template captions.
 
@@ -44,6 +47,8 @@ from topofield.topomap.layout import (
     find_region_pieces,
     label_free_space,
     refine_region_boxes,
+    trajectory_entrances,
+    wall_cells,
 )
 from topofield.topomap.objects import ObjectTracker, observe_detection, track_vertex
 from topofield.topomap.schema import MapMeta, TopoMap
@@ -166,11 +171,28 @@ def build_topomap(
     t0 = time.perf_counter()
     labels = label_free_space(occupancy, oracle, floor_z, config)
     pieces = find_region_pieces(labels, config)
-    add_region_vertices(topomap, labels, pieces, floor_z, height, config)
+    # walls = occupied cells under no object standing on the floor (furniture does not part
+    # rooms, walls do)
+    furniture = [
+        (t.lo, t.hi)
+        for t in tracker.tracks
+        if t.observations >= config.min_observations and t.lo[2] < floor_z + 0.3
+    ]
+    occ_walls, label_walls = wall_cells(occupancy, labels, furniture)
+    add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
     timings["regions"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    add_entrance_vertices(topomap, find_entrances(labels, config), floor_z, config)
+    candidates = find_entrances(labels, config)
+    refused = 0
+    if config.trajectory_entrances and len(frames) > 1:
+        # the camera's path in time order (all the frames given, not only the detection stride)
+        camera_xy = scan.poses[sorted(frames), :2, 3]
+        extra, refused = trajectory_entrances(
+            labels, occupancy, occ_walls, camera_xy, candidates, config
+        )
+        candidates = candidates + extra
+    add_entrance_vertices(topomap, candidates, floor_z, config)
     timings["entrances"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -209,6 +231,7 @@ def build_topomap(
         "floor_z": floor_z,
         "region_height": height,
         "validator": validator.name,
+        "trajectory_crossings_refused": refused,
         "build_seconds": {k: round(v, 4) for k, v in timings.items()},
         "rejected_edges": [
             {

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any, Literal
 
-__all__ = ["SyntheticConfig"]
+__all__ = ["PRESETS", "SyntheticConfig"]
 
 
 @dataclass
@@ -41,6 +41,19 @@ class SyntheticConfig:
     """Height of a door opening, metres (wall above it up to the ceiling)."""
     extra_doors: int = 1
     """Doors added beyond the spanning tree of adjacent rooms (creates loops), when possible."""
+    corner_margin: float = 0.3
+    """Least wall between a door opening and the nearest wall junction, metres (0.1: doors
+    near corners)."""
+    double_door_fraction: float = 0.0
+    """Share of the doors (drawn per door) that are double doors of ``double_door_width``."""
+    double_door_width: float = 1.5
+    """Width of a double door, metres (narrowed to fit the shared wall)."""
+    open_plan: bool = False
+    """The kitchen and the living room, when they share a wall, are joined by a wide opening
+    (most of the shared wall) instead of a door: one floor, two regions of the layout."""
+    duplicate_rooms: int = 0
+    """Rooms whose type repeats one already there (a second bedroom first, then offices):
+    separate rooms of one type, told apart only by walls and doors."""
 
     # --- furniture --------------------------------------------------------------------------
     objects_per_room: tuple[int, int] = (3, 7)
@@ -51,6 +64,9 @@ class SyntheticConfig:
     """Robot radius used to keep doors and the room centre reachable, metres."""
     hub_clearance: float = 0.6
     """Free radius kept around each room's look-around point, metres."""
+    centre_furniture: float = 0.0
+    """Probability that a sofa, a table (dining table or kitchen island) or a bed stands free in
+    the middle of its room instead of against a wall (their free floor then splits)."""
 
     # --- camera -----------------------------------------------------------------------------
     hfov_deg: float = 70.0
@@ -65,6 +81,16 @@ class SyntheticConfig:
     """Turning rate during look-around spins, degrees per second."""
     smoothing_s: float = 0.6
     """Gaussian smoothing of the path and heading over time, seconds (standard deviation)."""
+    trajectory: Literal["tour", "glance"] = "tour"
+    """``"tour"``: a look-around turn of at least ``spin_deg`` at each room's hub. ``"glance"``:
+    the turn is only ``glance_spin_deg`` and the walk is ``glance_speedup`` times faster
+    through the doors, so doorways are seen in few frames and corners are left unseen."""
+    spin_deg: float = 300.0
+    """Least look-around turn at each newly visited room in the ``"tour"`` style, degrees."""
+    glance_spin_deg: float = 100.0
+    """Least look-around turn in the ``"glance"`` style, degrees."""
+    glance_speedup: float = 3.0
+    """Speed factor of the walk in the ``"glance"`` style."""
 
     # --- rendering --------------------------------------------------------------------------
     max_depth: float = 10.0
@@ -81,8 +107,8 @@ class SyntheticConfig:
             raise ValueError(f"image must be at least 8x8, got {self.width}x{self.height}")
         if not 10.0 <= self.hfov_deg <= 150.0:
             raise ValueError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
-        if not 0.5 <= self.camera_height < self.wall_height:
-            raise ValueError("camera_height must lie between 0.5 m and the ceiling")
+        if not 0.2 <= self.camera_height < self.wall_height:
+            raise ValueError("camera_height must lie between 0.2 m and the ceiling")
         if not self.door_height < self.wall_height:
             raise ValueError("door_height must be below wall_height")
         if not self.door_width + 0.6 <= self.min_room_side:
@@ -96,6 +122,21 @@ class SyntheticConfig:
             )
         if self.workers < 1:
             raise ValueError("workers must be >= 1")
+        if not 0.0 <= self.centre_furniture <= 1.0 or not 0.0 <= self.double_door_fraction <= 1.0:
+            raise ValueError("centre_furniture and double_door_fraction must lie in [0, 1]")
+        if self.corner_margin < 0.05:
+            raise ValueError("corner_margin must be >= 0.05 m")
+        if not 0 <= self.duplicate_rooms <= self.rooms - 4:
+            raise ValueError(f"duplicate_rooms must be 0..rooms-4, got {self.duplicate_rooms}")
+        if self.trajectory not in ("tour", "glance"):
+            raise ValueError(f"trajectory must be 'tour' or 'glance', got {self.trajectory!r}")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> SyntheticConfig:
+        """A named config (:data:`PRESETS`), with fields overridden by keyword."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown synthetic preset {name!r}; known: {sorted(PRESETS)}")
+        return replace(cls(**PRESETS[name]), **overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict (tuples become lists)."""
@@ -110,3 +151,39 @@ class SyntheticConfig:
             raise ValueError(f"unknown synthetic config keys {sorted(unknown)}")
         kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
         return cls(**kwargs)
+
+
+_HARD: dict[str, Any] = {
+    "centre_furniture": 1.0,
+    "open_plan": True,
+    "double_door_fraction": 0.35,
+    "corner_margin": 0.1,
+    "duplicate_rooms": 1,
+    "trajectory": "glance",
+}
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "hard": {**_HARD},
+    "hard-robot": {
+        **_HARD,
+        "camera_height": 0.3,
+        "pitch_deg": 0.0,
+        "hfov_deg": 90.0,
+        "width": 256,
+        "height": 192,
+    },
+    "hard-handheld": {
+        **_HARD,
+        "camera_height": 1.5,
+        "pitch_deg": 25.0,
+        "hfov_deg": 60.0,
+        "width": 240,
+        "height": 180,
+    },
+}
+"""Named synthetic configs. ``hard``: free-standing furniture in the room middles, an open-plan
+kitchen + living room, double doors and doors near corners, two rooms of one type and a
+trajectory that only glances at doorways. ``hard-robot``: the same seen from a 0.3 m robot
+camera (90 degrees, 256x192); ``hard-handheld``: from a 1.5 m handheld camera (60 degrees,
+240x180)."""

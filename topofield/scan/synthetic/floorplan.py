@@ -21,7 +21,8 @@ GRID = 0.05
 """Lattice the floor plan snaps to, metres."""
 
 _CORNER_MARGIN = 0.3
-"""Least wall between a door opening and the nearest wall junction, metres."""
+"""Default least wall between a door opening and the nearest wall junction, metres
+(``SyntheticConfig.corner_margin``)."""
 
 
 def _snap(x: float) -> float:
@@ -178,12 +179,17 @@ def _shared_edge(a: tuple, b: tuple) -> tuple[str, float, float, float] | None:
     return None
 
 
-def _assign_types(rng: np.random.Generator, rects: list[tuple]) -> list[str]:
+_DUPLICATES = ("bedroom", "bathroom", "office", "kitchen")
+"""Room types repeated, in this order, when ``SyntheticConfig.duplicate_rooms`` asks for it."""
+
+
+def _assign_types(rng: np.random.Generator, rects: list[tuple], duplicates: int = 0) -> list[str]:
     n = len(rects)
     extra = [t for t in ROOM_TYPES if t not in CORE_ROOMS]
     chosen = list(CORE_ROOMS[:n]) + [
-        extra[i] for i in rng.permutation(len(extra))[: max(0, n - len(CORE_ROOMS))]
+        extra[i] for i in rng.permutation(len(extra))[: max(0, n - len(CORE_ROOMS) - duplicates)]
     ]
+    chosen += [_DUPLICATES[k % len(_DUPLICATES)] for k in range(duplicates)]
     score = {t: ROOM_SIZE_PREFERENCE.get(t, 0.5) + float(rng.uniform(-0.2, 0.2)) for t in chosen}
     by_size = sorted(
         range(n), key=lambda i: -(rects[i][2] - rects[i][0]) * (rects[i][3] - rects[i][1])
@@ -307,7 +313,10 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
     """
     n = config.rooms
     t = config.wall_thickness
-    min_overlap = config.door_width + 2 * (_CORNER_MARGIN + t / 2)
+    corner = config.corner_margin
+    min_overlap = config.door_width + 2 * (corner + t / 2)
+    # the hard options draw from their own stream: the default apartments stay as they were
+    hard_rng = np.random.default_rng(np.random.SeedSequence([int(config.seed), 3]))
     for _ in range(200):
         area = float(np.clip(n * rng.uniform(*config.area_per_room), *config.total_area))
         aspect = float(rng.uniform(1.0, 1.6))
@@ -334,14 +343,37 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
                         stack.append(b)
         if len(seen) < n:
             continue
-        labels = _assign_types(rng, rects)
+        labels = _assign_types(rng, rects, config.duplicate_rooms)
         rooms = [Room(i, labels[i], tuple(round(v, 6) for v in rects[i])) for i in range(n)]
         pairs = _spanning_doors(rng, n, edges, labels, config.extra_doors)
+        open_pair = None
+        if config.open_plan:
+            kl = [
+                e
+                for e in sorted(edges)
+                if {labels[e[0]], labels[e[1]]} == {"kitchen", "living room"}
+            ]
+            if kl:
+                open_pair = kl[0]
+                if open_pair not in pairs:
+                    pairs.append(open_pair)
         doors = []
-        m = _CORNER_MARGIN + t / 2 + config.door_width / 2
         for k, (i, j) in enumerate(sorted(pairs)):
             axis, c, lo, hi = edges[(i, j)]
-            along = _snap(float(rng.uniform(lo + m, hi - m)))
+            door_w = config.door_width
+            if (i, j) == open_pair:  # most of the shared wall, centred on it
+                door_w = _snap(min(hi - lo - 2 * (corner + t / 2), 3.5))
+            elif config.double_door_fraction > 0 and hard_rng.random() < config.double_door_fraction:
+                door_w = _snap(min(config.double_door_width, hi - lo - 2 * (corner + t / 2)))
+                door_w = max(door_w, config.door_width)
+            m = corner + t / 2 + door_w / 2
+            if (i, j) == open_pair:
+                along = _snap((lo + hi) / 2)
+            elif corner < _CORNER_MARGIN and hard_rng.random() < 0.5:
+                along = lo + m if hard_rng.random() < 0.5 else hi - m  # by a corner
+                along = _snap(along)
+            else:
+                along = _snap(float(rng.uniform(lo + m, hi - m)))
             along = min(max(along, _snap(lo + m + GRID / 2)), _snap(hi - m - GRID / 2))
             center = (c, along) if axis == "x" else (along, c)
             doors.append(
@@ -350,7 +382,7 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
                     (i, j),
                     axis,
                     (round(center[0], 6), round(center[1], 6)),
-                    config.door_width,
+                    door_w,
                     config.door_height,
                 )
             )

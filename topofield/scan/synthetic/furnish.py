@@ -8,6 +8,7 @@ everything. Checks (3) run on a 5 cm grid of the room's floor aligned with the o
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -368,21 +369,48 @@ def _beside(
     return ox, oy
 
 
+_CENTRE_CLASSES = {
+    "sofa": ("living room",),
+    "bed": ("bedroom",),
+    "table": ("kitchen", "dining room"),
+}
+"""Classes that ``SyntheticConfig.centre_furniture`` stands free in the middle of these rooms
+(a sofa, a bed away from the wall, a dining table or kitchen island)."""
+
+
+def _centre_candidates(
+    state: _RoomState, parts: list[LocalPart], rng: np.random.Generator
+) -> Iterator[tuple[str, tuple[float, float, float]]]:
+    """Placements with the footprint's centre within 0.4 m of the room's middle."""
+    x0, y0, x1, y1 = state.interior
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    for _ in range(20):
+        facing = ("+x", "-x", "+y", "-y")[int(rng.integers(4))]
+        sx, sy = footprint_size(parts, facing)
+        ox = cx - sx / 2 + float(rng.uniform(-0.4, 0.4))
+        oy = cy - sy / 2 + float(rng.uniform(-0.4, 0.4))
+        yield facing, (round(ox, 3), round(oy, 3), 0.0)
+
+
 def _place_one(
     state: _RoomState,
     label: str,
     placed: list[SceneObject],
     rng: np.random.Generator,
     required: bool = False,
+    centre: bool = False,
 ) -> tuple[str, list[tuple[np.ndarray, np.ndarray, str]]] | None:
     """Place one ``label``; required objects retry with compact shapes and, last, with the
-    room's hub clearance relaxed to 75 %."""
+    room's hub clearance relaxed to 75 %. ``centre``: try the room's middle first."""
     draws = 4 if required else 1
     for k in range(draws):
         if required and k == draws - 1:
             state.hub_cells = min(state.hub_cells, 0.75 * state.config.hub_clearance / GRID)
         parts = build_shape(label, rng, state.room.label, compact=k > 0)
-        for facing, origin in _candidates(state, label, parts, placed, rng):
+        spots = _candidates(state, label, parts, placed, rng)
+        if centre:
+            spots = itertools.chain(_centre_candidates(state, parts, rng), spots)
+        for facing, origin in spots:
             world = place_parts(parts, facing, origin)
             lo = np.min([p[0] for p in world], axis=0)
             hi = np.max([p[1] for p in world], axis=0)
@@ -415,7 +443,15 @@ def furnish_room(
     placed: list[SceneObject] = []
     table = FURNITURE.get(room.label, {})
     for label in wanted:
-        result = _place_one(state, label, placed, rng, required=table.get(label, (0.0,))[0] >= 1.0)
+        centre = (
+            config.centre_furniture > 0
+            and room.label in _CENTRE_CLASSES.get(label, ())
+            and not any(o.label == label for o in placed)
+            and rng.random() < config.centre_furniture
+        )
+        result = _place_one(
+            state, label, placed, rng, required=table.get(label, (0.0,))[0] >= 1.0, centre=centre
+        )
         if result is not None:
             facing, world = result
             placed.append(SceneObject(first_id + len(placed), label, room.id, facing, world))

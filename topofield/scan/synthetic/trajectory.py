@@ -115,11 +115,12 @@ class _GridPlanner:
         return np.array(out)
 
 
-def _spin_angle(yaw_in: float, yaw_out: float) -> float:
-    """A turn from ``yaw_in`` that ends at ``yaw_out`` (mod 2 pi), at least 300 degrees."""
+def _spin_angle(yaw_in: float, yaw_out: float, min_spin: float = _MIN_SPIN) -> float:
+    """A turn from ``yaw_in`` that ends at ``yaw_out`` (mod 2 pi), at least ``min_spin``
+    radians (default 300 degrees)."""
     a0 = (yaw_out - yaw_in) % (2 * np.pi)
     options = [a0, a0 - 2 * np.pi, a0 + 2 * np.pi, a0 - 4 * np.pi]
-    good = [a for a in options if abs(a) >= _MIN_SPIN - 1e-9]
+    good = [a for a in options if abs(a) >= min_spin - 1e-9]
     return float(min(good, key=abs))
 
 
@@ -180,8 +181,10 @@ def _timeline(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Dense positions (T, 2) and continuous yaw (T,) every ``_DT`` seconds."""
     rooms = {r.id: r for r in apartment.rooms}
-    step = config.speed * _DT
+    glance = config.trajectory == "glance"
+    step = config.speed * _DT * (config.glance_speedup if glance else 1.0)
     omega = np.radians(config.turn_rate_deg) * _DT
+    min_spin = np.radians(config.glance_spin_deg if glance else config.spin_deg)
 
     def heading_of(poly: np.ndarray) -> float:
         for k in range(1, len(poly)):
@@ -200,7 +203,7 @@ def _timeline(
             out = heading_of(nxt) if nxt is not None else (cur_yaw if cur_yaw is not None else 0.0)
             if cur_yaw is None:
                 cur_yaw = out
-            angle = _spin_angle(cur_yaw, out)
+            angle = _spin_angle(cur_yaw, out, min_spin)
             n = max(2, int(np.ceil(abs(angle) / omega)))
             yaw.append(cur_yaw + np.linspace(0.0, angle, n))
             xy.append(np.repeat(hub[None], n, axis=0))

@@ -1,0 +1,97 @@
+"""The harder synthetic presets (issue 17): free-standing furniture, an open-plan kitchen and
+living room, double doors and doors by corners, two rooms of one type, a glancing trajectory,
+other camera heights. The default apartment is unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from topofield.scan.synthetic import SyntheticConfig, generate_apartment, plan_trajectory
+from topofield.scan.synthetic.config import PRESETS
+
+HARD_SEEDS = (1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def hard() -> dict[int, object]:
+    return {s: generate_apartment(SyntheticConfig.preset("hard", seed=s)) for s in HARD_SEEDS}
+
+
+def test_presets_and_the_default() -> None:
+    assert SyntheticConfig.preset("default") == SyntheticConfig()
+    assert SyntheticConfig.preset("hard", seed=5, rooms=7).rooms == 7
+    robot = SyntheticConfig.preset("hard-robot")
+    assert robot.camera_height == pytest.approx(0.3) and robot.hfov_deg == 90.0
+    assert SyntheticConfig.preset("hard-handheld").camera_height == pytest.approx(1.5)
+    assert set(PRESETS) >= {"default", "hard", "hard-robot", "hard-handheld"}
+    with pytest.raises(ValueError, match="unknown synthetic preset"):
+        SyntheticConfig.preset("nightmare")
+    with pytest.raises(ValueError, match="duplicate_rooms"):
+        SyntheticConfig(rooms=4, duplicate_rooms=1)
+    # the default apartment keeps its single-width doors away from corners and distinct types
+    apt = generate_apartment(SyntheticConfig(seed=0))
+    assert {d.width for d in apt.doors} == {0.9}
+    labels = [r.label for r in apt.rooms]
+    assert len(set(labels)) == len(labels)
+
+
+def _wall_gap(obj, room, t: float) -> float:
+    """Least distance (metres) from an object's footprint to its room's wall faces."""
+    x0, y0, x1, y1 = room.interior(t)
+    lo, hi = obj.bbox_min, obj.bbox_max
+    return float(min(lo[0] - x0, lo[1] - y0, x1 - hi[0], y1 - hi[1]))
+
+
+def test_hard_apartments_hold_the_hard_cases(hard) -> None:
+    free_standing, wide, by_corner = 0, 0, 0
+    for apt in hard.values():
+        t = apt.config.wall_thickness
+        rooms = {r.id: r for r in apt.rooms}
+        labels = [r.label for r in apt.rooms]
+        assert len(labels) - len(set(labels)) == 1, labels  # two rooms of one type
+        for o in apt.objects:
+            if o.label in ("sofa", "bed", "table") and _wall_gap(o, rooms[o.room_id], t) > 0.3:
+                free_standing += 1
+        for d in apt.doors:
+            a, b = (rooms[i] for i in d.rooms)
+            if {a.label, b.label} == {"kitchen", "living room"}:
+                assert d.width > 1.6  # the open-plan opening
+            wide += d.width > 1.2
+            # distance from the opening to the nearest wall junction along its wall
+            lo, hi = d.along
+            ends = [
+                v
+                for r in (a, b)
+                for v in ((r.rect[1], r.rect[3]) if d.normal_axis == "x" else (r.rect[0], r.rect[2]))
+            ]
+            gap = min(min(abs(lo - e), abs(hi - e)) for e in ends)
+            assert gap >= apt.config.corner_margin + t / 2 - 1e-6
+            by_corner += gap < 0.3
+    assert free_standing >= len(hard)  # a sofa, bed or table in a room's middle per apartment
+    assert wide >= len(hard) and by_corner >= 1
+
+
+def test_glancing_trajectory_passes_doors_quickly(hard) -> None:
+    apt = hard[HARD_SEEDS[0]]
+    glance = plan_trajectory(apt, apt.config)
+    tour = plan_trajectory(apt, SyntheticConfig.preset("hard", seed=HARD_SEEDS[0], trajectory="tour"))
+    assert glance.shape == tour.shape == (apt.config.frames, 4, 4)
+
+    doors = np.array([d.center for d in apt.doors])
+
+    def in_doorways(poses: np.ndarray) -> int:
+        """Frames taken within 0.6 m of a door's middle."""
+        d = np.linalg.norm(poses[:, None, :2, 3] - doors[None], axis=2)
+        return int((d.min(axis=1) < 0.6).sum())
+
+    assert in_doorways(glance) < 0.85 * in_doorways(tour)
+    grid = apt.occupancy().inflated(0.05)
+    assert grid.is_free(glance[:, :2, 3]).all()
+
+
+def test_robot_camera_height() -> None:
+    cfg = SyntheticConfig.preset("hard-robot", seed=HARD_SEEDS[1], frames=20)
+    poses = plan_trajectory(generate_apartment(cfg), cfg)
+    assert np.allclose(poses[:, 2, 3], 0.3)
+    assert np.allclose(poses[:, 2, 2], 0.0, atol=1e-9)  # looking level

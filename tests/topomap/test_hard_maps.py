@@ -1,0 +1,159 @@
+"""Issue 17: one region vertex per room (furniture and unobserved floor do not split a room,
+walls and doors part two rooms of one type) and entrances from the camera's own path (never
+through a wall), on hand-built worlds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from topofield.evaluation.topomap import LayoutOracle
+from topofield.scan.occupancy import OCCUPIED, UNKNOWN, OccupancyGrid
+from topofield.topomap import MapConfig, Planner, TopoMap
+from topofield.topomap.edges import region_edges
+from topofield.topomap.layout import (
+    add_entrance_vertices,
+    add_region_vertices,
+    find_entrances,
+    find_region_pieces,
+    label_free_space,
+    trajectory_entrances,
+    wall_cells,
+)
+from topofield.topomap.relations import box_iou
+
+from .conftest import toy_world
+
+SOFA = (np.array([5.6, 0.05, 0.0]), np.array([6.5, 2.95, 0.9]))
+"""A sofa from wall to wall across the hallway side of the toy world (x 5.6-6.5): it parts
+the room's free floor in two."""
+
+
+def build(layout, occ, objects=(), camera_xy=None, walls_known=True, config=None):
+    """Region and entrance vertices as :func:`build_topomap` makes them."""
+    config = config or MapConfig()
+    oracle = LayoutOracle(layout)
+    tm = TopoMap()
+    labels = label_free_space(occ, oracle, 0.0, config)
+    occ_walls, label_walls = wall_cells(occ, labels, list(objects))
+    add_region_vertices(
+        tm,
+        labels,
+        find_region_pieces(labels, config),
+        0.0,
+        2.6,
+        config,
+        walls=label_walls if walls_known else None,
+    )
+    cands = find_entrances(labels, config)
+    refused = 0
+    if camera_xy is not None:
+        extra, refused = trajectory_entrances(
+            labels, occ, occ_walls, np.asarray(camera_xy), cands, config
+        )
+        cands = cands + extra
+    add_entrance_vertices(tm, cands, 0.0, config)
+    for e in region_edges(tm):
+        tm.add_edge(e)
+    return tm, labels, refused
+
+
+def with_sofa(occ: OccupancyGrid) -> OccupancyGrid:
+    cells = occ.cells.copy()
+    ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    xy = occ.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1)).reshape(*occ.shape, 2)
+    lo, hi = SOFA
+    inside = np.all((xy >= lo[:2]) & (xy <= hi[:2]), axis=2)
+    cells[inside] = OCCUPIED
+    return OccupancyGrid(cells, occ.resolution, occ.origin)
+
+
+def test_a_sofa_across_the_room_leaves_one_region_vertex(text_encoder) -> None:
+    layout, occ = toy_world()
+    occ = with_sofa(occ)
+    tm, labels, _ = build(layout, occ, objects=[SOFA])
+    hall = [v for v in tm.regions() if v.class_name == "hallway"]
+    assert len(hall) == 1, [(v.id, v.bbox_min, v.bbox_max) for v in hall]
+    # the box covers both sides of the sofa
+    assert box_iou(*layout[1].bounds, hall[0].bbox_min[:2], hall[0].bbox_max[:2]) > 0.9
+    assert labels.vertex_at(np.array([[5.0, 1.5], [7.5, 1.5]])).tolist() == [hall[0].id] * 2
+    (door,) = tm.entrances()
+    # planning into the hallway targets its reachable part (the door side of the sofa)
+    planner = Planner(tm, occ, LayoutOracle(layout), text_encoder)
+    res = planner.plan((2.0, 1.5), hall[0].id)
+    end = np.array(res.goal_position[:2])
+    assert 4.0 < end[0] < SOFA[0][0], end
+
+
+def test_without_the_object_the_sofa_is_a_wall() -> None:
+    """The same occupied cells with no object vertex on them part the floor like a wall."""
+    layout, occ = toy_world()
+    occ = with_sofa(occ)
+    tm, _, _ = build(layout, occ, objects=[])
+    assert [v.class_name for v in tm.regions()].count("hallway") == 2
+
+
+def test_unobserved_floor_inside_a_room_does_not_split_it() -> None:
+    layout, occ = toy_world()
+    cells = occ.cells.copy()
+    ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    x = occ.origin[0] + (xs + 0.5) * occ.resolution
+    y = occ.origin[1] + (ys + 0.5) * occ.resolution
+    band = (x > 5.8) & (x < 6.4) & (y > 0.05) & (y < 2.95)
+    cells[band] = UNKNOWN
+    tm, _, _ = build(layout, OccupancyGrid(cells, occ.resolution, occ.origin))
+    assert [v.class_name for v in tm.regions()].count("hallway") == 1
+
+
+def test_two_bedrooms_joined_by_a_door_stay_two() -> None:
+    layout, occ = toy_world(door=True, same_label=True)
+    tm, _, _ = build(layout, occ)
+    rooms = sorted(tm.regions(), key=lambda v: v.bbox_center[0])
+    assert [v.class_name for v in rooms] == ["bedroom", "bedroom"]
+    assert rooms[0].bbox_max[0] < 4.3 and rooms[1].bbox_min[0] > 3.7
+    (door,) = tm.entrances()
+    assert sorted(door.regions) == sorted(v.id for v in rooms)
+    # by label alone (the old rule) they merged into one vertex
+    old, _, _ = build(layout, occ, walls_known=False)
+    assert len(old.regions()) == 1
+
+
+def unseen_doorway(occ: OccupancyGrid) -> OccupancyGrid:
+    """The doorway floor (x 3.5-4.5 around the door) never observed."""
+    cells = occ.cells.copy()
+    ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    x = occ.origin[0] + (xs + 0.5) * occ.resolution
+    y = occ.origin[1] + (ys + 0.5) * occ.resolution
+    cells[(np.abs(x - 4.0) < 0.5) & (y > 1.0) & (y < 2.0) & (cells != OCCUPIED)] = UNKNOWN
+    return OccupancyGrid(cells, occ.resolution, occ.origin)
+
+
+def test_the_path_through_an_unseen_doorway_is_an_entrance() -> None:
+    layout, occ = toy_world()
+    occ = unseen_doorway(occ)
+    tm, _, _ = build(layout, occ)
+    assert tm.entrances() == []  # the occupancy alone has no contact between the rooms
+    path = np.stack([np.linspace(1.0, 7.0, 31), np.full(31, 1.5)], axis=1)
+    tm, _, refused = build(layout, occ, camera_xy=path)
+    (door,) = tm.entrances()
+    assert refused == 0
+    assert np.allclose(door.bbox_center[:2], (4.0, 1.5), atol=0.2)
+    assert 0.6 <= door.bbox_max[1] - door.bbox_min[1] <= 1.2  # the opening between the jambs
+    # crossing it again confirms it: still one entrance
+    back = np.concatenate([path, path[::-1]])
+    tm, _, _ = build(layout, occ, camera_xy=back)
+    assert len(tm.entrances()) == 1
+
+
+@pytest.mark.parametrize("door", [False, True])
+def test_no_entrance_through_a_wall(door: bool) -> None:
+    """Poses that jump across the wall (a gap in the path, or a pose glitch) make no entrance,
+    with or without a real door elsewhere in that wall."""
+    layout, occ = toy_world(door=door)
+    path = np.array([[3.0, 0.5], [3.6, 0.5], [4.4, 0.5], [5.0, 0.5]])  # the wall at y 0.5
+    tm, _, refused = build(layout, occ, camera_xy=path)
+    assert refused == 1
+    ents = tm.entrances()
+    assert len(ents) == (1 if door else 0)
+    for e in ents:
+        assert abs(e.bbox_center[1] - 1.5) < 0.3  # the real door, not the jump
