@@ -210,9 +210,17 @@ class StageRunner:
 
 
 def occupancy_from_scan(
-    scan: Scan, frames: list[int], resolution: float = 0.05, stride: int = 2
+    scan: Scan,
+    frames: list[int],
+    resolution: float = 0.05,
+    stride: int = 2,
+    path_radius: float = 0.3,
 ) -> OccupancyGrid:
     """Occupancy at robot height from the back-projected depth of ``frames``.
+
+    Unknown cells within ``path_radius`` metres of the camera's path (the frames' positions in
+    order) count as free (:meth:`OccupancyGrid.traversed`): a doorway the camera walked
+    through while seeing its floor in few frames stays passable; 0 = off.
 
     ``stride`` 2 (every other pixel in each direction): sparser sampling leaves thin walls
     with gaps that the grid's hole closing turns into free space, and entrances then appear
@@ -223,7 +231,10 @@ def occupancy_from_scan(
     for frame in scan.frames(frames):
         p, valid, _ = frame.points(stride, *scan.depth_range)
         pts.append(p[valid])
-    return OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
+    grid = OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
+    if path_radius > 0 and len(frames) > 1:
+        grid = grid.traversed(scan.poses[sorted(frames), :2, 3], path_radius)
+    return grid
 
 
 def layout_stage(

@@ -109,6 +109,38 @@ class OccupancyGrid:
         cells[grown] = OCCUPIED
         return OccupancyGrid(cells, self.resolution, self.origin)
 
+    def traversed(self, path_xy: np.ndarray, radius: float = 0.3) -> OccupancyGrid:
+        """A copy in which the unknown cells within ``radius`` metres of a camera path become
+        free: the camera (carried by a robot or a person) passed there, also where it saw the
+        floor only briefly (a doorway it walked through). Segments between consecutive path
+        points that cross an occupied cell are gaps in the poses, not a walk, and are skipped.
+
+        Args:
+            path_xy: (N, 2) world x-y positions in time order, metres.
+        """
+        pts = np.asarray(path_xy, dtype=np.float64).reshape(-1, 2)
+        cells = self.cells.copy()
+        if len(pts) == 0 or radius <= 0:
+            return OccupancyGrid(cells, self.resolution, self.origin)
+        step = self.resolution / 2
+        walked = np.zeros(self.shape, dtype=bool)
+        segments = [pts[:1]] + [
+            pts[k][None] + np.linspace(0.0, 1.0, max(2, int(np.ceil(d / step)) + 1))[:, None]
+            * (pts[k + 1] - pts[k])[None]
+            for k, d in enumerate(np.linalg.norm(np.diff(pts, axis=0), axis=1))
+        ]
+        for seg in segments:
+            c = self.world_to_cell(seg)
+            c = c[self.inside(c)]
+            if len(c) == 0 or (cells[c[:, 1], c[:, 0]] == OCCUPIED).any():
+                continue
+            walked[c[:, 1], c[:, 0]] = True
+        r = int(np.ceil(radius / self.resolution))
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        swept = ndimage.binary_dilation(walked, structure=(xx**2 + yy**2) <= r * r)
+        cells[swept & (cells == UNKNOWN)] = FREE
+        return OccupancyGrid(cells, self.resolution, self.origin)
+
     @classmethod
     def from_points(
         cls,
