@@ -63,7 +63,9 @@ def test_hard_apartments_hold_the_hard_cases(hard) -> None:
             ends = [
                 v
                 for r in (a, b)
-                for v in ((r.rect[1], r.rect[3]) if d.normal_axis == "x" else (r.rect[0], r.rect[2]))
+                for v in (
+                    (r.rect[1], r.rect[3]) if d.normal_axis == "x" else (r.rect[0], r.rect[2])
+                )
             ]
             gap = min(min(abs(lo - e), abs(hi - e)) for e in ends)
             assert gap >= apt.config.corner_margin + t / 2 - 1e-6
@@ -75,7 +77,9 @@ def test_hard_apartments_hold_the_hard_cases(hard) -> None:
 def test_glancing_trajectory_passes_doors_quickly(hard) -> None:
     apt = hard[HARD_SEEDS[0]]
     glance = plan_trajectory(apt, apt.config)
-    tour = plan_trajectory(apt, SyntheticConfig.preset("hard", seed=HARD_SEEDS[0], trajectory="tour"))
+    tour = plan_trajectory(
+        apt, SyntheticConfig.preset("hard", seed=HARD_SEEDS[0], trajectory="tour")
+    )
     assert glance.shape == tour.shape == (apt.config.frames, 4, 4)
 
     doors = np.array([d.center for d in apt.doors])

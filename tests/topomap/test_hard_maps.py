@@ -77,7 +77,7 @@ def test_a_sofa_across_the_room_leaves_one_region_vertex(text_encoder) -> None:
     # the box covers both sides of the sofa
     assert box_iou(*layout[1].bounds, hall[0].bbox_min[:2], hall[0].bbox_max[:2]) > 0.9
     assert labels.vertex_at(np.array([[5.0, 1.5], [7.5, 1.5]])).tolist() == [hall[0].id] * 2
-    (door,) = tm.entrances()
+    assert len(tm.entrances()) == 1
     # planning into the hallway targets its reachable part (the door side of the sofa)
     planner = Planner(tm, occ, LayoutOracle(layout), text_encoder)
     res = planner.plan((2.0, 1.5), hall[0].id)

@@ -125,7 +125,8 @@ class OccupancyGrid:
         step = self.resolution / 2
         walked = np.zeros(self.shape, dtype=bool)
         segments = [pts[:1]] + [
-            pts[k][None] + np.linspace(0.0, 1.0, max(2, int(np.ceil(d / step)) + 1))[:, None]
+            pts[k][None]
+            + np.linspace(0.0, 1.0, max(2, int(np.ceil(d / step)) + 1))[:, None]
             * (pts[k + 1] - pts[k])[None]
             for k, d in enumerate(np.linalg.norm(np.diff(pts, axis=0), axis=1))
         ]

@@ -363,7 +363,9 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
             door_w = config.door_width
             if (i, j) == open_pair:  # most of the shared wall, centred on it
                 door_w = _snap(min(hi - lo - 2 * (corner + t / 2), 3.5))
-            elif config.double_door_fraction > 0 and hard_rng.random() < config.double_door_fraction:
+            elif (
+                config.double_door_fraction > 0 and hard_rng.random() < config.double_door_fraction
+            ):
                 door_w = _snap(min(config.double_door_width, hi - lo - 2 * (corner + t / 2)))
                 door_w = max(door_w, config.door_width)
             m = corner + t / 2 + door_w / 2
