@@ -244,7 +244,8 @@ def add_region_vertices(
     pad = res / 2 if config.region_box_pad is None else float(config.region_box_pad)
     by_walls = walls is not None and config.same_room_opening > 0
     if by_walls:
-        pieces = _split_at_narrows(pieces, res, config)
+        assert walls is not None
+        pieces = _split_at_narrows(pieces, labels.free, walls, res, config)
     seeds = np.full(labels.shape, -1, dtype=np.int64)
     for k, piece in enumerate(pieces):
         # the piece's core: its cells deep inside it (far from walls, furniture and other
@@ -264,7 +265,6 @@ def add_region_vertices(
         return i
 
     if by_walls:
-        assert walls is not None
         merge = same_room_pairs(labels, pieces, grown, walls, config)
     else:
         merge = {
@@ -347,30 +347,43 @@ def wall_cells(
 
 
 def _split_at_narrows(
-    pieces: list[RegionPiece], res: float, config: MapConfig
+    pieces: list[RegionPiece], free: np.ndarray, walls: np.ndarray, res: float, config: MapConfig
 ) -> list[RegionPiece]:
-    """Split each piece where its deep cells (farther than ``config.same_room_opening`` plus a
-    cell from its border) fall apart: a door, also a double door, between two rooms of one
-    label narrows the piece below that. One piece per deep part of at least
-    ``config.min_region_area / 4``; :func:`same_room_pairs` joins those again that only
-    furniture or unobserved floor parts."""
+    """Split each piece where the open space around it narrows: the open space is the piece's
+    cells and every cell that is neither free nor a wall (furniture, unobserved floor); its
+    deep cells are those farther than ``config.same_room_opening`` plus a cell from its border,
+    and a door, also a double door, between two rooms of one label parts them. The open space
+    is shared out to the deep parts by growth, and the piece with it: one piece per deep part
+    that holds at least ``config.min_region_area / 4`` of its cells. :func:`same_room_pairs`
+    joins those again that only furniture or unobserved floor parts."""
     out: list[RegionPiece] = []
     cell_area = res * res
     for piece in pieces:
-        depth = ndimage.distance_transform_edt(piece.mask) * res
+        open_ = ~walls & (piece.mask | ~free)
+        ys, xs = np.nonzero(piece.mask)
+        box = np.zeros_like(open_)
+        box[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = True
+        open_ &= box
+        depth = ndimage.distance_transform_edt(np.pad(open_, 1))[1:-1, 1:-1] * res
         comp, n = ndimage.label(depth > config.same_room_opening + res, structure=_FOUR)
         if n <= 1:
             out.append(piece)
             continue
-        sizes = np.bincount(comp.ravel(), minlength=n + 1)[1:] * cell_area
-        keep = [k + 1 for k in range(n) if sizes[k] >= config.min_region_area / 4]
+        parts = grow_regions(np.where(comp > 0, comp, -1), open_)
+        masks = [piece.mask & (parts == k) for k in range(1, n + 1)]
+        keep = [m for m in masks if m.sum() * cell_area >= config.min_region_area / 4]
         if len(keep) <= 1:
             out.append(piece)
             continue
-        seeds = np.where(np.isin(comp, keep), comp, -1)
-        parts = grow_regions(seeds, piece.mask)
-        for k in keep:
-            m = parts == k
+        # cells the growth did not reach (a pocket) go to the nearest kept part
+        rest = piece.mask & ~np.any(keep, axis=0)
+        if rest.any():
+            seeds = np.full(piece.mask.shape, -1, dtype=np.int64)
+            for k, m in enumerate(keep):
+                seeds[m] = k
+            grown = grow_regions(seeds, piece.mask)
+            keep = [piece.mask & (grown == k) for k in range(len(keep))]
+        for m in keep:
             out.append(RegionPiece(piece.label_index, m, float(m.sum() * cell_area)))
     return out
 
