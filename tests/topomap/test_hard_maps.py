@@ -157,3 +157,36 @@ def test_no_entrance_through_a_wall(door: bool) -> None:
     assert len(ents) == (1 if door else 0)
     for e in ents:
         assert abs(e.bbox_center[1] - 1.5) < 0.3  # the real door, not the jump
+
+
+@pytest.fixture(scope="module")
+def hard_apartment(tmp_path_factory: pytest.TempPathFactory):
+    """A small apartment of the hard preset: two bedrooms joined by a double door, each with
+    its bed free in the middle, a table free in the kitchen, a glancing trajectory."""
+    from topofield.scan import GroundTruth, open_scan
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    cfg = SyntheticConfig.preset("hard", seed=1, frames=96, width=160, height=120)
+    path = write_synthetic_scan(tmp_path_factory.mktemp("hard") / "apt", cfg)
+    return open_scan(path), GroundTruth.load(path)
+
+
+@pytest.mark.parametrize("occupancy", ["truth", "scan"])
+def test_hard_apartment_map(hard_apartment, prior, text_encoder, occupancy: str) -> None:
+    from topofield.evaluation.topomap import evaluate_topomap
+    from topofield.pipeline import occupancy_from_scan
+    from topofield.topomap import build_topomap
+
+    scan, gt = hard_apartment
+    frames = list(range(0, len(scan), 2))
+    occ = gt.occupancy if occupancy == "truth" else occupancy_from_scan(scan, frames)
+    oracle = LayoutOracle(gt.regions)
+    tm = build_topomap(scan, oracle, occ, validator=prior, frame_indices=frames)
+    m = evaluate_topomap(tm, gt, lambda t: Planner(t, occ, oracle, text_encoder), scan=scan)
+    why = "\n".join(f for f in m["failures"] if not f.startswith("object"))
+    assert m["entrances_through_walls"] == 0, why
+    assert [v.class_name for v in tm.regions()].count("bedroom") == 2, why
+    assert m["one_vertex_per_room"] == 1.0, why
+    assert m["entrance_recall"] >= 0.9 and m["entrance_precision"] >= 0.9, why
+    assert m["plan_success_rate"] >= (1.0 if occupancy == "truth" else 0.9), why
+    assert m["region_iou_min"] >= 0.6, why

@@ -15,7 +15,7 @@ class SyntheticConfig:
     seed: int = 0
     """Random seed of the floor plan, furniture, looks and trajectory."""
     rooms: int = 6
-    """Number of rooms (4..8); each gets a distinct room type."""
+    """Number of rooms (4..8); each gets a distinct room type (unless ``duplicate_rooms``)."""
     frames: int = 150
     """Number of frames rendered along the trajectory."""
     width: int = 320
