@@ -184,7 +184,7 @@ def build_topomap(
 
     t0 = time.perf_counter()
     candidates = find_entrances(labels, config)
-    refused = 0
+    refused, from_path = 0, 0
     if config.trajectory_entrances and len(frames) > 1:
         # the camera's path in time order (all the frames given, not only the detection stride)
         camera_xy = scan.poses[sorted(frames), :2, 3]
@@ -192,6 +192,7 @@ def build_topomap(
             labels, occupancy, occ_walls, camera_xy, candidates, config
         )
         candidates = candidates + extra
+        from_path = len(extra)
     add_entrance_vertices(topomap, candidates, floor_z, config)
     timings["entrances"] = time.perf_counter() - t0
 
@@ -231,6 +232,7 @@ def build_topomap(
         "floor_z": floor_z,
         "region_height": height,
         "validator": validator.name,
+        "trajectory_entrances": from_path,
         "trajectory_crossings_refused": refused,
         "build_seconds": {k: round(v, 4) for k, v in timings.items()},
         "rejected_edges": [
