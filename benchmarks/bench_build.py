@@ -206,7 +206,7 @@ def run_presets(args: dict[str, str]) -> None:
                     + ", ".join(f"{h} {v}" for (h, _), v in zip(MAP_COLUMNS, row[2:], strict=True)),
                     flush=True,
                 )
-                fails = [f for f in tm.get("failures", []) if not f.startswith("object")]
+                fails = [f for f in ev.get("topomap_failures", []) if not f.startswith("object")]
                 for f in fails[:12]:
                     print(f"    {f}", flush=True)
     headers = ["preset", "seed", *(h for h, _ in MAP_COLUMNS)]
