@@ -60,7 +60,7 @@ def build_task(
 ) -> dict[str, Any]:
     """Generate (synthetic) or open the scan, build the scene, swap it in."""
     from topofield.layout import LayoutConfig
-    from topofield.pipeline import BuildCancelled, BuildConfig, build_scene
+    from topofield.pipeline import BuildConfig
     from topofield.scan.formats import open_scan
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
     from topofield.targets.config import TargetConfig
@@ -87,20 +87,7 @@ def build_task(
     def progress(stage: str, fraction: float) -> bool:
         return ctx.progress(stage, share + (1.0 - share) * fraction)
 
-    try:
-        result = build_scene(scan, scene_id, store, config, progress=progress, pool=registry.pool)
-    except BuildCancelled as exc:
-        raise JobCancelled(str(exc)) from exc
-    registry.reload(scene_id)
-    return {
-        "scene_id": scene_id,
-        "revision": result.bundle.manifest["revision"],
-        "build_seconds": read_manifest(result.bundle).build_seconds,
-        "size_bytes": result.bundle.size_bytes,
-        "scan": str(scan_path),
-        "topomap": result.metrics.get("topomap"),
-        "train": result.metrics.get("train"),
-    }
+    return _build_and_load(scan, scene_id, store, config, progress, registry, scan_path)
 
 
 def rebuild_config(manifest: SceneManifest, settings: Settings, max_seconds: float | None) -> Any:
@@ -153,7 +140,6 @@ def rebuild_task(
     import dataclasses
 
     from topofield.errors import InputError
-    from topofield.pipeline import BuildCancelled, build_scene
     from topofield.scan.formats import open_scan
     from topofield.store import read_regions
 
@@ -165,23 +151,8 @@ def rebuild_task(
     config = rebuild_config(read_manifest(bundle), settings, max_seconds)
     scan = dataclasses.replace(open_scan(scan_path, format=scan_format), regions=layout)
     ctx.check()
-    try:
-        result = build_scene(
-            scan, scene_id, store, config, progress=ctx.progress, pool=registry.pool
-        )
-    except BuildCancelled as exc:
-        raise JobCancelled(str(exc)) from exc
-    registry.reload(scene_id)
-    return {
-        "scene_id": scene_id,
-        "revision": result.bundle.manifest["revision"],
-        "build_seconds": read_manifest(result.bundle).build_seconds,
-        "size_bytes": result.bundle.size_bytes,
-        "scan": str(scan_path),
-        "regions": len(layout),
-        "topomap": result.metrics.get("topomap"),
-        "train": result.metrics.get("train"),
-    }
+    res = _build_and_load(scan, scene_id, store, config, ctx.progress, registry, scan_path)
+    return {**res, "regions": len(layout)}
 
 
 class MapUpdates:
@@ -259,3 +230,32 @@ class MapUpdates:
                 raise
             self.registry.notify("changed", scene_id, scene)
             return result.summary()
+
+
+def _build_and_load(
+    scan: Any,
+    scene_id: str,
+    store: Any,
+    config: Any,
+    progress: Any,
+    registry: Any,
+    scan_path: Any,
+) -> dict[str, Any]:
+    """Build (a cancelled build is a cancelled job), load the new revision, and the job's
+    result: what build and rebuild jobs both answer."""
+    from topofield.pipeline import BuildCancelled, build_scene
+
+    try:
+        result = build_scene(scan, scene_id, store, config, progress=progress, pool=registry.pool)
+    except BuildCancelled as exc:
+        raise JobCancelled(str(exc)) from exc
+    registry.reload(scene_id)
+    return {
+        "scene_id": scene_id,
+        "revision": result.bundle.manifest["revision"],
+        "build_seconds": read_manifest(result.bundle).build_seconds,
+        "size_bytes": result.bundle.size_bytes,
+        "scan": str(scan_path),
+        "topomap": result.metrics.get("topomap"),
+        "train": result.metrics.get("train"),
+    }
