@@ -103,6 +103,7 @@ def _training_step(device: str, steps: int, **field: Any) -> dict[str, Any]:
     import numpy as np
     import torch
 
+    torch.manual_seed(0)  # a fixed start: the falling-loss check does not depend on luck
     trainer, targets = _trainer("cpu", device, 200_000, **field)
     losses = [trainer.train_step()[0] for _ in range(steps)]
     if device.startswith("cuda"):
