@@ -234,9 +234,23 @@ def _scan_regions(args: argparse.Namespace) -> int:
 
     prepare_detector(enc.detector, scan)
     image = enc.image if getattr(enc.image, "supports_text", False) else None
-    proposal = propose_regions(
-        scan, _layout_config(args, "auto"), text=enc.text, image=image, detector=enc.detector
-    )
+    llm = None
+    if args.llm_url or args.llm_model:
+        from topofield.topomap.validators import ValidatorConfig, build_validator
+
+        llm = build_validator(ValidatorConfig("llm", args.llm_url, args.llm_model), enc.text)
+    try:
+        proposal = propose_regions(
+            scan,
+            _layout_config(args, "auto"),
+            text=enc.text,
+            image=image,
+            detector=enc.detector,
+            llm=llm,
+        )
+    finally:
+        if llm is not None:
+            llm.close()  # type: ignore[attr-defined]
     out = Path(args.out) if args.out else Path(args.scan) / "regions.proposed.json"
     proposal.layout.save(out)
     report: dict[str, object] = {
@@ -249,6 +263,7 @@ def _scan_regions(args: argparse.Namespace) -> int:
                 "confidence": n.confidence,
                 "area_m2": round(r.area, 2),
                 "objects": n.objects,
+                **({"llm": n.llm_reason} if n.llm_reason else {}),
             }
             for r, n in zip(proposal.layout, proposal.names, strict=True)
         ],
@@ -350,6 +365,10 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     rg.add_argument(
         "--room-types", default=None, help="room names: comma-separated, or a file (one a line)"
     )
+    rg.add_argument(
+        "--llm-url", default=None, help="an OpenAI-compatible server that names the rooms too"
+    )
+    rg.add_argument("--llm-model", default=None)
     rg.add_argument("--json", action="store_true")
     rg.set_defaults(func=_scan_regions)
     tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")

@@ -248,7 +248,17 @@ def layout_stage(
     enc = pool.encoders(config.targets, config.device)
     prepare_detector(enc.detector, scan)
     image = enc.image if getattr(enc.image, "supports_text", False) else None
-    return propose_regions(scan, config.layout, text=enc.text, image=image, detector=enc.detector)
+    llm = None
+    if config.validator.kind == "llm":  # the build's LLM adapter names the rooms too
+        llm = build_validator(config.validator, enc.text)
+    try:
+        return propose_regions(
+            scan, config.layout, text=enc.text, image=image, detector=enc.detector, llm=llm
+        )
+    finally:
+        close = getattr(llm, "close", None)
+        if callable(close):
+            close()
 
 
 def prepare_detector(detector: object, scan: Scan, frames: list[int] | None = None) -> None:

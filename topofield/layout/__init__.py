@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 from topofield.configs import config_to_dict
 from topofield.layout.naming import NamingConfig, RoomName, name_rooms, objects_by_room
@@ -91,8 +92,10 @@ def propose_regions(
     text: TextEncoder | None = None,
     image: ImageEncoder | None = None,
     detector: Detector | None = None,
+    llm: Any | None = None,
 ) -> ProposedLayout:
-    """Rooms of ``scan`` from its depth, named from its views and objects; the layout's ``meta``
+    """Rooms of ``scan`` from its depth, named from its views, its objects and, with ``llm``
+    (an :class:`~topofield.topomap.validators.LLMValidator`), an LLM; the layout's ``meta``
     records that it was proposed and with which settings."""
     cfg = config or LayoutConfig()
     seg = propose_layout(scan, config=cfg.segment)
@@ -105,6 +108,13 @@ def propose_regions(
         },
     )
     named, names = name_rooms(
-        scan, layout, text=text, image=image, detector=detector, config=cfg.naming
+        scan,
+        layout,
+        text=text,
+        image=image,
+        detector=detector,
+        config=cfg.naming,
+        llm=llm,
+        doors=seg.doors,
     )
     return ProposedLayout(named, names, dataclasses.replace(seg, layout=named))

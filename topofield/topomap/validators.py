@@ -173,7 +173,8 @@ PLAUSIBILITY_RULES: dict[str, dict[str, bool]] = {
     "sofa": {"bathroom": False, "kitchen": False},
     "desk": {"bathroom": False},
     "tv": {"bathroom": False},
-    "coat rack": {"*": True},
+    # belong anywhere, but say "hallway" when found (room naming boosts specific rules)
+    **{o: {"hallway": True, "*": True} for o in ("coat rack", "shoe rack", "umbrella stand")},
 }
 """Object class -> region label (or ``"*"`` for any) -> allowed. Rules override the sentence
 encoder's score; edit freely or pass your own (``PriorValidator(rules=...)`` or a JSON file of
@@ -474,11 +475,17 @@ class LLMValidator:
         ]
 
     def _ask(self, batch: Sequence[Edge], vertices: Mapping[int, Vertex]) -> list[LLMEdgeDecision]:
-        body = {
-            "model": self.model,
-            "messages": self.messages(batch, vertices),
-            "temperature": self.temperature,
-        }
+        content = self.chat(self.messages(batch, vertices))
+        return parse_llm_reply(content, [e.id for e in batch])
+
+    def chat(self, messages: Sequence[Mapping[str, str]]) -> str:
+        """One chat-completions request: the assistant message's text.
+
+        Raises:
+            LLMError: timeout, no connection, an HTTP error (``retry`` False for 4xx other than
+                408 / 429) or an answer that is not a chat completion.
+        """
+        body = {"model": self.model, "messages": list(messages), "temperature": self.temperature}
         self.requests += 1
         try:
             resp = self._client.post(f"{self.base_url}/chat/completions", json=body)
@@ -497,7 +504,7 @@ class LLMValidator:
             completion = _ChatCompletion.model_validate_json(resp.content)
         except ValidationError as exc:
             raise LLMError("the server's answer is not a chat completion") from exc
-        return parse_llm_reply(completion.choices[0].message.content, [e.id for e in batch])
+        return completion.choices[0].message.content
 
     def validate(self, candidates: list[Edge], vertices: dict[int, Vertex]) -> list[EdgeDecision]:
         out: list[EdgeDecision] = []
