@@ -11,6 +11,15 @@ map's figures on apartments of a synthetic preset (``SyntheticConfig.preset``; s
 the same seeds (``--against none`` skips it): one region vertex per room, door recall,
 entrances through walls, planning success between door-connected rooms, the worst region box
 IoU, region and text accuracy. ``--rooms`` and ``--frames`` override the presets.
+
+``python -m benchmarks build --withhold regions,instances [--seeds ...]`` (issue 12): each
+seed's default apartment built three ways: with all its answers; from a copy without
+``regions.json`` (rooms proposed from the depth, named from the annotated objects); and from a
+copy without the answers named (``regions,instances``: rooms from the depth, objects from the
+weight-free ``geometric`` detector). Each is evaluated against the original scan
+(``evaluate_built_scene(scene, truth)``, as ``topofield eval SCENE --truth SCAN``): rooms
+matched one to one on IoU, extra rooms, names, region accuracy after the matching, door
+recall, planning success, class-agnostic object recall; seed by seed and pooled.
 """
 
 from __future__ import annotations
@@ -35,6 +44,9 @@ def run(argv: list[str]) -> None:
     args = dict(a.split("=", 1) for a in argv if "=" in a)
     if "--preset" in args:
         run_presets(args)
+        return
+    if "--withhold" in args:
+        run_withheld(args)
         return
     quick = "--quick" in argv
     seeds = [int(s) for s in args.get("--seeds", "101" if quick else "101,202,303").split(",")]
@@ -132,7 +144,15 @@ def _join_flags(argv: list[str]) -> list[str]:
     out: list[str] = []
     it = iter(argv)
     for a in it:
-        if a in ("--preset", "--seeds", "--modes", "--against", "--rooms", "--frames"):
+        if a in (
+            "--preset",
+            "--seeds",
+            "--modes",
+            "--against",
+            "--rooms",
+            "--frames",
+            "--withhold",
+        ):
             out.append(f"{a}={next(it, '')}")
         else:
             out.append(a)
@@ -217,6 +237,131 @@ def run_presets(args: dict[str, str]) -> None:
         table(
             ["preset", "apartments", *(h for h, _ in MAP_COLUMNS)],
             [[p, len(r), *_pooled(r)] for p, r in by_preset.items() if r],
+        )
+    )
+    print(f"\nseeds {seeds}; peak RSS {peak_rss_mb():.0f} MB")
+
+
+WITHHELD_COLUMNS = [
+    ("detector", "detector"),
+    ("rooms", "rooms"),
+    ("extra", "extra"),
+    ("room IoU mean", "mean_iou"),
+    ("room IoU worst", "worst_iou"),
+    ("names", "name_accuracy"),
+    ("region acc", "region_accuracy"),
+    ("text acc", "text_accuracy"),
+    ("door recall", "entrance_recall"),
+    ("plan success", "plan_success_rate"),
+    ("object recall", "object_recall"),
+    ("build s", "build_seconds"),
+]
+
+
+def _withheld_row(ev: dict, detector: str, seconds: float) -> dict:
+    lay, tm, obj = ev.get("layout"), ev.get("topomap", {}), ev.get("objects", {})
+    return {
+        "detector": detector,
+        "rooms": f"{lay['matched']}/{lay['rooms_true']}" if lay else "drawn",
+        "extra": lay["extra"] if lay else None,
+        "mean_iou": lay["mean_iou"] if lay else None,
+        "worst_iou": lay["worst_iou"] if lay else None,
+        "name_accuracy": lay["name_accuracy"] if lay else None,
+        "region_accuracy": round(ev.get("region_accuracy", float("nan")), 3),
+        "text_accuracy": round(ev.get("text_accuracy", float("nan")), 3),
+        "entrance_recall": round(tm.get("entrance_recall", float("nan")), 3),
+        "plan_success_rate": round(tm.get("plan_success_rate", float("nan")), 3),
+        "object_recall": round(obj["recall"], 3) if obj else None,
+        "build_seconds": round(seconds, 1),
+        # for pooling
+        "_matched": lay["matched"] if lay else None,
+        "_true": lay["rooms_true"] if lay else None,
+        "_named": round(lay["name_accuracy"] * lay["matched"]) if lay else None,
+        "_doors": tm.get("counts", {}).get("gt_entrances", 0),
+        "_pairs": tm.get("counts", {}).get("plan_pairs", 0),
+        "_objects": obj.get("objects", 0),
+        "_found": obj.get("found", 0),
+    }
+
+
+def _pool_withheld(rows: list[dict]) -> list[object]:
+    def frac(num: float, den: float) -> object:
+        return round(num / den, 3) if den else None
+
+    lay = [r for r in rows if r["_true"] is not None]
+    doors = sum(r["_doors"] for r in rows)
+    pairs = sum(r["_pairs"] for r in rows)
+    return [
+        ", ".join(sorted({r["detector"] for r in rows})),
+        f"{sum(r['_matched'] for r in lay)}/{sum(r['_true'] for r in lay)}" if lay else "drawn",
+        max(r["extra"] for r in lay) if lay else None,
+        round(sum(r["mean_iou"] for r in lay) / len(lay), 3) if lay else None,
+        min(r["worst_iou"] for r in lay) if lay else None,
+        frac(sum(r["_named"] for r in lay), sum(r["_matched"] for r in lay)) if lay else None,
+        round(sum(r["region_accuracy"] for r in rows) / len(rows), 3),
+        round(sum(r["text_accuracy"] for r in rows) / len(rows), 3),
+        frac(sum(r["entrance_recall"] * r["_doors"] for r in rows), doors),
+        frac(sum(r["plan_success_rate"] * r["_pairs"] for r in rows), pairs),
+        frac(sum(r["_found"] for r in rows), sum(r["_objects"] for r in rows)),
+        round(sum(r["build_seconds"] for r in rows) / len(rows), 1),
+    ]
+
+
+def run_withheld(args: dict[str, str]) -> None:
+    """Issue 12's table: full answers vs regions withheld vs ``--withhold`` (module docstring)."""
+    from topofield.evaluation.report import evaluate_built_scene
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import read_native
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+    from topofield.scan.withhold import withhold_answers
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+
+    what = tuple(w for w in args["--withhold"].split(",") if w)
+    variants: list[tuple[str, tuple[str, ...]]] = [
+        ("all answers", ()),
+        ("no regions", ("regions",)),
+    ]
+    if set(what) != {"regions"} and what:
+        variants.append(("no " + " / ".join(what), what))
+    seeds = [int(s) for s in args.get("--seeds", "8201,8202,8203").split(",")]
+    overrides = {k: int(args[f"--{k}"]) for k in ("rooms", "frames") if f"--{k}" in args}
+    by_variant: dict[str, list[dict]] = {v: [] for v, _ in variants}
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        store = SceneStore(Path(tmp) / "store")
+        for seed in seeds:
+            original = write_synthetic_scan(
+                Path(tmp) / f"apt{seed}", SyntheticConfig(seed=seed, **overrides)
+            )
+            truth = read_native(original)
+            for k, (variant, withheld) in enumerate(variants):
+                src = (
+                    withhold_answers(original, Path(tmp) / f"apt{seed}-{k}", withheld)
+                    if withheld
+                    else original
+                )
+                sid = f"apt{seed}-{k}"
+                t0 = time.perf_counter()
+                res = build_scene(read_native(src), sid, store, BuildConfig(evaluate=False))
+                seconds = time.perf_counter() - t0
+                ev = evaluate_built_scene(Scene.load(store, sid), truth)
+                row = _withheld_row(ev, res.metrics["detector"]["chosen"], seconds)
+                by_variant[variant].append(row)
+                lines.append([seed, variant, *(row[key] for _, key in WITHHELD_COLUMNS)])
+                print(" | ".join(str(c) for c in lines[-1]), flush=True)
+                for f in [f for f in ev.get("topomap_failures", []) if not f.startswith("object")][
+                    :6
+                ]:
+                    print(f"    {f}", flush=True)
+    headers = [h for h, _ in WITHHELD_COLUMNS]
+    print()
+    print(table(["seed", "build", *headers], lines))
+    print()
+    print(
+        table(
+            ["build", "apartments", *headers],
+            [[v, len(r), *_pool_withheld(r)] for v, r in by_variant.items() if r],
         )
     )
     print(f"\nseeds {seeds}; peak RSS {peak_rss_mb():.0f} MB")

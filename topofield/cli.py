@@ -212,6 +212,19 @@ def _layout_config(args: argparse.Namespace, source: str):
     return LayoutConfig(source=source, naming=naming)
 
 
+def _scan_withhold(args: argparse.Namespace) -> int:
+    from topofield.scan.withhold import withhold_answers
+
+    what = [w.strip() for w in args.what.split(",") if w.strip()]
+    out = withhold_answers(args.scan, args.out, what)
+    print(
+        f"wrote {out}: frames, poses and intrinsics of {args.scan} without "
+        f"{', '.join(what) or 'nothing'} and the map's ground truth; "
+        f"evaluate with `topofield eval SCENE --truth {args.scan}`"
+    )
+    return 0
+
+
 def _scan_regions(args: argparse.Namespace) -> int:
     from topofield.evaluation.layout import evaluate_layout
     from topofield.layout import propose_regions
@@ -371,6 +384,19 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     rg.add_argument("--llm-model", default=None)
     rg.add_argument("--json", action="store_true")
     rg.set_defaults(func=_scan_regions)
+    wh = ss.add_parser(
+        "withhold",
+        help="copy a scan without its answers (regions, instance masks, map ground truth)",
+    )
+    wh.add_argument("scan")
+    wh.add_argument("out")
+    wh.add_argument(
+        "--what",
+        default="regions,instances",
+        help="answers to leave out, comma-separated: regions, instances (default both); "
+        "the map's ground truth (entrances, occupancy) is always left out",
+    )
+    wh.set_defaults(func=_scan_withhold)
     tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")
     tp.add_argument("bag")
     tp.add_argument("--json", action="store_true")
@@ -457,23 +483,17 @@ def _build(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from topofield.evaluation.report import evaluate_scene, markdown_tables
+    from topofield.evaluation.report import evaluate_built_scene, markdown_tables
     from topofield.scan.formats import open_scan
     from topofield.scene import Scene
 
     store = _store(args)
+    truth = open_scan(args.truth) if args.truth else None
     results = []
     for sid in args.scene_id:
         scene = Scene.load(store, sid)
         m = scene.manifest
-        if m.scan.source is None:
-            raise TopoFieldError(f"scene {sid} does not record where its scan is")
-        scan = open_scan(m.scan.source, format=m.scan.format)
-        planner = scene.planner() if scene.topomap is not None else None
-        ev = evaluate_scene(
-            scene.query, scan, m.scan.train_frames, m.scan.test_frames, scene.topomap, planner
-        )
-        ev.pop("text_results", None)
+        ev = evaluate_built_scene(scene, truth)
         results.append({"scene_id": sid, "mode": m.mode, "build_seconds": m.build_seconds, **ev})
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=1, default=float))
@@ -726,6 +746,12 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="the paper's metrics of built scenes, side by side")
     e.add_argument("scene_id", nargs="+")
     e.add_argument("--store", default=None)
+    e.add_argument(
+        "--truth",
+        default=None,
+        help="the scan with its answers (drawn regions, instance masks, entrances), when the "
+        "scenes were built from a copy without them (`topofield scan withhold`)",
+    )
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_eval)
 

@@ -26,6 +26,7 @@ from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
 from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.store import (
     BuildRecord,
@@ -343,14 +344,27 @@ def map_stage(
 
 
 def evaluate_stage(
-    scan: Scan, t: TargetsResult, indexed: IndexedField, mapped: MapResult, _: Any
+    scan: Scan,
+    t: TargetsResult,
+    indexed: IndexedField,
+    mapped: MapResult,
+    _: Any,
+    proposed: RegionLayout | None = None,
 ) -> dict[str, Any]:
+    """:func:`~topofield.evaluation.report.evaluate_scene` of the built parts; ``proposed``:
+    the layout proposed from the depth when ``scan`` carries a drawn one to measure it by."""
     from topofield.evaluation.report import evaluate_scene
     from topofield.topomap.planning import Planner
 
     planner = Planner(mapped.topomap, mapped.occupancy, indexed.query, t.encoders.text)
     return evaluate_scene(
-        indexed.query, scan, t.train_frames, t.test_frames, mapped.topomap, planner
+        indexed.query,
+        scan,
+        t.train_frames,
+        t.test_frames,
+        mapped.topomap,
+        planner,
+        proposed=proposed,
     )
 
 
@@ -430,13 +444,12 @@ def build_scene(
     if config.evaluate:
         # against the scan's own layout when it had one (a proposal is measured, not itself)
         eval_scan = truth_scan if truth_scan.regions is not None else scan
+        measured = proposal.layout if proposal is not None and eval_scan is truth_scan else None
         metrics["evaluation"] = stages.run(
-            "evaluate", 0.05, lambda r: evaluate_stage(eval_scan, t, indexed, mapped, r)
+            "evaluate",
+            0.05,
+            lambda r: evaluate_stage(eval_scan, t, indexed, mapped, r, proposed=measured),
         )
-        if proposal is not None and truth_scan.regions is not None:
-            from topofield.evaluation.layout import evaluate_layout
-
-            metrics["evaluation"]["layout"] = evaluate_layout(proposal.layout, truth_scan.regions)
     build_seconds = stages.total_seconds - stages.timings.get("evaluate", 0.0)
 
     lo, hi = t.targets.xyz.min(axis=0), t.targets.xyz.max(axis=0)

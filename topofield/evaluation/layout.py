@@ -10,7 +10,7 @@ from scipy.optimize import linear_sum_assignment
 
 from topofield.scan.regions import RegionLayout
 
-__all__ = ["evaluate_layout", "layout_iou"]
+__all__ = ["evaluate_layout", "layout_iou", "relabel_truth"]
 
 
 def _raster(layout: RegionLayout, lo: np.ndarray, shape: tuple[int, int], res: float) -> np.ndarray:
@@ -90,3 +90,20 @@ def evaluate_layout(
         "name_accuracy": round(named / len(pairs), 4) if pairs else 0.0,
         "pairs": pairs,
     }
+
+
+def relabel_truth(
+    truth: RegionLayout, proposed: RegionLayout, pairs: list[dict[str, Any]]
+) -> RegionLayout:
+    """The true layout with each matched room renamed to its proposed room's label
+    (``pairs`` from :func:`evaluate_layout`); unmatched rooms keep their names.
+
+    Everything measured against it is "after the matching": a room whose shape was found but
+    whose name is wrong still counts as found, so the figures measure the rooms (and the field
+    and map built on them) apart from the naming, which ``name_accuracy`` measures."""
+    import dataclasses
+
+    names = {int(p["true"]): proposed[int(p["proposed"])].label for p in pairs}
+    return RegionLayout(
+        [dataclasses.replace(r, label=names.get(r.id, r.label)) for r in truth], meta=truth.meta
+    )

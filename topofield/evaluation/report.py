@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
 
+from topofield.evaluation.layout import evaluate_layout, relabel_truth
 from topofield.evaluation.metrics import (
     evaluate_image_queries,
     evaluate_regions,
@@ -13,10 +15,13 @@ from topofield.evaluation.metrics import (
     held_out_points,
     text_queries_from_ground_truth,
 )
+from topofield.evaluation.objects import box_recall, map_object_boxes
+from topofield.evaluation.topomap import instance_visibility
 from topofield.query.engine import SceneQuery
+from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 
-__all__ = ["evaluate_scene", "markdown_tables"]
+__all__ = ["evaluate_built_scene", "evaluate_scene", "markdown_tables"]
 
 
 def evaluate_scene(
@@ -28,14 +33,27 @@ def evaluate_scene(
     planner: Any | None = None,
     text: bool = True,
     image: bool = True,
+    proposed: RegionLayout | None = None,
 ) -> dict[str, Any]:
     """All metrics that the scan's ground truth supports.
 
     Region inference on held-out frames' points; text queries against the annotated objects;
     image queries with held-out views; the map against ``entrances.json`` / ``occupancy.png``
-    when the scan has them (synthetic scans do).
+    when the scan has them (synthetic scans do); class-agnostic object recall of the map's
+    object boxes (``objects``) when the scan has instance masks.
+
+    With ``proposed`` (the layout the scene was built with, proposed from the scan's depth) and a
+    drawn layout in ``scan``: the ``layout`` block (:func:`evaluate_layout`: rooms matched, IoU,
+    names), and every other figure after the matching (:func:`relabel_truth`), so a room
+    found with the wrong name counts as found.
     """
     out: dict[str, Any] = {}
+    relabeled: RegionLayout | None = None
+    if proposed is not None and scan.regions is not None:
+        lay = evaluate_layout(proposed, scan.regions)
+        out["layout"] = lay
+        relabeled = relabel_truth(scan.regions, proposed, lay["pairs"])
+        scan = dataclasses.replace(scan, regions=relabeled)
     if scan.regions is not None and test_frames:
         pts, rid, _ = held_out_points(scan, test_frames)
         out.update(evaluate_regions(query, scan.regions, pts, rid))
@@ -58,10 +76,56 @@ def evaluate_scene(
         from topofield.scan.ground_truth import GroundTruth
 
         gt = GroundTruth.load(scan.source)
+        if relabeled is not None:
+            gt = dataclasses.replace(gt, regions=relabeled)
         tm = evaluate_topomap(topomap, gt, planner, scan=scan)
         out["topomap"] = {k: v for k, v in tm.items() if k not in ("failures",)}
         out["topomap_failures"] = tm.get("failures", [])[:20]
+    if topomap is not None and len(scan.instance_table) and _has_masks(scan):
+        visibility = instance_visibility(scan, 50, train_frames or None)
+        rec = box_recall(map_object_boxes(topomap), scan.instance_table, visibility)
+        out["objects"] = {k: rec[k] for k in ("recall", "objects", "found", "boxes", "mean_iou")}
     return out
+
+
+def _has_masks(scan: Scan) -> bool:
+    """Whether the scan's frames carry instance masks (its first frame does)."""
+    return len(scan) > 0 and next(iter(scan.frames([0]))).instances is not None
+
+
+def evaluate_built_scene(scene: Any, truth: Scan | None = None) -> dict[str, Any]:
+    """:func:`evaluate_scene` of a loaded :class:`~topofield.scene.Scene` against ``truth``
+    (default: the scan it was built from, reopened from the manifest's source). ``truth`` is
+    the scan with its answers when the scene was built from a copy without them
+    (:func:`topofield.scan.withhold.withhold_answers`); its frames must be the scene's."""
+    from topofield.errors import InputError
+    from topofield.scan.formats import open_scan
+    from topofield.store.scene_bundle import read_regions
+
+    m = scene.manifest
+    if truth is None:
+        if m.scan.source is None:
+            raise InputError(f"scene {scene.scene_id} does not record where its scan is")
+        truth = open_scan(m.scan.source, format=m.scan.format)
+    if len(truth) != m.scan.frames:
+        raise InputError(
+            f"the ground-truth scan has {len(truth)} frames but scene {scene.scene_id} was "
+            f"built from {m.scan.frames}: evaluate against the scan it was built from"
+        )
+    regions = read_regions(scene.bundle)
+    proposed = regions if regions is not None and regions.meta.get("proposed") else None
+    planner = scene.planner() if scene.topomap is not None else None
+    ev = evaluate_scene(
+        scene.query,
+        truth,
+        m.scan.train_frames,
+        m.scan.test_frames,
+        scene.topomap,
+        planner,
+        proposed=proposed,
+    )
+    ev.pop("text_results", None)
+    return ev
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -103,6 +167,40 @@ def markdown_tables(results: list[dict[str, Any]]) -> str:
                     f"{p['accuracy']:.3f} / {p['precision']:.3f} / {p['f1']:.3f}" if p else "-"
                 )
             lines.append(f"| {reg} | " + " | ".join(cells) + " |")
+    if any("layout" in r for r in results):
+        lines += ["", "### Rooms proposed from the depth, against the drawn layout", ""]
+        lines.append("| metric | " + " | ".join(cols) + " |")
+        lines.append("|---|" + "---|" * len(cols))
+        lay = [r.get("layout", {}) for r in results]
+        lines.append(
+            "| rooms matched / drawn | "
+            + " | ".join(f"{x['matched']}/{x['rooms_true']}" if x else "-" for x in lay)
+            + " |"
+        )
+        for name, key in (
+            ("extra rooms", "extra"),
+            ("room IoU mean", "mean_iou"),
+            ("room IoU worst", "worst_iou"),
+            ("names right (matched rooms)", "name_accuracy"),
+        ):
+            lines.append(f"| {name} | " + " | ".join(_fmt(x.get(key)) for x in lay) + " |")
+        lines.append("")
+        lines.append(
+            "Region accuracy, text queries and the map above and below are measured after the "
+            "matching: a room found with a wrong name counts as found."
+        )
+    if any("objects" in r for r in results):
+        lines += ["", "### Objects, class-agnostic (3D box IoU >= 0.25, seen in >= 3 frames)", ""]
+        lines.append("| metric | " + " | ".join(cols) + " |")
+        lines.append("|---|" + "---|" * len(cols))
+        obj = [r.get("objects", {}) for r in results]
+        lines.append("| recall | " + " | ".join(_fmt(x.get("recall")) for x in obj) + " |")
+        lines.append(
+            "| found / objects (boxes) | "
+            + " | ".join(f"{x['found']}/{x['objects']} ({x['boxes']})" if x else "-" for x in obj)
+            + " |"
+        )
+        lines.append("| mean IoU | " + " | ".join(_fmt(x.get("mean_iou")) for x in obj) + " |")
     if any("topomap" in r for r in results):
         lines += ["", "### Topometric map against ground truth", ""]
         lines.append("| metric | " + " | ".join(cols) + " |")
