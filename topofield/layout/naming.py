@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from topofield.perception.geometric import UNLABELLED
 from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
 from topofield.scan.regions import HOME_ROOM_TYPES, RegionLayout
 from topofield.scan.scan import Scan
@@ -130,6 +131,8 @@ def objects_by_room(
         if not dets:
             continue
         for d in dets:
+            if d.label == UNLABELLED:  # a class-agnostic detection says nothing of the room
+                continue
             xyz = _mask_point(frame, d.mask, scan.depth_range)
             if xyz is None:
                 continue
