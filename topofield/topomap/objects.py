@@ -208,13 +208,14 @@ class ObjectTrack:
         if len(self.points) >= 8:
             self.lo = np.percentile(self.points, 1.0, axis=0)
             self.hi = np.percentile(self.points, 99.0, axis=0) + 0.0
-            # a box spans at least one voxel
-            self.hi = np.maximum(self.hi, self.lo + config.object_voxel)
         elif len(self.points):
-            self.lo, self.hi = (
-                self.points.min(axis=0),
-                self.points.max(axis=0) + config.object_voxel,
-            )
+            self.lo, self.hi = self.points.min(axis=0), self.points.max(axis=0)
+        if len(self.points):
+            # a box spans at least one voxel, centred on the points: a flat object (a picture,
+            # a rug) seen from its front grows as much to either side of its visible surface
+            mid = (self.lo + self.hi) / 2
+            half = np.maximum((self.hi - self.lo) / 2, config.object_voxel / 2)
+            self.lo, self.hi = mid - half, mid + half
         if self.seed_box is not None:
             self.lo = np.minimum(self.lo, self.seed_box[0])
             self.hi = np.maximum(self.hi, self.seed_box[1])
