@@ -4,6 +4,7 @@ detector instance ids."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from topofield.perception import Detection, get_detector
 from topofield.topomap import MapConfig, ObjectObservation, ObjectTracker
@@ -118,3 +119,20 @@ def test_partial_view_fragment_joins_its_object() -> None:
     tracker.consolidate()
     (sofa,) = tracker.tracks
     assert sofa.observations == 4 and sofa.hi[0] > 1.55
+
+
+def test_flat_object_box_is_centred_on_its_surface() -> None:
+    """A picture seen from its front is one flat sheet of points: its box spans one voxel
+    across the sheet, centred on it (not all on one side, whichever way it faces)."""
+    cfg = MapConfig()
+    ys, zs = np.meshgrid(np.linspace(1.0, 1.6, 16), np.linspace(1.4, 1.8, 12))
+    sheet = np.stack([np.full(ys.size, 2.0), ys.ravel(), zs.ravel()], axis=1).astype(np.float32)
+    tracker = ObjectTracker(cfg)
+    for f in range(3):
+        tracker.add(
+            ObjectObservation("picture", 0.9, f, sheet, sheet.min(axis=0), sheet.max(axis=0))
+        )
+    (track,) = tracker.tracks
+    assert track.hi[0] - track.lo[0] == pytest.approx(cfg.object_voxel, rel=1e-6)
+    assert (track.lo[0] + track.hi[0]) / 2 == pytest.approx(2.0, abs=1e-3)
+    assert track.hi[1] - track.lo[1] > 0.5  # the sheet's own extent is untouched
