@@ -9,14 +9,19 @@ object tracker (every ``MapConfig.frame_stride``-th of those, as a build does) a
 ground-truth objects seen in >= 3 of those frames (instance masks, >= 50 pixels) that a track
 seen >= ``min_observations`` times matches one to one with 3D box IoU >= 0.25
 (:func:`topofield.evaluation.objects.box_recall`). The annotations row is the ceiling the box
-geometry allows (thin objects, pictures and rugs, rarely reach IoU 0.25 from their visible faces).
+geometry allows.
 
-Measured 2026-12-16 (2-core Xeon, default apartment, geometric / annotations): seed 0 0.739 /
-0.913, 1 0.800 / 0.840, 2 0.667 / 0.926, 3 0.708 / 1.000 (seeds 0-3 were looked at while the
-detector was written), 4 0.577 / 0.885, 6 0.593 / 0.926 (not looked at); ~0.2 s per frame.
-What it misses: pictures, mirrors and rugs (flat on a wall or the floor), and objects cut into
-parts the views never show touching (a bed's mattress and headboard) or merged with a
-neighbour (nightstands, chairs at tables).
+Measured 2026-12-16 (2-core Xeon shared with other jobs, default apartment, geometric /
+annotations), after a track's least box extent was centred on its points (pictures, mirrors and
+rugs seen face on used to get a box all on one side of their surface): seeds 0-6 (development,
+looked at) 0.826 / 1.000, 0.840 / 1.000, 0.667 / 1.000, 0.750 / 1.000, 0.577 / 0.962,
+0.781 / 0.969, 0.704 / 1.000 (mean 0.735; before the change 0.686 / 0.905); seeds 8101-8105
+(looked at once, after) 0.516 / 1.000, 0.679 / 0.964, 0.875 / 1.000, 0.708 / 1.000,
+0.850 / 1.000 (mean 0.726). 130-190 ms per frame on a quiet machine, ~300 under load.
+What it still misses: rugs (removed with the floor), pictures on walls the registry does not
+know, objects cut into parts the views never show touching (a bed's mattress and headboard, a
+toilet's tank and bowl) and neighbours merged into one (kitchen runs, objects against short
+walls between a door and a corner, nightstands, chairs at tables).
 """
 
 from __future__ import annotations
