@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.local_http import serving
 from topofield.layout import LayoutConfig, NamingConfig, propose_regions
 from topofield.layout.naming import _assign, parse_room_names
 from topofield.scan import open_scan
@@ -127,13 +128,8 @@ class _Handler(BaseHTTPRequestHandler):
 
 @pytest.fixture(scope="module")
 def room_llm():
-    server = RoomLLM()
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield server
-    server.shutdown()
-    server.server_close()
-    thread.join(timeout=5)
+    with serving(RoomLLM()) as server:
+        yield server
 
 
 @pytest.fixture(scope="module")

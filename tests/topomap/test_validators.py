@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.local_http import serving
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.topomap import (
     Edge,
@@ -245,13 +246,8 @@ class _Handler(BaseHTTPRequestHandler):
 
 @pytest.fixture(scope="module")
 def llm_server():
-    server = FakeLLM()
-    thread = threading.Thread(target=server.serve_forever, daemon=True)
-    thread.start()
-    yield server
-    server.shutdown()
-    server.server_close()
-    thread.join(timeout=5)
+    with serving(FakeLLM()) as server:
+        yield server
 
 
 def free_port() -> int:

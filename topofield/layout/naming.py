@@ -285,9 +285,6 @@ def _llm_log_probs(
     retries and back-off) for every room's type. Returns (room id -> log p(type), room id ->
     reason, None) or, when the LLM gave no usable answer after its retries, ({}, {}, why)."""
     import json
-    import time
-
-    from topofield.topomap.validators import LLMError
 
     types = list(cfg.room_types)
     neighbours: dict[int, set[int]] = {r.id: set() for r in layout}
@@ -320,27 +317,19 @@ def _llm_log_probs(
         {"role": "system", "content": prompt},
         {"role": "user", "content": json.dumps({"rooms": rooms})},
     ]
-    why = "no attempt"
-    for attempt in range(int(llm.max_retries) + 1):
-        try:
-            replies = parse_room_names(llm.chat(messages), [r.id for r in layout], types)
-        except LLMError as exc:
-            why = str(exc)
-            if not exc.retry:
-                break
-            if attempt < llm.max_retries:
-                time.sleep(llm.backoff * 2**attempt)
-            continue
-        out, reasons = {}, {}
-        k = len(types)
-        for r in replies:
-            c = min(max(float(r.confidence), 1.0 / k), 0.999)
-            lp = np.full(k, np.log((1.0 - c) / max(1, k - 1)))
-            lp[types.index(r.name)] = np.log(c)
-            out[r.id] = lp
-            reasons[r.id] = r.reason or f"the LLM chose {r.name}"
-        return out, reasons, None
-    return {}, {}, why
+    ids = [r.id for r in layout]
+    replies = llm.ask(messages, lambda c: parse_room_names(c, ids, types))
+    if isinstance(replies, str):
+        return {}, {}, replies
+    out, reasons = {}, {}
+    k = len(types)
+    for r in replies:
+        c = min(max(float(r.confidence), 1.0 / k), 0.999)
+        lp = np.full(k, np.log((1.0 - c) / max(1, k - 1)))
+        lp[types.index(r.name)] = np.log(c)
+        out[r.id] = lp
+        reasons[r.id] = r.reason or f"the LLM chose {r.name}"
+    return out, reasons, None
 
 
 def _assign(post: np.ndarray, types: Sequence[str], cfg: NamingConfig) -> np.ndarray:

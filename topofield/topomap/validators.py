@@ -15,10 +15,10 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, TypeVar, runtime_checkable
 
 import httpx
 import numpy as np
@@ -46,6 +46,8 @@ __all__ = [
     "load_rules",
     "parse_llm_reply",
 ]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -513,18 +515,26 @@ class LLMValidator:
             out.extend(self._validate_batch(batch, vertices))
         return out
 
-    def _validate_batch(self, batch: list[Edge], vertices: dict[int, Vertex]) -> list[EdgeDecision]:
+    def ask(self, messages: Sequence[Mapping[str, str]], parse: Callable[[str], T]) -> T | str:
+        """:meth:`chat` and ``parse`` the reply, retried up to ``max_retries`` times (waiting
+        ``backoff * 2**attempt`` seconds) while the failure is one a retry may cure. Returns the
+        parsed reply, or a ``str`` saying why the last attempt failed."""
         why = "no attempt"
         for attempt in range(self.max_retries + 1):
             try:
-                replies = self._ask(batch, vertices)
+                return parse(self.chat(messages))
             except LLMError as exc:
                 why = str(exc)
                 if not exc.retry:
                     break
                 if attempt < self.max_retries:
                     time.sleep(self.backoff * 2**attempt)
-                continue
+        return why
+
+    def _validate_batch(self, batch: list[Edge], vertices: dict[int, Vertex]) -> list[EdgeDecision]:
+        ids = [e.id for e in batch]
+        replies = self.ask(self.messages(batch, vertices), lambda c: parse_llm_reply(c, ids))
+        if not isinstance(replies, str):
             by_id = {r.id: r for r in replies}
             decisions = []
             for e in batch:
@@ -544,6 +554,7 @@ class LLMValidator:
                     )
                 )
             return decisions
+        why = replies
         self.failures.append(why)
         fb = self.fallback.validate(batch, vertices)
         return [replace(d, source=f"{d.source} (llm fallback: {why})", fallback=why) for d in fb]
