@@ -9,17 +9,20 @@ import pytest
 
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan.occupancy import OCCUPIED, UNKNOWN, OccupancyGrid
-from topofield.topomap import MapConfig, Planner, TopoMap
+from topofield.errors import PlanningError
+from topofield.topomap import MapConfig, Planner, PlannerConfig, TopoMap
 from topofield.topomap.edges import region_edges
 from topofield.topomap.layout import (
     add_entrance_vertices,
     add_region_vertices,
+    extend_region_boxes,
     find_entrances,
     find_region_pieces,
     label_free_space,
     trajectory_entrances,
     wall_cells,
 )
+from topofield.topomap.planning import grid_astar
 from topofield.topomap.relations import box_iou
 
 from .conftest import toy_world
@@ -116,6 +119,104 @@ def test_two_bedrooms_joined_by_a_door_stay_two() -> None:
     # by label alone (the old rule) they merged into one vertex
     old, _, _ = build(layout, occ, walls_known=False)
     assert len(old.regions()) == 1
+
+
+def with_unknown(occ: OccupancyGrid, x0: float, x1: float, y0: float = 0.05, y1: float = 2.95):
+    """``occ`` with its free cells in x ``x0``-``x1``, y ``y0``-``y1`` never observed."""
+    cells = occ.cells.copy()
+    ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    x = occ.origin[0] + (xs + 0.5) * occ.resolution
+    y = occ.origin[1] + (ys + 0.5) * occ.resolution
+    band = (x > x0) & (x < x1) & (y > y0) & (y < y1) & (cells != OCCUPIED)
+    cells[band] = UNKNOWN
+    return OccupancyGrid(cells, occ.resolution, occ.origin)
+
+
+def test_a_box_grows_to_the_wall_across_unseen_floor() -> None:
+    """The hallway's floor along its far wall (x 7.0-8) and along its top wall (y 2.2-3) was
+    never seen: its box grows to those walls, not beyond, and not into the kitchen."""
+    layout, occ = toy_world()
+    occ = with_unknown(with_unknown(occ, 7.0, 7.96), 4.05, 7.96, 2.2, 2.96)
+    tm, labels, _ = build(layout, occ)
+    hall = next(v for v in tm.regions() if v.class_name == "hallway")
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    assert hall.bbox_max[0] < 7.1 and hall.bbox_max[1] < 2.3  # the seen floor only
+    before = box_iou(*layout[1].bounds, hall.bbox_min[:2], hall.bbox_max[:2])
+    k_before = (kitchen.bbox_min.copy(), kitchen.bbox_max.copy())
+    _, walls = wall_cells(occ, labels, [])
+    extend_region_boxes(tm, labels, walls, MapConfig())
+    assert 7.85 <= hall.bbox_max[0] <= 8.0 and 2.85 <= hall.bbox_max[1] <= 3.0
+    assert hall.bbox_min[0] > 3.9  # not through the door into the kitchen
+    after = box_iou(*layout[1].bounds, hall.bbox_min[:2], hall.bbox_max[:2])
+    assert before < 0.75 and after > 0.9, (before, after)
+    np.testing.assert_allclose(kitchen.bbox_min, k_before[0])
+    np.testing.assert_allclose(kitchen.bbox_max, k_before[1])
+
+
+def test_a_box_does_not_grow_without_a_wall_in_sight() -> None:
+    """Unseen floor with no wall within ``wall_extension`` (here the far wall is unseen too, and
+    the run is longer than the limit) leaves the box as it was."""
+    layout, occ = toy_world()
+    cells = with_unknown(occ, 6.0, 8.3, -0.3, 3.3).cells  # floor and the far wall unseen
+    occ = OccupancyGrid(cells, occ.resolution, occ.origin)
+    tm, labels, _ = build(layout, occ)
+    hall = next(v for v in tm.regions() if v.class_name == "hallway")
+    hi = hall.bbox_max.copy()
+    _, walls = wall_cells(occ, labels, [])
+    extend_region_boxes(tm, labels, walls, MapConfig(wall_extension=1.0))
+    np.testing.assert_allclose(hall.bbox_max, hi)
+
+
+def test_grid_astar_pays_for_costly_cells() -> None:
+    free = np.ones((5, 9), dtype=bool)
+    free[1:, 4] = False  # a wall with a gap at the top row
+    cost = np.ones(free.shape)
+    straight = grid_astar(free, (0, 0), (0, 8), cost=cost)
+    assert straight is not None and len(straight) == 9
+    cost[0, 2:7] = 10.0  # the top row is dear, but the only way through the wall
+    dear = grid_astar(free, (4, 0), (4, 8), cost=cost)
+    assert dear is not None and (0, 4) in dear
+    free[0, 4] = False
+    assert grid_astar(free, (4, 0), (4, 8), cost=cost) is None
+
+
+def test_planning_crosses_unseen_floor_inside_a_room(text_encoder) -> None:
+    """A start beyond a band of floor the camera never saw (the pocket behind a sofa) reaches
+    the kitchen through the unseen cells; with ``unknown_cost`` 0 it cannot."""
+    layout, occ = toy_world()
+    occ = with_unknown(occ, 5.8, 6.6)
+    tm, _, _ = build(layout, occ)
+    oracle = LayoutOracle(layout)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    res = Planner(tm, occ, oracle, text_encoder).plan((7.5, 1.5), kitchen.id)
+    xy = np.array([(w.x, w.y) for w in res.waypoints])
+    assert xy[-1, 0] < 4.0 and xy[0, 0] > 7.0
+    # the path keeps off the walls: every waypoint is in free or unseen space, none occupied
+    assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
+    with pytest.raises(PlanningError):
+        Planner(tm, occ, oracle, text_encoder, PlannerConfig(unknown_cost=0.0)).plan(
+            (7.5, 1.5), kitchen.id
+        )
+
+
+def test_planning_never_crosses_a_wall_between_unseen_cells(text_encoder) -> None:
+    """Unseen floor on both sides of the wall below the door: the path still goes through
+    the door, never through the wall; a wall without a door parts the rooms."""
+    layout, occ = toy_world()
+    occ = with_unknown(occ, 3.0, 5.0, 0.05, 1.0)
+    tm, _, _ = build(layout, occ)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    res = Planner(tm, occ, LayoutOracle(layout), text_encoder).plan((4.6, 0.6), kitchen.id)
+    xy = np.array([(w.x, w.y) for w in res.waypoints])
+    assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
+    k = int(np.argmax(xy[:, 0] < 4.0))  # the first waypoint past the wall
+    assert 1.05 < (xy[k - 1, 1] + xy[k, 1]) / 2 < 1.95, xy
+    layout, occ = toy_world(door=False)
+    occ = with_unknown(occ, 3.0, 5.0)
+    tm, _, _ = build(layout, occ)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    with pytest.raises(PlanningError):
+        Planner(tm, occ, LayoutOracle(layout), text_encoder).plan((7.0, 1.5), kitchen.id)
 
 
 def unseen_doorway(occ: OccupancyGrid) -> OccupancyGrid:

@@ -107,6 +107,13 @@ class MapConfig:
     """Radius of the morphological opening that trims protrusions from region boxes once
     objects are assigned (wrong labels leaking through a door are narrow; furniture strips the
     opening trims come back through the objects' footprints); 0 = off."""
+    wall_extension: float = 1.5
+    """A region box side grows towards the room's wall through cells the camera never saw (and
+    furniture), by at most this much, metres: floor hidden by a low or narrow view still
+    belongs to the room (:func:`~topofield.topomap.layout.extend_region_boxes`); 0 = off."""
+    wall_extension_share: float = 0.5
+    """Share of a box side's cells whose outward run must end on a wall (not on another
+    region's free space, not beyond ``wall_extension``) for the side to grow."""
     floor_z: float | None = None
     """World z of the floor; None = estimated from the scan's points (1st percentile)."""
     region_height: float | None = None

@@ -35,6 +35,7 @@ __all__ = [
     "RegionPiece",
     "add_entrance_vertices",
     "add_region_vertices",
+    "extend_region_boxes",
     "find_entrances",
     "find_region_pieces",
     "grow_regions",
@@ -493,6 +494,73 @@ def refine_region_boxes(
                 hi = np.maximum(hi, np.minimum(o.bbox_max[:2], hi0[:2] + margin))
         if np.all(hi > lo):
             v.set_box(np.array([*lo, lo0[2]]), np.array([*hi, hi0[2]]))
+
+
+def extend_region_boxes(
+    topomap: TopoMap, labels: FreeSpaceLabels, walls: np.ndarray, config: MapConfig
+) -> None:
+    """Grow region boxes towards their rooms' walls across floor the camera never saw.
+
+    A box covers the free floor that was observed; a low robot camera or a narrow handheld view
+    leaves strips along the walls unseen (behind furniture, below the view). From each side of
+    a box, every cell across it is followed outwards through cells that are unobserved, or
+    furniture, or the region's own; the run ends on a wall cell (``walls``, on the label grid:
+    occupied cells under no object, see :func:`wall_cells`), on another region's observed free
+    space, or after ``config.wall_extension`` metres. When at least
+    ``config.wall_extension_share`` of the runs end on a wall, the side moves out by their
+    median length, to the wall's face; otherwise it stays (an opening, another room, or no
+    wall in sight). Never through a wall, never into another region's free space. Two rounds,
+    so that a grown side widens the runs of the sides beside it.
+    """
+    if labels.vertex_of_cell is None or config.wall_extension <= 0:
+        return
+    res = labels.resolution
+    h, w = labels.shape
+    reach = max(1, round(config.wall_extension / res))
+    vid = labels.vertex_of_cell
+    ox, oy = labels.origin
+    for v in topomap.regions():
+        # 0: passable (unobserved, furniture, own free), 1: wall, 2: another region's floor
+        state = np.zeros((h, w), dtype=np.int8)
+        state[labels.free & (vid != v.id)] = 2
+        state[walls] = 1
+        lo, hi = v.bbox_min[:2].copy(), v.bbox_max[:2].copy()
+        for _ in range(2):
+            ix0 = int(np.clip(np.floor((lo[0] - ox) / res + 1e-6), 0, w))
+            ix1 = int(np.clip(np.ceil((hi[0] - ox) / res - 1e-6), 0, w))
+            iy0 = int(np.clip(np.floor((lo[1] - oy) / res + 1e-6), 0, h))
+            iy1 = int(np.clip(np.ceil((hi[1] - oy) / res - 1e-6), 0, h))
+            if ix1 <= ix0 or iy1 <= iy0:
+                break
+            # (runs (K, N): K steps outwards, N cells across; side; cell edge the runs start at)
+            sides = [
+                (state[iy0:iy1, max(0, ix0 - reach) : ix0][:, ::-1].T, 0, -1, ix0),
+                (state[iy0:iy1, ix1 : ix1 + reach].T, 0, 1, ix1),
+                (state[max(0, iy0 - reach) : iy0, ix0:ix1][::-1], 1, -1, iy0),
+                (state[iy1 : iy1 + reach, ix0:ix1], 1, 1, iy1),
+            ]
+            new_lo, new_hi = lo.copy(), hi.copy()
+            for runs, axis, sign, edge in sides:
+                if runs.shape[0] == 0 or runs.shape[1] == 0:
+                    continue
+                stop = runs != 0
+                first = np.where(stop.any(axis=0), np.argmax(stop, axis=0), -1)
+                hit = (first >= 0) & (runs[np.maximum(first, 0), np.arange(runs.shape[1])] == 1)
+                if hit.sum() < config.wall_extension_share * runs.shape[1]:
+                    continue
+                steps = int(np.median(first[hit]))
+                if steps <= 0:
+                    continue
+                at = (ox, oy)[axis] + (edge + sign * steps) * res
+                if sign < 0:
+                    new_lo[axis] = min(new_lo[axis], at)
+                else:
+                    new_hi[axis] = max(new_hi[axis], at)
+            if np.allclose(new_lo, lo) and np.allclose(new_hi, hi):
+                break
+            lo, hi = new_lo, new_hi
+        if not (np.allclose(lo, v.bbox_min[:2]) and np.allclose(hi, v.bbox_max[:2])):
+            v.set_box(np.array([*lo, v.bbox_min[2]]), np.array([*hi, v.bbox_max[2]]))
 
 
 @dataclass

@@ -43,6 +43,7 @@ from topofield.topomap.layout import (
     FreeSpaceLabels,
     add_entrance_vertices,
     add_region_vertices,
+    extend_region_boxes,
     find_entrances,
     find_region_pieces,
     label_free_space,
@@ -215,6 +216,7 @@ def build_topomap(
         if votes.get(o.id):
             members.setdefault(votes[o.id][0][0], []).append(o)
     refine_region_boxes(topomap, labels, config, members)
+    extend_region_boxes(topomap, labels, label_walls, config)
     votes = object_region_votes(topomap, objects, oracle, config, points)
     _, rejected = assign_objects(topomap, objects, votes, validator, config)
     _, rejected2 = add_validated(

@@ -13,8 +13,10 @@
 3. Metric waypoints: 8-connected A* (:func:`grid_astar`, octile heuristic, no corner
    cutting) on the occupancy grid inflated by the robot radius, inside the corridor of the
    route's region and entrance boxes, to the goal (for an object: the first free cell beside it
-   along the way); line-of-sight shortcutting; densified to ``waypoint_spacing``; every waypoint
-   carries the region the field predicts there.
+   along the way); unobserved cells inside a region vertex's box may be crossed at
+   ``PlannerConfig.unknown_cost`` times the cost of free ones (never occupied cells);
+   line-of-sight shortcutting; densified to ``waypoint_spacing``; every waypoint carries the
+   region the field predicts there.
 
 World frame: metres, x = east, y = north, z up. Failures raise
 :class:`~topofield.errors.PlanningError` with ``reason`` one of ``unknown_start``,
@@ -36,7 +38,7 @@ from scipy import ndimage
 from topofield.errors import InputError, PlanningError
 from topofield.perception.cache import CachedEncoderMixin
 from topofield.perception.protocols import TextEncoder
-from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.occupancy import UNKNOWN, OccupancyGrid
 from topofield.topomap.config import RegionOracle, oracle_labels
 from topofield.topomap.edges import region_for_point
 from topofield.topomap.retrieval import object_text, resolve_text
@@ -80,6 +82,11 @@ class PlannerConfig:
     """Longest distance between consecutive waypoints (the path is densified to it)."""
     snap_distance: float = 0.6
     """A start (or goal) in an obstacle moves to the nearest free cell within this distance."""
+    unknown_cost: float = 3.0
+    """Cost per metre, relative to free space, of crossing unobserved cells that lie inside a
+    region vertex's box (floor the camera never saw behind furniture, a pocket the scan did not
+    join to the rest); 0 = never cross them. Occupied cells (walls, furniture) grown by the
+    robot radius are never crossed, and routes start and end on observed free cells."""
     min_text_similarity: float = 0.3
     """A text must reach this cosine similarity with a vertex text to name it."""
     waypoint_height: float = 1.0
@@ -217,6 +224,7 @@ def grid_astar(
     goal: tuple[int, int],
     goal_mask: np.ndarray | None = None,
     slack: float = 0.0,
+    cost: np.ndarray | None = None,
 ) -> list[tuple[int, int]] | None:
     """Shortest 8-connected path on a grid (octile heuristic, no corner cutting).
 
@@ -228,10 +236,12 @@ def grid_astar(
             reaches (the geodesically nearest one), e.g. every cell beside an object.
         slack: with ``goal_mask``, the largest octile distance (cells) from ``goal`` to a cell of
             the mask; the heuristic subtracts it and stays admissible.
+        cost: optional (H, W) float >= 1: a step into a cell costs this many times its length
+            (the heuristic stays admissible).
 
     Returns:
         The cells from start to the goal, or None when unreachable. Step costs are 1 and
-        sqrt(2) cells.
+        sqrt(2) cells (times ``cost`` of the cell stepped into).
     """
     h, w = free.shape
     if not free[start]:
@@ -247,6 +257,8 @@ def grid_astar(
         if not any(targets):
             return None
     flat = free.ravel().tolist()  # python lists index faster than numpy scalars
+    weight = None if cost is None else np.maximum(np.asarray(cost, dtype=np.float64), 1.0)
+    wflat = None if weight is None else weight.ravel().tolist()
     s = start[0] * w + start[1]
     gy, gx = goal
     g = [math.inf] * (h * w)
@@ -281,7 +293,7 @@ def grid_astar(
             return out[::-1]
         closed[c] = True
         cy, cx = divmod(c, w)
-        for dy, dx, cost in steps:
+        for dy, dx, step in steps:
             ny, nx = cy + dy, cx + dx
             if ny < 0 or ny >= h or nx < 0 or nx >= w:
                 continue
@@ -290,7 +302,7 @@ def grid_astar(
                 continue
             if dy and dx and not (flat[cy * w + nx] and flat[ny * w + cx]):
                 continue  # no cutting corners
-            ng = gc + cost
+            ng = gc + (step if wflat is None else step * wflat[n])
             if ng < g[n]:
                 g[n] = ng
                 parent[n] = c
@@ -340,11 +352,23 @@ class Planner(CachedEncoderMixin):
         self.resolution = occupancy.resolution * factor
         self.origin = np.asarray(occupancy.origin, dtype=np.float64)
         self.free = _coarsen(inflated.free, factor)
-        # 4-connected pieces of free space: what the 8-connected, corner-respecting A* can reach
-        self._pieces, n = ndimage.label(self.free)
+        # unobserved cells (no occupied cell within the robot radius) inside region boxes: the
+        # planner may cross them at a higher cost; routes start and end on free cells
+        self.unknown = np.zeros_like(self.free)
+        if cfg.unknown_cost > 0:
+            passable = _coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
+            inside = np.zeros_like(self.free)
+            for v in topomap.regions():
+                inside |= self._box_mask(v.bbox_min, v.bbox_max, 0.0)
+            self.unknown = passable & inside & ~self.free
+        self.passable = self.free | self.unknown
+        self._cost = np.where(self.unknown, max(1.0, float(cfg.unknown_cost)), 1.0)
+        # 4-connected pieces of passable space: what the 8-connected, corner-respecting A* can
+        # reach
+        self._pieces, n = ndimage.label(self.passable)
         sizes = np.bincount(self._pieces.ravel(), minlength=n + 1)
         sizes[0] = 0
-        self._main = self._pieces == int(np.argmax(sizes)) if n else self.free.copy()
+        self._main = (self._pieces == int(np.argmax(sizes))) & self.free if n else self.free.copy()
         floor = getattr(topomap.meta, "floor_z", None)
         floor_z = float(floor if isinstance(floor, int | float) else 0.0)
         self.z = floor_z + cfg.waypoint_height
@@ -512,6 +536,9 @@ class Planner(CachedEncoderMixin):
         start_pos, start_v = self._resolve_start(start)
         if start_pos is not None:
             cell = self._nearest_free(start_pos, self.free, cfg.snap_distance)
+            if cell is None and self.unknown.any():
+                # unobserved floor inside a room (the robot stands there): start from it
+                cell = self._nearest_free(start_pos, self.passable, cfg.snap_distance)
             if cell is None:
                 raise PlanningError(
                     f"start ({start_pos[0]:.2f}, {start_pos[1]:.2f}) is not in free space (no free cell "
@@ -555,7 +582,8 @@ class Planner(CachedEncoderMixin):
             v = self.topomap.vertex(vid)
             pad = cfg.corridor_pad if v.node_type == "entrance" else cfg.region_pad
             corridor |= self._box_mask(v.bbox_min, v.bbox_max, pad)
-        reach = self._pieces == self._pieces[cell]  # free space connected to the start
+        # free (and crossable unobserved) space connected to the start
+        reach = self._pieces == self._pieces[cell]
         allowed = reach & corridor
         if allowed[cell]:
             pieces, _ = ndimage.label(allowed)
@@ -581,7 +609,10 @@ class Planner(CachedEncoderMixin):
             )
         cells = np.array(grid_path)
         if cfg.smooth and len(cells) > 2:
-            cells = _shortcut(cells, within)
+            # shortcuts stay on free cells (and the unobserved cells the path itself crosses)
+            sight = within & self.free
+            sight[cells[:, 0], cells[:, 1]] = True
+            cells = _shortcut(cells, sight)
         xy = self._world(cells)
         xy = _densify(xy, cfg.waypoint_spacing)
         li = oracle_labels(self.oracle, np.column_stack([xy, np.full(len(xy), self.query_z)]))
@@ -673,7 +704,7 @@ class Planner(CachedEncoderMixin):
             base = self.config.robot_radius + self.config.approach
             # furniture may keep the robot away (a picture above a sofa): stand farther off
             for reach in (base, base + 0.5, base + 1.0):
-                mask = self._box_mask(lo, hi, reach) & allowed
+                mask = self._box_mask(lo, hi, reach) & allowed & self.free
                 ys, xs = np.nonzero(mask)
                 if len(ys) == 0:
                     continue
@@ -687,12 +718,12 @@ class Planner(CachedEncoderMixin):
                 goal = self._cell(np.asarray(v.bbox_center))
                 dy, dx = np.abs(ys[near] - goal[0]), np.abs(xs[near] - goal[1])
                 slack = float(np.max(dx + dy + (_SQRT2 - 2.0) * np.minimum(dx, dy)))
-                path = grid_astar(allowed, start, goal, beside, slack)
+                path = grid_astar(allowed, start, goal, beside, slack, self._cost)
                 if path is not None:
                     return path
             return None
-        goal_cell = self._anchor_cell(v, allowed)
-        return None if goal_cell is None else grid_astar(allowed, start, goal_cell)
+        goal_cell = self._anchor_cell(v, allowed & self.free)
+        return None if goal_cell is None else grid_astar(allowed, start, goal_cell, cost=self._cost)
 
     def _anchor_cell(self, v: Vertex, allowed: np.ndarray) -> tuple[int, int] | None:
         """The free cell of ``allowed`` a route from / to a vertex starts or ends at: for an
