@@ -99,3 +99,97 @@ def test_robot_camera_height() -> None:
     poses = plan_trajectory(generate_apartment(cfg), cfg)
     assert np.allclose(poses[:, 2, 3], 0.3)
     assert np.allclose(poses[:, 2, 2], 0.0, atol=1e-9)  # looking level
+
+
+@pytest.fixture(scope="module")
+def l_shaped() -> list[object]:
+    """Small apartments in which every room that has a corner free of doors is an L."""
+    return [
+        generate_apartment(SyntheticConfig(seed=s, rooms=5, l_shaped_fraction=1.0))
+        for s in (1, 2, 3)
+    ]
+
+
+def test_l_shaped_rooms_are_exact_in_the_ground_truth(l_shaped) -> None:
+    """The notch is a solid block: occupied in the occupancy, outside the region polygon (an L
+    of six corners whose area is the room's), free of furniture, doors and the camera path."""
+    from topofield.scan.occupancy import FREE, OCCUPIED
+
+    notched = 0
+    for apt in l_shaped:
+        t, h = apt.config.wall_thickness, apt.config.wall_thickness / 2
+        occ = apt.occupancy()
+        regions = apt.regions
+        poses = plan_trajectory(apt, apt.config)
+        for room in apt.rooms:
+            region = regions[room.id]
+            assert region.area == pytest.approx(room.area)
+            if room.notch is None:
+                continue
+            notched += 1
+            x0, y0, x1, y1 = room.rect
+            nx0, ny0, nx1, ny1 = room.notch
+            assert len(region.polygon) == 6
+            assert room.area == pytest.approx((x1 - x0) * (y1 - y0) - (nx1 - nx0) * (ny1 - ny0))
+            lo, hi = room.notch_box(t, apt.config.wall_height)
+            # every cell of the block is occupied; a cell beyond its inner faces is free (or
+            # furniture), and the room's polygon holds it, not the block's inside
+            ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+            xy = occ.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1))
+            inside = np.all((xy > lo[:2] + 1e-6) & (xy < hi[:2] - 1e-6), axis=1)
+            assert (occ.cells.ravel()[inside] == OCCUPIED).all()
+            mid = (np.array(room.notch[:2]) + np.array(room.notch[2:])) / 2
+            assert apt.room_of(mid[None])[0] == -1
+            assert regions.region_of(mid[None])[0] == -1
+            for o in apt.objects:
+                assert not np.all((o.bbox_min < hi) & (o.bbox_max > lo)), (room.id, o.label)
+            for d in apt.doors:
+                dlo, dhi = d.opening_box(t)
+                assert not np.all((dlo[:2] < hi[:2] + 0.3) & (dhi[:2] > lo[:2] - 0.3)), d
+            cam = poses[:, :2, 3]
+            assert not np.any(np.all((cam > lo[:2] - 0.1) & (cam < hi[:2] + 0.1), axis=1))
+            # the L's inner corner is floor of this room
+            corner = np.array(
+                [
+                    nx0 - h - 0.03 if nx0 > x0 else nx1 + h + 0.03,
+                    ny0 - h - 0.03 if ny0 > y0 else ny1 + h + 0.03,
+                ]
+            )
+            assert apt.room_of(corner[None])[0] == room.id
+            assert regions.region_of(corner[None])[0] == room.id
+        assert occ.is_free(poses[:, :2, 3]).all()
+        assert (occ.cells == FREE).any()
+    assert notched >= 5
+
+
+def test_l_shaped_rooms_from_their_own_stream() -> None:
+    """Rooms are L-shaped only when asked; the rest of the plan stays as it was."""
+    plain = generate_apartment(SyntheticConfig(seed=2, rooms=5))
+    ell = generate_apartment(SyntheticConfig(seed=2, rooms=5, l_shaped_fraction=1.0))
+    assert all(r.notch is None for r in plain.rooms)
+    assert any(r.notch is not None for r in ell.rooms)
+    assert [(r.label, r.rect) for r in plain.rooms] == [(r.label, r.rect) for r in ell.rooms]
+    assert [d.center for d in plain.doors] == [d.center for d in ell.doors]
+    assert SyntheticConfig.preset("hard").l_shaped_fraction > 0
+    with pytest.raises(ValueError, match="l_shaped_fraction"):
+        SyntheticConfig(l_shaped_fraction=1.5)
+
+
+def test_l_shaped_room_written_as_its_polygon(tmp_path) -> None:
+    """regions.json, occupancy.png and the summary of a written scan carry the L."""
+    import json
+
+    from topofield.scan import GroundTruth
+    from topofield.scan.synthetic import write_synthetic_scan
+
+    cfg = SyntheticConfig(seed=1, rooms=4, l_shaped_fraction=1.0, frames=4, width=32, height=24)
+    apt = generate_apartment(cfg)
+    path = write_synthetic_scan(tmp_path / "ell", cfg)
+    gt = GroundTruth.load(path)
+    for room in apt.rooms:
+        np.testing.assert_allclose(gt.regions[room.id].polygon, room.polygon())
+    assert np.array_equal(gt.occupancy.cells, apt.occupancy().cells)
+    summary = json.loads((path / "synthetic.json").read_text())["summary"]["rooms"]
+    assert [r.get("notch") for r in summary] == [
+        list(r.notch) if r.notch else None for r in apt.rooms
+    ]

@@ -114,6 +114,10 @@ class MapConfig:
     wall_extension_share: float = 0.5
     """Share of a box side's cells whose outward run must end on a wall (not on another
     region's free space, not beyond ``wall_extension``) for the side to grow."""
+    hidden_extension: float = 2.5
+    """A region box also covers the unobserved and furniture cells (no walls) that the field
+    labels with the region's label, connected to its cells through such cells within this many
+    metres (a bed or a wardrobe that hid the floor behind it from a low camera); 0 = off."""
     floor_z: float | None = None
     """World z of the floor; None = estimated from the scan's points (1st percentile)."""
     region_height: float | None = None

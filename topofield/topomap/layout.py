@@ -39,6 +39,7 @@ __all__ = [
     "find_entrances",
     "find_region_pieces",
     "grow_regions",
+    "label_hidden_cells",
     "label_free_space",
     "refine_region_boxes",
     "same_room_pairs",
@@ -496,13 +497,80 @@ def refine_region_boxes(
             v.set_box(np.array([*lo, lo0[2]]), np.array([*hi, hi0[2]]))
 
 
+def label_hidden_cells(
+    labels: FreeSpaceLabels, walls: np.ndarray, oracle: RegionOracle, config: MapConfig
+) -> np.ndarray:
+    """(H, W) int64 label index the field gives the hidden cells (neither free nor a wall:
+    unobserved floor, furniture) within ``config.hidden_extension`` of a region vertex's cells,
+    at the samples' height; -1 elsewhere and where the field is unsure."""
+    out = np.full(labels.shape, -1, dtype=np.int64)
+    if labels.vertex_of_cell is None or config.hidden_extension <= 0:
+        return out
+    hidden = ~labels.free & ~walls
+    near = (
+        ndimage.distance_transform_edt(labels.vertex_of_cell < 0) * labels.resolution
+        <= config.hidden_extension
+    )
+    iy, ix = np.nonzero(hidden & near)
+    if len(iy):
+        xy = labels.cell_centers(iy, ix)
+        pts = np.column_stack([xy, np.full(len(iy), labels.sample_z)])
+        out[iy, ix] = oracle_labels(oracle, pts, config.min_label_margin)
+    return out
+
+
+def _claim_hidden(
+    labels: FreeSpaceLabels, regions: list[Vertex], hidden_labels: np.ndarray, config: MapConfig
+) -> dict[int, np.ndarray]:
+    """Region vertex id -> the hidden cells it claims: all regions grow at once, one cell a
+    step, from their cells through hidden cells of their own label; a cell goes to the region
+    that reaches it first (two rooms of one type share out the unseen floor between them)."""
+    assert labels.vertex_of_cell is not None
+    claimed = np.where(labels.free, labels.vertex_of_cell, -1)
+    masks = {
+        v.id: hidden_labels == labels.region_labels.index(v.class_name)
+        for v in regions
+        if v.class_name in labels.region_labels
+    }
+    steps = max(1, round(config.hidden_extension / labels.resolution))
+    out = {vid: np.zeros(labels.shape, dtype=bool) for vid in masks}
+    front = {vid: claimed == vid for vid in masks}
+    for _ in range(steps):
+        step = {}
+        counts = np.zeros(labels.shape, dtype=np.int64)
+        for vid, mask in masks.items():
+            if front[vid].any():
+                step[vid] = ndimage.binary_dilation(front[vid], structure=_FOUR) & mask
+                step[vid] &= claimed < 0
+                counts += step[vid]
+        grew = False
+        for vid, new in step.items():
+            new &= counts == 1  # a cell two regions reach in the same step goes to neither
+            claimed[new] = vid
+            out[vid] |= new
+            front[vid] = new
+            grew |= bool(new.any())
+        if not grew:
+            break
+    return out
+
+
 def extend_region_boxes(
-    topomap: TopoMap, labels: FreeSpaceLabels, walls: np.ndarray, config: MapConfig
+    topomap: TopoMap,
+    labels: FreeSpaceLabels,
+    walls: np.ndarray,
+    config: MapConfig,
+    hidden_labels: np.ndarray | None = None,
 ) -> None:
     """Grow region boxes towards their rooms' walls across floor the camera never saw.
 
     A box covers the free floor that was observed; a low robot camera or a narrow handheld view
-    leaves strips along the walls unseen (behind furniture, below the view). From each side of
+    leaves strips along the walls unseen (behind furniture, below the view).
+
+    First, with ``hidden_labels`` (:func:`label_hidden_cells`), the box covers the hidden cells
+    that carry the region's label and connect to its cells through such cells, at most
+    ``config.hidden_extension`` away (after an opening of radius ``config.extent_opening``, so
+    that thin leaks do not count). Then, from each side of
     a box, every cell across it is followed outwards through cells that are unobserved, or
     furniture, or the region's own; the run ends on a wall cell (``walls``, on the label grid:
     occupied cells under no object, see :func:`wall_cells`), on another region's observed free
@@ -519,7 +587,23 @@ def extend_region_boxes(
     reach = max(1, round(config.wall_extension / res))
     vid = labels.vertex_of_cell
     ox, oy = labels.origin
-    for v in topomap.regions():
+    pad = res / 2 if config.region_box_pad is None else float(config.region_box_pad)
+    regions = topomap.regions()
+    hidden_of: dict[int, np.ndarray] = {}
+    if hidden_labels is not None and config.hidden_extension > 0:
+        hidden_of = _claim_hidden(labels, regions, hidden_labels, config)
+    r_open = round(config.extent_opening / res)
+    for v in regions:
+        if v.id in hidden_of:
+            added = hidden_of[v.id]
+            if r_open > 0:
+                added = ndimage.binary_opening(added, structure=_disk(r_open))
+            if added.any():
+                iy, ix = np.nonzero(added)
+                xy = labels.cell_centers(iy, ix)
+                lo = np.minimum(v.bbox_min[:2], xy.min(axis=0) - pad)
+                hi = np.maximum(v.bbox_max[:2], xy.max(axis=0) + pad)
+                v.set_box(np.array([*lo, v.bbox_min[2]]), np.array([*hi, v.bbox_max[2]]))
         # 0: passable (unobserved, furniture, own free), 1: wall, 2: another region's floor
         state = np.zeros((h, w), dtype=np.int8)
         state[labels.free & (vid != v.id)] = 2

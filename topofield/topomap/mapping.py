@@ -47,6 +47,7 @@ from topofield.topomap.layout import (
     find_entrances,
     find_region_pieces,
     label_free_space,
+    label_hidden_cells,
     refine_region_boxes,
     trajectory_entrances,
     wall_cells,
@@ -216,7 +217,8 @@ def build_topomap(
         if votes.get(o.id):
             members.setdefault(votes[o.id][0][0], []).append(o)
     refine_region_boxes(topomap, labels, config, members)
-    extend_region_boxes(topomap, labels, label_walls, config)
+    hidden = label_hidden_cells(labels, label_walls, oracle, config)
+    extend_region_boxes(topomap, labels, label_walls, config, hidden)
     votes = object_region_votes(topomap, objects, oracle, config, points)
     _, rejected = assign_objects(topomap, objects, votes, validator, config)
     _, rejected2 = add_validated(

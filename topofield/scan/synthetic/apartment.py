@@ -46,7 +46,8 @@ class Apartment:
     # --- layout -------------------------------------------------------------------------------
     @property
     def regions(self) -> RegionLayout:
-        """Room rectangles at the wall centrelines, z from the floor to the ceiling."""
+        """Room polygons (rectangles, or the L of a room with a notch) at the wall centrelines,
+        z from the floor to the ceiling."""
         return RegionLayout(
             Region(r.id, r.label, r.polygon(), 0.0, float(self.config.wall_height))
             for r in self.rooms
@@ -61,13 +62,18 @@ class Apartment:
         return out
 
     def room_of(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) room id of each world (x, y) (-1 outside every room; boundaries go to the
-        lower id)."""
+        """(N,) room id of each world (x, y) (-1 outside every room and in the notch of an
+        L-shaped room; boundaries go to the lower id)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
         out = np.full(len(xy), -1, dtype=np.int64)
         for r in reversed(self.rooms):
             x0, y0, x1, y1 = r.rect
             m = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+            if r.notch is not None:
+                nx0, ny0, nx1, ny1 = r.notch
+                m &= ~(
+                    (xy[:, 0] > nx0) & (xy[:, 0] < nx1) & (xy[:, 1] > ny0) & (xy[:, 1] < ny1)
+                )
             out[m] = r.id
         return out
 

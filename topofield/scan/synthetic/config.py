@@ -51,6 +51,10 @@ class SyntheticConfig:
     open_plan: bool = False
     """The kitchen and the living room, when they share a wall, are joined by a wide opening
     (most of the shared wall) instead of a door: one floor, two regions of the layout."""
+    l_shaped_fraction: float = 0.0
+    """Share of the rooms (drawn per room) that are L-shaped: a corner of the rectangle away
+    from the room's doors, 30-45 % of each side, is a solid block of wall (the region polygon
+    is the L)."""
     duplicate_rooms: int = 0
     """Rooms whose type repeats one already there (a second bedroom first, then offices):
     separate rooms of one type, told apart only by walls and doors."""
@@ -122,8 +126,13 @@ class SyntheticConfig:
             )
         if self.workers < 1:
             raise ValueError("workers must be >= 1")
-        if not 0.0 <= self.centre_furniture <= 1.0 or not 0.0 <= self.double_door_fraction <= 1.0:
-            raise ValueError("centre_furniture and double_door_fraction must lie in [0, 1]")
+        if not all(
+            0.0 <= v <= 1.0
+            for v in (self.centre_furniture, self.double_door_fraction, self.l_shaped_fraction)
+        ):
+            raise ValueError(
+                "centre_furniture, double_door_fraction and l_shaped_fraction must lie in [0, 1]"
+            )
         if self.corner_margin < 0.05:
             raise ValueError("corner_margin must be >= 0.05 m")
         if not 0 <= self.duplicate_rooms <= self.rooms - 4:
@@ -159,6 +168,7 @@ _HARD: dict[str, Any] = {
     "double_door_fraction": 0.35,
     "corner_margin": 0.1,
     "duplicate_rooms": 1,
+    "l_shaped_fraction": 0.4,
     "trajectory": "glance",
 }
 
@@ -183,7 +193,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """Named synthetic configs. ``hard``: free-standing furniture in the room middles, an open-plan
-kitchen + living room, double doors and doors near corners, two rooms of one type and a
-trajectory that only glances at doorways. ``hard-robot``: the same seen from a 0.3 m robot
+kitchen + living room, double doors and doors near corners, two rooms of one type, L-shaped
+rooms and a trajectory that only glances at doorways. ``hard-robot``: the same seen from a 0.3 m robot
 camera (90 degrees, 256x192); ``hard-handheld``: from a 1.5 m handheld camera (60 degrees,
 240x180)."""

@@ -3,7 +3,10 @@
 Coordinates are world metres, z up, snapped to a 5 cm lattice so that wall faces fall on the
 edges of 5 cm occupancy cells. Rooms are rectangles at the wall centrelines; walls of
 ``wall_thickness`` are centred on the room boundaries; door openings cut them from the floor to
-``door_height`` with wall above up to the ceiling.
+``door_height`` with wall above up to the ceiling. With ``SyntheticConfig.l_shaped_fraction``
+some rooms are L-shaped: a corner of the rectangle, away from the room's doors, is a solid
+block of wall from the floor to the ceiling (a shaft or a built-in), whose faces stand half a
+wall thickness inside the notch's edges like every other wall.
 """
 
 from __future__ import annotations
@@ -41,11 +44,18 @@ class Room:
     """(x0, y0, x1, y1) at the wall centrelines."""
     hub: tuple[float, float] | None = None
     """Look-around point of the trajectory (x, y), set when the room is furnished."""
+    notch: tuple[float, float, float, float] | None = None
+    """(x0, y0, x1, y1) at the wall centrelines of the corner of :attr:`rect` that is not the
+    room's (an L-shaped room; a solid block of wall stands there), or None."""
 
     @property
     def area(self) -> float:
         x0, y0, x1, y1 = self.rect
-        return (x1 - x0) * (y1 - y0)
+        full = (x1 - x0) * (y1 - y0)
+        if self.notch is None:
+            return full
+        nx0, ny0, nx1, ny1 = self.notch
+        return full - (nx1 - nx0) * (ny1 - ny0)
 
     @property
     def center(self) -> tuple[float, float]:
@@ -59,9 +69,34 @@ class Room:
         return (round(x0 + h, 6), round(y0 + h, 6), round(x1 - h, 6), round(y1 - h, 6))
 
     def polygon(self) -> np.ndarray:
-        """(4, 2) counter-clockwise corners of :attr:`rect`."""
+        """(4, 2) counter-clockwise corners of :attr:`rect`; (6, 2) of the L when the room has
+        a :attr:`notch`."""
         x0, y0, x1, y1 = self.rect
-        return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+        if self.notch is None:
+            return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+        nx0, ny0, nx1, ny1 = self.notch
+        left, bottom = abs(nx0 - x0) < 1e-9, abs(ny0 - y0) < 1e-9
+        if left and bottom:
+            pts = [(nx1, y0), (x1, y0), (x1, y1), (x0, y1), (x0, ny1), (nx1, ny1)]
+        elif bottom:
+            pts = [(x0, y0), (nx0, y0), (nx0, ny1), (x1, ny1), (x1, y1), (x0, y1)]
+        elif left:
+            pts = [(x0, y0), (x1, y0), (x1, y1), (nx1, y1), (nx1, ny0), (x0, ny0)]
+        else:
+            pts = [(x0, y0), (x1, y0), (x1, ny0), (nx0, ny0), (nx0, y1), (x0, y1)]
+        return np.array(pts, dtype=np.float64)
+
+    def notch_box(self, wall_thickness: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) world corners of the solid block in :attr:`notch`: it reaches half a wall
+        thickness into the room beyond the notch's inner edges."""
+        if self.notch is None:
+            raise ValueError(f"room {self.id} has no notch")
+        h = wall_thickness / 2
+        x0, y0, x1, y1 = self.rect
+        nx0, ny0, nx1, ny1 = self.notch
+        lo = [nx0 - h if nx0 > x0 + 1e-9 else nx0, ny0 - h if ny0 > y0 + 1e-9 else ny0, 0.0]
+        hi = [nx1 + h if nx1 < x1 - 1e-9 else nx1, ny1 + h if ny1 < y1 - 1e-9 else ny1, height]
+        return np.array(lo), np.array(hi)
 
 
 @dataclass(frozen=True)
@@ -305,6 +340,42 @@ def _build_walls(rooms: list[Room], doors: list[Door], t: float, height: float) 
     return walls
 
 
+def _draw_notch(
+    rng: np.random.Generator, room: Room, doors: list[Door], config: SyntheticConfig
+) -> tuple[float, float, float, float] | None:
+    """A corner of ``room`` to cut off (an L), 30-45 % of each side, leaving arms of at least
+    1.5 m, with no door of the room within 0.3 m of the two walls it takes; None when no
+    corner is free of doors."""
+    x0, y0, x1, y1 = room.rect
+    w, d = x1 - x0, y1 - y0
+    nw = _snap(float(rng.uniform(0.3, 0.45)) * w)
+    nd = _snap(float(rng.uniform(0.3, 0.45)) * d)
+    first = int(rng.integers(4))
+    if nw < 0.6 or nd < 0.6 or w - nw < 1.5 or d - nd < 1.5:
+        return None
+    h = config.wall_thickness / 2
+    keep = 0.3 + h
+    for k in range(4):
+        corner = (first + k) % 4  # 0 bottom-left, 1 bottom-right, 2 top-right, 3 top-left
+        qx0, qx1 = (x0, x0 + nw) if corner in (0, 3) else (x1 - nw, x1)
+        qy0, qy1 = (y0, y0 + nd) if corner in (0, 1) else (y1 - nd, y1)
+        notch = (round(qx0, 6), round(qy0, 6), round(qx1, 6), round(qy1, 6))
+        side_x = x0 if corner in (0, 3) else x1  # the wall along y the notch takes
+        side_y = y0 if corner in (0, 1) else y1  # the wall along x
+        clash = False
+        for door in doors:
+            if room.id not in door.rooms:
+                continue
+            a0, a1 = door.along
+            if door.normal_axis == "x" and abs(door.center[0] - side_x) < 1e-6:
+                clash |= a1 > qy0 - keep and a0 < qy1 + keep
+            if door.normal_axis == "y" and abs(door.center[1] - side_y) < 1e-6:
+                clash |= a1 > qx0 - keep and a0 < qx1 + keep
+        if not clash:
+            return notch
+    return None
+
+
 def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorPlan:
     """Draw a connected floor plan of ``config.rooms`` rooms.
 
@@ -389,6 +460,13 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
                 )
             )
         walls = _build_walls(rooms, doors, t, config.wall_height)
+        if config.l_shaped_fraction > 0:
+            for room in rooms:
+                if hard_rng.random() < config.l_shaped_fraction:
+                    room.notch = _draw_notch(hard_rng, room, doors, config)
+                    if room.notch is not None:
+                        lo, hi = room.notch_box(t, config.wall_height)
+                        walls.append(Wall(lo, hi, (room.id,)))
         return FloorPlan(rooms, doors, walls, (0.0, 0.0, width, depth))
     raise RuntimeError(
         f"could not draw a floor plan of {n} rooms with sides >= {config.min_room_side} m "

@@ -1,6 +1,7 @@
 """Furniture placement: per room, draw classes from the plausibility table and place them.
 
-Every placement must keep, inside the room: (1) no overlap with other objects' 3D boxes,
+Every placement must keep, inside the room: (1) no overlap with other objects' 3D boxes (nor
+with the solid corner of an L-shaped room),
 (2) a keep-out zone in front of every door, (3) every door reachable from a free look-around
 point ("hub") for a robot of ``walk_radius``, and the hub ``hub_clearance`` metres from
 everything. Checks (3) run on a 5 cm grid of the room's floor aligned with the occupancy grid.
@@ -107,6 +108,10 @@ class _RoomState:
         self.r_cells = int(np.ceil(config.walk_radius / GRID - 1e-9))
         self.hub_cells = config.hub_clearance / GRID
         h = config.wall_thickness / 2
+        if room.notch is not None:  # the solid corner of an L-shaped room: nothing goes there
+            lo, hi = room.notch_box(config.wall_thickness, config.wall_height)
+            self.boxes.append((lo, hi))
+            self.occ[self.raster(lo, hi)] = True
         for d in doors:
             a0, a1 = d.along
             a0, a1 = a0 - 0.15, a1 + 0.15

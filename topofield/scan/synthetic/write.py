@@ -38,7 +38,13 @@ class SyntheticTimings:
 def _summary(apartment: Apartment) -> dict:
     return {
         "rooms": [
-            {"id": r.id, "label": r.label, "rect": list(r.rect), "hub": list(r.hub or ())}
+            {
+                "id": r.id,
+                "label": r.label,
+                "rect": list(r.rect),
+                "hub": list(r.hub or ()),
+                **({"notch": list(r.notch)} if r.notch is not None else {}),
+            }
             for r in apartment.rooms
         ],
         "doors": len(apartment.doors),
