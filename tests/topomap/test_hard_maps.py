@@ -19,6 +19,7 @@ from topofield.topomap.layout import (
     find_entrances,
     find_region_pieces,
     label_free_space,
+    label_hidden_cells,
     trajectory_entrances,
     wall_cells,
 )
@@ -165,6 +166,41 @@ def test_a_box_does_not_grow_without_a_wall_in_sight() -> None:
     _, walls = wall_cells(occ, labels, [])
     extend_region_boxes(tm, labels, walls, MapConfig(wall_extension=1.0))
     np.testing.assert_allclose(hall.bbox_max, hi)
+
+
+def test_a_box_covers_hidden_floor_of_its_own_label_only() -> None:
+    """Floor and wall between the rooms unseen (x 2.4-5), and a field that blurs the hallway's
+    label over all of it: the hallway's box takes the hidden cells nearer to its box than to
+    the kitchen's, never the kitchen's side; the kitchen takes none (not its label)."""
+    layout, occ = toy_world()
+    cells = occ.cells.copy()
+    ys, xs = np.mgrid[0 : occ.shape[0], 0 : occ.shape[1]]
+    x = occ.origin[0] + (xs + 0.5) * occ.resolution
+    y = occ.origin[1] + (ys + 0.5) * occ.resolution
+    cells[(x > 2.4) & (x < 5.0) & (y > 0.05) & (y < 2.95)] = UNKNOWN  # the wall at x 4 too
+    occ = OccupancyGrid(cells, occ.resolution, occ.origin)
+    tm, labels, _ = build(layout, occ)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    hall = next(v for v in tm.regions() if v.class_name == "hallway")
+    assert kitchen.bbox_max[0] < 2.5 and hall.bbox_min[0] > 4.9
+    from topofield.scan.regions import RegionLayout
+
+    blurred = RegionLayout.from_boxes([("kitchen", 0, 0, 2.4, 3), ("hallway", 2.4, 0, 8, 3)])
+    _, walls = wall_cells(occ, labels, [])
+    config = MapConfig(wall_extension=0.0)
+    hidden = label_hidden_cells(labels, walls, LayoutOracle(blurred), config)
+    assert (hidden == labels.region_labels.index("hallway")).any()
+    extend_region_boxes(tm, labels, walls, config, hidden)
+    assert 3.5 < hall.bbox_min[0] < 4.0, hall.bbox_min  # halfway between the boxes
+    assert kitchen.bbox_max[0] < 2.5
+    # with the true labels each takes its own side, up to the unseen wall at x 4
+    tm, labels, _ = build(layout, occ)
+    hidden = label_hidden_cells(labels, walls, LayoutOracle(layout), config)
+    extend_region_boxes(tm, labels, walls, config, hidden)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    hall = next(v for v in tm.regions() if v.class_name == "hallway")
+    # (the kitchen stops a little short: cells past the midpoint are nearer the hallway box)
+    assert 3.5 < kitchen.bbox_max[0] <= 4.1 and 3.9 <= hall.bbox_min[0] < 4.2
 
 
 def test_grid_astar_pays_for_costly_cells() -> None:

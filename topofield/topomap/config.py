@@ -118,6 +118,9 @@ class MapConfig:
     """A region box also covers the unobserved and furniture cells (no walls) that the field
     labels with the region's label, connected to its cells through such cells within this many
     metres (a bed or a wardrobe that hid the floor behind it from a low camera); 0 = off."""
+    wall_line_share: float = 0.3
+    """A row (column) of cells beyond a region box's side in which walls cover this share of
+    the box's width (height) is a wall line: unseen cells beyond it are not the region's."""
     floor_z: float | None = None
     """World z of the floor; None = estimated from the scan's points (1st percentile)."""
     region_height: float | None = None

@@ -519,19 +519,73 @@ def label_hidden_cells(
     return out
 
 
+def _box_cells(labels: FreeSpaceLabels, v: Vertex) -> np.ndarray:
+    """(H, W) bool: the label cells whose centres lie in a vertex's x-y box."""
+    res = labels.resolution
+    h, w = labels.shape
+    ox, oy = labels.origin
+    ix0 = int(np.clip(np.ceil((v.bbox_min[0] - ox) / res - 0.5), 0, w))
+    ix1 = int(np.clip(np.floor((v.bbox_max[0] - ox) / res - 0.5) + 1, 0, w))
+    iy0 = int(np.clip(np.ceil((v.bbox_min[1] - oy) / res - 0.5), 0, h))
+    iy1 = int(np.clip(np.floor((v.bbox_max[1] - oy) / res - 0.5) + 1, 0, h))
+    out = np.zeros((h, w), dtype=bool)
+    out[iy0:iy1, ix0:ix1] = True
+    return out
+
+
+def _wall_lines(
+    labels: FreeSpaceLabels, v: Vertex, walls: np.ndarray, config: MapConfig
+) -> np.ndarray:
+    """(H, W) bool: the rows and columns beyond a region box's sides in which walls cover at
+    least ``config.wall_line_share`` of the box's span, drawn across the whole span (rooms are
+    boxes: a wall seen in part runs on where it was not seen)."""
+    res = labels.resolution
+    h, w = labels.shape
+    ox, oy = labels.origin
+    ix0 = int(np.clip(np.floor((v.bbox_min[0] - ox) / res + 1e-6), 0, w))
+    ix1 = int(np.clip(np.ceil((v.bbox_max[0] - ox) / res - 1e-6), 0, w))
+    iy0 = int(np.clip(np.floor((v.bbox_min[1] - oy) / res + 1e-6), 0, h))
+    iy1 = int(np.clip(np.ceil((v.bbox_max[1] - oy) / res - 1e-6), 0, h))
+    out = np.zeros((h, w), dtype=bool)
+    if ix1 <= ix0 or iy1 <= iy0:
+        return out
+    rows = walls[:, ix0:ix1].mean(axis=1) >= config.wall_line_share
+    rows[iy0:iy1] = False
+    cols = walls[iy0:iy1, :].mean(axis=0) >= config.wall_line_share
+    cols[ix0:ix1] = False
+    # a line bounds the box where it crosses the box's span, and the corner beyond
+    out[rows, :] = True
+    out[:, cols] = True
+    return out
+
+
 def _claim_hidden(
-    labels: FreeSpaceLabels, regions: list[Vertex], hidden_labels: np.ndarray, config: MapConfig
+    labels: FreeSpaceLabels,
+    regions: list[Vertex],
+    hidden: np.ndarray,
+    walls: np.ndarray,
+    hidden_labels: np.ndarray,
+    config: MapConfig,
 ) -> dict[int, np.ndarray]:
     """Region vertex id -> the hidden cells it claims: all regions grow at once, one cell a
-    step, from their cells through hidden cells of their own label; a cell goes to the region
-    that reaches it first (two rooms of one type share out the unseen floor between them)."""
+    step, from their free cells through the hidden cells (``hidden``: neither free nor a wall)
+    nearer to the region's box than to any other region's box (so never inside another's) and
+    short of wall lines (:func:`_wall_lines`);
+    a cell goes to the region that reaches it first, and the region keeps the cells it reached
+    that the field labels as its own (the neighbour's unseen floor goes to the neighbour,
+    also when the field's labels blur across an unseen wall)."""
     assert labels.vertex_of_cell is not None
     claimed = np.where(labels.free, labels.vertex_of_cell, -1)
-    masks = {
-        v.id: hidden_labels == labels.region_labels.index(v.class_name)
-        for v in regions
-        if v.class_name in labels.region_labels
-    }
+    boxes = {v.id: _box_cells(labels, v) for v in regions}
+    # distance of every cell to each box: a hidden cell nearer another region's box is not
+    # this region's (two rooms of one type whose wall between them was not seen)
+    dist = {k: ndimage.distance_transform_edt(~b) for k, b in boxes.items()}
+    masks = {}
+    for v in regions:
+        if v.class_name in labels.region_labels:
+            others = [d for k, d in dist.items() if k != v.id]
+            nearest = dist[v.id] <= np.min(others, axis=0) if others else np.ones_like(hidden)
+            masks[v.id] = hidden & ~_wall_lines(labels, v, walls, config) & nearest
     steps = max(1, round(config.hidden_extension / labels.resolution))
     out = {vid: np.zeros(labels.shape, dtype=bool) for vid in masks}
     front = {vid: claimed == vid for vid in masks}
@@ -552,6 +606,9 @@ def _claim_hidden(
             grew |= bool(new.any())
         if not grew:
             break
+    for v in regions:
+        if v.id in out:
+            out[v.id] &= hidden_labels == labels.region_labels.index(v.class_name)
     return out
 
 
@@ -580,7 +637,7 @@ def extend_region_boxes(
     wall in sight). Never through a wall, never into another region's free space. Two rounds,
     so that a grown side widens the runs of the sides beside it.
     """
-    if labels.vertex_of_cell is None or config.wall_extension <= 0:
+    if labels.vertex_of_cell is None:
         return
     res = labels.resolution
     h, w = labels.shape
@@ -591,7 +648,8 @@ def extend_region_boxes(
     regions = topomap.regions()
     hidden_of: dict[int, np.ndarray] = {}
     if hidden_labels is not None and config.hidden_extension > 0:
-        hidden_of = _claim_hidden(labels, regions, hidden_labels, config)
+        hidden = ~labels.free & ~walls
+        hidden_of = _claim_hidden(labels, regions, hidden, walls, hidden_labels, config)
     r_open = round(config.extent_opening / res)
     for v in regions:
         if v.id in hidden_of:
@@ -604,6 +662,8 @@ def extend_region_boxes(
                 lo = np.minimum(v.bbox_min[:2], xy.min(axis=0) - pad)
                 hi = np.maximum(v.bbox_max[:2], xy.max(axis=0) + pad)
                 v.set_box(np.array([*lo, v.bbox_min[2]]), np.array([*hi, v.bbox_max[2]]))
+        if config.wall_extension <= 0:
+            continue
         # 0: passable (unobserved, furniture, own free), 1: wall, 2: another region's floor
         state = np.zeros((h, w), dtype=np.int8)
         state[labels.free & (vid != v.id)] = 2
