@@ -303,7 +303,10 @@ def hard_apartment(tmp_path_factory: pytest.TempPathFactory):
     from topofield.scan import GroundTruth, open_scan
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
-    cfg = SyntheticConfig.preset("hard", seed=1, frames=96, width=160, height=120)
+    # rectangular rooms: the L-shaped ones have their own test below
+    cfg = SyntheticConfig.preset(
+        "hard", seed=1, frames=96, width=160, height=120, l_shaped_fraction=0.0
+    )
     path = write_synthetic_scan(tmp_path_factory.mktemp("hard") / "apt", cfg)
     return open_scan(path), GroundTruth.load(path)
 
@@ -327,3 +330,28 @@ def test_hard_apartment_map(hard_apartment, prior, text_encoder, occupancy: str)
     assert m["entrance_recall"] >= 0.9 and m["entrance_precision"] >= 0.9, why
     assert m["plan_success_rate"] >= (1.0 if occupancy == "truth" else 0.9), why
     assert m["region_iou_min"] >= 0.6, why
+
+
+def test_l_shaped_rooms_map_to_their_bounding_boxes(prior, text_encoder, tmp_path) -> None:
+    """An apartment of L-shaped rooms (each corner block occupied in the true occupancy): one
+    region vertex per room, whose box is the L's bounding box (what the metric compares), no
+    entrance through a wall, every door-connected pair planned."""
+    from topofield.evaluation.topomap import evaluate_topomap
+    from topofield.scan import GroundTruth, open_scan
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+    from topofield.topomap import build_topomap
+
+    cfg = SyntheticConfig(seed=2, rooms=5, l_shaped_fraction=1.0, frames=40, width=64, height=48)
+    path = write_synthetic_scan(tmp_path / "ell", cfg)
+    scan, gt = open_scan(path), GroundTruth.load(path)
+    assert sum(len(r.polygon) == 6 for r in gt.regions) >= 2
+    oracle = LayoutOracle(gt.regions)
+    tm = build_topomap(scan, oracle, gt.occupancy, validator=prior)
+    m = evaluate_topomap(
+        tm, gt, lambda t: Planner(t, gt.occupancy, oracle, text_encoder), scan=scan
+    )
+    why = "\n".join(f for f in m["failures"] if not f.startswith("object"))
+    assert m["one_vertex_per_room"] == 1.0, why
+    assert m["entrances_through_walls"] == 0 and m["entrance_recall"] == 1.0, why
+    assert m["plan_success_rate"] == 1.0, why
+    assert m["region_iou_min"] >= 0.85, why
