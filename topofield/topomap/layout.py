@@ -537,8 +537,9 @@ def _wall_lines(
     labels: FreeSpaceLabels, v: Vertex, walls: np.ndarray, config: MapConfig
 ) -> np.ndarray:
     """(H, W) bool: the rows and columns beyond a region box's sides in which walls cover at
-    least ``config.wall_line_share`` of the box's span, drawn across the whole span (rooms are
-    boxes: a wall seen in part runs on where it was not seen)."""
+    least ``config.wall_line_share`` of the box's span, filled between their outermost wall
+    cells there (a wall seen in pieces runs on between them; beyond its last piece it may end,
+    as the face of an L-shaped room's corner block does)."""
     res = labels.resolution
     h, w = labels.shape
     ox, oy = labels.origin
@@ -549,13 +550,16 @@ def _wall_lines(
     out = np.zeros((h, w), dtype=bool)
     if ix1 <= ix0 or iy1 <= iy0:
         return out
-    rows = walls[:, ix0:ix1].mean(axis=1) >= config.wall_line_share
-    rows[iy0:iy1] = False
-    cols = walls[iy0:iy1, :].mean(axis=0) >= config.wall_line_share
-    cols[ix0:ix1] = False
-    # a line bounds the box where it crosses the box's span, and the corner beyond
-    out[rows, :] = True
-    out[:, cols] = True
+    span = walls[:, ix0:ix1]
+    for iy in np.flatnonzero(span.mean(axis=1) >= config.wall_line_share):
+        if not iy0 <= iy < iy1:
+            xs = np.flatnonzero(span[iy])
+            out[iy, ix0 + xs[0] : ix0 + xs[-1] + 1] = True
+    span = walls[iy0:iy1, :]
+    for ix in np.flatnonzero(span.mean(axis=0) >= config.wall_line_share):
+        if not ix0 <= ix < ix1:
+            ys = np.flatnonzero(span[:, ix])
+            out[iy0 + ys[0] : iy0 + ys[-1] + 1, ix] = True
     return out
 
 
