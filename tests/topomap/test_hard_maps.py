@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from topofield.errors import PlanningError
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan.occupancy import OCCUPIED, UNKNOWN, OccupancyGrid
-from topofield.errors import PlanningError
 from topofield.topomap import MapConfig, Planner, PlannerConfig, TopoMap
 from topofield.topomap.edges import region_edges
 from topofield.topomap.layout import (

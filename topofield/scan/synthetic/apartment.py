@@ -71,9 +71,7 @@ class Apartment:
             m = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
             if r.notch is not None:
                 nx0, ny0, nx1, ny1 = r.notch
-                m &= ~(
-                    (xy[:, 0] > nx0) & (xy[:, 0] < nx1) & (xy[:, 1] > ny0) & (xy[:, 1] < ny1)
-                )
+                m &= ~((xy[:, 0] > nx0) & (xy[:, 0] < nx1) & (xy[:, 1] > ny0) & (xy[:, 1] < ny1))
             out[m] = r.id
         return out
 
