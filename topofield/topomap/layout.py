@@ -629,10 +629,11 @@ def extend_region_boxes(
     leaves strips along the walls unseen (behind furniture, below the view).
 
     First, with ``hidden_labels`` (:func:`label_hidden_cells`), the box covers the hidden cells
-    that carry the region's label and connect to its cells through such cells, at most
-    ``config.hidden_extension`` away (after an opening of radius ``config.extent_opening``, so
-    that thin leaks do not count). Then, from each side of
-    a box, every cell across it is followed outwards through cells that are unobserved, or
+    (neither free nor a wall) that the region claims (:func:`_claim_hidden`: reached first from
+    its free cells, nearer its box than any other, short of wall lines, at most
+    ``config.hidden_extension`` away, with the region's label), after an opening of radius
+    ``config.extent_opening`` so that thin leaks do not count. Then, from each side of a box,
+    every cell across it is followed outwards through cells that are unobserved, or
     furniture, or the region's own; the run ends on a wall cell (``walls``, on the label grid:
     occupied cells under no object, see :func:`wall_cells`), on another region's observed free
     space, or after ``config.wall_extension`` metres. When at least
