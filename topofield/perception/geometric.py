@@ -79,6 +79,16 @@ class GeometricConfig:
     """A vertical plane this wide in one frame is a wall candidate (a wardrobe is <= 1.6 m)."""
     wall_min_top: float = 1.55
     """... and it must reach this high above the floor (a bed's or sofa's side does not)."""
+    wall_tall_top: float | None = 2.25
+    """A vertical plane reaching this high above the floor is a wall however narrow (down to
+    ``wall_tall_width``): nothing else stands that tall (a wardrobe is <= 2.1 m, a door opening
+    2.1 m); short walls between a door and a corner. None: off."""
+    wall_tall_width: float = 0.3
+    """... the narrowest such wall."""
+    wall_depth: float | None = 0.12
+    """Points up to this behind a registered wall's face (and within its span) are wall too: the
+    wall's own end at a door (the jamb) and the underside above the door; nothing else can be
+    seen inside a wall. None: only the ``wall_band`` in front of and behind the face."""
     link_distance: float = 0.05
     """Neighbouring pixels whose points are closer than this (or 2.7 grid steps at their depth)
     are one piece."""
@@ -347,9 +357,15 @@ class GeometricDetector:
             out |= z > self._ceiling - self.config.ceiling_band
         xy = a.points[..., :2]
         for wall in self._walls:
-            off = np.abs(xy @ wall.normal - wall.offset)
+            off = xy @ wall.normal - wall.offset  # > 0 on the side it was seen from
+            behind = max(self.config.wall_band, self.config.wall_depth or 0.0)
             t = xy @ wall.tangent
-            out |= (off < self.config.wall_band) & (t > wall.t_lo - 0.15) & (t < wall.t_hi + 0.15)
+            out |= (
+                (off < self.config.wall_band)
+                & (off > -behind)
+                & (t > wall.t_lo - 0.15)
+                & (t < wall.t_hi + 0.15)
+            )
         return out & a.valid
 
     def _learn_walls(self, a: _Analysis, camera: np.ndarray, structure: np.ndarray) -> bool:
@@ -406,7 +422,13 @@ class GeometricDetector:
                 if not used[j] and normal @ n2 > 0.99 and abs(d - d2) < 0.05:
                     used[j] = True
                     lo, hi, top = min(lo, lo2), max(hi, hi2), max(top, top2)
-            if hi - lo >= cfg.wall_min_width and top - floor >= cfg.wall_min_top:
+            wide = hi - lo >= cfg.wall_min_width and top - floor >= cfg.wall_min_top
+            tall = (
+                cfg.wall_tall_top is not None
+                and hi - lo >= cfg.wall_tall_width
+                and top - floor >= cfg.wall_tall_top
+            )
+            if wide or tall:
                 self._add_wall(_Wall(normal, d, lo, hi))
                 added = True
         return added

@@ -5,7 +5,11 @@ pose; far or invalid pixels and a one-pixel rim of the mask are dropped and a pe
 percentile box rejects stray points. Observations merge into tracked instances of the same
 class when their points lie on the instance's points, or their boxes overlap or nest
 (ConceptGraphs-style spatial similarity). A detector's instance ids (annotations have them, an
-open-vocabulary detector has none) only break ties between equally good candidates.
+open-vocabulary detector has none) only break ties between equally good candidates, except for
+class-agnostic detections (label :data:`~topofield.perception.geometric.UNLABELLED`): there the
+label keeps no neighbours apart, so two detections that the detector told apart in one frame
+(different ids) never go to one track, neither while tracking nor when tracks are consolidated
+(a cabinet beside a fridge, a nightstand beside a bed).
 
 World frame, metres, z up.
 """
@@ -19,6 +23,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from topofield.perception.geometric import UNLABELLED
 from topofield.perception.protocols import Detection
 from topofield.scan.camera import backproject
 from topofield.scan.frame import Frame
@@ -136,6 +141,8 @@ class ObjectTrack:
     """Observations counted before this tracker saw it (a vertex's count when seeded)."""
     seed_box: tuple[np.ndarray, np.ndarray] | None = None
     """The box of the vertex it was seeded from; the track's box never shrinks below it."""
+    claims: dict[int, int] = field(default_factory=dict)
+    """Frame -> the detector's instance id of the detection it took there (when it had one)."""
     _tree: cKDTree | None = field(default=None, repr=False)
 
     @property
@@ -189,6 +196,7 @@ class ObjectTrack:
         self.scores.append(obs.score)
         if obs.instance_id is not None:
             self.hints[obs.instance_id] += 1
+            self.claims.setdefault(obs.frame, obs.instance_id)
 
     def absorb(self, other: ObjectTrack, config: MapConfig) -> None:
         merged = np.concatenate([self.points, other.points])
@@ -198,6 +206,8 @@ class ObjectTrack:
         self.frames |= other.frames
         self.scores += other.scores
         self.hints += other.hints
+        for f, i in other.claims.items():
+            self.claims.setdefault(f, i)
         self.prior_observations += other.prior_observations
         if self.vertex_id is None:
             self.vertex_id = other.vertex_id
@@ -252,11 +262,13 @@ class ObjectTracker:
         """The track this observation belongs to, or None.
 
         Geometry decides; the detector's instance id only breaks ties between tracks whose
-        similarity is within 10% of the best (capped at 4, "certainly the same").
+        similarity is within 10% of the best (capped at 4, "certainly the same"). A
+        class-agnostic detection never goes to a track that took another instance id in its
+        frame.
         """
         scored = []
         for t in self.tracks:
-            if t.label != obs.label:
+            if t.label != obs.label or _claimed_apart(t, obs):
                 continue
             s = t.similarity(obs.points, obs.lo, obs.hi, self.config)
             if s >= 1.0:
@@ -293,6 +305,8 @@ class ObjectTracker:
                 for j in range(i + 1, len(self.tracks)):
                     b = self.tracks[j]
                     if a.label != b.label or (a.vertex_id is not None and b.vertex_id is not None):
+                        continue
+                    if _seen_apart(a, b):
                         continue
                     sim = max(
                         a.similarity(b.points, b.lo, b.hi, self.config) if len(b.points) else 0.0,
@@ -339,6 +353,21 @@ class ObjectTracker:
                 self.tracks = [t for t in self.tracks if t is not frag]
                 merges += 1
         return merges
+
+
+def _claimed_apart(track: ObjectTrack, obs: ObjectObservation) -> bool:
+    """Whether ``track`` (class-agnostic) took another instance of ``obs``'s frame."""
+    if obs.label != UNLABELLED or obs.instance_id is None:
+        return False
+    claimed = track.claims.get(obs.frame)
+    return claimed is not None and claimed != obs.instance_id
+
+
+def _seen_apart(a: ObjectTrack, b: ObjectTrack) -> bool:
+    """Whether two class-agnostic tracks took different instance ids in one frame."""
+    if a.label != UNLABELLED:
+        return False
+    return any(b.claims.get(f, i) != i for f, i in a.claims.items())
 
 
 def track_vertex(topomap: TopoMap, track: ObjectTrack) -> Vertex:
