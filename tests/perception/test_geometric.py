@@ -11,7 +11,7 @@ import pytest
 
 from topofield.errors import InputError
 from topofield.perception import Detector, get_detector
-from topofield.perception.geometric import UNLABELLED, GeometricDetector
+from topofield.perception.geometric import UNLABELLED, GeometricDetector, _Analysis
 from topofield.scan.formats import read_native
 from topofield.scan.scan import Scan
 
@@ -137,3 +137,43 @@ def test_labels_from_an_image_encoder_with_text(scan: Scan, tiny_clip_dir: Path)
     assert labels
     # a fresh detector per call: the pool does not share one scan's registries
     assert pool.detector("geometric", {}, 0.6) is not pool.detector("geometric", {}, 0.6)
+
+
+def _plane_analysis(width: float, top: float) -> _Analysis:
+    """A vertical sheet at x = 2 (facing -x, the camera at the origin), ``width`` along y and from
+    the floor to ``top``, on a 4 cm grid."""
+    ys, zs = np.meshgrid(np.arange(0.0, width + 1e-9, 0.04), np.arange(0.0, top + 1e-9, 0.04))
+    pts = np.stack([np.full(ys.shape, 2.0), ys, zs], axis=-1)  # (h, w, 3)
+    normals = np.zeros_like(pts)
+    normals[..., 0] = -1.0
+    depth = np.full(ys.shape, 2.0)
+    return _Analysis(1, pts, np.ones(ys.shape, bool), normals, depth, 300.0)
+
+
+@pytest.mark.parametrize(
+    ("width", "top", "wall"),
+    [
+        (2.0, 1.7, True),  # wide enough
+        (0.6, 2.4, True),  # narrow, but as tall as no furniture (a short wall by a door)
+        (0.6, 2.0, False),  # a wardrobe's side
+        (0.15, 2.4, False),  # narrower than any wall piece
+    ],
+)
+def test_tall_narrow_planes_are_walls(width: float, top: float, wall: bool) -> None:
+    det = GeometricDetector()
+    det._floor = 0.0
+    a = _plane_analysis(width, top)
+    assert det._learn_walls(a, np.zeros(3), np.zeros(a.valid.shape, bool)) is wall
+
+
+def test_a_wall_end_is_structure() -> None:
+    """Points inside a registered wall's slab (its end at a door: the jamb) are wall; points
+    beyond it (the next room seen through the door) and in front of it are not."""
+    det = GeometricDetector()
+    det._floor = 0.0
+    det._learn_walls(_plane_analysis(2.0, 2.4), np.zeros(3), np.zeros((61, 51), bool))
+    assert det.walls == 1
+    x = np.array([[2.0, 2.06, 2.4, 1.7]])  # on the face, in the slab, beyond, in front
+    pts = np.stack([x, np.full(x.shape, 1.0), np.full(x.shape, 1.0)], axis=-1)
+    a = _Analysis(1, pts, np.ones(x.shape, bool), np.zeros_like(pts), np.ones(x.shape), 300.0)
+    assert det._structure(a).tolist() == [[True, True, False, False]]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from topofield.perception import Detection, get_detector
+from topofield.perception.geometric import UNLABELLED
 from topofield.topomap import MapConfig, ObjectObservation, ObjectTracker
 from topofield.topomap.mapping import track_objects
 from topofield.topomap.objects import observe_detection
@@ -136,3 +137,30 @@ def test_flat_object_box_is_centred_on_its_surface() -> None:
     assert track.hi[0] - track.lo[0] == pytest.approx(cfg.object_voxel, rel=1e-6)
     assert (track.lo[0] + track.hi[0]) / 2 == pytest.approx(2.0, abs=1e-3)
     assert track.hi[1] - track.lo[1] > 0.5  # the sheet's own extent is untouched
+
+
+@pytest.mark.parametrize("label", [UNLABELLED, "cabinet"])
+def test_class_agnostic_neighbours_told_apart_stay_apart(label: str) -> None:
+    """Two touching cabinets the detector tells apart in every frame (ids 1 and 2): without a
+    class to part them, the tracker keeps them two tracks because they were two detections in
+    one frame; named ones merge by point overlap as before (their class is what parts
+    neighbours of different kinds)."""
+    tracker = ObjectTracker(MapConfig())
+    for f in range(4):
+        tracker.add(_obs(label, (1.0, 1.0, 0.4), f, instance_id=1, size=0.3))
+        tracker.add(_obs(label, (1.26, 1.0, 0.4), f, instance_id=2, size=0.3))
+    tracker.consolidate()
+    expected = [4, 4] if label == UNLABELLED else [4]
+    assert sorted(t.observations for t in tracker.tracks) == expected
+    if label == UNLABELLED:
+        assert {t.hint for t in tracker.tracks} == {1, 2}
+
+
+def test_class_agnostic_views_of_one_object_still_merge() -> None:
+    """The rule parts only what one frame told apart: the same object under one id per frame
+    (its id may change between frames) is one track."""
+    tracker = ObjectTracker(MapConfig())
+    for f in range(4):
+        tracker.add(_obs(UNLABELLED, (1.0 + 0.02 * f, 1.0, 0.4), f, instance_id=f % 2 + 1))
+    tracker.consolidate()
+    assert [t.observations for t in tracker.tracks] == [4]
