@@ -11,7 +11,12 @@ import pytest
 
 from topofield.errors import InputError
 from topofield.perception import Detector, get_detector
-from topofield.perception.geometric import UNLABELLED, GeometricDetector, _Analysis
+from topofield.perception.geometric import (
+    UNLABELLED,
+    GeometricDetector,
+    _Analysis,
+    _fit_normal,
+)
 from topofield.scan.formats import read_native
 from topofield.scan.scan import Scan
 
@@ -177,3 +182,19 @@ def test_a_wall_end_is_structure() -> None:
     pts = np.stack([x, np.full(x.shape, 1.0), np.full(x.shape, 1.0)], axis=-1)
     a = _Analysis(1, pts, np.ones(x.shape, bool), np.zeros_like(pts), np.ones(x.shape), 300.0)
     assert det._structure(a).tolist() == [[True, True, False, False]]
+
+
+def test_wall_normal_from_its_points_not_its_pixels() -> None:
+    """A 4 m wall whose per-pixel normals lean by 2 degrees still gets its own plane: the far
+    end stays within a centimetre of it (the 2 cm wall band), facing the camera's way."""
+    rng = np.random.default_rng(0)
+    xy = np.stack([rng.uniform(0.0, 4.0, 500), 3.0 + rng.normal(0.0, 0.003, 500)], axis=1)
+    lean = np.radians(2.0)
+    guess = np.array([np.sin(lean), -np.cos(lean)])  # towards the camera at y < 3
+    normal = _fit_normal(xy, guess)
+    assert normal @ np.array([0.0, -1.0]) > np.cos(np.radians(0.1))
+    offset = np.median(xy @ normal)
+    assert np.abs(np.array([4.0, 3.0]) @ normal - offset) < 0.01
+    # points that do not define a line keep the guess
+    blob = rng.normal(0.0, 0.1, (100, 2))
+    assert np.array_equal(_fit_normal(blob, guess), guess)

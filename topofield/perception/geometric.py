@@ -104,6 +104,12 @@ class GeometricConfig:
     straight on (measured: recall 0.70 -> 0.65 on the default apartment)."""
     slab_thickness: float = 0.05
     """... flat: this thin across its plane."""
+    oblique_links: bool = True
+    """Neighbouring pixels on one up-facing plane (normals alike, the gap along the plane) also
+    link when their gap is what that plane seen obliquely puts between grid points (a bed's or
+    a table's top seen from afar otherwise falls apart in strips; measured on seeds 0-6:
+    recall 0.811 -> 0.815, boxes per apartment ~47 -> ~36; for all planes, fronts included,
+    0.779: a kitchen run's fronts are one plane)."""
     touch_distance: float | None = 0.03
     """Pieces whose points come this close in 3D are one object (None: never joined)."""
     track_voxel: float = 0.08
@@ -147,6 +153,7 @@ class _Analysis:
     normals: np.ndarray  # (h, w, 3) unit world normals facing the camera, 0 where unknown
     depth: np.ndarray  # (h, w)
     focal: float  # pixels, the mean of fx and fy
+    camera: np.ndarray | None = None  # (3,) world camera centre
 
 
 def _grid_components(
@@ -176,6 +183,18 @@ def _links(points: np.ndarray, limit: np.ndarray) -> tuple[np.ndarray, np.ndarra
     right = np.linalg.norm(points[:, 1:] - points[:, :-1], axis=-1) < limit[:, :-1]
     down = np.linalg.norm(points[1:, :] - points[:-1, :], axis=-1) < limit[:-1, :]
     return right, down
+
+
+def _fit_normal(xy: np.ndarray, guess: np.ndarray) -> np.ndarray:
+    """The horizontal normal of a vertical plane through (N, 2) points, by the direction of
+    least spread, facing like ``guess``; ``guess`` when the points do not define a line (a
+    per-pixel normal tilted by 1 degree puts a 4 m wall's far end 7 cm off its plane)."""
+    c = xy - xy.mean(axis=0)
+    vals, vecs = np.linalg.eigh(c.T @ c)
+    if vals[1] <= 0 or vals[0] > 0.01 * vals[1]:
+        return guess
+    n = vecs[:, 0]
+    return n if n @ guess >= 0 else -n
 
 
 def _vertical_slab(points: np.ndarray, thickness: float) -> bool:
@@ -319,7 +338,7 @@ class GeometricDetector:
         to_cam = pose[:3, 3] - pts
         flip = np.sum(n * to_cam, axis=-1) < 0
         n[flip] *= -1
-        return _Analysis(s, pts, valid, n, depth, 0.5 * (k.fx + k.fy))
+        return _Analysis(s, pts, valid, n, depth, 0.5 * (k.fx + k.fy), pose[:3, 3].copy())
 
     def _learn_heights(self, a: _Analysis) -> None:
         """Floor: the lowest 2 cm height bin of up-facing points holding ``plane_share`` of the
@@ -398,6 +417,7 @@ class GeometricDetector:
             normal = unit_v[sel].mean(axis=0)
             normal /= max(np.linalg.norm(normal), 1e-9)
             p = pts_v[sel]
+            normal = _fit_normal(p[:, :2], normal)
             d = float(np.median(p[:, :2] @ normal))
             t = p[:, :2] @ np.array([-normal[1], normal[0]])
             patches.append(
@@ -449,10 +469,36 @@ class GeometricDetector:
         """(h, w) largest 3D gap between neighbouring grid points of one surface."""
         return np.maximum(self.config.link_distance, 2.7 * a.stride * a.depth / a.focal)
 
+    def _plane_links(self, a: _Analysis) -> tuple[np.ndarray, np.ndarray]:
+        """4-neighbour links between points of one up-facing plane seen obliquely: alike
+        normals, the gap along the plane and below the grid step there (up to 30 cm)."""
+        ray = a.points - a.camera
+        ray /= np.maximum(np.linalg.norm(ray, axis=-1, keepdims=True), 1e-9)
+        cos = np.abs(np.sum(a.normals * ray, axis=-1))
+        limit = np.minimum(2.7 * a.stride * a.depth / a.focal / np.maximum(cos, 0.1), 0.3)
+        known = a.normals[..., 2] > 0.9  # up-facing: tops (fronts of a run are coplanar)
+
+        def link(p0, p1, n0, n1, k0, k1, lim):  # type: ignore[no-untyped-def]
+            gap = p1 - p0
+            dist = np.linalg.norm(gap, axis=-1)
+            off = np.abs(np.sum(n0 * gap, axis=-1))
+            alike = np.sum(n0 * n1, axis=-1) > 0.95
+            return k0 & k1 & alike & (off < 0.01 + 0.05 * dist) & (dist < lim)
+
+        p, n = a.points, a.normals
+        right = link(
+            p[:, :-1], p[:, 1:], n[:, :-1], n[:, 1:], known[:, :-1], known[:, 1:], limit[:, :-1]
+        )
+        down = link(p[:-1], p[1:], n[:-1], n[1:], known[:-1], known[1:], limit[:-1])
+        return right, down
+
     def _pieces(self, a: _Analysis, structure: np.ndarray) -> tuple[np.ndarray, list[int]]:
         cfg = self.config
         keep = a.valid & ~structure
         right, down = _links(a.points, self._link_limit(a))
+        if cfg.oblique_links and a.camera is not None:
+            r2, d2 = self._plane_links(a)
+            right, down = right | r2, down | d2
         lab, count = _grid_components(keep, right, down)
         if count == 0:
             return lab, []
