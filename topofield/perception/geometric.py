@@ -478,7 +478,15 @@ class GeometricDetector:
         limit = np.minimum(2.7 * a.stride * a.depth / a.focal / np.maximum(cos, 0.1), 0.3)
         known = a.normals[..., 2] > 0.9  # up-facing: tops (fronts of a run are coplanar)
 
-        def link(p0, p1, n0, n1, k0, k1, lim):  # type: ignore[no-untyped-def]
+        def link(
+            p0: np.ndarray,
+            p1: np.ndarray,
+            n0: np.ndarray,
+            n1: np.ndarray,
+            k0: np.ndarray,
+            k1: np.ndarray,
+            lim: np.ndarray,
+        ) -> np.ndarray:
             gap = p1 - p0
             dist = np.linalg.norm(gap, axis=-1)
             off = np.abs(np.sum(n0 * gap, axis=-1))
