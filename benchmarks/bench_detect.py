@@ -12,16 +12,19 @@ seen >= ``min_observations`` times matches one to one with 3D box IoU >= 0.25
 geometry allows.
 
 Measured 2026-12-16 (2-core Xeon shared with other jobs, default apartment, geometric /
-annotations), after a track's least box extent was centred on its points (pictures, mirrors and
-rugs seen face on used to get a box all on one side of their surface): seeds 0-6 (development,
-looked at) 0.826 / 1.000, 0.840 / 1.000, 0.667 / 1.000, 0.750 / 1.000, 0.577 / 0.962,
-0.781 / 0.969, 0.704 / 1.000 (mean 0.735; before the change 0.686 / 0.905); seeds 8101-8105
-(looked at once, after) 0.516 / 1.000, 0.679 / 0.964, 0.875 / 1.000, 0.708 / 1.000,
-0.850 / 1.000 (mean 0.726). 130-190 ms per frame on a quiet machine, ~300 under load.
-What it still misses: rugs (removed with the floor), pictures on walls the registry does not
-know, objects cut into parts the views never show touching (a bed's mattress and headboard, a
-toilet's tank and bowl) and neighbours merged into one (kitchen runs, objects against short
-walls between a door and a corner, nightstands, chairs at tables).
+annotations), after (1) the tracker keeps class-agnostic detections that had different ids in one
+frame in different tracks, (2) ``geometric`` takes as wall a vertical plane reaching 2.25 m however
+narrow, the points inside a wall's slab (its end at a door) and fits a wall's normal to its
+points, and (3) links pixels of one up-facing plane seen obliquely (a bed's top no longer falls
+apart in strips): seeds 0-6 (development, looked at) 0.913 / 1.000, 0.720 / 1.000,
+0.704 / 1.000, 0.875 / 1.000, 0.808 / 0.962, 0.906 / 0.969, 0.778 / 1.000 (mean 0.815; 32-44
+boxes per apartment; before 0.735 with 30-43 boxes; (1) alone 0.757, (1)+(2) without the normal
+fit 0.785, with it 0.811); seeds 8111-8115 (looked at once, after) 0.821 / 1.000,
+0.750 / 1.000, 0.750 / 1.000, 0.759 / 1.000, 0.714 / 0.964 (mean 0.759). 70-160 ms per frame
+under load. What it still misses: rugs (removed with the floor), pictures and mirrors on walls
+the registry does not know or on a wall piece left in, objects merged with a piece of wall the
+registry missed (a toilet, a sink or a nightstand against a wall seen only in part), chairs at
+tables, lamps (a thin pole under a shade) and plants.
 """
 
 from __future__ import annotations
