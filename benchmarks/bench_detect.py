@@ -20,8 +20,8 @@ apart in strips): seeds 0-6 (development, looked at) 0.913 / 1.000, 0.720 / 1.00
 0.704 / 1.000, 0.875 / 1.000, 0.808 / 0.962, 0.906 / 0.969, 0.778 / 1.000 (mean 0.815; 32-44
 boxes per apartment; before 0.735 with 30-43 boxes; (1) alone 0.757, (1)+(2) without the normal
 fit 0.785, with it 0.811); seeds 8111-8115 (looked at once, after) 0.821 / 1.000,
-0.750 / 1.000, 0.750 / 1.000, 0.759 / 1.000, 0.714 / 0.964 (mean 0.759). 70-160 ms per frame
-under load. What it still misses: rugs (removed with the floor), pictures and mirrors on walls
+0.750 / 1.000, 0.750 / 1.000, 0.759 / 1.000, 0.714 / 0.964 (mean 0.759; the code before, same
+seeds: 0.643, 0.625, 0.643, 0.724, 0.714, mean 0.670). 70-160 ms per frame under load. What it still misses: rugs (removed with the floor), pictures and mirrors on walls
 the registry does not know or on a wall piece left in, objects merged with a piece of wall the
 registry missed (a toilet, a sink or a nightstand against a wall seen only in part), chairs at
 tables, lamps (a thin pole under a shade) and plants.
