@@ -355,3 +355,24 @@ def test_l_shaped_rooms_map_to_their_bounding_boxes(prior, text_encoder, tmp_pat
     assert m["entrances_through_walls"] == 0 and m["entrance_recall"] == 1.0, why
     assert m["plan_success_rate"] == 1.0, why
     assert m["region_iou_min"] >= 0.85, why
+
+
+def test_a_route_through_a_wrong_entrance_still_ends_in_the_room(text_encoder) -> None:
+    """The map's only entrance between the rooms lies in the wall below the door (a false one)
+    and the room boxes stop short of the door: the route's corridor cannot reach the kitchen,
+    so the plan goes through the free space that does, and ends in the kitchen's box, not at
+    the free cell of the corridor nearest to it."""
+    layout, occ = toy_world()
+    tm, _, _ = build(layout, occ)
+    kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
+    hallway = next(v for v in tm.regions() if v.class_name == "hallway")
+    (door,) = tm.entrances()
+    door.set_box(np.array([3.85, 0.25, 0.0]), np.array([4.15, 0.55, 2.1]))
+    kitchen.set_box(np.array([0.05, 0.05, 0.0]), np.array([3.5, 2.95, 2.6]))
+    hallway.set_box(np.array([4.5, 0.05, 0.0]), np.array([7.95, 2.95, 2.6]))
+    res = Planner(tm, occ, LayoutOracle(layout), text_encoder).plan((7.5, 0.4), kitchen.id)
+    xy = np.array([(w.x, w.y) for w in res.waypoints])
+    assert np.all(xy[-1] >= kitchen.bbox_min[:2]) and np.all(xy[-1] <= kitchen.bbox_max[:2])
+    assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
+    k = int(np.argmax(xy[:, 0] < 4.0))  # through the real door
+    assert 1.05 < (xy[k - 1, 1] + xy[k, 1]) / 2 < 1.95, xy

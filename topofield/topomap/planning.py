@@ -590,7 +590,9 @@ class Planner(CachedEncoderMixin):
             allowed = pieces == pieces[cell]
         grid_path, within = None, allowed
         if allowed[cell]:
-            grid_path = self._path_to(goal_v, cell, allowed)
+            # within the route's corridor only when it reaches into the goal's own box: a route
+            # through a wrong entrance must not end the plan outside the room
+            grid_path = self._path_to(goal_v, cell, allowed, within_box=True)
         if grid_path is None:
             within = reach
             grid_path = self._path_to(goal_v, cell, reach)
@@ -692,7 +694,7 @@ class Planner(CachedEncoderMixin):
         return route
 
     def _path_to(
-        self, v: Vertex, start: tuple[int, int], allowed: np.ndarray
+        self, v: Vertex, start: tuple[int, int], allowed: np.ndarray, within_box: bool = False
     ) -> list[tuple[int, int]] | None:
         """Grid path from ``start`` to where a route to ``v`` ends, within ``allowed``: for an
         object the free cell beside it that is nearest along the way (any cell within
@@ -722,21 +724,25 @@ class Planner(CachedEncoderMixin):
                 if path is not None:
                     return path
             return None
-        goal_cell = self._anchor_cell(v, allowed & self.free)
+        goal_cell = self._anchor_cell(v, allowed & self.free, within_box)
         return None if goal_cell is None else grid_astar(allowed, start, goal_cell, cost=self._cost)
 
-    def _anchor_cell(self, v: Vertex, allowed: np.ndarray) -> tuple[int, int] | None:
+    def _anchor_cell(
+        self, v: Vertex, allowed: np.ndarray, within_box: bool = False
+    ) -> tuple[int, int] | None:
         """The free cell of ``allowed`` a route from / to a vertex starts or ends at: for an
         object the one nearest to its box, for a region or an entrance the one nearest to its
-        centre (within its box when possible)."""
+        centre (within its box when possible; only there with ``within_box``)."""
         lo, hi = v.bbox_min, v.bbox_max
         if v.node_type == "object":
             return self._nearest_free_to_box(lo, hi, allowed, 1.5)
         inside = allowed & self._box_mask(lo, hi, 0.0)
         size = float(np.max(hi[:2] - lo[:2]))
-        return self._nearest_free(np.asarray(v.bbox_center), inside, size) or self._nearest_free(
-            np.asarray(v.bbox_center), allowed, size
-        )
+        centre = np.asarray(v.bbox_center)
+        cell = self._nearest_free(centre, inside, size)
+        if cell is None and not within_box:
+            cell = self._nearest_free(centre, allowed, size)
+        return cell
 
 
 def _line_free(free: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
