@@ -376,3 +376,20 @@ def test_a_route_through_a_wrong_entrance_still_ends_in_the_room(text_encoder) -
     assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
     k = int(np.argmax(xy[:, 0] < 4.0))  # through the real door
     assert 1.05 < (xy[k - 1, 1] + xy[k, 1]) / 2 < 1.95, xy
+
+
+def test_a_bedroom_seen_only_through_its_door_stays_a_room() -> None:
+    """Two bedrooms joined by a door, the second one seen only in a strip behind the door
+    (under 4 m² of free floor beside the door, the rest never observed): the door parts them, so it is a room
+    of its own, not a labelling patch of the first."""
+    layout, occ = toy_world(door=True, same_label=True)
+    occ = with_unknown(with_unknown(occ, 6.0, 7.95), 4.1, 6.0, 1.9, 2.95)
+    tm, labels, _ = build(layout, occ)
+    seen = labels.free & (
+        labels.cell_centers(*np.nonzero(np.ones(labels.shape, bool)))[:, 0] > 4.05
+    ).reshape(labels.shape)
+    assert 1.0 < seen.sum() * labels.resolution**2 < 4.0
+    rooms = sorted(tm.regions(), key=lambda v: v.bbox_center[0])
+    assert [v.class_name for v in rooms] == ["bedroom", "bedroom"]
+    (door,) = tm.entrances()
+    assert sorted(door.regions) == sorted(v.id for v in rooms)

@@ -171,6 +171,9 @@ class RegionPiece:
     """(H, W) bool cells of the piece."""
     area: float
     """Square metres."""
+    split_from: int | None = None
+    """Index of the piece this one was cut from where its open space narrows (a door between
+    two rooms of one label), or None."""
 
 
 def find_region_pieces(labels: FreeSpaceLabels, config: MapConfig) -> list[RegionPiece]:
@@ -360,7 +363,7 @@ def _split_at_narrows(
     joins those again that only furniture or unobserved floor parts."""
     out: list[RegionPiece] = []
     cell_area = res * res
-    for piece in pieces:
+    for parent, piece in enumerate(pieces):
         open_ = ~walls & (piece.mask | ~free)
         ys, xs = np.nonzero(piece.mask)
         box = np.zeros_like(open_)
@@ -386,7 +389,7 @@ def _split_at_narrows(
             grown = grow_regions(seeds, piece.mask)
             keep = [piece.mask & (grown == k) for k in range(len(keep))]
         for m in keep:
-            out.append(RegionPiece(piece.label_index, m, float(m.sum() * cell_area)))
+            out.append(RegionPiece(piece.label_index, m, float(m.sum() * cell_area), parent))
     return out
 
 
@@ -412,7 +415,8 @@ def same_room_pairs(
     space from cells of one piece to cells of the other (nothing narrower than the disk
     separates them: a sofa or a table in the middle of a room); or when their grown cells
     touch and the joint space is too narrow for the disk anywhere (a hallway) or one of them is
-    small (a patch of wrong labels along a wall).
+    small (a patch of wrong labels along a wall) and they were not cut apart at a narrows (a
+    bedroom seen only through its door is still a room).
     """
     res = labels.resolution
     r = max(1, round(config.same_room_opening / res))
@@ -451,7 +455,12 @@ def same_room_pairs(
                     continue
             if (i, j) in touching:
                 narrow = not opened[a[sub]].any() or not opened[b[sub]].any()
-                tiny = min(pieces[i].area, pieces[j].area) < small
+                # two parts cut apart at a narrows (a door) are two rooms however little of
+                # one was seen; only a patch that was never parted from its room is a patch
+                siblings = pieces[i].split_from is not None and (
+                    pieces[i].split_from == pieces[j].split_from
+                )
+                tiny = not siblings and min(pieces[i].area, pieces[j].area) < small
                 if narrow or tiny:
                     out.add((i, j))
     return out
