@@ -20,6 +20,16 @@ weight-free ``geometric`` detector). Each is evaluated against the original scan
 (``evaluate_built_scene(scene, truth)``, as ``topofield eval SCENE --truth SCAN``): rooms
 matched one to one on IoU, extra rooms, names, region accuracy after the matching, door
 recall, planning success, class-agnostic object recall; seed by seed and pooled.
+
+Measured 2026-12-16 (2-core Xeon, two benchmarks at once), seeds 8201-8205, never used while
+developing. Pooled: all answers: region acc 0.997, doors 1.0, planning 0.92, objects 0.984;
+no regions: 30/30 rooms matched, 0 extra, room IoU mean 0.947 / worst 0.904, names 0.967,
+region acc 0.971, doors 1.0, planning 0.92; no regions / instances (geometric): the same rooms,
+names `room N`, region acc 0.970, text acc 0.917, doors 1.0, planning 0.92, objects 0.738.
+Planning misses only on 8205, in all three builds alike (its dining room became two region
+vertices). ``--preset hard,hard-robot,hard-handheld --seeds 9101,9102,9103,9104`` (unseen):
+one vertex per room 0.917 / 0.875 / 1.0, doors 0.9 / 0.85 / 1.0, planning 0.917 / 0.833 / 0.917,
+worst region IoU 0.489 / 0 / 0.593, region acc 0.998; default preset 1.0 / 1.0 / 1.0, 0.861.
 """
 
 from __future__ import annotations
