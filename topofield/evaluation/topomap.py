@@ -21,8 +21,9 @@ Metrics of :func:`evaluate_topomap` (synthetic scans carry the ground truth):
 - ``plan_success_rate``: for every pair of rooms that a door path connects in the ground truth
   (both orders when ``ordered_pairs``), plan from
   the free cell nearest the GT room centre that can reach the rest of the flat (largest
-  connected piece of the GT free space inflated by the robot radius; a centre can lie in a
-  pocket behind furniture) to the region vertex of the other room; success when
+  connected piece of the GT free space inflated by the robot radius plus
+  :data:`START_CLEARANCE`; a centre can lie in a pocket behind furniture, or one that only a
+  gap as wide as the robot joins to the room) to the region vertex of the other room; success when
   a plan comes back and its last waypoint lies in that room.
 - ``plan_length_ratio``: mean over successes of the waypoint path length over the shortest
   8-connected path on the GT occupancy grid (inflated by the planner's robot radius) between
@@ -54,6 +55,7 @@ from topofield.topomap.relations import box_iou
 from topofield.topomap.schema import TopoMap
 
 __all__ = [
+    "START_CLEARANCE",
     "LayoutOracle",
     "NoisyOracle",
     "evaluate_topomap",
@@ -61,6 +63,10 @@ __all__ = [
     "instance_visibility",
     "match_regions",
 ]
+
+START_CLEARANCE = 0.1
+"""Metres of free space beyond the robot radius that a plan's start must keep to the rest of
+the flat (``plan_success_rate``)."""
 
 
 class LayoutOracle:
@@ -489,13 +495,12 @@ def _evaluate_plans(
     ids = [r.id for r in gt.regions]
     # Starts stand where the robot can reach the rest of the flat: the free cell nearest to
     # the room's centre inside the room and in the largest connected piece of the inflated
-    # ground-truth free space (a room centre can lie in a pocket behind furniture).
-    pieces, n_pieces = ndimage.label(inflated.free, structure=np.ones((3, 3)))
-    main = (
-        pieces == (int(np.argmax(np.bincount(pieces.ravel())[1:])) + 1)
-        if n_pieces
-        else inflated.free
-    )
+    # ground-truth free space (a room centre can lie in a pocket behind furniture), with
+    # START_CLEARANCE to spare (a pocket behind a bed that a gap exactly as wide as the robot
+    # joins to the room is no place to start from).
+    roomy = occ.inflated(planner.config.robot_radius + START_CLEARANCE).free
+    pieces, n_pieces = ndimage.label(roomy, structure=np.ones((3, 3)))
+    main = pieces == (int(np.argmax(np.bincount(pieces.ravel())[1:])) + 1) if n_pieces else roomy
     h, w = main.shape
     ys, xs = np.mgrid[0:h, 0:w]
     centres = inflated.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1))

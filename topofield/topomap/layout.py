@@ -318,6 +318,9 @@ def wall_cells(
     labels: FreeSpaceLabels,
     object_boxes: list[tuple[np.ndarray, np.ndarray]],
     margin: float = 0.075,
+    object_points: list[np.ndarray] | None = None,
+    point_margin: float = 0.1,
+    min_wall_cells: int = 4,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Walls: occupied cells of the occupancy grid that no object box covers.
 
@@ -325,6 +328,12 @@ def wall_cells(
         object_boxes: (lo (2+,), hi (2+,)) world x-y boxes of the objects found (furniture
             standing on the floor), grown by ``margin`` metres (robust boxes are a little
             smaller than the furniture's occupied cells).
+        object_points: (N, 2+) world points of those objects: occupied cells within
+            ``point_margin`` of one are the object's too (a sofa's end seen from the side, that
+            its robust box, trimmed to the front it was mostly seen from, leaves out).
+        min_wall_cells: 8-connected pieces of fewer wall cells on the label grid are not walls
+            (the edge of a piece of furniture its mask left out); a wall, also one seen in
+            pieces, is longer.
 
     Returns:
         ((H_occ, W_occ) bool on the occupancy grid, (H, W) bool on the label grid: a label cell
@@ -341,6 +350,17 @@ def wall_cells(
             under |= np.all((xy >= lo2 - 1e-9) & (xy <= hi2 + 1e-9), axis=1)
         occ = occ.copy()
         occ[ys[under], xs[under]] = False
+    pts = [np.asarray(p)[:, :2] for p in object_points or [] if len(p)]
+    if pts:
+        xy = np.concatenate(pts)
+        c = occupancy.world_to_cell(xy)
+        ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+        foot = np.zeros((h, w), dtype=bool)
+        foot[c[ok, 1], c[ok, 0]] = True
+        k = max(0, round(point_margin / occupancy.resolution))
+        if k:
+            foot = ndimage.binary_dilation(foot, structure=_disk(k))
+        occ = occ & ~foot
     ys, xs = np.nonzero(occ)
     out = np.zeros(labels.shape, dtype=bool)
     if len(ys):
@@ -348,6 +368,11 @@ def wall_cells(
         lh, lw = labels.shape
         ok = (c[:, 0] >= 0) & (c[:, 0] < lw) & (c[:, 1] >= 0) & (c[:, 1] < lh)
         out[c[ok, 1], c[ok, 0]] = True
+    if min_wall_cells > 1 and out.any():
+        comp, n = ndimage.label(out, structure=np.ones((3, 3), dtype=bool))
+        speck = np.bincount(comp.ravel(), minlength=n + 1) < min_wall_cells
+        speck[0] = False
+        out &= ~speck[comp]
     return occ.reshape(h, w), out
 
 
@@ -644,7 +669,7 @@ def extend_region_boxes(
     ``config.extent_opening`` so that thin leaks do not count. Then, from each side of a box,
     every cell across it is followed outwards through cells that are unobserved, or
     furniture, or the region's own; the run ends on a wall cell (``walls``, on the label grid:
-    occupied cells under no object, see :func:`wall_cells`), on another region's observed free
+    occupied cells under no object, see :func:`wall_cells`), on another region vertex's observed free
     space, or after ``config.wall_extension`` metres. When at least
     ``config.wall_extension_share`` of the runs end on a wall, the side moves out by their
     median length, to the wall's face; otherwise it stays (an opening, another room, or no
@@ -680,7 +705,7 @@ def extend_region_boxes(
             continue
         # 0: passable (unobserved, furniture, own free), 1: wall, 2: another region's floor
         state = np.zeros((h, w), dtype=np.int8)
-        state[labels.free & (vid != v.id)] = 2
+        state[labels.free & (vid >= 0) & (vid != v.id)] = 2
         state[walls] = 1
         lo, hi = v.bbox_min[:2].copy(), v.bbox_max[:2].copy()
         for _ in range(2):

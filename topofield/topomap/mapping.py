@@ -175,12 +175,17 @@ def build_topomap(
     pieces = find_region_pieces(labels, config)
     # walls = occupied cells under no object standing on the floor (furniture does not part
     # rooms, walls do)
-    furniture = [
-        (t.lo, t.hi)
+    standing = [
+        t
         for t in tracker.tracks
         if t.observations >= config.min_observations and t.lo[2] < floor_z + 0.3
     ]
-    occ_walls, label_walls = wall_cells(occupancy, labels, furniture)
+    occ_walls, label_walls = wall_cells(
+        occupancy,
+        labels,
+        [(t.lo, t.hi) for t in standing],
+        object_points=[t.points for t in standing],
+    )
     add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
     timings["regions"] = time.perf_counter() - t0
 

@@ -29,7 +29,7 @@ import heapq
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -67,7 +67,9 @@ class PlannerConfig:
     """Obstacles grow by this radius before metric planning (robot footprint)."""
     resolution: float | None = 0.1
     """Cell size of the planning grid (the occupancy grid is coarsened conservatively: a cell
-    is free only when all its fine cells are); None = the occupancy grid's own."""
+    is free only when all its fine cells are); None = the occupancy grid's own. Where the
+    coarse grid finds no path into the goal (a passage barely wider than the robot that the
+    coarsening closes), the plan is searched again on the occupancy grid's own cells."""
     corridor_pad: float = 0.5
     """Route entrance boxes grow by this much to form, with the route's region boxes, the
     corridor the metric path stays in (free space connected to the start when the corridor
@@ -87,6 +89,12 @@ class PlannerConfig:
     region vertex's box (floor the camera never saw behind furniture, a pocket the scan did not
     join to the rest); 0 = never cross them. Occupied cells (walls, furniture) grown by the
     robot radius are never crossed, and routes start and end on observed free cells."""
+    unknown_start: float = 1.5
+    """A start position with no free cell within ``snap_distance`` (a robot standing on floor
+    the scan never saw: it is free, the robot is on it) joins the observed free space through
+    unobserved cells (none within ``robot_radius`` of an occupied cell) within this distance,
+    as Nav2's planners plan through unknown space (NavFn ``allow_unknown``, default true);
+    0 = off (such a start fails with ``start_not_free``)."""
     min_text_similarity: float = 0.3
     """A text must reach this cosine similarity with a vertex text to name it."""
     waypoint_height: float = 1.0
@@ -350,13 +358,17 @@ class Planner(CachedEncoderMixin):
         if cfg.resolution is not None and cfg.resolution > occupancy.resolution:
             factor = max(1, round(cfg.resolution / occupancy.resolution))
         self.resolution = occupancy.resolution * factor
+        self._occupancy = occupancy
+        self._fine: Planner | None = None
         self.origin = np.asarray(occupancy.origin, dtype=np.float64)
         self.free = _coarsen(inflated.free, factor)
         # unobserved cells (no occupied cell within the robot radius) inside region boxes: the
         # planner may cross them at a higher cost; routes start and end on free cells
         self.unknown = np.zeros_like(self.free)
+        # free or unobserved cells, none within the robot radius of an occupied one
+        self._open = _coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
         if cfg.unknown_cost > 0:
-            passable = _coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
+            passable = self._open
             inside = np.zeros_like(self.free)
             for v in topomap.regions():
                 inside |= self._box_mask(v.bbox_min, v.bbox_max, 0.0)
@@ -426,6 +438,21 @@ class Planner(CachedEncoderMixin):
         if d[k] > r * r:
             return None
         return int(ys[k] + y0), int(xs[k] + x0)
+
+    def _escape_unknown(self, xy: np.ndarray) -> list[tuple[int, int]]:
+        """Cells from ``xy`` through unobserved (or free) cells, within
+        ``config.unknown_start`` of it, to the nearest free cell of the largest connected piece
+        of free space; empty when there is none."""
+        cfg = self.config
+        start = self._nearest_free(xy, self._open, cfg.snap_distance)
+        if start is None:
+            return []
+        h, w = self.free.shape
+        r = math.ceil(cfg.unknown_start / self.resolution)
+        yy, xx = np.ogrid[0:h, 0:w]
+        disk = (yy - start[0]) ** 2 + (xx - start[1]) ** 2 <= r * r
+        path = grid_astar(self._open & disk, start, start, goal_mask=self._main & disk, slack=r)
+        return path or []
 
     def _nearest_free_to_box(
         self, lo: np.ndarray, hi: np.ndarray, allowed: np.ndarray, max_distance: float
@@ -532,13 +559,44 @@ class Planner(CachedEncoderMixin):
     def plan(self, start: Any, goal: Any) -> PlanResult:
         """Plan from ``start`` (position (x, y[, z]) in metres, vertex id, or text) to ``goal``
         (vertex id or text)."""
+        if self.resolution > self._occupancy.resolution + 1e-9:
+            try:
+                return self._plan(start, goal, strict=True)
+            except PlanningError as exc:
+                if exc.reason in ("unknown_start", "unknown_target"):
+                    raise
+            try:  # the occupancy grid's own cells: passages the coarse grid closes
+                return self._fine_planner().plan(start, goal)
+            except PlanningError:
+                pass
+        return self._plan(start, goal, strict=False)
+
+    def _fine_planner(self) -> Planner:
+        if self._fine is None:
+            self._fine = Planner(
+                self.topomap,
+                self._occupancy,
+                self.oracle,
+                self._encoder,
+                replace(self.config, resolution=None),
+            )
+        return self._fine
+
+    def _plan(self, start: Any, goal: Any, strict: bool) -> PlanResult:
+        """:meth:`plan` on this planner's grid; ``strict``: fail (``unreachable``) instead of
+        ending the path outside the goal's box when the corridor cannot reach into it."""
         cfg = self.config
         start_pos, start_v = self._resolve_start(start)
+        escape: list[tuple[int, int]] = []
         if start_pos is not None:
             cell = self._nearest_free(start_pos, self.free, cfg.snap_distance)
             if cell is None and self.unknown.any():
                 # unobserved floor inside a room (the robot stands there): start from it
                 cell = self._nearest_free(start_pos, self.passable, cfg.snap_distance)
+            if cell is None and cfg.unknown_start > 0:
+                escape = self._escape_unknown(start_pos)
+                if escape:
+                    cell = escape[-1]
             if cell is None:
                 raise PlanningError(
                     f"start ({start_pos[0]:.2f}, {start_pos[1]:.2f}) is not in free space (no free cell "
@@ -593,6 +651,12 @@ class Planner(CachedEncoderMixin):
             # within the route's corridor only when it reaches into the goal's own box: a route
             # through a wrong entrance must not end the plan outside the room
             grid_path = self._path_to(goal_v, cell, allowed, within_box=True)
+        if grid_path is None and strict:
+            raise PlanningError(
+                f"no path into the {goal_v.class_name} (vertex {goal_v.id}) on a "
+                f"{self.resolution:g} m grid",
+                "unreachable",
+            )
         if grid_path is None:
             within = reach
             grid_path = self._path_to(goal_v, cell, reach)
@@ -609,7 +673,7 @@ class Planner(CachedEncoderMixin):
                 f"{cfg.robot_radius:g} m (route: {[self.topomap.vertex(v).class_name for v in topo]})",
                 "unreachable",
             )
-        cells = np.array(grid_path)
+        cells = np.array(escape[:-1] + list(grid_path))
         if cfg.smooth and len(cells) > 2:
             # shortcuts stay on free cells (and the unobserved cells the path itself crosses)
             sight = within & self.free
@@ -633,8 +697,9 @@ class Planner(CachedEncoderMixin):
         if start_v is not None and start_v.id != topo[0]:
             route.insert(0, RouteStep(start_v.id, start_v.node_type, start_v.class_name))
         end = xy[-1]
+        first = self._world([escape[0]])[0] if escape else start_xy
         return PlanResult(
-            start=(float(start_xy[0]), float(start_xy[1]), self.z),
+            start=(float(first[0]), float(first[1]), self.z),
             start_vertex=start_region,
             goal_vertex=goal_v.id,
             goal_position=(float(end[0]), float(end[1]), self.z),
