@@ -493,21 +493,27 @@ def _evaluate_plans(
         raise ValueError("planning metrics need the ground-truth occupancy grid")
     inflated: OccupancyGrid = occ.inflated(planner.config.robot_radius)
     ids = [r.id for r in gt.regions]
+
     # Starts stand where the robot can reach the rest of the flat: the free cell nearest to
     # the room's centre inside the room and in the largest connected piece of the inflated
-    # ground-truth free space (a room centre can lie in a pocket behind furniture), with
-    # START_CLEARANCE to spare (a pocket behind a bed that a gap exactly as wide as the robot
-    # joins to the room is no place to start from).
-    roomy = occ.inflated(planner.config.robot_radius + START_CLEARANCE).free
-    pieces, n_pieces = ndimage.label(roomy, structure=np.ones((3, 3)))
-    main = pieces == (int(np.argmax(np.bincount(pieces.ravel())[1:])) + 1) if n_pieces else roomy
+    # ground-truth free space (a room centre can lie in a pocket behind furniture); preferably
+    # also in that piece with START_CLEARANCE to spare (a pocket behind a bed that a gap
+    # exactly as wide as the robot joins to the room is no place to start from).
+    def main_piece(free: np.ndarray) -> np.ndarray:
+        pieces, n = ndimage.label(free, structure=np.ones((3, 3)))
+        return pieces == (int(np.argmax(np.bincount(pieces.ravel())[1:])) + 1) if n else free
+
+    main = main_piece(inflated.free)
+    roomy = main & main_piece(occ.inflated(planner.config.robot_radius + START_CLEARANCE).free)
     h, w = main.shape
     ys, xs = np.mgrid[0:h, 0:w]
     centres = inflated.cell_to_world(np.stack([xs.ravel(), ys.ravel()], axis=1))
     cell_region = gt.regions.region_of(centres).reshape(h, w)
     starts = {}
     for rid in ids:
-        cand = np.flatnonzero((main & (cell_region == rid)).ravel())
+        cand = np.flatnonzero((roomy & (cell_region == rid)).ravel())
+        if len(cand) == 0:
+            cand = np.flatnonzero((main & (cell_region == rid)).ravel())
         if len(cand) == 0:
             failures.append(f"room {rid}: no free cell reachable from the rest of the flat")
             continue
