@@ -321,6 +321,8 @@ def wall_cells(
     object_points: list[np.ndarray] | None = None,
     point_margin: float = 0.1,
     min_wall_cells: int = 4,
+    min_wall_length: float = 1.05,
+    door_gap: float = 1.5,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Walls: occupied cells of the occupancy grid that no object box covers.
 
@@ -331,9 +333,12 @@ def wall_cells(
         object_points: (N, 2+) world points of those objects: occupied cells within
             ``point_margin`` of one are the object's too (a sofa's end seen from the side, that
             its robust box, trimmed to the front it was mostly seen from, leaves out).
-        min_wall_cells: 8-connected pieces of fewer wall cells on the label grid are not walls
-            (the edge of a piece of furniture its mask left out); a wall, also one seen in
-            pieces, is longer.
+        min_wall_cells, min_wall_length, door_gap: stray pieces of the label grid's walls are
+            furniture (the edge of a bed its mask left out, seen from a low camera), not walls:
+            8-connected pieces of fewer than ``min_wall_cells`` cells, and pieces shorter than
+            ``min_wall_length`` metres with no other wall on their line within ``door_gap``
+            metres beyond their ends (a wall beside a door is a jamb: it lines up with the
+            wall across the door).
 
     Returns:
         ((H_occ, W_occ) bool on the occupancy grid, (H, W) bool on the label grid: a label cell
@@ -368,12 +373,37 @@ def wall_cells(
         lh, lw = labels.shape
         ok = (c[:, 0] >= 0) & (c[:, 0] < lw) & (c[:, 1] >= 0) & (c[:, 1] < lh)
         out[c[ok, 1], c[ok, 0]] = True
-    if min_wall_cells > 1 and out.any():
-        comp, n = ndimage.label(out, structure=np.ones((3, 3), dtype=bool))
-        speck = np.bincount(comp.ravel(), minlength=n + 1) < min_wall_cells
-        speck[0] = False
-        out &= ~speck[comp]
+    if out.any():
+        out &= ~_stray_walls(out, labels.resolution, min_wall_cells, min_wall_length, door_gap)
     return occ.reshape(h, w), out
+
+
+def _stray_walls(
+    walls: np.ndarray, res: float, min_cells: int, min_length: float, door_gap: float
+) -> np.ndarray:
+    """(H, W) bool: the cells of ``walls`` in stray pieces (see :func:`wall_cells`)."""
+    comp, n = ndimage.label(walls, structure=np.ones((3, 3), dtype=bool))
+    stray = np.bincount(comp.ravel(), minlength=n + 1) < min_cells
+    g = round(door_gap / res)
+    for k, sl in enumerate(ndimage.find_objects(comp), start=1):
+        if sl is None or stray[k]:
+            continue
+        rows, cols = sl
+        tall, wide = rows.stop - rows.start, cols.stop - cols.start
+        if max(tall, wide) * res >= min_length:
+            continue
+        other = walls & (comp != k)
+        # a jamb: another wall on the piece's own line across a door-sized gap
+        along_x = other[rows, max(0, cols.start - g) : cols.start].any() or bool(
+            other[rows, cols.stop : cols.stop + g].any()
+        )
+        along_y = other[max(0, rows.start - g) : rows.start, cols].any() or bool(
+            other[rows.stop : rows.stop + g, cols].any()
+        )
+        if not ((along_x and wide >= tall) or (along_y and tall >= wide)):
+            stray[k] = True
+    stray[0] = False
+    return stray[comp]
 
 
 def _split_at_narrows(
