@@ -323,6 +323,8 @@ def wall_cells(
     min_wall_cells: int = 4,
     min_wall_length: float = 1.05,
     door_gap: float = 1.5,
+    face_boxes: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    face_margin: float = 0.3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Walls: occupied cells of the occupancy grid that no object box covers.
 
@@ -339,6 +341,10 @@ def wall_cells(
             ``min_wall_length`` metres with no other wall on their line within ``door_gap``
             metres beyond their ends (a wall beside a door is a jamb: it lines up with the
             wall across the door).
+        face_boxes, face_margin: a piece of wall cells that lies wholly within ``face_margin``
+            metres of one object box (of ``object_boxes`` or ``face_boxes``: objects the
+            camera saw only from above, a nightstand's top) is that object's side (the foot of
+            a bed its mask left out), not a wall; a wall beside furniture runs on beyond it.
 
     Returns:
         ((H_occ, W_occ) bool on the occupancy grid, (H, W) bool on the label grid: a label cell
@@ -375,6 +381,9 @@ def wall_cells(
         out[c[ok, 1], c[ok, 0]] = True
     if out.any():
         out &= ~_stray_walls(out, labels.resolution, min_wall_cells, min_wall_length, door_gap)
+    boxes = list(object_boxes) + list(face_boxes or [])
+    if face_margin > 0 and out.any() and boxes:
+        out &= ~_furniture_faces(out, labels, boxes, face_margin)
     return occ.reshape(h, w), out
 
 
@@ -404,6 +413,26 @@ def _stray_walls(
             stray[k] = True
     stray[0] = False
     return stray[comp]
+
+
+def _furniture_faces(
+    walls: np.ndarray,
+    labels: FreeSpaceLabels,
+    boxes: list[tuple[np.ndarray, np.ndarray]],
+    margin: float,
+) -> np.ndarray:
+    """(H, W) bool: the cells of ``walls`` in 8-connected pieces that lie wholly within
+    ``margin`` of one of the x-y ``boxes``."""
+    comp, n = ndimage.label(walls, structure=np.ones((3, 3), dtype=bool))
+    ys, xs = np.mgrid[0 : labels.shape[0], 0 : labels.shape[1]]
+    xy = labels.cell_centers(ys.ravel(), xs.ravel()).reshape(*labels.shape, 2)
+    face = np.zeros(n + 1, dtype=bool)
+    for lo, hi in boxes:
+        lo2, hi2 = np.asarray(lo)[:2] - margin, np.asarray(hi)[:2] + margin
+        inside = np.all((xy >= lo2) & (xy <= hi2), axis=2)
+        face |= np.bincount(comp[walls & ~inside], minlength=n + 1) == 0
+    face[0] = False
+    return face[comp]
 
 
 def _split_at_narrows(

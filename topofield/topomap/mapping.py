@@ -185,6 +185,13 @@ def build_topomap(
         labels,
         [(t.lo, t.hi) for t in standing],
         object_points=[t.points for t in standing],
+        # furniture seen from above only (a nightstand's top) explains the wall cells at its
+        # sides, though its bottom was not seen standing on the floor
+        face_boxes=[
+            (t.lo, t.hi)
+            for t in tracker.tracks
+            if t.observations >= config.min_observations and t.lo[2] < floor_z + 0.8
+        ],
     )
     add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
     timings["regions"] = time.perf_counter() - t0
