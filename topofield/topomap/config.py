@@ -135,6 +135,12 @@ class MapConfig:
     narrow opening in walls (a door between two bedrooms) stay apart. Used when the build
     knows the walls (:func:`~topofield.topomap.build_topomap`); 0 = off."""
 
+    same_room_arm: float = 0.25
+    """Two parts of one label cut apart at a narrows are one room when the narrower part's
+    largest clearance exceeds the narrows' clearance by at most this many metres: an arm of an
+    L-shaped room is about as wide as where it joins the rest, a room behind a door is wider
+    than the door; 0 = off."""
+
     # --- entrances -------------------------------------------------------------------------
     entrance_robot_radius: float = 0.15
     """Free space is shrunk by this radius before region boundaries are searched, so that two

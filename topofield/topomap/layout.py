@@ -500,7 +500,9 @@ def same_room_pairs(
     separates them: a sofa or a table in the middle of a room); or when their grown cells
     touch and the joint space is too narrow for the disk anywhere (a hallway) or one of them is
     small (a patch of wrong labels along a wall) and they were not cut apart at a narrows (a
-    bedroom seen only through its door is still a room).
+    bedroom seen only through its door is still a room). Two parts cut apart at a narrows are
+    one room when the narrows is as wide as one of them (:func:`_arm_of`, an L's arm; a door
+    is narrower than the rooms on both its sides).
     """
     res = labels.resolution
     r = max(1, round(config.same_room_opening / res))
@@ -537,17 +539,45 @@ def same_room_pairs(
                 if ca & cb:
                     out.add((i, j))
                     continue
+            siblings = pieces[i].split_from is not None and (
+                pieces[i].split_from == pieces[j].split_from
+            )
+            if siblings and _arm_of(a[sub], b[sub], open_, res, config.same_room_arm):
+                out.add((i, j))
+                continue
             if (i, j) in touching:
                 narrow = not opened[a[sub]].any() or not opened[b[sub]].any()
                 # two parts cut apart at a narrows (a door) are two rooms however little of
                 # one was seen; only a patch that was never parted from its room is a patch
-                siblings = pieces[i].split_from is not None and (
-                    pieces[i].split_from == pieces[j].split_from
-                )
                 tiny = not siblings and min(pieces[i].area, pieces[j].area) < small
                 if narrow or tiny:
                     out.add((i, j))
     return out
+
+
+def _arm_of(a: np.ndarray, b: np.ndarray, open_: np.ndarray, res: float, margin: float) -> bool:
+    """Whether the narrows between the cells ``a`` and ``b`` in the open space ``open_`` is
+    the width of one of them (an arm of an L-shaped room, as wide as where it joins the rest):
+    the smaller of their largest clearances (distance to the nearest wall or other room's
+    floor) is at most ``margin`` metres above the bottleneck's clearance, the deepest level at
+    which they stay connected. A door is narrower than the rooms on both its sides."""
+    if margin <= 0:
+        return False
+    depth = ndimage.distance_transform_edt(np.pad(open_, 1))[1:-1, 1:-1] * res
+    da, db = a & open_, b & open_
+    if not da.any() or not db.any():
+        return False
+    wide = min(float(depth[da].max()), float(depth[db].max()))
+    neck = 0.0
+    for t in np.arange(res, wide + 1e-9, res):
+        m = depth >= t
+        comp, _ = ndimage.label(m, structure=_FOUR)
+        if not (set(np.unique(comp[da & m]).tolist()) & set(np.unique(comp[db & m]).tolist())) - {
+            0
+        }:
+            break
+        neck = float(t)
+    return wide <= neck + margin
 
 
 def refine_region_boxes(
