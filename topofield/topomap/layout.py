@@ -338,9 +338,9 @@ def wall_cells(
         min_wall_cells, min_wall_length, door_gap: stray pieces of the label grid's walls are
             furniture (the edge of a bed its mask left out, seen from a low camera), not walls:
             8-connected pieces of fewer than ``min_wall_cells`` cells, and pieces shorter than
-            ``min_wall_length`` metres with no other wall on their line within ``door_gap``
-            metres beyond their ends (a wall beside a door is a jamb: it lines up with the
-            wall across the door).
+            ``min_wall_length`` metres that are thicker than 0.35 m or have no other wall on
+            their line within ``door_gap`` metres beyond their ends (a wall beside a door is a
+            jamb: thin, and it lines up with the wall across the door).
         face_boxes, face_margin: a piece of wall cells that lies wholly within ``face_margin``
             metres of one object box (of ``object_boxes`` or ``face_boxes``: objects the
             camera saw only from above, a nightstand's top) is that object's side (the foot of
@@ -400,6 +400,9 @@ def _stray_walls(
         rows, cols = sl
         tall, wide = rows.stop - rows.start, cols.stop - cols.start
         if max(tall, wide) * res >= min_length:
+            continue
+        if min(tall, wide) * res > 0.35:  # a short fat blob: no wall, no jamb is that thick
+            stray[k] = True
             continue
         other = walls & (comp != k)
         # a jamb: another wall on the piece's own line across a door-sized gap
