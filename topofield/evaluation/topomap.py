@@ -405,7 +405,8 @@ def _door_distance(door: Any, xy: np.ndarray) -> float:
 
 def _entrances_through_walls(ents: list, gt: GroundTruth, entrance_distance: float) -> list:
     """Unmatched entrance vertices whose box centre lies on (within 0.1 m of) a wall of the
-    ground truth (occupied cells under no object box) and away from every door."""
+    ground truth (occupied cells under no object box, grown by a cell: the grid rasterises a
+    piece of furniture up to a cell beyond its box) and away from every door."""
     occ = gt.occupancy
     if occ is None or not ents:
         return []
@@ -416,7 +417,8 @@ def _entrances_through_walls(ents: list, gt: GroundTruth, entrance_distance: flo
     for info in gt.instances:
         if info.bbox_min is None or info.bbox_max is None:
             continue
-        lo, hi = np.asarray(info.bbox_min[:2]), np.asarray(info.bbox_max[:2])
+        lo = np.asarray(info.bbox_min[:2]) - occ.resolution
+        hi = np.asarray(info.bbox_max[:2]) + occ.resolution
         walls &= ~np.all((centres >= lo) & (centres <= hi), axis=2)
     near = ndimage.binary_dilation(walls, iterations=max(1, round(0.1 / occ.resolution)))
     out = []
