@@ -193,3 +193,17 @@ def test_l_shaped_room_written_as_its_polygon(tmp_path) -> None:
     assert [r.get("notch") for r in summary] == [
         list(r.notch) if r.notch else None for r in apt.rooms
     ]
+
+
+def test_a_door_that_fills_its_wall_is_drawn() -> None:
+    """Seed 9301 of the hard preset has a double door exactly as wide as its shared wall
+    allows (the two margins meet up to rounding): the plan is drawn, the door centred there
+    and inside its rooms' shared wall."""
+    apt = generate_apartment(SyntheticConfig.preset("hard", seed=9301))
+    rooms = {r.id: r for r in apt.rooms}
+    for door in apt.doors:
+        a, b = (rooms[k].rect for k in door.rooms)
+        k = 1 if door.normal_axis == "x" else 0  # the coordinate along the wall
+        lo, hi = max(a[k], b[k]), min(a[k + 2], b[k + 2])
+        along = door.center[k]
+        assert lo + door.width / 2 - 1e-6 <= along <= hi - door.width / 2 + 1e-6

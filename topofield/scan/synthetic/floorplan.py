@@ -445,8 +445,11 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
             elif corner < _CORNER_MARGIN and hard_rng.random() < 0.5:
                 along = lo + m if hard_rng.random() < 0.5 else hi - m  # by a corner
                 along = _snap(along)
-            else:
+            elif hi - m > lo + m:
                 along = _snap(float(rng.uniform(lo + m, hi - m)))
+            else:  # the door fills the wall to its margins (equal up to rounding)
+                rng.uniform()  # the draw the other branch takes: the stream stays the same
+                along = _snap((lo + hi) / 2)
             along = min(max(along, _snap(lo + m + GRID / 2)), _snap(hi - m - GRID / 2))
             center = (c, along) if axis == "x" else (along, c)
             doors.append(
