@@ -27,9 +27,15 @@ no regions: 30/30 rooms matched, 0 extra, room IoU mean 0.947 / worst 0.904, nam
 region acc 0.971, doors 1.0, planning 0.92; no regions / instances (geometric): the same rooms,
 names `room N`, region acc 0.970, text acc 0.917, doors 1.0, planning 0.92, objects 0.738.
 Planning misses only on 8205, in all three builds alike (its dining room became two region
-vertices). ``--preset hard,hard-robot,hard-handheld --seeds 9101,9102,9103,9104`` (unseen):
-one vertex per room 0.917 / 0.875 / 1.0, doors 0.9 / 0.85 / 1.0, planning 0.917 / 0.833 / 0.917,
-worst region IoU 0.489 / 0 / 0.593, region acc 0.998; default preset 1.0 / 1.0 / 1.0, 0.861.
+vertices). ``--preset hard,hard-robot,hard-handheld --seeds 9101,9102,9103,9104`` (unseen
+then): one vertex per room 0.917 / 0.875 / 1.0, doors 0.9 / 0.85 / 1.0, planning 0.917 / 0.833 /
+0.917, worst region IoU 0.489 / 0 / 0.593, region acc 0.998; default preset 1.0 / 1.0 / 1.0,
+0.861. Later the same day, with walls that leave furniture edges out, L arms joined, the
+planner's fine-grid retry and starts on unseen floor, ``--preset hard,hard-robot,hard-handheld
+--against default --seeds 9301,9302,9303,9304`` (never used while developing; 12 hard
+apartments): one vertex per room 1.0 / 1.0 / 1.0, doors 1.0 / 0.952 / 1.0, no entrance in a
+wall, planning 1.0 / 1.0 / 1.0, worst region IoU 0.644 / 0.622 / 0.631, region acc 0.999 /
+0.998 / 0.998, text acc 0.99 / 0.98 / 0.99; default preset 1.0, 1.0, 0, 1.0, 0.863, 0.998, 1.0.
 """
 
 from __future__ import annotations
