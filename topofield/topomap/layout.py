@@ -575,9 +575,8 @@ def _arm_of(a: np.ndarray, b: np.ndarray, open_: np.ndarray, res: float, margin:
     for t in np.arange(res, wide + 1e-9, res):
         m = depth >= t
         comp, _ = ndimage.label(m, structure=_FOUR)
-        if not (set(np.unique(comp[da & m]).tolist()) & set(np.unique(comp[db & m]).tolist())) - {
-            0
-        }:
+        shared = np.intersect1d(comp[da & m], comp[db & m])
+        if not (shared > 0).any():
             break
         neck = float(t)
     return wide <= neck + margin
