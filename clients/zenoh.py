@@ -83,6 +83,12 @@ def make_config(
     multicast: bool = False,
     gossip: bool = True,
     extra: Mapping[str, Any] | None = None,
+    *,
+    user: str | None = None,
+    password: str | None = None,
+    tls_root_ca: str | None = None,
+    tls_certificate: str | None = None,
+    tls_private_key: str | None = None,
 ) -> zenoh.Config:
     """A zenoh config from the flags the service and the clients share.
 
@@ -94,7 +100,20 @@ def make_config(
         gossip: gossip scouting over the links it has (lets peers find each other through a
             common peer without multicast).
         extra: more config keys as ``{"dotted/key": json_value}``.
+        user: zenoh user name (``transport/auth/usrpwd/user``), for a service that has
+            ``TOPOFIELD_ZENOH_USERS_FILE``: without it such a service refuses the link.
+        password: the user's password (``transport/auth/usrpwd/password``).
+        tls_root_ca: PEM file of the CA the service's certificate is checked against
+            (``transport/link/tls/root_ca_certificate``; ``tls/`` endpoints).
+        tls_certificate: PEM file of this peer's client certificate (mutual TLS:
+            ``transport/link/tls/connect_certificate``); its common name is what the
+            service's ``TOPOFIELD_ZENOH_TLS_CLIENT_NAMES`` lists.
+        tls_private_key: PEM file of the certificate's private key.
     """
+    if (user is None) != (password is None):
+        raise ValueError("give both user and password, or neither")
+    if (tls_certificate is None) != (tls_private_key is None):
+        raise ValueError("give both tls_certificate and tls_private_key, or neither")
     if mode not in ("peer", "client"):
         raise ValueError(f"zenoh mode must be 'peer' or 'client', got {mode!r}")
     doc: dict[str, Any] = {
@@ -108,6 +127,19 @@ def make_config(
         doc["connect"] = {"endpoints": list(connect)}
     if listen:
         doc["listen"] = {"endpoints": list(listen)}
+    transport: dict[str, Any] = {}
+    if user is not None:
+        transport["auth"] = {"usrpwd": {"user": user, "password": password}}
+    tls: dict[str, Any] = {}
+    if tls_root_ca is not None:
+        tls["root_ca_certificate"] = str(tls_root_ca)
+    if tls_certificate is not None:
+        tls["connect_certificate"] = str(tls_certificate)
+        tls["connect_private_key"] = str(tls_private_key)
+    if tls:
+        transport["link"] = {"tls": tls}
+    if transport:
+        doc["transport"] = transport
     config = zenoh.Config.from_json5(json.dumps(doc))
     for k, v in (extra or {}).items():
         config.insert_json5(k, json.dumps(v))
@@ -161,6 +193,13 @@ class ZenohTopoFieldClient:
         timeout: seconds to wait for a query's reply.
         prefix: key prefix (``topofield``).
         session: an open zenoh session to use (not closed by :meth:`close`).
+        user: zenoh user name, for a service with zenoh authentication
+            (``TOPOFIELD_ZENOH_USERS_FILE``): it refuses peers without one, and with an API
+            token only authenticated peers may publish poses.
+        password: the user's password.
+        tls_root_ca: CA certificate (PEM) for ``tls/`` endpoints.
+        tls_certificate: client certificate (PEM) for mutual TLS.
+        tls_private_key: its private key (PEM).
     """
 
     def __init__(
@@ -174,12 +213,28 @@ class ZenohTopoFieldClient:
         timeout: float = 10.0,
         prefix: str = DEFAULT_PREFIX,
         session: zenoh.Session | None = None,
+        user: str | None = None,
+        password: str | None = None,
+        tls_root_ca: str | None = None,
+        tls_certificate: str | None = None,
+        tls_private_key: str | None = None,
     ) -> None:
         self.timeout = float(timeout)
         self.prefix = prefix
         self._own = session is None
         self.session = session or zenoh.open(
-            make_config(mode, connect, listen, multicast=multicast, gossip=gossip)
+            make_config(
+                mode,
+                connect,
+                listen,
+                multicast=multicast,
+                gossip=gossip,
+                user=user,
+                password=password,
+                tls_root_ca=tls_root_ca,
+                tls_certificate=tls_certificate,
+                tls_private_key=tls_private_key,
+            )
         )
         self._subs: list[Subscription] = []
 

@@ -502,6 +502,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         overrides={"/v1/scans": settings.max_upload_bytes},
     )
     app.add_middleware(ServerTimingMiddleware)
+    from topofield_service.auth import AuthMiddleware  # the token before the body (and 413)
+
+    app.add_middleware(AuthMiddleware, settings=settings, routes=app.router)
     if settings.cors_allow_origins:  # off unless configured
         from starlette.middleware.cors import CORSMiddleware
 

@@ -27,6 +27,8 @@ from topofield_service.tasks import MapUpdates
 
 __all__ = [
     "COMPUTE_SECONDS",
+    "bearer_token",
+    "token_error",
     "ReadAuth",
     "SceneDep",
     "SceneIdPath",
@@ -155,14 +157,25 @@ SceneDep = Annotated[Scene, Depends(get_scene)]
 _bearer = HTTPBearer(auto_error=False, description="The service's API token (when it has one)")
 
 
-def _check_token(settings: Settings, token: str | None) -> None:
-    """Bearer token auth as RFC 6750 §3 has it: no credentials -> 401 with a bare
-    ``WWW-Authenticate: Bearer`` challenge (§3.1: no error code when the request lacks
-    authentication); a wrong token -> 401 with ``error="invalid_token"``."""
+def bearer_token(authorization: str | None) -> str | None:
+    """The token of an ``Authorization: Bearer <token>`` header value (RFC 6750 §2.1; the
+    scheme is case-insensitive), None for no header or another scheme."""
+    if not authorization:
+        return None
+    scheme, _, token = authorization.partition(" ")
+    if scheme.lower() != "bearer":
+        return None
+    return token.strip() or None
+
+
+def token_error(settings: Settings, token: str | None) -> ServiceError | None:
+    """Bearer token auth as RFC 6750 §3 has it (None: the request may pass): no credentials
+    -> 401 with a bare ``WWW-Authenticate: Bearer`` challenge (§3.1: no error code when the
+    request lacks authentication); a wrong token -> 401 with ``error="invalid_token"``."""
     if settings.api_token is None:
-        return
+        return None
     if not token:
-        raise ServiceError(
+        return ServiceError(
             "this route needs the API token: send 'Authorization: Bearer <token>'",
             status=401,
             slug="unauthorized",
@@ -170,20 +183,31 @@ def _check_token(settings: Settings, token: str | None) -> None:
         )
     expected = settings.api_token.get_secret_value().encode()
     if not hmac.compare_digest(token.encode(), expected):
-        raise ServiceError(
+        return ServiceError(
             "the API token is not valid",
             status=401,
             slug="invalid-token",
             headers={"WWW-Authenticate": 'Bearer error="invalid_token"'},
         )
+    return None
+
+
+def _check_token(settings: Settings, token: str | None) -> None:
+    """Raise :func:`token_error`'s 401, if any."""
+    error = token_error(settings, token)
+    if error is not None:
+        raise error
 
 
 async def require_write_token(
-    settings: SettingsDep,
+    request: Request,
     creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> None:
-    """Mutating routes: the token when one is set (documented as bearer auth)."""
-    _check_token(settings, creds.credentials if creds is not None else None)
+    """Mutating routes: the token when one is set (documented as bearer auth through
+    ``creds``; the header is read as :class:`~topofield_service.auth.AuthMiddleware` reads it,
+    which already refused a request without it before its body was read)."""
+    settings: Settings = request.app.state.settings
+    _check_token(settings, bearer_token(request.headers.get("authorization")))
 
 
 async def require_read_token(request: Request) -> None:
@@ -192,8 +216,7 @@ async def require_read_token(request: Request) -> None:
     do not)."""
     settings: Settings = request.app.state.settings
     if settings.protect_reads:
-        scheme, _, token = request.headers.get("authorization", "").partition(" ")
-        _check_token(settings, token.strip() if scheme.lower() == "bearer" else None)
+        _check_token(settings, bearer_token(request.headers.get("authorization")))
 
 
 WriteAuth = Depends(require_write_token)

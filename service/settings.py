@@ -6,7 +6,13 @@ are JSON arrays or comma-separated.
 
 Safe by default: a service listening beyond loopback (``host`` not ``127.0.0.0/8``, ``::1`` or
 ``localhost``) needs an ``api_token``, else it refuses to start, unless
-``TOPOFIELD_ALLOW_OPEN_MUTATIONS=true`` says that open mutating routes are wanted.
+``TOPOFIELD_ALLOW_OPEN_MUTATIONS=true`` says that open mutating routes are wanted. The same
+holds for zenoh (and the ROS 2 node on it): by default its session listens on loopback only
+(``tcp/127.0.0.1:0``); a zenoh endpoint beyond loopback needs zenoh authentication
+(``zenoh_users_file``: zenoh's user/password, or TLS client certificates:
+``zenoh_tls_client_names``). With an ``api_token`` or zenoh authentication, zenoh's access
+control is on (:mod:`topofield_service.zenoh_auth`): peers without credentials may query and
+subscribe (what HTTP allows without the token), never publish poses, frames or transforms.
 """
 
 from __future__ import annotations
@@ -26,6 +32,73 @@ __all__ = ["Settings", "load_settings"]
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 _ORIGIN = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(:\d+)?$")
 _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+_B64TOKEN = re.compile(r"^[A-Za-z0-9\-._~+/]+=*$")
+"""RFC 6750 section 2.1: a bearer token is a ``b64token``."""
+_ZENOH_USER = re.compile(r"^[A-Za-z0-9_.@-]{1,64}$")
+MIN_SECRET_CHARS = 16
+MIN_DISTINCT_CHARS = 8
+DEFAULT_ZENOH_LISTEN = "tcp/127.0.0.1:0"
+"""A peer's listen endpoint when ``zenoh_listen`` is empty: loopback, any free port (zenoh's
+own default, ``tcp/[::]:0``, is every interface)."""
+
+
+def weak_secret(secret: str) -> str | None:
+    """Why ``secret`` is too weak to guard anything (None: strong enough): fewer than 16
+    characters, or fewer than 8 different ones (``"        "`` or ``"aaaaaaaaaaaaaaaa"``)."""
+    if len(secret) < MIN_SECRET_CHARS:
+        return f"it has {len(secret)} characters, fewer than {MIN_SECRET_CHARS}"
+    if len(set(secret)) < MIN_DISTINCT_CHARS:
+        return f"it has {len(set(secret))} different characters, fewer than {MIN_DISTINCT_CHARS}"
+    return None
+
+
+def read_zenoh_users(path: Path) -> dict[str, str]:
+    """The ``user:password`` lines of a zenoh user/password dictionary file (the format of
+    zenoh's ``transport/auth/usrpwd/dictionary_file``), checked: each user a name of 1-64
+    ``[A-Za-z0-9_.@-]``, each password strong (:func:`weak_secret`), at least one user."""
+    users: dict[str, str] = {}
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"zenoh_users_file {path} cannot be read ({type(exc).__name__})") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        user, sep, password = line.partition(":")
+        if not sep or not _ZENOH_USER.fullmatch(user) or not password or ":" in password:
+            raise ValueError(f"zenoh_users_file {path} line {n} is not 'user:password'")
+        if password != password.strip() or any(c.isspace() for c in password):
+            raise ValueError(f"zenoh_users_file {path} line {n}: the password has white space")
+        why = weak_secret(password)
+        if why:
+            raise ValueError(f"zenoh_users_file {path}: the password of {user!r} is weak: {why}")
+        if user in users:
+            raise ValueError(f"zenoh_users_file {path}: user {user!r} is there twice")
+        users[user] = password
+    if not users:
+        raise ValueError(f"zenoh_users_file {path} has no 'user:password' line")
+    return users
+
+
+def endpoint_is_local(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (``tcp/127.0.0.1:7447``, ``tls/localhost:7447``,
+    ``unixsock-stream/path``) can only be reached from this machine."""
+    proto, _, rest = endpoint.partition("/")
+    if proto == "unixsock-stream":
+        return True
+    address = rest.split("#", 1)[0].split("?", 1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    return _is_loopback(host)
+
+
+def _is_loopback(host: str) -> bool:
+    host = host.strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def _split_list(value: Any) -> Any:
@@ -72,7 +145,11 @@ class Settings(BaseSettings):
     """Most members (files and folders) an uploaded archive may hold (more: 422)."""
     api_token: SecretStr | None = None
     """When set, mutating routes need ``Authorization: Bearer <token>`` (RFC 6750: 401 with
-    ``WWW-Authenticate: Bearer`` without it, 401 with ``error="invalid_token"`` when wrong)."""
+    ``WWW-Authenticate: Bearer`` without it, 401 with ``error="invalid_token"`` when wrong),
+    checked before the request body is read. At least 16 characters, 8 of them different,
+    RFC 6750 ``b64token`` characters only (``python -c "import secrets;
+    print(secrets.token_urlsafe(32))"`` makes one). With zenoh on, it also turns on zenoh's
+    access control: peers without zenoh credentials may not publish there."""
     allow_open_mutations: bool = False
     """Allow listening on a non-loopback ``host`` without an ``api_token`` (anyone who reaches
     the port may then build and delete scenes; a warning is logged at start). Without it such
@@ -99,7 +176,10 @@ class Settings(BaseSettings):
     """Serve queries and streams over zenoh too."""
     zenoh_mode: Literal["peer", "client"] = "peer"
     zenoh_listen: Annotated[list[str], NoDecode] = Field(default_factory=list)
-    """Endpoints to listen on, e.g. ``tcp/0.0.0.0:7447``."""
+    """Endpoints to listen on, e.g. ``tcp/127.0.0.1:7447``. Empty: a peer listens on
+    ``tcp/127.0.0.1:0`` (loopback, any free port), a client on none. An endpoint beyond
+    loopback (``tcp/0.0.0.0:7447``) needs zenoh authentication (``zenoh_users_file`` or
+    ``zenoh_tls_client_names``) or ``allow_open_mutations``."""
     zenoh_connect: Annotated[list[str], NoDecode] = Field(default_factory=list)
     """Endpoints to connect to (other services, a router)."""
     zenoh_multicast: bool = False
@@ -108,6 +188,28 @@ class Settings(BaseSettings):
     """Gossip scouting over existing links (peers find each other through a common peer)."""
     zenoh_prefix: str = Field("topofield", pattern=r"^[A-Za-z0-9_-]+(/[A-Za-z0-9_-]+)*$")
     """First part of every key."""
+    zenoh_users_file: Path | None = None
+    """zenoh user/password authentication: a file of ``user:password`` lines (zenoh's
+    ``transport/auth/usrpwd/dictionary_file``; passwords as strong as ``api_token``). A peer
+    that connects to the service must present one of these (``ZenohTopoFieldClient(user=...,
+    password=...)``, or ``transport/auth/usrpwd/user`` / ``password`` in a ROS 2 robot's zenoh
+    config); only these users may publish poses, frames and transforms (access control)."""
+    zenoh_user: str | None = None
+    """The service's own zenoh user name, for a router or peer that asks for credentials."""
+    zenoh_password: SecretStr | None = None
+    """The service's own zenoh password (with ``zenoh_user``)."""
+    zenoh_tls_root_ca: Path | None = None
+    """TLS (``tls/`` endpoints): the CA certificate (PEM) peers' certificates are checked
+    against (``transport/link/tls/root_ca_certificate``)."""
+    zenoh_tls_certificate: Path | None = None
+    """TLS: the service's certificate (PEM), for its ``tls/`` listeners and connections."""
+    zenoh_tls_private_key: Path | None = None
+    """TLS: the private key (PEM) of ``zenoh_tls_certificate``."""
+    zenoh_tls_client_names: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """TLS client certificates: the common names that may publish poses, frames and
+    transforms. Setting it turns on mutual TLS (``enable_mtls``: a peer without a certificate
+    signed by ``zenoh_tls_root_ca`` cannot connect); every listen endpoint must then be
+    ``tls/`` or ``quic/``."""
     ros2_enabled: bool = False
     """Be a ROS 2 node on zenoh too, in rmw_zenoh's layout (``service/ros2``): ROS 2 robots
     with ``RMW_IMPLEMENTATION=rmw_zenoh_cpp`` on the same zenoh network see its topics and
@@ -161,7 +263,12 @@ class Settings(BaseSettings):
     path, status, duration_ms)."""
 
     @field_validator(
-        "preload_scenes", "zenoh_listen", "zenoh_connect", "cors_allow_origins", mode="before"
+        "preload_scenes",
+        "zenoh_listen",
+        "zenoh_connect",
+        "zenoh_tls_client_names",
+        "cors_allow_origins",
+        mode="before",
     )
     @classmethod
     def _lists(cls, value: Any) -> Any:
@@ -202,8 +309,58 @@ class Settings(BaseSettings):
     @field_validator("api_token")
     @classmethod
     def _token(cls, value: SecretStr | None) -> SecretStr | None:
-        if value is not None and len(value.get_secret_value()) < 8:
-            raise ValueError("api_token must be at least 8 characters")
+        if value is None:
+            return value
+        token = value.get_secret_value()
+        why = weak_secret(token)
+        if why:
+            raise ValueError(
+                f"api_token is too weak: {why} (make one with: python -c "
+                "'import secrets; print(secrets.token_urlsafe(32))')"
+            )
+        if not _B64TOKEN.fullmatch(token):
+            raise ValueError(
+                "api_token may hold only letters, digits and - . _ ~ + / (then = padding), "
+                "as RFC 6750 bearer tokens do"
+            )
+        return value
+
+    @field_validator("zenoh_password")
+    @classmethod
+    def _zenoh_password(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and (why := weak_secret(value.get_secret_value())):
+            raise ValueError(f"zenoh_password is too weak: {why}")
+        return value
+
+    @field_validator("zenoh_user")
+    @classmethod
+    def _zenoh_user(cls, value: str | None) -> str | None:
+        if value is not None and not _ZENOH_USER.fullmatch(value):
+            raise ValueError(f"zenoh_user must be 1-64 of [A-Za-z0-9_.@-], got {value!r}")
+        return value
+
+    @field_validator("zenoh_users_file")
+    @classmethod
+    def _zenoh_users_file(cls, value: Path | None) -> Path | None:
+        if value is not None:
+            if not value.is_file():
+                raise ValueError(f"zenoh_users_file {value} is not a file")
+            read_zenoh_users(value)
+        return value
+
+    @field_validator("zenoh_tls_root_ca", "zenoh_tls_certificate", "zenoh_tls_private_key")
+    @classmethod
+    def _pem_file(cls, value: Path | None) -> Path | None:
+        if value is not None and not value.is_file():
+            raise ValueError(f"{value} is not a file")
+        return value
+
+    @field_validator("zenoh_tls_client_names")
+    @classmethod
+    def _client_names(cls, value: list[str]) -> list[str]:
+        for name in value:
+            if not name.strip() or len(name) > 256:
+                raise ValueError(f"{name!r} is not a certificate common name")
         return value
 
     @field_validator("scan_root")
@@ -227,6 +384,7 @@ class Settings(BaseSettings):
             and not self.zenoh_connect
         ):
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
+        self._zenoh_consistent()
         if self.mcp_http_enabled and importlib.util.find_spec("mcp") is None:
             raise ValueError("mcp_http_enabled needs the MCP SDK: pip install 'topofield[mcp]'")
         if not self.loopback and self.api_token is None and not self.allow_open_mutations:
@@ -237,16 +395,80 @@ class Settings(BaseSettings):
             )
         return self
 
+    def _zenoh_consistent(self) -> None:
+        """The zenoh rules (see the module docstring): what HTTP refuses without the token,
+        zenoh refuses to a peer without credentials."""
+        if (self.zenoh_user is None) != (self.zenoh_password is None):
+            raise ValueError("set both zenoh_user and zenoh_password, or neither")
+        cert = (self.zenoh_tls_certificate is None, self.zenoh_tls_private_key is None)
+        if cert[0] != cert[1]:
+            raise ValueError("set both zenoh_tls_certificate and zenoh_tls_private_key, or neither")
+        if self.zenoh_tls_client_names and (
+            self.zenoh_tls_root_ca is None or self.zenoh_tls_certificate is None
+        ):
+            raise ValueError(
+                "zenoh_tls_client_names (mutual TLS) needs zenoh_tls_root_ca, "
+                "zenoh_tls_certificate and zenoh_tls_private_key"
+            )
+        if self.zenoh_tls_client_names:
+            plain = [e for e in self.zenoh_listen_endpoints if not e.startswith(("tls/", "quic/"))]
+            if plain:
+                raise ValueError(
+                    f"zenoh_tls_client_names: listen endpoint {plain[0]} is not tls/ or quic/, "
+                    "peers there would skip the client certificate check"
+                )
+        if not (self.zenoh_enabled or self.ros2_enabled):
+            return
+        if not self.zenoh_authenticated and not self.allow_open_mutations:
+            exposed = [
+                e
+                for e in [*self.zenoh_listen_endpoints, *self.zenoh_connect]
+                if not endpoint_is_local(e)
+            ]
+            if exposed:
+                raise ValueError(
+                    f"zenoh endpoint {exposed[0]} is reachable beyond this machine and zenoh has "
+                    "no authentication: anyone could publish poses and frames. Set "
+                    "TOPOFIELD_ZENOH_USERS_FILE (or TLS client certificates), use "
+                    "tcp/127.0.0.1 endpoints, or set TOPOFIELD_ALLOW_OPEN_MUTATIONS=true"
+                )
+        if self.zenoh_access_control and not self.zenoh_authenticated:
+            if self.protect_reads:
+                raise ValueError(
+                    "protect_reads is on: zenoh queries would need credentials, and zenoh has "
+                    "none configured. Set TOPOFIELD_ZENOH_USERS_FILE (or TLS client "
+                    "certificates), or turn zenoh off"
+                )
+            if self.ros2_enabled and self.ros2_frames:
+                raise ValueError(
+                    "ros2_frames with an api_token: live frames are accepted only from "
+                    "authenticated zenoh peers, and zenoh has no users. Set "
+                    "TOPOFIELD_ZENOH_USERS_FILE (or TLS client certificates)"
+                )
+
     @property
     def loopback(self) -> bool:
         """Whether ``host`` is a loopback address (``127.0.0.0/8``, ``::1``, ``localhost``)."""
-        host = self.host.strip("[]").lower()
-        if host == "localhost":
-            return True
-        try:
-            return ipaddress.ip_address(host).is_loopback
-        except ValueError:
-            return False
+        return _is_loopback(self.host)
+
+    @property
+    def zenoh_listen_endpoints(self) -> list[str]:
+        """The endpoints the zenoh session listens on: ``zenoh_listen``, else for a peer
+        ``tcp/127.0.0.1:0`` (loopback only), for a client none."""
+        if self.zenoh_listen:
+            return list(self.zenoh_listen)
+        return [DEFAULT_ZENOH_LISTEN] if self.zenoh_mode == "peer" else []
+
+    @property
+    def zenoh_authenticated(self) -> bool:
+        """Whether zenoh peers are authenticated: user/password, or mutual TLS."""
+        return self.zenoh_users_file is not None or bool(self.zenoh_tls_client_names)
+
+    @property
+    def zenoh_access_control(self) -> bool:
+        """Whether zenoh's access control is on (an ``api_token`` or zenoh authentication):
+        peers without credentials may then only query and subscribe."""
+        return self.api_token is not None or self.zenoh_authenticated
 
     @property
     def effective_scan_root(self) -> Path:
@@ -256,8 +478,9 @@ class Settings(BaseSettings):
 
     def public(self) -> dict[str, Any]:
         """The settings without secrets (for logs)."""
-        out = self.model_dump(mode="json", exclude={"api_token", "llm_api_key"})
+        out = self.model_dump(mode="json", exclude={"api_token", "llm_api_key", "zenoh_password"})
         out["api_token"] = "set" if self.api_token else None
+        out["zenoh_password"] = "set" if self.zenoh_password else None
         return out
 
 

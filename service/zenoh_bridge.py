@@ -21,6 +21,10 @@ Each pose on ``.../robot/<robot>/pose`` is answered with the robot's region on
 backlog, the newest pose wins); a malformed pose gets ``{"error": ...}`` on
 ``.../robot/<robot>/error``.
 
+Access (:mod:`topofield_service.zenoh_auth`): the session listens on loopback unless told
+otherwise; with an API token or zenoh authentication, a peer without credentials may query and
+subscribe but its poses never reach the service (zenoh's access control drops them).
+
 Scale-out: several service processes on one zenoh network, each with its own store, declare
 queryables only for their own scenes, so a get for a scene reaches the process holding it.
 """
@@ -51,12 +55,12 @@ from topofield_client.models import (
     VertexQuery,
 )
 from topofield_client.zenoh import key as make_key
-from topofield_client.zenoh import make_config
 from topofield_service import graph
 from topofield_service import operations as ops
 from topofield_service.problems import TooLargeError, problem_for
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
+from topofield_service.zenoh_auth import access_summary, session_config
 
 __all__ = ["RESOURCES", "ZenohBridge"]
 
@@ -199,20 +203,18 @@ class ZenohBridge:
     def start(self) -> None:
         """Open the session, declare every scene of the store, follow scene changes."""
         s = self.settings
-        config = make_config(
-            s.zenoh_mode, s.zenoh_connect, s.zenoh_listen, s.zenoh_multicast, s.zenoh_gossip
-        )
-        self.session = zenoh.open(config)
+        self.session = zenoh.open(session_config(s))
         for scene_id in self.store.list():
             self.declare(scene_id)
         self.registry.add_listener(self._on_scene)
         log.info(
-            "zenoh %s session %s: listen %s, connect %s, %d scenes",
+            "zenoh %s session %s: listen %s, connect %s, %d scenes; %s",
             s.zenoh_mode,
             self.session.zid(),
-            s.zenoh_listen,
+            s.zenoh_listen_endpoints,
             s.zenoh_connect,
             len(self._declared),
+            access_summary(s),
         )
 
     @property

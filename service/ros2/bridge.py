@@ -19,6 +19,12 @@ Transient local is what the design document says rmw_zenoh does: an advanced pub
 cache (depth 1, publisher detection, sporadic heartbeats), which a late-joining advanced
 subscriber with ``detect_late_publishers`` queries.
 
+Access (:mod:`topofield_service.zenoh_auth`): with an API token or zenoh authentication,
+the session's access control drops every put from a peer without credentials before it reaches
+a callback here: poses and odometry (their answers reach the dashboards' event streams), live
+frames (map update jobs), ``/tf`` and ``/tf_static`` (they pose the frames). Services
+(``get_map``, ``plan``) are queries and stay open to every peer unless ``protect_reads``.
+
 Poses: each message's frame id must be the fixed frame (``ros2_frame_id``); a pose in another
 frame, with a non-finite position, undecodable CDR or of another type on a robot's key is
 refused and logged once per cause (then only counted in :attr:`Ros2Bridge.refusals`). Poses
@@ -234,14 +240,9 @@ class Ros2Bridge:
     def start(self) -> None:
         """Open (or take) the session, announce the node, declare every scene of the store."""
         if self.session is None:
-            from topofield_client.zenoh import make_config
+            from topofield_service.zenoh_auth import session_config
 
-            s = self.settings
-            self.session = zenoh.open(
-                make_config(
-                    s.zenoh_mode, s.zenoh_connect, s.zenoh_listen, s.zenoh_multicast, s.zenoh_gossip
-                )
-            )
+            self.session = zenoh.open(session_config(self.settings))
         self.zid = str(self.session.zid())
         token = node_token(self.domain, self.zid, 0, self.namespace, self.node_name)
         self._node_token = self.session.liveliness().declare_token(token)
