@@ -11,11 +11,11 @@ stay in place so the OpenAPI document keeps describing the bearer auth.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Sequence
 from typing import Any
 
 from fastapi.dependencies.models import Dependant
-from fastapi.routing import APIRoute
-from starlette.routing import Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from topofield_service.deps import bearer_token, require_read_token, require_write_token
@@ -23,7 +23,7 @@ from topofield_service.deps import token_error as _token_error
 from topofield_service.problems import problem_for, problem_response
 from topofield_service.settings import Settings
 
-__all__ = ["AuthMiddleware", "route_needs"]
+__all__ = ["AuthMiddleware", "route_needs", "route_table"]
 
 
 def _calls(dependant: Dependant) -> set[Any]:
@@ -33,15 +33,38 @@ def _calls(dependant: Dependant) -> set[Any]:
     return out
 
 
-def route_needs(route: APIRoute) -> str | None:
+def route_needs(dependant: Dependant) -> str | None:
     """``"write"`` (the route needs the token whenever one is set), ``"read"`` (only with
-    ``protect_reads``) or None, from the route's dependencies."""
-    calls = _calls(route.dependant)
+    ``protect_reads``) or None, from a route's dependencies."""
+    calls = _calls(dependant)
     if require_write_token in calls:
         return "write"
     if require_read_token in calls:
         return "read"
     return None
+
+
+def route_table(routes: Sequence[Any]) -> list[tuple[re.Pattern[str], frozenset[str], str | None]]:
+    """(path regex, methods, need) of the app's routes, in routing order.
+    The routes as FastAPI's OpenAPI generator walks them (``iter_route_contexts``: included
+    routers flattened, router-level dependencies on each route); older FastAPI versions list
+    plain ``APIRoute`` objects. Routes that need nothing are there too (need None): the first
+    route that matches decides, as in routing."""
+    try:
+        from fastapi.routing import iter_route_contexts
+
+        items: list[Any] = list(iter_route_contexts(routes))
+    except ImportError:
+        items = list(routes)
+    table = []
+    for r in items:
+        dependant = getattr(r, "dependant", None)
+        regex = getattr(r, "path_regex", None)
+        methods = getattr(r, "methods", None)
+        if dependant is None or regex is None or not methods:
+            continue
+        table.append((regex, frozenset(methods), route_needs(dependant)))
+    return table
 
 
 class AuthMiddleware:
@@ -52,18 +75,19 @@ class AuthMiddleware:
         self.app = app
         self.settings = settings
         self.routes = routes
-        self._table: list[tuple[APIRoute, str]] | None = None
+        self._table: list[tuple[re.Pattern[str], frozenset[str], str | None]] | None = None
 
     def _needs(self, scope: Scope) -> str | None:
         if self._table is None:
-            self._table = [
-                (r, need)
-                for r in self.routes.routes
-                if isinstance(r, APIRoute) and (need := route_needs(r)) is not None
-            ]
-        for route, need in self._table:
-            match, _ = route.matches(scope)
-            if match == Match.FULL:
+            self._table = route_table(self.routes.routes)
+        path = scope.get("path", "")
+        root = scope.get("root_path", "")
+        if root and path.startswith(root):
+            path = path[len(root) :]
+        method = scope.get("method", "GET")
+        method = "GET" if method == "HEAD" else method  # HEAD is answered by the GET route
+        for regex, methods, need in self._table:
+            if method in methods and regex.match(path):
                 return need
         return None
 

@@ -354,7 +354,7 @@ def test_every_operation_documents_500_and_503(http: httpx.Client) -> None:
 def test_open_mutations_beyond_loopback_are_refused(host: str, tmp_path: Path) -> None:
     with pytest.raises(ValidationError, match="TOPOFIELD_ALLOW_OPEN_MUTATIONS"):
         Settings(store_path=tmp_path / "s", host=host)
-    assert Settings(store_path=tmp_path / "s", host=host, api_token="a-long-token-1")
+    assert Settings(store_path=tmp_path / "s", host=host, api_token="a-long-token-1234")
     assert Settings(store_path=tmp_path / "s", host=host, allow_open_mutations=True)
 
 
