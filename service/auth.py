@@ -18,7 +18,12 @@ from typing import Any
 from fastapi.dependencies.models import Dependant
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from topofield_service.deps import bearer_token, require_read_token, require_write_token
+from topofield_service.deps import (
+    TOKEN_CHECKED,
+    bearer_token,
+    require_read_token,
+    require_write_token,
+)
 from topofield_service.deps import token_error as _token_error
 from topofield_service.problems import problem_for, problem_response
 from topofield_service.settings import Settings
@@ -103,8 +108,11 @@ class AuthMiddleware:
                 authorization = value.decode("latin-1")
             elif name == b"transfer-encoding" or (name == b"content-length" and value != b"0"):
                 body = True
-        error = _token_error(settings, bearer_token(authorization))
-        if error is not None:
+        token = bearer_token(authorization)
+        error = _token_error(settings, token)
+        if error is None:  # compared once: the routes' dependencies take this answer
+            scope[TOKEN_CHECKED] = token
+        else:
             need = self._needs(scope)
             if need == "write" or (need == "read" and settings.protect_reads):
                 p = problem_for(error, scope.get("path"))

@@ -27,6 +27,7 @@ from topofield_service.tasks import MapUpdates
 
 __all__ = [
     "COMPUTE_SECONDS",
+    "TOKEN_CHECKED",
     "bearer_token",
     "token_error",
     "ReadAuth",
@@ -157,6 +158,11 @@ SceneDep = Annotated[Scene, Depends(get_scene)]
 _bearer = HTTPBearer(auto_error=False, description="The service's API token (when it has one)")
 
 
+TOKEN_CHECKED = "topofield.token_checked"
+"""ASGI scope key: the bearer token :class:`~topofield_service.auth.AuthMiddleware` found valid
+(the token checks below then take its word instead of comparing again)."""
+
+
 def bearer_token(authorization: str | None) -> str | None:
     """The token of an ``Authorization: Bearer <token>`` header value (RFC 6750 §2.1; the
     scheme is case-insensitive), None for no header or another scheme."""
@@ -192,8 +198,11 @@ def token_error(settings: Settings, token: str | None) -> ServiceError | None:
     return None
 
 
-def _check_token(settings: Settings, token: str | None) -> None:
-    """Raise :func:`token_error`'s 401, if any."""
+def _check_token(settings: Settings, token: str | None, scope: Any = None) -> None:
+    """Raise :func:`token_error`'s 401, if any (none when the middleware found this very token
+    valid in the request's ``scope``)."""
+    if scope is not None and token is not None and scope.get(TOKEN_CHECKED) == token:
+        return
     error = token_error(settings, token)
     if error is not None:
         raise error
@@ -207,7 +216,7 @@ async def require_write_token(
     ``creds``; the header is read as :class:`~topofield_service.auth.AuthMiddleware` reads it,
     which already refused a request without it before its body was read)."""
     settings: Settings = request.app.state.settings
-    _check_token(settings, bearer_token(request.headers.get("authorization")))
+    _check_token(settings, bearer_token(request.headers.get("authorization")), request.scope)
 
 
 async def require_read_token(request: Request) -> None:
@@ -216,7 +225,7 @@ async def require_read_token(request: Request) -> None:
     do not)."""
     settings: Settings = request.app.state.settings
     if settings.protect_reads:
-        _check_token(settings, bearer_token(request.headers.get("authorization")))
+        _check_token(settings, bearer_token(request.headers.get("authorization")), request.scope)
 
 
 WriteAuth = Depends(require_write_token)
