@@ -10,7 +10,10 @@ the 16-byte GID). Payloads are XCDR1 little endian with the 4-byte encapsulation
 rmw_zenoh (Fast CDR) writes them.
 
 A ROS 2 robot running ``rmw_zenoh_cpp`` needs none of this (it just publishes and subscribes);
-this module is for a program that uses zenoh directly::
+this module is for a program that uses zenoh directly. A service with zenoh authentication
+needs the session to carry credentials (``make_config(..., user=..., password=...)`` from
+:mod:`topofield_client.zenoh`, or ``transport/auth/usrpwd`` in a ROS 2 robot's zenoh config);
+with an API token, poses from a session without them are dropped::
 
     robot = Ros2Robot(session, "small", "r1")
     robot.subscribe_region(lambda region: print(region.region))

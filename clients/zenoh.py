@@ -25,6 +25,11 @@ with ZenohTopoFieldClient(connect=["tcp/127.0.0.1:7447"]) as tf:
     tf.subscribe_region("apartment", "robot1", lambda r: print(r.region))
     tf.publish_pose("apartment", "robot1", position=[1.0, 2.0, 1.0])
 ```
+
+A service with zenoh authentication (``TOPOFIELD_ZENOH_USERS_FILE``) refuses a peer without
+credentials: pass ``user=`` and ``password=`` (or, for mutual TLS, ``tls_root_ca=``,
+``tls_certificate=`` and ``tls_private_key=`` on ``tls/`` endpoints). A service with an API
+token drops poses from peers that did not authenticate (queries still answer).
 """
 
 from __future__ import annotations

@@ -312,3 +312,12 @@ def test_stranger_on_a_link_the_service_opened_is_read_only(
     assert (SCENE, "evil") not in state.ros2._camera
     assert state.ros2._tf_count == tf_seen and dict(state.ros2.refusals) == refused
     assert not any(r == "evil" for r in state.ros2._robots_seen.get(SCENE, set()))
+
+
+def test_client_credentials_go_into_the_config() -> None:
+    config = make_config("peer", user=USER, password=PASSWORD)
+    assert json.loads(config.get_json("transport/auth/usrpwd/user")) == USER
+    with pytest.raises(ValueError, match="both user and password"):
+        make_config("peer", user=USER)
+    with pytest.raises(ValueError, match="both tls_certificate and tls_private_key"):
+        make_config("peer", tls_certificate="c.pem")
