@@ -138,9 +138,10 @@ def make_config(
     tls: dict[str, Any] = {}
     if tls_root_ca is not None:
         tls["root_ca_certificate"] = str(tls_root_ca)
-    if tls_certificate is not None:
+    if tls_certificate is not None:  # mutual TLS: zenoh sends it only with enable_mtls
         tls["connect_certificate"] = str(tls_certificate)
         tls["connect_private_key"] = str(tls_private_key)
+        tls["enable_mtls"] = True
     if tls:
         transport["link"] = {"tls": tls}
     if transport:

@@ -9,6 +9,7 @@ import ipaddress
 import json
 import os
 import shutil
+import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -321,3 +322,81 @@ def test_client_credentials_go_into_the_config() -> None:
         make_config("peer", user=USER)
     with pytest.raises(ValueError, match="both tls_certificate and tls_private_key"):
         make_config("peer", tls_certificate="c.pem")
+
+
+def _openssl(*args: str) -> None:
+    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
+
+
+def _certificates(d: Path) -> dict[str, Path]:
+    """A CA, the service's certificate (localhost) and two client certificates (robot1, and
+    intruder: signed by the same CA, not a name the service lists), made with openssl."""
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=test-ca",
+             "-keyout", str(d / "ca.key"), "-out", str(d / "ca.pem"))  # fmt: skip
+    out = {"ca": d / "ca.pem"}
+    for name, san in (("localhost", "DNS:localhost,IP:127.0.0.1"), ("robot1", None),
+                      ("intruder", None)):  # fmt: skip
+        key, csr, pem = d / f"{name}.key", d / f"{name}.csr", d / f"{name}.pem"
+        _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}",
+                 "-keyout", str(key), "-out", str(csr))  # fmt: skip
+        ext = d / f"{name}.ext"
+        ext.write_text(f"subjectAltName={san or 'DNS:' + name}\n")
+        _openssl("x509", "-req", "-in", str(csr), "-CA", str(d / "ca.pem"), "-CAkey",
+                 str(d / "ca.key"), "-CAcreateserial", "-days", "2", "-extfile", str(ext),
+                 "-out", str(pem))  # fmt: skip
+        out[name], out[name + ".key"] = pem, key
+    return out
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_mutual_tls_lets_listed_certificates_publish(tmp_path: Path) -> None:
+    certs = _certificates(tmp_path)
+    endpoint = f"tls/localhost:{free_port()}"
+    settings = Settings(
+        store_path=tmp_path / "s",
+        zenoh_enabled=True,
+        zenoh_listen=[endpoint],
+        zenoh_tls_root_ca=certs["ca"],
+        zenoh_tls_certificate=certs["localhost"],
+        zenoh_tls_private_key=certs["localhost.key"],
+        zenoh_tls_client_names=["robot1"],
+        api_token=TOKEN,
+    )
+    service = zenoh.open(session_config(settings))
+    got: list[str] = []
+    subs = service.declare_subscriber("topofield/**", lambda s: got.append(str(s.key_expr)))
+    qable = service.declare_queryable("topofield/t/regions", lambda q: q.reply(q.key_expr, b"{}"))
+    try:
+        for name, allowed in (("robot1", True), ("intruder", False)):
+            peer = zenoh.open(
+                make_config(
+                    "peer",
+                    [endpoint],
+                    multicast=False,
+                    tls_root_ca=str(certs["ca"]),
+                    tls_certificate=str(certs[name]),
+                    tls_private_key=str(certs[name + ".key"]),
+                )
+            )
+            try:
+                wait_for_queryable(peer, "topofield/t/regions")  # linked: the CA signed both
+                peer.put(f"topofield/t/robot/{name}/pose", b"{}")
+                wait_for_queryable(peer, "topofield/t/regions")  # after the put, same link
+                if allowed:
+                    wait_until(lambda n=name: f"topofield/t/robot/{n}/pose" in got, 10)
+                else:
+                    assert f"topofield/t/robot/{name}/pose" not in got
+            finally:
+                peer.close()
+        # no client certificate: no link at all (mutual TLS)
+        peer = zenoh.open(make_config("peer", [endpoint], multicast=False,
+                                      tls_root_ca=str(certs["ca"])))  # fmt: skip
+        try:
+            assert list(peer.info.peers_zid()) == []
+            assert list(peer.get("topofield/t/regions", timeout=1)) == []
+        finally:
+            peer.close()
+    finally:
+        subs.undeclare()
+        qable.undeclare()
+        service.close()
