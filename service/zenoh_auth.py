@@ -155,7 +155,14 @@ def access_summary(settings: Settings) -> str:
             "frames (no zenoh users configured)"
         )
     reads = "authenticated peers only" if settings.protect_reads else "any peer"
-    return f"access control on: publishing for {' and '.join(who)}, queries for {reads}"
+    out = f"access control on: publishing for {' and '.join(who)}, queries for {reads}"
+    if settings.zenoh_mode == "client":
+        out += (
+            " (client mode: everything comes through the router, a peer without credentials "
+            "to this session: publishing robots need the router's own access control and a "
+            "direct link)"
+        )
+    return out
 
 
 def session_config(settings: Settings) -> zenoh.Config:
