@@ -7,8 +7,9 @@
 # token takes the explicit TOPOFIELD_ALLOW_OPEN_MUTATIONS=true (a trusted network only).
 #
 #   docker build -t topofield .                       # add --build-arg DEMO=1 to bake the demo scene
-#   docker run -p 8000:8000 -e TOPOFIELD_API_TOKEN=change-me -v topofield-store:/data/store topofield
-#   docker run ... -p 7447:7447 -e TOPOFIELD_ZENOH_ENABLED=true -e TOPOFIELD_ZENOH_LISTEN=tcp/0.0.0.0:7447 topofield
+#   docker run -p 8000:8000 -e TOPOFIELD_API_TOKEN=<16+ chars, e.g. secrets.token_urlsafe(32)> -v topofield-store:/data/store topofield
+#   docker run ... -p 7447:7447 -e TOPOFIELD_ZENOH_ENABLED=true -e TOPOFIELD_ZENOH_LISTEN=tcp/0.0.0.0:7447 \
+#     -e TOPOFIELD_ZENOH_USERS_FILE=/data/zenoh-users.txt topofield   # beyond loopback: zenoh auth
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
