@@ -78,21 +78,23 @@ def test_sync_client_queries(client: TopoFieldClient, live: Live, small_scan_dir
 
 
 def test_sync_client_errors(client: TopoFieldClient) -> None:
-    with pytest.raises(NotFoundError) as err:
+    with pytest.raises(NotFoundError, match="no scene 'nope'") as err:
         client.regions("nope", [[0.0, 0.0, 0.0]])
     assert err.value.status == 404 and "nope" in err.value.detail
     assert err.value.problem.instance == "/v1/scenes/nope/regions"
-    with pytest.raises(PlanningFailedError) as perr:
+    with pytest.raises(PlanningFailedError, match="start vertex 99999 is not in the map") as perr:
         client.plan("small", 99999, 0)
     assert perr.value.reason == "unknown_start"
-    with pytest.raises(PayloadTooLargeError):
+    with pytest.raises(PayloadTooLargeError, match="too many points: 5001 > 5000"):
         client.regions("small", np.zeros((5001, 3)))
-    with pytest.raises(InvalidInputError) as ierr:
+    with pytest.raises(
+        InvalidInputError, match="text: String should have at least 1 character"
+    ) as ierr:
         client.localize_text("small", "")
     assert ierr.value.problem.errors
-    with pytest.raises(NotFoundError):
+    with pytest.raises(NotFoundError, match="no job 0123abcd"):
         client.get_job("0123abcd")
-    with pytest.raises(NotFoundError):
+    with pytest.raises(NotFoundError, match="no vertex 99999 in the map of small"):
         client.vertex("small", 99999)
 
 
@@ -103,9 +105,9 @@ def test_sync_client_jobs(client: TopoFieldClient, small_scan_dir: Path) -> None
     done = client.wait_for_job(job.id, timeout=120)
     assert done.state == "succeeded" and done.result is not None and done.result["frames"] == 2
     assert job.id in [j.id for j in client.list_jobs(scene_id="small")]
-    with pytest.raises(ConflictError):
+    with pytest.raises(ConflictError, match=r"job \w+ has finished \(succeeded\)"):
         client.cancel_job(job.id)  # it has finished
-    with pytest.raises(ConflictError):
+    with pytest.raises(ConflictError, match="scene small exists; send replace: true"):
         client.create_scene("small", synthetic={"rooms": 4})  # exists
 
 
@@ -113,7 +115,7 @@ def test_connection_errors_are_retried_then_raised() -> None:
     port = free_port()  # nothing listens there
     with TopoFieldClient(f"http://127.0.0.1:{port}", retries=2) as c:
         t0 = time.monotonic()
-        with pytest.raises(TopoFieldConnectionError):
+        with pytest.raises(TopoFieldConnectionError, match=r"cannot reach http://127\.0\.0\.1"):
             c.health()
         assert time.monotonic() - t0 >= 0.3  # backoff 0.1 + 0.2 s: two retries happened
 
@@ -134,9 +136,11 @@ async def _exercise(client: AsyncTopoFieldClient, start: list[float], goal: int)
         client.localize_text("small", "sofa in the living room", top_k=5),
     )
     route = await client.plan("small", start, goal)
-    with pytest.raises(NotFoundError):
+    with pytest.raises(NotFoundError, match="no scene 'nope'"):
         await client.get_scene("nope")
-    with pytest.raises(TopoFieldAPIError) as err:
+    with pytest.raises(
+        TopoFieldAPIError, match=r"points\.0: List should have at least 3 items"
+    ) as err:
         await client.regions("small", [[1.0, 2.0]])
     return {
         "health": health.status,

@@ -50,27 +50,31 @@ def test_a_real_map_parses(scene_store: Any) -> None:
     assert tm.meta.revision == doc["meta"]["revision"]
 
 
+ONE_OF_TEXT_IMAGE = "give exactly one of text and image_base64"
+ONE_OF_POSE = "give exactly one of position and pose"
+
+
 @pytest.mark.parametrize(
-    ("model", "data"),
-    [
-        (RegionQuery, {"points": [[float("nan"), 0, 0]]}),
-        (RegionQuery, {"points": [[float("inf"), 0, 0]]}),
-        (RegionQuery, {"points": [[0, 0]]}),
-        (RegionQuery, {"points": []}),
-        (LocalizeRequest, {}),
-        (LocalizeRequest, {"text": "a", "image_base64": "b"}),
-        (LocalizeRequest, {"text": ""}),
-        (PlanRequest, {"start": [0, 0, 0], "goal": -1}),
-        (PlanRequest, {"start": True, "goal": 1}),
-        (PlanRequest, {"start": [0, 0, 0], "goal": 1.5}),
-        (SceneCreate, {"scene_id": "a"}),
-        (SceneCreate, {"scene_id": "a/b", "synthetic": {}}),
-        (RobotPose, {}),
-        (RobotPose, {"position": [0, 0, 0], "pose": [0] * 16}),
+    ("model", "data", "why"),
+    [  # why: the field pydantic names (loc, then its message) or the model's own words
+        (RegionQuery, {"points": [[float("nan"), 0, 0]]}, r"points\.0\.0\n.*finite number"),
+        (RegionQuery, {"points": [[float("inf"), 0, 0]]}, r"points\.0\.0\n.*finite number"),
+        (RegionQuery, {"points": [[0, 0]]}, r"points\.0\n.*at least 3 items"),
+        (RegionQuery, {"points": []}, r"points\n.*at least 1 item"),
+        (LocalizeRequest, {}, ONE_OF_TEXT_IMAGE),
+        (LocalizeRequest, {"text": "a", "image_base64": "b"}, ONE_OF_TEXT_IMAGE),
+        (LocalizeRequest, {"text": ""}, r"text\n.*at least 1 character"),
+        (PlanRequest, {"start": [0, 0, 0], "goal": -1}, "goal vertex id must be >= 0"),
+        (PlanRequest, {"start": True, "goal": 1}, r"start\.list\[constrained-float\]\n"),
+        (PlanRequest, {"start": [0, 0, 0], "goal": 1.5}, r"goal\.int\n.*valid integer"),
+        (SceneCreate, {"scene_id": "a"}, "give exactly one of scan_path, synthetic and scan_id"),
+        (SceneCreate, {"scene_id": "a/b", "synthetic": {}}, r"scene_id\n.*should match pattern"),
+        (RobotPose, {}, ONE_OF_POSE),
+        (RobotPose, {"position": [0, 0, 0], "pose": [0] * 16}, ONE_OF_POSE),
     ],
 )
-def test_requests_refuse_bad_input(model: type[BaseModel], data: dict[str, Any]) -> None:
-    with pytest.raises(ValidationError):
+def test_requests_refuse_bad_input(model: type[BaseModel], data: dict[str, Any], why: str) -> None:
+    with pytest.raises(ValidationError, match=why):
         model.model_validate(data)
 
 

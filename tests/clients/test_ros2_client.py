@@ -71,7 +71,7 @@ def test_decoders_read_what_rosbags_writes() -> None:
     assert list(struct.unpack("6b", g.data)) == cells.tolist()
     with pytest.raises(ValueError, match="truncated"):
         ros2.decode_path(data[:-9])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="not little-endian CDR"):
         ros2.decode_string(b"\x01\x00\x00\x00")  # big-endian header
 
 

@@ -64,13 +64,15 @@ def test_async_upload_streams_with_progress(
             assert one.report is not None and one.frames == frames
             for s in got.values():
                 await client.delete_scan(s.scan_id)
-            with pytest.raises(NotFoundError):
+            with pytest.raises(NotFoundError, match="no uploaded scan"):
                 await client.get_scan(got["rosbag1"].scan_id)
             assert {s.scan_id for s in await client.list_scans()} == before
             # a cut-off .mcap (its magic, not its summary): a 422 problem, nothing kept
             cut = tmp_path / "cut.mcap"
             cut.write_bytes(robot_files["rosbag2"].read_bytes()[:4096])
-            with pytest.raises(TopoFieldAPIError) as err:
+            with pytest.raises(
+                TopoFieldAPIError, match=r"not a usable scan: .*cannot open the bag"
+            ) as err:
                 await client.upload_scan(cut)
             assert err.value.status == 422 and "bag" in str(err.value)
             assert {s.scan_id for s in await client.list_scans()} == before
@@ -112,7 +114,7 @@ def test_scene_built_from_an_uploaded_scan(live: Live, tiny_scan_dir: Path) -> N
             # the scan stays uploaded (another scene can be built from it) until deleted
             await client.delete_scene("from-upload")
             await client.delete_scan(scan.scan_id)
-            with pytest.raises(NotFoundError):
+            with pytest.raises(NotFoundError, match="no scene 'from-upload'"):
                 await client.get_scene("from-upload")
 
     asyncio.run(run())

@@ -206,7 +206,7 @@ def test_no_grad_path_and_touched_rows(small: HashGridEncoding) -> None:
 def test_rejects_bad_input(small: HashGridEncoding) -> None:
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         small(torch.rand(4, 2))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="base_resolution must be >= 2"):
         HashGridEncoding(base_resolution=1)
 
 

@@ -137,7 +137,7 @@ def test_temperature_is_log_parameterised_and_clamped() -> None:
         loss.log_temperature.fill_(math.log(200.0))
     loss.temperature().backward()
     assert loss.log_temperature.grad is not None and loss.log_temperature.grad.abs().item() == 0.0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="init_temperature <= max_temperature"):
         ContrastiveLoss(["region"], init_temperature=200.0, max_temperature=100.0)
 
 
@@ -165,7 +165,7 @@ def test_module_sums_heads() -> None:
         pred, batch
     )
     assert dense.total.item() == pytest.approx(out.total.item(), rel=1e-5)
-    with pytest.raises(KeyError):
+    with pytest.raises(KeyError, match="head 'region' missing"):
         loss({"visual": pred["visual"]}, batch)
     per_head_tau = ContrastiveLoss(heads, shared_temperature=False)
     assert per_head_tau.log_temperature.shape == (2,)

@@ -125,7 +125,7 @@ def test_paper_field_defaults() -> None:
     assert (cfg.mlp_depth, cfg.mlp_width) == (1, 600)
     with pytest.raises(ValueError, match="activation"):
         FieldConfig(activation="swish")  # type: ignore[arg-type]
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="give per_level_scale or finest_resolution"):
         FieldConfig(per_level_scale=None, finest_resolution=None)
 
 

@@ -37,7 +37,7 @@ def test_hits_and_misses(sbert: SbertTextEncoder) -> None:
     assert cached.cache_info() == CacheInfo(hits=2, misses=3, maxsize=10_000, currsize=3)
     np.testing.assert_array_equal(again[0], first[1])
     assert cached.encode_texts([]).shape == (0, sbert.dim)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"texts\[1\] is empty"):
         cached.encode_texts(["ok", " "])
 
 
@@ -62,7 +62,7 @@ def test_lru_eviction(sbert: SbertTextEncoder) -> None:
     assert cached.cache_info().misses == before + 1
     cached.cache_clear()
     assert cached.cache_info() == CacheInfo(0, 0, 2, 0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="max_entries must be >= 1"):
         CachedTextEncoder(sbert, max_entries=0)
 
 
@@ -121,7 +121,7 @@ def test_register_and_replace() -> None:
         reg.register("a", lambda **kw: None)
     reg.register("a", lambda **kw: "replaced", replace=True)
     assert reg.create("a") == "replaced"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="widget name must be non-empty"):
         reg.register(" b", lambda **kw: None)
     with pytest.raises(UnknownNameError, match="known: a"):
         reg.create("b")

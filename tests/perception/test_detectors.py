@@ -103,7 +103,7 @@ def test_filter_and_bbox_helpers() -> None:
     m = np.zeros((4, 4), bool)
     m[1:3, 2] = True
     assert mask_bbox(m) == (2, 1, 3, 3)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="mask is empty"):
         mask_bbox(np.zeros((4, 4), bool))
     low = Detection(m, (2, 1, 3, 3), "a", 0.3)
     high = Detection(m, (2, 1, 3, 3), "b", 0.9)

@@ -121,7 +121,9 @@ def test_absent_hub_id_fails_fast_with_instructions(in_default_cache: bool, tmp_
         pytest.skip(f"{repo_id} is in this machine's hub cache")
     kw = {} if in_default_cache else {"cache_dir": tmp_path}
     t0 = time.perf_counter()
-    with pytest.raises(ModelNotFoundError) as info:
+    with pytest.raises(
+        ModelNotFoundError, match="is not a local directory and not in the local Hugging Face cache"
+    ) as info:
         get_text_encoder("sbert", model=repo_id, **kw)
     assert time.perf_counter() - t0 < 5.0
     msg = str(info.value)

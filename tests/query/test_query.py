@@ -152,9 +152,9 @@ def test_bad_text_and_image(scene: SceneQuery) -> None:
         scene.localize_text("   ")
     with pytest.raises(InputError, match="top_k"):
         scene.localize_text("sink", top_k=0)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"images\[0\] must be \(H, W, 3\) RGB"):
         scene.localize_image(np.zeros((10, 10), np.uint8))
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"images\[0\] must be uint8"):
         scene.localize_image(np.zeros((10, 10, 3), np.float32))
 
 

@@ -285,7 +285,7 @@ def test_scene_ids_that_could_leave_the_store(
     store_before = sorted(p.name for p in robust.store.iterdir() if p.name != ".jobs")
     body = {"scene_id": scene_id, "synthetic": {"frames": 4}}
     assert rhttp.post("/v1/scenes", json=body, headers=auth).status_code == 422
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=f"invalid scene id {re.escape(repr(scene_id))}"):
         validate_scene_id(scene_id)
     assert sorted(p.name for p in robust.store.parent.iterdir()) == before
     assert sorted(p.name for p in robust.store.iterdir() if p.name != ".jobs") == store_before
@@ -341,5 +341,6 @@ def test_zenoh_keys_refuse_the_same_ids(scene_id: str) -> None:
 def test_settings_refuse_a_trailing_newline(tmp_path: Path, setting: dict[str, Any]) -> None:
     from pydantic import ValidationError
 
-    with pytest.raises(ValidationError):
+    field = next(iter(setting))  # the refusal names the setting, then why
+    with pytest.raises(ValidationError, match=rf"for Settings\n{field}\n\s+Value error"):
         Settings(store_path=tmp_path / "s", **setting)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import io
+import re
 import shutil
 import socket
 from collections.abc import Callable
@@ -154,13 +155,12 @@ def test_reader_names_the_bad_file(
     colour, depth = (scan_dir / p for p in FRAME2[fmt])
     assert colour.is_file() and depth.is_file()
     bad = CORRUPTIONS[kind](colour, depth)
-    with pytest.raises(ScanFormatError) as err:
+    # the file, or for a count mismatch that cannot tell which file its folder
+    named = bad if kind != "missing_depth" or fmt == "native" else depth.parent.name
+    with pytest.raises(ScanFormatError, match=re.escape(named)):
         scan = open_scan(scan_dir)  # some readers see a missing file at once
         _ = scan[0]
         _ = scan[2]
-    # the file, or for a count mismatch that cannot tell which file its folder
-    named = bad if kind != "missing_depth" or fmt == "native" else depth.parent.name
-    assert named in str(err.value), err.value
     STATS[f"bad scan files ({kind})"] += 1
 
 

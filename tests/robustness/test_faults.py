@@ -243,7 +243,7 @@ def test_llm_server_going_away_mid_build_falls_back(small_scan_dir: Path, tmp_pa
         result = build_scene(read_native(small_scan_dir), "llm", SceneStore(tmp_path), config)
     assert llm.answered == 1 and llm.requests >= 2  # it answered, then went away mid-request
     assert llm.gone.is_set()
-    with pytest.raises(httpx.ConnectError):
+    with pytest.raises(httpx.ConnectError, match="Connection refused"):
         httpx.post(f"{llm.url}/chat/completions", json={}, timeout=5)  # refused, not hanging
     edges = SceneStore(tmp_path).open("llm", verify=True).read_json("topomap.json")["edges"]
     sources = [e["validation"]["source"] for e in edges if e.get("validation")]

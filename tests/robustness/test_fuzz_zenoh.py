@@ -231,5 +231,5 @@ def test_fuzz_zenoh_left_every_queryable_serving(
     assert rzenoh.localize_text(SCENE, "bed in the bedroom", top_k=4).points
     assert rzenoh.topomap(SCENE).vertices
     assert set(robust.state.bridge.scenes()) >= {SCENE}
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(InvalidInputError, match="numbers must be finite"):
         rzenoh.plan(SCENE, [float("nan"), 0.0], 0)

@@ -72,7 +72,7 @@ def test_rigid_pose_checks() -> None:
 
 
 def test_intrinsics_validation_and_scaling() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="focal lengths must be positive"):
         Intrinsics(0.0, 1.0, 0.0, 0.0, 10, 10)
     k = Intrinsics(100.0, 100.0, 49.5, 39.5, 100, 80)
     half = k.scaled(50, 40)

@@ -86,7 +86,7 @@ def test_scan_is_lazy(tiny_scan_dir: Path) -> None:
     _ = scan[3]
     _ = scan[-1]
     assert calls == [3, 15]
-    with pytest.raises(IndexError):
+    with pytest.raises(IndexError, match="frame index 16 out of range for 16 frames"):
         scan[16]
 
 

@@ -210,9 +210,9 @@ def test_written_scan_reads_back(scan_dir: Path, apartment) -> None:
 def test_interrupted_generation_leaves_nothing(tmp_path: Path) -> None:
     def stop(fraction: float) -> None:
         if fraction > 0.3:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt("stopped at 30%")
 
-    with pytest.raises(KeyboardInterrupt):
+    with pytest.raises(KeyboardInterrupt, match="stopped at 30%"):
         write_synthetic_scan(tmp_path / "scan", SMALL, progress=stop)
     assert list(tmp_path.iterdir()) == []
 
@@ -370,18 +370,18 @@ def test_rooms_and_objects_are_seen_by_several_frames() -> None:
 
 # --- config -----------------------------------------------------------------------------------
 @pytest.mark.parametrize(
-    "bad",
+    ("bad", "why"),
     [
-        {"rooms": 3},
-        {"rooms": 9},
-        {"frames": 0},
-        {"width": 4},
-        {"camera_height": 3.0},
-        {"objects_per_room": (5, 2)},
+        ({"rooms": 3}, "rooms must be 4..8, got 3"),
+        ({"rooms": 9}, "rooms must be 4..8, got 9"),
+        ({"frames": 0}, "frames must be >= 1, got 0"),
+        ({"width": 4}, "image must be at least 8x8, got 4x"),
+        ({"camera_height": 3.0}, "camera_height must lie between 0.2 m and the ceiling"),
+        ({"objects_per_room": (5, 2)}, r"objects_per_room must be \(lo, hi\) .* got \(5, 2\)"),
     ],
 )
-def test_invalid_config_is_refused(bad: dict) -> None:
-    with pytest.raises(ValueError):
+def test_invalid_config_is_refused(bad: dict, why: str) -> None:
+    with pytest.raises(ValueError, match=why):
         SyntheticConfig(**bad)
 
 

@@ -305,7 +305,7 @@ def test_zenoh_graph_queryables_answer_as_rest(
         zclient.vertices("small", region="ballroom")
     with pytest.raises(InvalidInputError, match="depth"):
         zclient.neighbors("small", obj["id"], depth=9)
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(InvalidInputError, match="colour: Extra inputs are not permitted"):
         zclient.get_json("small", "graph/vertices", {"colour": "red"})
 
 

@@ -27,26 +27,26 @@ ACCEPTED = [
     b' {\n "points" : [ [ 1 , 2 , 1 ] ] } ',
     b'{"\\u0070oints": [[1, 2, 1]]}',  # an escaped key is the same key
 ]
-REFUSED = [
-    b'{"points": [[true, 2, 1]]}',  # numpy would read true as 1.0
-    b'{"points": [[1, 2, 1]], "compact": true, "x": [false]}',
-    b'{"points": [["1", 2, 1]]}',  # numpy would parse the string
-    b'{"points": [[null, 2, 1]]}',
-    b'{"points": [[1, 2]]}',
-    b'{"points": [[1, 2, 3, 4]]}',
-    b'{"points": [[[1, 2, 3]]]}',
-    b'{"points": [[1, 2, 3], [1, 2]]}',
-    b'{"points": []}',
-    b'{"points": [[1000000.5, 0, 0]]}',
-    b'{"points": [[1e400, 0, 0]]}',
-    b'{"points": [[NaN, 0, 0]]}',
-    b'{"points": [[1, 2, 3]], "probabilities": 1}',
-    b'{"points": [[1, 2, 3]], "compact": "yes"}',
-    b'{"points": [[1, 2, 3]], "extra": 1}',
-    b'{"points": {"0": [1, 2, 3]}}',
-    b"[[1, 2, 3]]",
-    b"not json",
-    b"",
+REFUSED = [  # (body, what pydantic says: the field's location, then why)
+    (b'{"points": [[true, 2, 1]]}', r"points\.0\.0\n.*valid number"),  # numpy: true is 1.0
+    (b'{"points": [[1, 2, 1]], "compact": true, "x": [false]}', r"\nx\n.*Extra inputs"),
+    (b'{"points": [["1", 2, 1]]}', r"points\.0\.0\n.*valid number"),  # numpy parses "1"
+    (b'{"points": [[null, 2, 1]]}', r"points\.0\.0\n.*valid number"),
+    (b'{"points": [[1, 2]]}', r"points\.0\n.*at least 3 items"),
+    (b'{"points": [[1, 2, 3, 4]]}', r"points\.0\n.*at most 3 items"),
+    (b'{"points": [[[1, 2, 3]]]}', r"points\.0\.0\n.*valid number"),
+    (b'{"points": [[1, 2, 3], [1, 2]]}', r"points\.1\n.*at least 3 items"),
+    (b'{"points": []}', r"points\n.*at least 1 item"),
+    (b'{"points": [[1000000.5, 0, 0]]}', r"points\.0\.0\n.*less than or equal to 1000000"),
+    (b'{"points": [[1e400, 0, 0]]}', r"points\.0\.0\n.*finite number"),
+    (b'{"points": [[NaN, 0, 0]]}', r"points\.0\.0\n.*finite number"),
+    (b'{"points": [[1, 2, 3]], "probabilities": 1}', r"probabilities\n.*valid boolean"),
+    (b'{"points": [[1, 2, 3]], "compact": "yes"}', r"compact\n.*valid boolean"),
+    (b'{"points": [[1, 2, 3]], "extra": 1}', r"extra\n.*Extra inputs"),
+    (b'{"points": {"0": [1, 2, 3]}}', r"points\n.*valid array"),
+    (b"[[1, 2, 3]]", "Input should be an object"),
+    (b"not json", "Invalid JSON"),
+    (b"", "Invalid JSON: EOF"),
 ]
 
 
@@ -61,10 +61,10 @@ def test_the_array_path_reads_what_the_model_reads(raw: bytes) -> None:
     assert ops.parse_region_query(raw)[0].dtype == np.float64
 
 
-@pytest.mark.parametrize("raw", REFUSED)
-def test_what_the_model_refuses_goes_to_the_model(raw: bytes) -> None:
+@pytest.mark.parametrize(("raw", "why"), REFUSED)
+def test_what_the_model_refuses_goes_to_the_model(raw: bytes, why: str) -> None:
     assert ops._fast_region_query(raw) is None, raw
-    with pytest.raises(ValidationError):
+    with pytest.raises(ValidationError, match=why):
         ops.parse_region_query(raw)
 
 

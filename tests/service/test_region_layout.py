@@ -145,7 +145,9 @@ def test_saved_layout_round_trips_and_the_rebuild_uses_it(
 
         started = tf.save_region_layout(scene, tf.region_layout(scene), max_seconds=1.0)
         assert started.job is not None and started.job.kind == "build"
-        with pytest.raises(TopoFieldAPIError) as busy:  # one rebuild at a time
+        with pytest.raises(
+            TopoFieldAPIError, match=r"is busy: job \w+ \(build\) is running"
+        ) as busy:  # one rebuild at a time
             tf.save_region_layout(scene, tf.region_layout(scene), rebuild=False)
         assert busy.value.status == 409
         job = tf.wait_for_job(started.job.id, timeout=120)

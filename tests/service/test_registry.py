@@ -46,7 +46,7 @@ def test_concurrent_first_requests_load_once(two_scene_store: Path) -> None:
     for t in threads:
         t.join()
     assert reg.loads == 1 and len(got) == 6 and all(s is got[0] for s in got)
-    with pytest.raises(SceneNotFoundError):
+    with pytest.raises(SceneNotFoundError, match="no scene 'missing'"):
         reg.get("missing")
 
 

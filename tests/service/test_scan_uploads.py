@@ -120,7 +120,7 @@ def test_uploads_of_each_kind_are_accepted(
     assert listed == {s.scan_id for s in got.values()}
     assert client.get_scan(got["rosbag1"].scan_id).report is not None
     # POST /v1/scenes takes a scan id (unknown: 404; the build itself is the jobs tests' work)
-    with pytest.raises(TopoFieldAPIError) as err:
+    with pytest.raises(TopoFieldAPIError, match="no uploaded scan 'scan-nope'") as err:
         client.create_scene(SceneCreate(scene_id="up", scan_id="scan-nope"))
     assert err.value.status == 404
     # mutations need the token

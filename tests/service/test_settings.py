@@ -31,24 +31,24 @@ def test_environment_and_lists(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) 
 
 
 @pytest.mark.parametrize(
-    "bad",
-    [
-        {"port": 70000},
-        {"max_loaded_scenes": 0},
-        {"zenoh_listen": ["localhost:7447"]},
-        {"zenoh_mode": "router"},
-        {"zenoh_enabled": True, "zenoh_mode": "client"},
-        {"api_token": "short"},
-        {"device": "gpu"},
-        {"max_body_bytes": 5000, "max_image_bytes": 10000},
-        {"llm_url": "http://localhost:8080/v1"},
-        {"llm_url": "ftp://x", "llm_model": "m"},
-        {"scan_root": "/no/such/dir"},
-        {"unknown_setting": 1},
+    ("bad", "why"),
+    [  # why: the setting pydantic names (its own line), then the cause; or the model's words
+        ({"port": 70000}, r"\nport\n.*less than or equal to 65535"),
+        ({"max_loaded_scenes": 0}, r"\nmax_loaded_scenes\n.*greater than or equal to 1"),
+        ({"zenoh_listen": ["localhost:7447"]}, r"\nzenoh_listen\n.*is not a zenoh endpoint"),
+        ({"zenoh_mode": "router"}, r"\nzenoh_mode\n.*'peer' or 'client'"),
+        ({"zenoh_enabled": True, "zenoh_mode": "client"}, "client mode needs zenoh_connect"),
+        ({"api_token": "short"}, r"\napi_token\n\s+Value error"),
+        ({"device": "gpu"}, r"\ndevice\n.*device must be cpu, cuda, cuda:N or mps, got 'gpu'"),
+        ({"max_body_bytes": 5000, "max_image_bytes": 10000}, "max_body_bytes must be at least"),
+        ({"llm_url": "http://localhost:8080/v1"}, "set both llm_url and llm_model"),
+        ({"llm_url": "ftp://x", "llm_model": "m"}, r"\nllm_url\n.*must be an http\(s\) URL"),
+        ({"scan_root": "/no/such/dir"}, r"\nscan_root\n.*/no/such/dir is not a directory"),
+        ({"unknown_setting": 1}, r"\nunknown_setting\n.*Extra inputs are not permitted"),
     ],
 )
-def test_invalid_settings_are_refused(bad: dict[str, Any], tmp_path: Path) -> None:
-    with pytest.raises(ValidationError):
+def test_invalid_settings_are_refused(bad: dict[str, Any], why: str, tmp_path: Path) -> None:
+    with pytest.raises(ValidationError, match=why):
         Settings(store_path=tmp_path / "s", **bad)
 
 
@@ -72,14 +72,15 @@ def test_ros2_settings(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     s = Settings(store_path=tmp_path / "s")
     assert s.ros2_enabled and s.ros2_domain_id == 7 and s.ros2_namespace == "/fleet/maps"
     assert s.ros2_frame_id == "map" and s.ros2_node_name == "topofield"
-    for bad in (
-        {"ros2_namespace": "fleet"},  # not absolute
-        {"ros2_namespace": "/fleet/"},
-        {"ros2_namespace": "/9lives"},
-        {"ros2_domain_id": 233},
-        {"ros2_frame_id": "map frame"},
-        {"ros2_node_name": "topo-field"},
-        {"zenoh_mode": "client"},  # ROS 2 on zenoh in client mode needs a router to connect to
+    for bad, why in (
+        ({"ros2_namespace": "fleet"}, r"\nros2_namespace\n.*should match pattern"),  # relative
+        ({"ros2_namespace": "/fleet/"}, r"\nros2_namespace\n.*should match pattern"),
+        ({"ros2_namespace": "/9lives"}, r"\nros2_namespace\n.*should match pattern"),
+        ({"ros2_domain_id": 233}, r"\nros2_domain_id\n.*less than or equal to 232"),
+        ({"ros2_frame_id": "map frame"}, r"\nros2_frame_id\n.*should match pattern"),
+        ({"ros2_node_name": "topo-field"}, r"\nros2_node_name\n.*should match pattern"),
+        # ROS 2 on zenoh in client mode needs a router to connect to
+        ({"zenoh_mode": "client"}, "client mode needs zenoh_connect"),
     ):
-        with pytest.raises(ValidationError):
+        with pytest.raises(ValidationError, match=why):
             Settings(store_path=tmp_path / "s", **bad)

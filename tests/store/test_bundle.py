@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -35,7 +36,7 @@ def test_write_open_replace_delete(tmp_path: Path) -> None:
     )
     store.delete("kitchen-1")
     assert store.list() == []
-    with pytest.raises(SceneNotFoundError):
+    with pytest.raises(SceneNotFoundError, match="no scene 'kitchen-1'"):
         store.open("kitchen-1")
     assert [p.name for p in tmp_path.iterdir()] == []
 
@@ -45,9 +46,10 @@ def test_scene_ids_cannot_escape_the_store(tmp_path: Path, bad: str) -> None:
     with pytest.raises(InputError, match="invalid scene id"):
         validate_scene_id(bad)
     store = SceneStore(tmp_path)
-    with pytest.raises(InputError):
+    why = f"invalid scene id {re.escape(repr(bad))}"
+    with pytest.raises(InputError, match=why):
         store.write(bad, {"a": b"1"}, {})
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=why):
         store.open(bad)
 
 

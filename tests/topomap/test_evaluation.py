@@ -50,7 +50,7 @@ def test_oracles() -> None:
             [grid[:, 0], np.abs(grid[:, 0] - 4), 8 - grid[:, 0], grid[:, 1], 3 - grid[:, 1]]
         )
         assert np.median(d[wrong]) < 0.4
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="confuse must be 'random' or 'across'"):
         NoisyOracle(layout, confuse="sideways")
 
 

@@ -229,7 +229,9 @@ def test_planning_crosses_unseen_floor_inside_a_room(text_encoder) -> None:
     assert xy[-1, 0] < 4.0 and xy[0, 0] > 7.0
     # the path keeps off the walls: every waypoint is in free or unseen space, none occupied
     assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
-    with pytest.raises(PlanningError):
+    with pytest.raises(
+        PlanningError, match=r"no free space near the kitchen .* is connected to the start"
+    ):
         Planner(tm, occ, oracle, text_encoder, PlannerConfig(unknown_cost=0.0)).plan(
             (7.5, 1.5), kitchen.id
         )
@@ -251,7 +253,9 @@ def test_planning_never_crosses_a_wall_between_unseen_cells(text_encoder) -> Non
     occ = with_unknown(occ, 3.0, 5.0)
     tm, _, _ = build(layout, occ)
     kitchen = next(v for v in tm.regions() if v.class_name == "kitchen")
-    with pytest.raises(PlanningError):
+    with pytest.raises(
+        PlanningError, match="no route through the map's entrances from the hallway"
+    ):
         Planner(tm, occ, LayoutOracle(layout), text_encoder).plan((7.0, 1.5), kitchen.id)
 
 

@@ -187,13 +187,13 @@ def test_a_start_on_floor_never_seen_joins_the_free_space(text_encoder) -> None:
     assert res.start[0] > 7.3 and res.waypoints[-1].x < 4.0
     xy = np.array([(w.x, w.y) for w in res.waypoints])
     assert not np.any(occ.cells[tuple(occ.world_to_cell(xy)[:, ::-1].T)] == OCCUPIED)
-    with pytest.raises(PlanningError) as err:
+    with pytest.raises(PlanningError, match=r"start \(7\.60, 1\.50\) is not in free space") as err:
         Planner(tm, occ, LayoutOracle(layout), text_encoder, PlannerConfig(unknown_start=0)).plan(
             (7.6, 1.5), kitchen.id
         )
     assert err.value.reason == "start_not_free"
     # beyond the reach of unseen floor (a start walled in on its own) it is refused as well
     walled = paint(occ, 7.2, 7.3, 0.0, 3.0, OCCUPIED)
-    with pytest.raises(PlanningError) as err:
+    with pytest.raises(PlanningError, match=r"start \(7\.60, 1\.50\) is not in free space") as err:
         Planner(tm, walled, LayoutOracle(layout), text_encoder).plan((7.6, 1.5), kitchen.id)
     assert err.value.reason == "start_not_free"

@@ -122,17 +122,17 @@ def test_unknown_targets_say_why(planner: Planner, topomap: TopoMap) -> None:
     with pytest.raises(PlanningError, match="nothing in the map matches") as err:
         planner.plan(start, "quantum flux capacitor")
     assert err.value.reason == "unknown_target"
-    with pytest.raises(PlanningError) as err:
+    with pytest.raises(PlanningError, match="goal vertex 9999 is not in the map") as err:
         planner.plan(start, 9999)
     assert err.value.reason == "unknown_target"
-    with pytest.raises(PlanningError) as err:
+    with pytest.raises(PlanningError, match="start vertex 9999 is not in the map") as err:
         planner.plan(9999, start)
     assert err.value.reason == "unknown_start"
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="a text target must be a non-empty string"):
         planner.plan(start, "   ")
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="start position must be 2 or 3 finite numbers"):
         planner.plan((float("nan"), 0.0, 1.0), start)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match=r"goal must be a vertex id or a text, got 1\.5"):
         planner.plan(start, 1.5)
 
 
@@ -203,6 +203,6 @@ def test_goal_without_free_space(topomap: TopoMap, apartment) -> None:
         )
     )
     planner = Planner(topomap, apartment.occupancy, LayoutOracle(apartment.gt.regions))
-    with pytest.raises(PlanningError) as err:
+    with pytest.raises(PlanningError, match="no free space near the safe") as err:
         planner.plan(topomap.regions()[0].id, ghost.id)
     assert err.value.reason == "goal_not_free"

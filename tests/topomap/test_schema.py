@@ -144,7 +144,7 @@ def test_json_schema_accepts_our_documents() -> None:
     jsonschema.validate(small_map().to_dict(), schema)
     bad = small_map().to_dict()
     bad["vertices"][0]["node_type"] = "room"
-    with pytest.raises(jsonschema.ValidationError):
+    with pytest.raises(jsonschema.ValidationError, match="'room' is not one of"):
         jsonschema.validate(bad, schema)
 
 
