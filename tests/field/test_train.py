@@ -191,16 +191,29 @@ def test_lazy_adam_first_step_equals_dense_and_skips_untouched_rows(
     lazy.train_step()
     # Step 1 with zero weight decay: untouched rows have zero moments under dense Adam too.
     assert torch.allclose(dense.model.encoding.table, lazy.model.encoding.table, atol=1e-7)
+    # Later steps: a row the batch does not touch keeps its value under lazy Adam, while dense
+    # Adam moves it on the momentum of earlier steps. Both trainers draw the same batches (same
+    # seed), so the rows touched by a step are the lazy trainer's touched_rows().
+    moved_untouched = 0
     for _ in range(4):
+        lazy_before = lazy.model.encoding.table.detach().clone()
+        dense_before = dense.model.encoding.table.detach().clone()
         lazy.train_step()
         dense.train_step()
-    touched = set(lazy.model.encoding.touched_rows().tolist())
-    changed = (lazy.model.encoding.table.detach() != before).any(1).nonzero().squeeze(1).tolist()
-    assert changed and len(changed) < len(before)
+        touched = torch.zeros(len(lazy_before), dtype=torch.bool)
+        touched[lazy.model.encoding.touched_rows()] = True
+        assert touched.any() and not touched.all()
+        lazy_moved = (lazy.model.encoding.table.detach() != lazy_before).any(1)
+        dense_moved = (dense.model.encoding.table.detach() != dense_before).any(1)
+        assert lazy_moved.any()
+        assert not (lazy_moved & ~touched).any(), "lazy Adam changed a row the step never touched"
+        moved_untouched += int((dense_moved & ~touched).sum())
+    assert moved_untouched > 0  # where the two differ: dense Adam does move untouched rows
+    changed = (lazy.model.encoding.table.detach() != before).any(1)
+    assert changed.any() and not changed.all()
     assert lazy.lazy_optimizer is not None and lazy.lazy_optimizer.step_count == 5
     # The two diverge afterwards (different optimizers), which is what the option documents.
     assert not torch.allclose(dense.model.encoding.table, lazy.model.encoding.table)
-    assert touched
 
 
 def test_time_budget_stops(tiny_targets: LOPTargets) -> None:

@@ -13,7 +13,14 @@ import httpx
 import pytest
 import zenoh
 
-from tests.service.live import MAX_POINTS, Live, find_plannable, frames_payload, wait_until
+from tests.service.live import (
+    MAX_POINTS,
+    Live,
+    find_plannable,
+    frames_payload,
+    free_port,
+    wait_until,
+)
 from tests.zenoh_wait import wait_for_subscriber
 from topofield_client.errors import (
     InvalidInputError,
@@ -65,20 +72,22 @@ def test_plan_and_its_errors(zclient: Any, live: Live, topomap_doc: dict[str, An
     assert route.goal_vertex == goal and route.waypoints and route.length >= 0
     assert zclient.plan("small", start, text).goal_match is not None
     start = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")["bbox_center"]
-    with pytest.raises(PlanningFailedError) as err:
+    with pytest.raises(PlanningFailedError, match="goal vertex 99999 is not in the map") as err:
         zclient.plan("small", start, 99999)
     assert err.value.status == 422 and err.value.reason == "unknown_target"
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(InvalidInputError, match="goal text is empty"):
         zclient.plan("small", start, " ")
 
 
 def test_errors_reply_and_the_queryable_survives(zclient: Any) -> None:
-    with pytest.raises(InvalidInputError) as err:
+    with pytest.raises(
+        InvalidInputError, match=r"points\.0\.0: Input should be a finite number"
+    ) as err:
         zclient.regions("small", [[float("nan"), 0.0, 1.0]])  # json.dumps writes NaN
     assert "points.0.0" in err.value.detail and "finite" in err.value.detail
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(InvalidInputError, match=r"points\.0: List should have at least 3 items"):
         zclient.regions("small", [[1.0, 2.0]])
-    with pytest.raises(PayloadTooLargeError):
+    with pytest.raises(PayloadTooLargeError, match="too many points: 5001 > 5000"):
         zclient.regions("small", [[0.0, 0.0, 0.0]] * (MAX_POINTS + 1))
     raw = zclient.session.get("topofield/small/regions", payload=b"{not json", timeout=10)
     reply = next(iter(raw))
@@ -92,7 +101,7 @@ def test_nobody_serves_an_unknown_scene(live: Live) -> None:
 
     with (
         ZenohTopoFieldClient(connect=[live.zenoh_endpoint], timeout=1.0) as z,
-        pytest.raises(TopoFieldTimeoutError),
+        pytest.raises(TopoFieldTimeoutError, match="no reply on topofield/no-such-scene/regions"),
     ):
         z.regions("no-such-scene", [[0.0, 0.0, 0.0]])
 
@@ -201,7 +210,36 @@ def test_frames_bad_input(http: httpx.Client, small_scan_dir: Path) -> None:
     assert http.post("/v1/scenes/small/frames", json={"frames": []}).status_code == 422
 
 
-def test_bridge_config_has_multicast_off(live: Live) -> None:
-    session: zenoh.Session = live.state.bridge.session
-    assert not session.is_closed()
-    assert live.settings.zenoh_multicast is False
+def test_bridge_opens_its_session_with_multicast_off(
+    live: Live, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The config the bridge hands to ``zenoh.open`` (read back from zenoh), for a service
+    whose settings leave multicast scouting at its default."""
+    from topofield_service.registry import SceneRegistry, ServiceStore
+    from topofield_service.settings import Settings
+    from topofield_service.zenoh_bridge import ZenohBridge
+
+    assert not live.state.bridge.session.is_closed()
+    opened: list[zenoh.Config] = []
+    real_open = zenoh.open
+
+    def spy(config: zenoh.Config) -> zenoh.Session:
+        opened.append(config)
+        return real_open(config)
+
+    monkeypatch.setattr(zenoh, "open", spy)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    settings = Settings(store_path=tmp_path / "s", zenoh_enabled=True, zenoh_listen=[endpoint])
+    store = ServiceStore(settings.store_path)
+    registry = SceneRegistry(store, live.state.registry.pool)
+    bridge = ZenohBridge(settings, store, registry, live.state.limits, live.state.executor)
+    bridge.start()
+    try:
+        assert bridge.session is not None and not bridge.session.is_closed()
+        (config,) = opened
+        # zenoh's own reading of the config the session was opened with
+        assert json.loads(config.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(config.get_json("listen/endpoints")) == [endpoint]
+        assert json.loads(config.get_json("mode")) == "peer"
+    finally:
+        bridge.close()

@@ -73,7 +73,16 @@ def test_clipfield_mode_drops_the_layout(tiny_scan_dir: Path, encoders: Encoders
     obj = t.instance_id > 0
     assert not any(" in the " in s for s in texts[obj])
     np.testing.assert_array_equal(sem.weight[~obj], 0.0)  # background carries no semantic text
-    assert (t.region_id == -1).any() or len(t) > 0  # points outside the layout are kept
+    # points outside the layout are kept (Topo-Field mode drops them): the same pixels are
+    # drawn in both modes (one seeded draw per frame), so the baseline holds Topo-Field's
+    # targets plus the points that fall outside every region
+    outside = t.region_id == -1
+    assert outside.any()
+    topo = build_targets(scan, TargetConfig(mode="topofield", pixel_probability=0.3), encoders)
+    assert (topo.region_id >= 0).all()
+    assert len(t) == len(topo) + int(outside.sum())
+    np.testing.assert_array_equal(t.region_id[~outside], topo.region_id)
+    np.testing.assert_array_equal(t.xyz[~outside], topo.xyz)
 
 
 def test_pixel_probability_and_voxel_merge(tiny_scan_dir: Path, encoders: Encoders) -> None:
