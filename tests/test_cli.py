@@ -117,7 +117,9 @@ def test_query_and_eval_on_a_built_scene(
         "plan_length_ratio",
     ):
         assert key in ev["topomap"], key
-    assert 0.0 <= ev["region_accuracy"] <= 1.0
+    # a floor the scene must reach: twice the 1 in 4 of guessing among the small scan's four
+    # rooms (measured 0.91 for this fixture's 12 s build on a loaded 2-core Xeon)
+    assert ev["region_accuracy"] >= 0.5, ev["region_accuracy"]
     assert main(["query", "nope", "region", "0", "0", "0", *store]) == 2
     assert "no scene 'nope'" in capsys.readouterr().err
 

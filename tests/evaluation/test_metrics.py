@@ -4,10 +4,13 @@ swaps two regions must score exactly as badly as the swap implies."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from topofield.evaluation.metrics import (
     evaluate_image_queries,
@@ -24,7 +27,12 @@ from topofield.scan.formats import read_native
 from topofield.scan.scan import Scan
 
 
-def _oracle_query(scan: Scan, swap: tuple[str, str] | None = None) -> SceneQuery:
+def _oracle_query(
+    scan: Scan,
+    swap: tuple[str, str] | None = None,
+    visual: Callable[[np.ndarray], np.ndarray] | None = None,
+    image_encoder: Any = None,
+) -> SceneQuery:
     text = get_text_encoder("sbert")
     labels = scan.regions.labels
     boxes = [
@@ -45,14 +53,59 @@ def _oracle_query(scan: Scan, swap: tuple[str, str] | None = None) -> SceneQuery
             inside = np.all((points >= lo) & (points <= hi), axis=1)
             if inside.any():
                 sem[inside] = text.encode_texts([f"{label} in the {scan.regions[r].label}"])[0]
-        return {"region": reg_emb[li], "semantic": sem}
+        out = {"region": reg_emb[li], "semantic": sem}
+        if visual is not None:
+            out["visual"] = visual(points)
+        return out
 
     vocab = Vocabulary.build(
         labels, scan.instance_table.labels, text, text, None, ["region", "semantic"]
     )
     pts, _, _ = held_out_points(scan, range(len(scan)), stride=4)
     index = QueryIndex.build(embed, pts, region_fn=lambda f: region_scores(f, vocab).index)
-    return SceneQuery(embed, index, vocab, text, get_image_encoder("appearance"))
+    return SceneQuery(embed, index, vocab, text, image_encoder or get_image_encoder("appearance"))
+
+
+VIEWS = [0, 5, 10, 15]
+"""Views of the tiny scan the image oracle knows."""
+NEAR = 0.05
+"""Metres: an index point belongs to the view whose back-projected point is nearest, if that
+close; farther points belong to no view."""
+
+
+class _ViewEncoder:
+    """An image "encoder" that recognises the oracle's views: the one-hot of the view shown
+    (moved on by ``shift`` views: a wrong field), zeros for any other image."""
+
+    def __init__(self, scan: Scan, shift: int = 0) -> None:
+        self.images = [scan[f].rgb for f in VIEWS]
+        self.shift = shift
+        self.dim = len(VIEWS)
+        self.name = "views"
+
+    def encode_images(self, images: list[np.ndarray]) -> np.ndarray:
+        out = np.zeros((len(images), self.dim), np.float32)
+        for i, img in enumerate(images):
+            for k, known in enumerate(self.images):
+                if img.shape == known.shape and np.array_equal(img, known):
+                    out[i, (k + self.shift) % self.dim] = 1.0
+        return out
+
+
+def _image_oracle(scan: Scan, shift: int = 0) -> SceneQuery:
+    """A field whose visual feature at a point is the one-hot of the view that saw it."""
+    per_view = [held_out_points(scan, [f], stride=4)[0] for f in VIEWS]
+    owner = np.concatenate([np.full(len(p), k) for k, p in enumerate(per_view)])
+    tree = cKDTree(np.concatenate(per_view))
+
+    def visual(points: np.ndarray) -> np.ndarray:
+        d, j = tree.query(points)
+        out = np.zeros((len(points), len(VIEWS)), np.float32)
+        near = d <= NEAR
+        out[np.flatnonzero(near), owner[j[near]]] = 1.0
+        return out
+
+    return _oracle_query(scan, visual=visual, image_encoder=_ViewEncoder(scan, shift))
 
 
 def test_region_metrics_perfect_and_swapped(tiny_scan_dir: Path) -> None:
@@ -92,6 +145,27 @@ def test_image_query_metric_and_tables(tiny_scan_dir: Path) -> None:
     # no visual head in this oracle: image queries are refused clearly
     with pytest.raises(Exception, match="visual head"):
         evaluate_image_queries(q, scan, [1, 3])
+    # a field that knows which view saw each point: every point it finds for a view lies within
+    # NEAR of that view's own points (the weighted mean too); a field that mixes the views up
+    # finds another view's points, farther away
+    right = evaluate_image_queries(_image_oracle(scan), scan, VIEWS)
+    assert right["image_queries"] == len(VIEWS)
+    assert right["image_distance_m"] <= NEAR + 1e-6, right
+    wrong = evaluate_image_queries(_image_oracle(scan, shift=1), scan, VIEWS)
+    assert wrong["image_queries"] == len(VIEWS)
+    assert wrong["image_distance_m"] > 2 * NEAR, wrong
+    # the view's region is right where most of what the view shows lies in its camera's room
+    # (brute force over the view's own points); the mixed-up field names the other view's room
+    expect = []
+    for f in VIEWS:
+        _, rid, _ = held_out_points(scan, [f], stride=4)
+        cam = int(scan.regions.region_of(scan[f].camera_center[None, :])[0])
+        if cam >= 0:
+            shown = int(np.bincount(rid).argmax())
+            expect.append(scan.regions[shown].label == scan.regions[cam].label)
+    assert expect
+    assert right["image_region_accuracy"] == pytest.approx(float(np.mean(expect)))
+    assert wrong["image_region_accuracy"] < right["image_region_accuracy"]
     table = markdown_tables(
         [
             {

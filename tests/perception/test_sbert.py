@@ -33,7 +33,21 @@ def test_bundled_model_embeds_region_words(sbert: SbertTextEncoder) -> None:
     kitchen_bathroom = float(emb[0] @ emb[1])
     kitchen_bedroom = float(emb[0] @ emb[2])
     assert kitchen_bathroom > kitchen_bedroom + 0.2
-    assert kitchen_bathroom == pytest.approx(0.84, abs=0.02)  # FACTS.md
+    # The reference is sentence-transformers' own encoding of the same bundled model (its
+    # weights are checked by sha256 on load): our wrapper must give the library's cosines
+    # (about 0.84 for kitchen/bathroom), to float32 rounding of a 384-term dot product.
+    from sentence_transformers import SentenceTransformer
+
+    ref_model = SentenceTransformer(str(bundled_model_dir()), device="cpu")
+    ref = ref_model.encode(
+        ["sink in the kitchen", "sink in the bathroom", "bed in the bedroom"],
+        normalize_embeddings=True,
+        convert_to_numpy=True,
+    )
+    tol = 384 * float(np.finfo(np.float32).eps)
+    assert kitchen_bathroom == pytest.approx(float(ref[0] @ ref[1]), abs=tol)
+    assert kitchen_bedroom == pytest.approx(float(ref[0] @ ref[2]), abs=tol)
+    np.testing.assert_allclose(emb, ref, atol=tol)
 
 
 def test_bundled_directory_by_path_is_the_default(sbert: SbertTextEncoder) -> None:

@@ -8,7 +8,6 @@ stay inside the store and the allowed scan root (``..``, absolute paths, symlink
 
 from __future__ import annotations
 
-import asyncio
 import hmac
 import json
 import logging
@@ -22,7 +21,7 @@ import httpx
 import pytest
 from fastapi.routing import APIRoute
 
-from tests.robustness.service import STATS, TOKEN, Served, blocked_jobs
+from tests.robustness.service import STATS, TOKEN, Served, blocked_jobs, start_service
 from tests.robustness.test_fuzz_http import OPERATIONS, is_mutating
 from topofield.errors import InputError
 from topofield.store import validate_scene_id
@@ -121,31 +120,26 @@ def test_reads_stay_open(rhttp: httpx.Client, method: str, path: str) -> None:
     assert r.status_code < 500
 
 
-def _in_process(
-    protect_reads: bool, calls: list[tuple[str, str, str | None]], store: Path
+def _over_a_socket(
+    scene_store: Path, root: Path, protect_reads: bool, calls: list[tuple[str, str, str | None]]
 ) -> list[httpx.Response]:
-    async def go() -> list[httpx.Response]:
-        app = create_app(Settings(store_path=store, api_token=TOKEN, protect_reads=protect_reads))
-        out = []
-        async with app.router.lifespan_context(app):
-            transport = httpx.ASGITransport(app=app)
-            async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
-                for method, url, token in calls:
-                    headers = {"Authorization": f"Bearer {token}"} if token else {}
-                    kw: dict[str, Any] = {"json": {}} if method == "POST" else {}
-                    out.append(await c.request(method, url, headers=headers, **kw))
-        return out
-
-    return asyncio.run(go())
+    """``calls`` (method, url, token) sent in order to a uvicorn server on loopback with the
+    robustness token, over a copy of the scene store (scene "small")."""
+    served = start_service(scene_store, root, protect_reads=protect_reads, zenoh_enabled=False)
+    try:
+        with httpx.Client(base_url=served.base_url, timeout=60) as http:
+            return [send(http, method, url, token) for method, url, token in calls]
+    finally:
+        served.stop()
 
 
-def test_protect_reads_covers_every_read(tmp_path: Path) -> None:
+def test_protect_reads_covers_every_read(scene_store: Path, tmp_path: Path) -> None:
     protected = [(m, p) for m, p in READS if p not in OPEN_ALWAYS]
     calls = [(m, fill(p), None) for m, p in protected]
     calls += [(m, fill(p), WRONG) for m, p in protected]
     calls += [(m, fill(p), TOKEN) for m, p in protected]
     calls += [("GET", p, None) for p in sorted(OPEN_ALWAYS)]
-    out = _in_process(True, calls, tmp_path / "store")
+    out = _over_a_socket(scene_store, tmp_path, True, calls)
     n = len(protected)
     assert [r.status_code for r in out[:n]] == [401] * n
     assert [r.status_code for r in out[n : 2 * n]] == [401] * n
@@ -157,8 +151,11 @@ def test_protect_reads_covers_every_read(tmp_path: Path) -> None:
 
 
 def test_the_token_is_compared_in_constant_time(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    scene_store: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """By behaviour, not by timing: the server's check hands the presented and the configured
+    token to ``hmac.compare_digest`` (constant time in the length of the secret), once per
+    request, and its answer decides."""
     calls: list[tuple[bytes, bytes]] = []
     real = hmac.compare_digest
 
@@ -167,10 +164,11 @@ def test_the_token_is_compared_in_constant_time(
         return real(a, b)
 
     monkeypatch.setattr(hmac, "compare_digest", spy)
-    out = _in_process(
+    out = _over_a_socket(
+        scene_store,
+        tmp_path,
         False,
         [("DELETE", "/v1/scenes/x", WRONG), ("DELETE", "/v1/scenes/x", TOKEN)],
-        tmp_path / "store",
     )
     assert [r.status_code for r in out] == [401, 404]
     assert calls == [(WRONG.encode(), TOKEN.encode()), (TOKEN.encode(), TOKEN.encode())]

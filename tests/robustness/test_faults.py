@@ -41,6 +41,7 @@ from tests.robustness.service import (
     start_service,
 )
 from tests.service.live import free_port, wait_until
+from tests.zenoh_wait import wait_for_scenes
 from topofield.store import SceneStore
 from topofield_client.errors import TopoFieldTimeoutError
 from topofield_client.zenoh import ZenohTopoFieldClient, make_config
@@ -294,7 +295,7 @@ def test_a_killed_zenoh_peer_and_a_new_one(robust: Served, rhttp: httpx.Client) 
         with ZenohTopoFieldClient(
             connect=[robust.zenoh_endpoint], multicast=False, timeout=15
         ) as z:
-            time.sleep(0.3)
+            wait_for_scenes(z.session, [SCENE])  # the new peer has learned the queryables
             assert z.regions(SCENE, [[1.0, 1.0, 1.0]]).region
         STATS["zenoh peers killed"] += 1
     assert rhttp.get("/readyz").json()["checks"]["zenoh"] == "ok"

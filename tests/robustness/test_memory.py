@@ -10,6 +10,7 @@ import shutil
 from pathlib import Path
 
 import httpx
+import numpy as np
 
 from tests.robustness.service import STATS, start_service
 from topofield.scene import Scene
@@ -26,22 +27,24 @@ def test_registry_honours_the_memory_budget(scene_store: Path, tmp_path: Path) -
         m = json.loads((src / sid / "manifest.json").read_text())
         m["scene_id"] = sid
         (src / sid / "manifest.json").write_text(json.dumps(m))
-    one = Scene.load(SceneStore(src), IDS[0]).memory_bytes
+    scene = Scene.load(SceneStore(src), IDS[0])
+    one = scene.memory_bytes
     budget = 1.5 * one
+    pts = [[1.0, 1.0, 1.0], [2.0, 2.0, 1.0]]
+    # the right answer: the library's own prediction for the scene (all three ids hold it)
+    expected = scene.query.regions(np.asarray(pts)).label
+    assert len(expected) == len(pts)
+    del scene
     served = start_service(
         src, tmp_path / "svc", memory_budget_mb=budget / (1 << 20), zenoh_enabled=False
     )
-    pts = [[1.0, 1.0, 1.0], [2.0, 2.0, 1.0]]
     try:
         with httpx.Client(base_url=served.base_url, timeout=60) as http:
-            expected = None
             for _ in range(2):
                 for sid in IDS:
                     r = http.post(f"/v1/scenes/{sid}/regions", json={"points": pts})
                     assert r.status_code == 200, r.text
-                    if expected is None:
-                        expected = r.json()["region"]
-                    assert r.json()["region"] == expected  # the same scene under three ids
+                    assert r.json()["region"] == expected, sid  # every answer, loaded or reloaded
                     loaded = served.state.registry.loaded()
                     assert sum(loaded.values()) <= budget, loaded
                     assert list(loaded)[-1] == sid  # the scene just used stays

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import logging
 from pathlib import Path
 from typing import Any
@@ -11,26 +10,28 @@ from typing import Any
 import httpx
 import pytest
 
+from tests.service.live import free_port, start_server
 from topofield_service.app import create_app
 from topofield_service.settings import Settings
 
-TOKEN = "s3cret-token-value"
+TOKEN = "test-token-4c9e1a7b2f"
 
 
 def run(
     store: Path, protect_reads: bool, calls: list[tuple[str, str, dict[str, Any]]]
 ) -> list[httpx.Response]:
-    async def go() -> list[httpx.Response]:
-        app = create_app(Settings(store_path=store, api_token=TOKEN, protect_reads=protect_reads))
-        out = []
-        async with app.router.lifespan_context(app):
-            transport = httpx.ASGITransport(app=app)
-            async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
-                for method, path, kw in calls:
-                    out.append(await c.request(method, path, **kw))
-        return out
-
-    return asyncio.run(go())
+    """``calls`` sent in order to a uvicorn server on loopback (a real socket) with the token."""
+    port = free_port()
+    settings = Settings(
+        store_path=store, host="127.0.0.1", port=port, api_token=TOKEN, protect_reads=protect_reads
+    )
+    server, thread = start_server(create_app(settings), port)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as c:
+            return [c.request(method, path, **kw) for method, path, kw in calls]
+    finally:
+        server.should_exit = True
+        thread.join(60)
 
 
 def bearer(token: str) -> dict[str, Any]:

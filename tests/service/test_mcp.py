@@ -187,11 +187,14 @@ def test_mcp_http_token(tmp_path: Path) -> None:
         server.should_exit = True
         thread.join(30)
 
-    async def guarded_post() -> httpx.Response:
-        app = create_app(settings.model_copy(update={"protect_reads": True}))
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as c:
-            return await c.post("/mcp", json=init)
-
-    r = asyncio.run(guarded_post())
-    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    # protect_reads, over a real socket too
+    port = free_port()
+    guarded = settings.model_copy(update={"protect_reads": True, "port": port})
+    server, thread = start_server(create_app(guarded), port)
+    try:
+        r = httpx.post(f"http://127.0.0.1:{port}/mcp", json=init)
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+        assert r.headers["content-type"].startswith("application/problem+json")
+    finally:
+        server.should_exit = True
+        thread.join(30)

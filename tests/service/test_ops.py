@@ -308,6 +308,31 @@ def test_preloading_off(three_scenes: Path) -> None:
         thread.join(60)
 
 
+class _WatchedLock:
+    """An RLock that records when a thread other than its holder starts to wait for it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.RLock()
+        self.waited = threading.Event()
+
+    def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
+        if self._lock.acquire(blocking=False):
+            return True
+        if not blocking:
+            return False
+        self.waited.set()  # held by another thread: this one now blocks on it
+        return self._lock.acquire(True, timeout)
+
+    def release(self) -> None:
+        self._lock.release()
+
+    def __enter__(self) -> bool:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
 def test_loading_one_scene_does_not_block_another(three_scenes: Path) -> None:
     """While scene "old" loads (its per-scene guard held, as a load or a rebuild's swap holds
     it), queries on the loaded scene "newest" answer."""
@@ -318,7 +343,11 @@ def test_loading_one_scene_does_not_block_another(three_scenes: Path) -> None:
     try:
         with httpx.Client(base_url=base, timeout=60) as c:
             wait_until(lambda: c.get("/readyz").status_code == 200, 120)
-            guard = state.store.guard("old")
+            guard = _WatchedLock()  # the guard the registry's load of "old" takes
+            with state.store._guards_lock:
+                assert "old" not in state.store._guards
+                state.store._guards["old"] = guard  # type: ignore[assignment]
+            assert state.store.guard("old") is guard
             with guard:
                 waiting = threading.Thread(
                     target=lambda: done.update(
@@ -326,6 +355,9 @@ def test_loading_one_scene_does_not_block_another(three_scenes: Path) -> None:
                     )
                 )
                 waiting.start()
+                # the request for "old" is blocked on the held guard before "newest" is asked
+                wait_until(guard.waited.is_set, 120)
+                assert "old" not in done and "old" not in state.registry.loaded()
                 for _ in range(3):
                     r = c.post("/v1/scenes/newest/regions", json=pts, timeout=30)
                     assert r.status_code == 200, r.text

@@ -7,7 +7,6 @@ import json
 import math
 import socket
 import threading
-import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
@@ -161,6 +160,9 @@ class FakeLLM(ThreadingHTTPServer):
         self.requests: dict[str, int] = {}
         self.bodies: list[dict] = []
         self.lock = threading.Lock()
+        self.release_slow = threading.Event()
+        """Model "slow" holds its reply until this is set (or 60 s pass)."""
+        self.slow_replied = 0
 
     @property
     def base_url(self) -> str:
@@ -215,7 +217,9 @@ class _Handler(BaseHTTPRequestHandler):
         payload = json.loads(body["messages"][1]["content"])
         decisions = _decide(payload)
         if model == "slow":
-            time.sleep(1.0)
+            self.server.release_slow.wait(60)
+            with self.server.lock:
+                self.server.slow_replied += 1
         if model == "malformed":
             content = "Sure! Here are the edges you asked for: toilet -> kitchen is false."
         elif model == "wrong-keys":
@@ -282,9 +286,13 @@ def test_good_reply(llm_server: FakeLLM, prior: PriorValidator) -> None:
 def test_slow_reply_falls_back(llm_server: FakeLLM, prior: PriorValidator) -> None:
     edges, vertices = pair_graph([("toilet", "kitchen"), ("sink", "kitchen")])
     v = llm(llm_server, "slow", prior, timeout=0.3, max_retries=1)
-    t0 = time.perf_counter()
-    toilet, sink = v.validate(edges, vertices)
-    assert time.perf_counter() - t0 < 1.5  # two attempts of 0.3 s, not the server's 1 s each
+    llm_server.release_slow.clear()
+    try:
+        # the server holds both replies until released: validate returns on its own timeouts
+        toilet, sink = v.validate(edges, vertices)
+        assert llm_server.slow_replied == 0  # it gave up before any reply came
+    finally:
+        llm_server.release_slow.set()
     assert llm_server.requests["slow"] == 2
     for d in (toilet, sink):
         assert d.source.startswith("prior (llm fallback: timeout after 0.3 s")
