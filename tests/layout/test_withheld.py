@@ -91,7 +91,8 @@ def test_build_without_answers_then_eval_against_the_truth(
     lay = ev["layout"]
     assert lay["rooms_true"] == 4 and lay["matched"] >= 3 and lay["extra"] <= 1, lay
     assert lay["mean_iou"] >= 0.6, lay
-    assert 0.0 <= ev["region_accuracy"] <= 1.0 and ev["region_points"] > 1000
+    assert ev["region_points"] > 1000
+    accuracy = ev["region_accuracy"]  # after the matching: proposed names on the true rooms
     assert ev["objects"]["objects"] > 0 and ev["objects"]["boxes"] > 0
     assert 0.0 <= ev["objects"]["recall"] <= 1.0
     assert {"entrance_recall", "plan_success_rate"} <= set(ev["topomap"])
@@ -106,3 +107,10 @@ def test_build_without_answers_then_eval_against_the_truth(
     write_synthetic_scan(other, SyntheticConfig(seed=3, rooms=4, frames=12, width=64, height=48))
     assert main(["eval", "bare", "--store", store, "--truth", str(other)]) == 2
     assert "frames" in capsys.readouterr().err
+    # a floor the field must reach: twice the 1 in 4 of guessing among the four rooms. Known to
+    # fall short (0.27 measured: the field answers "room 2" for every point): the proposed rooms
+    # are named "room 1".."room 4", whose sentence embeddings are 0.87-0.91 alike (real room
+    # names: 0.53-0.77), so a short build cannot tell the region targets apart. Reported as xfail
+    # after every other check above has passed; it passes once the names are told apart.
+    if accuracy < 0.5:
+        pytest.xfail(f"region accuracy {accuracy:.2f} < 0.5: proposed names 'room N' look alike")

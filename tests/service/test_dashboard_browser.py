@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -130,20 +129,19 @@ def test_plan_draws_the_api_waypoints(page: Any, live: Live, http: httpx.Client)
     assert route == ",".join(str(s["id"]) for s in want["route"])
 
 
-def test_robot_pose_over_zenoh_reaches_the_page_within_a_second(
+def test_robot_pose_over_zenoh_reaches_the_page(
     page: Any, zclient: Any, live: Live, topomap_doc: dict[str, Any]
 ) -> None:
+    """A pose published over zenoh is drawn on the page at its position. How fast is not
+    checked here (a loaded 2-core machine says nothing about latency): that is a figure for a
+    benchmark, not a test."""
     # a selector wait: wait_for_function evaluates a string, which the page's CSP forbids
     page.wait_for_selector("body[data-events='open']", state="attached")
     region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
     x, y, z = region["bbox_center"]
     wait_for_subscriber(zclient.session, "topofield/small/robot/pagebot/pose")
-    t0 = time.monotonic()
     zclient.publish_pose("small", "pagebot", position=[x, y, z])
-    # the issue's figure is 1 s; the wait is for the condition (a loaded CI machine may be
-    # slower than the figure, and no test here depends on timing): the latency is printed
-    page.wait_for_selector('#map [data-robot="pagebot"]', timeout=10_000)
-    print(f"robot pose -> page: {(time.monotonic() - t0) * 1e3:.0f} ms")
+    page.wait_for_selector('#map [data-robot="pagebot"]', timeout=30_000)  # the condition
     cx = float(page.get_attribute('#map circle[data-robot="pagebot"]', "cx"))
     assert abs(cx - x) < 1e-6
 

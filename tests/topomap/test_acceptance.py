@@ -1,7 +1,8 @@
 """Acceptance on synthetic apartments (4, 5 and 6 rooms), with a perfect field and with a
 noisy one (labels bleed across walls and doors near every boundary).
 
-Bars with the ground-truth oracle: one region vertex per room with box IoU >= 0.7, entrances
+Bars with the ground-truth oracle: one region vertex per room with box IoU >= 0.7 each and
+>= 0.9 on average (above the noisy oracle's bar; measured 0.950-0.967 on a-c), entrances
 for >= 90% of the doors and no spurious ones, object recall >= 0.9 (objects in 3+ frames),
 object-region edges right for >= 0.95 of the objects, every room reachable from every room
 with a path at most 1.2x the shortest one on the occupancy grid.
@@ -22,7 +23,7 @@ from topofield.topomap import MapConfig, Planner, build_topomap
 BARS = {
     "gt": dict(
         iou_each=0.7,
-        iou_mean=0.7,
+        iou_mean=0.9,  # a perfect field must beat the noisy one's 0.85 on average
         ent_recall=0.9,
         ent_precision=1.0,
         objects=0.9,
