@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import shutil
-import time
+import socket
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -128,18 +129,28 @@ def _in_default_hub_cache(repo_id: str) -> bool:
 
 
 @pytest.mark.parametrize("in_default_cache", [True, False])
-def test_absent_hub_id_fails_fast_with_instructions(in_default_cache: bool, tmp_path: Path) -> None:
+def test_absent_hub_id_fails_fast_with_instructions(
+    in_default_cache: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # The default hub cache (offline, nothing downloaded there) and an empty one given explicitly.
     repo_id = "sentence-transformers/all-mpnet-base-v2"
     if in_default_cache and _in_default_hub_cache(repo_id):
         pytest.skip(f"{repo_id} is in this machine's hub cache")
     kw = {} if in_default_cache else {"cache_dir": tmp_path}
-    t0 = time.perf_counter()
+    # fast = without trying the network (no clock: a loaded machine says nothing about speed)
+    attempts: list[Any] = []
+
+    def no_network(sock: socket.socket, address: Any) -> None:
+        attempts.append(address)
+        raise OSError(f"a connection to {address} while loading offline")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    monkeypatch.setattr(socket.socket, "connect_ex", no_network)
     with pytest.raises(
         ModelNotFoundError, match="is not a local directory and not in the local Hugging Face cache"
     ) as info:
         get_text_encoder("sbert", model=repo_id, **kw)
-    assert time.perf_counter() - t0 < 5.0
+    assert attempts == []
     msg = str(info.value)
     assert "sentence-transformers/all-mpnet-base-v2" in msg
     assert "hf download" in msg and "local" in msg
