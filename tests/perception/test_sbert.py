@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import shutil
-import time
+import socket
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -33,7 +34,21 @@ def test_bundled_model_embeds_region_words(sbert: SbertTextEncoder) -> None:
     kitchen_bathroom = float(emb[0] @ emb[1])
     kitchen_bedroom = float(emb[0] @ emb[2])
     assert kitchen_bathroom > kitchen_bedroom + 0.2
-    assert kitchen_bathroom == pytest.approx(0.84, abs=0.02)  # FACTS.md
+    # The reference is sentence-transformers' own encoding of the same bundled model (its
+    # weights are checked by sha256 on load): our wrapper must give the library's cosines
+    # (about 0.84 for kitchen/bathroom), to float32 rounding of a 384-term dot product.
+    from sentence_transformers import SentenceTransformer
+
+    ref_model = SentenceTransformer(str(bundled_model_dir()), device="cpu")
+    ref = ref_model.encode(
+        ["sink in the kitchen", "sink in the bathroom", "bed in the bedroom"],
+        normalize_embeddings=True,
+        convert_to_numpy=True,
+    )
+    tol = 384 * float(np.finfo(np.float32).eps)
+    assert kitchen_bathroom == pytest.approx(float(ref[0] @ ref[1]), abs=tol)
+    assert kitchen_bedroom == pytest.approx(float(ref[0] @ ref[2]), abs=tol)
+    np.testing.assert_allclose(emb, ref, atol=tol)
 
 
 def test_bundled_directory_by_path_is_the_default(sbert: SbertTextEncoder) -> None:
@@ -114,16 +129,28 @@ def _in_default_hub_cache(repo_id: str) -> bool:
 
 
 @pytest.mark.parametrize("in_default_cache", [True, False])
-def test_absent_hub_id_fails_fast_with_instructions(in_default_cache: bool, tmp_path: Path) -> None:
+def test_absent_hub_id_fails_fast_with_instructions(
+    in_default_cache: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # The default hub cache (offline, nothing downloaded there) and an empty one given explicitly.
     repo_id = "sentence-transformers/all-mpnet-base-v2"
     if in_default_cache and _in_default_hub_cache(repo_id):
         pytest.skip(f"{repo_id} is in this machine's hub cache")
     kw = {} if in_default_cache else {"cache_dir": tmp_path}
-    t0 = time.perf_counter()
-    with pytest.raises(ModelNotFoundError) as info:
+    # fast = without trying the network (no clock: a loaded machine says nothing about speed)
+    attempts: list[Any] = []
+
+    def no_network(sock: socket.socket, address: Any) -> None:
+        attempts.append(address)
+        raise OSError(f"a connection to {address} while loading offline")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    monkeypatch.setattr(socket.socket, "connect_ex", no_network)
+    with pytest.raises(
+        ModelNotFoundError, match="is not a local directory and not in the local Hugging Face cache"
+    ) as info:
         get_text_encoder("sbert", model=repo_id, **kw)
-    assert time.perf_counter() - t0 < 5.0
+    assert attempts == []
     msg = str(info.value)
     assert "sentence-transformers/all-mpnet-base-v2" in msg
     assert "hf download" in msg and "local" in msg

@@ -41,6 +41,7 @@ from tests.robustness.service import (
     start_service,
 )
 from tests.service.live import free_port, wait_until
+from tests.zenoh_wait import wait_for_scenes
 from topofield.store import SceneStore
 from topofield_client.errors import TopoFieldTimeoutError
 from topofield_client.zenoh import ZenohTopoFieldClient, make_config
@@ -243,7 +244,7 @@ def test_llm_server_going_away_mid_build_falls_back(small_scan_dir: Path, tmp_pa
         result = build_scene(read_native(small_scan_dir), "llm", SceneStore(tmp_path), config)
     assert llm.answered == 1 and llm.requests >= 2  # it answered, then went away mid-request
     assert llm.gone.is_set()
-    with pytest.raises(httpx.ConnectError):
+    with pytest.raises(httpx.ConnectError, match="Connection refused"):
         httpx.post(f"{llm.url}/chat/completions", json={}, timeout=5)  # refused, not hanging
     edges = SceneStore(tmp_path).open("llm", verify=True).read_json("topomap.json")["edges"]
     sources = [e["validation"]["source"] for e in edges if e.get("validation")]
@@ -294,7 +295,7 @@ def test_a_killed_zenoh_peer_and_a_new_one(robust: Served, rhttp: httpx.Client) 
         with ZenohTopoFieldClient(
             connect=[robust.zenoh_endpoint], multicast=False, timeout=15
         ) as z:
-            time.sleep(0.3)
+            wait_for_scenes(z.session, [SCENE])  # the new peer has learned the queryables
             assert z.regions(SCENE, [[1.0, 1.0, 1.0]]).region
         STATS["zenoh peers killed"] += 1
     assert rhttp.get("/readyz").json()["checks"]["zenoh"] == "ok"
