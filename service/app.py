@@ -261,6 +261,8 @@ class BodyLimitMiddleware(HTTPMiddleware):
 def _start(settings: Settings) -> ServiceState:
     """Open the store, recover jobs, set up the registry (blocking)."""
     store = ServiceStore(settings.store_path)
+    for leftover in store.recover():  # what a killed build, upload or write left
+        log.warning("removed %s (left by an interrupted write)", leftover)
     registry = SceneRegistry(
         store,
         DEFAULT_POOL,

@@ -40,6 +40,7 @@ __all__ = [
     "problem",
     "problem_for",
     "problem_response",
+    "short_detail",
     "validation_problem",
 ]
 
@@ -59,6 +60,7 @@ _TITLES = {
     422: "Invalid input",
     500: "Internal error",
     503: "Unavailable",
+    507: "Insufficient storage",
 }
 
 
@@ -114,6 +116,17 @@ class NotFoundError(ServiceError):
     slug = "not-found"
 
 
+MAX_DETAIL = 400
+"""Longest problem ``detail``, characters: a sentence or two that names what is wrong (an
+exception's text can be huge or name server paths; it never goes into a reply whole)."""
+
+
+def short_detail(detail: str) -> str:
+    """``detail`` cut to :data:`MAX_DETAIL` characters (an ellipsis marks the cut)."""
+    text = str(detail)
+    return text if len(text) <= MAX_DETAIL else text[: MAX_DETAIL - 1] + "\u2026"
+
+
 def problem(
     status: int,
     detail: str,
@@ -122,12 +135,12 @@ def problem(
     title: str | None = None,
     **extra: Any,
 ) -> Problem:
-    """A problem document."""
+    """A problem document; its ``detail`` is cut to :data:`MAX_DETAIL` characters."""
     return Problem(
         type=PROBLEM_TYPE + (slug or _TITLES.get(status, "error").lower().replace(" ", "-")),
         title=title or _TITLES.get(status, "Error"),
         status=status,
-        detail=detail,
+        detail=short_detail(detail),
         instance=instance,
         **extra,
     )

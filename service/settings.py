@@ -66,10 +66,18 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(4 * 1024**3, ge=4096)
     """Largest scan upload (``POST /v1/scans``), bytes; it is streamed to disk, never held in
     memory (more: 413). This route alone is exempt from ``max_body_bytes``."""
-    max_unpacked_bytes: int = Field(16 * 1024**3, ge=4096)
-    """Most bytes an uploaded archive may unpack to (a tar bomb stops there: 422)."""
-    max_archive_members: int = Field(200_000, ge=1)
-    """Most members (files and folders) an uploaded archive may hold (more: 422)."""
+    max_unpacked_bytes: int = Field(8 * 1024**3, ge=4096)
+    """Most bytes an uploaded archive may unpack to, whatever its size (a tar bomb stops
+    there: 422, refused from the archive's headers before anything is written)."""
+    max_unpack_ratio: float = Field(20.0, ge=1.0)
+    """Most bytes an upload may unpack to per byte uploaded (an archive of ``n`` bytes may
+    unpack to ``max(ratio * n, 64 MiB)``, never more than ``max_unpacked_bytes``; more: 422)."""
+    max_archive_members: int = Field(100_000, ge=1)
+    """Most members (files, folders, long-name and pax headers) an uploaded archive may hold
+    (more: 422, counted from the headers before anything is written)."""
+    max_stored_scan_bytes: int = Field(64 * 1024**3, ge=4096)
+    """Quota of the store's uploaded scans (``<store>/.scans``), bytes: an upload that would
+    take them past it is refused with 507 (checked before, while and after it arrives)."""
     api_token: SecretStr | None = None
     """When set, mutating routes need ``Authorization: Bearer <token>`` (RFC 6750: 401 with
     ``WWW-Authenticate: Bearer`` without it, 401 with ``error="invalid_token"`` when wrong)."""

@@ -6,7 +6,10 @@ the :class:`~topofield_service.jobs.JobContext`; neither touches the event loop.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -59,20 +62,56 @@ def build_task(
     registry: SceneRegistry,
 ) -> dict[str, Any]:
     """Generate (synthetic) or open the scan, build the scene, swap it in."""
-    from topofield.layout import LayoutConfig
-    from topofield.pipeline import BuildConfig
-    from topofield.scan.formats import open_scan
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-    from topofield.targets.config import TargetConfig
 
     share = 0.0
     if synthetic is not None:
         share = 0.1
         ctx.progress("scan", 0.0)
         cfg = SyntheticConfig(**synthetic.model_dump())
-        scan_path = write_synthetic_scan(synthetic_scan_dir(store.root, scene_id), cfg)
-        ctx.check()
+        out = synthetic_scan_dir(store.root, scene_id)
+        with _kept_on_success(out, ctx.job.id):
+            scan_path = write_synthetic_scan(out, cfg)
+            ctx.check()
+            return _build(ctx, scene_id, scan_path, options, settings, store, registry, share)
     assert scan_path is not None
+    return _build(ctx, scene_id, scan_path, options, settings, store, registry, share)
+
+
+@contextlib.contextmanager
+def _kept_on_success(out: Path, job_id: str) -> Iterator[None]:
+    """Generate a scan at ``out`` for a build that may fail or be cancelled: a scan already
+    there is moved aside (``.<name>.old-<job>``) and put back, and the new one removed, when
+    the body raises; on success the old one is deleted. A kill in between leaves the
+    ``.old-`` folder to start-up recovery (:meth:`topofield.store.SceneStore.recover`)."""
+    aside = out.with_name(f".{out.name}.old-{job_id}")
+    if out.exists():
+        os.replace(out, aside)
+    try:
+        yield
+    except BaseException:
+        shutil.rmtree(out, ignore_errors=True)
+        if aside.exists():
+            os.replace(aside, out)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+def _build(
+    ctx: JobContext,
+    scene_id: str,
+    scan_path: Path,
+    options: BuildOptions,
+    settings: Settings,
+    store: ServiceStore,
+    registry: SceneRegistry,
+    share: float,
+) -> dict[str, Any]:
+    from topofield.layout import LayoutConfig
+    from topofield.pipeline import BuildConfig
+    from topofield.scan.formats import open_scan
+    from topofield.targets.config import TargetConfig
+
     scan = open_scan(scan_path, format=options.scan_format)
     config = BuildConfig(
         preset=options.preset,

@@ -12,24 +12,40 @@ error, nothing of the upload is left in the store.
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
+import logging
 import os
 import secrets
 import shutil
 import tarfile
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Any, BinaryIO
 
 from topofield_service.problems import ServiceError, TooLargeError
 
-__all__ = ["SCANS_FOLDER", "UploadLimits", "UploadStore", "UploadError"]
+__all__ = [
+    "MAX_TAR_HEADER_BYTES",
+    "SCANS_FOLDER",
+    "QuotaError",
+    "TarSummary",
+    "UploadError",
+    "UploadLimits",
+    "UploadStore",
+    "unpack_tar",
+    "walk_tar",
+]
 
 SCANS_FOLDER = ".scans"
 """Folder of the store holding the uploaded scans (a dot name: never a scene)."""
 
 _CHUNK = 1 << 20
+
+log = logging.getLogger(__name__)
 
 
 class UploadError(ServiceError):
@@ -39,11 +55,34 @@ class UploadError(ServiceError):
     slug = "invalid-scan-upload"
 
 
+class QuotaError(ServiceError):
+    """507 (RFC 4918, Insufficient Storage): the store's uploaded scans would pass their quota."""
+
+    status = 507
+    slug = "scan-quota"
+
+
+UNPACK_FLOOR = 64 * 1024 * 1024
+"""Bytes any upload may unpack to whatever the ratio (a small archive of a small scan)."""
+
+
 @dataclass(frozen=True)
 class UploadLimits:
+    """The limits of one store's uploads (the service's settings of the same names)."""
+
     max_upload_bytes: int
     max_unpacked_bytes: int
     max_members: int
+    max_unpack_ratio: float = 20.0
+    max_stored_bytes: int = 64 * 1024**3
+
+    def unpack_limit(self, upload_bytes: int, room: int | None = None) -> int:
+        """Bytes an upload of ``upload_bytes`` may unpack to: ``max_unpack_ratio`` times its
+        size (at least :data:`UNPACK_FLOOR`), at most ``max_unpacked_bytes`` and ``room``."""
+        limit = min(
+            self.max_unpacked_bytes, max(int(self.max_unpack_ratio * upload_bytes), UNPACK_FLOOR)
+        )
+        return limit if room is None else max(0, min(limit, room))
 
 
 def _kind(head: bytes) -> str:
@@ -76,12 +115,236 @@ def _safe_name(name: str) -> PurePosixPath:
     return PurePosixPath(*parts) if parts else PurePosixPath(".")
 
 
-def unpack_tar(archive: Path, dest: Path, limits: UploadLimits) -> None:
-    """Unpack ``archive`` into ``dest`` member by member, refusing anything unsafe."""
+# --- tar: a walk over the headers first, then the extraction ----------------------------------
+# The header layout is POSIX.1-1988 ustar / POSIX.1-2001 pax (IEEE Std 1003.1, "pax" utility,
+# "ustar Interchange Format" and "pax Header Block"), with GNU's long-name (``L``) and
+# long-link (``K``) headers and base-256 numbers. Python's ``tarfile`` reads a long-name or pax
+# header's whole declared size into memory before it returns the member, so nothing of an
+# archive reaches ``tarfile`` before this walk has bounded every header, the member count and
+# the declared unpacked size.
+
+_BLOCK = 512
+MAX_TAR_HEADER_BYTES = 64 * 1024
+"""Largest GNU long-name or pax extended header accepted, bytes (paths are a few hundred)."""
+_REGULAR = (b"0", b"\0", b"7")  # regular file, old-style regular file, contiguous file
+_META = (b"L", b"x", b"X", b"g")  # GNU long name, pax (POSIX, Solaris), pax global
+_LINKS = {b"1": "hard link", b"2": "symbolic link", b"K": "link (GNU long link name)"}
+
+
+def _tar_number(field: bytes) -> int:
+    """A numeric header field: octal ASCII (NUL / space padded) or GNU base-256."""
+    if field[:1] == b"\x80":  # GNU base-256, positive: the remaining bytes big-endian
+        return int.from_bytes(field[1:], "big")
+    if field[:1] == b"\xff":
+        raise ValueError("negative size")
+    text = field.split(b"\0", 1)[0].strip(b" ")
+    return int(text or b"0", 8)
+
+
+def _checksum_ok(block: bytes) -> bool:
+    """The header checksum: the sum of its bytes with the checksum field read as spaces
+    (unsigned, or signed as some old writers did)."""
+    try:
+        stored = _tar_number(block[148:156])
+    except ValueError:
+        return False
+    masked = block[:148] + b" " * 8 + block[156:]
+    unsigned = sum(masked)
+    signed = sum(b - 256 if b > 127 else b for b in masked)
+    return stored in (unsigned, signed)
+
+
+def _pax_records(data: bytes) -> dict[str, bytes]:
+    """The ``"<length> <keyword>=<value>\\n"`` records of a pax extended header."""
+    out: dict[str, bytes] = {}
+    pos = 0
+    while pos < len(data) and data[pos] != 0:
+        space = data.find(b" ", pos)
+        length = int(data[pos:space]) if space > pos and data[pos:space].isdigit() else 0
+        end = pos + length
+        if length <= space - pos or end > len(data) or data[end - 1 : end] != b"\n":
+            raise ValueError("malformed pax record")
+        key, eq, value = data[space + 1 : end - 1].partition(b"=")
+        if not eq:
+            raise ValueError("malformed pax record")
+        out[key.decode("utf-8", "replace")] = value
+        pos = end
+    return out
+
+
+def _read_exact(stream: BinaryIO, n: int) -> bytes:
+    parts, left = [], n
+    while left > 0:
+        chunk = stream.read(min(left, _CHUNK))
+        if not chunk:
+            break
+        parts.append(chunk)
+        left -= len(chunk)
+    return b"".join(parts)
+
+
+def _skip(stream: BinaryIO, n: int) -> None:
+    if len(_read_exact(stream, n)) != n:  # read in chunks: a plain file or a gzip stream
+        raise EOFError("the archive ends inside a member")
+
+
+def _member_label(block: bytes, long_name: bytes | None) -> str:
+    raw = long_name if long_name is not None else block[:100].split(b"\0", 1)[0]
+    return repr(raw[:100].decode("utf-8", "replace"))
+
+
+@dataclass(frozen=True)
+class TarSummary:
+    """What the header walk found: headers (members, long-name and pax headers counted)
+    and the bytes the regular files declare."""
+
+    members: int
+    declared_bytes: int
+
+
+def walk_tar(stream: BinaryIO, max_members: int, max_unpacked: int) -> TarSummary:
+    """Read every 512-byte header of a (decompressed) tar stream and skip the data, refusing
+    (:class:`UploadError`) before anything is extracted: more than ``max_members`` headers, a
+    long-name / pax header over :data:`MAX_TAR_HEADER_BYTES`, regular files declaring more
+    than ``max_unpacked`` bytes in all, and any member that is not a regular file or a
+    directory (links, devices, FIFOs, sparse and unknown types). Memory: one header at a
+    time."""
+    members = declared = 0
+    pax_size: int | None = None  # a pax "size" record: the next member's real size
+    long_name: bytes | None = None
+    while True:
+        block = _read_exact(stream, _BLOCK)
+        if not block:
+            break  # no end-of-archive blocks: tarfile accepts that too
+        if len(block) < _BLOCK:
+            raise EOFError("the archive ends inside a header")
+        if block.count(0) == _BLOCK:
+            break  # end of archive
+        if not _checksum_ok(block):
+            raise UploadError("a tar header is corrupt (bad checksum)", slug="corrupt-archive")
+        members += 1
+        if members > max_members:
+            raise UploadError(
+                f"the archive has more than {max_members} members", slug="too-many-members"
+            )
+        kind = block[156:157]
+        try:
+            size = _tar_number(block[124:136])
+        except ValueError:
+            raise UploadError("a tar header has an invalid size", slug="corrupt-archive") from None
+        label = _member_label(block, long_name)
+        if kind in _LINKS:
+            raise UploadError(f"archive member {label} is a {_LINKS[kind]}", slug="unsafe-archive")
+        if kind in _META:
+            if size > MAX_TAR_HEADER_BYTES:
+                raise UploadError(
+                    f"the archive has a {'long-name' if kind == b'L' else 'pax'} header of "
+                    f"{size} bytes (at most {MAX_TAR_HEADER_BYTES})",
+                    slug="archive-header-too-large",
+                )
+            data = _read_exact(stream, -(-size // _BLOCK) * _BLOCK)
+            if len(data) < size:
+                raise EOFError("the archive ends inside a header")
+            if kind == b"L":
+                long_name = data[:size].split(b"\0", 1)[0]
+                continue
+            try:
+                records = _pax_records(data[:size])
+                if any(k.startswith("GNU.sparse") for k in records):
+                    raise UploadError(
+                        "the archive holds a sparse file (not supported)", slug="unsafe-archive"
+                    )
+                if "size" in records:
+                    if kind == b"g":  # tarfile applies only a per-member size: refuse the doubt
+                        raise ValueError("a global pax header sets a size")
+                    pax_size = int(records["size"])
+                    if pax_size < 0:
+                        raise ValueError("negative size")
+            except ValueError:
+                raise UploadError(
+                    "a pax header of the archive is malformed", slug="corrupt-archive"
+                ) from None
+            continue
+        real = pax_size if pax_size is not None else size
+        pax_size, long_name = None, None
+        is_dir = kind == b"5" or (kind == b"\0" and block[:100].split(b"\0", 1)[0].endswith(b"/"))
+        if is_dir:
+            if real:  # tarfile would not skip a directory's data: refuse the ambiguity
+                raise UploadError(
+                    f"archive member {label} is a directory with {real} bytes of data",
+                    slug="corrupt-archive",
+                )
+            continue
+        if kind not in _REGULAR:
+            raise UploadError(
+                f"archive member {label} is not a regular file or directory "
+                "(device, FIFO, sparse or other special file)",
+                slug="unsafe-archive",
+            )
+        declared += real
+        if declared > max_unpacked:
+            raise UploadError(
+                f"the archive unpacks to more than {max_unpacked} bytes", slug="unpacked-too-large"
+            )
+        _skip(stream, -(-real // _BLOCK) * _BLOCK)
+    return TarSummary(members, declared)
+
+
+class _CappedReads(io.RawIOBase):
+    """A file whose single reads are capped: ``tarfile`` reads a header in one call, so no
+    header larger than the cap can ever be read into memory (the walk refuses them first;
+    this holds even if ``tarfile`` read the archive differently)."""
+
+    def __init__(self, raw: BinaryIO, cap: int) -> None:
+        self._raw = raw
+        self._cap = cap
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def read(self, n: int | None = -1) -> bytes:
+        if n is None or n < 0 or n > self._cap:
+            raise UploadError(
+                "the archive has a header larger than the limit", slug="archive-header-too-large"
+            )
+        return self._raw.read(n)
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._raw.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._raw.tell()
+
+
+def _open_stream(archive: Path) -> BinaryIO:
+    with open(archive, "rb") as f:
+        gz = f.read(2) == b"\x1f\x8b"
+    return gzip.open(archive, "rb") if gz else open(archive, "rb")
+
+
+def unpack_tar(
+    archive: Path, dest: Path, limits: UploadLimits, max_unpacked: int | None = None
+) -> int:
+    """Unpack ``archive`` (a tar, optionally gzip) into ``dest``, refusing anything unsafe:
+    first :func:`walk_tar` over its headers (nothing written yet), then member by member with
+    the same limits counted again. ``max_unpacked``: the bytes this upload may unpack to
+    (default ``limits.max_unpacked_bytes``). Returns the bytes written."""
+    cap_bytes = limits.max_unpacked_bytes if max_unpacked is None else max_unpacked
     members = 0
     unpacked = 0
     try:
-        with tarfile.open(archive, mode="r:*") as tf:
+        with _open_stream(archive) as stream:
+            summary = walk_tar(stream, limits.max_members, cap_bytes)
+        if summary.members == 0:
+            raise UploadError("the archive is empty", slug="empty-upload")
+        cap = max(_CHUNK, MAX_TAR_HEADER_BYTES + _BLOCK)
+        with (
+            _open_stream(archive) as stream,
+            tarfile.open(fileobj=_CappedReads(stream, cap), mode="r:") as tf,
+        ):
             for m in tf:
                 members += 1
                 if members > limits.max_members:
@@ -92,12 +355,13 @@ def unpack_tar(archive: Path, dest: Path, limits: UploadLimits) -> None:
                 rel = _safe_name(m.name)
                 if m.issym() or m.islnk():
                     raise UploadError(
-                        f"archive member {m.name!r} is a {'symbolic' if m.issym() else 'hard'} link",
+                        f"archive member {m.name[:100]!r} is a "
+                        f"{'symbolic' if m.issym() else 'hard'} link",
                         slug="unsafe-archive",
                     )
-                if not (m.isfile() or m.isdir()):
+                if not (m.isfile() or m.isdir()) or m.issparse():
                     raise UploadError(
-                        f"archive member {m.name!r} is not a regular file or directory "
+                        f"archive member {m.name[:100]!r} is not a regular file or directory "
                         "(device, FIFO or other special file)",
                         slug="unsafe-archive",
                     )
@@ -105,9 +369,9 @@ def unpack_tar(archive: Path, dest: Path, limits: UploadLimits) -> None:
                 if m.isdir():
                     target.mkdir(parents=True, exist_ok=True)
                     continue
-                if unpacked + m.size > limits.max_unpacked_bytes:
+                if unpacked + m.size > cap_bytes:
                     raise UploadError(
-                        f"the archive unpacks to more than {limits.max_unpacked_bytes} bytes",
+                        f"the archive unpacks to more than {cap_bytes} bytes",
                         slug="unpacked-too-large",
                     )
                 target.parent.mkdir(parents=True, exist_ok=True)
@@ -116,21 +380,23 @@ def unpack_tar(archive: Path, dest: Path, limits: UploadLimits) -> None:
                 with src, open(target, "xb") as out:
                     while chunk := src.read(_CHUNK):
                         unpacked += len(chunk)
-                        if unpacked > limits.max_unpacked_bytes:
+                        if unpacked > cap_bytes:
                             raise UploadError(
-                                f"the archive unpacks to more than {limits.max_unpacked_bytes} bytes",
+                                f"the archive unpacks to more than {cap_bytes} bytes",
                                 slug="unpacked-too-large",
                             )
                         out.write(chunk)
-    except (tarfile.TarError, EOFError, OSError, UnicodeDecodeError) as exc:
-        if isinstance(exc, FileExistsError):
-            raise UploadError("the archive holds a member twice", slug="corrupt-archive") from exc
+    except UploadError:
+        raise
+    except FileExistsError as exc:
+        raise UploadError("the archive holds a member twice", slug="corrupt-archive") from exc
+    except (tarfile.TarError, EOFError, OSError, UnicodeDecodeError, zlib.error) as exc:
+        # the exception's text may name server paths or hold archive bytes: never in a reply
+        log.info("upload archive unreadable: %s", type(exc).__name__)
         raise UploadError(
-            f"the archive is corrupt or truncated ({type(exc).__name__}: {exc})",
-            slug="corrupt-archive",
+            f"the archive is corrupt or truncated ({type(exc).__name__})", slug="corrupt-archive"
         ) from exc
-    if members == 0:
-        raise UploadError("the archive is empty", slug="empty-upload")
+    return unpacked
 
 
 def _scan_root(folder: Path) -> Path:
@@ -191,6 +457,14 @@ class UploadStore:
         os.replace(self.path(scan_id), trash)
         shutil.rmtree(trash, ignore_errors=True)
 
+    def used_bytes(self) -> int:
+        """Bytes the accepted uploads take (their records' ``size_bytes``)."""
+        return sum(int(r.get("size_bytes") or 0) for r in self.list())
+
+    def room(self) -> int:
+        """Bytes left under the store's quota (``max_stored_scan_bytes``)."""
+        return max(0, self.limits.max_stored_bytes - self.used_bytes())
+
     def accept(self, work: Path, upload: Path, size: int, filename: str | None) -> dict[str, Any]:
         """Recognise, unpack / import and check the uploaded file ``upload`` in ``work`` (an
         incoming folder); move the native scan into place. The caller removes ``work``."""
@@ -203,13 +477,17 @@ class UploadStore:
         with open(upload, "rb") as f:
             head = f.read(512)
         kind = _kind(head)
+        room = self.room()
+        if size > room:
+            raise quota_exceeded(self.limits.max_stored_bytes)
+        unpack_limit = self.limits.unpack_limit(size, room)
         native = work / "scan"
         source_format = kind
         try:
             if kind in ("tar", "tar.gz"):
                 unpacked = work / "unpacked"
                 unpacked.mkdir()
-                unpack_tar(upload, unpacked, self.limits)
+                unpack_tar(upload, unpacked, self.limits, unpack_limit)
                 root = _scan_root(unpacked)
                 if (root / "scan.json").is_file():
                     source_format = "native"
@@ -230,6 +508,7 @@ class UploadStore:
                 r3d = upload.with_suffix(".r3d")
                 upload.rename(r3d)
                 source_format = "record3d"
+                check_zip(r3d, self.limits.max_members, unpack_limit)
                 write_native(open_scan(r3d, format="record3d"), native)
             scan = open_scan(native, format="native")
             report = check_scan(scan, max_frames=30)
@@ -243,20 +522,83 @@ class UploadStore:
                 slug="scan-check-failed",
                 report=_jsonable(report.to_dict()),
             )
+        if source_format == "native":
+            prune_native(native, scan.frame_names)
         scan_id = f"scan-{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{secrets.token_hex(3)}"
+        stored = sum(p.stat().st_size for p in native.rglob("*") if p.is_file())
+        if stored > self.room():
+            raise quota_exceeded(self.limits.max_stored_bytes)
         record = {
             "scan_id": scan_id,
             "filename": filename,
             "source_format": source_format,
             "frames": len(scan),
             "upload_bytes": size,
-            "size_bytes": sum(p.stat().st_size for p in native.rglob("*") if p.is_file()),
+            "size_bytes": stored,
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "report": _jsonable(report.to_dict()),
         }
         (native / "upload.json").write_text(json.dumps(record, indent=1))
         os.replace(native, self.root / scan_id)
         return record
+
+
+NATIVE_FILES = (
+    "scan.json",
+    "poses.txt",
+    "regions.json",
+    "instances.json",
+    # the ground truth a synthetic scan carries (evaluation reads it)
+    "entrances.json",
+    "occupancy.png",
+    "occupancy.json",
+    "synthetic.json",
+)
+"""The top-level files of a native scan an upload keeps (besides its frames' images)."""
+
+
+def prune_native(root: Path, frames: list[str]) -> int:
+    """Delete everything in the native scan ``root`` that is not part of the scan: the files
+    of :data:`NATIVE_FILES` and each frame's ``rgb/<f>.(png|jpg|jpeg)``, ``depth/<f>.png`` and
+    ``instances/<f>.png`` stay. Returns the bytes removed."""
+    keep = {root / name for name in NATIVE_FILES}
+    for name in frames:
+        keep.update(root / "rgb" / f"{name}{ext}" for ext in (".png", ".jpg", ".jpeg"))
+        keep.add(root / "depth" / f"{name}.png")
+        keep.add(root / "instances" / f"{name}.png")
+    removed = 0
+    for path in sorted(root.rglob("*"), key=lambda p: len(p.parts), reverse=True):
+        if path.is_symlink() or (path.is_file() and path not in keep):
+            removed += path.lstat().st_size
+            path.unlink()
+        elif path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+    return removed
+
+
+def check_zip(path: Path, max_members: int, max_unpacked: int) -> None:
+    """Bound a zip (a Record3D ``.r3d``) from its central directory before any member is read:
+    at most ``max_members`` members declaring at most ``max_unpacked`` bytes in all (each
+    member's actual inflated size is capped where it is read:
+    :func:`topofield.scan.formats.record3d.read_member`)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise UploadError(
+            f"not a usable scan: not a Record3D .r3d file ({type(exc).__name__})",
+            slug="invalid-scan",
+        ) from exc
+    if len(infos) > max_members:
+        raise UploadError(
+            f"the archive has more than {max_members} members", slug="too-many-members"
+        )
+    if sum(i.file_size for i in infos) > max_unpacked:
+        raise UploadError(
+            f"the archive unpacks to more than {max_unpacked} bytes", slug="unpacked-too-large"
+        )
 
 
 def _jsonable(value: Any) -> Any:
@@ -272,3 +614,9 @@ def _jsonable(value: Any) -> Any:
 
 def too_large(limit: int) -> TooLargeError:
     return TooLargeError(f"the upload is more than {limit} bytes", slug="too-large")
+
+
+def quota_exceeded(quota: int) -> QuotaError:
+    return QuotaError(
+        f"the store's uploaded scans would take more than their quota of {quota} bytes"
+    )

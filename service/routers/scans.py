@@ -17,7 +17,7 @@ from topofield_client.models import ScanPublic, ScansPublic
 from topofield_service.deps import ReadAuth, StateDep, WriteAuth
 from topofield_service.problems import PROBLEM_RESPONSES, problem_response_doc
 from topofield_service.settings import Settings
-from topofield_service.uploads import UploadLimits, UploadStore, too_large
+from topofield_service.uploads import UploadLimits, UploadStore, quota_exceeded, too_large
 
 __all__ = ["router", "uploads_of"]
 
@@ -36,6 +36,8 @@ def uploads_of(store_root: Path, settings: Settings) -> UploadStore:
                 settings.max_upload_bytes,
                 settings.max_unpacked_bytes,
                 settings.max_archive_members,
+                settings.max_unpack_ratio,
+                settings.max_stored_scan_bytes,
             )
             _STORES[root] = UploadStore(root, limits)
             _STORES[root].clear_incoming()
@@ -54,6 +56,9 @@ ScanIdPath = Annotated[
     responses={
         201: {"description": "The scan, accepted, with its check report"},
         415: problem_response_doc("Not a scan archive, bag or .r3d (unrecognised first bytes)"),
+        507: problem_response_doc(
+            "The store's uploaded scans would pass their quota (max_stored_scan_bytes)"
+        ),
     },
     openapi_extra={
         "requestBody": {
@@ -71,13 +76,19 @@ async def upload_scan(
 ) -> ScanPublic:
     """Upload a scan as the request body (streamed to disk): a ``.tar`` / ``.tar.gz`` of a
     native scan or of a ROS 2 bag directory, a ROS 1 ``.bag`` or a Record3D ``.r3d``. It is
-    unpacked (safely), imported to the native format and must pass ``scan check``; 413 past
-    ``max_upload_bytes``, 415 for an unknown file type, 422 naming what is wrong otherwise."""
+    unpacked (safely: an archive's headers are checked before anything is written), imported
+    to the native format and must pass ``scan check``; only the files of the scan are kept.
+    413 past ``max_upload_bytes``, 415 for an unknown file type, 507 past the store's quota
+    (``max_stored_scan_bytes``), 422 naming what is wrong otherwise (past
+    ``max_archive_members``, ``max_unpacked_bytes`` or ``max_unpack_ratio`` too)."""
     uploads = uploads_of(state.store.root, state.settings)
     limit = uploads.limits.max_upload_bytes
+    room = await run_in_threadpool(uploads.room)
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > limit:
         raise too_large(limit)
+    if length is not None and length.isdigit() and int(length) > room:
+        raise quota_exceeded(uploads.limits.max_stored_bytes)
     work = await run_in_threadpool(uploads.incoming)
     try:
         target = work / "upload"
@@ -87,6 +98,8 @@ async def upload_scan(
                 size += len(chunk)
                 if size > limit:
                     raise too_large(limit)
+                if size > room:
+                    raise quota_exceeded(uploads.limits.max_stored_bytes)
                 out.write(chunk)
         record = await run_in_threadpool(uploads.accept, work, target, size, filename)
     finally:

@@ -112,15 +112,25 @@ class SceneStore:
         self.root.mkdir(parents=True, exist_ok=True)
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
-        for entry in self.root.iterdir():
-            if entry.name.startswith(".") and (".old-" in entry.name or ".new-" in entry.name):
-                recover_directory(self.root / entry.name[1:].split(".old-")[0].split(".new-")[0])
-            if entry.name.startswith(".trash-"):
-                shutil.rmtree(entry, ignore_errors=True)
+        _recover_folder(self.root)
 
     def _lock(self, scene_id: str) -> threading.Lock:
         with self._guard:
             return self._locks.setdefault(scene_id, threading.Lock())
+
+    def recover(self) -> list[str]:
+        """Remove what a crash left anywhere the store's writers put temporary folders: the
+        store's top level and every folder in it that is not a scene (generated scans in
+        ``scans/``, uploads in ``.scans/``, job records in ``.jobs/``): interrupted directory
+        swaps (``.<name>.new-*`` removed, ``.<name>.old-*`` restored when ``<name>`` is
+        missing), ``.trash-*`` and ``.incoming-*`` folders, ``.<file>.*.tmp`` files. Call it
+        when no other process writes to the store (a service's start). Returns what was
+        removed or restored, relative to the store."""
+        done = _recover_folder(self.root)
+        for entry in sorted(self.root.iterdir()):
+            if entry.is_dir() and not entry.is_symlink() and not (entry / "manifest.json").exists():
+                done += [f"{entry.name}/{name}" for name in _recover_folder(entry)]
+        return done
 
     def path(self, scene_id: str) -> Path:
         return self.root / validate_scene_id(scene_id)
@@ -233,6 +243,28 @@ class SceneStore:
             trash = Path(tempfile.mkdtemp(prefix=".trash-", dir=self.root))
             os.replace(path, trash / scene_id)
             shutil.rmtree(trash, ignore_errors=True)
+
+
+_LEFTOVER_FOLDERS = (".trash-", ".incoming-")
+
+
+def _recover_folder(folder: Path) -> list[str]:
+    """Undo interrupted swaps and remove the temporary entries directly in ``folder``."""
+    done: list[str] = []
+    for entry in sorted(folder.iterdir()):
+        name = entry.name
+        if not name.startswith(".") or not entry.exists():  # restored or removed already
+            continue
+        if entry.is_dir() and (".old-" in name or ".new-" in name):
+            recover_directory(folder / name[1:].split(".old-")[0].split(".new-")[0])
+            done.append(name)
+        elif entry.is_dir() and name.startswith(_LEFTOVER_FOLDERS):
+            shutil.rmtree(entry, ignore_errors=True)
+            done.append(name)
+        elif entry.is_file() and name.endswith(".tmp"):  # an atomic_write_bytes cut short
+            entry.unlink(missing_ok=True)
+            done.append(name)
+    return done
 
 
 def _copier(src: Path) -> Callable[[Path], None]:

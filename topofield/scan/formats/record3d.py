@@ -21,8 +21,10 @@ as missing; colour is resized to the depth's size and K scaled with it. LZFSE co
 
 from __future__ import annotations
 
+import io
 import json
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -46,13 +48,97 @@ GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 """OpenGL camera axes to OpenCV camera axes (either way)."""
 
 
-def _decompress(data: bytes, where: str) -> bytes:
+MAX_METADATA_BYTES = 32 * 1024 * 1024
+"""Largest ``metadata`` member read, bytes (an hour of poses at 60 fps is about 30 MB)."""
+MAX_SIDE = 8192
+"""Largest colour or depth width / height accepted from the metadata, pixels."""
+_CHUNK = 1 << 20
+
+
+def read_member(zf: zipfile.ZipFile, name: str, cap: int, where: str | Path) -> bytes:
+    """Member ``name`` of ``zf``, refused (ScanFormatError) when it declares more than ``cap``
+    bytes inflated or inflates to more (streamed: never more than ``cap`` + 1 MiB in memory;
+    ``ZipFile.read`` would inflate a member whole, whatever its size)."""
+    try:
+        info = zf.getinfo(name)
+        if info.file_size > cap:
+            raise ScanFormatError(
+                f"{name} declares {info.file_size} bytes inflated, more than the {cap} allowed",
+                where,
+            )
+        out = bytearray()
+        with zf.open(info) as f:
+            while chunk := f.read(min(_CHUNK, cap + 1 - len(out)) or 1):
+                out += chunk
+                if len(out) > cap:
+                    raise ScanFormatError(f"{name} inflates to more than {cap} bytes", where)
+    except ScanFormatError:
+        raise
+    except (
+        zipfile.BadZipFile,
+        zlib.error,
+        EOFError,
+        OSError,
+        NotImplementedError,
+        RuntimeError,
+    ) as exc:
+        raise ScanFormatError(f"cannot read {name} ({type(exc).__name__})", where) from exc
+    return bytes(out)
+
+
+def _lzfse_decoder() -> Any:
+    """``lzfse_decode_buffer`` of the reference library inside the ``lzfse`` module (its C API,
+    lzfse.h: decodes into a buffer of a given size and stops when it is full)."""
+    import ctypes
+
     import lzfse
 
+    fn = ctypes.CDLL(lzfse.__file__).lzfse_decode_buffer
+    fn.restype = ctypes.c_size_t
+    fn.argtypes = [
+        ctypes.c_void_p,
+        ctypes.c_size_t,
+        ctypes.c_char_p,
+        ctypes.c_size_t,
+        ctypes.c_void_p,
+    ]
+    return fn
+
+
+def _decompress(data: bytes, expected: int, where: str) -> bytes:
+    """LZFSE ``data`` that must decode to exactly ``expected`` bytes. The output buffer is
+    ``expected + 1`` bytes: a stream that would decode to more (an LZFSE bomb: a block's
+    declared raw size does not bound what the decoder writes) is refused at that size."""
+    import ctypes
+
     try:
-        return bytes(lzfse.decompress(data))
-    except Exception as exc:
-        raise ScanFormatError(f"cannot LZFSE-decompress ({exc})", where) from exc
+        decode = _lzfse_decoder()
+    except (AttributeError, OSError) as exc:  # a build of the module without the C symbols
+        raise ScanFormatError(f"cannot LZFSE-decompress ({type(exc).__name__})", where) from exc
+    dst = ctypes.create_string_buffer(expected + 1)
+    n = decode(dst, expected + 1, data, len(data), None)
+    if n == 0 and expected:
+        raise ScanFormatError("cannot LZFSE-decompress (corrupt stream)", where)
+    if n != expected:
+        got = f"more than {expected}" if n > expected else str(n)
+        raise ScanFormatError(f"decompresses to {got} bytes, not {expected}", where)
+    return dst.raw[:expected]
+
+
+def _check_image_size(data: bytes, w: int, h: int, where: str) -> None:
+    """Refuse a colour image whose header says it is not ``w`` x ``h`` before it is decoded
+    (a small JPEG can declare a huge image)."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            size = img.size
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
+        raise ScanFormatError(f"cannot decode image ({type(exc).__name__})", where) from exc
+    if size != (w, h):
+        raise ScanFormatError(
+            f"colour image is {size[0]}x{size[1]}, the metadata says {w}x{h}", where
+        )
 
 
 def _pose(values: Any, where: str) -> np.ndarray:
@@ -80,7 +166,7 @@ def read_record3d(
             names = set(zf.namelist())
             if "metadata" not in names:
                 raise ScanFormatError("not a Record3D capture (no metadata entry)", path)
-            meta = json.loads(zf.read("metadata").decode("utf-8"))
+            meta = json.loads(read_member(zf, "metadata", MAX_METADATA_BYTES, path).decode("utf-8"))
     except zipfile.BadZipFile as exc:
         raise ScanFormatError(f"not a Record3D .r3d file (not a zip archive: {exc})", path) from exc
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -95,6 +181,10 @@ def read_record3d(
         raw_poses = list(meta["poses"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ScanFormatError(f"malformed metadata ({type(exc).__name__}: {exc})", path) from exc
+    if not all(0 < v <= MAX_SIDE for v in (w, h, dw, dh)):
+        raise ScanFormatError(
+            f"image sizes {w}x{h} (colour) and {dw}x{dh} (depth) must be 1-{MAX_SIDE} pixels", path
+        )
     intr = color_intr.scaled(dw, dh) if (dw, dh) != (w, h) else color_intr
     frames = sorted(
         int(n[5:-6]) for n in names if n.startswith("rgbd/") and n.endswith(".depth")
@@ -118,25 +208,24 @@ def read_record3d(
     def load(j: int) -> Frame:
         i = frames[j]
         loc = f"{where}: rgbd/{i}"
+        # every member capped by its declared and its inflated size: a colour JPEG by the
+        # raw size of its image, depth / confidence by their raw size (LZFSE stays close to
+        # it on incompressible data) and then decoded into a buffer of exactly that size
         with zipfile.ZipFile(path) as zf:
-            rgb = decode_rgb(zf.read(f"rgbd/{i}.jpg"), f"{loc}.jpg")
-            depth_raw = _decompress(zf.read(f"rgbd/{i}.depth"), f"{loc}.depth")
-            conf_raw = (
-                _decompress(zf.read(f"rgbd/{i}.conf"), f"{loc}.conf")
+            jpg = read_member(zf, f"rgbd/{i}.jpg", w * h * 3 + _CHUNK, where)
+            depth_z = read_member(zf, f"rgbd/{i}.depth", dw * dh * 4 + _CHUNK, where)
+            conf_z = (
+                read_member(zf, f"rgbd/{i}.conf", dw * dh + _CHUNK, where)
                 if f"rgbd/{i}.conf" in names
                 else None
             )
-        if len(depth_raw) != dw * dh * 4:
-            raise ScanFormatError(
-                f"depth holds {len(depth_raw)} bytes, not {dw}x{dh} float32", f"{loc}.depth"
-            )
+        _check_image_size(jpg, w, h, f"{loc}.jpg")
+        rgb = decode_rgb(jpg, f"{loc}.jpg")
+        depth_raw = _decompress(depth_z, dw * dh * 4, f"{loc}.depth")
         depth = np.frombuffer(depth_raw, dtype="<f4").reshape(dh, dw).astype(np.float32)
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0).astype(np.float32)
-        if conf_raw is not None:
-            if len(conf_raw) != dw * dh:
-                raise ScanFormatError(
-                    f"confidence holds {len(conf_raw)} bytes, not {dw}x{dh}", f"{loc}.conf"
-                )
+        if conf_z is not None:
+            conf_raw = _decompress(conf_z, dw * dh, f"{loc}.conf")
             conf = np.frombuffer(conf_raw, dtype=np.uint8).reshape(dh, dw)
             depth = np.where(conf >= min_confidence, depth, 0.0).astype(np.float32)
         return Frame(j, f"{i:06d}", resize_rgb(rgb, dw, dh), depth, poses[j], intr)
