@@ -150,8 +150,10 @@ def _checksum_ok(block: bytes) -> bool:
         return False
     masked = block[:148] + b" " * 8 + block[156:]
     unsigned = sum(masked)
-    signed = sum(b - 256 if b > 127 else b for b in masked)
-    return stored in (unsigned, signed)
+    if stored == unsigned:
+        return True
+    high = sum(1 for b in masked if b > 127)  # the signed sum: each byte over 127 less 256
+    return stored == unsigned - 256 * high
 
 
 def _pax_records(data: bytes) -> dict[str, bytes]:
@@ -232,8 +234,8 @@ def walk_tar(stream: BinaryIO, max_members: int, max_unpacked: int) -> TarSummar
             size = _tar_number(block[124:136])
         except ValueError:
             raise UploadError("a tar header has an invalid size", slug="corrupt-archive") from None
-        label = _member_label(block, long_name)
         if kind in _LINKS:
+            label = _member_label(block, long_name)
             raise UploadError(f"archive member {label} is a {_LINKS[kind]}", slug="unsafe-archive")
         if kind in _META:
             if size > MAX_TAR_HEADER_BYTES:
@@ -266,6 +268,7 @@ def walk_tar(stream: BinaryIO, max_members: int, max_unpacked: int) -> TarSummar
                 ) from None
             continue
         real = pax_size if pax_size is not None else size
+        label = _member_label(block, long_name) if real or kind not in _REGULAR else ""
         pax_size, long_name = None, None
         is_dir = kind == b"5" or (kind == b"\0" and block[:100].split(b"\0", 1)[0].endswith(b"/"))
         if is_dir:
