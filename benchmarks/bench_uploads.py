@@ -104,6 +104,18 @@ def _huge_metadata(zeros: int) -> Callable[[zipfile.ZipFile], None]:
     return write
 
 
+def _lzfse_zeros(n: int) -> bytes:
+    """An LZFSE stream that decodes to about ``n`` zero bytes: the blocks of 64 MiB of zeros
+    repeated (a stream is blocks up to its ``bvx$`` end marker; compressing 1 GiB at once
+    takes minutes)."""
+    import lzfse
+
+    unit = 64 * _MIB
+    blocks = lzfse.compress(bytes(unit))
+    assert blocks.endswith(b"bvx$")
+    return blocks[:-4] * max(1, n // unit) + b"bvx$"
+
+
 def make_bombs(work: Path, gib: float) -> dict[str, Path]:
     """name -> payload file."""
     import lzfse
@@ -139,7 +151,7 @@ def make_bombs(work: Path, gib: float) -> dict[str, Path]:
             work / "metadata.r3d", _huge_metadata(n), depth
         ),
         ".r3d: LZFSE depth decoding to the size": _r3d(
-            work / "depth.r3d", _meta(), lzfse.compress(bytes(n))
+            work / "depth.r3d", _meta(), _lzfse_zeros(n)
         ),
     }
     return bombs

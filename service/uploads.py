@@ -2,12 +2,16 @@
 
 An upload is streamed to a file in ``<store>/.scans/.incoming-*`` (never held in memory),
 then recognised by its first bytes: a tar (optionally gzip) of a native scan or of a ROS 2 bag
-directory, a ROS 1 ``.bag``, a bare ROS 2 ``.mcap`` file, or a Record3D ``.r3d`` (zip). Archives are unpacked with path
-confinement (no absolute names, no ``..``, only regular files and directories: no symbolic or
-hard links, no devices or FIFOs) and a limit on the unpacked bytes and the member count (a tar
-bomb stops at the limit). Bags and captures are imported to the native format. The result must
-pass ``scan check`` (:func:`topofield.scan.check.check_scan`) to be kept; otherwise, and on any
-error, nothing of the upload is left in the store.
+directory, a ROS 1 ``.bag``, a bare ROS 2 ``.mcap`` file, or a Record3D ``.r3d`` (zip). A tar's headers are walked first
+(:func:`walk_tar`: header sizes, member count, declared bytes, member types), before anything
+is written or ``tarfile`` reads it; then it is unpacked with path confinement (no absolute
+names, no ``..``, only regular files and directories: no symbolic or hard links, no devices or
+FIFOs) and the same limits counted again. An upload may unpack to ``max_unpack_ratio`` times
+its size (at least :data:`UNPACK_FLOOR`), at most ``max_unpacked_bytes`` and the room left
+under the store's quota. Bags and captures are imported to the native format. The result must
+pass ``scan check`` (:func:`topofield.scan.check.check_scan`) to be kept, and only the files of
+the scan are kept; otherwise, and on any error, nothing of the upload is left in the store.
+Error details name the upload, never a server path or an exception's text.
 """
 
 from __future__ import annotations
@@ -108,9 +112,13 @@ def _kind(head: bytes) -> str:
 def _safe_name(name: str) -> PurePosixPath:
     p = PurePosixPath(name)
     if p.is_absolute() or name.startswith(("/", "\\")):
-        raise UploadError(f"archive member {name!r} has an absolute path", slug="unsafe-archive")
+        raise UploadError(
+            f"archive member {name[:100]!r} has an absolute path", slug="unsafe-archive"
+        )
     if any(part == ".." for part in p.parts):
-        raise UploadError(f"archive member {name!r} leaves the archive (..)", slug="unsafe-archive")
+        raise UploadError(
+            f"archive member {name[:100]!r} leaves the archive (..)", slug="unsafe-archive"
+        )
     parts = [x for x in p.parts if x not in ("", ".")]
     return PurePosixPath(*parts) if parts else PurePosixPath(".")
 

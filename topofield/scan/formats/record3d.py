@@ -17,6 +17,14 @@ camera axes, z up): ``pose = W @ pose_arkit @ diag(1, -1, -1, 1)`` with ``W`` ta
 (x, y, z) to our (x, -z, y). Depth readings whose confidence is below ``min_confidence`` count
 as missing; colour is resized to the depth's size and K scaled with it. LZFSE comes from the
 ``lzfse`` package (bindings of Apple's reference implementation).
+
+Every member is bounded before it is used: by its declared size (``ZipInfo.file_size``) and,
+streamed, by what it actually inflates to (``ZipFile.read`` would inflate a member whole);
+``metadata`` at :data:`MAX_METADATA_BYTES`, a colour JPEG at its raw image size (and its
+header must say ``w`` x ``h`` before it is decoded), depth and confidence at their raw frame
+size, then LZFSE-decoded into a buffer of exactly that size (the reference decoder's
+``lzfse_decode_buffer`` stops when the buffer is full; a block's declared raw size does not
+bound what it writes).
 """
 
 from __future__ import annotations
