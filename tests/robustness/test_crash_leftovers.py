@@ -10,6 +10,7 @@ import socket
 from pathlib import Path
 
 import httpx
+import pytest
 
 from tests.robustness.service import STATS, TOKEN, serve_process
 from tests.service.live import free_port, start_server, wait_ready, wait_until
@@ -104,3 +105,58 @@ def test_a_cancelled_synthetic_build_leaves_no_scan(tmp_path: Path) -> None:
     finally:
         server.should_exit = True
         thread.join(30)
+
+
+def test_store_recovery_reaches_every_folder_the_service_writes(tmp_path: Path) -> None:
+    """What kills leave, made by hand: an interrupted swap in ``scans/`` (the old scan aside,
+    the new one missing), a half-written generated scan, an upload's incoming folder, a job
+    record's temporary file. ``recover()`` restores the one and removes the rest; a scene and
+    the files beside them stay."""
+    from topofield.store import SceneStore
+
+    store = tmp_path / "store"
+    made = {
+        "scans/.kitchen.old-job1/scan.json": "old",
+        "scans/.hall.new-abc/scan.json": "half",
+        "scans/office/scan.json": "kept",
+        ".scans/.incoming-0123/upload": "x" * 100,
+        ".scans/scan-1/upload.json": "{}",
+        ".jobs/.0a1b.json.k3j2.tmp": "{",
+        ".jobs/0a1b.json": "{}",
+        "scene/manifest.json": "{}",
+        "scene/.topomap.json.x1.tmp": "kept: inside a scene",
+    }
+    for rel, text in made.items():
+        (store / rel).parent.mkdir(parents=True, exist_ok=True)
+        (store / rel).write_text(text)
+    done = SceneStore(store).recover()
+    assert sorted(done) == sorted(
+        ["scans/.kitchen.old-job1", "scans/.hall.new-abc", ".scans/.incoming-0123",
+         ".jobs/.0a1b.json.k3j2.tmp"]
+    )  # fmt: skip
+    assert (store / "scans/kitchen/scan.json").read_text() == "old"
+    left = sorted(p.relative_to(store).as_posix() for p in store.rglob("*") if p.is_file())
+    assert left == sorted(
+        ["scans/kitchen/scan.json", "scans/office/scan.json", ".scans/scan-1/upload.json",
+         ".jobs/0a1b.json", "scene/manifest.json", "scene/.topomap.json.x1.tmp"]
+    )  # fmt: skip
+
+
+def test_a_failed_synthetic_build_puts_the_previous_scan_back(tmp_path: Path) -> None:
+    from topofield_service.tasks import _kept_on_success
+
+    out = tmp_path / "scans" / "apartment"
+    out.mkdir(parents=True)
+    (out / "scan.json").write_text("previous")
+    with pytest.raises(RuntimeError), _kept_on_success(out, "job1"):
+        assert not out.exists()  # moved aside while the new one is made
+        out.mkdir()
+        (out / "scan.json").write_text("new")
+        raise RuntimeError("the build failed")
+    assert (out / "scan.json").read_text() == "previous"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["apartment"]
+    with _kept_on_success(out, "job2"):
+        out.mkdir()
+        (out / "scan.json").write_text("new")
+    assert (out / "scan.json").read_text() == "new"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["apartment"]

@@ -266,3 +266,56 @@ def test_problem_details_are_short() -> None:
     assert len(problem(422, huge).detail or "") == MAX_DETAIL
     assert len(problem_for(UploadError(huge)).detail or "") == MAX_DETAIL
     assert problem(422, "short").detail == "short"
+
+
+def _pax_record(key: str, value: str) -> bytes:
+    """``"<length> <key>=<value>\\n"``, the length counting itself (POSIX pax)."""
+    tail = f" {key}={value}\n"
+    n = len(tail) + 1
+    while len(str(n)) + len(tail) != n:
+        n = len(str(n)) + len(tail)
+    return f"{n}{tail}".encode()
+
+
+def _walk(data: bytes, max_members: int = 100, max_unpacked: int = 1 << 20) -> None:
+    from topofield_service.uploads import walk_tar
+
+    walk_tar(io.BytesIO(data), max_members, max_unpacked)
+
+
+def test_the_header_walk_follows_pax_sizes_and_refuses_what_tarfile_would_misread() -> None:
+    """A pax ``size`` record is the next member's real size (POSIX pax): a member whose ustar
+    header says 0 bytes but whose pax record says 1 GiB counts as 1 GiB; a global header may
+    not set a size; a directory with data and a sparse file are refused."""
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w", format=tarfile.PAX_FORMAT) as tf:
+        info = tarfile.TarInfo("tiny/a")
+        info.size, info.pax_headers = 3, {"comment": "x" * 200}
+        tf.addfile(info, io.BytesIO(b"abc"))
+    _walk(buf.getvalue())  # a pax header that sets no size: the walk follows it
+
+    def pax(records: dict[str, str], kind: bytes = tarfile.XHDTYPE) -> bytes:
+        body = b"".join(_pax_record(k, v) for k, v in records.items())
+        head = _meta_header(kind, len(body))
+        return head + body + b"\0" * (-len(body) % 512)
+
+    member = tarfile.TarInfo("tiny/b").tobuf(format=tarfile.USTAR_FORMAT)  # says 0 bytes
+    with pytest.raises(UploadError) as err:
+        _walk(pax({"size": str(1 << 30)}) + member + b"\0" * 1024)
+    assert err.value.slug == "unpacked-too-large"
+    with pytest.raises(UploadError) as err:
+        _walk(pax({"size": "7"}, tarfile.XGLTYPE) + member + b"\0" * 1024)
+    assert err.value.slug == "corrupt-archive"
+    with pytest.raises(UploadError) as err:
+        _walk(pax({"GNU.sparse.size": "9"}) + member + b"\0" * 1024)
+    assert err.value.slug == "unsafe-archive"
+    folder = tarfile.TarInfo("tiny/dir")
+    folder.type, folder.size = tarfile.DIRTYPE, 512
+    with pytest.raises(UploadError) as err:
+        _walk(folder.tobuf(format=tarfile.GNU_FORMAT) + b"\0" * 1536)
+    assert err.value.slug == "corrupt-archive"
+    bad = bytearray(member)
+    bad[0:1] = b"X"  # the checksum no longer matches
+    with pytest.raises(UploadError) as err:
+        _walk(bytes(bad) + b"\0" * 1024)
+    assert err.value.slug == "corrupt-archive"
