@@ -57,6 +57,7 @@ from topofield_service.operations import Limits
 from topofield_service.problems import (
     PROBLEM_RESPONSES,
     SERVER_PROBLEM_RESPONSES,
+    hide_paths,
     install_problem_handlers,
     problem,
     problem_for,
@@ -478,6 +479,7 @@ def _check_operation_ids(app: FastAPI) -> None:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The service as an ASGI app (``uvicorn.run(create_app(settings))``)."""
     settings = settings or Settings()
+    hide_paths(store=settings.store_path)  # problem details name no server folder
     app = FastAPI(
         title="TopoField",
         version=topofield.__version__,

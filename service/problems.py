@@ -9,6 +9,7 @@ HTTP handlers and the zenoh bridge both use it, so a client sees the same error 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -39,6 +40,7 @@ __all__ = [
     "install_problem_handlers",
     "problem",
     "problem_for",
+    "hide_paths",
     "problem_response",
     "short_detail",
     "validation_problem",
@@ -121,9 +123,25 @@ MAX_DETAIL = 400
 exception's text can be huge or name server paths; it never goes into a reply whole)."""
 
 
+_HIDDEN: dict[str, str] = {}
+
+
+def hide_paths(**paths: Path) -> None:
+    """Name these server folders in every problem detail by their keyword instead of their
+    path (``hide_paths(store=...)``: ``/srv/data/store/.scans`` reads ``<store>/.scans``)."""
+    for name, path in paths.items():
+        for form in {str(Path(path)), str(Path(path).absolute()), str(Path(path).resolve())}:
+            if len(form) > 1:  # never "/" (or ".")
+                _HIDDEN[form] = f"<{name}>"
+
+
 def short_detail(detail: str) -> str:
-    """``detail`` cut to :data:`MAX_DETAIL` characters (an ellipsis marks the cut)."""
+    """``detail`` with the hidden server paths replaced (:func:`hide_paths`), cut to
+    :data:`MAX_DETAIL` characters (an ellipsis marks the cut)."""
     text = str(detail)
+    for path in sorted(_HIDDEN, key=len, reverse=True):
+        if path in text:
+            text = text.replace(path, _HIDDEN[path])
     return text if len(text) <= MAX_DETAIL else text[: MAX_DETAIL - 1] + "\u2026"
 
 

@@ -268,6 +268,14 @@ def test_problem_details_are_short() -> None:
     assert problem(422, "short").detail == "short"
 
 
+def test_problem_details_name_no_store_path(tmp_path: Path) -> None:
+    from topofield_service.problems import hide_paths
+
+    hide_paths(store=tmp_path / "store")
+    doc = problem(422, f"{tmp_path / 'store'}/.scans/.incoming-1/upload: bad")
+    assert doc.detail == "<store>/.scans/.incoming-1/upload: bad"
+
+
 def _pax_record(key: str, value: str) -> bytes:
     """``"<length> <key>=<value>\\n"``, the length counting itself (POSIX pax)."""
     tail = f" {key}={value}\n"
