@@ -29,6 +29,7 @@ bound what it writes).
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import zipfile
@@ -94,6 +95,7 @@ def read_member(zf: zipfile.ZipFile, name: str, cap: int, where: str | Path) -> 
     return bytes(out)
 
 
+@functools.cache
 def _lzfse_decoder() -> Any:
     """``lzfse_decode_buffer`` of the reference library inside the ``lzfse`` module (its C API,
     lzfse.h: decodes into a buffer of a given size and stops when it is full)."""
