@@ -9,6 +9,7 @@ HTTP handlers and the zenoh bridge both use it, so a client sees the same error 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -39,7 +40,9 @@ __all__ = [
     "install_problem_handlers",
     "problem",
     "problem_for",
+    "hide_paths",
     "problem_response",
+    "short_detail",
     "validation_problem",
 ]
 
@@ -59,6 +62,7 @@ _TITLES = {
     422: "Invalid input",
     500: "Internal error",
     503: "Unavailable",
+    507: "Insufficient storage",
 }
 
 
@@ -114,6 +118,33 @@ class NotFoundError(ServiceError):
     slug = "not-found"
 
 
+MAX_DETAIL = 400
+"""Longest problem ``detail``, characters: a sentence or two that names what is wrong (an
+exception's text can be huge or name server paths; it never goes into a reply whole)."""
+
+
+_HIDDEN: dict[str, str] = {}
+
+
+def hide_paths(**paths: Path) -> None:
+    """Name these server folders in every problem detail by their keyword instead of their
+    path (``hide_paths(store=...)``: ``/srv/data/store/.scans`` reads ``<store>/.scans``)."""
+    for name, path in paths.items():
+        for form in {str(Path(path)), str(Path(path).absolute()), str(Path(path).resolve())}:
+            if len(form) > 1:  # never "/" (or ".")
+                _HIDDEN[form] = f"<{name}>"
+
+
+def short_detail(detail: str) -> str:
+    """``detail`` with the hidden server paths replaced (:func:`hide_paths`), cut to
+    :data:`MAX_DETAIL` characters (an ellipsis marks the cut)."""
+    text = str(detail)
+    for path in sorted(_HIDDEN, key=len, reverse=True):
+        if path in text:
+            text = text.replace(path, _HIDDEN[path])
+    return text if len(text) <= MAX_DETAIL else text[: MAX_DETAIL - 1] + "\u2026"
+
+
 def problem(
     status: int,
     detail: str,
@@ -122,12 +153,12 @@ def problem(
     title: str | None = None,
     **extra: Any,
 ) -> Problem:
-    """A problem document."""
+    """A problem document; its ``detail`` is cut to :data:`MAX_DETAIL` characters."""
     return Problem(
         type=PROBLEM_TYPE + (slug or _TITLES.get(status, "error").lower().replace(" ", "-")),
         title=title or _TITLES.get(status, "Error"),
         status=status,
-        detail=detail,
+        detail=short_detail(detail),
         instance=instance,
         **extra,
     )
