@@ -47,7 +47,8 @@ import struct
 import tempfile
 import weakref
 from collections import defaultdict, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -55,7 +56,7 @@ from typing import Any, Literal
 import numpy as np
 from PIL import Image
 
-from topofield.errors import ScanFormatError
+from topofield.errors import ScanFormatError, TopoFieldError
 from topofield.scan.camera import Intrinsics
 from topofield.scan.formats._common import resize_rgb
 from topofield.scan.frame import Frame
@@ -737,8 +738,38 @@ def _thin(poses: list[np.ndarray], stamps: list[int], cfg: BagImportConfig) -> l
     return keep
 
 
-def _messages(reader: Any, connections: list[Any]) -> Iterable[tuple[Any, int, Any]]:
-    return reader.messages(connections=connections) if connections else ()
+def _messages(reader: Any, connections: list[Any], path: Path) -> Iterator[tuple[Any, int, Any]]:
+    """The messages of ``connections`` in bag order; an error while reading them (a corrupt
+    chunk or record, a failed checksum) is a :class:`ScanFormatError` (see :func:`_bag_data`)."""
+    if not connections:
+        return
+    it = iter(reader.messages(connections=connections))
+    while True:
+        with _bag_data(path):
+            try:
+                item = next(it)
+            except StopIteration:
+                return
+        yield item
+
+
+@contextmanager
+def _bag_data(path: Path) -> Iterator[None]:
+    """Errors while reading or decoding the bag's messages are the bag's fault: one
+    :class:`ScanFormatError` (corrupt or truncated data), not a traceback. A ROS 1 bag has no
+    checksums, so corrupt chunk bytes show only when they break a record or a message; an MCAP
+    chunk's ``uncompressed_crc`` (MCAP spec, Chunk record: CRC-32 of the uncompressed records,
+    0 = not computed) is verified by rosbags' reader as each chunk is read, and its "Chunk
+    checksum mismatch" lands here too."""
+    try:
+        yield
+    except TopoFieldError:
+        raise
+    except Exception as exc:
+        text = " ".join(str(exc).split())[:200] or "no detail"
+        raise ScanFormatError(
+            f"the bag's data is corrupt or truncated ({type(exc).__name__}: {text})", path
+        ) from exc
 
 
 def import_rosbag(
@@ -793,35 +824,36 @@ def import_rosbag(
         depths: list[_Stamped] = []
         info_msg = None
         first = [*tf_conns, *pose_conns, *of(info_t.topic), *of(color_t.topic), *of(depth_t.topic)]
-        for conn, _logtime, raw in _messages(reader, first):
-            cid = conn.id
-            if cid in color_ids:
-                colors.append(_Stamped(_raw_stamp(raw, is2), len(colors), ""))
-            elif cid in depth_ids:
-                frame_id = _raw_frame_id(raw, is2) if not depths else depths[0].frame_id
-                depths.append(_Stamped(_raw_stamp(raw, is2), len(depths), frame_id))
-            elif cid in info_ids:
-                if info_msg is None:
-                    info_msg = reader.deserialize(raw, conn.msgtype)
-            elif conn.msgtype == TF:
-                static = conn.topic.lstrip("/") == "tf_static"
-                for tr in reader.deserialize(raw, conn.msgtype).transforms:
-                    tt, rr = tr.transform.translation, tr.transform.rotation
+        with _bag_data(path):  # a broken record or message: one clear error
+            for conn, _logtime, raw in _messages(reader, first, path):
+                cid = conn.id
+                if cid in color_ids:
+                    colors.append(_Stamped(_raw_stamp(raw, is2), len(colors), ""))
+                elif cid in depth_ids:
+                    frame_id = _raw_frame_id(raw, is2) if not depths else depths[0].frame_id
+                    depths.append(_Stamped(_raw_stamp(raw, is2), len(depths), frame_id))
+                elif cid in info_ids:
+                    if info_msg is None:
+                        info_msg = reader.deserialize(raw, conn.msgtype)
+                elif conn.msgtype == TF:
+                    static = conn.topic.lstrip("/") == "tf_static"
+                    for tr in reader.deserialize(raw, conn.msgtype).transforms:
+                        tt, rr = tr.transform.translation, tr.transform.rotation
+                        tree.add(
+                            tr.header.frame_id, tr.child_frame_id, _stamp(tr.header),
+                            np.array([tt.x, tt.y, tt.z]), np.array([rr.x, rr.y, rr.z, rr.w]), static,
+                        )  # fmt: skip
+                else:  # the pose topic
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    if conn.msgtype == ODOMETRY:
+                        pose, child = msg.pose.pose, msg.child_frame_id
+                    else:
+                        pose, child = msg.pose, cfg.pose_child_frame
+                    pp, oo = pose.position, pose.orientation
                     tree.add(
-                        tr.header.frame_id, tr.child_frame_id, _stamp(tr.header),
-                        np.array([tt.x, tt.y, tt.z]), np.array([rr.x, rr.y, rr.z, rr.w]), static,
+                        msg.header.frame_id, child, _stamp(msg.header),
+                        np.array([pp.x, pp.y, pp.z]), np.array([oo.x, oo.y, oo.z, oo.w]), False,
                     )  # fmt: skip
-            else:  # the pose topic
-                msg = reader.deserialize(raw, conn.msgtype)
-                if conn.msgtype == ODOMETRY:
-                    pose, child = msg.pose.pose, msg.child_frame_id
-                else:
-                    pose, child = msg.pose, cfg.pose_child_frame
-                pp, oo = pose.position, pose.orientation
-                tree.add(
-                    msg.header.frame_id, child, _stamp(msg.header),
-                    np.array([pp.x, pp.y, pp.z]), np.array([oo.x, oo.y, oo.z, oo.w]), False,
-                )  # fmt: skip
         if not colors:
             raise ScanFormatError(f"colour topic {color_t.topic} has no messages", path)
         if not depths:
@@ -891,7 +923,9 @@ def import_rosbag(
 
             bar = tqdm(total=len(kept), desc=f"import {path.name}", unit="frame")
         try:
-            for conn, _logtime, raw in _messages(reader, [*of(color_t.topic), *of(depth_t.topic)]):
+            for conn, _logtime, raw in _messages(
+                reader, [*of(color_t.topic), *of(depth_t.topic)], path
+            ):
                 kind = "color" if conn.id in color_ids else "depth"
                 idx = seen[kind]
                 seen[kind] += 1
@@ -899,7 +933,8 @@ def import_rosbag(
                 if k is None:
                     continue
                 nbytes += len(raw)
-                parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
+                with _bag_data(path):
+                    parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
                 if len(parts[k]) < 2:
                     continue
                 got = parts.pop(k)
@@ -912,9 +947,10 @@ def import_rosbag(
                     return cam
 
                 loc = f"{where}: {conn.topic} message {idx}"
-                done[k] = ros_frame(
-                    k, *got["color"], *got["depth"], camera, kept[k][2], cfg.depth_scale, loc
-                )
+                with _bag_data(path):
+                    done[k] = ros_frame(
+                        k, *got["color"], *got["depth"], camera, kept[k][2], cfg.depth_scale, loc
+                    )
                 while next_out in done:
                     assert writer is not None
                     writer.add(done.pop(next_out))
