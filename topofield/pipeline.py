@@ -52,6 +52,7 @@ __all__ = [
     "Progress",
     "StageRunner",
     "build_scene",
+    "check_before_build",
     "occupancy_from_scan",
 ]
 
@@ -208,6 +209,35 @@ class StageRunner:
 
 
 # --- the stages -----------------------------------------------------------------------------
+
+CHECK_FRAMES = 30
+"""Frames :func:`check_before_build` reads (spread over the scan)."""
+MIN_VALID_DEPTH = 0.2
+"""Below this mean share of pixels with valid depth a scan is not built (the threshold of
+``topofield scan check``'s depth problem)."""
+
+
+def check_before_build(scan: Scan) -> None:
+    """The checks of ``topofield scan check`` (:func:`~topofield.scan.check.check_scan`) that
+    make a build impossible, run before any stage: too little valid depth (all-zero frames,
+    wrong units) or a pose that is not rigid. Raises :class:`~topofield.errors.InputError`
+    with the check's own messages; the check's other findings (pose convention, layout
+    coverage) are logged as warnings, since a build can still run with them."""
+    from topofield.errors import InputError
+    from topofield.scan.camera import is_rigid
+    from topofield.scan.check import check_scan
+
+    if len(scan) == 0:
+        raise InputError(f"scan {scan.name} has no frames")
+    report = check_scan(scan, max_frames=CHECK_FRAMES)
+    rigid = all(is_rigid(p) for p in scan.poses)
+    if report.depth_valid_share < MIN_VALID_DEPTH or not rigid:
+        raise InputError(
+            f"scan {scan.name} cannot be built: {'; '.join(report.problems)} "
+            "(`topofield scan check` reports the same)"
+        )
+    for problem in report.problems:
+        log.warning("scan %s: %s", scan.name, problem)
 
 
 def occupancy_from_scan(
@@ -387,6 +417,7 @@ def build_scene(
     validate_scene_id(scene_id)
     config = config or BuildConfig()
     pool = pool or DEFAULT_POOL
+    check_before_build(scan)
     stages = StageRunner(f"build of {scene_id}", progress)
     from topofield.perception.choice import choose_detector
 
