@@ -47,12 +47,10 @@ def _settings(args: argparse.Namespace, **more: Any) -> Any:
     try:
         return load_settings(**overrides)
     except ValidationError as exc:
-        lines = [
-            f"  {'.'.join(str(x) for x in e['loc']) or 'settings'}: {e['msg']}"
-            for e in exc.errors()
-        ]
-        print("topofield: error: invalid settings (TOPOFIELD_* / flags):", file=sys.stderr)
-        print("\n".join(lines), file=sys.stderr)
+        found = "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        print(f"topofield: error: invalid settings (TOPOFIELD_* / flags): {found}", file=sys.stderr)
         raise SystemExit(2) from None
 
 

@@ -51,8 +51,8 @@ def test_scan_synth_preset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert "4 frames at 48x36" in capsys.readouterr().out
     meta = json.loads((out / "synthetic.json").read_text())
     assert meta["config"]["camera_height"] == 0.3 and meta["config"]["trajectory"] == "glance"
-    with pytest.raises(SystemExit, match="unknown synthetic preset"):
-        main(["scan", "synth", str(tmp_path / "x"), "--preset", "nope"])
+    assert main(["scan", "synth", str(tmp_path / "x"), "--preset", "nope"]) == 2
+    assert "unknown synthetic preset" in capsys.readouterr().err
 
 
 def test_scan_check_catches_world_to_camera_poses(

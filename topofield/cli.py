@@ -32,7 +32,7 @@ def _scan_synth(args: argparse.Namespace) -> int:
     try:
         cfg = SyntheticConfig.preset(args.preset, seed=args.seed, **given)
     except ValueError as exc:
-        raise SystemExit(f"topofield scan synth: {exc}") from exc
+        raise InputError(f"scan synth: {exc}") from exc
     t0 = time.perf_counter()
     out = write_synthetic_scan(Path(args.out), cfg)
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
@@ -406,12 +406,33 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
 DEFAULT_STORE = "store"
 
 
-def _store(args: argparse.Namespace):
+def _store_root(args: argparse.Namespace) -> Path:
+    """The store folder of ``--store`` / ``$TOPOFIELD_STORE_PATH`` / ``./store``; a file there
+    is an error (before any work)."""
     import os
 
+    root = Path(args.store or os.environ.get("TOPOFIELD_STORE_PATH", DEFAULT_STORE))
+    if root.exists() and not root.is_dir():
+        raise InputError(f"store {root} is a file, not a folder of scenes (--store)")
+    return root
+
+
+def _store(args: argparse.Namespace, create: bool = False):
+    """The scene store. Only a command that writes a scene (``create``: build) makes the
+    folder; the others refuse a store that is not there, so a mistyped path says so instead of
+    leaving an empty store behind."""
     from topofield.store import SceneStore
 
-    return SceneStore(args.store or os.environ.get("TOPOFIELD_STORE_PATH", DEFAULT_STORE))
+    root = _store_root(args)
+    if not create and not root.is_dir():
+        raise InputError(
+            f"store {root} does not exist (--store, $TOPOFIELD_STORE_PATH; "
+            "`topofield build` makes one)"
+        )
+    try:
+        return SceneStore(root)
+    except OSError as exc:
+        raise InputError(f"store {root} cannot be used: {exc.strerror or exc}") from exc
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -425,6 +446,7 @@ def _build(args: argparse.Namespace) -> int:
     from topofield.topomap.validators import ValidatorConfig
 
     logging.basicConfig(level=logging.WARNING)
+    _store_root(args)  # a --store that is a file fails before the scan is read
     options: dict[str, object] = {"intrinsics": args.intrinsics} if args.intrinsics else {}
     options.update(_bag_options(args))
     source = args.regions if args.regions in ("auto", "scan") else "default"
@@ -455,7 +477,7 @@ def _build(args: argparse.Namespace) -> int:
         bar.update(int(frac * 100) - bar.n)
         return True
 
-    res = build_scene(scan, args.scene_id, _store(args), config, progress=progress)
+    res = build_scene(scan, args.scene_id, _store(args, create=True), config, progress=progress)
     bar.close()
     ev = res.metrics.get("evaluation", {})
     print(
@@ -542,9 +564,12 @@ def _update(args: argparse.Namespace) -> int:
 
 
 def _parse_xyz(values: list[str]) -> list[list[float]]:
-    nums = [float(v) for v in values]
-    if len(nums) % 3:
-        raise SystemExit("topofield: error: give points as X Y Z triples")
+    try:
+        nums = [float(v) for v in values]
+    except ValueError as exc:
+        raise InputError(f"give points as X Y Z numbers ({exc})") from None
+    if len(nums) % 3 or not nums:
+        raise InputError(f"give points as X Y Z triples ({len(nums)} numbers given)")
     return [nums[i : i + 3] for i in range(0, len(nums), 3)]
 
 
@@ -552,10 +577,12 @@ def _query(args: argparse.Namespace) -> int:
     from topofield.io import read_rgb
     from topofield.scene import Scene
 
+    pts = _parse_xyz(args.args) if args.kind == "region" else []
+    if args.kind != "region" and len(args.args) != 1:
+        raise InputError(f"query {args.kind} takes one argument, got {len(args.args)}")
     scene = Scene.load(_store(args), args.scene_id)
     q = scene.query
     if args.kind == "region":
-        pts = _parse_xyz(args.args)
         pred = q.regions(pts)
         rows = [
             {
@@ -573,8 +600,6 @@ def _query(args: argparse.Namespace) -> int:
             for r in rows:
                 print(f"{r['point']}: {r['region']}")
         return 0
-    if len(args.args) != 1:
-        raise SystemExit(f"topofield: error: query {args.kind} takes one argument")
     if args.kind == "text":
         loc = q.localize_text(args.args[0], with_heatmap=bool(args.png))
     else:
@@ -608,7 +633,7 @@ def _map(args: argparse.Namespace) -> int:
 
     scene = Scene.load(_store(args), args.scene_id)
     if scene.topomap is None:
-        raise SystemExit(f"topofield: error: scene {args.scene_id} has no map")
+        raise InputError(f"scene {args.scene_id} has no map")
     if args.png:
         render_topomap(
             scene.topomap, args.png, scene.occupancy, title=f"{args.scene_id}: topometric map"
@@ -654,7 +679,7 @@ def _plan(args: argparse.Namespace) -> int:
     scene = Scene.load(_store(args), args.scene_id)
     goal = _parse_place(args.to)
     if isinstance(goal, tuple):
-        raise SystemExit("topofield: error: --to takes a vertex id or a text, not a position")
+        raise InputError("--to takes a vertex id or a text, not a position")
     try:
         result = scene.planner().plan(_parse_place(args.start), goal)
     except PlanningError as exc:
@@ -809,6 +834,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    """An error as one line (a multi-line message is joined with "; ")."""
+    text = str(exc) or type(exc).__name__
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from topofield.runtime import configure_threads
 
@@ -817,7 +848,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except TopoFieldError as exc:
-        print(f"topofield: error: {exc}", file=sys.stderr)
+        print(f"topofield: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path given on the command line: missing, a folder, no access
+        print(f"topofield: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("topofield: interrupted", file=sys.stderr)

@@ -162,7 +162,11 @@ def _decode(data: bytes, where: str | Path) -> Image.Image:
         img.load()
     except Image.DecompressionBombError as exc:
         raise ScanFormatError(f"image too large ({exc})", where) from exc
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+    except UnidentifiedImageError:  # PIL's message names its BytesIO, not the input
+        raise ScanFormatError(
+            "cannot decode image (not an image format PIL reads: PNG, JPEG, ...)", where
+        ) from None
+    except (OSError, SyntaxError, ValueError) as exc:
         raise ScanFormatError(f"cannot decode image ({exc})", where) from exc
     return img
 
