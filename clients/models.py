@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
+from annotated_types import Ge, Le
 from pydantic import (
     BaseModel,
     BeforeValidator,
@@ -24,7 +25,6 @@ from pydantic import (
     Field,
     Strict,
     StrictBool,
-    StrictInt,
     StrictStr,
     model_validator,
 )
@@ -93,6 +93,20 @@ __all__ = [
 
 SCENE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
 """Scene ids: 1-64 letters, digits, ``_``, ``-`` or ``.``, starting with a letter or digit."""
+
+
+def _json_integer(value: Any) -> Any:
+    """JSON Schema's ``integer`` is any number with a zero fractional part (2020-12 §6.1.1):
+    ``8.0`` is one, so it is taken as ``8``; ``8.5``, ``"8"`` and ``true`` stay refused."""
+    if isinstance(value, float) and value.is_integer() and abs(value) < 2**63:
+        return int(value)
+    return value
+
+
+StrictInt = Annotated[int, BeforeValidator(_json_integer), Strict()]
+"""An integer on the wire: a JSON integer (or an integral float, as JSON Schema counts it);
+never a string or a boolean."""
+
 
 SceneId = Annotated[str, Field(pattern=SCENE_ID_PATTERN, examples=["apartment"])]
 MAX_COORD = 1e6
@@ -471,6 +485,19 @@ class ObjectResult(_Out):
 
 
 # --- localization ---------------------------------------------------------------------------
+BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=|[A-Za-z0-9+/]{4})$"
+"""Standard base64 (RFC 4648 §4, padded, no line breaks), at least one quantum: what the
+service decodes (``base64.b64decode(validate=True)``)."""
+Base64 = Annotated[
+    str,
+    Field(min_length=4, pattern=BASE64_PATTERN, json_schema_extra={"contentEncoding": "base64"}),
+]
+VertexIdIn = Annotated[int, Strict(), Ge(0), Le(2**31 - 1), BeforeValidator(_json_integer)]
+"""A vertex id in a request (ids are >= 0)."""
+PlaceText = Annotated[StrictStr, Field(min_length=1, max_length=1000, pattern=r"\S")]
+"""A place named in words ("sink in the kitchen"): not blank, at most 1000 characters."""
+
+
 class LocalizeRequest(_Wire):
     """Where in the scene is this text, or this view? Give exactly one of ``text`` and
     ``image_base64`` (a PNG or JPEG)."""
@@ -481,7 +508,7 @@ class LocalizeRequest(_Wire):
     )
 
     text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
-    image_base64: str | None = None
+    image_base64: Base64 | None = None
     top_k: StrictInt | None = Field(None, ge=1, le=10_000)
     """Best points kept (default: the scene's, 256)."""
     heatmap: StrictBool = False
@@ -542,8 +569,8 @@ class PlanRequest(_Wire):
     """Plan a route. ``start``: a position (x, y[, z]) in metres, a vertex id or a text;
     ``goal``: a vertex id or a text ("sink in the kitchen")."""
 
-    start: Point2or3 | StrictInt | StrictStr = Field(examples=[[1.0, 1.0, 1.0]])
-    goal: StrictInt | StrictStr = Field(examples=["kitchen"])
+    start: Point2or3 | VertexIdIn | PlaceText = Field(examples=[[1.0, 1.0, 1.0]])
+    goal: VertexIdIn | PlaceText = Field(examples=["kitchen"])
 
     @model_validator(mode="after")
     def _check(self) -> PlanRequest:
@@ -693,15 +720,15 @@ class FrameIn(_Wire):
     """One posed RGB-D frame."""
 
     name: str | None = Field(None, max_length=64)
-    rgb_base64: str = Field(min_length=1)
+    rgb_base64: Base64
     """PNG or JPEG colour image."""
-    depth_base64: str = Field(min_length=1)
+    depth_base64: Base64
     """uint16 PNG depth; metres = value / ``depth_scale``, 0 = missing."""
     depth_scale: StrictNumber = Field(1000.0, gt=0)
     pose: list[Coord] = Field(min_length=16, max_length=16)
     """4x4 camera-to-world, row-major, OpenCV camera axes (x right, y down, z forward)."""
     intrinsics: IntrinsicsIn
-    instances_base64: str | None = None
+    instances_base64: Base64 | None = None
     """Optional uint16 PNG of instance ids per pixel (0 = none), labelled by
     ``FramesUpdate.instance_labels`` (what the annotations detector needs)."""
 
@@ -865,6 +892,10 @@ Near = Annotated[_Xyz | None, BeforeValidator(_xyz)]
 EdgeTypeName = Literal["object_object", "object_region", "region_region", "region_entrance"]
 
 
+CURSOR_PATTERN = r"^[A-Za-z0-9_-]+$"
+"""Cursors are unpadded base64url (RFC 4648 §5)."""
+
+
 class VertexQuery(_Wire):
     """Filters of ``GET .../topomap/vertices`` (every given filter must hold)."""
 
@@ -879,14 +910,18 @@ class VertexQuery(_Wire):
     near: Near = None
     """(x, y, z), metres (``near=x,y,z`` in a query string): nearest first (distance to the
     vertex box)."""
-    radius: float | None = Field(None, ge=0.0, le=MAX_COORD)
-    """With ``near``: within this distance, metres."""
-    k: int | None = Field(None, ge=1, le=1000)
-    """With ``near``: the k nearest."""
+    radius: float | None = Field(
+        None, ge=0.0, le=MAX_COORD, description="Only with `near` (422 without it): within "
+        "this distance of it, metres.",
+    )  # fmt: skip
+    k: int | None = Field(
+        None, ge=1, le=1000, description="Only with `near` (422 without it): the k nearest."
+    )
     min_confidence: float | None = Field(None, ge=0.0, le=1.0)
     limit: int = Field(100, ge=1, le=1000)
-    cursor: str | None = Field(None, max_length=400)
-    """``next_cursor`` of the previous page (bound to its revision and filters)."""
+    cursor: str | None = Field(None, max_length=400, pattern=CURSOR_PATTERN)
+    """``next_cursor`` of the previous page (bound to its revision and filters): one the
+    service did not issue is 404, one of an older revision or of other filters 409."""
 
 
 class VertexHitPublic(VertexPublic):
@@ -920,7 +955,8 @@ class EdgeQuery(_Wire):
     """Either endpoint."""
     relationship: str | None = Field(None, min_length=1, max_length=200)
     limit: int = Field(100, ge=1, le=1000)
-    cursor: str | None = Field(None, max_length=400)
+    cursor: str | None = Field(None, max_length=400, pattern=CURSOR_PATTERN)
+    """As the vertices' ``cursor`` (404 / 409 when it does not continue this listing)."""
 
 
 class EdgePage(_Out):
@@ -932,11 +968,15 @@ class EdgePage(_Out):
     revision: int
 
 
+MAX_NEIGHBOR_DEPTH = 5
+"""The most hops a neighbourhood query may ask for (``topofield.topomap.retrieval.MAX_DEPTH``)."""
+
+
 class NeighborsQuery(_Wire):
     """``GET .../topomap/vertices/{vid}/neighbors``."""
 
-    depth: int = Field(1, ge=0)
-    """Hops (at most the service's limit, 5)."""
+    depth: int = Field(1, ge=0, le=MAX_NEIGHBOR_DEPTH)
+    """Hops, at most 5 (the service's limit)."""
     edge_type: list[EdgeTypeName] | None = None
     """Only through edges of these types."""
 

@@ -52,6 +52,7 @@ from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, Stat
 from topofield_service.events import EventHub
 from topofield_service.jobs import JobManager
 from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
+from topofield_service.methods import MethodsMiddleware
 from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics
 from topofield_service.operations import Limits
 from topofield_service.problems import (
@@ -502,6 +503,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         overrides={"/v1/scans": settings.max_upload_bytes},
     )
     app.add_middleware(ServerTimingMiddleware)
+    app.add_middleware(MethodsMiddleware, routes=app.router)  # 405 with every Allow; HEAD
     if settings.cors_allow_origins:  # off unless configured
         from starlette.middleware.cors import CORSMiddleware
 

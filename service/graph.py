@@ -39,7 +39,7 @@ from topofield_client.models import (
     VertexPublic,
     VertexQuery,
 )
-from topofield_service.problems import NotFoundError
+from topofield_service.problems import BusyError, NotFoundError
 
 __all__ = [
     "KEPT_REVISIONS",
@@ -77,17 +77,33 @@ def _current(scene: Scene) -> tuple[int, TopoMap]:
 def _map_for(scene: Scene, cursor: str | None) -> tuple[int, TopoMap]:
     """The revision and map a listing reads: the current one, or the one its cursor is of."""
     rev, tm = _current(scene)
-    crev = rt.cursor_revision(cursor)
+    try:
+        crev = rt.cursor_revision(cursor)
+    except InputError as exc:  # a token we never issued names no page: 404
+        raise NotFoundError(str(exc), slug="no-such-page") from None
     if crev is None or crev == rev:
         return rev, tm
     with _LOCK:
         old = _SNAPSHOTS.get((scene.scene_id, str(scene.manifest.created)), {}).get(crev)
-    if old is None:
-        raise InputError(
+    if old is None:  # a page of a map revision no longer held: the state moved on (409)
+        raise BusyError(
             f"the cursor is from revision {crev}, which this service no longer holds (the map "
-            f"is at revision {rev}): start again without a cursor"
+            f"is at revision {rev}): start again without a cursor",
+            slug="cursor-expired",
         )
     return crev, old
+
+
+def _page(items: Any, limit: int, cursor: str | None, rev: int, key: str) -> rt.Page:
+    """:func:`rt.paginate`, with a cursor of another listing a conflict (409): the request is
+    well formed, the page it continues belongs to other filters."""
+    if cursor is not None and rt.decode_cursor(cursor)[2] != key:
+        raise BusyError(
+            "the cursor belongs to a query with other filters: repeat that query's filters, "
+            "or start again without a cursor",
+            slug="cursor-mismatch",
+        )
+    return rt.paginate(items, limit, cursor, rev, key)
 
 
 def _embed(scene: Scene) -> rt.Embed:
@@ -122,6 +138,11 @@ def find_vertices(scene: Scene, q: VertexQuery) -> VertexPage:
     region: int | str | None = q.region
     if isinstance(region, str) and region.strip().isdigit():
         region = int(region)
+    if region is not None:
+        try:
+            rt.resolve_region(tm, region)
+        except InputError as exc:  # no region of that id or name: 404, like a missing vertex
+            raise NotFoundError(str(exc), slug="no-such-region") from None
     flt = rt.VertexFilter(
         node_type=q.node_type,
         class_name=q.class_name,
@@ -136,7 +157,7 @@ def find_vertices(scene: Scene, q: VertexQuery) -> VertexPage:
     flt.check()
     embed = _embed(scene) if q.class_name is not None and q.class_match == "similar" else None
     hits = rt.find_vertices(tm, flt, embed)
-    page = rt.paginate(hits, q.limit, q.cursor, rev, flt.key())
+    page = _page(hits, q.limit, q.cursor, rev, flt.key())
     return VertexPage(
         vertices=[
             VertexHitPublic.model_validate(
@@ -155,7 +176,7 @@ def find_edges(scene: Scene, q: EdgeQuery) -> EdgePage:
     rev, tm = _map_for(scene, q.cursor)
     edges = rt.find_edges(tm, q.edge_type, q.start, q.end, q.relationship, q.vertex)
     key = rt._fingerprint([q.edge_type, q.start, q.end, q.relationship, q.vertex])
-    page = rt.paginate(edges, q.limit, q.cursor, rev, key)
+    page = _page(edges, q.limit, q.cursor, rev, key)
     return EdgePage(
         edges=[_edge(e) for e in page.items],
         next_cursor=page.next_cursor,
@@ -183,11 +204,17 @@ def neighbors(scene: Scene, vertex_id: int, q: NeighborsQuery) -> NeighborsResul
 
 
 def region_contents(scene: Scene, region_id: int) -> RegionContentsPublic:
-    """A region with its objects, entrances and adjacent regions (404: no such vertex; 422:
+    """A region with its objects, entrances and adjacent regions (404: no such vertex, or
     not a region)."""
     rev, tm = _current(scene)
-    if region_id not in tm:
-        raise NotFoundError(f"no vertex {region_id} in the map of {scene.scene_id}")
+    if region_id not in tm or tm.vertex(region_id).node_type != "region":
+        # the path names a region: an object or entrance vertex is no such resource (404)
+        kind = (
+            f"vertex {region_id} is a {tm.vertex(region_id).node_type}"
+            if region_id in tm
+            else (f"no vertex {region_id}")
+        )
+        raise NotFoundError(f"no region {region_id} in the map of {scene.scene_id} ({kind})")
     c = rt.region_contents(tm, region_id)
 
     def pub(vs: list[Vertex]) -> list[VertexPublic]:
@@ -237,8 +264,12 @@ def topomap_changes(scene: Scene, since: int) -> TopoMapChanges:
         bundle, rev, tm = scene.bundle, scene.revision, scene.topomap
     if tm is None:
         raise NotFoundError(f"scene {scene.scene_id} has no topometric map", slug="no-topomap")
-    if since > rev:
-        raise InputError(f"since {since} is after the scene's revision {rev}")
+    if since > rev:  # a copy newer than the map (e.g. of a scene since rebuilt): 409
+        raise BusyError(
+            f"since {since} is after the scene's revision {rev}: fetch the map again",
+            slug="revision-ahead",
+            revision=rev,
+        )
     if since == rev:
         return TopoMapChanges(since=since, revision=rev)
     records = read_changes(bundle)

@@ -38,13 +38,29 @@ async def read_job(job_id: JobIdPath, state: StateDep) -> JobPublic:
     return job.public()
 
 
-@router.delete("/{job_id}", status_code=202, dependencies=[WriteAuth])
+@router.delete(
+    "/{job_id}",
+    status_code=202,
+    dependencies=[WriteAuth],
+    responses={
+        409: {
+            "description": "The job has finished already (succeeded, failed or cancelled): "
+            "nothing to cancel; the problem's ``state`` is its final state",
+            "content": PROBLEM_RESPONSES[409]["content"],
+        }
+    },
+)
 async def cancel_job(job_id: JobIdPath, state: StateDep) -> JobPublic:
     """Cancel a job: a queued one at once, a running one at its next progress report (the job
-    then reads ``cancelled``). 409 when it has finished already."""
-    job = state.jobs.cancel(job_id)
-    if job is None:
+    then reads ``cancelled``). 409 when it has finished already, also when a cancel asked
+    before ended it (a repeated DELETE says so rather than 202 again)."""
+    found = state.jobs.get(job_id)
+    if found is None:
         raise NotFoundError(f"no job {job_id}", slug="job-not-found")
-    if not job.active and not job.cancel_requested:
-        raise BusyError(f"job {job_id} has finished ({job.state})", slug="job-finished")
+    if not found.active:
+        raise BusyError(
+            f"job {job_id} has finished ({found.state})", slug="job-finished", state=found.state
+        )
+    job = state.jobs.cancel(job_id)
+    assert job is not None  # jobs are pruned only when finished
     return job.public()

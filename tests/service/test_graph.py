@@ -23,7 +23,7 @@ from topofield.store import write_topomap
 from topofield.topomap import TopoMap
 from topofield.topomap.retrieval import encode_cursor
 from topofield_client import TopoFieldClient
-from topofield_client.errors import InvalidInputError
+from topofield_client.errors import InvalidInputError, NotFoundError
 from topofield_client.models import TopoMapChanges, apply_changes
 
 BASE = "/v1/scenes/small"
@@ -95,20 +95,28 @@ def test_bad_filters_are_422(http: httpx.Client, topomap_doc: dict[str, Any]) ->
     cases: list[tuple[dict[str, Any], str]] = [
         ({"colour": "red"}, "colour"),
         ({"node_type": "room"}, "node_type"),
-        ({"region": "ballroom"}, "matches no region"),
         ({"k": 3}, "need near"),
         ({"near": "1,2"}, "near"),
-        ({"cursor": encode_cursor(999, 3, "x")}, "revision 999"),
-        ({"cursor": "garbage!"}, "not a cursor"),
+        ({"cursor": "garbage!"}, "cursor"),
     ]
     for params, words in cases:
         r = http.get(url, params=params)
         assert r.status_code == 422, (params, r.text)
         assert r.headers["content-type"].startswith("application/problem+json")
         assert words in r.json()["detail"], (params, r.json()["detail"])
+    # schema-valid but impossible: a documented 404 / 409 (issue 24 item 13)
+    for params, status, words in (
+        ({"region": "ballroom"}, 404, "matches no region"),
+        ({"cursor": "Z2FyYmFnZQ"}, 404, "not a cursor"),
+        ({"cursor": encode_cursor(999, 3, "x")}, 409, "revision 999"),
+    ):
+        r = http.get(url, params=params)
+        assert r.status_code == status, (params, r.text)
+        assert r.headers["content-type"].startswith("application/problem+json")
+        assert words in r.json()["detail"], (params, r.json()["detail"])
     first = http.get(url, params={"limit": 2}).json()
     r = http.get(url, params={"limit": 2, "node_type": "object", "cursor": first["next_cursor"]})
-    assert r.status_code == 422 and "other filters" in r.json()["detail"]
+    assert r.status_code == 409 and "other filters" in r.json()["detail"]
     vid = topomap_doc["vertices"][0]["id"]
     r = http.get(f"{BASE}/topomap/vertices/{vid}/neighbors", params={"depth": 6})
     assert r.status_code == 422 and "depth" in r.json()["detail"]
@@ -173,7 +181,7 @@ def test_edges_and_region_contents(http: httpx.Client, topomap_doc: dict[str, An
         assert {x["id"] for x in c["entrances"]} == doors
         assert all(by_id[a["id"]]["node_type"] == "region" for a in c["adjacent"])
     obj = next(v for v in topomap_doc["vertices"] if v["node_type"] == "object")
-    assert http.get(f"{BASE}/regions/{obj['id']}/contents").status_code == 422
+    assert http.get(f"{BASE}/regions/{obj['id']}/contents").status_code == 404
 
 
 def test_search_names_the_object(http: httpx.Client, topomap_doc: dict[str, Any]) -> None:
@@ -267,7 +275,7 @@ def test_changes_replay_onto_an_old_copy(http: httpx.Client, live: Live, mut: st
     too_old = http.get(f"{base}/topomap/changes", params={"since": 0}).json()
     assert too_old["too_old"] and "fetch the whole map" in too_old["detail"]
     r = http.get(f"{base}/topomap/changes", params={"since": changes.revision + 5})
-    assert r.status_code == 422
+    assert r.status_code == 409
 
 
 # --- the same over zenoh, and the typed HTTP client ------------------------------------------
@@ -301,7 +309,7 @@ def test_zenoh_graph_queryables_answer_as_rest(
     )
     rev = http.get(BASE).json()["revision"]
     assert zclient.changes("small", rev).changes == []
-    with pytest.raises(InvalidInputError, match="matches no region"):
+    with pytest.raises(NotFoundError, match="matches no region"):
         zclient.vertices("small", region="ballroom")
     with pytest.raises(InvalidInputError, match="depth"):
         zclient.neighbors("small", obj["id"], depth=9)
@@ -340,7 +348,7 @@ def test_typed_http_client(live: Live, topomap_doc: dict[str, Any]) -> None:
         region = next(v for v in topomap_doc["vertices"] if v["node_type"] == "region")
         assert tf.region_contents("small", region["id"]).region.id == region["id"]
         assert tf.changes("small", tf.get_scene("small").revision).too_old is False
-        with pytest.raises(InvalidInputError, match="matches no region"):
+        with pytest.raises(NotFoundError, match="matches no region"):
             tf.vertices("small", region="ballroom")
 
 
