@@ -197,6 +197,12 @@ class SyntheticSpec(_Wire):
     height: StrictInt = Field(240, ge=8, le=2048)
 
 
+ScanFormatName = Literal[
+    "auto", "native", "replica", "scannet", "matterport3d", "rosbag", "record3d"
+]
+"""The scan readers of ``topofield.scan.formats.FORMATS`` (and ``auto``)."""
+
+
 class BuildOptions(_Wire):
     """How to build a scene."""
 
@@ -210,8 +216,8 @@ class BuildOptions(_Wire):
     """Measure the metrics the scan's ground truth supports (stored in the manifest)."""
     validator: Literal["prior", "llm"] = "prior"
     """Edge validator: the offline prior, or the LLM the service is configured with."""
-    scan_format: str = Field("auto", pattern=r"^[a-z0-9_-]{1,32}$")
-    """Reader of a server-side scan: ``auto``, ``native``, ``replica``, ``scannet``, ..."""
+    scan_format: ScanFormatName = "auto"
+    """Reader of a server-side scan (``auto``: detected from its files)."""
     regions: Literal["default", "scan", "auto"] = "default"
     """Where the regions come from: ``default`` the scan's layout when it has one, else
     proposed from its depth; ``scan`` the scan's (an error without one); ``auto`` proposed
@@ -233,7 +239,7 @@ class SceneCreate(_Wire):
     )
 
     scene_id: SceneId
-    scan_path: str | None = Field(None, min_length=1, max_length=4096)
+    scan_path: str | None = Field(None, min_length=1, max_length=4096, pattern=r"^[^\x00]+$")
     """A scan directory on the server, inside its allowed scan root."""
     synthetic: SyntheticSpec | None = None
     """Generate a synthetic apartment instead of reading a scan."""
@@ -494,7 +500,10 @@ Base64 = Annotated[
 ]
 VertexIdIn = Annotated[int, Strict(), Ge(0), Le(2**31 - 1), BeforeValidator(_json_integer)]
 """A vertex id in a request (ids are >= 0)."""
-PlaceText = Annotated[StrictStr, Field(min_length=1, max_length=1000, pattern=r"\S")]
+WORDS_PATTERN = r"[^\s\x1c-\x1f]"
+"""Some character that is not blank: Python's ``str.split`` also splits at the information
+separators U+001C-U+001F, which are not Unicode White_Space (the regex class s)."""
+PlaceText = Annotated[StrictStr, Field(min_length=1, max_length=1000, pattern=WORDS_PATTERN)]
 """A place named in words ("sink in the kitchen"): not blank, at most 1000 characters."""
 
 
@@ -737,7 +746,9 @@ class FramesUpdate(_Wire):
     """New frames to fold into the scene's map (paper: "Updating"), as a job."""
 
     frames: list[FrameIn] = Field(min_length=1, max_length=256)
-    instance_labels: dict[str, str] = Field(default_factory=dict)
+    instance_labels: dict[Annotated[str, Field(pattern=r"^[0-9]{1,9}$")], str] = Field(
+        default_factory=dict, json_schema_extra={"additionalProperties": False}
+    )
     """Instance id (as a string) -> object class, for the frames' instance masks."""
 
 
@@ -1012,9 +1023,12 @@ class RegionContentsPublic(_Out):
 class GraphSearch(_Wire):
     """``POST .../topomap/search``: vertices ranked for a text."""
 
-    text: str = Field(min_length=1, max_length=1000, examples=["chair in the kitchen"])
+    text: str = Field(
+        min_length=1, max_length=1000, pattern=WORDS_PATTERN, examples=["chair in the kitchen"]
+    )
+    """Words (not blank)."""
     node_type: NodeTypeName | None = None
-    near: Near = None
+    near: Point | None = None
     """(x, y, z): breaks ties between equally good matches by distance, metres."""
     limit: int = Field(10, ge=1, le=1000)
 

@@ -95,9 +95,13 @@ def _scan_path(state: ServiceState, raw: str) -> Path:
         path = path.resolve()  # follows symlinks: one pointing outside the root is outside
         inside = path.is_relative_to(root)
         is_dir = inside and path.is_dir()
-    except (ValueError, OSError):  # NUL bytes, names too long, ... (no server paths echoed)
+    except ValueError:  # NUL bytes (the schema's pattern says so; no server paths echoed)
         raise ServiceError(
             f"scan path {raw!r} is not a usable path", status=422, slug="invalid-input"
+        ) from None
+    except OSError:  # a name too long, ...: no scan can be there (as below, 404)
+        raise ServiceError(
+            f"no scan directory at scan path {raw[:200]!r}", status=404, slug="scan-not-found"
         ) from None
     if not inside:
         raise ServiceError(
@@ -105,9 +109,9 @@ def _scan_path(state: ServiceState, raw: str) -> Path:
             status=403,
             slug="scan-path-forbidden",
         )
-    if not is_dir:
+    if not is_dir:  # well formed, but there is no such scan: 404, like an unknown scan_id
         raise ServiceError(
-            f"scan path {raw!r} is not a directory", status=422, slug="invalid-input"
+            f"no scan directory at scan path {raw[:200]!r}", status=404, slug="scan-not-found"
         )
     return path
 

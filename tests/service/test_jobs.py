@@ -133,7 +133,7 @@ def test_create_from_a_scan_path(http: httpx.Client, live: Live, tmp_path: Path)
     sneaky = str(live.root / ".." / tmp_path.name)
     assert_problem(http.post("/v1/scenes", json={"scene_id": "x1", "scan_path": sneaky}), 403)
     missing = http.post("/v1/scenes", json={"scene_id": "x1", "scan_path": "no/such/scan"})
-    assert_problem(missing, 422)
+    assert_problem(missing, 404)  # no such scan (issue 24 item 13: not a 422)
     for body in (
         {"scene_id": "x1"},
         {"scene_id": "x1", "scan_path": "a", "synthetic": TINY},
