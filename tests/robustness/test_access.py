@@ -247,11 +247,11 @@ SCAN_PATHS = {
     "link-out": 403,
     "link-out/../link-out": 403,
     "/etc": 403,
-    "%2e%2e/outside/scan": 422,  # not decoded: no such folder in the root
-    "ok\x00/x": 422,
-    "x" * 300: 422,
-    ("y" * 200 + "/") * 30: 422,
-    "no/such/scan": 422,
+    "%2e%2e/outside/scan": 404,  # not decoded: no such folder in the root
+    "ok\x00/x": 422,  # the schema's pattern: no NUL
+    "x" * 300: 404,  # a name too long: no scan can be there
+    ("y" * 200 + "/") * 30: 422,  # longer than the schema's 4096
+    "no/such/scan": 404,
     "ok": 202,
     "link-in": 202,  # a symlink that stays inside is fine
 }
