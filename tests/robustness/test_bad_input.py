@@ -279,7 +279,11 @@ def test_frames_endpoint_refuses_bad_images(
         body = {"frames": [frame, bad[kind]], "instance_labels": labels}
         r = rhttp.post(f"/v1/scenes/{SCENE}/frames", json=body, headers=auth)
         problem = assert_problem(r, 422)
-        assert "frames[1]" in problem["detail"], (kind, problem["detail"])
+        # the second frame is named: by the service's own check, or by the schema's (base64)
+        assert "frames[1]" in problem["detail"] or "frames.1." in problem["detail"], (
+            kind,
+            problem["detail"],
+        )
         STATS["bad frames (HTTP 422)"] += 1
     assert _snapshot(robust) == before  # no job, no new revision, the map file untouched
     assert rhttp.get(f"/v1/scenes/{SCENE}").json()["revision"] == revision
