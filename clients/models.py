@@ -17,7 +17,6 @@ from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from annotated_types import Ge, Le
 from pydantic import (
     BaseModel,
     BeforeValidator,
@@ -498,7 +497,7 @@ Base64 = Annotated[
     str,
     Field(min_length=4, pattern=BASE64_PATTERN, json_schema_extra={"contentEncoding": "base64"}),
 ]
-VertexIdIn = Annotated[int, Strict(), Ge(0), Le(2**31 - 1), BeforeValidator(_json_integer)]
+VertexIdIn = Annotated[int, Strict(), Field(ge=0, le=2**31 - 1), BeforeValidator(_json_integer)]
 """A vertex id in a request (ids are >= 0)."""
 WORDS_PATTERN = r"[^\s\x1c-\x1f]"
 """Some character that is not blank: Python's ``str.split`` also splits at the information
