@@ -47,11 +47,13 @@ from topofield_client.models import (
     TopoMapPublic,
     WireError,
 )
+from topofield_service.auth import AuthMiddleware
 from topofield_service.dashboard import install_dashboard
 from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, StateDep
 from topofield_service.events import EventHub
 from topofield_service.jobs import JobManager
 from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
+from topofield_service.methods import MethodsMiddleware
 from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics
 from topofield_service.operations import Limits
 from topofield_service.problems import (
@@ -506,8 +508,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         overrides={"/v1/scans": settings.max_upload_bytes},
     )
     app.add_middleware(ServerTimingMiddleware)
-    from topofield_service.auth import AuthMiddleware  # the token before the body (and 413)
-
+    app.add_middleware(MethodsMiddleware, routes=app.router)  # 405 with every Allow; HEAD
+    # outermost: the token before the body is read (and before a 413)
     app.add_middleware(AuthMiddleware, settings=settings, routes=app.router)
     if settings.cors_allow_origins:  # off unless configured
         from starlette.middleware.cors import CORSMiddleware
