@@ -58,11 +58,11 @@ def run(argv: list[str]) -> None:
 
     argv = _join_flags(argv)
     args = dict(a.split("=", 1) for a in argv if "=" in a)
-    if "--preset" in args:
-        run_presets(args)
-        return
     if "--withhold" in args:
         run_withheld(args)
+        return
+    if "--preset" in args:
+        run_presets(args)
         return
     quick = "--quick" in argv
     seeds = [int(s) for s in args.get("--seeds", "101" if quick else "101,202,303").split(",")]
@@ -186,6 +186,48 @@ MAP_COLUMNS = [
 ]
 
 
+FREE_COLUMNS = [
+    ("free 0.1", "0.1"),
+    ("free 0.6", "0.6"),
+    ("free 1.2", "1.2"),
+    ("free 1.8", "1.8"),
+    ("poses", "poses"),
+    ("surface answer", "surface_answer"),
+]
+"""Issue 25's columns: the scene's position -> region answer in the rooms' free space at four
+heights, at the camera poses' floor projections and on the held-out surface points."""
+
+
+def _free_row(ev: dict) -> dict:
+    """The free-space figures of one evaluation (accuracy and point count per column)."""
+    fs = ev.get("free_space", {})
+    out: dict = {}
+    for _, key in FREE_COLUMNS[:4]:
+        h = fs.get("heights", {}).get(key, {})
+        out[key] = (h.get("answer"), h.get("points", 0))
+    p = fs.get("poses", {})
+    out["poses"] = (p.get("answer"), p.get("points", 0))
+    out["surface_answer"] = (fs.get("surface_answer"), ev.get("region_points", 0))
+    out["worst"] = fs.get("worst_height")
+    return out
+
+
+def _free_cells(free: dict) -> list[object]:
+    return [None if free[k][0] is None else round(free[k][0], 3) for _, k in FREE_COLUMNS]
+
+
+def _free_pooled(frees: list[dict]) -> list[object]:
+    """Pooled over the points of every apartment, then the worst apartment's worst height."""
+    out: list[object] = []
+    for _, k in FREE_COLUMNS:
+        n = sum(f[k][1] for f in frees if f[k][0] is not None)
+        hit = sum(f[k][0] * f[k][1] for f in frees if f[k][0] is not None)
+        out.append(round(hit / n, 3) if n else None)
+    worst = [f["worst"] for f in frees if f.get("worst") is not None]
+    out.append(round(min(worst), 3) if worst else None)
+    return out
+
+
 def _pooled(results: list[dict]) -> list[object]:
     """Figures over all apartments: rooms and doors pooled, walls summed, the worst IoU, the
     rest averaged."""
@@ -234,25 +276,35 @@ def run_presets(args: dict[str, str]) -> None:
                 tm = dict(ev.get("topomap", {}))
                 tm["region_accuracy"] = ev.get("region_accuracy")
                 tm["text_accuracy"] = ev.get("text_accuracy")
+                tm["_free"] = _free_row(ev)
                 by_preset[preset].append(tm)
                 row = [preset, seed, *(tm.get(k) for _, k in MAP_COLUMNS)]
+                row += _free_cells(tm["_free"])
                 rows.append(row)
                 print(
                     f"{name}: {time.perf_counter() - t0:.0f} s "
-                    + ", ".join(f"{h} {v}" for (h, _), v in zip(MAP_COLUMNS, row[2:], strict=True)),
+                    + ", ".join(
+                        f"{h} {v}"
+                        for (h, _), v in zip(MAP_COLUMNS + FREE_COLUMNS, row[2:], strict=True)
+                    ),
                     flush=True,
                 )
                 fails = [f for f in ev.get("topomap_failures", []) if not f.startswith("object")]
                 for f in fails[:12]:
                     print(f"    {f}", flush=True)
-    headers = ["preset", "seed", *(h for h, _ in MAP_COLUMNS)]
+    free_h = [h for h, _ in FREE_COLUMNS]
+    headers = ["preset", "seed", *(h for h, _ in MAP_COLUMNS), *free_h]
     print()
     print(table(headers, rows))
     print()
     print(
         table(
-            ["preset", "apartments", *(h for h, _ in MAP_COLUMNS)],
-            [[p, len(r), *_pooled(r)] for p, r in by_preset.items() if r],
+            ["preset", "apartments", *(h for h, _ in MAP_COLUMNS), *free_h, "worst apt free"],
+            [
+                [p, len(r), *_pooled(r), *_free_pooled([x["_free"] for x in r])]
+                for p, r in by_preset.items()
+                if r
+            ],
         )
     )
     print(f"\nseeds {seeds}; peak RSS {peak_rss_mb():.0f} MB")
@@ -289,6 +341,7 @@ def _withheld_row(ev: dict, detector: str, seconds: float) -> dict:
         "plan_success_rate": round(tm.get("plan_success_rate", float("nan")), 3),
         "object_recall": round(obj["recall"], 3) if obj else None,
         "build_seconds": round(seconds, 1),
+        "_free": _free_row(ev),
         # for pooling
         "_matched": lay["matched"] if lay else None,
         "_true": lay["rooms_true"] if lay else None,
@@ -341,46 +394,73 @@ def run_withheld(args: dict[str, str]) -> None:
     if set(what) != {"regions"} and what:
         variants.append(("no " + " / ".join(what), what))
     seeds = [int(s) for s in args.get("--seeds", "8201,8202,8203").split(",")]
+    presets = args.get("--preset", "default").split(",")
     overrides = {k: int(args[f"--{k}"]) for k in ("rooms", "frames") if f"--{k}" in args}
-    by_variant: dict[str, list[dict]] = {v: [] for v, _ in variants}
+    by_variant: dict[tuple[str, str], list[dict]] = {
+        (p, v): [] for p in presets for v, _ in variants
+    }
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
         store = SceneStore(Path(tmp) / "store")
-        for seed in seeds:
-            original = write_synthetic_scan(
-                Path(tmp) / f"apt{seed}", SyntheticConfig(seed=seed, **overrides)
-            )
-            truth = read_native(original)
-            for k, (variant, withheld) in enumerate(variants):
-                src = (
-                    withhold_answers(original, Path(tmp) / f"apt{seed}-{k}", withheld)
-                    if withheld
-                    else original
+        for preset in presets:
+            for seed in seeds:
+                name = f"{preset}-{seed}"
+                original = write_synthetic_scan(
+                    Path(tmp) / name, SyntheticConfig.preset(preset, seed=seed, **overrides)
                 )
-                sid = f"apt{seed}-{k}"
-                t0 = time.perf_counter()
-                res = build_scene(read_native(src), sid, store, BuildConfig(evaluate=False))
-                seconds = time.perf_counter() - t0
-                ev = evaluate_built_scene(Scene.load(store, sid), truth)
-                row = _withheld_row(ev, res.metrics["detector"]["chosen"], seconds)
-                by_variant[variant].append(row)
-                lines.append([seed, variant, *(row[key] for _, key in WITHHELD_COLUMNS)])
-                print(" | ".join(str(c) for c in lines[-1]), flush=True)
-                for f in [f for f in ev.get("topomap_failures", []) if not f.startswith("object")][
-                    :6
-                ]:
-                    print(f"    {f}", flush=True)
+                truth = read_native(original)
+                for k, (variant, withheld) in enumerate(variants):
+                    src = (
+                        withhold_answers(original, Path(tmp) / f"{name}-{k}", withheld)
+                        if withheld
+                        else original
+                    )
+                    sid = f"{name}-{k}"
+                    t0 = time.perf_counter()
+                    res = build_scene(read_native(src), sid, store, BuildConfig(evaluate=False))
+                    seconds = time.perf_counter() - t0
+                    ev = evaluate_built_scene(Scene.load(store, sid), truth)
+                    row = _withheld_row(ev, res.metrics["detector"]["chosen"], seconds)
+                    by_variant[(preset, variant)].append(row)
+                    lines.append(
+                        [
+                            preset,
+                            seed,
+                            variant,
+                            *(row[key] for _, key in WITHHELD_COLUMNS),
+                            *_free_cells(row["_free"]),
+                        ]
+                    )
+                    print(" | ".join(str(c) for c in lines[-1]), flush=True)
+                    fails = [
+                        f for f in ev.get("topomap_failures", []) if not f.startswith("object")
+                    ]
+                    for f in fails[:6]:
+                        print(f"    {f}", flush=True)
     headers = [h for h, _ in WITHHELD_COLUMNS]
+    free_h = [h for h, _ in FREE_COLUMNS]
     print()
-    print(table(["seed", "build", *headers], lines))
+    print(table(["preset", "seed", "build", *headers, *free_h], lines))
     print()
-    print(
-        table(
-            ["build", "apartments", *headers],
-            [[v, len(r), *_pool_withheld(r)] for v, r in by_variant.items() if r],
-        )
-    )
-    print(f"\nseeds {seeds}; peak RSS {peak_rss_mb():.0f} MB")
+    pooled = [
+        [p, v, len(r), *_pool_withheld(r), *_free_pooled([x["_free"] for x in r])]
+        for (p, v), r in by_variant.items()
+        if r
+    ]
+    if len(presets) > 1:
+        for v, _ in variants:
+            rows = [x for p in presets for x in by_variant[(p, v)]]
+            pooled.append(
+                [
+                    "all",
+                    v,
+                    len(rows),
+                    *_pool_withheld(rows),
+                    *_free_pooled([x["_free"] for x in rows]),
+                ]
+            )
+    print(table(["preset", "build", "apartments", *headers, *free_h, "worst apt free"], pooled))
+    print(f"\nseeds {seeds}, presets {presets}; peak RSS {peak_rss_mb():.0f} MB")
 
 
 if __name__ == "__main__":

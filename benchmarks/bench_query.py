@@ -5,6 +5,9 @@ indexes of 10k, 100k and 1M points, beside the memory-bound floor of one pass ov
 random weights (latency does not depend on the weights); the index holds random unit vectors
 of the real head widths (semantic 384, visual 350) in the index's "auto" dtype, or (the
 ``hidden`` layout the ``cpu`` preset gets) random hidden features with the model's heads.
+``layout + field`` is the service's region answer (issue 25,
+:class:`~topofield.query.free_space.RegionLocator`): six drawn rooms tiling the floor looked up
+in a 2 cm raster (the exact polygon test in edge cells), the field only outside every room.
 """
 
 from __future__ import annotations
@@ -98,6 +101,21 @@ def run(argv: list[str]) -> None:
 
         return pct(time_calls(gather, repeat=reps, warmup=1), 50)
 
+    # issue 25: the service's answer, a layout of six rooms tiling the 10 x 8 m floor (a 2 cm
+    # lookup raster, the exact polygon test along edges) and the field outside it: the points
+    # are uniform over the floor, so all but the edge cells answer by lookup
+    from topofield.query.free_space import RegionLocator
+    from topofield.scan.regions import RegionLayout
+
+    layout = RegionLayout.from_boxes(
+        [
+            (r, 10 / 3 * (i % 3), 4.0 * (i // 3), 10 / 3 * (i % 3 + 1), 4.0 * (i // 3 + 1))
+            for i, r in enumerate(regions)
+        ]
+    )
+    locator = RegionLocator(by_hidden, layout, bounds=(np.zeros(3), np.array([10.0, 8.0, 2.6])))
+    locator.raster()
+
     rows = []
     sizes = (1, 1000, 100_000) if quick else (1, 1000, 10_000, 100_000)
     for n in sizes:
@@ -105,8 +123,12 @@ def run(argv: list[str]) -> None:
         reps = 3 if quick else (7 if n >= 100_000 else 30 if n >= 10_000 else 200)
         unit = model.normalise(torch.from_numpy(pts))
         floor_ms = (gather_seconds(unit, reps) + n * 2 * macs / (gflops * 1e9)) * 1e3
-        for name, sq_ in (("head outputs", by_heads), ("hidden features", by_hidden)):
-            t = time_calls(lambda pts=pts, sq_=sq_: sq_.regions(pts), repeat=reps, warmup=2)
+        for name, fn in (
+            ("head outputs", by_heads.regions),
+            ("hidden features", by_hidden.regions),
+            ("layout + field", locator.locate),
+        ):
+            t = time_calls(lambda pts=pts, fn=fn: fn(pts), repeat=reps, warmup=2)
             rows.append(
                 [
                     "position -> region",

@@ -425,25 +425,30 @@ class RegionResult(_Out):
 
     labels: list[str]
     """The scene's region vocabulary (the columns of ``probabilities``)."""
-    region: list[str] | None = None
-    """Predicted region label per point (omitted in the compact response:
-    :meth:`region_labels` gives it from ``index``)."""
+    region: list[str | None] | None = None
+    """Region label per point, ``null`` where the point is in no room (``reason`` says why);
+    omitted in the compact response: :meth:`region_labels` gives it from ``index``."""
     index: list[int]
-    """Index of the predicted label in ``labels`` per point (the region id)."""
+    """Index of the label in ``labels`` per point (the region id), -1 where none."""
     vertex: list[int | None]
     """The map's region vertex of that label holding the point (None when none is near)."""
     confidence: list[float]
-    """Probability of the predicted label per point."""
+    """Probability of the label per point (0 where none): inside a room's polygon it grows
+    with the distance from the room's edge, elsewhere it is the field's probability."""
     probabilities: list[list[float]] | None = None
-    """(N, R) probabilities over ``labels`` (when asked for)."""
+    """(N, R) probabilities over ``labels`` (when asked for; zeros where none)."""
+    reason: list[str | None] | None = None
+    """Why a point is in no region (``below the floor``, ``above the ceiling``, ``in a wall``,
+    ``beyond the scan``, ``outside every room``), None where it is in one; omitted when every
+    point is in one."""
     revision: int
     """Bundle revision that answered."""
 
-    def region_labels(self) -> list[str]:
-        """The predicted label per point, in the full response and the compact one alike."""
+    def region_labels(self) -> list[str | None]:
+        """The label per point (None: in no region), in the full and compact response alike."""
         if self.region is not None:
             return self.region
-        return [self.labels[i] for i in self.index]
+        return [self.labels[i] if i >= 0 else None for i in self.index]
 
 
 class ObjectQuery(_Wire):
@@ -755,10 +760,14 @@ class RobotRegion(_Out):
 
     robot: str
     position: Point
-    region: str
+    region: str | None
+    """The robot's region, None when it is in none (``reason`` says why)."""
     index: int
+    """Index of the region label in the scene's vocabulary, -1 where none."""
     vertex: int | None = None
     confidence: float
+    reason: str | None = None
+    """Why the robot is in no region (see :attr:`RegionResult.reason`)."""
     stamp: float | None = None
     revision: int
 

@@ -185,6 +185,7 @@ def region_vertices_of(
         b = np.argmin(cost, axis=1)
         best[s : s + step] = b
         ok[s : s + step] = cost[np.arange(len(p)), b] <= REGION_REACH
+    ok &= index >= 0  # no region: no vertex
     vid = np.asarray(ids, dtype=np.int64)[best]
     return [int(v) if o else None for v, o in zip(vid.tolist(), ok.tolist(), strict=True)]
 
@@ -248,20 +249,25 @@ def parse_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool]:
 
 def _regions_answer(scene: Scene, pts: np.ndarray, probabilities: bool, compact: bool) -> bytes:
     """The :class:`RegionResult` JSON of the points, written by orjson from the arrays (the
-    model's fields, checked against the model in the tests)."""
-    pred = scene.query.regions(pts)
-    n = len(pts)
-    conf = pred.probabilities[np.arange(n), pred.index]
-    labels = list(pred.labels)
+    model's fields, checked against the model in the tests). Answered by the scene's
+    :class:`~topofield.query.free_space.RegionLocator`: the region layout inside a room's
+    polygon, the field near one (or where the scene has no layout), ``null`` with its reason
+    outside (issue 25)."""
+    ans = scene.region_locator().locate(pts)
+    labels = list(ans.labels)
+    index = ans.index
+    none = index < 0
+    reason = ans.reason if none.any() else None
     doc = {
         "labels": labels,
-        "region": None if compact else [labels[i] for i in pred.index.tolist()],
-        "index": pred.index,
-        "vertex": region_vertices_of(scene, labels, pred.index, pts[:, :2]),
-        "confidence": np.round(conf.astype(np.float64), 5),
+        "region": None if compact else ans.label,
+        "index": index,
+        "vertex": region_vertices_of(scene, labels, index, pts[:, :2]),
+        "confidence": np.round(ans.confidence.astype(np.float64), 5),
         "probabilities": (
-            np.round(pred.probabilities.astype(np.float64), 5) if probabilities else None
+            np.round(ans.probabilities.astype(np.float64), 5) if probabilities else None
         ),
+        "reason": reason,
         "revision": scene.revision,
     }
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
@@ -446,6 +452,7 @@ def robot_region(scene: Scene, robot: str, pose: RobotPose) -> RobotRegion:
         index=res.index[0],
         vertex=res.vertex[0],
         confidence=res.confidence[0],
+        reason=res.reason[0] if res.reason is not None else None,
         stamp=pose.stamp,
         revision=res.revision,
     )

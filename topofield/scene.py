@@ -11,6 +11,8 @@ import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from topofield.configs import config_from_dict
 from topofield.errors import BundleError
 from topofield.field import kernels
@@ -23,6 +25,7 @@ from topofield.targets.config import TargetConfig
 
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
+    from topofield.query.free_space import RegionLocator
     from topofield.topomap.planning import Planner
     from topofield.topomap.schema import TopoMap
 
@@ -43,6 +46,7 @@ class Scene:
     target_config: TargetConfig
     device: str = "cpu"
     _planner: Planner | None = field(default=None, repr=False)
+    _locator: tuple[int, RegionLocator] | None = field(default=None, repr=False)
     lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     """Held while the map is being updated (readers of the map take it briefly)."""
 
@@ -103,6 +107,25 @@ class Scene:
             self.topomap = topomap
             self.bundle = bundle
             self.manifest = manifest
+
+    def region_locator(self) -> RegionLocator:
+        """Position -> region over the scene's free space (:mod:`topofield.query.free_space`):
+        the bundle's region layout (the one built with, or edited since: a new revision's),
+        the field where it has none. Built per bundle revision on first use."""
+        from topofield.query.free_space import RegionLocator
+        from topofield.store.scene_bundle import read_regions
+
+        with self.lock:
+            rev, bundle = self.revision, self.bundle
+            if self._locator is not None and self._locator[0] == rev:
+                return self._locator[1]
+        lo, hi = self.manifest.scan.bounds
+        locator = RegionLocator(
+            self.query, read_regions(bundle), self.occupancy, (np.asarray(lo), np.asarray(hi))
+        )
+        with self.lock:
+            self._locator = (rev, locator)
+        return locator
 
     def planner(self) -> Planner:
         """The path planner over this scene's map (built on first use)."""

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from topofield.evaluation.free_space import evaluate_free_space
 from topofield.evaluation.layout import evaluate_layout, relabel_truth
 from topofield.evaluation.metrics import (
     evaluate_image_queries,
@@ -18,6 +19,8 @@ from topofield.evaluation.metrics import (
 from topofield.evaluation.objects import box_recall, map_object_boxes
 from topofield.evaluation.topomap import instance_visibility
 from topofield.query.engine import SceneQuery
+from topofield.query.free_space import RegionLocator
+from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 
@@ -34,6 +37,8 @@ def evaluate_scene(
     text: bool = True,
     image: bool = True,
     proposed: RegionLayout | None = None,
+    locator: RegionLocator | None = None,
+    occupancy: OccupancyGrid | None = None,
 ) -> dict[str, Any]:
     """All metrics that the scan's ground truth supports.
 
@@ -46,8 +51,16 @@ def evaluate_scene(
     drawn layout in ``scan``: the ``layout`` block (:func:`evaluate_layout`: rooms matched, IoU,
     names), and every other figure after the matching (:func:`relabel_truth`), so a room
     found with the wrong name counts as found.
+
+    ``free_space`` (:func:`~topofield.evaluation.free_space.evaluate_free_space`): the scene's
+    position -> region answer (``locator``; default: one over the layout trained with, the
+    proposed one or the scan's, and ``occupancy``) in the rooms' free space at four heights,
+    where the camera stood, on the held-out surface points, outside, and its calibration.
     """
     out: dict[str, Any] = {}
+    if locator is None:
+        trained = proposed if proposed is not None else scan.regions
+        locator = RegionLocator(query, trained, occupancy)
     relabeled: RegionLayout | None = None
     if proposed is not None and scan.regions is not None:
         lay = evaluate_layout(proposed, scan.regions)
@@ -57,6 +70,9 @@ def evaluate_scene(
     if scan.regions is not None and test_frames:
         pts, rid, _ = held_out_points(scan, test_frames)
         out.update(evaluate_regions(query, scan.regions, pts, rid))
+        out["free_space"] = evaluate_free_space(
+            locator, scan.regions, scan.camera_centers, (pts, rid)
+        )
     if (
         text
         and scan.regions is not None
@@ -114,6 +130,9 @@ def evaluate_built_scene(scene: Any, truth: Scan | None = None) -> dict[str, Any
         )
     regions = read_regions(scene.bundle)
     proposed = regions if regions is not None and regions.meta.get("proposed") else None
+    if truth.regions is None and regions is not None and proposed is None:
+        # built with a layout of its own (`--regions FILE`, an edited one): measured by it
+        truth = dataclasses.replace(truth, regions=regions)
     planner = scene.planner() if scene.topomap is not None else None
     ev = evaluate_scene(
         scene.query,
@@ -123,6 +142,7 @@ def evaluate_built_scene(scene: Any, truth: Scan | None = None) -> dict[str, Any
         scene.topomap,
         planner,
         proposed=proposed,
+        locator=scene.region_locator(),
     )
     ev.pop("text_results", None)
     return ev
@@ -134,6 +154,69 @@ def _fmt(v: Any, digits: int = 3) -> str:
     if isinstance(v, float):
         return f"{v:.{digits}f}"
     return str(v)
+
+
+def free_space_tables(results: list[dict[str, Any]], cols: list[str]) -> list[str]:
+    """The free-space block's tables: accuracy of the scene's answer (the field's alone in
+    brackets) per height, at the camera poses, on surfaces; outside; calibration."""
+    fs = [r.get("free_space", {}) for r in results]
+    lines = ["", "### Region where robots are: the scene's answer (the field alone)", ""]
+    lines.append("| points | " + " | ".join(cols) + " |")
+    lines.append("|---|" + "---|" * len(cols))
+
+    def cell(x: dict[str, Any] | None) -> str:
+        if not x:
+            return "-"
+        return f"{_fmt(x.get('answer'))} ({_fmt(x.get('field'))}), {x.get('points', 0)} pts"
+
+    from topofield.evaluation.free_space import HEIGHTS
+
+    for h in HEIGHTS:
+        key = f"{h:g}"
+        lines.append(
+            f"| free space {key} m | "
+            + " | ".join(cell(f.get("heights", {}).get(key)) for f in fs)
+            + " |"
+        )
+    lines.append("| camera poses (floor) | " + " | ".join(cell(f.get("poses")) for f in fs) + " |")
+    lines.append(
+        "| surfaces (held-out) | "
+        + " | ".join(
+            f"{_fmt(f.get('surface_answer'))} ({_fmt(r.get('region_accuracy'))})" if f else "-"
+            for f, r in zip(fs, results, strict=True)
+        )
+        + " |"
+    )
+    lines.append(
+        "| outside: answered none | "
+        + " | ".join(
+            f"{_fmt(f['outside']['none'])} of {f['outside']['points']}" if f else "-" for f in fs
+        )
+        + " |"
+    )
+    bands = [row["band"] for f in fs for row in f.get("calibration", [])]
+    if bands:
+        lines += [
+            "",
+            "### Calibration: accuracy (points) per confidence band, the answer / the field alone",
+            "",
+        ]
+        lines.append("| confidence | " + " | ".join(cols) + " |")
+        lines.append("|---|" + "---|" * len(cols))
+
+        def band_cell(rows: list[dict[str, Any]], band: str) -> str:
+            row = next((x for x in rows if x["band"] == band), None)
+            return f"{_fmt(row['accuracy'])} ({row['points']})" if row and row["points"] else "-"
+
+        for band in dict.fromkeys(bands):
+            cells = [
+                band_cell(f.get("calibration", []), band)
+                + " / "
+                + band_cell(f.get("calibration_field", []), band)
+                for f in fs
+            ]
+            lines.append(f"| {band} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def markdown_tables(results: list[dict[str, Any]]) -> str:
@@ -167,6 +250,8 @@ def markdown_tables(results: list[dict[str, Any]]) -> str:
                     f"{p['accuracy']:.3f} / {p['precision']:.3f} / {p['f1']:.3f}" if p else "-"
                 )
             lines.append(f"| {reg} | " + " | ".join(cells) + " |")
+    if any("free_space" in r for r in results):
+        lines += free_space_tables(results, cols)
     if any("layout" in r for r in results):
         lines += ["", "### Rooms proposed from the depth, against the drawn layout", ""]
         lines.append("| metric | " + " | ".join(cols) + " |")
