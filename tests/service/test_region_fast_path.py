@@ -69,20 +69,22 @@ def test_what_the_model_refuses_goes_to_the_model(raw: bytes) -> None:
 
 
 def test_the_written_answer_is_the_models(live: Live) -> None:
-    """The orjson answer validates as RegionResult and equals the library's prediction."""
+    """The orjson answer validates as RegionResult and equals the library's answer (the
+    scene's region locator: its layout, the field, none outside)."""
     scene = live.state.registry.get("small")
     lo, hi = (np.array(b) for b in scene.manifest.scan.bounds)
-    pts = np.random.default_rng(4).uniform(lo, hi, size=(257, 3))
+    pts = np.random.default_rng(4).uniform(lo - 0.5, hi + 0.5, size=(257, 3))
     raw = json.dumps({"points": pts.tolist()}).encode()
     res = RegionResult.model_validate_json(ops.regions_json(scene, raw, ops.Limits(1000, 1)))
-    pred = scene.query.regions(pts)
+    pred = scene.region_locator().locate(pts)
     assert res.region == pred.label and res.index == pred.index.tolist()
+    assert None in pred.label and res.reason == pred.reason  # some points lie outside
     assert res.labels == pred.labels and res.revision == scene.revision
     assert res.probabilities is not None
     np.testing.assert_allclose(res.probabilities, pred.probabilities, atol=5e-6)
-    conf = pred.probabilities[np.arange(len(pts)), pred.index]
-    np.testing.assert_allclose(res.confidence, conf, atol=5e-6)
+    np.testing.assert_allclose(res.confidence, pred.confidence, atol=5e-6)
     assert len(res.vertex) == len(pts)
+    assert all(v is None for v, i in zip(res.vertex, res.index, strict=True) if i < 0)
 
 
 def test_compact_answer(http: httpx.Client, topomap_doc: dict[str, Any]) -> None:
@@ -128,6 +130,6 @@ def test_client_sends_arrays_and_lists_alike(live: Live) -> None:
         one = c.regions("small", pts[0])  # one (x, y, z): a 1-point query (the event loop's)
         strided = c.regions("small", np.asfortranarray(pts), compact=True)
     assert as_array.index == as_lists.index == strided.index
-    assert as_array.region_labels() == scene.query.regions(pts).label
+    assert as_array.region_labels() == scene.region_locator().locate(pts).label
     assert len(as_f32.index) == 40
     assert one.region == [as_array.region_labels()[0]] and one.probabilities is not None

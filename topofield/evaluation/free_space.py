@@ -101,6 +101,7 @@ def _labels_of(layout: RegionLayout, rid: np.ndarray) -> np.ndarray:
 
 def _calibration(conf: np.ndarray, ok: np.ndarray) -> list[dict[str, Any]]:
     """Accuracy, point count and mean confidence per confidence band (:data:`BANDS`)."""
+    conf = np.asarray(conf, dtype=np.float64)  # float32 would round the last edge to 1
     rows = []
     for a, b in itertools.pairwise(BANDS):
         sel = (conf >= a) & (conf < b)

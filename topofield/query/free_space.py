@@ -9,7 +9,8 @@ ceiling, is in that room. :class:`RegionLocator` answers
 
 - from the layout where a point lies inside a polygon (within the scene's height band);
 - from the field where no layout holds it but a room is within :attr:`FreeSpaceConfig.reach`
-  (a wall's surface drawn a few centimetres off) and everywhere in scenes without a layout;
+  (a wall's surface drawn a few centimetres off; :attr:`~FreeSpaceConfig.proposed_reach` for
+  proposed rooms, whose outlines cut corners) and everywhere in scenes without a layout;
 - ``None`` with its reason elsewhere: below the floor, above the ceiling, in a wall (an
   occupied cell outside every room), beyond the scan (outside the scanned extent) or outside
   every room.
@@ -19,7 +20,7 @@ cells whose 8 neighbours all hold the same room answer by lookup, the cells alon
 the exact point-in-polygon test (:meth:`RegionLayout.region_of`, matplotlib), so the answer is
 the polygon test's at any point. Confidence of a layout answer grows with the distance to the
 room's edge, ``1 - 0.5 exp(-d / s)``: ``s`` is the layout's uncertainty (2 cm for drawn rooms,
-15 cm for proposed ones); a field answer's is the field's probability.
+6 cm for proposed ones); a field answer's is the field's probability.
 """
 
 from __future__ import annotations
@@ -74,14 +75,17 @@ class FreeSpaceConfig:
     above_ceiling: float = 0.2
     """How far above the ceiling (the top of the scene) a point is still in its room, metres."""
     reach: float = 0.1
-    """A point outside every polygon but within this of one (metres) is answered by the field
-    (the surface of a wall drawn a few centimetres off), not called outside."""
+    """A point outside every drawn polygon but within this of one (metres) is answered by the
+    field (the surface of a wall drawn a few centimetres off), not called outside."""
+    proposed_reach: float = 0.35
+    """The same for proposed rooms, whose outlines (traced on a 5 cm grid, simplified) cut
+    corners a piece of furniture hid."""
     scan_margin: float = 0.25
     """How far beyond the scanned extent (the indexed points' box) the scene reaches, metres."""
     drawn_scale: float = 0.02
     """Uncertainty of a drawn room's edge, metres (confidence at distance d from the edge:
     ``1 - 0.5 exp(-d / scale)``)."""
-    proposed_scale: float = 0.15
+    proposed_scale: float = 0.06
     """Uncertainty of a proposed room's edge, metres (rooms traced on a 5 cm structure grid)."""
 
 
@@ -119,7 +123,7 @@ class _Raster:
     def __init__(self, layout: RegionLayout, cfg: FreeSpaceConfig) -> None:
         lo = np.min([r.polygon.min(axis=0) for r in layout.regions], axis=0)
         hi = np.max([r.polygon.max(axis=0) for r in layout.regions], axis=0)
-        pad = cfg.reach + 4 * cfg.cell
+        pad = max(cfg.reach, cfg.proposed_reach) + 4 * cfg.cell
         lo, hi = lo - pad, hi + pad
         cell = cfg.cell
         span = hi - lo
@@ -189,6 +193,7 @@ class RegionLocator:
         self.labels = vocab + extra
         self._field_columns = len(vocab)
         self._raster: _Raster | None = None
+        self._reach = self.config.reach
         self._lock = threading.Lock()
         floor, ceiling = float(self.lo[2]), float(self.hi[2])
         if self.layout is not None:
@@ -196,6 +201,8 @@ class RegionLocator:
             lut = np.full(int(self._rid.max()) + 1, -1, dtype=np.int64)
             scale = np.zeros(int(self._rid.max()) + 1, dtype=np.float64)
             proposed = bool(self.layout.meta.get("proposed"))
+            if proposed or any(r.name_method is not None for r in self.layout.regions):
+                self._reach = self.config.proposed_reach
             for r in self.layout.regions:
                 lut[r.id] = self.labels.index(r.label)
                 drawn = r.name_method is None and not proposed
@@ -276,7 +283,7 @@ class RegionLocator:
                 probs[sel, index[sel]] = c
                 source[sel] = SOURCE_LAYOUT
             out = band & ~inside
-            near = out & (gap <= cfg.reach)
+            near = out & (gap <= self._reach)
             ask_field = near
             rest = out & ~near
             wall = rest & self._occupied(pts[:, :2])

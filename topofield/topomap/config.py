@@ -160,6 +160,12 @@ class MapConfig:
     for the crossing to count."""
     trajectory_entrance_distance: float = 1.0
     """A crossing this close to an entrance of the same two regions confirms it (no new one)."""
+    doorway_entrances: bool = True
+    """With a region layout (drawn, proposed or edited), each entrance moves into its doorway:
+    the gap of free cells on the boundary its two rooms' polygons share nearest to it (within
+    ``doorway_reach``), not where the field's labels meet (issue 25)."""
+    doorway_reach: float = 3.0
+    """Farthest an entrance moves to its doorway, metres (farther: it stays)."""
 
     # --- objects ---------------------------------------------------------------------------
     min_detection_score: float = 0.6

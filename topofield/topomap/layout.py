@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
+from topofield.scan.occupancy import FREE, OCCUPIED, OccupancyGrid
+from topofield.scan.regions import RegionLayout
 from topofield.topomap.config import MapConfig, RegionOracle, oracle_labels
 from topofield.topomap.schema import TopoMap, Vertex
 
@@ -35,6 +36,7 @@ __all__ = [
     "RegionPiece",
     "add_entrance_vertices",
     "add_region_vertices",
+    "doorway_entrances",
     "extend_region_boxes",
     "find_entrances",
     "find_region_pieces",
@@ -1057,3 +1059,92 @@ def _crossing_box(
     lo[along] -= res
     hi[along] += res
     return EntranceCandidate(regions=pair, lo=lo, hi=hi, crossings=1)
+
+
+def doorway_entrances(
+    candidates: list[EntranceCandidate],
+    topomap: TopoMap,
+    layout: RegionLayout,
+    occupancy: OccupancyGrid,
+    walls: np.ndarray,
+    config: MapConfig,
+) -> tuple[list[EntranceCandidate], int]:
+    """Each entrance moved into its doorway (issue 25): the piece of free cells on the boundary
+    that its two rooms' polygons share (a door is a gap in the wall between two rooms), the
+    nearest within ``config.doorway_reach``; an entrance whose rooms share no such gap stays
+    where the field's labels met. Two entrances of one pair moved into one doorway are one.
+
+    Args:
+        candidates: the entrances found (from the labels and the camera's path).
+        layout: the region layout the scene was built with; its rooms are the region vertices'
+            (by label, the polygon holding the vertex's box centre when several share it).
+        walls: (H, W) bool wall cells on the occupancy grid (no doorway holds one).
+
+    Returns:
+        (the entrances, how many moved).
+    """
+    if not candidates or not len(layout):
+        return candidates, 0
+    h, w = occupancy.shape
+    res = occupancy.resolution
+    iy, ix = np.mgrid[0:h, 0:w]
+    centres = occupancy.cell_to_world(np.stack([ix.ravel(), iy.ravel()], axis=1))
+    rid = layout.region_of(centres).reshape(h, w)
+    passable = (occupancy.cells == FREE) & ~walls  # seen open: an unseen wall is no door
+    min_cells = max(1, int(np.ceil(config.min_entrance_width / res - 1e-9)))
+    gaps: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
+
+    def rooms_of(vertex_id: int) -> list[int]:
+        v = topomap.vertex(vertex_id)
+        same = [r.id for r in layout.regions if r.label == v.class_name]
+        inside = layout.region_of(np.asarray(v.bbox_center[:2], dtype=np.float64)[None])[0]
+        return [int(inside)] if inside in same else same
+
+    def doorways(pair: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
+        if pair in gaps:
+            return gaps[pair]
+        a, b = np.isin(rid, rooms_of(pair[0])), np.isin(rid, rooms_of(pair[1]))
+        edge = np.zeros((h, w), dtype=bool)
+        for m, n in ((a, b), (b, a)):  # cells of one room 4-adjacent to the other's
+            edge[:, :-1] |= m[:, :-1] & n[:, 1:]
+            edge[:, 1:] |= m[:, 1:] & n[:, :-1]
+            edge[:-1, :] |= m[:-1, :] & n[1:, :]
+            edge[1:, :] |= m[1:, :] & n[:-1, :]
+        gap = edge & passable
+        comp, k = ndimage.label(
+            ndimage.binary_closing(gap, np.ones((3, 3))) & edge, np.ones((3, 3))
+        )
+        out = []
+        for c in range(1, k + 1):
+            cy, cx = np.nonzero(comp == c)
+            if max(np.ptp(cy), np.ptp(cx)) + 1 < min_cells:
+                continue
+            xy = occupancy.cell_to_world(np.stack([cx, cy], axis=1))
+            out.append((xy.min(axis=0) - res / 2, xy.max(axis=0) + res / 2))
+        gaps[pair] = out
+        return out
+
+    out: list[EntranceCandidate] = []
+    taken: set[tuple[tuple[int, int], int]] = set()
+    moved = 0
+    for c in candidates:
+        mid = (c.lo + c.hi) / 2
+        ways = doorways(c.regions)
+        if not ways:
+            out.append(c)
+            continue
+        d = [float(np.linalg.norm(np.clip(mid, lo, hi) - mid)) for lo, hi in ways]
+        k = int(np.argmin(d))
+        if d[k] > config.doorway_reach:
+            out.append(c)
+            continue
+        if (c.regions, k) in taken:
+            continue  # a second entrance of this doorway
+        taken.add((c.regions, k))
+        lo, hi = ways[k][0].copy(), ways[k][1].copy()
+        across = int(np.argmin(hi - lo))  # the wall's thickness: a door is a passage through it
+        lo[across] -= config.entrance_robot_radius
+        hi[across] += config.entrance_robot_radius
+        moved += int(d[k] > 0 or not np.allclose(mid, (lo + hi) / 2, atol=res))
+        out.append(EntranceCandidate(c.regions, lo, hi, c.crossings))
+    return out, moved

@@ -43,6 +43,7 @@ from topofield.topomap.layout import (
     FreeSpaceLabels,
     add_entrance_vertices,
     add_region_vertices,
+    doorway_entrances,
     extend_region_boxes,
     find_entrances,
     find_region_pieces,
@@ -207,6 +208,11 @@ def build_topomap(
         )
         candidates = candidates + extra
         from_path = len(extra)
+    doorways = 0
+    if config.doorway_entrances and scan.regions is not None:
+        candidates, doorways = doorway_entrances(
+            candidates, topomap, scan.regions, occupancy, occ_walls, config
+        )
     add_entrance_vertices(topomap, candidates, floor_z, config)
     timings["entrances"] = time.perf_counter() - t0
 
@@ -249,6 +255,7 @@ def build_topomap(
         "region_height": height,
         "validator": validator.name,
         "trajectory_entrances": from_path,
+        "doorway_entrances_moved": doorways,
         "trajectory_crossings_refused": refused,
         "build_seconds": {k: round(v, 4) for k, v in timings.items()},
         "rejected_edges": [
