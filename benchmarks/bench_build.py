@@ -10,7 +10,9 @@ map's figures on apartments of a synthetic preset (``SyntheticConfig.preset``; s
 ``--preset hard,hard-robot``), seed by seed, pooled, and beside the ``--against`` preset's on
 the same seeds (``--against none`` skips it): one region vertex per room, door recall,
 entrances through walls, planning success between door-connected rooms, the worst region box
-IoU, region and text accuracy. ``--rooms`` and ``--frames`` override the presets.
+IoU, region and text accuracy. ``--rooms`` and ``--frames`` override the presets;
+``--no-doorways`` builds the maps without moving entrances into their doorways (issue 25's
+before).
 
 ``python -m benchmarks build --withhold regions,instances [--seeds ...]`` (issue 12): each
 seed's default apartment built three ways: with all its answers; from a copy without
@@ -19,7 +21,14 @@ copy without the answers named (``regions,instances``: rooms from the depth, obj
 weight-free ``geometric`` detector). Each is evaluated against the original scan
 (``evaluate_built_scene(scene, truth)``, as ``topofield eval SCENE --truth SCAN``): rooms
 matched one to one on IoU, extra rooms, names, region accuracy after the matching, door
-recall, planning success, class-agnostic object recall; seed by seed and pooled.
+recall, planning success, class-agnostic object recall; seed by seed and pooled. With
+``--preset a,b,...`` each preset's apartments are built so, pooled per preset and over all.
+
+Both tables also print issue 25's columns (``FREE_COLUMNS``): the scene's position -> region
+answer (what the service answers: the layout inside a room, the field near one, none outside)
+on a 5x5 grid per ground-truth room inset 0.25 m at 0.1 / 0.6 / 1.2 / 1.8 m above the floor,
+at the camera poses' floor projections and on the held-out surface points; pooled over the
+points of all apartments, and the worst apartment's worst height.
 
 Measured 2026-12-16 (2-core Xeon, two benchmarks at once), seeds 8201-8205, never used while
 developing. Pooled: all answers: region acc 0.997, doors 1.0, planning 0.92, objects 0.984;
@@ -58,6 +67,7 @@ def run(argv: list[str]) -> None:
 
     argv = _join_flags(argv)
     args = dict(a.split("=", 1) for a in argv if "=" in a)
+    args.update({a: "" for a in argv if a == "--no-doorways"})
     if "--withhold" in args:
         run_withheld(args)
         return
@@ -262,6 +272,11 @@ def run_presets(args: dict[str, str]) -> None:
     seeds = [int(s) for s in args.get("--seeds", "7001,7002,7003").split(",")]
     overrides = {k: int(args[f"--{k}"]) for k in ("rooms", "frames") if f"--{k}" in args}
     by_preset: dict[str, list[dict]] = {p: [] for p in presets}
+    build_config = BuildConfig()
+    if "--no-doorways" in args:  # entrances where the field's labels meet (before issue 25)
+        from topofield.topomap.config import MapConfig
+
+        build_config = BuildConfig(map=MapConfig(doorway_entrances=False))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         store = SceneStore(Path(tmp) / "store")
@@ -271,7 +286,7 @@ def run_presets(args: dict[str, str]) -> None:
                 cfg = SyntheticConfig.preset(preset, seed=seed, **overrides)
                 t0 = time.perf_counter()
                 scan_dir = write_synthetic_scan(Path(tmp) / name, cfg)
-                res = build_scene(read_native(scan_dir), name, store, BuildConfig())
+                res = build_scene(read_native(scan_dir), name, store, build_config)
                 ev = res.metrics.get("evaluation", {})
                 tm = dict(ev.get("topomap", {}))
                 tm["region_accuracy"] = ev.get("region_accuracy")

@@ -206,7 +206,8 @@ def build_mcp_server(
             list[float], Field(min_length=3, max_length=3, description="[x, y, z]")
         ],
     ) -> dict[str, Any]:
-        """The region the field predicts at a position, and its region vertex."""
+        """The region at a position (null outside every room, with its reason), and its
+        region vertex."""
         with _problems():
             res = ops.infer_regions(
                 get_scene(scene), RegionQuery(points=[position], probabilities=False), limits
@@ -216,6 +217,7 @@ def build_mcp_server(
                 "region": res.region[0],
                 "vertex": res.vertex[0],
                 "confidence": res.confidence[0],
+                "reason": res.reason[0] if res.reason is not None else None,
                 "revision": res.revision,
             }
 

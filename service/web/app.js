@@ -337,7 +337,9 @@ function showPointAnswer(point, reg, obj) {
   const [x, y] = point;
   const box = $("#answer");
   box.replaceChildren();
-  const region = reg.region ? reg.region[0] : reg.labels[reg.index[0]];
+  // null outside every room: the answer's reason says why (issue 25)
+  const region = (reg.region ? reg.region[0] : reg.labels[reg.index[0]]) ??
+    `no room (${reg.reason ? reg.reason[0] : "outside"})`;
   const p = html("p", undefined, box);
   p.id = "point-answer";
   p.dataset.region = region;

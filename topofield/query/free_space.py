@@ -74,6 +74,10 @@ class FreeSpaceConfig:
     floor's surface, depth noise)."""
     above_ceiling: float = 0.2
     """How far above the ceiling (the top of the scene) a point is still in its room, metres."""
+    min_room_height: float = 2.3
+    """The ceiling is at least this far above the floor, metres, where no surface higher was
+    scanned and the layout gives no ``z_max`` (a hand-held camera looking down sees no
+    ceiling: its highest points are the walls' middles, 1.5 m)."""
     reach: float = 0.1
     """A point outside every drawn polygon but within this of one (metres) is answered by the
     field (the surface of a wall drawn a few centimetres off), not called outside."""
@@ -217,7 +221,7 @@ class RegionLocator:
             lows = [a for a, _ in zs if a is not None]
             highs = [b for _, b in zs if b is not None]
             self._storeys = bool(lows and highs and max(lows) >= min(highs))
-        self.floor, self.ceiling = floor, ceiling
+        self.floor, self.ceiling = floor, max(ceiling, floor + self.config.min_room_height)
 
     def raster(self) -> _Raster:
         """The layout's lookup raster (built once)."""
