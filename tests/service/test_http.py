@@ -96,8 +96,8 @@ def test_regions(http: httpx.Client, live: Live, topomap_doc: dict[str, Any]) ->
         assert res["confidence"][i] == pytest.approx(res["probabilities"][i][res["index"][i]])
         if res["vertex"][i] is not None:  # the vertex carries the predicted label
             assert by_id[res["vertex"][i]]["class"] == res["region"][i]
-    # what the library answers in-process
-    pred = live.state.registry.get("small").query.regions(np.asarray(pts))
+    # what the library answers in-process (the scene's locator: layout, field, none outside)
+    pred = live.state.registry.get("small").region_locator().locate(np.asarray(pts))
     assert res["region"] == pred.label
     np.testing.assert_allclose(res["probabilities"], pred.probabilities, atol=1e-4)
     no_p = http.post("/v1/scenes/small/regions", json={"points": pts[:1], "probabilities": False})
