@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
@@ -34,6 +35,9 @@ from scipy import ndimage
 from topofield.query.inference import check_points
 from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.scan.regions import RegionLayout
+
+if TYPE_CHECKING:
+    from topofield.query.engine import SceneQuery
 
 __all__ = [
     "BEYOND_SCAN",
@@ -169,7 +173,7 @@ class RegionLocator:
 
     def __init__(
         self,
-        query: object,
+        query: SceneQuery,
         layout: RegionLayout | None,
         occupancy: OccupancyGrid | None = None,
         bounds: tuple[np.ndarray, np.ndarray] | None = None,
@@ -188,11 +192,11 @@ class RegionLocator:
         self.layout = layout if layout is not None and len(layout) else None
         self.occupancy = occupancy
         if bounds is None:
-            pts = query.index.points  # type: ignore[attr-defined]
+            pts = query.index.points
             bounds = (pts.min(axis=0), pts.max(axis=0))
         self.lo = np.asarray(bounds[0], dtype=np.float64)
         self.hi = np.asarray(bounds[1], dtype=np.float64)
-        vocab = list(query.region_labels)  # type: ignore[attr-defined]
+        vocab = list(query.region_labels)
         extra = [] if self.layout is None else [x for x in self.layout.labels if x not in vocab]
         self.labels = vocab + extra
         self._field_columns = len(vocab)
@@ -296,7 +300,7 @@ class RegionLocator:
             reason[rest & ~wall & ~beyond] = 5
         sel = np.flatnonzero(ask_field)
         if sel.size:
-            pred = self.query.regions(pts[sel])  # type: ignore[attr-defined]
+            pred = self.query.regions(pts[sel])
             k = self._field_columns
             probs[sel, :k] = pred.probabilities
             index[sel] = pred.index
