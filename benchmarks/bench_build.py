@@ -30,6 +30,17 @@ on a 5x5 grid per ground-truth room inset 0.25 m at 0.1 / 0.6 / 1.2 / 1.8 m abov
 at the camera poses' floor projections and on the held-out surface points; pooled over the
 points of all apartments, and the worst apartment's worst height.
 
+Measured 2026-12-22 (2-core AMD EPYC, other benchmarks running), ``--withhold regions --preset
+default,hard,hard-robot,hard-handheld --seeds 9401,9402`` (never used while developing; the
+hard-handheld rows rerun after the 2.3 m minimum ceiling): drawn rooms, every preset: free
+space 1.0 at 0.1 / 0.6 / 1.2 / 1.8 m, poses 1.0, surfaces 1.0 (the field alone 0.994-0.996),
+worst apartment 1.0, door recall 1.0; proposed rooms: default 0.993 at every height (worst
+apartment 0.993), hard / hard-robot / hard-handheld 0.87 / 0.88 / 0.87 (worst 0.739 / 0.761 /
+0.739): there the proposed layout merged rooms (9 of 12 matched, worst room IoU 0), and a room
+the layout lacks cannot be answered. ``--preset hard,hard-robot,hard-handheld --seeds
+9401,9402 --no-doorways``: door recall 1.0 / 1.0 / 1.0 as with doorways (these seeds show no
+misplaced door).
+
 Measured 2026-12-16 (2-core Xeon, two benchmarks at once), seeds 8201-8205, never used while
 developing. Pooled: all answers: region acc 0.997, doors 1.0, planning 0.92, objects 0.984;
 no regions: 30/30 rooms matched, 0 extra, room IoU mean 0.947 / worst 0.904, names 0.967,
