@@ -68,3 +68,25 @@ def test_two_entrances_of_one_door_are_one_and_no_gap_keeps_them() -> None:
     closed, occ2, walls2 = two_rooms((5.0, 5.0))
     kept, moved = doorway_entrances([a], region_map(), closed, occ2, walls2, MapConfig())
     assert moved == 0 and kept == [a]
+
+
+def test_a_doorway_no_entrance_came_near_gets_one_but_not_inside_one_room() -> None:
+    layout, occ, walls = two_rooms((2.6, 3.5))
+    out, added = doorway_entrances([], region_map(), layout, occ, walls, MapConfig())
+    assert added == 1 and len(out) == 1 and out[0].regions == (0, 1)
+    assert 2.6 <= ((out[0].lo + out[0].hi) / 2)[1] <= 3.5
+    # two region vertices in one room (pieces of one polygon): no doorway between them
+    one = TopoMap({"region_labels": ["kitchen"]})
+    for i, cx in enumerate((1.0, 3.0)):
+        one.add_vertex(
+            Vertex(
+                id=i,
+                node_type="region",
+                class_name="kitchen",
+                bbox_center=(cx, 2.0, 1.3),
+                bbox_extent=(1.8, 3.8, 2.6),
+            )
+        )
+    cand = EntranceCandidate((0, 1), np.array([1.9, 1.0]), np.array([2.1, 2.0]), crossings=2)
+    kept, moved = doorway_entrances([cand], one, layout, occ, walls, MapConfig())
+    assert moved == 0 and kept == [cand]

@@ -1072,7 +1072,9 @@ def doorway_entrances(
     """Each entrance moved into its doorway (issue 25): the piece of free cells on the boundary
     that its two rooms' polygons share (a door is a gap in the wall between two rooms), the
     nearest within ``config.doorway_reach``; an entrance whose rooms share no such gap stays
-    where the field's labels met. Two entrances of one pair moved into one doorway are one.
+    where the field's labels met. Two entrances of one pair moved into one doorway are one; a
+    doorway no entrance came near (a door seen only in passing) gets one. Two region vertices
+    of one room (pieces of one polygon) have no doorway between them.
 
     Args:
         candidates: the entrances found (from the labels and the camera's path).
@@ -1081,9 +1083,9 @@ def doorway_entrances(
         walls: (H, W) bool wall cells on the occupancy grid (no doorway holds one).
 
     Returns:
-        (the entrances, how many moved).
+        (the entrances, how many moved or added).
     """
-    if not candidates or not len(layout):
+    if not len(layout) or len(topomap.regions()) < 2:
         return candidates, 0
     h, w = occupancy.shape
     res = occupancy.resolution
@@ -1103,7 +1105,11 @@ def doorway_entrances(
     def doorways(pair: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
         if pair in gaps:
             return gaps[pair]
-        a, b = np.isin(rid, rooms_of(pair[0])), np.isin(rid, rooms_of(pair[1]))
+        ra, rb = rooms_of(pair[0]), rooms_of(pair[1])
+        if set(ra) & set(rb) or not ra or not rb:  # two pieces of one room: no wall between
+            gaps[pair] = []
+            return []
+        a, b = np.isin(rid, ra), np.isin(rid, rb)
         edge = np.zeros((h, w), dtype=bool)
         for m, n in ((a, b), (b, a)):  # cells of one room 4-adjacent to the other's
             edge[:, :-1] |= m[:, :-1] & n[:, 1:]
@@ -1147,4 +1153,19 @@ def doorway_entrances(
         hi[across] += config.entrance_robot_radius
         moved += int(d[k] > 0 or not np.allclose(mid, (lo + hi) / 2, atol=res))
         out.append(EntranceCandidate(c.regions, lo, hi, c.crossings))
+    # a doorway no entrance came near (a door seen only in passing): an entrance of its own
+    regions = [v.id for v in topomap.regions()]
+    for i, va in enumerate(regions):
+        for vb in regions[i + 1 :]:
+            pair = (min(va, vb), max(va, vb))
+            for k, (lo, hi) in enumerate(doorways(pair)):
+                if (pair, k) in taken:
+                    continue
+                lo, hi = lo.copy(), hi.copy()
+                across = int(np.argmin(hi - lo))
+                lo[across] -= config.entrance_robot_radius
+                hi[across] += config.entrance_robot_radius
+                out.append(EntranceCandidate(pair, lo, hi, 1))
+                taken.add((pair, k))
+                moved += 1
     return out, moved
