@@ -39,7 +39,10 @@ apartment 0.993), hard / hard-robot / hard-handheld 0.87 / 0.88 / 0.87 (worst 0.
 0.739): there the proposed layout merged rooms (9 of 12 matched, worst room IoU 0), and a room
 the layout lacks cannot be answered. ``--preset hard,hard-robot,hard-handheld --seeds
 9401,9402 --no-doorways``: door recall 1.0 / 1.0 / 1.0 as with doorways (these seeds show no
-misplaced door).
+misplaced door). With the final doorways (a shared gap no entrance came near gets one),
+``--preset hard,hard-robot,hard-handheld --against none --seeds 9404,9405``: door recall 1.0 /
+1.0 / 1.0, no entrance in a wall, planning 1.0, free space 1.0 at every height, region acc
+0.998 / 0.994 / 0.997, text acc 1.0 / 0.979 / 0.979.
 
 Measured 2026-12-16 (2-core Xeon, two benchmarks at once), seeds 8201-8205, never used while
 developing. Pooled: all answers: region acc 0.997, doors 1.0, planning 0.92, objects 0.984;
