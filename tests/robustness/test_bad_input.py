@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.robustness.service import MAX_BODY_BYTES, STATS, Served
+from tests.robustness.service import MAX_BODY_BYTES, STATS, TOKEN, Served
 from tests.scan.fixtures import write_matterport, write_replica, write_scannet
 from tests.service.live import frames_payload, wait_until
 from topofield.errors import ScanFormatError
@@ -425,11 +425,13 @@ def test_413_for_a_chunked_body_that_stalls(robust: Served) -> None:
 
 @pytest.mark.parametrize("path", [p for p, _ in JSON_ROUTES])
 def test_413_before_the_body_on_every_post_route(robust: Served, path: str) -> None:
-    """A Content-Length over the limit, then nothing: the 413 comes at once (before the
-    token check of a mutating route, and without waiting for a body that never comes)."""
+    """A Content-Length over the limit with the token, then nothing: the 413 comes at once,
+    without waiting for a body that never comes (without the token a mutating route answers
+    401 first: tests/service/test_auth_before_body.py)."""
     with socket.create_connection(("127.0.0.1", robust.settings.port), timeout=10) as s:
         s.sendall(
             f"POST {path} HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+            f"Authorization: Bearer {TOKEN}\r\n"
             f"Content-Length: {MAX_BODY_BYTES * 50}\r\n\r\n".encode()
         )
         data = b""

@@ -13,6 +13,8 @@ from __future__ import annotations
 import base64
 import json
 import queue
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -21,8 +23,8 @@ import zenoh
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
-from tests.robustness.service import MAX_POINTS, STATS, Served, fuzz_examples
-from tests.zenoh_wait import wait_for_subscriber
+from tests.robustness.service import MAX_POINTS, STATS, Served, fuzz_examples, start_service
+from tests.zenoh_wait import wait_for_scenes, wait_for_subscriber
 from topofield_client.errors import InvalidInputError
 from topofield_client.models import (
     LocalizeResult,
@@ -170,8 +172,36 @@ def test_fuzz_zenoh_queryable(robust: Served, rzenoh: Any, resource: str) -> Non
     run()
 
 
-def test_fuzz_zenoh_robot_poses(robust: Served, rzenoh: Any) -> None:
-    session: zenoh.Session = rzenoh.session
+ROBOT_USER, ROBOT_PASSWORD = "fuzzbot", "fuzzbot-password-5d1c8e"
+
+
+@pytest.fixture(scope="module")
+def authed(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
+    """A robustness service whose zenoh knows a robot user: with the API token set, poses are
+    taken only from a peer that authenticated (tests/service/test_zenoh_auth.py)."""
+    root = tmp_path_factory.mktemp("authed")
+    users = root / "zenoh-users.txt"
+    users.write_text(f"{ROBOT_USER}:{ROBOT_PASSWORD}\n")
+    served = start_service(scene_store, root, zenoh_users_file=users)
+    yield served
+    served.stop()
+
+
+def test_fuzz_zenoh_robot_poses(authed: Served) -> None:
+    from topofield_client.zenoh import ZenohTopoFieldClient
+
+    with ZenohTopoFieldClient(
+        connect=[authed.zenoh_endpoint],
+        multicast=False,
+        timeout=30,
+        user=ROBOT_USER,
+        password=ROBOT_PASSWORD,
+    ) as z:
+        wait_for_scenes(z.session, authed.state.bridge.scenes(), authed.settings.zenoh_prefix)
+        _fuzz_poses(authed, z.session)
+
+
+def _fuzz_poses(robust: Served, session: zenoh.Session) -> None:
     answers: queue.Queue[tuple[str, bytes]] = queue.Queue()
 
     def on_answer(sample: zenoh.Sample) -> None:

@@ -75,7 +75,9 @@ def test_plan_and_its_errors(zclient: Any, live: Live, topomap_doc: dict[str, An
     with pytest.raises(PlanningFailedError, match="goal vertex 99999 is not in the map") as err:
         zclient.plan("small", start, 99999)
     assert err.value.status == 422 and err.value.reason == "unknown_target"
-    with pytest.raises(InvalidInputError, match="goal text is empty"):
+    with pytest.raises(
+        InvalidInputError, match=r"goal\.constrained-str: String should match pattern"
+    ):
         zclient.plan("small", start, " ")
 
 
