@@ -303,3 +303,16 @@ def test_search_field_localization_decides_between_regions(tm: TopoMap, embed) -
         assert all(h.field is not None and h.field < 1.0 for h in named[1:])
         checked += 1
     assert checked >= 2
+
+
+@pytest.mark.parametrize("text", ["öøÊ¦ą", "日本語", "¦¦"])
+def test_search_a_text_of_no_ascii_words_is_ranked_not_refused(
+    tm: TopoMap, embed, text: str
+) -> None:
+    # issue 24 item 13 (schemathesis): a text whose words are all non-ASCII reduced to ""
+    # for the goal matching and the encoder refused it ("texts[0] is empty"): a 422 for a
+    # valid search. It is matched as it was written instead.
+    res = search(tm, text, embed, node_type="entrance")
+    entrances = [v for v in tm.vertices.values() if v.node_type == "entrance"]
+    assert len(res.hits) == len(entrances) > 0
+    assert all(np.isfinite(h.score) for h in res.hits)

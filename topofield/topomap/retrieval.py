@@ -512,7 +512,9 @@ class TextResolution:
 
 
 def _words(text: str) -> str:
-    return " ".join(re.findall(r"[a-z0-9]+", text.lower()))
+    """The ASCII words of ``text``, lower case, or the text itself (trimmed, lower case) when it
+    has none ("öøÊ¦ą"): the encoder refuses a blank text, the search must not."""
+    return " ".join(re.findall(r"[a-z0-9]+", text.lower())) or " ".join(text.lower().split())
 
 
 def resolve_text(
@@ -674,7 +676,7 @@ def search(
     if rest:
         texts = [object_text(topomap, v) if v.node_type == "object" else v.class_name for v in rest]
         captions = [v.caption or texts[i] for i, v in enumerate(rest)]
-        q = embed([_words(text) or text])
+        q = embed([_words(text)])
         s = np.maximum(q @ embed(texts).T, q @ embed(captions).T)[0]
         others = [
             SearchHit(v, float(x), False, dist_of.get(v.id))
