@@ -90,19 +90,21 @@ _MULTIPART_SCHEMA = {
     "properties": {
         "image": {"type": "string", "format": "binary", "description": "PNG or JPEG"},
         "top_k": {"type": "integer", "minimum": 1, "maximum": 10000},
-        "heatmap": {"type": "boolean", "default": False},
+        # a form field is text (RFC 7578 carries no JSON types): the two spellings the
+        # server takes are listed, so "0" or "yes" is not valid by the schema and is refused
+        "heatmap": {"type": "string", "enum": ["true", "false"], "default": "false"},
     },
     "required": ["image"],
 }
 
 
 def _form_bool(value: object, name: str) -> bool:
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
+    """A multipart boolean field: exactly ``true`` or ``false`` (what the schema lists)."""
+    if value == "true":
         return True
-    if text in ("0", "false", "no", "off", ""):
+    if value == "false":
         return False
-    raise InputError(f"{name} must be true or false, got {value!r}")
+    raise InputError(f"{name} must be 'true' or 'false', got {str(value)[:40]!r}")
 
 
 def _form_int(value: object, name: str) -> int:

@@ -64,7 +64,15 @@ ScanIdPath = Annotated[
         "requestBody": {
             "required": True,
             "content": {
-                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+                "application/octet-stream": {
+                    "schema": {
+                        "type": "string",
+                        "format": "binary",
+                        "minLength": 1,
+                        "description": "A .tar / .tar.gz (native scan or ROS 2 bag), a ROS 1"
+                        " .bag or a Record3D .r3d, told by its first bytes (415 otherwise)",
+                    }
+                }
             },
         }
     },
