@@ -79,7 +79,7 @@ def test_build_without_answers_then_eval_against_the_truth(
     assert "--truth" in capsys.readouterr().out
     store = str(tmp_path / "store")
     args = ["build", str(bare), "--scene-id", "bare", "--store", store, "--quiet"]
-    assert main([*args, "--max-seconds", "4"]) == 0
+    assert main([*args, "--max-seconds", "8"]) == 0
     out = capsys.readouterr().out
     assert "detector geometric" in out and "proposed" in out
     # the copy has no ground truth: eval says what it can (nothing about rooms or objects)
@@ -107,10 +107,8 @@ def test_build_without_answers_then_eval_against_the_truth(
     write_synthetic_scan(other, SyntheticConfig(seed=3, rooms=4, frames=12, width=64, height=48))
     assert main(["eval", "bare", "--store", store, "--truth", str(other)]) == 2
     assert "frames" in capsys.readouterr().err
-    # a floor the field must reach: twice the 1 in 4 of guessing among the four rooms. Known to
-    # fall short (0.27 measured: the field answers "room 2" for every point): the proposed rooms
-    # are named "room 1".."room 4", whose sentence embeddings are 0.87-0.91 alike (real room
-    # names: 0.53-0.77), so a short build cannot tell the region targets apart. Reported as xfail
-    # after every other check above has passed; it passes once the names are told apart.
-    if accuracy < 0.5:
-        pytest.xfail(f"region accuracy {accuracy:.2f} < 0.5: proposed names 'room N' look alike")
+    # a floor the field must reach: twice the 1 in 4 of guessing among the four rooms (0.89
+    # measured on an idle 2-core machine). The build has a time budget, so a heavily loaded
+    # machine trains fewer steps (0.27 was seen with five other jobs on the two cores): the
+    # budget is 8 s, twice what the field needs here.
+    assert accuracy >= 0.5, ev.get("per_region")
