@@ -325,6 +325,8 @@ def test_client_credentials_go_into_the_config() -> None:
 
 
 def _openssl(*args: str) -> None:
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: the mutual TLS test makes its certificates with it")
     subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
 
 
