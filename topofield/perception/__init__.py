@@ -1,6 +1,6 @@
 """Foundation-model adapters: text encoders, image encoders and detectors behind small protocols.
 
-Everything works offline (ARCHITECTURE.md, "Foundation models and the offline default"):
+Everything works offline (docs/architecture.md, module map: `perception/`):
 
 >>> from topofield.perception import get_text_encoder, get_image_encoder, get_detector
 >>> text = get_text_encoder()                  # bundled all-MiniLM-L6-v2, 384-d, cached

@@ -1,6 +1,6 @@
 """What every encoder and detector promises at its boundary, and the checks that enforce it.
 
-Three roles (ARCHITECTURE.md, "Foundation models and the offline default"):
+Three roles (docs/architecture.md, module map: `perception/`):
 
 - :class:`TextEncoder` — strings to unit vectors (SBERT, CLIP's text tower).
 - :class:`ImageEncoder` — RGB images to unit vectors (CLIP's image tower, the weight-free

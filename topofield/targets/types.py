@@ -1,6 +1,6 @@
 """The LOP target set: what the field is trained to reproduce at each sampled 3D point.
 
-Kept small on purpose (ARCHITECTURE.md): a point stores an index into a table of unique
+Kept small on purpose (docs/architecture.md, "Data flow": targets): a point stores an index into a table of unique
 embeddings per head (one row per distinct image crop / view / text), not a copy of a 512-d vector.
 """
 

@@ -1,4 +1,4 @@
-"""The native scan format (ARCHITECTURE.md), reader and streaming writer.
+"""The native scan format (the README, "Your own scan"), reader and streaming writer.
 
 ```
 <scan>/scan.json      {"format": "topofield-scan", "version": 1, "intrinsics": {...},
