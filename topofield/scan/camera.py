@@ -1,8 +1,8 @@
 """Pinhole cameras, rigid poses, back-projection and projection.
 
 Conventions (docs/architecture.md, "Data flow"; the README, "Your own scan"): world frame in
-metres with z up; poses are 4x4 camera-to-world matrices; camera axes follow OpenCV (x right, y down, z forward); depth is the z distance along
-the optical axis in metres, 0 where missing.
+metres with z up; poses are 4x4 camera-to-world matrices; camera axes follow OpenCV (x right,
+y down, z forward); depth is the z distance along the optical axis in metres, 0 where missing.
 """
 
 from __future__ import annotations
