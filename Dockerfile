@@ -32,19 +32,20 @@ WORKDIR /app
 COPY constraints.txt ./
 RUN pip install torch --index-url https://download.pytorch.org/whl/cpu
 
-# The dependencies before the sources, so that a code change reinstalls only the package: the
-# clients (./clients, the topofield-client distribution, which is on no index: named in the same
-# install, pip takes this folder for it) and the main package's dependency list from
-# pyproject.toml.
+# The dependencies before the sources, so that a code change reinstalls only the packages: the
+# dependency lists of the core (pyproject.toml) and of the service (service/pyproject.toml), and
+# the clients (./clients, the topofield-client distribution: on no index, so named by folder).
 COPY pyproject.toml README.md ./
+COPY service/pyproject.toml ./service/
 COPY clients ./clients
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+RUN python -c "import tomllib; d = [r for f in ('pyproject.toml', 'service/pyproject.toml') for r in tomllib.load(open(f, 'rb'))['project']['dependencies'] if not r.startswith(('topofield==', 'topofield-client=='))]; print('\n'.join(d))" > /tmp/requirements.txt \
     && pip install ./clients -r /tmp/requirements.txt \
     && rm /tmp/requirements.txt
 
+# three distributions: the core (.), the service (./service); the clients are installed above
 COPY topofield ./topofield
 COPY service ./service
-RUN pip install --no-deps . && pip check && topofield --help > /dev/null
+RUN pip install --no-deps . ./service && pip check && topofield --help > /dev/null
 
 RUN useradd --create-home --uid 10001 topofield \
     && mkdir -p /data/store \

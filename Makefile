@@ -12,15 +12,16 @@ export PYTHONDONTWRITEBYTECODE := 1
 
 # constraints.txt pins torch (the CPU build); the venv's own pip.conf applies it to every later
 # `.venv/bin/pip install` too, so `pip install -e .` or an upgrade keeps that build.
-$(STAMP): pyproject.toml clients/pyproject.toml constraints.txt
+$(STAMP): pyproject.toml service/pyproject.toml clients/pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
 	printf '[global]\nconstraint = %s\n' "$(abspath constraints.txt)" > $(VENV)/pip.conf
 	$(VENV)/bin/pip install -q --upgrade pip
 	# torch first, the version constraints.txt pins: the CPU build on this machine's disk
 	$(VENV)/bin/pip install -q torch
-	# topofield-client (./clients) is on no package index: named in the same install as the
-	# package that requires it, pip takes this folder for it and never looks it up
-	$(VENV)/bin/pip install -q -e ./clients -e '.[dev]'
+	# three distributions: the core (.), the clients (./clients), the service (./service, which
+	# requires both). None is on a package index: named in the same install, pip takes each
+	# folder for it and never looks it up
+	$(VENV)/bin/pip install -q -e '.[dev]' -e ./clients -e './service[mcp]'
 	@touch $@
 
 setup: $(STAMP)
@@ -45,13 +46,8 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check .
 	$(MAKE) --no-print-directory typecheck
 
-# mypy ([tool.mypy] in pyproject.toml: strict on topofield_client and topofield.store). The
-# folders service/ and clients/ are imported as topofield_service and topofield_client, which
-# editable installs map with an import hook mypy cannot follow: build/typecheck links the names.
+# mypy ([tool.mypy] in pyproject.toml)
 typecheck: $(STAMP)
-	@mkdir -p build/typecheck
-	@ln -sfn ../../service build/typecheck/topofield_service
-	@ln -sfn ../../clients build/typecheck/topofield_client
 	$(VENV)/bin/mypy
 
 format: $(STAMP)

@@ -1,6 +1,8 @@
-"""The clients install and import without torch, numpy or the core; the wheel says so too. The
-main package ships only the core and the service and depends on the clients' distribution; every
-third-party package the sources import is declared."""
+"""Three distributions, each a folder of its import name: the core (``topofield/``, the root
+pyproject.toml), the service (``service/topofield_service/``, service/pyproject.toml) and the
+clients (``clients/topofield_client/``, clients/pyproject.toml). The clients install and import
+without torch, numpy or the core; the core depends on neither the service nor the web stack;
+every third-party package the sources import is declared by the distribution that ships it."""
 
 from __future__ import annotations
 
@@ -18,12 +20,13 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 CLIENTS = REPO / "clients"
+SERVICE = REPO / "service"
 ALLOWED = {"httpx", "pydantic", "zenoh", "orjson", "topofield_client"}  # zenoh, orjson: extras
 FIRST_PARTY = {"topofield", "topofield_service", "topofield_client"}
 # imported only behind a check that it is installed (not a dependency)
 OPTIONAL = {"tinycudann", "mcp"}
 """tinycudann: topofield/field/tcnn.py, the optional CUDA hash-grid backend; mcp:
-service/mcp_server.py, the extra ``mcp`` (``topofield mcp``)."""
+service/topofield_service/mcp_server.py, the service's extra ``mcp`` (``topofield mcp``)."""
 
 BLOCKER = """
 import importlib.abc, sys
@@ -54,7 +57,7 @@ def test_imports_with_torch_and_the_core_blocked() -> None:
 
 def test_import_graph_of_the_sources() -> None:
     stdlib = set(sys.stdlib_module_names) | {"__future__"}
-    for path in sorted(CLIENTS.glob("*.py")):
+    for path in sorted((CLIENTS / "topofield_client").rglob("*.py")):
         tree = ast.parse(path.read_text(), str(path))
         for node in ast.walk(tree):
             if isinstance(node, ast.Import):
@@ -89,16 +92,21 @@ def test_wheel_metadata_has_no_torch(tmp_path: Path) -> None:
     assert not [n for n in names if n.startswith(("topofield/", "topofield_service/"))]
 
 
-def test_every_package_folder_is_listed_in_pyproject() -> None:
-    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
-    listed = set(cfg["packages"])
-    dirs = {v: k for k, v in cfg["package-dir"].items()}
-    found = set()
-    for folder, name in dirs.items():
-        for init in (REPO / folder).rglob("__init__.py"):
-            rel = init.parent.relative_to(REPO / folder)
-            found.add(".".join([name, *rel.parts]))
-    assert found == listed, f"add to [tool.setuptools] packages: {sorted(found - listed)}"
+def test_every_package_is_found_in_its_distribution_folder() -> None:
+    """Plain ``find_packages`` over each distribution's folder finds exactly its packages, and
+    nothing else is a package there (no folder needs mapping to its import name)."""
+    from setuptools import find_packages
+
+    for folder, name in ((REPO, "topofield"), (SERVICE, "topofield_service"),
+                         (CLIENTS, "topofield_client")):  # fmt: skip
+        found = set(find_packages(str(folder), include=[name, f"{name}.*"]))
+        inits = {
+            ".".join(i.parent.relative_to(folder).parts)
+            for i in (folder / name).rglob("__init__.py")
+        }
+        assert found == inits and name in found, (folder, sorted(inits ^ found))
+        cfg = tomllib.loads((folder / "pyproject.toml").read_text())["tool"]["setuptools"]
+        assert "package-dir" not in cfg and cfg["packages"]["find"]["include"][0] == name
 
 
 def _pyproject(path: Path) -> dict[str, Any]:
@@ -136,14 +144,17 @@ def _third_party_imports(folder: Path) -> dict[str, str]:
 def test_every_third_party_import_is_declared() -> None:
     dists = importlib.metadata.packages_distributions()
     main, client = _pyproject(REPO / "pyproject.toml"), _pyproject(CLIENTS / "pyproject.toml")
+    service = _pyproject(SERVICE / "pyproject.toml")
     declared_main = _names(main["dependencies"])
+    declared_service = _names(service["dependencies"])
     declared_client = _names(
         client["dependencies"] + [r for rs in client["optional-dependencies"].values() for r in rs]
     )
     missing = []
     for folders, declared, where in (
-        (("topofield", "service"), declared_main, "pyproject.toml"),
-        (("clients",), declared_client, "clients/pyproject.toml"),
+        (("topofield",), declared_main, "pyproject.toml"),
+        (("service/topofield_service",), declared_service, "service/pyproject.toml"),
+        (("clients/topofield_client",), declared_client, "clients/pyproject.toml"),
     ):
         for folder in folders:
             for name, site in _third_party_imports(REPO / folder).items():
@@ -153,13 +164,36 @@ def test_every_third_party_import_is_declared() -> None:
     assert not missing, "declare the packages the code imports:\n" + "\n".join(missing)
 
 
-def test_the_main_package_depends_on_the_clients_distribution() -> None:
+def test_the_service_depends_on_the_core_and_the_clients_and_the_core_on_neither() -> None:
     main, client = _pyproject(REPO / "pyproject.toml"), _pyproject(CLIENTS / "pyproject.toml")
-    assert f"topofield-client=={client['version']}" in main["dependencies"]
-    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
-    assert "topofield_client" not in cfg["packages"]
-    assert "clients" not in cfg["package-dir"].values()
-    # the environment runs the clients from that distribution, not from a copy in topofield's
-    installed = importlib.metadata.distribution("topofield")
-    assert not [f for f in installed.files or [] if str(f).startswith("topofield_client/")]
+    service = _pyproject(SERVICE / "pyproject.toml")
+    assert f"topofield=={main['version']}" in service["dependencies"]
+    assert f"topofield-client=={client['version']}" in service["dependencies"]
+    core = _names(main["dependencies"])
+    web = {"topofield-service", "topofield-client", "fastapi", "starlette", "uvicorn"}
+    assert not core & (web | {"eclipse-zenoh", "prometheus-client"}), core & web
+    # the environment runs each package from its own distribution, not from a copy in another
+    for dist, foreign in (("topofield", ("topofield_client/", "topofield_service/")),
+                          ("topofield-service", ("topofield/", "topofield_client/")),
+                          ("topofield-client", ("topofield/", "topofield_service/"))):  # fmt: skip
+        files = importlib.metadata.distribution(dist).files or []
+        assert not [f for f in files if str(f).startswith(foreign)], dist
     assert importlib.metadata.version("topofield-client") == client["version"]
+    assert importlib.metadata.version("topofield-service") == service["version"]
+
+
+def test_the_core_imports_without_the_web_stack() -> None:
+    """``pip install topofield`` gives the library and the CLI: importing the core's modules
+    (the CLI too) never loads fastapi, uvicorn, zenoh, the service or the clients."""
+    code = (
+        "import sys, importlib, pkgutil, topofield\n"
+        "skip = {'topofield.field.tcnn'}\n"
+        "for m in pkgutil.walk_packages(topofield.__path__, 'topofield.'):\n"
+        "    if m.name not in skip: importlib.import_module(m.name)\n"
+        "bad = {'fastapi', 'starlette', 'uvicorn', 'zenoh', 'topofield_service', 'topofield_client',"
+        " 'prometheus_client'}\n"
+        "print(sorted(n for n in sys.modules if n.split('.')[0] in bad))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().splitlines()[-1] == "[]"
