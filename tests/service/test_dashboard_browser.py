@@ -85,6 +85,25 @@ def test_page_lists_scenes_and_draws_every_vertex(
     assert regions == sum(v["node_type"] == "region" for v in topomap_doc["vertices"])
 
 
+def test_object_labels_do_not_overlap(page: Any, topomap_doc: dict[str, Any]) -> None:
+    """Every object label shown on the map overlaps no other label; a label with no free place
+    is hidden (its name shows on hover), and most labels find a place."""
+    boxes = page.eval_on_selector_all(
+        "#layer-overlay text",
+        """els => els.filter(e => getComputedStyle(e).display !== "none").map(e => {
+             const b = e.getBBox(); return [b.x, b.y, b.width, b.height, e.textContent]; })""",
+    )
+    hidden = page.locator("#layer-overlay text.label-hidden").count()
+    objects = sum(v["node_type"] == "object" for v in topomap_doc["vertices"])
+    assert objects > 0 and hidden <= objects // 2, (hidden, objects)
+    assert all(w > 0 and h > 0 for _, _, w, h, _ in boxes)
+    tol = 1e-6  # SVG user units (metres); touching edges do not count as overlap
+    for i, (x, y, w, h, a) in enumerate(boxes):
+        for X, Y, W, H, b in boxes[i + 1 :]:
+            apart = x + w <= X + tol or x + tol >= X + W or y + h <= Y + tol or y + tol >= Y + H
+            assert apart, f"labels {a!r} and {b!r} overlap"
+
+
 def test_click_answers_the_region_the_api_gives(
     page: Any, topomap_doc: dict[str, Any], http: httpx.Client
 ) -> None:

@@ -198,6 +198,7 @@ function drawMap() {
       width: w, height: h, preserveAspectRatio: "none", class: "occupancy" }, g);
     grow(occ.origin[0], occ.origin[1]); grow(occ.origin[0] + w, occ.origin[1] + h);
   }
+  const objectLabels = [];
   for (const v of map.vertices) {
     state.vertices.set(v.id, v);
     const [cx, cy] = center(v);
@@ -212,8 +213,9 @@ function drawMap() {
     } else if (v.node_type === "object") {
       const w = Math.max(ex, 0.12), h = Math.max(ey, 0.12);
       shape = el("rect", { x: cx - w / 2, y: -cy - h / 2, width: w, height: h, fill: "#888" }, layers.objects);
-      const t = el("text", { x: cx - w / 2, y: -cy + h / 2 + 0.25 }, layers.overlay);
+      const t = el("text", { class: "object-label" }, layers.overlay);
       t.textContent = v.class;
+      objectLabels.push({ t, box: { x: cx - w / 2, y: -cy - h / 2, w, h } });
     } else {
       const r = 0.14;
       shape = el("polygon", { points: `${cx},${-cy - r} ${cx + r},${-cy} ${cx},${-cy + r} ${cx - r},${-cy}` }, layers.entrances);
@@ -223,6 +225,7 @@ function drawMap() {
     shape.addEventListener("mouseenter", () => showCaption(v));
     shape.addEventListener("mouseleave", () => { $("#caption").hidden = true; });
   }
+  placeLabels(objectLabels, [...layers.overlay.querySelectorAll("text:not(.object-label)")]);
   const kinds = new Set();
   for (const e of map.edges) {
     const a = state.vertices.get(e.start_node), b = state.vertices.get(e.end_node);
@@ -252,6 +255,32 @@ function edgeToggles(kinds) {
     const apply = () => document.querySelectorAll(`#map .edge.${k}`).forEach((l) => l.classList.toggle("hidden", !cb.checked));
     cb.addEventListener("change", apply);
     apply();
+  }
+}
+
+const overlaps = (a, b) => a.x < b.x + b.w && b.x < a.x + a.w && a.y < b.y + b.h && b.y < a.y + a.h;
+
+// Object labels that do not collide: each label tries below, above, right of and left of its
+// object (greedy, in order of the vertices) and takes the first place that overlaps no label
+// placed before it, nor a region label; a label with no free place is hidden and its object's
+// name shows on hover (the caption), so labels never run into each other ("chair" + "table").
+function placeLabels(labels, fixed) {
+  const taken = fixed.map((t) => { const b = t.getBBox(); return { x: b.x, y: b.y, w: b.width, h: b.height }; });
+  const gap = 0.04;
+  for (const { t, box } of labels) {
+    t.setAttribute("x", 0); t.setAttribute("y", 0);
+    const b = t.getBBox();
+    const w = b.width, h = b.height, base = -b.y;  // base: from the box's top to the baseline
+    const spots = [
+      [box.x + box.w / 2 - w / 2, box.y + box.h + gap],
+      [box.x + box.w / 2 - w / 2, box.y - gap - h],
+      [box.x + box.w + gap, box.y + box.h / 2 - h / 2],
+      [box.x - gap - w, box.y + box.h / 2 - h / 2],
+    ];
+    const spot = spots.find(([x, y]) => !taken.some((o) => overlaps({ x, y, w, h }, o)));
+    if (!spot) { t.classList.add("label-hidden"); continue; }
+    t.setAttribute("x", spot[0]); t.setAttribute("y", spot[1] + base);
+    taken.push({ x: spot[0], y: spot[1], w, h });
   }
 }
 
