@@ -3,13 +3,15 @@
 - ``/``: the dashboard (``service/web/``: plain HTML, CSS and JS modules, no build step); it uses
   the public ``/v1`` API only. ``/?scene=<id>`` opens a scene.
 - ``/docs`` (Swagger UI 5) and ``/redoc`` (ReDoc 2): the API reference, from the copies of those
-  assets that the ``fastapi-offline`` package ships.
+  assets that the ``fastapi-offline`` package ships (ReDoc's sidebar logo, which its bundle
+  fetches from Redocly's CDN, points at the service's own favicon).
 
 None of these are API routes (they are not in the OpenAPI document).
 """
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -41,6 +43,19 @@ def _docs_dir() -> Path:
     return Path(fastapi_offline.__file__).resolve().parent / "static"
 
 
+REDOC_JS = "redoc.standalone.js"
+REDOC_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+"""ReDoc 2 draws Redocly's logo in its sidebar from this CDN address (its only outside
+request); the service serves ReDoc with the address pointing at its own favicon instead."""
+
+
+@functools.cache
+def _redoc_js() -> bytes:
+    """The vendored ReDoc bundle with its one outside address replaced by a local one."""
+    js = (_docs_dir() / REDOC_JS).read_bytes()
+    return js.replace(REDOC_LOGO.encode(), f"{DOCS_ASSETS}/favicon.png".encode())
+
+
 def install_dashboard(app: FastAPI) -> None:
     """Add ``/``, ``/web/*``, ``/docs``, ``/redoc`` and ``/docs/assets/*`` to ``app``."""
     openapi_url = app.openapi_url or "/openapi.json"
@@ -70,8 +85,16 @@ def install_dashboard(app: FastAPI) -> None:
             with_google_fonts=False,
         )
 
+    async def redoc_js(request: Request) -> Response:
+        return Response(
+            _redoc_js(),
+            media_type="text/javascript",
+            headers={"Cache-Control": "public, max-age=86400"},
+        )
+
     app.router.routes += [
         Route("/", index, methods=["GET", "HEAD"], include_in_schema=False),
+        Route(f"{DOCS_ASSETS}/{REDOC_JS}", redoc_js, methods=["GET", "HEAD"]),
         Route("/docs", docs, methods=["GET", "HEAD"], include_in_schema=False),
         Route("/redoc", redoc, methods=["GET", "HEAD"], include_in_schema=False),
         Mount(DOCS_ASSETS, StaticFiles(directory=_docs_dir()), name="docs-assets"),

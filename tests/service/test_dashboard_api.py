@@ -176,6 +176,8 @@ def test_docs_work_offline(http: httpx.Client, page: str) -> None:
         got = http.get(u)
         assert got.status_code == 200, u
         assert len(got.content) > 1000, u
+        if u.endswith(".js"):  # the scripts fetch nothing from elsewhere either
+            assert not re.findall(rb"https://cdn[\w.-]*/[^\"' )]*\.(?:svg|png|js|css)", got.content)
     assert "cdn" not in r.text.lower() and "fonts.googleapis" not in r.text
 
 
