@@ -8,7 +8,7 @@ export TRANSFORMERS_OFFLINE := 1
 export TOKENIZERS_PARALLELISM := false
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup demo test test-fast bench load lint typecheck format openapi fuzz clean
+.PHONY: setup demo test test-fast bench load lint typecheck format openapi fuzz clean py310
 
 # constraints.txt pins torch (the CPU build); the venv's own pip.conf applies it to every later
 # `.venv/bin/pip install` too, so `pip install -e .` or an upgrade keeps that build.
@@ -49,6 +49,17 @@ lint: $(STAMP)
 # mypy ([tool.mypy] in pyproject.toml)
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
+	$(VENV)/bin/mypy --python-version 3.10 -p topofield_client
+
+# The clients on Python 3.10 (ROS 2 Humble's), without torch or the core: build/py310, from
+# pyenv's 3.10 (tests/clients/test_python310.py uses it; it skips without it)
+PY310 ?= $(shell pyenv prefix 3.10 2>/dev/null | head -n1)/bin/python3.10
+py310: build/py310/.installed
+build/py310/.installed: clients/pyproject.toml
+	$(PY310) -m venv build/py310
+	build/py310/bin/pip install -q --upgrade pip
+	build/py310/bin/pip install -q -e './clients[zenoh,fast]'
+	@touch $@
 
 format: $(STAMP)
 	$(VENV)/bin/ruff format .

@@ -146,7 +146,7 @@ def make_config(
         transport["link"] = {"tls": tls}
     if transport:
         doc["transport"] = transport
-    config = zenoh.Config.from_json5(json.dumps(doc))
+    config: zenoh.Config = zenoh.Config.from_json5(json.dumps(doc))  # Any in the 3.10 stubs
     for k, v in (extra or {}).items():
         config.insert_json5(k, json.dumps(v))
     return config
