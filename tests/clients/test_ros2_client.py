@@ -112,7 +112,7 @@ def test_the_example_follows_a_robot(live: Live) -> None:
 
     tm = live.state.registry.get("small").topomap
     a, b = (tm.regions()[i].bbox_center for i in (0, -1))
-    example = Path(__file__).parents[2] / "clients" / "examples" / "follow_region_ros2.py"
+    example = Path(__file__).parents[2] / "examples" / "ros2_follow_region.py"
     args = ["--connect", live.zenoh_endpoint, "--scene", "small", "--robot", "example"]
     args += ["--steps", "2", "--from", ",".join(map(str, a)), "--to", ",".join(map(str, b))]
     p = subprocess.run(

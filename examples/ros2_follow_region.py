@@ -1,7 +1,7 @@
 """Follow a robot's region over the service's ROS 2 topics (rmw_zenoh layout) from a program
 that uses zenoh directly (no ROS install): publish PoseStamped, print each region answer.
 
-    python clients/examples/follow_region_ros2.py --connect tcp/127.0.0.1:7447 --scene small \\
+    python examples/ros2_follow_region.py --connect tcp/127.0.0.1:7447 --scene small \\
         --robot r1 --from 0,0,0.5 --to 4,3,0.5
 """
 
