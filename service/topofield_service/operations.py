@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import io
 import json
 import math
 import threading
@@ -278,6 +279,89 @@ def regions_json(scene: Scene, raw: bytes, limits: Limits) -> bytes:
     pts, probabilities, compact = parse_region_query(raw)
     _check_count(len(pts), limits)
     return _regions_answer(scene, pts, probabilities, compact)
+
+
+NPY = "application/x-npy"
+"""numpy's ``.npy`` format (NEP 1: a magic string, a header dict, the raw array) as a media
+type: the region query's points in, the region answer out (issue 28's bulk path)."""
+_NPY_POINT_DTYPES = frozenset({np.dtype("<f4"), np.dtype("<f8"), np.dtype(">f4"), np.dtype(">f8")})
+_NPY_MAX_HEADER = 4096
+"""A points header is ~70 bytes; numpy's own reader allows 10,000 before it refuses."""
+REGION_NPY_DTYPE = np.dtype([("index", "<i4"), ("confidence", "<f4"), ("vertex", "<i4")])
+"""The binary region answer, one record per point: the region's index into the labels (-1:
+outside every room), the confidence and the map's region vertex (-1: none)."""
+
+
+def parse_npy_points(raw: bytes, limits: Limits) -> np.ndarray:
+    """An (N, 3) float32 or float64 array in the ``.npy`` format -> (N, 3) float64 points. The
+    header is read and checked first (magic, version, dtype, C order, shape, N against the
+    per-request limit, the data's exact size), with numpy's own header reader; only then is
+    the data viewed (no copy before the checks)."""
+    from numpy.lib import format as npy
+
+    buf = io.BytesIO(raw)
+    try:
+        version = npy.read_magic(buf)
+        read = {(1, 0): npy.read_array_header_1_0, (2, 0): npy.read_array_header_2_0}.get(version)
+        if read is None:
+            raise ValueError(f"unsupported .npy version {version[0]}.{version[1]}")
+        shape, fortran, dtype = read(buf, max_header_size=_NPY_MAX_HEADER)
+    except (ValueError, SyntaxError, OSError) as exc:
+        raise InputError(f"the body is not a .npy array ({_short(exc)})") from None
+    if dtype not in _NPY_POINT_DTYPES:
+        raise InputError(f"send float32 or float64 points, not dtype {dtype.str}")
+    if fortran or len(shape) != 2 or shape[1] != 3:
+        raise InputError(f"send an (N, 3) array in C order, not shape {tuple(shape)}")
+    if shape[0] == 0:
+        raise InputError("send at least one point")
+    _check_count(int(shape[0]), limits)
+    start, need = buf.tell(), int(shape[0]) * 3 * dtype.itemsize
+    if len(raw) - start != need:
+        raise InputError(f"the .npy data is {len(raw) - start} bytes, its header says {need}")
+    pts = np.frombuffer(raw, dtype=dtype, count=int(shape[0]) * 3, offset=start).reshape(-1, 3)
+    pts = pts.astype(np.float64)
+    if not np.isfinite(pts).all():
+        raise InputError("points must be finite (no NaN or infinity)")
+    if np.abs(pts).max() > MAX_COORD:
+        raise InputError(f"coordinates must be within +-{MAX_COORD:g} m")
+    return pts
+
+
+def _short(exc: BaseException) -> str:
+    return str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__
+
+
+def regions_npy(scene: Scene, pts: np.ndarray) -> tuple[bytes, list[str]]:
+    """The binary region answer of ``pts``: a ``.npy`` structured array of
+    :data:`REGION_NPY_DTYPE` and the labels its indices point into (the same answer as the
+    JSON's ``index`` / ``confidence`` / ``vertex``)."""
+    ans = scene.region_locator().locate(pts)
+    labels = list(ans.labels)
+    vertex = region_vertices_of(scene, labels, ans.index, pts[:, :2])
+    out = np.empty(len(pts), dtype=REGION_NPY_DTYPE)
+    out["index"] = ans.index
+    out["confidence"] = ans.confidence
+    out["vertex"] = [-1 if v is None else v for v in vertex]
+    buf = io.BytesIO()
+    np.save(buf, out, allow_pickle=False)
+    return buf.getvalue(), labels
+
+
+def regions_npy_of_npy(scene: Scene, raw: bytes, limits: Limits) -> tuple[bytes, list[str]]:
+    """.npy points in, the binary region answer and its labels out."""
+    return regions_npy(scene, parse_npy_points(raw, limits))
+
+
+def regions_npy_of_json(scene: Scene, raw: bytes, limits: Limits) -> tuple[bytes, list[str]]:
+    """A JSON region query in, the binary region answer and its labels out."""
+    pts, _, _ = parse_region_query(raw)
+    _check_count(len(pts), limits)
+    return regions_npy(scene, pts)
+
+
+def regions_json_of_npy(scene: Scene, raw: bytes, limits: Limits) -> bytes:
+    """.npy points in, the JSON region answer out (as a query without flags: probabilities)."""
+    return _regions_answer(scene, parse_npy_points(raw, limits), True, False)
 
 
 def infer_objects(scene: Scene, req: ObjectQuery, limits: Limits) -> ObjectResult:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from email.message import Message
 
 from fastapi import APIRouter, Request, Response
@@ -52,15 +53,40 @@ def _json_body_type(request: Request) -> None:
         )
 
 
+_REGION_NPY_DOC = (
+    "numpy's .npy format (NEP 1): an (N, 3) float32 or float64 array in C order, answered as a "
+    "JSON query without flags is (with probabilities), or as .npy when Accept asks for it."
+)
+
+
 @router.post(
     "/{scene_id}/regions",
     response_model=RegionResult,
-    responses={415: problem_response_doc("Unsupported media type (send JSON)")},
+    responses={
+        200: {
+            "content": {
+                ops.NPY: {
+                    "schema": {"type": "string", "format": "binary"},
+                    "example": "(binary)",
+                }
+            },
+            "description": (
+                "The answer. With ``Accept: application/x-npy``: a .npy structured array of "
+                "(index int32, confidence float32, vertex int32) per point (-1: outside every "
+                "room / no vertex); the labels the indices point into are in the "
+                "``X-Region-Labels`` header (a JSON list), the revision in ``X-Scene-Revision``."
+            ),
+        },
+        415: problem_response_doc("Unsupported media type (send JSON or .npy)"),
+    },
     openapi_extra={
         "requestBody": {
             "required": True,
             "content": {
-                "application/json": {"schema": {"$ref": "#/components/schemas/RegionQuery"}}
+                "application/json": {"schema": {"$ref": "#/components/schemas/RegionQuery"}},
+                ops.NPY: {
+                    "schema": {"type": "string", "format": "binary", "description": _REGION_NPY_DOC}
+                },
             },
         }
     },
@@ -68,15 +94,59 @@ def _json_body_type(request: Request) -> None:
 async def infer_regions(request: Request, scene: SceneDep, state: StateDep) -> Response:
     """Region of each point (paper: position attribute inference): label, label index, the
     map's region vertex and per-region probabilities (``compact``: no label string per point,
-    probabilities only when asked for). 413 beyond the per-request point limit."""
+    probabilities only when asked for). 413 beyond the per-request point limit. The points may
+    come as a ``.npy`` array (``Content-Type: application/x-npy``) and the answer go back as
+    one (``Accept: application/x-npy``): bulk queries without JSON's cost."""
     # The body is read as bytes and parsed on the worker thread straight into arrays (orjson,
     # with the RegionQuery model's checks), and the answer is written from the arrays: for
     # 100k points FastAPI's body parsing and the model's validation cost more than the field.
-    _json_body_type(request)
+    npy_in = _media_type(request) == ops.NPY
+    if not npy_in:
+        _json_body_type(request)
     raw = await request.body()
     run = state.run_small if len(raw) <= SMALL_BODY else state.run
-    data = await run(ops.regions_json, scene, raw, state.limits)
+    if _accepts_npy(request):
+        if npy_in:
+            data, labels = await run(ops.regions_npy_of_npy, scene, raw, state.limits)
+        else:
+            data, labels = await run(ops.regions_npy_of_json, scene, raw, state.limits)
+        headers = {
+            "X-Region-Labels": json.dumps(labels, ensure_ascii=True),
+            "X-Scene-Revision": str(scene.revision),
+        }
+        return Response(data, media_type=ops.NPY, headers=headers)
+    if npy_in:
+        data = await run(ops.regions_json_of_npy, scene, raw, state.limits)
+    else:
+        data = await run(ops.regions_json, scene, raw, state.limits)
     return json_bytes_response(data)
+
+
+def _media_type(request: Request) -> str | None:
+    ctype = request.headers.get("content-type")
+    if ctype is None:
+        return None
+    msg = Message()
+    msg["content-type"] = ctype
+    return msg.get_content_type()
+
+
+def _accepts_npy(request: Request) -> bool:
+    """Whether ``Accept`` names .npy before (or without) JSON (RFC 9110 12.5.1, q-values)."""
+    best: dict[str, float] = {}
+    for part in request.headers.get("accept", "").split(","):
+        kind, _, params = part.strip().partition(";")
+        q = 1.0
+        for p in params.split(";"):
+            k, _, v = p.strip().partition("=")
+            if k == "q":
+                try:
+                    q = float(v)
+                except ValueError:
+                    q = 0.0
+        best[kind.strip().lower()] = max(q, best.get(kind.strip().lower(), 0.0))
+    npy = best.get(ops.NPY, 0.0)
+    return npy > 0 and npy >= max(best.get("application/json", 0.0), best.get("*/*", 0.0))
 
 
 @router.post("/{scene_id}/objects", response_model=ObjectResult)
