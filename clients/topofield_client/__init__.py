@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from topofield_client import models
+from topofield_client.aio import AsyncTopoFieldClient
 from topofield_client.errors import (
     BadRequestError,
     ConflictError,
@@ -32,7 +33,7 @@ from topofield_client.errors import (
     TopoFieldTimeoutError,
     UnauthorizedError,
 )
-from topofield_client.http import AsyncTopoFieldClient, TopoFieldClient
+from topofield_client.sync import TopoFieldClient
 
 if TYPE_CHECKING:
     from topofield_client.zenoh import ZenohTopoFieldClient

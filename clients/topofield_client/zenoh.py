@@ -34,7 +34,6 @@ token drops poses from peers that did not authenticate (queries still answer).
 
 from __future__ import annotations
 
-import base64
 import json
 import logging
 import re
@@ -48,7 +47,6 @@ from topofield_client.errors import TopoFieldClientError, TopoFieldTimeoutError,
 from topofield_client.models import (
     EdgePage,
     EdgeQuery,
-    GraphSearch,
     GraphSearchResult,
     LocalizeResult,
     NeighborsResult,
@@ -62,8 +60,16 @@ from topofield_client.models import (
     VertexPage,
     VertexQuery,
     dumps_json,
-    point_lists,
-    points_payload,
+)
+from topofield_client.requests import (
+    graph_body,
+    graph_search,
+    localize_image_body,
+    localize_text_body,
+    neighbors_options,
+    objects_body,
+    plan_body,
+    regions_body,
 )
 
 __all__ = [
@@ -316,45 +322,30 @@ class ZenohTopoFieldClient:
         compact: bool = False,
     ) -> RegionResult:
         """Region of each (x, y, z) point, metres (``compact``: as the HTTP client's)."""
-        body: dict[str, Any] = {"points": points_payload(points)}
-        if probabilities is not None:
-            body["probabilities"] = probabilities
-        if compact:
-            body["compact"] = True
+        body = regions_body(points, probabilities, compact)
         return self._get(scene_id, "regions", body, RegionResult)
 
     def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each (x, y, z) point (None = background)."""
-        return self._get(
-            scene_id, "objects", {"points": point_lists(points), "scores": scores}, ObjectResult
-        )
+        return self._get(scene_id, "objects", objects_body(points, scores), ObjectResult)
 
     def localize_text(
         self, scene_id: str, text: str, top_k: int | None = None, heatmap: bool = False
     ) -> LocalizeResult:
         """Where is ``text``?"""
-        body: dict[str, Any] = {"text": text, "heatmap": heatmap}
-        if top_k is not None:
-            body["top_k"] = top_k
+        body = localize_text_body(text, top_k, heatmap)
         return self._get(scene_id, "localize", body, LocalizeResult)
 
     def localize_image(
         self, scene_id: str, image: bytes, top_k: int | None = None, heatmap: bool = False
     ) -> LocalizeResult:
         """Where was this view (PNG/JPEG bytes) taken?"""
-        body: dict[str, Any] = {
-            "image_base64": base64.b64encode(image).decode("ascii"),
-            "heatmap": heatmap,
-        }
-        if top_k is not None:
-            body["top_k"] = top_k
+        body = localize_image_body(image, top_k, heatmap)
         return self._get(scene_id, "localize", body, LocalizeResult)
 
     def plan(self, scene_id: str, start: Any, goal: int | str) -> PlanResult:
         """Route from a position / vertex id / text to a vertex id / text."""
-        if hasattr(start, "tolist"):
-            start = start.tolist()
-        return self._get(scene_id, "plan", {"start": start, "goal": goal}, PlanResult)
+        return self._get(scene_id, "plan", plan_body(start, goal), PlanResult)
 
     def topomap(self, scene_id: str) -> TopoMapPublic:
         """The topometric map."""
@@ -434,12 +425,12 @@ class ZenohTopoFieldClient:
         """One page of vertices; ``filters`` are :class:`VertexQuery`'s fields (``class`` as
         ``class_name``)."""
         q = VertexQuery.model_validate(filters)
-        return self._get(scene_id, "graph/vertices", _body(q), VertexPage)
+        return self._get(scene_id, "graph/vertices", graph_body(q), VertexPage)
 
     def edges(self, scene_id: str, **filters: Any) -> EdgePage:
         """One page of edges; ``filters`` are :class:`EdgeQuery`'s fields."""
         q = EdgeQuery.model_validate(filters)
-        return self._get(scene_id, "graph/edges", _body(q), EdgePage)
+        return self._get(scene_id, "graph/edges", graph_body(q), EdgePage)
 
     def neighbors(
         self,
@@ -449,9 +440,7 @@ class ZenohTopoFieldClient:
         edge_type: Sequence[str] | None = None,
     ) -> NeighborsResult:
         """The subgraph within ``depth`` hops of a vertex."""
-        body: dict[str, Any] = {"vertex": vertex_id, "depth": depth}
-        if edge_type:
-            body["edge_type"] = list(edge_type)
+        body = {"vertex": vertex_id, **neighbors_options(depth, edge_type)}
         return self._get(scene_id, "graph/neighbors", body, NeighborsResult)
 
     def region_contents(self, scene_id: str, region_id: int) -> RegionContentsPublic:
@@ -467,15 +456,8 @@ class ZenohTopoFieldClient:
         limit: int = 10,
     ) -> GraphSearchResult:
         """Vertices ranked for a text (those it names first)."""
-        q = GraphSearch.model_validate(
-            {
-                "text": text,
-                "node_type": node_type,
-                "near": list(near) if near is not None else None,
-                "limit": limit,
-            }
-        )
-        return self._get(scene_id, "graph/search", _body(q), GraphSearchResult)
+        q = graph_search(text, node_type, near, limit)
+        return self._get(scene_id, "graph/search", graph_body(q), GraphSearchResult)
 
     def changes(self, scene_id: str, since: int) -> TopoMapChanges:
         """The map's change records since revision ``since`` (or ``too_old``)."""
@@ -490,8 +472,3 @@ class ZenohTopoFieldClient:
         return self._subscribe(
             self.key(scene_id, "topomap", "changes"), TopoMapChanges.model_validate_json, callback
         )
-
-
-def _body(model: Any) -> dict[str, Any]:
-    out: dict[str, Any] = model.model_dump(mode="json", by_alias=True, exclude_none=True)
-    return out

@@ -502,6 +502,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     metrics = ServiceMetrics(lambda: app.state.topofield)
     app.state.metrics = metrics
     install_problem_handlers(app)
+    _add_middlewares(app, settings, metrics)
+    _include_routers(app, settings)
+    _add_health_routes(app, metrics)
+    app.openapi = partial(_openapi, app)  # type: ignore[method-assign]
+    _check_operation_ids(app)
+    return app
+
+
+def _add_middlewares(app: FastAPI, settings: Settings, metrics: ServiceMetrics) -> None:
+    """The middleware stack, innermost first: body limit, Server-Timing, methods (405 with
+    every ``Allow``; HEAD), the token (before the body is read, before a 413), CORS (when
+    configured), request id + access log + metrics (outermost)."""
     app.add_middleware(
         BodyLimitMiddleware,
         max_bytes=settings.max_body_bytes,
@@ -529,6 +541,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_age=600,
         )
     app.add_middleware(RequestMiddleware, metrics=metrics, routes=app.router)  # outermost
+
+
+def _include_routers(app: FastAPI, settings: Settings) -> None:
+    """The API's routers, the dashboard and (``mcp_http_enabled``) the MCP endpoint."""
     for module in (scenes, jobs, queries, graph, topomap, plan, frames):
         app.include_router(module.router)
     app.include_router(scans.router)
@@ -545,6 +561,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.router.routes.append(
             Route(MCP_PATH, McpEndpoint(app.state.mcp, settings), include_in_schema=False)
         )
+
+
+def _add_health_routes(app: FastAPI, metrics: ServiceMetrics) -> None:
+    """``/healthz``, ``/readyz`` and ``/metrics``."""
 
     @app.get("/healthz", tags=["health"], responses=SERVER_PROBLEM_RESPONSES)
     async def read_health() -> Health:
@@ -602,21 +622,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         loaded scenes and their memory, process memory, job states, zenoh queries."""
         return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title,
-                version=app.version,
-                summary=app.summary,
-                description=app.description,
-                routes=app.routes,
-            )
-            comps = schema.setdefault("components", {}).setdefault("schemas", {})
-            for name, s in _extra_schemas().items():
-                comps.setdefault(name, s)
-            app.openapi_schema = schema
-        return app.openapi_schema
 
-    app.openapi = openapi  # type: ignore[method-assign]
-    _check_operation_ids(app)
-    return app
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """The OpenAPI document (made once): the routes' plus the schemas they reference without a
+    body model of their own (:func:`_extra_schemas`)."""
+    schema: dict[str, Any] | None = app.openapi_schema
+    if schema is None:
+        schema = get_openapi(
+            title=app.title,
+            version=app.version,
+            summary=app.summary,
+            description=app.description,
+            routes=app.routes,
+        )
+        comps = schema.setdefault("components", {}).setdefault("schemas", {})
+        for name, s in _extra_schemas().items():
+            comps.setdefault(name, s)
+        app.openapi_schema = schema
+    return schema

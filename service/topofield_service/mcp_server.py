@@ -90,6 +90,16 @@ def build_mcp_server(
 ) -> MCPServer:
     """The MCP server over scenes that ``get_scene`` loads and ``scene_ids`` lists."""
     mcp: MCPServer = MCPServer(name="topofield", instructions=INSTRUCTIONS)
+    _add_map_tools(mcp, get_scene, scene_ids)
+    _add_field_tools(mcp, get_scene, limits)
+    return mcp
+
+
+def _add_map_tools(
+    mcp: MCPServer, get_scene: Callable[[str], Scene], scene_ids: Callable[[], list[str]]
+) -> None:
+    """The tools that read the topometric map: ``list_scenes``, ``find_objects``,
+    ``describe_region``, ``neighbors``."""
 
     @mcp.tool()
     def list_scenes() -> dict[str, Any]:
@@ -165,6 +175,11 @@ def build_mcp_server(
         with _problems():
             return _dump(graph.neighbors(get_scene(scene), vertex, NeighborsQuery(depth=depth)))
 
+
+def _add_field_tools(mcp: MCPServer, get_scene: Callable[[str], Scene], limits: ops.Limits) -> None:
+    """The tools that ask the scene's field and planner too: ``locate``, ``plan_route``,
+    ``region_at``."""
+
     @mcp.tool()
     def locate(
         scene: SceneArg,
@@ -212,6 +227,7 @@ def build_mcp_server(
             res = ops.infer_regions(
                 get_scene(scene), RegionQuery(points=[position], probabilities=False), limits
             )
+            assert res.region is not None  # only a compact answer leaves the labels out
             return {
                 "position": position,
                 "region": res.region[0],
@@ -220,8 +236,6 @@ def build_mcp_server(
                 "reason": res.reason[0] if res.reason is not None else None,
                 "revision": res.revision,
             }
-
-    return mcp
 
 
 def run_stdio(store: str, max_points: int = 5000, max_image_bytes: int = 8_000_000) -> None:

@@ -57,10 +57,11 @@ from topofield_client.models import (
 from topofield_client.zenoh import key as make_key
 from topofield_service import graph
 from topofield_service import operations as ops
+from topofield_service.endpoints import SceneEndpoints, Undeclarable, undeclare_quietly
 from topofield_service.problems import TooLargeError, problem_for
-from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.registry import SceneEvent, SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
-from topofield_service.zenoh_auth import access_summary, session_config
+from topofield_service.zenoh_auth import access_summary
 
 __all__ = ["RESOURCES", "ZenohBridge"]
 
@@ -71,6 +72,7 @@ RAW_BODY = frozenset({"regions"})
 """Resources whose handler reads the raw payload itself (the fast JSON path of many points)."""
 GRAPH_RESOURCES = ("vertices", "edges", "neighbors", "contents", "search", "changes")
 """Queryables under ``<prefix>/<scene>/graph/``."""
+MAX_POSE_BYTES = 64 * 1024
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 
@@ -164,7 +166,7 @@ def _graph_handlers() -> dict[str, Callable[[Scene, Any], bytes]]:
     }
 
 
-class ZenohBridge:
+class ZenohBridge(SceneEndpoints[list[Undeclarable], bytes]):
     """One zenoh session serving the scenes of one service process."""
 
     def __init__(
@@ -175,18 +177,10 @@ class ZenohBridge:
         limits: ops.Limits,
         executor: ThreadPoolExecutor,
     ) -> None:
-        self.settings = settings
-        self.store = store
-        self.registry = registry
+        super().__init__(settings, store, registry, executor)
         self.limits = limits
         self.prefix = settings.zenoh_prefix
-        self.session: zenoh.Session | None = None
         self._handlers = _handlers(limits)
-        self._declared: dict[str, list[Any]] = {}
-        self._lock = threading.Lock()
-        self._pool = executor  # the service's query workers (shared with HTTP)
-        self._poses: dict[tuple[str, str], bytes] = {}
-        self._pose_busy: set[tuple[str, str]] = set()
         self.published = 0
         """Map publications so far."""
         self.queries: Counter[str] = Counter()
@@ -197,92 +191,50 @@ class ZenohBridge:
         dashboards' event streams)."""
 
     def key(self, scene_id: str, *parts: str) -> str:
+        """``<prefix>/<scene>/<parts>``."""
         return make_key(scene_id, *parts, prefix=self.prefix)
 
-    # --- lifecycle ---------------------------------------------------------------------------
-    def start(self) -> None:
-        """Open the session, declare every scene of the store, follow scene changes."""
+    # --- lifecycle and scenes (SceneEndpoints) -----------------------------------------------
+    def _started(self) -> None:
         s = self.settings
-        self.session = zenoh.open(session_config(s))
-        for scene_id in self.store.list():
-            self.declare(scene_id)
-        self.registry.add_listener(self._on_scene)
+        assert self.session is not None
         log.info(
             "zenoh %s session %s: listen %s, connect %s, %d scenes; %s",
             s.zenoh_mode,
             self.session.zid(),
             s.zenoh_listen_endpoints,
             s.zenoh_connect,
-            len(self._declared),
+            len(self._scenes),
             access_summary(s),
         )
 
-    @property
-    def is_open(self) -> bool:
-        return self.session is not None and not self.session.is_closed()
-
-    def close(self) -> None:
-        """Undeclare everything and close the session."""
-        with self._lock:
-            declared, self._declared = self._declared, {}
-        for entities in declared.values():
-            for e in entities:
-                self._undeclare(e)
-        if self.session is not None and not self.session.is_closed():
-            self.session.close()
-
-    @staticmethod
-    def _undeclare(entity: Any) -> None:
-        try:
-            entity.undeclare()
-        except Exception:  # already gone with the session
-            log.debug("undeclare failed", exc_info=True)
-
-    # --- scenes ------------------------------------------------------------------------------
-    def scenes(self) -> list[str]:
-        """Scene ids with declared queryables."""
-        with self._lock:
-            return sorted(self._declared)
-
-    def declare(self, scene_id: str) -> None:
-        """Declare the queryables and the pose subscriber of a scene (once)."""
+    def _declare_scene(self, scene_id: str) -> list[Undeclarable]:
+        """The queryables and the pose subscriber of a scene."""
         assert self.session is not None
-        with self._lock:
-            if scene_id in self._declared:
-                return
-            entities: list[Any] = [
-                self.session.declare_queryable(
-                    self.key(scene_id, r), partial(self._on_query, scene_id, r)
-                )
-                for r in RESOURCES
-            ]
-            entities += [
-                self.session.declare_queryable(
-                    self.key(scene_id, "graph", r), partial(self._on_query, scene_id, f"graph/{r}")
-                )
-                for r in GRAPH_RESOURCES
-            ]
-            entities.append(
-                self.session.declare_subscriber(
-                    self.key(scene_id, "robot", "*", "pose"), partial(self._on_pose, scene_id)
-                )
+        entities: list[Undeclarable] = [
+            self.session.declare_queryable(
+                self.key(scene_id, r), partial(self._on_query, scene_id, r)
             )
-            self._declared[scene_id] = entities
+            for r in RESOURCES
+        ]
+        entities += [
+            self.session.declare_queryable(
+                self.key(scene_id, "graph", r), partial(self._on_query, scene_id, f"graph/{r}")
+            )
+            for r in GRAPH_RESOURCES
+        ]
+        entities.append(
+            self.session.declare_subscriber(
+                self.key(scene_id, "robot", "*", "pose"), partial(self._on_pose, scene_id)
+            )
+        )
+        return entities
 
-    def undeclare(self, scene_id: str) -> None:
-        """Stop serving a scene (it was deleted)."""
-        with self._lock:
-            entities = self._declared.pop(scene_id, [])
+    def _undeclare_scene(self, entities: list[Undeclarable]) -> None:
         for e in entities:
-            self._undeclare(e)
+            undeclare_quietly(e)
 
-    def _on_scene(self, event: str, scene_id: str, scene: Scene | None) -> None:
-        if not self.is_open:
-            return
-        if event == "deleted":
-            self.undeclare(scene_id)
-            return
-        self.declare(scene_id)
+    def _scene_event(self, event: SceneEvent, scene: Scene | None) -> None:
         if event == "changed" and scene is not None:
             self.publish_topomap(scene)
 
@@ -370,46 +322,33 @@ class ZenohBridge:
         with self._count_lock:
             self.queries["pose"] += 1
         try:
-            parts = str(sample.key_expr).split("/")
-            robot = parts[-2]
-            slot = (scene_id, robot)
-            with self._lock:
-                self._poses[slot] = sample.payload.to_bytes()
-                if slot in self._pose_busy:
-                    return
-                self._pose_busy.add(slot)
-            self._pool.submit(self._answer_poses, slot)
+            robot = str(sample.key_expr).split("/")[-2]
+            self._keep_pose(scene_id, robot, sample.payload.to_bytes())
         except Exception:
             log.exception("pose on %s dropped", sample.key_expr)
 
-    def _answer_poses(self, slot: tuple[str, str]) -> None:
-        scene_id, robot = slot
-        while True:
-            with self._lock:
-                raw = self._poses.pop(slot, None)
-                if raw is None:
-                    self._pose_busy.discard(slot)
-                    return
-            try:
-                if len(raw) > 64 * 1024:
-                    raise TooLargeError("a pose message is larger than 64 KiB")
-                pose = RobotPose.model_validate(ops.loads_strict(raw))
-                answer = ops.robot_region(self.registry.get(scene_id), robot, pose)
-                out = self.key(scene_id, "robot", robot, "region")
-                data = answer.model_dump_json().encode()
-                for fn in self.robot_listeners:
-                    try:
-                        fn(scene_id, answer.model_dump(mode="json"))
-                    except Exception:
-                        log.exception("robot listener failed")
-            except Exception as exc:
-                p = problem_for(exc, self.key(scene_id, "robot", robot, "pose"))
-                log.warning("bad pose from robot %s in %s: %s", robot, scene_id, p.detail)
-                out = self.key(scene_id, "robot", robot, "error")
-                data = json.dumps({"error": p.model_dump(mode="json", exclude_none=True)}).encode()
-            try:
-                if self.is_open:
-                    assert self.session is not None
-                    self.session.put(out, data, encoding=_JSON)
-            except Exception:
-                log.exception("cannot publish on %s", out)
+    def _answer_pose(self, scene_id: str, robot: str, pose: bytes) -> None:
+        """The region of a pose on ``.../robot/<robot>/region``, or the problem on ``.../error``."""
+        try:
+            if len(pose) > MAX_POSE_BYTES:
+                raise TooLargeError("a pose message is larger than 64 KiB")
+            msg = RobotPose.model_validate(ops.loads_strict(pose))
+            answer = ops.robot_region(self.registry.get(scene_id), robot, msg)
+            out = self.key(scene_id, "robot", robot, "region")
+            data = answer.model_dump_json().encode()
+            for fn in self.robot_listeners:
+                try:
+                    fn(scene_id, answer.model_dump(mode="json"))
+                except Exception:
+                    log.exception("robot listener failed")
+        except Exception as exc:
+            p = problem_for(exc, self.key(scene_id, "robot", robot, "pose"))
+            log.warning("bad pose from robot %s in %s: %s", robot, scene_id, p.detail)
+            out = self.key(scene_id, "robot", robot, "error")
+            data = json.dumps({"error": p.model_dump(mode="json", exclude_none=True)}).encode()
+        try:
+            if self.is_open:
+                assert self.session is not None
+                self.session.put(out, data, encoding=_JSON)
+        except Exception:
+            log.exception("cannot publish on %s", out)

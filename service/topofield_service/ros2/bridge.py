@@ -55,8 +55,9 @@ from topofield.scan.frame import Frame
 from topofield.scene import Scene
 from topofield_client.models import PlanRequest, RobotPose
 from topofield_service import operations as ops
+from topofield_service.endpoints import SceneEndpoints, undeclare_quietly
 from topofield_service.problems import problem_for
-from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.registry import SceneEvent, SceneRegistry, ServiceStore
 from topofield_service.ros2 import convert
 from topofield_service.ros2.rmw import (
     LATCHED,
@@ -146,10 +147,7 @@ class _Publisher:
 
     def undeclare(self) -> None:
         for e in (self.token, self.publisher):
-            try:
-                e.undeclare()
-            except Exception:
-                log.debug("undeclare failed", exc_info=True)
+            undeclare_quietly(e)
 
 
 @dataclass
@@ -162,7 +160,7 @@ class _SceneEntities:
     """robot -> its region publisher and subscription tokens."""
 
 
-class Ros2Bridge:
+class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
     """The ROS 2 node of one service process."""
 
     def __init__(
@@ -174,25 +172,17 @@ class Ros2Bridge:
         session: zenoh.Session | None = None,
         submit_frames: Callable[[str, list[Frame], dict[int, str]], Any] | None = None,
     ) -> None:
-        self.settings = settings
+        super().__init__(settings, store, registry, executor, session, max_robots=MAX_ROBOTS)
         self.submit_frames = submit_frames
         """Queues live frames for a map update (the service's frames job); None: no live frames."""
-        self.store = store
-        self.registry = registry
-        self._pool = executor
-        self.session = session
-        self._own_session = session is None
         self.domain = settings.ros2_domain_id
         self.namespace = settings.ros2_namespace
         self.node_name = settings.ros2_node_name
         self.frame_id = settings.ros2_frame_id
         self._ids = itertools.count(1)
         self._node_token: Any = None
-        self._scenes: dict[str, _SceneEntities] = {}
-        self._lock = threading.RLock()
-        self._poses: dict[tuple[str, str], tuple[str, bytes]] = {}
-        self._pose_busy: set[tuple[str, str]] = set()
-        self._robots_seen: dict[str, set[str]] = {}
+        self._global: list[Any] = []
+        """Entities of no scene: the ``/tf`` and ``/tf_static`` subscribers and their tokens."""
         self._camera: dict[tuple[str, str], dict[str, Any]] = {}
         """(scene, robot) -> the newest raw colour / depth / camera info and when a frame was
         last taken."""
@@ -236,17 +226,13 @@ class Ros2Bridge:
             qos,
         )
 
-    # --- lifecycle ---------------------------------------------------------------------------
-    def start(self) -> None:
-        """Open (or take) the session, announce the node, declare every scene of the store."""
-        if self.session is None:
-            from topofield_service.zenoh_auth import session_config
-
-            self.session = zenoh.open(session_config(self.settings))
-        self.zid = str(self.session.zid())
+    # --- lifecycle (SceneEndpoints) ----------------------------------------------------------
+    def _opened(self, session: zenoh.Session) -> None:
+        """Announce the node; with live frames, follow ``/tf`` and ``/tf_static``."""
+        self.zid = str(session.zid())
         token = node_token(self.domain, self.zid, 0, self.namespace, self.node_name)
-        self._node_token = self.session.liveliness().declare_token(token)
-        self._global: list[Any] = []
+        self._node_token = session.liveliness().declare_token(token)
+        self._global = []
         if self.live_frames:
             from topofield.scan.formats.rosbag import TransformTree
 
@@ -257,21 +243,22 @@ class Ros2Bridge:
                 if static:  # transient local publishers: query their caches
                     history = zenoh.ext.HistoryConfig(detect_late_publishers=True)
                     sub: Any = zenoh.ext.declare_advanced_subscriber(
-                        self.session, k, cb, history=history, subscriber_detection=True
+                        session, k, cb, history=history, subscriber_detection=True
                     )
                 else:
-                    sub = self.session.declare_subscriber(k, cb)
+                    sub = session.declare_subscriber(k, cb)
                 qos = QoS(durability=LATCHED.durability, depth=1) if static else SENSOR
                 self._global += [
                     sub,
-                    self.session.liveliness().declare_token(self._token("MS", name, TF, qos)),
+                    session.liveliness().declare_token(self._token("MS", name, TF, qos)),
                 ]
-        for scene_id in self.store.list():
-            self.declare(scene_id)
-            scene = self.registry.peek(scene_id)
-            if scene is not None:
-                self._pool.submit(self.publish_scene, scene)
-        self.registry.add_listener(self._on_scene)
+
+    def _start_scene(self, scene_id: str) -> None:
+        scene = self.registry.peek(scene_id)
+        if scene is not None:
+            self._pool.submit(self.publish_scene, scene)
+
+    def _started(self) -> None:
         log.info(
             "ROS 2 node %s/%s on domain %d (rmw_zenoh layout), session %s, %d scenes",
             self.namespace.rstrip("/"),
@@ -286,29 +273,14 @@ class Ros2Bridge:
         """Whether robots' camera topics feed map updates (``ros2_frames`` and a job queue)."""
         return bool(self.settings.ros2_frames) and self.submit_frames is not None
 
-    @property
-    def is_open(self) -> bool:
-        return self.session is not None and not self.session.is_closed()
-
-    def close(self) -> None:
-        with self._lock:
-            scenes, self._scenes = self._scenes, {}
-        for ents in scenes.values():
-            self._undeclare_scene(ents)
-        for e in getattr(self, "_global", []):
-            _undeclare(e)
+    def _closing(self) -> None:
+        for e in self._global:
+            undeclare_quietly(e)
         if self._node_token is not None:
-            _undeclare(self._node_token)
+            undeclare_quietly(self._node_token)
             self._node_token = None
-        if self._own_session and self.is_open:
-            assert self.session is not None
-            self.session.close()
 
     # --- scenes ------------------------------------------------------------------------------
-    def scenes(self) -> list[str]:
-        with self._lock:
-            return sorted(self._scenes)
-
     def _publisher(self, fq_name: str, ros_type: str, qos: QoS) -> _Publisher:
         assert self.session is not None
         token = self._token("MP", fq_name, ros_type, qos)
@@ -319,7 +291,10 @@ class Ros2Bridge:
                 k,
                 cache=zenoh.ext.CacheConfig(max_samples=qos.depth),
                 publisher_detection=True,
-                sample_miss_detection=zenoh.ext.MissDetectionConfig(sporadic_heartbeat=0.5),
+                # heartbeat=None is the default (the stubs want it named)
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                    heartbeat=None, sporadic_heartbeat=0.5
+                ),
             )
         else:
             pub = self.session.declare_publisher(k)
@@ -327,54 +302,47 @@ class Ros2Bridge:
             pub, self.session.liveliness().declare_token(token), ros_type, gid_of(token)
         )
 
-    def declare(self, scene_id: str) -> None:
-        """Declare a scene's publishers, pose subscribers and services (once)."""
+    def _declare_scene(self, scene_id: str) -> _SceneEntities:
+        """A scene's publishers, pose subscribers and services."""
         assert self.session is not None
-        with self._lock:
-            if scene_id in self._scenes:
-                return
-            ents = _SceneEntities(ros_name(scene_id))
-            for topic, ros_type in (
-                ("occupancy", OCCUPANCY),
-                ("topomap_markers", MARKERS),
-                ("topomap", STRING),
-            ):
-                ents.publishers[topic] = self._publisher(
-                    self.fq_name(scene_id, topic), ros_type, LATCHED
-                )
-            for topic in POSE_INPUTS:
-                # any type on the robot's key, so that a wrong one is refused and logged
+        ents = _SceneEntities(ros_name(scene_id))
+        for topic, ros_type in (
+            ("occupancy", OCCUPANCY),
+            ("topomap_markers", MARKERS),
+            ("topomap", STRING),
+        ):
+            ents.publishers[topic] = self._publisher(
+                self.fq_name(scene_id, topic), ros_type, LATCHED
+            )
+        for topic in POSE_INPUTS:
+            # any type on the robot's key, so that a wrong one is refused and logged
+            wild = topic_key(self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*")
+            ents.others.append(
+                self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
+            )
+        if self.live_frames:
+            for topic in CAMERA_INPUTS:
                 wild = topic_key(self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*")
                 ents.others.append(
-                    self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
+                    self.session.declare_subscriber(wild, partial(self._on_camera, scene_id, topic))
                 )
-            if self.live_frames:
-                for topic in CAMERA_INPUTS:
-                    wild = topic_key(
-                        self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*"
-                    )
-                    ents.others.append(
-                        self.session.declare_subscriber(
-                            wild, partial(self._on_camera, scene_id, topic)
-                        )
-                    )
-            for name, srv, handler in (
-                ("get_map", GET_MAP, self._get_map),
-                ("plan", GET_PLAN, self._get_plan),
-                ("plan_to_text", PLAN_TO_TEXT, self._plan_to_text),
-            ):
-                fq = self.fq_name(scene_id, name)
-                ents.others.append(
-                    self.session.declare_queryable(
-                        self.key(fq, srv),
-                        partial(self._on_request, scene_id, srv, handler),
-                        complete=True,
-                    )
+        for name, srv, handler in (
+            ("get_map", GET_MAP, self._get_map),
+            ("plan", GET_PLAN, self._get_plan),
+            ("plan_to_text", PLAN_TO_TEXT, self._plan_to_text),
+        ):
+            fq = self.fq_name(scene_id, name)
+            ents.others.append(
+                self.session.declare_queryable(
+                    self.key(fq, srv),
+                    partial(self._on_request, scene_id, srv, handler),
+                    complete=True,
                 )
-                ents.others.append(
-                    self.session.liveliness().declare_token(self._token("SS", fq, srv, SENSOR))
-                )
-            self._scenes[scene_id] = ents
+            )
+            ents.others.append(
+                self.session.liveliness().declare_token(self._token("SS", fq, srv, SENSOR))
+            )
+        return ents
 
     def _undeclare_scene(self, ents: _SceneEntities) -> None:
         for p in ents.publishers.values():
@@ -382,24 +350,11 @@ class Ros2Bridge:
         for robot in ents.robots.values():
             robot["region"].undeclare()
             for t in robot["tokens"]:
-                _undeclare(t)
+                undeclare_quietly(t)
         for e in ents.others:
-            _undeclare(e)
+            undeclare_quietly(e)
 
-    def undeclare(self, scene_id: str) -> None:
-        with self._lock:
-            ents = self._scenes.pop(scene_id, None)
-            self._robots_seen.pop(scene_id, None)
-        if ents is not None:
-            self._undeclare_scene(ents)
-
-    def _on_scene(self, event: str, scene_id: str, scene: Scene | None) -> None:
-        if not self.is_open:
-            return
-        if event == "deleted":
-            self.undeclare(scene_id)
-            return
-        self.declare(scene_id)
+    def _scene_event(self, event: SceneEvent, scene: Scene | None) -> None:
         if event in ("changed", "loaded") and scene is not None:
             self._pool.submit(self.publish_scene, scene)
 
@@ -447,19 +402,7 @@ class Ros2Bridge:
             if dds != dds_type_name(want) or thash != type_hash(want):
                 self.refuse(f"{scene_id}/{robot}/{topic}: type {dds} ({thash[:15]}...), not {want}")
                 return
-            slot = (scene_id, robot)
-            with self._lock:
-                seen = self._robots_seen.setdefault(scene_id, set())
-                if robot not in seen:
-                    if len(seen) >= MAX_ROBOTS:
-                        self.refuse(f"{scene_id}: more than {MAX_ROBOTS} robots")
-                        return
-                    seen.add(robot)
-                self._poses[slot] = (topic, sample.payload.to_bytes())
-                if slot in self._pose_busy:
-                    return
-                self._pose_busy.add(slot)
-            self._pool.submit(self._answer_poses, slot)
+            self._keep_pose(scene_id, robot, (topic, sample.payload.to_bytes()))
         except Exception:
             log.exception("pose on %s dropped", sample.key_expr)
 
@@ -550,12 +493,8 @@ class Ros2Bridge:
             slot = (scene_id, robot)
             now = time.monotonic()
             with self._lock:
-                seen = self._robots_seen.setdefault(scene_id, set())
-                if robot not in seen:
-                    if len(seen) >= MAX_ROBOTS:
-                        self.refuse(f"{scene_id}: more than {MAX_ROBOTS} robots")
-                        return
-                    seen.add(robot)
+                if not self._admit(scene_id, robot):
+                    return
                 cam = self._camera.setdefault(slot, {"taken": -math.inf, "busy": False})
                 if topic == "instance_labels":
                     cam["labels"] = self._parse_labels(f"{scene_id}/{robot}/{topic}", raw)
@@ -702,21 +641,10 @@ class Ros2Bridge:
             self.refuse(f"{where}: {exc}")
             return None
 
-    def _answer_poses(self, slot: tuple[str, str]) -> None:
-        scene_id, robot = slot
-        while True:
-            with self._lock:
-                item = self._poses.pop(slot, None)
-                if item is None:
-                    self._pose_busy.discard(slot)
-                    return
-            topic, raw = item
-            try:
-                self._answer_pose(scene_id, robot, topic, raw)
-            except Exception:
-                log.exception("answering a pose of robot %s in %s failed", robot, scene_id)
-
-    def _answer_pose(self, scene_id: str, robot: str, topic: str, raw: bytes) -> None:
+    def _answer_pose(self, scene_id: str, robot: str, message: tuple[str, bytes]) -> None:
+        """Answer a robot's newest pose or odometry (``(topic, CDR bytes)``) on its ``region``
+        topic; refuse it for a stated cause."""
+        topic, raw = message
         where = f"{scene_id}/{robot}/{topic}"
         if len(raw) > MAX_POSE_BYTES:
             self.refuse(f"{where}: a pose message larger than {MAX_POSE_BYTES} bytes")
@@ -824,14 +752,16 @@ class Ros2Bridge:
         except (PlanningError, ValueError) as exc:
             p = problem_for(exc, "plan")
             return convert.path([], self.frame_id, now), p.model_dump_json(exclude_none=True)
-        points = [tuple(start)] + [(w.x, w.y, w.z) for w in result.waypoints]
+        points = [start, *((w.x, w.y, w.z) for w in result.waypoints)]
         return convert.path(points, self.frame_id, now), result.model_dump_json()
 
     def _get_plan(self, scene: Scene, req: Any) -> Any:
         start = self._checked(req.start, "start")
         goal = self._checked(req.goal, "goal")
+        import numpy as np
+
         with scene.lock:
-            _, region = scene.planner().region_at(goal[:2])
+            _, region = scene.planner().region_at(np.asarray(goal[:2]))
         if region is None:
             path = convert.path([], self.frame_id, time.time())  # Nav2: an empty plan
         else:
@@ -848,13 +778,6 @@ class Ros2Bridge:
 
 class _Refused(Exception):
     """A request refused for a stated cause."""
-
-
-def _undeclare(entity: Any) -> None:
-    try:
-        entity.undeclare()
-    except Exception:
-        log.debug("undeclare failed", exc_info=True)
 
 
 def _reply_err(query: zenoh.Query, text: str) -> None:

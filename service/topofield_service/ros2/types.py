@@ -21,7 +21,7 @@ import hashlib
 import json
 import threading
 from functools import cache
-from typing import Any
+from typing import Any, cast
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
@@ -240,7 +240,7 @@ def make(ros_type: str, **fields: Any) -> Any:
             elif kind == Nodetype.BASE:
                 values[name] = [""] * size
             else:
-                values[name] = [make(rest) for _ in range(size)]
+                values[name] = [make(cast(str, rest)) for _ in range(size)]  # a type name
     if fields:
         raise TypeError(f"{ros_type} has no fields {sorted(fields)}")
     return ts.types[ros_type](**values)

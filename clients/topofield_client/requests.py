@@ -1,0 +1,497 @@
+"""The service's API as data, sans-IO: what every client sends and how it reads the answer.
+
+Two layers, neither of which touches a socket:
+
+- transport-neutral bodies (:func:`regions_body`, :func:`plan_body`, :func:`vertex_query`, ...):
+  the JSON the HTTP routes and the zenoh queryables take alike, built from a client method's
+  arguments once, for the sync and async HTTP clients and the zenoh client;
+- :class:`Requests`: each HTTP endpoint as a :class:`Call` (method, path, body, query string,
+  and how to parse the answer's bytes), which :mod:`topofield_client.sync` and
+  :mod:`topofield_client.aio` send with httpx.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+from urllib.parse import quote
+
+from pydantic import BaseModel
+
+from topofield_client.models import (
+    BuildOptions,
+    EdgePage,
+    EdgePublic,
+    EdgeQuery,
+    FrameIn,
+    FramesUpdate,
+    GraphSearch,
+    GraphSearchResult,
+    Health,
+    JobPublic,
+    JobsPublic,
+    LocalizeResult,
+    NeighborsResult,
+    ObjectResult,
+    PlanResult,
+    Readiness,
+    RegionContentsPublic,
+    RegionLayoutPublic,
+    RegionLayoutUpdate,
+    RegionResult,
+    RegionsSaved,
+    ScanPublic,
+    ScansPublic,
+    SceneCreate,
+    ScenePublic,
+    ScenesPublic,
+    SyntheticSpec,
+    TopoMapChanges,
+    TopoMapPublic,
+    VertexPage,
+    VertexPublic,
+    VertexQuery,
+    dumps_json,
+    point_lists,
+    points_payload,
+)
+
+__all__ = [
+    "Call",
+    "Requests",
+    "edge_query",
+    "graph_body",
+    "graph_search",
+    "localize_image_body",
+    "localize_text_body",
+    "neighbors_options",
+    "objects_body",
+    "plan_body",
+    "query_params",
+    "regions_body",
+    "vertex_query",
+]
+
+T = TypeVar("T")
+M = TypeVar("M", bound=BaseModel)
+
+
+# --- bodies (HTTP and zenoh alike) -------------------------------------------------------------
+def regions_body(points: Any, probabilities: bool | None, compact: bool) -> dict[str, Any]:
+    """``RegionQuery``: points (a numpy array stays one, for :func:`dumps_json`), metres."""
+    body: dict[str, Any] = {"points": points_payload(points)}
+    if probabilities is not None:
+        body["probabilities"] = probabilities
+    if compact:
+        body["compact"] = True
+    return body
+
+
+def objects_body(points: Any, scores: bool) -> dict[str, Any]:
+    """``ObjectQuery``: (x, y, z) points, metres."""
+    return {"points": point_lists(points), "scores": scores}
+
+
+def localize_text_body(text: str, top_k: int | None, heatmap: bool) -> dict[str, Any]:
+    """``LocalizeRequest`` of a text."""
+    body: dict[str, Any] = {"text": text, "heatmap": heatmap}
+    if top_k is not None:
+        body["top_k"] = top_k
+    return body
+
+
+def localize_image_body(image: bytes, top_k: int | None, heatmap: bool) -> dict[str, Any]:
+    """``LocalizeRequest`` of an image (PNG / JPEG bytes, sent as base64)."""
+    body: dict[str, Any] = {
+        "image_base64": base64.b64encode(image).decode("ascii"),
+        "heatmap": heatmap,
+    }
+    if top_k is not None:
+        body["top_k"] = top_k
+    return body
+
+
+def plan_body(start: Any, goal: Any) -> dict[str, Any]:
+    """``PlanRequest``: a start position (a numpy array as a list) / vertex id / text, and a
+    goal vertex id (a numpy integer as an int) / text."""
+    if hasattr(start, "tolist"):
+        start = start.tolist()
+    if hasattr(goal, "item"):
+        goal = goal.item()
+    return {"start": start, "goal": goal}
+
+
+def vertex_query(
+    node_type: str | None,
+    class_name: str | None,
+    class_match: str,
+    region: int | str | None,
+    near: Sequence[float] | None,
+    radius: float | None,
+    k: int | None,
+    min_confidence: float | None,
+    limit: int,
+    cursor: str | None,
+) -> VertexQuery:
+    """The filters of a vertex page, validated (``near``: x, y, z metres)."""
+    return VertexQuery.model_validate(
+        {
+            "node_type": node_type,
+            "class": class_name,
+            "class_match": class_match,
+            "region": region,
+            "near": list(near) if near is not None else None,
+            "radius": radius,
+            "k": k,
+            "min_confidence": min_confidence,
+            "limit": limit,
+            "cursor": cursor,
+        }
+    )
+
+
+def edge_query(
+    edge_type: str | None,
+    start: int | None,
+    end: int | None,
+    vertex: int | None,
+    relationship: str | None,
+    limit: int,
+    cursor: str | None,
+) -> EdgeQuery:
+    """The filters of an edge page, validated."""
+    return EdgeQuery.model_validate(
+        {
+            "edge_type": edge_type,
+            "start": start,
+            "end": end,
+            "vertex": vertex,
+            "relationship": relationship,
+            "limit": limit,
+            "cursor": cursor,
+        }
+    )
+
+
+def graph_search(
+    text: str, node_type: str | None, near: Sequence[float] | None, limit: int
+) -> GraphSearch:
+    """A text search of the map's vertices, validated (``near``: x, y, z metres)."""
+    return GraphSearch.model_validate(
+        {
+            "text": text,
+            "node_type": node_type,
+            "near": list(near) if near is not None else None,
+            "limit": limit,
+        }
+    )
+
+
+def neighbors_options(depth: int, edge_type: Sequence[str] | None) -> dict[str, Any]:
+    """``NeighborsQuery``: hops and edge types (none: all)."""
+    options: dict[str, Any] = {"depth": depth}
+    if edge_type:
+        options["edge_type"] = list(edge_type)
+    return options
+
+
+def query_params(model: BaseModel) -> dict[str, Any]:
+    """A query model as query-string parameters (``near`` as ``x,y,z``)."""
+    out = model.model_dump(mode="json", by_alias=True, exclude_none=True, exclude_defaults=True)
+    if "near" in out:
+        out["near"] = ",".join(repr(float(x)) for x in out["near"])
+    return out
+
+
+def graph_body(model: BaseModel) -> dict[str, Any]:
+    """A query model as a JSON body (wire names, no nulls)."""
+    return model.model_dump(mode="json", by_alias=True, exclude_none=True)
+
+
+# --- HTTP calls ----------------------------------------------------------------------------------
+@dataclass
+class Call(Generic[T]):
+    """One HTTP request and how to read its answer (a ``T``, from the response's bytes)."""
+
+    method: str
+    path: str
+    parse: Callable[[bytes], T]
+    json: Any = None
+    params: dict[str, Any] | None = None
+    files: dict[str, Any] | None = None
+    data: dict[str, Any] | None = None
+    content: bytes | None = None
+    """A JSON body already serialised (instead of ``json``)."""
+    ok_statuses: tuple[int, ...] = field(default=())
+    """Statuses >= 400 that are answers, not errors (readiness: 503)."""
+
+
+def _model(cls: type[M]) -> Callable[[bytes], M]:
+    return cls.model_validate_json
+
+
+def _none(_: bytes) -> None:
+    return None
+
+
+def _json(content: bytes) -> Any:
+    return json.loads(content)
+
+
+def _bytes(content: bytes) -> bytes:
+    return content
+
+
+def _seg(value: str | int) -> str:
+    """A path segment, percent-encoded."""
+    return quote(str(value), safe="")
+
+
+def _dump(model: BaseModel) -> Any:
+    return model.model_dump(mode="json", exclude_unset=False)
+
+
+class Requests:
+    """The service's HTTP API as :class:`Call` s (shared by the sync and async clients)."""
+
+    def health(self) -> Call[Health]:
+        return Call("GET", "/healthz", _model(Health))
+
+    def ready(self) -> Call[Readiness]:
+        return Call("GET", "/readyz", _model(Readiness), ok_statuses=(503,))
+
+    # --- scenes and jobs -------------------------------------------------------------------
+    def list_scenes(self) -> Call[list[ScenePublic]]:
+        return Call("GET", "/v1/scenes", lambda c: ScenesPublic.model_validate_json(c).scenes)
+
+    def get_scene(self, scene_id: str) -> Call[ScenePublic]:
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}", _model(ScenePublic))
+
+    def delete_scene(self, scene_id: str) -> Call[None]:
+        return Call("DELETE", f"/v1/scenes/{_seg(scene_id)}", _none)
+
+    def create_scene(
+        self,
+        scene_id: str | SceneCreate,
+        scan_path: str | None,
+        synthetic: SyntheticSpec | Mapping[str, Any] | None,
+        build: BuildOptions | Mapping[str, Any] | None,
+        replace: bool,
+    ) -> Call[JobPublic]:
+        if isinstance(scene_id, SceneCreate):
+            body = scene_id
+        else:
+            body = SceneCreate(
+                scene_id=scene_id,
+                scan_path=scan_path,
+                synthetic=SyntheticSpec.model_validate(synthetic)
+                if synthetic is not None
+                else None,
+                build=BuildOptions.model_validate(build or {}),
+                replace=replace,
+            )
+        return Call("POST", "/v1/scenes", _model(JobPublic), json=_dump(body))
+
+    def list_jobs(self, scene_id: str | None, state: str | None) -> Call[list[JobPublic]]:
+        params = {k: v for k, v in (("scene_id", scene_id), ("state", state)) if v is not None}
+        return Call(
+            "GET",
+            "/v1/jobs",
+            lambda c: JobsPublic.model_validate_json(c).jobs,
+            params=params or None,
+        )
+
+    def get_job(self, job_id: str) -> Call[JobPublic]:
+        return Call("GET", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
+
+    def cancel_job(self, job_id: str) -> Call[JobPublic]:
+        return Call("DELETE", f"/v1/jobs/{_seg(job_id)}", _model(JobPublic))
+
+    # --- queries ---------------------------------------------------------------------------
+    def regions(
+        self, scene_id: str, points: Any, probabilities: bool | None, compact: bool
+    ) -> Call[RegionResult]:
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/regions",
+            _model(RegionResult),
+            content=dumps_json(regions_body(points, probabilities, compact)),
+        )
+
+    def objects(self, scene_id: str, points: Any, scores: bool) -> Call[ObjectResult]:
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/objects",
+            _model(ObjectResult),
+            json=objects_body(points, scores),
+        )
+
+    def localize_text(
+        self, scene_id: str, text: str, top_k: int | None, heatmap: bool
+    ) -> Call[LocalizeResult]:
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/localize",
+            _model(LocalizeResult),
+            json=localize_text_body(text, top_k, heatmap),
+        )
+
+    def localize_image(
+        self, scene_id: str, image: bytes, top_k: int | None, heatmap: bool, multipart: bool
+    ) -> Call[LocalizeResult]:
+        path = f"/v1/scenes/{_seg(scene_id)}/localize"
+        if multipart:
+            data = {"heatmap": "true" if heatmap else "false"}
+            if top_k is not None:
+                data["top_k"] = str(top_k)
+            return Call(
+                "POST",
+                path,
+                _model(LocalizeResult),
+                files={"image": ("image", image, "application/octet-stream")},
+                data=data,
+            )
+        body = localize_image_body(image, top_k, heatmap)
+        return Call("POST", path, _model(LocalizeResult), json=body)
+
+    def plan(self, scene_id: str, start: Any, goal: int | str) -> Call[PlanResult]:
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/plan",
+            _model(PlanResult),
+            json=plan_body(start, goal),
+        )
+
+    def add_frames(
+        self,
+        scene_id: str,
+        frames: Sequence[FrameIn | Mapping[str, Any]],
+        instance_labels: Mapping[int | str, str] | None,
+    ) -> Call[JobPublic]:
+        body = FramesUpdate(
+            frames=[FrameIn.model_validate(f) for f in frames],
+            instance_labels={str(k): v for k, v in (instance_labels or {}).items()},
+        )
+        return Call(
+            "POST", f"/v1/scenes/{_seg(scene_id)}/frames", _model(JobPublic), json=_dump(body)
+        )
+
+    # --- the map ---------------------------------------------------------------------------
+    def topomap(self, scene_id: str) -> Call[TopoMapPublic]:
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap", _model(TopoMapPublic))
+
+    def topomap_node_link(self, scene_id: str) -> Call[dict[str, Any]]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap",
+            _json,
+            params={"format": "node-link"},
+        )
+
+    def vertex(self, scene_id: str, vertex_id: int) -> Call[VertexPublic]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices/{_seg(vertex_id)}",
+            _model(VertexPublic),
+        )
+
+    def edge(self, scene_id: str, edge_id: int) -> Call[EdgePublic]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/edges/{_seg(edge_id)}",
+            _model(EdgePublic),
+        )
+
+    def topomap_png(self, scene_id: str) -> Call[bytes]:
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap.png", _bytes)
+
+    # --- graph retrieval -------------------------------------------------------------------
+    def vertices(self, scene_id: str, query: VertexQuery) -> Call[VertexPage]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices",
+            _model(VertexPage),
+            params=query_params(query),
+        )
+
+    def edges(self, scene_id: str, query: EdgeQuery) -> Call[EdgePage]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/edges",
+            _model(EdgePage),
+            params=query_params(query),
+        )
+
+    def neighbors(
+        self, scene_id: str, vertex_id: int, depth: int, edge_type: Sequence[str] | None
+    ) -> Call[NeighborsResult]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/vertices/{_seg(vertex_id)}/neighbors",
+            _model(NeighborsResult),
+            params=neighbors_options(depth, edge_type),
+        )
+
+    def region_contents(self, scene_id: str, region_id: int) -> Call[RegionContentsPublic]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/regions/{_seg(region_id)}/contents",
+            _model(RegionContentsPublic),
+        )
+
+    def search(self, scene_id: str, body: GraphSearch) -> Call[GraphSearchResult]:
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/search",
+            _model(GraphSearchResult),
+            json=body.model_dump(mode="json", exclude_none=True),
+        )
+
+    def changes(self, scene_id: str, since: int) -> Call[TopoMapChanges]:
+        return Call(
+            "GET",
+            f"/v1/scenes/{_seg(scene_id)}/topomap/changes",
+            _model(TopoMapChanges),
+            params={"since": since},
+        )
+
+    # --- region layouts --------------------------------------------------------------------
+    def region_layout(self, scene_id: str) -> Call[RegionLayoutPublic]:
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/regions.json", _model(RegionLayoutPublic))
+
+    def save_region_layout(
+        self,
+        scene_id: str,
+        layout: RegionLayoutUpdate | RegionLayoutPublic | Mapping[str, Any],
+        rebuild: bool,
+        max_seconds: float | None,
+    ) -> Call[RegionsSaved]:
+        if isinstance(layout, RegionLayoutPublic):
+            body = layout.to_update()
+        elif isinstance(layout, RegionLayoutUpdate):
+            body = layout
+        else:
+            body = RegionLayoutUpdate.model_validate(layout)
+        params: dict[str, Any] = {"rebuild": "true" if rebuild else "false"}
+        if max_seconds is not None:
+            params["max_seconds"] = max_seconds
+        return Call(
+            "PUT",
+            f"/v1/scenes/{_seg(scene_id)}/regions.json",
+            _model(RegionsSaved),
+            json=body.model_dump(mode="json", exclude_none=True),
+            params=params,
+        )
+
+    # --- uploaded scans --------------------------------------------------------------------
+    def list_scans(self) -> Call[list[ScanPublic]]:
+        return Call("GET", "/v1/scans", lambda c: ScansPublic.model_validate_json(c).scans)
+
+    def get_scan(self, scan_id: str) -> Call[ScanPublic]:
+        return Call("GET", f"/v1/scans/{_seg(scan_id)}", _model(ScanPublic))
+
+    def delete_scan(self, scan_id: str) -> Call[None]:
+        return Call("DELETE", f"/v1/scans/{_seg(scan_id)}", _none)
