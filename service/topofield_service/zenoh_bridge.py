@@ -25,6 +25,9 @@ Access (:mod:`topofield_service.zenoh_auth`): the session listens on loopback un
 otherwise; with an API token or zenoh authentication, a peer without credentials may query and
 subscribe but its poses never reach the service (zenoh's access control drops them).
 
+Lifecycle, scenes following the registry and pose coalescing are
+:class:`~topofield_service.endpoints.SceneEndpoints`' (shared with the ROS 2 node).
+
 Scale-out: several service processes on one zenoh network, each with its own store, declare
 queryables only for their own scenes, so a get for a scene reaches the process holding it.
 """

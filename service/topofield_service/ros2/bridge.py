@@ -25,6 +25,10 @@ a callback here: poses and odometry (their answers reach the dashboards' event s
 frames (map update jobs), ``/tf`` and ``/tf_static`` (they pose the frames). Services
 (``get_map``, ``plan``) are queries and stay open to every peer unless ``protect_reads``.
 
+Lifecycle, scenes following the registry, robot admission (at most ``MAX_ROBOTS`` per scene)
+and pose coalescing are :class:`~topofield_service.endpoints.SceneEndpoints`' (shared with the
+zenoh bridge); this module declares what a scene is on ROS 2.
+
 Poses: each message's frame id must be the fixed frame (``ros2_frame_id``); a pose in another
 frame, with a non-finite position, undecodable CDR or of another type on a robot's key is
 refused and logged once per cause (then only counted in :attr:`Ros2Bridge.refusals`). Poses
