@@ -457,7 +457,8 @@ def _extra_schemas() -> dict[str, Any]:
         [(m, "validation") for m in (*models, RobotPose, RobotRegion)],
         ref_template="#/components/schemas/{model}",
     )
-    return defs.get("$defs", {})
+    out: dict[str, Any] = defs.get("$defs", {})
+    return out
 
 
 def operation_id(route: APIRoute) -> str:
