@@ -264,7 +264,9 @@ def _scan_regions(args: argparse.Namespace) -> int:
     finally:
         if llm is not None:
             llm.close()  # type: ignore[attr-defined]
-    out = Path(args.out) if args.out else Path(args.scan) / "regions.proposed.json"
+    from topofield.scan.folder import PROPOSED_REGIONS_FILE
+
+    out = Path(args.out) if args.out else Path(args.scan) / PROPOSED_REGIONS_FILE
     proposal.layout.save(out)
     report: dict[str, object] = {
         "regions": str(out),

@@ -8,30 +8,67 @@ Naming: ``...Create`` / ``...Query`` / ``...Request`` go to the service, ``...Pu
 ``...Result`` come back. Geometry is in the scene's world frame: metres, z up, x = east,
 y = north. Numbers must be finite: NaN and infinities are refused (Python's ``json`` reads
 ``NaN`` tokens, so the models reject them explicitly).
+
+This module holds the models of scenes, jobs, region layouts, queries, planning, frames, robots
+and uploads; the building blocks and the error document are :mod:`topofield_client.wire`'s,
+the map's document, graph queries and change records :mod:`topofield_client.topomap`'s. Every
+name users import from here still is here (re-exported from those two modules).
 """
 
 from __future__ import annotations
 
-import json
-from collections.abc import Sequence
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    Strict,
-    StrictBool,
-    StrictStr,
-    model_validator,
-)
+from pydantic import ConfigDict, Field, StrictBool, StrictStr, model_validator
 
-try:  # the fast JSON writer of request bodies, when installed (the `fast` extra)
-    import orjson as _orjson
-except ImportError:  # pragma: no cover - depends on the install
-    _orjson = None  # type: ignore[assignment, unused-ignore]
+# re-exported: users import these from topofield_client.models
+from topofield_client.topomap import (
+    ChangeRecordPublic,
+    EdgeChanges,
+    EdgePage,
+    EdgePublic,
+    EdgeQuery,
+    GraphSearch,
+    GraphSearchResult,
+    MapMetaPublic,
+    NeighborsQuery,
+    NeighborsResult,
+    NeighborVertex,
+    RegionContentsPublic,
+    SearchHitPublic,
+    TopoMapChanges,
+    TopoMapNodeLink,
+    TopoMapPublic,
+    ValidationPublic,
+    VertexChanges,
+    VertexHitPublic,
+    VertexPage,
+    VertexPublic,
+    VertexQuery,
+    apply_changes,
+)
+from topofield_client.wire import (
+    MAX_COORD,
+    SCENE_ID_PATTERN,
+    Base64,
+    Coord,
+    OutModel,
+    PlaceText,
+    Point,
+    Point2or3,
+    Problem,
+    SceneId,
+    StrictInt,
+    StrictNumber,
+    VertexIdIn,
+    WireError,
+    WireModel,
+    dumps_json,
+    one_of_branch,
+    point_lists,
+    points_payload,
+)
 
 __all__ = [
     "dumps_json",
@@ -88,96 +125,35 @@ __all__ = [
     "VertexPublic",
     "WaypointPublic",
     "WireError",
+    "ChangeRecordPublic",
+    "EdgeChanges",
+    "EdgePage",
+    "EdgeQuery",
+    "GraphSearch",
+    "GraphSearchResult",
+    "NeighborVertex",
+    "NeighborsQuery",
+    "NeighborsResult",
+    "RegionContentsPublic",
+    "SearchHitPublic",
+    "TopoMapChanges",
+    "VertexChanges",
+    "VertexHitPublic",
+    "VertexPage",
+    "VertexQuery",
+    "apply_changes",
 ]
-
-SCENE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
-"""Scene ids: 1-64 letters, digits, ``_``, ``-`` or ``.``, starting with a letter or digit."""
-
-
-def _json_integer(value: Any) -> Any:
-    """JSON Schema's ``integer`` is any number with a zero fractional part (2020-12 §6.1.1):
-    ``8.0`` is one, so it is taken as ``8``; ``8.5``, ``"8"`` and ``true`` stay refused."""
-    if isinstance(value, float) and value.is_integer() and abs(value) < 2**63:
-        return int(value)
-    return value
-
-
-StrictInt = Annotated[int, BeforeValidator(_json_integer), Strict()]
-"""An integer on the wire: a JSON integer (or an integral float, as JSON Schema counts it);
-never a string or a boolean."""
-
-
-SceneId = Annotated[str, Field(pattern=SCENE_ID_PATTERN, examples=["apartment"])]
-MAX_COORD = 1e6
-"""Largest coordinate magnitude accepted, metres (beyond it float32 loses the metre)."""
-Coord = Annotated[float, Strict(), Field(ge=-MAX_COORD, le=MAX_COORD)]
-"""A coordinate, metres: a JSON number (strict: ``true`` or ``"1"`` are refused, not coerced)."""
-StrictNumber = Annotated[float, Strict()]
-"""A JSON number (an integer is fine; booleans and numeric strings are refused)."""
-Point = Annotated[list[Coord], Field(min_length=3, max_length=3, examples=[[1.0, 2.0, 1.0]])]
-"""A 3D point (x, y, z), metres, world frame."""
-Point2or3 = Annotated[list[Coord], Field(min_length=2, max_length=3)]
-
-
-def _given(name: str, json_type: str) -> dict[str, Any]:
-    """A ``oneOf`` branch: ``name`` present and not null (null counts as absent)."""
-    return {"required": [name], "properties": {name: {"type": json_type}}}
-
-
-class _Wire(BaseModel):
-    """Base of every wire model: finite numbers only, unknown fields refused on requests."""
-
-    model_config = ConfigDict(
-        allow_inf_nan=False, extra="forbid", validate_by_name=True, serialize_by_alias=True
-    )
-
-
-class _Out(BaseModel):
-    """Base of response models: unknown fields are ignored (newer servers may add some)."""
-
-    model_config = ConfigDict(
-        allow_inf_nan=False, extra="ignore", validate_by_name=True, serialize_by_alias=True
-    )
-
-
-# --- errors ---------------------------------------------------------------------------------
-class Problem(BaseModel):
-    """An error (RFC 9457 ``application/problem+json``)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    type: str = "about:blank"
-    """A URI naming the kind of problem (``urn:topofield:problem:<slug>``)."""
-    title: str
-    """Short summary of the kind of problem."""
-    status: int
-    """The HTTP status code."""
-    detail: str = ""
-    """What went wrong in this case, in words."""
-    instance: str | None = None
-    """The request path (HTTP) or key expression (zenoh) it happened on."""
-    reason: str | None = None
-    """A machine-readable cause where one exists (planning: ``unreachable``,
-    ``unknown_target``, ``unknown_start``, ``start_not_free``, ``goal_not_free``)."""
-    errors: list[dict[str, Any]] | None = None
-    """Validation errors: where (``loc``), what (``msg``) and the error ``type``."""
-
-
-class WireError(BaseModel):
-    """The error object a zenoh queryable replies with: ``{"error": {...}}``."""
-
-    error: Problem
 
 
 # --- health ---------------------------------------------------------------------------------
-class Health(_Out):
+class Health(OutModel):
     """Liveness: the process answers."""
 
     status: Literal["ok"] = "ok"
     version: str
 
 
-class Readiness(_Out):
+class Readiness(OutModel):
     """Readiness: the store is readable, workers run, zenoh (when enabled) is open."""
 
     ready: bool
@@ -186,7 +162,7 @@ class Readiness(_Out):
 
 
 # --- scenes ---------------------------------------------------------------------------------
-class SyntheticSpec(_Wire):
+class SyntheticSpec(WireModel):
     """A procedural apartment to generate and build (the embedded default scene)."""
 
     seed: StrictInt = Field(0, ge=0, le=2**31 - 1)
@@ -202,7 +178,7 @@ ScanFormatName = Literal[
 """The scan readers of ``topofield.scan.formats.FORMATS`` (and ``auto``)."""
 
 
-class BuildOptions(_Wire):
+class BuildOptions(WireModel):
     """How to build a scene."""
 
     preset: Literal["cpu", "paper"] = "cpu"
@@ -223,16 +199,16 @@ class BuildOptions(_Wire):
     (rooms from geometry, named from the objects found in them)."""
 
 
-class SceneCreate(_Wire):
+class SceneCreate(WireModel):
     """Build a scene, as a job: from a scan on the server or from a synthetic spec."""
 
     model_config = ConfigDict(
-        **_Wire.model_config,
+        **WireModel.model_config,
         json_schema_extra={
             "oneOf": [
-                _given("scan_path", "string"),
-                _given("synthetic", "object"),
-                _given("scan_id", "string"),
+                one_of_branch("scan_path", "string"),
+                one_of_branch("synthetic", "object"),
+                one_of_branch("scan_id", "string"),
             ]
         },
     )
@@ -257,7 +233,7 @@ class SceneCreate(_Wire):
         return self
 
 
-class ScenePublic(_Out):
+class ScenePublic(OutModel):
     """A scene as the service reports it (its manifest summarised)."""
 
     scene_id: str
@@ -287,7 +263,7 @@ class ScenePublic(_Out):
     """The job building or updating this scene now, if any."""
 
 
-class ScenesPublic(_Out):
+class ScenesPublic(OutModel):
     """All scenes in the store."""
 
     scenes: list[ScenePublic]
@@ -299,7 +275,7 @@ JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 JobKind = Literal["build", "update"]
 
 
-class JobPublic(_Out):
+class JobPublic(OutModel):
     """Long work (a build, a map update) and where it stands."""
 
     id: str
@@ -324,7 +300,7 @@ class JobPublic(_Out):
         return self.state in ("succeeded", "failed", "cancelled")
 
 
-class JobsPublic(_Out):
+class JobsPublic(OutModel):
     """Jobs, newest first."""
 
     jobs: list[JobPublic]
@@ -343,7 +319,7 @@ Vertex2 = Annotated[list[Coord], Field(min_length=2, max_length=2, examples=[[1.
 """A polygon vertex (x, y), metres, world frame."""
 
 
-class RegionIn(_Wire):
+class RegionIn(WireModel):
     """One region (room) of a layout: a simple polygon in world (x, y), metres. The service
     refuses (422) polygons that intersect themselves, repeat a vertex or have (almost) no
     area."""
@@ -364,7 +340,7 @@ class RegionIn(_Wire):
     """Confidence of a proposed label; None: drawn by hand."""
 
 
-class RegionLayoutUpdate(_Wire):
+class RegionLayoutUpdate(WireModel):
     """A scene's region layout as ``regions.json`` holds it (``PUT .../regions.json``)."""
 
     regions: list[RegionIn] = Field(min_length=1, max_length=MAX_LAYOUT_REGIONS)
@@ -382,7 +358,7 @@ class RegionLayoutUpdate(_Wire):
         return self
 
 
-class RegionPublic(_Out):
+class RegionPublic(OutModel):
     """One region of a scene's layout."""
 
     id: int
@@ -396,7 +372,7 @@ class RegionPublic(_Out):
     name_confidence: float | None = None
 
 
-class RegionLayoutPublic(_Out):
+class RegionLayoutPublic(OutModel):
     """A scene's region layout (``GET .../regions.json``, the scan's ``regions.json`` form):
     the layout it was built with, or the one saved since for its next rebuild."""
 
@@ -408,7 +384,7 @@ class RegionLayoutPublic(_Out):
         return RegionLayoutUpdate.model_validate(self.model_dump(mode="json", exclude_none=True))
 
 
-class RegionsSaved(_Out):
+class RegionsSaved(OutModel):
     """A region layout saved into a scene's bundle, and the rebuild that uses it."""
 
     scene_id: str
@@ -421,7 +397,7 @@ class RegionsSaved(_Out):
 
 
 # --- position inference ---------------------------------------------------------------------
-class RegionQuery(_Wire):
+class RegionQuery(WireModel):
     """Points whose region to infer (paper: position attribute inference)."""
 
     points: list[Point] = Field(min_length=1)
@@ -439,7 +415,7 @@ class RegionQuery(_Wire):
         return (not self.compact) if self.probabilities is None else self.probabilities
 
 
-class RegionResult(_Out):
+class RegionResult(OutModel):
     """The region of each point."""
 
     labels: list[str]
@@ -470,7 +446,7 @@ class RegionResult(_Out):
         return [self.labels[i] if i >= 0 else None for i in self.index]
 
 
-class ObjectQuery(_Wire):
+class ObjectQuery(WireModel):
     """Points whose object to infer."""
 
     points: list[Point] = Field(min_length=1)
@@ -478,7 +454,7 @@ class ObjectQuery(_Wire):
     """Return the (N, O) similarity to every object label."""
 
 
-class ObjectResult(_Out):
+class ObjectResult(OutModel):
     """The object at each point (None = background)."""
 
     labels: list[str]
@@ -495,29 +471,17 @@ class ObjectResult(_Out):
 
 
 # --- localization ---------------------------------------------------------------------------
-BASE64_PATTERN = r"^(?:[A-Za-z0-9+/]{4})*(?:[A-Za-z0-9+/]{2}==|[A-Za-z0-9+/]{3}=|[A-Za-z0-9+/]{4})$"
-"""Standard base64 (RFC 4648 §4, padded, no line breaks), at least one quantum: what the
-service decodes (``base64.b64decode(validate=True)``)."""
-Base64 = Annotated[
-    str,
-    Field(min_length=4, pattern=BASE64_PATTERN, json_schema_extra={"contentEncoding": "base64"}),
-]
-VertexIdIn = Annotated[int, Strict(), Field(ge=0, le=2**31 - 1), BeforeValidator(_json_integer)]
-"""A vertex id in a request (ids are >= 0)."""
-WORDS_PATTERN = r"[^\s\x1c-\x1f]"
-"""Some character that is not blank: Python's ``str.split`` also splits at the information
-separators U+001C-U+001F, which are not Unicode White_Space (the regex class s)."""
-PlaceText = Annotated[StrictStr, Field(min_length=1, max_length=1000, pattern=WORDS_PATTERN)]
-"""A place named in words ("sink in the kitchen"): not blank, at most 1000 characters."""
 
 
-class LocalizeRequest(_Wire):
+class LocalizeRequest(WireModel):
     """Where in the scene is this text, or this view? Give exactly one of ``text`` and
     ``image_base64`` (a PNG or JPEG)."""
 
     model_config = ConfigDict(
-        **_Wire.model_config,
-        json_schema_extra={"oneOf": [_given("text", "string"), _given("image_base64", "string")]},
+        **WireModel.model_config,
+        json_schema_extra={
+            "oneOf": [one_of_branch("text", "string"), one_of_branch("image_base64", "string")]
+        },
     )
 
     text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
@@ -534,7 +498,7 @@ class LocalizeRequest(_Wire):
         return self
 
 
-class ClusterPublic(_Out):
+class ClusterPublic(OutModel):
     """A group of best points: a box, its score and predicted region."""
 
     center: Point
@@ -546,7 +510,7 @@ class ClusterPublic(_Out):
     region: str | None = None
 
 
-class HeatmapPublic(_Out):
+class HeatmapPublic(OutModel):
     """Top-down similarity map: ``values[iy][ix]`` in [0, 1], null where no point falls; cell
     (0, 0) has its corner at ``origin`` (x, y)."""
 
@@ -558,7 +522,7 @@ class HeatmapPublic(_Out):
     values: list[list[float | None]]
 
 
-class LocalizeResult(_Out):
+class LocalizeResult(OutModel):
     """The answer to a text or image query."""
 
     query: str
@@ -578,7 +542,7 @@ class LocalizeResult(_Out):
 
 
 # --- planning -------------------------------------------------------------------------------
-class PlanRequest(_Wire):
+class PlanRequest(WireModel):
     """Plan a route. ``start``: a position (x, y[, z]) in metres, a vertex id or a text;
     ``goal``: a vertex id or a text ("sink in the kitchen")."""
 
@@ -597,7 +561,7 @@ class PlanRequest(_Wire):
         return self
 
 
-class RouteStepPublic(_Out):
+class RouteStepPublic(OutModel):
     """A vertex on the route."""
 
     id: int
@@ -605,7 +569,7 @@ class RouteStepPublic(_Out):
     class_name: str = Field(alias="class")
 
 
-class WaypointPublic(_Out):
+class WaypointPublic(OutModel):
     """A metric waypoint with the region the field predicts there."""
 
     x: float
@@ -615,7 +579,7 @@ class WaypointPublic(_Out):
     region_vertex: int | None = None
 
 
-class TextMatchPublic(_Out):
+class TextMatchPublic(OutModel):
     """How a text goal was matched to a vertex."""
 
     text: str
@@ -626,7 +590,7 @@ class TextMatchPublic(_Out):
     region_named: str | None = None
 
 
-class PlanResult(_Out):
+class PlanResult(OutModel):
     """A planned route: vertices to visit and metric waypoints."""
 
     start: list[float]
@@ -642,83 +606,8 @@ class PlanResult(_Out):
     revision: int
 
 
-# --- the topometric map (mirror of the core's document; openapi/topomap.schema.json) --------
-class VertexPublic(_Out):
-    """A region, object or entrance vertex."""
-
-    id: int
-    node_type: Literal["region", "object", "entrance"]
-    class_name: str = Field(alias="class")
-    caption: str = ""
-    bbox_center: list[float]
-    bbox_extent: list[float]
-    """Full box size along x, y, z, metres."""
-    regions: list[int] = Field(default_factory=list)
-    observations: int = 0
-    confidence: float = 1.0
-
-
-class ValidationPublic(_Out):
-    """Which validator kept an edge, and why."""
-
-    source: str
-    reason: str = ""
-    fallback: str | None = None
-
-
-class EdgePublic(_Out):
-    """An edge between two vertices."""
-
-    id: int
-    edge_type: Literal["object_object", "object_region", "region_region", "region_entrance"]
-    start_node: int
-    end_node: int
-    relationship: str
-    position_relation: str = ""
-    caption: str = ""
-    validation: ValidationPublic | None = None
-
-
-class MapMetaPublic(BaseModel):
-    """Map metadata (revision, region vocabulary, frames seen, more keys allowed)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    revision: int = 0
-    region_labels: list[str] = Field(default_factory=list)
-    frames_seen: int = 0
-
-
-class TopoMapPublic(_Out):
-    """The topometric map document (schema version 1)."""
-
-    schema_version: int = 1
-    vertices: list[VertexPublic]
-    edges: list[EdgePublic]
-    meta: MapMetaPublic = Field(default_factory=MapMetaPublic)
-
-    def vertex(self, vertex_id: int) -> VertexPublic:
-        """The vertex with this id (KeyError when absent)."""
-        for v in self.vertices:
-            if v.id == vertex_id:
-                return v
-        raise KeyError(f"no vertex {vertex_id} in the map")
-
-
-class TopoMapNodeLink(_Out):
-    """The topometric map as networkx node-link data (``format=node-link``): vertex fields
-    flat on each node, edge fields flat on each link, ``graph`` holding the schema version and
-    the map's meta."""
-
-    directed: bool
-    multigraph: bool
-    graph: dict[str, Any]
-    nodes: list[dict[str, Any]]
-    links: list[dict[str, Any]]
-
-
 # --- map updates ----------------------------------------------------------------------------
-class IntrinsicsIn(_Wire):
+class IntrinsicsIn(WireModel):
     """Pinhole intrinsics in pixels (width/height default to the image's)."""
 
     fx: StrictNumber = Field(gt=0)
@@ -729,7 +618,7 @@ class IntrinsicsIn(_Wire):
     height: StrictInt | None = Field(None, ge=1)
 
 
-class FrameIn(_Wire):
+class FrameIn(WireModel):
     """One posed RGB-D frame."""
 
     name: str | None = Field(None, max_length=64)
@@ -746,7 +635,7 @@ class FrameIn(_Wire):
     ``FramesUpdate.instance_labels`` (what the annotations detector needs)."""
 
 
-class FramesUpdate(_Wire):
+class FramesUpdate(WireModel):
     """New frames to fold into the scene's map (paper: "Updating"), as a job."""
 
     frames: list[FrameIn] = Field(min_length=1, max_length=256)
@@ -757,7 +646,7 @@ class FramesUpdate(_Wire):
 
 
 # --- zenoh robot streams --------------------------------------------------------------------
-class OccupancyPublic(_Out):
+class OccupancyPublic(OutModel):
     """Where ``GET /v1/scenes/{id}/occupancy.png`` lies in the world (x east, y north, metres)."""
 
     resolution: float
@@ -771,13 +660,15 @@ class OccupancyPublic(_Out):
     encoding: str = ""
 
 
-class RobotPose(_Wire):
+class RobotPose(WireModel):
     """A robot's pose on ``topofield/<scene>/robot/<robot>/pose``: a position, or a 4x4
     camera/base-to-world pose (row-major 16 numbers or 4 rows)."""
 
     model_config = ConfigDict(
-        **_Wire.model_config,
-        json_schema_extra={"oneOf": [_given("position", "array"), _given("pose", "array")]},
+        **WireModel.model_config,
+        json_schema_extra={
+            "oneOf": [one_of_branch("position", "array"), one_of_branch("pose", "array")]
+        },
     )
 
     position: Point | None = None
@@ -792,7 +683,7 @@ class RobotPose(_Wire):
         return self
 
 
-class RobotRegion(_Out):
+class RobotRegion(OutModel):
     """The answer on ``topofield/<scene>/robot/<robot>/region``."""
 
     robot: str
@@ -809,57 +700,10 @@ class RobotRegion(_Out):
     revision: int
 
 
-def dumps_json(doc: Any) -> bytes:
-    """A request body as JSON bytes. A numpy array in ``doc`` (from :func:`points_payload`)
-    is written by orjson straight from its memory (100k points in ~10 ms, against ~280 ms for
-    lists through the standard library); anything else by the standard library, which writes
-    a NaN as ``NaN`` so that the server's refusal names it (orjson would write ``null``)."""
-    if _orjson is not None and any(hasattr(v, "ndim") for v in doc.values()):
-        try:
-            return _orjson.dumps(doc, option=_orjson.OPT_SERIALIZE_NUMPY)
-        except TypeError:
-            pass  # an array orjson does not write (non-native byte order, ...): lists below
-    return json.dumps(doc, default=_tolist).encode()
-
-
-def _tolist(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
-def points_payload(points: Any) -> Any:
-    """Points for a request body: a finite numeric numpy array as an (N, 3) C-contiguous array
-    (for :func:`dumps_json`), anything else as :func:`point_lists`."""
-    dtype = getattr(points, "dtype", None)
-    ndim = getattr(points, "ndim", None)
-    if _orjson is not None and dtype is not None and dtype.kind in "fiu" and ndim in (1, 2):
-        arr = points.reshape(1, -1) if ndim == 1 else points
-        if arr.dtype.kind == "f" and arr.dtype.itemsize not in (4, 8):
-            arr = arr.astype("float64")
-        # only finite arrays (NaN != NaN; inf - inf is NaN): others go as lists, see dumps_json
-        if arr.dtype.kind != "f" or bool(((arr - arr) == 0).all()):
-            return arr if arr.flags.c_contiguous else arr.copy(order="C")
-    return point_lists(points)
-
-
-def point_lists(points: Any) -> list[list[float]]:
-    """Numpy arrays and sequences of (x, y, z) to JSON lists (validation is the server's)."""
-    if hasattr(points, "tolist"):
-        points = points.tolist()
-    if (
-        isinstance(points, Sequence)
-        and len(points) == 3
-        and all(isinstance(v, int | float) for v in points)
-    ):
-        points = [points]
-    return [list(p) for p in points]
-
-
 # --- uploaded scans -------------------------------------------------------------------------
 
 
-class ScanPublic(_Out):
+class ScanPublic(OutModel):
     """A scan uploaded with ``POST /v1/scans`` (kept as a native scan on the server)."""
 
     scan_id: str
@@ -878,276 +722,8 @@ class ScanPublic(_Out):
     lists."""
 
 
-class ScansPublic(_Out):
+class ScansPublic(OutModel):
     """The uploaded scans."""
 
     scans: list[ScanPublic]
     count: int
-
-
-# --- graph retrieval (issue 18) -------------------------------------------------------------
-# Revisions here are the scene's bundle revision (``revision`` of every answer), which every
-# write of the map bumps.
-NodeTypeName = Literal["region", "object", "entrance"]
-
-
-def _xyz(v: Any) -> Any:
-    """``near`` as ``"x,y,z"`` (a query string) or a list of 3 numbers."""
-    if isinstance(v, str):
-        v = [v]
-    if isinstance(v, list) and all(isinstance(x, str) for x in v):
-        parts = [p for x in v for p in x.split(",")]
-        try:
-            return [float(p) for p in parts]
-        except ValueError:
-            raise ValueError(f"near must be x,y,z numbers, got {','.join(v)!r}") from None
-    return v
-
-
-_Xyz = Annotated[
-    list[Annotated[float, Field(ge=-MAX_COORD, le=MAX_COORD)]], Field(min_length=3, max_length=3)
-]
-Near = Annotated[_Xyz | None, BeforeValidator(_xyz)]
-EdgeTypeName = Literal["object_object", "object_region", "region_region", "region_entrance"]
-
-
-CURSOR_PATTERN = r"^[A-Za-z0-9_-]+$"
-"""Cursors are unpadded base64url (RFC 4648 §5)."""
-
-
-class VertexQuery(_Wire):
-    """Filters of ``GET .../topomap/vertices`` (every given filter must hold)."""
-
-    node_type: NodeTypeName | None = None
-    class_name: str | None = Field(None, alias="class", min_length=1, max_length=200)
-    """The class: equal (case-insensitive) with ``class_match=exact``, or with a sentence
-    similarity of at least ``class_similarity`` with ``similar``."""
-    class_match: Literal["exact", "similar"] = "exact"
-    class_similarity: float = Field(0.6, ge=-1.0, le=1.0)
-    region: int | str | None = None
-    """A region vertex id or a region name: the objects and entrances of that region."""
-    near: Near = None
-    """(x, y, z), metres (``near=x,y,z`` in a query string): nearest first (distance to the
-    vertex box)."""
-    radius: float | None = Field(
-        None, ge=0.0, le=MAX_COORD, description="Only with `near` (422 without it): within "
-        "this distance of it, metres.",
-    )  # fmt: skip
-    k: int | None = Field(
-        None, ge=1, le=1000, description="Only with `near` (422 without it): the k nearest."
-    )
-    min_confidence: float | None = Field(None, ge=0.0, le=1.0)
-    limit: int = Field(100, ge=1, le=1000)
-    cursor: str | None = Field(None, max_length=400, pattern=CURSOR_PATTERN)
-    """``next_cursor`` of the previous page (bound to its revision and filters): one the
-    service did not issue is 404, one of an older revision or of other filters 409."""
-
-
-class VertexHitPublic(VertexPublic):
-    """A vertex of a filtered list."""
-
-    distance: float | None = None
-    """Distance from ``near`` to its box, metres (with ``near``)."""
-    similarity: float | None = None
-    """Class similarity (with ``class_match=similar``)."""
-
-
-class VertexPage(_Out):
-    """A page of vertices."""
-
-    vertices: list[VertexHitPublic]
-    next_cursor: str | None = None
-    """Pass it as ``cursor`` for the next page (None: the last page)."""
-    total: int
-    """Vertices in the whole list."""
-    revision: int
-    """The revision the list is of (every page of one listing: the same)."""
-
-
-class EdgeQuery(_Wire):
-    """Filters of ``GET .../topomap/edges``."""
-
-    edge_type: EdgeTypeName | None = None
-    start: int | None = Field(None, ge=0)
-    end: int | None = Field(None, ge=0)
-    vertex: int | None = Field(None, ge=0)
-    """Either endpoint."""
-    relationship: str | None = Field(None, min_length=1, max_length=200)
-    limit: int = Field(100, ge=1, le=1000)
-    cursor: str | None = Field(None, max_length=400, pattern=CURSOR_PATTERN)
-    """As the vertices' ``cursor`` (404 / 409 when it does not continue this listing)."""
-
-
-class EdgePage(_Out):
-    """A page of edges."""
-
-    edges: list[EdgePublic]
-    next_cursor: str | None = None
-    total: int
-    revision: int
-
-
-MAX_NEIGHBOR_DEPTH = 5
-"""The most hops a neighbourhood query may ask for (``topofield.topomap.retrieval.MAX_DEPTH``)."""
-
-
-class NeighborsQuery(_Wire):
-    """``GET .../topomap/vertices/{vid}/neighbors``."""
-
-    depth: int = Field(1, ge=0, le=MAX_NEIGHBOR_DEPTH)
-    """Hops, at most 5 (the service's limit)."""
-    edge_type: list[EdgeTypeName] | None = None
-    """Only through edges of these types."""
-
-
-class NeighborVertex(VertexPublic):
-    """A vertex of a neighbourhood."""
-
-    hops: int
-    """Edges from the centre (the centre: 0)."""
-
-
-class NeighborsResult(_Out):
-    """The subgraph within ``depth`` hops of a vertex (``networkx.ego_graph``)."""
-
-    center: int
-    depth: int
-    vertices: list[NeighborVertex]
-    edges: list[EdgePublic]
-    revision: int
-
-
-class RegionContentsPublic(_Out):
-    """A region with its objects, entrances and adjacent regions, and the edges among them."""
-
-    region: VertexPublic
-    objects: list[VertexPublic]
-    entrances: list[VertexPublic]
-    adjacent: list[VertexPublic]
-    edges: list[EdgePublic]
-    revision: int
-
-
-class GraphSearch(_Wire):
-    """``POST .../topomap/search``: vertices ranked for a text."""
-
-    text: str = Field(
-        min_length=1, max_length=1000, pattern=WORDS_PATTERN, examples=["chair in the kitchen"]
-    )
-    """Words (not blank)."""
-    node_type: NodeTypeName | None = None
-    near: Point | None = None
-    """(x, y, z): breaks ties between equally good matches by distance, metres."""
-    limit: int = Field(10, ge=1, le=1000)
-
-
-class SearchHitPublic(VertexPublic):
-    """A vertex found by a text search."""
-
-    score: float
-    """Cosine similarity of the text with the vertex's text (1.0: a region named exactly)."""
-    matched: bool
-    """Whether the text names this vertex (the planner's goal matching), not only resembles it."""
-    distance: float | None = None
-    field: float | None = None
-    """For a named object among several: how well the field's text localization backs it, 0-1
-    (1: its best cluster of matching points inside the object's box, 1/e at 0.5 m); ``score``
-    includes a quarter of it."""
-
-
-class GraphSearchResult(_Out):
-    """Ranked vertices: those the text names first, then the others by similarity."""
-
-    text: str
-    hits: list[SearchHitPublic]
-    kind: Literal["region", "object"] | None = None
-    """What the text names (None: nothing; ``unresolved`` says why)."""
-    region_named: str | None = None
-    unresolved: str | None = None
-    revision: int
-
-
-class VertexChanges(_Out):
-    added: list[VertexPublic] = Field(default_factory=list)
-    changed: list[VertexPublic] = Field(default_factory=list)
-    """Whole vertices, as they are now."""
-    removed: list[int] = Field(default_factory=list)
-
-
-class EdgeChanges(_Out):
-    added: list[EdgePublic] = Field(default_factory=list)
-    changed: list[EdgePublic] = Field(default_factory=list)
-    removed: list[int] = Field(default_factory=list)
-
-
-class ChangeRecordPublic(_Out):
-    """What one write of the map changed (revision ``from_revision`` -> ``to_revision``)."""
-
-    from_revision: int
-    to_revision: int
-    vertices: VertexChanges
-    edges: EdgeChanges
-    meta: MapMetaPublic
-    """The map's whole ``meta`` after the change."""
-
-
-class TopoMapChanges(_Out):
-    """``GET .../topomap/changes?since=REV``: the records from ``since`` to ``revision``."""
-
-    since: int
-    revision: int
-    too_old: bool = False
-    """The service no longer keeps records that far back: fetch the whole map."""
-    detail: str | None = None
-    changes: list[ChangeRecordPublic] = Field(default_factory=list)
-
-
-def apply_changes(doc: dict[str, Any], changes: Sequence[ChangeRecordPublic]) -> dict[str, Any]:
-    """Replay change records onto a map document (``GET .../topomap`` JSON, as a dict); returns
-    the new document (``doc`` is left as it was). The records must follow each other."""
-    vertices = {int(v["id"]): v for v in doc["vertices"]}
-    edges = {int(e["id"]): e for e in doc["edges"]}
-    meta = dict(doc.get("meta", {}))
-    last: int | None = None
-    for c in changes:
-        if last is not None and c.from_revision != last:
-            raise ValueError(
-                f"change records do not follow each other: {last} then {c.from_revision}"
-            )
-        last = c.to_revision
-        for i in c.edges.removed:
-            edges.pop(i, None)
-        for i in c.vertices.removed:
-            vertices.pop(i, None)
-        for v in (*c.vertices.added, *c.vertices.changed):
-            vertices[v.id] = v.model_dump(mode="json", by_alias=True)
-        for e in (*c.edges.added, *c.edges.changed):
-            edges[e.id] = e.model_dump(mode="json", by_alias=True)
-        meta = c.meta.model_dump(mode="json")
-    return {
-        **{k: v for k, v in doc.items() if k not in ("vertices", "edges", "meta")},
-        "vertices": [vertices[i] for i in sorted(vertices)],
-        "edges": [edges[i] for i in sorted(edges)],
-        "meta": meta,
-    }
-
-
-__all__ += [
-    "ChangeRecordPublic",
-    "EdgeChanges",
-    "EdgePage",
-    "EdgeQuery",
-    "GraphSearch",
-    "GraphSearchResult",
-    "NeighborVertex",
-    "NeighborsQuery",
-    "NeighborsResult",
-    "RegionContentsPublic",
-    "SearchHitPublic",
-    "TopoMapChanges",
-    "VertexChanges",
-    "VertexHitPublic",
-    "VertexPage",
-    "VertexQuery",
-    "apply_changes",
-]

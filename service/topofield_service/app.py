@@ -35,6 +35,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import topofield
 from topofield.scene import DEFAULT_POOL
+from topofield.store.scene_bundle import memory_estimate_bytes
 from topofield_client.models import (
     Health,
     LocalizeRequest,
@@ -306,8 +307,7 @@ def _recency(store: ServiceStore, scene_id: str) -> str:
 def _estimate_bytes(store: ServiceStore, scene_id: str) -> int:
     """A scene's memory before loading it: the bytes of its field and index files."""
     try:
-        files = store.open(scene_id).manifest.get("files", {})
-        return sum(int(files[n]["size"]) for n in ("field.safetensors", "index.safetensors"))
+        return memory_estimate_bytes(store.open(scene_id).manifest)
     except Exception:
         return 0
 

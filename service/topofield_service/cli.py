@@ -155,6 +155,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import open_scan
+    from topofield.scan.formats.native import is_native
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
     from topofield.scene import Scene
     from topofield.store import SceneStore
@@ -174,7 +175,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             },
         )
         scan_dir = synthetic_scan_dir(store.root, sid)
-        if not (scan_dir / "scan.json").is_file():
+        if not is_native(scan_dir):
             print(
                 f"demo: generating the synthetic apartment (seed {cfg.seed}, {cfg.rooms} rooms, "
                 f"{cfg.frames} frames at {cfg.width}x{cfg.height}) into {scan_dir}",

@@ -1,7 +1,7 @@
 """``ETag`` / ``If-None-Match`` for the reads dashboards poll (RFC 9110 §8.8.3, §13.1.2).
 
 A map's tag hashes what identifies its content: the bundle's ``created`` and ``updated``
-timestamps, its revision, the sha256 of its ``topomap.json`` (from the manifest), the map's
+timestamps, its revision, the sha256 of its map file (from the manifest), the map's
 own revision and frame count, and the representation (format). So the tag changes whenever
 the map does, and a scene deleted and built again never repeats an old tag (a new ``created``
 and a new manifest file).
@@ -18,6 +18,7 @@ from fastapi import Request, Response
 
 from topofield.scene import Scene
 from topofield.store import SceneBundle
+from topofield.store.scene_bundle import map_identity
 
 __all__ = [
     "NOT_MODIFIED",
@@ -45,17 +46,12 @@ def _tag(parts: Any) -> str:
 
 def bundle_tag(bundle: SceneBundle, map_meta: Any, representation: str) -> str:
     """The strong ETag of a bundle's map (``map_meta``: what identifies the map held in
-    memory) in ``representation``. Besides the manifest's timestamps, revision and the map's
-    sha256 it hashes the manifest file's inode and mtime (ns): a scene deleted and built again
-    within the same second still gets a new tag."""
+    memory) in ``representation``. Besides the manifest's timestamps and revision it hashes
+    :func:`~topofield.store.scene_bundle.map_identity` (the map file's sha256, the manifest
+    file's inode and mtime): a scene deleted and built again within the same second still gets
+    a new tag."""
     m = bundle.manifest
-    files = m.get("files", {})
-    digest = files.get("topomap.json", {}).get("sha256") if isinstance(files, dict) else None
-    try:
-        st = (bundle.path / "manifest.json").stat()
-        identity: Any = (st.st_ino, st.st_mtime_ns)
-    except OSError:
-        identity = None
+    digest, identity = map_identity(bundle)
     return _tag(
         [
             bundle.scene_id,

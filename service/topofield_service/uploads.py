@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any, BinaryIO
 
+from topofield.scan.folder import NATIVE_FILES, SCAN_FILE, ScanFolder
 from topofield_service.problems import ServiceError, TooLargeError
 
 __all__ = [
@@ -413,7 +414,7 @@ def unpack_tar(
 def _scan_root(folder: Path) -> Path:
     """The native scan or ROS 2 bag in an unpacked archive: at its top or in its one folder."""
     for cand in (folder, *[p for p in folder.iterdir() if p.is_dir()]):
-        if (cand / "scan.json").is_file() or (cand / "metadata.yaml").is_file():
+        if (cand / SCAN_FILE).is_file() or (cand / "metadata.yaml").is_file():
             return cand
     raise UploadError(
         "the archive holds no native scan (scan.json) and no ROS 2 bag (metadata.yaml), at "
@@ -500,7 +501,7 @@ class UploadStore:
                 unpacked.mkdir()
                 unpack_tar(upload, unpacked, self.limits, unpack_limit)
                 root = _scan_root(unpacked)
-                if (root / "scan.json").is_file():
+                if (root / SCAN_FILE).is_file():
                     source_format = "native"
                     native = root
                 else:
@@ -554,29 +555,15 @@ class UploadStore:
         return record
 
 
-NATIVE_FILES = (
-    "scan.json",
-    "poses.txt",
-    "regions.json",
-    "instances.json",
-    # the ground truth a synthetic scan carries (evaluation reads it)
-    "entrances.json",
-    "occupancy.png",
-    "occupancy.json",
-    "synthetic.json",
-)
-"""The top-level files of a native scan an upload keeps (besides its frames' images)."""
-
-
 def prune_native(root: Path, frames: list[str]) -> int:
     """Delete everything in the native scan ``root`` that is not part of the scan: the files
-    of :data:`NATIVE_FILES` and each frame's ``rgb/<f>.(png|jpg|jpeg)``, ``depth/<f>.png`` and
-    ``instances/<f>.png`` stay. Returns the bytes removed."""
-    keep = {root / name for name in NATIVE_FILES}
+    of :data:`~topofield.scan.folder.NATIVE_FILES` and each frame's colour, depth and instance
+    images (:meth:`~topofield.scan.folder.ScanFolder.frame_files`) stay. Returns the bytes
+    removed."""
+    folder = ScanFolder(root)
+    keep = {folder.path(name) for name in NATIVE_FILES}
     for name in frames:
-        keep.update(root / "rgb" / f"{name}{ext}" for ext in (".png", ".jpg", ".jpeg"))
-        keep.add(root / "depth" / f"{name}.png")
-        keep.add(root / "instances" / f"{name}.png")
+        keep.update(folder.frame_files(name))
     removed = 0
     for path in sorted(root.rglob("*"), key=lambda p: len(p.parts), reverse=True):
         if path.is_symlink() or (path.is_file() and path not in keep):

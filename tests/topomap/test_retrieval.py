@@ -18,7 +18,6 @@ from topofield.topomap import Edge, TopoMap, Vertex
 from topofield.topomap.retrieval import (
     ChangeRecord,
     VertexFilter,
-    apply_changes,
     diff_maps,
     find_edges,
     find_vertices,
@@ -28,6 +27,7 @@ from topofield.topomap.retrieval import (
     resolve_region,
     search,
 )
+from topofield_client.topomap import apply_changes  # the one replay, on plain JSON
 
 
 @pytest.fixture(scope="module")
@@ -241,12 +241,12 @@ def test_changes_replay_exactly(tm: TopoMap) -> None:
     r1 = diff_maps(old, mid.to_dict(), 1, 2)
     r2 = diff_maps(mid.to_dict(), new.to_dict(), 2, 3)
     assert r1.vertices_removed and r1.vertices_added and r1.vertices_changed and r1.edges_added
-    records = [ChangeRecord.from_dict(r.to_dict()) for r in (r1, r2)]
+    records = [ChangeRecord.from_dict(r.to_dict()).to_dict() for r in (r1, r2)]
     assert apply_changes(old, records) == new.to_dict()
     assert TopoMap.from_dict(apply_changes(old, records)).to_dict() == new.to_dict()
     assert tm.to_dict() == old  # the old copy is untouched
-    with pytest.raises(InputError, match="follow"):
-        apply_changes(old, [r2, r1])
+    with pytest.raises(ValueError, match="follow"):
+        apply_changes(old, [r2.to_dict(), r1.to_dict()])
 
 
 def test_bundle_keeps_change_records(tm: TopoMap, tmp_path: Path) -> None:
@@ -260,7 +260,7 @@ def test_bundle_keeps_change_records(tm: TopoMap, tmp_path: Path) -> None:
     records = read_changes(b2)
     assert [(r["from_revision"], r["to_revision"]) for r in records] == [(1, 2), (2, 3)]
     assert b1.manifest["revision"] == 2 and b2.manifest["revision"] == 3
-    replayed = apply_changes(tm.to_dict(), [ChangeRecord.from_dict(r) for r in records])
+    replayed = apply_changes(tm.to_dict(), [ChangeRecord.from_dict(r).to_dict() for r in records])
     assert replayed == TopoMap.load(b2.file("topomap.json")).to_dict()
     # a whole rewrite (a rebuild) starts the history afresh
     store.write("s", {"topomap.json": new.to_json().encode()}, {})

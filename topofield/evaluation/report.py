@@ -20,6 +20,7 @@ from topofield.evaluation.objects import box_recall, map_object_boxes
 from topofield.evaluation.topomap import instance_visibility
 from topofield.query.engine import SceneQuery
 from topofield.query.free_space import RegionLocator
+from topofield.scan.folder import ENTRANCES_FILE
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
@@ -86,7 +87,7 @@ def evaluate_scene(
     if (
         topomap is not None
         and scan.source is not None
-        and (Path(scan.source) / "entrances.json").is_file()
+        and (Path(scan.source) / ENTRANCES_FILE).is_file()
     ):
         from topofield.evaluation.topomap import evaluate_topomap
         from topofield.scan.ground_truth import GroundTruth

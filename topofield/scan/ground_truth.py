@@ -15,6 +15,14 @@ from typing import Any
 import numpy as np
 
 from topofield.errors import ScanFormatError
+from topofield.scan.folder import (
+    ENTRANCES_FILE,
+    INSTANCES_FILE,
+    OCCUPANCY_JSON_FILE,
+    OCCUPANCY_PNG_FILE,
+    REGIONS_FILE,
+    ScanFolder,
+)
 from topofield.scan.instances import InstanceTable
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
@@ -85,17 +93,19 @@ class GroundTruth:
 
     @classmethod
     def load(cls, scan_dir: str | Path) -> GroundTruth:
-        d = Path(scan_dir)
-        regions = RegionLayout.load(d / "regions.json")
+        d = ScanFolder(Path(scan_dir))
+        regions = RegionLayout.load(d.path(REGIONS_FILE))
         instances = (
-            InstanceTable.load(d / "instances.json")
-            if (d / "instances.json").exists()
+            InstanceTable.load(d.path(INSTANCES_FILE))
+            if d.path(INSTANCES_FILE).exists()
             else InstanceTable()
         )
-        entrances = load_entrances(d / "entrances.json") if (d / "entrances.json").exists() else []
+        entrances = (
+            load_entrances(d.path(ENTRANCES_FILE)) if d.path(ENTRANCES_FILE).exists() else []
+        )
         occ = None
-        if (d / "occupancy.png").exists():
-            occ = OccupancyGrid.load(d / "occupancy.png", d / "occupancy.json")
+        if d.path(OCCUPANCY_PNG_FILE).exists():
+            occ = OccupancyGrid.load(d.path(OCCUPANCY_PNG_FILE), d.path(OCCUPANCY_JSON_FILE))
         return cls(regions, instances, entrances, occ)
 
     def object_boxes(self) -> dict[int, tuple[np.ndarray, np.ndarray, str]]:

@@ -20,17 +20,21 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from topofield.errors import InputError
+from topofield.scan.folder import (
+    GROUND_TRUTH_FILES,
+    INSTANCES_DIR,
+    INSTANCES_FILE,
+    PROPOSED_REGIONS_FILE,
+    REGIONS_FILE,
+)
 
 __all__ = ["ANSWERS", "withhold_answers"]
 
 ANSWERS: dict[str, tuple[str, ...]] = {
-    "regions": ("regions.json", "regions.proposed.json"),
-    "instances": ("instances", "instances.json"),
+    "regions": (REGIONS_FILE, PROPOSED_REGIONS_FILE),
+    "instances": (INSTANCES_DIR, INSTANCES_FILE),
 }
 """What can be withheld -> the scan's files and folders that hold it."""
-
-_GROUND_TRUTH = ("entrances.json", "occupancy.png", "occupancy.json", "synthetic.json")
-"""Answers no build reads (evaluation only): never copied."""
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
@@ -66,7 +70,8 @@ def withhold_answers(
         raise InputError(f"{src} is not a native scan (scan.json); `topofield scan import` first")
     if dst.exists():
         raise InputError(f"{dst} exists; choose a new directory for the copy")
-    skip = set(_GROUND_TRUTH) | {n for k in withheld for n in ANSWERS[k]}
+    # the ground truth no build reads (evaluation only) is never copied
+    skip = set(GROUND_TRUTH_FILES) | {n for k in withheld for n in ANSWERS[k]}
     tmp = dst.with_name(f".{dst.name}.partial")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

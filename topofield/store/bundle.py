@@ -27,10 +27,12 @@ from typing import Any
 from topofield.errors import BundleError, InputError, SceneNotFoundError
 from topofield.io import atomic_directory, atomic_write_bytes, recover_directory
 
-__all__ = ["SCHEMA_VERSION", "SceneBundle", "SceneStore", "validate_scene_id"]
+__all__ = ["MANIFEST_FILE", "SCHEMA_VERSION", "SceneBundle", "SceneStore", "validate_scene_id"]
 
 SCHEMA_VERSION = 1
 """Version of the bundle layout this code writes and reads."""
+MANIFEST_FILE = "manifest.json"
+"""The file the store writes itself in every bundle (its ``files`` list the others)."""
 
 _SCENE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 _FILE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
@@ -128,7 +130,7 @@ class SceneStore:
         removed or restored, relative to the store."""
         done = _recover_folder(self.root)
         for entry in sorted(self.root.iterdir()):
-            if entry.is_dir() and not entry.is_symlink() and not (entry / "manifest.json").exists():
+            if entry.is_dir() and not entry.is_symlink() and not (entry / MANIFEST_FILE).exists():
                 done += [f"{entry.name}/{name}" for name in _recover_folder(entry)]
         return done
 
@@ -136,20 +138,20 @@ class SceneStore:
         return self.root / validate_scene_id(scene_id)
 
     def exists(self, scene_id: str) -> bool:
-        return (self.path(scene_id) / "manifest.json").is_file()
+        return (self.path(scene_id) / MANIFEST_FILE).is_file()
 
     def list(self) -> list[str]:
         """Scene ids with a complete bundle, sorted."""
         return sorted(
             p.name
             for p in self.root.iterdir()
-            if not p.name.startswith(".") and (p / "manifest.json").is_file()
+            if not p.name.startswith(".") and (p / MANIFEST_FILE).is_file()
         )
 
     def open(self, scene_id: str, verify: bool = False) -> SceneBundle:
         """The bundle of ``scene_id``; raises SceneNotFoundError / BundleError."""
         path = self.path(scene_id)
-        mpath = path / "manifest.json"
+        mpath = path / MANIFEST_FILE
         if not mpath.is_file():
             recover_directory(path)
         if not mpath.is_file():
@@ -157,7 +159,9 @@ class SceneStore:
         try:
             manifest = json.loads(mpath.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise BundleError(f"scene {scene_id}: manifest.json is not valid JSON ({exc})") from exc
+            raise BundleError(
+                f"scene {scene_id}: {MANIFEST_FILE} is not valid JSON ({exc})"
+            ) from exc
         version = manifest.get("schema_version")
         if version != SCHEMA_VERSION:
             raise BundleError(
@@ -183,14 +187,14 @@ class SceneStore:
         """
         validate_scene_id(scene_id)
         for name in files:
-            if not _FILE_NAME.fullmatch(name) or name == "manifest.json":
+            if not _FILE_NAME.fullmatch(name) or name == MANIFEST_FILE:
                 raise ValueError(f"invalid bundle file name {name!r}")
         with self._lock(scene_id):
             dest = self.path(scene_id)
             previous = None
-            if (dest / "manifest.json").is_file():
+            if (dest / MANIFEST_FILE).is_file():
                 try:
-                    previous = json.loads((dest / "manifest.json").read_text())
+                    previous = json.loads((dest / MANIFEST_FILE).read_text())
                 except json.JSONDecodeError:
                     previous = None
             with atomic_directory(dest) as tmp:
@@ -213,9 +217,9 @@ class SceneStore:
                     "revision": int((previous or {}).get("revision", 0)) + 1,
                     "files": info,
                 }
-                atomic_write_bytes(tmp / "manifest.json", json.dumps(full, indent=1).encode())
+                atomic_write_bytes(tmp / MANIFEST_FILE, json.dumps(full, indent=1).encode())
                 if hook is not None:
-                    hook("manifest.json")
+                    hook(MANIFEST_FILE)
             return SceneBundle(scene_id, dest, full)
 
     def update_files(

@@ -1,23 +1,10 @@
 """The scene bundle: its files, its manifest, and reading / writing / updating it.
 
-This module is the one place that names a bundle's files; the pipeline, :class:`~topofield.scene.Scene`
-and the service call its functions. On disk (``<store>/<scene_id>/``, written atomically by
-:class:`~topofield.store.bundle.SceneStore`)::
-
-    manifest.json       SceneManifest (below) + the store's own keys (schema_version, scene_id,
-                        created, updated, revision, files: name -> size + sha256)
-    field.safetensors   the trained field (weights; its FieldConfig and head dims in the metadata)
-    index.safetensors   the query index (points, region per point, features; see query/index.py)
-    vocab.safetensors   region / object names embedded in every head's space
-    topomap.json        the topometric map (schema in openapi/topomap.schema.json)
-    occupancy.png       the occupancy grid at robot height (255 free, 0 occupied, 128 unknown)
-    occupancy.json      its origin, resolution and size
-    changes.json        the latest map change records (bounded history; see write_topomap)
-    regions.json        the region layout the scene was built with (the scan's, a proposed one,
-                        or one edited since: see write_regions), in the scan's regions.json form
-
-A map update replaces ``topomap.json`` (and ``changes.json``) alone (a new revision; the other
-files are copied).
+This module is the one place that names a bundle's files (:data:`BUNDLE_FILES`: name ->
+meaning); the pipeline, :class:`~topofield.scene.Scene` and the service call its functions and
+constants. On disk: ``<store>/<scene_id>/<name>`` for each of :data:`BUNDLE_FILES`, written
+atomically by :class:`~topofield.store.bundle.SceneStore`. A map update replaces
+``topomap.json`` (and ``changes.json``) alone (a new revision; the other files are copied).
 """
 
 from __future__ import annotations
@@ -30,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from topofield.errors import BundleError
-from topofield.store.bundle import FileSource, SceneBundle, SceneStore
+from topofield.store.bundle import MANIFEST_FILE, FileSource, SceneBundle, SceneStore
 
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
@@ -41,10 +28,13 @@ if TYPE_CHECKING:
     from topofield.topomap.schema import TopoMap
 
 __all__ = [
+    "BUNDLE_FILES",
     "CHANGES_FILE",
     "FIELD_FILE",
     "MAX_CHANGE_RECORDS",
     "INDEX_FILE",
+    "MANIFEST_FILE",
+    "MEMORY_FILES",
     "OCCUPANCY_JSON_FILE",
     "OCCUPANCY_PNG_FILE",
     "REGIONS_FILE",
@@ -54,6 +44,8 @@ __all__ = [
     "ScanRecord",
     "SceneManifest",
     "SceneParts",
+    "map_identity",
+    "memory_estimate_bytes",
     "read_changes",
     "read_manifest",
     "read_regions",
@@ -73,6 +65,24 @@ CHANGES_FILE = "changes.json"
 REGIONS_FILE = "regions.json"
 MAX_CHANGE_RECORDS = 64
 """Change records a bundle keeps (older ones are dropped: "too old, fetch the whole map")."""
+
+BUNDLE_FILES: dict[str, str] = {
+    MANIFEST_FILE: "SceneManifest (below) + the store's own keys (schema_version, scene_id, "
+    "created, updated, revision, files: name -> size + sha256)",
+    FIELD_FILE: "the trained field (weights; its FieldConfig and head dims in the metadata)",
+    INDEX_FILE: "the query index (points, region per point, features; see query/index.py)",
+    VOCAB_FILE: "region / object names embedded in every head's space",
+    TOPOMAP_FILE: "the topometric map (schema in openapi/topomap.schema.json)",
+    OCCUPANCY_PNG_FILE: "the occupancy grid at robot height (255 free, 0 occupied, 128 unknown)",
+    OCCUPANCY_JSON_FILE: "its origin, resolution and size",
+    CHANGES_FILE: "the latest map change records (bounded history; see write_topomap)",
+    REGIONS_FILE: "the region layout the scene was built with (the scan's, a proposed one, or "
+    "one edited since: see write_regions), in the scan's regions.json form",
+}
+"""Every file a bundle may hold -> what it holds (only the first four are always there)."""
+
+MEMORY_FILES: tuple[str, ...] = (FIELD_FILE, INDEX_FILE)
+"""The files whose sizes estimate a scene's memory once loaded."""
 
 _STORE_KEYS = frozenset({"schema_version", "scene_id", "created", "updated", "revision", "files"})
 """Manifest keys that :meth:`SceneStore.write` sets itself."""
@@ -160,6 +170,30 @@ class SceneManifest(_Record):
         return out
 
 
+def memory_estimate_bytes(manifest: dict[str, Any]) -> int:
+    """A scene's memory before loading it, bytes: the sizes of its :data:`MEMORY_FILES` as
+    the store's manifest (``files``) lists them; raises ``KeyError`` / ``TypeError`` /
+    ``ValueError`` when the manifest lacks them."""
+    files = manifest["files"]
+    return sum(int(files[n]["size"]) for n in MEMORY_FILES)
+
+
+def map_identity(bundle: SceneBundle) -> tuple[str | None, tuple[int, int] | None]:
+    """What identifies the map file of a bundle on disk: the sha256 of its ``topomap.json``
+    as the manifest records it (None: no map) and the manifest file's (inode, mtime in ns)
+    (None: it cannot be read), which differ for a scene deleted and built again within the
+    same second."""
+    files = bundle.manifest.get("files", {})
+    entry = files.get(TOPOMAP_FILE, {}) if isinstance(files, dict) else {}
+    digest = entry.get("sha256") if isinstance(entry, dict) else None
+    try:
+        st = (bundle.path / MANIFEST_FILE).stat()
+        stat: tuple[int, int] | None = (st.st_ino, st.st_mtime_ns)
+    except OSError:
+        stat = None
+    return digest, stat
+
+
 def read_manifest(bundle: SceneBundle) -> SceneManifest:
     """The bundle's manifest, checked; raises :class:`BundleError` naming what is wrong."""
     try:
@@ -168,7 +202,7 @@ def read_manifest(bundle: SceneBundle) -> SceneManifest:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         raise BundleError(
-            f"scene {bundle.scene_id}: manifest.json is not a scene manifest "
+            f"scene {bundle.scene_id}: {MANIFEST_FILE} is not a scene manifest "
             f"({where}: {first['msg']}; {exc.error_count()} problem(s))"
         ) from exc
 

@@ -17,8 +17,10 @@ service's REST routes, its zenoh queryables and its MCP tools all call these fun
 - :func:`resolve_text` / :func:`search`: a text matched to vertices. ``resolve_text`` is the
   planner's goal matching ("<object> in the <region>": a region named in the text constrains the
   objects); ``search`` ranks what it resolves first, then every other vertex by similarity.
-- :func:`diff_maps` / :func:`apply_changes`: change records between two map documents, and
-  replaying them (the result equals the newer document exactly).
+- :func:`diff_maps`: the change record between two map documents; its JSON
+  (:meth:`ChangeRecord.to_dict`) replays with ``topofield_client.topomap.apply_changes``, the
+  one implementation, which the clients and the service use (the result equals the newer
+  document exactly).
 
 World frame: metres, z up. Bad input raises :class:`~topofield.errors.InputError` naming what is
 wrong; a text that matches nothing raises :class:`~topofield.errors.PlanningError`
@@ -59,7 +61,6 @@ __all__ = [
     "TextResolution",
     "VertexFilter",
     "VertexHit",
-    "apply_changes",
     "box_distance3",
     "diff_maps",
     "field_support",
@@ -772,34 +773,3 @@ def diff_maps(
         edges_removed=sorted(oe.keys() - ne.keys()),
         meta=dict(new.get("meta", {})),
     )
-
-
-def apply_changes(doc: dict[str, Any], records: Iterable[ChangeRecord]) -> dict[str, Any]:
-    """Replay change records, in order, onto a map document (a new document; ``doc`` is left
-    as it was). Records must follow each other (each ``from_revision`` the previous
-    ``to_revision``)."""
-    vertices = _by_id(doc["vertices"])
-    edges = _by_id(doc["edges"])
-    meta = dict(doc.get("meta", {}))
-    last: int | None = None
-    for r in records:
-        if last is not None and r.from_revision != last:
-            raise InputError(
-                f"change records do not follow each other: {last} then {r.from_revision}"
-            )
-        last = r.to_revision
-        for i in r.edges_removed:
-            edges.pop(i, None)
-        for i in r.vertices_removed:
-            vertices.pop(i, None)
-        for v in (*r.vertices_added, *r.vertices_changed):
-            vertices[int(v["id"])] = v
-        for e in (*r.edges_added, *r.edges_changed):
-            edges[int(e["id"])] = e
-        meta = dict(r.meta)
-    return {
-        **{k: v for k, v in doc.items() if k not in ("vertices", "edges", "meta")},
-        "vertices": [vertices[i] for i in sorted(vertices)],
-        "edges": [edges[i] for i in sorted(edges)],
-        "meta": meta,
-    }

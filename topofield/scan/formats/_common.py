@@ -13,6 +13,7 @@ from PIL import Image
 
 from topofield.errors import ScanFormatError
 from topofield.scan.camera import Intrinsics
+from topofield.scan.folder import REGIONS_FILE
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceTable
 from topofield.scan.regions import RegionLayout
@@ -123,8 +124,9 @@ def directory_scan(
     ``intrinsics``: one camera per frame, or one for all. ``regions``: the layout, None for
     ``root/regions.json`` when there is one.
     """
-    if regions is None and (root / "regions.json").is_file():
-        regions = RegionLayout.load(root / "regions.json")
+    regions_file = root / REGIONS_FILE
+    if regions is None and regions_file.is_file():
+        regions = RegionLayout.load(regions_file)
     if isinstance(intrinsics, Intrinsics):
         intrinsics = [intrinsics] * len(frame_names)
     return Scan(

@@ -1,14 +1,8 @@
 """The native scan format (the README, "Your own scan"), reader and streaming writer.
 
-```
-<scan>/scan.json      {"format": "topofield-scan", "version": 1, "intrinsics": {...},
-                       "depth_scale": 1000.0, "frames": ["000000", ...]}
-<scan>/rgb/<f>.png    8-bit RGB (.jpg also read)
-<scan>/depth/<f>.png  uint16, metres = value / depth_scale, 0 = missing
-<scan>/poses.txt      one line per frame: 16 numbers, row-major camera-to-world (OpenCV axes)
-<scan>/regions.json   optional region layout
-<scan>/instances/<f>.png  optional uint16 instance ids; instances.json: {"<id>": {"label": ...}}
-```
+The folder's layout (file and folder names) is :mod:`topofield.scan.folder`'s; this module
+reads and writes ``scan.json`` (``{"format": "topofield-scan", "version": 1, ...}``), the
+poses and the frames' images in it.
 """
 
 from __future__ import annotations
@@ -32,6 +26,16 @@ from topofield.io import (
 )
 from topofield.scan._files import read_json
 from topofield.scan.camera import Intrinsics, check_pose
+from topofield.scan.folder import (
+    DEPTH_DIR,
+    INSTANCES_DIR,
+    INSTANCES_FILE,
+    POSES_FILE,
+    REGIONS_FILE,
+    RGB_DIR,
+    SCAN_FILE,
+    ScanFolder,
+)
 from topofield.scan.formats._common import check_depth_size, directory_scan, read_numbers
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceTable
@@ -45,7 +49,7 @@ FORMAT_VERSION = 1
 
 
 def is_native(path: Path) -> bool:
-    return (Path(path) / "scan.json").is_file()
+    return (Path(path) / SCAN_FILE).is_file()
 
 
 def read_poses_txt(path: Path, expected: int | None = None) -> np.ndarray:
@@ -64,19 +68,20 @@ def read_poses_txt(path: Path, expected: int | None = None) -> np.ndarray:
     return poses
 
 
-def _find_image(directory: Path, stem: str) -> Path:
-    for ext in (".png", ".jpg", ".jpeg"):
-        p = directory / f"{stem}{ext}"
+def _find_image(folder: ScanFolder, stem: str) -> Path:
+    candidates = folder.rgb_candidates(stem)
+    for p in candidates:
         if p.is_file():
             return p
-    raise ScanFormatError(f"no image for frame {stem!r} (.png or .jpg)", directory / f"{stem}.png")
+    raise ScanFormatError(f"no image for frame {stem!r} (.png or .jpg)", candidates[0])
 
 
 def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
     """Open a native scan. ``regions`` overrides the scan's own ``regions.json``."""
     root = Path(path)
-    meta_path = root / "scan.json"
-    meta = read_json(meta_path, "not a topofield scan (scan.json missing)")
+    folder = ScanFolder(root)
+    meta_path = folder.path(SCAN_FILE)
+    meta = read_json(meta_path, f"not a topofield scan ({SCAN_FILE} missing)")
     if meta.get("format") != FORMAT_NAME:
         raise ScanFormatError(
             f"format is {meta.get('format')!r}, expected {FORMAT_NAME!r}", meta_path
@@ -97,38 +102,35 @@ def read_native(path: str | Path, regions: RegionLayout | None = None) -> Scan:
         raise ScanFormatError("depth_scale must be positive", meta_path)
     if not names:
         raise ScanFormatError("scan lists no frames", meta_path)
-    poses = read_poses_txt(root / "poses.txt", expected=len(names))
-    for sub in ("rgb", "depth"):
+    poses = read_poses_txt(folder.path(POSES_FILE), expected=len(names))
+    for sub in (RGB_DIR, DEPTH_DIR):
         if not (root / sub).is_dir():
             raise ScanFormatError(f"{sub}/ directory missing", root / sub)
-    n_depth = sum(1 for _ in (root / "depth").glob("*.png"))
+    n_depth = sum(1 for _ in folder.path(DEPTH_DIR).glob("*.png"))
     if n_depth < len(names):
-        missing = next((n for n in names if not (root / "depth" / f"{n}.png").is_file()), None)
+        missing = next((n for n in names if not folder.depth(n).is_file()), None)
         raise ScanFormatError(
-            f"depth/ holds {n_depth} PNGs but scan.json lists {len(names)} frames"
+            f"{DEPTH_DIR}/ holds {n_depth} PNGs but {SCAN_FILE} lists {len(names)} frames"
             + (f" (no {missing}.png)" if missing else ""),
-            root / "depth",
+            folder.path(DEPTH_DIR),
         )
-    table = (
-        InstanceTable.load(root / "instances.json")
-        if (root / "instances.json").exists()
-        else InstanceTable()
-    )
-    has_instances = (root / "instances").is_dir()
+    instances_file = folder.path(INSTANCES_FILE)
+    table = InstanceTable.load(instances_file) if instances_file.exists() else InstanceTable()
+    has_instances = folder.path(INSTANCES_DIR).is_dir()
 
     def load(i: int) -> Frame:
         name = names[i]
-        rgb_path = _find_image(root / "rgb", name)
+        rgb_path = _find_image(folder, name)
         rgb = read_rgb(rgb_path)
-        depth = read_depth_png(root / "depth" / f"{name}.png", depth_scale)
+        depth = read_depth_png(folder.depth(name), depth_scale)
         if rgb.shape[:2] != depth.shape:
             raise ScanFormatError(
                 f"colour is {rgb.shape[1]}x{rgb.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}",
                 rgb_path,
             )
-        check_depth_size(depth, intr.width, intr.height, root / "depth" / f"{name}.png")
+        check_depth_size(depth, intr.width, intr.height, folder.depth(name))
         inst = None
-        inst_path = root / "instances" / f"{name}.png"
+        inst_path = folder.instances(name)
         if has_instances and inst_path.is_file():
             inst = read_label_png(inst_path)
             if inst.shape != depth.shape:
@@ -169,8 +171,9 @@ class NativeScanWriter:
         self._poses: list[np.ndarray] = []
         self._ctx = atomic_directory(self.out)
         self.dir = self._ctx.__enter__()
-        for sub in ("rgb", "depth"):
-            (self.dir / sub).mkdir()
+        self._folder = ScanFolder(self.dir)
+        for sub in (self._folder.path(RGB_DIR), self._folder.path(DEPTH_DIR)):
+            sub.mkdir()
         self._closed = False
 
     def add(self, frame: Frame, name: str | None = None) -> str:
@@ -178,24 +181,25 @@ class NativeScanWriter:
         if frame.intrinsics != self.intrinsics:
             raise ValueError("all frames of a native scan share one camera")
         check_pose(frame.pose, f"frame {name}")
-        write_rgb(self.dir / "rgb" / f"{name}{self.rgb_ext}", frame.rgb)
-        write_depth_png(self.dir / "depth" / f"{name}.png", frame.depth, self.depth_scale)
+        write_rgb(self._folder.rgb(name, self.rgb_ext), frame.rgb)
+        write_depth_png(self._folder.depth(name), frame.depth, self.depth_scale)
         if frame.instances is not None:
-            (self.dir / "instances").mkdir(exist_ok=True)
-            write_label_png(self.dir / "instances" / f"{name}.png", frame.instances)
+            self._folder.path(INSTANCES_DIR).mkdir(exist_ok=True)
+            write_label_png(self._folder.instances(name), frame.instances)
         self._names.append(name)
         self._poses.append(np.asarray(frame.pose, dtype=np.float64))
         return name
 
     def set_regions(self, regions: RegionLayout) -> None:
-        regions.save(self.dir / "regions.json")
+        regions.save(self._folder.path(REGIONS_FILE))
 
     def set_instances(self, table: InstanceTable) -> None:
-        table.save(self.dir / "instances.json")
+        table.save(self._folder.path(INSTANCES_FILE))
 
     def extra_path(self, name: str) -> Path:
-        """Path inside the scan for an extra file (ground truth) written before close."""
-        return self.dir / name
+        """Path inside the scan for an extra file (ground truth: a name of
+        :mod:`topofield.scan.folder`) written before close."""
+        return self._folder.path(name)
 
     def close(self) -> Path:
         if self._closed:
@@ -211,8 +215,8 @@ class NativeScanWriter:
             "frames": self._names,
         }
         lines = [" ".join(f"{v:.9g}" for v in p.ravel()) for p in self._poses]
-        atomic_write_text(self.dir / "poses.txt", "\n".join(lines) + "\n")
-        atomic_write_text(self.dir / "scan.json", json.dumps(meta, indent=1))
+        atomic_write_text(self._folder.path(POSES_FILE), "\n".join(lines) + "\n")
+        atomic_write_text(self._folder.path(SCAN_FILE), json.dumps(meta, indent=1))
         self._closed = True
         self._ctx.__exit__(None, None, None)
         return self.out

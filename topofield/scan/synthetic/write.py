@@ -9,6 +9,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from topofield.io import atomic_write_text
+from topofield.scan.folder import (
+    ENTRANCES_FILE,
+    OCCUPANCY_JSON_FILE,
+    OCCUPANCY_PNG_FILE,
+    SYNTHETIC_FILE,
+)
 from topofield.scan.formats.native import NativeScanWriter
 from topofield.scan.ground_truth import save_entrances
 from topofield.scan.synthetic.apartment import Apartment, generate_apartment
@@ -101,9 +107,9 @@ def write_synthetic_scan(
         t3 = time.perf_counter()
         writer.set_regions(apartment.regions)
         writer.set_instances(apartment.instance_table())
-        save_entrances(writer.extra_path("entrances.json"), apartment.entrances())
+        save_entrances(writer.extra_path(ENTRANCES_FILE), apartment.entrances())
         apartment.occupancy().save(
-            writer.extra_path("occupancy.png"), writer.extra_path("occupancy.json")
+            writer.extra_path(OCCUPANCY_PNG_FILE), writer.extra_path(OCCUPANCY_JSON_FILE)
         )
         meta = {
             "generator": "topofield.scan.synthetic",
@@ -111,7 +117,7 @@ def write_synthetic_scan(
             "config": config.to_dict(),
             "summary": _summary(apartment),
         }
-        atomic_write_text(writer.extra_path("synthetic.json"), json.dumps(meta, indent=1))
+        atomic_write_text(writer.extra_path(SYNTHETIC_FILE), json.dumps(meta, indent=1))
     tm.write += time.perf_counter() - t3
     report(1.0)
     return Path(out)
