@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -57,7 +57,7 @@ class Entrance:
     def from_dict(cls, d: dict[str, Any]) -> Entrance:
         return cls(
             id=int(d["id"]),
-            center=tuple(float(x) for x in d["center"]),
+            center=cast("tuple[float, float, float]", tuple(float(x) for x in d["center"])),
             width=float(d["width"]),
             regions=(int(d["regions"][0]), int(d["regions"][1])),
             normal_axis=str(d.get("normal_axis", "x")),

@@ -43,14 +43,16 @@ def numeric_sort(paths: list[Path]) -> list[Path]:
 def resize_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     if rgb.shape[1] == width and rgb.shape[0] == height:
         return rgb
-    return np.asarray(Image.fromarray(rgb).resize((width, height), Image.BILINEAR), dtype=np.uint8)
+    return np.asarray(
+        Image.fromarray(rgb).resize((width, height), Image.Resampling.BILINEAR), dtype=np.uint8
+    )
 
 
 def resize_labels(labels: np.ndarray, width: int, height: int) -> np.ndarray:
     if labels.shape[1] == width and labels.shape[0] == height:
         return labels
     img = Image.fromarray(labels.astype(np.int32), mode="I")
-    return np.asarray(img.resize((width, height), Image.NEAREST), dtype=np.int32)
+    return np.asarray(img.resize((width, height), Image.Resampling.NEAREST), dtype=np.int32)
 
 
 def load_intrinsics_arg(

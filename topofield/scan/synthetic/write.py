@@ -7,6 +7,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from topofield.io import atomic_write_text
 from topofield.scan.folder import (
@@ -41,7 +42,7 @@ class SyntheticTimings:
     extra: dict[str, float] = field(default_factory=dict)
 
 
-def _summary(apartment: Apartment) -> dict:
+def _summary(apartment: Apartment) -> dict[str, Any]:
     return {
         "rooms": [
             {
