@@ -20,7 +20,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import ConfigDict, Field, StrictBool, StrictStr, model_validator
+from pydantic import Field, StrictBool, StrictStr, model_validator
 
 # re-exported: users import these from topofield_client.models
 from topofield_client.topomap import (
@@ -65,9 +65,10 @@ from topofield_client.wire import (
     WireError,
     WireModel,
     dumps_json,
-    one_of_branch,
+    one_of_config,
     point_lists,
     points_payload,
+    require_one_of,
 )
 
 __all__ = [
@@ -202,16 +203,7 @@ class BuildOptions(WireModel):
 class SceneCreate(WireModel):
     """Build a scene, as a job: from a scan on the server or from a synthetic spec."""
 
-    model_config = ConfigDict(
-        **WireModel.model_config,
-        json_schema_extra={
-            "oneOf": [
-                one_of_branch("scan_path", "string"),
-                one_of_branch("synthetic", "object"),
-                one_of_branch("scan_id", "string"),
-            ]
-        },
-    )
+    model_config = one_of_config(scan_path="string", synthetic="object", scan_id="string")
 
     scene_id: SceneId
     scan_path: str | None = Field(None, min_length=1, max_length=4096, pattern=r"^[^\x00]+$")
@@ -227,9 +219,7 @@ class SceneCreate(WireModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> SceneCreate:
-        given = [x is not None for x in (self.scan_path, self.synthetic, self.scan_id)]
-        if sum(given) != 1:
-            raise ValueError("give exactly one of scan_path, synthetic and scan_id")
+        require_one_of(self, "scan_path", "synthetic", "scan_id")
         return self
 
 
@@ -477,12 +467,7 @@ class LocalizeRequest(WireModel):
     """Where in the scene is this text, or this view? Give exactly one of ``text`` and
     ``image_base64`` (a PNG or JPEG)."""
 
-    model_config = ConfigDict(
-        **WireModel.model_config,
-        json_schema_extra={
-            "oneOf": [one_of_branch("text", "string"), one_of_branch("image_base64", "string")]
-        },
-    )
+    model_config = one_of_config(text="string", image_base64="string")
 
     text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
     image_base64: Base64 | None = None
@@ -493,8 +478,7 @@ class LocalizeRequest(WireModel):
 
     @model_validator(mode="after")
     def _one_query(self) -> LocalizeRequest:
-        if (self.text is None) == (self.image_base64 is None):
-            raise ValueError("give exactly one of text and image_base64")
+        require_one_of(self, "text", "image_base64")
         return self
 
 
@@ -664,12 +648,7 @@ class RobotPose(WireModel):
     """A robot's pose on ``topofield/<scene>/robot/<robot>/pose``: a position, or a 4x4
     camera/base-to-world pose (row-major 16 numbers or 4 rows)."""
 
-    model_config = ConfigDict(
-        **WireModel.model_config,
-        json_schema_extra={
-            "oneOf": [one_of_branch("position", "array"), one_of_branch("pose", "array")]
-        },
-    )
+    model_config = one_of_config(position="array", pose="array")
 
     position: Point | None = None
     pose: list[Coord] | list[list[Coord]] | None = None
@@ -678,8 +657,7 @@ class RobotPose(WireModel):
 
     @model_validator(mode="after")
     def _one(self) -> RobotPose:
-        if (self.position is None) == (self.pose is None):
-            raise ValueError("give exactly one of position and pose")
+        require_one_of(self, "position", "pose")
         return self
 
 

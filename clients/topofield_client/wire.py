@@ -41,8 +41,10 @@ __all__ = [
     "dumps_json",
     "json_integer",
     "one_of_branch",
+    "one_of_config",
     "point_lists",
     "points_payload",
+    "require_one_of",
 ]
 
 SCENE_ID_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
@@ -93,6 +95,22 @@ class OutModel(BaseModel):
     model_config = ConfigDict(
         allow_inf_nan=False, extra="ignore", validate_by_name=True, serialize_by_alias=True
     )
+
+
+def one_of_config(**branches: str) -> ConfigDict:
+    """The config of a request model of which exactly one of ``branches`` (field name -> JSON
+    type) is given, as its JSON Schema says (``oneOf``); :func:`require_one_of` checks it."""
+    return ConfigDict(
+        **WireModel.model_config,
+        json_schema_extra={"oneOf": [one_of_branch(n, t) for n, t in branches.items()]},
+    )
+
+
+def require_one_of(model: BaseModel, *names: str) -> None:
+    """Raise ``ValueError`` unless exactly one of the fields ``names`` of ``model`` is set (not
+    None): "give exactly one of a, b and c"."""
+    if sum(getattr(model, n) is not None for n in names) != 1:
+        raise ValueError(f"give exactly one of {', '.join(names[:-1])} and {names[-1]}")
 
 
 # --- errors ---------------------------------------------------------------------------------

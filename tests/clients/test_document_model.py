@@ -131,15 +131,8 @@ def test_core_change_records_replay_with_the_one_apply_changes(as_models: bool) 
     new = TopoMap.from_dict(old.to_dict())
     new.remove_vertex(3)  # the sink and its edge
     new.vertex(2).confidence = 0.9
-    new.add_vertex(
-        Vertex(
-            id=4,
-            node_type="object",
-            class_name="chair",
-            bbox_center=(4.0, 2.5, 0.45),
-            bbox_extent=(0.5, 0.5, 0.9),
-        )
-    )
+    chair = {"id": 4, "node_type": "object", "class": "chair", "bbox_center": (4, 2.5, 0.45)}
+    new.add_vertex(Vertex.model_validate({**chair, "bbox_extent": (0.5, 0.5, 0.9)}))
     new.bump_revision()
     mid = new.to_dict()
     newer = TopoMap.from_dict(mid)
