@@ -28,7 +28,7 @@ import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, cast
 
 from topofield.scan.folder import NATIVE_FILES, SCAN_FILE, ScanFolder
 from topofield_service.problems import ServiceError, TooLargeError
@@ -334,7 +334,8 @@ class _CappedReads(io.RawIOBase):
 def _open_stream(archive: Path) -> BinaryIO:
     with open(archive, "rb") as f:
         gz = f.read(2) == b"\x1f\x8b"
-    return gzip.open(archive, "rb") if gz else open(archive, "rb")
+    # GzipFile and BufferedReader both are binary streams (typeshed names no common class)
+    return cast("BinaryIO", gzip.open(archive, "rb") if gz else open(archive, "rb"))
 
 
 def unpack_tar(

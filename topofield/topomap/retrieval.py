@@ -132,7 +132,7 @@ T = TypeVar("T")
 
 
 # --- geometry -------------------------------------------------------------------------------
-def box_distance3(point: Sequence[float], vertices: Sequence[Vertex]) -> np.ndarray:
+def box_distance3(point: Sequence[float] | np.ndarray, vertices: Sequence[Vertex]) -> np.ndarray:
     """(N,) Euclidean distance (metres) from ``point`` (x, y, z) to each vertex's box (0 inside)."""
     if not vertices:
         return np.zeros(0)
@@ -664,7 +664,7 @@ def search(
     hits: list[SearchHit] = []
     seen: set[int] = set()
     if res is not None:
-        field_of = res.field or [None] * len(res.candidates)
+        field_of: list[float | None] = [*res.field] if res.field else [None] * len(res.candidates)
         named = [
             SearchHit(v, s, True, dist_of.get(v.id), f)
             for v, s, f in zip(res.candidates, res.scores, field_of, strict=True)
