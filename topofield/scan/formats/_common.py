@@ -13,6 +13,7 @@ from PIL import Image
 
 from topofield.errors import ScanFormatError
 from topofield.scan.camera import Intrinsics
+from topofield.scan.folder import REGIONS_FILE
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceTable
 from topofield.scan.regions import RegionLayout
@@ -42,14 +43,16 @@ def numeric_sort(paths: list[Path]) -> list[Path]:
 def resize_rgb(rgb: np.ndarray, width: int, height: int) -> np.ndarray:
     if rgb.shape[1] == width and rgb.shape[0] == height:
         return rgb
-    return np.asarray(Image.fromarray(rgb).resize((width, height), Image.BILINEAR), dtype=np.uint8)
+    return np.asarray(
+        Image.fromarray(rgb).resize((width, height), Image.Resampling.BILINEAR), dtype=np.uint8
+    )
 
 
 def resize_labels(labels: np.ndarray, width: int, height: int) -> np.ndarray:
     if labels.shape[1] == width and labels.shape[0] == height:
         return labels
     img = Image.fromarray(labels.astype(np.int32), mode="I")
-    return np.asarray(img.resize((width, height), Image.NEAREST), dtype=np.int32)
+    return np.asarray(img.resize((width, height), Image.Resampling.NEAREST), dtype=np.int32)
 
 
 def load_intrinsics_arg(
@@ -123,8 +126,9 @@ def directory_scan(
     ``intrinsics``: one camera per frame, or one for all. ``regions``: the layout, None for
     ``root/regions.json`` when there is one.
     """
-    if regions is None and (root / "regions.json").is_file():
-        regions = RegionLayout.load(root / "regions.json")
+    regions_file = root / REGIONS_FILE
+    if regions is None and regions_file.is_file():
+        regions = RegionLayout.load(regions_file)
     if isinstance(intrinsics, Intrinsics):
         intrinsics = [intrinsics] * len(frame_names)
     return Scan(
