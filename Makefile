@@ -58,7 +58,7 @@ py310: build/py310/.installed
 build/py310/.installed: clients/pyproject.toml
 	$(PY310) -m venv build/py310
 	build/py310/bin/pip install -q --upgrade pip
-	build/py310/bin/pip install -q -e './clients[zenoh,fast]'
+	build/py310/bin/pip install -q -e './clients[zenoh,fast,arrays]'
 	@touch $@
 
 format: $(STAMP)

@@ -57,7 +57,7 @@ def request_args(call: Call[Any]) -> dict[str, Any]:
         "url": call.path,
         "json": call.json,
         "content": call.content,
-        "headers": _JSON_HEADERS if call.content is not None else None,
+        "headers": call.headers or (_JSON_HEADERS if call.content is not None else None),
         "params": call.params,
         "files": call.files,
         "data": call.data,
@@ -96,6 +96,8 @@ def raise_for(resp: httpx.Response, ok: tuple[int, ...] = ()) -> None:
 def answer(call: Call[T], resp: httpx.Response) -> T:
     """The answer of ``call`` (an error answer raises)."""
     raise_for(resp, call.ok_statuses)
+    if call.parse_with_headers is not None:
+        return call.parse_with_headers(resp.content, resp.headers)
     return call.parse(resp.content)
 
 

@@ -20,6 +20,7 @@ import httpx
 
 from topofield_client import _httpx
 from topofield_client._httpx import DEFAULT_TIMEOUT
+from topofield_client.arrays import RegionArrays
 from topofield_client.errors import TopoFieldTimeoutError
 from topofield_client.models import (
     BuildOptions,
@@ -171,6 +172,12 @@ class AsyncTopoFieldClient:
     ) -> RegionResult:
         """Region of each (x, y, z) point, metres (``compact``: as the sync client's)."""
         return await self._send(self._req.regions(scene_id, points, probabilities, compact))
+
+    async def regions_npy(self, scene_id: str, points: Any) -> RegionArrays:
+        """Region of each (x, y, z) point, metres, with the points sent as one ``.npy`` array
+        and the answer read back as arrays (``index``, ``confidence``, ``vertex``, ``labels``):
+        the bulk path, for thousands of points. Needs numpy (points: an (N, 3) array)."""
+        return await self._send(self._req.regions_npy(scene_id, points))
 
     async def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each point."""

@@ -21,6 +21,7 @@ from urllib.parse import quote
 
 from pydantic import BaseModel
 
+from topofield_client.arrays import NPY, RegionArrays, npy_points, parse_region_npy
 from topofield_client.models import (
     BuildOptions,
     EdgePage,
@@ -227,6 +228,10 @@ class Call(Generic[T]):
     """A JSON body already serialised (instead of ``json``)."""
     ok_statuses: tuple[int, ...] = field(default=())
     """Statuses >= 400 that are answers, not errors (readiness: 503)."""
+    headers: Mapping[str, str] | None = None
+    """Request headers beyond the client's own (a body that is not JSON says its type)."""
+    parse_with_headers: Callable[[bytes, Mapping[str, str]], T] | None = None
+    """Reads the answer from its bytes and the response headers (instead of ``parse``)."""
 
 
 def _model(cls: type[M]) -> Callable[[bytes], M]:
@@ -235,6 +240,11 @@ def _model(cls: type[M]) -> Callable[[bytes], M]:
 
 def _none(_: bytes) -> None:
     return None
+
+
+def _none_parse(_: bytes) -> Any:
+    """``parse`` of a call read by its ``parse_with_headers`` (never called)."""
+    raise AssertionError("this answer is read with its headers")
 
 
 def _json(content: bytes) -> Any:
@@ -319,6 +329,17 @@ class Requests:
             f"/v1/scenes/{_seg(scene_id)}/regions",
             _model(RegionResult),
             content=dumps_json(regions_body(points, probabilities, compact)),
+        )
+
+    def regions_npy(self, scene_id: str, points: Any) -> Call[RegionArrays]:
+        """The region query as ``.npy`` both ways (:mod:`topofield_client.arrays`)."""
+        return Call(
+            "POST",
+            f"/v1/scenes/{_seg(scene_id)}/regions",
+            _none_parse,
+            content=npy_points(points),
+            headers={"Content-Type": NPY, "Accept": NPY},
+            parse_with_headers=parse_region_npy,
         )
 
     def objects(self, scene_id: str, points: Any, scores: bool) -> Call[ObjectResult]:

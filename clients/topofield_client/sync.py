@@ -29,6 +29,7 @@ import httpx
 
 from topofield_client import _httpx
 from topofield_client._httpx import DEFAULT_TIMEOUT
+from topofield_client.arrays import RegionArrays
 from topofield_client.errors import TopoFieldTimeoutError
 from topofield_client.models import (
     BuildOptions,
@@ -191,6 +192,12 @@ class TopoFieldClient:
         (:meth:`RegionResult.region_labels` gives them) and probabilities only when asked for
         (``probabilities``: default yes, or no when compact)."""
         return self._send(self._req.regions(scene_id, points, probabilities, compact))
+
+    def regions_npy(self, scene_id: str, points: Any) -> RegionArrays:
+        """Region of each (x, y, z) point, metres, with the points sent as one ``.npy`` array
+        and the answer read back as arrays (``index``, ``confidence``, ``vertex``, ``labels``):
+        the bulk path, for thousands of points. Needs numpy (points: an (N, 3) array)."""
+        return self._send(self._req.regions_npy(scene_id, points))
 
     def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
         """Object at each (x, y, z) point (None = background)."""

@@ -21,7 +21,9 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 CLIENTS = REPO / "clients"
 SERVICE = REPO / "service"
-ALLOWED = {"httpx", "pydantic", "zenoh", "orjson", "topofield_client"}  # zenoh, orjson: extras
+ALLOWED = {"httpx", "pydantic", "zenoh", "orjson", "numpy", "topofield_client"}
+"""zenoh, orjson, numpy: extras (numpy only inside the .npy calls of arrays.py: the blocked
+import below shows that importing the clients never loads it)."""
 FIRST_PARTY = {"topofield", "topofield_service", "topofield_client"}
 # imported only behind a check that it is installed (not a dependency)
 OPTIONAL = {"tinycudann", "mcp"}
@@ -86,7 +88,9 @@ def test_wheel_metadata_has_no_torch(tmp_path: Path) -> None:
         meta = email.message_from_bytes(z.read(next(n for n in names if n.endswith("METADATA"))))
     assert meta["Name"] == "topofield-client"
     requires = meta.get_all("Requires-Dist") or []
-    assert not [r for r in requires if r.lower().startswith(("torch", "numpy", "topofield"))]
+    base = [r for r in requires if "extra ==" not in r]  # numpy only in the extra "arrays"
+    assert not [r for r in base if r.lower().startswith(("torch", "numpy", "topofield"))]
+    assert not [r for r in requires if r.lower().startswith(("torch", "topofield"))]
     assert {r.split(">")[0].split(";")[0].strip() for r in requires} >= {"httpx", "pydantic"}
     assert "topofield_client/py.typed" in names and "topofield_client/zenoh.py" in names
     assert not [n for n in names if n.startswith(("topofield/", "topofield_service/"))]

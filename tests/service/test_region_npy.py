@@ -108,3 +108,25 @@ def test_object_arrays_are_never_unpickled(http: httpx.Client) -> None:
     np.save(buf, np.array([[0, 1, 2]], dtype=object), allow_pickle=True)
     r = http.post("/v1/scenes/small/regions", content=buf.getvalue(), headers={"Content-Type": NPY})
     assert r.status_code == 422 and "float32 or float64" in r.json()["detail"]
+
+
+def test_the_clients_send_and_read_arrays(live: Live, points: np.ndarray) -> None:
+    import asyncio
+
+    from topofield_client import AsyncTopoFieldClient, TopoFieldClient
+
+    with TopoFieldClient(live.base_url, timeout=60) as c:
+        want = c.regions("small", points)
+        got = c.regions_npy("small", points)
+        got32 = c.regions_npy("small", points.astype(np.float32))
+
+    async def run() -> object:
+        async with AsyncTopoFieldClient(live.base_url, timeout=60) as a:
+            return await a.regions_npy("small", points.tolist())
+
+    agot = asyncio.run(run())
+    for g in (got, agot):
+        assert g.index.tolist() == want.index and g.labels == want.labels  # type: ignore[attr-defined]
+        assert g.region == want.region and g.revision == want.revision  # type: ignore[attr-defined]
+    assert got.index.dtype == np.int32 and got.confidence.dtype == np.float32
+    assert np.mean(got32.index == got.index) >= 0.99
