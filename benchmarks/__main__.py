@@ -22,7 +22,7 @@ def main(argv: list[str]) -> int:
     # as the `topofield` CLI (and so `topofield serve`) does, before numpy loads: OpenBLAS's
     # workers otherwise spin ~50 ms after every call, stealing the other process's cores in the
     # benchmarks that time a service beside the in-process call
-    from topofield.runtime import configure_threads
+    from topofield.threads import configure_threads
 
     configure_threads()
     names = available()

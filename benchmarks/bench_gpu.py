@@ -176,7 +176,7 @@ def _build(device: str, quick: bool, workdir: Path) -> dict[str, Any]:
     scan_dir = write_synthetic_scan(workdir / "apartment", cfg)
     render_s = time.perf_counter() - t0
     store = SceneStore(workdir / "store")
-    config = BuildConfig(device=device, max_seconds=3.0 if quick else None)
+    config = BuildConfig(device=device).with_max_seconds(3.0 if quick else None)
     res = build_scene(read_native(scan_dir), "apartment", store, config)
     ev = res.metrics.get("evaluation", {})
     on_device = Scene.load(store, "apartment", device=device)

@@ -85,7 +85,7 @@ def demo_or_small_scene(store, scene_id: str, work):
         flush=True,
     )
     scan = write_synthetic_scan(work / "scans" / "small", cfg)
-    config = BuildConfig(max_seconds=15.0, evaluate=False)
+    config = BuildConfig(evaluate=False).with_max_seconds(15.0)
     build_scene(open_scan(scan), "small", SceneStore(work / "built"), config)
     return work / "built", "small", "a small synthetic scene built for this run (no demo scene)"
 

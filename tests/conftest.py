@@ -51,8 +51,7 @@ def scene_store(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) 
     root = tmp_path_factory.mktemp("store")
     config = BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        max_seconds=12.0,
-        train_config=dataclasses.replace(get_preset("cpu")[1], batch_size=2048),
+        train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=12.0),
         evaluate=False,
     )
     build_scene(read_native(small_scan_dir), "small", SceneStore(root), config)

@@ -16,7 +16,7 @@ import pytest
 from tests.service.live import free_port, start_server, wait_ready
 from topofield.cli import main
 from topofield.errors import InputError
-from topofield.io import write_depth_png
+from topofield.image_files import write_depth_png
 from topofield.pipeline import build_scene
 from topofield.scan.check import check_scan
 from topofield.scan.formats import read_native

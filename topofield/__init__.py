@@ -2,7 +2,7 @@
 
 The core library: scans in, targets, the field, queries, the topometric map, evaluation and
 scene bundles. It never imports the web service, zenoh or the clients, and importing it
-changes nothing in the environment (thread settings: :mod:`topofield.runtime`, applied by the
+changes nothing in the environment (thread settings: :mod:`topofield.threads`, applied by the
 entry points).
 """
 

@@ -7,14 +7,20 @@ library. Errors the user can fix (``TopoFieldError``) print one line and exit wi
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from topofield.errors import InputError, TopoFieldError
 
-__all__ = ["main"]
+if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
+    from topofield.config.build import BuildConfig
+    from topofield.targets.config import TargetConfig
+
+__all__ = ["build_config_from_args", "main"]
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -176,32 +182,48 @@ def _add_detector_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _detector_config(args: argparse.Namespace, targets) -> None:
-    """--detector-model and --vocabulary into the target config; a bad vocabulary file fails
-    here, before anything is built."""
+def _detector_options(args: argparse.Namespace) -> dict[str, Any]:
+    """``--detector-model`` as the detector's options (``{}`` without one); a model of another
+    family than ``--detector`` fails here."""
     from topofield.perception.choice import AUTO, OPEN_VOCABULARY
-    from topofield.perception.vocabulary import load_vocabulary
 
-    load_vocabulary(args.vocabulary)  # InputError: missing, empty or not text
-    targets.vocabulary = args.vocabulary
     spec = args.detector_model
     if not spec:
-        return
+        return {}
     family, sep, model = spec.partition("=")
     if sep and family in OPEN_VOCABULARY:
         if args.detector not in (AUTO, family):
             raise InputError(f"--detector-model {spec!r} is a {family} model, not {args.detector}")
-        if args.detector == AUTO:
-            targets.detector_options = {"family": family, "model": model}
-        else:
-            targets.detector_options = {"model": model}
-    elif args.detector in OPEN_VOCABULARY:
-        targets.detector_options = {"model": spec}
-    else:
-        raise InputError(
-            f"--detector-model {spec!r}: say which family it is (owlv2=DIR, owlvit=DIR, "
-            "grounding-dino=DIR) or pass --detector owlv2|owlvit|grounding-dino"
-        )
+        return {"family": family, "model": model} if args.detector == AUTO else {"model": model}
+    if args.detector in OPEN_VOCABULARY:
+        return {"model": spec}
+    raise InputError(
+        f"--detector-model {spec!r}: say which family it is (owlv2=DIR, owlvit=DIR, "
+        "grounding-dino=DIR) or pass --detector owlv2|owlvit|grounding-dino"
+    )
+
+
+def _target_config(args: argparse.Namespace, **given: Any) -> TargetConfig:
+    """The target config of the encoder and detector arguments (``--image-encoder``,
+    ``--clip-model``, ``--text-model`` where the command has it, ``--detector``,
+    ``--detector-model``, ``--vocabulary``) and ``given``; a bad vocabulary file or detector
+    model fails here, before anything is built."""
+    from topofield.perception.vocabulary import load_vocabulary
+    from topofield.targets.config import TargetConfig
+
+    load_vocabulary(args.vocabulary)  # InputError: missing, empty or not text
+    detector_options = _detector_options(args)
+    if args.clip_model:
+        given["image_encoder_options"] = {"model": args.clip_model}
+    if getattr(args, "text_model", None):
+        given["text_encoder_options"] = {"model": args.text_model}
+    return TargetConfig(
+        image_encoder=args.image_encoder,
+        detector=args.detector,
+        detector_options=detector_options,
+        vocabulary=args.vocabulary,
+        **given,
+    )
 
 
 def _layout_config(args: argparse.Namespace, source: str):
@@ -231,17 +253,13 @@ def _scan_regions(args: argparse.Namespace) -> int:
     from topofield.layout.render import render_layout
     from topofield.perception.pool import DEFAULT_POOL
     from topofield.scan.formats import open_scan
-    from topofield.targets.config import TargetConfig
 
     scan = open_scan(args.scan, format=args.format)
-    targets = TargetConfig(detector=args.detector, image_encoder=args.image_encoder)
-    if args.clip_model:
-        targets.image_encoder_options = {"model": args.clip_model}
-    _detector_config(args, targets)
+    targets = _target_config(args)
     from topofield.perception.choice import choose_detector
 
     chosen = choose_detector(scan, targets.detector, targets.detector_options)
-    targets.detector, targets.detector_options = chosen.name, chosen.options
+    targets = dataclasses.replace(targets, detector=chosen.name, detector_options=chosen.options)
     enc = DEFAULT_POOL.encoders(targets)
     from topofield.pipeline import prepare_detector
 
@@ -435,38 +453,38 @@ def _store(args: argparse.Namespace, create: bool = False):
         raise InputError(f"store {root} cannot be used: {exc.strerror or exc}") from exc
 
 
+def build_config_from_args(args: argparse.Namespace) -> BuildConfig:
+    """The build config of ``topofield build``'s arguments (the preset's tree, then what the
+    arguments change); a bad vocabulary file or detector model fails here."""
+    from topofield.config.build import BuildConfig
+    from topofield.topomap.validators import ValidatorConfig
+
+    source = args.regions if args.regions in ("auto", "scan") else "default"
+    return BuildConfig(
+        preset=args.preset,
+        targets=_target_config(args, mode=args.mode),
+        validator=ValidatorConfig(args.validator, args.llm_url, args.llm_model),
+        device=args.device,
+        evaluate=not args.no_eval,
+        layout=_layout_config(args, source),
+    ).with_max_seconds(args.max_seconds)
+
+
 def _build(args: argparse.Namespace) -> int:
     import logging
 
     from tqdm import tqdm
 
-    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.pipeline import build_scene
     from topofield.scan.formats import open_scan
-    from topofield.targets.config import TargetConfig
-    from topofield.topomap.validators import ValidatorConfig
 
     logging.basicConfig(level=logging.WARNING)
     _store_root(args)  # a --store that is a file fails before the scan is read
     options: dict[str, object] = {"intrinsics": args.intrinsics} if args.intrinsics else {}
     options.update(_bag_options(args))
-    source = args.regions if args.regions in ("auto", "scan") else "default"
     regions = None if args.regions in ("auto", "scan") else args.regions
     scan = open_scan(args.scan, format=args.format, regions=regions, **options)
-    targets = TargetConfig(mode=args.mode, image_encoder=args.image_encoder, detector=args.detector)
-    _detector_config(args, targets)
-    if args.clip_model:
-        targets.image_encoder_options = {"model": args.clip_model}
-    if args.text_model:
-        targets.text_encoder_options = {"model": args.text_model}
-    config = BuildConfig(
-        preset=args.preset,
-        targets=targets,
-        max_seconds=args.max_seconds,
-        validator=ValidatorConfig(args.validator, args.llm_url, args.llm_model),
-        device=args.device,
-        evaluate=not args.no_eval,
-        layout=_layout_config(args, source),
-    )
+    config = build_config_from_args(args)
     bar = tqdm(total=100, desc=f"build {args.scene_id}", unit="%", disable=args.quiet)
     state = {"stage": ""}
 
@@ -574,7 +592,7 @@ def _parse_xyz(values: list[str]) -> list[list[float]]:
 
 
 def _query(args: argparse.Namespace) -> int:
-    from topofield.io import read_rgb
+    from topofield.image_files import read_rgb
     from topofield.scene import Scene
 
     pts = _parse_xyz(args.args) if args.kind == "region" else []
@@ -841,7 +859,7 @@ def _one_line(exc: BaseException) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from topofield.runtime import configure_threads
+    from topofield.threads import configure_threads
 
     configure_threads()  # before anything loads numpy
     args = build_parser().parse_args(argv)

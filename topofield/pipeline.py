@@ -12,24 +12,22 @@ import dataclasses
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
 
-from topofield.configs import config_to_dict
+from topofield.config.build import BuildConfig
 from topofield.field.model import FieldConfig, TopoFieldModel
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
-from topofield.layout import LayoutConfig
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
-from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary, embed_fn
+from topofield.query import QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.store import (
-    BuildRecord,
     ScanRecord,
     SceneBundle,
     SceneManifest,
@@ -39,15 +37,13 @@ from topofield.store import (
     write_scene,
 )
 from topofield.targets.build import Encoders
-from topofield.targets.config import TargetConfig
 from topofield.targets.types import LOPTargets
-from topofield.topomap.config import MapConfig
 from topofield.topomap.schema import TopoMap
-from topofield.topomap.validators import ValidatorConfig, build_validator
+from topofield.topomap.validators import build_validator
 
 __all__ = [
     "BuildCancelled",
-    "BuildConfig",
+    "BuildConfig",  # defined in topofield.config.build; re-exported as build_scene's config
     "BuildResult",
     "Progress",
     "StageRunner",
@@ -66,64 +62,6 @@ Progress = Callable[[str, float], bool | None]
 
 class BuildCancelled(Exception):
     """Raised inside a pipeline when the progress callback asks to stop."""
-
-
-@dataclass
-class BuildConfig:
-    """Everything that decides how a scene is built."""
-
-    preset: str = "cpu"
-    """Field + training preset: "cpu" (small, minutes on 2 cores) or "paper"."""
-    targets: TargetConfig = field(default_factory=TargetConfig)
-    """LOP target processing (mode, encoders, sampling)."""
-    field_config: FieldConfig | None = None
-    """The field's architecture; None: the preset's."""
-    train_config: TrainConfig | None = None
-    """Training; None: the preset's."""
-    max_seconds: float | None = None
-    """Training time budget, seconds (replaces ``train_config.max_seconds``); None: as
-    configured."""
-    index: IndexConfig = field(default_factory=IndexConfig)
-    """The query index (voxel, layout, dtype)."""
-    query: QueryConfig = field(default_factory=QueryConfig)
-    """Query-time settings stored with the scene."""
-    map: MapConfig = field(default_factory=MapConfig)
-    """Topometric map construction."""
-    validator: ValidatorConfig = field(default_factory=ValidatorConfig)
-    """Edge validator: the offline prior, or an LLM server."""
-    occupancy_resolution: float = 0.05
-    """Cell size of the occupancy grid built from the scan (metres)."""
-    layout: LayoutConfig = field(default_factory=LayoutConfig)
-    """Where the regions come from: the scan's layout, or proposed from its depth (``source``
-    ``auto``; also when the scan has none, by default)."""
-    evaluate: bool = True
-    """Measure the metrics the scan's ground truth supports and store them in the manifest."""
-    device: str = "cpu"
-    """Torch device of targets, training and the index."""
-
-    @property
-    def mode(self) -> str:
-        return self.targets.mode
-
-    def field_and_train(self) -> tuple[FieldConfig, TrainConfig]:
-        """The field and training configs this build uses (preset, then this config's)."""
-        from topofield.field.train import get_preset
-
-        fc, tc = get_preset(self.preset)
-        fc = self.field_config or fc
-        tc = dataclasses.replace(self.train_config or tc, progress=False)
-        if self.max_seconds is not None:
-            tc = dataclasses.replace(tc, max_seconds=self.max_seconds)
-        return fc, tc
-
-    def record(self) -> dict[str, Any]:
-        """The build-level options for the manifest (no secrets)."""
-        plain = ("preset", "max_seconds", "occupancy_resolution", "evaluate", "device")
-        return {
-            "validator": self.validator.public(),
-            **{k: getattr(self, k) for k in plain},
-            "layout": config_to_dict(self.layout),
-        }
 
 
 # --- stage results --------------------------------------------------------------------------
@@ -316,7 +254,7 @@ def train_stage(
 ) -> TrainedField:
     from topofield.field.train import Trainer
 
-    fc, tc = config.field_and_train()
+    fc, tc = config.field, config.train
     lo, hi = targets.xyz.min(axis=0), targets.xyz.max(axis=0)
     model = TopoFieldModel(fc, targets.head_dims(), (lo, hi), device=config.device, seed=tc.seed)
     trainer = Trainer(model, targets, tc, config.device)
@@ -421,13 +359,15 @@ def build_scene(
     stages = StageRunner(f"build of {scene_id}", progress)
     from topofield.perception.choice import choose_detector
 
-    # "auto" -> the best detector this scan allows; the manifest records the choice
+    # "auto" -> the best detector this scan allows; the manifest records the choice. The
+    # build reports its own progress: no progress bar of the trainer's
     chosen = choose_detector(scan, config.targets.detector, config.targets.detector_options)
     config = dataclasses.replace(
         config,
         targets=dataclasses.replace(
             config.targets, detector=chosen.name, detector_options=chosen.options
         ),
+        train=dataclasses.replace(config.train, progress=False),
     )
 
     truth_scan = scan  # the scan as given: its layout (if any) is ground truth for evaluation
@@ -489,15 +429,7 @@ def build_scene(
         preset=config.preset,
         encoders=_describe(t.encoders, chosen.record()),
         heads=trained.model.head_dims,
-        config=BuildRecord(
-            build=config.record(),
-            targets=config_to_dict(config.targets),
-            field=config_to_dict(trained.field_config),
-            train=config_to_dict(trained.train_config),
-            index=config_to_dict(config.index),
-            query=config_to_dict(config.query),
-            map=config_to_dict(config.map),
-        ),
+        config=config.to_record(),
         scan=ScanRecord(
             name=scan.name,
             source=str(Path(scan.source).resolve()) if scan.source else None,

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from topofield.configs import config_from_dict
+from topofield.config.records import config_from_dict
 from topofield.errors import BundleError
 from topofield.field import kernels
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool

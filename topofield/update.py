@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from topofield.configs import config_from_dict
+from topofield.config.records import config_from_dict
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.scan.frame import Frame
 from topofield.scan.instances import InstanceInfo, InstanceTable

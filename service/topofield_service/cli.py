@@ -153,12 +153,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     _quiet_openmp()
     import logging
 
-    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.pipeline import build_scene
     from topofield.scan.formats import open_scan
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
     from topofield.scene import Scene
     from topofield.store import SceneStore
-    from topofield_service.tasks import synthetic_scan_dir
+    from topofield_client.models import BuildOptions
+    from topofield_service.tasks import from_request, synthetic_scan_dir
 
     logging.basicConfig(level=logging.WARNING)
     settings = _settings(args)
@@ -183,9 +184,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             write_synthetic_scan(scan_dir, cfg)
             print(f"demo: scan written in {time.perf_counter() - t0:.1f} s", flush=True)
-        config = BuildConfig(
-            preset="cpu", max_seconds=args.max_seconds or None, device=settings.device
-        )
+        config = from_request(BuildOptions(max_seconds=args.max_seconds or None), settings)
         last = {"stage": "", "pct": -10}
 
         def progress(stage: str, frac: float) -> bool:

@@ -21,7 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from topofield.io import atomic_write_bytes
+from topofield.atomic_files import atomic_write_bytes
 from topofield_client.models import JobPublic
 
 __all__ = ["INTERRUPTED", "STOPPED", "Job", "JobCancelled", "JobContext", "JobManager"]

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         stale.append(name)
         if not args.check:
-            from topofield.io import atomic_write_text
+            from topofield.atomic_files import atomic_write_text
 
             atomic_write_text(path, text)
             path.chmod(0o644)

@@ -18,7 +18,7 @@ import numpy as np
 import orjson
 
 from topofield.errors import InputError
-from topofield.io import decode_depth_png, decode_label_png, decode_rgb
+from topofield.image_files import decode_depth_png, decode_label_png, decode_rgb
 from topofield.scan import Frame
 from topofield.scan.camera import Intrinsics, check_pose
 from topofield.scene import Scene

@@ -7,6 +7,7 @@ the :class:`~topofield_service.jobs.JobContext`; neither touches the event loop.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import shutil
@@ -15,9 +16,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from topofield.config.build import BuildConfig
+from topofield.layout import LayoutConfig
 from topofield.scan import Frame
 from topofield.scene import Scene
 from topofield.store import SceneManifest, read_manifest
+from topofield.targets.config import TargetConfig
 from topofield.topomap.updating import MapUpdater
 from topofield.topomap.validators import ValidatorConfig
 from topofield.update import SceneUpdateConfig, make_updater, next_frame_index, update_scene
@@ -26,7 +30,14 @@ from topofield_service.jobs import JobCancelled, JobContext
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
 
-__all__ = ["MapUpdates", "build_task", "rebuild_config", "rebuild_task", "synthetic_scan_dir"]
+__all__ = [
+    "MapUpdates",
+    "build_task",
+    "from_request",
+    "rebuild_config",
+    "rebuild_task",
+    "synthetic_scan_dir",
+]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +59,20 @@ def llm_validator(settings: Settings, kind: str = "llm") -> ValidatorConfig:
         return ValidatorConfig()
     key = settings.llm_api_key.get_secret_value() if settings.llm_api_key else None
     return ValidatorConfig("llm", settings.llm_url, settings.llm_model, key)
+
+
+def from_request(options: BuildOptions, settings: Settings) -> BuildConfig:
+    """The build config of a request's build options, on the service's device and with its
+    LLM endpoint: the one place the service makes a :class:`BuildConfig` (a rebuild reads its
+    scene's with :func:`rebuild_config`)."""
+    return BuildConfig(
+        preset=options.preset,
+        targets=TargetConfig(mode=options.mode),
+        validator=llm_validator(settings, options.validator),
+        evaluate=options.evaluate,
+        device=settings.device,
+        layout=LayoutConfig(source=options.regions),
+    ).with_max_seconds(options.max_seconds)
 
 
 def build_task(
@@ -107,21 +132,10 @@ def _build(
     registry: SceneRegistry,
     share: float,
 ) -> dict[str, Any]:
-    from topofield.layout import LayoutConfig
-    from topofield.pipeline import BuildConfig
     from topofield.scan.formats import open_scan
-    from topofield.targets.config import TargetConfig
 
     scan = open_scan(scan_path, format=options.scan_format)
-    config = BuildConfig(
-        preset=options.preset,
-        targets=TargetConfig(mode=options.mode),
-        max_seconds=options.max_seconds,
-        validator=llm_validator(settings, options.validator),
-        evaluate=options.evaluate,
-        device=settings.device,
-        layout=LayoutConfig(source=options.regions),
-    )
+    config = from_request(options, settings)
 
     def progress(stage: str, fraction: float) -> bool:
         return ctx.progress(stage, share + (1.0 - share) * fraction)
@@ -129,37 +143,21 @@ def _build(
     return _build_and_load(scan, scene_id, store, config, progress, registry, scan_path)
 
 
-def rebuild_config(manifest: SceneManifest, settings: Settings, max_seconds: float | None) -> Any:
-    """The :class:`~topofield.pipeline.BuildConfig` a scene was built with, from its manifest
-    (every stage's config as recorded; unknown keys of other versions dropped), reading the
-    regions from the scan (``source`` ``scan``: the rebuild's scan carries the saved layout).
-    ``max_seconds`` replaces the training budget when given."""
-    from topofield.configs import config_from_dict
-    from topofield.field.model import FieldConfig
-    from topofield.field.train import TrainConfig
-    from topofield.layout import LayoutConfig
-    from topofield.pipeline import BuildConfig
-    from topofield.query import IndexConfig, QueryConfig
-    from topofield.targets.config import TargetConfig
-    from topofield.topomap.config import MapConfig
-
-    rec, build = manifest.config, manifest.config.build
-    validator = (build.get("validator") or {}).get("kind", "prior")
-    return BuildConfig(
-        preset=manifest.preset,
-        targets=TargetConfig.from_dict(rec.targets),
-        field_config=config_from_dict(FieldConfig, rec.field, strict=False) if rec.field else None,
-        train_config=config_from_dict(TrainConfig, rec.train, strict=False) if rec.train else None,
-        max_seconds=max_seconds,
-        index=config_from_dict(IndexConfig, rec.index, strict=False),
-        query=config_from_dict(QueryConfig, rec.query, strict=False),
-        map=config_from_dict(MapConfig, rec.map, strict=False),
-        validator=llm_validator(settings, "auto" if validator == "llm" else "prior"),
-        occupancy_resolution=float(build.get("occupancy_resolution", 0.05)),
+def rebuild_config(
+    manifest: SceneManifest, settings: Settings, max_seconds: float | None
+) -> BuildConfig:
+    """The config a scene was built with, from its manifest
+    (:meth:`~topofield.config.build.BuildConfig.from_record`), on the service's device and
+    with its LLM endpoint (where the scene was validated by one), reading the regions from the
+    scan (``source`` ``scan``: the rebuild's scan carries the saved layout). ``max_seconds``
+    replaces the training budget when given."""
+    built = BuildConfig.from_record(manifest.config, manifest.preset)
+    return dataclasses.replace(
+        built,
+        validator=llm_validator(settings, "auto" if built.validator.kind == "llm" else "prior"),
         layout=LayoutConfig(source="scan"),
-        evaluate=bool(build.get("evaluate", True)),
         device=settings.device,
-    )
+    ).with_max_seconds(max_seconds)
 
 
 def rebuild_task(
@@ -176,8 +174,6 @@ def rebuild_task(
     """Rebuild a scene with the region layout saved in its bundle (``PUT .../regions.json``):
     its scan read again, the layout in place of the scan's own, the configs it was built
     with; the new bundle swapped in."""
-    import dataclasses
-
     from topofield.errors import InputError
     from topofield.scan.formats import open_scan
     from topofield.store import read_regions

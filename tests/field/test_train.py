@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from tests.field.toy import apartment_targets, region_accuracy
+from topofield.config.build import PRESETS
 from topofield.errors import UnknownNameError
 from topofield.field import (
     BF16_ENV,
-    PRESETS,
     FieldConfig,
     TopoFieldModel,
     TrainConfig,
@@ -79,7 +79,7 @@ def test_get_preset_lists_known_names() -> None:
     assert "paper" in str(err.value)
     fc, _ = get_preset("paper")
     fc.levels = 3  # copies: the preset itself is untouched
-    assert PRESETS["paper"][0].levels == 18
+    assert PRESETS["paper"].field.levels == 18
 
 
 def test_paper_preset_is_the_papers() -> None:

@@ -182,8 +182,8 @@ def test_importing_topofield_changes_no_environment_but_the_cli_shortens_the_bla
 
     assert run("import topofield, topofield.query, numpy") == "None"  # a library leaves it alone
     # the entry points set it before numpy loads (OpenBLAS reads it once, at load)
-    assert run("from topofield.runtime import configure_threads; configure_threads()") == "4"
-    late = "import numpy; from topofield.runtime import configure_threads; configure_threads()"
+    assert run("from topofield.threads import configure_threads; configure_threads()") == "4"
+    late = "import numpy; from topofield.threads import configure_threads; configure_threads()"
     assert run(late) == "None"  # too late to matter: left alone
     cli = "import contextlib, io\nfrom topofield.cli import main\n"
     cli += "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"

@@ -34,8 +34,7 @@ def build_store(root: Path) -> Path:
     )
     config = BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        max_seconds=12.0,
-        train_config=dataclasses.replace(get_preset("cpu")[1], batch_size=2048),
+        train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=12.0),
         evaluate=False,
     )
     build_scene(read_native(scan), "small", SceneStore(store), config)

@@ -237,8 +237,7 @@ def test_llm_server_going_away_mid_build_falls_back(small_scan_dir: Path, tmp_pa
         config = BuildConfig(
             targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
             validator=ValidatorConfig("llm", llm.url, "tiny-llm"),
-            max_seconds=5,
-            train_config=dataclasses.replace(get_preset("cpu")[1], batch_size=2048),
+            train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=5),
             evaluate=False,
         )
         result = build_scene(read_native(small_scan_dir), "llm", SceneStore(tmp_path), config)

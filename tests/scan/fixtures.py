@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from topofield.io import write_depth_png, write_rgb
+from topofield.image_files import write_depth_png, write_rgb
 from topofield.scan.scan import Scan
 
 GL_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])

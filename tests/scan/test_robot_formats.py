@@ -226,7 +226,7 @@ def test_bag_build_matches_the_native_build(
     _fc, tc = get_preset("cpu")
     config = BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=1, pixel_probability=0.2),
-        train_config=dataclasses.replace(tc, batch_size=1024, epochs=1, samples_per_epoch=8192),
+        train=dataclasses.replace(tc, batch_size=1024, epochs=1, samples_per_epoch=8192),
         evaluate=True,
     )
     store = SceneStore(tmp_path / "store")

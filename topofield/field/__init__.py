@@ -18,7 +18,6 @@ from topofield.field.loss import (
 from topofield.field.model import FieldConfig, TopoFieldModel, build_encoding
 from topofield.field.train import (
     BF16_ENV,
-    PRESETS,
     LazyRowAdam,
     TrainConfig,
     Trainer,
@@ -32,7 +31,6 @@ from topofield.field.train import (
 
 __all__ = [
     "BF16_ENV",
-    "PRESETS",
     "ContrastiveLoss",
     "FieldConfig",
     "HashGridEncoding",

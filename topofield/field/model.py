@@ -27,12 +27,12 @@ from safetensors import safe_open
 from safetensors.torch import save as safetensors_save
 from torch import Tensor, nn
 
-from topofield.configs import config_from_dict, config_to_dict
+from topofield.atomic_files import atomic_write_bytes
+from topofield.config.records import config_from_dict, config_to_dict
 from topofield.errors import BundleError
 from topofield.field import kernels
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.tcnn import TcnnHashGridEncoding, tcnn_unavailable_reason
-from topofield.io import atomic_write_bytes
 
 __all__ = ["FIELD_FORMAT", "FieldConfig", "TopoFieldModel", "build_encoding"]
 

@@ -1,4 +1,4 @@
-"""Training the field on LOP targets: presets, the trainer, checkpoints.
+"""Training the field on LOP targets: the trainer, checkpoints.
 
 The trainer draws batches of points uniformly (with replacement, as the paper's code does) from the
 targets, looks up each head's target rows on the fly from the tables of unique embeddings, and
@@ -7,9 +7,9 @@ exponentially decayed learning rate. On the CPU everything is deterministic for 
 thread count; a checkpoint (safetensors: model, loss temperature, optimizer moments, step and the
 sampler's RNG) resumes a run exactly where it stopped.
 
-Presets (``PRESETS``, :func:`get_preset`): ``paper`` is the configuration of the paper's
-"Training" section; ``cpu`` is sized to train a synthetic apartment in well under a minute on two
-CPU cores.
+The presets (``paper``: the paper's "Training" section; ``cpu``: well under a minute on two CPU
+cores) are whole build configs, :data:`topofield.config.build.PRESETS`; :func:`get_preset` is
+their field and training configs.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from topofield.configs import config_from_dict, config_to_dict
+from topofield.config.records import config_from_dict, config_to_dict
 from topofield.errors import BundleError, UnknownNameError
 from topofield.field.encoding import HashGridEncoding
 from topofield.field.loss import ContrastiveLoss, HeadBatch, LinearHeadInput
@@ -41,7 +41,6 @@ from topofield.targets.types import LOPTargets
 
 __all__ = [
     "CHECKPOINT_FORMAT",
-    "PRESETS",
     "LazyRowAdam",
     "TrainConfig",
     "TrainProgress",
@@ -159,45 +158,14 @@ class TrainConfig:
         return config_from_dict(cls, data)
 
 
-PRESETS: dict[str, tuple[FieldConfig, TrainConfig]] = {
-    # the defaults of both configs are the paper's: 18 levels x 8 features, 2^20 entries per
-    # level, base resolution 16, scale 2, one hidden layer of 600; 100 epochs of 3e6 points,
-    # batch 12544, lr 1e-4, weight decay 3e-3
-    "paper": (FieldConfig(), TrainConfig()),
-    "cpu": (
-        FieldConfig(
-            levels=12,
-            features_per_level=4,
-            log2_hashmap_size=17,
-            base_resolution=8,
-            per_level_scale=None,
-            finest_resolution=512,
-            mlp_depth=1,
-            mlp_width=128,
-        ),
-        TrainConfig(
-            epochs=5,
-            samples_per_epoch=400_000,
-            batch_size=4096,
-            lr=3e-3,
-            weight_decay=0.0,
-            lr_decay=0.6,
-            max_seconds=40.0,
-            log_every=50,
-        ),
-    ),
-}
-"""Named (FieldConfig, TrainConfig) pairs; use :func:`get_preset` for copies."""
-
-
 def get_preset(name: str) -> tuple[FieldConfig, TrainConfig]:
-    """Copies of the preset's configs; raises :class:`UnknownNameError` listing the known names."""
-    if name not in PRESETS:
-        raise UnknownNameError(
-            f"unknown training preset {name!r}; known presets: {', '.join(sorted(PRESETS))}"
-        )
-    fc, tc = PRESETS[name]
-    return dataclasses.replace(fc), dataclasses.replace(tc)
+    """Copies of the field and training configs of the build preset ``name``
+    (:data:`topofield.config.build.PRESETS`, where presets are defined); raises
+    :class:`UnknownNameError` listing the known names."""
+    from topofield.config.build import preset_config  # it imports this module
+
+    named = preset_config(name)
+    return named.field, named.train
 
 
 BF16_ENV = "TOPOFIELD_BF16"

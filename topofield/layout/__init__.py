@@ -15,7 +15,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from topofield.configs import config_to_dict
+from topofield.config.records import config_to_dict
 from topofield.layout.naming import NamingConfig, RoomName, name_rooms, objects_by_room
 from topofield.layout.segment import (
     RoomSegmentation,

@@ -23,8 +23,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from topofield.atomic_files import atomic_write_bytes
 from topofield.errors import BundleError
-from topofield.io import atomic_write_bytes
 
 __all__ = ["IndexConfig", "LinearHead", "QueryIndex", "resolve_layout", "voxel_thin"]
 

@@ -139,7 +139,7 @@ class Heatmap:
         return buf.getvalue()
 
     def save_png(self, path: str | Path, points: np.ndarray | None = None, title: str = "") -> None:
-        from topofield.io import atomic_write_bytes
+        from topofield.atomic_files import atomic_write_bytes
 
         atomic_write_bytes(Path(path), self.to_png_bytes(points, title))
 

@@ -42,6 +42,6 @@ class JsonFile:
         return cls.from_dict(read_json(path, cls.missing_message), path)
 
     def save(self, path: str | Path) -> None:
-        from topofield.io import atomic_write_text
+        from topofield.atomic_files import atomic_write_text
 
         atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=1))

@@ -57,7 +57,7 @@ class Entrance:
 
 
 def save_entrances(path: Path, entrances: list[Entrance]) -> None:
-    from topofield.io import atomic_write_text
+    from topofield.atomic_files import atomic_write_text
 
     atomic_write_text(
         Path(path), json.dumps({"entrances": [e.to_dict() for e in entrances]}, indent=1)

@@ -204,7 +204,7 @@ class OccupancyGrid:
         return buf.getvalue()
 
     def save(self, png_path: Path, json_path: Path) -> None:
-        from topofield.io import atomic_write_bytes, atomic_write_text
+        from topofield.atomic_files import atomic_write_bytes, atomic_write_text
 
         atomic_write_bytes(Path(png_path), self.to_png_bytes())
         atomic_write_text(Path(json_path), json.dumps(self.meta(), indent=1))

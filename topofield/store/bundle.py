@@ -24,8 +24,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from topofield.atomic_files import atomic_directory, atomic_write_bytes, recover_directory
 from topofield.errors import BundleError, InputError, SceneNotFoundError
-from topofield.io import atomic_directory, atomic_write_bytes, recover_directory
 
 __all__ = ["SCHEMA_VERSION", "SceneBundle", "SceneStore", "validate_scene_id"]
 

@@ -103,11 +103,13 @@ class ScanRecord(_Record):
 
 
 class BuildRecord(_Record):
-    """The config of every stage, as each config class writes itself (``config_to_dict``);
-    each is read back by its own class."""
+    """The config of every stage, as each config class writes itself (``config_to_dict``):
+    :meth:`topofield.config.build.BuildConfig.to_record` writes it, ``from_record`` reads it."""
 
     build: dict[str, Any] = Field(default_factory=dict)
-    """Build-level options (preset, time budget, validator without its key, device, ...)."""
+    """Build-level options (validator without its key, occupancy resolution, evaluate, device,
+    layout; ``preset`` and ``max_seconds`` repeat the manifest's ``preset`` and the budget in
+    ``train``, and are not read back)."""
     targets: dict[str, Any] = Field(default_factory=dict)
     """:class:`~topofield.targets.config.TargetConfig`."""
     field: dict[str, Any] = Field(default_factory=dict)
@@ -128,7 +130,7 @@ class SceneManifest(_Record):
     mode: str
     """``topofield`` or ``clipfield`` (the baseline)."""
     preset: str
-    """Field + training preset (``cpu``, ``paper``)."""
+    """Field + training preset (``cpu``, ``paper``): the one owner of the name."""
     encoders: dict[str, dict[str, Any]]
     """Role (text, image, region_text, detector) -> name, dim, ..."""
     heads: dict[str, int]

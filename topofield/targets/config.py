@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from topofield.configs import config_from_dict, config_to_dict
+from topofield.config.records import config_from_dict, config_to_dict
 
 __all__ = ["TargetConfig"]
 

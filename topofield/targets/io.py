@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from safetensors.numpy import load_file, save
 
+from topofield.atomic_files import atomic_write_bytes
 from topofield.errors import BundleError
-from topofield.io import atomic_write_bytes
 from topofield.targets.types import HeadTargets, LOPTargets
 
 __all__ = ["load_targets", "save_targets"]

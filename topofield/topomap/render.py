@@ -219,7 +219,7 @@ def render_topomap(
     dpi: int = 110,
 ) -> Path:
     """Write the picture to ``path`` (PNG, atomically) and return the path."""
-    from topofield.io import atomic_write_bytes
+    from topofield.atomic_files import atomic_write_bytes
 
     path = Path(path)
     atomic_write_bytes(path, render_topomap_png(topomap, occupancy, plan, title, dpi))

@@ -450,7 +450,7 @@ class TopoMap:
 
     def save(self, path: str | Path) -> None:
         """Write the JSON document atomically."""
-        from topofield.io import atomic_write_text
+        from topofield.atomic_files import atomic_write_text
 
         atomic_write_text(Path(path), self.to_json())
 

@@ -19,10 +19,9 @@ from types import TracebackType
 
 import numpy as np
 
+from topofield.atomic_files import atomic_directory, atomic_write_text
 from topofield.errors import ScanFormatError
-from topofield.io import (
-    atomic_directory,
-    atomic_write_text,
+from topofield.image_files import (
     read_depth_png,
     read_label_png,
     read_rgb,

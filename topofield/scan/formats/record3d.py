@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from topofield.errors import ScanFormatError
-from topofield.io import decode_rgb
+from topofield.image_files import decode_rgb
 from topofield.scan.camera import Intrinsics, check_pose
 from topofield.scan.formats._common import resize_rgb
 from topofield.scan.frame import Frame

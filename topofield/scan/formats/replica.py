@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from topofield.errors import ScanFormatError
-from topofield.io import read_depth_png, read_rgb
+from topofield.image_files import read_depth_png, read_rgb
 from topofield.scan.camera import Intrinsics
 from topofield.scan.formats._common import (
     check_depth_size,

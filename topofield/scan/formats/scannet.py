@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from topofield.errors import ScanFormatError
-from topofield.io import read_depth_png, read_label_png, read_rgb
+from topofield.image_files import read_depth_png, read_label_png, read_rgb
 from topofield.scan.camera import Intrinsics, check_pose
 from topofield.scan.formats._common import (
     check_depth_size,

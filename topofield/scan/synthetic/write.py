@@ -8,7 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from topofield.io import atomic_write_text
+from topofield.atomic_files import atomic_write_text
 from topofield.scan.formats.native import NativeScanWriter
 from topofield.scan.ground_truth import save_entrances
 from topofield.scan.synthetic.apartment import Apartment, generate_apartment
