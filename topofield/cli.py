@@ -18,7 +18,11 @@ from topofield.errors import InputError, TopoFieldError
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
     from topofield.config.build import BuildConfig
+    from topofield.layout import LayoutConfig
+    from topofield.store import SceneStore
     from topofield.targets.config import TargetConfig
+
+    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
 
 __all__ = ["build_config_from_args", "main"]
 
@@ -226,7 +230,7 @@ def _target_config(args: argparse.Namespace, **given: Any) -> TargetConfig:
     )
 
 
-def _layout_config(args: argparse.Namespace, source: str):
+def _layout_config(args: argparse.Namespace, source: str) -> LayoutConfig:
     from topofield.layout import LayoutConfig, NamingConfig
 
     types = _room_types(getattr(args, "room_types", None))
@@ -284,7 +288,7 @@ def _scan_regions(args: argparse.Namespace) -> int:
             llm.close()  # type: ignore[attr-defined]
     out = Path(args.out) if args.out else Path(args.scan) / "regions.proposed.json"
     proposal.layout.save(out)
-    report: dict[str, object] = {
+    report: dict[str, Any] = {
         "regions": str(out),
         "rooms": [
             {
@@ -316,7 +320,7 @@ def _scan_regions(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=1))
         return 0
     print(f"proposed {len(proposal.layout)} rooms -> {out}")
-    for room in report["rooms"]:  # type: ignore[attr-defined]
+    for room in report["rooms"]:
         print(
             f"  [{room['id']}] {room['label']} ({room['method']}, confidence "
             f"{room['confidence']:.2f}, {room['area_m2']} m²)"
@@ -324,9 +328,9 @@ def _scan_regions(args: argparse.Namespace) -> int:
     if "against_scan_layout" in report:
         ev = report["against_scan_layout"]
         print(
-            f"  against the scan's own layout: mean IoU {ev['mean_iou']:.3f}, worst "  # type: ignore[index]
-            f"{ev['worst_iou']:.3f}, {ev['matched']}/{ev['rooms_true']} rooms matched, "  # type: ignore[index]
-            f"{ev['extra']} extra, names {ev['name_accuracy']:.2f}"  # type: ignore[index]
+            f"  against the scan's own layout: mean IoU {ev['mean_iou']:.3f}, worst "
+            f"{ev['worst_iou']:.3f}, {ev['matched']}/{ev['rooms_true']} rooms matched, "
+            f"{ev['extra']} extra, names {ev['name_accuracy']:.2f}"
         )
     if args.png:
         print(f"picture: {args.png}")
@@ -334,7 +338,7 @@ def _scan_regions(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_scan(sub: argparse._SubParsersAction) -> None:
+def _add_scan(sub: Subparsers) -> None:
     p = sub.add_parser("scan", help="create and validate scans")
     ss = p.add_subparsers(dest="scan_cmd", required=True)
     s = ss.add_parser("synth", help="generate a synthetic apartment scan (the embedded default)")
@@ -435,7 +439,7 @@ def _store_root(args: argparse.Namespace) -> Path:
     return root
 
 
-def _store(args: argparse.Namespace, create: bool = False):
+def _store(args: argparse.Namespace, create: bool = False) -> SceneStore:
     """The scene store. Only a command that writes a scene (``create``: build) makes the
     folder; the others refuse a store that is not there, so a mistyped path says so instead of
     leaving an empty store behind."""
@@ -592,6 +596,8 @@ def _parse_xyz(values: list[str]) -> list[list[float]]:
 
 
 def _query(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from topofield.image_files import read_rgb
     from topofield.scene import Scene
 
@@ -601,7 +607,7 @@ def _query(args: argparse.Namespace) -> int:
     scene = Scene.load(_store(args), args.scene_id)
     q = scene.query
     if args.kind == "region":
-        pred = q.regions(pts)
+        pred = q.regions(np.asarray(pts, dtype=np.float64))
         rows = [
             {
                 "point": p,
@@ -703,7 +709,7 @@ def _plan(args: argparse.Namespace) -> int:
     except PlanningError as exc:
         print(f"topofield: no path ({exc.reason}): {exc}", file=sys.stderr)
         return 1
-    if args.png:
+    if args.png and scene.topomap is not None:  # (it has one: the planner plans on it)
         render_topomap(
             scene.topomap,
             args.png,
@@ -724,7 +730,7 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_library_commands(sub: argparse._SubParsersAction) -> None:
+def _add_library_commands(sub: Subparsers) -> None:
     b = sub.add_parser("build", help="targets -> field -> index -> map, saved as a scene bundle")
     b.add_argument("scan")
     b.add_argument("--scene-id", required=True)
@@ -825,14 +831,14 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     pl.set_defaults(func=_plan)
 
 
-REGISTRARS: list[Callable[[argparse._SubParsersAction], None]] = [_add_scan, _add_library_commands]
+REGISTRARS: list[Callable[[Subparsers], None]] = [_add_scan, _add_library_commands]
 
 PLUGIN_GROUP = "topofield.cli"
 """Entry-point group of extra subcommand registrars (the service adds ``serve`` and ``demo``):
 each entry point is a function ``register(subparsers)``."""
 
 
-def _plugin_registrars() -> list[Callable[[argparse._SubParsersAction], None]]:
+def _plugin_registrars() -> list[Callable[[Subparsers], None]]:
     from importlib.metadata import entry_points
 
     out = []

@@ -185,7 +185,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             write_synthetic_scan(scan_dir, cfg)
             print(f"demo: scan written in {time.perf_counter() - t0:.1f} s", flush=True)
         config = from_request(BuildOptions(max_seconds=args.max_seconds or None), settings)
-        last = {"stage": "", "pct": -10}
+        last: dict[str, Any] = {"stage": "", "pct": -10}
 
         def progress(stage: str, frac: float) -> bool:
             pct = int(frac * 100)
@@ -219,7 +219,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return _serve(settings, args.log_level, args.access_log)
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``serve`` and ``demo`` to the ``topofield`` command."""
     s = sub.add_parser("serve", help="run the HTTP (+ zenoh) service")
     s.add_argument(

@@ -9,23 +9,30 @@ dicts into nested configs, and runs ``__post_init__`` — one way for all of the
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 __all__ = ["config_from_dict", "config_to_dict"]
 
-T = TypeVar("T")
+T = TypeVar("T", bound="DataclassInstance")
+
+_ADAPTERS: dict[type[Any], TypeAdapter[Any]] = {}
+"""One adapter per config class (making one costs ~1 ms; a race makes two, the same)."""
 
 
-@functools.cache
 def _adapter(cls: type[Any]) -> TypeAdapter[Any]:
-    return TypeAdapter(cls)
+    adapter = _ADAPTERS.get(cls)
+    if adapter is None:
+        adapter = _ADAPTERS.setdefault(cls, TypeAdapter(cls))
+    return adapter
 
 
-def config_to_dict(config: Any) -> dict[str, Any]:
+def config_to_dict(config: DataclassInstance) -> dict[str, Any]:
     """The config as a JSON-ready dict (nested configs as dicts, tuples as lists)."""
     out: dict[str, Any] = _adapter(type(config)).dump_python(config, mode="json")
     return out
@@ -39,7 +46,7 @@ def config_from_dict(cls: type[T], data: Mapping[str, Any] | None, *, strict: bo
     A value of the wrong type raises ``ValueError`` saying which field.
     """
     data = dict(data or {})
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown and strict:
         raise ValueError(f"unknown {cls.__name__} options {unknown}; known: {sorted(names)}")

@@ -25,11 +25,11 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from tqdm import tqdm
 
 from topofield.config.records import config_from_dict, config_to_dict
@@ -148,7 +148,7 @@ class TrainConfig:
 
     def lr_at(self, step: int) -> float:
         """Learning rate of optimizer step ``step`` (0-based)."""
-        return self.lr * self.lr_decay ** (step / self.steps_per_epoch)
+        return float(self.lr * self.lr_decay ** (step / self.steps_per_epoch))
 
     def to_dict(self) -> dict[str, Any]:
         return config_to_dict(self)
@@ -428,7 +428,7 @@ class Trainer:
         ).to(self.device)
 
         self.bf16 = resolve_bf16(self.device, config.bf16)
-        width = model.heads[self.heads[0]].in_features
+        width = cast(nn.Linear, model.heads[self.heads[0]]).in_features
         self.factored = {
             h: (model.head_dims[h] > width)
             if config.factored_heads is None
@@ -520,7 +520,7 @@ class Trainer:
                     pred[h] = self.model.heads[h](feats).float()
         for h in self.heads:
             if self.factored[h]:
-                head = self.model.heads[h]
+                head = cast(nn.Linear, self.model.heads[h])
                 pred[h] = LinearHeadInput(feats, head.weight, head.bias)
         out = self.loss(pred, batch)
         self.optimizer.zero_grad(set_to_none=True)

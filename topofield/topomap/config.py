@@ -18,8 +18,10 @@ class RegionOracle(Protocol):
     (:class:`topofield.evaluation.topomap.LayoutOracle`).
     """
 
-    region_labels: list[str]
-    """The region vocabulary; column r of :meth:`region_scores` scores ``region_labels[r]``."""
+    @property
+    def region_labels(self) -> list[str]:
+        """The region vocabulary; column r of :meth:`region_scores` scores ``region_labels[r]``."""
+        ...
 
     def region_scores(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points, metres -> (N, R) scores, higher = more likely."""
