@@ -8,7 +8,7 @@ the field and its training; ``BuildConfig(preset=NAME)`` takes that preset's fie
 configs where none are given, and :func:`preset_config` is the named tree itself.
 
 The two adapters that make one from outside: ``topofield build``'s arguments
-(:func:`topofield.cli.build_config_from_args`) and the service's request
+(:func:`topofield.cli.build.build_config_from_args`) and the service's request
 (``topofield_service.tasks.from_request``). A built scene's manifest stores
 :meth:`BuildConfig.to_record`; :meth:`BuildConfig.from_record` reads it back.
 """

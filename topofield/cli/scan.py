@@ -1,0 +1,293 @@
+"""``topofield scan synth|check|import|topics|regions|withhold``: create and validate scans."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from topofield.errors import InputError
+
+if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
+    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
+
+from topofield.cli.options import (
+    _add_bag_arguments,
+    _add_detector_arguments,
+    _bag_options,
+    _layout_config,
+    _target_config,
+)
+
+
+def _scan_synth(args: argparse.Namespace) -> int:
+    import time
+
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    given = {
+        k: getattr(args, k)
+        for k in ("rooms", "frames", "width", "height")
+        if getattr(args, k) is not None
+    }
+    try:
+        cfg = SyntheticConfig.preset(args.preset, seed=args.seed, **given)
+    except ValueError as exc:
+        raise InputError(f"scan synth: {exc}") from exc
+    t0 = time.perf_counter()
+    out = write_synthetic_scan(Path(args.out), cfg)
+    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    print(
+        f"wrote {out} ({cfg.rooms} rooms, {cfg.frames} frames at {cfg.width}x{cfg.height}, "
+        f"{size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s"
+    )
+    return 0
+
+
+def _scan_check(args: argparse.Namespace) -> int:
+    from topofield.scan.check import check_scan
+    from topofield.scan.formats import open_scan
+
+    scan = open_scan(args.scan, format=args.format, regions=args.regions)
+    png = (
+        args.png
+        if args.png
+        else str(Path(args.scan) / "check_topdown.png")
+        if not args.no_png
+        else None
+    )
+    report = check_scan(scan, max_frames=args.max_frames, png=png)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=1))
+    else:
+        print(report.to_text())
+    return 0 if report.ok else 1
+
+
+def _scan_import(args: argparse.Namespace) -> int:
+    from topofield.scan.formats import detect_format, open_scan, write_native
+
+    fmt = detect_format(args.source) if args.format == "auto" else args.format
+    if fmt == "rosbag":
+        from topofield.scan.formats.rosbag import BagImportConfig, import_rosbag
+        from topofield.scan.regions import RegionLayout
+
+        cfg = BagImportConfig(**_bag_options(args), progress=not args.quiet)  # type: ignore[arg-type]
+        regions = RegionLayout.load(args.regions) if args.regions else None
+        rep = import_rosbag(args.source, args.out, cfg, regions)
+        print(
+            f"wrote {args.out}: {rep.frames} frames ({rep.pairs} colour/depth pairs, "
+            f"{rep.without_pose} without a pose) from {rep.color_topic} + {rep.depth_topic}, "
+            f"camera {rep.camera_frame} in {rep.fixed_frame}; {rep.frames / max(rep.seconds, 1e-9):.1f} "
+            f"frames/s, {rep.bytes_read / 1e6 / max(rep.seconds, 1e-9):.1f} MB/s"
+        )
+        return 0
+    scan = open_scan(args.source, format=fmt, regions=args.regions)
+    write_native(scan, args.out)
+    print(f"wrote {args.out}: {len(scan)} frames from {fmt} {args.source}")
+    return 0
+
+
+def _scan_topics(args: argparse.Namespace) -> int:
+    from dataclasses import asdict
+
+    from topofield.scan.formats.rosbag import bag_topics
+
+    topics = bag_topics(args.bag)
+    if args.json:
+        print(json.dumps([asdict(t) for t in topics], indent=1))
+        return 0
+    width = max((len(t.topic) for t in topics), default=5)
+    for t in topics:
+        mark = "" if t.kind == "other" else f"  [{t.kind}]"
+        print(f"{t.topic:<{width}}  {t.count:>7}  {t.msgtype}{mark}")
+    return 0
+
+
+def _scan_withhold(args: argparse.Namespace) -> int:
+    from topofield.scan.withhold import withhold_answers
+
+    what = [w.strip() for w in args.what.split(",") if w.strip()]
+    out = withhold_answers(args.scan, args.out, what)
+    print(
+        f"wrote {out}: frames, poses and intrinsics of {args.scan} without "
+        f"{', '.join(what) or 'nothing'} and the map's ground truth; "
+        f"evaluate with `topofield eval SCENE --truth {args.scan}`"
+    )
+    return 0
+
+
+def _scan_regions(args: argparse.Namespace) -> int:
+    from topofield.evaluation.layout import evaluate_layout
+    from topofield.layout import propose_regions
+    from topofield.layout.render import render_layout
+    from topofield.perception.pool import DEFAULT_POOL
+    from topofield.scan.formats import open_scan
+
+    scan = open_scan(args.scan, format=args.format)
+    targets = _target_config(args)
+    from topofield.perception.choice import choose_detector
+
+    chosen = choose_detector(scan, targets.detector, targets.detector_options)
+    targets = dataclasses.replace(targets, detector=chosen.name, detector_options=chosen.options)
+    enc = DEFAULT_POOL.encoders(targets)
+    from topofield.pipeline import prepare_detector
+
+    prepare_detector(enc.detector, scan)
+    image = enc.image if getattr(enc.image, "supports_text", False) else None
+    llm = None
+    if args.llm_url or args.llm_model:
+        from topofield.topomap.validators import ValidatorConfig, build_validator
+
+        llm = build_validator(ValidatorConfig("llm", args.llm_url, args.llm_model), enc.text)
+    try:
+        proposal = propose_regions(
+            scan,
+            _layout_config(args, "auto"),
+            text=enc.text,
+            image=image,
+            detector=enc.detector,
+            llm=llm,
+        )
+    finally:
+        if llm is not None:
+            llm.close()  # type: ignore[attr-defined]
+    out = Path(args.out) if args.out else Path(args.scan) / "regions.proposed.json"
+    proposal.layout.save(out)
+    report: dict[str, Any] = {
+        "regions": str(out),
+        "rooms": [
+            {
+                "id": r.id,
+                "label": r.label,
+                "method": n.method,
+                "confidence": n.confidence,
+                "area_m2": round(r.area, 2),
+                "objects": n.objects,
+                **({"llm": n.llm_reason} if n.llm_reason else {}),
+            }
+            for r, n in zip(proposal.layout, proposal.names, strict=True)
+        ],
+    }
+    if scan.regions is not None:
+        ev = evaluate_layout(proposal.layout, scan.regions)
+        report["against_scan_layout"] = {k: v for k, v in ev.items() if k != "pairs"}
+    if args.png:
+        render_layout(
+            proposal.layout,
+            args.png,
+            proposal.segmentation.grid,
+            truth=scan.regions,
+            title=f"{scan.name}: proposed rooms",
+            doors=proposal.segmentation.doors,
+        )
+        report["png"] = args.png
+    if args.json:
+        print(json.dumps(report, indent=1))
+        return 0
+    print(f"proposed {len(proposal.layout)} rooms -> {out}")
+    for room in report["rooms"]:
+        print(
+            f"  [{room['id']}] {room['label']} ({room['method']}, confidence "
+            f"{room['confidence']:.2f}, {room['area_m2']} m²)"
+        )
+    if "against_scan_layout" in report:
+        ev = report["against_scan_layout"]
+        print(
+            f"  against the scan's own layout: mean IoU {ev['mean_iou']:.3f}, worst "
+            f"{ev['worst_iou']:.3f}, {ev['matched']}/{ev['rooms_true']} rooms matched, "
+            f"{ev['extra']} extra, names {ev['name_accuracy']:.2f}"
+        )
+    if args.png:
+        print(f"picture: {args.png}")
+    print(f"edit it if need be, then: topofield build {args.scan} --regions {out} ...")
+    return 0
+
+
+def _add_scan(sub: Subparsers) -> None:
+    p = sub.add_parser("scan", help="create and validate scans")
+    ss = p.add_subparsers(dest="scan_cmd", required=True)
+    s = ss.add_parser("synth", help="generate a synthetic apartment scan (the embedded default)")
+    s.add_argument("out", help="output scan directory")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--preset",
+        default="default",
+        help="default | hard | hard-robot | hard-handheld (SyntheticConfig.preset); "
+        "the options below override it",
+    )
+    s.add_argument("--rooms", type=int, default=None, help="4..8 (default 6)")
+    s.add_argument("--frames", type=int, default=None, help="default 150")
+    s.add_argument("--width", type=int, default=None, help="default 320 (preset's)")
+    s.add_argument("--height", type=int, default=None, help="default 240 (preset's)")
+    s.set_defaults(func=_scan_synth)
+    c = ss.add_parser("check", help="validate a scan and draw it top-down")
+    c.add_argument("scan", help="scan directory")
+    c.add_argument(
+        "--format", default="auto", help="native, replica, scannet, matterport3d or auto"
+    )
+    c.add_argument("--regions", default=None, help="a separate regions.json")
+    c.add_argument(
+        "--png",
+        default=None,
+        help="where to write the top-down PNG (default: <scan>/check_topdown.png)",
+    )
+    c.add_argument("--no-png", action="store_true")
+    c.add_argument("--max-frames", type=int, default=60)
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=_scan_check)
+    im = ss.add_parser(
+        "import", help="write a ROS bag, Record3D .r3d or dataset scan as a native scan"
+    )
+    im.add_argument(
+        "source", help="a .bag / .mcap file, ROS 2 bag directory, .r3d or scan directory"
+    )
+    im.add_argument("out", help="output native scan directory")
+    im.add_argument("--format", default="auto")
+    im.add_argument("--regions", default=None, help="a regions.json to store with the scan")
+    im.add_argument("--quiet", action="store_true")
+    _add_bag_arguments(im)
+    im.set_defaults(func=_scan_import)
+    rg = ss.add_parser(
+        "regions", help="propose a region layout from the scan's depth (rooms, named) and draw it"
+    )
+    rg.add_argument("scan")
+    rg.add_argument("--format", default="auto")
+    rg.add_argument(
+        "--out", default=None, help="where to write it (default <scan>/regions.proposed.json)"
+    )
+    rg.add_argument("--png", default=None, help="draw the proposed layout here")
+    rg.add_argument(
+        "--detector", default="auto", help="finds the objects that name the rooms (as in build)"
+    )
+    _add_detector_arguments(rg)
+    rg.add_argument("--image-encoder", default="appearance", choices=["appearance", "clip"])
+    rg.add_argument("--clip-model", default=None)
+    rg.add_argument(
+        "--room-types", default=None, help="room names: comma-separated, or a file (one a line)"
+    )
+    rg.add_argument(
+        "--llm-url", default=None, help="an OpenAI-compatible server that names the rooms too"
+    )
+    rg.add_argument("--llm-model", default=None)
+    rg.add_argument("--json", action="store_true")
+    rg.set_defaults(func=_scan_regions)
+    wh = ss.add_parser(
+        "withhold",
+        help="copy a scan without its answers (regions, instance masks, map ground truth)",
+    )
+    wh.add_argument("scan")
+    wh.add_argument("out")
+    wh.add_argument(
+        "--what",
+        default="regions,instances",
+        help="answers to leave out, comma-separated: regions, instances (default both); "
+        "the map's ground truth (entrances, occupancy) is always left out",
+    )
+    wh.set_defaults(func=_scan_withhold)
+    tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")
+    tp.add_argument("bag")
+    tp.add_argument("--json", action="store_true")
+    tp.set_defaults(func=_scan_topics)
