@@ -10,16 +10,20 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 from pydantic import TypeAdapter, ValidationError
 
-if TYPE_CHECKING:
-    from _typeshed import DataclassInstance
-
 __all__ = ["config_from_dict", "config_to_dict"]
 
-T = TypeVar("T", bound="DataclassInstance")
+
+class DataclassInstance(Protocol):
+    """Any dataclass instance (typeshed's ``_typeshed.DataclassInstance``)."""
+
+    __dataclass_fields__: ClassVar[dict[str, Any]]
+
+
+T = TypeVar("T", bound=DataclassInstance)
 
 _ADAPTERS: dict[type[Any], TypeAdapter[Any]] = {}
 """One adapter per config class (making one costs ~1 ms; a race makes two, the same)."""
