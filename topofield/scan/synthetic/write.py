@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from topofield.io import atomic_write_text
+from topofield.atomic_files import atomic_write_text
 from topofield.scan.folder import (
     ENTRANCES_FILE,
     OCCUPANCY_JSON_FILE,
