@@ -1,8 +1,9 @@
 """Ground truth that synthetic scans carry beside the scan (for evaluation, never training).
 
 Files in a scan directory: ``entrances.json`` (doors and the two regions each connects),
-``occupancy.png`` + ``occupancy.json`` (free space at robot height), and the 3D boxes in
-``instances.json``.
+``occupancy.png`` + ``occupancy.json`` (free space at robot height), the 3D boxes in
+``instances.json``, and ``poses_exact.txt`` (the exact camera-to-world poses of a scan whose
+recorded ``poses.txt`` carries simulated odometry drift; issue 29).
 """
 
 from __future__ import annotations
@@ -19,7 +20,34 @@ from topofield.scan.instances import InstanceTable
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 
-__all__ = ["Entrance", "GroundTruth", "load_entrances", "save_entrances"]
+__all__ = [
+    "EXACT_POSES",
+    "Entrance",
+    "GroundTruth",
+    "load_entrances",
+    "load_exact_poses",
+    "save_entrances",
+    "save_exact_poses",
+]
+
+EXACT_POSES = "poses_exact.txt"
+"""Ground-truth poses beside a scan recorded with drift: the format of ``poses.txt``."""
+
+
+def save_exact_poses(path: Path, poses: np.ndarray) -> None:
+    """Write (F, 4, 4) camera-to-world poses as ``poses.txt`` lines (16 numbers, row-major)."""
+    from topofield.io import atomic_write_text
+
+    lines = [" ".join(f"{v:.9g}" for v in p.ravel()) for p in np.asarray(poses)]
+    atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def load_exact_poses(scan_dir: str | Path) -> np.ndarray | None:
+    """The exact poses (F, 4, 4) kept beside a perturbed scan, or None when it has none."""
+    from topofield.scan.formats.native import read_poses_txt
+
+    path = Path(scan_dir) / EXACT_POSES
+    return read_poses_txt(path) if path.exists() else None
 
 
 @dataclass(frozen=True)

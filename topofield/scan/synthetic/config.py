@@ -102,6 +102,15 @@ class SyntheticConfig:
     workers: int = 2
     """Threads that render frames in parallel (results do not depend on it)."""
 
+    # --- sensor and odometry errors (issue 29; ``perturb.py``) ------------------------------
+    depth_noise: float = 0.0
+    """Scale K of the range-dependent depth noise, sigma = K * (1.2 mm + 1.9 mm (z - 0.4)^2),
+    which also drops 5-10 % of the depth pixels; 0: exact depth."""
+    pose_drift: float = 0.0
+    """Odometry drift of the recorded poses, as a fraction of the distance travelled (0.01:
+    ~1 %, mean ~0.3 m over a ~40 m tour); the exact poses are kept as ground truth
+    (``poses_exact.txt``). 0: exact poses."""
+
     def __post_init__(self) -> None:
         if not 4 <= self.rooms <= 8:
             raise ValueError(f"rooms must be 4..8, got {self.rooms}")
@@ -137,6 +146,8 @@ class SyntheticConfig:
             raise ValueError("corner_margin must be >= 0.05 m")
         if not 0 <= self.duplicate_rooms <= self.rooms - 4:
             raise ValueError(f"duplicate_rooms must be 0..rooms-4, got {self.duplicate_rooms}")
+        if not (0.0 <= self.depth_noise <= 10.0 and 0.0 <= self.pose_drift <= 0.2):
+            raise ValueError("depth_noise must lie in [0, 10] and pose_drift in [0, 0.2]")
         if self.trajectory not in ("tour", "glance"):
             raise ValueError(f"trajectory must be 'tour' or 'glance', got {self.trajectory!r}")
 

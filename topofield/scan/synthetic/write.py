@@ -5,14 +5,17 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+
+import numpy as np
 
 from topofield.io import atomic_write_text
 from topofield.scan.formats.native import NativeScanWriter
-from topofield.scan.ground_truth import save_entrances
+from topofield.scan.ground_truth import EXACT_POSES, save_entrances, save_exact_poses
 from topofield.scan.synthetic.apartment import Apartment, generate_apartment
 from topofield.scan.synthetic.config import SyntheticConfig
+from topofield.scan.synthetic.perturb import DRIFT_STREAM, drift_poses, perturb_depth
 from topofield.scan.synthetic.render import camera_intrinsics, render_frames
 from topofield.scan.synthetic.trajectory import plan_trajectory
 
@@ -63,7 +66,8 @@ def write_synthetic_scan(
 
     Writes the native scan (``rgb/``, ``depth/``, ``instances/``, ``poses.txt``, ``scan.json``,
     ``regions.json``, ``instances.json`` with labels, 3D boxes and region ids) and beside it the
-    ground truth: ``entrances.json``, ``occupancy.png`` + ``occupancy.json`` (exact, at robot
+    ground truth: ``poses_exact.txt`` (when ``pose_drift`` or ``depth_noise`` perturb the
+    recorded scan: the poses the frames were rendered from), ``entrances.json``, ``occupancy.png`` + ``occupancy.json`` (exact, at robot
     height, 5 cm cells) and ``synthetic.json`` (the config used). The directory appears
     atomically: an interrupted generation leaves nothing at ``out`` (an old scan there is
     replaced only on success).
@@ -79,6 +83,9 @@ def write_synthetic_scan(
     t0 = time.perf_counter()
     apartment = generate_apartment(config)
     poses = plan_trajectory(apartment, config)
+    perturbed = config.depth_noise > 0 or config.pose_drift > 0
+    rng = np.random.default_rng(config.seed + DRIFT_STREAM)
+    recorded = drift_poses(poses, config.pose_drift, rng)
     tm.layout = time.perf_counter() - t0
     report(0.05)
     n = len(poses)
@@ -93,6 +100,13 @@ def write_synthetic_scan(
         for k in range(n):
             t1 = time.perf_counter()
             frame = next(frames)
+            if perturbed:
+                # rendered from the exact pose, recorded with the drifted one and noisy depth
+                frame = replace(
+                    frame,
+                    depth=perturb_depth(frame.depth, config.depth_noise, rng),
+                    pose=recorded[k],
+                )
             t2 = time.perf_counter()
             writer.add(frame)
             tm.render += t2 - t1
@@ -105,6 +119,8 @@ def write_synthetic_scan(
         apartment.occupancy().save(
             writer.extra_path("occupancy.png"), writer.extra_path("occupancy.json")
         )
+        if perturbed:
+            save_exact_poses(writer.extra_path(EXACT_POSES), poses)
         meta = {
             "generator": "topofield.scan.synthetic",
             "version": GENERATOR_VERSION,
