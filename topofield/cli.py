@@ -26,7 +26,7 @@ def _scan_synth(args: argparse.Namespace) -> int:
 
     given = {
         k: getattr(args, k)
-        for k in ("rooms", "frames", "width", "height")
+        for k in ("rooms", "frames", "width", "height", "depth_noise", "pose_drift")
         if getattr(args, k) is not None
     }
     try:
@@ -55,12 +55,34 @@ def _scan_check(args: argparse.Namespace) -> int:
         if not args.no_png
         else None
     )
-    report = check_scan(scan, max_frames=args.max_frames, png=png)
+    report = check_scan(
+        scan,
+        max_frames=args.max_frames,
+        png=png,
+        consistency=not args.no_consistency,
+        drift_threshold_m=args.drift_threshold,
+    )
     if args.json:
         print(json.dumps(report.to_dict(), indent=1))
     else:
         print(report.to_text())
     return 0 if report.ok else 1
+
+
+def _scan_refine(args: argparse.Namespace) -> int:
+    from topofield.io import atomic_write_text
+    from topofield.poses import refine_poses, require_extra, with_poses
+    from topofield.scan.formats import open_scan
+    from topofield.scan.formats.native import write_native
+
+    require_extra("gtsam", "small_gicp")  # one clear line before any frame is read
+    scan = open_scan(args.scan, format=args.format)
+    poses, report = refine_poses(scan)
+    out = write_native(with_poses(scan, poses), args.out)
+    atomic_write_text(Path(out) / "refine.json", json.dumps(report.to_dict(), indent=1))
+    print(report.to_text())
+    print(f"wrote {out} (the report: {Path(out) / 'refine.json'})")
+    return 0
 
 
 def _bag_options(args: argparse.Namespace) -> dict[str, object]:
@@ -332,6 +354,19 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--frames", type=int, default=None, help="default 150")
     s.add_argument("--width", type=int, default=None, help="default 320 (preset's)")
     s.add_argument("--height", type=int, default=None, help="default 240 (preset's)")
+    s.add_argument(
+        "--depth-noise",
+        type=float,
+        default=None,
+        help="K: depth noise sigma = K*(1.2 mm + 1.9 mm (z-0.4)^2) and 5-10%% dropout (default 0)",
+    )
+    s.add_argument(
+        "--pose-drift",
+        type=float,
+        default=None,
+        help="odometry drift of the recorded poses, fraction of the distance travelled "
+        "(0.01: ~1%%); the exact poses go to poses_exact.txt (default 0)",
+    )
     s.set_defaults(func=_scan_synth)
     c = ss.add_parser("check", help="validate a scan and draw it top-down")
     c.add_argument("scan", help="scan directory")
@@ -347,7 +382,27 @@ def _add_scan(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--no-png", action="store_true")
     c.add_argument("--max-frames", type=int, default=60)
     c.add_argument("--json", action="store_true")
+    c.add_argument(
+        "--no-consistency",
+        action="store_true",
+        help="skip the global pose consistency at revisits (GICP of frames far apart in time)",
+    )
+    c.add_argument(
+        "--drift-threshold",
+        type=float,
+        default=None,
+        help="revisit disagreement, metres, above which the poses are reported drifting "
+        "(default 0.15)",
+    )
     c.set_defaults(func=_scan_check)
+    rf = ss.add_parser(
+        "refine",
+        help="refine a scan's poses (frame-to-frame GICP, loop closures, pose graph) into OUT",
+    )
+    rf.add_argument("scan")
+    rf.add_argument("out", help="output native scan directory (with refine.json, the report)")
+    rf.add_argument("--format", default="auto")
+    rf.set_defaults(func=_scan_refine)
     im = ss.add_parser(
         "import", help="write a ROS bag, Record3D .r3d or dataset scan as a native scan"
     )
@@ -466,6 +521,7 @@ def _build(args: argparse.Namespace) -> int:
         device=args.device,
         evaluate=not args.no_eval,
         layout=_layout_config(args, source),
+        refine_poses=args.refine_poses,
     )
     bar = tqdm(total=100, desc=f"build {args.scene_id}", unit="%", disable=args.quiet)
     state = {"stage": ""}
@@ -488,6 +544,12 @@ def _build(args: argparse.Namespace) -> int:
     det = res.metrics.get("detector")
     if det:
         print(f"  detector {det['chosen']} ({det['reason']})")
+    if "poses" in res.metrics:
+        po = res.metrics["poses"]
+        print(
+            f"  refined poses: {po['loop_closures']} loop closures, cameras moved median "
+            f"{po['correction_median_m'] * 100:.1f} cm, at most {po['correction_max_m'] * 100:.1f} cm"
+        )
     lay = res.metrics.get("layout")
     if lay:
         names = ", ".join(f"{n['label']} ({n['method']})" for n in lay["names"])
@@ -749,6 +811,11 @@ def _add_library_commands(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--max-seconds", type=float, default=None, help="training time budget")
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-eval", action="store_true")
+    b.add_argument(
+        "--refine-poses",
+        action="store_true",
+        help="refine drifting poses first (GICP + loop closures + pose graph; [poses] extra)",
+    )
     b.add_argument("--quiet", action="store_true")
     _add_bag_arguments(b)
     b.set_defaults(func=_build)

@@ -100,6 +100,10 @@ class BuildConfig:
     """Measure the metrics the scan's ground truth supports and store them in the manifest."""
     device: str = "cpu"
     """Torch device of targets, training and the index."""
+    refine_poses: bool = False
+    """Refine the scan's poses before any stage (``topofield.poses``: frame-to-frame GICP, loop
+    closures at revisits, pose-graph optimisation; needs the ``poses`` extra): recorded
+    odometry drifts, and walls seen twice apart close the doors."""
 
     @property
     def mode(self) -> str:
@@ -118,7 +122,14 @@ class BuildConfig:
 
     def record(self) -> dict[str, Any]:
         """The build-level options for the manifest (no secrets)."""
-        plain = ("preset", "max_seconds", "occupancy_resolution", "evaluate", "device")
+        plain = (
+            "preset",
+            "max_seconds",
+            "occupancy_resolution",
+            "evaluate",
+            "device",
+            "refine_poses",
+        )
         return {
             "validator": self.validator.public(),
             **{k: getattr(self, k) for k in plain},
@@ -217,19 +228,20 @@ MIN_VALID_DEPTH = 0.2
 ``topofield scan check``'s depth problem)."""
 
 
-def check_before_build(scan: Scan) -> None:
+def check_before_build(scan: Scan, consistency: bool = True) -> None:
     """The checks of ``topofield scan check`` (:func:`~topofield.scan.check.check_scan`) that
     make a build impossible, run before any stage: too little valid depth (all-zero frames,
     wrong units) or a pose that is not rigid. Raises :class:`~topofield.errors.InputError`
     with the check's own messages; the check's other findings (pose convention, layout
-    coverage) are logged as warnings, since a build can still run with them."""
+    coverage, revisits that disagree: drifting poses, unless ``consistency`` is False) are
+    logged as warnings, since a build can still run with them."""
     from topofield.errors import InputError
     from topofield.scan.camera import is_rigid
     from topofield.scan.check import check_scan
 
     if len(scan) == 0:
         raise InputError(f"scan {scan.name} has no frames")
-    report = check_scan(scan, max_frames=CHECK_FRAMES)
+    report = check_scan(scan, max_frames=CHECK_FRAMES, consistency=consistency)
     rigid = all(is_rigid(p) for p in scan.poses)
     if report.depth_valid_share < MIN_VALID_DEPTH or not rigid:
         raise InputError(
@@ -246,8 +258,13 @@ def occupancy_from_scan(
     resolution: float = 0.05,
     stride: int = 2,
     path_radius: float = 0.3,
+    track_radius: float = 0.15,
 ) -> OccupancyGrid:
     """Occupancy at robot height from the back-projected depth of ``frames``.
+
+    Cells within ``track_radius`` metres of the camera's floor track are free, occupied or not
+    (:func:`topofield.topomap.traversed.clear_track`: a wall doubled by residual pose drift
+    does not close a doorway the camera walked through); 0 = off.
 
     Unknown cells within ``path_radius`` metres of the camera's path (the frames' positions in
     order) count as free (:meth:`OccupancyGrid.traversed`): a doorway the camera walked
@@ -263,9 +280,22 @@ def occupancy_from_scan(
         p, valid, _ = frame.points(stride, *scan.depth_range)
         pts.append(p[valid])
     grid = OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
+    if track_radius > 0 and len(frames) > 1:
+        from topofield.topomap.traversed import clear_track
+
+        grid, _opened = clear_track(grid, scan.poses[sorted(frames), :2, 3], track_radius)
     if path_radius > 0 and len(frames) > 1:
         grid = grid.traversed(scan.poses[sorted(frames), :2, 3], path_radius)
     return grid
+
+
+def refine_stage(scan: Scan, progress: Callable[[float], None]) -> tuple[Scan, Any]:
+    """The scan with refined poses (:func:`topofield.poses.refine_poses`) and its report."""
+    from topofield.poses import refine_poses, with_poses
+
+    poses, report = refine_poses(scan, progress=progress)
+    log.info("scan %s: %s", scan.name, report.to_text())
+    return with_poses(scan, poses), report
 
 
 def layout_stage(
@@ -417,8 +447,11 @@ def build_scene(
     validate_scene_id(scene_id)
     config = config or BuildConfig()
     pool = pool or DEFAULT_POOL
-    check_before_build(scan)
+    check_before_build(scan, consistency=not config.refine_poses)
     stages = StageRunner(f"build of {scene_id}", progress)
+    refined = None
+    if config.refine_poses:
+        scan, refined = stages.run("poses", 0.05, lambda r: refine_stage(scan, r))
     from topofield.perception.choice import choose_detector
 
     # "auto" -> the best detector this scan allows; the manifest records the choice
@@ -463,6 +496,8 @@ def build_scene(
         "topomap": mapped.topomap.counts(),
         "detector": chosen.record(),
     }
+    if refined is not None:
+        metrics["poses"] = refined.to_dict()
     if proposal is not None:
         metrics["layout"] = {
             "source": "auto",

@@ -46,6 +46,10 @@ class ScanReport:
     instance_labels: int = 0
     problems: list[str] = field(default_factory=list)
     png: str | None = None
+    consistency: dict[str, Any] | None = None
+    """Global pose consistency at revisits (:mod:`topofield.poses.consistency`); None when not
+    measured (``consistency=False`` or the ``poses`` extra missing: ``consistency_note``)."""
+    consistency_note: str | None = None
 
     @property
     def ok(self) -> bool:
@@ -74,6 +78,10 @@ class ScanReport:
                 f"{self.inside_layout_share:.1%} of points inside the layout"
             )
             lines.append(f"  sampled points per region: {per}")
+        if self.consistency is not None:
+            lines.append(self.consistency["text"])
+        elif self.consistency_note:
+            lines.append(f"  global consistency: not measured ({self.consistency_note})")
         lines.append(f"  instance labels: {self.instance_labels}")
         if self.png:
             lines.append(f"  top-down view: {self.png}")
@@ -112,9 +120,18 @@ def reprojection_consistency(
 
 
 def check_scan(
-    scan: Scan, max_frames: int = 60, stride: int = 8, png: str | Path | None = None
+    scan: Scan,
+    max_frames: int = 60,
+    stride: int = 8,
+    png: str | Path | None = None,
+    consistency: bool = True,
+    drift_threshold_m: float | None = None,
 ) -> ScanReport:
-    """Validate ``scan`` (reading at most ``max_frames`` frames) and optionally draw it to ``png``."""
+    """Validate ``scan`` (reading at most ``max_frames`` frames) and optionally draw it to ``png``.
+
+    ``consistency``: also measure global pose consistency where the walk revisits a place
+    (:func:`topofield.poses.measure_consistency`, reads the revisiting frames too) and report
+    drift above ``drift_threshold_m`` (default 0.15 m) as a problem."""
     n = len(scan)
     idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
     problems: list[str] = []
@@ -161,6 +178,12 @@ def check_scan(
             "world-to-camera instead of camera-to-world, or in another camera convention"
         )
 
+    cons, note = None, None
+    if consistency and n > 2 and all(is_rigid(p) for p in scan.poses):
+        cons, note = _consistency(scan, drift_threshold_m)
+        if cons is not None and cons["problem"]:
+            problems.append(cons["problem"])
+
     inside, per_region = None, {}
     labels: list[str] = []
     if scan.regions is not None:
@@ -194,11 +217,28 @@ def check_scan(
         points_per_region=per_region,
         instance_labels=len(scan.instance_table),
         problems=problems,
+        consistency=cons,
+        consistency_note=note,
     )
     if png is not None:
         render_topdown(scan, pts_all, Path(png))
         report.png = str(png)
     return report
+
+
+def _consistency(scan: Scan, threshold_m: float | None) -> tuple[dict[str, Any] | None, str | None]:
+    from topofield.poses import DRIFT_THRESHOLD_M, MissingExtraError, measure_consistency
+
+    try:
+        rep = measure_consistency(
+            scan, threshold_m=DRIFT_THRESHOLD_M if threshold_m is None else threshold_m
+        )
+    except MissingExtraError as exc:
+        return None, str(exc)
+    d = rep.to_dict()
+    d["text"] = rep.to_text()
+    d["problem"] = rep.problem()
+    return d, None
 
 
 def render_topdown(scan: Scan, points: np.ndarray, path: Path, max_points: int = 200_000) -> Path:

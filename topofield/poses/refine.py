@@ -1,0 +1,202 @@
+"""Pose refinement: a pose graph of frame-to-frame GICP and revisit loop closures, optimised.
+
+Nodes are the frames' camera-to-world poses, initialised with the recorded ones. Edges:
+
+- the recorded relative motion of consecutive frames (the robot's odometry), weak: its sigma
+  grows with the step (``odometry_sigma`` per metre), as drift does;
+- GICP between consecutive frames (small_gicp), weighted by its Hessian (scaled so the best
+  constrained direction has ``icp_sigma_m``): directions a flat wall leaves free stay free;
+- loop closures: GICP of each accepted revisit (``consistency.py``), the same weight, under a
+  Cauchy kernel so a wrong closure cannot pull the map apart.
+
+GTSAM's Levenberg-Marquardt optimises the graph (``BetweenFactorPose3``; Dellaert & Kaess,
+"Factor Graphs for Robot Perception", 2017), frame 0 held where it is. Revisits are searched
+again from the improved poses and the graph optimised once more (``rounds``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from topofield.poses.consistency import CloudCache, find_revisits, measure_revisits
+from topofield.poses.registration import STEP_SCHEDULE, register, require_extra
+from topofield.scan.scan import Scan
+
+__all__ = ["RefineConfig", "RefineReport", "refine_poses", "with_poses"]
+
+
+@dataclass
+class RefineConfig:
+    """Settings of :func:`refine_poses`."""
+
+    points: int = 4000
+    """Depth points per frame used for registration."""
+    icp_sigma_m: float = 0.01
+    """Standard deviation (metres) of a registration along its best constrained direction."""
+    odometry_sigma: float = 0.05
+    """Standard deviation of the recorded relative motion per metre travelled (m/m, rad/m)."""
+    odometry_floor: float = 0.005
+    """Least standard deviation of the recorded relative motion (metres, radians)."""
+    min_inliers: float = 0.5
+    """Least share of a registration's points with a correspondence for it to count."""
+    loop_pairs: int = 60
+    """Most revisits used as loop closures per round."""
+    rounds: int = 2
+    """Optimisations, each with revisits searched from the poses the last one gave."""
+    cauchy: float = 1.0
+    """Cauchy kernel width of the loop closures (whitened units)."""
+
+
+@dataclass
+class RefineReport:
+    """What :func:`refine_poses` did."""
+
+    frames: int
+    odometry_edges: int
+    """Consecutive pairs whose GICP was accepted (the others keep only the recorded motion)."""
+    loop_closures: int
+    """Accepted revisits in the last round."""
+    correction_median_m: float
+    """Median distance each camera moved, metres."""
+    correction_max_m: float
+    correction_max_deg: float
+    seconds: float
+    loops: list[tuple[int, int]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_text(self) -> str:
+        return (
+            f"refined {self.frames} poses in {self.seconds:.1f} s: {self.odometry_edges} "
+            f"frame-to-frame registrations, {self.loop_closures} loop closures; cameras moved "
+            f"median {self.correction_median_m * 100:.1f} cm, at most "
+            f"{self.correction_max_m * 100:.1f} cm / {self.correction_max_deg:.1f} deg"
+        )
+
+
+def with_poses(scan: Scan, poses: np.ndarray) -> Scan:
+    """``scan`` with its camera-to-world poses replaced by ``poses`` (F, 4, 4)."""
+    poses = np.asarray(poses, dtype=np.float64).copy()
+    load = scan.loader
+
+    def loader(i: int):  # type: ignore[no-untyped-def]
+        return replace(load(i), pose=poses[i])
+
+    return replace(scan, poses=poses, loader=loader)
+
+
+def _information(H: np.ndarray, sigma: float) -> np.ndarray:
+    """GICP Hessian (rotation, translation) scaled so its stiffest translation has ``sigma``."""
+    H = 0.5 * (H + H.T)
+    top = float(np.linalg.eigvalsh(H[3:, 3:]).max())
+    if not np.isfinite(top) or top <= 0:
+        return np.eye(6) * 1e-6
+    info = H * (1.0 / sigma**2) / top
+    return info + np.eye(6) * 1e-6
+
+
+def refine_poses(
+    scan: Scan,
+    config: RefineConfig | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> tuple[np.ndarray, RefineReport]:
+    """Refined camera-to-world poses (F, 4, 4) of ``scan`` and what changed (needs ``[poses]``)."""
+    gtsam, _ = require_extra("gtsam", "small_gicp")
+    cfg = config or RefineConfig()
+    report = progress or (lambda _f: None)
+    t0 = time.perf_counter()
+    recorded = np.asarray(scan.poses, dtype=np.float64)
+    n = len(recorded)
+    cache = CloudCache(scan, cfg.points)
+
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(
+        gtsam.PriorFactorPose3(
+            0, gtsam.Pose3(recorded[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
+        )
+    )
+    odo_ok = 0
+    for k in range(n - 1):
+        rel = np.linalg.inv(recorded[k]) @ recorded[k + 1]
+        step = float(np.linalg.norm(rel[:3, 3]))
+        turn = float(np.linalg.norm(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3]))))
+        sig = cfg.odometry_floor + cfg.odometry_sigma * (step + 0.3 * turn)
+        graph.add(
+            gtsam.BetweenFactorPose3(
+                k, k + 1, gtsam.Pose3(rel), gtsam.noiseModel.Isotropic.Sigma(6, sig)
+            )
+        )
+        a, b = cache(k), cache(k + 1)
+        if len(a) < 50 or len(b) < 50:
+            continue
+        reg = register(a, b, rel, schedule=STEP_SCHEDULE)
+        if reg.converged and reg.inlier_share >= cfg.min_inliers:
+            graph.add(
+                gtsam.BetweenFactorPose3(
+                    k,
+                    k + 1,
+                    gtsam.Pose3(reg.T_target_source),
+                    gtsam.noiseModel.Gaussian.Information(_information(reg.H, cfg.icp_sigma_m)),
+                )
+            )
+            odo_ok += 1
+        report(0.5 * (k + 1) / max(1, n - 1))
+
+    poses = recorded.copy()
+    loops: list[tuple[int, int]] = []
+    base = graph.clone()
+    for rnd in range(cfg.rounds):
+        cache.version = rnd  # submaps are joined anew with this round's poses
+        revisits = measure_revisits(
+            cache,
+            poses,
+            find_revisits(scan, poses, cache, max_pairs=cfg.loop_pairs),
+            min_inliers=cfg.min_inliers,
+        )
+        g = base.clone()
+        loops = []
+        for r in revisits:
+            if not r.accepted or r.T_ij is None or r.H is None:
+                continue
+            noise = gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Cauchy.Create(cfg.cauchy),
+                gtsam.noiseModel.Gaussian.Information(_information(r.H, cfg.icp_sigma_m)),
+            )
+            g.add(gtsam.BetweenFactorPose3(r.i, r.j, gtsam.Pose3(r.T_ij), noise))
+            loops.append((r.i, r.j))
+        values = gtsam.Values()
+        for k in range(n):
+            values.insert(k, gtsam.Pose3(poses[k]))
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(100)
+        result = gtsam.LevenbergMarquardtOptimizer(g, values, params).optimize()
+        poses = np.stack([result.atPose3(k).matrix() for k in range(n)])
+        report(0.5 + 0.5 * (rnd + 1) / cfg.rounds)
+
+    moved = np.linalg.norm(poses[:, :3, 3] - recorded[:, :3, 3], axis=1)
+    deg = [
+        float(
+            np.degrees(
+                np.arccos(
+                    np.clip((np.trace(recorded[k, :3, :3].T @ poses[k, :3, :3]) - 1) / 2, -1, 1)
+                )
+            )
+        )
+        for k in range(n)
+    ]
+    return poses, RefineReport(
+        frames=n,
+        odometry_edges=odo_ok,
+        loop_closures=len(loops),
+        correction_median_m=float(np.median(moved)),
+        correction_max_m=float(moved.max()),
+        correction_max_deg=float(max(deg)),
+        seconds=time.perf_counter() - t0,
+        loops=loops,
+    )
