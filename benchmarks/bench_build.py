@@ -79,6 +79,11 @@ def run(argv: list[str]) -> None:
     from topofield.store import SceneStore, read_manifest
     from topofield.targets.config import TargetConfig
 
+    if any(a == "--perturb" or a.startswith("--perturb=") for a in argv):
+        from benchmarks.bench_drift import run as run_drift  # issue 29: poses with drift
+
+        run_drift(argv)
+        return
     argv = _join_flags(argv)
     args = dict(a.split("=", 1) for a in argv if "=" in a)
     args.update({a: "" for a in argv if a == "--no-doorways"})

@@ -46,18 +46,30 @@ def clear_track(
         return OccupancyGrid(cells, grid.resolution, grid.origin), 0
     step = grid.resolution / 2
     walked = np.zeros(grid.shape, dtype=bool)
+    # sample the walked track in order (segment by segment), then look at its occupied runs
+    # across segments: a run longer than max_blocked is a jump through a wall, and every
+    # segment it touches is left alone
+    samples, seg_of = [], []
     for k, d in enumerate(np.linalg.norm(np.diff(pts, axis=0), axis=1)):
         if d > max_step:
+            samples.append(np.full((1, 2), -1, np.int64))  # a gap breaks the run
+            seg_of.append(np.array([-1]))
             continue
         t = np.linspace(0.0, 1.0, max(2, int(np.ceil(d / step)) + 1))[:, None]
         c = grid.world_to_cell(pts[k][None] + t * (pts[k + 1] - pts[k])[None])
-        c = c[grid.inside(c)]
-        if len(c) == 0:
-            continue
-        occ = cells[c[:, 1], c[:, 0]] == OCCUPIED
-        if _longest_run(occ) * step > max_blocked:
-            continue
-        walked[c[:, 1], c[:, 0]] = True
+        samples.append(c)
+        seg_of.append(np.full(len(c), k))
+    c = np.concatenate(samples)
+    seg = np.concatenate(seg_of)
+    ok = grid.inside(c) & (seg >= 0)
+    occ = np.zeros(len(c), bool)
+    occ[ok] = cells[c[ok, 1], c[ok, 0]] == OCCUPIED
+    bad_segments = set()
+    for lo, hi in _runs(occ):
+        if (hi - lo) * step > max_blocked:
+            bad_segments.update(int(x) for x in np.unique(seg[lo:hi]))
+    keep = ok & ~np.isin(seg, sorted(bad_segments))
+    walked[c[keep, 1], c[keep, 0]] = True
     r = int(np.ceil(radius / grid.resolution))
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
     swept = ndimage.binary_dilation(walked, structure=(xx**2 + yy**2) <= r * r)
@@ -66,9 +78,10 @@ def clear_track(
     return OccupancyGrid(cells, grid.resolution, grid.origin), int(opened.sum())
 
 
-def _longest_run(mask: np.ndarray) -> int:
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, end) of each run of True in ``mask``."""
     if not mask.any():
-        return 0
+        return []
     padded = np.concatenate([[0], mask.astype(np.int8), [0]])
     edges = np.flatnonzero(np.diff(padded))
-    return int((edges[1::2] - edges[::2]).max())
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
