@@ -2,8 +2,9 @@
 
 Checks what users get wrong most often: missing or mismatched files (the readers raise), depth
 units and range, rigid poses, the pose convention (reprojection consistency between neighbouring
-frames: a point seen in frame i must land where frame i+1 sees the same depth), and how much of
-the scan the region layout covers.
+frames: a point seen in frame i must land where frame i+1 sees the same depth), global pose
+consistency where the walk revisits a place (:mod:`topofield.poses.consistency`: neighbours agree
+under odometry drift, revisits do not), and how much of the scan the region layout covers.
 """
 
 from __future__ import annotations
