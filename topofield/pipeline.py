@@ -248,7 +248,7 @@ def check_before_build(scan: Scan, consistency: bool = True) -> None:
             f"scan {scan.name} cannot be built: {'; '.join(report.problems)} "
             "(`topofield scan check` reports the same)"
         )
-    for problem in report.problems:
+    for problem in report.problems + report.warnings:
         log.warning("scan %s: %s", scan.name, problem)
 
 

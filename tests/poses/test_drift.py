@@ -70,7 +70,8 @@ def test_scan_check_flags_the_drifting_scan_and_not_the_exact_one(
     assert not exact.consistency["drifting"] and exact.ok
     assert exact.consistency["worst_m"] < 0.05
     assert drifted.consistency["drifting"]
-    assert any("--refine-poses" in p for p in drifted.problems)
+    # a warning that says what to do; the scan stays usable (uploads keep it, builds run)
+    assert any("--refine-poses" in w for w in drifted.warnings) and drifted.ok
     assert "global consistency" in drifted.to_text()
 
 

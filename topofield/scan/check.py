@@ -51,6 +51,9 @@ class ScanReport:
     """Global pose consistency at revisits (:mod:`topofield.poses.consistency`); None when not
     measured (``consistency=False`` or the ``poses`` extra missing: ``consistency_note``)."""
     consistency_note: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    """Findings that do not make the scan unusable (``ok`` stays True): drifting poses, which
+    ``--refine-poses`` fixes."""
 
     @property
     def ok(self) -> bool:
@@ -86,6 +89,8 @@ class ScanReport:
         lines.append(f"  instance labels: {self.instance_labels}")
         if self.png:
             lines.append(f"  top-down view: {self.png}")
+        if self.warnings:
+            lines.append("  WARNINGS:\n" + "\n".join(f"    - {w}" for w in self.warnings))
         lines.append(
             "  OK" if self.ok else "  PROBLEMS:\n" + "\n".join(f"    - {p}" for p in self.problems)
         )
@@ -131,8 +136,8 @@ def check_scan(
     """Validate ``scan`` (reading at most ``max_frames`` frames) and optionally draw it to ``png``.
 
     ``consistency``: also measure global pose consistency where the walk revisits a place
-    (:func:`topofield.poses.measure_consistency`, reads the revisiting frames too) and report
-    drift above ``drift_threshold_m`` (default 0.15 m) as a problem."""
+    (:func:`topofield.poses.measure_consistency`, reads the revisiting frames too) and warn of
+    drift above ``drift_threshold_m`` (default 0.15 m) in ``warnings``."""
     n = len(scan)
     idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
     problems: list[str] = []
@@ -179,11 +184,11 @@ def check_scan(
             "world-to-camera instead of camera-to-world, or in another camera convention"
         )
 
-    cons, note = None, None
+    cons, note, warnings = None, None, []
     if consistency and n > 2 and all(is_rigid(p) for p in scan.poses):
         cons, note = _consistency(scan, drift_threshold_m)
         if cons is not None and cons["problem"]:
-            problems.append(cons["problem"])
+            warnings.append(cons["problem"])
 
     inside, per_region = None, {}
     labels: list[str] = []
@@ -220,6 +225,7 @@ def check_scan(
         problems=problems,
         consistency=cons,
         consistency_note=note,
+        warnings=warnings,
     )
     if png is not None:
         render_topdown(scan, pts_all, Path(png))
