@@ -23,11 +23,11 @@ TOUR = {"seed": 21, "frames": 150, "width": 128, "height": 96}
 
 @pytest.fixture(scope="module")
 def tours(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(exact scan, the same tour with depth noise x1 and 2 % drift), written once."""
+    """(exact scan, the same tour with depth noise x1 and 1 % drift), written once."""
     root = tmp_path_factory.mktemp("drift")
     exact = write_synthetic_scan(root / "exact", SyntheticConfig(**TOUR))
     drifted = write_synthetic_scan(
-        root / "drifted", SyntheticConfig(**TOUR, depth_noise=1.0, pose_drift=0.02)
+        root / "drifted", SyntheticConfig(**TOUR, depth_noise=1.0, pose_drift=0.01)
     )
     return exact, drifted
 
@@ -48,7 +48,7 @@ def test_perturbed_scan_records_drift_and_noise_and_keeps_the_exact_poses(
     np.testing.assert_allclose(truth, exact.poses, atol=1e-6)  # the frames' true poses
     err = _errors(drifted.poses, truth)
     assert err[0] < 1e-6  # odometry starts where the robot does
-    assert err.mean() > 0.15  # 2 % of a ~40 m walk
+    assert err.mean() > 0.15  # this seed: 0.25 m mean over a 40 m walk
     # depth: 5-10 % dropout and noise of the model's size (quantised to 1 mm by the writer)
     a, b = exact[60].depth, drifted[60].depth
     both = (a > 0) & (b > 0)

@@ -85,6 +85,13 @@ class ConsistencyReport:
 
     def problem(self) -> str | None:
         """The warning line, or None when the poses agree (or nothing could be measured)."""
+        if not self.revisits_measured and self.revisits_found >= 4:
+            # views that overlap by the recorded poses but whose depth no registration can
+            # match: the poses are off by more than the coarsest stage reaches (~0.6 m)
+            return (
+                f"{self.revisits_found} revisits found but none of them registers: the poses "
+                f"may drift by more than half a metre: {ADVICE}"
+            )
         if not self.drifting:
             return None
         return (
