@@ -15,6 +15,15 @@ the distance travelled). Prints per seed and pooled:
   scan, the baseline);
 - peak RSS of the process.
 
+Measured 2026-12-22 (2-core AMD EPYC, load ~11 from other helpers), ``--perturb
+drift=0.01,noise=2 --seeds 9601,9602`` (never used while developing): recorded drift mean 0.42 /
+0.82 m (max 1.10 / 1.36 m over 38 / 33 m walks: heavier than the issue's 0.3 m); scan check
+flags both perturbed scans (worst revisit 0.80 / 0.23 m) and neither exact one (worst 1 mm);
+after refinement pose error median 0.073 / 0.273 m (pooled 0.128 m; 4 / 3 loop closures);
+maps pooled, recorded -> refined: one vertex per room 0.833 -> 0.917, doors 0.8 -> 0.9, plans
+0.467 -> 0.7, region acc 0.86 -> 0.90 (9601 refined: 1.0 / 1.0 / 1.0); refinement 50 s wall
+(8.6 s CPU) per 100 frames; peak RSS 1.84 GB (the whole benchmark process, builds included).
+
 The refined build is the ``build --refine-poses`` path with its refine stage run beforehand so
 it can be timed and compared with the exact poses: ``build_scene(with_poses(scan, refined))``.
 """
