@@ -39,6 +39,7 @@ def build_config_from_args(args: argparse.Namespace) -> BuildConfig:
         device=args.device,
         evaluate=not args.no_eval,
         layout=_layout_config(args, source),
+        refine_poses=bool(getattr(args, "refine_poses", False)),
     ).with_max_seconds(args.max_seconds)
 
 
@@ -75,6 +76,12 @@ def _build(args: argparse.Namespace) -> int:
         f"{res.metrics['targets']['points']} target points, {res.metrics['train']['samples_per_second']:.0f} samples/s, "
         f"{res.metrics['topomap']['vertices']} map vertices; bundle {res.bundle.size_bytes / 1e6:.1f} MB at {res.bundle.path}"
     )
+    if "poses" in res.metrics:
+        po = res.metrics["poses"]
+        print(
+            f"  refined poses: {po['loop_closures']} loop closures, cameras moved median "
+            f"{po['correction_median_m'] * 100:.1f} cm, at most {po['correction_max_m'] * 100:.1f} cm"
+        )
     det = res.metrics.get("detector")
     if det:
         print(f"  detector {det['chosen']} ({det['reason']})")
@@ -177,6 +184,11 @@ def register(sub: Subparsers) -> None:
     b.add_argument("--max-seconds", type=float, default=None, help="training time budget")
     b.add_argument("--device", default="cpu")
     b.add_argument("--no-eval", action="store_true")
+    b.add_argument(
+        "--refine-poses",
+        action="store_true",
+        help="refine drifting poses first (GICP + loop closures + pose graph; [poses] extra)",
+    )
     b.add_argument("--quiet", action="store_true")
     _add_bag_arguments(b)
     b.set_defaults(func=_build)

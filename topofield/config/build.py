@@ -66,6 +66,10 @@ class BuildConfig:
     """Measure the metrics the scan's ground truth supports and store them in the manifest."""
     device: str = "cpu"
     """Torch device of targets, training and the index."""
+    refine_poses: bool = False
+    """Refine the scan's poses before any stage (``topofield.poses``: frame-to-frame GICP, loop
+    closures at revisits, pose-graph optimisation; needs the ``poses`` extra): recorded
+    odometry drifts, and walls seen twice apart close the doors."""
 
     def __post_init__(self) -> None:
         if self.field is None or self.train is None:
@@ -108,6 +112,8 @@ class BuildConfig:
                 "evaluate": self.evaluate,
                 "device": self.device,
                 "layout": config_to_dict(self.layout),
+                # only when asked for: records of builds without it stay as they were
+                **({"refine_poses": True} if self.refine_poses else {}),
             },
             targets=config_to_dict(self.targets),
             field=config_to_dict(self.field),
@@ -144,6 +150,7 @@ class BuildConfig:
             else LayoutConfig(),
             evaluate=bool(build.get("evaluate", True)),
             device=str(build.get("device", "cpu")),
+            refine_poses=bool(build.get("refine_poses", False)),
         )
 
 

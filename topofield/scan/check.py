@@ -2,8 +2,9 @@
 
 Checks what users get wrong most often: missing or mismatched files (the readers raise), depth
 units and range, rigid poses, the pose convention (reprojection consistency between neighbouring
-frames: a point seen in frame i must land where frame i+1 sees the same depth), and how much of
-the scan the region layout covers.
+frames: a point seen in frame i must land where frame i+1 sees the same depth), global pose
+consistency where the walk revisits a place (:mod:`topofield.poses.consistency`: neighbours agree
+under odometry drift, revisits do not), and how much of the scan the region layout covers.
 """
 
 from __future__ import annotations
@@ -46,6 +47,13 @@ class ScanReport:
     instance_labels: int = 0
     problems: list[str] = field(default_factory=list)
     png: str | None = None
+    consistency: dict[str, Any] | None = None
+    """Global pose consistency at revisits (:mod:`topofield.poses.consistency`); None when not
+    measured (``consistency=False`` or the ``poses`` extra missing: ``consistency_note``)."""
+    consistency_note: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    """Findings that do not make the scan unusable (``ok`` stays True): drifting poses, which
+    ``--refine-poses`` fixes."""
 
     @property
     def ok(self) -> bool:
@@ -74,9 +82,15 @@ class ScanReport:
                 f"{self.inside_layout_share:.1%} of points inside the layout"
             )
             lines.append(f"  sampled points per region: {per}")
+        if self.consistency is not None:
+            lines.append(self.consistency["text"])
+        elif self.consistency_note:
+            lines.append(f"  global consistency: not measured ({self.consistency_note})")
         lines.append(f"  instance labels: {self.instance_labels}")
         if self.png:
             lines.append(f"  top-down view: {self.png}")
+        if self.warnings:
+            lines.append("  WARNINGS:\n" + "\n".join(f"    - {w}" for w in self.warnings))
         lines.append(
             "  OK" if self.ok else "  PROBLEMS:\n" + "\n".join(f"    - {p}" for p in self.problems)
         )
@@ -112,9 +126,18 @@ def reprojection_consistency(
 
 
 def check_scan(
-    scan: Scan, max_frames: int = 60, stride: int = 8, png: str | Path | None = None
+    scan: Scan,
+    max_frames: int = 60,
+    stride: int = 8,
+    png: str | Path | None = None,
+    consistency: bool = True,
+    drift_threshold_m: float | None = None,
 ) -> ScanReport:
-    """Validate ``scan`` (reading at most ``max_frames`` frames) and optionally draw it to ``png``."""
+    """Validate ``scan`` (reading at most ``max_frames`` frames) and optionally draw it to ``png``.
+
+    ``consistency``: also measure global pose consistency where the walk revisits a place
+    (:func:`topofield.poses.measure_consistency`, reads the revisiting frames too) and warn of
+    drift above ``drift_threshold_m`` (default 0.15 m) in ``warnings``."""
     n = len(scan)
     idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
     problems: list[str] = []
@@ -161,6 +184,12 @@ def check_scan(
             "world-to-camera instead of camera-to-world, or in another camera convention"
         )
 
+    cons, note, warnings = None, None, []
+    if consistency and n > 2 and all(is_rigid(p) for p in scan.poses):
+        cons, note = _consistency(scan, drift_threshold_m)
+        if cons is not None and cons["problem"]:
+            warnings.append(cons["problem"])
+
     inside, per_region = None, {}
     labels: list[str] = []
     if scan.regions is not None:
@@ -194,11 +223,29 @@ def check_scan(
         points_per_region=per_region,
         instance_labels=len(scan.instance_table),
         problems=problems,
+        consistency=cons,
+        consistency_note=note,
+        warnings=warnings,
     )
     if png is not None:
         render_topdown(scan, pts_all, Path(png))
         report.png = str(png)
     return report
+
+
+def _consistency(scan: Scan, threshold_m: float | None) -> tuple[dict[str, Any] | None, str | None]:
+    from topofield.poses import DRIFT_THRESHOLD_M, MissingExtraError, measure_consistency
+
+    try:
+        rep = measure_consistency(
+            scan, threshold_m=DRIFT_THRESHOLD_M if threshold_m is None else threshold_m
+        )
+    except MissingExtraError as exc:
+        return None, str(exc)
+    d = rep.to_dict()
+    d["text"] = rep.to_text()
+    d["problem"] = rep.problem()
+    return d, None
 
 
 def render_topdown(scan: Scan, points: np.ndarray, path: Path, max_points: int = 200_000) -> Path:
