@@ -8,7 +8,7 @@ import numpy as np
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.topomap.config import MapConfig
-from topofield.topomap.layout import EntranceCandidate, doorway_entrances
+from topofield.topomap.entrances import EntranceCandidate, doorway_entrances
 from topofield.topomap.schema import TopoMap, Vertex
 
 RES = 0.05

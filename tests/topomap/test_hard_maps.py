@@ -12,19 +12,13 @@ from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan.occupancy import OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.topomap import MapConfig, Planner, PlannerConfig, TopoMap
 from topofield.topomap.edges import region_edges
-from topofield.topomap.layout import (
-    add_entrance_vertices,
-    add_region_vertices,
-    extend_region_boxes,
-    find_entrances,
-    find_region_pieces,
-    label_free_space,
-    label_hidden_cells,
-    trajectory_entrances,
-    wall_cells,
-)
+from topofield.topomap.entrances import add_entrance_vertices, find_entrances, trajectory_entrances
+from topofield.topomap.free_space import label_free_space
 from topofield.topomap.planning import grid_astar
+from topofield.topomap.region_boxes import extend_region_boxes, label_hidden_cells
 from topofield.topomap.relations import box_iou
+from topofield.topomap.rooms import add_region_vertices, find_region_pieces
+from topofield.topomap.walls import wall_cells
 
 from .conftest import toy_world
 

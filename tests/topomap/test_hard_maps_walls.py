@@ -13,7 +13,9 @@ from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.topomap import MapConfig, Planner, PlannerConfig
-from topofield.topomap.layout import extend_region_boxes, label_free_space, wall_cells
+from topofield.topomap.free_space import label_free_space
+from topofield.topomap.region_boxes import extend_region_boxes
+from topofield.topomap.walls import wall_cells
 
 from .conftest import toy_world
 from .test_hard_maps import build, with_unknown

@@ -12,7 +12,7 @@ World frame: metres, z up, x = east, y = north.
 from __future__ import annotations
 
 from topofield.topomap.config import MapConfig, RegionOracle, oracle_labels
-from topofield.topomap.layout import FreeSpaceLabels
+from topofield.topomap.free_space import FreeSpaceLabels
 from topofield.topomap.mapping import BuildState, build_topomap, default_detector
 from topofield.topomap.objects import ObjectObservation, ObjectTrack, ObjectTracker
 from topofield.topomap.planning import (

@@ -110,7 +110,7 @@ class MapConfig:
     wall_extension: float = 1.5
     """A region box side grows towards the room's wall through cells the camera never saw (and
     furniture), by at most this much, metres: floor hidden by a low or narrow view still
-    belongs to the room (:func:`~topofield.topomap.layout.extend_region_boxes`); 0 = off."""
+    belongs to the room (:func:`~topofield.topomap.region_boxes.extend_region_boxes`); 0 = off."""
     wall_extension_share: float = 0.5
     """Share of a box side's cells whose outward run must end on a wall (not on another
     region's free space, not beyond ``wall_extension``) for the side to grow."""

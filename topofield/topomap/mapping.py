@@ -6,8 +6,9 @@ Stages (timed separately in ``meta["build_seconds"]``):
    ``frame_stride``-th frame are back-projected and merged across frames into instances; those
    seen in at least ``min_observations`` frames become object vertices. This pass also measures
    the floor and ceiling heights from the frames' points.
-2. regions — free space sampled on a grid just above the floor, labelled by the field, split into
-   connected pieces per label (see :mod:`topofield.topomap.layout`).
+2. regions — free space sampled on a grid just above the floor, labelled by the field
+   (:mod:`topofield.topomap.free_space`), split into connected pieces per label
+   (:mod:`topofield.topomap.rooms`).
    Pieces of one label are one room unless walls (occupied cells under no object) and doors
    part them: furniture in the middle of a room and unobserved floor do not.
 3. entrances — where two region vertices meet on walkable space, and where the camera's own
@@ -39,23 +40,23 @@ from topofield.topomap.edges import (
     refresh_captions,
     region_edges,
 )
-from topofield.topomap.layout import (
-    FreeSpaceLabels,
+from topofield.topomap.entrances import (
     add_entrance_vertices,
-    add_region_vertices,
     doorway_entrances,
-    extend_region_boxes,
     find_entrances,
-    find_region_pieces,
-    label_free_space,
+    trajectory_entrances,
+)
+from topofield.topomap.free_space import FreeSpaceLabels, label_free_space
+from topofield.topomap.objects import ObjectTracker, observe_detection, track_vertex
+from topofield.topomap.region_boxes import (
+    extend_region_boxes,
     label_hidden_cells,
     refine_region_boxes,
-    trajectory_entrances,
-    wall_cells,
 )
-from topofield.topomap.objects import ObjectTracker, observe_detection, track_vertex
+from topofield.topomap.rooms import add_region_vertices, find_region_pieces
 from topofield.topomap.schema import MapMeta, TopoMap
 from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
+from topofield.topomap.walls import wall_cells
 
 __all__ = ["BuildState", "build_topomap", "default_detector", "track_objects"]
 
