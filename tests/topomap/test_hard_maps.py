@@ -14,7 +14,7 @@ from topofield.topomap import MapConfig, Planner, PlannerConfig, TopoMap
 from topofield.topomap.edges import region_edges
 from topofield.topomap.entrances import add_entrance_vertices, find_entrances, trajectory_entrances
 from topofield.topomap.free_space import label_free_space
-from topofield.topomap.planning import grid_astar
+from topofield.topomap.pathfinding import grid_astar
 from topofield.topomap.region_boxes import extend_region_boxes, label_hidden_cells
 from topofield.topomap.relations import box_iou
 from topofield.topomap.rooms import add_region_vertices, find_region_pieces

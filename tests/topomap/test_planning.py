@@ -11,7 +11,7 @@ import pytest
 from topofield.errors import InputError, PlanningError
 from topofield.evaluation.topomap import LayoutOracle, grid_distances
 from topofield.topomap import Planner, PlannerConfig, TopoMap, astar, grid_astar
-from topofield.topomap.planning import path_length
+from topofield.topomap.pathfinding import path_length
 
 
 @pytest.fixture()

@@ -218,7 +218,7 @@ def match_regions(
 def grid_distances(free: np.ndarray, start: tuple[int, int], resolution: float) -> np.ndarray:
     """Shortest 8-connected path length (metres, no corner cutting) from ``start`` (iy, ix) to
     every cell of a free mask (inf where unreachable). Same moves as
-    :func:`~topofield.topomap.planning.grid_astar`."""
+    :func:`~topofield.topomap.pathfinding.grid_astar`."""
     h, w = free.shape
     idx = np.arange(h * w).reshape(h, w)
     rows, cols, costs = [], [], []

@@ -15,16 +15,17 @@ from topofield.topomap.config import MapConfig, RegionOracle, oracle_labels
 from topofield.topomap.free_space import FreeSpaceLabels
 from topofield.topomap.mapping import BuildState, build_topomap, default_detector
 from topofield.topomap.objects import ObjectObservation, ObjectTrack, ObjectTracker
-from topofield.topomap.planning import (
-    Planner,
-    PlannerConfig,
+from topofield.topomap.pathfinding import astar, grid_astar
+from topofield.topomap.plan import (
+    Goal,
     PlanResult,
+    RoutePlanner,
     RouteStep,
+    Start,
     TextMatch,
     Waypoint,
-    astar,
-    grid_astar,
 )
+from topofield.topomap.planning import Planner, PlannerConfig
 from topofield.topomap.render import render_topomap, render_topomap_png
 from topofield.topomap.schema import (
     EDGE_TYPES,
@@ -61,6 +62,7 @@ __all__ = [
     "EdgeDecision",
     "EdgeValidator",
     "FreeSpaceLabels",
+    "Goal",
     "KeepAllValidator",
     "LLMValidator",
     "MapConfig",
@@ -74,7 +76,9 @@ __all__ = [
     "PlannerConfig",
     "PriorValidator",
     "RegionOracle",
+    "RoutePlanner",
     "RouteStep",
+    "Start",
     "TextMatch",
     "TopoMap",
     "TopoMapDocument",

@@ -25,11 +25,9 @@ World frame: metres, x = east, y = north, z up. Failures raise
 
 from __future__ import annotations
 
-import heapq
-import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -41,22 +39,20 @@ from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import UNKNOWN, OccupancyGrid
 from topofield.topomap.config import RegionOracle, oracle_labels
 from topofield.topomap.edges import region_for_point
+from topofield.topomap.pathfinding import (
+    SQRT2,
+    astar,
+    coarsen,
+    densify,
+    grid_astar,
+    path_length,
+    shortcut,
+)
+from topofield.topomap.plan import PlanResult, RouteStep, TextMatch, Waypoint
 from topofield.topomap.retrieval import object_text, resolve_text
 from topofield.topomap.schema import TopoMap, Vertex
 
-__all__ = [
-    "PlanResult",
-    "Planner",
-    "PlannerConfig",
-    "RouteStep",
-    "TextMatch",
-    "Waypoint",
-    "astar",
-    "grid_astar",
-    "path_length",
-]
-
-_SQRT2 = math.sqrt(2.0)
+__all__ = ["Planner", "PlannerConfig"]
 
 
 @dataclass
@@ -112,223 +108,6 @@ class PlannerConfig:
     also the short one on the floor)."""
 
 
-@dataclass
-class RouteStep:
-    """One vertex on the route."""
-
-    id: int
-    node_type: str
-    class_name: str
-
-
-@dataclass
-class Waypoint:
-    """A metric waypoint, world frame, metres."""
-
-    x: float
-    y: float
-    z: float
-    region: str | None
-    """Region label the field predicts at the waypoint (None when unsure)."""
-    region_vertex: int | None = None
-    """The region vertex holding the waypoint, when one does."""
-
-    def as_tuple(self) -> tuple[float, float, float, str | None]:
-        return (self.x, self.y, self.z, self.region)
-
-
-@dataclass
-class PlanResult:
-    """A planned route: vertices to visit and metric waypoints."""
-
-    start: tuple[float, float, float]
-    """Start position (snapped to free space), metres."""
-    start_vertex: int
-    """Region vertex the route starts in."""
-    goal_vertex: int
-    """The target vertex (object, region or entrance)."""
-    goal_position: tuple[float, float, float]
-    """Where the waypoints end (for an object: the free cell nearest to it)."""
-    route: list[RouteStep]
-    """Vertices from the start region to the goal (regions and entrances, then the object)."""
-    waypoints: list[Waypoint]
-    """Metric path, start to goal, at most ``waypoint_spacing`` apart."""
-    length: float
-    """Length of the waypoint path in x-y, metres."""
-    goal_match: TextMatch | None = None
-    """How a text goal was matched, when it was a text."""
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["route"] = [
-            {"id": s.id, "node_type": s.node_type, "class": s.class_name} for s in self.route
-        ]
-        return d
-
-
-@dataclass
-class TextMatch:
-    """How a text was resolved to a vertex."""
-
-    text: str
-    vertex: int
-    kind: str
-    """``"region"`` or ``"object"``."""
-    score: float
-    """Cosine similarity of the text with the vertex text (1.0 for an exact region name)."""
-    region_named: str | None = None
-    """The region label the text names, if any."""
-
-
-def path_length(xy: np.ndarray) -> float:
-    """Length of a polyline (N, 2), metres."""
-    xy = np.asarray(xy, dtype=np.float64)
-    if len(xy) < 2:
-        return 0.0
-    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
-
-
-def astar(
-    neighbors: dict[int, list[int]],
-    positions: dict[int, np.ndarray],
-    start: int,
-    goal: int,
-) -> list[int] | None:
-    """A* of the supplement (Algorithm 1): cost d and heuristic h are Euclidean distances
-    between node positions. Returns the node path, or None ("No path found")."""
-
-    def h(n: int) -> float:
-        return float(np.linalg.norm(positions[n] - positions[goal]))
-
-    g = {start: 0.0}
-    came_from: dict[int, int] = {}
-    open_heap = [(h(start), 0, start)]
-    closed: set[int] = set()
-    tie = 1
-    while open_heap:
-        _, _, current = heapq.heappop(open_heap)
-        if current == goal:
-            path = [current]
-            while current in came_from:
-                current = came_from[current]
-                path.insert(0, current)
-            return path
-        if current in closed:
-            continue
-        closed.add(current)
-        for n in neighbors.get(current, ()):
-            tentative = g[current] + float(np.linalg.norm(positions[current] - positions[n]))
-            if tentative < g.get(n, math.inf):
-                came_from[n] = current
-                g[n] = tentative
-                heapq.heappush(open_heap, (tentative + h(n), tie, n))
-                tie += 1
-    return None
-
-
-def grid_astar(
-    free: np.ndarray,
-    start: tuple[int, int],
-    goal: tuple[int, int],
-    goal_mask: np.ndarray | None = None,
-    slack: float = 0.0,
-    cost: np.ndarray | None = None,
-) -> list[tuple[int, int]] | None:
-    """Shortest 8-connected path on a grid (octile heuristic, no corner cutting).
-
-    Args:
-        free: (H, W) bool, True where the robot may be.
-        start: (iy, ix) start cell (must be free).
-        goal: (iy, ix) goal cell; with ``goal_mask``, the centre the heuristic aims at.
-        goal_mask: optional (H, W) bool: the search ends at the first free cell of the mask it
-            reaches (the geodesically nearest one), e.g. every cell beside an object.
-        slack: with ``goal_mask``, the largest octile distance (cells) from ``goal`` to a cell of
-            the mask; the heuristic subtracts it and stays admissible.
-        cost: optional (H, W) float >= 1: a step into a cell costs this many times its length
-            (the heuristic stays admissible).
-
-    Returns:
-        The cells from start to the goal, or None when unreachable. Step costs are 1 and
-        sqrt(2) cells (times ``cost`` of the cell stepped into).
-    """
-    h, w = free.shape
-    if not free[start]:
-        return None
-    if goal_mask is None:
-        if not free[goal]:
-            return None
-        targets = None
-        t = goal[0] * w + goal[1]
-    else:
-        targets = (goal_mask & free).ravel().tolist()
-        t = -1
-        if not any(targets):
-            return None
-    flat = free.ravel().tolist()  # python lists index faster than numpy scalars
-    weight = None if cost is None else np.maximum(np.asarray(cost, dtype=np.float64), 1.0)
-    wflat = None if weight is None else weight.ravel().tolist()
-    s = start[0] * w + start[1]
-    gy, gx = goal
-    g = [math.inf] * (h * w)
-    parent = [-1] * (h * w)
-    closed = [False] * (h * w)
-    g[s] = 0.0
-    steps = [
-        (-1, 0, 1.0),
-        (1, 0, 1.0),
-        (0, -1, 1.0),
-        (0, 1, 1.0),
-        (-1, -1, _SQRT2),
-        (-1, 1, _SQRT2),
-        (1, -1, _SQRT2),
-        (1, 1, _SQRT2),
-    ]
-
-    def octile(y: int, x: int) -> float:
-        dy, dx = abs(y - gy), abs(x - gx)
-        return max(0.0, (dx + dy) + (_SQRT2 - 2.0) * min(dx, dy) - slack)
-
-    heap = [(octile(*start), 0.0, s)]
-    while heap:
-        _, gc, c = heapq.heappop(heap)
-        if closed[c]:
-            continue
-        if c == t or (targets is not None and targets[c]):
-            out = []
-            while c != -1:
-                out.append((c // w, c % w))
-                c = parent[c]
-            return out[::-1]
-        closed[c] = True
-        cy, cx = divmod(c, w)
-        for dy, dx, step in steps:
-            ny, nx = cy + dy, cx + dx
-            if ny < 0 or ny >= h or nx < 0 or nx >= w:
-                continue
-            n = ny * w + nx
-            if not flat[n] or closed[n]:
-                continue
-            if dy and dx and not (flat[cy * w + nx] and flat[ny * w + cx]):
-                continue  # no cutting corners
-            ng = gc + (step if wflat is None else step * wflat[n])
-            if ng < g[n]:
-                g[n] = ng
-                parent[n] = c
-                heapq.heappush(heap, (ng + octile(ny, nx), ng, n))
-    return None
-
-
-def _coarsen(free: np.ndarray, factor: int) -> np.ndarray:
-    """Coarse cell free only when all its fine cells are."""
-    if factor <= 1:
-        return free.copy()
-    h, w = free.shape
-    H, W = -(-h // factor), -(-w // factor)
-    pad = np.zeros((H * factor, W * factor), dtype=bool)
-    pad[:h, :w] = free
-    return pad.reshape(H, factor, W, factor).all(axis=(1, 3))
-
-
 class Planner(CachedEncoderMixin):
     """Routes on a :class:`TopoMap` with metric waypoints on an occupancy grid."""
 
@@ -361,12 +140,12 @@ class Planner(CachedEncoderMixin):
         self._occupancy = occupancy
         self._fine: Planner | None = None
         self.origin = np.asarray(occupancy.origin, dtype=np.float64)
-        self.free = _coarsen(inflated.free, factor)
+        self.free = coarsen(inflated.free, factor)
         # unobserved cells (no occupied cell within the robot radius) inside region boxes: the
         # planner may cross them at a higher cost; routes start and end on free cells
         self.unknown = np.zeros_like(self.free)
         # free or unobserved cells, none within the robot radius of an occupied one
-        self._open = _coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
+        self._open = coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
         if cfg.unknown_cost > 0:
             passable = self._open
             inside = np.zeros_like(self.free)
@@ -678,9 +457,9 @@ class Planner(CachedEncoderMixin):
             # shortcuts stay on free cells (and the unobserved cells the path itself crosses)
             sight = within & self.free
             sight[cells[:, 0], cells[:, 1]] = True
-            cells = _shortcut(cells, sight)
+            cells = shortcut(cells, sight)
         xy = self._world(cells)
-        xy = _densify(xy, cfg.waypoint_spacing)
+        xy = densify(xy, cfg.waypoint_spacing)
         li = oracle_labels(self.oracle, np.column_stack([xy, np.full(len(xy), self.query_z)]))
         waypoints = []
         for p, k in zip(xy, li, strict=True):
@@ -784,7 +563,7 @@ class Planner(CachedEncoderMixin):
                 beside[ys[near], xs[near]] = True
                 goal = self._cell(np.asarray(v.bbox_center))
                 dy, dx = np.abs(ys[near] - goal[0]), np.abs(xs[near] - goal[1])
-                slack = float(np.max(dx + dy + (_SQRT2 - 2.0) * np.minimum(dx, dy)))
+                slack = float(np.max(dx + dy + (SQRT2 - 2.0) * np.minimum(dx, dy)))
                 path = grid_astar(allowed, start, goal, beside, slack, self._cost)
                 if path is not None:
                     return path
@@ -808,59 +587,3 @@ class Planner(CachedEncoderMixin):
         if cell is None and not within_box:
             cell = self._nearest_free(centre, allowed, size)
         return cell
-
-
-def _line_free(free: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether the straight segment between cells a and b (iy, ix) crosses only free cells
-    (sampled every third of a cell, with the cells beside diagonal steps checked too)."""
-    n = int(np.ceil(np.max(np.abs(b - a)) * 3)) + 1
-    t = np.linspace(0.0, 1.0, n)[:, None]
-    p = a[None, :] + t * (b - a)[None, :]
-    cells = np.floor(p + 0.5).astype(int)
-    lo = np.floor(p + 0.5 - 0.35).astype(int)
-    hi = np.floor(p + 0.5 + 0.35).astype(int)
-    h, w = free.shape
-    for c in (cells, lo, hi, np.stack([lo[:, 0], hi[:, 1]], 1), np.stack([hi[:, 0], lo[:, 1]], 1)):
-        if np.any(c < 0) or np.any(c[:, 0] >= h) or np.any(c[:, 1] >= w):
-            return False
-        if not free[c[:, 0], c[:, 1]].all():
-            return False
-    return True
-
-
-def _shortcut(cells: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Greedy line-of-sight shortcutting of a cell path."""
-    out = [cells[0]]
-    i = 0
-    n = len(cells)
-    while i < n - 1:
-        j = i + 1
-        # advance while the straight line stays free (checked at growing strides, then refined)
-        step = 1
-        while j + step < n and _line_free(
-            free, cells[i].astype(float), cells[j + step].astype(float)
-        ):
-            j += step
-            step *= 2
-        while step > 1:
-            step //= 2
-            if j + step < n and _line_free(
-                free, cells[i].astype(float), cells[j + step].astype(float)
-            ):
-                j += step
-        out.append(cells[j])
-        i = j
-    return np.array(out)
-
-
-def _densify(xy: np.ndarray, spacing: float) -> np.ndarray:
-    """Insert points so that consecutive points are at most ``spacing`` apart (corners kept)."""
-    if len(xy) < 2:
-        return xy
-    out = [xy[0]]
-    for a, b in itertools.pairwise(xy):
-        d = float(np.linalg.norm(b - a))
-        k = max(1, int(np.ceil(d / spacing)))
-        for s in range(1, k + 1):
-            out.append(a + (b - a) * (s / k))
-    return np.array(out)

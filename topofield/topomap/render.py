@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from topofield.scan.occupancy import FREE, OCCUPIED, OccupancyGrid
-from topofield.topomap.planning import PlanResult
+from topofield.topomap.plan import PlanResult
 from topofield.topomap.schema import TopoMap
 
 __all__ = ["region_colors", "render_topomap", "render_topomap_png"]
