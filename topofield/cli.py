@@ -205,7 +205,7 @@ def _detector_config(args: argparse.Namespace, targets) -> None:
 
 
 def _layout_config(args: argparse.Namespace, source: str):
-    from topofield.layout import LayoutConfig, NamingConfig
+    from topofield.rooms import LayoutConfig, NamingConfig
 
     types = _room_types(getattr(args, "room_types", None))
     naming = NamingConfig(room_types=types) if types else NamingConfig()
@@ -226,10 +226,10 @@ def _scan_withhold(args: argparse.Namespace) -> int:
 
 
 def _scan_regions(args: argparse.Namespace) -> int:
-    from topofield.evaluation.layout import evaluate_layout
-    from topofield.layout import propose_regions
-    from topofield.layout.render import render_layout
+    from topofield.evaluation.rooms import evaluate_layout
     from topofield.perception.pool import DEFAULT_POOL
+    from topofield.rooms import propose_regions
+    from topofield.rooms.render import render_layout
     from topofield.scan.formats import open_scan
     from topofield.targets.config import TargetConfig
 

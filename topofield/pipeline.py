@@ -21,10 +21,10 @@ import numpy as np
 from topofield.configs import config_to_dict
 from topofield.field.model import FieldConfig, TopoFieldModel
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
-from topofield.layout import LayoutConfig
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import IndexConfig, QueryConfig, QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
+from topofield.rooms import LayoutConfig
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
@@ -271,10 +271,10 @@ def occupancy_from_scan(
 def layout_stage(
     scan: Scan, config: BuildConfig, pool: EncoderPool, _: Callable[[float], None]
 ) -> Any:
-    """Propose the scan's regions (:func:`topofield.layout.propose_regions`): rooms from the
+    """Propose the scan's regions (:func:`topofield.rooms.propose_regions`): rooms from the
     depth, named from the views (when the image encoder embeds text) and the objects the
     build's detector finds."""
-    from topofield.layout import propose_regions
+    from topofield.rooms import propose_regions
 
     enc = pool.encoders(config.targets, config.device)
     prepare_detector(enc.detector, scan)

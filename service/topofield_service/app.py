@@ -71,9 +71,9 @@ from topofield_service.routers import (
     frames,
     graph,
     jobs,
-    layout,
     plan,
     queries,
+    regions,
     scans,
     scenes,
     topomap,
@@ -533,7 +533,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.include_router(scans.router)
     app.include_router(events.router)
-    app.include_router(layout.router)
+    app.include_router(regions.router)
     install_dashboard(app)
     app.state.mcp = None
     if settings.mcp_http_enabled:

@@ -107,8 +107,8 @@ def _build(
     registry: SceneRegistry,
     share: float,
 ) -> dict[str, Any]:
-    from topofield.layout import LayoutConfig
     from topofield.pipeline import BuildConfig
+    from topofield.rooms import LayoutConfig
     from topofield.scan.formats import open_scan
     from topofield.targets.config import TargetConfig
 
@@ -137,9 +137,9 @@ def rebuild_config(manifest: SceneManifest, settings: Settings, max_seconds: flo
     from topofield.configs import config_from_dict
     from topofield.field.model import FieldConfig
     from topofield.field.train import TrainConfig
-    from topofield.layout import LayoutConfig
     from topofield.pipeline import BuildConfig
     from topofield.query import IndexConfig, QueryConfig
+    from topofield.rooms import LayoutConfig
     from topofield.targets.config import TargetConfig
     from topofield.topomap.config import MapConfig
 

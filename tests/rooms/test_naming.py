@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from tests.local_http import serving
-from topofield.layout import LayoutConfig, NamingConfig, propose_regions
-from topofield.layout.naming import _assign, parse_room_names
+from topofield.rooms import LayoutConfig, NamingConfig, propose_regions
+from topofield.rooms.naming import _assign, parse_room_names
 from topofield.scan import open_scan
 from topofield.topomap.validators import LLMError, LLMValidator
 

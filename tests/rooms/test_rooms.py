@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from topofield.errors import InputError
-from topofield.evaluation.layout import evaluate_layout
-from topofield.layout import LayoutConfig, NamingConfig, propose_regions
-from topofield.layout.segment import SegmentConfig, mask_outline, segment_rooms
+from topofield.evaluation.rooms import evaluate_layout
+from topofield.rooms import LayoutConfig, NamingConfig, propose_regions
+from topofield.rooms.segment import SegmentConfig, mask_outline, segment_rooms
 from topofield.scan import open_scan
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.scan.regions import RegionLayout

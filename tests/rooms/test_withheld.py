@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from topofield.errors import InputError
-from topofield.evaluation.layout import evaluate_layout, relabel_truth
+from topofield.evaluation.rooms import evaluate_layout, relabel_truth
 from topofield.scan import open_scan
 from topofield.scan.regions import RegionLayout
 from topofield.scan.withhold import withhold_answers

@@ -16,8 +16,8 @@ from topofield.topomap.entrances import add_entrance_vertices, find_entrances, t
 from topofield.topomap.free_space import label_free_space
 from topofield.topomap.pathfinding import grid_astar
 from topofield.topomap.region_boxes import extend_region_boxes, label_hidden_cells
+from topofield.topomap.regions import add_region_vertices, find_region_pieces
 from topofield.topomap.relations import box_iou
-from topofield.topomap.rooms import add_region_vertices, find_region_pieces
 from topofield.topomap.walls import wall_cells
 
 from .conftest import toy_world

@@ -9,8 +9,8 @@ from topofield.evaluation.topomap import LayoutOracle, NoisyOracle
 from topofield.topomap import MapConfig, TopoMap, oracle_labels
 from topofield.topomap.entrances import add_entrance_vertices, find_entrances
 from topofield.topomap.free_space import label_free_space
+from topofield.topomap.regions import add_region_vertices, find_region_pieces, grow_regions
 from topofield.topomap.relations import box_iou
-from topofield.topomap.rooms import add_region_vertices, find_region_pieces, grow_regions
 
 from .conftest import toy_world
 

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 from topofield.evaluation.free_space import evaluate_free_space
-from topofield.evaluation.layout import evaluate_layout, relabel_truth
 from topofield.evaluation.metrics import (
     evaluate_image_queries,
     evaluate_regions,
@@ -17,6 +16,7 @@ from topofield.evaluation.metrics import (
     text_queries_from_ground_truth,
 )
 from topofield.evaluation.objects import box_recall, map_object_boxes
+from topofield.evaluation.rooms import evaluate_layout, relabel_truth
 from topofield.evaluation.topomap import instance_visibility
 from topofield.query.engine import SceneQuery
 from topofield.query.free_space import RegionLocator

@@ -1,9 +1,9 @@
 """Region layouts proposed from the scan itself: rooms from geometry
-(:mod:`~topofield.layout.segment`), names from what the rooms hold
-(:mod:`~topofield.layout.naming`).
+(:mod:`~topofield.rooms.segment`), names from what the rooms hold
+(:mod:`~topofield.rooms.naming`).
 
 ```python
-from topofield.layout import LayoutConfig, propose_regions
+from topofield.rooms import LayoutConfig, propose_regions
 proposal = propose_regions(scan, LayoutConfig(), text=sbert, detector=annotations)
 proposal.layout.save("regions.json")   # edit it, then `topofield build SCAN --regions regions.json`
 ```
@@ -16,8 +16,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from topofield.configs import config_to_dict
-from topofield.layout.naming import NamingConfig, RoomName, name_rooms, objects_by_room
-from topofield.layout.segment import (
+from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
+from topofield.rooms.naming import NamingConfig, RoomName, name_rooms, objects_by_room
+from topofield.rooms.segment import (
     RoomSegmentation,
     SegmentConfig,
     mask_outline,
@@ -26,7 +27,6 @@ from topofield.layout.segment import (
     structure_grid,
     structure_grid_from_scan,
 )
-from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 

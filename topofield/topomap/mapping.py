@@ -8,7 +8,7 @@ Stages (timed separately in ``meta["build_seconds"]``):
    the floor and ceiling heights from the frames' points.
 2. regions — free space sampled on a grid just above the floor, labelled by the field
    (:mod:`topofield.topomap.free_space`), split into connected pieces per label
-   (:mod:`topofield.topomap.rooms`).
+   (:mod:`topofield.topomap.regions`).
    Pieces of one label are one room unless walls (occupied cells under no object) and doors
    part them: furniture in the middle of a room and unobserved floor do not.
 3. entrances — where two region vertices meet on walkable space, and where the camera's own
@@ -53,7 +53,7 @@ from topofield.topomap.region_boxes import (
     label_hidden_cells,
     refine_region_boxes,
 )
-from topofield.topomap.rooms import add_region_vertices, find_region_pieces
+from topofield.topomap.regions import add_region_vertices, find_region_pieces
 from topofield.topomap.schema import MapMeta, TopoMap
 from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
 from topofield.topomap.walls import wall_cells
