@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -48,7 +47,7 @@ from topofield.topomap.pathfinding import (
     path_length,
     shortcut,
 )
-from topofield.topomap.plan import PlanResult, RouteStep, TextMatch, Waypoint
+from topofield.topomap.plan import Goal, PlanResult, RouteStep, Start, TextMatch, Waypoint
 from topofield.topomap.retrieval import object_text, resolve_text
 from topofield.topomap.schema import TopoMap, Vertex
 
@@ -106,6 +105,22 @@ class PlannerConfig:
     A* from the start position through entrance centres to the goal, with straight-line costs
     (a route through a big room no longer pays for a detour to its centre, so the route is
     also the short one on the floor)."""
+
+
+@dataclass
+class _PlanStart:
+    """Where a plan starts on the planning grid."""
+
+    vertex: Vertex | None
+    """The start vertex, when the start named one."""
+    region: int
+    """The region vertex the route starts in."""
+    cell: tuple[int, int]
+    """(iy, ix) planning cell the grid path starts at."""
+    xy: np.ndarray
+    """(2,) world x-y of that cell, metres."""
+    escape: list[tuple[int, int]]
+    """Cells from the start position through unobserved cells to ``cell`` (empty: none)."""
 
 
 class Planner(CachedEncoderMixin):
@@ -307,7 +322,7 @@ class Planner(CachedEncoderMixin):
         return rid
 
     # --- planning --------------------------------------------------------------------------
-    def _resolve_start(self, start: Any) -> tuple[np.ndarray | None, Vertex | None]:
+    def _resolve_start(self, start: Start) -> tuple[np.ndarray | None, Vertex | None]:
         if isinstance(start, str):
             m = self.match_text(start)
             return None, self.topomap.vertex(m.vertex)
@@ -325,7 +340,7 @@ class Planner(CachedEncoderMixin):
             raise InputError(f"start position must be 2 or 3 finite numbers, got {start!r}")
         return p, None
 
-    def _resolve_goal(self, goal: Any, near: np.ndarray | None) -> tuple[Vertex, TextMatch | None]:
+    def _resolve_goal(self, goal: Goal, near: np.ndarray | None) -> tuple[Vertex, TextMatch | None]:
         if isinstance(goal, str):
             m = self.match_text(goal, near)
             return self.topomap.vertex(m.vertex), m
@@ -335,7 +350,7 @@ class Planner(CachedEncoderMixin):
             return self.topomap.vertex(int(goal)), None
         raise InputError(f"goal must be a vertex id or a text, got {goal!r}")
 
-    def plan(self, start: Any, goal: Any) -> PlanResult:
+    def plan(self, start: Start, goal: Goal) -> PlanResult:
         """Plan from ``start`` (position (x, y[, z]) in metres, vertex id, or text) to ``goal``
         (vertex id or text)."""
         if self.resolution > self._occupancy.resolution + 1e-9:
@@ -361,9 +376,36 @@ class Planner(CachedEncoderMixin):
             )
         return self._fine
 
-    def _plan(self, start: Any, goal: Any, strict: bool) -> PlanResult:
+    def _plan(self, start: Start, goal: Goal, strict: bool) -> PlanResult:
         """:meth:`plan` on this planner's grid; ``strict``: fail (``unreachable``) instead of
-        ending the path outside the goal's box when the corridor cannot reach into it."""
+        ending the path outside the goal's box when the corridor cannot reach into it.
+
+        Steps: the start cell (:meth:`_start_of`), the goal vertex, the vertex route
+        (:meth:`_vertex_route`), the grid path in the route's corridor (:meth:`_grid_path`),
+        the waypoints (:meth:`_waypoints`)."""
+        s = self._start_of(start)
+        goal_v, match = self._resolve_goal(goal, s.xy)
+        goal_region = self._vertex_region(goal_v)
+        topo = self._vertex_route(s, goal_v, goal_region)
+        grid_path, within = self._grid_path(s, goal_v, topo, strict)
+        xy, waypoints = self._waypoints(np.array(s.escape[:-1] + list(grid_path)), within)
+        end = xy[-1]
+        first = self._world([s.escape[0]])[0] if s.escape else s.xy
+        return PlanResult(
+            start=(float(first[0]), float(first[1]), self.z),
+            start_vertex=s.region,
+            goal_vertex=goal_v.id,
+            goal_position=(float(end[0]), float(end[1]), self.z),
+            route=self._route_steps(topo, s.vertex, goal_v),
+            waypoints=waypoints,
+            length=path_length(xy),
+            goal_match=match,
+        )
+
+    def _start_of(self, start: Start) -> _PlanStart:
+        """Where a plan starts on the grid: a position snaps to the nearest free cell (else a
+        passable one, else one reached through unobserved cells, :meth:`_escape_unknown`); a
+        vertex starts at its anchor cell (:meth:`_anchor_cell`)."""
         cfg = self.config
         start_pos, start_v = self._resolve_start(start)
         escape: list[tuple[int, int]] = []
@@ -383,7 +425,7 @@ class Planner(CachedEncoderMixin):
                     "start_not_free",
                 )
             start_xy = self._world([cell])[0]
-            label, start_region = self.region_at(start_xy)
+            _, start_region = self.region_at(start_xy)
             if start_region is None:
                 raise PlanningError(
                     f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies in no region of the map",
@@ -399,21 +441,33 @@ class Planner(CachedEncoderMixin):
                     "start_not_free",
                 )
             start_xy = self._world([cell])[0]
-        goal_v, match = self._resolve_goal(goal, start_xy)
-        goal_region = self._vertex_region(goal_v)
+        return _PlanStart(start_v, start_region, cell, start_xy, escape)
 
-        if cfg.route_cost == "centers":
-            topo = astar(self.neighbors, self.positions, start_region, goal_region)
+    def _vertex_route(self, s: _PlanStart, goal_v: Vertex, goal_region: int) -> list[int]:
+        """The vertex route (regions and entrances) from the start's region to the goal's
+        (``config.route_cost``)."""
+        if self.config.route_cost == "centers":
+            topo = astar(self.neighbors, self.positions, s.region, goal_region)
         else:
             goal_xy = np.asarray(goal_v.bbox_center[:2], dtype=np.float64)
-            topo = self._door_route(start_region, start_xy, goal_region, goal_xy)
+            topo = self._door_route(s.region, s.xy, goal_region, goal_xy)
         if topo is None:
-            a, b = self.topomap.vertex(start_region), self.topomap.vertex(goal_region)
+            a, b = self.topomap.vertex(s.region), self.topomap.vertex(goal_region)
             raise PlanningError(
                 f"no route through the map's entrances from the {a.class_name} (vertex {a.id}) to the "
                 f"{b.class_name} (vertex {b.id})",
                 "unreachable",
             )
+        return topo
+
+    def _grid_path(
+        self, s: _PlanStart, goal_v: Vertex, topo: list[int], strict: bool
+    ) -> tuple[list[tuple[int, int]], np.ndarray]:
+        """(grid cells from the start cell to the goal, the cells the path may use): inside
+        the corridor of the route's boxes when that reaches into the goal's box, else
+        (unless ``strict``) anywhere connected to the start."""
+        cfg = self.config
+        cell = s.cell
         corridor = np.zeros_like(self.free)
         for vid in topo:
             v = self.topomap.vertex(vid)
@@ -448,11 +502,18 @@ class Planner(CachedEncoderMixin):
         if grid_path is None:
             raise PlanningError(
                 f"no free space near the {goal_v.class_name} (vertex {goal_v.id}) is connected "
-                f"to the start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) for a robot of radius "
+                f"to the start ({s.xy[0]:.2f}, {s.xy[1]:.2f}) for a robot of radius "
                 f"{cfg.robot_radius:g} m (route: {[self.topomap.vertex(v).class_name for v in topo]})",
                 "unreachable",
             )
-        cells = np.array(escape[:-1] + list(grid_path))
+        return grid_path, within
+
+    def _waypoints(
+        self, cells: np.ndarray, within: np.ndarray
+    ) -> tuple[np.ndarray, list[Waypoint]]:
+        """((N, 2) world x-y, waypoints) of a cell path: shortcut (``config.smooth``) within
+        ``within``, densified to ``config.waypoint_spacing``, each with the field's region."""
+        cfg = self.config
         if cfg.smooth and len(cells) > 2:
             # shortcuts stay on free cells (and the unobserved cells the path itself crosses)
             sight = within & self.free
@@ -467,6 +528,12 @@ class Planner(CachedEncoderMixin):
             waypoints.append(
                 Waypoint(float(p[0]), float(p[1]), self.z, label, self._region_vertex(p, label))
             )
+        return xy, waypoints
+
+    def _route_steps(
+        self, topo: list[int], start_v: Vertex | None, goal_v: Vertex
+    ) -> list[RouteStep]:
+        """The route's vertices, with the start and goal vertices when they are not on it."""
         route = [
             RouteStep(v.id, v.node_type, v.class_name)
             for v in (self.topomap.vertex(i) for i in topo)
@@ -475,18 +542,7 @@ class Planner(CachedEncoderMixin):
             route.append(RouteStep(goal_v.id, goal_v.node_type, goal_v.class_name))
         if start_v is not None and start_v.id != topo[0]:
             route.insert(0, RouteStep(start_v.id, start_v.node_type, start_v.class_name))
-        end = xy[-1]
-        first = self._world([escape[0]])[0] if escape else start_xy
-        return PlanResult(
-            start=(float(first[0]), float(first[1]), self.z),
-            start_vertex=start_region,
-            goal_vertex=goal_v.id,
-            goal_position=(float(end[0]), float(end[1]), self.z),
-            route=route,
-            waypoints=waypoints,
-            length=path_length(xy),
-            goal_match=match,
-        )
+        return route
 
     def _door_route(
         self, start_region: int, start_xy: np.ndarray, goal_region: int, goal_xy: np.ndarray
