@@ -47,12 +47,13 @@ from scipy.sparse.csgraph import dijkstra
 
 from topofield.errors import PlanningError
 from topofield.scan.ground_truth import GroundTruth
+from topofield.scan.instances import InstanceInfo
 from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.topomap.planning import Planner
 from topofield.topomap.relations import box_iou
-from topofield.topomap.schema import TopoMap
+from topofield.topomap.schema import TopoMap, Vertex
 
 __all__ = [
     "START_CLEARANCE",
@@ -276,34 +277,8 @@ def evaluate_topomap(
         if iou < 0.7:
             failures.append(f"region {rid} ({layout[rid].label}): IoU {iou:.2f}")
 
-    # entrances
     ents = topomap.entrances()
-    used: set[int] = set()
-    cand = []
-    for door in gt.entrances:
-        va, vb = match.get(door.regions[0]), match.get(door.regions[1])
-        for e in ents:
-            if va is None or vb is None or set(e.regions) != {va, vb}:
-                continue
-            d = _door_distance(door, np.asarray(e.bbox_center[:2]))
-            if d <= entrance_distance:
-                cand.append((d, door.id, e.id))
-    matched_doors: set[int] = set()
-    for _d, did, eid in sorted(cand):
-        if did in matched_doors or eid in used:
-            continue
-        matched_doors.add(did)
-        used.add(eid)
-    for door in gt.entrances:
-        if door.id not in matched_doors:
-            failures.append(
-                f"door {door.id} between regions {door.regions} at {door.center[:2]} not found"
-            )
-    for e in ents:
-        if e.id not in used:
-            failures.append(
-                f"spurious entrance vertex {e.id} at {np.round(e.bbox_center[:2], 2).tolist()} {e.regions}"
-            )
+    used, matched_doors = _match_entrances(ents, gt, match, entrance_distance, failures)
     entrance_recall = len(matched_doors) / len(gt.entrances) if gt.entrances else 1.0
     through_walls = _entrances_through_walls(
         [e for e in ents if e.id not in used], gt, entrance_distance
@@ -315,7 +290,6 @@ def evaluate_topomap(
     one_vertex = _one_vertex_per_room(topomap, layout, failures)
     entrance_precision = len(used) / len(ents) if ents else (1.0 if not gt.entrances else 0.0)
 
-    # objects
     if visibility is None and scan is not None:
         visibility = instance_visibility(scan, min_pixels)
     gt_objects = [
@@ -325,44 +299,10 @@ def evaluate_topomap(
         and (visibility is None or visibility.get(i.id, 0) >= min_visible_frames)
     ]
     objs = topomap.objects()
-    obj_match: dict[int, int] = {}
-    if gt_objects and objs:
-        cost = np.full((len(gt_objects), len(objs)), 1e6)
-        for i, g in enumerate(gt_objects):
-            c = (np.asarray(g.bbox_min) + np.asarray(g.bbox_max)) / 2
-            for j, o in enumerate(objs):
-                if o.class_name == g.label:
-                    d = float(np.linalg.norm(np.asarray(o.bbox_center) - c))
-                    if d <= object_distance:
-                        cost[i, j] = d
-        rows, cols = linear_sum_assignment(cost)
-        obj_match = {
-            gt_objects[i].id: objs[j].id
-            for i, j in zip(rows, cols, strict=True)
-            if cost[i, j] < 1e6
-        }
-    for g in gt_objects:
-        if g.id not in obj_match:
-            failures.append(f"object {g.id} ({g.label}) not found")
+    obj_match = _match_objects(gt_objects, objs, object_distance, failures)
     object_recall = len(obj_match) / len(gt_objects) if gt_objects else 1.0
-    correct = 0
-    for gid, vid in obj_match.items():
-        info = gt.instances[gid]
-        region_id = info.region_id
-        if region_id is None:
-            c = (np.asarray(info.bbox_min) + np.asarray(info.bbox_max)) / 2
-            region_id = int(layout.region_of(c[None, :2])[0])
-        want = match.get(region_id)
-        got = topomap.region_of_object(vid)
-        if want is not None and got is not None and got.id == want:
-            correct += 1
-        else:
-            failures.append(
-                f"object {gid} ({info.label}) -> region vertex {got.id if got else None}, expected {want}"
-            )
-    edge_acc = correct / len(obj_match) if obj_match else 0.0
+    edge_acc = _object_region_accuracy(topomap, gt, match, obj_match, failures)
 
-    # planning
     success_rate, ratios, n_pairs = float("nan"), [], 0
     if planner is not None:
         pl = planner if isinstance(planner, Planner) else planner(topomap)
@@ -392,6 +332,103 @@ def evaluate_topomap(
         },
         "failures": failures,
     }
+
+
+def _match_entrances(
+    ents: list[Vertex],
+    gt: GroundTruth,
+    match: dict[int, int],
+    entrance_distance: float,
+    failures: list[str],
+) -> tuple[set[int], set[int]]:
+    """(entrance vertex ids, door ids) matched one to one, nearest first: an entrance of the
+    two rooms' region vertices within ``entrance_distance`` of the door's opening. Appends a
+    line per door not found and per spurious entrance to ``failures``."""
+    used: set[int] = set()
+    cand = []
+    for door in gt.entrances:
+        va, vb = match.get(door.regions[0]), match.get(door.regions[1])
+        for e in ents:
+            if va is None or vb is None or set(e.regions) != {va, vb}:
+                continue
+            d = _door_distance(door, np.asarray(e.bbox_center[:2]))
+            if d <= entrance_distance:
+                cand.append((d, door.id, e.id))
+    matched_doors: set[int] = set()
+    for _d, did, eid in sorted(cand):
+        if did in matched_doors or eid in used:
+            continue
+        matched_doors.add(did)
+        used.add(eid)
+    for door in gt.entrances:
+        if door.id not in matched_doors:
+            failures.append(
+                f"door {door.id} between regions {door.regions} at {door.center[:2]} not found"
+            )
+    for e in ents:
+        if e.id not in used:
+            failures.append(
+                f"spurious entrance vertex {e.id} at {np.round(e.bbox_center[:2], 2).tolist()} {e.regions}"
+            )
+    return used, matched_doors
+
+
+def _match_objects(
+    gt_objects: list[InstanceInfo],
+    objs: list[Vertex],
+    object_distance: float,
+    failures: list[str],
+) -> dict[int, int]:
+    """GT instance id -> object vertex id: a one-to-one assignment (Hungarian) of vertices of
+    the instance's class within ``object_distance`` of its box centre, least distance in all.
+    Appends a line per instance not found to ``failures``."""
+    obj_match: dict[int, int] = {}
+    if gt_objects and objs:
+        cost = np.full((len(gt_objects), len(objs)), 1e6)
+        for i, g in enumerate(gt_objects):
+            c = (np.asarray(g.bbox_min) + np.asarray(g.bbox_max)) / 2
+            for j, o in enumerate(objs):
+                if o.class_name == g.label:
+                    d = float(np.linalg.norm(np.asarray(o.bbox_center) - c))
+                    if d <= object_distance:
+                        cost[i, j] = d
+        rows, cols = linear_sum_assignment(cost)
+        obj_match = {
+            gt_objects[i].id: objs[j].id
+            for i, j in zip(rows, cols, strict=True)
+            if cost[i, j] < 1e6
+        }
+    for g in gt_objects:
+        if g.id not in obj_match:
+            failures.append(f"object {g.id} ({g.label}) not found")
+    return obj_match
+
+
+def _object_region_accuracy(
+    topomap: TopoMap,
+    gt: GroundTruth,
+    match: dict[int, int],
+    obj_match: dict[int, int],
+    failures: list[str],
+) -> float:
+    """Share of matched objects whose object-region edge goes to the region vertex matched to
+    the instance's room (its own, else the room holding its box centre)."""
+    correct = 0
+    for gid, vid in obj_match.items():
+        info = gt.instances[gid]
+        region_id = info.region_id
+        if region_id is None:
+            c = (np.asarray(info.bbox_min) + np.asarray(info.bbox_max)) / 2
+            region_id = int(gt.regions.region_of(c[None, :2])[0])
+        want = match.get(region_id)
+        got = topomap.region_of_object(vid)
+        if want is not None and got is not None and got.id == want:
+            correct += 1
+        else:
+            failures.append(
+                f"object {gid} ({info.label}) -> region vertex {got.id if got else None}, expected {want}"
+            )
+    return correct / len(obj_match) if obj_match else 0.0
 
 
 def _door_distance(door: Any, xy: np.ndarray) -> float:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -75,6 +75,26 @@ class _TextTable:
         return list(self.rows)
 
 
+@dataclass
+class _Samples:
+    """What the frames contributed so far: per-point chunks and the tables they index."""
+
+    sem: _TextTable = field(default_factory=_TextTable)
+    """Semantic texts (rows of the semantic table)."""
+    visual_rows: list[np.ndarray] = field(default_factory=list)
+    """One (k, D) block of image embeddings per frame: [view, crops...]."""
+    n_visual: int = 0
+    """Rows in ``visual_rows`` so far."""
+    chunks: dict[str, list[np.ndarray]] = field(
+        default_factory=lambda: {
+            k: [] for k in ("xyz", "vis", "vis_w", "sem", "sem_w", "reg", "rid", "iid", "frame")
+        }
+    )
+    """Per-frame (n,) arrays of the sampled points, by field."""
+    object_labels: dict[str, None] = field(default_factory=dict)
+    """The detected labels, in order of first sight."""
+
+
 def build_targets(
     scan: Scan,
     config: TargetConfig,
@@ -101,14 +121,6 @@ def build_targets(
     rng = np.random.default_rng(config.seed)
     region_labels = layout.labels if layout is not None else []
 
-    sem = _TextTable()
-    visual_rows: list[np.ndarray] = []  # one (k, D) block per frame: [view, crops...]
-    n_visual = 0
-    chunks: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("xyz", "vis", "vis_w", "sem", "sem_w", "reg", "rid", "iid", "frame")
-    }
-    object_labels: dict[str, None] = {}
-
     # region id -> index into region_labels (vectorised lookups below)
     max_id = max((r.id for r in layout), default=-1) if layout is not None else -1
     label_index_of_id = np.full(max_id + 2, -1, dtype=np.int64)  # last slot: id -1
@@ -116,73 +128,108 @@ def build_targets(
         for r in layout:
             label_index_of_id[r.id] = region_labels.index(r.label)
 
+    samples = _Samples()
     for done, fi in enumerate(frames):
-        frame = scan[fi]
-        pts, valid, pix = frame.points(1, *scan.depth_range)
-        idx = np.flatnonzero(valid & (rng.random(len(valid)) < config.pixel_probability))
-        p_rid = (
-            layout.region_of(pts[idx]) if layout is not None else np.full(len(idx), -1, np.int64)
-        )
-        if topo:
-            inside = p_rid >= 0
-            idx, p_rid = idx[inside], p_rid[inside]
-        p_li = label_index_of_id[p_rid]  # (n,) region label index, -1 outside
-        dets = [
-            d
-            for d in encoders.detector.detect(frame, scan.instance_table)
-            if d.score >= config.min_score and d.area >= config.min_mask_pixels
-        ]
-        # pixel -> detection (largest first, so smaller objects drawn later win on overlap)
-        det_map = np.full((frame.height, frame.width), -1, dtype=np.int32)
-        for k, d in enumerate(dets):
-            det_map[d.mask] = k
-        det_of = det_map[pix[idx, 1], pix[idx, 0]]
-        crops = [d.crop(frame.rgb, config.crop_padding) for d in dets]
-        emb = encoders.image.encode_images([frame.rgb, *crops])  # (1 + n_det, D)
-        visual_rows.append(emb)
-        vis = np.where(det_of >= 0, n_visual + 1 + det_of, n_visual).astype(np.int32)
-        n_visual += len(emb)
-
-        # semantic text per (detection, region) pair, built once per distinct pair
-        pairs, inverse = np.unique(np.stack([det_of, p_li], axis=1), axis=0, return_inverse=True)
-        pair_rows = np.empty(len(pairs), dtype=np.int32)
-        pair_w = np.empty(len(pairs), dtype=np.float32)
-        for j, (k, li) in enumerate(pairs.tolist()):
-            region = region_labels[li] if li >= 0 else ""
-            if k >= 0:
-                label = dets[k].label
-                object_labels[label] = None
-                text = config.prompt.format(label=label, region=region) if topo else label
-                pair_w[j] = dets[k].score
-            elif topo:
-                text = region
-                pair_w[j] = 1.0
-            else:
-                text = "background"  # CLIP-Field: background has no semantic text (weight 0)
-                pair_w[j] = 0.0
-            pair_rows[j] = sem.row(text)
-        inverse = inverse.ravel()
-
-        dist = np.linalg.norm(pts[idx] - frame.camera_center[None, :].astype(np.float32), axis=1)
-        chunks["xyz"].append(pts[idx])
-        chunks["vis"].append(vis)
-        chunks["vis_w"].append(np.exp(-config.distance_decay * dist).astype(np.float32))
-        chunks["sem"].append(pair_rows[inverse])
-        chunks["sem_w"].append(pair_w[inverse])
-        chunks["rid"].append(p_rid)
-        if topo:
-            chunks["reg"].append(p_li.astype(np.int32))
-        ids = np.array([d.instance_id or 0 for d in dets] + [0], dtype=np.int64)
-        chunks["iid"].append(ids[det_of])  # det_of = -1 picks the trailing 0
-        chunks["frame"].append(np.full(len(idx), fi, dtype=np.int32))
+        _sample_frame(scan, fi, config, encoders, rng, label_index_of_id, region_labels, samples)
         if progress is not None:
             progress((done + 1) / len(frames))
 
-    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in chunks.items()}
-    sem_texts = sem.texts()
+    targets = _assemble(samples, config, encoders, region_labels)
+    if config.voxel_size is not None:
+        targets = voxel_merge(targets, config.voxel_size)
+    log.info(
+        "targets: %d points from %d frames, %.1f MB",
+        len(targets),
+        len(frames),
+        targets.nbytes() / 1e6,
+    )
+    return targets
+
+
+def _sample_frame(
+    scan: Scan,
+    fi: int,
+    config: TargetConfig,
+    encoders: Encoders,
+    rng: np.random.Generator,
+    label_index_of_id: np.ndarray,
+    region_labels: list[str],
+    samples: _Samples,
+) -> None:
+    """Sample the pixels of frame ``fi`` and add their targets to ``samples``: the frame's
+    view and detection crops embedded, a semantic text per (detection, region) pair."""
+    topo = config.mode == "topofield"
+    layout = scan.regions
+    chunks = samples.chunks
+    frame = scan[fi]
+    pts, valid, pix = frame.points(1, *scan.depth_range)
+    idx = np.flatnonzero(valid & (rng.random(len(valid)) < config.pixel_probability))
+    p_rid = layout.region_of(pts[idx]) if layout is not None else np.full(len(idx), -1, np.int64)
+    if topo:
+        inside = p_rid >= 0
+        idx, p_rid = idx[inside], p_rid[inside]
+    p_li = label_index_of_id[p_rid]  # (n,) region label index, -1 outside
+    dets = [
+        d
+        for d in encoders.detector.detect(frame, scan.instance_table)
+        if d.score >= config.min_score and d.area >= config.min_mask_pixels
+    ]
+    # pixel -> detection (largest first, so smaller objects drawn later win on overlap)
+    det_map = np.full((frame.height, frame.width), -1, dtype=np.int32)
+    for k, d in enumerate(dets):
+        det_map[d.mask] = k
+    det_of = det_map[pix[idx, 1], pix[idx, 0]]
+    crops = [d.crop(frame.rgb, config.crop_padding) for d in dets]
+    emb = encoders.image.encode_images([frame.rgb, *crops])  # (1 + n_det, D)
+    samples.visual_rows.append(emb)
+    vis = np.where(det_of >= 0, samples.n_visual + 1 + det_of, samples.n_visual).astype(np.int32)
+    samples.n_visual += len(emb)
+
+    # semantic text per (detection, region) pair, built once per distinct pair
+    pairs, inverse = np.unique(np.stack([det_of, p_li], axis=1), axis=0, return_inverse=True)
+    pair_rows = np.empty(len(pairs), dtype=np.int32)
+    pair_w = np.empty(len(pairs), dtype=np.float32)
+    for j, (k, li) in enumerate(pairs.tolist()):
+        region = region_labels[li] if li >= 0 else ""
+        if k >= 0:
+            label = dets[k].label
+            samples.object_labels[label] = None
+            text = config.prompt.format(label=label, region=region) if topo else label
+            pair_w[j] = dets[k].score
+        elif topo:
+            text = region
+            pair_w[j] = 1.0
+        else:
+            text = "background"  # CLIP-Field: background has no semantic text (weight 0)
+            pair_w[j] = 0.0
+        pair_rows[j] = samples.sem.row(text)
+    inverse = inverse.ravel()
+
+    dist = np.linalg.norm(pts[idx] - frame.camera_center[None, :].astype(np.float32), axis=1)
+    chunks["xyz"].append(pts[idx])
+    chunks["vis"].append(vis)
+    chunks["vis_w"].append(np.exp(-config.distance_decay * dist).astype(np.float32))
+    chunks["sem"].append(pair_rows[inverse])
+    chunks["sem_w"].append(pair_w[inverse])
+    chunks["rid"].append(p_rid)
+    if topo:
+        chunks["reg"].append(p_li.astype(np.int32))
+    ids = np.array([d.instance_id or 0 for d in dets] + [0], dtype=np.int64)
+    chunks["iid"].append(ids[det_of])  # det_of = -1 picks the trailing 0
+    chunks["frame"].append(np.full(len(idx), fi, dtype=np.int32))
+
+
+def _assemble(
+    samples: _Samples, config: TargetConfig, encoders: Encoders, region_labels: list[str]
+) -> LOPTargets:
+    """The targets of all sampled points: the semantic and region tables encoded in one batch
+    each, the per-point arrays concatenated."""
+    topo = config.mode == "topofield"
+    cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in samples.chunks.items()}
+    sem_texts = samples.sem.texts()
     heads: dict[str, HeadTargets] = {
         Head.VISUAL.value: HeadTargets(
-            table=np.concatenate(visual_rows).astype(np.float32),
+            table=np.concatenate(samples.visual_rows).astype(np.float32),
             index=cat["vis"].astype(np.int32),
             weight=cat["vis_w"].astype(np.float32),
             label=cat["vis"].astype(np.int64),
@@ -203,25 +250,16 @@ def build_targets(
             label=cat["reg"].astype(np.int64),
             texts=list(region_labels),
         )
-    targets = LOPTargets(
+    return LOPTargets(
         xyz=cat["xyz"].astype(np.float32).reshape(-1, 3),
         heads=heads,
         region_id=cat["rid"].astype(np.int64),
         instance_id=cat["iid"].astype(np.int64),
         frame_index=cat["frame"].astype(np.int32),
         region_labels=list(region_labels),
-        object_labels=sorted(object_labels),
+        object_labels=sorted(samples.object_labels),
         mode=config.mode,
     )
-    if config.voxel_size is not None:
-        targets = voxel_merge(targets, config.voxel_size)
-    log.info(
-        "targets: %d points from %d frames, %.1f MB",
-        len(targets),
-        len(frames),
-        targets.nbytes() / 1e6,
-    )
-    return targets
 
 
 def voxel_merge(targets: LOPTargets, voxel_size: float) -> LOPTargets:

@@ -54,7 +54,7 @@ from topofield.topomap.region_boxes import (
     refine_region_boxes,
 )
 from topofield.topomap.regions import add_region_vertices, find_region_pieces
-from topofield.topomap.schema import MapMeta, TopoMap
+from topofield.topomap.schema import Edge, MapMeta, TopoMap
 from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
 from topofield.topomap.walls import wall_cells
 
@@ -73,7 +73,7 @@ class BuildState:
     """Floor height, metres."""
     height: float = 2.5
     """Floor-to-ceiling height used for region boxes, metres."""
-    rejected: list[tuple[object, EdgeDecision]] = field(default_factory=list)
+    rejected: list[tuple[Edge, EdgeDecision]] = field(default_factory=list)
     """Candidate edges the validator refused, with its decisions."""
 
 
@@ -155,15 +155,7 @@ def build_topomap(
     t0 = time.perf_counter()
     tracker, heights = track_objects(scan, used, detector, config)
     timings["objects"] = time.perf_counter() - t0
-    if config.floor_z is not None:
-        floor_z = float(config.floor_z)
-    else:
-        floor_z = float(np.percentile(heights, 1.0)) if len(heights) else 0.0
-    if config.region_height is not None:
-        height = float(config.region_height)
-    else:
-        height = float(np.percentile(heights, 99.5)) - floor_z if len(heights) else 2.5
-        height = max(height, 2.0)
+    floor_z, height = _floor_and_height(heights, config)
 
     topomap = TopoMap(
         MapMeta(
@@ -173,6 +165,77 @@ def build_topomap(
         )
     )
     t0 = time.perf_counter()
+    labels, occ_walls, label_walls = _add_regions(
+        topomap, occupancy, oracle, tracker, floor_z, height, config
+    )
+    timings["regions"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    counts = _add_entrances(topomap, scan, frames, labels, occupancy, occ_walls, floor_z, config)
+    timings["entrances"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    points = _add_object_vertices(topomap, tracker, config)
+    timings["object_vertices"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    state.rejected = _fit_boxes_and_edges(
+        topomap, labels, label_walls, oracle, validator, points, config
+    )
+    timings["edges"] = time.perf_counter() - t0
+
+    state.labels, state.tracker, state.floor_z, state.height = labels, tracker, floor_z, height
+    meta = topomap.meta
+    extra = {
+        "scan": scan.name,
+        "floor_z": floor_z,
+        "region_height": height,
+        "validator": validator.name,
+        **counts,
+        "build_seconds": {k: round(v, 4) for k, v in timings.items()},
+        "rejected_edges": [
+            {
+                "edge_type": e.edge_type,
+                "start_node": e.start_node,
+                "end_node": e.end_node,
+                "reason": d.reason,
+                "source": d.source,
+            }
+            for e, d in state.rejected
+        ],
+        "config": _jsonable(dataclasses.asdict(config)),
+    }
+    for k, v in extra.items():
+        setattr(meta, k, v)
+    return topomap
+
+
+def _floor_and_height(heights: np.ndarray, config: MapConfig) -> tuple[float, float]:
+    """(floor z, floor-to-ceiling height) in metres: the configured values, else the 1st and
+    99.5th percentiles of the frames' point heights (at least 2 m apart)."""
+    if config.floor_z is not None:
+        floor_z = float(config.floor_z)
+    else:
+        floor_z = float(np.percentile(heights, 1.0)) if len(heights) else 0.0
+    if config.region_height is not None:
+        height = float(config.region_height)
+    else:
+        height = float(np.percentile(heights, 99.5)) - floor_z if len(heights) else 2.5
+        height = max(height, 2.0)
+    return floor_z, height
+
+
+def _add_regions(
+    topomap: TopoMap,
+    occupancy: OccupancyGrid,
+    oracle: RegionOracle,
+    tracker: ObjectTracker,
+    floor_z: float,
+    height: float,
+    config: MapConfig,
+) -> tuple[FreeSpaceLabels, np.ndarray, np.ndarray]:
+    """Region vertices from the labelled free space, parted by walls; returns (the labels,
+    wall cells on the occupancy grid, wall cells on the label grid)."""
     labels = label_free_space(occupancy, oracle, floor_z, config)
     pieces = find_region_pieces(labels, config)
     # walls = occupied cells under no object standing on the floor (furniture does not part
@@ -196,9 +259,21 @@ def build_topomap(
         ],
     )
     add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
-    timings["regions"] = time.perf_counter() - t0
+    return labels, occ_walls, label_walls
 
-    t0 = time.perf_counter()
+
+def _add_entrances(
+    topomap: TopoMap,
+    scan: Scan,
+    frames: list[int],
+    labels: FreeSpaceLabels,
+    occupancy: OccupancyGrid,
+    occ_walls: np.ndarray,
+    floor_z: float,
+    config: MapConfig,
+) -> dict[str, int]:
+    """Entrance vertices where region vertices meet, where the camera's path crosses between
+    them, moved into the layout's doorways; returns the counts the map's meta records."""
     candidates = find_entrances(labels, config)
     refused, from_path = 0, 0
     if config.trajectory_entrances and len(frames) > 1:
@@ -215,9 +290,17 @@ def build_topomap(
             candidates, topomap, scan.regions, occupancy, occ_walls, config
         )
     add_entrance_vertices(topomap, candidates, floor_z, config)
-    timings["entrances"] = time.perf_counter() - t0
+    return {
+        "trajectory_entrances": from_path,
+        "doorway_entrances_moved": doorways,
+        "trajectory_crossings_refused": refused,
+    }
 
-    t0 = time.perf_counter()
+
+def _add_object_vertices(
+    topomap: TopoMap, tracker: ObjectTracker, config: MapConfig
+) -> dict[int, np.ndarray]:
+    """An object vertex per track seen often enough; returns vertex id -> the track's points."""
     points: dict[int, np.ndarray] = {}
     for track in tracker.tracks:
         if track.observations < config.min_observations:
@@ -225,9 +308,20 @@ def build_topomap(
         v = topomap.add_vertex(track_vertex(topomap, track))
         track.vertex_id = v.id
         points[v.id] = track.points
-    timings["object_vertices"] = time.perf_counter() - t0
+    return points
 
-    t0 = time.perf_counter()
+
+def _fit_boxes_and_edges(
+    topomap: TopoMap,
+    labels: FreeSpaceLabels,
+    label_walls: np.ndarray,
+    oracle: RegionOracle,
+    validator: EdgeValidator,
+    points: dict[int, np.ndarray],
+    config: MapConfig,
+) -> list[tuple[Edge, EdgeDecision]]:
+    """Region boxes trimmed and grown to the walls, then the validated edges and captions;
+    returns the candidate edges the validator refused."""
     objects = topomap.objects()
     # provisional members (best vote) trim the region boxes; then vote again and validate
     votes = object_region_votes(topomap, objects, oracle, config, points)
@@ -245,35 +339,7 @@ def build_topomap(
     )
     add_validated(topomap, region_edges(topomap), validator, config)
     refresh_captions(topomap, config)
-    timings["edges"] = time.perf_counter() - t0
-
-    state.labels, state.tracker, state.floor_z, state.height = labels, tracker, floor_z, height
-    state.rejected = [*rejected, *rejected2]
-    meta = topomap.meta
-    extra = {
-        "scan": scan.name,
-        "floor_z": floor_z,
-        "region_height": height,
-        "validator": validator.name,
-        "trajectory_entrances": from_path,
-        "doorway_entrances_moved": doorways,
-        "trajectory_crossings_refused": refused,
-        "build_seconds": {k: round(v, 4) for k, v in timings.items()},
-        "rejected_edges": [
-            {
-                "edge_type": e.edge_type,
-                "start_node": e.start_node,
-                "end_node": e.end_node,
-                "reason": d.reason,
-                "source": d.source,
-            }
-            for e, d in state.rejected
-        ],
-        "config": _jsonable(dataclasses.asdict(config)),
-    }
-    for k, v in extra.items():
-        setattr(meta, k, v)
-    return topomap
+    return [*rejected, *rejected2]
 
 
 def _jsonable(d: dict) -> dict:

@@ -11,12 +11,16 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from topofield.scan.occupancy import FREE, OCCUPIED, OccupancyGrid
 from topofield.topomap.plan import PlanResult
-from topofield.topomap.schema import TopoMap
+from topofield.topomap.schema import TopoMap, Vertex
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 __all__ = ["region_colors", "render_topomap", "render_topomap_png"]
 
@@ -49,10 +53,10 @@ def render_topomap_png(
     dpi: int = 110,
     object_labels: bool = True,
 ) -> bytes:
-    """The picture as PNG bytes."""
+    """The picture as PNG bytes: occupancy, edges, regions, entrances, objects, the plan, in
+    that order from the bottom."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
 
     regions = topomap.regions()
     labels = list(dict.fromkeys([*topomap.meta.region_labels, *(r.class_name for r in regions)]))
@@ -62,29 +66,63 @@ def render_topomap_png(
     ax = fig.add_subplot(1, 1, 1)
     ax.set_aspect("equal")
     if occupancy is not None:
-        img = np.full(occupancy.shape, 0.85)
-        img[occupancy.cells == FREE] = 1.0
-        img[occupancy.cells == OCCUPIED] = 0.35
-        h, w = occupancy.shape
-        x0, y0 = occupancy.origin
-        ax.imshow(
-            img,
-            cmap="gray",
-            vmin=0,
-            vmax=1,
-            origin="lower",
-            extent=(x0, x0 + w * occupancy.resolution, y0, y0 + h * occupancy.resolution),
-            interpolation="nearest",
-            zorder=0,
-        )
+        _draw_occupancy(ax, occupancy)
     on_route = {s.id for s in plan.route} if plan is not None else set()
+    centers = {v.id: np.asarray(v.bbox_center[:2]) for v in topomap.iter_vertices()}
+    _draw_edges(ax, topomap, centers, plan)
+    _draw_regions(ax, regions, centers, colors, on_route)
+    _draw_entrances(ax, topomap, centers, on_route)
+    _draw_objects(ax, topomap, centers, colors, on_route, object_labels)
+    if plan is not None and plan.waypoints:
+        _draw_plan(ax, plan, colors)
+    c = topomap.counts()
+    ax.set_title(
+        title
+        or f"{c['vertices']} vertices ({c['region']} regions, {c['object']} objects, {c['entrance']} entrances), "
+        f"{c['edges']} edges",
+        fontsize=9,
+    )
+    ax.set_xlabel("x (east), m")
+    ax.set_ylabel("y (north), m")
+    if regions:
+        lo = np.min([r.bbox_min[:2] for r in regions], axis=0) - 0.5
+        hi = np.max([r.bbox_max[:2] for r in regions], axis=0) + 0.5
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+def _draw_occupancy(ax: Axes, occupancy: OccupancyGrid) -> None:
+    """Free cells white, occupied dark grey, unknown light grey."""
+    img = np.full(occupancy.shape, 0.85)
+    img[occupancy.cells == FREE] = 1.0
+    img[occupancy.cells == OCCUPIED] = 0.35
+    h, w = occupancy.shape
+    x0, y0 = occupancy.origin
+    ax.imshow(
+        img,
+        cmap="gray",
+        vmin=0,
+        vmax=1,
+        origin="lower",
+        extent=(x0, x0 + w * occupancy.resolution, y0, y0 + h * occupancy.resolution),
+        interpolation="nearest",
+        zorder=0,
+    )
+
+
+def _draw_edges(
+    ax: Axes, topomap: TopoMap, centers: dict[int, np.ndarray], plan: PlanResult | None
+) -> None:
+    """Edges as lines between box centres, styled by type; the route's in green."""
     route_pairs = (
         {frozenset((a.id, b.id)) for a, b in zip(plan.route[:-1], plan.route[1:], strict=True)}
         if plan is not None
         else set()
     )
-    centers = {v.id: np.asarray(v.bbox_center[:2]) for v in topomap.iter_vertices()}
-    # edges
     styles = {
         "object_region": dict(color="#999999", lw=0.5, ls="-", alpha=0.6),
         "object_object": dict(color="#555555", lw=0.6, ls=":", alpha=0.8),
@@ -97,7 +135,18 @@ def render_topomap_png(
         if frozenset((e.start_node, e.end_node)) in route_pairs:
             st.update(color="#00a000", lw=3.0, alpha=0.9, ls="-")
         ax.plot([a[0], b[0]], [a[1], b[1]], zorder=2, **st)
-    # regions
+
+
+def _draw_regions(
+    ax: Axes,
+    regions: list[Vertex],
+    centers: dict[int, np.ndarray],
+    colors: dict[str, str],
+    on_route: set[int],
+) -> None:
+    """Region boxes filled in their label's colour, a dot at the centre, the label above."""
+    from matplotlib.patches import Rectangle
+
     for r in regions:
         lo, hi = r.bbox_min, r.bbox_max
         c = colors.get(r.class_name, "#888888")
@@ -133,7 +182,12 @@ def render_topomap_png(
             color=c,
             zorder=6,
         )
-    # entrances
+
+
+def _draw_entrances(
+    ax: Axes, topomap: TopoMap, centers: dict[int, np.ndarray], on_route: set[int]
+) -> None:
+    """Entrances as gold diamonds."""
     for e in topomap.entrances():
         ax.plot(
             *centers[e.id],
@@ -144,7 +198,19 @@ def render_topomap_png(
             mew=2 if e.id in on_route else 1,
             zorder=5,
         )
-    # objects
+
+
+def _draw_objects(
+    ax: Axes,
+    topomap: TopoMap,
+    centers: dict[int, np.ndarray],
+    colors: dict[str, str],
+    on_route: set[int],
+    object_labels: bool,
+) -> None:
+    """Object boxes outlined in their region's colour, with their class names."""
+    from matplotlib.patches import Rectangle
+
     for o in topomap.objects():
         lo, hi = o.bbox_min, o.bbox_max
         region = topomap.region_of_object(o.id)
@@ -171,43 +237,27 @@ def render_topomap_png(
                 color="#222222",
                 zorder=6,
             )
-    # plan
-    if plan is not None and plan.waypoints:
-        xy = np.array([[w.x, w.y] for w in plan.waypoints])
-        ax.plot(xy[:, 0], xy[:, 1], color="#00a000", lw=1.2, alpha=0.7, zorder=7)
-        wc = [colors.get(w.region, "#000000") if w.region else "#000000" for w in plan.waypoints]
-        ax.scatter(xy[:, 0], xy[:, 1], c=wc, s=16, edgecolors="k", linewidths=0.4, zorder=8)
-        ax.plot(*xy[0], marker="*", ms=14, color="#00a000", mec="k", zorder=9)
-        ax.plot(*xy[-1], marker="X", ms=11, color="#00a000", mec="k", zorder=9)
-        visited = " -> ".join(f"{s.class_name}#{s.id}" for s in plan.route)
-        ax.text(
-            0.01,
-            0.01,
-            f"route: {visited}\nlength {plan.length:.2f} m, {len(plan.waypoints)} waypoints",
-            transform=ax.transAxes,
-            fontsize=7,
-            va="bottom",
-            bbox=dict(facecolor="white", alpha=0.8, lw=0),
-            zorder=10,
-        )
-    c = topomap.counts()
-    ax.set_title(
-        title
-        or f"{c['vertices']} vertices ({c['region']} regions, {c['object']} objects, {c['entrance']} entrances), "
-        f"{c['edges']} edges",
-        fontsize=9,
+
+
+def _draw_plan(ax: Axes, plan: PlanResult, colors: dict[str, str]) -> None:
+    """The waypoints coloured by region, start (star) and goal (cross), the route as text."""
+    xy = np.array([[w.x, w.y] for w in plan.waypoints])
+    ax.plot(xy[:, 0], xy[:, 1], color="#00a000", lw=1.2, alpha=0.7, zorder=7)
+    wc = [colors.get(w.region, "#000000") if w.region else "#000000" for w in plan.waypoints]
+    ax.scatter(xy[:, 0], xy[:, 1], c=wc, s=16, edgecolors="k", linewidths=0.4, zorder=8)
+    ax.plot(*xy[0], marker="*", ms=14, color="#00a000", mec="k", zorder=9)
+    ax.plot(*xy[-1], marker="X", ms=11, color="#00a000", mec="k", zorder=9)
+    visited = " -> ".join(f"{s.class_name}#{s.id}" for s in plan.route)
+    ax.text(
+        0.01,
+        0.01,
+        f"route: {visited}\nlength {plan.length:.2f} m, {len(plan.waypoints)} waypoints",
+        transform=ax.transAxes,
+        fontsize=7,
+        va="bottom",
+        bbox=dict(facecolor="white", alpha=0.8, lw=0),
+        zorder=10,
     )
-    ax.set_xlabel("x (east), m")
-    ax.set_ylabel("y (north), m")
-    if regions:
-        lo = np.min([r.bbox_min[:2] for r in regions], axis=0) - 0.5
-        hi = np.max([r.bbox_max[:2] for r in regions], axis=0) + 0.5
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
 
 
 def render_topomap(
