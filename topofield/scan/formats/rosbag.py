@@ -779,7 +779,12 @@ def import_rosbag(
     regions: RegionLayout | None = None,
 ) -> BagImportReport:
     """Read the bag at ``path`` and write it as a native scan at ``out`` (atomically: on an
-    error nothing is left there). Raises :class:`ScanFormatError` for what the bag lacks."""
+    error nothing is left there). Raises :class:`ScanFormatError` for what the bag lacks.
+
+    Steps: the topics (:func:`_pick_topics`); pass 1 over transforms, camera info and image
+    stamps (:func:`_scan_stamps`); the camera's TF path (:func:`_camera_route`); colour/depth
+    pairs with a pose (:func:`_posed_pairs`), thinned; pass 2 decodes the kept images and
+    writes the frames in order."""
     import time
 
     from topofield.scan.formats.native import NativeScanWriter
@@ -788,122 +793,23 @@ def import_rosbag(
     cfg = config or BagImportConfig()
     path = Path(path)
     where = str(path)
-    topics = bag_topics(path)
-    images = ("image", "compressed_image")
-    depth_t = _pick(topics, cfg.depth_topic, images, "depth", "--depth-topic", path, _is_depth_name)
-    color_t = _pick(
-        topics, cfg.color_topic, images, "colour", "--color-topic", path,
-        lambda t: not _is_depth_name(t),
-    )  # fmt: skip
-    if color_t.topic == depth_t.topic:
-        raise ScanFormatError(f"colour and depth topic are the same ({color_t.topic})", path)
-    info_t = _pick(topics, cfg.info_topic, ("camera_info",), "camera info", "--info-topic", path)
-    if cfg.pose_topic is not None:
-        _pick(topics, cfg.pose_topic, ("pose",), "pose", "--pose-topic", path)
+    color_t, depth_t, info_t = _pick_topics(bag_topics(path), cfg, path)
 
     reader = _reader(path)
     try:
-        is2 = bool(reader.is2)
 
         def of(topic: str) -> list[Any]:
             return [c for c in reader.connections if c.topic == topic]
 
-        tf_conns = [
-            c
-            for c in reader.connections
-            if c.msgtype == TF and c.topic in ("/tf", "/tf_static", "tf", "tf_static")
-        ]
-        pose_conns = of(cfg.pose_topic) if cfg.pose_topic else []
         color_ids = {c.id for c in of(color_t.topic)}
-        depth_ids = {c.id for c in of(depth_t.topic)}
-        info_ids = {c.id for c in of(info_t.topic)}
-
-        # pass 1: transforms, the camera, the image stamps
-        tree = TransformTree(cfg.tf_tolerance, cfg.max_tf_gap)
-        colors: list[_Stamped] = []
-        depths: list[_Stamped] = []
-        info_msg = None
-        first = [*tf_conns, *pose_conns, *of(info_t.topic), *of(color_t.topic), *of(depth_t.topic)]
-        with _bag_data(path):  # a broken record or message: one clear error
-            for conn, _logtime, raw in _messages(reader, first, path):
-                cid = conn.id
-                if cid in color_ids:
-                    colors.append(_Stamped(_raw_stamp(raw, is2), len(colors), ""))
-                elif cid in depth_ids:
-                    frame_id = _raw_frame_id(raw, is2) if not depths else depths[0].frame_id
-                    depths.append(_Stamped(_raw_stamp(raw, is2), len(depths), frame_id))
-                elif cid in info_ids:
-                    if info_msg is None:
-                        info_msg = reader.deserialize(raw, conn.msgtype)
-                elif conn.msgtype == TF:
-                    static = conn.topic.lstrip("/") == "tf_static"
-                    for tr in reader.deserialize(raw, conn.msgtype).transforms:
-                        tt, rr = tr.transform.translation, tr.transform.rotation
-                        tree.add(
-                            tr.header.frame_id, tr.child_frame_id, _stamp(tr.header),
-                            np.array([tt.x, tt.y, tt.z]), np.array([rr.x, rr.y, rr.z, rr.w]), static,
-                        )  # fmt: skip
-                else:  # the pose topic
-                    msg = reader.deserialize(raw, conn.msgtype)
-                    if conn.msgtype == ODOMETRY:
-                        pose, child = msg.pose.pose, msg.child_frame_id
-                    else:
-                        pose, child = msg.pose, cfg.pose_child_frame
-                    pp, oo = pose.position, pose.orientation
-                    tree.add(
-                        msg.header.frame_id, child, _stamp(msg.header),
-                        np.array([pp.x, pp.y, pp.z]), np.array([oo.x, oo.y, oo.z, oo.w]), False,
-                    )  # fmt: skip
-        if not colors:
-            raise ScanFormatError(f"colour topic {color_t.topic} has no messages", path)
-        if not depths:
-            raise ScanFormatError(f"depth topic {depth_t.topic} has no messages", path)
-        if info_msg is None:
-            raise ScanFormatError(f"camera info topic {info_t.topic} has no messages", path)
-        camera_frame = _frame(cfg.camera_frame or depths[0].frame_id)
-        if not camera_frame:
-            raise ScanFormatError(
-                f"the depth images on {depth_t.topic} name no frame_id; pass camera_frame", path
-            )
-        fixed = _frame(cfg.fixed_frame)
-        route = tree.path(fixed, camera_frame)
-        if route is None:
-            known = ", ".join(tree.frames) or "none (no /tf or /tf_static messages)"
-            raise ScanFormatError(
-                f"no TF path from the fixed frame {fixed!r} to the camera frame "
-                f"{camera_frame!r}; frames in the bag's TF tree: {known}",
-                path,
-            )
-        axes = cfg.camera_axes
-        if axes == "auto":
-            axes = "optical" if "optical" in camera_frame.lower() else "body"
-        to_optical = np.eye(4) if axes == "optical" else BODY_TO_OPTICAL
-
-        pairs = _pair(colors, depths, int(cfg.pair_tolerance * 1e9))
-        if not pairs:
-            gaps = [
-                min(abs(c.stamp - d.stamp) for d in depths[:: max(1, len(depths) // 200)])
-                for c in colors[:: max(1, len(colors) // 50)]
-            ]
-            raise ScanFormatError(
-                f"no colour image on {color_t.topic} has a depth image on {depth_t.topic} "
-                f"within {cfg.pair_tolerance * 1e3:.0f} ms (nearest gap "
-                f"{min(gaps) / 1e6:.1f} ms); raise pair_tolerance if the cameras are synced "
-                "that loosely",
-                path,
-            )
-        posed: list[tuple[_Stamped, _Stamped, np.ndarray]] = []
-        for c, d in pairs:
-            m = tree.lookup(fixed, camera_frame, d.stamp, route)
-            if m is not None:
-                posed.append((c, d, m @ to_optical))
-        if not posed:
-            raise ScanFormatError(
-                f"no pose for any of the {len(pairs)} colour/depth pairs: the TF path "
-                f"{' -> '.join(route)} has no transforms near the image stamps "
-                f"({pairs[0][1].stamp / 1e9:.3f}..{pairs[-1][1].stamp / 1e9:.3f} s)",
-                path,
-            )
+        stamps = _scan_stamps(reader, cfg, color_t, depth_t, info_t, path)
+        colors, depths, info_msg = stamps.colors, stamps.depths, stamps.info
+        camera_frame, fixed, route, to_optical = _camera_route(
+            stamps.tree, cfg, depths[0].frame_id, depth_t.topic, path
+        )
+        pairs, posed = _posed_pairs(
+            stamps, cfg, color_t.topic, depth_t.topic, fixed, camera_frame, route, to_optical, path
+        )
         keep = _thin([p[2] for p in posed], [p[1].stamp for p in posed], cfg)
         kept = [posed[i] for i in keep]
         want_color = {c.index: k for k, (c, _d, _m) in enumerate(kept)}
@@ -992,6 +898,172 @@ def import_rosbag(
         bytes_read=nbytes,
         seconds=time.perf_counter() - t_start,
     )
+
+
+def _pick_topics(
+    topics: list[TopicSummary], cfg: BagImportConfig, path: Path
+) -> tuple[TopicSummary, TopicSummary, TopicSummary]:
+    """(colour, depth, camera info) topics: the configured ones, else the one of each kind."""
+    images = ("image", "compressed_image")
+    depth_t = _pick(topics, cfg.depth_topic, images, "depth", "--depth-topic", path, _is_depth_name)
+    color_t = _pick(
+        topics, cfg.color_topic, images, "colour", "--color-topic", path,
+        lambda t: not _is_depth_name(t),
+    )  # fmt: skip
+    if color_t.topic == depth_t.topic:
+        raise ScanFormatError(f"colour and depth topic are the same ({color_t.topic})", path)
+    info_t = _pick(topics, cfg.info_topic, ("camera_info",), "camera info", "--info-topic", path)
+    if cfg.pose_topic is not None:
+        _pick(topics, cfg.pose_topic, ("pose",), "pose", "--pose-topic", path)
+    return color_t, depth_t, info_t
+
+
+@dataclass
+class _BagStamps:
+    """What pass 1 over a bag learns: its transforms, the image stamps, the camera info."""
+
+    tree: TransformTree
+    colors: list[_Stamped]
+    depths: list[_Stamped]
+    info: Any
+    """The first camera info message (deserialised)."""
+
+
+def _scan_stamps(
+    reader: Any,
+    cfg: BagImportConfig,
+    color_t: TopicSummary,
+    depth_t: TopicSummary,
+    info_t: TopicSummary,
+    path: Path,
+) -> _BagStamps:
+    """Pass 1: transforms (``/tf``, ``/tf_static``, the pose topic), the first camera info,
+    the stamps of the colour and depth images (and the depth images' frame_id)."""
+    is2 = bool(reader.is2)
+
+    def of(topic: str) -> list[Any]:
+        return [c for c in reader.connections if c.topic == topic]
+
+    tf_conns = [
+        c
+        for c in reader.connections
+        if c.msgtype == TF and c.topic in ("/tf", "/tf_static", "tf", "tf_static")
+    ]
+    pose_conns = of(cfg.pose_topic) if cfg.pose_topic else []
+    color_ids = {c.id for c in of(color_t.topic)}
+    depth_ids = {c.id for c in of(depth_t.topic)}
+    info_ids = {c.id for c in of(info_t.topic)}
+
+    tree = TransformTree(cfg.tf_tolerance, cfg.max_tf_gap)
+    colors: list[_Stamped] = []
+    depths: list[_Stamped] = []
+    info_msg = None
+    first = [*tf_conns, *pose_conns, *of(info_t.topic), *of(color_t.topic), *of(depth_t.topic)]
+    with _bag_data(path):  # a broken record or message: one clear error
+        for conn, _logtime, raw in _messages(reader, first, path):
+            cid = conn.id
+            if cid in color_ids:
+                colors.append(_Stamped(_raw_stamp(raw, is2), len(colors), ""))
+            elif cid in depth_ids:
+                frame_id = _raw_frame_id(raw, is2) if not depths else depths[0].frame_id
+                depths.append(_Stamped(_raw_stamp(raw, is2), len(depths), frame_id))
+            elif cid in info_ids:
+                if info_msg is None:
+                    info_msg = reader.deserialize(raw, conn.msgtype)
+            elif conn.msgtype == TF:
+                static = conn.topic.lstrip("/") == "tf_static"
+                for tr in reader.deserialize(raw, conn.msgtype).transforms:
+                    tt, rr = tr.transform.translation, tr.transform.rotation
+                    tree.add(
+                        tr.header.frame_id, tr.child_frame_id, _stamp(tr.header),
+                        np.array([tt.x, tt.y, tt.z]), np.array([rr.x, rr.y, rr.z, rr.w]), static,
+                    )  # fmt: skip
+            else:  # the pose topic
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.msgtype == ODOMETRY:
+                    pose, child = msg.pose.pose, msg.child_frame_id
+                else:
+                    pose, child = msg.pose, cfg.pose_child_frame
+                pp, oo = pose.position, pose.orientation
+                tree.add(
+                    msg.header.frame_id, child, _stamp(msg.header),
+                    np.array([pp.x, pp.y, pp.z]), np.array([oo.x, oo.y, oo.z, oo.w]), False,
+                )  # fmt: skip
+    if not colors:
+        raise ScanFormatError(f"colour topic {color_t.topic} has no messages", path)
+    if not depths:
+        raise ScanFormatError(f"depth topic {depth_t.topic} has no messages", path)
+    if info_msg is None:
+        raise ScanFormatError(f"camera info topic {info_t.topic} has no messages", path)
+    return _BagStamps(tree, colors, depths, info_msg)
+
+
+def _camera_route(
+    tree: TransformTree, cfg: BagImportConfig, depth_frame: str, depth_topic: str, path: Path
+) -> tuple[str, str, list[str], np.ndarray]:
+    """(camera frame, fixed frame, the TF path between them, (4, 4) camera axes -> optical
+    axes): the camera frame is the configured one, else the depth images' frame_id."""
+    camera_frame = _frame(cfg.camera_frame or depth_frame)
+    if not camera_frame:
+        raise ScanFormatError(
+            f"the depth images on {depth_topic} name no frame_id; pass camera_frame", path
+        )
+    fixed = _frame(cfg.fixed_frame)
+    route = tree.path(fixed, camera_frame)
+    if route is None:
+        known = ", ".join(tree.frames) or "none (no /tf or /tf_static messages)"
+        raise ScanFormatError(
+            f"no TF path from the fixed frame {fixed!r} to the camera frame "
+            f"{camera_frame!r}; frames in the bag's TF tree: {known}",
+            path,
+        )
+    axes = cfg.camera_axes
+    if axes == "auto":
+        axes = "optical" if "optical" in camera_frame.lower() else "body"
+    to_optical = np.eye(4) if axes == "optical" else BODY_TO_OPTICAL
+    return camera_frame, fixed, route, to_optical
+
+
+def _posed_pairs(
+    stamps: _BagStamps,
+    cfg: BagImportConfig,
+    color_topic: str,
+    depth_topic: str,
+    fixed: str,
+    camera_frame: str,
+    route: list[str],
+    to_optical: np.ndarray,
+    path: Path,
+) -> tuple[list[tuple[_Stamped, _Stamped]], list[tuple[_Stamped, _Stamped, np.ndarray]]]:
+    """(colour/depth pairs within ``cfg.pair_tolerance``, those with a camera pose: (colour,
+    depth, (4, 4) optical camera-to-fixed at the depth's stamp))."""
+    colors, depths = stamps.colors, stamps.depths
+    pairs = _pair(colors, depths, int(cfg.pair_tolerance * 1e9))
+    if not pairs:
+        gaps = [
+            min(abs(c.stamp - d.stamp) for d in depths[:: max(1, len(depths) // 200)])
+            for c in colors[:: max(1, len(colors) // 50)]
+        ]
+        raise ScanFormatError(
+            f"no colour image on {color_topic} has a depth image on {depth_topic} "
+            f"within {cfg.pair_tolerance * 1e3:.0f} ms (nearest gap "
+            f"{min(gaps) / 1e6:.1f} ms); raise pair_tolerance if the cameras are synced "
+            "that loosely",
+            path,
+        )
+    posed: list[tuple[_Stamped, _Stamped, np.ndarray]] = []
+    for c, d in pairs:
+        m = stamps.tree.lookup(fixed, camera_frame, d.stamp, route)
+        if m is not None:
+            posed.append((c, d, m @ to_optical))
+    if not posed:
+        raise ScanFormatError(
+            f"no pose for any of the {len(pairs)} colour/depth pairs: the TF path "
+            f"{' -> '.join(route)} has no transforms near the image stamps "
+            f"({pairs[0][1].stamp / 1e9:.3f}..{pairs[-1][1].stamp / 1e9:.3f} s)",
+            path,
+        )
+    return pairs, posed
 
 
 def read_rosbag(path: str | Path, regions: RegionLayout | None = None, **options: Any) -> Scan:

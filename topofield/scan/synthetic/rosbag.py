@@ -20,6 +20,7 @@ from typing import Any, Literal
 import numpy as np
 from PIL import Image
 
+from topofield.scan.camera import Intrinsics
 from topofield.scan.formats.rosbag import (
     BODY_TO_OPTICAL,
     _inverse,
@@ -236,89 +237,105 @@ def write_scan_bag(
                 m = odom_inv @ traj.at(t) @ _inverse(base_to_optical)
                 bag.tf("/tf", t, [bag.transform(t, "odom", "base_link", m)])
             elif kind == "color":
-                f = scan[idx[k]]
-                rgb = f.rgb
-                if color_scale > 1:
-                    rgb = np.repeat(np.repeat(rgb, color_scale, axis=0), color_scale, axis=1)
-                stamp = int(c_st[k])
-                if color in ("jpeg", "png"):
-                    data = _encode(
-                        Image.fromarray(rgb),
-                        color.upper(),
-                        **({"quality": 95} if color == "jpeg" else {}),
-                    )
-                    bag.write(
-                        COMPRESSED_TOPIC,
-                        "sensor_msgs/msg/CompressedImage",
-                        t,
-                        _compressed(bag, stamp, OPTICAL_FRAME, data, color),
-                    )
-                else:
-                    arr = rgb[:, :, ::-1] if color == "bgr8" else rgb
-                    bag.write(
-                        COLOR_TOPIC,
-                        "sensor_msgs/msg/Image",
-                        t,
-                        _image(bag, stamp, OPTICAL_FRAME, arr, color),
-                    )
-                kk = k0.scaled(k0.width * color_scale, k0.height * color_scale)
-                kmat = [kk.fx, 0.0, kk.cx, 0.0, kk.fy, kk.cy, 0.0, 0.0, 1.0]
-                info_kw = {
-                    ("D" if bag.ros1 else "d"): np.zeros(5),
-                    ("K" if bag.ros1 else "k"): np.array(kmat),
-                    ("R" if bag.ros1 else "r"): np.eye(3).ravel(),
-                    ("P" if bag.ros1 else "p"): np.array(
-                        [kk.fx, 0.0, kk.cx, 0.0, 0.0, kk.fy, kk.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
-                    ),
-                }
-                roi = bag.T("sensor_msgs/msg/RegionOfInterest")(
-                    x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
-                )
-                info = bag.T("sensor_msgs/msg/CameraInfo")(
-                    header=bag.header(stamp, OPTICAL_FRAME), height=kk.height, width=kk.width,
-                    distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **info_kw,
-                )  # fmt: skip
-                bag.write(INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t, info)
+                _write_color(bag, scan[idx[k]].rgb, int(c_st[k]), t, color, color_scale, k0)
             else:
                 f = scan[idx[k]]
                 d = f.depth if kind == "depth" else np.where(f.depth > 0, f.depth + 0.5, 0.0)
-                stamp = int(d_st[k] if kind == "depth" else mid_st[k])
-                if depth == "32FC1":
-                    arr = np.where(d > 0, d, np.nan).astype(np.float32)
-                    bag.write(
-                        DEPTH_TOPIC,
-                        "sensor_msgs/msg/Image",
-                        t,
-                        _image(bag, stamp, OPTICAL_FRAME, arr, "32FC1"),
-                    )
-                elif depth == "mono8":  # a depth visualisation, not depth: readers refuse it
-                    arr = np.clip(d * 25.0, 0, 255).astype(np.uint8)
-                    bag.write(
-                        DEPTH_TOPIC,
-                        "sensor_msgs/msg/Image",
-                        t,
-                        _image(bag, stamp, OPTICAL_FRAME, arr, "mono8"),
-                    )
-                elif depth == "16UC1":
-                    arr = np.rint(d * 1000.0).astype(np.uint16)
-                    bag.write(
-                        DEPTH_TOPIC,
-                        "sensor_msgs/msg/Image",
-                        t,
-                        _image(bag, stamp, OPTICAL_FRAME, arr, "16UC1"),
-                    )
-                else:
-                    mm = np.rint(d * 1000.0).astype(np.uint16)
-                    png = _encode(Image.fromarray(mm), "PNG")
-                    data = struct.pack("<iff", 0, 0.0, 0.0) + png
-                    bag.write(
-                        COMPRESSED_DEPTH_TOPIC,
-                        "sensor_msgs/msg/CompressedImage",
-                        t,
-                        _compressed(bag, stamp, OPTICAL_FRAME, data, "16UC1; compressedDepth png"),
-                    )
+                _write_depth(bag, d, int(d_st[k] if kind == "depth" else mid_st[k]), t, depth)
     except BaseException:
         bag.writer.close()
         raise
     bag.close()
     return out
+
+
+def _write_color(
+    bag: _Bag,
+    rgb: np.ndarray,
+    stamp: int,
+    t: int,
+    color: str,
+    color_scale: int,
+    k0: Intrinsics,
+) -> None:
+    """One colour image (raw or compressed, ``color_scale`` times the depth's size) and its
+    camera info, stamped ``stamp`` and logged at ``t`` (ns)."""
+    if color_scale > 1:
+        rgb = np.repeat(np.repeat(rgb, color_scale, axis=0), color_scale, axis=1)
+    if color in ("jpeg", "png"):
+        data = _encode(
+            Image.fromarray(rgb),
+            color.upper(),
+            **({"quality": 95} if color == "jpeg" else {}),
+        )
+        bag.write(
+            COMPRESSED_TOPIC,
+            "sensor_msgs/msg/CompressedImage",
+            t,
+            _compressed(bag, stamp, OPTICAL_FRAME, data, color),
+        )
+    else:
+        arr = rgb[:, :, ::-1] if color == "bgr8" else rgb
+        bag.write(
+            COLOR_TOPIC,
+            "sensor_msgs/msg/Image",
+            t,
+            _image(bag, stamp, OPTICAL_FRAME, arr, color),
+        )
+    kk = k0.scaled(k0.width * color_scale, k0.height * color_scale)
+    kmat = [kk.fx, 0.0, kk.cx, 0.0, kk.fy, kk.cy, 0.0, 0.0, 1.0]
+    info_kw = {
+        ("D" if bag.ros1 else "d"): np.zeros(5),
+        ("K" if bag.ros1 else "k"): np.array(kmat),
+        ("R" if bag.ros1 else "r"): np.eye(3).ravel(),
+        ("P" if bag.ros1 else "p"): np.array(
+            [kk.fx, 0.0, kk.cx, 0.0, 0.0, kk.fy, kk.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        ),
+    }
+    roi = bag.T("sensor_msgs/msg/RegionOfInterest")(
+        x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+    )
+    info = bag.T("sensor_msgs/msg/CameraInfo")(
+        header=bag.header(stamp, OPTICAL_FRAME), height=kk.height, width=kk.width,
+        distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi, **info_kw,
+    )  # fmt: skip
+    bag.write(INFO_TOPIC, "sensor_msgs/msg/CameraInfo", t, info)
+
+
+def _write_depth(bag: _Bag, d: np.ndarray, stamp: int, t: int, depth: str) -> None:
+    """One depth image (metres ``d``, 0 = none) in the ``depth`` encoding, stamped ``stamp``
+    and logged at ``t`` (ns)."""
+    if depth == "32FC1":
+        arr = np.where(d > 0, d, np.nan).astype(np.float32)
+        bag.write(
+            DEPTH_TOPIC,
+            "sensor_msgs/msg/Image",
+            t,
+            _image(bag, stamp, OPTICAL_FRAME, arr, "32FC1"),
+        )
+    elif depth == "mono8":  # a depth visualisation, not depth: readers refuse it
+        arr = np.clip(d * 25.0, 0, 255).astype(np.uint8)
+        bag.write(
+            DEPTH_TOPIC,
+            "sensor_msgs/msg/Image",
+            t,
+            _image(bag, stamp, OPTICAL_FRAME, arr, "mono8"),
+        )
+    elif depth == "16UC1":
+        arr = np.rint(d * 1000.0).astype(np.uint16)
+        bag.write(
+            DEPTH_TOPIC,
+            "sensor_msgs/msg/Image",
+            t,
+            _image(bag, stamp, OPTICAL_FRAME, arr, "16UC1"),
+        )
+    else:
+        mm = np.rint(d * 1000.0).astype(np.uint16)
+        png = _encode(Image.fromarray(mm), "PNG")
+        data = struct.pack("<iff", 0, 0.0, 0.0) + png
+        bag.write(
+            COMPRESSED_DEPTH_TOPIC,
+            "sensor_msgs/msg/CompressedImage",
+            t,
+            _compressed(bag, stamp, OPTICAL_FRAME, data, "16UC1; compressedDepth png"),
+        )
