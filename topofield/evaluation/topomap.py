@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage
+from scipy.cluster.hierarchy import DisjointSet
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -493,19 +494,13 @@ def _one_vertex_per_room(topomap: TopoMap, layout: RegionLayout, failures: list[
 
 def _door_components(gt: GroundTruth) -> dict[int, int]:
     """Room id -> id of its piece of the ground-truth door graph."""
-    parent = {r.id: r.id for r in gt.regions}
-
-    def find(k: int) -> int:
-        while parent[k] != k:
-            parent[k] = parent[parent[k]]
-            k = parent[k]
-        return k
-
+    rooms = [r.id for r in gt.regions]
+    pieces = DisjointSet(rooms)
     for d in gt.entrances:
         a, b = d.regions
-        if a in parent and b in parent:
-            parent[find(a)] = find(b)
-    return {k: find(k) for k in parent}
+        if a in pieces and b in pieces:
+            pieces.merge(a, b)
+    return {k: int(pieces[k]) for k in rooms}
 
 
 def _room_centre(layout: RegionLayout, rid: int) -> np.ndarray:

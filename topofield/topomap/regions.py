@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
+from scipy.cluster.hierarchy import DisjointSet
 
 from topofield.topomap.config import MapConfig
 from topofield.topomap.free_space import _FOUR, FreeSpaceLabels, _disk
@@ -128,14 +129,7 @@ def add_region_vertices(
         seeds[piece.mask & (depth >= thr)] = k
     grown = grow_regions(seeds, labels.free)
     # union of same-label pieces whose grown cells touch
-    group = list(range(len(pieces)))
-
-    def find(i: int) -> int:
-        while group[i] != i:
-            group[i] = group[group[i]]
-            i = group[i]
-        return i
-
+    group = DisjointSet(range(len(pieces)))
     if by_walls:
         merge = same_room_pairs(labels, pieces, grown, walls, config)
     else:
@@ -145,15 +139,11 @@ def add_region_vertices(
             if pieces[i].label_index == pieces[j].label_index
         }
     for i, j in sorted(merge):
-        group[find(i)] = find(j)
-    roots = sorted(
-        {find(i) for i in range(len(pieces))},
-        key=lambda r: min(k for k in range(len(pieces)) if find(k) == r),
-    )
+        group.merge(i, j)
     vertex_of_cell = np.full(labels.shape, -1, dtype=np.int64)
     out = []
-    for root in roots:
-        members = [k for k in range(len(pieces)) if find(k) == root]
+    # one vertex per group of pieces, in the order of each group's first piece
+    for members in sorted((sorted(s) for s in group.subsets()), key=lambda m: m[0]):
         label_index = pieces[members[0]].label_index
         mask = np.isin(grown, members)
         raw = labels.raw_labels[mask]
