@@ -171,7 +171,7 @@ def coarsen(free: np.ndarray, factor: int) -> np.ndarray:
     H, W = -(-h // factor), -(-w // factor)
     pad = np.zeros((H * factor, W * factor), dtype=bool)
     pad[:h, :w] = free
-    return pad.reshape(H, factor, W, factor).all(axis=(1, 3))
+    return np.asarray(pad.reshape(H, factor, W, factor).all(axis=(1, 3)))
 
 
 def _line_free(free: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
