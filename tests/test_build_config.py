@@ -17,7 +17,7 @@ from topofield.cli import build_config_from_args, build_parser
 from topofield.config.build import DEFAULT_PRESET, PRESETS, BuildConfig, preset_config
 from topofield.errors import UnknownNameError
 from topofield.field.train import get_preset
-from topofield.layout import LayoutConfig, NamingConfig
+from topofield.rooms import LayoutConfig, NamingConfig
 from topofield.store import BuildRecord, SceneManifest
 from topofield.targets.config import TargetConfig
 from topofield.topomap.validators import ValidatorConfig

@@ -228,10 +228,10 @@ def refine_stage(scan: Scan, progress: Callable[[float], None]) -> tuple[Scan, A
 def layout_stage(
     scan: Scan, config: BuildConfig, pool: EncoderPool, _: Callable[[float], None]
 ) -> Any:
-    """Propose the scan's regions (:func:`topofield.layout.propose_regions`): rooms from the
+    """Propose the scan's regions (:func:`topofield.rooms.propose_regions`): rooms from the
     depth, named from the views (when the image encoder embeds text) and the objects the
     build's detector finds."""
-    from topofield.layout import propose_regions
+    from topofield.rooms import propose_regions
 
     enc = pool.encoders(config.targets, config.device)
     prepare_detector(enc.detector, scan)

@@ -72,9 +72,9 @@ from topofield_service.routers import (
     frames,
     graph,
     jobs,
-    layout,
     plan,
     queries,
+    regions,
     scans,
     scenes,
     topomap,
@@ -550,7 +550,7 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
         app.include_router(module.router)
     app.include_router(scans.router)
     app.include_router(events.router)
-    app.include_router(layout.router)
+    app.include_router(regions.router)
     install_dashboard(app)
     app.state.mcp = None
     if settings.mcp_http_enabled:

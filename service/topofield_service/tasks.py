@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from topofield.config.build import BuildConfig
-from topofield.layout import LayoutConfig
+from topofield.rooms import LayoutConfig
 from topofield.scan import Frame
 from topofield.scene import Scene
 from topofield.store import SceneManifest, read_manifest

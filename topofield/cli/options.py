@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 from topofield.errors import InputError
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
-    from topofield.layout import LayoutConfig
+    from topofield.rooms import LayoutConfig
     from topofield.store import SceneStore
     from topofield.targets.config import TargetConfig
 
@@ -136,7 +136,7 @@ def _target_config(args: argparse.Namespace, **given: Any) -> TargetConfig:
 
 
 def _layout_config(args: argparse.Namespace, source: str) -> LayoutConfig:
-    from topofield.layout import LayoutConfig, NamingConfig
+    from topofield.rooms import LayoutConfig, NamingConfig
 
     types = _room_types(getattr(args, "room_types", None))
     naming = NamingConfig(room_types=types) if types else NamingConfig()

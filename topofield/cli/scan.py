@@ -142,10 +142,10 @@ def _scan_withhold(args: argparse.Namespace) -> int:
 
 
 def _scan_regions(args: argparse.Namespace) -> int:
-    from topofield.evaluation.layout import evaluate_layout
-    from topofield.layout import propose_regions
-    from topofield.layout.render import render_layout
+    from topofield.evaluation.rooms import evaluate_layout
     from topofield.perception.pool import DEFAULT_POOL
+    from topofield.rooms import propose_regions
+    from topofield.rooms.render import render_layout
     from topofield.scan.formats import open_scan
 
     scan = open_scan(args.scan, format=args.format)

@@ -23,8 +23,8 @@ from topofield.config.records import config_from_dict, config_to_dict
 from topofield.errors import UnknownNameError
 from topofield.field.model import FieldConfig
 from topofield.field.train import TrainConfig
-from topofield.layout import LayoutConfig
 from topofield.query import IndexConfig, QueryConfig
+from topofield.rooms import LayoutConfig
 from topofield.store import BuildRecord
 from topofield.targets.config import TargetConfig
 from topofield.topomap.config import MapConfig

@@ -23,7 +23,7 @@ between free-space basins.
    simplified (Ramer-Douglas-Peucker, ``simplify`` metres).
 
 The output is an ordinary :class:`~topofield.scan.regions.RegionLayout` labelled ``room 1..N``
-(names come later: :mod:`topofield.layout.naming`).
+(names come later: :mod:`topofield.rooms.naming`).
 """
 
 from __future__ import annotations
