@@ -45,6 +45,7 @@ __all__ = [
     "mask_outline",
     "propose_layout",
     "segment_rooms",
+    "doorway_cuts",
     "structure_grid",
     "structure_grid_from_scan",
 ]
@@ -70,6 +71,17 @@ class SegmentConfig:
     close_gaps: float = 0.3
     """Unseen gaps narrower than this (metres) in what the scan saw are closed before the
     apartment's footprint (everything enclosed by what was seen) is taken."""
+    max_opening: float = 3.6
+    """Widest gap in a wall line that is closed as a doorway, metres: two collinear wall pieces
+    whose ends face each other across at most this much unwalled space (door jambs, the stubs
+    either side of an open-plan opening) are joined by a virtual wall before the rooms are cut
+    (0: off)."""
+    jamb_thickness: float = 0.3
+    """Thickest wall end that counts as a jamb, metres (across the wall line; thicker ends are
+    where a wall meets another one or a block: corners, T-junctions, L-shaped rooms)."""
+    min_wall_run: float = 0.15
+    """Shortest piece of wall along its line that may bound a doorway, metres (a wall's own
+    thickness seen end-on is shorter)."""
     simplify: float = 0.08
     """Tolerance of the outline simplification, metres."""
     resolution: float = 0.05
@@ -85,6 +97,8 @@ class SegmentConfig:
             raise ValueError("need 0 < door_width <= max_door_width")
         if self.min_core_area < 0 or self.min_room_area < 0 or self.simplify < 0:
             raise ValueError("areas and the simplification tolerance must be >= 0")
+        if self.max_opening < 0 or self.jamb_thickness <= 0 or self.min_wall_run <= 0:
+            raise ValueError("need max_opening >= 0, jamb_thickness > 0 and min_wall_run > 0")
 
 
 @dataclass
@@ -120,7 +134,8 @@ def segment_rooms(
     footprint = ndimage.binary_fill_holes(
         ndimage.binary_closing(np.pad(seen, gap), structure=_disk(gap))
     )[gap:-gap, gap:-gap]
-    free = _clean_free(footprint & ~wall, max(1, round(cfg.min_room_area / cell_area)))
+    cuts = doorway_cuts(wall, res, cfg, unseen=~seen)
+    free = _clean_free(footprint & ~wall & ~cuts, max(1, round(cfg.min_room_area / cell_area)))
     if not free.any():
         raise InputError(
             f"no free space of at least {cfg.min_room_area} m² in the occupancy grid: "
@@ -142,7 +157,7 @@ def segment_rooms(
             n_cores += 1
             cores[comps == c] = n_cores
     rooms = _watershed(dist, cores, free)
-    rooms = _merge(rooms, free, cfg, res)
+    rooms = _merge(rooms, free, cfg, res, cuts)
     full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
     layout_regions = []
     for k in range(int(rooms.max()) + 1):
@@ -156,7 +171,8 @@ def segment_rooms(
     if not layout_regions:
         raise InputError("no room could be outlined in the occupancy grid")
     layout = RegionLayout(layout_regions)
-    return RoomSegmentation(layout, full, rooms, _doors(rooms, occupancy), occupancy)
+    doors = _doors(rooms, occupancy) + _cut_doors(rooms, cuts, occupancy)
+    return RoomSegmentation(layout, full, rooms, doors, occupancy)
 
 
 def structure_grid(
@@ -296,8 +312,15 @@ def _contacts(rooms: np.ndarray) -> dict[tuple[int, int], int]:
     return out
 
 
-def _merge(rooms: np.ndarray, free: np.ndarray, cfg: SegmentConfig, res: float) -> np.ndarray:
-    """Merge rooms joined by a wide opening, then rooms too small, until nothing changes."""
+def _merge(
+    rooms: np.ndarray,
+    free: np.ndarray,
+    cfg: SegmentConfig,
+    res: float,
+    cuts: np.ndarray | None = None,
+) -> np.ndarray:
+    """Merge rooms joined by a wide opening, then rooms too small (into the neighbour they
+    touch most, across a doorway cut too), until nothing changes."""
     rooms = rooms.copy()
     for _ in range(256):
         n = int(rooms.max()) + 1
@@ -314,7 +337,10 @@ def _merge(rooms: np.ndarray, free: np.ndarray, cfg: SegmentConfig, res: float) 
         small = int(np.argmin(areas))
         if areas[small] >= cfg.min_room_area:
             break
-        touching = [(c, p) for p, c in contacts.items() if small in p]
+        across = contacts
+        if cuts is not None and cuts.any():
+            across = _contacts(_spread(rooms, (rooms >= 0) | cuts))
+        touching = [(c, p) for p, c in across.items() if small in p]
         if not touching:
             if n > 1 and areas[small] < cfg.min_room_area:
                 rooms[rooms == small] = -1  # an isolated speck: not a room
@@ -362,6 +388,95 @@ def _doors(
             xy = occupancy.cell_to_world(np.array([[xs.mean(), ys.mean()]]))[0]
             out.append((i, j, (float(xy[0]), float(xy[1]))))
     return out
+
+
+def _cut_doors(
+    rooms: np.ndarray, cuts: np.ndarray, occupancy: OccupancyGrid
+) -> list[tuple[int, int, tuple[float, float]]]:
+    """The middle of every doorway cut with a different room on either side."""
+    out: list[tuple[int, int, tuple[float, float]]] = []
+    if not cuts.any():
+        return out
+    lab, n = ndimage.label(cuts, structure=_EIGHT)
+    for k in range(1, n + 1):
+        piece = lab == k
+        ring = ndimage.binary_dilation(piece, structure=_EIGHT, iterations=2) & (rooms >= 0)
+        ids, counts = np.unique(rooms[ring], return_counts=True)
+        if len(ids) < 2:
+            continue
+        a, b = sorted(ids[np.argsort(counts)[::-1][:2]].tolist())
+        ys, xs = np.nonzero(piece)
+        xy = occupancy.cell_to_world(np.array([[xs.mean(), ys.mean()]]))[0]
+        out.append((int(a), int(b), (float(xy[0]), float(xy[1]))))
+    return out
+
+
+def doorway_cuts(
+    wall: np.ndarray,
+    resolution: float,
+    config: SegmentConfig,
+    unseen: np.ndarray | None = None,
+) -> np.ndarray:
+    """Virtual walls across the doorways of wall lines: (H, W) bool, True on the cells that
+    close a gap.
+
+    Wall-line evidence, as floor-plan room segmentation uses it (doors as gaps between
+    collinear wall segments: Bormann et al. 2016, section II; the door hypotheses of Ambrus
+    et al. 2017 and of Kakuma et al. 2016): along every row and column of the grid, two runs
+    of wall of at least ``min_wall_run`` whose ends face each other across at most
+    ``max_opening`` of unwalled cells (free or unseen) are jambs of one opening when each end
+    is thin across the line (at most ``jamb_thickness``: the end of a wall, not a corner, a
+    T-junction or the side of a block); the gap between them is closed. A wall seen in pieces
+    is closed the same way; ``unseen`` cells between two wall cells (a wall's inside, seen from
+    both faces) count as wall here. Only axis-aligned lines of the grid are searched.
+    """
+    out = np.zeros_like(wall, dtype=bool)
+    if config.max_opening <= 0 or not wall.any():
+        return out
+    closed = wall
+    if unseen is not None:
+        closed = wall | (ndimage.binary_closing(wall, structure=_EIGHT) & unseen)
+    wall = closed
+    max_gap = int(np.floor(config.max_opening / resolution + 1e-9))
+    min_run = max(2, int(np.ceil(config.min_wall_run / resolution - 1e-9)))
+    max_thick = max(1, int(np.floor(config.jamb_thickness / resolution + 1e-9)))
+    for grid in (wall, wall.T):
+        cut = np.zeros_like(grid, dtype=bool)
+        thick = _run_lengths(grid, axis=1)  # thickness across the line (lines run along axis 0)
+        along = _run_lengths(grid, axis=0)
+        w = grid.shape[1]
+        for x in range(w):
+            col = grid[:, x]
+            if col.sum() < 2 * min_run:
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(np.int8), [0]])))
+            starts, ends = edges[0::2], edges[1::2] - 1  # inclusive run ends
+            for k in range(len(starts) - 1):
+                e1, s2 = int(ends[k]), int(starts[k + 1])
+                gap = s2 - e1 - 1
+                if not 1 <= gap <= max_gap:
+                    continue
+                if along[e1, x] < min_run or along[s2, x] < min_run:
+                    continue
+                if thick[e1, x] > max_thick or thick[s2, x] > max_thick:
+                    continue
+                cut[e1 + 1 : s2, x] = True
+        out |= cut if grid is wall else cut.T
+    return out & ~wall
+
+
+def _run_lengths(mask: np.ndarray, axis: int) -> np.ndarray:
+    """Length (cells) of the run of True along ``axis`` that each cell belongs to (0 off it)."""
+    m = mask if axis == 1 else mask.T
+    out = np.zeros(m.shape, np.int64)
+    for r in range(m.shape[0]):
+        row = m[r]
+        if not row.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], row.astype(np.int8), [0]])))
+        for a, b in zip(edges[0::2].tolist(), edges[1::2].tolist(), strict=True):
+            out[r, a:b] = b - a
+    return out if axis == 1 else out.T
 
 
 # --- outlines -------------------------------------------------------------------------------
