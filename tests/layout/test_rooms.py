@@ -148,21 +148,59 @@ def _two_rooms(door: float | None) -> OccupancyGrid:
 
 
 @pytest.mark.parametrize(
-    ("door", "rooms"), [(0.9, 2), (None, 2), (2.5, 1)], ids=["door", "no door", "wide opening"]
+    "door",
+    [0.9, None, 1.5, 2.5],
+    ids=["door", "no door", "double door", "open-plan opening"],
 )
-def test_toy_rooms(door: float | None, rooms: int) -> None:
+def test_toy_rooms(door: float | None) -> None:
+    """Two rooms side by side stay two rooms whatever the gap in the wall between them: a
+    door, a double door (wider than ``door_width``: the rooms' cores meet through it, which
+    merged them before issue 25) and an open-plan opening with a stub of wall either side."""
     seg = segment_rooms(_two_rooms(door))
-    assert len(seg.layout) == rooms
+    assert len(seg.layout) == 2
     truth = RegionLayout.from_boxes([("a", 0, 0, 4, 3), ("b", 4, 0, 8, 3)])
-    if rooms == 2:
-        ev = evaluate_layout(seg.layout, truth)
-        assert ev["worst_iou"] >= 0.9, ev
-        assert len(seg.doors) == (1 if door else 0)
-        if door:
-            a, b, (dx, dy) = seg.doors[0]
-            assert {a, b} == {0, 1} and abs(dx - 4) < 0.2 and abs(dy - 1.5) < 0.3
-    else:
-        assert abs(seg.layout.regions[0].area - 8.1 * 3.1) < 0.3  # to the outer walls' faces
+    ev = evaluate_layout(seg.layout, truth)
+    assert ev["worst_iou"] >= 0.9, ev
+    assert len(seg.doors) == (1 if door else 0)
+    if door:
+        a, b, (dx, dy) = seg.doors[0]
+        assert {a, b} == {0, 1} and abs(dx - 4) < 0.2 and abs(dy - 1.5) < 0.3
+
+
+def test_wide_opening_without_a_jamb_across_is_one_room() -> None:
+    """A wall from one side only (nothing on its line across the 2.5 m opening) is no doorway:
+    the two halves touch along more than ``max_door_width`` of free space and are one room."""
+    seg = segment_rooms(_grid(8, 3, [(3.95, 0, 4.05, 0.5)]))
+    assert len(seg.layout) == 1
+    assert abs(seg.layout.regions[0].area - 8.1 * 3.1) < 0.3  # to the outer walls' faces
+
+
+def test_same_type_rooms_behind_a_door_by_a_corner_stay_two() -> None:
+    """Issue 27 item 1 / issue 25: two bedrooms of one size share a wall whose double door
+    sits by the corner (a 0.1 m stub of wall), and the wall was seen from both faces only (its
+    inside unseen): still two rooms, the cut on the wall's line."""
+    g = _grid(4, 7, [(0, 3.45, 4, 3.55)])
+    x = g.origin[0] + (np.arange(g.shape[1]) + 0.5) * g.resolution
+    y = g.origin[1] + (np.arange(g.shape[0]) + 0.5) * g.resolution
+    cells = g.cells.copy()
+    door = (x > 0.15) & (x < 1.65)
+    cells[np.ix_((y > 3.45) & (y < 3.55), door)] = FREE
+    inside = (y > 3.48) & (y < 3.52)
+    cells[np.ix_(inside, (x > 1.7) & (x < 3.9))] = UNKNOWN  # the wall's core, never seen
+    seg = segment_rooms(OccupancyGrid(cells, g.resolution, g.origin))
+    truth = RegionLayout.from_boxes([("bedroom", 0, 0, 4, 3.5), ("bedroom", 0, 3.5, 4, 7)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev
+    assert len(seg.doors) == 1 and abs(seg.doors[0][2][1] - 3.5) < 0.1
+
+
+def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:
+    """An L (a solid block in one corner) has wall ends on lines across the room, but they are
+    corners of a block, not jambs: one room."""
+    seg = segment_rooms(_grid(6, 4, [(4, 2.5, 6, 4)]))
+    assert len(seg.layout) == 1 and not seg.doors
+    # the L's floor, the polygon reaching at most 0.2 m into the block
+    assert 6.1 * 4.1 - 2 * 1.5 - 0.1 < seg.layout.regions[0].area < 6.1 * 4.1 - 1.8 * 1.3 + 0.1
 
 
 def test_one_room_and_no_free_space() -> None:
