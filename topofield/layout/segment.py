@@ -5,6 +5,13 @@ The distance-transform / watershed family of room segmentation (the survey of th
 same way): walls and furniture at robot height are obstacles, and doors are the narrow passages
 between free-space basins.
 
+0. Doorways are closed (:func:`doorway_cuts`, wall-line evidence): where two collinear runs of
+   wall end in thin jambs facing each other across at most ``max_opening`` of unwalled cells
+   (a door, a double door, the stubs either side of an open-plan opening, a wall seen in
+   pieces), a virtual wall joins them. A door wider than ``door_width`` holds the cores of both
+   rooms, so without this two rooms behind a double door (two bedrooms of one type included)
+   became one; a corner, a T-junction or a block's end (an L-shaped room) is thicker than
+   ``jamb_thickness`` across the line and never a jamb.
 1. Free space (unknown counts as blocked); specks smaller than ``min_room_area`` are dropped.
 2. The Euclidean distance of every free cell to the nearest blocked one. Cells farther than
    half the widest door (``door_width / 2``) are room *cores*: a door is too narrow to hold one,
@@ -14,8 +21,8 @@ between free-space basins.
    (``scipy.ndimage.watershed_ift``): basins meet on the distance's ridges of lowest clearance,
    i.e. in the doors.
 4. Rooms too small (``min_room_area``) merge into the neighbour they touch most; two rooms that
-   touch along more than ``max_door_width`` of free space are one room (a wide opening is not a
-   door). A free component without a core (a narrow corridor) is a room of its own when large
+   touch along more than ``max_door_width`` of free space are one room (a wide opening no
+   wall line bounds is not a door); a small room cut off by a doorway merges across it. A free component without a core (a narrow corridor) is a room of its own when large
    enough.
 5. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
    room of its nearest free cell, so walls split at their middle and a room's polygon reaches
