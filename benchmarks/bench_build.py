@@ -30,6 +30,20 @@ on a 5x5 grid per ground-truth room inset 0.25 m at 0.1 / 0.6 / 1.2 / 1.8 m abov
 at the camera poses' floor projections and on the held-out surface points; pooled over the
 points of all apartments, and the worst apartment's worst height.
 
+Measured 2026-12-22 04:27 (2-core AMD EPYC, load 9-10: five other test runs), after the
+proposer's doorway cuts (``layout/segment.py: doorway_cuts``), ``--withhold regions
+--proposed-only --preset hard,hard-robot,hard-handheld,default --seeds 9501,9502`` (never used
+while developing; ``--proposed-only`` skips the drawn-room builds, which the proposer does not
+touch): rooms matched 12/12 on every preset (48/48, 0 extra; before 9 of 12 on the hard
+presets), room IoU mean 0.885 / 0.897 / 0.888 / 0.945 (hard / hard-robot / hard-handheld /
+default), worst 0.32 / 0.40 / 0.29 / 0.90 (seed 9501's hard apartments: one room cut short);
+free space pooled at 0.1 / 0.6 / 1.2 / 1.8 m: hard 0.945 / 0.948 / 0.952 / 0.938, hard-robot
+0.966 / 0.966 / 0.962 / 0.955, hard-handheld 0.938 / 0.934 / 0.931 / 0.934, default 0.997 /
+0.997 / 0.993 / 0.993 (worst apartment 0.90 / 0.927 / 0.893 / 0.993; before 0.739-0.761 on the
+hard presets); poses 0.993-0.997; door recall 0.9 / 1.0 / 0.9 / 1.0 (before 0.3-0.5); surface
+answer 0.949 / 0.957 / 0.955 / 0.983, the field alone 0.897 / 0.94 / 0.948 / 0.973 (its 40 s
+training budget on a loaded machine); planning 1.0.
+
 Measured 2026-12-22 (2-core AMD EPYC, other benchmarks running), ``--withhold regions --preset
 default,hard,hard-robot,hard-handheld --seeds 9401,9402`` (never used while developing; the
 hard-handheld rows rerun after the 2.3 m minimum ceiling): drawn rooms, every preset: free
