@@ -133,7 +133,7 @@ def _map(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_place(text: str) -> object:
+def _parse_place(text: str) -> tuple[float, ...] | int | str:
     """'X,Y,Z' -> position, an integer -> vertex id, anything else -> text."""
     parts = text.split(",")
     if len(parts) in (2, 3):

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from topofield.config.records import config_to_dict
+from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
 from topofield.rooms.naming import NamingConfig, RoomName, name_rooms, objects_by_room
 from topofield.rooms.segment import (
     RoomSegmentation,
