@@ -13,6 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.build_records import as_now
 from topofield.cli import build_config_from_args, build_parser
 from topofield.config.build import DEFAULT_PRESET, PRESETS, BuildConfig, preset_config
 from topofield.errors import UnknownNameError
@@ -135,8 +136,11 @@ def test_the_record_keeps_no_key() -> None:
 def test_build_arguments_make_the_config_and_record_they_made_before(case: dict[str, Any]) -> None:
     config = without_progress_bar(cli_config(case["argv"]))
     assert config.preset == case["preset"]
-    assert config.to_record().model_dump(mode="json") == case["config"]  # the bundle format
-    assert BuildConfig.from_record(on_disk(BuildRecord(**case["config"])), case["preset"]) == config
+    assert config.to_record().model_dump(mode="json") == as_now(case["config"])  # the bundle format
+    assert (
+        BuildConfig.from_record(on_disk(BuildRecord(**as_now(case["config"]))), case["preset"])
+        == config
+    )
 
 
 def test_a_manifest_written_before_reads_back_to_its_build_config() -> None:
@@ -153,7 +157,9 @@ def test_a_manifest_written_before_reads_back_to_its_build_config() -> None:
     back = BuildConfig.from_record(manifest.config, manifest.preset)
     assert back == built
     assert back.train.max_seconds == 3.0 and back.layout.naming.room_types[0] == "kitchen"
-    assert back.to_record().model_dump(mode="json") == manifest.config.model_dump(mode="json")
+    assert back.to_record().model_dump(mode="json") == as_now(
+        manifest.config.model_dump(mode="json")
+    )
 
 
 def test_a_record_without_parts_takes_the_presets() -> None:

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from tests.build_records import as_now
 from topofield.config.build import BuildConfig
 from topofield.store import BuildRecord, SceneManifest
 from topofield_client.models import BuildOptions
@@ -38,8 +39,8 @@ def test_build_options_make_the_config_and_record_they_made_before(
 ) -> None:
     config = without_progress_bar(from_request(BuildOptions(**case["options"]), service_settings))
     assert config.preset == case["preset"]
-    assert config.to_record().model_dump(mode="json") == case["config"]
-    assert BuildConfig.from_record(BuildRecord(**case["config"]), case["preset"]) == config
+    assert config.to_record().model_dump(mode="json") == as_now(case["config"])
+    assert BuildConfig.from_record(BuildRecord(**as_now(case["config"])), case["preset"]) == config
 
 
 def test_the_service_builds_on_its_device_with_its_llm(tmp_path: Path) -> None:
@@ -68,5 +69,5 @@ def test_a_rebuild_reads_the_config_it_was_built_with(
         assert record["build"]["max_seconds"] == 3.0 == config.train.max_seconds
         assert before["config"]["build"]["max_seconds"] is None
         record["build"]["max_seconds"] = None
-    assert record == before["config"]
+    assert record == as_now(before["config"])
     assert config.layout.source == "scan" and config.device == service_settings.device
