@@ -31,7 +31,7 @@ from starlette.types import Receive, Scope, Send
 
 from topofield.scene import Scene
 from topofield_service.deps import ServiceState, _check_token
-from topofield_service.mcp_server import _problems, build_mcp_server
+from topofield_service.mcp_server import _problems, add_tool, build_mcp_server
 from topofield_service.operations import Limits
 from topofield_service.problems import NotFoundError, ServiceError, problem_for, problem_response
 from topofield_service.settings import Settings
@@ -90,16 +90,16 @@ def build_service_mcp(
         Limits(settings.max_points_per_request, settings.max_image_bytes),
     )
 
-    @mcp.tool()
+    @add_tool(mcp)
     def list_jobs(
-        scene: Annotated[str | None, Field(description="Only the jobs of this scene")] = None,
+        scene_id: Annotated[str | None, Field(description="Only the jobs of this scene")] = None,
     ) -> dict[str, Any]:
         """Builds and map updates, newest first: state, stage, progress, error."""
         with _problems():
-            jobs = [j.public() for j in state().jobs.list(scene, None)]
+            jobs = [j.public() for j in state().jobs.list(scene_id, None)]
             return {"jobs": [j.model_dump(mode="json", exclude_none=True) for j in jobs]}
 
-    @mcp.tool()
+    @add_tool(mcp, read_only=False)
     def cancel_job(
         job_id: Annotated[str, Field(pattern=r"^[0-9a-f]{1,64}$", description="Job id")],
         ctx: Context,

@@ -44,6 +44,8 @@ async def _session_calls(
     from mcp import Client
 
     async with Client(server, read_timeout_seconds=120) as client:
+        info = client.server_info
+        assert info is not None and info.name == "topofield" and info.version, info
         tools = await client.list_tools()
         out = [await client.call_tool(name, args) for name, args in calls]
         return tools, out
@@ -57,13 +59,13 @@ def _calls(topomap_doc: dict[str, Any]) -> tuple[list[tuple[str, dict[str, Any]]
     region = by_id[obj["regions"][0]]
     calls = [
         ("list_scenes", {}),
-        ("find_objects", {"scene": "small", "near": obj["bbox_center"], "limit": 3}),
-        ("describe_region", {"scene": "small", "region": str(region["id"])}),
-        ("neighbors", {"scene": "small", "vertex": obj["id"], "depth": 2}),
-        ("locate", {"scene": "small", "text": f"{obj['class']} in the {region['class']}"}),
-        ("plan_route", {"scene": "small", "start": region["bbox_center"], "goal": obj["id"]}),
-        ("region_at", {"scene": "small", "position": region["bbox_center"]}),
-        ("describe_region", {"scene": "small", "region": "ballroom"}),
+        ("find_objects", {"scene_id": "small", "near": obj["bbox_center"], "limit": 3}),
+        ("describe_region", {"scene_id": "small", "region": str(region["id"])}),
+        ("neighbors", {"scene_id": "small", "vertex": obj["id"], "depth": 2}),
+        ("locate", {"scene_id": "small", "text": f"{obj['class']} in the {region['class']}"}),
+        ("plan_route", {"scene_id": "small", "start": region["bbox_center"], "goal": obj["id"]}),
+        ("region_at", {"scene_id": "small", "position": region["bbox_center"]}),
+        ("describe_region", {"scene_id": "small", "region": "ballroom"}),
     ]
     return calls, obj, region
 
@@ -73,6 +75,14 @@ def _check_agrees_with_rest(
 ) -> None:
     listed = {t.name: t for t in tools.tools}
     assert set(listed) >= TOOLS
+    for t in listed.values():  # what an agent reads: plain sentences, REST's argument names
+        assert t.description and "``" not in t.description and "\n " not in t.description, t
+        assert "scene" not in t.input_schema.get("properties", {}), t.name
+        if t.name not in ("list_scenes", "list_jobs", "cancel_job"):
+            assert "scene_id" in t.input_schema["required"], t.name
+        assert t.annotations is not None and t.annotations.read_only_hint is (
+            t.name != "cancel_job"
+        ), t.name
     assert listed["find_objects"].input_schema["properties"]["near"]
     scenes, found, contents, nb, located, plan, where, bad = results
     assert "small" in [s["scene_id"] for s in _json(scenes)["scenes"]]
@@ -198,3 +208,19 @@ def test_mcp_http_token(tmp_path: Path) -> None:
     finally:
         server.should_exit = True
         thread.join(30)
+
+
+def test_the_handshake_waits_for_no_model_import() -> None:
+    """``initialize`` is answered before torch, the core's scenes or the query bodies load:
+    importing the server module (what ``topofield mcp`` does before it serves) loads none."""
+    import subprocess
+
+    code = (
+        "import sys, topofield_service.mcp_server as m\n"
+        "m.build_mcp_server(lambda s: None, list, None)\n"
+        "print(sorted(n for n in ('torch', 'numpy', 'topofield.scene', 'topofield_service.operations')"
+        " if n in sys.modules))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip() == "[]"
