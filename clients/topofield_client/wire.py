@@ -137,7 +137,8 @@ class Problem(BaseModel):
 
 
 class WireError(BaseModel):
-    """The error object a zenoh queryable replies with: ``{"error": {...}}``."""
+    """The error object zenoh error replies carried before 0.2 (``{"error": {...}}``); they now
+    carry the :class:`Problem` itself, as HTTP does (the clients read both)."""
 
     error: Problem
 

@@ -12,7 +12,8 @@ speak the same JSON (the wire models of :mod:`topofield_client.models`)::
     topofield/<scene>/robot/<robot>/pose    put  RobotPose
     topofield/<scene>/robot/<robot>/region  sub  RobotRegion (the answer to each pose)
 
-Errors come back as an error reply ``{"error": {problem}}`` and raise the same
+Errors come back as an error reply carrying the problem document (RFC 9457, as HTTP's body) and
+raise the same
 :class:`~topofield_client.errors.TopoFieldAPIError` subclasses as the HTTP client. Several
 service processes can share one zenoh network, each holding different scenes: a get for a scene
 reaches the process that serves it.
@@ -158,6 +159,20 @@ def make_config(
     return config
 
 
+def problem_of(raw: bytes) -> dict[str, Any]:
+    """The problem document of an error reply or a robot's error message: the RFC 9457 document
+    itself (as HTTP's body), or ``{"error": {problem}}`` (services before 0.2)."""
+    try:
+        doc = json.loads(raw)
+    except ValueError:
+        doc = None
+    if isinstance(doc, dict) and isinstance(doc.get("error"), dict) and "status" not in doc:
+        doc = doc["error"]
+    if not isinstance(doc, dict) or not isinstance(doc.get("status"), int):
+        return {"title": "Error", "status": 500, "detail": raw.decode(errors="replace")[:400]}
+    return doc
+
+
 def key(scene_id: str, *parts: str, prefix: str = DEFAULT_PREFIX) -> str:
     """The key expression ``<prefix>/<scene>/<parts...>`` (names are checked: no wildcards)."""
     if not _NAME.fullmatch(scene_id):
@@ -273,23 +288,16 @@ class ZenohTopoFieldClient:
             encoding=zenoh.Encoding.APPLICATION_JSON if payload is not None else None,
             timeout=self.timeout,
         )
+        # Every reply is read: with several services on one network, the one holding the scene
+        # answers and the others say 404 (their catch-all), in any order.
+        errors: list[dict[str, Any]] = []
         for reply in replies:
             if reply.ok is not None:
                 return bytes(reply.ok.payload.to_bytes())
-            if reply.err is None:  # zenoh's replies are one or the other
-                continue
-            raw = reply.err.payload.to_bytes()
-            try:
-                doc = json.loads(raw)
-            except ValueError:
-                doc = {
-                    "error": {
-                        "title": "Error",
-                        "status": 500,
-                        "detail": raw.decode(errors="replace"),
-                    }
-                }
-            err = doc.get("error", {}) if isinstance(doc, dict) else {}
+            if reply.err is not None:  # zenoh's replies are one or the other
+                errors.append(problem_of(reply.err.payload.to_bytes()))
+        if errors:
+            err = next((e for e in errors if e.get("status") != 404), errors[0])
             raise error_for(int(err.get("status", 500)), err, "zenoh error")
         raise TopoFieldTimeoutError(
             f"no reply on {k} within {self.timeout:g} s (is a service holding scene "

@@ -8,7 +8,9 @@ Per scene in the store (and every scene created later) the bridge declares::
     <prefix>/<scene>/robot/*/pose                                       subscriber
 
 Queries are validated with the same wire models and limits as HTTP and answered by the same
-code (:mod:`topofield_service.operations`); an error is an error reply ``{"error": {problem}}``.
+code (:mod:`topofield_service.operations`); an error is an error reply carrying the RFC 9457
+problem document itself, as HTTP's body (``application/problem+json``). A query under the prefix
+for a scene this process does not serve gets a 404 problem at once (a catch-all queryable).
 zenoh calls the callbacks on its own threads: they only hand the query to a worker pool, which
 replies and then drops the query (that finalises it for the querier). No exception leaves a
 callback, so a bad query never kills a queryable.
@@ -18,7 +20,7 @@ and the change record of that write (a ``TopoMapChanges`` document) on
 ``<prefix>/<scene>/topomap/changes``, so a robot keeps its copy in sync without re-downloading.
 Each pose on ``.../robot/<robot>/pose`` is answered with the robot's region on
 ``.../robot/<robot>/region`` (poses of one robot are coalesced: a slow answer never queues a
-backlog, the newest pose wins); a malformed pose gets ``{"error": ...}`` on
+backlog, the newest pose wins); a malformed pose gets its problem document on
 ``.../robot/<robot>/error``.
 
 Access (:mod:`topofield_service.zenoh_auth`): the session listens on loopback unless told
@@ -45,7 +47,7 @@ from typing import Any
 
 import zenoh
 
-from topofield.errors import InputError
+from topofield.errors import InputError, SceneNotFoundError
 from topofield.scene import Scene
 from topofield_client.models import (
     EdgeQuery,
@@ -77,6 +79,8 @@ GRAPH_RESOURCES = ("vertices", "edges", "neighbors", "contents", "search", "chan
 """Queryables under ``<prefix>/<scene>/graph/``."""
 MAX_POSE_BYTES = 64 * 1024
 _JSON = zenoh.Encoding.APPLICATION_JSON
+_PROBLEM = zenoh.Encoding("application/problem+json")
+"""Error replies and robot errors: RFC 9457 problem documents, as HTTP sends them."""
 
 
 def _handlers(limits: ops.Limits) -> dict[str, Callable[[Scene, Any], bytes]]:
@@ -192,12 +196,36 @@ class ZenohBridge(SceneEndpoints[list[Undeclarable], bytes]):
         self.robot_listeners: list[Callable[[str, dict[str, Any]], None]] = []
         """Called with ``(scene_id, RobotRegion as a dict)`` for every pose answered (the
         dashboards' event streams)."""
+        self._catch_all: Undeclarable | None = None
 
     def key(self, scene_id: str, *parts: str) -> str:
         """``<prefix>/<scene>/<parts>``."""
         return make_key(scene_id, *parts, prefix=self.prefix)
 
     # --- lifecycle and scenes (SceneEndpoints) -----------------------------------------------
+    def _opened(self, session: zenoh.Session) -> None:
+        # ``<prefix>/**``: a query for a scene this process does not serve gets a 404 at once,
+        # not a timeout (queries of its own scenes are left to their queryables: no reply here)
+        self._catch_all = session.declare_queryable(f"{self.prefix}/**", self._on_any_query)
+
+    def _closing(self) -> None:
+        if self._catch_all is not None:
+            undeclare_quietly(self._catch_all)
+            self._catch_all = None
+
+    def _on_any_query(self, query: zenoh.Query) -> None:
+        """zenoh thread: 404 for a scene not served here (never blocks, never raises)."""
+        try:
+            k = str(query.key_expr)
+            scene_id = k[len(self.prefix) + 1 :].split("/", 1)[0]
+            if scene_id in self.scenes():
+                query.drop()  # its own queryables answer
+                return
+            with query:
+                self._reply_error(query, k, SceneNotFoundError(f"no scene {scene_id!r}"))
+        except Exception:
+            log.debug("catch-all reply failed", exc_info=True)
+
     def _started(self) -> None:
         s = self.settings
         assert self.session is not None
@@ -312,10 +340,11 @@ class ZenohBridge(SceneEndpoints[list[Undeclarable], bytes]):
 
     @staticmethod
     def _reply_error(query: zenoh.Query, k: str, exc: BaseException) -> None:
+        """The problem document itself (RFC 9457), as HTTP's body would be."""
         p = problem_for(exc, k)
-        doc = {"error": p.model_dump(mode="json", exclude_none=True)}
+        doc = p.model_dump(mode="json", exclude_none=True)
         try:
-            query.reply_err(json.dumps(doc), encoding=_JSON)
+            query.reply_err(json.dumps(doc), encoding=_PROBLEM)
         except Exception:
             log.debug("zenoh error reply on %s failed", k, exc_info=True)
 
@@ -348,7 +377,7 @@ class ZenohBridge(SceneEndpoints[list[Undeclarable], bytes]):
             p = problem_for(exc, self.key(scene_id, "robot", robot, "pose"))
             log.warning("bad pose from robot %s in %s: %s", robot, scene_id, p.detail)
             out = self.key(scene_id, "robot", robot, "error")
-            data = json.dumps({"error": p.model_dump(mode="json", exclude_none=True)}).encode()
+            data = json.dumps(p.model_dump(mode="json", exclude_none=True)).encode()
         try:
             if self.is_open:
                 assert self.session is not None

@@ -2,7 +2,7 @@
 payloads: invalid JSON, binary garbage, empty, wrong types, NaN / infinities, deep nesting,
 huge arrays, long texts, and payloads shaped like the real requests.
 
-Every get must get exactly one reply within :data:`REPLY_TIMEOUT`: an ``{"error": {problem}}``
+Every get must get exactly one reply within :data:`REPLY_TIMEOUT`: a problem document
 error reply with a 4xx status, or an answer that parses as the resource's result. Every pose
 must get an answer (a region or an error). Afterwards the queryables still answer a valid query
 exactly as HTTP does (none died).
@@ -143,7 +143,7 @@ def check_reply(resource: str, replies: list[Any]) -> str:
     reply = replies[0]
     if reply.err is not None:
         doc = json.loads(reply.err.payload.to_bytes())
-        problem = doc["error"]
+        problem = doc  # the RFC 9457 document itself, as HTTP's body
         assert 400 <= problem["status"] < 500, problem
         assert problem["detail"] and problem["type"].startswith("urn:topofield:problem:")
         return f"error {problem['status']}"
@@ -235,7 +235,7 @@ def _fuzz_poses(robust: Served, session: zenoh.Session) -> None:
         session.put(f"topofield/{SCENE}/robot/fuzzbot/pose", payload)
         kind, data = answers.get(timeout=REPLY_TIMEOUT)
         if kind == "error":
-            assert 400 <= json.loads(data)["error"]["status"] < 500
+            assert 400 <= json.loads(data)["status"] < 500
         else:
             assert kind == "region"
             RobotRegion.model_validate_json(data)

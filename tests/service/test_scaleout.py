@@ -81,8 +81,13 @@ def test_each_scene_is_answered_by_its_process(live: Live, second_service: dict[
         repliers = {}
         for scene in ("small", "annex"):
             replies = list(z.session.get(f"topofield/{scene}/regions", payload=body, timeout=20))
-            assert len(replies) == 1 and replies[0].ok is not None, scene
-            repliers[scene] = str(replies[0].replier_id.zid)
+            # one answer, from the process holding the scene; the other process's catch-all
+            # says 404 (the typed client takes the answer, whatever the order)
+            oks = [r for r in replies if r.ok is not None]
+            assert len(oks) == 1, scene
+            others = [json.loads(r.err.payload.to_bytes()) for r in replies if r.err is not None]
+            assert [p["status"] for p in others] == [404] * len(others) and len(replies) <= 2
+            repliers[scene] = str(oks[0].replier_id.zid)
         assert repliers["small"] == main_zid
         assert repliers["annex"] != main_zid
         # the typed client reaches both; the same field gives the same answer

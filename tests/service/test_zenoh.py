@@ -21,12 +21,12 @@ from tests.service.live import (
     free_port,
     wait_until,
 )
-from tests.zenoh_wait import wait_for_subscriber
+from tests.zenoh_wait import wait_for_scenes, wait_for_subscriber
 from topofield_client.errors import (
     InvalidInputError,
+    NotFoundError,
     PayloadTooLargeError,
     PlanningFailedError,
-    TopoFieldTimeoutError,
 )
 from topofield_client.models import RegionResult, RobotRegion, TopoMapPublic
 
@@ -94,18 +94,27 @@ def test_errors_reply_and_the_queryable_survives(zclient: Any) -> None:
     raw = zclient.session.get("topofield/small/regions", payload=b"{not json", timeout=10)
     reply = next(iter(raw))
     assert reply.err is not None
-    assert json.loads(reply.err.payload.to_bytes())["error"]["status"] == 422
+    problem = json.loads(reply.err.payload.to_bytes())  # the problem itself, as HTTP's body
+    assert problem["status"] == 422 and problem["type"].startswith("urn:topofield:problem:")
+    assert str(reply.err.encoding) == "application/problem+json"
     assert zclient.regions("small", [[1.0, 1.0, 1.0]]).region  # still serving
 
 
-def test_nobody_serves_an_unknown_scene(live: Live) -> None:
+def test_an_unknown_scene_is_a_404_at_once(live: Live, http: httpx.Client) -> None:
+    """A query for a scene nobody serves gets the 404 problem HTTP gives (the catch-all
+    queryable under the prefix), not a wait for the timeout; served scenes answer as before."""
     from topofield_client.zenoh import ZenohTopoFieldClient
 
-    with (
-        ZenohTopoFieldClient(connect=[live.zenoh_endpoint], timeout=1.0) as z,
-        pytest.raises(TopoFieldTimeoutError, match="no reply on topofield/no-such-scene/regions"),
-    ):
-        z.regions("no-such-scene", [[0.0, 0.0, 0.0]])
+    rest = http.post("/v1/scenes/no-such-scene/regions", json={"points": [[0, 0, 0]]}).json()
+    with ZenohTopoFieldClient(connect=[live.zenoh_endpoint], timeout=30.0) as z:
+        wait_for_scenes(z.session, live.state.bridge.scenes(), live.settings.zenoh_prefix)
+        for resource in ("regions", "graph/vertices", "anything/else"):
+            with pytest.raises(NotFoundError, match="no scene 'no-such-scene'") as err:
+                z.get_json("no-such-scene", resource, {"points": [[0.0, 0.0, 0.0]]})
+            assert err.value.status == 404 and err.value.problem.type == rest["type"]
+        replies = list(z.session.get("topofield/small/regions", payload=b'{"points": [[1, 1, 1]]}',
+                                     timeout=30))  # fmt: skip
+        assert len(replies) == 1 and replies[0].ok is not None  # the catch-all stays quiet
 
 
 def test_robot_pose_gets_its_region(
@@ -146,7 +155,7 @@ def test_robot_pose_gets_its_region(
         assert answers[1].stamp == 2.5 and answers[1].region == first.region
         # a malformed pose is answered on the error key, and poses keep being answered
         zclient.session.put("topofield/small/robot/r2d2/pose", b'{"position": [1, 2]}')
-        assert wait_until(lambda: errors, 20)[0]["error"]["status"] == 422
+        assert wait_until(lambda: errors, 20)[0]["status"] == 422
         zclient.publish_pose("small", "r2d2", position=[x, y, z], stamp=3.5)
         assert wait_until(lambda: any(a.stamp == 3.5 for a in answers), 20)
     finally:
