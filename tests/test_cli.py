@@ -42,6 +42,8 @@ def test_scan_synth_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert report["reprojection_consistent_share"] > 0.7
     png = Path(report["png"])
     assert png.read_bytes()[:4] == b"\x89PNG" and png.stat().st_size > 20_000
+    assert png == tmp_path / "apt.check.png"  # beside the scan: the check changes nothing in it
+    assert not list(out.glob("*.check.png")) and not (out / "check_topdown.png").exists()
 
 
 def test_scan_synth_preset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

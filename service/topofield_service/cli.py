@@ -260,21 +260,35 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     d.set_defaults(func=_cmd_demo)
 
     m = sub.add_parser("mcp", help="serve the store's scenes to LLM agents over MCP (stdio)")
-    m.add_argument("--store", required=True, help="scene store directory")
+    m.add_argument(
+        "--store",
+        default=None,
+        help="scene store directory (default $TOPOFIELD_STORE_PATH or ./store)",
+    )
     m.set_defaults(func=_cmd_mcp)
 
 
 def _cmd_mcp(args: argparse.Namespace) -> int:
-    """``topofield mcp --store DIR``: the MCP tools over stdio (stdout is the protocol's)."""
+    """``topofield mcp [--store DIR]``: the MCP tools over stdio (stdout is the protocol's)."""
     import logging
+
+    from topofield.cli.options import _store_root
+    from topofield.errors import InputError
+
+    root = _store_root(args)  # as every command: --store, $TOPOFIELD_STORE_PATH or ./store
+    if not root.is_dir():
+        raise InputError(f"store {root} does not exist (--store, $TOPOFIELD_STORE_PATH)")
 
     try:
         from topofield_service.mcp_server import run_stdio
     except ImportError as exc:
-        print(f"topofield mcp needs the mcp extra: pip install 'topofield[mcp]' ({exc})")
+        print(
+            f"topofield: error: mcp needs the extra: pip install 'topofield-service[mcp]' ({exc})",
+            file=sys.stderr,
+        )
         return 2
     logging.basicConfig(level=logging.WARNING)  # stderr
-    run_stdio(args.store)
+    run_stdio(str(root))
     return 0
 
 

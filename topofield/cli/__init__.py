@@ -45,11 +45,24 @@ def _plugin_registrars() -> list[Callable[[Subparsers], None]]:
     return out
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("topofield")
+    except PackageNotFoundError:  # a source checkout without an install
+        return "0+unknown"
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from topofield.cli.help import fill_help
+
     parser = argparse.ArgumentParser(prog="topofield", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"topofield {_version()}")
     sub = parser.add_subparsers(dest="cmd", required=True)
     for register in [*REGISTRARS, *_plugin_registrars()]:
         register(sub)
+    fill_help(parser)
     return parser
 
 

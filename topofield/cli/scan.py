@@ -51,13 +51,10 @@ def _scan_check(args: argparse.Namespace) -> int:
     from topofield.scan.formats import open_scan
 
     scan = open_scan(args.scan, format=args.format, regions=args.regions)
-    png = (
-        args.png
-        if args.png
-        else str(Path(args.scan) / "check_topdown.png")
-        if not args.no_png
-        else None
-    )
+    src = Path(args.scan)
+    # beside the scan, never into it: a check must not change what it checks
+    beside = src.parent / f"{src.name.rstrip('/') or 'scan'}.check.png"
+    png = None if args.no_png else str(args.png or beside)
     report = check_scan(
         scan,
         max_frames=args.max_frames,
@@ -269,7 +266,7 @@ def _add_scan(sub: Subparsers) -> None:
     c.add_argument(
         "--png",
         default=None,
-        help="where to write the top-down PNG (default: <scan>/check_topdown.png)",
+        help="where to write the top-down PNG (default: beside the scan, <scan>.check.png)",
     )
     c.add_argument("--no-png", action="store_true")
     c.add_argument("--max-frames", type=int, default=60)
