@@ -3,7 +3,8 @@
 Starts ``topofield serve`` in its own process (HTTP on loopback, zenoh peer on a loopback
 endpoint, multicast off) over a store holding the demo scene (``apartment``, built by
 ``topofield demo``); without it, a small synthetic scene is built first (and the table says
-so). Then, per query — position inference of 1 and 1,000 points, text localization,
+so). Then, per query — position inference of 1, 1,000 and 100,000 points (JSON, compact JSON
+and the ``.npy`` body and answer), text localization,
 planning — it times the library call in this process, the same query over HTTP
 (``TopoFieldClient``, keep-alive) and over zenoh (``ZenohTopoFieldClient``): p50 / p99 latency,
 sequential requests per second, the overhead (p50 minus the in-process p50), and for HTTP the
@@ -289,12 +290,15 @@ def run(argv: list[str]) -> None:
     try:
         # the service's own time per HTTP request (Server-Timing), by path ("HTTP compact" for
         # the compact region answers)
-        compute: dict[str, list[float]] = {"HTTP": [], "HTTP compact": []}
+        compute: dict[str, list[float]] = {"HTTP": [], "HTTP compact": [], "HTTP .npy": []}
 
         def on_response(r: Any) -> None:
             st = r.headers.get("server-timing", "")
             if st.startswith("compute;dur="):
-                path = "HTTP compact" if b'"compact":true' in r.request.content else "HTTP"
+                if r.request.headers.get("content-type") == "application/x-npy":
+                    path = "HTTP .npy"
+                else:
+                    path = "HTTP compact" if b'"compact":true' in r.request.content else "HTTP"
                 compute[path].append(float(st.split("=", 1)[1]))
 
         http = TopoFieldClient(base, timeout=60, event_hooks={"response": [on_response]})
@@ -317,6 +321,7 @@ def run(argv: list[str]) -> None:
                 {
                     "in-process": lambda: scene.query.regions(many),
                     "HTTP": lambda: http.regions(sid, many),
+                    "HTTP .npy": lambda: http.regions_npy(sid, many),
                     "zenoh": lambda: zen.regions(sid, many),
                 },
             ),
@@ -327,6 +332,7 @@ def run(argv: list[str]) -> None:
                     "in-process": lambda: scene.query.regions(grid),
                     "HTTP": lambda: http.regions(sid, grid),
                     "HTTP compact": lambda: http.regions(sid, grid, compact=True),
+                    "HTTP .npy": lambda: http.regions_npy(sid, grid),
                     "zenoh": lambda: zen.regions(sid, grid),
                     "zenoh compact": lambda: zen.regions(sid, grid, compact=True),
                 },
