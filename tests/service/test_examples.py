@@ -115,3 +115,15 @@ def test_upload_bag_and_build(live: Live, tiny_scan_dir: Path, tmp_path: Path) -
     assert f"rooms {', '.join(sorted(got['region_labels']))}" in out
     assert got["region_labels"]  # a bag has no drawn rooms: they are proposed from its depth
     httpx.delete(f"{live.base_url}/v1/scenes/from-example", timeout=30)
+
+
+def test_mcp_agent(live: Live, http: httpx.Client) -> None:
+    pytest.importorskip("mcp")
+    start, _, text = find_plannable(live.state.registry.get("small"))
+    out = _run("mcp_agent.py", "--url", f"{live.base_url}/mcp", "--scene", "small",
+               "--at", _csv(start), "--text", text)  # fmt: skip
+    rest = http.post("/v1/scenes/small/regions", json={"points": [start]}).json()
+    assert f"region_at {start}: {rest['region'][0]} (vertex {rest['vertex'][0]})" in out
+    hits = http.post("/v1/scenes/small/topomap/search", json={"text": text, "limit": 5}).json()
+    assert f"locate {text!r}: vertex {hits['hits'][0]['id']}" in out
+    assert "region_at" in out.split("tools:")[1] and out.startswith("server topofield ")
