@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any, TypeVar, cast
 
 from fastapi import Depends, Path, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -125,7 +125,7 @@ class ServiceState:
 
 async def get_settings(request: Request) -> Settings:
     """The app's settings (``async``: FastAPI would run a plain function on a thread)."""
-    return request.app.state.settings
+    return cast(Settings, request.app.state.settings)  # Starlette's State is untyped
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -136,7 +136,7 @@ async def get_state(request: Request) -> ServiceState:
     state = getattr(request.app.state, "topofield", None)
     if state is None:
         raise ServiceError("the service is not started", status=503, slug="not-started")
-    return state
+    return cast(ServiceState, state)  # Starlette's State is untyped
 
 
 StateDep = Annotated[ServiceState, Depends(get_state)]

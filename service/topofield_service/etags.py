@@ -30,7 +30,7 @@ __all__ = [
     "not_modified",
 ]
 
-NOT_MODIFIED = {
+NOT_MODIFIED: dict[int | str, dict[str, Any]] = {
     304: {"description": "Not modified: the request's ``If-None-Match`` holds the current ETag"}
 }
 """The 304 entry of a route's ``responses``."""

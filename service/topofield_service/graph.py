@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, cast
 
 from topofield.errors import InputError
 from topofield.perception.cache import CachedTextEncoder, cached
@@ -84,7 +85,10 @@ def _map_for(scene: Scene, cursor: str | None) -> tuple[int, TopoMap]:
     if crev is None or crev == rev:
         return rev, tm
     with _LOCK:
-        old = _SNAPSHOTS.get((scene.scene_id, str(scene.manifest.created)), {}).get(crev)
+        held: Mapping[int, TopoMap] = _SNAPSHOTS.get(
+            (scene.scene_id, str(scene.manifest.created)), {}
+        )
+        old = held.get(crev)
     if old is None:  # a page of a map revision no longer held: the state moved on (409)
         raise BusyError(
             f"the cursor is from revision {crev}, which this service no longer holds (the map "
@@ -112,7 +116,8 @@ def _embed(scene: Scene) -> rt.Embed:
         hit = _ENCODERS.get(id(enc))
         if hit is None or hit.encoder is not enc:
             hit = _ENCODERS[id(enc)] = cached(enc)
-    return hit.encode_texts
+    # encode_texts takes a list[str]; retrieval calls it with lists only
+    return cast(rt.Embed, hit.encode_texts)
 
 
 def _locate(scene: Scene) -> rt.Locate:

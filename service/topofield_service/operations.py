@@ -13,7 +13,7 @@ import json
 import math
 import threading
 import weakref
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import orjson
@@ -136,11 +136,13 @@ def decode_image(data: bytes, limits: Limits, what: str = "image") -> np.ndarray
 
 
 # --- position inference ---------------------------------------------------------------------
-_BOXES: weakref.WeakKeyDictionary[Any, tuple[int, Any]] = weakref.WeakKeyDictionary()
+_Boxes = tuple[list[int], list[str], np.ndarray, np.ndarray]
+"""(ids, labels, lo (R, 2), hi (R, 2)) of a map's region vertices."""
+_BOXES: weakref.WeakKeyDictionary[Any, tuple[int, _Boxes]] = weakref.WeakKeyDictionary()
 _BOXES_LOCK = threading.Lock()
 
 
-def _region_boxes(topomap: Any) -> tuple[list[int], list[str], np.ndarray, np.ndarray]:
+def _region_boxes(topomap: Any) -> _Boxes:
     """(ids, labels, lo (R, 2), hi (R, 2)) of the map's region vertices, cached per revision."""
     rev = topomap.meta.revision
     with _BOXES_LOCK:
@@ -407,7 +409,7 @@ def localize(
         raise InputError("give a text or an image")
     return LocalizeResult(
         query=loc.query,
-        kind=loc.kind,  # type: ignore[arg-type]
+        kind=loc.kind,
         heads={k: float(v) for k, v in loc.heads.items()},
         points=_round(loc.points, 4),
         scores=_round(loc.scores),
@@ -422,7 +424,7 @@ def localize(
 
 
 def _finite(d: dict[str, Any]) -> dict[str, Any]:
-    out = {}
+    out: dict[str, Any] = {}
     for k, v in d.items():
         if isinstance(v, list):
             out[k] = [round(float(x), 4) for x in v]
@@ -522,7 +524,7 @@ def pose_position(pose: RobotPose) -> list[float]:
     m = np.asarray(pose.pose, dtype=np.float64)
     if m.size != 16:
         raise InputError(f"pose must be 16 numbers (4x4, row-major), got {m.size}")
-    return m.reshape(4, 4)[:3, 3].tolist()
+    return cast(list[float], m.reshape(4, 4)[:3, 3].tolist())
 
 
 def robot_region(scene: Scene, robot: str, pose: RobotPose) -> RobotRegion:
@@ -585,9 +587,9 @@ def decode_frames(
         except ValueError as exc:
             raise InputError(str(exc)) from exc
         h, w = depth.shape
-        k = f.intrinsics
+        ki = f.intrinsics
         try:
-            intr = Intrinsics(k.fx, k.fy, k.cx, k.cy, k.width or w, k.height or h)
+            intr = Intrinsics(ki.fx, ki.fy, ki.cx, ki.cy, ki.width or w, ki.height or h)
             frames.append(
                 Frame(
                     index=first_index + i,

@@ -21,7 +21,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 from starlette.concurrency import run_in_threadpool
 
@@ -53,7 +53,7 @@ class ServiceStore(SceneStore):
 
     def write(
         self, scene_id: str, files: Mapping[str, Any], manifest: Mapping[str, Any], hook: Any = None
-    ) -> SceneBundle:  # type: ignore[override]
+    ) -> SceneBundle:
         with self.guard(scene_id):
             return super().write(scene_id, files, manifest, hook)
 
@@ -83,7 +83,7 @@ def _on_fresh_thread(fn: Callable[[], Scene]) -> Scene:
     t.join()
     if "error" in box:
         raise box["error"]
-    return box["value"]
+    return cast(Scene, box["value"])
 
 
 @dataclass
