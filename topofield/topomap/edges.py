@@ -14,6 +14,7 @@ Compass words use x = east, y = north.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from typing import cast
 
 import numpy as np
 
@@ -53,7 +54,7 @@ def object_probe_points(
     lo, hi = obj.bbox_min, obj.bbox_max
     t = np.array([0.2, 0.5, 0.8])
     g = np.stack(np.meshgrid(t, t, t, indexing="ij"), axis=-1).reshape(-1, 3)
-    return lo + g * (hi - lo)
+    return cast(np.ndarray, lo + g * (hi - lo))
 
 
 def region_for_point(

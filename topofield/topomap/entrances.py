@@ -6,6 +6,7 @@ another, and moved into the doorways of the region layout."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -127,7 +128,7 @@ def add_entrance_vertices(
 def _segment_cells(a: np.ndarray, b: np.ndarray, step: float) -> np.ndarray:
     """(K, 2) world points every ``step`` metres from ``a`` to ``b`` (both included)."""
     n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
-    return a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+    return cast(np.ndarray, a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :])
 
 
 def trajectory_entrances(

@@ -14,6 +14,7 @@ Grid cell ``[iy, ix]`` of a :class:`FreeSpaceLabels` covers world
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -33,7 +34,7 @@ _FOUR = ndimage.generate_binary_structure(2, 1)
 def _disk(radius_cells: int) -> np.ndarray:
     r = max(0, int(radius_cells))
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx**2 + yy**2) <= r * r
+    return cast(np.ndarray, (xx**2 + yy**2) <= r * r)
 
 
 @dataclass
@@ -74,7 +75,8 @@ class FreeSpaceLabels:
     def cell_of(self, xy: np.ndarray) -> np.ndarray:
         """(N, 2) world x, y -> (N, 2) int (ix, iy), possibly outside the grid."""
         xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))[:, :2]
-        return np.floor((xy - np.asarray(self.origin)) / self.resolution).astype(np.int64)
+        cells = np.floor((xy - np.asarray(self.origin)) / self.resolution)
+        return cast(np.ndarray, cells.astype(np.int64))
 
     def extent_mask(self, vertex_id: int, label_index: int) -> np.ndarray:
         """(H, W) bool: the cells that span a region vertex's box — its cells whose label
@@ -84,7 +86,7 @@ class FreeSpaceLabels:
             raise ValueError("region vertices have not been assigned yet")
         mine = self.vertex_of_cell == vertex_id
         agree = mine & ((self.labels == label_index) | (self.labels < 0))
-        return agree if agree.any() else mine
+        return cast(np.ndarray, agree if agree.any() else mine)
 
     def vertex_at(self, xy: np.ndarray) -> np.ndarray:
         """(N,) region vertex id of the cell holding each world point, -1 outside / none."""

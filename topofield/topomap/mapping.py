@@ -25,6 +25,7 @@ import dataclasses
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ from topofield.topomap.region_boxes import (
     refine_region_boxes,
 )
 from topofield.topomap.regions import add_region_vertices, find_region_pieces
-from topofield.topomap.schema import Edge, MapMeta, TopoMap
+from topofield.topomap.schema import Edge, MapMeta, TopoMap, Vertex
 from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
 from topofield.topomap.walls import wall_cells
 
@@ -325,7 +326,7 @@ def _fit_boxes_and_edges(
     objects = topomap.objects()
     # provisional members (best vote) trim the region boxes; then vote again and validate
     votes = object_region_votes(topomap, objects, oracle, config, points)
-    members: dict[int, list] = {}
+    members: dict[int, list[Vertex]] = {}
     for o in objects:
         if votes.get(o.id):
             members.setdefault(votes[o.id][0][0], []).append(o)
@@ -342,5 +343,5 @@ def _fit_boxes_and_edges(
     return [*rejected, *rejected2]
 
 
-def _jsonable(d: dict) -> dict:
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()}

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -133,7 +134,7 @@ class ObjectTrack:
     """Frames it was detected in."""
     scores: list[float] = field(default_factory=list)
     """Detection confidences."""
-    hints: Counter = field(default_factory=Counter)
+    hints: Counter[int] = field(default_factory=Counter)
     """Detector instance ids seen for it (tie-break hints)."""
     vertex_id: int | None = None
     """The map vertex it became (or was seeded from)."""
@@ -232,7 +233,7 @@ class ObjectTrack:
 
     @property
     def center(self) -> np.ndarray:
-        return (self.lo + self.hi) / 2
+        return cast(np.ndarray, (self.lo + self.hi) / 2)
 
 
 class ObjectTracker:
@@ -344,7 +345,7 @@ class ObjectTracker:
             for t in self.tracks:
                 if t is frag or t.label != frag.label or not len(t.points):
                     continue
-                tree = t.tree()
+                tree = cast(cKDTree, t.tree())  # t has points, so a tree
                 d, _ = tree.query(frag.points, k=1, distance_upper_bound=cfg.merge_touching)
                 if np.isfinite(d).any() and (best is None or t.observations > best.observations):
                     best = t

@@ -197,9 +197,9 @@ class Planner(CachedEncoderMixin):
         )
         return int(c[1]), int(c[0])
 
-    def _world(self, cells: np.ndarray) -> np.ndarray:
-        cells = np.asarray(cells, dtype=np.float64).reshape(-1, 2)  # (iy, ix)
-        return self.origin + (cells[:, ::-1] + 0.5) * self.resolution
+    def _world(self, cells: np.ndarray | Sequence[tuple[int, int]]) -> np.ndarray:
+        iyx = np.asarray(cells, dtype=np.float64).reshape(-1, 2)  # (iy, ix)
+        return self.origin + (iyx[:, ::-1] + 0.5) * self.resolution
 
     def _box_mask(self, lo: np.ndarray, hi: np.ndarray, pad: float) -> np.ndarray:
         h, w = self.free.shape

@@ -11,6 +11,7 @@ ceiling.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -131,7 +132,8 @@ def add_region_vertices(
     # union of same-label pieces whose grown cells touch
     group = DisjointSet(range(len(pieces)))
     if by_walls:
-        merge = same_room_pairs(labels, pieces, grown, walls, config)
+        # by_walls: walls is not None
+        merge = same_room_pairs(labels, pieces, grown, cast(np.ndarray, walls), config)
     else:
         merge = {
             (i, j)

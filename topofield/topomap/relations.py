@@ -63,7 +63,9 @@ def compass(dx: float, dy: float) -> str:
 
 
 def position_relative(
-    a_center: Sequence[float], b_center: Sequence[float], still: float = 0.2
+    a_center: Sequence[float] | np.ndarray,
+    b_center: Sequence[float] | np.ndarray,
+    still: float = 0.2,
 ) -> str:
     """Where b lies seen from a: ``"b to the southeast of a"`` (``"b at a"`` when closer than
     ``still`` metres in x-y)."""
@@ -91,7 +93,7 @@ _ZONE_WORDS = {
 }
 
 
-def zone_word(point: Sequence[float], lo: np.ndarray, hi: np.ndarray) -> str:
+def zone_word(point: Sequence[float] | np.ndarray, lo: np.ndarray, hi: np.ndarray) -> str:
     """``"center"``, ``"north"``, ``"southwest"``, ... : the 3x3 cell of the x-y box ``lo``-``hi``
     that holds ``point`` (clipped into the box)."""
     lo, hi = np.asarray(lo, dtype=np.float64)[:2], np.asarray(hi, dtype=np.float64)[:2]

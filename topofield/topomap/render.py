@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -123,7 +123,7 @@ def _draw_edges(
         if plan is not None
         else set()
     )
-    styles = {
+    styles: dict[str, dict[str, Any]] = {  # matplotlib keyword arguments
         "object_region": dict(color="#999999", lw=0.5, ls="-", alpha=0.6),
         "object_object": dict(color="#555555", lw=0.6, ls=":", alpha=0.8),
         "region_region": dict(color="#222222", lw=1.0, ls="--", alpha=0.5),
@@ -173,7 +173,7 @@ def _draw_regions(
         )
         ax.annotate(
             f"{r.class_name} #{r.id}",
-            centers[r.id],
+            centers[r.id],  # type: ignore[arg-type]  # the stubs ask a tuple; any pair works
             xytext=(0, 9),
             textcoords="offset points",
             ha="center",
@@ -230,7 +230,7 @@ def _draw_objects(
         if object_labels:
             ax.annotate(
                 o.class_name,
-                centers[o.id],
+                centers[o.id],  # type: ignore[arg-type]  # the stubs ask a tuple; any pair works
                 fontsize=6,
                 ha="center",
                 va="center",

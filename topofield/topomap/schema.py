@@ -25,7 +25,7 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal, cast
 
 import networkx as nx
 import numpy as np
@@ -49,7 +49,7 @@ __all__ = [
     "Vertex",
 ]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Final = 1
 """Version of the JSON document written by :meth:`TopoMap.to_json`."""
 
 NodeType = Literal["region", "object", "entrance"]
@@ -122,12 +122,12 @@ class Vertex(BaseModel):
     @property
     def bbox_min(self) -> np.ndarray:
         """(3,) lower box corner, metres."""
-        return np.asarray(self.bbox_center) - 0.5 * np.asarray(self.bbox_extent)
+        return cast(np.ndarray, np.asarray(self.bbox_center) - 0.5 * np.asarray(self.bbox_extent))
 
     @property
     def bbox_max(self) -> np.ndarray:
         """(3,) upper box corner, metres."""
-        return np.asarray(self.bbox_center) + 0.5 * np.asarray(self.bbox_extent)
+        return cast(np.ndarray, np.asarray(self.bbox_center) + 0.5 * np.asarray(self.bbox_extent))
 
     def set_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
         """Set the box from its (3,) corners (metres)."""
@@ -291,7 +291,7 @@ class TopoMap:
 
     # --- access --------------------------------------------------------------------------
     def __len__(self) -> int:
-        return self.graph.number_of_nodes()
+        return cast(int, self.graph.number_of_nodes())  # networkx is untyped
 
     def __contains__(self, vertex_id: object) -> bool:
         return vertex_id in self.graph
@@ -299,7 +299,7 @@ class TopoMap:
     def vertex(self, vertex_id: int) -> Vertex:
         """The vertex with this id (KeyError when absent)."""
         try:
-            return self.graph.nodes[vertex_id]["vertex"]
+            return cast(Vertex, self.graph.nodes[vertex_id]["vertex"])
         except KeyError:
             raise KeyError(f"no vertex {vertex_id} in the map") from None
 
@@ -482,7 +482,7 @@ class TopoMap:
         for e in self.edges:
             d = e.model_dump(mode="json")
             g.add_edge(e.start_node, e.end_node, **d)
-        return nx.node_link_data(g, edges="links")
+        return cast(dict[str, Any], nx.node_link_data(g, edges="links"))
 
     @classmethod
     def from_node_link(cls, data: dict[str, Any]) -> TopoMap:

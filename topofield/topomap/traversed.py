@@ -64,7 +64,7 @@ def clear_track(
     ok = grid.inside(c) & (seg >= 0)
     occ = np.zeros(len(c), bool)
     occ[ok] = cells[c[ok, 1], c[ok, 0]] == OCCUPIED
-    bad_segments = set()
+    bad_segments: set[int] = set()
     for lo, hi in _runs(occ):
         if (hi - lo) * step > max_blocked:
             bad_segments.update(int(x) for x in np.unique(seg[lo:hi]))

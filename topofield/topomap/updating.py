@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -136,7 +137,8 @@ class MapUpdater:
         self.floor_z = float(floor) if isinstance(floor, int | float) else 0.0
         height = getattr(topomap.meta, "region_height", None)
         self.height = float(height) if isinstance(height, int | float) else 2.5
-        self._growth: dict[int, dict[tuple[int, int], list]] = {}
+        # per region, per growth cell: [points, frame indices, lo (2,), hi (2,)]
+        self._growth: dict[int, dict[tuple[int, int], list[Any]]] = {}
 
     def add_frames(self, frames: Iterable[Frame]) -> UpdateReport:
         """Fold new frames into the map; returns what changed."""

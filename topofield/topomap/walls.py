@@ -3,6 +3,8 @@ less stray pieces (furniture edges) and furniture faces."""
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from scipy import ndimage
 
@@ -116,7 +118,7 @@ def _stray_walls(
         if not ((along_x and wide >= tall) or (along_y and tall >= wide)):
             stray[k] = True
     stray[0] = False
-    return stray[comp]
+    return cast(np.ndarray, stray[comp])  # scipy.ndimage is untyped
 
 
 def _furniture_faces(
@@ -136,4 +138,4 @@ def _furniture_faces(
         inside = np.all((xy >= lo2) & (xy <= hi2), axis=2)
         face |= np.bincount(comp[walls & ~inside], minlength=n + 1) == 0
     face[0] = False
-    return face[comp]
+    return cast(np.ndarray, face[comp])  # scipy.ndimage is untyped
