@@ -6,7 +6,7 @@ import inspect
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -101,7 +101,8 @@ class SceneQuery:
             from the last hidden features (:mod:`topofield.query.factored`) instead of the
             head outputs (the same numbers, fewer operations).
         """
-        self._embed = embed
+        # called with ``heads`` too when its signature has it (a plugin hook)
+        self._embed: Callable[..., dict[str, np.ndarray]] = embed
         self.model = model
         self._cosines: dict[str, HeadCosines] = {}
         self.index = index
@@ -161,8 +162,11 @@ class SceneQuery:
         with self._lock:  # only the cache: concurrent queries run the field side by side
             hc = self._cosines.get(kind)
             if hc is None:
-                heads = {h: self.model.heads[h] for h in self.model.head_names}
-                hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))  # type: ignore[misc]
+                # linear heads (the hidden layout)
+                heads = {
+                    h: cast(torch.nn.Linear, self.model.heads[h]) for h in self.model.head_names
+                }
+                hc = self._cosines[kind] = HeadCosines(heads, self._label_sets(kind))
         if len(pts) < NUMPY_POINTS:
             h = self.model.features_numpy(pts)
             if h is not None:
@@ -223,8 +227,9 @@ class SceneQuery:
         if enc is not None and enc.supports_text and self.index.has_head(Head.VISUAL.value):
             queries[Head.VISUAL.value] = (
                 self.config.text_visual_weight,
-                enc.encode_texts([text])[0],
-            )  # type: ignore[attr-defined]
+                # supports_text: the encoder is also a TextEncoder (protocols.ImageEncoder)
+                cast("TextEncoder", enc).encode_texts([text])[0],
+            )
         if not queries:
             raise InputError("this scene's field has no head that text can be compared with")
         return self._localize(queries, text, "text", top_k, with_heatmap)

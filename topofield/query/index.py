@@ -18,6 +18,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import torch
@@ -25,6 +26,9 @@ import torch.nn.functional as F
 
 from topofield.atomic_files import atomic_write_bytes
 from topofield.errors import BundleError
+
+if TYPE_CHECKING:
+    from topofield.field.model import TopoFieldModel
 
 __all__ = ["IndexConfig", "LinearHead", "QueryIndex", "resolve_layout", "voxel_thin"]
 
@@ -175,7 +179,7 @@ class QueryIndex:
         region_fn: Callable[[dict[str, np.ndarray]], np.ndarray] | None = None,
         device: str = "cpu",
         batch: int = 65536,
-        model: torch.nn.Module | None = None,
+        model: TopoFieldModel | None = None,
     ) -> QueryIndex:
         """Thin ``candidates`` (e.g. the training points), embed them, cache the outputs.
 
@@ -207,26 +211,26 @@ class QueryIndex:
     @torch.no_grad()
     def _build_hidden(
         cls,
-        model: torch.nn.Module,
+        model: TopoFieldModel,
         pts: np.ndarray,
         config: IndexConfig,
         region_fn: Callable[[dict[str, np.ndarray]], np.ndarray] | None,
         device: str,
         batch: int,
     ) -> QueryIndex:
-        heads = [h for h in model.head_names if h in config.heads]  # type: ignore[attr-defined]
+        heads = [h for h in model.head_names if h in config.heads]
         was_training = model.training
         model.eval()
         hidden: list[torch.Tensor] = []
         norms: dict[str, list[torch.Tensor]] = {h: [] for h in heads}
         regions: list[np.ndarray] = []
-        mdev = model.device  # type: ignore[attr-defined]
+        mdev = model.device
         try:
             for s in range(0, len(pts), batch):
                 x = torch.from_numpy(pts[s : s + batch]).to(mdev)
                 with torch.autocast(device_type=mdev.type, enabled=False):
-                    h = model.features(x).float()  # type: ignore[operator]
-                    outs = {n: model.heads[n](h) for n in model.head_names}  # type: ignore[index, attr-defined]
+                    h = model.features(x).float()
+                    outs = {n: model.heads[n](h) for n in model.head_names}
                 hidden.append(h.to(device))
                 for n in heads:
                     norms[n].append(outs[n].norm(dim=1).clamp_min(1e-12).to(device))
@@ -237,8 +241,13 @@ class QueryIndex:
             model.train(was_training)
         linear = {
             n: LinearHead(
-                model.heads[n].weight.detach().float().to(device).contiguous(),  # type: ignore[index]
-                model.heads[n].bias.detach().float().to(device).contiguous(),  # type: ignore[index]
+                # the hidden layout has linear heads (resolve_layout)
+                cast(torch.nn.Linear, model.heads[n])
+                .weight.detach()
+                .float()
+                .to(device)
+                .contiguous(),
+                cast(torch.nn.Linear, model.heads[n]).bias.detach().float().to(device).contiguous(),
                 1.0 / torch.cat(norms[n]),
             )
             for n in heads
@@ -327,15 +336,14 @@ class QueryIndex:
         return cls.from_bytes(Path(path).read_bytes(), dtype, device)
 
 
-def resolve_layout(config: IndexConfig, model: torch.nn.Module | None, dtype: torch.dtype) -> str:
+def resolve_layout(config: IndexConfig, model: TopoFieldModel | None, dtype: torch.dtype) -> str:
     """The layout an index of ``model`` gets under ``config`` (see :attr:`IndexConfig.layout`)."""
     if config.layout not in ("auto", "heads", "hidden"):
         raise ValueError(f"unknown index layout {config.layout!r}; known: auto, heads, hidden")
     if config.layout == "heads":
         return "heads"
     ok = model is not None and all(
-        isinstance(model.heads[h], torch.nn.Linear)  # type: ignore[index]
-        for h in model.head_names  # type: ignore[attr-defined]
+        isinstance(model.heads[h], torch.nn.Linear) for h in model.head_names
     )
     if config.layout == "hidden":
         if not ok:
@@ -344,7 +352,7 @@ def resolve_layout(config: IndexConfig, model: torch.nn.Module | None, dtype: to
     if not ok:
         return "heads"
     assert model is not None
-    width = model.heads[model.head_names[0]].in_features  # type: ignore[index, attr-defined]
-    heads = [h for h in model.head_names if h in config.heads]  # type: ignore[attr-defined]
-    head_bytes = sum(model.head_dims[h] for h in heads) * dtype.itemsize  # type: ignore[attr-defined]
+    width = cast(torch.nn.Linear, model.heads[model.head_names[0]]).in_features  # ok: linear
+    heads = [h for h in model.head_names if h in config.heads]
+    head_bytes = sum(model.head_dims[h] for h in heads) * dtype.itemsize
     return "hidden" if width * 4 < head_bytes else "heads"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,7 @@ class Vocabulary:
             out["object_in_region"] = self.object_in_region
         return out
 
-    def meta(self) -> dict[str, object]:
+    def meta(self) -> dict[str, Any]:
         return {
             "region_labels": self.region_labels,
             "object_labels": self.object_labels,
@@ -95,12 +96,12 @@ class Vocabulary:
         }
 
     @classmethod
-    def from_parts(cls, meta: dict[str, object], tensors: dict[str, np.ndarray]) -> Vocabulary:
+    def from_parts(cls, meta: dict[str, Any], tensors: dict[str, np.ndarray]) -> Vocabulary:
         voc = cls(
             list(meta["region_labels"]),
             list(meta["object_labels"]),
             prompt=str(meta.get("prompt", cls.prompt)),
-        )  # type: ignore[arg-type]
+        )
         for k, v in tensors.items():
             if k.startswith("region."):
                 voc.region[k[len("region.") :]] = v
