@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -92,8 +92,13 @@ class InstanceTable(JsonFile):
                 items[iid] = InstanceInfo(
                     id=iid,
                     label=value["label"],
-                    bbox_min=tuple(float(x) for x in bmin) if bmin is not None else None,
-                    bbox_max=tuple(float(x) for x in bmax) if bmax is not None else None,
+                    # (x, y, z) as the file gives them (JSON: the length is not checked here)
+                    bbox_min=cast(tuple[float, float, float], tuple(float(x) for x in bmin))
+                    if bmin is not None
+                    else None,
+                    bbox_max=cast(tuple[float, float, float], tuple(float(x) for x in bmax))
+                    if bmax is not None
+                    else None,
                     region_id=int(value["region_id"])
                     if value.get("region_id") is not None
                     else None,

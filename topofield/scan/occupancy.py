@@ -11,7 +11,7 @@ import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from PIL import Image
@@ -53,17 +53,18 @@ class OccupancyGrid:
     @property
     def free(self) -> np.ndarray:
         """(H, W) bool, True where the robot may stand."""
-        return self.cells == FREE
+        return cast(np.ndarray, self.cells == FREE)
 
     def world_to_cell(self, xy: np.ndarray) -> np.ndarray:
         """(N, 2) world x, y -> (N, 2) int (ix, iy) (may lie outside the grid)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))[:, :2]
-        return np.floor((xy - np.asarray(self.origin)) / self.resolution).astype(np.int64)
+        cells = np.floor((xy - np.asarray(self.origin)) / self.resolution)
+        return cast(np.ndarray, cells.astype(np.int64))
 
     def cell_to_world(self, cells: np.ndarray) -> np.ndarray:
         """(N, 2) int (ix, iy) -> (N, 2) world x, y of the cell centres."""
         cells = np.atleast_2d(np.asarray(cells, dtype=np.float64))
-        return np.asarray(self.origin) + (cells + 0.5) * self.resolution
+        return cast(np.ndarray, np.asarray(self.origin) + (cells + 0.5) * self.resolution)
 
     def inside(self, cells: np.ndarray) -> np.ndarray:
         cells = np.atleast_2d(cells)
@@ -95,7 +96,7 @@ class OccupancyGrid:
             return None
         d = (xs + x0 - c[0]) ** 2 + (ys + y0 - c[1]) ** 2
         k = int(np.argmin(d))
-        return self.cell_to_world(np.array([[xs[k] + x0, ys[k] + y0]]))[0]
+        return cast(np.ndarray, self.cell_to_world(np.array([[xs[k] + x0, ys[k] + y0]]))[0])
 
     def inflated(self, radius: float) -> OccupancyGrid:
         """A copy whose occupied cells grow by ``radius`` metres (robot footprint)."""

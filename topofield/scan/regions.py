@@ -6,10 +6,10 @@ to walls"). ``region_of`` labels millions of points per second.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from matplotlib.path import Path as MplPath
@@ -38,7 +38,8 @@ MIN_REGION_AREA = 1e-4
 
 def _orient(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Twice the signed area of the triangles (p, q, r), row-wise: > 0 counter-clockwise."""
-    return (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+    d = (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+    return cast(np.ndarray, d)
 
 
 def polygon_problems(polygon: np.ndarray, min_area: float = MIN_REGION_AREA) -> list[str]:
@@ -81,7 +82,7 @@ def polygon_problems(polygon: np.ndarray, min_area: float = MIN_REGION_AREA) -> 
     def on(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
         # c on the segment a-b: collinear (|d| <= eps) and inside its box
         lo, hi = np.minimum(a, b) - 1e-9 * scale, np.maximum(a, b) + 1e-9 * scale
-        return (np.abs(d) <= eps) & np.all((c >= lo) & (c <= hi), axis=1)
+        return cast(np.ndarray, (np.abs(d) <= eps) & np.all((c >= lo) & (c <= hi), axis=1))
 
     touch = on(q1, q2, p1, d1) | on(q1, q2, p2, d2) | on(p1, p2, q1, d3) | on(p1, p2, q2, d4)
     bad = np.flatnonzero(proper | touch)
@@ -173,7 +174,7 @@ class RegionLayout(JsonFile):
     def __len__(self) -> int:
         return len(self.regions)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Region]:
         return iter(self.regions)
 
     def __getitem__(self, region_id: int) -> Region:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from topofield.errors import ScanFormatError, UnknownNameError
 from topofield.scan.formats.native import NativeScanWriter, is_native, read_native, write_native
@@ -29,9 +29,8 @@ def _lazy(module: str, func: str) -> Callable[..., Scan]:
     def call(*args: Any, **kwargs: Any) -> Scan:
         import importlib
 
-        return getattr(importlib.import_module(f"topofield.scan.formats.{module}"), func)(
-            *args, **kwargs
-        )
+        mod = importlib.import_module(f"topofield.scan.formats.{module}")
+        return cast(Scan, getattr(mod, func)(*args, **kwargs))
 
     return call
 

@@ -51,7 +51,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from PIL import Image
@@ -330,7 +330,7 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     else:
         th = np.arccos(d)
         q = (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / np.sin(th)
-    return q / np.linalg.norm(q)
+    return cast(np.ndarray, q / np.linalg.norm(q))
 
 
 def _rigid(t: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -620,7 +620,7 @@ class Undistorter:
             + img[v0 + 1, u0] * (1 - a) * b
             + img[v0 + 1, u0 + 1] * a * b
         )
-        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        return cast(np.ndarray, np.clip(np.rint(out), 0, 255).astype(np.uint8))
 
 
 def _camera(msg: Any, width: int, height: int, where: str) -> Undistorter:
