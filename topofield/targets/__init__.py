@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from topofield.targets.config import TargetConfig
 from topofield.targets.types import Head, HeadTargets, LOPTargets
 
@@ -17,7 +19,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):  # the builder imports perception (heavy); load it on first use
+def __getattr__(name: str) -> Any:  # the builder imports perception (heavy); load it on first use
     if name in ("Encoders", "build_targets"):
         from topofield.targets import build
 

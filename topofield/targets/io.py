@@ -54,7 +54,8 @@ def load_targets(path: str | Path) -> LOPTargets:
         return LOPTargets(
             xyz=arrays["xyz"],
             heads={
-                h: HeadTargets(*(arrays[f"{h}.{f}"] for f in _FIELDS), texts=texts.get(h))
+                # _FIELDS: the array fields, in HeadTargets' order (mypy cannot count a *generator)
+                h: HeadTargets(*(arrays[f"{h}.{f}"] for f in _FIELDS), texts=texts.get(h))  # type: ignore[misc, arg-type]
                 for h in heads
             },
             region_id=arrays["region_id"],
