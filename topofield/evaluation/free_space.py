@@ -17,7 +17,7 @@ the service answers) and, beside it, the field alone (the paper's position infer
 from __future__ import annotations
 
 import itertools
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -54,7 +54,7 @@ def _edge_distance(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
     ab = b - a
     t = np.clip(np.sum((p - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=2), 1e-12), 0, 1)
     d = p - (a + t[..., None] * ab)
-    return np.sqrt(np.min(np.sum(d * d, axis=2), axis=1))
+    return cast(np.ndarray, np.sqrt(np.min(np.sum(d * d, axis=2), axis=1)))
 
 
 def free_space_points(layout: RegionLayout, inset: float = INSET, n: int = GRID) -> np.ndarray:

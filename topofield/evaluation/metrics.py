@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -65,7 +66,7 @@ def held_out_points(
 
 def evaluate_regions(
     query: SceneQuery, layout: RegionLayout, points: np.ndarray, region_id: np.ndarray
-) -> dict:
+) -> dict[str, Any]:
     """Region accuracy over points with known regions, and per-region accuracy/precision/F1.
 
     Ground truth and prediction are compared by label (several regions may share one)."""
@@ -160,7 +161,7 @@ def _instance_points(scan: Scan, frames: Sequence[int], stride: int = 2) -> dict
 
 def evaluate_text_queries(
     query: SceneQuery, scan: Scan, queries: Sequence[TextQuery], frames: Sequence[int] | None = None
-) -> dict:
+) -> dict[str, Any]:
     """Mean distance (m) from the best cluster's points to the ground-truth objects' points, and
     the share of queries whose best cluster centre lies in the right region."""
     layout = scan.regions
@@ -202,7 +203,7 @@ def evaluate_text_queries(
 
 def evaluate_image_queries(
     query: SceneQuery, scan: Scan, frames: Sequence[int], max_queries: int = 40, stride: int = 4
-) -> dict:
+) -> dict[str, Any]:
     """Similarity-weighted mean distance (m) from the predicted points to the view's own points,
     and the share of views whose estimated region is the camera's region."""
     frames = list(frames)

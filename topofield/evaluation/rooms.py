@@ -30,8 +30,8 @@ def layout_iou(
     lo = np.min([b[0] for b in boxes], axis=0) - resolution
     hi = np.max([b[1] for b in boxes], axis=0) + resolution
     shape = tuple((np.ceil((hi - lo) / resolution).astype(int) + 1)[::-1].tolist())
-    t = _raster(truth, lo, shape, resolution).ravel()  # type: ignore[arg-type]
-    p = _raster(proposed, lo, shape, resolution).ravel()  # type: ignore[arg-type]
+    t = _raster(truth, lo, shape, resolution).ravel()
+    p = _raster(proposed, lo, shape, resolution).ravel()
     tid, pid = truth.ids, proposed.ids
     ti = {r: i for i, r in enumerate(tid)}
     pi = {r: i for i, r in enumerate(pid)}

@@ -37,7 +37,7 @@ the open), deterministic and spatially coherent.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from scipy import ndimage
@@ -93,11 +93,11 @@ def _mix(x: np.ndarray) -> np.ndarray:
     x = (x + np.uint64(0x9E3779B97F4A7C15)) & np.uint64(0xFFFFFFFFFFFFFFFF)
     x = ((x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)) & np.uint64(0xFFFFFFFFFFFFFFFF)
     x = ((x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)) & np.uint64(0xFFFFFFFFFFFFFFFF)
-    return x ^ (x >> np.uint64(31))
+    return cast(np.ndarray, x ^ (x >> np.uint64(31)))
 
 
 def _unit(h: np.ndarray) -> np.ndarray:
-    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+    return cast(np.ndarray, (h >> np.uint64(11)).astype(np.float64) / float(1 << 53))
 
 
 class NoisyOracle(LayoutOracle):
@@ -240,7 +240,7 @@ def grid_distances(free: np.ndarray, start: tuple[int, int], resolution: float) 
         (np.concatenate(costs), (np.concatenate(rows), np.concatenate(cols))), shape=(h * w, h * w)
     ).tocsr()
     d = dijkstra(graph, directed=False, indices=start[0] * w + start[1])
-    return d.reshape(h, w) * resolution
+    return cast(np.ndarray, d.reshape(h, w) * resolution)  # scipy is untyped
 
 
 def evaluate_topomap(
@@ -304,6 +304,7 @@ def evaluate_topomap(
     object_recall = len(obj_match) / len(gt_objects) if gt_objects else 1.0
     edge_acc = _object_region_accuracy(topomap, gt, match, obj_match, failures)
 
+    ratios: list[float]
     success_rate, ratios, n_pairs = float("nan"), [], 0
     if planner is not None:
         pl = planner if isinstance(planner, Planner) else planner(topomap)
@@ -441,7 +442,9 @@ def _door_distance(door: Any, xy: np.ndarray) -> float:
     return float(np.linalg.norm(xy - (c + t * along)))
 
 
-def _entrances_through_walls(ents: list, gt: GroundTruth, entrance_distance: float) -> list:
+def _entrances_through_walls(
+    ents: list[Vertex], gt: GroundTruth, entrance_distance: float
+) -> list[Vertex]:
     """Unmatched entrance vertices whose box centre lies on (within 0.1 m of) a wall of the
     ground truth (occupied cells under no object box, grown by a cell: the grid rasterises a
     piece of furniture up to a cell beyond its box) and away from every door."""
@@ -509,10 +512,9 @@ def _room_centre(layout: RegionLayout, rid: int) -> np.ndarray:
     cross = x * np.roll(y, -1) - np.roll(x, -1) * y
     a = cross.sum() / 2
     if abs(a) < 1e-9:
-        return poly.mean(axis=0)
-    return np.array(
-        [((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()]
-    ) / (6 * a)
+        return cast(np.ndarray, poly.mean(axis=0))
+    c = np.array([((x + np.roll(x, -1)) * cross).sum(), ((y + np.roll(y, -1)) * cross).sum()])
+    return cast(np.ndarray, c / (6 * a))
 
 
 def _evaluate_plans(
