@@ -23,6 +23,7 @@ raises :class:`~topofield.perception.TextNotSupportedError`. Text queries need a
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 from PIL import Image
@@ -106,7 +107,9 @@ def _pool(hist: np.ndarray, n_from: int, n_to: int) -> np.ndarray:
     """Sum an (n_from^2, B) grid of cell histograms into the coarser (n_to^2, B) grid."""
     f = n_from // n_to
     b = hist.shape[1]
-    return hist.reshape(n_to, f, n_to, f, b).sum(axis=(1, 3)).reshape(n_to * n_to, b)
+    return cast(
+        np.ndarray, hist.reshape(n_to, f, n_to, f, b).sum(axis=(1, 3)).reshape(n_to * n_to, b)
+    )
 
 
 def _hellinger_levels(levels: list[np.ndarray]) -> np.ndarray:
@@ -116,7 +119,7 @@ def _hellinger_levels(levels: list[np.ndarray]) -> np.ndarray:
         total = hist.sum(axis=1, keepdims=True)
         cell = np.sqrt(hist / np.maximum(total, 1e-12))
         parts.append(cell.ravel() / np.sqrt(len(hist)))
-    return np.concatenate(parts) / np.sqrt(len(levels))
+    return cast(np.ndarray, np.concatenate(parts) / np.sqrt(len(levels)))
 
 
 def appearance_descriptor(image: np.ndarray) -> np.ndarray:
@@ -188,7 +191,7 @@ def appearance_descriptor(image: np.ndarray) -> np.ndarray:
     texture = _hellinger_levels([_pool(grad_fine, n4, n) for n in GRAD_LEVELS])
 
     desc = np.concatenate([colour, texture]).astype(np.float32)
-    return l2_normalise(desc[None])[0]
+    return cast(np.ndarray, l2_normalise(desc[None])[0])
 
 
 class AppearanceEncoder:

@@ -17,7 +17,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 
@@ -162,7 +162,7 @@ class ClipEncoder:
         )["pixel_values"]
         with clip.lock, torch.inference_mode():
             feats = _features(clip.model.get_image_features(pixel_values=pixels.to(self.device)))
-            return feats.float().cpu().numpy()
+            return cast(np.ndarray, feats.float().cpu().numpy())
 
     def _text_features(self, batch: Sequence[str]) -> np.ndarray:
         import torch
@@ -182,7 +182,7 @@ class ClipEncoder:
                     attention_mask=tok["attention_mask"].to(self.device),
                 )
             )
-            return feats.float().cpu().numpy()
+            return cast(np.ndarray, feats.float().cpu().numpy())
 
     def __repr__(self) -> str:
         return f"ClipEncoder({self.model_id!r}, dim={self.dim}, device={self.device!r})"

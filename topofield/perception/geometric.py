@@ -38,7 +38,7 @@ import threading
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from scipy import sparse
@@ -385,7 +385,7 @@ class GeometricDetector:
                 & (t > wall.t_lo - 0.15)
                 & (t < wall.t_hi + 0.15)
             )
-        return out & a.valid
+        return cast(np.ndarray, out & a.valid)
 
     def _learn_walls(self, a: _Analysis, camera: np.ndarray, structure: np.ndarray) -> bool:
         """Find this frame's walls and add them to the registry; True when one was added."""
@@ -467,7 +467,9 @@ class GeometricDetector:
 
     def _link_limit(self, a: _Analysis) -> np.ndarray:
         """(h, w) largest 3D gap between neighbouring grid points of one surface."""
-        return np.maximum(self.config.link_distance, 2.7 * a.stride * a.depth / a.focal)
+        return cast(
+            np.ndarray, np.maximum(self.config.link_distance, 2.7 * a.stride * a.depth / a.focal)
+        )
 
     def _plane_links(self, a: _Analysis) -> tuple[np.ndarray, np.ndarray]:
         """4-neighbour links between points of one up-facing plane seen obliquely: alike
@@ -491,7 +493,7 @@ class GeometricDetector:
             dist = np.linalg.norm(gap, axis=-1)
             off = np.abs(np.sum(n0 * gap, axis=-1))
             alike = np.sum(n0 * n1, axis=-1) > 0.95
-            return k0 & k1 & alike & (off < 0.01 + 0.05 * dist) & (dist < lim)
+            return cast(np.ndarray, k0 & k1 & alike & (off < 0.01 + 0.05 * dist) & (dist < lim))
 
         p, n = a.points, a.normals
         right = link(
@@ -630,7 +632,7 @@ class GeometricDetector:
         mask = sub[rows[:, None], cols[None, :]]
         ref = a.depth[rows[:, None], cols[None, :]]
         d = frame.depth.astype(np.float64)
-        return mask & (np.abs(d - ref) < np.maximum(0.03, 0.03 * ref))
+        return cast(np.ndarray, mask & (np.abs(d - ref) < np.maximum(0.03, 0.03 * ref)))
 
     def _labels(self, frame: Frame, masks: dict[int, np.ndarray]) -> dict[int, str]:
         if self.labeler is None or self._class_emb is None or not masks:

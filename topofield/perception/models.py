@@ -13,7 +13,7 @@ import os
 import threading
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from topofield.errors import InputError, ModelNotFoundError
 
@@ -157,7 +157,7 @@ def shared_model(key: tuple[Any, ...], load: Callable[[], T]) -> T:
     with _shared_lock:
         if key not in _shared:
             _shared[key] = load()
-        return _shared[key]
+        return cast(T, _shared[key])
 
 
 def check_device(device: str) -> str:

@@ -21,7 +21,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 from scipy import ndimage
@@ -224,6 +224,7 @@ class OpenVocabDetector:
         import transformers as tf
 
         what = _WHAT[self.family]
+        Processor: Any  # one of three image processor classes
         if self.family == "owlv2":
             from transformers.models.owlv2.image_processing_pil_owlv2 import (
                 Owlv2ImageProcessorPil as Processor,
@@ -280,6 +281,7 @@ class OpenVocabDetector:
             ]
         limit = int(self._m.model.config.max_text_len) - 2
         out: list[tuple[int, list[str]]] = []
+        chunk: list[str]
         start, chunk, used = 0, [], 0
         for i, q in enumerate(self.vocabulary):
             n = len(self._m.tokenizer(q.lower(), add_special_tokens=False)["input_ids"]) + 1
@@ -363,7 +365,7 @@ class OpenVocabDetector:
         out = np.stack(
             [(cx - bw / 2) * sx, (cy - bh / 2) * sy, (cx + bw / 2) * sx, (cy + bh / 2) * sy], 1
         )
-        return np.clip(out, 0, [w, h, w, h])
+        return cast(np.ndarray, np.clip(out, 0, [w, h, w, h]))
 
     def detect(self, frame: Frame, instance_table: InstanceTable | None = None) -> list[Detection]:
         """Boxes for the vocabulary, each made the depth layer inside it; largest first."""
@@ -462,7 +464,7 @@ def save_random_detector(
                 depths=[1, 1, 1, 1],
                 num_heads=[1, 1, 2, 2],
                 window_size=4,
-                out_indices=[2, 3, 4],
+                out_indices=[2, 3, 4],  # type: ignore[call-arg]  # the stubs name it _out_indices
             ),
             text_config=tf.BertConfig(
                 vocab_size=len(tokenizer),

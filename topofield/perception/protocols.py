@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -49,11 +49,17 @@ class TextNotSupportedError(InputError):
 class TextEncoder(Protocol):
     """Strings -> unit vectors."""
 
-    name: str
-    """Identifies the encoder *and its weights* (e.g. ``"sbert:sentence-transformers/all-MiniLM-L6-v2"``);
-    vectors from encoders with different names are not comparable."""
-    dim: int
-    """Length of each embedding."""
+    # read-only properties: a plain attribute satisfies them, and so does CachedTextEncoder's
+    @property
+    def name(self) -> str:
+        """Identifies the encoder *and its weights* (e.g. ``"sbert:sentence-transformers/all-MiniLM-L6-v2"``);
+        vectors from encoders with different names are not comparable."""
+        ...
+
+    @property
+    def dim(self) -> int:
+        """Length of each embedding."""
+        ...
 
     def encode_texts(self, texts: list[str]) -> np.ndarray:
         """``(len(texts), dim)`` float32, L2-normalised rows, in input order."""
@@ -211,4 +217,4 @@ def l2_normalise(x: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     """Rows of ``x`` (n, d) scaled to unit L2 norm, as float32 (an all-zero row stays zero)."""
     x = np.asarray(x, dtype=np.float32)
     norms = np.linalg.norm(x, axis=-1, keepdims=True)
-    return (x / np.maximum(norms, eps)).astype(np.float32, copy=False)
+    return cast(np.ndarray, (x / np.maximum(norms, eps)).astype(np.float32, copy=False))
