@@ -27,7 +27,7 @@ import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -164,7 +164,7 @@ class _BufferedLookup(torch.autograd.Function):
     """Trilinear lookup whose backward accumulates into the encoding's kept gradient buffer."""
 
     @staticmethod
-    def forward(  # type: ignore[override]
+    def forward(
         ctx: torch.autograd.function.FunctionCtx,
         table: Tensor,  # (R, F)
         index: Tensor,  # (N, L, 8) int64 flat table rows
@@ -184,7 +184,7 @@ class _BufferedLookup(torch.autograd.Function):
         return out.view(n, levels * table.shape[1])
 
     @staticmethod
-    def backward(ctx, grad_out: Tensor):  # type: ignore[no-untyped-def, override]
+    def backward(ctx: Any, grad_out: Tensor) -> tuple[None, None, None, None]:
         index, weight = ctx.saved_tensors
         owner: HashGridEncoding = ctx.owner
         owner._accumulate(ctx.table, index, weight, grad_out)
@@ -211,6 +211,12 @@ class HashGridEncoding(nn.Module):
             ``embedding_bag`` (a fresh zero-filled dense gradient every step).
         init_scale: table entries start uniform in ``[-init_scale, init_scale]`` (Instant-NGP: 1e-4).
     """
+
+    # buffers (register_buffer in __init__), typed for mypy: nn.Module.__getattr__ is not
+    _scales: Tensor  # (L,) float32
+    _offsets: Tensor  # (L,) int64
+    _max_cell: Tensor  # (L,) float32
+    _dense_strides: Tensor  # (L_dense, 3) int64
 
     def __init__(
         self,
@@ -330,7 +336,7 @@ class HashGridEncoding(nn.Module):
         # each axis and combine them by broadcasting into the 8 corners, c = dx + 2 dy + 4 dz.
         def corners8(ax: Tensor, ay: Tensor, az: Tensor, op) -> Tensor:  # type: ignore[no-untyped-def]
             xy = op(ay[..., :, None], ax[..., None, :]).flatten(-2)  # (N, L, 4)
-            return op(az[..., :, None], xy[..., None, :]).flatten(-2)  # (N, L, 8)
+            return cast(Tensor, op(az[..., :, None], xy[..., None, :]).flatten(-2))  # (N, L, 8)
 
         w = torch.stack((1.0 - frac, frac), dim=-1)  # (N, L, 3, 2)
         weight = corners8(w[..., 0, :], w[..., 1, :], w[..., 2, :], torch.mul)  # (N, L, 8)
@@ -388,7 +394,8 @@ class HashGridEncoding(nn.Module):
                 mode="sum",
             )  # (N * L, F)
             return out.view(n, self.out_dim)
-        return _BufferedLookup.apply(self.table, index, weight, self)
+        # torch types Function.apply as untyped: the result is forward's Tensor
+        return cast(Tensor, _BufferedLookup.apply(self.table, index, weight, self))  # type: ignore[no-untyped-call]
 
     @torch.no_grad()
     def _lookup(self, x: Tensor) -> Tensor:
@@ -508,7 +515,7 @@ class HashGridEncoding(nn.Module):
             index[:, nd:] = (hashed & k["mask"]) + k["hash_offsets"]
         rows = self.table.detach().numpy()[index]  # (N, L, 8, F)
         out = np.einsum("nlc,nlcf->nlf", weight, rows)
-        return out.reshape(n, self.out_dim)
+        return cast(np.ndarray, out.reshape(n, self.out_dim))
 
     def _numpy_constants(self) -> dict[str, Any]:
         """The buffers :meth:`lookup_numpy` needs, as numpy arrays (built once)."""
@@ -599,4 +606,4 @@ class HashGridEncoding(nn.Module):
         # Moving the module (.to(device)) invalidates the buffer and the numpy constants.
         self.release_buffers()
         self._np_constants = None
-        return super()._apply(fn, recurse)
+        return super()._apply(fn, recurse)  # type: ignore[no-untyped-call]

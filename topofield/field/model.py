@@ -18,7 +18,7 @@ import logging
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 import torch
@@ -209,6 +209,10 @@ class TopoFieldModel(nn.Module):
         seed: seed of the parameter initialisation (deterministic; the global RNG is untouched).
     """
 
+    # buffers (register_buffer in __init__), typed for mypy: nn.Module.__getattr__ is not
+    _origin: Tensor  # (3,) float32 world metres
+    _inv_extent: Tensor  # (3,) float32 1 / metres
+
     def __init__(
         self,
         config: FieldConfig,
@@ -236,7 +240,7 @@ class TopoFieldModel(nn.Module):
             self.encoding = build_encoding(config, device)
             act = _ACTIVATIONS[config.activation]
             layers: list[nn.Module] = []
-            width_in = self.encoding.out_dim
+            width_in = cast(int, self.encoding.out_dim)  # every encoding has an int out_dim
             for _ in range(config.mlp_depth):
                 layers += [nn.Linear(width_in, config.mlp_width), act()]
                 width_in = config.mlp_width
@@ -285,7 +289,7 @@ class TopoFieldModel(nn.Module):
         """
         with torch.autocast(device_type=self.device.type, enabled=False):
             enc = self.encoding(self.normalise(xyz))  # (N, L * F)
-        return self.mlp(enc)
+        return cast(Tensor, self.mlp(enc))
 
     @torch.no_grad()
     def features_numpy(self, xyz: np.ndarray) -> np.ndarray | None:
@@ -305,7 +309,9 @@ class TopoFieldModel(nn.Module):
     def unit_numpy(self, xyz: np.ndarray) -> np.ndarray:
         """(N, 3) world metres -> (N, 3) float32 in the unit cube (:meth:`normalise`, clamped)."""
         origin, inv = self._origin.cpu().numpy(), self._inv_extent.cpu().numpy()
-        return np.clip((np.asarray(xyz, dtype=np.float32) - origin) * inv, 0.0, 1.0)
+        return cast(
+            np.ndarray, np.clip((np.asarray(xyz, dtype=np.float32) - origin) * inv, 0.0, 1.0)
+        )
 
     @torch.no_grad()
     def encode_compiled(self, xyz: np.ndarray) -> np.ndarray | None:

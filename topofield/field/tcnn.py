@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -77,4 +78,4 @@ class TcnnHashGridEncoding(nn.Module):
         return self.levels * self.features_per_level
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.encoding(x.clamp(0.0, 1.0)).float()
+        return cast(Tensor, self.encoding(x.clamp(0.0, 1.0)).float())  # tinycudann is untyped
