@@ -51,3 +51,20 @@ def test_mcp_finds_the_store_as_every_command(
     assert err.startswith("topofield: error: store") and str(tmp_path / "nowhere") in err
     assert main(["eval", "x"]) == 2
     assert capsys.readouterr().err.startswith("topofield: error: store")
+
+
+def test_a_region_query_loads_no_sentence_encoder(scene_store: Path) -> None:
+    """``topofield query S region ...`` never uses the text encoder, so it never loads it (the
+    encoders of a CLI scene load on first use); a text query then loads and uses it."""
+    code = (
+        "import sys\n"
+        "from topofield.cli import main\n"
+        f"rc = main(['query', 'small', 'region', '1', '1', '1', '--store', {str(scene_store)!r}])\n"
+        "print('RESULT', rc, 'sentence_transformers' in sys.modules)\n"
+        f"rc = main(['query', 'small', 'text', 'bed in the bedroom', '--store', {str(scene_store)!r}])\n"
+        "print('RESULT', rc, 'sentence_transformers' in sys.modules)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    results = [line.split()[1:] for line in p.stdout.splitlines() if line.startswith("RESULT")]
+    assert results == [["0", "False"], ["0", "True"]], p.stdout[-2000:]

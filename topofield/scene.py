@@ -62,16 +62,28 @@ class Scene:
 
     @classmethod
     def load(
-        cls, store: SceneStore, scene_id: str, device: str = "cpu", pool: EncoderPool | None = None
+        cls,
+        store: SceneStore,
+        scene_id: str,
+        device: str = "cpu",
+        pool: EncoderPool | None = None,
+        defer_encoders: bool = False,
     ) -> Scene:
-        """Open ``scene_id``'s bundle and load it (the encoders from ``pool``)."""
+        """Open ``scene_id``'s bundle and load it (the encoders from ``pool``). With
+        ``defer_encoders`` the text and image encoders load on their first use (a one-shot
+        command that asks no text never loads sentence-transformers); a scene whose manifest
+        names no encoder loads them now."""
         pool = pool or DEFAULT_POOL
         bundle = store.open(scene_id)
         manifest = read_manifest(bundle)
         targets = TargetConfig.from_dict(manifest.config.targets)
         parts = read_scene_parts(bundle, manifest, device)
         kernels.warm_up()  # compile (or load from numba's cache) before the first query
-        text, image = pool.query_encoders(targets, device)
+        names = tuple(manifest.encoders.get(r, {}).get("name") for r in ("text", "image"))
+        if defer_encoders and all(names):
+            text, image = pool.deferred_query_encoders(targets, names, device)  # type: ignore[arg-type]
+        else:
+            text, image = pool.query_encoders(targets, device)
         for role, enc in (("text", text), ("image", image)):
             want = manifest.encoders.get(role, {}).get("name")
             if want and want != enc.name:

@@ -25,7 +25,7 @@ def _eval(args: argparse.Namespace) -> int:
     truth = open_scan(args.truth) if args.truth else None
     results = []
     for sid in args.scene_id:
-        scene = Scene.load(store, sid)
+        scene = Scene.load(store, sid, defer_encoders=True)
         m = scene.manifest
         ev = evaluate_built_scene(scene, truth)
         results.append({"scene_id": sid, "mode": m.mode, "build_seconds": m.build_seconds, **ev})
@@ -55,7 +55,7 @@ def _query(args: argparse.Namespace) -> int:
     pts = _parse_xyz(args.args) if args.kind == "region" else []
     if args.kind != "region" and len(args.args) != 1:
         raise InputError(f"query {args.kind} takes one argument, got {len(args.args)}")
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     q = scene.query
     if args.kind == "region":
         pred = q.regions(np.asarray(pts, dtype=np.float64))
@@ -106,7 +106,7 @@ def _map(args: argparse.Namespace) -> int:
     from topofield.scene import Scene
     from topofield.topomap import render_topomap
 
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     if scene.topomap is None:
         raise InputError(f"scene {args.scene_id} has no map")
     if args.png:
@@ -151,7 +151,7 @@ def _plan(args: argparse.Namespace) -> int:
     from topofield.scene import Scene
     from topofield.topomap import render_topomap
 
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     goal = _parse_place(args.to)
     if isinstance(goal, tuple):
         raise InputError("--to takes a vertex id or a text, not a position")

@@ -18,9 +18,46 @@ if TYPE_CHECKING:
     from topofield.targets.build import Encoders
     from topofield.targets.config import TargetConfig
 
-__all__ = ["DEFAULT_POOL", "EncoderPool"]
+__all__ = ["DEFAULT_POOL", "DeferredEncoder", "EncoderPool"]
 
 T = TypeVar("T")
+
+
+class DeferredEncoder:
+    """An encoder built on its first use, not before: a command that never encodes (a region
+    query, a map picture) never loads the model (sentence-transformers alone takes seconds).
+
+    ``name`` is the name the scene was built with (its manifest's); the encoder built on first
+    use must have it, or :class:`~topofield.errors.BundleError` says which one loaded instead.
+    Every other attribute is the built encoder's."""
+
+    def __init__(self, name: str, build: Callable[[], Any]) -> None:
+        self.name = name
+        self._build = build
+        self._encoder: Any = None
+        self._lock = threading.Lock()
+
+    def _get(self) -> Any:
+        with self._lock:
+            if self._encoder is None:
+                enc = self._build()
+                if enc.name != self.name:
+                    from topofield.errors import BundleError
+
+                    raise BundleError(
+                        f"the scene was built with encoder {self.name!r} but {enc.name!r} loaded now"
+                    )
+                self._encoder = enc
+            return self._encoder
+
+    def __getattr__(self, attr: str) -> Any:
+        if attr.startswith("__") or attr in ("_build", "_encoder", "_lock"):
+            raise AttributeError(attr)
+        return getattr(self._get(), attr)
+
+    def __repr__(self) -> str:
+        state = "loaded" if self._encoder is not None else "not loaded yet"
+        return f"DeferredEncoder({self.name!r}, {state})"
 
 
 class EncoderPool:
@@ -112,6 +149,20 @@ class EncoderPool:
             labeler=image,
         )
         return Encoders(text=text, image=image, region_text=region_text, detector=detector)
+
+    def deferred_query_encoders(
+        self, config: TargetConfig, names: tuple[str, str], device: str = "cpu"
+    ) -> tuple[TextEncoder, ImageEncoder]:
+        """:meth:`query_encoders`, each built on its first use (:class:`DeferredEncoder`);
+        ``names`` are the (text, image) encoder names the scene was built with."""
+        text = DeferredEncoder(
+            names[0], lambda: self.text(config.text_encoder, config.text_encoder_options, device)
+        )
+        image = DeferredEncoder(
+            names[1],
+            lambda: self.image(config.image_encoder, config.image_encoder_options, device),
+        )
+        return text, image  # type: ignore[return-value]
 
     def query_encoders(
         self, config: TargetConfig, device: str = "cpu"
