@@ -24,10 +24,22 @@ def _eval(args: argparse.Namespace) -> int:
     store = _store(args)
     truth = open_scan(args.truth) if args.truth else None
     results = []
+    from tqdm import tqdm
+
+    from topofield.evaluation.report import EVAL_STEPS
+
     for sid in args.scene_id:
         scene = Scene.load(store, sid, defer_encoders=True)
         m = scene.manifest
-        ev = evaluate_built_scene(scene, truth)
+        # progress on stderr, one step per metric family (stdout stays the tables / JSON)
+        with tqdm(total=len(EVAL_STEPS), desc=f"eval {sid}", disable=args.quiet) as bar:
+
+            def step(name: str, bar: tqdm = bar) -> None:
+                bar.set_postfix_str(name)
+                bar.update(EVAL_STEPS.index(name) + 1 - bar.n)
+
+            ev = evaluate_built_scene(scene, truth, progress=step)
+            bar.update(bar.total - bar.n)
         results.append({"scene_id": sid, "mode": m.mode, "build_seconds": m.build_seconds, **ev})
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=1, default=float))
@@ -192,6 +204,7 @@ def register(sub: Subparsers) -> None:
         help="the scan with its answers (drawn regions, instance masks, entrances), when the "
         "scenes were built from a copy without them (`topofield scan withhold`)",
     )
+    e.add_argument("--quiet", action="store_true")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_eval)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,10 @@ from topofield.scan.scan import Scan
 __all__ = ["evaluate_built_scene", "evaluate_scene", "markdown_tables"]
 
 
+EVAL_STEPS = ("layout", "regions", "text queries", "image queries", "topomap", "objects")
+"""The steps of :func:`evaluate_scene`, in order (those the scan supports run)."""
+
+
 def evaluate_scene(
     query: SceneQuery,
     scan: Scan,
@@ -40,8 +45,10 @@ def evaluate_scene(
     proposed: RegionLayout | None = None,
     locator: RegionLocator | None = None,
     occupancy: OccupancyGrid | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """All metrics that the scan's ground truth supports.
+    """All metrics that the scan's ground truth supports (``progress(step)`` is called as each
+    of :data:`EVAL_STEPS` begins).
 
     Region inference on held-out frames' points; text queries against the annotated objects;
     image queries with held-out views; the map against ``entrances.json`` / ``occupancy.png``
@@ -59,6 +66,8 @@ def evaluate_scene(
     where the camera stood, on the held-out surface points, outside, and its calibration.
     """
     out: dict[str, Any] = {}
+    step = progress or (lambda _: None)
+    step(EVAL_STEPS[0])
     if locator is None:
         trained = proposed if proposed is not None else scan.regions
         locator = RegionLocator(query, trained, occupancy)
@@ -69,6 +78,7 @@ def evaluate_scene(
         relabeled = relabel_truth(scan.regions, proposed, lay["pairs"])
         scan = dataclasses.replace(scan, regions=relabeled)
     if scan.regions is not None and test_frames:
+        step(EVAL_STEPS[1])
         pts, rid, _ = held_out_points(scan, test_frames)
         out.update(evaluate_regions(query, scan.regions, pts, rid))
         out["free_space"] = evaluate_free_space(
@@ -80,9 +90,11 @@ def evaluate_scene(
         and len(scan.instance_table)
         and query.index.has_head("semantic")
     ):
+        step(EVAL_STEPS[2])
         tq = text_queries_from_ground_truth(scan)
         out.update(evaluate_text_queries(query, scan, tq, train_frames + test_frames))
     if image and test_frames and query.image_encoder is not None:
+        step(EVAL_STEPS[3])
         out.update(evaluate_image_queries(query, scan, test_frames))
     if (
         topomap is not None
@@ -92,6 +104,7 @@ def evaluate_scene(
         from topofield.evaluation.topomap import evaluate_topomap
         from topofield.scan.ground_truth import GroundTruth
 
+        step(EVAL_STEPS[4])
         gt = GroundTruth.load(scan.source)
         if relabeled is not None:
             gt = dataclasses.replace(gt, regions=relabeled)
@@ -99,6 +112,7 @@ def evaluate_scene(
         out["topomap"] = {k: v for k, v in tm.items() if k not in ("failures",)}
         out["topomap_failures"] = tm.get("failures", [])[:20]
     if topomap is not None and len(scan.instance_table) and _has_masks(scan):
+        step(EVAL_STEPS[5])
         visibility = instance_visibility(scan, 50, train_frames or None)
         rec = box_recall(map_object_boxes(topomap), scan.instance_table, visibility)
         out["objects"] = {k: rec[k] for k in ("recall", "objects", "found", "boxes", "mean_iou")}
@@ -110,7 +124,9 @@ def _has_masks(scan: Scan) -> bool:
     return len(scan) > 0 and next(iter(scan.frames([0]))).instances is not None
 
 
-def evaluate_built_scene(scene: Any, truth: Scan | None = None) -> dict[str, Any]:
+def evaluate_built_scene(
+    scene: Any, truth: Scan | None = None, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """:func:`evaluate_scene` of a loaded :class:`~topofield.scene.Scene` against ``truth``
     (default: the scan it was built from, reopened from the manifest's source). ``truth`` is
     the scan with its answers when the scene was built from a copy without them
@@ -144,6 +160,7 @@ def evaluate_built_scene(scene: Any, truth: Scan | None = None) -> dict[str, Any
         planner,
         proposed=proposed,
         locator=scene.region_locator(),
+        progress=progress,
     )
     ev.pop("text_results", None)
     return ev
