@@ -24,10 +24,22 @@ def _eval(args: argparse.Namespace) -> int:
     store = _store(args)
     truth = open_scan(args.truth) if args.truth else None
     results = []
+    from tqdm import tqdm
+
+    from topofield.evaluation.report import EVAL_STEPS
+
     for sid in args.scene_id:
-        scene = Scene.load(store, sid)
+        scene = Scene.load(store, sid, defer_encoders=True)
         m = scene.manifest
-        ev = evaluate_built_scene(scene, truth)
+        # progress on stderr, one step per metric family (stdout stays the tables / JSON)
+        with tqdm(total=len(EVAL_STEPS), desc=f"eval {sid}", disable=args.quiet) as bar:
+
+            def step(name: str, bar: tqdm = bar) -> None:
+                bar.set_postfix_str(name)
+                bar.update(EVAL_STEPS.index(name) + 1 - bar.n)
+
+            ev = evaluate_built_scene(scene, truth, progress=step)
+            bar.update(bar.total - bar.n)
         results.append({"scene_id": sid, "mode": m.mode, "build_seconds": m.build_seconds, **ev})
     if args.json:
         print(json.dumps(results[0] if len(results) == 1 else results, indent=1, default=float))
@@ -55,7 +67,7 @@ def _query(args: argparse.Namespace) -> int:
     pts = _parse_xyz(args.args) if args.kind == "region" else []
     if args.kind != "region" and len(args.args) != 1:
         raise InputError(f"query {args.kind} takes one argument, got {len(args.args)}")
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     q = scene.query
     if args.kind == "region":
         pred = q.regions(np.asarray(pts, dtype=np.float64))
@@ -106,7 +118,7 @@ def _map(args: argparse.Namespace) -> int:
     from topofield.scene import Scene
     from topofield.topomap import render_topomap
 
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     if scene.topomap is None:
         raise InputError(f"scene {args.scene_id} has no map")
     if args.png:
@@ -151,7 +163,7 @@ def _plan(args: argparse.Namespace) -> int:
     from topofield.scene import Scene
     from topofield.topomap import render_topomap
 
-    scene = Scene.load(_store(args), args.scene_id)
+    scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     goal = _parse_place(args.to)
     if isinstance(goal, tuple):
         raise InputError("--to takes a vertex id or a text, not a position")
@@ -192,6 +204,7 @@ def register(sub: Subparsers) -> None:
         help="the scan with its answers (drawn regions, instance masks, entrances), when the "
         "scenes were built from a copy without them (`topofield scan withhold`)",
     )
+    e.add_argument("--quiet", action="store_true")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=_eval)
 
