@@ -162,7 +162,7 @@ class EncoderPool:
             names[1],
             lambda: self.image(config.image_encoder, config.image_encoder_options, device),
         )
-        return text, image  # type: ignore[return-value]
+        return text, image
 
     def query_encoders(
         self, config: TargetConfig, device: str = "cpu"
