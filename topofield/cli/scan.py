@@ -1,4 +1,4 @@
-"""``topofield scan synth|check|import|topics|regions|withhold``: create and validate scans."""
+"""``topofield scan synth|check|import|topics|regions|withhold|slice``: create and validate scans."""
 
 from __future__ import annotations
 
@@ -122,6 +122,15 @@ def _scan_topics(args: argparse.Namespace) -> int:
     for t in topics:
         mark = "" if t.kind == "other" else f"  [{t.kind}]"
         print(f"{t.topic:<{width}}  {t.count:>7}  {t.msgtype}{mark}")
+    return 0
+
+
+def _scan_slice(args: argparse.Namespace) -> int:
+    from topofield.scan.slice import parse_frame_range, slice_frames
+
+    start, stop = parse_frame_range(args.frames)
+    out, n = slice_frames(args.scan, args.out, start, stop)
+    print(f"wrote {out}: {n} frames ({args.frames}) of {args.scan}, with its layout and intrinsics")
     return 0
 
 
@@ -341,6 +350,19 @@ def _add_scan(sub: Subparsers) -> None:
         "the map's ground truth (entrances, occupancy) is always left out",
     )
     wh.set_defaults(func=_scan_withhold)
+    sl = ss.add_parser(
+        "slice",
+        help="copy a stretch of a scan's walk (frames START:STOP) as a scan of its own, e.g. "
+        "the new frames for `topofield update`",
+    )
+    sl.add_argument("scan", help="a native scan directory")
+    sl.add_argument("out", help="the new scan directory (must not exist)")
+    sl.add_argument(
+        "--frames",
+        required=True,
+        help="START:STOP in walk order, as a Python slice: 0:75, 75: (to the end), -20:",
+    )
+    sl.set_defaults(func=_scan_slice)
     tp = ss.add_parser("topics", help="a ROS bag's topics, their types and message counts")
     tp.add_argument("bag")
     tp.add_argument("--json", action="store_true")

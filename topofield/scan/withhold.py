@@ -28,7 +28,7 @@ from topofield.scan.folder import (
     REGIONS_FILE,
 )
 
-__all__ = ["ANSWERS", "withhold_answers"]
+__all__ = ["ANSWERS", "link_or_copy", "withhold_answers"]
 
 ANSWERS: dict[str, tuple[str, ...]] = {
     "regions": (REGIONS_FILE, PROPOSED_REGIONS_FILE),
@@ -37,7 +37,8 @@ ANSWERS: dict[str, tuple[str, ...]] = {
 """What can be withheld -> the scan's files and folders that hold it."""
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
+def link_or_copy(src: Path, dst: Path) -> None:
+    """Hard-link ``src`` at ``dst`` (a scan's frames are read-only inputs), else copy it."""
     try:
         os.link(src, dst)  # the frames are read-only inputs: a hard link costs nothing
     except OSError:
@@ -83,7 +84,7 @@ def withhold_answers(
                 (tmp / item.name).mkdir()
                 for f in sorted(item.iterdir()):
                     if f.is_file():
-                        _link_or_copy(f, tmp / item.name / f.name)
+                        link_or_copy(f, tmp / item.name / f.name)
             elif item.is_file():
                 shutil.copy2(item, tmp / item.name)  # small metadata: a copy, not a link
         os.replace(tmp, dst)
