@@ -39,7 +39,7 @@ import json
 import logging
 import re
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, TypeVar
+from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import zenoh
 from pydantic import BaseModel
@@ -48,13 +48,7 @@ from topofield_client.errors import TopoFieldClientError, TopoFieldTimeoutError,
 from topofield_client.models import (
     EdgePage,
     EdgeQuery,
-    GraphSearchResult,
     LocalizeResult,
-    NeighborsResult,
-    ObjectResult,
-    PlanResult,
-    RegionContentsPublic,
-    RegionResult,
     RobotRegion,
     TopoMapChanges,
     TopoMapPublic,
@@ -62,16 +56,7 @@ from topofield_client.models import (
     VertexQuery,
     dumps_json,
 )
-from topofield_client.requests import (
-    graph_body,
-    graph_search,
-    localize_image_body,
-    localize_text_body,
-    neighbors_options,
-    objects_body,
-    plan_body,
-    regions_body,
-)
+from topofield_client.requests import Call, Requests, client_method, graph_body
 
 __all__ = [
     "DEFAULT_PREFIX",
@@ -85,6 +70,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_PREFIX = "topofield"
 M = TypeVar("M", bound=BaseModel)
+T = TypeVar("T")
+P = ParamSpec("P")
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -207,6 +194,18 @@ class Subscription:
         self.close()
 
 
+def _zenoh(
+    build: Callable[Concatenate[Requests, P], Call[T]],
+) -> Callable[Concatenate[ZenohTopoFieldClient, P], T]:
+    """The client method that sends ``build``'s call as its zenoh get (:class:`ZenohQuery`)
+    and returns its answer (its signature and docstring are ``build``'s)."""
+
+    def method(self: ZenohTopoFieldClient, /, *args: P.args, **kwargs: P.kwargs) -> T:
+        return self._ask(build(self._req, *args, **kwargs))
+
+    return client_method(build, method, "ZenohTopoFieldClient")
+
+
 class ZenohTopoFieldClient:
     """Queries and streams of TopoField services on a zenoh network.
 
@@ -264,6 +263,7 @@ class ZenohTopoFieldClient:
             )
         )
         self._subs: list[Subscription] = []
+        self._req = Requests()
 
     # --- plumbing ----------------------------------------------------------------------------
     def key(self, scene_id: str, *parts: str) -> str:
@@ -276,12 +276,12 @@ class ZenohTopoFieldClient:
         Raises the TopoFieldAPIError subclass of an error reply, or TopoFieldTimeoutError when
         nobody answers (no service holds the scene, or it took longer than ``timeout``).
         """
-        return json.loads(self._query(scene_id, resource, body))
+        payload = dumps_json(body) if body is not None else None
+        return json.loads(self._query(scene_id, resource, payload))
 
-    def _query(self, scene_id: str, resource: str, body: Any) -> bytes:
+    def _query(self, scene_id: str, resource: str, payload: bytes | None) -> bytes:
         """The first ok reply's payload (errors raised as :meth:`get_json` says)."""
         k = self.key(scene_id, resource)
-        payload = dumps_json(body) if body is not None else None
         replies = self.session.get(
             k,
             payload=payload,
@@ -305,7 +305,14 @@ class ZenohTopoFieldClient:
         )
 
     def _get(self, scene_id: str, resource: str, body: Any, model: type[M]) -> M:
-        return model.model_validate_json(self._query(scene_id, resource, body))
+        return model.model_validate_json(self._query(scene_id, resource, dumps_json(body)))
+
+    def _ask(self, call: Call[T]) -> T:
+        """The answer of ``call``'s zenoh form (errors raised as :meth:`get_json` says)."""
+        q = call.zenoh
+        if q is None:  # a builder method zenoh does not serve: a bug, not the caller's
+            raise TopoFieldClientError(f"{call.method} {call.path} has no zenoh query")
+        return call.parse(self._query(q.scene_id, q.resource, q.payload()))
 
     def close(self) -> None:
         """Stop the subscriptions and close the session (when this client opened it)."""
@@ -322,46 +329,22 @@ class ZenohTopoFieldClient:
         self.close()
 
     # --- queries -----------------------------------------------------------------------------
-    def regions(
-        self,
-        scene_id: str,
-        points: Any,
-        probabilities: bool | None = None,
-        compact: bool = False,
-    ) -> RegionResult:
-        """Region of each (x, y, z) point, metres (``compact``: as the HTTP client's)."""
-        body = regions_body(points, probabilities, compact)
-        return self._get(scene_id, "regions", body, RegionResult)
-
-    def objects(self, scene_id: str, points: Any, scores: bool = False) -> ObjectResult:
-        """Object at each (x, y, z) point (None = background)."""
-        return self._get(scene_id, "objects", objects_body(points, scores), ObjectResult)
-
-    def localize_text(
-        self, scene_id: str, text: str, top_k: int | None = None, heatmap: bool = False
-    ) -> LocalizeResult:
-        """Where is ``text``?"""
-        body = localize_text_body(text, top_k, heatmap)
-        return self._get(scene_id, "localize", body, LocalizeResult)
+    regions = _zenoh(Requests.regions)
+    objects = _zenoh(Requests.objects)
+    localize_text = _zenoh(Requests.localize_text)
 
     def localize_image(
         self, scene_id: str, image: bytes, top_k: int | None = None, heatmap: bool = False
     ) -> LocalizeResult:
         """Where was this view (PNG/JPEG bytes) taken?"""
-        body = localize_image_body(image, top_k, heatmap)
-        return self._get(scene_id, "localize", body, LocalizeResult)
+        return self._ask(self._req.localize_image(scene_id, image, top_k, heatmap))
 
-    def plan(self, scene_id: str, start: Any, goal: int | str) -> PlanResult:
-        """Route from a position / vertex id / text to a vertex id / text."""
-        return self._get(scene_id, "plan", plan_body(start, goal), PlanResult)
-
-    def topomap(self, scene_id: str) -> TopoMapPublic:
-        """The topometric map."""
-        return self._get(scene_id, "topomap", None, TopoMapPublic)
+    plan = _zenoh(Requests.plan)
+    topomap = _zenoh(Requests.topomap)
 
     def topomap_node_link(self, scene_id: str) -> dict[str, Any]:
         """The map as networkx node-link data."""
-        doc = self.get_json(scene_id, "topomap", {"format": "node-link"})
+        doc = self._ask(self._req.topomap_node_link(scene_id))
         if not isinstance(doc, dict):
             raise TopoFieldClientError(f"the node-link map of {scene_id!r} is not an object")
         return doc
@@ -440,36 +423,10 @@ class ZenohTopoFieldClient:
         q = EdgeQuery.model_validate(filters)
         return self._get(scene_id, "graph/edges", graph_body(q), EdgePage)
 
-    def neighbors(
-        self,
-        scene_id: str,
-        vertex_id: int,
-        depth: int = 1,
-        edge_type: Sequence[str] | None = None,
-    ) -> NeighborsResult:
-        """The subgraph within ``depth`` hops of a vertex."""
-        body = {"vertex": vertex_id, **neighbors_options(depth, edge_type)}
-        return self._get(scene_id, "graph/neighbors", body, NeighborsResult)
-
-    def region_contents(self, scene_id: str, region_id: int) -> RegionContentsPublic:
-        """A region with its objects, entrances and adjacent regions."""
-        return self._get(scene_id, "graph/contents", {"region": region_id}, RegionContentsPublic)
-
-    def search(
-        self,
-        scene_id: str,
-        text: str,
-        node_type: str | None = None,
-        near: Sequence[float] | None = None,
-        limit: int = 10,
-    ) -> GraphSearchResult:
-        """Vertices ranked for a text (those it names first)."""
-        q = graph_search(text, node_type, near, limit)
-        return self._get(scene_id, "graph/search", graph_body(q), GraphSearchResult)
-
-    def changes(self, scene_id: str, since: int) -> TopoMapChanges:
-        """The map's change records since revision ``since`` (or ``too_old``)."""
-        return self._get(scene_id, "graph/changes", {"since": since}, TopoMapChanges)
+    neighbors = _zenoh(Requests.neighbors)
+    region_contents = _zenoh(Requests.region_contents)
+    search = _zenoh(Requests.search)
+    changes = _zenoh(Requests.changes)
 
     def subscribe_changes(
         self, scene_id: str, callback: Callable[[TopoMapChanges], None]
