@@ -293,11 +293,17 @@ def _cmd_mcp(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m topofield_service.cli serve ...`` (the same as ``topofield serve``)."""
-    parser = argparse.ArgumentParser(prog="topofield-service")
+    """``python -m topofield_service.cli serve ...`` (the same as ``topofield serve``, with
+    its exit statuses: ``topofield.cli.EXIT_STATUS``)."""
+    from topofield.cli import EXIT_STATUS, run_command
+
+    parser = argparse.ArgumentParser(
+        prog="topofield-service",
+        epilog=EXIT_STATUS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     register(parser.add_subparsers(dest="cmd", required=True))
-    args = parser.parse_args(argv)
-    return int(args.func(args))
+    return run_command(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

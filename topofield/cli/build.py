@@ -10,9 +10,8 @@ import json
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
+    from topofield.cli.options import Subparsers
     from topofield.config.build import BuildConfig
-
-    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
 
 from topofield.cli.options import (
     _add_bag_arguments,
@@ -23,6 +22,7 @@ from topofield.cli.options import (
     _store_root,
     _target_config,
 )
+from topofield.cli.scan import layout_scores
 
 
 def build_config_from_args(args: argparse.Namespace) -> BuildConfig:
@@ -92,12 +92,7 @@ def _build(args: argparse.Namespace) -> int:
     if ev:
         print(f"  held-out region accuracy {ev.get('region_accuracy', float('nan')):.3f}")
         if "layout" in ev:
-            le = ev["layout"]
-            print(
-                f"  proposed layout vs the scan's: mean IoU {le['mean_iou']:.3f}, worst "
-                f"{le['worst_iou']:.3f}, {le['matched']}/{le['rooms_true']} rooms, "
-                f"{le['extra']} extra, names {le['name_accuracy']:.2f}"
-            )
+            print(f"  proposed layout vs the scan's: {layout_scores(ev['layout'])}")
     return 0
 
 

@@ -16,6 +16,7 @@ if TYPE_CHECKING:  # the commands import the library when they run (a fast --hel
     from topofield.targets.config import TargetConfig
 
     Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
+    """What ``add_subparsers`` returns: each command module's ``register`` adds to it."""
 
 
 def _bag_options(args: argparse.Namespace) -> dict[str, object]:

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 from topofield.errors import InputError
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
-    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
+    from topofield.cli.options import Subparsers
 
 from topofield.cli.options import (
     _add_bag_arguments,
@@ -138,6 +138,15 @@ def _scan_withhold(args: argparse.Namespace) -> int:
     return 0
 
 
+def layout_scores(ev: dict[str, Any]) -> str:
+    """A proposed layout's scores against a drawn one (``evaluate_layout``'s) in one line."""
+    return (
+        f"mean IoU {ev['mean_iou']:.3f}, worst {ev['worst_iou']:.3f}, "
+        f"{ev['matched']}/{ev['rooms_true']} rooms matched, {ev['extra']} extra, "
+        f"names {ev['name_accuracy']:.2f}"
+    )
+
+
 def _scan_regions(args: argparse.Namespace) -> int:
     from topofield.evaluation.rooms import evaluate_layout
     from topofield.perception.pool import DEFAULT_POOL
@@ -215,12 +224,7 @@ def _scan_regions(args: argparse.Namespace) -> int:
             f"{room['confidence']:.2f}, {room['area_m2']} m²)"
         )
     if "against_scan_layout" in report:
-        ev = report["against_scan_layout"]
-        print(
-            f"  against the scan's own layout: mean IoU {ev['mean_iou']:.3f}, worst "
-            f"{ev['worst_iou']:.3f}, {ev['matched']}/{ev['rooms_true']} rooms matched, "
-            f"{ev['extra']} extra, names {ev['name_accuracy']:.2f}"
-        )
+        print(f"  against the scan's own layout: {layout_scores(report['against_scan_layout'])}")
     if args.png:
         print(f"picture: {args.png}")
     print(f"edit it if need be, then: topofield build {args.scan} --regions {out} ...")

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from topofield.errors import InputError
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
-    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
+    from topofield.cli.options import Subparsers
 
 from topofield.cli.options import _store
 
@@ -159,7 +158,6 @@ def _parse_place(text: str) -> tuple[float, ...] | int | str:
 
 
 def _plan(args: argparse.Namespace) -> int:
-    from topofield.errors import PlanningError
     from topofield.scene import Scene
     from topofield.topomap import render_topomap
 
@@ -167,11 +165,8 @@ def _plan(args: argparse.Namespace) -> int:
     goal = _parse_place(args.to)
     if isinstance(goal, tuple):
         raise InputError("--to takes a vertex id or a text, not a position")
-    try:
-        result = scene.planner().plan(_parse_place(args.start), goal)
-    except PlanningError as exc:
-        print(f"topofield: no path ({exc.reason}): {exc}", file=sys.stderr)
-        return 1
+    # no route raises PlanningError: exit 1, or 2 for a --from / --to naming nothing in the map
+    result = scene.planner().plan(_parse_place(args.start), goal)
     if args.png and scene.topomap is not None:  # (it has one: the planner plans on it)
         render_topomap(
             scene.topomap,
