@@ -100,19 +100,6 @@ class AsyncTopoFieldClient:
     get_job = _async(Requests.get_job)
     cancel_job = _async(Requests.cancel_job)
 
-    async def wait_for_job(
-        self, job_id: str, timeout: float = 600.0, poll: float = 0.25
-    ) -> JobPublic:
-        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
-        while True:
-            job = await self.get_job(job_id)
-            if job.done:
-                return job
-            if time.monotonic() > deadline:
-                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
-            await asyncio.sleep(poll)
-
     regions = _async(Requests.regions)
     regions_npy = _async(Requests.regions_npy)
     objects = _async(Requests.objects)
@@ -176,3 +163,17 @@ class AsyncTopoFieldClient:
             except httpx.TransportError as exc:
                 raise _httpx.upload_error(exc) from exc
         return _httpx.upload_answer(resp)
+
+    # --- jobs, waited for ---------------------------------------------------------------------
+    async def wait_for_job(
+        self, job_id: str, timeout: float = 600.0, poll: float = 0.25
+    ) -> JobPublic:
+        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            job = await self.get_job(job_id)
+            if job.done:
+                return job
+            if time.monotonic() > deadline:
+                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
+            await asyncio.sleep(poll)

@@ -123,17 +123,6 @@ class TopoFieldClient:
     get_job = _sync(Requests.get_job)
     cancel_job = _sync(Requests.cancel_job)
 
-    def wait_for_job(self, job_id: str, timeout: float = 600.0, poll: float = 0.25) -> JobPublic:
-        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
-        while True:
-            job = self.get_job(job_id)
-            if job.done:
-                return job
-            if time.monotonic() > deadline:
-                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
-            time.sleep(poll)
-
     # --- queries -----------------------------------------------------------------------------
     regions = _sync(Requests.regions)
     regions_npy = _sync(Requests.regions_npy)
@@ -200,3 +189,15 @@ class TopoFieldClient:
             except httpx.TransportError as exc:
                 raise _httpx.upload_error(exc) from exc
         return _httpx.upload_answer(resp)
+
+    # --- jobs, waited for ---------------------------------------------------------------------
+    def wait_for_job(self, job_id: str, timeout: float = 600.0, poll: float = 0.25) -> JobPublic:
+        """Poll a job until it finishes; raises TopoFieldTimeoutError after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            job = self.get_job(job_id)
+            if job.done:
+                return job
+            if time.monotonic() > deadline:
+                raise TopoFieldTimeoutError(f"job {job_id} still {job.state} after {timeout} s")
+            time.sleep(poll)
