@@ -4,19 +4,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from topofield.errors import SceneNotFoundError
-from topofield_service.deps import ReadAuth, SceneIdPath, StateDep
-from topofield_service.problems import PROBLEM_RESPONSES
+from topofield_service.deps import SceneIdPath, StateDep
+from topofield_service.routers import read_router
 
 __all__ = ["router"]
 
-router = APIRouter(
-    prefix="/v1/scenes", tags=["events"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
-)
+router = read_router("events")
 
 EVENTS_DOC = """Server-sent events (``text/event-stream``), one JSON ``data:`` line each:
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Response
+from fastapi import Path, Query, Response
 
 from topofield_client.models import (
     EdgePage,
@@ -21,14 +21,12 @@ from topofield_client.models import (
     VertexQuery,
 )
 from topofield_service import graph
-from topofield_service.deps import ReadAuth, SceneDep, StateDep
-from topofield_service.problems import PROBLEM_RESPONSES
+from topofield_service.deps import SceneDep, StateDep
+from topofield_service.routers import read_router
 
 __all__ = ["router"]
 
-router = APIRouter(
-    prefix="/v1/scenes", tags=["graph"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
-)
+router = read_router("graph")
 
 
 @router.get("/{scene_id}/topomap/vertices", response_model=VertexPage)

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import Response
 
 from topofield_client.models import PlanRequest, PlanResult
 from topofield_service import operations as ops
-from topofield_service.deps import ReadAuth, SceneDep, StateDep
-from topofield_service.problems import PROBLEM_RESPONSES
+from topofield_service.deps import SceneDep, StateDep
+from topofield_service.routers import read_router
 
 __all__ = ["router"]
 
-router = APIRouter(
-    prefix="/v1/scenes", tags=["plan"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
-)
+router = read_router("plan")
 
 
 @router.post("/{scene_id}/plan", response_model=PlanResult)

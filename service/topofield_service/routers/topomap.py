@@ -2,23 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Path, Query, Request, Response
+from fastapi import Path, Query, Request, Response
 
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scene import Scene
 from topofield_client.models import EdgePublic, OccupancyPublic, VertexPublic
 from topofield_service import operations as ops
-from topofield_service.deps import ReadAuth, SceneDep, StateDep
+from topofield_service.deps import SceneDep, StateDep
 from topofield_service.etags import CACHE_CONTROL, NOT_MODIFIED, map_tag, matches, not_modified
-from topofield_service.problems import PROBLEM_RESPONSES, ServiceError
+from topofield_service.problems import ServiceError
+from topofield_service.routers import read_router
 
 __all__ = ["router"]
 
-router = APIRouter(
-    prefix="/v1/scenes", tags=["topomap"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
-)
+router = read_router("topomap")
+
+
+async def _tagged(
+    request: Request,
+    scene: Scene,
+    what: str,
+    media_type: str,
+    body: Callable[[], Awaitable[bytes | str]],
+) -> Response:
+    """``body()`` with the ``ETag`` of the scene's map for ``what`` (and ``Cache-Control``), or
+    304 when the request's ``If-None-Match`` holds that tag (RFC 9110 13.1.2): the body is only
+    made when it is sent."""
+    tag = map_tag(scene, what)
+    if matches(request, tag):
+        return not_modified(tag)
+    return Response(
+        await body(), media_type=media_type, headers={"ETag": tag, "Cache-Control": CACHE_CONTROL}
+    )
 
 
 @router.get(
@@ -50,12 +68,8 @@ async def read_topomap(
 ) -> Response:
     """The scene's topometric map (regions, objects, entrances, edges; ``meta.revision``).
     Carries an ``ETag``; send it back in ``If-None-Match`` to get 304 while it is current."""
-    tag = map_tag(scene, fmt)
-    if matches(request, tag):
-        return not_modified(tag)
-    data = await state.run(ops.topomap_bytes, scene, fmt)
-    return Response(
-        data, media_type="application/json", headers={"ETag": tag, "Cache-Control": CACHE_CONTROL}
+    return await _tagged(
+        request, scene, fmt, "application/json", lambda: state.run(ops.topomap_bytes, scene, fmt)
     )
 
 
@@ -70,12 +84,8 @@ async def read_topomap(
 async def render_topomap(scene: SceneDep, state: StateDep, request: Request) -> Response:
     """A top-down picture of the map (occupancy, region boxes, entrances, objects, edges).
     Carries an ``ETag`` (``If-None-Match`` -> 304)."""
-    tag = map_tag(scene, "png")
-    if matches(request, tag):
-        return not_modified(tag)
-    data = await state.run(ops.topomap_png, scene)
-    return Response(
-        data, media_type="image/png", headers={"ETag": tag, "Cache-Control": CACHE_CONTROL}
+    return await _tagged(
+        request, scene, "png", "image/png", lambda: state.run(ops.topomap_png, scene)
     )
 
 
@@ -92,23 +102,18 @@ async def read_occupancy(scene: SceneDep, request: Request) -> Response:
     """Where the occupancy image lies in the world: cell size (metres), the world x, y of
     the lower-left corner of cell (0, 0), width and height in cells. Row 0 of the image is the
     lowest y (flip it to draw north up)."""
-    grid = _occupancy(scene)
-    meta = grid.meta()
-    body = OccupancyPublic(
-        resolution=float(meta["resolution"]),
-        origin=[float(v) for v in meta["origin"]],
-        width=int(meta["width"]),
-        height=int(meta["height"]),
-        encoding=str(meta.get("encoding", "")),
-    )
-    tag = map_tag(scene, "occupancy")
-    if matches(request, tag):
-        return not_modified(tag)
-    return Response(
-        body.model_dump_json(),
-        media_type="application/json",
-        headers={"ETag": tag, "Cache-Control": CACHE_CONTROL},
-    )
+    meta = _occupancy(scene).meta()
+
+    async def document() -> str:
+        return OccupancyPublic(
+            resolution=float(meta["resolution"]),
+            origin=[float(v) for v in meta["origin"]],
+            width=int(meta["width"]),
+            height=int(meta["height"]),
+            encoding=str(meta.get("encoding", "")),
+        ).model_dump_json()
+
+    return await _tagged(request, scene, "occupancy", "application/json", document)
 
 
 @router.get(
@@ -123,12 +128,8 @@ async def read_occupancy_png(scene: SceneDep, state: StateDep, request: Request)
     """The occupancy grid as a greyscale PNG: 255 free, 0 occupied, 128 unknown; row 0 = the
     lowest y (``GET .../occupancy`` says where it lies). Carries an ``ETag``."""
     grid = _occupancy(scene)
-    tag = map_tag(scene, "occupancy.png")
-    if matches(request, tag):
-        return not_modified(tag)
-    data = await state.run(grid.to_png_bytes)
-    return Response(
-        data, media_type="image/png", headers={"ETag": tag, "Cache-Control": CACHE_CONTROL}
+    return await _tagged(
+        request, scene, "occupancy.png", "image/png", lambda: state.run(grid.to_png_bytes)
     )
 
 
