@@ -80,7 +80,9 @@ from __future__ import annotations
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from benchmarks.common import peak_rss_mb, table
 
@@ -291,12 +293,30 @@ def _pooled(results: list[dict]) -> list[object]:
     ]
 
 
+def _apartments(presets: list[str], seeds: list[int]) -> Iterator[tuple[Path, Any, str, int, str]]:
+    """(work folder, scene store, preset, seed, name) of each preset's apartment of each seed,
+    in one temporary folder (removed after the last)."""
+    from topofield.store import SceneStore
+
+    with tempfile.TemporaryDirectory() as tmp:
+        store = SceneStore(Path(tmp) / "store")
+        for preset in presets:
+            for seed in seeds:
+                yield Path(tmp), store, preset, seed, f"{preset}-{seed}"
+
+
+def _print_failures(ev: dict, most: int) -> None:
+    """The first ``most`` map failures of an evaluation (but the objects'), indented."""
+    fails = [f for f in ev.get("topomap_failures", []) if not f.startswith("object")]
+    for f in fails[:most]:
+        print(f"    {f}", flush=True)
+
+
 def run_presets(args: dict[str, str]) -> None:
     """The map table of issue 17 for synthetic presets (see the module docstring)."""
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import read_native
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-    from topofield.store import SceneStore
 
     presets = args["--preset"].split(",")
     against = args.get("--against", "default")
@@ -311,35 +331,28 @@ def run_presets(args: dict[str, str]) -> None:
 
         build_config = BuildConfig(map=MapConfig(doorway_entrances=False))
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        store = SceneStore(Path(tmp) / "store")
-        for preset in presets:
-            for seed in seeds:
-                name = f"{preset}-{seed}"
-                cfg = SyntheticConfig.preset(preset, seed=seed, **overrides)
-                t0 = time.perf_counter()
-                scan_dir = write_synthetic_scan(Path(tmp) / name, cfg)
-                res = build_scene(read_native(scan_dir), name, store, build_config)
-                ev = res.metrics.get("evaluation", {})
-                tm = dict(ev.get("topomap", {}))
-                tm["region_accuracy"] = ev.get("region_accuracy")
-                tm["text_accuracy"] = ev.get("text_accuracy")
-                tm["_free"] = _free_row(ev)
-                by_preset[preset].append(tm)
-                row = [preset, seed, *(tm.get(k) for _, k in MAP_COLUMNS)]
-                row += _free_cells(tm["_free"])
-                rows.append(row)
-                print(
-                    f"{name}: {time.perf_counter() - t0:.0f} s "
-                    + ", ".join(
-                        f"{h} {v}"
-                        for (h, _), v in zip(MAP_COLUMNS + FREE_COLUMNS, row[2:], strict=True)
-                    ),
-                    flush=True,
-                )
-                fails = [f for f in ev.get("topomap_failures", []) if not f.startswith("object")]
-                for f in fails[:12]:
-                    print(f"    {f}", flush=True)
+    for tmp, store, preset, seed, name in _apartments(presets, seeds):
+        cfg = SyntheticConfig.preset(preset, seed=seed, **overrides)
+        t0 = time.perf_counter()
+        scan_dir = write_synthetic_scan(tmp / name, cfg)
+        res = build_scene(read_native(scan_dir), name, store, build_config)
+        ev = res.metrics.get("evaluation", {})
+        tm = dict(ev.get("topomap", {}))
+        tm["region_accuracy"] = ev.get("region_accuracy")
+        tm["text_accuracy"] = ev.get("text_accuracy")
+        tm["_free"] = _free_row(ev)
+        by_preset[preset].append(tm)
+        row = [preset, seed, *(tm.get(k) for _, k in MAP_COLUMNS)]
+        row += _free_cells(tm["_free"])
+        rows.append(row)
+        print(
+            f"{name}: {time.perf_counter() - t0:.0f} s "
+            + ", ".join(
+                f"{h} {v}" for (h, _), v in zip(MAP_COLUMNS + FREE_COLUMNS, row[2:], strict=True)
+            ),
+            flush=True,
+        )
+        _print_failures(ev, 12)
     free_h = [h for h, _ in FREE_COLUMNS]
     headers = ["preset", "seed", *(h for h, _ in MAP_COLUMNS), *free_h]
     print()
@@ -432,7 +445,6 @@ def run_withheld(args: dict[str, str]) -> None:
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
     from topofield.scan.withhold import withhold_answers
     from topofield.scene import Scene
-    from topofield.store import SceneStore
 
     what = tuple(w for w in args["--withhold"].split(",") if w)
     variants: list[tuple[str, tuple[str, ...]]] = [
@@ -450,43 +462,33 @@ def run_withheld(args: dict[str, str]) -> None:
         (p, v): [] for p in presets for v, _ in variants
     }
     lines = []
-    with tempfile.TemporaryDirectory() as tmp:
-        store = SceneStore(Path(tmp) / "store")
-        for preset in presets:
-            for seed in seeds:
-                name = f"{preset}-{seed}"
-                original = write_synthetic_scan(
-                    Path(tmp) / name, SyntheticConfig.preset(preset, seed=seed, **overrides)
-                )
-                truth = read_native(original)
-                for k, (variant, withheld) in enumerate(variants):
-                    src = (
-                        withhold_answers(original, Path(tmp) / f"{name}-{k}", withheld)
-                        if withheld
-                        else original
-                    )
-                    sid = f"{name}-{k}"
-                    t0 = time.perf_counter()
-                    res = build_scene(read_native(src), sid, store, BuildConfig(evaluate=False))
-                    seconds = time.perf_counter() - t0
-                    ev = evaluate_built_scene(Scene.load(store, sid), truth)
-                    row = _withheld_row(ev, res.metrics["detector"]["chosen"], seconds)
-                    by_variant[(preset, variant)].append(row)
-                    lines.append(
-                        [
-                            preset,
-                            seed,
-                            variant,
-                            *(row[key] for _, key in WITHHELD_COLUMNS),
-                            *_free_cells(row["_free"]),
-                        ]
-                    )
-                    print(" | ".join(str(c) for c in lines[-1]), flush=True)
-                    fails = [
-                        f for f in ev.get("topomap_failures", []) if not f.startswith("object")
-                    ]
-                    for f in fails[:6]:
-                        print(f"    {f}", flush=True)
+    for tmp, store, preset, seed, name in _apartments(presets, seeds):
+        original = write_synthetic_scan(
+            tmp / name, SyntheticConfig.preset(preset, seed=seed, **overrides)
+        )
+        truth = read_native(original)
+        for k, (variant, withheld) in enumerate(variants):
+            src = (
+                withhold_answers(original, tmp / f"{name}-{k}", withheld) if withheld else original
+            )
+            sid = f"{name}-{k}"
+            t0 = time.perf_counter()
+            res = build_scene(read_native(src), sid, store, BuildConfig(evaluate=False))
+            seconds = time.perf_counter() - t0
+            ev = evaluate_built_scene(Scene.load(store, sid), truth)
+            row = _withheld_row(ev, res.metrics["detector"]["chosen"], seconds)
+            by_variant[(preset, variant)].append(row)
+            lines.append(
+                [
+                    preset,
+                    seed,
+                    variant,
+                    *(row[key] for _, key in WITHHELD_COLUMNS),
+                    *_free_cells(row["_free"]),
+                ]
+            )
+            print(" | ".join(str(c) for c in lines[-1]), flush=True)
+            _print_failures(ev, 6)
     headers = [h for h, _ in WITHHELD_COLUMNS]
     free_h = [h for h, _ in FREE_COLUMNS]
     print()

@@ -45,8 +45,8 @@ from benchmarks.common import (
     stop_process,
     table,
 )
+from topofield_service.cli import DEMO_SCENE
 
-DEMO_SCENE = "apartment"
 KINDS = ("regions, 1 point", "regions, 100 points", "localize text", "topomap", "plan")
 TEXTS = ("sofa in the living room", "bed in the bedroom", "sink in the kitchen", "a table")
 

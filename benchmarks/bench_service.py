@@ -49,8 +49,7 @@ from benchmarks.common import (
     stop_process,
     table,
 )
-
-DEMO_SCENE = "apartment"
+from topofield_service.cli import DEMO_SCENE
 
 
 def _start_service(store: Path, scene_id: str) -> tuple[subprocess.Popen[bytes], str, str]:
