@@ -26,6 +26,7 @@ from topofield.perception.models import (
     check_device,
     quiet_transformers,
     resolve_model_dir,
+    save_random_model,
     shared_model,
 )
 from topofield.perception.protocols import check_images, check_texts, l2_normalise
@@ -215,7 +216,6 @@ def save_random_clip(
     measure the real model's compute cost without its weights; its vocabulary is bytes only
     (514 tokens), so texts tokenise longer than with the real BPE. Returns the directory.
     """
-    import torch
     from transformers import CLIPConfig, CLIPModel
     from transformers.models.clip.image_processing_pil_clip import CLIPImageProcessorPil
 
@@ -247,17 +247,11 @@ def save_random_clip(
         vision_config=vision,
         projection_dim=projection_dim,
     )
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        model = CLIPModel(config).eval()
-    with quiet_transformers():
-        model.save_pretrained(out)
-    tokenizer.save_pretrained(out)
-    CLIPImageProcessorPil(
+    processor = CLIPImageProcessorPil(
         size={"shortest_edge": image_size}, crop_size={"height": image_size, "width": image_size}
-    ).save_pretrained(out)
-    (out / "README.md").write_text(
+    )
+    note = (
         f"Randomly initialised CLIP ({size}, seed {seed}) written by TopoField's save_random_clip;"
         " its embeddings mean nothing.\n"
     )
-    return out
+    return save_random_model(CLIPModel, config, seed, out, (tokenizer, processor), note)

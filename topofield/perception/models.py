@@ -22,6 +22,7 @@ __all__ = [
     "check_device",
     "file_sha256",
     "quiet_transformers",
+    "save_random_model",
     "resolve_model_dir",
     "shared_model",
     "verify_sha256",
@@ -189,3 +190,23 @@ def quiet_transformers() -> Iterator[None]:
     finally:
         if was_enabled:
             hf_logging.enable_progress_bar()
+
+
+def save_random_model(
+    model_cls: Any, config: Any, seed: int, out: Path, parts: tuple[Any, ...], note: str
+) -> Path:
+    """A randomly initialised transformers model (``model_cls(config)``, weights drawn from
+    ``seed`` without touching the global RNG) saved to ``out`` with its ``parts`` (tokenizer,
+    processor: each ``save_pretrained``) and a README saying ``note``; returns ``out``. For
+    tests and benchmarks that need the real code path without hub weights."""
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = model_cls(config).eval()
+    with quiet_transformers():
+        model.save_pretrained(out)
+    for part in parts:
+        part.save_pretrained(out)
+    (out / "README.md").write_text(note)
+    return out

@@ -32,6 +32,7 @@ from topofield.perception.models import (
     check_device,
     quiet_transformers,
     resolve_model_dir,
+    save_random_model,
     shared_model,
 )
 from topofield.perception.protocols import Detection, filter_detections
@@ -413,7 +414,6 @@ def save_random_detector(
     """Write a tiny randomly initialised checkpoint of ``family`` (model, tokenizer, image
     processor) made with transformers' own config classes and ``save_pretrained``: tests load it
     through the same path as real weights. Its boxes mean nothing. Returns the directory."""
-    import torch
     import transformers as tf
 
     out = Path(directory)
@@ -488,15 +488,8 @@ def save_random_detector(
         processor = GroundingDinoImageProcessorPil(size={"shortest_edge": 64, "longest_edge": 96})
     else:
         raise InputError(f"unknown detector family {family!r}; known: {sorted(DEFAULT_MODELS)}")
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed)
-        model = model_cls(config).eval()
-    with quiet_transformers():
-        model.save_pretrained(out)
-    tokenizer.save_pretrained(out)
-    processor.save_pretrained(out)
-    (out / "README.md").write_text(
+    note = (
         f"Randomly initialised {family} (tiny, seed {seed}) written by TopoField's "
         "save_random_detector; its boxes mean nothing.\n"
     )
-    return out
+    return save_random_model(model_cls, config, seed, out, (tokenizer, processor), note)
