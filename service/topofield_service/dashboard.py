@@ -29,6 +29,8 @@ ASSETS = "/web"
 """Where the dashboard's files are served."""
 DOCS_ASSETS = "/docs/assets"
 """Where the Swagger UI and ReDoc files are served."""
+FAVICON = f"{DOCS_ASSETS}/favicon.png"
+"""The API pages' icon (and the logo ReDoc draws instead of its CDN one)."""
 
 CSP = (
     "default-src 'self'; img-src 'self' data: blob:; style-src 'self' 'unsafe-inline'; "
@@ -53,7 +55,7 @@ request); the service serves ReDoc with the address pointing at its own favicon 
 def _redoc_js() -> bytes:
     """The vendored ReDoc bundle with its one outside address replaced by a local one."""
     js = (_docs_dir() / REDOC_JS).read_bytes()
-    return js.replace(REDOC_LOGO.encode(), f"{DOCS_ASSETS}/favicon.png".encode())
+    return js.replace(REDOC_LOGO.encode(), FAVICON.encode())
 
 
 def install_dashboard(app: FastAPI) -> None:
@@ -66,22 +68,24 @@ def install_dashboard(app: FastAPI) -> None:
             headers={"Content-Security-Policy": CSP, "Cache-Control": "no-cache"},
         )
 
+    title = f"{app.title} — API"  # of both API pages
+
     async def docs(request: Request) -> Response:
         return get_swagger_ui_html(
             openapi_url=openapi_url,
-            title=f"{app.title} — API",
+            title=title,
             swagger_js_url=f"{DOCS_ASSETS}/swagger-ui-bundle.js",
             swagger_css_url=f"{DOCS_ASSETS}/swagger-ui.css",
-            swagger_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+            swagger_favicon_url=FAVICON,
             swagger_ui_parameters={"validatorUrl": None},
         )
 
     async def redoc(request: Request) -> Response:
         return get_redoc_html(
             openapi_url=openapi_url,
-            title=f"{app.title} — API",
-            redoc_js_url=f"{DOCS_ASSETS}/redoc.standalone.js",
-            redoc_favicon_url=f"{DOCS_ASSETS}/favicon.png",
+            title=title,
+            redoc_js_url=f"{DOCS_ASSETS}/{REDOC_JS}",
+            redoc_favicon_url=FAVICON,
             with_google_fonts=False,
         )
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Path, Query, Request, Response
 
@@ -19,6 +19,11 @@ from topofield_service.routers import read_router
 __all__ = ["router"]
 
 router = read_router("topomap")
+
+
+def _png(description: str) -> dict[int | str, dict[str, Any]]:
+    """The documented answers of a tagged picture: the PNG (``description``), or 304."""
+    return {200: {"content": {"image/png": {}}, "description": description}, **NOT_MODIFIED}
 
 
 async def _tagged(
@@ -73,14 +78,7 @@ async def read_topomap(
     )
 
 
-@router.get(
-    "/{scene_id}/topomap.png",
-    response_class=Response,
-    responses={
-        200: {"content": {"image/png": {}}, "description": "Top-down picture"},
-        **NOT_MODIFIED,
-    },
-)
+@router.get("/{scene_id}/topomap.png", response_class=Response, responses=_png("Top-down picture"))
 async def render_topomap(scene: SceneDep, state: StateDep, request: Request) -> Response:
     """A top-down picture of the map (occupancy, region boxes, entrances, objects, edges).
     Carries an ``ETag`` (``If-None-Match`` -> 304)."""
@@ -119,10 +117,7 @@ async def read_occupancy(scene: SceneDep, request: Request) -> Response:
 @router.get(
     "/{scene_id}/occupancy.png",
     response_class=Response,
-    responses={
-        200: {"content": {"image/png": {}}, "description": "The occupancy grid as an image"},
-        **NOT_MODIFIED,
-    },
+    responses=_png("The occupancy grid as an image"),
 )
 async def read_occupancy_png(scene: SceneDep, state: StateDep, request: Request) -> Response:
     """The occupancy grid as a greyscale PNG: 255 free, 0 occupied, 128 unknown; row 0 = the
