@@ -31,6 +31,7 @@ __all__ = [
     "REGISTRARS",
     "build_config_from_args",
     "build_parser",
+    "exit_status",
     "main",
     "run_command",
 ]
