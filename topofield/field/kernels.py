@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 import os
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -40,8 +41,7 @@ try:  # pragma: no cover - depends on the install
     from numba.extending import intrinsic
 
     _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover
-    numba = None
+except ImportError:  # pragma: no cover - every use of numba below is behind _HAVE_NUMBA
     _HAVE_NUMBA = False
 
 _pool: ThreadPoolExecutor | None = None
@@ -57,7 +57,7 @@ def available() -> bool:
 
 
 if _HAVE_NUMBA:
-
+    # numba's typing contexts, types and llvmlite builders below have no annotations to give
     @intrinsic
     def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # pragma: no cover
         """``a * b + c`` with one rounding (llvm.fma): embedding_bag's weighted sum is a chain
@@ -69,7 +69,7 @@ if _HAVE_NUMBA:
 
         return sig, codegen
 
-    def _njit(fn):  # type: ignore[no-untyped-def]
+    def _njit(fn: Callable[..., None]) -> Callable[..., None]:
         """numba.njit, cached on disk where numba finds a writable place (next to this file, or
         its user-wide cache directory); compiled afresh per process where it finds none (a
         read-only install without a home): never an import error."""
@@ -137,7 +137,8 @@ if _HAVE_NUMBA:
                                 )
                                 row = (h & mask) + off
                             for k in range(feat):
-                                acc[k] = _fma(wt, table[row, k], acc[k])
+                                # @intrinsic hides typingctx from calls; numba's stubs do not
+                                acc[k] = _fma(wt, table[row, k], acc[k])  # type: ignore[call-arg]
                 base = lev * feat
                 for k in range(feat):
                     out[i, base + k] = acc[k]

@@ -83,8 +83,8 @@ class Apartment:
                 o.instance_id: InstanceInfo(
                     id=o.instance_id,
                     label=o.label,
-                    bbox_min=tuple(round(float(v), 6) for v in o.bbox_min),
-                    bbox_max=tuple(round(float(v), 6) for v in o.bbox_max),
+                    bbox_min=_rounded_xyz(o.bbox_min),
+                    bbox_max=_rounded_xyz(o.bbox_max),
                     region_id=o.room_id,
                 )
                 for o in self.objects
@@ -158,3 +158,9 @@ def generate_apartment(config: SyntheticConfig) -> Apartment:
         room.hub = hub
         objects += placed
     return Apartment(config, plan.rooms, plan.doors, plan.walls, objects, plan.outer)
+
+
+def _rounded_xyz(p: np.ndarray) -> tuple[float, float, float]:
+    """(3,) point as a tuple of floats rounded to micrometres."""
+    x, y, z = (round(float(v), 6) for v in p)
+    return (x, y, z)

@@ -169,7 +169,9 @@ class SyntheticConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown synthetic config keys {sorted(unknown)}")
-        kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        kwargs: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in data.items()
+        }
         return cls(**kwargs)
 
 

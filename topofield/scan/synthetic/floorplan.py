@@ -164,10 +164,16 @@ class FloorPlan:
     """(x0, y0, x1, y1) of the apartment at the outer wall centrelines."""
 
 
+_Rect = tuple[float, float, float, float]
+"""(x0, y0, x1, y1), metres."""
+_Edge = tuple[str, float, float, float]
+"""(normal axis, line coordinate, lo, hi) of a boundary two rectangles share, metres."""
+
+
 def _split(
     rng: np.random.Generator, n: int, width: float, depth: float, min_side: float
-) -> list[tuple] | None:
-    rects = [(0.0, 0.0, width, depth)]
+) -> list[_Rect] | None:
+    rects: list[_Rect] = [(0.0, 0.0, width, depth)]
     while len(rects) < n:
         splittable = [
             i
@@ -200,7 +206,13 @@ def _split(
     return rects
 
 
-def _shared_edge(a: tuple, b: tuple) -> tuple[str, float, float, float] | None:
+def _rounded(rect: _Rect) -> _Rect:
+    """``rect`` with its coordinates rounded to micrometres."""
+    x0, y0, x1, y1 = rect
+    return (round(x0, 6), round(y0, 6), round(x1, 6), round(y1, 6))
+
+
+def _shared_edge(a: _Rect, b: _Rect) -> _Edge | None:
     """(normal_axis, line coordinate, lo, hi) of the boundary two rectangles share, if any."""
     ax0, ay0, ax1, ay1 = a
     bx0, by0, bx1, by1 = b
@@ -218,7 +230,7 @@ _DUPLICATES = ("bedroom", "bathroom", "office", "kitchen")
 """Room types repeated, in this order, when ``SyntheticConfig.duplicate_rooms`` asks for it."""
 
 
-def _assign_types(rng: np.random.Generator, rects: list[tuple], duplicates: int = 0) -> list[str]:
+def _assign_types(rng: np.random.Generator, rects: list[_Rect], duplicates: int = 0) -> list[str]:
     n = len(rects)
     extra = [t for t in ROOM_TYPES if t not in CORE_ROOMS]
     chosen = list(CORE_ROOMS[:n]) + [
@@ -239,7 +251,7 @@ def _assign_types(rng: np.random.Generator, rects: list[tuple], duplicates: int 
 def _spanning_doors(
     rng: np.random.Generator,
     n: int,
-    edges: dict[tuple[int, int], tuple],
+    edges: dict[tuple[int, int], _Edge],
     labels: list[str],
     extra: int,
 ) -> list[tuple[int, int]]:
@@ -279,8 +291,8 @@ def _spanning_doors(
         for e in sorted(edges)
         if e not in tree and not ({labels[e[0]], labels[e[1]]} & (private | quiet))
     ]
-    order = rng.permutation(len(rest)) if rest else []
-    return tree + [rest[k] for k in list(order)[:extra]]
+    order: list[int] = rng.permutation(len(rest)).tolist() if rest else []
+    return tree + [rest[k] for k in order[:extra]]
 
 
 def _build_walls(rooms: list[Room], doors: list[Door], t: float, height: float) -> list[Wall]:
@@ -397,7 +409,7 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
         if rects is None:
             continue
         rects.sort(key=lambda r: (r[1], r[0]))
-        edges = {}
+        edges: dict[tuple[int, int], _Edge] = {}
         for i in range(n):
             for j in range(i + 1, n):
                 e = _shared_edge(rects[i], rects[j])
@@ -415,7 +427,7 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
         if len(seen) < n:
             continue
         labels = _assign_types(rng, rects, config.duplicate_rooms)
-        rooms = [Room(i, labels[i], tuple(round(v, 6) for v in rects[i])) for i in range(n)]
+        rooms = [Room(i, labels[i], _rounded(rects[i])) for i in range(n)]
         pairs = _spanning_doors(rng, n, edges, labels, config.extra_doors)
         open_pair = None
         if config.open_plan:
@@ -468,8 +480,8 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
                 if hard_rng.random() < config.l_shaped_fraction:
                     room.notch = _draw_notch(hard_rng, room, doors, config)
                     if room.notch is not None:
-                        lo, hi = room.notch_box(t, config.wall_height)
-                        walls.append(Wall(lo, hi, (room.id,)))
+                        box_lo, box_hi = room.notch_box(t, config.wall_height)
+                        walls.append(Wall(box_lo, box_hi, (room.id,)))
         return FloorPlan(rooms, doors, walls, (0.0, 0.0, width, depth))
     raise RuntimeError(
         f"could not draw a floor plan of {n} rooms with sides >= {config.min_room_side} m "

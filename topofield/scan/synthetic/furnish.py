@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from scipy import ndimage
@@ -71,11 +72,11 @@ class SceneObject:
 
     @property
     def bbox_min(self) -> np.ndarray:
-        return np.min([p[0] for p in self.parts], axis=0)
+        return cast(np.ndarray, np.min([p[0] for p in self.parts], axis=0))
 
     @property
     def bbox_max(self) -> np.ndarray:
-        return np.max([p[1] for p in self.parts], axis=0)
+        return cast(np.ndarray, np.max([p[1] for p in self.parts], axis=0))
 
     def look(self, part: str) -> Look:
         return self.looks.get(part, DEFAULT_LOOK)
@@ -109,9 +110,9 @@ class _RoomState:
         self.hub_cells = config.hub_clearance / GRID
         h = config.wall_thickness / 2
         if room.notch is not None:  # the solid corner of an L-shaped room: nothing goes there
-            lo, hi = room.notch_box(config.wall_thickness, config.wall_height)
-            self.boxes.append((lo, hi))
-            self.occ[self.raster(lo, hi)] = True
+            box_lo, box_hi = room.notch_box(config.wall_thickness, config.wall_height)
+            self.boxes.append((box_lo, box_hi))
+            self.occ[self.raster(box_lo, box_hi)] = True
         for d in doors:
             a0, a1 = d.along
             a0, a1 = a0 - 0.15, a1 + 0.15

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import colorsys
 from dataclasses import dataclass, replace
+from typing import cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = [
     "CEILING_LOOK",
@@ -282,20 +284,19 @@ def jitter(look: Look, brightness: float, hue: float, seed: int) -> Look:
     """``look`` for one instance: brightness scaled by ``1 + brightness``, hue shifted by
     ``hue * look.hue_jitter`` (``hue`` in [-1, 1]), noise offset by ``seed``."""
 
-    def shift(c: RGB | None) -> RGB | None:
-        if c is None:
-            return None
+    def shift(c: RGB) -> RGB:
         h, s, v = colorsys.rgb_to_hsv(*c)
         r, g, b = colorsys.hsv_to_rgb(
             (h + hue * look.hue_jitter) % 1.0, s, min(1.0, v * (1 + brightness))
         )
         return (round(r, 4), round(g, 4), round(b, 4))
 
-    return replace(look, color=shift(look.color), color2=shift(look.color2), seed=int(seed))
+    color2 = None if look.color2 is None else shift(look.color2)
+    return replace(look, color=shift(look.color), color2=color2, seed=int(seed))
 
 
 # --- pattern evaluation ---------------------------------------------------------------------
-def _hash2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
+def _hash2(ix: np.ndarray, iy: np.ndarray, seed: int) -> NDArray[np.float32]:
     """Deterministic hash of integer lattice points -> float32 in [0, 1)."""
     h = (
         ix.astype(np.int64) * 374761393
@@ -305,10 +306,11 @@ def _hash2(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     ) & 0xFFFFFFFF
     h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
     h = h ^ (h >> 16)
-    return ((h & 0xFFFFFF).astype(np.float32)) * np.float32(1.0 / 16777216.0)
+    scaled = (h & 0xFFFFFF).astype(np.float32) * np.float32(1.0 / 16777216.0)
+    return cast(NDArray[np.float32], scaled)
 
 
-def _noise2(u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+def _noise2(u: np.ndarray, v: np.ndarray, seed: int) -> NDArray[np.float32]:
     """Smooth value noise in [0, 1] with unit lattice spacing."""
     fu = np.floor(u)
     fv = np.floor(v)
@@ -324,11 +326,11 @@ def _noise2(u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
     d = _hash2(iu + 1, iv + 1, seed)
     top = a + (b - a) * su
     bot = c + (d - c) * su
-    return (top + (bot - top) * sv).astype(np.float32)
+    return cast(NDArray[np.float32], (top + (bot - top) * sv).astype(np.float32))
 
 
 def _mix(c1: np.ndarray, c2: np.ndarray, t: np.ndarray) -> np.ndarray:
-    return c1[None, :] + (c2 - c1)[None, :] * t[:, None]
+    return cast(np.ndarray, c1[None, :] + (c2 - c1)[None, :] * t[:, None])
 
 
 _BOOK_COLOURS = np.array(
@@ -375,11 +377,11 @@ def albedo(look: Look, points: np.ndarray, axis: np.ndarray) -> np.ndarray:
         coord = u if p == "stripes" else v
         t = ((coord / s) % 1.0 < 0.5).astype(np.float32)
         tone = 1.0 + 0.04 * (_noise2(u / 0.3, v / 0.3, seed) - 0.5)
-        return _mix(c1, c2, t) * tone[:, None]
+        return cast(np.ndarray, _mix(c1, c2, t) * tone[:, None])
     if p == "checker":
         t = ((np.floor(u / s) + np.floor(v / s)) % 2 == 1).astype(np.float32)
         tone = 1.0 + 0.06 * (_noise2(u / 0.05, v / 0.05, seed) - 0.5)
-        return _mix(c1, c2, t) * tone[:, None]
+        return cast(np.ndarray, _mix(c1, c2, t) * tone[:, None])
     if p == "tiles":
         fu, fv = (u / s) % 1.0, (v / s) % 1.0
         g = 0.006 / s
@@ -400,11 +402,11 @@ def albedo(look: Look, points: np.ndarray, axis: np.ndarray) -> np.ndarray:
         fv = (v / s) % 1.0
         gap = (np.minimum(fv, 1 - fv) * s < 0.003) | ((along % 1.0) * length < 0.004)
         out[gap] *= 0.55
-        return out
+        return cast(np.ndarray, out)
     if p == "wood":
         warp = _noise2(u / 0.25, v / 0.05, seed)
         grain = np.sin(2 * np.pi * (v / s + 1.5 * warp))
-        return c1[None, :] * (1.0 + k * grain)[:, None]
+        return cast(np.ndarray, c1[None, :] * (1.0 + k * grain)[:, None])
     if p == "dots":
         du, dv = (u / s) % 1.0 - 0.5, (v / s) % 1.0 - 0.5
         t = ((du * du + dv * dv) < 0.09).astype(np.float32)
@@ -422,17 +424,17 @@ def albedo(look: Look, points: np.ndarray, axis: np.ndarray) -> np.ndarray:
         nz = _noise2(u / s + seed % 97, v / s, seed)
         t = np.clip((nz - 0.3) / 0.4, 0.0, 1.0)
         fine = 1.0 + 0.1 * (_noise2(u / 0.01, v / 0.01, seed + 1) - 0.5)
-        return _mix(c1, c2, t) * fine[:, None]
+        return cast(np.ndarray, _mix(c1, c2, t) * fine[:, None])
     if p == "screen":
         tone = 1.0 + k * np.clip((v % 1.0), 0.0, 1.0)
-        return c1[None, :] * tone[:, None]
+        return cast(np.ndarray, c1[None, :] * tone[:, None])
     if p == "weave":
         t = ((np.floor(u / s) + np.floor(v / s)) % 2 == 1).astype(np.float32)
         tone = 1.0 + 2.0 * k * (_noise2(u / 0.05, v / 0.05, seed) - 0.5)
-        return _mix(c1, c2, t) * tone[:, None]
+        return cast(np.ndarray, _mix(c1, c2, t) * tone[:, None])
     if p == "glass":
         streak = 0.5 + 0.5 * np.sin((u + v) / s * 2 * np.pi)
-        return c1[None, :] * (1.0 + k * streak)[:, None]
+        return cast(np.ndarray, c1[None, :] * (1.0 + k * streak)[:, None])
     raise ValueError(f"unknown pattern {p!r}")
 
 

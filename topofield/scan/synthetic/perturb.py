@@ -17,6 +17,8 @@ offset), so an unperturbed config stays byte-identical to before:
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from scipy.ndimage import binary_dilation
 from scipy.spatial.transform import Rotation
@@ -29,7 +31,7 @@ DRIFT_STREAM = 0x29D1F7
 
 def depth_sigma(z: np.ndarray, scale: float) -> np.ndarray:
     """Axial noise standard deviation (metres) at depth ``z`` (metres), times ``scale``."""
-    return scale * (0.0012 + 0.0019 * (z - 0.4) ** 2)
+    return cast(np.ndarray, scale * (0.0012 + 0.0019 * (z - 0.4) ** 2))
 
 
 def perturb_depth(depth: np.ndarray, scale: float, rng: np.random.Generator) -> np.ndarray:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import cast
 
 import numpy as np
 
@@ -152,7 +153,7 @@ class Renderer:
 
     def _corners(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         sel = self._corner_sel[None]  # (1, 8, 3)
-        return lo[:, None, :] * (1 - sel) + hi[:, None, :] * sel
+        return cast(np.ndarray, lo[:, None, :] * (1 - sel) + hi[:, None, :] * sel)
 
     # --- visibility ---------------------------------------------------------------------------
     def _project_rects(self, corners: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -180,7 +181,7 @@ class Renderer:
         rect = np.clip(rect, 0, [w, h, w, h])
         rect[cross] = (0, 0, w, h)
         rect[behind] = 0
-        return rect.astype(np.int64)
+        return cast(np.ndarray, rect.astype(np.int64))
 
     def room_rects(self, pose: np.ndarray) -> dict[int, tuple[int, int, int, int]]:
         """Room id -> screen rectangle through which the room can be seen (portal culling)."""
@@ -198,7 +199,7 @@ class Renderer:
             return {int(i): (0, 0, w, h) for i in range(len(rr))}
         rects: dict[int, tuple[int, int, int, int]] = {int(i): (0, 0, w, h) for i in here}
         door_ids = sorted(self.portals)
-        prj = (
+        prj: np.ndarray | list[np.ndarray] = (
             self._project_rects(np.stack([self.portals[d] for d in door_ids]), pose)
             if door_ids
             else []
@@ -385,7 +386,7 @@ class Renderer:
         ij = np.floor((xy - self.grid_origin) / self.grid_res).astype(np.int64)
         ix = np.clip(ij[:, 0], 0, g.shape[1] - 1)
         iy = np.clip(ij[:, 1], 0, g.shape[0] - 1)
-        return g[iy, ix]
+        return cast(np.ndarray, g[iy, ix])
 
 
 def render_frames(

@@ -17,6 +17,7 @@ from scipy.sparse.csgraph import dijkstra
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.synthetic.apartment import Apartment, rng_stream
 from topofield.scan.synthetic.config import SyntheticConfig
+from topofield.scan.synthetic.floorplan import Door, Room
 
 __all__ = ["camera_pose", "plan_path", "plan_trajectory"]
 
@@ -124,9 +125,17 @@ def _spin_angle(yaw_in: float, yaw_out: float, min_spin: float = _MIN_SPIN) -> f
     return float(min(good, key=abs))
 
 
-def plan_path(
-    apartment: Apartment, config: SyntheticConfig
-) -> tuple[list[tuple[str, object]], OccupancyGrid]:
+Leg = tuple[str, "int | np.ndarray"]
+"""``("spin", room id)`` or ``("move", (K, 2) world polyline, metres)``."""
+
+
+def _hub(room: Room) -> tuple[float, float]:
+    if room.hub is None:
+        raise ValueError(f"room {room.id} has no hub")
+    return room.hub
+
+
+def plan_path(apartment: Apartment, config: SyntheticConfig) -> tuple[list[Leg], OccupancyGrid]:
     """The tour as legs: ``("spin", room_id)`` and ``("move", (K, 2) world polyline)``; also the
     planning grid (ground-truth occupancy inflated by the robot radius)."""
     rng = rng_stream(config.seed, 2)
@@ -135,22 +144,22 @@ def plan_path(
     rooms = {r.id: r for r in apartment.rooms}
     labels = {r.label: r.id for r in apartment.rooms}
     start = labels.get("hallway", labels.get("living room", apartment.rooms[0].id))
-    hub_cell = {r.id: planner.cell_index(r.hub) for r in apartment.rooms}
+    hub_cell = {r.id: planner.cell_index(_hub(r)) for r in apartment.rooms}
     planner.prepare(list(hub_cell.values()))
     approach_dist = config.wall_thickness / 2 + config.door_clearance / 2
 
-    def leg(r: int, q: int, door) -> np.ndarray:
+    def leg(r: int, q: int, door: Door) -> np.ndarray:
         ar = np.array(door.approach(rooms[r], approach_dist))
         aq = np.array(door.approach(rooms[q], approach_dist))
         p1 = planner.pull(planner.path(hub_cell[r], planner.cell_index(tuple(ar))))
         p3 = planner.pull(planner.path(hub_cell[q], planner.cell_index(tuple(aq))))[::-1]
         return np.concatenate([p1, p3])
 
-    legs: list[tuple[str, object]] = [("spin", start)]
+    legs: list[Leg] = [("spin", start)]
     visited = {start}
-    stack: list[tuple[int, list]] = []
+    stack: list[tuple[int, list[tuple[Door, int]]]] = []
 
-    def order(room: int) -> list:
+    def order(room: int) -> list[tuple[Door, int]]:
         nb = apartment.neighbours(room)
         return [nb[k] for k in rng.permutation(len(nb))]
 
@@ -177,7 +186,7 @@ def plan_path(
 
 
 def _timeline(
-    legs: list[tuple[str, object]], apartment: Apartment, config: SyntheticConfig
+    legs: list[Leg], apartment: Apartment, config: SyntheticConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Dense positions (T, 2) and continuous yaw (T,) every ``_DT`` seconds."""
     rooms = {r.id: r for r in apartment.rooms}
@@ -200,7 +209,11 @@ def _timeline(
         if kind == "spin":
             hub = np.array(rooms[int(data)].hub)
             nxt = next((d for kd, d in legs[k + 1 :] if kd == "move"), None)
-            out = heading_of(nxt) if nxt is not None else (cur_yaw if cur_yaw is not None else 0.0)
+            out = (
+                heading_of(np.asarray(nxt))
+                if nxt is not None
+                else (cur_yaw if cur_yaw is not None else 0.0)
+            )
             if cur_yaw is None:
                 cur_yaw = out
             angle = _spin_angle(cur_yaw, out, min_spin)
