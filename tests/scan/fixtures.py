@@ -158,7 +158,7 @@ def write_record3d(scan: Scan, out: Path, color_scale: int = 2) -> Path:
     from PIL import Image
 
     from topofield.scan.formats.record3d import ARKIT_TO_WORLD, GL_TO_CV
-    from topofield.scan.formats.rosbag import matrix_to_quat
+    from topofield.scan.formats.rosbag.transforms import matrix_to_quat
 
     k = scan.intrinsics[0]
     kc = k.scaled(k.width * color_scale, k.height * color_scale)

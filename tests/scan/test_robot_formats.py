@@ -253,7 +253,8 @@ def test_cli_scan_topics_and_import(
     bags: dict[str, Path], tiny_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from topofield.cli import main
-    from topofield.scan.synthetic.rosbag import _inverse, _odom_in_map
+    from topofield.scan.formats.rosbag.transforms import inverse_rigid
+    from topofield.scan.synthetic.rosbag import _odom_in_map
 
     assert main(["scan", "topics", str(bags["sqlite3"])]) == 0
     out = capsys.readouterr().out
@@ -266,7 +267,9 @@ def test_cli_scan_topics_and_import(
     native = read_native(tiny_scan_dir)
     assert len(scan) == 8
     # in odom, not map: the REP 105 map -> odom transform is left out
-    np.testing.assert_allclose(scan.poses[0], _inverse(_odom_in_map()) @ native.poses[0], atol=1e-6)
+    np.testing.assert_allclose(
+        scan.poses[0], inverse_rigid(_odom_in_map()) @ native.poses[0], atol=1e-6
+    )
     assert (
         main(["scan", "import", str(bags["sqlite3"]), str(tmp_path / "x"), "--frame", "earth"]) == 2
     )

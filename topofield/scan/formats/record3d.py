@@ -152,7 +152,7 @@ def _check_image_size(data: bytes, w: int, h: int, where: str) -> None:
 
 
 def _pose(values: Any, where: str) -> np.ndarray:
-    from topofield.scan.formats.rosbag import quat_to_matrix
+    from topofield.scan.formats.rosbag.transforms import quat_to_matrix
 
     v = np.asarray(values, dtype=np.float64)
     if v.shape != (7,) or not np.all(np.isfinite(v)) or np.linalg.norm(v[:4]) < 1e-6:

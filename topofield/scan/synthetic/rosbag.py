@@ -21,12 +21,12 @@ import numpy as np
 from PIL import Image
 
 from topofield.scan.camera import Intrinsics
-from topofield.scan.formats.rosbag import (
+from topofield.scan.formats.rosbag.transforms import (
     BODY_TO_OPTICAL,
-    _inverse,
-    _slerp,
+    inverse_rigid,
     matrix_to_quat,
     quat_to_matrix,
+    slerp,
 )
 from topofield.scan.scan import Scan
 
@@ -75,7 +75,7 @@ class _Trajectory:
         else:
             a = (stamp - self.stamps[k - 1]) / (self.stamps[k] - self.stamps[k - 1])
             t = self.t[k - 1] + a * (self.t[k] - self.t[k - 1])
-            q = _slerp(self.q[k - 1], self.q[k], a)
+            q = slerp(self.q[k - 1], self.q[k], a)
         m = np.eye(4)
         m[:3, :3] = quat_to_matrix(q)
         m[:3, 3] = t
@@ -205,7 +205,7 @@ def write_scan_bag(
     cam_to_optical = BODY_TO_OPTICAL
     base_to_optical = mount @ cam_to_optical
     odom = _odom_in_map()
-    odom_inv = _inverse(odom)
+    odom_inv = inverse_rigid(odom)
     bag = _Bag(out, storage)
     try:
         start = int(d_st[0]) - 200_000_000
@@ -234,7 +234,7 @@ def write_scan_bag(
             if kind == "map":
                 bag.tf("/tf", t, [bag.transform(t, "map", "odom", odom)])
             elif kind == "odom":
-                m = odom_inv @ traj.at(t) @ _inverse(base_to_optical)
+                m = odom_inv @ traj.at(t) @ inverse_rigid(base_to_optical)
                 bag.tf("/tf", t, [bag.transform(t, "odom", "base_link", m)])
             elif kind == "color":
                 _write_color(bag, scan[idx[k]].rgb, int(c_st[k]), t, color, color_scale, k0)
