@@ -219,10 +219,8 @@ def import_rosbag(
     Steps: the topics (:func:`_pick_topics`); pass 1 over transforms, camera info and image
     stamps (:func:`_scan_stamps`); the camera's TF path (:func:`_camera_route`); colour/depth
     pairs with a pose (:func:`_posed_pairs`), thinned; pass 2 decodes the kept images and
-    writes the frames in order."""
+    writes the frames in order (:func:`_write_frames`)."""
     import time
-
-    from topofield.scan.formats.native import NativeScanWriter
 
     t_start = time.perf_counter()
     cfg = config or BagImportConfig()
@@ -232,11 +230,6 @@ def import_rosbag(
 
     reader = open_bag(path)
     try:
-
-        def of(topic: str) -> list[Any]:
-            return [c for c in reader.connections if c.topic == topic]
-
-        color_ids = {c.id for c in of(color_t.topic)}
         stamps = _scan_stamps(reader, cfg, color_t, depth_t, info_t, path)
         colors, depths, info_msg = stamps.colors, stamps.depths, stamps.info
         camera_frame, fixed, route, to_optical = _camera_route(
@@ -247,75 +240,12 @@ def import_rosbag(
         )
         keep = _thin([p[2] for p in posed], [p[1].stamp for p in posed], cfg)
         kept = [posed[i] for i in keep]
-        want_color = {c.index: k for k, (c, _d, _m) in enumerate(kept)}
-        want_depth = {d.index: k for k, (_c, d, _m) in enumerate(kept)}
-
-        # pass 2: decode the kept images, write frames in order
-        cam: Undistorter | None = None
-        writer: NativeScanWriter | None = None
-        done: dict[int, Frame] = {}
-        parts: dict[int, dict[str, tuple[Any, str]]] = defaultdict(dict)
-        next_out = 0
-        seen = {"color": 0, "depth": 0}
-        nbytes = 0
-        bar = None
-        if cfg.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(kept), desc=f"import {path.name}", unit="frame")
-        try:
-            for conn, _logtime, raw in messages(
-                reader, [*of(color_t.topic), *of(depth_t.topic)], path
-            ):
-                kind = "color" if conn.id in color_ids else "depth"
-                idx = seen[kind]
-                seen[kind] += 1
-                k = (want_color if kind == "color" else want_depth).get(idx)
-                if k is None:
-                    continue
-                nbytes += len(raw)
-                with bag_data(path):
-                    parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
-                if len(parts[k]) < 2:
-                    continue
-                got = parts.pop(k)
-
-                def camera(w: int, h: int) -> Undistorter:
-                    nonlocal cam, writer
-                    if cam is None:
-                        cam = _camera(info_msg, w, h, f"{where}: {info_t.topic}")
-                        writer = NativeScanWriter(out, cam.intrinsics, depth_range=cfg.depth_range)
-                    return cam
-
-                loc = f"{where}: {conn.topic} message {idx}"
-                with bag_data(path):
-                    done[k] = ros_frame(
-                        k, *got["color"], *got["depth"], camera, kept[k][2], cfg.depth_scale, loc
-                    )
-                while next_out in done:
-                    assert writer is not None
-                    writer.add(done.pop(next_out))
-                    next_out += 1
-                    if bar is not None:
-                        bar.update(1)
-            if writer is None or next_out < len(kept):
-                raise ScanFormatError(
-                    f"the bag ended before all {len(kept)} frames were read ({next_out} were)",
-                    path,
-                )
-            if regions is not None:
-                writer.set_regions(regions)
-            writer.close()
-        except BaseException as exc:
-            if writer is not None:
-                writer.abort(exc)
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
+        cam, nbytes = _write_frames(
+            reader, path, out, cfg, regions, color_t.topic, depth_t.topic,
+            info_msg, f"{where}: {info_t.topic}", kept,
+        )  # fmt: skip
     finally:
         reader.close()
-    assert cam is not None
     return BagImportReport(
         path=str(path),
         color_topic=color_t.topic,
@@ -333,6 +263,97 @@ def import_rosbag(
         bytes_read=nbytes,
         seconds=time.perf_counter() - t_start,
     )
+
+
+def _write_frames(
+    reader: Any,
+    path: Path,
+    out: str | Path,
+    cfg: BagImportConfig,
+    regions: RegionLayout | None,
+    color_topic: str,
+    depth_topic: str,
+    info_msg: Any,
+    info_where: str,
+    kept: list[tuple[_Stamped, _Stamped, np.ndarray]],
+) -> tuple[Undistorter, int]:
+    """Pass 2: decode the ``kept`` (colour, depth, pose) images in bag order and write them, in
+    order, as a native scan at ``out`` (aborted on an error), the camera made from ``info_msg``
+    (a CameraInfo); (the camera, bytes of the image messages decoded)."""
+    from topofield.scan.formats.native import NativeScanWriter
+
+    where = str(path)
+
+    def of(topic: str) -> list[Any]:
+        return [c for c in reader.connections if c.topic == topic]
+
+    color_ids = {c.id for c in of(color_topic)}
+    want_color = {c.index: k for k, (c, _d, _m) in enumerate(kept)}
+    want_depth = {d.index: k for k, (_c, d, _m) in enumerate(kept)}
+
+    # pass 2: decode the kept images, write frames in order
+    cam: Undistorter | None = None
+    writer: NativeScanWriter | None = None
+    done: dict[int, Frame] = {}
+    parts: dict[int, dict[str, tuple[Any, str]]] = defaultdict(dict)
+    next_out = 0
+    seen = {"color": 0, "depth": 0}
+    nbytes = 0
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(kept), desc=f"import {path.name}", unit="frame")
+    try:
+        for conn, _logtime, raw in messages(reader, [*of(color_topic), *of(depth_topic)], path):
+            kind = "color" if conn.id in color_ids else "depth"
+            idx = seen[kind]
+            seen[kind] += 1
+            k = (want_color if kind == "color" else want_depth).get(idx)
+            if k is None:
+                continue
+            nbytes += len(raw)
+            with bag_data(path):
+                parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
+            if len(parts[k]) < 2:
+                continue
+            got = parts.pop(k)
+
+            def camera(w: int, h: int) -> Undistorter:
+                nonlocal cam, writer
+                if cam is None:
+                    cam = _camera(info_msg, w, h, info_where)
+                    writer = NativeScanWriter(out, cam.intrinsics, depth_range=cfg.depth_range)
+                return cam
+
+            loc = f"{where}: {conn.topic} message {idx}"
+            with bag_data(path):
+                done[k] = ros_frame(
+                    k, *got["color"], *got["depth"], camera, kept[k][2], cfg.depth_scale, loc
+                )
+            while next_out in done:
+                assert writer is not None
+                writer.add(done.pop(next_out))
+                next_out += 1
+                if bar is not None:
+                    bar.update(1)
+        if writer is None or next_out < len(kept):
+            raise ScanFormatError(
+                f"the bag ended before all {len(kept)} frames were read ({next_out} were)",
+                path,
+            )
+        if regions is not None:
+            writer.set_regions(regions)
+        writer.close()
+    except BaseException as exc:
+        if writer is not None:
+            writer.abort(exc)
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    assert cam is not None
+    return cam, nbytes
 
 
 def _pick_topics(
