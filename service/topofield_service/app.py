@@ -34,6 +34,7 @@ from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 import topofield
+from topofield.scan import Frame
 from topofield.scene import DEFAULT_POOL
 from topofield.store.scene_bundle import memory_estimate_bytes
 from topofield_client.models import (
@@ -351,7 +352,7 @@ def _preload(state: ServiceState, ids: list[str]) -> None:
 
 
 def _submit_live_frames(
-    state: ServiceState, scene_id: str, frames: list[Any], labels: dict[int, str]
+    state: ServiceState, scene_id: str, frames: list[Frame], labels: dict[int, str]
 ) -> None:
     """Queue frames the ROS 2 node took from a robot's camera as a map update job (as
     ``POST .../frames`` does; refused while the scene builds)."""
@@ -403,7 +404,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             state.store,
             state.registry,
             state.executor,
-            session=state.bridge.session if state.bridge is not None else None,  # type: ignore[attr-defined]
+            session=state.bridge.session if state.bridge is not None else None,
             submit_frames=partial(_submit_live_frames, state),
         )
         state.checks["ros2"] = "starting"
@@ -443,9 +444,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         app.state.topofield = None
         state.jobs.shutdown(wait=False)
         if state.ros2 is not None:
-            await run_in_threadpool(state.ros2.close)  # type: ignore[attr-defined]
+            await run_in_threadpool(state.ros2.close)
         if state.bridge is not None:
-            await run_in_threadpool(state.bridge.close)  # type: ignore[attr-defined]
+            await run_in_threadpool(state.bridge.close)
         state.executor.shutdown(wait=False, cancel_futures=True)
 
 
@@ -594,9 +595,9 @@ def _add_health_routes(app: FastAPI, metrics: ServiceMetrics) -> None:
         """Readiness: store open, job workers up, zenoh and the ROS 2 node open (when enabled),
         preloads done."""
         checks = dict(state.checks)
-        if state.bridge is not None and not state.bridge.is_open:  # type: ignore[attr-defined]
+        if state.bridge is not None and not state.bridge.is_open:
             checks["zenoh"] = "session closed"
-        if state.ros2 is not None and not state.ros2.is_open:  # type: ignore[attr-defined]
+        if state.ros2 is not None and not state.ros2.is_open:
             checks["ros2"] = "session closed"
         if not os.access(state.store.root, os.W_OK):
             checks["store"] = f"{state.store.root} is not writable"

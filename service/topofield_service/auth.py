@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
-from typing import Any
 
 from fastapi.dependencies.models import Dependant
+from starlette.routing import BaseRoute, Router
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from topofield_service.deps import (
@@ -31,8 +31,8 @@ from topofield_service.settings import Settings
 __all__ = ["AuthMiddleware", "route_needs", "route_table"]
 
 
-def _calls(dependant: Dependant) -> set[Any]:
-    out = {dependant.call}
+def _calls(dependant: Dependant) -> set[object]:
+    out: set[object] = {dependant.call}
     for d in dependant.dependencies:
         out |= _calls(d)
     return out
@@ -49,7 +49,9 @@ def route_needs(dependant: Dependant) -> str | None:
     return None
 
 
-def route_table(routes: Sequence[Any]) -> list[tuple[re.Pattern[str], frozenset[str], str | None]]:
+def route_table(
+    routes: Sequence[BaseRoute],
+) -> list[tuple[re.Pattern[str], frozenset[str], str | None]]:
     """(path regex, methods, need) of the app's routes, in routing order.
     The routes as FastAPI's OpenAPI generator walks them (``iter_route_contexts``: included
     routers flattened, router-level dependencies on each route); older FastAPI versions list
@@ -58,7 +60,7 @@ def route_table(routes: Sequence[Any]) -> list[tuple[re.Pattern[str], frozenset[
     try:
         from fastapi.routing import iter_route_contexts
 
-        items: list[Any] = list(iter_route_contexts(routes))
+        items: list[object] = list(iter_route_contexts(routes))
     except ImportError:
         items = list(routes)
     table = []
@@ -76,7 +78,7 @@ class AuthMiddleware:
     """401 before the body: see the module docstring. ``routes`` is the app's router (its
     routes are read on the first request, when every router is included)."""
 
-    def __init__(self, app: ASGIApp, settings: Settings, routes: Any) -> None:
+    def __init__(self, app: ASGIApp, settings: Settings, routes: Router) -> None:
         self.app = app
         self.settings = settings
         self.routes = routes

@@ -10,10 +10,12 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Annotated, Any, TypeVar, cast
+from typing import TYPE_CHECKING, Annotated, TypeVar, cast
 
 from fastapi import Depends, Path, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import BaseModel
+from starlette.types import Scope
 
 from topofield.scene import Scene
 from topofield_client.models import SCENE_ID_PATTERN
@@ -24,6 +26,10 @@ from topofield_service.problems import ServiceError
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
+
+if TYPE_CHECKING:  # the transports import this module; only their types are needed here
+    from topofield_service.ros2 import Ros2Bridge
+    from topofield_service.zenoh_bridge import ZenohBridge
 
 __all__ = [
     "COMPUTE_SECONDS",
@@ -56,12 +62,12 @@ def json_bytes_response(data: bytes) -> Response:
     return Response(data, media_type="application/json")
 
 
-def _as_json(fn: Callable[..., Any], *args: Any) -> Response:
+def _as_json(fn: Callable[..., BaseModel], *args: object) -> Response:
     """``fn(*args)`` (a pydantic model) serialised where it was computed, as JSON."""
     return Response(fn(*args).model_dump_json(by_alias=True), media_type="application/json")
 
 
-def _timed(fn: Callable[..., T], args: tuple[Any, ...], sink: list[float] | None) -> T:
+def _timed(fn: Callable[..., T], args: tuple[object, ...], sink: list[float] | None) -> T:
     t0 = time.perf_counter()
     try:
         return fn(*args)
@@ -82,9 +88,9 @@ class ServiceState:
     limits: Limits
     executor: ThreadPoolExecutor
     """Worker threads of the queries (HTTP and zenoh alike); loads and jobs run elsewhere."""
-    bridge: object | None = None
+    bridge: ZenohBridge | None = None
     """The :class:`~topofield_service.zenoh_bridge.ZenohBridge` when zenoh is enabled."""
-    ros2: object | None = None
+    ros2: Ros2Bridge | None = None
     """The :class:`~topofield_service.ros2.Ros2Bridge` when ``ros2_enabled``."""
     checks: dict[str, str] = field(default_factory=dict)
     """Readiness checks: name -> ``ok`` or what is wrong."""
@@ -94,7 +100,7 @@ class ServiceState:
     busy: int = 0
     """Queries running on the worker threads now (read and written on the event loop only)."""
 
-    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+    async def run(self, fn: Callable[..., T], *args: object) -> T:
         """``fn(*args)`` on a query worker thread, awaited (the event loop stays free); the
         time it takes goes into the response's ``Server-Timing: compute;dur=<ms>``."""
         sink = COMPUTE_SECONDS.get()
@@ -107,7 +113,7 @@ class ServiceState:
         finally:
             self.busy -= 1
 
-    async def run_small(self, fn: Callable[..., T], *args: Any) -> T:
+    async def run_small(self, fn: Callable[..., T], *args: object) -> T:
         """As :meth:`run` for a query known to be tiny (a robot's one point: ~0.1 ms of work):
         run on the event loop itself when no other query is running, saving the hop to a worker
         thread and back (~0.2 ms, measured by ``benchmarks service``); else as :meth:`run`."""
@@ -115,7 +121,7 @@ class ServiceState:
             return await self.run(fn, *args)
         return _timed(fn, args, COMPUTE_SECONDS.get())
 
-    async def run_json(self, fn: Callable[..., Any], *args: Any) -> Response:
+    async def run_json(self, fn: Callable[..., BaseModel], *args: object) -> Response:
         """As :meth:`run`, for an ``fn`` that returns the route's response model: it is
         serialised on the worker thread and returned as is (the route declares
         ``response_model`` for the schema; FastAPI does not validate the model it built a
@@ -198,7 +204,7 @@ def token_error(settings: Settings, token: str | None) -> ServiceError | None:
     return None
 
 
-def _check_token(settings: Settings, token: str | None, scope: Any = None) -> None:
+def _check_token(settings: Settings, token: str | None, scope: Scope | None = None) -> None:
     """Raise :func:`token_error`'s 401, if any (none when the middleware found this very token
     valid in the request's ``scope``)."""
     if scope is not None and token is not None and scope.get(TOKEN_CHECKED) == token:

@@ -39,12 +39,12 @@ CACHE_CONTROL = "no-cache"
 """Caches may keep the response but must ask again (with ``If-None-Match``) each time."""
 
 
-def _tag(parts: Any) -> str:
+def _tag(parts: object) -> str:
     key = json.dumps(parts, separators=(",", ":"), default=str).encode()
     return '"' + hashlib.sha256(key).hexdigest()[:32] + '"'
 
 
-def bundle_tag(bundle: SceneBundle, map_meta: Any, representation: str) -> str:
+def bundle_tag(bundle: SceneBundle, map_meta: tuple[int, int] | None, representation: str) -> str:
     """The strong ETag of a bundle's map (``map_meta``: what identifies the map held in
     memory) in ``representation``. Besides the manifest's timestamps and revision it hashes
     :func:`~topofield.store.scene_bundle.map_identity` (the map file's sha256, the manifest

@@ -219,7 +219,7 @@ class JobManager:
             self._path(job_id).unlink(missing_ok=True)
         return job
 
-    def _set(self, job: Job, **changes: Any) -> None:
+    def _set(self, job: Job, **changes: object) -> None:
         with self.lock:
             for k, v in changes.items():
                 setattr(job, k, v)

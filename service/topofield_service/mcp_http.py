@@ -17,7 +17,7 @@ The SDK's session manager runs inside the service's lifespan (:func:`mcp_lifespa
 from __future__ import annotations
 
 import hmac
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from contextlib import asynccontextmanager
 from typing import Annotated, Any
 
@@ -45,7 +45,7 @@ WRITE_TOOLS = frozenset({"cancel_job"})
 """Tools that change something: they need the API token."""
 
 
-def _bearer(headers: Any) -> str | None:
+def _bearer(headers: Mapping[str, str] | None) -> str | None:
     """The bearer token of a request's headers (None without one)."""
     raw = headers.get("authorization", "") if headers is not None else ""
     scheme, _, token = str(raw).partition(" ")

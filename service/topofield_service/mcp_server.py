@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 from mcp.server import MCPServer
 from mcp.server.mcpserver.exceptions import ToolError
 from mcp.types import ToolAnnotations
-from pydantic import Field
+from pydantic import BaseModel, Field
 
 # The scenes, the field and the query bodies (torch, numpy, the core) are imported when a tool
 # first runs, not before the handshake: ``initialize`` answers in well under a second.
@@ -86,7 +86,7 @@ def _problems() -> Iterator[None]:
         raise ToolError(f"{p.status} {p.title}: {p.detail}") from exc
 
 
-def _dump(model: Any) -> dict[str, Any]:
+def _dump(model: BaseModel) -> dict[str, Any]:
     out: dict[str, Any] = model.model_dump(mode="json", by_alias=True, exclude_none=True)
     return out
 

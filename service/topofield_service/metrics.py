@@ -17,7 +17,7 @@ latency goes into a histogram. The rest is read from the running service at scra
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any, get_args
+from typing import TYPE_CHECKING, get_args
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, ProcessCollector
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
@@ -25,6 +25,9 @@ from prometheus_client.exposition import CONTENT_TYPE_LATEST, generate_latest
 from prometheus_client.registry import Collector
 
 from topofield_client.models import JobState
+
+if TYPE_CHECKING:  # deps imports the app's pieces; only the type is needed here
+    from topofield_service.deps import ServiceState
 
 __all__ = ["CONTENT_TYPE_LATEST", "ServiceMetrics"]
 
@@ -38,7 +41,7 @@ UNMATCHED = "<unmatched>"
 class _StateCollector(Collector):
     """The service's state, read when scraped (nothing to keep in sync)."""
 
-    def __init__(self, get_state: Callable[[], Any]) -> None:
+    def __init__(self, get_state: Callable[[], ServiceState | None]) -> None:
         self.get_state = get_state
 
     def collect(self) -> Iterable[Metric]:
@@ -81,7 +84,7 @@ class _StateCollector(Collector):
 class ServiceMetrics:
     """The metrics of one app."""
 
-    def __init__(self, get_state: Callable[[], Any]) -> None:
+    def __init__(self, get_state: Callable[[], ServiceState | None]) -> None:
         self.registry = CollectorRegistry()
         self.requests = Counter(
             "topofield_http_requests",

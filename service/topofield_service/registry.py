@@ -21,12 +21,14 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, cast
 
 from starlette.concurrency import run_in_threadpool
 
 from topofield.scene import EncoderPool, Scene
 from topofield.store import SceneBundle, SceneStore, validate_scene_id
+from topofield.store.bundle import FileSource
 
 __all__ = ["SceneEvent", "SceneRegistry", "ServiceStore"]
 
@@ -41,7 +43,7 @@ class ServiceStore(SceneStore):
     """A :class:`SceneStore` whose writes and deletes hold the scene's guard lock, which loads
     hold too: a load sees one complete revision."""
 
-    def __init__(self, root: Any) -> None:
+    def __init__(self, root: str | Path) -> None:
         super().__init__(root)
         self._guards: dict[str, threading.RLock] = {}
         self._guards_lock = threading.Lock()
@@ -52,7 +54,11 @@ class ServiceStore(SceneStore):
             return self._guards.setdefault(scene_id, threading.RLock())
 
     def write(
-        self, scene_id: str, files: Mapping[str, Any], manifest: Mapping[str, Any], hook: Any = None
+        self,
+        scene_id: str,
+        files: Mapping[str, FileSource],
+        manifest: Mapping[str, Any],
+        hook: Callable[[str], None] | None = None,
     ) -> SceneBundle:
         with self.guard(scene_id):
             return super().write(scene_id, files, manifest, hook)
@@ -69,7 +75,7 @@ def _on_fresh_thread(fn: Callable[[], Scene]) -> Scene:
     evaluations afterwards (torch's OpenMP ``embedding_bag``: ~8 ms instead of ~1 ms for one
     point), while fresh threads were not; so loads never run on a query worker.
     """
-    box: dict[str, Any] = {}
+    box: dict[str, Scene | BaseException] = {}
     ctx = contextvars.copy_context()  # the caller's request id, for the load's log lines
 
     def run() -> None:
@@ -81,8 +87,9 @@ def _on_fresh_thread(fn: Callable[[], Scene]) -> Scene:
     t = threading.Thread(target=run, name="topofield-load")
     t.start()
     t.join()
-    if "error" in box:
-        raise box["error"]
+    error = box.get("error")
+    if isinstance(error, BaseException):
+        raise error
     return cast(Scene, box["value"])
 
 

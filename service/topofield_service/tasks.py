@@ -12,13 +12,13 @@ import logging
 import os
 import shutil
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 from topofield.config.build import BuildConfig
 from topofield.rooms import LayoutConfig
-from topofield.scan import Frame
+from topofield.scan import Frame, Scan
 from topofield.scene import Scene
 from topofield.store import SceneManifest, read_manifest
 from topofield.targets.config import TargetConfig
@@ -268,13 +268,13 @@ class MapUpdates:
 
 
 def _build_and_load(
-    scan: Any,
+    scan: Scan,
     scene_id: str,
-    store: Any,
-    config: Any,
-    progress: Any,
-    registry: Any,
-    scan_path: Any,
+    store: ServiceStore,
+    config: BuildConfig,
+    progress: Callable[[str, float], bool],
+    registry: SceneRegistry,
+    scan_path: Path,
 ) -> dict[str, Any]:
     """Build (a cancelled build is a cancelled job), load the new revision, and the job's
     result: what build and rebuild jobs both answer."""
