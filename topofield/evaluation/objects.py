@@ -9,7 +9,7 @@ measure of the ``geometric`` detector (target >= 0.7 at IoU 0.25 and 3 frames).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -17,10 +17,13 @@ from scipy.optimize import linear_sum_assignment
 from topofield.scan.instances import InstanceTable
 from topofield.topomap.relations import box_iou
 
+if TYPE_CHECKING:
+    from topofield.topomap.schema import TopoMap
+
 __all__ = ["box_recall", "map_object_boxes"]
 
 
-def map_object_boxes(topomap: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+def map_object_boxes(topomap: TopoMap) -> list[tuple[np.ndarray, np.ndarray]]:
     """(lo, hi) world corners of a map's object vertices."""
     out = []
     for v in topomap.objects():

@@ -6,7 +6,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from topofield.evaluation.free_space import evaluate_free_space
 from topofield.evaluation.metrics import (
@@ -26,6 +26,10 @@ from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 
+if TYPE_CHECKING:  # the scene and the map import the evaluation lazily; types only here
+    from topofield.scene import Scene
+    from topofield.topomap import Planner, TopoMap
+
 __all__ = ["evaluate_built_scene", "evaluate_scene", "markdown_tables"]
 
 
@@ -38,8 +42,8 @@ def evaluate_scene(
     scan: Scan,
     train_frames: list[int],
     test_frames: list[int],
-    topomap: Any | None = None,
-    planner: Any | None = None,
+    topomap: TopoMap | None = None,
+    planner: Planner | None = None,
     text: bool = True,
     image: bool = True,
     proposed: RegionLayout | None = None,
@@ -125,7 +129,7 @@ def _has_masks(scan: Scan) -> bool:
 
 
 def evaluate_built_scene(
-    scene: Any, truth: Scan | None = None, progress: Callable[[str], None] | None = None
+    scene: Scene, truth: Scan | None = None, progress: Callable[[str], None] | None = None
 ) -> dict[str, Any]:
     """:func:`evaluate_scene` of a loaded :class:`~topofield.scene.Scene` against ``truth``
     (default: the scan it was built from, reopened from the manifest's source). ``truth`` is
@@ -166,7 +170,7 @@ def evaluate_built_scene(
     return ev
 
 
-def _fmt(v: Any, digits: int = 3) -> str:
+def _fmt(v: object, digits: int = 3) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
     if isinstance(v, float):

@@ -47,7 +47,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from topofield.errors import PlanningError
-from topofield.scan.ground_truth import GroundTruth
+from topofield.scan.ground_truth import Entrance, GroundTruth
 from topofield.scan.instances import InstanceInfo
 from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.scan.regions import RegionLayout
@@ -433,7 +433,7 @@ def _object_region_accuracy(
     return correct / len(obj_match) if obj_match else 0.0
 
 
-def _door_distance(door: Any, xy: np.ndarray) -> float:
+def _door_distance(door: Entrance, xy: np.ndarray) -> float:
     """Distance (x-y, metres) from a point to a door's opening (a segment of the door's width
     along its wall; a wide open-plan opening is matched anywhere along it)."""
     c = np.asarray(door.center[:2], dtype=np.float64)

@@ -27,10 +27,13 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 from topofield.errors import UnknownNameError
 from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
+
+if TYPE_CHECKING:  # torch-heavy: imported when the factory runs
+    from topofield.perception.clip import ClipEncoder
 
 __all__ = [
     "Registry",
@@ -89,7 +92,7 @@ def _sbert(**kw: Any) -> TextEncoder:
     return SbertTextEncoder(**kw)
 
 
-def _clip(**kw: Any) -> Any:
+def _clip(**kw: Any) -> ClipEncoder:
     from topofield.perception.clip import ClipEncoder
 
     return ClipEncoder(**kw)
@@ -119,7 +122,7 @@ def _geometric(**kw: Any) -> Detector:
     return GeometricDetector(**kw)
 
 
-def _open_vocab(family: str) -> Any:
+def _open_vocab(family: str) -> Callable[..., Detector]:
     def factory(**kw: Any) -> Detector:
         from topofield.perception.openvocab import OpenVocabDetector
 

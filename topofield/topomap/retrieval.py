@@ -40,6 +40,7 @@ from typing import Any, Literal, Protocol, TypeVar
 
 import networkx as nx
 import numpy as np
+from numpy.typing import ArrayLike
 
 from topofield.errors import InputError, PlanningError
 from topofield.topomap.schema import EDGE_TYPES, NODE_TYPES, Edge, TopoMap, Vertex
@@ -89,7 +90,7 @@ class FieldCluster(Protocol):
     (:class:`~topofield.query.localize.Cluster`): where the points matching a text are."""
 
     @property
-    def center(self) -> Any:
+    def center(self) -> ArrayLike:
         """(3,) mean position, metres."""
 
     @property
@@ -324,7 +325,7 @@ class Page:
     """The revision the list was taken from (every page of one listing has the same)."""
 
 
-def _fingerprint(parts: Any) -> str:
+def _fingerprint(parts: object) -> str:
     raw = json.dumps(parts, sort_keys=True, default=str).encode()
     return hashlib.sha256(raw).hexdigest()[:16]
 
