@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from tests.topomap.test_schema import small_map
-from topofield.topomap.retrieval import ChangeRecord, diff_maps
+from topofield.topomap.changes import ChangeRecord, diff_maps
 from topofield.topomap.schema import TopoMap, Validation, Vertex
 from topofield_client.models import ChangeRecordPublic, TopoMapPublic
 from topofield_client.models import apply_changes as models_apply_changes

@@ -15,10 +15,9 @@ from topofield.errors import InputError
 from topofield.perception.cache import cached
 from topofield.store import SceneStore, read_changes, write_topomap
 from topofield.topomap import Edge, TopoMap, Vertex
+from topofield.topomap.changes import ChangeRecord, diff_maps
 from topofield.topomap.retrieval import (
-    ChangeRecord,
     VertexFilter,
-    diff_maps,
     find_edges,
     find_vertices,
     neighborhood,

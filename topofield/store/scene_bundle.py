@@ -309,7 +309,7 @@ def write_topomap(
     ``topomap`` is appended to ``changes.json`` (the latest :data:`MAX_CHANGE_RECORDS`), in
     the same atomic write; records are keyed by bundle revision (``from_revision`` ->
     ``to_revision``)."""
-    from topofield.topomap.retrieval import diff_maps
+    from topofield.topomap.changes import diff_maps
     from topofield.topomap.schema import TopoMap
 
     old = store.open(scene_id)
