@@ -14,9 +14,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from topofield.errors import ScanFormatError, TopoFieldError
+
+if TYPE_CHECKING:  # imported where a bag is opened, with a clear error without rosbags
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import Connection
 
 __all__ = [
     "CAMERA_INFO",
@@ -29,6 +33,7 @@ __all__ = [
     "TopicSummary",
     "bag_data",
     "bag_topics",
+    "deserialize",
     "header_stamp",
     "is_rosbag",
     "messages",
@@ -78,7 +83,7 @@ def is_rosbag(path: Path) -> bool:
     )
 
 
-def open_bag(path: Path) -> Any:
+def open_bag(path: Path) -> AnyReader:
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
@@ -122,6 +127,12 @@ def raw_stamp(raw: bytes | memoryview, is2: bool) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+def deserialize(reader: AnyReader, raw: bytes, msgtype: str) -> Any:
+    """The message ``raw`` of type ``msgtype``: a rosbags message object whose fields depend on
+    its type (rosbags types it ``object``), read by field name, as ROS messages are."""
+    return reader.deserialize(raw, msgtype)
+
+
 def header_stamp(header: Any) -> int:
     s = header.stamp
     return int(s.sec) * 1_000_000_000 + int(s.nanosec)
@@ -133,7 +144,9 @@ def raw_frame_id(raw: bytes | memoryview, is2: bool) -> str:
     return bytes(raw[16 : 16 + n]).split(b"\0")[0].decode("utf-8", "replace")
 
 
-def messages(reader: Any, connections: list[Any], path: Path) -> Iterator[tuple[Any, int, Any]]:
+def messages(
+    reader: AnyReader, connections: list[Connection], path: Path
+) -> Iterator[tuple[Connection, int, bytes]]:
     """The messages of ``connections`` in bag order; an error while reading them (a corrupt
     chunk or record, a failed checksum) is a :class:`ScanFormatError` (see :func:`bag_data`)."""
     if not connections:

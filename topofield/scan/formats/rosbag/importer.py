@@ -13,7 +13,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from topofield.scan.formats.rosbag.bag import (
     TopicSummary,
     bag_data,
     bag_topics,
+    deserialize,
     header_stamp,
     messages,
     open_bag,
@@ -35,6 +36,10 @@ from topofield.scan.formats.rosbag.transforms import BODY_TO_OPTICAL, TransformT
 from topofield.scan.frame import Frame
 from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import Connection
 
 __all__ = ["BagImportConfig", "BagImportReport", "import_rosbag", "read_rosbag"]
 
@@ -266,7 +271,7 @@ def import_rosbag(
 
 
 def _write_frames(
-    reader: Any,
+    reader: AnyReader,
     path: Path,
     out: str | Path,
     cfg: BagImportConfig,
@@ -284,7 +289,7 @@ def _write_frames(
 
     where = str(path)
 
-    def of(topic: str) -> list[Any]:
+    def of(topic: str) -> list[Connection]:
         return [c for c in reader.connections if c.topic == topic]
 
     color_ids = {c.id for c in of(color_topic)}
@@ -314,7 +319,7 @@ def _write_frames(
                 continue
             nbytes += len(raw)
             with bag_data(path):
-                parts[k][kind] = (reader.deserialize(raw, conn.msgtype), conn.msgtype)
+                parts[k][kind] = (deserialize(reader, raw, conn.msgtype), conn.msgtype)
             if len(parts[k]) < 2:
                 continue
             got = parts.pop(k)
@@ -386,7 +391,7 @@ class _BagStamps:
 
 
 def _scan_stamps(
-    reader: Any,
+    reader: AnyReader,
     cfg: BagImportConfig,
     color_t: TopicSummary,
     depth_t: TopicSummary,
@@ -397,7 +402,7 @@ def _scan_stamps(
     the stamps of the colour and depth images (and the depth images' frame_id)."""
     is2 = bool(reader.is2)
 
-    def of(topic: str) -> list[Any]:
+    def of(topic: str) -> list[Connection]:
         return [c for c in reader.connections if c.topic == topic]
 
     tf_conns = [
@@ -425,17 +430,17 @@ def _scan_stamps(
                 depths.append(_Stamped(raw_stamp(raw, is2), len(depths), frame_id))
             elif cid in info_ids:
                 if info_msg is None:
-                    info_msg = reader.deserialize(raw, conn.msgtype)
+                    info_msg = deserialize(reader, raw, conn.msgtype)
             elif conn.msgtype == TF:
                 static = conn.topic.lstrip("/") == "tf_static"
-                for tr in reader.deserialize(raw, conn.msgtype).transforms:
+                for tr in deserialize(reader, raw, conn.msgtype).transforms:
                     tt, rr = tr.transform.translation, tr.transform.rotation
                     tree.add(
                         tr.header.frame_id, tr.child_frame_id, header_stamp(tr.header),
                         np.array([tt.x, tt.y, tt.z]), np.array([rr.x, rr.y, rr.z, rr.w]), static,
                     )  # fmt: skip
             else:  # the pose topic
-                msg = reader.deserialize(raw, conn.msgtype)
+                msg = deserialize(reader, raw, conn.msgtype)
                 if conn.msgtype == ODOMETRY:
                     pose, child = msg.pose.pose, msg.child_frame_id
                 else:
