@@ -6,7 +6,7 @@ The document is the core's (``topofield.topomap.schema.TopoMapDocument``, whose 
 defaults and required keys (``tests/clients/test_document_model.py`` compares the two JSON
 Schemas), with unknown keys ignored and the bounds left to the writer. Nothing here imports
 torch, numpy or the core library; :func:`apply_changes` works on plain JSON, so the core's
-change records (``topofield.topomap.retrieval.diff_maps``) replay with it too.
+change records (``topofield.topomap.changes.diff_maps``) replay with it too.
 """
 
 from __future__ import annotations
