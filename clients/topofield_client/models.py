@@ -65,7 +65,6 @@ from topofield_client.wire import (
     WireError,
     WireModel,
     dumps_json,
-    one_of_config,
     point_lists,
     points_payload,
     require_one_of,
@@ -201,17 +200,31 @@ class BuildOptions(WireModel):
 
 
 class SceneCreate(WireModel):
-    """Build a scene, as a job: from a scan on the server or from a synthetic spec."""
+    """Build a scene, as a job: from a scan on the server or from a synthetic spec. Give
+    exactly one of ``scan_path``, ``synthetic`` and ``scan_id`` (null counts as not given);
+    the service answers 422 otherwise."""
 
-    model_config = one_of_config(scan_path="string", synthetic="object", scan_id="string")
-
+    # A plain object: every field is a property and "exactly one source" is checked by the
+    # model (422), not stated as a top-level oneOf beside the properties, of which code
+    # generators keep only the branch fields (openapi-python-client 0.29, issue 28).
     scene_id: SceneId
-    scan_path: str | None = Field(None, min_length=1, max_length=4096, pattern=r"^[^\x00]+$")
-    """A scan directory on the server, inside its allowed scan root."""
-    synthetic: SyntheticSpec | None = None
-    """Generate a synthetic apartment instead of reading a scan."""
-    scan_id: SceneId | None = None
-    """A scan uploaded with ``POST /v1/scans``."""
+    scan_path: str | None = Field(
+        None,
+        min_length=1,
+        max_length=4096,
+        pattern=r"^[^\x00]+$",
+        description="A scan directory on the server, inside its allowed scan root (one of "
+        "scan_path, synthetic, scan_id).",
+    )
+    synthetic: SyntheticSpec | None = Field(
+        None,
+        description="Generate a synthetic apartment instead of reading a scan (one of "
+        "scan_path, synthetic, scan_id).",
+    )
+    scan_id: SceneId | None = Field(
+        None,
+        description="A scan uploaded with POST /v1/scans (one of scan_path, synthetic, scan_id).",
+    )
     build: BuildOptions = Field(default_factory=BuildOptions)
     replace: StrictBool = False
     """Rebuild a scene that exists (it keeps serving its old bundle until the new one is
@@ -465,13 +478,21 @@ class ObjectResult(OutModel):
 
 class LocalizeRequest(WireModel):
     """Where in the scene is this text, or this view? Give exactly one of ``text`` and
-    ``image_base64`` (a PNG or JPEG)."""
+    ``image_base64`` (a PNG or JPEG; null counts as not given): the service answers 422
+    otherwise. An image file goes as multipart to ``POST .../localize/image``."""
 
-    model_config = one_of_config(text="string", image_base64="string")
-
-    text: str | None = Field(None, min_length=1, max_length=1000, examples=["sink in the kitchen"])
-    image_base64: Base64 | None = None
-    top_k: StrictInt | None = Field(None, ge=1, le=10_000)
+    # a plain object, as SceneCreate (see there): the model checks "exactly one"
+    text: str | None = Field(
+        None,
+        min_length=1,
+        max_length=1000,
+        examples=["sink in the kitchen"],
+        description="What to find, in words (one of text, image_base64).",
+    )
+    image_base64: Base64 | None = Field(
+        None, description="A view: a PNG or JPEG, base64 (one of text, image_base64)."
+    )
+    top_k: Annotated[StrictInt, Field(ge=1, le=10_000)] | None = None
     """Best points kept (default: the scene's, 256)."""
     heatmap: StrictBool = False
     """Also return a top-down similarity heatmap."""
@@ -598,8 +619,8 @@ class IntrinsicsIn(WireModel):
     fy: StrictNumber = Field(gt=0)
     cx: StrictNumber
     cy: StrictNumber
-    width: StrictInt | None = Field(None, ge=1)
-    height: StrictInt | None = Field(None, ge=1)
+    width: Annotated[StrictInt, Field(ge=1)] | None = None
+    height: Annotated[StrictInt, Field(ge=1)] | None = None
 
 
 class FrameIn(WireModel):
@@ -646,12 +667,14 @@ class OccupancyPublic(OutModel):
 
 class RobotPose(WireModel):
     """A robot's pose on ``topofield/<scene>/robot/<robot>/pose``: a position, or a 4x4
-    camera/base-to-world pose (row-major 16 numbers or 4 rows)."""
+    camera/base-to-world pose (row-major 16 numbers or 4 rows). Give exactly one of
+    ``position`` and ``pose`` (null counts as not given)."""
 
-    model_config = one_of_config(position="array", pose="array")
-
-    position: Point | None = None
-    pose: list[Coord] | list[list[Coord]] | None = None
+    # a plain object, as SceneCreate (see there): the model checks "exactly one"
+    position: Point | None = Field(None, description="(x, y, z), metres (one of position, pose).")
+    pose: list[Coord] | list[list[Coord]] | None = Field(
+        None, description="4x4 pose, row-major: 16 numbers or 4 rows (one of position, pose)."
+    )
     stamp: StrictNumber | None = None
     """Sender's timestamp (seconds), echoed back."""
 

@@ -40,8 +40,6 @@ __all__ = [
     "WireModel",
     "dumps_json",
     "json_integer",
-    "one_of_branch",
-    "one_of_config",
     "point_lists",
     "points_payload",
     "require_one_of",
@@ -76,11 +74,6 @@ Point = Annotated[list[Coord], Field(min_length=3, max_length=3, examples=[[1.0,
 Point2or3 = Annotated[list[Coord], Field(min_length=2, max_length=3)]
 
 
-def one_of_branch(name: str, json_type: str) -> dict[str, Any]:
-    """A ``oneOf`` branch: ``name`` present and not null (null counts as absent)."""
-    return {"required": [name], "properties": {name: {"type": json_type}}}
-
-
 class WireModel(BaseModel):
     """Base of request models: finite numbers only, unknown fields refused."""
 
@@ -97,18 +90,12 @@ class OutModel(BaseModel):
     )
 
 
-def one_of_config(**branches: str) -> ConfigDict:
-    """The config of a request model of which exactly one of ``branches`` (field name -> JSON
-    type) is given, as its JSON Schema says (``oneOf``); :func:`require_one_of` checks it."""
-    return ConfigDict(
-        **WireModel.model_config,
-        json_schema_extra={"oneOf": [one_of_branch(n, t) for n, t in branches.items()]},
-    )
-
-
 def require_one_of(model: BaseModel, *names: str) -> None:
     """Raise ``ValueError`` unless exactly one of the fields ``names`` of ``model`` is set (not
-    None): "give exactly one of a, b and c"."""
+    None): "give exactly one of a, b and c".
+
+    The models state it in their descriptions, not as a JSON Schema ``oneOf`` beside their
+    properties: code generators (openapi-python-client 0.29) then keep only the branch fields."""
     if sum(getattr(model, n) is not None for n in names) != 1:
         raise ValueError(f"give exactly one of {', '.join(names[:-1])} and {names[-1]}")
 

@@ -37,8 +37,14 @@ def test_document_covers_every_route_and_error_shape() -> None:
         ("/v1/scenes/{scene_id}/frames", "post"),
     ]:
         assert method in paths[path], (path, method)
-    localize = paths["/v1/scenes/{scene_id}/localize"]["post"]["requestBody"]["content"]
-    assert set(localize) == {"application/json", "multipart/form-data"}
+    # one media type per request body: generators break on two (issue 28)
+    for path, media_type in [
+        ("/v1/scenes/{scene_id}/localize", "application/json"),
+        ("/v1/scenes/{scene_id}/localize/image", "multipart/form-data"),
+        ("/v1/scenes/{scene_id}/regions", "application/json"),
+        ("/v1/scenes/{scene_id}/regions/npy", "application/x-npy"),
+    ]:
+        assert set(paths[path]["post"]["requestBody"]["content"]) == {media_type}, path
     regions = paths["/v1/scenes/{scene_id}/regions"]["post"]["responses"]
     assert "application/problem+json" in regions["413"]["content"]
     schemas = doc["components"]["schemas"]

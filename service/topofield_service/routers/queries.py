@@ -1,4 +1,5 @@
-"""``/v1/scenes/{id}/regions|objects|localize``: position inference and localization."""
+"""``/v1/scenes/{id}/regions|objects|localize``: position inference and localization (the
+``.npy`` region query at ``.../regions/npy``, a multipart image at ``.../localize/image``)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from fastapi import APIRouter, Request, Response
 from starlette.datastructures import UploadFile
 
 from topofield.errors import InputError
+from topofield.scene import Scene
 from topofield_client.models import (
     LocalizeRequest,
     LocalizeResult,
@@ -17,7 +19,13 @@ from topofield_client.models import (
     RegionResult,
 )
 from topofield_service import operations as ops
-from topofield_service.deps import ReadAuth, SceneDep, StateDep, json_bytes_response
+from topofield_service.deps import (
+    ReadAuth,
+    SceneDep,
+    ServiceState,
+    StateDep,
+    json_bytes_response,
+)
 from topofield_service.problems import (
     PROBLEM_RESPONSES,
     ServiceError,
@@ -57,36 +65,32 @@ _REGION_NPY_DOC = (
     "numpy's .npy format (NEP 1): an (N, 3) float32 or float64 array in C order, answered as a "
     "JSON query without flags is (with probabilities), or as .npy when Accept asks for it."
 )
+_BINARY = {"type": "string", "format": "binary"}
+"""The schema of a binary body or answer (OpenAPI 3.1 §4.8.14.3 keeps ``format: binary`` for
+generators; openapi-python-client reads it as a file)."""
+
+_REGION_ANSWERS = {
+    200: {
+        "content": {ops.NPY: {"schema": _BINARY, "example": "(binary)"}},
+        "description": (
+            "The answer. With ``Accept: application/x-npy``: a .npy structured array of "
+            "(index int32, confidence float32, vertex int32) per point (-1: outside every "
+            "room / no vertex); the labels the indices point into are in the "
+            "``X-Region-Labels`` header (a JSON list), the revision in ``X-Scene-Revision``."
+        ),
+    },
+}
 
 
 @router.post(
     "/{scene_id}/regions",
     response_model=RegionResult,
-    responses={
-        200: {
-            "content": {
-                ops.NPY: {
-                    "schema": {"type": "string", "format": "binary"},
-                    "example": "(binary)",
-                }
-            },
-            "description": (
-                "The answer. With ``Accept: application/x-npy``: a .npy structured array of "
-                "(index int32, confidence float32, vertex int32) per point (-1: outside every "
-                "room / no vertex); the labels the indices point into are in the "
-                "``X-Region-Labels`` header (a JSON list), the revision in ``X-Scene-Revision``."
-            ),
-        },
-        415: problem_response_doc("Unsupported media type (send JSON or .npy)"),
-    },
+    responses={**_REGION_ANSWERS, 415: problem_response_doc("Unsupported media type (send JSON)")},
     openapi_extra={
         "requestBody": {
             "required": True,
             "content": {
-                "application/json": {"schema": {"$ref": "#/components/schemas/RegionQuery"}},
-                ops.NPY: {
-                    "schema": {"type": "string", "format": "binary", "description": _REGION_NPY_DOC}
-                },
+                "application/json": {"schema": {"$ref": "#/components/schemas/RegionQuery"}}
             },
         }
     },
@@ -94,15 +98,50 @@ _REGION_NPY_DOC = (
 async def infer_regions(request: Request, scene: SceneDep, state: StateDep) -> Response:
     """Region of each point (paper: position attribute inference): label, label index, the
     map's region vertex and per-region probabilities (``compact``: no label string per point,
-    probabilities only when asked for). 413 beyond the per-request point limit. The points may
-    come as a ``.npy`` array (``Content-Type: application/x-npy``) and the answer go back as
-    one (``Accept: application/x-npy``): bulk queries without JSON's cost."""
-    # The body is read as bytes and parsed on the worker thread straight into arrays (orjson,
-    # with the RegionQuery model's checks), and the answer is written from the arrays: for
-    # 100k points FastAPI's body parsing and the model's validation cost more than the field.
+    probabilities only when asked for). 413 beyond the per-request point limit. The answer
+    goes back as a ``.npy`` array with ``Accept: application/x-npy``; the points go as one
+    to ``POST .../regions/npy``."""
+    # One media type per documented operation (generated clients break on two, issue 28), but
+    # the .npy body this operation took before .../regions/npy existed is still taken here.
     npy_in = _media_type(request) == ops.NPY
     if not npy_in:
         _json_body_type(request)
+    return await _regions(request, scene, state, npy_in)
+
+
+@router.post(
+    "/{scene_id}/regions/npy",
+    response_model=RegionResult,
+    responses={
+        **_REGION_ANSWERS,
+        415: problem_response_doc("Unsupported media type (send application/x-npy)"),
+    },
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {ops.NPY: {"schema": {**_BINARY, "description": _REGION_NPY_DOC}}},
+        }
+    },
+)
+async def infer_regions_npy(request: Request, scene: SceneDep, state: StateDep) -> Response:
+    """Region of each point, the points as a ``.npy`` array (``Content-Type:
+    application/x-npy``): bulk queries without JSON's cost. The same answer as ``POST
+    .../regions`` with ``{"points": ...}`` (with probabilities), or a ``.npy`` array with
+    ``Accept: application/x-npy``. 413 beyond the per-request point limit."""
+    ctype = _media_type(request)
+    if ctype != ops.NPY:
+        raise ServiceError(
+            f"send {ops.NPY}, not {ctype or 'a body without a Content-Type'}",
+            status=415,
+            slug="unsupported-media-type",
+        )
+    return await _regions(request, scene, state, npy_in=True)
+
+
+async def _regions(request: Request, scene: Scene, state: ServiceState, npy_in: bool) -> Response:
+    # The body is read as bytes and parsed on the worker thread straight into arrays (orjson,
+    # with the RegionQuery model's checks), and the answer is written from the arrays: for
+    # 100k points FastAPI's body parsing and the model's validation cost more than the field.
     raw = await request.body()
     run = state.run_small if len(raw) <= SMALL_BODY else state.run
     if _accepts_npy(request):
@@ -187,47 +226,76 @@ def _form_int(value: object, name: str) -> int:
 @router.post(
     "/{scene_id}/localize",
     response_model=LocalizeResult,
-    responses={
-        415: problem_response_doc("Unsupported media type (send JSON or multipart)"),
-    },
+    responses={415: problem_response_doc("Unsupported media type (send JSON)")},
     openapi_extra={
         "requestBody": {
             "required": True,
             "content": {
-                "application/json": {"schema": {"$ref": "#/components/schemas/LocalizeRequest"}},
-                "multipart/form-data": {"schema": _MULTIPART_SCHEMA},
+                "application/json": {"schema": {"$ref": "#/components/schemas/LocalizeRequest"}}
             },
         }
     },
 )
 async def localize(request: Request, scene: SceneDep, state: StateDep) -> Response:
-    """Where is this text ("sink in the kitchen") or this view? JSON with ``text`` or
-    ``image_base64``, or a multipart upload with an ``image`` file: the best points, clusters
-    (boxes with their regions), the view's region and optionally a top-down heatmap."""
+    """Where is this text ("sink in the kitchen") or this view (``image_base64``)? The best
+    points, clusters (boxes with their regions), the view's region and optionally a top-down
+    heatmap. Exactly one of ``text`` and ``image_base64`` (else 422). An image file goes as
+    multipart to ``POST .../localize/image``."""
     msg = Message()
     msg["content-type"] = request.headers.get("content-type", "application/json")
     ctype = msg.get_content_type()
-    limits = state.limits
+    # One media type per documented operation (generated clients break on two, issue 28); the
+    # multipart upload this operation took before .../localize/image existed is still taken.
     if ctype == "multipart/form-data":
-        async with request.form(max_files=1, max_fields=8) as form:
-            upload = form.get("image")
-            if not isinstance(upload, UploadFile):
-                raise InputError("multipart localize needs an 'image' file field")
-            if upload.size is not None and upload.size > limits.max_image_bytes:
-                raise TooLargeError(
-                    f"image is {upload.size} bytes, more than {limits.max_image_bytes}"
-                )
-            data = await upload.read(limits.max_image_bytes + 1)
-            top_k = _form_int(form["top_k"], "top_k") if "top_k" in form else None
-            heatmap = _form_bool(form.get("heatmap", "false"), "heatmap")
-        if top_k is not None and not 1 <= top_k <= 10_000:
-            raise InputError("top_k must be between 1 and 10000")
-        return await state.run_json(ops.localize, scene, None, limits, data, top_k, heatmap)
+        return await _localize_form(request, scene, state)
     if ctype != "application/json":
         raise ServiceError(
-            f"send application/json or multipart/form-data, not {ctype}",
+            f"send application/json (an image file: multipart to .../localize/image), not {ctype}",
             status=415,
             slug="unsupported-media-type",
         )
     body = LocalizeRequest.model_validate(ops.loads_strict(await request.body()))
-    return await state.run_json(ops.localize, scene, body, limits)
+    return await state.run_json(ops.localize, scene, body, state.limits)
+
+
+@router.post(
+    "/{scene_id}/localize/image",
+    response_model=LocalizeResult,
+    responses={415: problem_response_doc("Unsupported media type (send multipart/form-data)")},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"multipart/form-data": {"schema": _MULTIPART_SCHEMA}},
+        }
+    },
+)
+async def localize_image(request: Request, scene: SceneDep, state: StateDep) -> Response:
+    """Where is this view? A multipart upload (RFC 7578) with an ``image`` file (PNG or
+    JPEG) and optional ``top_k`` and ``heatmap`` fields: the same answer as ``POST
+    .../localize`` with ``image_base64``, without base64's third more bytes."""
+    msg = Message()
+    msg["content-type"] = request.headers.get("content-type", "")  # none: text/plain
+    if msg.get_content_type() != "multipart/form-data":
+        raise ServiceError(
+            f"send multipart/form-data, not {request.headers.get('content-type', 'no Content-Type')}",
+            status=415,
+            slug="unsupported-media-type",
+        )
+    return await _localize_form(request, scene, state)
+
+
+async def _localize_form(request: Request, scene: Scene, state: ServiceState) -> Response:
+    """A multipart localization: the ``image`` file, ``top_k`` and ``heatmap`` fields."""
+    limits = state.limits
+    async with request.form(max_files=1, max_fields=8) as form:
+        upload = form.get("image")
+        if not isinstance(upload, UploadFile):
+            raise InputError("multipart localize needs an 'image' file field")
+        if upload.size is not None and upload.size > limits.max_image_bytes:
+            raise TooLargeError(f"image is {upload.size} bytes, more than {limits.max_image_bytes}")
+        data = await upload.read(limits.max_image_bytes + 1)
+        top_k = _form_int(form["top_k"], "top_k") if "top_k" in form else None
+        heatmap = _form_bool(form.get("heatmap", "false"), "heatmap")
+    if top_k is not None and not 1 <= top_k <= 10_000:
+        raise InputError("top_k must be between 1 and 10000")
+    return await state.run_json(ops.localize, scene, None, limits, data, top_k, heatmap)

@@ -63,7 +63,10 @@ async def read_topomap(
     "/{scene_id}/topomap.png",
     response_class=Response,
     responses={
-        200: {"content": {"image/png": {}}, "description": "Top-down picture"},
+        200: {
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "Top-down picture",
+        },
         **NOT_MODIFIED,
     },
 )
@@ -115,7 +118,10 @@ async def read_occupancy(scene: SceneDep, request: Request) -> Response:
     "/{scene_id}/occupancy.png",
     response_class=Response,
     responses={
-        200: {"content": {"image/png": {}}, "description": "The occupancy grid as an image"},
+        200: {
+            "content": {"image/png": {"schema": {"type": "string", "format": "binary"}}},
+            "description": "The occupancy grid as an image",
+        },
         **NOT_MODIFIED,
     },
 )
