@@ -20,7 +20,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, StrictBool, StrictStr, model_validator
+from pydantic import BeforeValidator, Field, Strict, StrictBool, StrictStr, model_validator
 
 # re-exported: users import these from topofield_client.models
 from topofield_client.topomap import (
@@ -65,6 +65,7 @@ from topofield_client.wire import (
     WireError,
     WireModel,
     dumps_json,
+    json_integer,
     point_lists,
     points_payload,
     require_one_of,
@@ -492,7 +493,11 @@ class LocalizeRequest(WireModel):
     image_base64: Base64 | None = Field(
         None, description="A view: a PNG or JPEG, base64 (one of text, image_base64)."
     )
-    top_k: Annotated[StrictInt, Field(ge=1, le=10_000)] | None = None
+    # a StrictInt with its bounds first: after the validator they would land in the JSON
+    # Schema as "ge" / "le", which are no JSON Schema keywords (minimum / maximum)
+    top_k: (
+        Annotated[int, Field(ge=1, le=10_000), BeforeValidator(json_integer), Strict()] | None
+    ) = None
     """Best points kept (default: the scene's, 256)."""
     heatmap: StrictBool = False
     """Also return a top-down similarity heatmap."""
@@ -619,8 +624,9 @@ class IntrinsicsIn(WireModel):
     fy: StrictNumber = Field(gt=0)
     cx: StrictNumber
     cy: StrictNumber
-    width: Annotated[StrictInt, Field(ge=1)] | None = None
-    height: Annotated[StrictInt, Field(ge=1)] | None = None
+    # bounds before the validator, as LocalizeRequest.top_k
+    width: Annotated[int, Field(ge=1), BeforeValidator(json_integer), Strict()] | None = None
+    height: Annotated[int, Field(ge=1), BeforeValidator(json_integer), Strict()] | None = None
 
 
 class FrameIn(WireModel):

@@ -20,7 +20,7 @@ def view_png(small_scan_dir: Path) -> bytes:
 
 def test_multipart_heatmap_schema_lists_its_spellings(http: httpx.Client) -> None:
     doc = http.get("/openapi.json").json()
-    body = doc["paths"]["/v1/scenes/{scene_id}/localize"]["post"]["requestBody"]
+    body = doc["paths"]["/v1/scenes/{scene_id}/localize/image"]["post"]["requestBody"]
     heatmap = body["content"]["multipart/form-data"]["schema"]["properties"]["heatmap"]
     assert heatmap == {"type": "string", "enum": ["true", "false"], "default": "false"}
 
