@@ -9,6 +9,8 @@ from typing import Any
 
 import schemathesis
 
+import tests.robustness.st_npy  # noqa: F401 - registers the .npy serializer
+
 
 @schemathesis.hook
 def filter_query(ctx: Any, query: dict[str, Any] | None) -> bool:

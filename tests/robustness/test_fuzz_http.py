@@ -35,6 +35,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+import tests.robustness.st_npy  # noqa: F401 - registers the .npy serializer
 from tests.robustness.service import STATS, TOKEN, Served, blocked_jobs, fuzz_examples
 from topofield.store import SceneStore
 
