@@ -31,8 +31,10 @@ from topofield_service.settings import Settings
 WRITE_METHODS = {"POST", "PUT", "PATCH", "DELETE"}
 QUERY_ROUTES = {
     "/v1/scenes/{scene_id}/regions",
+    "/v1/scenes/{scene_id}/regions/npy",
     "/v1/scenes/{scene_id}/objects",
     "/v1/scenes/{scene_id}/localize",
+    "/v1/scenes/{scene_id}/localize/image",
     "/v1/scenes/{scene_id}/plan",
     "/v1/scenes/{scene_id}/topomap/search",
 }
