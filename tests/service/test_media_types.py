@@ -33,9 +33,9 @@ def _npy(points: list[list[float]]) -> bytes:
 def test_localize_image_answers_as_the_multipart_localize(
     http: httpx.Client, view_png: bytes
 ) -> None:
-    form = {"files": {"image": ("view.png", view_png, "image/png")}, "data": {"top_k": "8"}}
-    new = http.post("/v1/scenes/small/localize/image", **form)
-    old = http.post("/v1/scenes/small/localize", **form)
+    files, data = {"image": ("view.png", view_png, "image/png")}, {"top_k": "8"}
+    new = http.post("/v1/scenes/small/localize/image", files=files, data=data)
+    old = http.post("/v1/scenes/small/localize", files=files, data=data)
     assert new.status_code == 200 and old.status_code == 200, (new.text, old.text)
     assert new.json() == old.json() and new.json()["kind"] == "image"
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from email.message import Message
+from typing import Any
 
 from fastapi import APIRouter, Request, Response
 from starlette.datastructures import UploadFile
@@ -65,11 +66,11 @@ _REGION_NPY_DOC = (
     "numpy's .npy format (NEP 1): an (N, 3) float32 or float64 array in C order, answered as a "
     "JSON query without flags is (with probabilities), or as .npy when Accept asks for it."
 )
-_BINARY = {"type": "string", "format": "binary"}
+_BINARY: dict[str, Any] = {"type": "string", "format": "binary"}
 """The schema of a binary body or answer (OpenAPI 3.1 §4.8.14.3 keeps ``format: binary`` for
 generators; openapi-python-client reads it as a file)."""
 
-_REGION_ANSWERS = {
+_REGION_ANSWERS: dict[int | str, dict[str, Any]] = {
     200: {
         "content": {ops.NPY: {"schema": _BINARY, "example": "(binary)"}},
         "description": (
