@@ -23,7 +23,8 @@ router = read_router("topomap")
 
 def _png(description: str) -> dict[int | str, dict[str, Any]]:
     """The documented answers of a tagged picture: the PNG (``description``), or 304."""
-    return {200: {"content": {"image/png": {}}, "description": description}, **NOT_MODIFIED}
+    png = {"image/png": {"schema": {"type": "string", "format": "binary"}}}
+    return {200: {"content": png, "description": description}, **NOT_MODIFIED}
 
 
 async def _tagged(
