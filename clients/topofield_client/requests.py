@@ -416,7 +416,7 @@ class Requests:
         the bulk path, for thousands of points. Needs numpy (points: an (N, 3) array)."""
         return Call(
             "POST",
-            f"/v1/scenes/{_seg(scene_id)}/regions",
+            f"/v1/scenes/{_seg(scene_id)}/regions/npy",
             _none_parse,
             content=npy_points(points),
             headers={"Content-Type": NPY, "Accept": NPY},
@@ -463,7 +463,7 @@ class Requests:
                 data["top_k"] = str(top_k)
             return Call(
                 "POST",
-                path,
+                f"{path}/image",
                 _model(LocalizeResult),
                 files={"image": ("image", image, "application/octet-stream")},
                 data=data,
