@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -10,49 +9,72 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
 os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")  # as the entry points set it
 
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+from tests.scenes import SMALL, TINY, build_small_store, made_once, write_scan
+
+if TYPE_CHECKING:
+    from tests.service.live import Live
 
 
 @pytest.fixture(scope="session")
 def tiny_scan_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A small synthetic apartment scan (4 rooms, 16 frames at 96x72), written once per run."""
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
-    out = tmp_path_factory.mktemp("scans") / "tiny"
-    return write_synthetic_scan(
-        out, SyntheticConfig(seed=11, rooms=4, frames=16, width=96, height=72)
-    )
+    """A small synthetic apartment scan (4 rooms, 16 frames at 96x72), written once per run
+    (tests/scenes.py: :func:`made_once`, for all the workers of an xdist run)."""
+    return made_once(tmp_path_factory, "scan-tiny", lambda d: write_scan(d / "tiny", TINY))
 
 
 @pytest.fixture(scope="session")
 def small_scan_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A synthetic apartment big enough for a usable map (4 rooms, 40 frames at 128x96)."""
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
-    out = tmp_path_factory.mktemp("scans") / "small"
-    return write_synthetic_scan(
-        out, SyntheticConfig(seed=5, rooms=4, frames=40, width=128, height=96)
-    )
+    return made_once(tmp_path_factory, "scan-small", lambda d: write_scan(d / "small", SMALL))
 
 
 @pytest.fixture(scope="session")
 def scene_store(small_scan_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A scene store holding scene "small": the small scan built with a short training budget
-    (the real pipeline: targets, field, index, map). Tests that change the store copy it first
+    (tests/scenes.py), built once per run. Tests that change the store copy it first
     (``shutil.copytree``)."""
-    from topofield.field.train import get_preset
-    from topofield.pipeline import BuildConfig, build_scene
-    from topofield.scan.formats import read_native
-    from topofield.store import SceneStore
-    from topofield.targets.config import TargetConfig
+    return made_once(tmp_path_factory, "store", lambda d: build_small_store(small_scan_dir, d))
 
-    root = tmp_path_factory.mktemp("store")
-    config = BuildConfig(
-        targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=12.0),
-        evaluate=False,
-    )
-    build_scene(read_native(small_scan_dir), "small", SceneStore(root), config)
-    return root
+
+@pytest.fixture(scope="session")
+def live(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    """The real service (uvicorn + zenoh + ROS 2 on loopback) over a copy of ``scene_store``,
+    started once per run for tests/service and tests/clients (tests/service/live.py)."""
+    from tests.service.live import get_live, stop_live
+
+    service, started = get_live(scene_store, tmp_path_factory.mktemp("live"))
+    yield service
+    if started:
+        stop_live()
+
+
+@pytest.fixture(scope="session")
+def live_client(live: Live) -> Iterator[Any]:
+    """The sync ``TopoFieldClient`` of the live service."""
+    from topofield_client import TopoFieldClient
+
+    with TopoFieldClient(live.base_url, timeout=60) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def small_scan(small_scan_dir: Path) -> Any:
+    """The small scan, read (``read_native``, once per module)."""
+    from topofield.scan.formats import read_native
+
+    return read_native(small_scan_dir)
+
+
+@pytest.fixture(scope="module")
+def small_scene(scene_store: Path) -> Any:
+    """Scene "small" of ``scene_store``, loaded (once per module)."""
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+
+    return Scene.load(SceneStore(scene_store), "small")

@@ -6,14 +6,13 @@ with one line and exit 2, an HTTP build job as failed with that message — inst
 from __future__ import annotations
 
 import shutil
-import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 
-from tests.service.live import free_port, start_server, wait_ready
+from tests.service.live import serving_store, wait_job
 from topofield.cli import main
 from topofield.errors import InputError
 from topofield.image_files import write_depth_png
@@ -69,24 +68,10 @@ def test_cli_build_is_one_line_and_exit_2(
 
 
 def test_http_build_job_fails_with_the_check_message(zero_depth_scan: Path) -> None:
-    from topofield_service.app import create_app
-    from topofield_service.settings import Settings
-
     token = "build-check-token-1234"
-    port = free_port()
     root = zero_depth_scan.parent  # the scan root: scan_path is relative to it
-    settings = Settings(
-        store_path=root.parent / "store",
-        scan_root=root,
-        port=port,
-        api_token=token,
-        preload_scenes=[],
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}"
     auth = {"Authorization": f"Bearer {token}"}
-    try:
-        wait_ready(url)
+    with serving_store(root.parent, token, scan_root=root) as url:
         r = httpx.post(
             f"{url}/v1/scenes",
             json={"scene_id": "zero", "scan_path": str(zero_depth_scan)},
@@ -94,14 +79,7 @@ def test_http_build_job_fails_with_the_check_message(zero_depth_scan: Path) -> N
             timeout=30,
         )
         assert r.status_code == 202, r.text
-        job_url = f"{url}/v1/jobs/{r.json()['id']}"
-        deadline = time.monotonic() + 120
-        job = httpx.get(job_url, headers=auth).json()
-        while job["state"] in ("queued", "running") and time.monotonic() < deadline:
-            time.sleep(0.1)  # polling a condition (the job's state), not waiting a fixed time
-            job = httpx.get(job_url, headers=auth).json()
+        with httpx.Client(base_url=url, headers=auth) as http:
+            job = wait_job(http, r.json()["id"])
         assert job["state"] == "failed", job
         assert CHECK_MESSAGE in job["error"] and "zero-size array" not in job["error"]
-    finally:
-        server.should_exit = True
-        thread.join(30)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.map_metrics import MAP_METRICS
 from topofield.cli import main
 
 
@@ -109,15 +110,7 @@ def test_query_and_eval_on_a_built_scene(
         "topomap",
     ):
         assert key in ev, key
-    for key in (
-        "region_iou_mean",
-        "entrance_recall",
-        "entrance_precision",
-        "object_recall",
-        "object_region_edge_accuracy",
-        "plan_success_rate",
-        "plan_length_ratio",
-    ):
+    for key in MAP_METRICS:
         assert key in ev["topomap"], key
     # a floor the scene must reach: twice the 1 in 4 of guessing among the small scan's four
     # rooms (measured 0.91 for this fixture's 12 s build on a loaded 2-core Xeon)

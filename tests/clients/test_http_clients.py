@@ -34,81 +34,77 @@ from topofield_client.models import (
 )
 
 
-@pytest.fixture(scope="module")
-def client(live: Live) -> Any:
-    with TopoFieldClient(live.base_url, timeout=60) as c:
-        yield c
-
-
-def test_sync_client_reads(client: TopoFieldClient, live: Live) -> None:
-    assert client.health().status == "ok"
-    ready = client.ready()
+def test_sync_client_reads(live_client: TopoFieldClient, live: Live) -> None:
+    assert live_client.health().status == "ok"
+    ready = live_client.ready()
     assert ready.ready and ready.checks["zenoh"] == "ok"
-    assert "small" in [s.scene_id for s in client.list_scenes()]
-    scene = client.get_scene("small")
+    assert "small" in [s.scene_id for s in live_client.list_scenes()]
+    scene = live_client.get_scene("small")
     assert scene.mode == "topofield" and scene.size_bytes > 0
-    tm = client.topomap("small")
+    tm = live_client.topomap("small")
     assert isinstance(tm, TopoMapPublic) and tm.vertices and tm.meta.region_labels
-    v = client.vertex("small", tm.vertices[0].id)
+    v = live_client.vertex("small", tm.vertices[0].id)
     assert isinstance(v, VertexPublic) and v == tm.vertex(v.id)
-    e = client.edge("small", tm.edges[0].id)
+    e = live_client.edge("small", tm.edges[0].id)
     assert isinstance(e, EdgePublic) and e.id == tm.edges[0].id
-    nl = client.topomap_node_link("small")
+    nl = live_client.topomap_node_link("small")
     assert len(nl["nodes"]) == len(tm.vertices)
-    assert client.topomap_png("small")[:8] == b"\x89PNG\r\n\x1a\n"
+    assert live_client.topomap_png("small")[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_sync_client_queries(client: TopoFieldClient, live: Live, small_scan_dir: Path) -> None:
+def test_sync_client_queries(
+    live_client: TopoFieldClient, live: Live, small_scan_dir: Path
+) -> None:
     pts = np.array([[1.0, 1.0, 1.0], [2.0, 3.0, 1.0]])
-    res = client.regions("small", pts)
+    res = live_client.regions("small", pts)
     assert isinstance(res, RegionResult) and len(res.region) == 2
-    assert res.region == client.regions("small", pts.tolist(), probabilities=False).region
-    assert client.regions("small", [1.0, 1.0, 1.0]).region == res.region[:1]  # one point
-    assert len(client.objects("small", pts).object) == 2
-    loc = client.localize_text("small", "bed in the bedroom", top_k=10)
+    assert res.region == live_client.regions("small", pts.tolist(), probabilities=False).region
+    assert live_client.regions("small", [1.0, 1.0, 1.0]).region == res.region[:1]  # one point
+    assert len(live_client.objects("small", pts).object) == 2
+    loc = live_client.localize_text("small", "bed in the bedroom", top_k=10)
     assert isinstance(loc, LocalizeResult) and len(loc.points) == 10 and loc.clusters
     png = (small_scan_dir / "rgb" / "000005.png").read_bytes()
-    a = client.localize_image("small", png, top_k=12)
-    b = client.localize_image("small", png, top_k=12, multipart=True)
+    a = live_client.localize_image("small", png, top_k=12)
+    b = live_client.localize_image("small", png, top_k=12, multipart=True)
     assert a.kind == b.kind == "image" and a.points == b.points
     start, goal, text = find_plannable(live.state.registry.get("small"))
-    route = client.plan("small", np.array(start), goal)
+    route = live_client.plan("small", np.array(start), goal)
     assert route.goal_vertex == goal and route.route[-1].class_name == text.split(" in the ")[0]
-    assert client.plan("small", start, text).goal_match is not None
+    assert live_client.plan("small", start, text).goal_match is not None
 
 
-def test_sync_client_errors(client: TopoFieldClient) -> None:
+def test_sync_client_errors(live_client: TopoFieldClient) -> None:
     with pytest.raises(NotFoundError, match="no scene 'nope'") as err:
-        client.regions("nope", [[0.0, 0.0, 0.0]])
+        live_client.regions("nope", [[0.0, 0.0, 0.0]])
     assert err.value.status == 404 and "nope" in err.value.detail
     assert err.value.problem.instance == "/v1/scenes/nope/regions"
     with pytest.raises(PlanningFailedError, match="start vertex 99999 is not in the map") as perr:
-        client.plan("small", 99999, 0)
+        live_client.plan("small", 99999, 0)
     assert perr.value.reason == "unknown_start"
     with pytest.raises(PayloadTooLargeError, match="too many points: 5001 > 5000"):
-        client.regions("small", np.zeros((5001, 3)))
+        live_client.regions("small", np.zeros((5001, 3)))
     with pytest.raises(
         InvalidInputError, match="text: String should have at least 1 character"
     ) as ierr:
-        client.localize_text("small", "")
+        live_client.localize_text("small", "")
     assert ierr.value.problem.errors
     with pytest.raises(NotFoundError, match="no job 0123abcd"):
-        client.get_job("0123abcd")
+        live_client.get_job("0123abcd")
     with pytest.raises(NotFoundError, match="no vertex 99999 in the map of small"):
-        client.vertex("small", 99999)
+        live_client.vertex("small", 99999)
 
 
-def test_sync_client_jobs(client: TopoFieldClient, small_scan_dir: Path) -> None:
+def test_sync_client_jobs(live_client: TopoFieldClient, small_scan_dir: Path) -> None:
     frames, labels = frames_payload(small_scan_dir, [13, 15])
-    job = client.add_frames("small", frames, {int(k): v for k, v in labels.items()})
+    job = live_client.add_frames("small", frames, {int(k): v for k, v in labels.items()})
     assert isinstance(job, JobPublic) and job.kind == "update"
-    done = client.wait_for_job(job.id, timeout=120)
+    done = live_client.wait_for_job(job.id, timeout=120)
     assert done.state == "succeeded" and done.result is not None and done.result["frames"] == 2
-    assert job.id in [j.id for j in client.list_jobs(scene_id="small")]
+    assert job.id in [j.id for j in live_client.list_jobs(scene_id="small")]
     with pytest.raises(ConflictError, match=r"job \w+ has finished \(succeeded\)"):
-        client.cancel_job(job.id)  # it has finished
+        live_client.cancel_job(job.id)  # it has finished
     with pytest.raises(ConflictError, match="scene small exists; send replace: true"):
-        client.create_scene("small", synthetic={"rooms": 4})  # exists
+        live_client.create_scene("small", synthetic={"rooms": 4})  # exists
 
 
 def test_connection_errors_are_retried_then_raised() -> None:

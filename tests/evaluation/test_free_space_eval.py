@@ -7,7 +7,6 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from topofield.evaluation.free_space import (
     HEIGHTS,
@@ -20,12 +19,7 @@ from topofield.evaluation.report import evaluate_built_scene, markdown_tables
 from topofield.scan.formats import read_native
 from topofield.scan.regions import Region, RegionLayout
 from topofield.scene import Scene
-from topofield.store import SceneStore, read_regions
-
-
-@pytest.fixture(scope="module")
-def scene(scene_store: Path) -> Scene:
-    return Scene.load(SceneStore(scene_store), "small")
+from topofield.store import read_regions
 
 
 def test_grid_keeps_inside_an_l_and_off_its_walls() -> None:
@@ -39,11 +33,11 @@ def test_grid_keeps_inside_an_l_and_off_its_walls() -> None:
     assert not np.any((mine[:, 0] > 2) & (mine[:, 1] > 2))
 
 
-def test_free_space_block_of_the_drawn_layout(scene: Scene, small_scan_dir: Path) -> None:
+def test_free_space_block_of_the_drawn_layout(small_scene: Scene, small_scan_dir: Path) -> None:
     scan = read_native(small_scan_dir)
     layout = scan.regions
     assert layout is not None
-    fs = evaluate_free_space(scene.region_locator(), layout, scan.camera_centers)
+    fs = evaluate_free_space(small_scene.region_locator(), layout, scan.camera_centers)
     assert set(fs["heights"]) == {f"{h:g}" for h in HEIGHTS}
     for h in fs["heights"].values():
         assert h["points"] >= 4 * len(layout) and h["answer"] == 1.0  # the layout itself
@@ -55,15 +49,15 @@ def test_free_space_block_of_the_drawn_layout(scene: Scene, small_scan_dir: Path
 
 
 def test_a_scene_built_with_its_own_layout_is_measured_by_it(
-    scene: Scene, small_scan_dir: Path
+    small_scene: Scene, small_scan_dir: Path
 ) -> None:
     """As `topofield build SCAN --regions FILE`: the scan the manifest names has no layout;
     the evaluation takes the one the bundle stores (before: no region figure at all)."""
     truth = dataclasses.replace(read_native(small_scan_dir), regions=None)
-    ev = evaluate_built_scene(scene, truth)
+    ev = evaluate_built_scene(small_scene, truth)
     assert ev["region_accuracy"] > 0.5 and ev["region_points"] > 100
     assert ev["free_space"]["heights"]["1.2"]["answer"] == 1.0
-    stored = read_regions(scene.bundle)
+    stored = read_regions(small_scene.bundle)
     assert stored is not None and ev["free_space"]["poses"]["points"] > 0
     text = markdown_tables([{"scene_id": "small", "mode": "topofield", **ev}])
     assert "free space 1.8 m" in text and "camera poses (floor)" in text

@@ -11,24 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from tests.field.toy import tiny_field_config as tiny_config
 from topofield.errors import BundleError
 from topofield.field import FieldConfig, TopoFieldModel
 
 HEADS = {"visual": 24, "region": 16, "semantic": 12}
 BOUNDS = ((-1.0, -2.0, 0.0), (3.0, 2.0, 2.5))
-
-
-def tiny_config(**kw: object) -> FieldConfig:
-    base = dict(
-        levels=4,
-        features_per_level=2,
-        log2_hashmap_size=10,
-        base_resolution=4,
-        mlp_depth=1,
-        mlp_width=32,
-    )
-    base.update(kw)
-    return FieldConfig(**base)  # type: ignore[arg-type]
 
 
 @pytest.fixture

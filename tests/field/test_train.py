@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.field.toy import apartment_targets, region_accuracy
+from tests.field.toy import apartment_targets, region_accuracy, tiny_field_config
 from topofield.config.build import PRESETS
 from topofield.errors import UnknownNameError
 from topofield.field import (
@@ -36,14 +36,7 @@ def tiny_targets() -> LOPTargets:
 
 
 def tiny_field() -> FieldConfig:
-    return FieldConfig(
-        levels=4,
-        features_per_level=2,
-        log2_hashmap_size=10,
-        base_resolution=4,
-        mlp_depth=1,
-        mlp_width=16,
-    )
+    return tiny_field_config(mlp_width=16)
 
 
 def tiny_train(**kw: object) -> TrainConfig:

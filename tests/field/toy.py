@@ -9,7 +9,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from topofield.field import FieldConfig
 from topofield.targets.types import Head, HeadTargets, LOPTargets
+
+
+def tiny_field_config(**kw: object) -> FieldConfig:
+    """A field that trains in moments: 4 levels of 2 features, a 2^10-row table, base
+    resolution 4, one hidden layer of 32 (``kw`` override any of them)."""
+    base: dict[str, object] = {
+        "levels": 4,
+        "features_per_level": 2,
+        "log2_hashmap_size": 10,
+        "base_resolution": 4,
+        "mlp_depth": 1,
+        "mlp_width": 32,
+    }
+    return FieldConfig(**{**base, **kw})  # type: ignore[arg-type]
 
 
 def _unit(rng: np.random.Generator, n: int, d: int) -> np.ndarray:

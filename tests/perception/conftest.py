@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from topofield.perception import SbertTextEncoder, save_random_clip
+from topofield.perception import ClipEncoder, SbertTextEncoder, get_image_encoder, save_random_clip
 
 
 @pytest.fixture(scope="session")
@@ -19,3 +19,11 @@ def sbert() -> SbertTextEncoder:
 def tiny_clip_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A randomly initialised tiny CLIP saved like a real checkpoint directory."""
     return save_random_clip(tmp_path_factory.mktemp("tiny-clip"), size="tiny", seed=0)
+
+
+@pytest.fixture(scope="module")
+def clip(tiny_clip_dir: Path) -> ClipEncoder:
+    """The tiny CLIP as the ``clip`` image encoder (batches of 2)."""
+    enc = get_image_encoder("clip", model=tiny_clip_dir, batch_size=2)
+    assert isinstance(enc, ClipEncoder)
+    return enc

@@ -21,13 +21,6 @@ from topofield.perception import (
 )
 
 
-@pytest.fixture(scope="module")
-def clip(tiny_clip_dir: Path) -> ClipEncoder:
-    enc = get_image_encoder("clip", model=tiny_clip_dir, batch_size=2)
-    assert isinstance(enc, ClipEncoder)
-    return enc
-
-
 def _images(rng: np.random.Generator) -> list[np.ndarray]:
     shapes = [(8, 8), (3, 3), (240, 320), (480, 640), (17, 5)]
     return [rng.integers(0, 256, (*s, 3), dtype=np.uint8) for s in shapes]

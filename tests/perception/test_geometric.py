@@ -17,28 +17,22 @@ from topofield.perception.geometric import (
     _Analysis,
     _fit_normal,
 )
-from topofield.scan.formats import read_native
 from topofield.scan.scan import Scan
 
 
 @pytest.fixture(scope="module")
-def scan(small_scan_dir: Path) -> Scan:
-    return read_native(small_scan_dir)
-
-
-@pytest.fixture(scope="module")
-def detector(scan: Scan) -> GeometricDetector:
+def detector(small_scan: Scan) -> GeometricDetector:
     det = get_detector("geometric", min_score=0.6)
     assert isinstance(det, GeometricDetector) and isinstance(det, Detector)
-    det.prepare(scan)
+    det.prepare(small_scan)
     return det
 
 
 @pytest.fixture(scope="module")
-def passes(scan: Scan, detector: GeometricDetector) -> list[list]:
+def passes(small_scan: Scan, detector: GeometricDetector) -> list[list]:
     """Two passes over every other frame: the second must repeat the first."""
-    frames = list(range(0, len(scan), 2))
-    return [[detector.detect(scan[i]) for i in frames] for _ in range(2)]
+    frames = list(range(0, len(small_scan), 2))
+    return [[detector.detect(small_scan[i]) for i in frames] for _ in range(2)]
 
 
 def test_registries_from_the_scan(detector: GeometricDetector) -> None:
@@ -46,12 +40,12 @@ def test_registries_from_the_scan(detector: GeometricDetector) -> None:
     assert detector.walls >= 4  # four rooms
 
 
-def test_detections_are_objects_not_structure(scan: Scan, passes: list[list]) -> None:
+def test_detections_are_objects_not_structure(small_scan: Scan, passes: list[list]) -> None:
     """Pixels of detections lie on ground-truth objects (not walls or floor), and most
     object pixels are found."""
     on_object = total = found = visible = 0
     for k, dets in enumerate(passes[0]):
-        inst = scan[2 * k].instances
+        inst = small_scan[2 * k].instances
         assert inst is not None
         union = np.zeros(inst.shape, bool)
         for d in dets:
@@ -69,7 +63,7 @@ def test_detections_are_objects_not_structure(scan: Scan, passes: list[list]) ->
     assert found / visible >= 0.5, found / visible
 
 
-def test_ids_are_stable(scan: Scan, passes: list[list]) -> None:
+def test_ids_are_stable(small_scan: Scan, passes: list[list]) -> None:
     first, second = passes
     for a, b in zip(first, second, strict=True):
         assert [d.instance_id for d in a] == [d.instance_id for d in b]
@@ -78,7 +72,7 @@ def test_ids_are_stable(scan: Scan, passes: list[list]) -> None:
     # one id follows one ground-truth object from frame to frame
     majority: dict[int, Counter] = {}
     for k, dets in enumerate(first):
-        inst = scan[2 * k].instances
+        inst = small_scan[2 * k].instances
         for d in dets:
             ids, counts = np.unique(inst[d.mask], return_counts=True)
             majority.setdefault(d.instance_id, Counter())[int(ids[np.argmax(counts)])] += 1
@@ -90,17 +84,22 @@ def test_ids_are_stable(scan: Scan, passes: list[list]) -> None:
     assert purity >= 0.8, purity
 
 
-def test_map_gets_object_vertices_and_edges(scan: Scan, sbert) -> None:
+def test_map_gets_object_vertices_and_edges(small_scan: Scan, sbert) -> None:
     from topofield.evaluation.topomap import LayoutOracle
     from topofield.pipeline import occupancy_from_scan
     from topofield.topomap.mapping import build_topomap
 
-    frames = list(range(0, len(scan), 2))
+    frames = list(range(0, len(small_scan), 2))
     det = get_detector("geometric", min_score=0.6)
-    det.prepare(scan, frames)  # type: ignore[attr-defined]
-    occupancy = occupancy_from_scan(scan, frames)
+    det.prepare(small_scan, frames)  # type: ignore[attr-defined]
+    occupancy = occupancy_from_scan(small_scan, frames)
     topomap = build_topomap(
-        scan, LayoutOracle(scan.regions), occupancy, sbert, detector=det, frame_indices=frames
+        small_scan,
+        LayoutOracle(small_scan.regions),
+        occupancy,
+        sbert,
+        detector=det,
+        frame_indices=frames,
     )
     objects = topomap.objects()
     assert len(objects) >= 3 and {o.class_name for o in objects} == {UNLABELLED}
@@ -115,7 +114,7 @@ def test_bad_options() -> None:
         get_detector("geometric", stride=0)
 
 
-def test_labels_from_an_image_encoder_with_text(scan: Scan, tiny_clip_dir: Path) -> None:
+def test_labels_from_an_image_encoder_with_text(small_scan: Scan, tiny_clip_dir: Path) -> None:
     """With CLIP (here a tiny random one) the pieces are named from the vocabulary (votes
     summed per track); the pool builds it so, as a build gets it."""
     from topofield.perception.pool import EncoderPool
@@ -133,10 +132,10 @@ def test_labels_from_an_image_encoder_with_text(scan: Scan, tiny_clip_dir: Path)
     assert isinstance(det, GeometricDetector) and det.name.startswith("geometric+clip:")
     assert len(det.vocabulary) > 100  # the default vocabulary
     named = GeometricDetector(labeler=det.labeler, vocabulary=vocab)
-    named.prepare(scan)
+    named.prepare(small_scan)
     labels: dict[int, set[str]] = {}
     for i in range(0, 12, 2):
-        for d in named.detect(scan[i]):
+        for d in named.detect(small_scan[i]):
             assert d.label in vocab
             labels.setdefault(d.instance_id, set()).add(d.label)  # type: ignore[arg-type]
     assert labels

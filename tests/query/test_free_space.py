@@ -3,8 +3,6 @@ real "small" scene (its field, drawn layout and occupancy)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -20,17 +18,12 @@ from topofield.query.free_space import (
 from topofield.scan.occupancy import OCCUPIED
 from topofield.scan.regions import Region, RegionLayout
 from topofield.scene import Scene
-from topofield.store import SceneStore, read_regions
+from topofield.store import read_regions
 
 
 @pytest.fixture(scope="module")
-def scene(scene_store: Path) -> Scene:
-    return Scene.load(SceneStore(scene_store), "small")
-
-
-@pytest.fixture(scope="module")
-def layout(scene: Scene) -> RegionLayout:
-    lay = read_regions(scene.bundle)
+def layout(small_scene: Scene) -> RegionLayout:
+    lay = read_regions(small_scene.bundle)
     assert lay is not None and len(lay) >= 2
     return lay
 
@@ -49,9 +42,9 @@ def _near_edges(layout: RegionLayout, n: int, spread: float, seed: int = 0) -> n
 
 
 def test_free_space_answers_the_rooms_polygon_at_every_height(
-    scene: Scene, layout: RegionLayout
+    small_scene: Scene, layout: RegionLayout
 ) -> None:
-    loc = scene.region_locator()
+    loc = small_scene.region_locator()
     rng = np.random.default_rng(1)
     lo = np.min([r.polygon.min(0) for r in layout.regions], 0)
     hi = np.max([r.polygon.max(0) for r in layout.regions], 0)
@@ -73,8 +66,8 @@ def test_free_space_answers_the_rooms_polygon_at_every_height(
     assert conf[0] > 0.99 and conf[1] < conf[0]
 
 
-def test_outside_is_an_answer_with_its_reason(scene: Scene, layout: RegionLayout) -> None:
-    loc = scene.region_locator()
+def test_outside_is_an_answer_with_its_reason(small_scene: Scene, layout: RegionLayout) -> None:
+    loc = small_scene.region_locator()
     c = layout.regions[0].polygon.mean(axis=0)
     lo = np.min([r.polygon.min(0) for r in layout.regions], 0)
     pts = np.array(
@@ -92,13 +85,13 @@ def test_outside_is_an_answer_with_its_reason(scene: Scene, layout: RegionLayout
     assert np.all(ans.probabilities[:3] == 0)
 
 
-def test_in_a_wall_outside_every_room(scene: Scene, layout: RegionLayout) -> None:
+def test_in_a_wall_outside_every_room(small_scene: Scene, layout: RegionLayout) -> None:
     """With one room left out of the layout, its occupied cells farther than ``reach`` from
     the other rooms are "in a wall", its free ones "outside every room"."""
     gone = layout.regions[0]
     rest = RegionLayout([r for r in layout.regions if r.id != gone.id])
-    loc = RegionLocator(scene.query, rest, scene.occupancy)
-    occ = scene.occupancy
+    loc = RegionLocator(small_scene.query, rest, small_scene.occupancy)
+    occ = small_scene.occupancy
     assert occ is not None
     iy, ix = np.nonzero(occ.cells == OCCUPIED)
     xy = occ.cell_to_world(np.stack([ix, iy], axis=1))
@@ -113,18 +106,18 @@ def test_in_a_wall_outside_every_room(scene: Scene, layout: RegionLayout) -> Non
     assert np.all(ans.source[~far] == SOURCE_FIELD)
 
 
-def test_without_a_layout_the_field_answers(scene: Scene) -> None:
-    loc = RegionLocator(scene.query, None)
-    pts = scene.query.index.points[::97][:200].astype(np.float64)
+def test_without_a_layout_the_field_answers(small_scene: Scene) -> None:
+    loc = RegionLocator(small_scene.query, None)
+    pts = small_scene.query.index.points[::97][:200].astype(np.float64)
     ans = loc.locate(pts)
-    field = scene.query.regions(pts)
+    field = small_scene.query.regions(pts)
     assert np.array_equal(ans.index, field.index)
     assert np.all(ans.source == SOURCE_FIELD)
     beyond = loc.locate(np.array([[loc.hi[0] + 2.0, loc.hi[1], 1.0]]))
     assert beyond.reason == [BEYOND_SCAN]
 
 
-def test_an_edited_label_is_answered_at_once(scene: Scene, layout: RegionLayout) -> None:
+def test_an_edited_label_is_answered_at_once(small_scene: Scene, layout: RegionLayout) -> None:
     first = layout.regions[0]
     edited = RegionLayout(
         [
@@ -132,8 +125,8 @@ def test_an_edited_label_is_answered_at_once(scene: Scene, layout: RegionLayout)
             *layout.regions[1:],
         ]
     )
-    loc = RegionLocator(scene.query, edited, scene.occupancy)
-    assert loc.labels[: len(scene.query.region_labels)] == scene.query.region_labels
+    loc = RegionLocator(small_scene.query, edited, small_scene.occupancy)
+    assert loc.labels[: len(small_scene.query.region_labels)] == small_scene.query.region_labels
     c = first.polygon.mean(axis=0)
     ans = loc.locate(np.array([[*c, 1.0]]))
     assert ans.label == ["reading room"]

@@ -10,7 +10,6 @@ run). Prints the base URL and the token, then serves until interrupted.
 
 from __future__ import annotations
 
-import dataclasses
 import signal
 import sys
 import threading
@@ -19,26 +18,12 @@ from pathlib import Path
 
 def build_store(root: Path) -> Path:
     """The session fixtures' store (``tests/conftest.py``: scene ``small``), built once."""
-    from topofield.field.train import get_preset
-    from topofield.pipeline import BuildConfig, build_scene
-    from topofield.scan.formats import read_native
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-    from topofield.store import SceneStore
-    from topofield.targets.config import TargetConfig
+    from tests.scenes import SMALL, build_small_store, write_scan
 
     store = root / "built"
     if (store / "small" / "manifest.json").is_file():
         return store
-    scan = write_synthetic_scan(
-        root / "small-scan", SyntheticConfig(seed=5, rooms=4, frames=40, width=128, height=96)
-    )
-    config = BuildConfig(
-        targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=12.0),
-        evaluate=False,
-    )
-    build_scene(read_native(scan), "small", SceneStore(store), config)
-    return store
+    return build_small_store(write_scan(root / "small-scan", SMALL), store)
 
 
 def main(argv: list[str]) -> int:

@@ -17,9 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import httpx
-
-from tests.service.live import Live, free_port, start_server, wait_ready, wait_until
+from tests.service.live import (
+    Live,
+    free_port,
+    start_server,
+    wait_process_ready,
+    wait_ready,
+    wait_until,
+)
 from topofield_service.app import create_app
 from topofield_service.jobs import JobContext
 from topofield_service.settings import Settings
@@ -33,6 +38,7 @@ __all__ = [
     "Served",
     "blocked_jobs",
     "fuzz_examples",
+    "fuzz_settings",
     "serve_log",
     "serve_process",
     "start_service",
@@ -53,6 +59,22 @@ REPO = Path(__file__).resolve().parents[2]
 def fuzz_examples(default: int = 50) -> int:
     """Examples per fuzzed operation: ``TOPOFIELD_FUZZ_EXAMPLES`` (``make fuzz``: 2000)."""
     return max(1, int(os.environ.get("TOPOFIELD_FUZZ_EXAMPLES", default)))
+
+
+def fuzz_settings(examples: int) -> Any:
+    """The fuzzers' hypothesis settings: ``examples`` cases, derandomised below 200 (the runs
+    of ``make test`` repeat; ``make fuzz`` draws fresh ones), no deadline or database."""
+    from hypothesis import HealthCheck, Phase, settings
+
+    return settings(
+        max_examples=examples,
+        deadline=None,
+        database=None,
+        derandomize=examples < 200,
+        suppress_health_check=list(HealthCheck),
+        phases=[Phase.explicit, Phase.generate, Phase.shrink],
+        print_blob=True,
+    )
 
 
 @dataclass
@@ -152,16 +174,11 @@ def serve_process(
     }
     proc = subprocess.Popen(cmd, env=full_env, stdout=log, stderr=subprocess.STDOUT)
     log.close()
-    base = f"http://127.0.0.1:{port}"
 
-    def ready() -> bool:
+    def alive() -> None:
         if proc.poll() is not None:
             text = serve_log(store, port).read_text(errors="replace")
             raise AssertionError(f"topofield serve exited ({proc.returncode}):\n{text[-3000:]}")
-        try:
-            return httpx.get(f"{base}/readyz", timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
 
-    wait_until(ready, 120, interval=0.2)
+    wait_process_ready(f"http://127.0.0.1:{port}", alive)
     return proc

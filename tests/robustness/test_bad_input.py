@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.local_http import read_response
 from tests.robustness.service import MAX_BODY_BYTES, STATS, TOKEN, Served
 from tests.scan.fixtures import write_matterport, write_replica, write_scannet
-from tests.service.live import frames_payload, wait_until
+from tests.service.live import frames_payload, wait_job
 from topofield.errors import ScanFormatError
 from topofield.scan.formats import open_scan, read_native
 
@@ -318,14 +319,7 @@ def test_failed_map_update_leaves_the_bundle(
         headers=auth,
     )
     assert r.status_code == 202, r.text
-    job_id = r.json()["id"]
-    job = wait_until(
-        lambda: (
-            (j := rhttp.get(f"/v1/jobs/{job_id}").json())["state"] not in ("queued", "running")
-            and j
-        ),
-        120,
-    )
+    job = wait_job(rhttp, r.json()["id"])
     assert job["state"] == "failed" and "disk full" in job["error"], job
     assert _snapshot(robust)[:2] == before
     assert rhttp.get(f"/v1/scenes/{SCENE}/topomap").json()["meta"] == meta
@@ -346,14 +340,7 @@ def test_failed_map_update_leaves_the_bundle(
         json={"frames": [frame], "instance_labels": labels},
         headers=auth,
     )
-    job_id = r.json()["id"]
-    job = wait_until(
-        lambda: (
-            (j := rhttp.get(f"/v1/jobs/{job_id}").json())["state"] not in ("queued", "running")
-            and j
-        ),
-        120,
-    )
+    job = wait_job(rhttp, r.json()["id"])
     assert job["state"] == "succeeded", job
     after = rhttp.get(f"/v1/scenes/{SCENE}/topomap").json()["meta"]
     assert after["frames_seen"] == meta["frames_seen"] + 1
@@ -412,12 +399,7 @@ def test_413_for_a_chunked_body_that_stalls(robust: Served) -> None:
                 sent += len(chunk)
         except (BrokenPipeError, ConnectionResetError):
             pass  # the server answered and closed early: fine
-        data = b""
-        while b"\r\n\r\n" not in data or not data.rstrip().endswith(b"}"):
-            got = s.recv(65536)
-            if not got:
-                break
-            data += got
+        data = read_response(s)
     head, _, body = data.partition(b"\r\n\r\n")
     assert head.split(b"\r\n", 1)[0].split()[1] == b"413", data[:300]
     assert b"application/problem+json" in head and b'"status":413' in body
@@ -434,12 +416,7 @@ def test_413_before_the_body_on_every_post_route(robust: Served, path: str) -> N
             f"Authorization: Bearer {TOKEN}\r\n"
             f"Content-Length: {MAX_BODY_BYTES * 50}\r\n\r\n".encode()
         )
-        data = b""
-        while not data.rstrip().endswith(b"}"):
-            got = s.recv(65536)
-            if not got:
-                break
-            data += got
+        data = read_response(s)
     head, _, body = data.partition(b"\r\n\r\n")
     assert head.split()[1] == b"413", data[:300]
     assert b'"status":413' in body

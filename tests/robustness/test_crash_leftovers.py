@@ -13,9 +13,7 @@ import httpx
 import pytest
 
 from tests.robustness.service import STATS, TOKEN, serve_process
-from tests.service.live import free_port, start_server, wait_ready, wait_until
-from topofield_service.app import create_app
-from topofield_service.settings import Settings
+from tests.service.live import free_port, serving_store, wait_until
 from topofield_service.uploads import SCANS_FOLDER
 
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -76,15 +74,8 @@ def test_sigkill_mid_upload_and_mid_generation_leaves_nothing_after_a_restart(
 
 
 def test_a_cancelled_synthetic_build_leaves_no_scan(tmp_path: Path) -> None:
-    port = free_port()
-    settings = Settings(
-        store_path=tmp_path / "store", port=port, api_token=TOKEN, preload_scenes=[]
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}"
-    wait_ready(url)
     scan = tmp_path / "store" / "scans" / "apartment"
-    try:
+    with serving_store(tmp_path, TOKEN) as url:
         with httpx.Client(base_url=url, headers=AUTH, timeout=30) as http:
             tiny = {"seed": 1, "rooms": 4, "frames": 12, "width": 64, "height": 48}
             body = {"scene_id": "apartment", "synthetic": tiny, "build": {"max_seconds": 300}}
@@ -102,9 +93,6 @@ def test_a_cancelled_synthetic_build_leaves_no_scan(tmp_path: Path) -> None:
             )
         assert not scan.exists()
         assert list(scan.parent.iterdir()) == []
-    finally:
-        server.should_exit = True
-        thread.join(30)
 
 
 def test_store_recovery_reaches_every_folder_the_service_writes(tmp_path: Path) -> None:

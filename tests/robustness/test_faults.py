@@ -111,24 +111,37 @@ def test_sigkill_during_a_rebuild_keeps_the_old_bundle(scene_store: Path, tmp_pa
 
 
 # --- kill during update_files ---------------------------------------------------------------
-UPDATER = textwrap.dedent(
+UPDATERS = textwrap.dedent(
     """
-    import sys, time
+    import os, sys
     from topofield.store import SceneStore
-    store = SceneStore(sys.argv[1])
-    rev = 0
-    while True:
-        rev += 1
-        store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
-                           {"generation": rev})
-        print(rev, flush=True)
+    # one updater process per line read, forked from this one (imported once: each start
+    # costs a fork, not an interpreter and its imports); it writes revision after revision
+    # and prints each one until it is killed; this process reaps it and says "killed"
+    for _ in sys.stdin:
+        pid = os.fork()
+        if pid == 0:
+            try:
+                store = SceneStore(sys.argv[1])
+                rev = 0
+                while True:
+                    rev += 1
+                    store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
+                                       {"generation": rev})
+                    print(rev, flush=True)
+            finally:
+                os._exit(1)  # an error: never back into this loop
+        print("pid", pid, flush=True)
+        _, status = os.waitpid(pid, 0)
+        print("killed", os.WIFSIGNALED(status) and os.WTERMSIG(status), flush=True)
     """
 )
 
 
 def test_sigkill_during_update_files_never_leaves_a_mixed_bundle(tmp_path: Path) -> None:
     """update_files copies the files it keeps (a field of a few MB here) beside the one it
-    replaces; killed at random moments, the bundle is always one whole revision."""
+    replaces; its process killed at random moments (22 processes, each SIGKILLed 0-0.12 s
+    after its first revision), the bundle is always one whole revision."""
     store_dir = tmp_path / "store"
     field = os.urandom(3_000_000)
     SceneStore(store_dir).write(
@@ -137,22 +150,39 @@ def test_sigkill_during_update_files_never_leaves_a_mixed_bundle(tmp_path: Path)
     rng = random.Random(11)
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     kills, generations = 0, set()
-    for _ in range(22):
-        proc = subprocess.Popen(
-            [sys.executable, "-c", UPDATER, str(store_dir)], stdout=subprocess.PIPE, env=env
-        )
-        assert proc.stdout is not None
-        proc.stdout.readline()
-        time.sleep(rng.uniform(0.0, 0.12))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-        kills += 1
-        bundle = SceneStore(store_dir).open("scene", verify=True)  # recovery runs here
-        gen = bundle.manifest["generation"]
-        assert bundle.read_bytes("field.bin") == field
-        assert bundle.read_bytes("topomap.json") == (str(gen).encode() * 5000 if gen else b"0")
-        generations.add(gen)
+    parent = subprocess.Popen(
+        [sys.executable, "-c", UPDATERS, str(store_dir)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        env=env,
+        text=True,
+    )
+    assert parent.stdin is not None and parent.stdout is not None
+    try:
+        for _ in range(22):
+            parent.stdin.write("go\n")
+            parent.stdin.flush()
+            head, pid = parent.stdout.readline().split()
+            assert head == "pid", head
+            parent.stdout.readline()  # its first revision is written
+            time.sleep(rng.uniform(0.0, 0.12))
+            os.kill(int(pid), signal.SIGKILL)
+            # the revisions it printed before it died, then its parent's word that it did
+            while not (line := parent.stdout.readline()).startswith("killed"):
+                assert line.strip().isdigit(), line
+            assert line.split()[1] == str(int(signal.SIGKILL)), line
+            kills += 1
+            bundle = SceneStore(store_dir).open("scene", verify=True)  # recovery runs here
+            gen = bundle.manifest["generation"]
+            assert bundle.read_bytes("field.bin") == field
+            expected = str(gen).encode() * 5000 if gen else b"0"
+            assert bundle.read_bytes("topomap.json") == expected
+            generations.add(gen)
+    finally:
+        parent.stdin.close()
+        parent.wait(30)
+        parent.stdout.close()
+    assert parent.returncode == 0
     assert kills >= 20 and len(generations) > 1
     assert [p.name for p in store_dir.iterdir()] == ["scene"]
     STATS["SIGKILL during update_files"] += kills

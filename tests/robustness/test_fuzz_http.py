@@ -23,7 +23,7 @@ import httpx
 import pytest
 import requests
 import schemathesis
-from hypothesis import HealthCheck, Phase, assume, given, settings
+from hypothesis import assume, given
 from hypothesis import strategies as st
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
@@ -35,7 +35,14 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from tests.robustness.service import STATS, TOKEN, Served, blocked_jobs, fuzz_examples
+from tests.robustness.service import (
+    STATS,
+    TOKEN,
+    Served,
+    blocked_jobs,
+    fuzz_examples,
+    fuzz_settings,
+)
 from topofield.store import SceneStore
 
 OPENAPI = Path(__file__).resolve().parents[2] / "openapi" / "openapi.json"
@@ -87,18 +94,6 @@ def strategy(op: Any, mode: GenerationMode, **fixed: Any) -> st.SearchStrategy[A
         if mode == GenerationMode.POSITIVE or negatable(op, held):
             base = base | op.as_strategy(mode, path_parameters={"scene_id": SCENE}, **fixed)
     return base
-
-
-def fuzz_settings(examples: int) -> settings:
-    return settings(
-        max_examples=examples,
-        deadline=None,
-        database=None,
-        derandomize=examples < 200,
-        suppress_health_check=list(HealthCheck),
-        phases=[Phase.explicit, Phase.generate, Phase.shrink],
-        print_blob=True,
-    )
 
 
 def call(case: Any, base_url: str, session: requests.Session, **kw: Any) -> Any:

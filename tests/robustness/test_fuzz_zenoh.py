@@ -20,10 +20,17 @@ from typing import Any
 import httpx
 import pytest
 import zenoh
-from hypothesis import HealthCheck, Phase, example, given, settings
+from hypothesis import example, given
 from hypothesis import strategies as st
 
-from tests.robustness.service import MAX_POINTS, STATS, Served, fuzz_examples, start_service
+from tests.robustness.service import (
+    MAX_POINTS,
+    STATS,
+    Served,
+    fuzz_examples,
+    fuzz_settings,
+    start_service,
+)
 from tests.zenoh_wait import wait_for_scenes, wait_for_subscriber
 from topofield_client.errors import InvalidInputError
 from topofield_client.models import (
@@ -124,17 +131,6 @@ def with_edge_cases(fn: Any) -> Any:
     for payload in EDGE_CASES:
         fn = example(payload=payload)(fn)
     return fn
-
-
-def fuzz_settings(examples: int) -> settings:
-    return settings(
-        max_examples=examples,
-        deadline=None,
-        database=None,
-        derandomize=examples < 200,
-        suppress_health_check=list(HealthCheck),
-        phases=[Phase.explicit, Phase.generate, Phase.shrink],
-    )
 
 
 def check_reply(resource: str, replies: list[Any]) -> str:

@@ -19,7 +19,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.live import free_port, start_server, wait_ready
+from tests.service.live import serving_store
 from topofield.cli import main
 from topofield.errors import ScanFormatError
 from topofield.scan.formats import read_native
@@ -172,18 +172,8 @@ def test_cli_import_of_a_corrupt_bag_is_one_line_and_exit_2(
 
 
 def test_http_upload_of_a_corrupt_bag_is_422(bags: dict[str, Path], tmp_path: Path) -> None:
-    from topofield_service.app import create_app
-    from topofield_service.settings import Settings
-
     token = "corrupt-bag-token-1234"
-    port = free_port()
-    settings = Settings(
-        store_path=tmp_path / "store", port=port, api_token=token, preload_scenes=[]
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        wait_ready(url)
+    with serving_store(tmp_path, token) as url:
         auth = {"Authorization": f"Bearer {token}"}
         for name, body, ctype in (
             ("bad.bag", bags["bad_ros1"].read_bytes(), "application/octet-stream"),
@@ -198,6 +188,3 @@ def test_http_upload_of_a_corrupt_bag_is_422(bags: dict[str, Path], tmp_path: Pa
             assert r.headers["content-type"].startswith("application/problem+json")
             assert "corrupt or truncated" in r.json()["detail"]
         assert httpx.get(f"{url}/v1/scans", headers=auth).json()["scans"] == []
-    finally:
-        server.should_exit = True
-        thread.join(30)

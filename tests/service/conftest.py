@@ -1,25 +1,16 @@
-"""Fixtures of the service tests: the shared live service, HTTP and zenoh clients."""
+"""Fixtures of the service tests: HTTP and zenoh clients of the live service (``live``, in
+tests/conftest.py: shared with tests/clients)."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
 
-from tests.service.live import Live, get_live, stop_live
+from tests.service.live import Live
 from tests.zenoh_wait import wait_for_scenes
-
-
-@pytest.fixture(scope="session")
-def live(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
-    """The real service (uvicorn + zenoh on loopback) over a copy of ``scene_store``."""
-    service, started = get_live(scene_store, tmp_path_factory.mktemp("live"))
-    yield service
-    if started:
-        stop_live()
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,8 @@ import shutil
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,7 +28,12 @@ __all__ = [
     "free_port",
     "frames_payload",
     "get_live",
+    "serve_refused",
+    "serving",
+    "serving_store",
     "stop_live",
+    "wait_job",
+    "wait_process_ready",
     "wait_ready",
     "wait_until",
 ]
@@ -53,6 +60,17 @@ def wait_until(predicate: Any, timeout: float, interval: float = 0.05) -> Any:
         if time.monotonic() > deadline:
             raise AssertionError(f"condition not met within {timeout} s")
         time.sleep(interval)
+
+
+def wait_job(http: Any, job_id: str, timeout: float = 120) -> dict[str, Any]:
+    """Poll ``GET /v1/jobs/{job_id}`` with ``http`` (an ``httpx.Client`` on a service's base URL,
+    with whatever auth it needs) until the job has left ``queued`` and ``running``; the job."""
+
+    def done() -> dict[str, Any] | None:
+        job: dict[str, Any] = http.get(f"/v1/jobs/{job_id}").json()
+        return job if job["state"] not in ("queued", "running") else None
+
+    return wait_until(done, timeout, interval=0.1)
 
 
 @dataclass
@@ -109,6 +127,67 @@ def start_server(app: Any, port: int) -> tuple[uvicorn.Server, threading.Thread]
     wait_until(lambda: server.started or not thread.is_alive(), 120)
     assert server.started, "uvicorn did not start"
     return server, thread
+
+
+@contextmanager
+def serving(app: Any, *, ready: bool = True) -> Iterator[str]:
+    """``app`` (made by ``create_app``, or the ``Settings`` to make it from) served by uvicorn
+    on its settings' loopback port for the ``with`` block; yields the base URL, once
+    ``/readyz`` answers 200 when ``ready``. The server is stopped when the block ends."""
+    if isinstance(app, Settings):
+        app = create_app(app)
+    port = app.state.settings.port
+    server, thread = start_server(app, port)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        if ready:
+            wait_ready(base)
+        yield base
+    finally:
+        server.should_exit = True
+        thread.join(60)
+
+
+@contextmanager
+def serving_store(root: Path, token: str | None = None, **settings: Any) -> Iterator[str]:
+    """:func:`serving` a service over the store at ``root``/store (empty unless the caller
+    filled it; nothing preloaded), with API token ``token`` and any other ``settings`` on a
+    free port; yields the base URL."""
+    kw: dict[str, Any] = {"store_path": root / "store", "api_token": token, "preload_scenes": []}
+    with serving(Settings(**{**kw, "port": free_port(), **settings})) as base:
+        yield base
+
+
+def wait_process_ready(base_url: str, alive: Callable[[], None], timeout: float = 120) -> None:
+    """Wait until a service in another process answers ``/readyz`` with 200; ``alive()`` is
+    called before each try and raises (with the process's output) once it has exited."""
+    import httpx
+
+    def ready() -> bool:
+        alive()
+        try:
+            return httpx.get(f"{base_url}/readyz", timeout=2).status_code == 200
+        except httpx.TransportError:
+            return False
+
+    wait_until(ready, timeout, interval=0.2)
+
+
+def serve_refused(*args: str, env: dict[str, str]) -> str:
+    """``topofield serve ARGS`` with the environment ``env``: asserts it refuses to start with
+    exit code 2 (a settings error, before it serves); its stderr."""
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-m", "topofield.cli", "serve", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+    return p.stderr
 
 
 def get_live(scene_store: Path, root: Path) -> tuple[Live, bool]:

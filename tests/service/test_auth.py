@@ -10,8 +10,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.live import free_port, start_server
-from topofield_service.app import create_app
+from tests.service.live import free_port, serving
 from topofield_service.settings import Settings
 
 TOKEN = "test-token-4c9e1a7b2f"
@@ -21,17 +20,11 @@ def run(
     store: Path, protect_reads: bool, calls: list[tuple[str, str, dict[str, Any]]]
 ) -> list[httpx.Response]:
     """``calls`` sent in order to a uvicorn server on loopback (a real socket) with the token."""
-    port = free_port()
     settings = Settings(
-        store_path=store, host="127.0.0.1", port=port, api_token=TOKEN, protect_reads=protect_reads
+        store_path=store, port=free_port(), api_token=TOKEN, protect_reads=protect_reads
     )
-    server, thread = start_server(create_app(settings), port)
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as c:
-            return [c.request(method, path, **kw) for method, path, kw in calls]
-    finally:
-        server.should_exit = True
-        thread.join(60)
+    with serving(settings, ready=False) as base, httpx.Client(base_url=base, timeout=60) as c:
+        return [c.request(method, path, **kw) for method, path, kw in calls]
 
 
 def bearer(token: str) -> dict[str, Any]:

@@ -11,9 +11,8 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from tests.service.live import free_port, start_server, wait_ready
-from topofield_service.app import create_app
-from topofield_service.settings import Settings
+from tests.local_http import read_response
+from tests.service.live import serving_store
 
 TOKEN = "before-body-token-5c1d8e"
 
@@ -22,16 +21,8 @@ TOKEN = "before-body-token-5c1d8e"
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """A service with a token over an empty store; its base URL."""
     root = tmp_path_factory.mktemp("auth-before-body")
-    port = free_port()
-    settings = Settings(
-        store_path=root / "store", port=port, api_token=TOKEN, preload_scenes=[], scan_root=root
-    )
-    srv, thread = start_server(create_app(settings), port)
-    base = f"http://127.0.0.1:{port}"
-    wait_ready(base)
-    yield base
-    srv.should_exit = True
-    thread.join(60)
+    with serving_store(root, TOKEN, scan_root=root) as base:
+        yield base
 
 
 def raw_request(base: str, head: str, body: bytes, timeout: float = 10.0) -> tuple[int, str]:
@@ -40,39 +31,27 @@ def raw_request(base: str, head: str, body: bytes, timeout: float = 10.0) -> tup
     port = int(base.rsplit(":", 1)[1])
     with socket.create_connection(("127.0.0.1", port), timeout=timeout) as s:
         s.sendall(head.replace("\n", "\r\n").encode() + b"\r\n" + body)
-        data = b""
-        try:
-            while b"\r\n\r\n" not in data or not _complete(data):
-                chunk = s.recv(65536)
-                if not chunk:
-                    break
-                data += chunk
-        except TimeoutError:
-            pass  # nothing (more) came: the server waits for the body it was promised
+        # a timeout: nothing (more) came, the server waits for the body it was promised
+        data = read_response(s, timeout_ends=True)
     if not data:
         return 0, ""
     text = data.decode("latin-1")
     return int(text.split(" ", 2)[1]), text
 
 
-def _complete(data: bytes) -> bool:
-    head, _, body = data.partition(b"\r\n\r\n")
-    for line in head.split(b"\r\n"):
-        name, _, value = line.partition(b":")
-        if name.strip().lower() == b"content-length":
-            return len(body) >= int(value)
-    return False
+def refused_unread(server: str, start: str, sent: bytes, headers: str = "") -> str:
+    """``start`` ("METHOD PATH") announcing a 50 MB JSON body (under max_body_bytes, so only
+    the token can refuse it) of which only ``sent`` comes: asserts the answer is a 401 (a
+    server that reads the body before the token check waits for the rest and never answers)
+    and returns its text."""
+    head = f"{start} HTTP/1.1\nHost: x\nContent-Type: application/json\n{headers}"
+    status, text = raw_request(server, head + f"Content-Length: {50_000_000}\n", sent)
+    assert status == 401, text or "no answer: the server waited for the body"
+    return text
 
 
 def test_big_body_without_token_is_refused_unread(server: str) -> None:
-    # 50 MB announced (under max_body_bytes, so only the token can refuse it), 16 bytes sent:
-    # a server that reads the body before the token check waits for the rest and never answers
-    head = (
-        "POST /v1/scenes HTTP/1.1\nHost: x\nContent-Type: application/json\n"
-        f"Content-Length: {50_000_000}\n"
-    )
-    status, text = raw_request(server, head, b'{"scene_id": "a"')
-    assert status == 401, text or "no answer: the server waited for the body"
+    text = refused_unread(server, "POST /v1/scenes", b'{"scene_id": "a"')
     assert "www-authenticate: bearer" in text.lower()
     assert "application/problem+json" in text
     doc = json.loads(text.split("\r\n\r\n", 1)[1])
@@ -80,12 +59,8 @@ def test_big_body_without_token_is_refused_unread(server: str) -> None:
 
 
 def test_big_body_with_a_wrong_token_is_refused_unread(server: str) -> None:
-    head = (
-        "PUT /v1/scenes/small/regions.json HTTP/1.1\nHost: x\nContent-Type: application/json\n"
-        f"Authorization: Bearer not-the-token-at-all\nContent-Length: {50_000_000}\n"
-    )
-    status, text = raw_request(server, head, b"[")
-    assert status == 401, text or "no answer: the server waited for the body"
+    wrong = "Authorization: Bearer not-the-token-at-all\n"
+    text = refused_unread(server, "PUT /v1/scenes/small/regions.json", b"[", wrong)
     assert 'error="invalid_token"' in text
 
 

@@ -16,10 +16,9 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.service.live import Live, free_port, start_server, wait_ready, wait_until
+from tests.service.live import Live, serving_store, wait_until
 from tests.zenoh_wait import wait_for_subscriber
 from topofield.store import SceneStore
-from topofield_service.app import create_app
 from topofield_service.etags import bundle_tag
 from topofield_service.events import EventHub
 from topofield_service.jobs import JobContext
@@ -65,21 +64,9 @@ def cors_service(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) ->
     """A second real service with CORS on for ``ORIGIN`` and short event-stream timings."""
     root = tmp_path_factory.mktemp("cors")
     shutil.copytree(scene_store, root / "store")
-    port = free_port()
-    settings = Settings(
-        store_path=root / "store",
-        port=port,
-        preload_scenes=[],
-        cors_allow_origins=[ORIGIN],
-        events_heartbeat_s=0.2,
-        events_max_seconds=1.0,
-    )
-    server, thread = start_server(create_app(settings), port)
-    base = f"http://127.0.0.1:{port}"
-    wait_ready(base)
-    yield base
-    server.should_exit = True
-    thread.join(30)
+    events = {"events_heartbeat_s": 0.2, "events_max_seconds": 1.0}
+    with serving_store(root, cors_allow_origins=[ORIGIN], **events) as base:
+        yield base
 
 
 @pytest.mark.parametrize("url", TAGGED)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -38,25 +39,32 @@ def browser() -> Iterator[Any]:
         b.close()
 
 
-@pytest.fixture
-def page(browser: Any, live: Live, request: pytest.FixtureRequest) -> Iterator[Any]:
-    """The dashboard on scene "small"; after the test: no console errors, every request to
-    the live service, a screenshot."""
+@contextmanager
+def watched_page(browser: Any, live: Live, scene: str, drawn: str, shot: str) -> Iterator[Any]:
+    """The dashboard on ``scene``, once ``drawn`` (a selector) is on the page; when the block
+    ends: a screenshot ``shot``.png, no console errors, every request to the live service."""
     pg = browser.new_page(viewport={"width": 1400, "height": 850})
     errors: list[str] = []
     urls: list[str] = []
     pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     pg.on("pageerror", lambda e: errors.append(str(e)))
     pg.on("request", lambda r: urls.append(r.url))
-    pg.goto(f"{live.base_url}/?scene=small")
-    pg.wait_for_selector("#map [data-vertex-id]")
+    pg.goto(f"{live.base_url}/?scene={scene}")
+    pg.wait_for_selector(drawn)
     yield pg
     SHOTS.mkdir(parents=True, exist_ok=True)
-    pg.screenshot(path=str(SHOTS / f"{request.node.name}.png"))
+    pg.screenshot(path=str(SHOTS / f"{shot}.png"))
     pg.close()
     assert not errors, errors
     outside = [u for u in urls if not u.startswith(live.base_url + "/") and u != "data:,"]
     assert not outside, outside
+
+
+@pytest.fixture
+def page(browser: Any, live: Live, request: pytest.FixtureRequest) -> Iterator[Any]:
+    """The dashboard on scene "small" (checked and photographed as :func:`watched_page`)."""
+    with watched_page(browser, live, "small", "#map [data-vertex-id]", request.node.name) as pg:
+        yield pg
 
 
 def world_to_screen(page: Any, x: float, y: float) -> tuple[float, float]:
@@ -170,26 +178,16 @@ ROOMS = "rooms"
 
 @pytest.fixture
 def rooms_page(browser: Any, live: Live, http: httpx.Client) -> Iterator[Any]:
-    """The dashboard on a copy of "small" (scene "rooms", removed afterwards); after the test:
-    no console errors, every request to the live service, a screenshot."""
+    """The dashboard on a copy of "small" (scene "rooms", removed afterwards), checked and
+    photographed as :func:`watched_page`."""
     copy_scene(live.store, "small", ROOMS)
-    pg = browser.new_page(viewport={"width": 1400, "height": 850})
-    errors: list[str] = []
-    urls: list[str] = []
-    pg.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-    pg.on("pageerror", lambda e: errors.append(str(e)))
-    pg.on("request", lambda r: urls.append(r.url))
-    pg.goto(f"{live.base_url}/?scene={ROOMS}")
-    pg.wait_for_selector("#map polygon.room")
-    yield pg
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    pg.screenshot(path=str(SHOTS / "test_room_edit_saved_through_the_page_round_trips.png"))
-    pg.close()
-    wait_until(lambda: live.state.jobs.active_for(ROOMS) is None, 120)
-    http.delete(f"/v1/scenes/{ROOMS}")
-    assert not errors, errors
-    outside = [u for u in urls if not u.startswith(live.base_url + "/") and u != "data:,"]
-    assert not outside, outside
+    shot = "test_room_edit_saved_through_the_page_round_trips"
+    try:
+        with watched_page(browser, live, ROOMS, "#map polygon.room", shot) as pg:
+            yield pg
+    finally:
+        wait_until(lambda: live.state.jobs.active_for(ROOMS) is None, 120)
+        http.delete(f"/v1/scenes/{ROOMS}")
 
 
 def test_room_edit_saved_through_the_page_round_trips(rooms_page: Any, http: httpx.Client) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from tests.local_http import read_response
 from tests.service.live import MAX_BODY_BYTES, MAX_IMAGE_BYTES, MAX_POINTS, Live, find_plannable
 
 PROBLEM = "application/problem+json"
@@ -371,13 +372,7 @@ def test_plan_errors(http: httpx.Client, topomap_doc: dict[str, Any]) -> None:
 def _raw_request(live: Live, head: bytes, body: bytes = b"") -> bytes:
     with socket.create_connection(("127.0.0.1", live.settings.port), timeout=10) as s:
         s.sendall(head + body)
-        data = b""
-        while b"\r\n\r\n" not in data or not data.rstrip().endswith(b"}"):
-            chunk = s.recv(65536)
-            if not chunk:
-                break
-            data += chunk
-    return data
+        return read_response(s)
 
 
 def test_413_before_the_body_is_read(live: Live) -> None:

@@ -166,22 +166,11 @@ def test_mcp_http_token(tmp_path: Path) -> None:
     sees the request; without a token the tools read but ``cancel_job`` is refused; with it,
     ``cancel_job`` runs (and answers that there is no such job). With ``protect_reads`` every
     request needs the token (a bare ``Bearer`` challenge)."""
-    from tests.service.live import free_port, start_server
-    from topofield_service.app import create_app
-    from topofield_service.settings import Settings
+    from tests.service.live import serving_store
 
-    port = free_port()
-    settings = Settings(
-        store_path=tmp_path / "store",
-        port=port,
-        api_token=TOKEN,
-        mcp_http_enabled=True,
-        preload_scenes=[],
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}/mcp"
-    try:
-        init = {"jsonrpc": "2.0", "id": 1, "method": "initialize", "params": {}}
+    init = {"jsonrpc": "2.0", "id": 1, "method": "initialize", "params": {}}
+    with serving_store(tmp_path, TOKEN, mcp_http_enabled=True) as base:
+        url = f"{base}/mcp"
         wrong = httpx.post(url, json=init, headers={"Authorization": "Bearer not-the-token"})
         assert wrong.status_code == 401
         assert wrong.headers["www-authenticate"] == 'Bearer error="invalid_token"'
@@ -193,21 +182,12 @@ def test_mcp_http_token(tmp_path: Path) -> None:
         assert refused.is_error and "401 Unauthorized" in refused.content[0].text
         _, (_, allowed) = asyncio.run(_session_calls(_http_transport(url, TOKEN), calls))
         assert allowed.is_error and "no job abc" in allowed.content[0].text
-    finally:
-        server.should_exit = True
-        thread.join(30)
 
     # protect_reads, over a real socket too
-    port = free_port()
-    guarded = settings.model_copy(update={"protect_reads": True, "port": port})
-    server, thread = start_server(create_app(guarded), port)
-    try:
-        r = httpx.post(f"http://127.0.0.1:{port}/mcp", json=init)
+    with serving_store(tmp_path, TOKEN, mcp_http_enabled=True, protect_reads=True) as base:
+        r = httpx.post(f"{base}/mcp", json=init)
         assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
         assert r.headers["content-type"].startswith("application/problem+json")
-    finally:
-        server.should_exit = True
-        thread.join(30)
 
 
 def test_the_handshake_waits_for_no_model_import() -> None:

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,15 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 from pydantic import ValidationError
 
-from tests.service.live import Live, free_port, start_server, wait_until
+from tests.service.live import (
+    Live,
+    free_port,
+    serve_refused,
+    serving,
+    serving_store,
+    wait_process_ready,
+    wait_until,
+)
 from topofield_service.app import create_app
 from topofield_service.logs import REQUEST_ID, JsonFormatter, RequestIdFilter
 from topofield_service.settings import Settings
@@ -144,20 +153,14 @@ def test_lazy_load_log_lines_carry_the_request_id(
 ) -> None:
     """A scene loaded by a request (preloading off) logs on the load thread, with the id."""
     shutil.copytree(scene_store, tmp_path / "store")
-    port = free_port()
-    app = create_app(Settings(store_path=tmp_path / "store", port=port, preload_scenes=""))
-    server, thread = start_server(app, port)
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as c:
-            r = c.post(
-                "/v1/scenes/small/regions",
-                json={"points": [[1, 1, 1]]},
-                headers={"X-Request-ID": "lazy-load-7"},
-            )
-            assert r.status_code == 200, r.text
-    finally:
-        server.should_exit = True
-        thread.join(60)
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as c:
+        port = int(base.rsplit(":", 1)[1])
+        r = c.post(
+            "/v1/scenes/small/regions",
+            json={"points": [[1, 1, 1]]},
+            headers={"X-Request-ID": "lazy-load-7"},
+        )
+        assert r.status_code == 200, r.text
     loaded = [x for x in records if x.getMessage().startswith("loaded scene small")]
     # logged on a worker thread (not the event loop's), where the request's context was copied
     assert len(loaded) == 1 and loaded[0].threadName != f"uvicorn-{port}"
@@ -183,15 +186,11 @@ def test_serve_json_logs(scene_store: Path, tmp_path: Path) -> None:
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     base = f"http://127.0.0.1:{port}"
 
-    def ready() -> bool:
+    def alive() -> None:
         assert proc.poll() is None, proc.communicate()
-        try:
-            return httpx.get(f"{base}/readyz", timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
 
     try:
-        wait_until(ready, 120, interval=0.2)
+        wait_process_ready(base, alive)
         r = httpx.post(
             f"{base}/v1/scenes/small/regions",
             json={"points": [[1, 1, 1]]},
@@ -244,68 +243,48 @@ def three_scenes(scene_store: Path, tmp_path_factory: pytest.TempPathFactory) ->
     )
 
 
-def _served(store: Path, **kw: Any) -> tuple[Any, Any, Any, str]:
-    port = free_port()
-    app = create_app(Settings(store_path=store, port=port, **kw))
-    server, thread = start_server(app, port)
-    return app, server, thread, f"http://127.0.0.1:{port}"
+@contextmanager
+def _served(store: Path, **kw: Any) -> Iterator[tuple[Any, httpx.Client]]:
+    """The app over ``store`` served (not waiting to be ready) and a client of it."""
+    app = create_app(Settings(store_path=store, port=free_port(), **kw))
+    with serving(app, ready=False) as base, httpx.Client(base_url=base, timeout=60) as c:
+        yield app, c
 
 
 def test_preload_most_recent_scenes_within_the_count(three_scenes: Path) -> None:
-    app, server, thread, base = _served(three_scenes, max_loaded_scenes=2)
-    try:
-        with httpx.Client(base_url=base, timeout=60) as c:
-            body = wait_until(lambda: (r := c.get("/readyz")).status_code == 200 and r.json(), 120)
-            assert body["checks"]["preload"] == "ok"
-            # no query was made: the preload loaded the two most recently updated scenes
-            assert list(app.state.topofield.registry.loaded()) == ["newest", "middle"]
-            listed = {s["scene_id"]: s["loaded"] for s in c.get("/v1/scenes").json()["scenes"]}
-            assert listed == {"newest": True, "middle": True, "old": False}
-    finally:
-        server.should_exit = True
-        thread.join(60)
+    with _served(three_scenes, max_loaded_scenes=2) as (app, c):
+        body = wait_until(lambda: (r := c.get("/readyz")).status_code == 200 and r.json(), 120)
+        assert body["checks"]["preload"] == "ok"
+        # no query was made: the preload loaded the two most recently updated scenes
+        assert list(app.state.topofield.registry.loaded()) == ["newest", "middle"]
+        listed = {s["scene_id"]: s["loaded"] for s in c.get("/v1/scenes").json()["scenes"]}
+        assert listed == {"newest": True, "middle": True, "old": False}
 
 
 def test_preload_stops_at_the_memory_budget(three_scenes: Path) -> None:
     files = json.loads((three_scenes / "old" / "manifest.json").read_text())["files"]
     one = sum(files[n]["size"] for n in ("field.safetensors", "index.safetensors"))
-    app, server, thread, base = _served(three_scenes, memory_budget_mb=1.5 * one / (1 << 20))
-    try:
-        with httpx.Client(base_url=base, timeout=60) as c:
-            wait_until(lambda: c.get("/readyz").status_code == 200, 120)
-            assert list(app.state.topofield.registry.loaded()) == ["newest"]
-    finally:
-        server.should_exit = True
-        thread.join(60)
+    with _served(three_scenes, memory_budget_mb=1.5 * one / (1 << 20)) as (app, c):
+        wait_until(lambda: c.get("/readyz").status_code == 200, 120)
+        assert list(app.state.topofield.registry.loaded()) == ["newest"]
 
 
 def test_readyz_says_what_failed_to_preload(three_scenes: Path) -> None:
-    app, server, thread, base = _served(three_scenes, preload_scenes="middle,missing")
-    try:
-        with httpx.Client(base_url=base, timeout=60) as c:
-            r = wait_until(
-                lambda: (
-                    (x := c.get("/readyz")).json()["checks"]["preload"].startswith("cannot") and x
-                ),
-                120,
-            )
-            assert r.status_code == 503 and r.json()["ready"] is False
-            assert "missing" in r.json()["checks"]["preload"]
-            assert "middle" in app.state.topofield.registry.loaded()
-    finally:
-        server.should_exit = True
-        thread.join(60)
+    with _served(three_scenes, preload_scenes="middle,missing") as (app, c):
+        r = wait_until(
+            lambda: (x := c.get("/readyz")).json()["checks"]["preload"].startswith("cannot") and x,
+            120,
+        )
+        assert r.status_code == 503 and r.json()["ready"] is False
+        assert "missing" in r.json()["checks"]["preload"]
+        assert "middle" in app.state.topofield.registry.loaded()
 
 
 def test_preloading_off(three_scenes: Path) -> None:
-    app, server, thread, base = _served(three_scenes, preload_scenes="")
-    try:
-        r = httpx.get(f"{base}/readyz", timeout=30)
+    with _served(three_scenes, preload_scenes="") as (app, c):
+        r = c.get("/readyz")
         assert r.status_code == 200 and "preload" not in r.json()["checks"]
         assert app.state.topofield.registry.loaded() == {}
-    finally:
-        server.should_exit = True
-        thread.join(60)
 
 
 class _WatchedLock:
@@ -336,39 +315,34 @@ class _WatchedLock:
 def test_loading_one_scene_does_not_block_another(three_scenes: Path) -> None:
     """While scene "old" loads (its per-scene guard held, as a load or a rebuild's swap holds
     it), queries on the loaded scene "newest" answer."""
-    app, server, thread, base = _served(three_scenes, preload_scenes="newest")
-    state = app.state.topofield
     pts = {"points": [[1, 1, 1]]}
     done: dict[str, httpx.Response] = {}
-    try:
-        with httpx.Client(base_url=base, timeout=60) as c:
-            wait_until(lambda: c.get("/readyz").status_code == 200, 120)
-            guard = _WatchedLock()  # the guard the registry's load of "old" takes
-            with state.store._guards_lock:
-                assert "old" not in state.store._guards
-                state.store._guards["old"] = guard  # type: ignore[assignment]
-            assert state.store.guard("old") is guard
-            with guard:
-                waiting = threading.Thread(
-                    target=lambda: done.update(
-                        old=httpx.post(f"{base}/v1/scenes/old/regions", json=pts, timeout=120)
-                    )
+    with _served(three_scenes, preload_scenes="newest") as (app, c):
+        state, url = app.state.topofield, c.base_url  # the blocked request: a client of its own
+        wait_until(lambda: c.get("/readyz").status_code == 200, 120)
+        guard = _WatchedLock()  # the guard the registry's load of "old" takes
+        with state.store._guards_lock:
+            assert "old" not in state.store._guards
+            state.store._guards["old"] = guard  # type: ignore[assignment]
+        assert state.store.guard("old") is guard
+        with guard:
+            waiting = threading.Thread(
+                target=lambda: done.update(
+                    old=httpx.post(url.join("/v1/scenes/old/regions"), json=pts, timeout=120)
                 )
-                waiting.start()
-                # the request for "old" is blocked on the held guard before "newest" is asked
-                wait_until(guard.waited.is_set, 120)
-                assert "old" not in done and "old" not in state.registry.loaded()
-                for _ in range(3):
-                    r = c.post("/v1/scenes/newest/regions", json=pts, timeout=30)
-                    assert r.status_code == 200, r.text
-                    assert c.get("/v1/scenes/newest/topomap", timeout=30).status_code == 200
-                assert "old" not in done  # still waiting for its load
-            waiting.join(120)
-            assert done["old"].status_code == 200
-            assert "old" in state.registry.loaded()
-    finally:
-        server.should_exit = True
-        thread.join(60)
+            )
+            waiting.start()
+            # the request for "old" is blocked on the held guard before "newest" is asked
+            wait_until(guard.waited.is_set, 120)
+            assert "old" not in done and "old" not in state.registry.loaded()
+            for _ in range(3):
+                r = c.post("/v1/scenes/newest/regions", json=pts, timeout=30)
+                assert r.status_code == 200, r.text
+                assert c.get("/v1/scenes/newest/topomap", timeout=30).status_code == 200
+            assert "old" not in done  # still waiting for its load
+        waiting.join(120)
+        assert done["old"].status_code == 200
+        assert "old" in state.registry.loaded()
 
 
 # --- the OpenAPI document --------------------------------------------------------------------
@@ -399,29 +373,17 @@ def test_serve_refuses_open_mutations(tmp_path: Path) -> None:
     env = {**os.environ, "TOPOFIELD_STORE_PATH": str(tmp_path)}
     env.pop("TOPOFIELD_API_TOKEN", None)
     env.pop("TOPOFIELD_ALLOW_OPEN_MUTATIONS", None)
-    p = subprocess.run(
-        [sys.executable, "-m", "topofield.cli", "serve", "--host", "0.0.0.0"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert p.returncode == 2
-    assert "no api_token is set" in p.stderr and "TOPOFIELD_ALLOW_OPEN_MUTATIONS" in p.stderr
+    err = serve_refused("--host", "0.0.0.0", env=env)
+    assert "no api_token is set" in err and "TOPOFIELD_ALLOW_OPEN_MUTATIONS" in err
 
 
 def test_open_mutations_opt_in_warns(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """Opted in: the service starts (here served on loopback) and warns at start."""
     caplog.set_level(logging.WARNING, logger="topofield_service")
-    port = free_port()
     settings = Settings(
-        store_path=tmp_path / "s", host="0.0.0.0", port=port, allow_open_mutations=True
+        store_path=tmp_path / "s", host="0.0.0.0", port=free_port(), allow_open_mutations=True
     )
-    server, thread = start_server(create_app(settings), port)
-    try:
-        r = httpx.post(f"http://127.0.0.1:{port}/v1/scenes", json={"scene_id": "x"}, timeout=30)
+    with serving(settings, ready=False) as base:
+        r = httpx.post(f"{base}/v1/scenes", json={"scene_id": "x"}, timeout=30)
         assert r.status_code == 422  # no token needed: past auth, refused for having no source
-    finally:
-        server.should_exit = True
-        thread.join(60)
     assert any("without an API token" in r.getMessage() for r in caplog.records)

@@ -5,16 +5,15 @@ the process that holds it."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
-import sys
 from collections.abc import Iterator
 
 import httpx
 import pytest
 
-from tests.service.live import Live, free_port, wait_until
+from tests.robustness.service import serve_process
+from tests.service.live import Live, free_port
 from tests.zenoh_wait import REGION_PROBE, wait_for_queryable
 
 
@@ -30,30 +29,13 @@ def second_service(
     manifest["scene_id"] = "annex"
     (store / "annex" / "manifest.json").write_text(json.dumps(manifest))
     port, zport = free_port(), free_port()
-    env = {
-        **os.environ,
-        "TOPOFIELD_ZENOH_MULTICAST": "false",
-        "TOPOFIELD_PRELOAD_SCENES": "annex",
-    }
-    log = (root / "service.log").open("w")
-    cmd = [
-        sys.executable, "-m", "topofield.cli", "serve",  # through the CLI plugin hook
-        "--store", str(store), "--port", str(port), "--log-level", "warning",
-        "--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--zenoh-connect", live.zenoh_endpoint,
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-
-    def ready() -> bool:
-        assert proc.poll() is None, (root / "service.log").read_text()
-        try:
-            return httpx.get(f"{base}/readyz", timeout=2).status_code == 200
-        except httpx.TransportError:
-            return False
-
+    zenoh = ["--zenoh-listen", f"tcp/127.0.0.1:{zport}", "--zenoh-connect", live.zenoh_endpoint]
+    # through the CLI plugin hook, ready when it returns
+    proc = serve_process(
+        store, port, *zenoh, env={"TOPOFIELD_PRELOAD_SCENES": "annex"}, log_level="warning"
+    )
     try:
-        wait_until(ready, 120, interval=0.25)
-        yield {"base_url": base, "zenoh": f"tcp/127.0.0.1:{zport}"}
+        yield {"base_url": f"http://127.0.0.1:{port}", "zenoh": f"tcp/127.0.0.1:{zport}"}
     finally:
         proc.terminate()
         try:
@@ -61,7 +43,6 @@ def second_service(
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
-        log.close()
 
 
 def test_each_scene_is_answered_by_its_process(live: Live, second_service: dict[str, str]) -> None:

@@ -18,14 +18,12 @@ import httpx
 import pytest
 
 from tests.scan.fixtures import write_record3d
-from tests.service.live import free_port, start_server, wait_ready
+from tests.service.live import serving_store
 from topofield.scan.formats import read_native
 from topofield.scan.synthetic.rosbag import write_scan_bag
 from topofield_client import TopoFieldClient
 from topofield_client.errors import TopoFieldAPIError
 from topofield_client.models import SceneCreate
-from topofield_service.app import create_app
-from topofield_service.settings import Settings
 from topofield_service.uploads import SCANS_FOLDER
 
 TOKEN = "upload-token-1234"
@@ -37,22 +35,9 @@ MAX_UPLOAD = 200 * 1024 * 1024
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
     root = tmp_path_factory.mktemp("uploads")
-    port = free_port()
-    settings = Settings(
-        store_path=root / "store",
-        port=port,
-        api_token=TOKEN,
-        preload_scenes=[],
-        max_upload_bytes=MAX_UPLOAD,
-        max_unpacked_bytes=MAX_UNPACKED,
-        max_archive_members=MAX_MEMBERS,
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}"
-    wait_ready(url)
-    yield url, root / "store"
-    server.should_exit = True
-    thread.join(30)
+    limits = {"max_unpacked_bytes": MAX_UNPACKED, "max_archive_members": MAX_MEMBERS}
+    with serving_store(root, TOKEN, max_upload_bytes=MAX_UPLOAD, **limits) as url:
+        yield url, root / "store"
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 from pydantic import ValidationError
 
+from tests.service.live import serve_refused
 from topofield_service.settings import Settings
 
 
@@ -54,15 +53,8 @@ def test_invalid_settings_are_refused(bad: dict[str, Any], why: str, tmp_path: P
 
 def test_serve_refuses_to_start_on_an_invalid_setting(tmp_path: Path) -> None:
     env = {**os.environ, "TOPOFIELD_ZENOH_LISTEN": "garbage", "TOPOFIELD_STORE_PATH": str(tmp_path)}
-    p = subprocess.run(
-        [sys.executable, "-m", "topofield.cli", "serve", "--zenoh"],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert p.returncode == 2
-    assert "zenoh_listen" in p.stderr and "not a zenoh endpoint" in p.stderr
+    err = serve_refused("--zenoh", env=env)
+    assert "zenoh_listen" in err and "not a zenoh endpoint" in err
 
 
 def test_ros2_settings(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

@@ -19,13 +19,11 @@ import httpx
 import pytest
 
 from tests.scan.fixtures import write_record3d
-from tests.service.live import free_port, start_server, wait_ready
+from tests.service.live import serving_store
 from topofield.errors import ScanFormatError
 from topofield.scan.formats import read_native
 from topofield.scan.formats.record3d import MAX_METADATA_BYTES, read_record3d
-from topofield_service.app import create_app
 from topofield_service.problems import MAX_DETAIL, problem, problem_for
-from topofield_service.settings import Settings
 from topofield_service.uploads import (
     MAX_TAR_HEADER_BYTES,
     SCANS_FOLDER,
@@ -46,22 +44,9 @@ MAX_REPLY = 64 * 1024
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
     """Generous byte limits (1 GiB unpacked): what refuses the bombs is the new checks."""
     root = tmp_path_factory.mktemp("bombs")
-    port = free_port()
-    settings = Settings(
-        store_path=root / "store",
-        port=port,
-        api_token=TOKEN,
-        preload_scenes=[],
-        max_upload_bytes=200 * 1024 * 1024,
-        max_unpacked_bytes=1024**3,
-        max_archive_members=MAX_MEMBERS,
-    )
-    server, thread = start_server(create_app(settings), port)
-    url = f"http://127.0.0.1:{port}"
-    wait_ready(url)
-    yield url, root / "store"
-    server.should_exit = True
-    thread.join(30)
+    limits = {"max_unpacked_bytes": 1024**3, "max_archive_members": MAX_MEMBERS}
+    with serving_store(root, TOKEN, max_upload_bytes=200 * 1024 * 1024, **limits) as url:
+        yield url, root / "store"
 
 
 def _post(url: str, body: bytes) -> httpx.Response:

@@ -18,7 +18,7 @@ import pytest
 import zenoh
 from pydantic import ValidationError
 
-from tests.service.live import free_port, start_server, wait_ready, wait_until
+from tests.service.live import free_port, serving, wait_until
 from tests.zenoh_wait import REGION_PROBE, wait_for_queryable, wait_for_subscriber
 from topofield_client.errors import TopoFieldTimeoutError
 from topofield_client.zenoh import ZenohTopoFieldClient, make_config
@@ -227,11 +227,9 @@ def guarded(
     shutil.copytree(scene_store, store)
     stranger_at = f"tcp/127.0.0.1:{free_port()}"
     stranger = zenoh.open(make_config("peer", listen=[stranger_at], multicast=False))
-    port = free_port()
     settings = Settings(
         store_path=store,
-        host="127.0.0.1",
-        port=port,
+        port=free_port(),
         api_token=TOKEN,
         zenoh_enabled=True,
         zenoh_listen=[f"tcp/127.0.0.1:{free_port()}"],
@@ -243,13 +241,10 @@ def guarded(
         job_workers=1,
     )
     app = create_app(settings)
-    server, thread = start_server(app, port)
     try:
-        wait_ready(f"http://127.0.0.1:{port}")
-        yield app, stranger
+        with serving(app):
+            yield app, stranger
     finally:
-        server.should_exit = True
-        thread.join(60)
         stranger.close()
 
 

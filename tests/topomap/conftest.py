@@ -35,6 +35,14 @@ class Apartment:
         assert self.gt.occupancy is not None
         return self.gt.occupancy
 
+    def oracle_map(self, validator: object, **kw: object) -> TopoMap:
+        """The map built from the ground-truth region oracle with the default ``MapConfig``
+        and ``validator``; ``kw`` go to ``build_topomap`` (``state``, ``frame_indices``)."""
+        oracle = LayoutOracle(self.gt.regions)
+        return build_topomap(
+            self.scan, oracle, self.occupancy, validator=validator, config=MapConfig(), **kw
+        )
+
 
 def _write(tmp_path_factory: pytest.TempPathFactory, name: str, spec: tuple[int, ...]) -> Apartment:
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
@@ -75,15 +83,7 @@ def prior(text_encoder) -> PriorValidator:
 def built(apartment: Apartment, prior: PriorValidator) -> tuple[TopoMap, BuildState]:
     """The map of the 5-room apartment from the ground-truth oracle (do not modify: copy)."""
     state = BuildState()
-    tm = build_topomap(
-        apartment.scan,
-        LayoutOracle(apartment.gt.regions),
-        apartment.occupancy,
-        validator=prior,
-        config=MapConfig(),
-        state=state,
-    )
-    return tm, state
+    return apartment.oracle_map(prior, state=state), state
 
 
 @pytest.fixture()

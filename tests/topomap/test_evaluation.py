@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.map_metrics import MAP_METRICS
 from topofield.evaluation.topomap import (
     LayoutOracle,
     NoisyOracle,
@@ -18,16 +19,6 @@ from topofield.evaluation.topomap import (
 from topofield.topomap import TopoMap, oracle_labels
 
 from .conftest import toy_world
-
-KEYS = (
-    "region_iou_mean",
-    "entrance_recall",
-    "entrance_precision",
-    "object_recall",
-    "object_region_edge_accuracy",
-    "plan_success_rate",
-    "plan_length_ratio",
-)
 
 
 def test_oracles() -> None:
@@ -66,7 +57,7 @@ def test_grid_distances() -> None:
 
 def test_perfect_map_scores_perfectly(topomap: TopoMap, apartment) -> None:
     m = evaluate_topomap(topomap, apartment.gt, scan=apartment.scan)
-    assert set(KEYS) <= set(m)
+    assert set(MAP_METRICS) <= set(m)
     assert math.isnan(m["plan_success_rate"])  # no planner given
     assert m["entrance_recall"] == m["entrance_precision"] == 1.0
     assert m["object_recall"] >= 0.9 and m["object_region_edge_accuracy"] == 1.0

@@ -7,7 +7,7 @@ import pytest
 
 from topofield.evaluation.topomap import LayoutOracle, evaluate_topomap, instance_visibility
 from topofield.perception import get_detector
-from topofield.topomap import MapConfig, MapUpdater, TopoMap, UpdateConfig, build_topomap
+from topofield.topomap import MapConfig, MapUpdater, TopoMap, UpdateConfig
 from topofield.topomap.relations import box_iou
 
 
@@ -16,11 +16,8 @@ def halves(apartment, prior):
     scan = apartment.scan
     n = len(scan)
     first, second = list(range(n // 2)), list(range(n // 2, n))
-    oracle = LayoutOracle(apartment.gt.regions)
-    tm = build_topomap(
-        scan, oracle, apartment.occupancy, validator=prior, config=MapConfig(), frame_indices=first
-    )
-    return tm.to_json(), first, second, oracle
+    tm = apartment.oracle_map(prior, frame_indices=first)
+    return tm.to_json(), first, second, LayoutOracle(apartment.gt.regions)
 
 
 def updater_for(tm: TopoMap, apartment, oracle, prior, **config) -> MapUpdater:

@@ -13,15 +13,12 @@ from pathlib import Path
 import pytest
 
 from tests.local_http import serving
-from topofield.evaluation.topomap import LayoutOracle
 from topofield.topomap import (
     Edge,
     EdgeDecision,
     LLMValidator,
-    MapConfig,
     PriorValidator,
     Vertex,
-    build_topomap,
     parse_llm_reply,
 )
 from topofield.topomap.validators import LLMError
@@ -386,13 +383,7 @@ def test_parse_llm_reply_accepts_fences_and_an_edges_object() -> None:
 def test_fallback_is_recorded_in_the_map(apartment, prior: PriorValidator) -> None:
     """A map built with an unreachable LLM still validates its edges, and says so."""
     v = llm(None, "good", prior, max_retries=0, batch_size=64)
-    tm = build_topomap(
-        apartment.scan,
-        LayoutOracle(apartment.gt.regions),
-        apartment.occupancy,
-        validator=v,
-        config=MapConfig(),
-    )
+    tm = apartment.oracle_map(v)
     checked = [e for e in tm.edges if e.edge_type in ("object_region", "object_object")]
     assert checked
     for e in checked:
@@ -404,13 +395,7 @@ def test_fallback_is_recorded_in_the_map(apartment, prior: PriorValidator) -> No
 
 def test_llm_decisions_shape_the_map(llm_server: FakeLLM, apartment, prior: PriorValidator) -> None:
     v = llm(llm_server, "good-map", prior, batch_size=64)
-    tm = build_topomap(
-        apartment.scan,
-        LayoutOracle(apartment.gt.regions),
-        apartment.occupancy,
-        validator=v,
-        config=MapConfig(),
-    )
+    tm = apartment.oracle_map(v)
     e = tm.edges_of_type("object_region")[0]
     assert e.validation.source == "llm:good-map"
     assert e.position_relation == "a in the center of b"
