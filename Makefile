@@ -29,11 +29,16 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/topofield demo
 
+# The suite in TEST_WORKERS processes (pytest-xdist; CI has 2 cores), a test file per worker
+# at a time (its module fixtures start once); the session's scans and built scene are made once
+# for all of them (tests/scenes.py). TEST_WORKERS=0: one process, as `pytest` alone runs it.
+TEST_WORKERS ?= 2
+XDIST := $(if $(filter 0,$(TEST_WORKERS)),,-n $(TEST_WORKERS) --dist loadfile)
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(XDIST)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q $(XDIST) -m "not slow"
 
 bench: $(STAMP)
 	$(PY) -m benchmarks

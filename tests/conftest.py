@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import sys
+from collections import Counter
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
@@ -78,3 +80,33 @@ def small_scene(scene_store: Path) -> Any:
     from topofield.store import SceneStore
 
     return Scene.load(SceneStore(scene_store), "small")
+
+
+# --- the robustness tests' counts (tests/robustness/service.py: STATS) in the run's summary,
+# from every pytest-xdist worker (each sends its own at its session's end)
+_FROM_WORKERS: Counter[str] = Counter()
+
+
+def _robustness_stats() -> Counter[str]:
+    service = sys.modules.get("tests.robustness.service")  # imported only where they ran
+    return Counter() if service is None else service.STATS
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    output = getattr(session.config, "workeroutput", None)
+    if output is not None:  # an xdist worker: its counts go to the controller
+        output["robustness_stats"] = dict(_robustness_stats())
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node: Any, error: Any) -> None:
+    _FROM_WORKERS.update(getattr(node, "workeroutput", {}).get("robustness_stats", {}))
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    stats = _FROM_WORKERS + _robustness_stats()
+    if not stats:
+        return
+    terminalreporter.section("robustness: cases run")
+    for kind, n in sorted(stats.items()):
+        terminalreporter.write_line(f"{kind}: {n}")

@@ -1,5 +1,6 @@
 """Fixtures of the robustness tests: a service of their own (token configured, zenoh on
-loopback) over a copy of the session's scene store; the fuzz counts in the run's summary."""
+loopback) over a copy of the session's scene store. The cases they run (``STATS``) are counted
+in the run's summary by tests/conftest.py."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.robustness.service import STATS, TOKEN, Served, start_service
+from tests.robustness.service import TOKEN, Served, start_service
 from tests.zenoh_wait import wait_for_scenes
 
 
@@ -44,11 +45,3 @@ def rzenoh(robust: Served) -> Iterator[Any]:
         # the service's declarations have reached this peer
         wait_for_scenes(z.session, robust.state.bridge.scenes(), robust.settings.zenoh_prefix)
         yield z
-
-
-def pytest_terminal_summary(terminalreporter: Any) -> None:
-    if not STATS:
-        return
-    terminalreporter.section("robustness: cases run")
-    for kind, n in sorted(STATS.items()):
-        terminalreporter.write_line(f"{kind}: {n}")

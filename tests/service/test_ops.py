@@ -195,7 +195,7 @@ def test_serve_json_logs(scene_store: Path, tmp_path: Path) -> None:
             f"{base}/v1/scenes/small/regions",
             json={"points": [[1, 1, 1]]},
             headers={"X-Request-ID": "json-log-1"},
-            timeout=60,
+            timeout=240,  # the scene and its encoders load on this request (a loaded machine)
         )
         assert r.status_code == 200, r.text
         assert httpx.get(f"{base}/nope", timeout=10).status_code == 404

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.scenes import made_once, write_scan
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan import GroundTruth, OccupancyGrid, RegionLayout, Scan, open_scan
 from topofield.scan.occupancy import FREE, OCCUPIED
@@ -45,14 +46,11 @@ class Apartment:
 
 
 def _write(tmp_path_factory: pytest.TempPathFactory, name: str, spec: tuple[int, ...]) -> Apartment:
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
+    """Apartment ``name`` written once per run (for every xdist worker: tests/scenes.py)."""
     seed, rooms, frames, w, h = spec
-    out = tmp_path_factory.mktemp("topomap-scans") / name
-    path = write_synthetic_scan(
-        out, SyntheticConfig(seed=seed, rooms=rooms, frames=frames, width=w, height=h)
-    )
-    return Apartment(Path(path), open_scan(path), GroundTruth.load(path))
+    config = {"seed": seed, "rooms": rooms, "frames": frames, "width": w, "height": h}
+    path = made_once(tmp_path_factory, f"topomap-{name}", lambda d: write_scan(d / name, config))
+    return Apartment(path, open_scan(path), GroundTruth.load(path))
 
 
 @pytest.fixture(scope="session")

@@ -20,23 +20,11 @@ from topofield.topomap import (
 
 def small_map() -> TopoMap:
     tm = TopoMap({"region_labels": ["kitchen", "hallway"], "scan": "toy"})
-    k = tm.add_vertex(
-        Vertex(
-            id=0,
-            node_type="region",
-            class_name="kitchen",
-            bbox_center=(2, 1.5, 1.3),
-            bbox_extent=(4, 3, 2.6),
-        )
-    )
-    h = tm.add_vertex(
-        Vertex(
-            id=1,
-            node_type="region",
-            class_name="hallway",
-            bbox_center=(6, 1.5, 1.3),
-            bbox_extent=(4, 3, 2.6),
-        )
+    # two 4 x 3 m rooms side by side, x 0-4 and 4-8
+    room = {"node_type": "region", "bbox_extent": (4, 3, 2.6)}
+    k, h = (
+        tm.add_vertex(Vertex(id=i, class_name=name, bbox_center=(2 + 4 * i, 1.5, 1.3), **room))
+        for i, name in enumerate(("kitchen", "hallway"))
     )
     e = tm.add_vertex(
         Vertex(
