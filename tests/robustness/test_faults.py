@@ -31,6 +31,7 @@ import httpx
 import pytest
 import zenoh
 
+from tests.forked import forking
 from tests.robustness.service import (
     REPO,
     STATS,
@@ -111,29 +112,19 @@ def test_sigkill_during_a_rebuild_keeps_the_old_bundle(scene_store: Path, tmp_pa
 
 
 # --- kill during update_files ---------------------------------------------------------------
-UPDATERS = textwrap.dedent(
+UPDATER = textwrap.dedent(
     """
-    import os, sys
+    import sys
     from topofield.store import SceneStore
-    # one updater process per line read, forked from this one (imported once: each start
-    # costs a fork, not an interpreter and its imports); it writes revision after revision
-    # and prints each one until it is killed; this process reaps it and says "killed"
-    for _ in sys.stdin:
-        pid = os.fork()
-        if pid == 0:
-            try:
-                store = SceneStore(sys.argv[1])
-                rev = 0
-                while True:
-                    rev += 1
-                    store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
-                                       {"generation": rev})
-                    print(rev, flush=True)
-            finally:
-                os._exit(1)  # an error: never back into this loop
-        print("pid", pid, flush=True)
-        _, status = os.waitpid(pid, 0)
-        print("killed", os.WIFSIGNALED(status) and os.WTERMSIG(status), flush=True)
+
+    def child():
+        store = SceneStore(sys.argv[2])
+        rev = 0
+        while True:
+            rev += 1
+            store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
+                               {"generation": rev})
+            print(rev, flush=True)
     """
 )
 
@@ -141,36 +132,17 @@ UPDATERS = textwrap.dedent(
 def test_sigkill_during_update_files_never_leaves_a_mixed_bundle(tmp_path: Path) -> None:
     """update_files copies the files it keeps (a field of a few MB here) beside the one it
     replaces; its process killed at random moments (22 processes, each SIGKILLed 0-0.12 s
-    after its first revision), the bundle is always one whole revision."""
+    after its first revision: tests/forked.py), the bundle is always one whole revision."""
     store_dir = tmp_path / "store"
     field = os.urandom(3_000_000)
     SceneStore(store_dir).write(
         "scene", {"field.bin": field, "topomap.json": b"0"}, {"generation": 0}
     )
     rng = random.Random(11)
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
     kills, generations = 0, set()
-    parent = subprocess.Popen(
-        [sys.executable, "-c", UPDATERS, str(store_dir)],
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        env=env,
-        text=True,
-    )
-    assert parent.stdin is not None and parent.stdout is not None
-    try:
+    with forking(UPDATER, str(store_dir)) as kill_after:
         for _ in range(22):
-            parent.stdin.write("go\n")
-            parent.stdin.flush()
-            head, pid = parent.stdout.readline().split()
-            assert head == "pid", head
-            parent.stdout.readline()  # its first revision is written
-            time.sleep(rng.uniform(0.0, 0.12))
-            os.kill(int(pid), signal.SIGKILL)
-            # the revisions it printed before it died, then its parent's word that it did
-            while not (line := parent.stdout.readline()).startswith("killed"):
-                assert line.strip().isdigit(), line
-            assert line.split()[1] == str(int(signal.SIGKILL)), line
+            kill_after(rng.uniform(0.0, 0.12))
             kills += 1
             bundle = SceneStore(store_dir).open("scene", verify=True)  # recovery runs here
             gen = bundle.manifest["generation"]
@@ -178,11 +150,6 @@ def test_sigkill_during_update_files_never_leaves_a_mixed_bundle(tmp_path: Path)
             expected = str(gen).encode() * 5000 if gen else b"0"
             assert bundle.read_bytes("topomap.json") == expected
             generations.add(gen)
-    finally:
-        parent.stdin.close()
-        parent.wait(30)
-        parent.stdout.close()
-    assert parent.returncode == 0
     assert kills >= 20 and len(generations) > 1
     assert [p.name for p in store_dir.iterdir()] == ["scene"]
     STATS["SIGKILL during update_files"] += kills

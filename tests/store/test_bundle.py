@@ -1,18 +1,14 @@
 from __future__ import annotations
 
 import json
-import os
 import random
 import re
-import signal
-import subprocess
-import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.forked import forking
 from topofield.errors import BundleError, InputError, SceneNotFoundError
 from topofield.store import SCHEMA_VERSION, SceneStore, validate_scene_id
 
@@ -91,46 +87,42 @@ WRITER = textwrap.dedent(
     """
     import sys, time
     from topofield.store import SceneStore
-    store = SceneStore(sys.argv[1])
-    rev = 0
-    while True:
-        rev += 1
-        payload = str(rev).encode() * 20000
-        store.write("scene", {"field.bin": payload, "index.bin": payload[::-1], "map.json": payload[:100]},
-                    {"generation": rev}, hook=lambda stage: time.sleep(0.002))
-        print(rev, flush=True)
+
+    def child():
+        store = SceneStore(sys.argv[2])
+        rev = 0
+        while True:
+            rev += 1
+            payload = str(rev).encode() * 20000
+            store.write("scene", {"field.bin": payload, "index.bin": payload[::-1],
+                                  "map.json": payload[:100]},
+                        {"generation": rev}, hook=lambda stage: time.sleep(0.002))
+            print(rev, flush=True)
     """
 )
 
 
 def test_sigkill_during_writes_never_leaves_a_mixed_bundle(tmp_path: Path) -> None:
-    """Kill a writer process (SIGKILL) at random moments, many times; every bundle left behind
-    must load, verify against its hashes, and hold one generation in every file."""
+    """Kill a writer process (SIGKILL) at random moments, many times (24 processes, each
+    killed 0-0.15 s after its first write: tests/forked.py); every bundle left behind must
+    load, verify against its hashes, and hold one generation in every file."""
     store_dir = tmp_path / "store"
     SceneStore(store_dir).write(
         "scene", {"field.bin": b"0", "index.bin": b"0", "map.json": b"0"}, {"generation": 0}
     )
     rng = random.Random(7)
     kills, generations = 0, set()
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    for _ in range(24):
-        proc = subprocess.Popen(
-            [sys.executable, "-c", WRITER, str(store_dir)], stdout=subprocess.PIPE, env=env
-        )
-        assert proc.stdout is not None
-        proc.stdout.readline()  # it has written at least once
-        time.sleep(rng.uniform(0.0, 0.15))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-        kills += 1
-        store = SceneStore(store_dir)  # recovery runs here
-        bundle = store.open("scene", verify=True)
-        gen = bundle.manifest["generation"]
-        field = bundle.read_bytes("field.bin")
-        assert field == str(gen).encode() * 20000 or gen == 0
-        assert bundle.read_bytes("index.bin") == field[::-1]
-        generations.add(gen)
+    with forking(WRITER, str(store_dir)) as kill_after:
+        for _ in range(24):
+            kill_after(rng.uniform(0.0, 0.15))
+            kills += 1
+            store = SceneStore(store_dir)  # recovery runs here
+            bundle = store.open("scene", verify=True)
+            gen = bundle.manifest["generation"]
+            field = bundle.read_bytes("field.bin")
+            assert field == str(gen).encode() * 20000 or gen == 0
+            assert bundle.read_bytes("index.bin") == field[::-1]
+            generations.add(gen)
     assert kills >= 20
     assert len(generations) > 1  # writes did happen between kills
     leftovers = [p.name for p in store_dir.iterdir() if p.name != "scene"]
