@@ -31,6 +31,7 @@ import httpx
 import pytest
 import zenoh
 
+from tests.forked import forking
 from tests.robustness.service import (
     REPO,
     STATS,
@@ -113,46 +114,42 @@ def test_sigkill_during_a_rebuild_keeps_the_old_bundle(scene_store: Path, tmp_pa
 # --- kill during update_files ---------------------------------------------------------------
 UPDATER = textwrap.dedent(
     """
-    import sys, time
+    import sys
     from topofield.store import SceneStore
-    store = SceneStore(sys.argv[1])
-    rev = 0
-    while True:
-        rev += 1
-        store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
-                           {"generation": rev})
-        print(rev, flush=True)
+
+    def child():
+        store = SceneStore(sys.argv[2])
+        rev = 0
+        while True:
+            rev += 1
+            store.update_files("scene", {"topomap.json": str(rev).encode() * 5000},
+                               {"generation": rev})
+            print(rev, flush=True)
     """
 )
 
 
 def test_sigkill_during_update_files_never_leaves_a_mixed_bundle(tmp_path: Path) -> None:
     """update_files copies the files it keeps (a field of a few MB here) beside the one it
-    replaces; killed at random moments, the bundle is always one whole revision."""
+    replaces; its process killed at random moments (22 processes, each SIGKILLed 0-0.12 s
+    after its first revision: tests/forked.py), the bundle is always one whole revision."""
     store_dir = tmp_path / "store"
     field = os.urandom(3_000_000)
     SceneStore(store_dir).write(
         "scene", {"field.bin": field, "topomap.json": b"0"}, {"generation": 0}
     )
     rng = random.Random(11)
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
     kills, generations = 0, set()
-    for _ in range(22):
-        proc = subprocess.Popen(
-            [sys.executable, "-c", UPDATER, str(store_dir)], stdout=subprocess.PIPE, env=env
-        )
-        assert proc.stdout is not None
-        proc.stdout.readline()
-        time.sleep(rng.uniform(0.0, 0.12))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        proc.stdout.close()
-        kills += 1
-        bundle = SceneStore(store_dir).open("scene", verify=True)  # recovery runs here
-        gen = bundle.manifest["generation"]
-        assert bundle.read_bytes("field.bin") == field
-        assert bundle.read_bytes("topomap.json") == (str(gen).encode() * 5000 if gen else b"0")
-        generations.add(gen)
+    with forking(UPDATER, str(store_dir)) as kill_after:
+        for _ in range(22):
+            kill_after(rng.uniform(0.0, 0.12))
+            kills += 1
+            bundle = SceneStore(store_dir).open("scene", verify=True)  # recovery runs here
+            gen = bundle.manifest["generation"]
+            assert bundle.read_bytes("field.bin") == field
+            expected = str(gen).encode() * 5000 if gen else b"0"
+            assert bundle.read_bytes("topomap.json") == expected
+            generations.add(gen)
     assert kills >= 20 and len(generations) > 1
     assert [p.name for p in store_dir.iterdir()] == ["scene"]
     STATS["SIGKILL during update_files"] += kills

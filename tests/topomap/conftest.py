@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tests.scenes import made_once, write_scan
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.scan import GroundTruth, OccupancyGrid, RegionLayout, Scan, open_scan
 from topofield.scan.occupancy import FREE, OCCUPIED
@@ -35,16 +36,21 @@ class Apartment:
         assert self.gt.occupancy is not None
         return self.gt.occupancy
 
+    def oracle_map(self, validator: object, **kw: object) -> TopoMap:
+        """The map built from the ground-truth region oracle with the default ``MapConfig``
+        and ``validator``; ``kw`` go to ``build_topomap`` (``state``, ``frame_indices``)."""
+        oracle = LayoutOracle(self.gt.regions)
+        return build_topomap(
+            self.scan, oracle, self.occupancy, validator=validator, config=MapConfig(), **kw
+        )
+
 
 def _write(tmp_path_factory: pytest.TempPathFactory, name: str, spec: tuple[int, ...]) -> Apartment:
-    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
-
+    """Apartment ``name`` written once per run (for every xdist worker: tests/scenes.py)."""
     seed, rooms, frames, w, h = spec
-    out = tmp_path_factory.mktemp("topomap-scans") / name
-    path = write_synthetic_scan(
-        out, SyntheticConfig(seed=seed, rooms=rooms, frames=frames, width=w, height=h)
-    )
-    return Apartment(Path(path), open_scan(path), GroundTruth.load(path))
+    config = {"seed": seed, "rooms": rooms, "frames": frames, "width": w, "height": h}
+    path = made_once(tmp_path_factory, f"topomap-{name}", lambda d: write_scan(d / name, config))
+    return Apartment(path, open_scan(path), GroundTruth.load(path))
 
 
 @pytest.fixture(scope="session")
@@ -75,15 +81,7 @@ def prior(text_encoder) -> PriorValidator:
 def built(apartment: Apartment, prior: PriorValidator) -> tuple[TopoMap, BuildState]:
     """The map of the 5-room apartment from the ground-truth oracle (do not modify: copy)."""
     state = BuildState()
-    tm = build_topomap(
-        apartment.scan,
-        LayoutOracle(apartment.gt.regions),
-        apartment.occupancy,
-        validator=prior,
-        config=MapConfig(),
-        state=state,
-    )
-    return tm, state
+    return apartment.oracle_map(prior, state=state), state
 
 
 @pytest.fixture()
