@@ -203,6 +203,27 @@ def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:
     assert 6.1 * 4.1 - 2 * 1.5 - 0.1 < seg.layout.regions[0].area < 6.1 * 4.1 - 1.8 * 1.3 + 0.1
 
 
+def test_a_room_seen_only_through_its_door_is_whole() -> None:
+    """Seed 9501's badly cut bedroom (issue 25): the camera never entered room b, it only
+    looked in through the door, so b is a cone of seen floor reaching its far wall, and its
+    side walls are seen only where the cone meets them. Its polygon still covers the room (the
+    unseen floor enclosed between what was seen, walls not crossed), and stops at its walls."""
+    g = _two_rooms(0.9)
+    x = g.origin[0] + (np.arange(g.shape[1]) + 0.5) * g.resolution
+    y = g.origin[1] + (np.arange(g.shape[0]) + 0.5) * g.resolution
+    xx, yy = np.meshgrid(x, y)
+    cells = g.cells.copy()
+    cone = np.abs(yy - 1.5) < 0.45 + 0.3 * np.clip(xx - 4.05, 0, None)
+    cells[(xx > 4.05) & ~cone] = UNKNOWN  # room b and its walls, except what the cone saw
+    seg = segment_rooms(OccupancyGrid(cells, g.resolution, g.origin))
+    truth = RegionLayout.from_boxes([("a", 0, 0, 4, 3), ("b", 4, 0, 8, 3)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev  # 0.68 before: the cone only
+    for region in seg.layout:  # nothing beyond the walls (outside is an answer)
+        lo, hi = region.bounds
+        assert lo[0] > -0.1 and lo[1] > -0.1 and hi[0] < 8.1 and hi[1] < 3.1, region.bounds
+
+
 def test_one_room_and_no_free_space() -> None:
     seg = segment_rooms(_grid(4, 3, []))
     assert len(seg.layout) == 1 and abs(seg.layout.regions[0].area - 4.1 * 3.1) < 0.3

@@ -24,7 +24,10 @@ between free-space basins.
    touch along more than ``max_door_width`` of free space are one room (a wide opening no
    wall line bounds is not a door); a small room cut off by a doorway merges across it. A free component without a core (a narrow corridor) is a room of its own when large
    enough.
-5. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
+5. A room the camera only looked into from its door is a wedge of seen floor: the rooms grow
+   (breadth first, stopped by walls, unseen wall cores and doorway cuts) over the unseen cells
+   enclosed between seen ones along a row or a column (:func:`enclosed_unseen`).
+6. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
    room of its nearest free cell, so walls split at their middle and a room's polygon reaches
    the wall centreline, like a drawn layout. Each room's outline is traced along cell edges and
    simplified (Ramer-Douglas-Peucker, ``simplify`` metres).
@@ -53,6 +56,7 @@ __all__ = [
     "propose_layout",
     "segment_rooms",
     "doorway_cuts",
+    "enclosed_unseen",
     "structure_grid",
     "structure_grid_from_scan",
 ]
@@ -165,7 +169,12 @@ def segment_rooms(
             cores[comps == c] = n_cores
     rooms = _watershed(dist, cores, free)
     rooms = _merge(rooms, free, cfg, res, cuts)
-    full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
+    # step 5: rooms reach into what the scan saw only from their door (unseen, but enclosed)
+    # (an unseen wall core, between two seen faces, is wall: no passage along its inside)
+    hidden = enclosed_unseen(seen) & ~footprint
+    solid = wall | (ndimage.binary_closing(wall, structure=_EIGHT) & ~seen)
+    grown = _grow(rooms, (footprint | hidden) & ~solid & ~cuts)
+    full = _spread(grown, (footprint | hidden) & _near(grown >= 0, max(1, round(0.2 / res))))
     layout_regions = []
     for k in range(int(rooms.max()) + 1):
         poly = mask_outline(full == k, occupancy.origin, res, cfg.simplify)
@@ -359,6 +368,45 @@ def _merge(
         rooms[rooms == small] = other
         rooms = _compact(rooms)
     return rooms
+
+
+def enclosed_unseen(seen: np.ndarray) -> np.ndarray:
+    """Unseen cells that lie between seen cells along their row or along their column: (H, W)
+    bool.
+
+    A room the camera only looked into from its door is seen as a wedge; the rest of it lies
+    behind walls the camera never saw from inside, so closing the seen cells does not enclose
+    it. Taking the cells enclosed along a row or a column (one half of the rectilinear convex
+    hull, Ottmann, Soisalon-Soininen & Wood 1984) brings it back while the space outside an
+    L-shaped footprint (open along both of its rows and columns) stays out.
+    """
+    seen = np.asarray(seen, dtype=bool)
+    inside = np.zeros_like(seen)
+    for axis in (0, 1):
+        before = np.maximum.accumulate(seen, axis=axis)
+        after = np.flip(np.maximum.accumulate(np.flip(seen, axis=axis), axis=axis), axis=axis)
+        inside |= before & after
+    return inside & ~seen
+
+
+def _grow(rooms: np.ndarray, passable: np.ndarray) -> np.ndarray:
+    """``rooms`` flooded (4-neighbours, breadth first) over the unlabelled ``passable`` cells
+    they reach: a geodesic spread that walls and doorway cuts stop."""
+    out = rooms.copy()
+    todo = passable & (out < 0)
+    h, w = out.shape
+    while True:
+        new = out.copy()
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            src = np.full_like(out, -1)
+            src[max(dy, 0) : h + min(dy, 0), max(dx, 0) : w + min(dx, 0)] = out[
+                max(-dy, 0) : h + min(-dy, 0), max(-dx, 0) : w + min(-dx, 0)
+            ]
+            take = todo & (new < 0) & (src >= 0)
+            new[take] = src[take]
+        if np.array_equal(new, out):
+            return out
+        out = new
 
 
 def _disk(r: int) -> np.ndarray:
