@@ -100,7 +100,7 @@ def run(argv: list[str]) -> None:
         return
     argv = _join_flags(argv)
     args = dict(a.split("=", 1) for a in argv if "=" in a)
-    args.update({a: "" for a in argv if a in ("--no-doorways", "--proposed-only")})
+    args.update({a: "" for a in argv if a in ("--no-doorways", "--proposed-only", "--drawn-only")})
     if "--withhold" in args:
         run_withheld(args)
         return
@@ -443,6 +443,8 @@ def run_withheld(args: dict[str, str]) -> None:
         variants.append(("no " + " / ".join(what), what))
     if "--proposed-only" in args:  # the builds with drawn rooms skipped (half the time)
         variants = variants[1:]
+    elif "--drawn-only" in args:  # only the builds with the scan's drawn rooms
+        variants = variants[:1]
     seeds = [int(s) for s in args.get("--seeds", "8201,8202,8203").split(",")]
     presets = args.get("--preset", "default").split(",")
     overrides = {k: int(args[f"--{k}"]) for k in ("rooms", "frames") if f"--{k}" in args}

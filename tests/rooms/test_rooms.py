@@ -66,6 +66,24 @@ def test_rooms_match_the_drawn_layout(proposals: dict[str, tuple], name: str) ->
 
 
 @pytest.mark.parametrize("name", ["small", *HELD_OUT])
+def test_surface_points_keep_their_room(
+    proposals: dict[str, tuple], apartments: dict[str, Path], name: str
+) -> None:
+    """Issue 25: the served answer inside a proposed polygon is its room, so the polygons must
+    hold the surfaces too, walls included (most surface points lie on a wall's face, 0.05 m
+    from the wall line the drawn rooms split at)."""
+    from topofield.evaluation.metrics import held_out_points
+
+    proposal, truth = proposals[name]
+    scan = open_scan(apartments[name])
+    pts, rid, _ = held_out_points(scan, list(range(0, len(scan), 4)))
+    ev = evaluate_layout(proposal.layout, truth)
+    to_true = {p["proposed"]: p["true"] for p in ev["pairs"]}
+    got = np.array([to_true.get(int(r), -1) for r in proposal.layout.region_of(pts)])
+    assert (got == rid).mean() >= 0.94, (got == rid).mean()  # 0.90 / 0.88 at simplify 0.08
+
+
+@pytest.mark.parametrize("name", ["small", *HELD_OUT])
 def test_names_from_objects(proposals: dict[str, tuple], name: str) -> None:
     proposal, truth = proposals[name]
     ev = evaluate_layout(proposal.layout, truth)

@@ -93,8 +93,10 @@ class SegmentConfig:
     min_wall_run: float = 0.15
     """Shortest piece of wall along its line that may bound a doorway, metres (a wall's own
     thickness seen end-on is shorter)."""
-    simplify: float = 0.08
-    """Tolerance of the outline simplification, metres."""
+    simplify: float = 0.04
+    """Tolerance of the outline simplification, metres: under half a wall's thickness (0.1 m
+    walls), so a polygon's edge stays inside the wall it follows and the points on each face
+    keep their own room (0.08 cut one wall face in ten into the next room, issue 25)."""
     resolution: float = 0.05
     """Cell size of the structure grid built from a scan (metres)."""
     wall_band: tuple[float, float] = (1.0, 2.0)
@@ -170,11 +172,14 @@ def segment_rooms(
     rooms = _watershed(dist, cores, free)
     rooms = _merge(rooms, free, cfg, res, cuts)
     # step 5: rooms reach into what the scan saw only from their door (unseen, but enclosed)
-    # (an unseen wall core, between two seen faces, is wall: no passage along its inside)
+    # (only over cells outside the footprint: the unseen inside of a wall or of a wardrobe,
+    # enclosed by what was seen, is no passage into a room; it goes to its nearest room below)
     hidden = enclosed_unseen(seen) & ~footprint
     solid = wall | (ndimage.binary_closing(wall, structure=_EIGHT) & ~seen)
-    grown = _grow(rooms, (footprint | hidden) & ~solid & ~cuts)
-    full = _spread(grown, (footprint | hidden) & _near(grown >= 0, max(1, round(0.2 / res))))
+    grown = _grow(rooms, hidden & ~solid & ~cuts)
+    full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
+    # the seen walls went to the rooms that saw them (step 6); the hidden floor after them
+    full = np.where((full < 0) & hidden, grown, full)
     layout_regions = []
     for k in range(int(rooms.max()) + 1):
         poly = mask_outline(full == k, occupancy.origin, res, cfg.simplify)
