@@ -165,7 +165,7 @@ def _mask_point(
 
 def _softmax(x: np.ndarray) -> np.ndarray:
     e = np.exp(x - x.max(axis=-1, keepdims=True))
-    return e / e.sum(axis=-1, keepdims=True)
+    return np.asarray(e / e.sum(axis=-1, keepdims=True), dtype=np.float64)
 
 
 def _object_log_probs(
@@ -349,7 +349,7 @@ def _assign(post: np.ndarray, types: Sequence[str], cfg: NamingConfig) -> np.nda
     # column j * n + c: the c-th room that takes type j
     wide = np.concatenate([cost + (extra if c else 0.0) for c in range(n)], axis=1)
     rows, cols = linear_sum_assignment(wide)
-    return (np.asarray(cols) % k)[np.argsort(rows)]
+    return np.asarray((np.asarray(cols) % k)[np.argsort(rows)], dtype=np.int64)
 
 
 def name_rooms(
@@ -390,9 +390,9 @@ def name_rooms(
     if use_objects:
         assert text is not None
         for rid, objs in found.items():
-            lp = _object_log_probs(objs, types, text, cfg.temperature)
-            if lp is not None:
-                evidence[rid].append(("objects", lp))
+            lp_obj = _object_log_probs(objs, types, text, cfg.temperature)
+            if lp_obj is not None:
+                evidence[rid].append(("objects", lp_obj))
     reasons: dict[int, str] = {}
     if "llm" in cfg.methods and llm is not None:
         answers, reasons, failed = _llm_log_probs(llm, layout, found, evidence, doors, cfg)

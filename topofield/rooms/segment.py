@@ -180,7 +180,7 @@ def segment_rooms(
     full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
     # the seen walls went to the rooms that saw them (step 6); the hidden floor after them
     full = np.where((full < 0) & hidden, grown, full)
-    layout_regions = []
+    layout_regions: list[Region] = []
     for k in range(int(rooms.max()) + 1):
         poly = mask_outline(full == k, occupancy.origin, res, cfg.simplify)
         if poly is None:
@@ -272,7 +272,7 @@ def _clean_free(free: np.ndarray, min_cells: int) -> np.ndarray:
     sizes = np.bincount(comps.ravel(), minlength=n + 1)
     big = sizes >= min_cells
     big[0] = False
-    return big[comps]
+    return np.asarray(big[comps], dtype=bool)
 
 
 def _watershed(dist: np.ndarray, cores: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -313,7 +313,7 @@ def _compact(rooms: np.ndarray) -> np.ndarray:
     ids = np.unique(rooms[rooms >= 0])
     lut = np.full(int(rooms.max(initial=-1)) + 2, -1, np.int64)
     lut[ids + 1] = np.arange(len(ids))
-    return lut[rooms + 1]
+    return np.asarray(lut[rooms + 1], dtype=np.int64)
 
 
 def _contacts(rooms: np.ndarray) -> dict[tuple[int, int], int]:
@@ -391,7 +391,7 @@ def enclosed_unseen(seen: np.ndarray) -> np.ndarray:
         before = np.maximum.accumulate(seen, axis=axis)
         after = np.flip(np.maximum.accumulate(np.flip(seen, axis=axis), axis=axis), axis=axis)
         inside |= before & after
-    return inside & ~seen
+    return np.asarray(inside & ~seen, dtype=bool)
 
 
 def _grow(rooms: np.ndarray, passable: np.ndarray) -> np.ndarray:
@@ -416,17 +416,17 @@ def _grow(rooms: np.ndarray, passable: np.ndarray) -> np.ndarray:
 
 def _disk(r: int) -> np.ndarray:
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx**2 + yy**2) <= r * r
+    return np.asarray((xx**2 + yy**2) <= r * r, dtype=bool)
 
 
 def _near(mask: np.ndarray, cells: int) -> np.ndarray:
-    return ndimage.binary_dilation(mask, structure=_EIGHT, iterations=cells)
+    return np.asarray(ndimage.binary_dilation(mask, structure=_EIGHT, iterations=cells), bool)
 
 
 def _spread(rooms: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """Every footprint cell takes the room of its nearest free cell."""
     _, idx = ndimage.distance_transform_edt(rooms < 0, return_indices=True)
-    out = rooms[idx[0], idx[1]]
+    out = np.asarray(rooms[idx[0], idx[1]], dtype=np.int64)
     out[~footprint] = -1
     return out
 
@@ -522,7 +522,7 @@ def doorway_cuts(
                     continue
                 cut[e1 + 1 : s2, x] = True
         out |= cut if grid is wall else cut.T
-    return out & ~wall
+    return np.asarray(out & ~wall, dtype=bool)
 
 
 def _run_lengths(mask: np.ndarray, axis: int) -> np.ndarray:
