@@ -30,6 +30,34 @@ on a 5x5 grid per ground-truth room inset 0.25 m at 0.1 / 0.6 / 1.2 / 1.8 m abov
 at the camera poses' floor projections and on the held-out surface points; pooled over the
 points of all apartments, and the worst apartment's worst height.
 
+Measured 2026-12-22 06:28-07:10 (2-core AMD EPYC, load ~10: other helpers' tests and
+benchmarks), after the proposer grows a room seen only through its door over the unseen floor
+enclosed between seen cells and keeps its outlines within half a wall (``simplify`` 0.04 m),
+``--withhold regions --proposed-only`` and ``--drawn-only --preset
+hard,hard-robot,hard-handheld,default --seeds 9701,9702`` (never used while developing).
+Proposed rooms: rooms matched 11/12 / 11/12 / 11/12 / 12/12 (hard / hard-robot / hard-handheld
+/ default; 45/48, 0 extra), room IoU mean 0.803 / 0.809 / 0.797 / 0.955, worst 0 / 0 / 0 /
+0.931; free space pooled at 0.1 / 0.6 / 1.2 / 1.8 m: hard 0.96 / 0.953 / 0.953 / 0.953,
+hard-robot 0.953 / 0.953 / 0.957 / 0.953, hard-handheld 0.953 / 0.946 / 0.95 / 0.942, default
+0.993 at every height; all 8 apartments 0.966 / 0.962 / 0.964 / 0.961 (worst apartment 0.909 /
+0.909 / 0.886 / 0.993; 9701 0.993 on every preset); poses 0.993-0.997; surface answer 0.977 /
+0.978 / 0.975 / 0.984 (0.956-0.994 per apartment), the field alone 0.97 / 0.97 / 0.968 /
+0.968; door recall 0.8 / 0.6 / 0.8 / 1.0 (0.8 pooled); planning 0.967 / 0.933 / 0.967 / 1.0.
+What is left is seed 9702's open-plan kitchen + living room (no wall stub on the opening's
+line: one proposed room, so one true room unmatched and its two doors missed, on every hard
+variant) and, on hard-robot 9701, two proposed rooms both named ``bedroom`` that the map joins
+into one region vertex (two doors missed; rooms as instances, issue 27). Drawn rooms, the same seeds: free space 1.0 at every height
+on every preset (worst apartment 1.0), poses 1.0, surface answer 1.0 (the field alone 0.994 /
+0.99 / 0.992 / 0.996), door recall 1.0 / 0.8 / 0.8 / 1.0 (0.9 pooled: on 9701 hard-robot and
+hard-handheld two drawn bedrooms behind one door became one region vertex, issue 27),
+planning 0.983 pooled.
+On seeds 9501 and 9502 (development seeds since), ``--withhold regions --proposed-only
+--preset hard,hard-handheld`` with the grown rooms (before the outline tolerance): rooms 12/12
+per preset, room IoU worst 0.81 (was 0.32 / 0.29), free space 0.993-0.997 at every height,
+worst apartment 0.993 (was 0.90 / 0.893), door recall 1.0 / 1.0 (was 0.9 / 0.9); the
+proposer alone, on 9501 / 9502 hard, puts 0.88 / 0.90 of the held-out surface points in their
+room's polygon with the old 0.08 m tolerance and 0.97 / 0.99 with 0.04 m.
+
 Measured 2026-12-22 04:27 (2-core AMD EPYC, load 9-10: five other test runs), after the
 proposer's doorway cuts (``layout/segment.py: doorway_cuts``), ``--withhold regions
 --proposed-only --preset hard,hard-robot,hard-handheld,default --seeds 9501,9502`` (never used
