@@ -66,6 +66,24 @@ def test_rooms_match_the_drawn_layout(proposals: dict[str, tuple], name: str) ->
 
 
 @pytest.mark.parametrize("name", ["small", *HELD_OUT])
+def test_surface_points_keep_their_room(
+    proposals: dict[str, tuple], apartments: dict[str, Path], name: str
+) -> None:
+    """Issue 25: the served answer inside a proposed polygon is its room, so the polygons must
+    hold the surfaces too, walls included (most surface points lie on a wall's face, 0.05 m
+    from the wall line the drawn rooms split at)."""
+    from topofield.evaluation.metrics import held_out_points
+
+    proposal, truth = proposals[name]
+    scan = open_scan(apartments[name])
+    pts, rid, _ = held_out_points(scan, list(range(0, len(scan), 4)))
+    ev = evaluate_layout(proposal.layout, truth)
+    to_true = {p["proposed"]: p["true"] for p in ev["pairs"]}
+    got = np.array([to_true.get(int(r), -1) for r in proposal.layout.region_of(pts)])
+    assert (got == rid).mean() >= 0.94, (got == rid).mean()  # 0.90 / 0.88 at simplify 0.08
+
+
+@pytest.mark.parametrize("name", ["small", *HELD_OUT])
 def test_names_from_objects(proposals: dict[str, tuple], name: str) -> None:
     proposal, truth = proposals[name]
     ev = evaluate_layout(proposal.layout, truth)
@@ -201,6 +219,27 @@ def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:
     assert len(seg.layout) == 1 and not seg.doors
     # the L's floor, the polygon reaching at most 0.2 m into the block
     assert 6.1 * 4.1 - 2 * 1.5 - 0.1 < seg.layout.regions[0].area < 6.1 * 4.1 - 1.8 * 1.3 + 0.1
+
+
+def test_a_room_seen_only_through_its_door_is_whole() -> None:
+    """Seed 9501's badly cut bedroom (issue 25): the camera never entered room b, it only
+    looked in through the door, so b is a cone of seen floor reaching its far wall, and its
+    side walls are seen only where the cone meets them. Its polygon still covers the room (the
+    unseen floor enclosed between what was seen, walls not crossed), and stops at its walls."""
+    g = _two_rooms(0.9)
+    x = g.origin[0] + (np.arange(g.shape[1]) + 0.5) * g.resolution
+    y = g.origin[1] + (np.arange(g.shape[0]) + 0.5) * g.resolution
+    xx, yy = np.meshgrid(x, y)
+    cells = g.cells.copy()
+    cone = np.abs(yy - 1.5) < 0.45 + 0.3 * np.clip(xx - 4.05, 0, None)
+    cells[(xx > 4.05) & ~cone] = UNKNOWN  # room b and its walls, except what the cone saw
+    seg = segment_rooms(OccupancyGrid(cells, g.resolution, g.origin))
+    truth = RegionLayout.from_boxes([("a", 0, 0, 4, 3), ("b", 4, 0, 8, 3)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev  # 0.68 before: the cone only
+    for region in seg.layout:  # nothing beyond the walls (outside is an answer)
+        lo, hi = region.bounds
+        assert lo[0] > -0.1 and lo[1] > -0.1 and hi[0] < 8.1 and hi[1] < 3.1, region.bounds
 
 
 def test_one_room_and_no_free_space() -> None:

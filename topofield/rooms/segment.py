@@ -24,7 +24,10 @@ between free-space basins.
    touch along more than ``max_door_width`` of free space are one room (a wide opening no
    wall line bounds is not a door); a small room cut off by a doorway merges across it. A free component without a core (a narrow corridor) is a room of its own when large
    enough.
-5. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
+5. A room the camera only looked into from its door is a wedge of seen floor: the rooms grow
+   (breadth first, stopped by walls, unseen wall cores and doorway cuts) over the unseen cells
+   enclosed between seen ones along a row or a column (:func:`enclosed_unseen`).
+6. Every blocked cell of the apartment's footprint (walls, furniture; holes filled) goes to the
    room of its nearest free cell, so walls split at their middle and a room's polygon reaches
    the wall centreline, like a drawn layout. Each room's outline is traced along cell edges and
    simplified (Ramer-Douglas-Peucker, ``simplify`` metres).
@@ -53,6 +56,7 @@ __all__ = [
     "propose_layout",
     "segment_rooms",
     "doorway_cuts",
+    "enclosed_unseen",
     "structure_grid",
     "structure_grid_from_scan",
 ]
@@ -89,8 +93,10 @@ class SegmentConfig:
     min_wall_run: float = 0.15
     """Shortest piece of wall along its line that may bound a doorway, metres (a wall's own
     thickness seen end-on is shorter)."""
-    simplify: float = 0.08
-    """Tolerance of the outline simplification, metres."""
+    simplify: float = 0.04
+    """Tolerance of the outline simplification, metres: under half a wall's thickness (0.1 m
+    walls), so a polygon's edge stays inside the wall it follows and the points on each face
+    keep their own room (0.08 cut one wall face in ten into the next room, issue 25)."""
     resolution: float = 0.05
     """Cell size of the structure grid built from a scan (metres)."""
     wall_band: tuple[float, float] = (1.0, 2.0)
@@ -165,8 +171,16 @@ def segment_rooms(
             cores[comps == c] = n_cores
     rooms = _watershed(dist, cores, free)
     rooms = _merge(rooms, free, cfg, res, cuts)
+    # step 5: rooms reach into what the scan saw only from their door (unseen, but enclosed)
+    # (only over cells outside the footprint: the unseen inside of a wall or of a wardrobe,
+    # enclosed by what was seen, is no passage into a room; it goes to its nearest room below)
+    hidden = enclosed_unseen(seen) & ~footprint
+    solid = wall | (ndimage.binary_closing(wall, structure=_EIGHT) & ~seen)
+    grown = _grow(rooms, hidden & ~solid & ~cuts)
     full = _spread(rooms, footprint & _near(free, max(1, int(np.ceil(0.2 / res)))))
-    layout_regions = []
+    # the seen walls went to the rooms that saw them (step 6); the hidden floor after them
+    full = np.where((full < 0) & hidden, grown, full)
+    layout_regions: list[Region] = []
     for k in range(int(rooms.max()) + 1):
         poly = mask_outline(full == k, occupancy.origin, res, cfg.simplify)
         if poly is None:
@@ -258,7 +272,7 @@ def _clean_free(free: np.ndarray, min_cells: int) -> np.ndarray:
     sizes = np.bincount(comps.ravel(), minlength=n + 1)
     big = sizes >= min_cells
     big[0] = False
-    return big[comps]
+    return np.asarray(big[comps], dtype=bool)
 
 
 def _watershed(dist: np.ndarray, cores: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -299,7 +313,7 @@ def _compact(rooms: np.ndarray) -> np.ndarray:
     ids = np.unique(rooms[rooms >= 0])
     lut = np.full(int(rooms.max(initial=-1)) + 2, -1, np.int64)
     lut[ids + 1] = np.arange(len(ids))
-    return lut[rooms + 1]
+    return np.asarray(lut[rooms + 1], dtype=np.int64)
 
 
 def _contacts(rooms: np.ndarray) -> dict[tuple[int, int], int]:
@@ -361,19 +375,58 @@ def _merge(
     return rooms
 
 
+def enclosed_unseen(seen: np.ndarray) -> np.ndarray:
+    """Unseen cells that lie between seen cells along their row or along their column: (H, W)
+    bool.
+
+    A room the camera only looked into from its door is seen as a wedge; the rest of it lies
+    behind walls the camera never saw from inside, so closing the seen cells does not enclose
+    it. Taking the cells enclosed along a row or a column (one half of the rectilinear convex
+    hull, Ottmann, Soisalon-Soininen & Wood 1984) brings it back while the space outside an
+    L-shaped footprint (open along both of its rows and columns) stays out.
+    """
+    seen = np.asarray(seen, dtype=bool)
+    inside = np.zeros_like(seen)
+    for axis in (0, 1):
+        before = np.maximum.accumulate(seen, axis=axis)
+        after = np.flip(np.maximum.accumulate(np.flip(seen, axis=axis), axis=axis), axis=axis)
+        inside |= before & after
+    return np.asarray(inside & ~seen, dtype=bool)
+
+
+def _grow(rooms: np.ndarray, passable: np.ndarray) -> np.ndarray:
+    """``rooms`` flooded (4-neighbours, breadth first) over the unlabelled ``passable`` cells
+    they reach: a geodesic spread that walls and doorway cuts stop."""
+    out = rooms.copy()
+    todo = passable & (out < 0)
+    h, w = out.shape
+    while True:
+        new = out.copy()
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            src = np.full_like(out, -1)
+            src[max(dy, 0) : h + min(dy, 0), max(dx, 0) : w + min(dx, 0)] = out[
+                max(-dy, 0) : h + min(-dy, 0), max(-dx, 0) : w + min(-dx, 0)
+            ]
+            take = todo & (new < 0) & (src >= 0)
+            new[take] = src[take]
+        if np.array_equal(new, out):
+            return out
+        out = new
+
+
 def _disk(r: int) -> np.ndarray:
     yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx**2 + yy**2) <= r * r
+    return np.asarray((xx**2 + yy**2) <= r * r, dtype=bool)
 
 
 def _near(mask: np.ndarray, cells: int) -> np.ndarray:
-    return ndimage.binary_dilation(mask, structure=_EIGHT, iterations=cells)
+    return np.asarray(ndimage.binary_dilation(mask, structure=_EIGHT, iterations=cells), bool)
 
 
 def _spread(rooms: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """Every footprint cell takes the room of its nearest free cell."""
     _, idx = ndimage.distance_transform_edt(rooms < 0, return_indices=True)
-    out = rooms[idx[0], idx[1]]
+    out = np.asarray(rooms[idx[0], idx[1]], dtype=np.int64)
     out[~footprint] = -1
     return out
 
@@ -469,7 +522,7 @@ def doorway_cuts(
                     continue
                 cut[e1 + 1 : s2, x] = True
         out |= cut if grid is wall else cut.T
-    return out & ~wall
+    return np.asarray(out & ~wall, dtype=bool)
 
 
 def _run_lengths(mask: np.ndarray, axis: int) -> np.ndarray:
