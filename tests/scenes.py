@@ -30,15 +30,25 @@ def write_scan(out: Path, spec: dict[str, Any]) -> Path:
 
 
 def small_build_config() -> Any:
-    """The build of scene "small": the cpu preset with a short training budget (12 s; batch
-    2048), every second frame, no evaluation."""
+    """The build of scene "small": the cpu preset with a short training budget of 80 steps of
+    2048 points (one epoch, ~12 s on two idle cores), every second frame, no evaluation.
+
+    A step budget, not a time budget: under load (two test workers, a busy CI machine) a 12 s
+    budget trained as few as ~20 steps and the field's figures fell below what tests assert."""
     from topofield.field.train import get_preset
     from topofield.pipeline import BuildConfig
     from topofield.targets.config import TargetConfig
 
     return BuildConfig(
         targets=TargetConfig(frame_step=2, holdout_every=2, pixel_probability=0.3),
-        train=dataclasses.replace(get_preset("cpu")[1], batch_size=2048, max_seconds=12.0),
+        train=dataclasses.replace(
+            get_preset("cpu")[1],
+            batch_size=2048,
+            epochs=1,
+            samples_per_epoch=80 * 2048,
+            lr_decay=0.8,  # the preset's 0.6 per 196-step epoch over the 80 steps it ran before
+            max_seconds=None,
+        ),
         evaluate=False,
     )
 
