@@ -198,6 +198,10 @@ class BuildOptions(WireModel):
     """Where the regions come from: ``default`` the scan's layout when it has one, else
     proposed from its depth; ``scan`` the scan's (an error without one); ``auto`` proposed
     (rooms from geometry, named from the objects found in them)."""
+    refine_poses: StrictBool = False
+    """Refine drifting poses before the build (frame-to-frame GICP, loop closures at revisits,
+    a pose graph; the server's ``topofield[poses]`` extra): for poses recorded in an odometry
+    frame, which an upload's ``scan check`` report warns of."""
 
 
 class SceneCreate(WireModel):

@@ -72,6 +72,7 @@ def from_request(options: BuildOptions, settings: Settings) -> BuildConfig:
         evaluate=options.evaluate,
         device=settings.device,
         layout=LayoutConfig(source=options.regions),
+        refine_poses=options.refine_poses,
     ).with_max_seconds(options.max_seconds)
 
 
@@ -293,4 +294,5 @@ def _build_and_load(
         "scan": str(scan_path),
         "topomap": result.metrics.get("topomap"),
         "train": result.metrics.get("train"),
+        "poses": result.metrics.get("poses"),
     }
