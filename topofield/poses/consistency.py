@@ -202,11 +202,22 @@ def find_revisits(
     max_angle_deg: float = 50.0,
     min_overlap: float = 0.35,
     separation: int = 6,
+    drift_per_m: float = 0.0,
+    max_tries: int | None = None,
+    min_gap: int | None = None,
 ) -> list[Revisit]:
-    """Frame pairs whose recorded views overlap but lie >= ``min_path_m`` apart along the walk.
+    """Frame pairs whose views overlap but lie >= ``min_path_m`` apart along the walk.
 
-    Candidates (centres within ``max_centre_m``, optical axes within ``max_angle_deg``) are scored
-    by overlap; of pairs within ``separation`` frames of a better one only the better is kept.
+    Candidates: centres within ``max_centre_m`` plus ``drift_per_m`` (m per metre walked) times
+    the walk between the two (the poses ``poses`` may have drifted apart by about that much,
+    so the search radius grows with it), optical axes within ``max_angle_deg`` (plus the same
+    growth in radians per metre). They are tried nearest first, relative to their radius, and
+    kept when frame i's depth projected with ``poses`` lands on valid depth in frame j
+    (``min_overlap``); of pairs within ``separation`` frames of a kept one only the first is
+    kept. ``max_tries`` overlap tests at most (default ``8 * max_pairs``). ``min_gap``: pairs
+    at least this many frames apart count too, however short the walk between them (the two
+    ends of a look-around turn: no odometry drift to see there, but the frame-to-frame chain
+    of registrations that refinement follows does drift).
     """
     n = len(poses)
     if n < 3:
@@ -214,20 +225,25 @@ def find_revisits(
     s = _path_length(poses)
     c = poses[:, :3, 3]
     fwd = poses[:, :3, 2]
-    cos_max = np.cos(np.radians(max_angle_deg))
+    idx = np.arange(n)
     cand = []
     for i in range(n):
-        far = (s - s[i] >= min_path_m) & (np.arange(n) > i)
-        near = np.linalg.norm(c - c[i], axis=1) <= max_centre_m
-        facing = fwd @ fwd[i] >= cos_max
-        for j in np.flatnonzero(far & near & facing):
-            d = float(np.linalg.norm(c[j] - c[i]))
-            cand.append((d, i, int(j)))
+        walked = s - s[i]
+        far = (walked >= min_path_m) & (idx > i)
+        if min_gap is not None:
+            far |= idx - i >= min_gap
+        radius = max_centre_m + drift_per_m * walked
+        dist = np.linalg.norm(c - c[i], axis=1)
+        angle = np.radians(max_angle_deg) + drift_per_m * walked
+        facing = np.arccos(np.clip(fwd @ fwd[i], -1.0, 1.0)) <= np.minimum(angle, np.pi / 2)
+        for j in np.flatnonzero(far & (dist <= radius) & facing):
+            cand.append((float(dist[j] / radius[j]), i, int(j)))
     cand.sort()
     chosen: list[Revisit] = []
     tried = 0
+    limit = 8 * max_pairs if max_tries is None else max_tries
     for _d, i, j in cand:
-        if len(chosen) >= max_pairs or tried >= 8 * max_pairs:
+        if len(chosen) >= max_pairs or tried >= limit:
             break
         if any(abs(r.i - i) < separation and abs(r.j - j) < separation for r in chosen):
             continue

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from topofield.poses.consistency import CloudCache, find_revisits, measure_revisits
-from topofield.poses.registration import STEP_SCHEDULE, register, require_extra
+from topofield.poses.registration import STEP_SCHEDULE, register, relative_error, require_extra
 from topofield.scan.scan import Scan
 
 __all__ = ["RefineConfig", "RefineReport", "refine_poses", "with_poses"]
@@ -46,8 +46,30 @@ class RefineConfig:
     """Least share of a registration's points with a correspondence for it to count."""
     loop_pairs: int = 60
     """Most revisits used as loop closures per round."""
-    rounds: int = 2
+    rounds: int = 3
     """Optimisations, each with revisits searched from the poses the last one gave."""
+    drift_per_m: float = 0.03
+    """How far apart (metres per metre walked between them) the recorded poses of a revisit may
+    have drifted: the first round's revisit search radius grows by this (odometry drifts ~1-2 %
+    of the distance); later rounds, from optimised poses, use a third of it."""
+    loop_inliers: float = 0.6
+    """Least inlier share of a loop closure's registration (wide-baseline pairs that register
+    with fewer are off by decimetres)."""
+    loop_centre_m: float = 1.5
+    """Revisit search: camera centres at most this far apart (plus the drift growth), metres."""
+    loop_angle_deg: float = 50.0
+    """Revisit search: optical axes at most this far apart (plus the drift growth), degrees."""
+    loop_window: int = 2
+    """Frames either side of each revisit frame joined into the clouds registered."""
+    loop_gap: int | None = None
+    """Frame pairs at least this many frames apart are revisit candidates however short the walk
+    between them (the ends of a look-around turn); None: only the walk counts."""
+    skips: tuple[int, ...] = (2, 3)
+    """Besides consecutive frames, register frame k with k + each of these (overlapping views
+    a few frames apart: the chain of registrations then drifts less)."""
+    step_inliers: float = 0.4
+    """Least inlier share of a frame-to-frame registration (consecutive frames overlap less
+    during fast turns; their GICP is still millimetre-accurate there)."""
     cauchy: float = 1.0
     """Cauchy kernel width of the loop closures (whitened units)."""
 
@@ -101,6 +123,38 @@ def _information(H: np.ndarray, sigma: float) -> np.ndarray:
     return info + np.eye(6) * 1e-6
 
 
+def _odometry_sigma(gtsam: Any, rel: np.ndarray, cfg: RefineConfig) -> float:
+    """Standard deviation (m, rad) of the recorded relative motion ``rel`` (4, 4)."""
+    step = float(np.linalg.norm(rel[:3, 3]))
+    turn = float(np.linalg.norm(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3]))))
+    return cfg.odometry_floor + cfg.odometry_sigma * (step + 0.3 * turn)
+
+
+def _step_edge(
+    gtsam: Any, cache: CloudCache, recorded: np.ndarray, a: int, b: int, cfg: RefineConfig
+) -> Any:
+    """The GICP factor between frames ``a`` < ``b`` a few frames apart, or None when their
+    registration is not to be trusted."""
+    ca, cb = cache(a), cache(b)
+    if len(ca) < 50 or len(cb) < 50:
+        return None
+    rel = np.linalg.inv(recorded[a]) @ recorded[b]
+    reg = register(ca, cb, rel, schedule=STEP_SCHEDULE)
+    # a registration that moves the step by more than twice the odometry's own sigma has
+    # slid along a wall or into the wrong surface (measured: 9 cm off at 0.48 inliers)
+    sig = _odometry_sigma(gtsam, rel, cfg)
+    moved_m, moved_deg = relative_error(rel, reg.T_target_source)
+    agrees = moved_m <= 2 * sig and np.radians(moved_deg) <= 2 * sig
+    if not (reg.converged and reg.inlier_share >= cfg.step_inliers and agrees):
+        return None
+    return gtsam.BetweenFactorPose3(
+        a,
+        b,
+        gtsam.Pose3(reg.T_target_source),
+        gtsam.noiseModel.Gaussian.Information(_information(reg.H, cfg.icp_sigma_m)),
+    )
+
+
 def refine_poses(
     scan: Scan,
     config: RefineConfig | None = None,
@@ -124,28 +178,19 @@ def refine_poses(
     odo_ok = 0
     for k in range(n - 1):
         rel = np.linalg.inv(recorded[k]) @ recorded[k + 1]
-        step = float(np.linalg.norm(rel[:3, 3]))
-        turn = float(np.linalg.norm(gtsam.Rot3.Logmap(gtsam.Rot3(rel[:3, :3]))))
-        sig = cfg.odometry_floor + cfg.odometry_sigma * (step + 0.3 * turn)
+        sig = _odometry_sigma(gtsam, rel, cfg)
         graph.add(
             gtsam.BetweenFactorPose3(
                 k, k + 1, gtsam.Pose3(rel), gtsam.noiseModel.Isotropic.Sigma(6, sig)
             )
         )
-        a, b = cache(k), cache(k + 1)
-        if len(a) < 50 or len(b) < 50:
-            continue
-        reg = register(a, b, rel, schedule=STEP_SCHEDULE)
-        if reg.converged and reg.inlier_share >= cfg.min_inliers:
-            graph.add(
-                gtsam.BetweenFactorPose3(
-                    k,
-                    k + 1,
-                    gtsam.Pose3(reg.T_target_source),
-                    gtsam.noiseModel.Gaussian.Information(_information(reg.H, cfg.icp_sigma_m)),
-                )
-            )
-            odo_ok += 1
+        for gap in (1, *cfg.skips):
+            if k + gap >= n:
+                continue
+            edge = _step_edge(gtsam, cache, recorded, k, k + gap, cfg)
+            if edge is not None:
+                graph.add(edge)
+                odo_ok += gap == 1
         report(0.5 * (k + 1) / max(1, n - 1))
 
     poses = recorded.copy()
@@ -156,8 +201,19 @@ def refine_poses(
         revisits = measure_revisits(
             cache,
             poses,
-            find_revisits(scan, poses, cache, max_pairs=cfg.loop_pairs),
-            min_inliers=cfg.min_inliers,
+            find_revisits(
+                scan,
+                poses,
+                cache,
+                max_pairs=cfg.loop_pairs,
+                drift_per_m=cfg.drift_per_m / (1 if rnd == 0 else 3),
+                max_tries=12 * cfg.loop_pairs,
+                max_centre_m=cfg.loop_centre_m,
+                max_angle_deg=cfg.loop_angle_deg,
+                min_gap=cfg.loop_gap,
+            ),
+            min_inliers=cfg.loop_inliers,
+            window=cfg.loop_window,
         )
         g = base.clone()
         loops = []

@@ -48,13 +48,15 @@ def perturb_depth(depth: np.ndarray, scale: float, rng: np.random.Generator) -> 
     return out
 
 
-HEADING_BIAS = 0.4
+HEADING_BIAS = 0.45
 """Heading error per metre travelled, radians per metre per unit of drift (a per-scan bias,
 its size drawn in [0.5, 1.5] times this, its sign at random)."""
 HEADING_WALK = 0.03
 """Random walk of the heading rate, radians per metre per sqrt(metre) per unit of drift."""
-SCALE_ERROR = 8.0
-"""Standard deviation of the per-scan scale error of the travelled distance per unit of drift."""
+SCALE_ERROR = 1.0
+"""Standard deviation of the per-scan scale error of the travelled distance per unit of drift
+(drift 0.01: 1 % of the distance; it was 8, an 8 % scale error that alone drifted a tour by up
+to 1.3 m, seed 9602 at -2 sigma)."""
 STEP_NOISE = 1.0
 """Standard deviation of the translation noise per axis, metres per metre per unit of drift."""
 
@@ -65,9 +67,10 @@ def drift_poses(poses: np.ndarray, drift: float, rng: np.random.Generator) -> np
     Frame 0 stays exact (odometry starts where the robot starts). Each relative motion
     T_k = P_{k-1}^-1 P_k is integrated with a heading error (b + w_k) * d_k about the world
     vertical (d_k the step in metres, b a per-scan bias, w_k a random walk), a scale error of
-    the step and per-axis translation noise. Measured over the default tour (8 apartments x 4
-    draws, 24-41 m walks), drift 0.01 gives a mean position error of 0.26 m (0.17-0.36 m for
-    80 % of them) and a max of 0.65 m.
+    the step and per-axis translation noise. Measured over the default tour (seeds 1000-1039,
+    31 m walks on average), drift 0.01 gives a mean position error of 0.22 m (0.14-0.31 m for
+    80 % of them; ~0.7 % of the distance walked, ~1.8 % at the end of the walk) and a max of
+    0.6 m; seeds 21, 9103, 9601-9604 (38 m walks): mean 0.27 m, max 0.68 m.
     """
     poses = np.asarray(poses, dtype=np.float64)
     if drift <= 0 or len(poses) < 2:
