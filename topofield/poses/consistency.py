@@ -140,10 +140,10 @@ class CloudCache:
         pose = np.asarray(frame.pose, dtype=np.float64)
         self._clouds[i] = Cloud((pts[valid].astype(np.float64) - pose[:3, 3]) @ pose[:3, :3])
         lo, hi = self.scan.depth_range
-        m = (frame.depth > lo) & (frame.depth <= hi)
+        m: np.ndarray = np.asarray((frame.depth > lo) & (frame.depth <= hi))
         s = self.MASK_STEP
         h, w = (m.shape[0] // s) * s, (m.shape[1] // s) * s
-        self._masks[i] = m[:h, :w].reshape(h // s, s, w // s, s).any(axis=(1, 3))
+        self._masks[i] = np.asarray(m[:h, :w].reshape(h // s, s, w // s, s).any(axis=(1, 3)))
 
     def __call__(self, i: int) -> Cloud:
         if i not in self._clouds:
@@ -242,15 +242,15 @@ def find_revisits(
     chosen: list[Revisit] = []
     tried = 0
     limit = 8 * max_pairs if max_tries is None else max_tries
-    for _d, i, j in cand:
+    for _d, a, b in cand:
         if len(chosen) >= max_pairs or tried >= limit:
             break
-        if any(abs(r.i - i) < separation and abs(r.j - j) < separation for r in chosen):
+        if any(abs(r.i - a) < separation and abs(r.j - b) < separation for r in chosen):
             continue
         tried += 1
-        ov = _overlap(scan, cache, poses, i, j)
+        ov = _overlap(scan, cache, poses, a, b)
         if ov >= min_overlap:
-            chosen.append(Revisit(i, j, ov))
+            chosen.append(Revisit(a, b, ov))
     return chosen
 
 

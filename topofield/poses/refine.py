@@ -119,8 +119,8 @@ def _information(H: np.ndarray, sigma: float) -> np.ndarray:
     top = float(np.linalg.eigvalsh(H[3:, 3:]).max())
     if not np.isfinite(top) or top <= 0:
         return np.eye(6) * 1e-6
-    info = H * (1.0 / sigma**2) / top
-    return info + np.eye(6) * 1e-6
+    info: np.ndarray = H * (1.0 / sigma**2) / top + np.eye(6) * 1e-6
+    return info
 
 
 def _odometry_sigma(gtsam: Any, rel: np.ndarray, cfg: RefineConfig) -> float:

@@ -46,7 +46,8 @@ def camera_cloud(scan: Scan, index: int, points: int = 4000) -> np.ndarray:
     pts, valid, _ = frame.points(stride, *scan.depth_range)
     world = pts[valid].astype(np.float64)
     pose = np.asarray(frame.pose, dtype=np.float64)
-    return (world - pose[:3, 3]) @ pose[:3, :3]
+    out: np.ndarray = (world - pose[:3, 3]) @ pose[:3, :3]
+    return out
 
 
 class Cloud:

@@ -142,7 +142,7 @@ def check_scan(
     idx = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
     problems: list[str] = []
     valid_shares, depths, all_pts = [], [], []
-    for frame in scan.frames(idx):
+    for frame in scan.frames([int(i) for i in idx]):
         pts, valid, _ = frame.points(stride, *scan.depth_range)
         raw = frame.depth[::stride, ::stride].ravel()
         valid_shares.append(float(valid.mean()))
@@ -167,8 +167,8 @@ def check_scan(
 
     pairs, errs, shares = 0, [], []
     step = max(1, n // max(1, min(n - 1, 20)))
-    k = scan.intrinsics[0]
-    rstride = max(1, round(np.sqrt(k.width * k.height / 3000)))  # ~3000 pixels per frame
+    intr = scan.intrinsics[0]
+    rstride = max(1, round(np.sqrt(intr.width * intr.height / 3000)))  # ~3000 pixels per frame
     for i in range(0, n - 1, step):
         j = i + 1
         cnt, med, share = reprojection_consistency(scan, i, j, rstride)
