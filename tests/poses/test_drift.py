@@ -112,3 +112,23 @@ def test_without_the_poses_extra_refine_is_one_clear_error_and_check_says_so(
     report = check_scan(read_native(drift_dir), max_frames=5)
     assert report.consistency is None
     assert report.consistency_note is not None and "topofield[poses]" in report.consistency_note
+
+
+def test_the_generators_drift_is_about_one_percent_of_the_distance() -> None:
+    """drift 0.01 records ~1 % of the distance: a mean error of 0.15-0.4 m over these ~38 m
+    tours and no tour far off it (regression: an 8 % per-scan scale error drifted seed 9602 by
+    0.82 m mean, 1.36 m max)."""
+    from topofield.scan.synthetic.apartment import generate_apartment
+    from topofield.scan.synthetic.perturb import DRIFT_STREAM, drift_poses
+    from topofield.scan.synthetic.trajectory import plan_trajectory
+
+    means = []
+    for seed in (21, 9103, 9601, 9602):
+        config = SyntheticConfig(seed=seed, pose_drift=0.01)
+        exact = plan_trajectory(generate_apartment(config), config)
+        recorded = drift_poses(exact, 0.01, np.random.default_rng(seed + DRIFT_STREAM))
+        err = _errors(recorded, exact)
+        walk = float(np.linalg.norm(np.diff(exact[:, :3, 3], axis=0), axis=1).sum())
+        assert err.mean() <= 0.5 and err.max() <= 0.03 * walk, seed
+        means.append(float(err.mean()))
+    assert 0.15 <= np.mean(means) <= 0.4
