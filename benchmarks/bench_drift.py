@@ -15,14 +15,17 @@ the distance travelled). Prints per seed and pooled:
   scan, the baseline);
 - peak RSS of the process.
 
-Measured 2026-12-22 (2-core AMD EPYC, load ~11 from other helpers), ``--perturb
-drift=0.01,noise=2 --seeds 9601,9602`` (never used while developing): recorded drift mean 0.42 /
-0.82 m (max 1.10 / 1.36 m over 38 / 33 m walks: heavier than the issue's 0.3 m); scan check
-flags both perturbed scans (worst revisit 0.80 / 0.23 m) and neither exact one (worst 1 mm);
-after refinement pose error median 0.073 / 0.273 m (pooled 0.128 m; 4 / 3 loop closures);
-maps pooled, recorded -> refined: one vertex per room 0.833 -> 0.917, doors 0.8 -> 0.9, plans
-0.467 -> 0.7, region acc 0.86 -> 0.90 (9601 refined: 1.0 / 1.0 / 1.0); refinement 50 s wall
-(8.6 s CPU) per 100 frames; peak RSS 1.84 GB (the whole benchmark process, builds included).
+Measured 2026-12-22 (2-core AMD EPYC, load ~12 from other helpers), ``--perturb
+drift=0.01,noise=2 --seeds 9603,9604`` (never used while developing), after the generator's
+scale error was fixed (1 % of the distance, was 8 %) and refinement gained skip edges (k -> k+2,
+k+3), the odometry gate and the growing revisit search: recorded drift mean 0.27 / 0.26 m (max
+0.58 / 0.65 m over 39 / 37 m walks); scan check flags both perturbed scans (worst revisit 0.20 /
+0.58 m) and neither exact one (worst 0 mm); after refinement pose error median 0.011 / 0.049 m
+(pooled 0.018 m; 4 / 4 loop closures); maps pooled, recorded -> refined: one vertex per room
+0.917 -> 1.0, doors 1.0 -> 1.0, plans 0.833 -> 1.0, region acc 0.984 -> 0.981; refinement
+65.7 s wall (23.8 s CPU) per 100 frames; peak RSS 1.86 GB (the whole benchmark process, builds
+included). Before (seeds 9601, 9602, old generator and refinement): pose error median 0.073 /
+0.273 m, refined one vertex per room 0.917, plans 0.7.
 
 The refined build is the ``build --refine-poses`` path with its refine stage run beforehand so
 it can be timed and compared with the exact poses: ``build_scene(with_poses(scan, refined))``.
