@@ -4,14 +4,17 @@ Nodes are the frames' camera-to-world poses, initialised with the recorded ones.
 
 - the recorded relative motion of consecutive frames (the robot's odometry), weak: its sigma
   grows with the step (``odometry_sigma`` per metre), as drift does;
-- GICP between consecutive frames (small_gicp), weighted by its Hessian (scaled so the best
-  constrained direction has ``icp_sigma_m``): directions a flat wall leaves free stay free;
+- GICP between consecutive frames and between frames 2 and 3 apart (``skips``: the chain of
+  registrations then drifts less), weighted by its Hessian (scaled so the best constrained
+  direction has ``icp_sigma_m``): directions a flat wall leaves free stay free. A registration
+  that moves the recorded step by more than twice the odometry's sigma is dropped (it slid);
 - loop closures: GICP of each accepted revisit (``consistency.py``), the same weight, under a
   Cauchy kernel so a wrong closure cannot pull the map apart.
 
 GTSAM's Levenberg-Marquardt optimises the graph (``BetweenFactorPose3``; Dellaert & Kaess,
 "Factor Graphs for Robot Perception", 2017), frame 0 held where it is. Revisits are searched
-again from the improved poses and the graph optimised once more (``rounds``).
+again from the improved poses and the graph optimised again (``rounds``); the first search's
+radius grows with the walk between the two frames (``drift_per_m``), as the drift does.
 """
 
 from __future__ import annotations
