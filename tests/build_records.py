@@ -1,6 +1,6 @@
 """Build records written before issue 31 (``tests/data/*-before-issue31.json``), as this version
 writes them: the same keys and values, plus the config fields added since, at their defaults.
-A field added later must be listed here, so the records' format never changes unnoticed."""
+A field added, renamed or given a new default later must be listed here, so the records' format never changes unnoticed."""
 
 from __future__ import annotations
 
@@ -15,15 +15,40 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
 }
 
 
-def as_now(record: dict[str, Any]) -> dict[str, Any]:
-    """``record`` with the fields added since it was written, where their parent exists."""
+CHANGED_SINCE: dict[tuple[str, ...], Any] = {
+    # issue 25: outlines simplified to 0.04 m (under half a wall), so wall faces keep their room
+    ("build", "layout", "segment", "simplify"): (0.08, 0.04),
+}
+"""Defaults changed since: path -> (the default then, the default now)."""
+
+RENAMED_SINCE: dict[tuple[str, ...], str] = {
+    # issue 31: "layout" meant five things; the index's is what it caches per point
+    ("index", "layout"): "cache",
+}
+
+
+def _parent(record: dict[str, Any], path: tuple[str, ...]) -> dict[str, Any] | None:
+    node: Any = record
+    for k in path[:-1]:
+        node = node.get(k) if isinstance(node, dict) else None
+    return node if isinstance(node, dict) else None
+
+
+def as_now(record: dict[str, Any], new_defaults: bool = True) -> dict[str, Any]:
+    """``record`` with the fields renamed and added since it was written, where their parent
+    exists; with ``new_defaults`` also the defaults changed since (what the same arguments make
+    now; a stored record keeps the values it was built with)."""
     out = copy.deepcopy(record)
+    for path, new in RENAMED_SINCE.items():
+        node = _parent(out, path)
+        if node is not None and path[-1] in node:
+            node[new] = node.pop(path[-1])
+    for path, (then, now) in CHANGED_SINCE.items() if new_defaults else ():
+        node = _parent(out, path)
+        if node is not None and node.get(path[-1]) == then:
+            node[path[-1]] = now
     for path, default in ADDED_SINCE.items():
-        node = out
-        for k in path[:-1]:
-            node = node.get(k) if isinstance(node, dict) else None
-            if node is None:
-                break
-        if isinstance(node, dict):
+        node = _parent(out, path)
+        if node is not None:
             node.setdefault(path[-1], default)
     return out

@@ -154,11 +154,14 @@ def test_a_manifest_written_before_reads_back_to_its_build_config() -> None:
     built = dataclasses.replace(
         built, targets=dataclasses.replace(built.targets, detector="annotations")
     )
+    # built with the outline simplification of then (issue 25 changed its default)
+    segment = dataclasses.replace(built.layout.segment, simplify=0.08)
+    built = dataclasses.replace(built, layout=dataclasses.replace(built.layout, segment=segment))
     back = BuildConfig.from_record(manifest.config, manifest.preset)
     assert back == built
     assert back.train.max_seconds == 3.0 and back.layout.naming.room_types[0] == "kitchen"
     assert back.to_record().model_dump(mode="json") == as_now(
-        manifest.config.model_dump(mode="json")
+        manifest.config.model_dump(mode="json"), new_defaults=False
     )
 
 

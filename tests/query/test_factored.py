@@ -57,7 +57,7 @@ def _vocab(rng: np.random.Generator, topofield_mode: bool) -> Vocabulary:
 
 def _queries(model: TopoFieldModel, points: np.ndarray, voc: Vocabulary, **inference: float):
     index = QueryIndex.build(
-        embed_fn(model), points[:200], IndexConfig(layout="hidden"), model=model
+        embed_fn(model), points[:200], IndexConfig(cache="hidden"), model=model
     )
     config = QueryConfig(inference=InferenceConfig(**inference), batch_size=1500)
     heads = SceneQuery(embed_fn(model), index, voc, None, None, config)  # type: ignore[arg-type]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 from topofield.config.records import config_from_dict, config_to_dict
 from topofield.errors import UnknownNameError
@@ -140,7 +141,9 @@ class BuildConfig:
             train=config_from_dict(TrainConfig, record.train, strict=False)
             if record.train
             else named.train,
-            index=config_from_dict(IndexConfig, record.index, strict=False),
+            index=config_from_dict(
+                IndexConfig, _renamed(record.index, RENAMED_INDEX), strict=False
+            ),
             query=config_from_dict(QueryConfig, record.query, strict=False),
             map=config_from_dict(MapConfig, record.map, strict=False),
             validator=config_from_dict(ValidatorConfig, build.get("validator"), strict=False),
@@ -184,6 +187,21 @@ PRESETS: dict[str, BuildConfig] = {
     ),
 }
 """The named build configs; use :func:`preset_config` for a copy."""
+
+
+RENAMED_INDEX: dict[str, str] = {"layout": "cache"}
+""":class:`IndexConfig` fields renamed since manifests recorded them (old name -> new name)."""
+
+
+def _renamed(record: dict[str, Any] | None, names: dict[str, str]) -> dict[str, Any] | None:
+    """``record`` with its keys renamed by ``names`` (a new key already there wins)."""
+    if not record:
+        return record
+    out = {k: v for k, v in record.items() if k not in names}
+    for old, new in names.items():
+        if old in record:
+            out.setdefault(new, record[old])
+    return out
 
 
 def _check_preset(name: str) -> None:

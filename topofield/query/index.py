@@ -1,7 +1,7 @@
 """The query index: sampled scene points P* with cached, normalised head outputs.
 
 Queries then cost one matrix-vector product per head over the index instead of evaluating the
-field over the whole scene. Two layouts hold the same cosine similarities:
+field over the whole scene. Two caches hold the same cosine similarities:
 
 - ``heads``: the normalised head outputs per head, fp16 on disk, bf16 in memory where the device
   computes bf16 natively, else fp16;
@@ -30,7 +30,7 @@ from topofield.errors import BundleError
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
 
-__all__ = ["IndexConfig", "LinearHead", "QueryIndex", "resolve_layout", "voxel_thin"]
+__all__ = ["IndexConfig", "LinearHead", "QueryIndex", "resolve_cache", "voxel_thin"]
 
 EmbedFn = Callable[[np.ndarray], dict[str, np.ndarray]]
 """(N, 3) world points -> head name -> (N, D) L2-normalised float32 outputs."""
@@ -42,7 +42,7 @@ class IndexConfig:
 
     voxel_size: float = 0.08
     """Keep one training point per voxel of this size (metres). Measured on a default synthetic
-    apartment (bundle sizes with the fp16 ``heads`` layout; the ``hidden`` layout halves them):
+    apartment (bundle sizes with the fp16 ``heads`` cache; the ``hidden`` cache halves them):
     0.06 m -> 70k points, 119 MB bundle; 0.08 m -> 40k points, 77 MB, the same text-query
     accuracy (1.0) and distance (0.005 m); 0.1 m -> 29k points, text accuracy 0.97."""
     heads: tuple[str, ...] = ("semantic", "visual")
@@ -55,12 +55,13 @@ class IndexConfig:
     device computes it natively (AVX512-BF16/AMX CPUs, GPUs), else fp16. Measured on a 2-core
     AVX2 EPYC, 100k x 384 matrix-vector product (``torch.mv``): fp16 6.0 ms, bf16 7.1 ms,
     fp32 12.8 ms (and twice the memory); one read of the fp16 matrix at the measured 20 GB/s
-    takes 3.8 ms. Always fp16 on disk. (The ``hidden`` layout keeps its features fp32.)"""
-    layout: str = "auto"
-    """"heads", "hidden", or "auto" = the one with fewer bytes per point (hidden fp32 against
+    takes 3.8 ms. Always fp16 on disk. (The ``hidden`` cache keeps its features fp32.)"""
+    cache: str = "auto"
+    """What the index caches per point: "heads" (each cached head's output), "hidden" (the
+    MLP's hidden features, heads applied at query time), or "auto" = the one with fewer bytes per point (hidden fp32 against
     the cached heads in ``dtype``; the ``cpu`` preset: hidden 512 B against 1,468 B, the paper
     preset: heads). Measured on a 2-core AVX2 EPYC, 100k points: one text query's
-    similarities take 2.6 ms from the hidden layout (128 x fp32, 51 MB, column-major MKL gemv)
+    similarities take 2.6 ms from the hidden cache (128 x fp32, 51 MB, column-major MKL gemv)
     against 5.8 ms from the fp16 semantic head (384 x fp16, 77 MB)."""
     seed: int = 0
 
@@ -156,7 +157,8 @@ class QueryIndex:
         return name in self.features or name in self.linear
 
     @property
-    def layout(self) -> str:
+    def cache(self) -> str:
+        """What this index caches per point: "hidden" or "heads" (see :attr:`IndexConfig.cache`)."""
         return "hidden" if self.hidden_t is not None else "heads"
 
     @property
@@ -183,14 +185,14 @@ class QueryIndex:
     ) -> QueryIndex:
         """Thin ``candidates`` (e.g. the training points), embed them, cache the outputs.
 
-        With ``model`` (a :class:`~topofield.field.model.TopoFieldModel`) the ``hidden`` layout
+        With ``model`` (a :class:`~topofield.field.model.TopoFieldModel`) the ``hidden`` cache
         is available (see :class:`IndexConfig`); ``embed`` then serves only ``region_fn``."""
         config = config or IndexConfig()
         keep = voxel_thin(candidates, config.voxel_size, config.max_points, config.seed)
         pts = candidates[keep].astype(np.float32)
         dtype = resolve_dtype(config.dtype, device)
-        layout = resolve_layout(config, model, dtype)
-        if layout == "hidden":
+        cache = resolve_cache(config, model, dtype)
+        if cache == "hidden":
             assert model is not None
             return cls._build_hidden(model, pts, config, region_fn, device, batch)
         chunks: dict[str, list[torch.Tensor]] = {}
@@ -241,7 +243,7 @@ class QueryIndex:
             model.train(was_training)
         linear = {
             n: LinearHead(
-                # the hidden layout has linear heads (resolve_layout)
+                # the hidden cache has linear heads (resolve_cache)
                 cast(torch.nn.Linear, model.heads[n])
                 .weight.detach()
                 .float()
@@ -336,18 +338,18 @@ class QueryIndex:
         return cls.from_bytes(Path(path).read_bytes(), dtype, device)
 
 
-def resolve_layout(config: IndexConfig, model: TopoFieldModel | None, dtype: torch.dtype) -> str:
-    """The layout an index of ``model`` gets under ``config`` (see :attr:`IndexConfig.layout`)."""
-    if config.layout not in ("auto", "heads", "hidden"):
-        raise ValueError(f"unknown index layout {config.layout!r}; known: auto, heads, hidden")
-    if config.layout == "heads":
+def resolve_cache(config: IndexConfig, model: TopoFieldModel | None, dtype: torch.dtype) -> str:
+    """What an index of ``model`` caches under ``config`` (see :attr:`IndexConfig.cache`)."""
+    if config.cache not in ("auto", "heads", "hidden"):
+        raise ValueError(f"unknown index cache {config.cache!r}; known: auto, heads, hidden")
+    if config.cache == "heads":
         return "heads"
     ok = model is not None and all(
         isinstance(model.heads[h], torch.nn.Linear) for h in model.head_names
     )
-    if config.layout == "hidden":
+    if config.cache == "hidden":
         if not ok:
-            raise ValueError("the hidden index layout needs the field model with linear heads")
+            raise ValueError("the hidden index cache needs the field model with linear heads")
         return "hidden"
     if not ok:
         return "heads"

@@ -1,7 +1,7 @@
-"""The query index's two layouts give the same similarities; clustering's components are right.
+"""The query index's two caches give the same similarities; clustering's components are right.
 
-The ``hidden`` layout stores the field's last hidden features once and applies each linear head
-to the query instead (see topofield.query.index). These tests build both layouts from one real
+The ``hidden`` cache stores the field's last hidden features once and applies each linear head
+to the query instead (see topofield.query.index). These tests build both caches from one real
 (randomly initialised) ``cpu``-preset field and compare them with the head outputs computed
 directly by the model.
 """
@@ -19,7 +19,7 @@ from topofield.errors import BundleError
 from topofield.field.model import TopoFieldModel
 from topofield.field.train import get_preset
 from topofield.query import IndexConfig, QueryIndex, embed_fn
-from topofield.query.index import LinearHead, resolve_layout
+from topofield.query.index import LinearHead, resolve_cache
 from topofield.query.localize import LocalizeConfig, cluster_points, connected_labels, localize
 
 DIMS = {"visual": 40, "region": 24, "semantic": 24}
@@ -44,10 +44,10 @@ def _unit(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
 
 def test_hidden_layout_matches_the_head_outputs(model: TopoFieldModel, points) -> None:
     heads = QueryIndex.build(
-        embed_fn(model), points, IndexConfig(layout="heads", dtype="float32"), model=model
+        embed_fn(model), points, IndexConfig(cache="heads", dtype="float32"), model=model
     )
-    hidden = QueryIndex.build(embed_fn(model), points, IndexConfig(layout="hidden"), model=model)
-    assert heads.layout == "heads" and hidden.layout == "hidden"
+    hidden = QueryIndex.build(embed_fn(model), points, IndexConfig(cache="hidden"), model=model)
+    assert heads.cache == "heads" and hidden.cache == "hidden"
     np.testing.assert_array_equal(heads.points, hidden.points)
     assert sorted(hidden.heads) == ["semantic", "visual"]
     direct = model.embed(hidden.points, heads=["semantic", "visual"])
@@ -72,21 +72,21 @@ def test_auto_layout_picks_fewer_bytes(model: TopoFieldModel) -> None:
     big = TopoFieldModel(
         get_preset("cpu")[0], {"visual": 350, "semantic": 384}, (np.zeros(3), np.ones(3))
     )
-    assert resolve_layout(IndexConfig(), big, torch.float16) == "hidden"  # 1,468 B of heads
-    assert resolve_layout(IndexConfig(), model, torch.float16) == "heads"  # 128 B of heads
-    assert resolve_layout(IndexConfig(), None, torch.float16) == "heads"  # no model given
-    assert resolve_layout(IndexConfig(layout="heads"), big, torch.float16) == "heads"
+    assert resolve_cache(IndexConfig(), big, torch.float16) == "hidden"  # 1,468 B of heads
+    assert resolve_cache(IndexConfig(), model, torch.float16) == "heads"  # 128 B of heads
+    assert resolve_cache(IndexConfig(), None, torch.float16) == "heads"  # no model given
+    assert resolve_cache(IndexConfig(cache="heads"), big, torch.float16) == "heads"
     with pytest.raises(ValueError, match="needs the field model"):
-        resolve_layout(IndexConfig(layout="hidden"), None, torch.float16)
-    with pytest.raises(ValueError, match="unknown index layout"):
-        resolve_layout(IndexConfig(layout="diagonal"), big, torch.float16)
+        resolve_cache(IndexConfig(cache="hidden"), None, torch.float16)
+    with pytest.raises(ValueError, match="unknown index cache"):
+        resolve_cache(IndexConfig(cache="diagonal"), big, torch.float16)
 
 
 def test_hidden_index_round_trip_and_regions(model: TopoFieldModel, points, tmp_path) -> None:
     index = QueryIndex.build(
         embed_fn(model),
         points,
-        IndexConfig(layout="hidden"),
+        IndexConfig(cache="hidden"),
         region_fn=lambda f: np.argmax(f["region"], axis=1),
         model=model,
     )
@@ -95,7 +95,7 @@ def test_hidden_index_round_trip_and_regions(model: TopoFieldModel, points, tmp_
     np.testing.assert_array_equal(index.region, want)
     index.save(tmp_path / "i.safetensors")
     again = QueryIndex.load(tmp_path / "i.safetensors")
-    assert again.layout == "hidden" and sorted(again.heads) == sorted(index.heads)
+    assert again.cache == "hidden" and sorted(again.heads) == sorted(index.heads)
     q = _unit(np.random.default_rng(2), 1, DIMS["semantic"])[0]
     assert torch.equal(again.similarity("semantic", q), index.similarity("semantic", q))
     loc_a = localize(again, {"semantic": (1.0, q)}, ["r"] * DIMS["region"])
