@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from topofield_client.wire import Points
+
 __all__ = ["NPY", "RegionArrays", "npy_points", "parse_region_npy"]
 
 NPY = "application/x-npy"
@@ -45,7 +47,7 @@ class RegionArrays:
         return [self.labels[i] if i >= 0 else None for i in self.index.tolist()]
 
 
-def npy_points(points: Any) -> bytes:
+def npy_points(points: Points) -> bytes:
     """(N, 3) points in metres (a numpy array, float32 kept, or nested lists) as ``.npy``."""
     np = _numpy()
     arr = np.asarray(points)

@@ -64,6 +64,7 @@ from topofield_client.models import (
     point_lists,
     points_payload,
 )
+from topofield_client.wire import Points, Position
 
 __all__ = [
     "Call",
@@ -89,7 +90,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 # --- bodies (HTTP and zenoh alike) -------------------------------------------------------------
-def regions_body(points: Any, probabilities: bool | None, compact: bool) -> dict[str, Any]:
+def regions_body(points: Points, probabilities: bool | None, compact: bool) -> dict[str, Any]:
     """``RegionQuery``: points (a numpy array stays one, for :func:`dumps_json`), metres."""
     body: dict[str, Any] = {"points": points_payload(points)}
     if probabilities is not None:
@@ -99,7 +100,7 @@ def regions_body(points: Any, probabilities: bool | None, compact: bool) -> dict
     return body
 
 
-def objects_body(points: Any, scores: bool) -> dict[str, Any]:
+def objects_body(points: Points, scores: bool) -> dict[str, Any]:
     """``ObjectQuery``: (x, y, z) points, metres."""
     return {"points": point_lists(points), "scores": scores}
 
@@ -123,7 +124,7 @@ def localize_image_body(image: bytes, top_k: int | None, heatmap: bool) -> dict[
     return body
 
 
-def plan_body(start: Any, goal: Any) -> dict[str, Any]:
+def plan_body(start: Position | int | str, goal: int | str) -> dict[str, Any]:
     """``PlanRequest``: a start position (a numpy array as a list) / vertex id / text, and a
     goal vertex id (a numpy integer as an int) / text."""
     if hasattr(start, "tolist"):
@@ -394,7 +395,7 @@ class Requests:
     def regions(
         self,
         scene_id: str,
-        points: Any,
+        points: Points,
         probabilities: bool | None = None,
         compact: bool = False,
     ) -> Call[RegionResult]:
@@ -410,7 +411,7 @@ class Requests:
             zenoh=ZenohQuery(scene_id, "regions", content),
         )
 
-    def regions_npy(self, scene_id: str, points: Any) -> Call[RegionArrays]:
+    def regions_npy(self, scene_id: str, points: Points) -> Call[RegionArrays]:
         """Region of each (x, y, z) point, metres, with the points sent as one ``.npy`` array
         and the answer read back as arrays (``index``, ``confidence``, ``vertex``, ``labels``):
         the bulk path, for thousands of points. Needs numpy (points: an (N, 3) array)."""
@@ -423,7 +424,7 @@ class Requests:
             parse_with_headers=parse_region_npy,
         )
 
-    def objects(self, scene_id: str, points: Any, scores: bool = False) -> Call[ObjectResult]:
+    def objects(self, scene_id: str, points: Points, scores: bool = False) -> Call[ObjectResult]:
         """Object at each (x, y, z) point (None = background)."""
         body = objects_body(points, scores)
         return Call(
@@ -477,7 +478,7 @@ class Requests:
             zenoh=ZenohQuery(scene_id, "localize", body),
         )
 
-    def plan(self, scene_id: str, start: Any, goal: int | str) -> Call[PlanResult]:
+    def plan(self, scene_id: str, start: Position | int | str, goal: int | str) -> Call[PlanResult]:
         """Route from a position / vertex id / text to a vertex id / text."""
         body = plan_body(start, goal)
         return Call(

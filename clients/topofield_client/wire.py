@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import Annotated, Any
+from typing import Annotated, Any, Protocol
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, Strict, StrictStr
 
@@ -163,6 +163,19 @@ def _tolist(obj: Any) -> Any:
     if hasattr(obj, "tolist"):
         return obj.tolist()
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+class SupportsToList(Protocol):
+    """A numpy array, or anything else with ``tolist()``: the clients take arrays without
+    depending on numpy."""
+
+    def tolist(self) -> Any: ...
+
+
+Points = Sequence[Sequence[float]] | Sequence[SupportsToList] | SupportsToList
+"""(N, 3) points in metres: nested sequences, a sequence of arrays, or an (N, 3) array."""
+Position = Sequence[float] | SupportsToList
+"""One (x, y, z) position in metres: a sequence or an array."""
 
 
 def points_payload(points: Any) -> Any:
