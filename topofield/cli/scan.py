@@ -243,6 +243,14 @@ def _scan_regions(args: argparse.Namespace) -> int:
 def _add_scan(sub: Subparsers) -> None:
     p = sub.add_parser("scan", help="create and validate scans")
     ss = p.add_subparsers(dest="scan_cmd", required=True)
+    _add_scan_synth(ss)
+    _add_scan_check(ss)
+    _add_scan_import(ss)
+    _add_scan_copies(ss)
+
+
+def _add_scan_synth(ss: Subparsers) -> None:
+    """``scan synth``."""
     s = ss.add_parser("synth", help="generate a synthetic apartment scan (the embedded default)")
     s.add_argument("out", help="output scan directory")
     s.add_argument("--seed", type=int, default=0)
@@ -270,6 +278,10 @@ def _add_scan(sub: Subparsers) -> None:
         "(0.01: ~1%%); the exact poses go to poses_exact.txt (default 0)",
     )
     s.set_defaults(func=_scan_synth)
+
+
+def _add_scan_check(ss: Subparsers) -> None:
+    """``scan check`` and ``scan refine``: a scan's consistency, and the fix for drifting poses."""
     c = ss.add_parser("check", help="validate a scan and draw it top-down")
     c.add_argument("scan", help="scan directory")
     c.add_argument(
@@ -305,6 +317,10 @@ def _add_scan(sub: Subparsers) -> None:
     rf.add_argument("out", help="output native scan directory (with refine.json, the report)")
     rf.add_argument("--format", default="auto")
     rf.set_defaults(func=_scan_refine)
+
+
+def _add_scan_import(ss: Subparsers) -> None:
+    """``scan import`` and ``scan regions``: other formats in, rooms proposed."""
     im = ss.add_parser(
         "import", help="write a ROS bag, Record3D .r3d or dataset scan as a native scan"
     )
@@ -341,6 +357,10 @@ def _add_scan(sub: Subparsers) -> None:
     rg.add_argument("--llm-model", default=None)
     rg.add_argument("--json", action="store_true")
     rg.set_defaults(func=_scan_regions)
+
+
+def _add_scan_copies(ss: Subparsers) -> None:
+    """``scan withhold``, ``scan slice`` and ``scan topics``: copies of a scan, and what a bag holds."""
     wh = ss.add_parser(
         "withhold",
         help="copy a scan without its answers (regions, instance masks, map ground truth)",
