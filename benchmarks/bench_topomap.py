@@ -40,7 +40,12 @@ def run(argv: list[str]) -> None:
     from scipy import ndimage
 
     from topofield.errors import PlanningError
-    from topofield.evaluation.topomap import LayoutOracle, NoisyOracle, evaluate_topomap
+    from topofield.evaluation.topomap import (
+        MAP_METRICS,
+        LayoutOracle,
+        NoisyOracle,
+        evaluate_topomap,
+    )
     from topofield.perception import get_text_encoder
     from topofield.scan import GroundTruth, open_scan
     from topofield.topomap import MapConfig, Planner, PriorValidator, build_topomap
@@ -178,14 +183,5 @@ def run(argv: list[str]) -> None:
         )
     )
     print()
-    keys = [
-        "region_iou_mean",
-        "entrance_recall",
-        "entrance_precision",
-        "object_recall",
-        "object_region_edge_accuracy",
-        "plan_success_rate",
-        "plan_length_ratio",
-        "plan_length_ratio_max",
-    ]
+    keys = [*MAP_METRICS, "plan_length_ratio_max"]
     print(table(["metric", "value"], [[k, float(m[k])] for k in keys]))

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.map_metrics import MAP_METRICS
 from topofield.cli import main
+from topofield.evaluation.topomap import MAP_METRICS
 
 
 def test_scan_synth_and_check(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

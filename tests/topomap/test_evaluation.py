@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from tests.map_metrics import MAP_METRICS
 from topofield.evaluation.topomap import (
+    MAP_METRICS,
     LayoutOracle,
     NoisyOracle,
     evaluate_topomap,

@@ -18,7 +18,7 @@ from topofield.evaluation.metrics import (
 )
 from topofield.evaluation.objects import box_recall, map_object_boxes
 from topofield.evaluation.rooms import evaluate_layout, relabel_truth
-from topofield.evaluation.topomap import instance_visibility
+from topofield.evaluation.topomap import MAP_METRICS, instance_visibility
 from topofield.query.engine import SceneQuery
 from topofield.query.free_space import RegionLocator
 from topofield.scan.folder import ENTRANCES_FILE
@@ -312,16 +312,7 @@ def markdown_tables(results: list[dict[str, Any]]) -> str:
         lines += ["", "### Topometric map against ground truth", ""]
         lines.append("| metric | " + " | ".join(cols) + " |")
         lines.append("|---|" + "---|" * len(cols))
-        keys = [
-            "region_iou_mean",
-            "region_iou_min",
-            "entrance_recall",
-            "entrance_precision",
-            "object_recall",
-            "object_region_edge_accuracy",
-            "plan_success_rate",
-            "plan_length_ratio",
-        ]
+        keys = [MAP_METRICS[0], "region_iou_min", *MAP_METRICS[1:]]
         for k in keys:
             lines.append(
                 f"| {k} | " + " | ".join(_fmt(r.get("topomap", {}).get(k)) for r in results) + " |"

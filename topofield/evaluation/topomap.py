@@ -57,6 +57,7 @@ from topofield.topomap.relations import box_iou
 from topofield.topomap.schema import TopoMap, Vertex
 
 __all__ = [
+    "MAP_METRICS",
     "START_CLEARANCE",
     "LayoutOracle",
     "NoisyOracle",
@@ -65,6 +66,18 @@ __all__ = [
     "instance_visibility",
     "match_regions",
 ]
+
+MAP_METRICS: tuple[str, ...] = (
+    "region_iou_mean",
+    "entrance_recall",
+    "entrance_precision",
+    "object_recall",
+    "object_region_edge_accuracy",
+    "plan_success_rate",
+    "plan_length_ratio",
+)
+"""The headline figures every :func:`evaluate_topomap` result carries (``topofield eval``'s
+"Topometric map" table, ``benchmarks topomap``), in the order they are shown."""
 
 START_CLEARANCE = 0.1
 """Metres of free space beyond the robot radius that a plan's start must keep to the rest of
