@@ -305,10 +305,10 @@ def test_learns_toy_rooms_to_high_accuracy() -> None:
         batch_size=2048,
         log2_hashmap_size=14,
         finest_resolution=128,
-        max_seconds=20.0,
+        max_seconds=None,  # all 100 steps: a time budget would train less on a busy machine
         progress=False,
     )
-    assert result.losses[-1] < result.losses[0]
+    assert result.steps == 100 and result.losses[-1] < result.losses[0]
     assert region_accuracy(model, held_out) > 0.95
     sem = held_out.heads[Head.SEMANTIC.value]
     emb = model.embed(held_out.xyz, heads=[Head.SEMANTIC.value])[Head.SEMANTIC.value]
