@@ -205,7 +205,8 @@ def test_large_upload_streams_with_bounded_memory(
     client: TopoFieldClient, server: tuple[str, Path], tiny_scan_dir: Path, tmp_path: Path
 ) -> None:
     """A 100 MB upload (the scan plus an incompressible 100 MB extra file) raises the process's
-    RSS (server and client are both in it) by less than 50 MB: streamed, never held whole."""
+    RSS (server and client are both in it) by less than 50 MB over an upload of the scan alone:
+    streamed, never held whole."""
     path = tmp_path / "large.tar"
     with tarfile.open(path, "w") as tf:
         tf.add(tiny_scan_dir, arcname="tiny")
@@ -224,6 +225,13 @@ def test_large_upload_streams_with_bounded_memory(
             tf.addfile(info, r)
         t.join()
     assert path.stat().st_size > 100 * 1024 * 1024
+    # the same scan without the extra file first: what any upload costs once in this process
+    # (the check's first imports and buffers: small_gicp, the image decoders) is paid before
+    # the measurement, which then sees only what the 100 MB body itself costs
+    warm = tmp_path / "warm.tar"
+    with tarfile.open(warm, "w") as tf:
+        tf.add(tiny_scan_dir, arcname="tiny")
+    client.delete_scan(client.upload_scan(warm).scan_id)
     before = _rss_mb()
     peak = [before]
     scan = client.upload_scan(path, progress=lambda s, t: peak.append(_rss_mb()))
