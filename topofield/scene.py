@@ -26,6 +26,8 @@ from topofield.targets.config import TargetConfig
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
     from topofield.query.free_space import RegionLocator
+    from topofield.query.localize import Localization
+    from topofield.query.rooms import RoomIndex
     from topofield.topomap.planning import Planner
     from topofield.topomap.schema import TopoMap
 
@@ -47,6 +49,7 @@ class Scene:
     device: str = "cpu"
     _planner: Planner | None = field(default=None, repr=False)
     _locator: tuple[int, RegionLocator] | None = field(default=None, repr=False)
+    _rooms: tuple[int, RoomIndex] | None = field(default=None, repr=False)
     lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     """Held while the map is being updated (readers of the map take it briefly)."""
 
@@ -138,6 +141,31 @@ class Scene:
         with self.lock:
             self._locator = (rev, locator)
         return locator
+
+    def rooms(self) -> RoomIndex:
+        """The map's rooms for text queries (:mod:`topofield.query.rooms`), per map revision."""
+        from topofield.query.rooms import RoomIndex
+        from topofield.store.scene_bundle import read_regions
+        from topofield.topomap.schema import TopoMap
+
+        with self.lock:
+            rev, topomap, bundle = self.revision, self.topomap, self.bundle
+            if self._rooms is not None and self._rooms[0] == rev:
+                return self._rooms[1]
+        rooms = RoomIndex(topomap if topomap is not None else TopoMap(), read_regions(bundle))
+        with self.lock:
+            self._rooms = (rev, rooms)
+        return rooms
+
+    def localize_text(
+        self, text: str, top_k: int | None = None, with_heatmap: bool = False
+    ) -> Localization:
+        """Text localization that knows the map's rooms: "printer in office 2.14" searches that
+        room, "chair in the office" every office (:func:`topofield.query.rooms.localize_in_rooms`);
+        every cluster names the room holding it."""
+        from topofield.query.rooms import localize_in_rooms
+
+        return localize_in_rooms(self.query, self.rooms(), text, top_k, with_heatmap)
 
     def planner(self) -> Planner:
         """The path planner over this scene's map (built on first use)."""

@@ -346,6 +346,9 @@ class RegionIn(WireModel):
     """How a proposed label was decided (``clip``, ``objects``, ...); None: drawn by hand."""
     name_confidence: StrictNumber | None = Field(None, ge=0.0, le=1.0)
     """Confidence of a proposed label; None: drawn by hand."""
+    name: StrictStr | None = Field(None, min_length=1, max_length=200, pattern=r"\S")
+    """The room's own name ("Office 2.14"); None: the map names it from its label ("office 3"
+    where several rooms share it)."""
 
 
 class RegionLayoutUpdate(WireModel):
@@ -378,6 +381,8 @@ class RegionPublic(OutModel):
     name_method: str | None = None
     """How a proposed label was decided; None: drawn by hand."""
     name_confidence: float | None = None
+    name: str | None = None
+    """The room's own name, where the layout gives one."""
 
 
 class RegionLayoutPublic(OutModel):
@@ -522,6 +527,11 @@ class ClusterPublic(OutModel):
     """Mean similarity of its points."""
     n_points: int
     region: str | None = None
+    """The region type the field predicts for its points."""
+    room: str | None = None
+    """The name of the room holding its centre ("office 3"), where the map names its rooms."""
+    room_id: int | None = None
+    """That room's region vertex id."""
 
 
 class HeatmapPublic(OutModel):

@@ -72,6 +72,10 @@ class VertexPublic(OutModel):
     regions: list[int] = Field(default_factory=list)
     observations: int = 0
     confidence: float = 1.0
+    name: str | None = None
+    """Region: the room's name, unique in the map ("Office 2.14", "office 3")."""
+    layout_id: int | None = None
+    """Region: the id of its room's polygon in the scene's ``regions.json``."""
 
 
 class ValidationPublic(OutModel):
@@ -106,9 +110,9 @@ class MapMetaPublic(BaseModel):
 
 
 class TopoMapPublic(OutModel):
-    """The topometric map document (schema version 1)."""
+    """The topometric map document (schema version 2; 1 reads the same, without room names)."""
 
-    schema_version: int = 1
+    schema_version: int = 2
     vertices: list[VertexPublic]
     edges: list[EdgePublic]
     meta: MapMetaPublic = Field(default_factory=MapMetaPublic)

@@ -107,7 +107,7 @@ def test_json_round_trip(tmp_path) -> None:
     tm = small_map()
     text = tm.to_json()
     doc = json.loads(text)
-    assert doc["schema_version"] == 1
+    assert doc["schema_version"] == 2
     assert set(doc) == {"schema_version", "vertices", "edges", "meta"}
     assert doc["vertices"][0]["class"] == "kitchen"
     assert doc["meta"]["scan"] == "toy"
@@ -115,6 +115,24 @@ def test_json_round_trip(tmp_path) -> None:
     assert back.to_dict() == tm.to_dict()
     tm.save(tmp_path / "map.json")
     assert TopoMap.load(tmp_path / "map.json").to_dict() == tm.to_dict()
+
+
+def test_version_1_documents_load_without_room_names() -> None:
+    tm = small_map()
+    doc = tm.to_dict()
+    doc["schema_version"] = 1
+    for v in doc["vertices"]:
+        v.pop("name", None), v.pop("layout_id", None)
+    back = TopoMap.from_dict(doc)
+    assert back.to_dict()["schema_version"] == 2
+    assert all(r.name is None and r.layout_id is None for r in back.regions())
+    assert [r.display_name for r in back.regions()] == [r.class_name for r in back.regions()]
+    # a region vertex with a name and a polygon id round-trips
+    r = back.regions()[0]
+    r.name, r.layout_id = "Kitchen 2.14", 7
+    again = TopoMap.from_json(back.to_json())
+    assert again.vertex(r.id).name == "Kitchen 2.14" and again.vertex(r.id).layout_id == 7
+    assert again.vertex(r.id).display_name == "Kitchen 2.14"
 
 
 def test_node_link_round_trip() -> None:
@@ -139,7 +157,7 @@ def test_json_schema_accepts_our_documents() -> None:
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
-        (lambda d: d.update(schema_version=2), "unsupported schema_version 2"),
+        (lambda d: d.update(schema_version=3), "unsupported schema_version 3"),
         (lambda d: d.pop("schema_version"), "unsupported schema_version None"),
         (lambda d: d["vertices"][0].update(colour="red"), "vertices.0.colour: Extra inputs"),
         (lambda d: d["vertices"][1].update(id=0), "duplicate vertex id 0"),

@@ -87,7 +87,7 @@ def _query(args: argparse.Namespace) -> int:
                 print(f"{r['point']}: {r['region']}")
         return 0
     if args.kind == "text":
-        loc = q.localize_text(args.args[0], with_heatmap=bool(args.png))
+        loc = scene.localize_text(args.args[0], with_heatmap=bool(args.png))
     else:
         loc = q.localize_image(read_rgb(Path(args.args[0])), with_heatmap=bool(args.png))
     out = {

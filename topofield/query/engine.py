@@ -213,9 +213,14 @@ class SceneQuery:
         )
 
     def localize_text(
-        self, text: str, top_k: int | None = None, with_heatmap: bool = False
+        self,
+        text: str,
+        top_k: int | None = None,
+        with_heatmap: bool = False,
+        within: np.ndarray | None = None,
     ) -> Localization:
-        """Where in the scene is ``text`` (e.g. "sink in the bathroom")?"""
+        """Where in the scene is ``text`` (e.g. "sink in the bathroom")? ``within``: (M,) bool
+        over the index's points, the only ones ranked (a named room's); None: all."""
         if not isinstance(text, str) or not text.strip():
             raise InputError("text query is empty")
         if len(text) > 1000:
@@ -232,7 +237,7 @@ class SceneQuery:
             )
         if not queries:
             raise InputError("this scene's field has no head that text can be compared with")
-        return self._localize(queries, text, "text", top_k, with_heatmap)
+        return self._localize(queries, text, "text", top_k, with_heatmap, within)
 
     def localize_image(
         self, image: np.ndarray, top_k: int | None = None, with_heatmap: bool = False
@@ -269,6 +274,7 @@ class SceneQuery:
         kind: str,
         top_k: int | None,
         with_heatmap: bool,
+        within: np.ndarray | None = None,
     ) -> Localization:
         cfg = self.config.localize
         if top_k is not None:
@@ -276,5 +282,5 @@ class SceneQuery:
                 raise InputError("top_k must be between 1 and 10000")
             cfg = LocalizeConfig(**{**cfg.__dict__, "top_k": int(top_k)})
         return localize(
-            self.index, queries, self.vocab.region_labels, cfg, query, kind, with_heatmap
+            self.index, queries, self.vocab.region_labels, cfg, query, kind, with_heatmap, within
         )

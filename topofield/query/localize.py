@@ -72,6 +72,11 @@ class Cluster:
     """Predicted region (majority of its points' predicted regions)."""
     point_index: np.ndarray = field(repr=False)
     """Indices into the localization's top points (``Localization.points``)."""
+    room: str | None = None
+    """The name of the room (region vertex) holding the cluster's centre, where the scene's map
+    names its rooms (:mod:`topofield.query.rooms`)."""
+    room_id: int | None = None
+    """That room's region vertex id."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -81,6 +86,8 @@ class Cluster:
             "score": self.score,
             "n_points": self.n_points,
             "region": self.region,
+            "room": self.room,
+            "room_id": self.room_id,
         }
 
 
@@ -285,6 +292,7 @@ def localize(
     query: str = "",
     kind: str = "text",
     with_heatmap: bool = False,
+    within: np.ndarray | None = None,
 ) -> Localization:
     """Rank indexed points by the weighted sum of per-head cosine similarities.
 
@@ -292,6 +300,7 @@ def localize(
         index: the scene's query index.
         queries: head name -> (weight, (D,) L2-normalised query vector in that head's space).
         region_labels: names of the index's predicted region ids.
+        within: (M,) bool over the index's points: rank only these (a named room's); None: all.
     """
     config = config or LocalizeConfig()
     if len(index) == 0:
@@ -309,6 +318,14 @@ def localize(
     if total is None:
         raise InputError(f"none of the heads {sorted(queries)} is in the index ({index.heads})")
     k = min(config.top_k, len(index))
+    if within is not None:
+        within = np.asarray(within, dtype=bool)
+        if within.shape != (len(index),):
+            raise ValueError(f"within must be ({len(index)},) bool, got {within.shape}")
+        k = min(k, int(within.sum()))
+        if k == 0:
+            raise InputError("no indexed point of the scene lies where the query asks")
+        total = total.masked_fill(torch.from_numpy(~within), float("-inf"))
     sel, sc = _top_k(total, k)
     pts = index.points[sel]
     near = np.flatnonzero(sc >= sc[0] - config.score_window)

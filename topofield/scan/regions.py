@@ -115,6 +115,10 @@ class Region:
     None: drawn by hand. Written to ``regions.json`` only when set."""
     name_confidence: float | None = None
     """Confidence of a proposed label in [0, 1]; None: drawn by hand."""
+    name: str | None = None
+    """The room's own name ("Office 2.14"), where the layout gives one; None: the map names it
+    from its label ("office 3" where several rooms share the label, see :meth:`RegionLayout.names`).
+    Written to ``regions.json`` only when set."""
 
     def __post_init__(self) -> None:
         poly = np.asarray(self.polygon, dtype=np.float64)
@@ -126,6 +130,8 @@ class Region:
             raise ValueError(f"region {self.id} ({self.label}): polygon holds NaN/inf")
         if not self.label.strip():
             raise ValueError(f"region {self.id}: empty label")
+        if self.name is not None and not self.name.strip():
+            raise ValueError(f"region {self.id} ({self.label}): empty name")
         object.__setattr__(self, "polygon", poly)
 
     @property
@@ -151,6 +157,8 @@ class Region:
             out["name_method"] = self.name_method
         if self.name_confidence is not None:
             out["name_confidence"] = self.name_confidence
+        if self.name is not None:
+            out["name"] = self.name
         return out
 
 
@@ -188,6 +196,31 @@ class RegionLayout(JsonFile):
     def labels(self) -> list[str]:
         """Distinct region labels in first-seen order (the region "vocabulary")."""
         return list(dict.fromkeys(r.label for r in self.regions))
+
+    def names(self) -> dict[int, str]:
+        """Region id -> the room's name: its own (:attr:`Region.name`) where it has one, else
+        its label where no other room shares it, else the label numbered in layout order
+        ("bedroom 1", "bedroom 2"). Names are unique: a clash gets " (id N)" appended."""
+        count: dict[str, int] = {}
+        for r in self.regions:
+            count[r.label] = count.get(r.label, 0) + 1
+        seen: dict[str, int] = {}
+        out: dict[int, str] = {}
+        for r in self.regions:
+            if r.name is not None:
+                name = r.name.strip()
+            elif count[r.label] == 1:
+                name = r.label
+            else:
+                seen[r.label] = seen.get(r.label, 0) + 1
+                name = f"{r.label} {seen[r.label]}"
+            out[r.id] = name
+        taken: set[str] = set()
+        for rid, name in out.items():
+            if name.casefold() in taken:
+                out[rid] = name = f"{name} (id {rid})"
+            taken.add(name.casefold())
+        return out
 
     def label_of_id(self, region_id: int) -> str | None:
         r = self._by_id.get(int(region_id))
@@ -273,6 +306,7 @@ class RegionLayout(JsonFile):
                             if item.get("name_confidence") is None
                             else float(item["name_confidence"])
                         ),
+                        name=None if item.get("name") is None else str(item["name"]),
                     )
                 )
             except (KeyError, TypeError, ValueError) as exc:

@@ -92,6 +92,14 @@ class MapConfig:
     min_label_margin: float = 0.0
     """A sample whose best region score beats the second best by no more than this is
     unlabelled."""
+    regions_from_layout: bool = True
+    """With a region layout (drawn, proposed or edited), one region vertex per room polygon
+    (:mod:`topofield.topomap.room_vertices`; issue 27): rooms of one type stay apart. False:
+    region vertices from the field's labels of the free space alone (the paper's mapping,
+    also what a scene without a layout gets)."""
+    layout_reach: float = 0.3
+    """Free cells outside every polygon of the layout belong to the nearest room within this
+    many metres through free space (polygons drawn along the middle of walls)."""
     min_region_area: float = 1.0
     """Connected pieces of one label smaller than this (m²) are noise, not region vertices."""
     min_region_fraction: float = 0.2

@@ -18,6 +18,7 @@ from typing import cast
 
 import numpy as np
 
+from topofield.scan.regions import RegionLayout
 from topofield.topomap.config import MapConfig, RegionOracle, oracle_labels
 from topofield.topomap.relations import (
     article,
@@ -82,12 +83,15 @@ def object_region_votes(
     oracle: RegionOracle,
     config: MapConfig,
     points: Mapping[int, np.ndarray] | None = None,
+    layout: RegionLayout | None = None,
 ) -> dict[int, list[tuple[int, float]]]:
     """Object vertex id -> [(region vertex id, share of probe points), ...], best first.
 
     Each probe point votes for the region vertex of its field label whose box (grown by 0.1 m)
     holds it, or lies within 0.3 m of it. Ranking adds a quarter vote for the region whose box
-    alone holds the object's centre.
+    alone holds the object's centre. With ``layout`` (the map's region vertices are its rooms,
+    ``layout_id``), a point votes for the room whose polygon holds it, and the quarter vote goes
+    to the room holding the object's centre.
     """
     regions = topomap.regions()
     vocab = list(oracle.region_labels)
@@ -96,6 +100,9 @@ def object_region_votes(
         return {}
     counts = np.cumsum([0, *(len(p) for p in probes)])
     pts = np.concatenate(probes)
+    by_room = {r.layout_id: r.id for r in regions if r.layout_id is not None}
+    if layout is not None and by_room:
+        return _room_votes(objects, pts, counts, layout, by_room)
     labels = oracle_labels(oracle, pts, config.min_label_margin)  # (N,)
     if regions:
         lo = np.array([r.bbox_min[:2] for r in regions])  # (R, 2)
@@ -136,6 +143,35 @@ def object_region_votes(
         rank = dict(share)
         if holder is not None:
             rank[holder] = rank.get(holder, 0.0) + 0.25
+        out[obj.id] = [
+            (rid, share.get(rid, 0.0)) for rid in sorted(rank, key=lambda r: (-rank[r], r))
+        ]
+    return out
+
+
+def _room_votes(
+    objects: Sequence[Vertex],
+    pts: np.ndarray,
+    counts: np.ndarray,
+    layout: RegionLayout,
+    by_room: Mapping[int, int],
+) -> dict[int, list[tuple[int, float]]]:
+    """:func:`object_region_votes` where the region vertices are a layout's rooms: each probe
+    point votes for the vertex of the polygon holding it (in 2-D: an object's top is still in
+    its room), a quarter vote more for the one holding the object's centre."""
+    room = layout.region_of(pts[:, :2])
+    voted = np.array([by_room.get(int(r), -1) for r in room], dtype=np.int64)
+    centres = np.array([o.bbox_center[:2] for o in objects], dtype=np.float64).reshape(-1, 2)
+    held = [by_room.get(int(r), -1) for r in layout.region_of(centres)]
+    out: dict[int, list[tuple[int, float]]] = {}
+    for k, obj in enumerate(objects):
+        v = voted[counts[k] : counts[k + 1]]
+        n = max(1, len(v))
+        ids, c = np.unique(v[v >= 0], return_counts=True)
+        share = {int(i): float(m) / n for i, m in zip(ids, c, strict=True)}
+        rank = dict(share)
+        if held[k] >= 0:
+            rank[held[k]] = rank.get(held[k], 0.0) + 0.25
         out[obj.id] = [
             (rid, share.get(rid, 0.0)) for rid in sorted(rank, key=lambda r: (-rank[r], r))
         ]

@@ -109,7 +109,7 @@ def add_entrance_vertices(
             id=topomap.new_vertex_id(),
             node_type="entrance",
             class_name="entrance",
-            caption=f"Entrance connecting {a.class_name} and {b.class_name}.",
+            caption=f"Entrance connecting {a.display_name} and {b.display_name}.",
             bbox_center=(0.0, 0.0, 0.0),
             bbox_extent=(0.0, 0.0, 0.0),
             regions=list(c.regions),
@@ -266,7 +266,8 @@ def doorway_entrances(
     Args:
         candidates: the entrances found (from the labels and the camera's path).
         layout: the region layout the scene was built with; its rooms are the region vertices'
-            (by label, the polygon holding the vertex's box centre when several share it).
+            (by ``layout_id``, else by label: the polygon holding the vertex's box centre when
+            several share it).
         walls: (H, W) bool wall cells on the occupancy grid (no doorway holds one).
 
     Returns:
@@ -285,6 +286,8 @@ def doorway_entrances(
 
     def rooms_of(vertex_id: int) -> list[int]:
         v = topomap.vertex(vertex_id)
+        if v.layout_id is not None:  # the vertex is a room of the layout
+            return [v.layout_id] if v.layout_id in layout.ids else []
         same = [r.id for r in layout.regions if r.label == v.class_name]
         inside = layout.region_of(np.asarray(v.bbox_center[:2], dtype=np.float64)[None])[0]
         return [int(inside)] if inside in same else same

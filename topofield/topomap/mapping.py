@@ -7,9 +7,10 @@ Stages (timed separately in ``meta["build_seconds"]``):
    seen in at least ``min_observations`` frames become object vertices. This pass also measures
    the floor and ceiling heights from the frames' points.
 2. regions — free space sampled on a grid just above the floor, labelled by the field
-   (:mod:`topofield.topomap.free_space`), split into connected pieces per label
-   (:mod:`topofield.topomap.regions`).
-   Pieces of one label are one room unless walls (occupied cells under no object) and doors
+   (:mod:`topofield.topomap.free_space`). With a region layout (drawn, proposed or edited),
+   one region vertex per room polygon (:mod:`topofield.topomap.room_vertices`). Without one,
+   the labels are split into connected pieces per label (:mod:`topofield.topomap.regions`);
+   pieces of one label are one room unless walls (occupied cells under no object) and doors
    part them: furniture in the middle of a room and unobserved floor do not.
 3. entrances — where two region vertices meet on walkable space, and where the camera's own
    path crosses from one region vertex into another (never through a wall).
@@ -31,6 +32,7 @@ import numpy as np
 
 from topofield.perception.protocols import Detector, TextEncoder
 from topofield.scan.occupancy import OccupancyGrid
+from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.topomap.config import MapConfig, RegionOracle
 from topofield.topomap.edges import (
@@ -55,6 +57,7 @@ from topofield.topomap.region_boxes import (
     refine_region_boxes,
 )
 from topofield.topomap.regions import add_region_vertices, find_region_pieces
+from topofield.topomap.room_vertices import layout_region_vertices
 from topofield.topomap.schema import Edge, MapMeta, TopoMap, Vertex
 from topofield.topomap.validators import EdgeDecision, EdgeValidator, PriorValidator
 from topofield.topomap.walls import wall_cells
@@ -166,8 +169,9 @@ def build_topomap(
         )
     )
     t0 = time.perf_counter()
+    layout = scan.regions if config.regions_from_layout and scan.regions else None
     labels, occ_walls, label_walls = _add_regions(
-        topomap, occupancy, oracle, tracker, floor_z, height, config
+        topomap, occupancy, oracle, tracker, floor_z, height, config, layout
     )
     timings["regions"] = time.perf_counter() - t0
 
@@ -181,7 +185,7 @@ def build_topomap(
 
     t0 = time.perf_counter()
     state.rejected = _fit_boxes_and_edges(
-        topomap, labels, label_walls, oracle, validator, points, config
+        topomap, labels, label_walls, oracle, validator, points, config, layout
     )
     timings["edges"] = time.perf_counter() - t0
 
@@ -234,11 +238,12 @@ def _add_regions(
     floor_z: float,
     height: float,
     config: MapConfig,
+    layout: RegionLayout | None = None,
 ) -> tuple[FreeSpaceLabels, np.ndarray, np.ndarray]:
-    """Region vertices from the labelled free space, parted by walls; returns (the labels,
-    wall cells on the occupancy grid, wall cells on the label grid)."""
+    """Region vertices: one per room of ``layout``, else from the labelled free space parted
+    by walls; returns (the labels, wall cells on the occupancy grid, wall cells on the label
+    grid)."""
     labels = label_free_space(occupancy, oracle, floor_z, config)
-    pieces = find_region_pieces(labels, config)
     # walls = occupied cells under no object standing on the floor (furniture does not part
     # rooms, walls do)
     standing = [
@@ -259,7 +264,11 @@ def _add_regions(
             if t.observations >= config.min_observations and t.lo[2] < floor_z + 0.8
         ],
     )
-    add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
+    if layout is not None:
+        layout_region_vertices(topomap, labels, layout, floor_z, height, config)
+    else:
+        pieces = find_region_pieces(labels, config)
+        add_region_vertices(topomap, labels, pieces, floor_z, height, config, walls=label_walls)
     return labels, occ_walls, label_walls
 
 
@@ -320,20 +329,23 @@ def _fit_boxes_and_edges(
     validator: EdgeValidator,
     points: dict[int, np.ndarray],
     config: MapConfig,
+    layout: RegionLayout | None = None,
 ) -> list[tuple[Edge, EdgeDecision]]:
-    """Region boxes trimmed and grown to the walls, then the validated edges and captions;
-    returns the candidate edges the validator refused."""
+    """Region boxes trimmed and grown to the walls (rooms of a layout keep their polygons'
+    bounds), then the validated edges and captions; returns the candidate edges the validator
+    refused."""
     objects = topomap.objects()
-    # provisional members (best vote) trim the region boxes; then vote again and validate
-    votes = object_region_votes(topomap, objects, oracle, config, points)
-    members: dict[int, list[Vertex]] = {}
-    for o in objects:
-        if votes.get(o.id):
-            members.setdefault(votes[o.id][0][0], []).append(o)
-    refine_region_boxes(topomap, labels, config, members)
-    hidden = label_hidden_cells(labels, label_walls, oracle, config)
-    extend_region_boxes(topomap, labels, label_walls, config, hidden)
-    votes = object_region_votes(topomap, objects, oracle, config, points)
+    if layout is None:
+        # provisional members (best vote) trim the region boxes; then vote again and validate
+        votes = object_region_votes(topomap, objects, oracle, config, points)
+        members: dict[int, list[Vertex]] = {}
+        for o in objects:
+            if votes.get(o.id):
+                members.setdefault(votes[o.id][0][0], []).append(o)
+        refine_region_boxes(topomap, labels, config, members)
+        hidden = label_hidden_cells(labels, label_walls, oracle, config)
+        extend_region_boxes(topomap, labels, label_walls, config, hidden)
+    votes = object_region_votes(topomap, objects, oracle, config, points, layout)
     _, rejected = assign_objects(topomap, objects, votes, validator, config)
     _, rejected2 = add_validated(
         topomap, object_object_candidates(topomap, config), validator, config

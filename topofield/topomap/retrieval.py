@@ -487,6 +487,25 @@ def object_text(topomap: TopoMap, o: Vertex) -> str:
     return f"{o.class_name} in the {r}" if r else o.class_name
 
 
+def _phrase(words: str) -> str:
+    """A regex matching ``words`` (lower-case words) as whole words."""
+    return rf"(?<![a-z0-9]){re.escape(words)}(?![a-z0-9])"
+
+
+def named_room(regions: list[Vertex], words: str) -> Vertex | None:
+    """The region vertex whose own name ("office 2.14", "bedroom 2" — not just its type) the
+    text's words (:func:`_words`) hold, the longest name first; None when none does."""
+    own = [
+        r
+        for r in regions
+        if r.name is not None and _words(r.name) and _words(r.name) != _words(r.class_name)
+    ]
+    for r in sorted(own, key=lambda r: -len(_words(r.display_name))):
+        if re.search(_phrase(_words(r.display_name)), words):
+            return r
+    return None
+
+
 @dataclass
 class TextResolution:
     """What a text names in the map (the planner's goal matching)."""
@@ -534,11 +553,18 @@ def resolve_text(
     t = _words(text)
     regions = topomap.regions()
     objects = topomap.objects()
+    room = named_room(regions, t)
     labels = sorted({r.class_name for r in regions}, key=lambda s: -len(s))
-    named = next((lab for lab in labels if re.search(rf"\b{re.escape(lab.lower())}\b", t)), None)
     rest = t
-    if named is not None:
-        rest = re.sub(rf"\b{re.escape(named.lower())}\b", " ", rest)
+    if room is not None:  # "office 2.14": that room
+        named: str | None = room.class_name
+        rest = re.sub(_phrase(_words(room.display_name)), " ", rest)
+    else:
+        named = next(
+            (lab for lab in labels if re.search(rf"\b{re.escape(lab.lower())}\b", t)), None
+        )
+        if named is not None:
+            rest = re.sub(rf"\b{re.escape(named.lower())}\b", " ", rest)
     rest_words = [w for w in rest.split() if w not in STOP_WORDS]
     if named is None and regions:
         sims = embed([t]) @ embed([r.lower() for r in labels]).T
@@ -546,10 +572,17 @@ def resolve_text(
         if not objects and sims[0, k] >= min_similarity:
             named, rest_words = labels[k], []
     if named is not None and not rest_words:
-        cands = [r for r in regions if r.class_name == named]
+        cands = [room] if room is not None else [r for r in regions if r.class_name == named]
         return TextResolution(text, "region", cands, [1.0] * len(cands), named)
     pool = objects
-    if named is not None:
+    if room is not None:
+        pool = [o for o in objects if o.regions and o.regions[0] == room.id]
+        if not pool:
+            raise PlanningError(
+                f"the map has no objects in the {room.display_name} to match {text!r}",
+                "unknown_target",
+            )
+    elif named is not None:
         pool = [
             o for o in objects if o.regions and topomap.vertex(o.regions[0]).class_name == named
         ]

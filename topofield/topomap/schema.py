@@ -11,7 +11,10 @@ box and ``bbox_extent`` its full size along x, y, z (not half sizes).
 
 The document on disk and on the wire::
 
-    {"schema_version": 1, "vertices": [...], "edges": [...], "meta": {"revision": 0, ...}}
+    {"schema_version": 2, "vertices": [...], "edges": [...], "meta": {"revision": 0, ...}}
+
+Version 2 gave region vertices a ``name`` and the ``layout_id`` of their room's polygon (a region
+vertex per room, not per room type); version 1 documents still load (without them).
 
 Edge endpoints are vertex ids (the supplement inlines the vertex JSON; ids keep a document
 small and unambiguous). Parsing is strict: unknown keys, wrong types, non-finite numbers,
@@ -37,6 +40,7 @@ __all__ = [
     "EDGE_ENDPOINT_TYPES",
     "EDGE_TYPES",
     "NODE_TYPES",
+    "READ_VERSIONS",
     "SCHEMA_VERSION",
     "Edge",
     "EdgeType",
@@ -49,8 +53,10 @@ __all__ = [
     "Vertex",
 ]
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 """Version of the JSON document written by :meth:`TopoMap.to_json`."""
+READ_VERSIONS: Final = (1, 2)
+"""Versions :meth:`TopoMap.from_dict` reads (1: before region vertices had names)."""
 
 NodeType = Literal["region", "object", "entrance"]
 EdgeType = Literal["object_object", "object_region", "region_region", "region_entrance"]
@@ -105,6 +111,18 @@ class Vertex(BaseModel):
     Entrance: boundary cells that form it."""
     confidence: float = Field(default=1.0, ge=0.0, le=1.0)
     """How sure the map is about this vertex, in [0, 1] (objects: mean detection score)."""
+    name: str | None = Field(default=None, min_length=1)
+    """Region: the room's name, unique in the map ("Office 2.14" from the layout, else
+    "office 3" where several rooms share the label, else the label); None: unnamed (maps whose
+    rooms came from the field's labels alone, version 1 documents)."""
+    layout_id: int | None = Field(default=None, ge=0)
+    """Region: the id of its room's polygon in the scene's region layout (``regions.json``);
+    None: the vertex came from the field's labels, not from a layout."""
+
+    @property
+    def display_name(self) -> str:
+        """The name where the vertex has one, else its class."""
+        return self.name or self.class_name
 
     @field_validator("bbox_center")
     @classmethod
@@ -205,7 +223,7 @@ class TopoMapDocument(BaseModel):
 
     model_config = ConfigDict(extra="forbid", title="TopoFieldTopoMap")
 
-    schema_version: Literal[1] = SCHEMA_VERSION
+    schema_version: Literal[2] = SCHEMA_VERSION
     """Version of this document layout."""
     vertices: list[Vertex]
     """All vertices, any order."""
@@ -381,7 +399,7 @@ class TopoMap:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON-ready document (``"class"`` keys, ``schema_version`` 1)."""
+        """The JSON-ready document (``"class"`` keys, ``schema_version`` 2)."""
         return self.to_document().model_dump(mode="json", by_alias=True)
 
     def to_json(self, indent: int | None = 1) -> str:
@@ -427,11 +445,13 @@ class TopoMap:
                 f"a topomap document is a JSON object, got {type(data).__name__}"
             )
         version = data.get("schema_version")
-        if version != SCHEMA_VERSION:
+        if version not in READ_VERSIONS or isinstance(version, bool):
             raise TopoMapFormatError(
-                f"unsupported schema_version {version!r}; this library reads version "
-                f"{SCHEMA_VERSION}"
+                f"unsupported schema_version {version!r}; this library reads versions "
+                f"{', '.join(map(str, READ_VERSIONS))}"
             )
+        if version != SCHEMA_VERSION:
+            data = {**data, "schema_version": SCHEMA_VERSION}
         try:
             doc = TopoMapDocument.model_validate(data)
         except ValidationError as exc:

@@ -62,6 +62,7 @@ def layout_of(body: RegionLayoutUpdate) -> RegionLayout:
                 z_max=r.z_max,
                 name_method=r.name_method,
                 name_confidence=r.name_confidence,
+                name=None if r.name is None else r.name.strip(),
             )
             for r in body.regions
         ),
