@@ -15,7 +15,7 @@ from topofield.evaluation.topomap import LayoutOracle, evaluate_topomap
 from topofield.scan import GroundTruth, RegionLayout, open_scan
 from topofield.scan.regions import Region
 from topofield.topomap import MapConfig, build_topomap
-from topofield.topomap.retrieval import resolve_text
+from topofield.topomap.retrieval import resolve_region, resolve_text
 from topofield.topomap.room_vertices import uses_layout
 
 # 7 rooms, 3 of them repeating a type; seed 97 has a door between two bedrooms and one
@@ -116,6 +116,9 @@ def test_text_naming_a_room_instance_means_that_room(twin_maps, text_encoder) ->
     # the type alone: every room of the type
     res = resolve_text(topomap, label, embed)
     assert sorted(c.id for c in res.candidates) == sorted(r.id for r in rooms)
+    # region filters of graph search: a room's name is that room, its type every such room
+    assert resolve_region(topomap, f"{label.upper()}  2") == [second.id]
+    assert sorted(resolve_region(topomap, label)) == sorted(r.id for r in rooms)
     # an object in a named room: only that room's objects
     inside = [o for o in topomap.objects() if o.regions and o.regions[0] == second.id]
     if inside:

@@ -218,8 +218,9 @@ class VertexHit:
 
 
 def resolve_region(topomap: TopoMap, region: int | str) -> list[int]:
-    """Region vertex ids named by ``region``: a region vertex id, or a region name (exact,
-    case-insensitive). Raises :class:`InputError` when it names no region."""
+    """Region vertex ids named by ``region``: a region vertex id, a room's name ("office 3",
+    "Office 2.14": that room) or a region type ("office": every such room), exact and
+    case-insensitive. Raises :class:`InputError` when it names no region."""
     if isinstance(region, int) and not isinstance(region, bool):
         if region not in topomap:
             raise InputError(f"region {region}: no vertex {region} in the map")
@@ -227,10 +228,15 @@ def resolve_region(topomap: TopoMap, region: int | str) -> list[int]:
         if v.node_type != "region":
             raise InputError(f"region {region}: vertex {region} is a {v.node_type}, not a region")
         return [region]
-    name = str(region).strip().lower()
-    ids = [r.id for r in topomap.regions() if r.class_name.lower() == name]
+    name = " ".join(str(region).split()).lower()
+    ids = [r.id for r in topomap.regions() if r.name is not None and r.name.lower() == name]
     if not ids:
-        known = sorted({r.class_name for r in topomap.regions()})
+        ids = [r.id for r in topomap.regions() if r.class_name.lower() == name]
+    if not ids:
+        known = sorted(
+            {r.class_name for r in topomap.regions()}
+            | {r.name for r in topomap.regions() if r.name is not None}
+        )
         raise InputError(
             f"region {region!r} matches no region of the map (it has: {', '.join(known) or 'none'})"
         )
