@@ -25,8 +25,8 @@ def _npy(a: np.ndarray) -> bytes:
 @pytest.fixture(scope="module")
 def points(live: Live) -> np.ndarray:
     tm = live.state.registry.get("small").topomap
-    lo = np.min([r.bbox_center for r in tm.regions()], axis=0) - 1.0
-    hi = np.max([r.bbox_center for r in tm.regions()], axis=0) + 1.0
+    lo = np.min([r.bbox_min for r in tm.regions()], axis=0) - 1.0
+    hi = np.max([r.bbox_max for r in tm.regions()], axis=0) + 1.0
     rng = np.random.default_rng(3)
     return rng.uniform(lo, hi, size=(300, 3))  # inside rooms, in walls, outside
 
