@@ -162,14 +162,27 @@ def _region_boxes(topomap: Any) -> _Boxes:
 
 
 def region_vertices_of(
-    scene: Scene, vocab: list[str], index: np.ndarray, xy: np.ndarray
+    scene: Scene,
+    vocab: list[str],
+    index: np.ndarray,
+    xy: np.ndarray,
+    region_id: np.ndarray | None = None,
 ) -> list[int | None]:
-    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the region vertex of that
-    label whose box holds it (the smallest), else the nearest within :data:`REGION_REACH`."""
+    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the region vertex of the
+    layout polygon holding it (``region_id``, where the map's region vertices are the layout's
+    rooms), else the region vertex of that label whose box holds it (the smallest), else the
+    nearest within :data:`REGION_REACH`."""
     tm = scene.topomap
     n = len(xy)
     if tm is None or n == 0:
         return [None] * n
+    rooms = {r.layout_id: r.id for r in tm.regions() if r.layout_id is not None}
+    if region_id is not None and rooms:
+        by_box = region_vertices_of(scene, vocab, index, xy)
+        return [
+            rooms.get(int(rid), by_box[k]) if rid >= 0 else by_box[k]
+            for k, rid in enumerate(region_id.tolist())
+        ]
     ids, names, lo, hi = _region_boxes(tm)
     if not ids:
         return [None] * n
@@ -265,7 +278,7 @@ def _regions_answer(scene: Scene, pts: np.ndarray, probabilities: bool, compact:
         "labels": labels,
         "region": None if compact else ans.label,
         "index": index,
-        "vertex": region_vertices_of(scene, labels, index, pts[:, :2]),
+        "vertex": region_vertices_of(scene, labels, index, pts[:, :2], ans.region_id),
         "confidence": np.round(ans.confidence.astype(np.float64), 5),
         "probabilities": (
             np.round(ans.probabilities.astype(np.float64), 5) if probabilities else None
@@ -339,7 +352,7 @@ def regions_npy(scene: Scene, pts: np.ndarray) -> tuple[bytes, list[str]]:
     JSON's ``index`` / ``confidence`` / ``vertex``)."""
     ans = scene.region_locator().locate(pts)
     labels = list(ans.labels)
-    vertex = region_vertices_of(scene, labels, ans.index, pts[:, :2])
+    vertex = region_vertices_of(scene, labels, ans.index, pts[:, :2], ans.region_id)
     out = np.empty(len(pts), dtype=REGION_NPY_DTYPE)
     out["index"] = ans.index
     out["confidence"] = ans.confidence

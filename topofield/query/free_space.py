@@ -113,6 +113,9 @@ class RegionAnswer:
     """(N,) int8: :data:`SOURCE_LAYOUT`, :data:`SOURCE_FIELD` or :data:`SOURCE_NONE`."""
     reason_code: np.ndarray = field(repr=False)
     """(N,) int8 index into the reasons (0: answered)."""
+    region_id: np.ndarray | None = field(default=None, repr=False)
+    """(N,) int64 id of the layout polygon holding the point (-1: none; answered from the
+    field or outside), None without a layout."""
 
     @property
     def reason(self) -> list[str | None]:
@@ -274,12 +277,14 @@ class RegionLocator:
         lo, hi = self.lo[:2] - cfg.scan_margin, self.hi[:2] + cfg.scan_margin
         beyond = np.any(pts[:, :2] < lo, axis=1) | np.any(pts[:, :2] > hi, axis=1)
         ask_field = np.zeros(n, dtype=bool)
+        region_id = None
         if self.layout is None:
             reason[band & beyond] = 4
             ask_field = band & ~beyond
         else:
             ids, depth, gap = self._layout_ids(pts)
             inside = band & (ids >= 0)
+            region_id = np.where(inside, ids, -1).astype(np.int64)
             sel = np.flatnonzero(inside)
             if sel.size:
                 rid = ids[sel]
@@ -306,7 +311,7 @@ class RegionLocator:
             index[sel] = pred.index
             conf[sel] = pred.probabilities[np.arange(sel.size), pred.index]
             source[sel] = SOURCE_FIELD
-        return RegionAnswer(index, self.labels, conf, probs, source, reason)
+        return RegionAnswer(index, self.labels, conf, probs, source, reason, region_id)
 
     def _occupied(self, xy: np.ndarray) -> np.ndarray:
         occ = self.occupancy

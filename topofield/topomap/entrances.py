@@ -38,6 +38,9 @@ class EntranceCandidate:
     """(2,) upper corner."""
     crossings: int
     """Number of adjacent cell pairs (one cell in each region) in the piece."""
+    source: str = "labels"
+    """Where it was found: ``labels`` (two region vertices' cells meet), ``path`` (the camera
+    walked across), ``doorway`` (a gap in the wall two rooms' polygons share)."""
 
 
 def find_entrances(labels: FreeSpaceLabels, config: MapConfig) -> list[EntranceCandidate]:
@@ -245,7 +248,7 @@ def _crossing_box(
     hi[across] += max(half[1], res)
     lo[along] -= res
     hi[along] += res
-    return EntranceCandidate(regions=pair, lo=lo, hi=hi, crossings=1)
+    return EntranceCandidate(regions=pair, lo=lo, hi=hi, crossings=1, source="path")
 
 
 def doorway_entrances(
@@ -259,7 +262,9 @@ def doorway_entrances(
     """Each entrance moved into its doorway (issue 25): the piece of free cells on the boundary
     that its two rooms' polygons share (a door is a gap in the wall between two rooms), the
     nearest within ``config.doorway_reach``; an entrance whose rooms share no such gap stays
-    where the field's labels met. Two entrances of one pair moved into one doorway are one; a
+    where the field's labels met, unless both region vertices are rooms of the layout and the
+    entrance came from their cells meeting (not from the camera's path): those rooms' cells met
+    only where a wall went unseen. Two entrances of one pair moved into one doorway are one; a
     doorway no entrance came near (a door seen only in passing) gets one. Two region vertices
     of one room (pieces of one polygon) have no doorway between them.
 
@@ -327,6 +332,11 @@ def doorway_entrances(
         mid = (c.lo + c.hi) / 2
         ways = doorways(c.regions)
         if not ways:
+            rooms = [topomap.vertex(r).layout_id for r in c.regions]
+            if c.source == "labels" and None not in rooms and rooms[0] != rooms[1]:
+                # two rooms of the layout whose polygons share no open gap: their free cells
+                # met only where a wall was not seen (the camera never walked across there)
+                continue
             out.append(c)
             continue
         d = [float(np.linalg.norm(np.clip(mid, lo, hi) - mid)) for lo, hi in ways]
@@ -342,7 +352,7 @@ def doorway_entrances(
         lo[across] -= config.entrance_robot_radius
         hi[across] += config.entrance_robot_radius
         moved += int(d[k] > 0 or not np.allclose(mid, (lo + hi) / 2, atol=res))
-        out.append(EntranceCandidate(c.regions, lo, hi, c.crossings))
+        out.append(EntranceCandidate(c.regions, lo, hi, c.crossings, c.source))
     # a doorway no entrance came near (a door seen only in passing): an entrance of its own
     regions = [v.id for v in topomap.regions()]
     for i, va in enumerate(regions):
@@ -355,7 +365,7 @@ def doorway_entrances(
                 across = int(np.argmin(hi - lo))
                 lo[across] -= config.entrance_robot_radius
                 hi[across] += config.entrance_robot_radius
-                out.append(EntranceCandidate(pair, lo, hi, 1))
+                out.append(EntranceCandidate(pair, lo, hi, 1, "doorway"))
                 taken.add((pair, k))
                 moved += 1
     return out, moved
