@@ -343,7 +343,11 @@ def evaluate_stage(
     from topofield.evaluation.report import evaluate_scene
     from topofield.topomap.planning import Planner
 
-    planner = Planner(mapped.topomap, mapped.occupancy, indexed.query, t.encoders.text)
+    # the rooms the map was built from: the proposal when there was one, else the scan's
+    built_from = proposed if proposed is not None else scan.regions
+    planner = Planner(
+        mapped.topomap, mapped.occupancy, indexed.query, t.encoders.text, layout=built_from
+    )
     return evaluate_scene(
         indexed.query,
         scan,

@@ -175,7 +175,13 @@ class Scene:
             if self.topomap is None or self.occupancy is None:
                 raise BundleError(f"scene {self.scene_id} has no topometric map to plan on")
             if self._planner is None or self._planner.topomap is not self.topomap:
+                from topofield.store.scene_bundle import read_regions
+
                 self._planner = Planner(
-                    self.topomap, self.occupancy, self.query, self.query.text_encoder
+                    self.topomap,
+                    self.occupancy,
+                    self.query,
+                    self.query.text_encoder,
+                    layout=read_regions(self.bundle),
                 )
             return self._planner

@@ -146,3 +146,23 @@ def test_layout_names_number_shared_labels_and_keep_own_names() -> None:
     assert len({n.casefold() for n in names.values()}) == 3
     with pytest.raises(ValueError, match="empty name"):
         box(0, "office", "  ")
+
+
+def test_plans_go_to_a_named_room(twins: Apartment, twin_maps, text_encoder) -> None:
+    from topofield.topomap.planning import Planner
+
+    topomap, _ = twin_maps
+    layout = twins.gt.regions
+    planner = Planner(topomap, twins.occupancy, LayoutOracle(layout), text_encoder, layout=layout)
+    counts = Counter(r.class_name for r in topomap.regions())
+    label = next(lab for lab, n in counts.items() if n >= 2)
+    first, second = (next(r for r in topomap.regions() if r.name == f"{label} {k}") for k in (1, 2))
+    # a start inside the first room's polygon is in the first room's vertex, whatever the
+    # boxes of other rooms of the type hold
+    start = twins.scan.poses[0, :3, 3]
+    start_room = int(layout.region_of(start[None, :2])[0])
+    res = planner.plan(tuple(start.tolist()), f"the {label} 2")
+    assert res.goal_vertex == second.id
+    assert res.start_vertex == next(r.id for r in topomap.regions() if r.layout_id == start_room)
+    assert layout.region_of(np.asarray(res.goal_position)[None, :2])[0] == second.layout_id
+    assert first.id != second.id

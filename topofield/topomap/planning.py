@@ -36,6 +36,7 @@ from topofield.errors import InputError, PlanningError
 from topofield.perception.cache import CachedEncoderMixin
 from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import UNKNOWN, OccupancyGrid
+from topofield.scan.regions import RegionLayout
 from topofield.topomap.config import RegionOracle, oracle_labels
 from topofield.topomap.edges import region_for_point
 from topofield.topomap.pathfinding import (
@@ -133,6 +134,7 @@ class Planner(CachedEncoderMixin):
         oracle: RegionOracle,
         text_encoder: TextEncoder | None = None,
         config: PlannerConfig | None = None,
+        layout: RegionLayout | None = None,
     ) -> None:
         """Args:
         topomap: the map (region, entrance and object vertices; region-entrance edges).
@@ -141,9 +143,17 @@ class Planner(CachedEncoderMixin):
         text_encoder: for text starts / goals; None loads the default sentence encoder when a
             text first needs it.
         config: planning parameters.
+        layout: the region layout the map's rooms came from (region vertices with a
+            ``layout_id``): a position inside a room's polygon is in that room's vertex.
         """
         self.topomap = topomap
         self.oracle = oracle
+        self.layout = layout
+        self._rooms = {
+            r.layout_id: r.id
+            for r in topomap.regions()
+            if r.layout_id is not None and layout is not None and r.layout_id in layout.ids
+        }
         self.config = config or PlannerConfig()
         self._encoder = text_encoder
         cfg = self.config
@@ -299,6 +309,10 @@ class Planner(CachedEncoderMixin):
         return label, self._region_vertex(np.asarray(xy[:2]), label)
 
     def _region_vertex(self, xy: np.ndarray, label: str | None) -> int | None:
+        if self.layout is not None and self._rooms:
+            room = int(self.layout.region_of(np.asarray(xy[:2], dtype=np.float64)[None])[0])
+            if room in self._rooms:
+                return self._rooms[room]
         regions = self.topomap.regions()
         same = [r for r in regions if r.class_name == label] if label else []
         rid = region_for_point(xy, same) if same else None
@@ -373,6 +387,7 @@ class Planner(CachedEncoderMixin):
                 self.oracle,
                 self._encoder,
                 replace(self.config, resolution=None),
+                self.layout,
             )
         return self._fine
 
