@@ -172,7 +172,7 @@ def _draw_regions(
             zorder=4,
         )
         ax.annotate(
-            f"{r.class_name} #{r.id}",
+            f"{r.display_name} #{r.id}",
             centers[r.id],  # type: ignore[arg-type]  # the stubs ask a tuple; any pair works
             xytext=(0, 9),
             textcoords="offset points",

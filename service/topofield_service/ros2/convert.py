@@ -122,7 +122,7 @@ def marker_array(tm: TopoMap, frame_id: str, stamp: float) -> Any:
                     stamp,
                     pose=_pose(*v.bbox_center),
                     scale=make("geometry_msgs/msg/Vector3", x=ex[0], y=ex[1], z=ex[2]),
-                    text=v.class_name,
+                    text=v.display_name,
                 )
             )
     points = []

@@ -209,7 +209,7 @@ function drawMap() {
       const color = regionColor(v.class);
       shape = el("rect", { x: cx - ex / 2, y: -cy - ey / 2, width: ex, height: ey, fill: color, stroke: color }, layers.regions);
       const t = el("text", { x: cx - ex / 2 + 0.08, y: -cy - ey / 2 + 0.32 }, layers.overlay);
-      t.textContent = `${v.class} (${v.id})`;
+      t.textContent = `${v.name || v.class} (${v.id})`;
     } else if (v.node_type === "object") {
       const w = Math.max(ex, 0.12), h = Math.max(ey, 0.12);
       shape = el("rect", { x: cx - w / 2, y: -cy - h / 2, width: w, height: h, fill: "#888" }, layers.objects);
@@ -288,7 +288,7 @@ function showCaption(v) {
   const c = $("#caption");
   const edges = state.map.edges.filter((e) => e.start_node === v.id || e.end_node === v.id);
   c.replaceChildren();
-  html("b", `${v.node_type} ${v.id}: ${v.class}`, c);
+  html("b", `${v.node_type} ${v.id}: ${v.name || v.class}`, c);
   if (v.caption) html("div", v.caption, c);
   for (const e of edges.slice(0, 8)) {
     const other = state.vertices.get(e.start_node === v.id ? e.end_node : e.start_node);
