@@ -11,7 +11,9 @@
 <scan>/instances.json         {"<id>": {"label": ...}} (synthetic scans: 3D boxes too)
 ```
 and the ground truth a synthetic scan carries beside it (evaluation only, never read by a
-build): ``entrances.json``, ``occupancy.png`` + ``occupancy.json``, ``synthetic.json``.
+build): ``entrances.json``, ``occupancy.png`` + ``occupancy.json``, ``synthetic.json``, and for a
+building of several storeys ``floors.json`` (storeys, stairs, each frame's storey) and
+``occupancy.floor<k>.png`` + ``.json`` (the free space of storey k >= 1).
 
 :mod:`topofield.scan.formats.native` reads and writes this layout; the synthetic writer, the
 ground truth, :mod:`topofield.scan.withhold` and the service's uploads use these names.
@@ -25,6 +27,7 @@ from pathlib import Path
 __all__ = [
     "DEPTH_DIR",
     "ENTRANCES_FILE",
+    "FLOORS_FILE",
     "GROUND_TRUTH_FILES",
     "INSTANCES_DIR",
     "INSTANCES_FILE",
@@ -39,6 +42,7 @@ __all__ = [
     "SCAN_FILE",
     "SYNTHETIC_FILE",
     "ScanFolder",
+    "floor_occupancy_files",
 ]
 
 SCAN_FILE = "scan.json"
@@ -67,14 +71,30 @@ OCCUPANCY_JSON_FILE = "occupancy.json"
 """Ground truth: the occupancy image's origin, resolution and size."""
 SYNTHETIC_FILE = "synthetic.json"
 """Ground truth: the generator, its version and config, a summary of the apartment."""
+FLOORS_FILE = "floors.json"
+"""Ground truth of a building: its storeys (heights, regions, doors), its stairs, the storey of
+every frame."""
+
+
+def floor_occupancy_files(floor: int) -> tuple[str, str]:
+    """Ground truth: the (image, metadata) names of storey ``floor``'s occupancy grid (storey 0:
+    :data:`OCCUPANCY_PNG_FILE`, :data:`OCCUPANCY_JSON_FILE`)."""
+    if floor == 0:
+        return (OCCUPANCY_PNG_FILE, OCCUPANCY_JSON_FILE)
+    return (f"occupancy.floor{floor}.png", f"occupancy.floor{floor}.json")
+
 
 GROUND_TRUTH_FILES: tuple[str, ...] = (
     ENTRANCES_FILE,
     OCCUPANCY_PNG_FILE,
     OCCUPANCY_JSON_FILE,
     SYNTHETIC_FILE,
+    FLOORS_FILE,
+    *floor_occupancy_files(1),
+    *floor_occupancy_files(2),
 )
-"""The answers beside a synthetic scan that no build reads (evaluation only)."""
+"""The answers beside a synthetic scan that no build reads (evaluation only; the generator's
+buildings have three storeys at most)."""
 
 NATIVE_FILES: tuple[str, ...] = (
     SCAN_FILE,

@@ -1,11 +1,14 @@
 """The synthetic apartment: floor plan + furniture + looks, and the ground truth derived from it.
 
-World frame: metres, z up, floor at z = 0, ceiling at ``config.wall_height``.
+World frame: metres, z up, floor at z = 0, ceiling at ``config.wall_height``. A building of
+``config.floors`` storeys is one :class:`Apartment` too: storey ``k`` stands at
+``z = k * config.storey_height``, its rooms, doors, walls and objects carry the storey, slabs,
+stairs and railings are ``"structure"`` walls (:mod:`~topofield.scan.synthetic.building`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -14,7 +17,7 @@ from topofield.scan.instances import InstanceInfo, InstanceTable
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.scan.regions import Region, RegionLayout
 from topofield.scan.synthetic.config import SyntheticConfig
-from topofield.scan.synthetic.floorplan import GRID, Door, Room, Wall, make_floor_plan
+from topofield.scan.synthetic.floorplan import GRID, Door, Room, Stairs, Wall, make_floor_plan
 from topofield.scan.synthetic.furnish import OBSTACLE_BAND, SceneObject, furnish_room
 
 __all__ = ["Apartment", "generate_apartment", "rng_stream"]
@@ -42,15 +45,45 @@ class Apartment:
     """Furniture, instance ids 1..N in order."""
     outer: tuple[float, float, float, float]
     """(x0, y0, x1, y1) of the apartment at the outer wall centrelines, metres."""
+    stairs: list[Stairs] = field(default_factory=list)
+    """Flights of stairs between storeys (none in a one-floor apartment)."""
+
+    # --- storeys ------------------------------------------------------------------------------
+    @property
+    def floors(self) -> int:
+        """Number of storeys."""
+        return 1 + max((r.floor for r in self.rooms), default=0)
+
+    def floor_z(self, floor: int) -> float:
+        """Height of the floor of storey ``floor``, metres."""
+        return float(floor * self.config.storey_height) if floor else 0.0
+
+    @property
+    def ceiling_z(self) -> float:
+        """Height of the top storey's ceiling, metres."""
+        return self.floor_z(self.floors - 1) + float(self.config.wall_height)
+
+    def floor_band(self, floor: int) -> tuple[float, float]:
+        """(z_min, z_max) of storey ``floor``: from its floor to its ceiling, widened to the
+        middle of the slabs between storeys, metres."""
+        half_slab = (self.config.storey_height - self.config.wall_height) / 2
+        z0 = self.floor_z(floor) - (half_slab if floor > 0 else 0.0)
+        top = self.floor_z(floor) + float(self.config.wall_height)
+        z1 = top + (half_slab if floor < self.floors - 1 else 0.0)
+        return (round(z0, 6), round(z1, 6))
 
     # --- layout -------------------------------------------------------------------------------
     @property
     def regions(self) -> RegionLayout:
         """Room polygons (rectangles, or the L of a room with a notch) at the wall centrelines,
-        z from the floor to the ceiling."""
+        z from the floor to the ceiling (in a building: the room's storey, :meth:`floor_band`)."""
+        if self.floors == 1:
+            return RegionLayout(
+                Region(r.id, r.label, r.polygon(), 0.0, float(self.config.wall_height))
+                for r in self.rooms
+            )
         return RegionLayout(
-            Region(r.id, r.label, r.polygon(), 0.0, float(self.config.wall_height))
-            for r in self.rooms
+            Region(r.id, r.label, r.polygon(), *self.floor_band(r.floor)) for r in self.rooms
         )
 
     def neighbours(self, room_id: int) -> list[tuple[Door, int]]:
@@ -61,12 +94,14 @@ class Apartment:
                 out.append((d, d.rooms[1] if d.rooms[0] == room_id else d.rooms[0]))
         return out
 
-    def room_of(self, xy: np.ndarray) -> np.ndarray:
-        """(N,) room id of each world (x, y) (-1 outside every room and in the notch of an
-        L-shaped room; boundaries go to the lower id)."""
+    def room_of(self, xy: np.ndarray, floor: int = 0) -> np.ndarray:
+        """(N,) room id of each world (x, y) on storey ``floor`` (-1 outside every room and in
+        the notch of an L-shaped room; boundaries go to the lower id)."""
         xy = np.atleast_2d(np.asarray(xy, dtype=np.float64))
         out = np.full(len(xy), -1, dtype=np.int64)
         for r in reversed(self.rooms):
+            if r.floor != floor:
+                continue
             x0, y0, x1, y1 = r.rect
             m = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
             if r.notch is not None:
@@ -96,7 +131,7 @@ class Apartment:
         return [
             Entrance(
                 id=d.id,
-                center=(float(d.center[0]), float(d.center[1]), 0.0),
+                center=(float(d.center[0]), float(d.center[1]), float(d.floor_z)),
                 width=float(d.width),
                 regions=d.rooms,
                 normal_axis=d.normal_axis,
@@ -116,11 +151,13 @@ class Apartment:
         resolution: float = GRID,
         band: tuple[float, float] = OBSTACLE_BAND,
         margin: float = 0.25,
+        floor: int = 0,
     ) -> OccupancyGrid:
-        """Exact occupancy at robot height from the geometry.
+        """Exact occupancy at robot height from the geometry, on storey ``floor``.
 
         A cell is OCCUPIED when a wall or furniture box whose z range overlaps ``band`` (metres
-        above the floor) covers any part of it, FREE elsewhere inside the outer walls, UNKNOWN
+        above the storey's floor) covers any part of it, or when it lies over the hole a flight
+        of stairs from below cuts in the floor; FREE elsewhere inside the outer walls, UNKNOWN
         outside the apartment. The grid extends ``margin`` metres beyond the outer walls.
         """
         x0, y0, x1, y1 = self.outer
@@ -137,17 +174,28 @@ class Apartment:
             return slice(max(0, i0), min(n, i1))
 
         cells[span(y0 - half, y1 + half, oy, h), span(x0 - half, x1 + half, ox, w)] = FREE
+        z0 = self.floor_z(floor)
         for lo, hi in self.solid_boxes():
-            if hi[2] > band[0] and lo[2] < band[1]:
+            if hi[2] > band[0] + z0 and lo[2] < band[1] + z0:
                 cells[span(lo[1], hi[1], oy, h), span(lo[0], hi[0], ox, w)] = OCCUPIED
+        for s in self.stairs:
+            if s.floors[1] == floor:
+                sx0, sy0, sx1, sy1 = s.rect
+                cells[span(sy0, sy1, oy, h), span(sx0, sx1, ox, w)] = OCCUPIED
         return OccupancyGrid(cells, resolution, (round(float(ox), 6), round(float(oy), 6)))
 
 
 def generate_apartment(config: SyntheticConfig) -> Apartment:
     """Draw the floor plan, doors, walls and furniture of a synthetic apartment (no rendering).
 
-    Deterministic per ``config.seed`` (and the layout fields of the config).
+    Deterministic per ``config.seed`` (and the layout fields of the config). With
+    ``config.floors > 1``: a building of that many storeys
+    (:func:`~topofield.scan.synthetic.building.generate_building`).
     """
+    if config.floors > 1:
+        from topofield.scan.synthetic.building import generate_building
+
+        return generate_building(config)
     rng = rng_stream(config.seed, 0)
     plan = make_floor_plan(config, rng)
     frng = rng_stream(config.seed, 1)

@@ -59,6 +59,19 @@ class SyntheticConfig:
     """Rooms whose type repeats one already there (a second bedroom first, then offices):
     separate rooms of one type, told apart only by walls and doors."""
 
+    # --- storeys (issue 27) -----------------------------------------------------------------
+    floors: int = 1
+    """Storeys (1..3). Above 1: a building, each storey its own layout of ``rooms`` rooms (one
+    of them a hallway along one side that holds the stairs), a straight flight of stairs
+    through a hole in the slab up to the next storey, the camera walking every room of a
+    storey, then up the stairs (:mod:`~topofield.scan.synthetic.building`). The hard options
+    of the floor plan (open plan, double doors, L-shaped rooms) apply to one floor only."""
+    storey_height: float = 3.0
+    """Floor-to-floor height of a building, metres (the slab is ``storey_height -
+    wall_height`` thick)."""
+    stair_width: float = 1.0
+    """Width of a flight of stairs, metres."""
+
     # --- furniture --------------------------------------------------------------------------
     objects_per_room: tuple[int, int] = (3, 7)
     """Fewest and most objects per room."""
@@ -148,6 +161,12 @@ class SyntheticConfig:
             raise ValueError(f"duplicate_rooms must be 0..rooms-4, got {self.duplicate_rooms}")
         if not (0.0 <= self.depth_noise <= 10.0 and 0.0 <= self.pose_drift <= 0.2):
             raise ValueError("depth_noise must lie in [0, 10] and pose_drift in [0, 0.2]")
+        if not 1 <= self.floors <= 3:
+            raise ValueError(f"floors must be 1..3, got {self.floors}")
+        if not self.wall_height + 0.1 <= self.storey_height <= 6.0:
+            raise ValueError("storey_height must lie between wall_height + 0.1 m and 6 m")
+        if not 0.6 <= self.stair_width <= 2.0:
+            raise ValueError(f"stair_width must lie in [0.6, 2.0] m, got {self.stair_width}")
         if self.trajectory not in ("tour", "glance"):
             raise ValueError(f"trajectory must be 'tour' or 'glance', got {self.trajectory!r}")
 
@@ -159,8 +178,13 @@ class SyntheticConfig:
         return replace(cls(**PRESETS[name]), **overrides)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly dict (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """JSON-friendly dict (tuples become lists). A one-floor config leaves the storey
+        fields out: it writes what it wrote before buildings existed."""
+        out = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        if self.floors == 1:
+            for k in _BUILDING_FIELDS:
+                out.pop(k)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SyntheticConfig:
@@ -174,6 +198,9 @@ class SyntheticConfig:
         }
         return cls(**kwargs)
 
+
+_BUILDING_FIELDS = ("floors", "storey_height", "stair_width")
+"""The fields of a building; :meth:`SyntheticConfig.to_dict` leaves them out of one floor."""
 
 _HARD: dict[str, Any] = {
     "centre_furniture": 1.0,

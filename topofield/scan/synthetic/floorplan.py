@@ -12,13 +12,14 @@ wall thickness inside the notch's edges like every other wall.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
 from topofield.scan.synthetic.config import SyntheticConfig
 from topofield.scan.synthetic.plausibility import CORE_ROOMS, ROOM_SIZE_PREFERENCE, ROOM_TYPES
 
-__all__ = ["GRID", "Door", "FloorPlan", "Room", "Wall", "make_floor_plan"]
+__all__ = ["GRID", "Door", "FloorPlan", "Room", "Stairs", "Wall", "make_floor_plan"]
 
 GRID = 0.05
 """Lattice the floor plan snaps to, metres."""
@@ -47,6 +48,8 @@ class Room:
     notch: tuple[float, float, float, float] | None = None
     """(x0, y0, x1, y1) at the wall centrelines of the corner of :attr:`rect` that is not the
     room's (an L-shaped room; a solid block of wall stands there), or None."""
+    floor: int = 0
+    """Storey of the room (0: the ground floor; a building of ``SyntheticConfig.floors``)."""
 
     @property
     def area(self) -> float:
@@ -115,6 +118,8 @@ class Door:
     """Opening width, metres."""
     height: float
     """Opening height, metres."""
+    floor_z: float = 0.0
+    """Height of the floor the door stands on, metres (0 on the ground floor)."""
 
     @property
     def along(self) -> tuple[float, float]:
@@ -128,9 +133,13 @@ class Door:
         h = wall_thickness / 2
         if self.normal_axis == "x":
             c = self.center[0]
-            return np.array([c - h, a0, 0.0]), np.array([c + h, a1, self.height])
+            return np.array([c - h, a0, self.floor_z]), np.array(
+                [c + h, a1, self.floor_z + self.height]
+            )
         c = self.center[1]
-        return np.array([a0, c - h, 0.0]), np.array([a1, c + h, self.height])
+        return np.array([a0, c - h, self.floor_z]), np.array(
+            [a1, c + h, self.floor_z + self.height]
+        )
 
     def approach(self, room: Room, distance: float) -> tuple[float, float]:
         """Point ``distance`` metres from the wall centreline into ``room``, opposite the door."""
@@ -151,6 +160,62 @@ class Wall:
     """(3,) maximum corner."""
     rooms: tuple[int, ...]
     """Rooms whose faces this box bounds (for visibility culling)."""
+    material: str = "wall"
+    """``"wall"`` (every face looks like the wall of the room it faces) or ``"structure"``
+    (a slab, a flight of stairs, a railing: the top face looks like the floor below it, the
+    bottom face like the ceiling, the sides like walls)."""
+
+
+@dataclass(frozen=True)
+class Stairs:
+    """A straight flight of stairs from one storey up to the next, through a hole in the slab.
+
+    The flight runs along +y inside its :attr:`rect`; its treads are solid boxes from the lower
+    floor up (the depth sees the steps), the last riser arrives on the upper floor at
+    ``rect[3]``; the slab above the flight is open over the whole :attr:`rect`.
+    """
+
+    id: int
+    """Stairs id (0 joins floors 0 and 1, 1 joins floors 1 and 2)."""
+    floors: tuple[int, int]
+    """(lower, upper) storey."""
+    rooms: tuple[int, int]
+    """(room the flight starts in, room it arrives in): region ids."""
+    rect: tuple[float, float, float, float]
+    """(x0, y0, x1, y1) of the flight's footprint and of the hole in the upper slab, metres."""
+    z_low: float
+    """Floor height of the lower storey, metres."""
+    z_high: float
+    """Floor height of the upper storey, metres."""
+    risers: int
+    """Number of risers (the treads are ``risers - 1`` boxes; the last riser is the slab)."""
+
+    @property
+    def rise(self) -> float:
+        """Height of one riser, metres."""
+        return (self.z_high - self.z_low) / self.risers
+
+    @property
+    def tread(self) -> float:
+        """Depth of one tread along y, metres."""
+        return (self.rect[3] - self.rect[1]) / (self.risers - 1)
+
+    def tread_boxes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(lo, hi) world corners of each tread, solid from the lower floor up."""
+        x0, y0, x1, _ = self.rect
+        out = []
+        for i in range(1, self.risers):
+            lo = np.array([x0, y0 + (i - 1) * self.tread, self.z_low])
+            hi = np.array([x1, y0 + i * self.tread, self.z_low + i * self.rise])
+            out.append((lo, hi))
+        return out
+
+    def floor_height(self, y: np.ndarray) -> np.ndarray:
+        """Height of the walking surface along the flight at world ``y`` (a linear ramp from
+        ``rect[1]`` to ``rect[3]``, the lower and upper floors beyond), metres."""
+        y0, y1 = self.rect[1], self.rect[3]
+        s = np.clip((np.asarray(y, dtype=np.float64) - y0) / (y1 - y0), 0.0, 1.0)
+        return cast(np.ndarray, self.z_low + s * (self.z_high - self.z_low))
 
 
 @dataclass

@@ -48,6 +48,9 @@ _FALLOFF = 0.012
 """Brightness factor 1 / (1 + _FALLOFF * distance²), distance in metres."""
 
 _FLOOR, _CEILING, _MISS = -1, -2, -3
+_WALL, _STRUCTURE = -1, -4
+"""Box materials below 0: a wall (its faces look like the room they face) and a slab, stairs
+or railing (top faces like the floor, bottom faces like the ceiling, sides like walls)."""
 
 
 def camera_intrinsics(config: SyntheticConfig) -> Intrinsics:
@@ -75,7 +78,14 @@ class Renderer:
         self.apartment = apartment
         self.intr = intrinsics
         self.max_depth = float(max_depth)
-        self.ceiling = float(cfg.wall_height)
+        self.ceiling = apartment.ceiling_z
+        self.n_floors = apartment.floors
+        self.storey = float(cfg.storey_height)
+        self.stairs = list(apartment.stairs)
+        half_slab = (cfg.storey_height - cfg.wall_height) / 2
+        self.floor_bounds = np.array(
+            [k * cfg.storey_height - half_slab for k in range(1, self.n_floors)]
+        )  # heights where one storey's band ends and the next one's begins
         w, h = intrinsics.width, intrinsics.height
         vs, us = np.mgrid[0:h, 0:w].astype(np.float64)
         self.rays_cam = np.stack(
@@ -95,7 +105,7 @@ class Renderer:
             hi.append(wall.hi)
             owners.append(wall.rooms)
             inst.append(0)
-            mat.append(-1)  # wall: look of the room the face looks into
+            mat.append(_WALL if wall.material == "wall" else _STRUCTURE)
         for obj in apartment.objects:
             for plo, phi, part in obj.parts:
                 lo.append(plo)
@@ -128,7 +138,17 @@ class Renderer:
         self.neigh = {
             r.id: [(d.id, q) for d, q in apartment.neighbours(r.id)] for r in apartment.rooms
         }
+        for st in self.stairs:  # the hole in the slab: a portal between two storeys
+            x0s, y0s, x1s, y1s = st.rect
+            key = -1 - st.id
+            self.portals[key] = self._corners(
+                np.array([[x0s, y0s, st.z_low + cfg.wall_height]]),
+                np.array([[x1s, y1s, st.z_high]]),
+            )[0]
+            self.neigh[st.rooms[0]].append((key, st.rooms[1]))
+            self.neigh[st.rooms[1]].append((key, st.rooms[0]))
         self.room_boxes = np.array([r.rect for r in apartment.rooms], dtype=np.float64)
+        self.room_floor = np.array([r.floor for r in apartment.rooms], dtype=np.int64)
         self.half_t = t / 2
         # room lookup grid for surface looks (cell centres; -1 outside)
         x0, y0, x1, y1 = apartment.outer
@@ -139,7 +159,11 @@ class Renderer:
         gx = self.grid_origin[0] + (np.arange(gw) + 0.5) * self.grid_res
         gy = self.grid_origin[1] + (np.arange(gh) + 0.5) * self.grid_res
         pts = np.stack(np.meshgrid(gx, gy), axis=-1).reshape(-1, 2)
-        self.room_grid = apartment.room_of(pts).reshape(gh, gw).astype(np.int64)
+        self.room_grids = [
+            apartment.room_of(pts, floor=k).reshape(gh, gw).astype(np.int64)
+            for k in range(self.n_floors)
+        ]
+        self._grid_stack = np.stack(self.room_grids)  # (floors, gh, gw)
         # material keys: [0, L) object looks, then floors, walls, ceiling, default
         n_looks = len(self.looks)
         self.floor_key0 = n_looks
@@ -195,6 +219,8 @@ class Renderer:
             & (cy >= rr[:, 1] - e)
             & (cy <= rr[:, 3] + e)
         )
+        if self.n_floors > 1:
+            here = self._here_in_building(here, pose)
         if len(here) == 0:  # outside the apartment: no culling
             return {int(i): (0, 0, w, h) for i in range(len(rr))}
         rects: dict[int, tuple[int, int, int, int]] = {int(i): (0, 0, w, h) for i in here}
@@ -224,6 +250,25 @@ class Renderer:
                     rects[other] = new
                     queue.append(other)
         return rects
+
+    def _here_in_building(self, here: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Of the rooms whose rectangle holds the camera, those of its storey; both rooms a
+        flight of stairs joins when the camera is on or beside the flight."""
+        cx, cy, cz = (float(v) for v in pose[:3, 3])
+        k = int(np.clip(np.floor(cz / self.storey), 0, self.n_floors - 1))
+        out = {int(i) for i in here if self.room_floor[i] == k}
+        for st in self.stairs:
+            x0, y0, x1, y1 = st.rect
+            near = x0 - 0.5 <= cx <= x1 + 0.5 and y0 - 0.5 <= cy <= y1 + 0.5
+            if near and st.z_low <= cz <= st.z_high + self.storey:
+                out |= set(st.rooms)
+        return np.array(sorted(out), dtype=np.int64)
+
+    def _floor_of(self, z: np.ndarray) -> np.ndarray | None:
+        """Storey of each world height (None in a one-floor apartment)."""
+        if self.n_floors == 1:
+            return None
+        return cast(np.ndarray, np.searchsorted(self.floor_bounds, z, side="right"))
 
     # --- rendering ----------------------------------------------------------------------------
     def render(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -345,14 +390,21 @@ class Renderer:
         bm = np.where(isbox, self.box_material[np.maximum(b, 0)], -2)
         obj = bm >= 0
         key[obj] = bm[obj]
-        wall = isbox & (bm == -1)
+        wall = isbox & (bm == _WALL)
         floor = b == _FLOOR
         key[b == _CEILING] = self.ceiling_key
         for mask, base, offset in ((floor, self.floor_key0, 0.0), (wall, self.wall_key0, 0.06)):
             if mask.any():
                 q = p[mask, :2] + offset * normal[mask, :2]
-                room = self._room_at(q)
+                room = self._room_at(q, None if base == self.floor_key0 else p[mask, 2])
                 key[mask] = np.where(room >= 0, base + room, self.default_key)
+        struct = isbox & (bm == _STRUCTURE)
+        if struct.any():
+            nz = normal[struct, 2]
+            room = self._room_at(p[struct, :2] + 0.06 * normal[struct, :2], p[struct, 2])
+            side = np.where(nz > 0.5, self.floor_key0 + room, self.wall_key0 + room)
+            side = np.where(room >= 0, side, self.default_key)
+            key[struct] = np.where(nz < -0.5, self.ceiling_key, side)
         key[~valid] = self.default_key
 
         colour = np.zeros((len(t), 3), dtype=np.float32)
@@ -381,12 +433,16 @@ class Renderer:
         inst = np.where(isbox, self.box_instance[np.maximum(b, 0)], 0).astype(np.int32)
         return rgb.reshape(h, w, 3), depth.reshape(h, w), inst.reshape(h, w)
 
-    def _room_at(self, xy: np.ndarray) -> np.ndarray:
-        g = self.room_grid
+    def _room_at(self, xy: np.ndarray, z: np.ndarray | None = None) -> np.ndarray:
+        """Room id at each world (x, y) on the storey of height ``z`` (None: the ground floor)."""
+        g = self.room_grids[0]
         ij = np.floor((xy - self.grid_origin) / self.grid_res).astype(np.int64)
         ix = np.clip(ij[:, 0], 0, g.shape[1] - 1)
         iy = np.clip(ij[:, 1], 0, g.shape[0] - 1)
-        return cast(np.ndarray, g[iy, ix])
+        floors = None if z is None else self._floor_of(z)
+        if floors is None:
+            return cast(np.ndarray, g[iy, ix])
+        return cast(np.ndarray, self._grid_stack[floors, iy, ix])
 
 
 def render_frames(

@@ -135,16 +135,20 @@ def _hub(room: Room) -> tuple[float, float]:
     return room.hub
 
 
-def plan_path(apartment: Apartment, config: SyntheticConfig) -> tuple[list[Leg], OccupancyGrid]:
+def plan_path(
+    apartment: Apartment, config: SyntheticConfig, floor: int | None = None
+) -> tuple[list[Leg], OccupancyGrid]:
     """The tour as legs: ``("spin", room_id)`` and ``("move", (K, 2) world polyline)``; also the
-    planning grid (ground-truth occupancy inflated by the robot radius)."""
-    rng = rng_stream(config.seed, 2)
-    grid = apartment.occupancy().inflated(config.walk_radius)
+    planning grid (ground-truth occupancy inflated by the robot radius). ``floor``: the tour
+    of one storey of a building (its rooms, its grid), from its hallway."""
+    rng = rng_stream(config.seed, 2 if floor is None else 20 + floor)
+    grid = apartment.occupancy(floor=floor or 0).inflated(config.walk_radius)
     planner = _GridPlanner(grid)
-    rooms = {r.id: r for r in apartment.rooms}
-    labels = {r.label: r.id for r in apartment.rooms}
-    start = labels.get("hallway", labels.get("living room", apartment.rooms[0].id))
-    hub_cell = {r.id: planner.cell_index(_hub(r)) for r in apartment.rooms}
+    storey = [r for r in apartment.rooms if floor is None or r.floor == floor]
+    rooms = {r.id: r for r in storey}
+    labels = {r.label: r.id for r in storey}
+    start = labels.get("hallway", labels.get("living room", storey[0].id))
+    hub_cell = {r.id: planner.cell_index(_hub(r)) for r in storey}
     planner.prepare(list(hub_cell.values()))
     approach_dist = config.wall_thickness / 2 + config.door_clearance / 2
 
@@ -186,9 +190,13 @@ def plan_path(apartment: Apartment, config: SyntheticConfig) -> tuple[list[Leg],
 
 
 def _timeline(
-    legs: list[Leg], apartment: Apartment, config: SyntheticConfig
+    legs: list[Leg],
+    apartment: Apartment,
+    config: SyntheticConfig,
+    start_yaw: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Dense positions (T, 2) and continuous yaw (T,) every ``_DT`` seconds."""
+    """Dense positions (T, 2) and continuous yaw (T,) every ``_DT`` seconds; ``start_yaw``:
+    the heading the walk arrives with (None: the first leg's)."""
     rooms = {r.id: r for r in apartment.rooms}
     glance = config.trajectory == "glance"
     step = config.speed * _DT * (config.glance_speedup if glance else 1.0)
@@ -204,7 +212,7 @@ def _timeline(
 
     xy: list[np.ndarray] = []
     yaw: list[np.ndarray] = []
-    cur_yaw = None
+    cur_yaw = start_yaw
     for k, (kind, data) in enumerate(legs):
         if kind == "spin":
             hub = np.array(rooms[int(data)].hub)
