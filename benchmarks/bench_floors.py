@@ -1,0 +1,95 @@
+"""Floors from geometry on synthetic buildings: storeys, points' storeys and stairs found.
+
+``python -m benchmarks floors [--seeds 9801 9802] [--floors 2 3] [--frames N]`` writes each
+building (``rooms`` 5 per storey, 125 frames per storey unless ``--frames``) into a temporary
+directory, finds its floors (:func:`topofield.floors.find_floors`) and prints one row per
+building against its ground truth (:mod:`topofield.evaluation.floors`). Aims (issue 27):
+storeys found 100 %, points' storey right >= 0.99, stairs found 100 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+from benchmarks.common import peak_rss_mb, table
+from topofield.evaluation.floors import evaluate_floors, surface_points
+from topofield.floors import find_floors
+from topofield.scan.formats import open_scan
+from topofield.scan.ground_truth import GroundTruth
+from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+
+def run(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks floors")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[9801, 9802])
+    parser.add_argument("--floors", type=int, nargs="+", default=[2, 3])
+    parser.add_argument("--rooms", type=int, default=5, help="rooms per storey, hallway included")
+    parser.add_argument("--frames", type=int, default=None, help="default 125 per storey")
+    args = parser.parse_args(argv)
+    rows = []
+    totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
+    with tempfile.TemporaryDirectory(prefix="bench-floors-") as tmp:
+        for floors in args.floors:
+            for seed in args.seeds:
+                frames = args.frames or 125 * floors
+                cfg = SyntheticConfig(seed=seed, floors=floors, rooms=args.rooms, frames=frames)
+                t0 = time.perf_counter()
+                out = write_synthetic_scan(Path(tmp) / f"b{floors}-{seed}", cfg)
+                t1 = time.perf_counter()
+                scan = open_scan(out)
+                layout = find_floors(scan)
+                t2 = time.perf_counter()
+                truth = GroundTruth.load(out).building
+                assert truth is not None
+                ev = evaluate_floors(layout, truth, surface_points(scan, stride=8))
+                totals["floors"] += ev.floors
+                totals["matched"] += ev.floors_matched
+                totals["stairs"] += ev.stairs
+                totals["stairs_matched"] += ev.stairs_matched
+                worst = min(ev.points_right_per_floor.values())
+                rows.append(
+                    [
+                        floors,
+                        seed,
+                        frames,
+                        round(t1 - t0, 1),
+                        round(t2 - t1, 2),
+                        f"{ev.floors_matched}/{ev.floors} ({ev.floors_found} found)",
+                        round(100 * ev.height_error, 2),
+                        round(ev.points_right, 4),
+                        round(worst, 4),
+                        ev.points,
+                        ev.stair_points,
+                        f"{ev.stairs_matched}/{ev.stairs} ({ev.stairs_found} found)",
+                        " ".join(s.source for s in layout.stairs),
+                    ]
+                )
+    print(
+        table(
+            [
+                "storeys",
+                "seed",
+                "frames",
+                "synth s",
+                "find s",
+                "storeys matched",
+                "height err cm",
+                "points right",
+                "worst storey",
+                "points",
+                "on stairs",
+                "stairs matched",
+                "stairs from",
+            ],
+            rows,
+        )
+    )
+    f_rate = totals["matched"] / max(1, totals["floors"])
+    s_rate = totals["stairs_matched"] / max(1, totals["stairs"])
+    print(
+        f"\nstoreys found {100 * f_rate:.0f} %, stairs found {100 * s_rate:.0f} %; "
+        f"peak RSS {peak_rss_mb():.0f} MiB"
+    )
