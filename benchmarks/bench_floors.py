@@ -1,6 +1,7 @@
 """Floors from geometry on synthetic buildings: storeys, points' storeys and stairs found.
 
-``python -m benchmarks floors [--seeds 9801 9802] [--floors 2 3] [--frames N]`` writes each
+``python -m benchmarks floors [--seeds 9801 9802] [--floors 2 3] [--frames N] [--preset P]
+[--depth-noise K] [--pose-drift D]`` writes each
 building (``rooms`` 5 per storey, 125 frames per storey unless ``--frames``) into a temporary
 directory, finds its floors (:func:`topofield.floors.find_floors`) and prints one row per
 building against its ground truth (:mod:`topofield.evaluation.floors`). Aims (issue 27):
@@ -28,6 +29,11 @@ def run(argv: list[str]) -> None:
     parser.add_argument("--floors", type=int, nargs="+", default=[2, 3])
     parser.add_argument("--rooms", type=int, default=5, help="rooms per storey, hallway included")
     parser.add_argument("--frames", type=int, default=None, help="default 125 per storey")
+    parser.add_argument(
+        "--preset", default="default", help="synthetic preset (its camera; SyntheticConfig.preset)"
+    )
+    parser.add_argument("--depth-noise", type=float, default=0.0)
+    parser.add_argument("--pose-drift", type=float, default=0.0)
     args = parser.parse_args(argv)
     rows = []
     totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
@@ -35,7 +41,15 @@ def run(argv: list[str]) -> None:
         for floors in args.floors:
             for seed in args.seeds:
                 frames = args.frames or 125 * floors
-                cfg = SyntheticConfig(seed=seed, floors=floors, rooms=args.rooms, frames=frames)
+                cfg = SyntheticConfig.preset(
+                    args.preset,
+                    seed=seed,
+                    floors=floors,
+                    rooms=args.rooms,
+                    frames=frames,
+                    depth_noise=args.depth_noise,
+                    pose_drift=args.pose_drift,
+                )
                 t0 = time.perf_counter()
                 out = write_synthetic_scan(Path(tmp) / f"b{floors}-{seed}", cfg)
                 t1 = time.perf_counter()

@@ -21,6 +21,11 @@ from topofield.cli.options import (
     _target_config,
 )
 
+BUILDING_ROOMS = 5
+"""Rooms per storey of ``scan synth --floors 2|3`` (the hallway with the stairs included)."""
+BUILDING_FRAMES_PER_FLOOR = 125
+"""Frames per storey of ``scan synth --floors 2|3``."""
+
 
 def _scan_synth(args: argparse.Namespace) -> int:
     import time
@@ -29,9 +34,12 @@ def _scan_synth(args: argparse.Namespace) -> int:
 
     given = {
         k: getattr(args, k)
-        for k in ("rooms", "frames", "width", "height", "depth_noise", "pose_drift")
+        for k in ("rooms", "frames", "width", "height", "depth_noise", "pose_drift", "floors")
         if getattr(args, k) is not None
     }
+    if given.get("floors", 1) > 1:  # a small building unless told otherwise
+        given.setdefault("rooms", BUILDING_ROOMS)
+        given.setdefault("frames", BUILDING_FRAMES_PER_FLOOR * given["floors"])
     try:
         cfg = SyntheticConfig.preset(args.preset, seed=args.seed, **given)
     except ValueError as exc:
@@ -39,8 +47,11 @@ def _scan_synth(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     out = write_synthetic_scan(Path(args.out), cfg)
     size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+    rooms = (
+        f"{cfg.rooms} rooms" if cfg.floors == 1 else f"{cfg.floors} storeys of {cfg.rooms} rooms"
+    )
     print(
-        f"wrote {out} ({cfg.rooms} rooms, {cfg.frames} frames at {cfg.width}x{cfg.height}, "
+        f"wrote {out} ({rooms}, {cfg.frames} frames at {cfg.width}x{cfg.height}, "
         f"{size / 1e6:.1f} MB) in {time.perf_counter() - t0:.1f} s"
     )
     return 0
@@ -260,8 +271,19 @@ def _add_scan_synth(ss: Subparsers) -> None:
         help="default | hard | hard-robot | hard-handheld (SyntheticConfig.preset); "
         "the options below override it",
     )
-    s.add_argument("--rooms", type=int, default=None, help="4..8 (default 6)")
-    s.add_argument("--frames", type=int, default=None, help="default 150")
+    s.add_argument(
+        "--rooms", type=int, default=None, help="4..8 (default 6; per storey of a building: 5)"
+    )
+    s.add_argument(
+        "--frames", type=int, default=None, help="default 150 (a building: 125 per storey)"
+    )
+    s.add_argument(
+        "--floors",
+        type=int,
+        default=None,
+        help="1..3 storeys (default 1, the apartment); 2 or 3: a building, a straight flight "
+        "of stairs between storeys, the camera walking up it; floors.json beside the scan",
+    )
     s.add_argument("--width", type=int, default=None, help="default 320 (preset's)")
     s.add_argument("--height", type=int, default=None, help="default 240 (preset's)")
     s.add_argument(

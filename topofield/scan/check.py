@@ -53,7 +53,10 @@ class ScanReport:
     consistency_note: str | None = None
     warnings: list[str] = field(default_factory=list)
     """Findings that do not make the scan unusable (``ok`` stays True): drifting poses, which
-    ``--refine-poses`` fixes."""
+    ``--refine-poses`` fixes; several storeys, which the top-down view draws on one plane."""
+    storeys: dict[str, Any] | None = None
+    """The storeys and stairs found from the geometry (:func:`topofield.floors.find_floors`):
+    ``{"floors": [...], "stairs": [...]}``; None when not looked for."""
 
     @property
     def ok(self) -> bool:
@@ -86,6 +89,15 @@ class ScanReport:
             lines.append(self.consistency["text"])
         elif self.consistency_note:
             lines.append(f"  global consistency: not measured ({self.consistency_note})")
+        if self.storeys is not None and len(self.storeys["floors"]) > 1:
+            heights = ", ".join(f"{f['floor_z']:.2f}" for f in self.storeys["floors"])
+            flights = ", ".join(
+                f"{s['floors'][0]}-{s['floors'][1]}" for s in self.storeys["stairs"]
+            )
+            lines.append(
+                f"  storeys: {len(self.storeys['floors'])}, floors at {heights} m; "
+                f"stairs: {len(self.storeys['stairs'])} ({flights or 'none seen'})"
+            )
         lines.append(f"  instance labels: {self.instance_labels}")
         if self.png:
             lines.append(f"  top-down view: {self.png}")
@@ -190,6 +202,17 @@ def check_scan(
         if cons is not None and cons["problem"]:
             warnings.append(cons["problem"])
 
+    from topofield.floors import FloorConfig, find_floors
+
+    layout = find_floors(scan, FloorConfig(max_frames=max_frames))
+    if len(layout.floors) > 1:
+        warnings.append(
+            f"{len(layout.floors)} storeys: the top-down view draws them on one plane, and a "
+            "build maps the scan as one floor (occupancy, rooms, plans) for now"
+        )
+        if len(layout.stairs) < len(layout.floors) - 1:
+            warnings.append("no stairs seen between some storeys: the walk may have gaps")
+
     inside, per_region = None, {}
     labels: list[str] = []
     if scan.regions is not None:
@@ -226,6 +249,7 @@ def check_scan(
         consistency=cons,
         consistency_note=note,
         warnings=warnings,
+        storeys=layout.to_dict(),
     )
     if png is not None:
         render_topdown(scan, pts_all, Path(png))
