@@ -146,6 +146,8 @@ class Stairs:
         }
 
 
+_GRAZING = 1.0 / np.tan(np.radians(10.0))
+"""Depth change per radian of a surface seen 10 degrees from grazing, as a share of depth."""
 _CAMERA_HEIGHT = 1.3
 """Camera height above the floor assumed where no floor is seen below a camera level, metres."""
 
@@ -201,9 +203,11 @@ def _frame_surfaces(
     d = np.where((d > lo) & (d <= hi), d, 0.0)
     v, u = np.mgrid[0 : h - stride : stride, 0 : w - stride : stride]
     z0, zu, zv = d[v, u], d[v, u + stride], d[v + stride, u]
-    step = 0.05 * z0 + 0.02  # a jump larger than this is an edge, not a surface
-    ok = (z0 > 0) & (zu > 0) & (zv > 0) & (np.abs(zu - z0) < step) & (np.abs(zv - z0) < step)
     intr = frame.intrinsics
+    # a jump larger than a surface 80 degrees from facing the camera makes over the angle
+    # between the two pixels is an edge, not a surface
+    step = z0 * _GRAZING * stride / min(intr.fx, intr.fy) + 0.02
+    ok = (z0 > 0) & (zu > 0) & (zv > 0) & (np.abs(zu - z0) < step) & (np.abs(zv - z0) < step)
 
     def cam(uu: np.ndarray, vv: np.ndarray, zz: np.ndarray) -> np.ndarray:
         return np.stack([(uu - intr.cx) / intr.fx * zz, (vv - intr.cy) / intr.fy * zz, zz], -1)

@@ -17,7 +17,7 @@ bedroom, then others); upper storeys hold bedrooms, bathrooms, an office and so 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
@@ -63,6 +63,8 @@ _WALKWAY = 1.15
 """Width of the hallway's walkway beside the stairs, metres."""
 _RAILING = (0.05, 1.0)
 """Thickness and height of the railing round a hole in a slab, metres."""
+_STAIR_SPEED = 0.5
+"""Walking speed on the stairs, as a share of ``SyntheticConfig.speed``."""
 _UPPER_TYPES = (
     "bedroom",
     "bathroom",
@@ -343,7 +345,8 @@ def plan_building_trajectory(apartment: Apartment, config: SyntheticConfig) -> B
         climbs.append(np.full(len(xy), -1))
         if k < apartment.floors - 1:
             head = np.array([cx, st.rect[3] + 0.6])
-            xy, yaw = _timeline([("move", np.stack([foot, head]))], apartment, config, cur_yaw)
+            slower = replace(config, speed=config.speed * _STAIR_SPEED)
+            xy, yaw = _timeline([("move", np.stack([foot, head]))], apartment, slower, cur_yaw)
             cur_yaw = float(yaw[-1])
             xs.append(xy)
             yaws.append(yaw)
@@ -358,9 +361,8 @@ def plan_building_trajectory(apartment: Apartment, config: SyntheticConfig) -> B
         if sigma > 0.5:
             sxy = gaussian_filter1d(xy, sigma, axis=0, mode="nearest")
             syaw = gaussian_filter1d(yaw, sigma, mode="nearest")
-            sz = gaussian_filter1d(z, sigma, mode="nearest")
         else:
-            sxy, syaw, sz = xy, yaw, z
+            sxy, syaw = xy, yaw
         ok = all(
             checks[k].is_free(sxy[(floor == k) & (climb < 0)]).all()
             for k in range(apartment.floors)
@@ -368,6 +370,12 @@ def plan_building_trajectory(apartment: Apartment, config: SyntheticConfig) -> B
         if sigma <= 0.5 or ok:
             break
         sigma /= 2
+    # the ground under the camera: its storey's floor, and on a flight the steps' ramp where
+    # the smoothed walk goes
+    sz = z.copy()
+    for st in apartment.stairs:
+        on_flight = climb == st.id
+        sz[on_flight] = st.floor_height(sxy[on_flight, 1])
     n = len(sxy)
     t = (np.arange(config.frames) + 0.5) * (n - 1) / config.frames
     fx = np.interp(t, np.arange(n), sxy[:, 0])
