@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -158,7 +158,7 @@ def floor_of(floors: Sequence[Floor], points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     z = p[:, 2] if p.ndim == 2 else p
     bounds = np.array([f.z_max for f in sorted(floors, key=lambda f: f.index)[:-1]])
-    return cast(np.ndarray, np.searchsorted(bounds, z, side="right").astype(np.int64))
+    return np.searchsorted(bounds, z, side="right").astype(np.int64)
 
 
 @dataclass
@@ -231,7 +231,7 @@ def sample_surfaces(
     (or of the frames at ``indices``)."""
     if indices is None:
         n = len(scan)
-        indices = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int))
+        indices = np.unique(np.linspace(0, n - 1, min(n, max_frames)).round().astype(int)).tolist()
     pts, nrm, wts = [], [], []
     for frame in scan.frames(indices):
         p, nn, ww = _frame_surfaces(frame, stride, scan.depth_range)
@@ -246,7 +246,7 @@ def sample_surfaces(
 
 def _histogram(z: np.ndarray, w: np.ndarray, lo: float, bins: int, size: float) -> np.ndarray:
     idx = np.clip(((z - lo) / size).astype(np.int64), 0, bins - 1)
-    return cast(np.ndarray, np.bincount(idx, weights=w, minlength=bins).astype(np.float64))
+    return np.bincount(idx, weights=w, minlength=bins).astype(np.float64)
 
 
 def _camera_levels(z: np.ndarray, cfg: FloorConfig) -> list[float]:

@@ -233,7 +233,7 @@ class BuildingTruth:
         p = np.asarray(points, dtype=np.float64)
         z = p[:, 2] if p.ndim == 2 else p
         bounds = np.array([f.z_max for f in self.floors[:-1]])
-        return cast(np.ndarray, np.searchsorted(bounds, z, side="right").astype(np.int64))
+        return np.searchsorted(bounds, z, side="right").astype(np.int64)
 
     def on_stairs(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: which (N, 3) world points lie inside a flight's box."""
@@ -306,13 +306,12 @@ class GroundTruth:
         building, per_floor = None, None
         if d.path(FLOORS_FILE).exists():
             building = BuildingTruth.load(d.path(FLOORS_FILE))
-            per_floor = []
+            grids = []
             for f in building.floors:
                 png, meta = floor_occupancy_files(f.index)
                 if d.path(png).exists():
-                    per_floor.append(OccupancyGrid.load(d.path(png), d.path(meta)))
-            if len(per_floor) != len(building.floors):
-                per_floor = None
+                    grids.append(OccupancyGrid.load(d.path(png), d.path(meta)))
+            per_floor = grids if len(grids) == len(building.floors) else None
         return cls(regions, instances, entrances, occ, building, per_floor)
 
     def object_boxes(self) -> dict[int, tuple[np.ndarray, np.ndarray, str]]:

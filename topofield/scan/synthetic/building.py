@@ -403,6 +403,6 @@ def _end_of(legs: list[Leg], apartment: Apartment) -> np.ndarray:
     """Where a list of legs leaves the camera, world (x, y)."""
     kind, data = legs[-1]
     if kind == "spin":
-        room = next(r for r in apartment.rooms if r.id == int(data))  # type: ignore[arg-type]
+        room = next(r for r in apartment.rooms if r.id == int(data))
         return np.array(room.hub)
-    return np.asarray(data)[-1]
+    return np.asarray(np.asarray(data)[-1], dtype=np.float64)

@@ -201,8 +201,10 @@ def write_synthetic_scan(
             truth = _building_truth(apartment, walk.floor, walk.stairs)
             truth.save(writer.extra_path(FLOORS_FILE))
             for k in range(1, apartment.floors):
-                png, meta = floor_occupancy_files(k)
-                apartment.occupancy(floor=k).save(writer.extra_path(png), writer.extra_path(meta))
+                png, grid_meta = floor_occupancy_files(k)
+                apartment.occupancy(floor=k).save(
+                    writer.extra_path(png), writer.extra_path(grid_meta)
+                )
         if perturbed:
             save_exact_poses(writer.extra_path(EXACT_POSES), poses)
         meta = {
