@@ -5,6 +5,8 @@ types, doors forming a connected graph) is furnished from an editable plausibili
 (:mod:`~topofield.scan.synthetic.plausibility`), styled from editable looks
 (:mod:`~topofield.scan.synthetic.looks`), and ray-cast along a camera tour through every room.
 Ground truth (regions, instance boxes, entrances, occupancy) comes straight from the geometry.
+``SyntheticConfig(floors=2|3)`` stacks storeys into a building joined by stairs
+(:mod:`~topofield.scan.synthetic.building`), with ``floors.json`` beside the scan.
 
 ```python
 from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
@@ -15,8 +17,13 @@ write_synthetic_scan(Path("scans/apartment"), SyntheticConfig(seed=0))
 from __future__ import annotations
 
 from topofield.scan.synthetic.apartment import Apartment, generate_apartment
+from topofield.scan.synthetic.building import (
+    BuildingWalk,
+    generate_building,
+    plan_building_trajectory,
+)
 from topofield.scan.synthetic.config import SyntheticConfig
-from topofield.scan.synthetic.floorplan import Door, Room, Wall
+from topofield.scan.synthetic.floorplan import Door, Room, Stairs, Wall
 from topofield.scan.synthetic.furnish import SceneObject
 from topofield.scan.synthetic.plausibility import CORE_ROOMS, FURNITURE, ROOM_TYPES, shared_classes
 from topofield.scan.synthetic.render import Renderer, camera_intrinsics, render_frames
@@ -28,16 +35,20 @@ __all__ = [
     "FURNITURE",
     "ROOM_TYPES",
     "Apartment",
+    "BuildingWalk",
     "Door",
     "Renderer",
     "Room",
     "SceneObject",
+    "Stairs",
     "SyntheticConfig",
     "SyntheticTimings",
     "Wall",
     "camera_intrinsics",
     "camera_pose",
     "generate_apartment",
+    "generate_building",
+    "plan_building_trajectory",
     "plan_trajectory",
     "render_frames",
     "shared_classes",
