@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +56,7 @@ def test_storeys_points_and_stairs_are_found(building: Path) -> None:
     assert min(ev.points_right_per_floor.values()) >= 0.98
     assert ev.stairs_matched == ev.stairs == len(truth.stairs)
     assert ev.stairs_found == ev.stairs  # no connector where there is none
+    assert FloorLayout.from_dict(json.loads(json.dumps(layout.to_dict()))) == layout
     # the bands tile the heights: each storey's band ends where the next one's begins
     for a, b in zip(layout.floors, layout.floors[1:], strict=False):
         assert a.z_max == b.z_min and a.floor_z < a.z_max < b.floor_z
@@ -142,6 +144,13 @@ def test_evaluation_counts_what_is_missed(building: Path) -> None:
     )
     assert match_floors(shifted, truth) == {}
     assert evaluate_floors(shifted, truth, pts).stairs_matched == 0
+
+
+def test_a_malformed_layout_record_is_refused() -> None:
+    with pytest.raises(ValueError, match="malformed"):
+        FloorLayout.from_dict({"floors": [{"index": 0}]})
+    with pytest.raises(ValueError, match="indexed"):
+        FloorLayout.from_dict({"floors": [], "stairs": []})
 
 
 def test_find_floors_refuses_an_empty_scan(building: Path) -> None:

@@ -115,6 +115,20 @@ class Floor:
             "camera_z": self.camera_z,
         }
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Floor:
+        def opt(key: str) -> float | None:
+            return None if d.get(key) is None else float(d[key])
+
+        return cls(
+            int(d["index"]),
+            float(d["z_min"]),
+            float(d["z_max"]),
+            float(d["floor_z"]),
+            opt("ceiling_z"),
+            opt("camera_z"),
+        )
+
 
 @dataclass(frozen=True)
 class Stairs:
@@ -144,6 +158,17 @@ class Stairs:
             "xy_max": list(self.xy_max),
             "source": self.source,
         }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Stairs:
+        (x0, y0), (x1, y1) = (tuple(float(v) for v in d[k]) for k in ("xy_min", "xy_max"))
+        return cls(
+            int(d["index"]),
+            (int(d["floors"][0]), int(d["floors"][1])),
+            (x0, y0),
+            (x1, y1),
+            str(d["source"]),
+        )
 
 
 _GRAZING = 1.0 / np.tan(np.radians(10.0))
@@ -178,6 +203,18 @@ class FloorLayout:
             "floors": [f.to_dict() for f in self.floors],
             "stairs": [s.to_dict() for s in self.stairs],
         }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FloorLayout:
+        """Inverse of :meth:`to_dict`; ``ValueError`` on a malformed record."""
+        try:
+            floors = [Floor.from_dict(f) for f in d["floors"]]
+            stairs = [Stairs.from_dict(s) for s in d.get("stairs", [])]
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise ValueError(f"malformed floor layout: {exc!r}") from exc
+        if not floors or [f.index for f in floors] != list(range(len(floors))):
+            raise ValueError("a floor layout needs floors indexed 0, 1, ... bottom up")
+        return cls(floors, stairs)
 
 
 @dataclass
