@@ -65,7 +65,8 @@ class SyntheticConfig:
     of them a hallway along one side that holds the stairs), a straight flight of stairs
     through a hole in the slab up to the next storey, the camera walking every room of a
     storey, then up the stairs (:mod:`~topofield.scan.synthetic.building`). The hard options
-    of the floor plan (open plan, double doors, L-shaped rooms) apply to one floor only."""
+    of the floor plan (open plan, double doors, L-shaped rooms, repeated room types) apply to
+    one floor only."""
     storey_height: float = 3.0
     """Floor-to-floor height of a building, metres (the slab is ``storey_height -
     wall_height`` thick)."""
