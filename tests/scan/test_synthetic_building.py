@@ -74,6 +74,7 @@ def test_one_floor_writes_what_it_wrote_before_buildings(tmp_path: Path) -> None
 # --- the building's geometry ------------------------------------------------------------------
 @pytest.mark.parametrize("cfg", [TWO, THREE], ids=["two", "three"])
 def test_storeys_are_stacked_apartments_joined_by_stairs(cfg: SyntheticConfig) -> None:
+    assert SyntheticConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
     b = generate_apartment(cfg)
     assert b.floors == cfg.floors
     regions = b.regions
