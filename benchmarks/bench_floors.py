@@ -19,7 +19,7 @@ from benchmarks.common import peak_rss_mb, table
 from topofield.evaluation.floors import evaluate_floors, surface_points
 from topofield.floors import find_floors
 from topofield.scan.formats import open_scan
-from topofield.scan.ground_truth import GroundTruth
+from topofield.scan.ground_truth import GroundTruth, load_exact_poses
 from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
 
@@ -58,7 +58,10 @@ def run(argv: list[str]) -> None:
                 t2 = time.perf_counter()
                 truth = GroundTruth.load(out).building
                 assert truth is not None
-                ev = evaluate_floors(layout, truth, surface_points(scan, stride=8))
+                exact = load_exact_poses(out)  # the truth of a scan recorded with drift
+                seen = surface_points(scan, stride=8)
+                placed = None if exact is None else surface_points(scan, stride=8, poses=exact)
+                ev = evaluate_floors(layout, truth, seen, true_points=placed)
                 totals["floors"] += ev.floors
                 totals["matched"] += ev.floors_matched
                 totals["stairs"] += ev.stairs

@@ -144,6 +144,11 @@ def test_evaluation_counts_what_is_missed(building: Path) -> None:
     )
     assert match_floors(shifted, truth) == {}
     assert evaluate_floors(shifted, truth, pts).stairs_matched == 0
+    # the true storeys come from the exactly placed points when given (a drifting scan)
+    lifted = pts + np.array([0.0, 0.0, 3.0])
+    assert evaluate_floors(layout, truth, pts, true_points=lifted).points_right < 0.6
+    with pytest.raises(ValueError, match="pair"):
+        evaluate_floors(layout, truth, pts, true_points=lifted[:-1])
 
 
 def test_a_malformed_layout_record_is_refused() -> None:

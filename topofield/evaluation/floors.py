@@ -22,16 +22,23 @@ from topofield.scan.scan import Scan
 __all__ = ["FloorsEvaluation", "evaluate_floors", "match_floors", "surface_points"]
 
 
-def surface_points(scan: Scan, stride: int = 8, frame_step: int = 1) -> np.ndarray:
+def surface_points(
+    scan: Scan, stride: int = 8, frame_step: int = 1, poses: np.ndarray | None = None
+) -> np.ndarray:
     """(N, 3) world points of every ``stride``-th pixel (each direction) of every
-    ``frame_step``-th frame, where the depth is valid: what a storey is judged on."""
+    ``frame_step``-th frame, where the depth is valid: what a storey is judged on.
+
+    ``poses``: (F, 4, 4) camera-to-world poses to place the points with instead of the scan's
+    (the exact poses of a scan recorded with drift, for the points' true storeys); the same
+    pixels either way, so the two arrays pair up row by row."""
     out = []
     lo, hi = scan.depth_range
     for frame in scan.frames(range(0, len(scan), frame_step)):
         h, w = frame.depth.shape
         pix = pixel_grid(w, h)
         pix = pix[(pix[:, 0] % stride == stride // 2) & (pix[:, 1] % stride == stride // 2)]
-        pts, valid = backproject(frame.depth, frame.intrinsics, frame.pose, pix, lo, hi)
+        pose = frame.pose if poses is None else poses[frame.index]
+        pts, valid = backproject(frame.depth, frame.intrinsics, pose, pix, lo, hi)
         out.append(pts[valid].astype(np.float64))
     return np.concatenate(out) if out else np.zeros((0, 3))
 
@@ -114,6 +121,7 @@ def evaluate_floors(
     truth: BuildingTruth,
     surfaces: SurfaceSample | np.ndarray,
     tolerance: float = 0.25,
+    true_points: np.ndarray | None = None,
 ) -> FloorsEvaluation:
     """Storeys, surface points' storeys and stairs of ``layout`` against ``truth``.
 
@@ -122,13 +130,19 @@ def evaluate_floors(
         truth: the building's ground truth (``floors.json``).
         surfaces: the surface points to judge, (N, 3) world metres (or a sample of them).
         tolerance: largest floor-height error of a matched storey, metres.
+        true_points: the same points placed with the exact poses (a scan recorded with drift;
+            :func:`surface_points` with ``poses``): their true storeys and the stairs come from
+            these. Default: ``surfaces``.
     """
     pts = surfaces.points if isinstance(surfaces, SurfaceSample) else np.asarray(surfaces)
+    exact = pts if true_points is None else np.asarray(true_points)
+    if exact.shape != pts.shape:
+        raise ValueError(f"true_points must pair with the points: {exact.shape} != {pts.shape}")
     match = match_floors(layout, truth, tolerance)
     errors = [abs(layout.floors[f].floor_z - truth.floors[t].floor_z) for f, t in match.items()]
-    on_stairs = truth.on_stairs(pts) if len(pts) else np.zeros(0, dtype=bool)
+    on_stairs = truth.on_stairs(exact) if len(pts) else np.zeros(0, dtype=bool)
     judged = pts[~on_stairs]
-    true = truth.floor_of(judged)
+    true = truth.floor_of(exact[~on_stairs])
     lut = np.full(len(layout.floors), -1, dtype=np.int64)
     for f, t in match.items():
         lut[f] = t
