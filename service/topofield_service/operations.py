@@ -161,18 +161,20 @@ def _region_boxes(topomap: Any) -> _Boxes:
     return value
 
 
-def region_vertices_of(
+def region_vertex_ids(
     scene: Scene, vocab: list[str], index: np.ndarray, xy: np.ndarray
-) -> list[int | None]:
-    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the region vertex of that
-    label whose box holds it (the smallest), else the nearest within :data:`REGION_REACH`."""
+) -> np.ndarray:
+    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the id of the region
+    vertex of that label whose box holds it (the smallest), else of the nearest within
+    :data:`REGION_REACH`; -1 for none. (N,) int64."""
     tm = scene.topomap
     n = len(xy)
+    none = np.full(n, -1, dtype=np.int64)
     if tm is None or n == 0:
-        return [None] * n
+        return none
     ids, names, lo, hi = _region_boxes(tm)
     if not ids:
-        return [None] * n
+        return none
     of = {lab: i for i, lab in enumerate(vocab)}
     region_label = np.array([of.get(name, -1) for name in names])  # (R,) vocabulary index
     area = np.prod(hi - lo, axis=1)  # (R,)
@@ -189,8 +191,29 @@ def region_vertices_of(
         best[s : s + step] = b
         ok[s : s + step] = cost[np.arange(len(p)), b] <= REGION_REACH
     ok &= index >= 0  # no region: no vertex
-    vid = np.asarray(ids, dtype=np.int64)[best]
-    return [int(v) if o else None for v, o in zip(vid.tolist(), ok.tolist(), strict=True)]
+    return np.where(ok, np.asarray(ids, dtype=np.int64)[best], -1)
+
+
+def region_vertices_of(
+    scene: Scene, vocab: list[str], index: np.ndarray, xy: np.ndarray
+) -> list[int | None]:
+    """:func:`region_vertex_ids` as a list, None for none (the JSON answer's ``vertex``)."""
+    return _none_where_negative(region_vertex_ids(scene, vocab, index, xy))
+
+
+def _none_where_negative(a: np.ndarray) -> list[Any]:
+    """``a.tolist()`` with None where ``a`` is negative (one Python step per None only)."""
+    out: list[Any] = a.tolist()
+    for i in np.flatnonzero(a < 0).tolist():
+        out[i] = None
+    return out
+
+
+def _labels_of(labels: list[str], index: np.ndarray) -> list[str | None]:
+    """The label of each index (None for -1), by one array lookup rather than per point."""
+    table = np.array([*labels, None], dtype=object)  # index -1 picks the None
+    out: list[str | None] = table[index].tolist()
+    return out
 
 
 def _round(a: np.ndarray, decimals: int = 5) -> Any:
@@ -263,7 +286,7 @@ def _regions_answer(scene: Scene, pts: np.ndarray, probabilities: bool, compact:
     reason = ans.reason if none.any() else None
     doc = {
         "labels": labels,
-        "region": None if compact else ans.label,
+        "region": None if compact else _labels_of(labels, index),
         "index": index,
         "vertex": region_vertices_of(scene, labels, index, pts[:, :2]),
         "confidence": np.round(ans.confidence.astype(np.float64), 5),
@@ -339,11 +362,10 @@ def regions_npy(scene: Scene, pts: np.ndarray) -> tuple[bytes, list[str]]:
     JSON's ``index`` / ``confidence`` / ``vertex``)."""
     ans = scene.region_locator().locate(pts)
     labels = list(ans.labels)
-    vertex = region_vertices_of(scene, labels, ans.index, pts[:, :2])
     out = np.empty(len(pts), dtype=REGION_NPY_DTYPE)
     out["index"] = ans.index
     out["confidence"] = ans.confidence
-    out["vertex"] = [-1 if v is None else v for v in vertex]
+    out["vertex"] = region_vertex_ids(scene, labels, ans.index, pts[:, :2])
     buf = io.BytesIO()
     np.save(buf, out, allow_pickle=False)
     return buf.getvalue(), labels
