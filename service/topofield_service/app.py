@@ -552,6 +552,7 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
     app.include_router(scans.router)
     app.include_router(events.router)
     app.include_router(regions.router)
+    queries.install_region_fast_routes(app)  # before the documented region routes
     install_dashboard(app)
     app.state.mcp = None
     if settings.mcp_http_enabled:

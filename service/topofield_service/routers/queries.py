@@ -1,18 +1,30 @@
 """``/v1/scenes/{id}/regions|objects|localize``: position inference and localization (the
-``.npy`` region query at ``.../regions/npy``, a multipart image at ``.../localize/image``)."""
+``.npy`` region query at ``.../regions/npy``, a multipart image at ``.../localize/image``).
+
+The two region routes are a robot's hot path (a query per pose, ~0.3 ms of work for one
+point): :func:`install_region_fast_routes` puts a plain Starlette route in front of each
+(:class:`RegionFastRoute`), which answers a request for a loaded scene with the same code
+without FastAPI's route matching and dependency solving (~0.2 ms a request, measured by
+``benchmarks service``); anything else it hands to the documented route.
+"""
 
 from __future__ import annotations
 
 import json
+import re
+from collections.abc import Awaitable, Callable
 from email.message import Message
 from typing import Any
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, FastAPI, Request, Response
 from starlette.datastructures import UploadFile
+from starlette.routing import Match, Route, Router
+from starlette.types import Receive, Scope, Send
 
 from topofield.errors import InputError
 from topofield.scene import Scene
 from topofield_client.models import (
+    SCENE_ID_PATTERN,
     LocalizeRequest,
     LocalizeResult,
     ObjectQuery,
@@ -26,6 +38,7 @@ from topofield_service.deps import (
     ServiceState,
     StateDep,
     json_bytes_response,
+    require_read_token,
 )
 from topofield_service.problems import (
     PROBLEM_RESPONSES,
@@ -34,7 +47,7 @@ from topofield_service.problems import (
     problem_response_doc,
 )
 
-__all__ = ["router"]
+__all__ = ["RegionFastRoute", "install_region_fast_routes", "router"]
 
 router = APIRouter(
     prefix="/v1/scenes", tags=["queries"], responses=PROBLEM_RESPONSES, dependencies=[ReadAuth]
@@ -102,6 +115,10 @@ async def infer_regions(request: Request, scene: SceneDep, state: StateDep) -> R
     probabilities only when asked for). 413 beyond the per-request point limit. The answer
     goes back as a ``.npy`` array with ``Accept: application/x-npy``; the points go as one
     to ``POST .../regions/npy``."""
+    return await _infer_regions(request, scene, state)
+
+
+async def _infer_regions(request: Request, scene: Scene, state: ServiceState) -> Response:
     # One media type per documented operation (generated clients break on two, issue 28), but
     # the .npy body this operation took before .../regions/npy existed is still taken here.
     npy_in = _media_type(request) == ops.NPY
@@ -129,6 +146,10 @@ async def infer_regions_npy(request: Request, scene: SceneDep, state: StateDep) 
     application/x-npy``): bulk queries without JSON's cost. The same answer as ``POST
     .../regions`` with ``{"points": ...}`` (with probabilities), or a ``.npy`` array with
     ``Accept: application/x-npy``. 413 beyond the per-request point limit."""
+    return await _infer_regions_npy(request, scene, state)
+
+
+async def _infer_regions_npy(request: Request, scene: Scene, state: ServiceState) -> Response:
     ctype = _media_type(request)
     if ctype != ops.NPY:
         raise ServiceError(
@@ -160,6 +181,77 @@ async def _regions(request: Request, scene: Scene, state: ServiceState, npy_in: 
     else:
         data = await run(ops.regions_json, scene, raw, state.limits)
     return json_bytes_response(data)
+
+
+_SCENE_ID = re.compile(SCENE_ID_PATTERN)
+
+RegionHandler = Callable[[Request, Scene, ServiceState], Awaitable[Response]]
+
+
+class RegionFastRoute(Route):
+    """A region route without FastAPI's route matching and dependency solving, in front of the
+    documented route of the same path (which stays in the OpenAPI document). For a request
+    to a loaded scene of a started service with a valid scene id it does what the documented
+    route's dependencies do (the read token when ``protect_reads``; the scene) and runs the
+    same handler; exceptions take the same way to the same problem documents. Anything else
+    (not started yet, an invalid or unloaded scene id) it hands, unread, to the app's router,
+    which then skips this route: the documented route answers as it always did (422, 404,
+    503; loading a scene).
+
+    ``router``: the app's router; ``handler``: the route's body after its dependencies."""
+
+    SKIP = "topofield.region_fast_route.skip"
+    """Scope key: set when handed on, so that routing passes this route by."""
+
+    def __init__(self, path: str, handler: RegionHandler, router: Router) -> None:
+        self.handler = handler
+        self.router = router
+        self.served = 0
+        """Requests this route answered itself (the others it handed on)."""
+        super().__init__(path, _Asgi(self._serve), methods=["POST"], include_in_schema=False)
+
+    def matches(self, scope: Scope) -> tuple[Match, Scope]:
+        if scope.get(self.SKIP):
+            return Match.NONE, {}
+        return super().matches(scope)
+
+    async def _serve(self, scope: Scope, receive: Receive, send: Send) -> None:
+        app = scope["app"]
+        state: ServiceState | None = getattr(app.state, "topofield", None)
+        scene_id = scope["path_params"]["scene_id"]
+        scene = None
+        if state is not None and _SCENE_ID.match(scene_id):
+            scene = state.registry.peek(scene_id)
+        if state is None or scene is None:
+            scope[self.SKIP] = True
+            await self.router(scope, receive, send)
+            return
+        request = Request(scope, receive)
+        await require_read_token(request)
+        self.served += 1
+        response = await self.handler(request, scene, state)
+        await response(scope, receive, send)
+
+
+class _Asgi:
+    """An ASGI callable Starlette's ``Route`` takes as an app (a bound method it would wrap as
+    a request -> response function)."""
+
+    def __init__(self, fn: Callable[[Scope, Receive, Send], Awaitable[None]]) -> None:
+        self.fn = fn
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await self.fn(scope, receive, send)
+
+
+def install_region_fast_routes(app: FastAPI) -> None:
+    """Put a :class:`RegionFastRoute` in front of ``POST .../regions`` and
+    ``POST .../regions/npy`` (first in the app's routes: no other route's path overlaps)."""
+    prefix = router.prefix
+    app.router.routes[0:0] = [
+        RegionFastRoute(f"{prefix}/{{scene_id}}/regions", _infer_regions, app.router),
+        RegionFastRoute(f"{prefix}/{{scene_id}}/regions/npy", _infer_regions_npy, app.router),
+    ]
 
 
 def _media_type(request: Request) -> str | None:
