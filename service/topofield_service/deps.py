@@ -114,9 +114,11 @@ class ServiceState:
             self.busy -= 1
 
     async def run_small(self, fn: Callable[..., T], *args: object) -> T:
-        """As :meth:`run` for a query known to be tiny (a robot's one point: ~0.1 ms of work):
-        run on the event loop itself when no other query is running, saving the hop to a worker
-        thread and back (~0.2 ms, measured by ``benchmarks service``); else as :meth:`run`."""
+        """As :meth:`run` for a small query (a robot's point, a thousand points: at most ~2 ms
+        of work): run on the event loop itself when no other query is running, saving the hop
+        to a worker thread and back (two thread wake-ups: ~0.2 ms on an idle machine, a
+        scheduler time slice each on a busy one); else as :meth:`run`, so that queries never
+        run beside the workers' beyond their number."""
         if self.busy:
             return await self.run(fn, *args)
         return _timed(fn, args, COMPUTE_SECONDS.get())

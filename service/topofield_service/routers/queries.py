@@ -54,9 +54,12 @@ router = APIRouter(
 )
 
 
-SMALL_BODY = 512
-"""Region queries with a body up to this many bytes (a few points) may run on the event loop
-(:meth:`ServiceState.run_small`)."""
+SMALL_BODY = 64 * 1024
+"""Region queries with a body up to this many bytes may run on the event loop
+(:meth:`ServiceState.run_small`): ~1,100 points as JSON, ~2,700 as a float64 ``.npy``, at
+most ~2 ms of work here. The hop to a worker thread and back costs more than a 1k-point
+query's own time on a busy machine (1k ``.npy`` points, in-process, load average 7.5 on 2
+cores: 5.7 ms with the hop, 2.0 ms without)."""
 
 
 def _json_body_type(request: Request) -> None:
