@@ -5,7 +5,9 @@ endpoint, multicast off) over a store holding the demo scene (``apartment``, bui
 ``topofield demo``); without it, a small synthetic scene is built first (and the table says
 so). Then, per query — position inference of 1, 1,000 and 100,000 points (JSON, compact JSON
 and the ``.npy`` body and answer), text localization,
-planning — it times the library call in this process, the same query over HTTP
+planning — it times the library call in this process (for regions, the scene's
+``RegionLocator``, which the service answers with; beside it "in-process answer": the
+service's own operation, body bytes in and answer bytes out, as HTTP and zenoh run it), the same query over HTTP
 (``TopoFieldClient``, keep-alive) and over zenoh (``ZenohTopoFieldClient``): p50 / p99 latency,
 sequential requests per second, the overhead (p50 minus the in-process p50), and for HTTP the
 time the service itself spent in its query workers (its ``Server-Timing`` header). Everything
@@ -280,6 +282,15 @@ def run(argv: list[str]) -> None:
     text = "sofa in the living room"
     start, goal = _plannable(scene)
     planner = scene.planner()
+    locate = scene.region_locator().locate  # what the service answers region queries with
+    from topofield_client.arrays import npy_points
+    from topofield_client.wire import dumps_json
+    from topofield_service import operations as ops
+
+    limits = ops.Limits(len(grid), 1 << 30)
+    one_json, many_json = dumps_json({"points": one}), dumps_json({"points": many})
+    many_npy, grid_npy = npy_points(many), npy_points(grid)
+    grid_compact = dumps_json({"points": grid, "compact": True})
     if args.cold_only:
         print(f"scene: {note}")
         _cold_table(store, sid, args.cold_runs, text, one, (start, goal))
@@ -309,7 +320,8 @@ def run(argv: list[str]) -> None:
                 "regions, 1 point",
                 n1,
                 {
-                    "in-process": lambda: scene.query.regions(one),
+                    "in-process": lambda: locate(one),
+                    "in-process answer": lambda: ops.regions_json(scene, one_json, limits),
                     "HTTP": lambda: http.regions(sid, one),
                     "zenoh": lambda: zen.regions(sid, one),
                 },
@@ -318,7 +330,11 @@ def run(argv: list[str]) -> None:
                 "regions, 1k points",
                 max(10, n1 // 4),
                 {
-                    "in-process": lambda: scene.query.regions(many),
+                    "in-process": lambda: locate(many),
+                    "in-process answer": lambda: ops.regions_json(scene, many_json, limits),
+                    "in-process answer .npy": lambda: ops.regions_npy_of_npy(
+                        scene, many_npy, limits
+                    ),
                     "HTTP": lambda: http.regions(sid, many),
                     "HTTP .npy": lambda: http.regions_npy(sid, many),
                     "zenoh": lambda: zen.regions(sid, many),
@@ -328,7 +344,13 @@ def run(argv: list[str]) -> None:
                 "regions, 100k points",
                 3 if args.quick else 10,
                 {
-                    "in-process": lambda: scene.query.regions(grid),
+                    "in-process": lambda: locate(grid),
+                    "in-process answer compact": lambda: ops.regions_json(
+                        scene, grid_compact, limits
+                    ),
+                    "in-process answer .npy": lambda: ops.regions_npy_of_npy(
+                        scene, grid_npy, limits
+                    ),
                     "HTTP": lambda: http.regions(sid, grid),
                     "HTTP compact": lambda: http.regions(sid, grid, compact=True),
                     "HTTP .npy": lambda: http.regions_npy(sid, grid),
@@ -363,7 +385,7 @@ def run(argv: list[str]) -> None:
                 "robot pose -> region",
                 n1,
                 {
-                    "in-process": lambda: scene.query.regions(one),
+                    "in-process": lambda: locate(one),
                     "zenoh JSON keys": poses.json,
                     "ROS 2 keys (CDR)": poses.ros2,
                 },
@@ -389,7 +411,7 @@ def run(argv: list[str]) -> None:
             base_p50 = pct(times["in-process"], 50) * 1e3
             for path, t in times.items():
                 p50 = pct(t, 50) * 1e3
-                over = "" if path == "in-process" else f"{p50 - base_p50:.2f}"
+                over = "" if path.startswith("in-process") else f"{p50 - base_p50:.2f}"
                 got = served.get(path)
                 inside = f"{pct(got, 50) * 1e3:.2f}" if got is not None and len(got) else ""
                 rows.append(

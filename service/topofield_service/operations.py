@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import base64
 import binascii
+import gc
 import io
 import json
 import math
 import threading
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, cast
 
 import numpy as np
@@ -233,12 +236,35 @@ def infer_regions(scene: Scene, req: RegionQuery, limits: Limits) -> RegionResul
 _REGION_KEYS = frozenset(RegionQuery.model_fields)
 
 
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for the block (unless something else turned it
+    off already), for a parse that makes a list per point. 100k points are 100k new
+    containers: enough to start a full collection of the service's heap (~600k objects with
+    a scene loaded: 0.2-0.5 s on 2 cores) every request or two. The lists are freed by
+    reference counting when the block ends (no cycles), the collector never needs to see
+    them."""
+    enabled = gc.isenabled()
+    if enabled:
+        gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def _fast_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:
     """A :class:`RegionQuery` body read straight into numpy (orjson, then checks that accept
     exactly what the model accepts), or None when anything about it is unusual — the model
     then reads it and says what is wrong. The model refuses booleans and strings as
     coordinates, which numpy would convert: no string may appear but the keys (the body's
     quote marks are counted) and no ``true`` / ``false`` but the flags' own."""
+    with _collector_paused():  # the parse's lists are gone when it returns
+        return _read_region_query(raw)
+
+
+def _read_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:
     try:
         doc = orjson.loads(raw)
     except orjson.JSONDecodeError:

@@ -5,6 +5,7 @@ numbers without the label strings."""
 
 from __future__ import annotations
 
+import gc
 import json
 from typing import Any
 
@@ -66,6 +67,27 @@ def test_what_the_model_refuses_goes_to_the_model(raw: bytes, why: str) -> None:
     assert ops._fast_region_query(raw) is None, raw
     with pytest.raises(ValidationError, match=why):
         ops.parse_region_query(raw)
+
+
+def test_the_parse_keeps_its_lists_from_the_collector() -> None:
+    """20k points are 20k lists: no collection runs while they are made (one would every 700
+    containers, a full one of the whole heap now and then), and the collector is left as it
+    was found, after refusals too."""
+    raw = json.dumps({"points": [[1.0, 2.0, 1.0]] * 20_000}).encode()
+    assert gc.isenabled()
+    before = [g["collections"] for g in gc.get_stats()]
+    pts, _, _ = ops.parse_region_query(raw)
+    assert [g["collections"] for g in gc.get_stats()] == before and pts.shape == (20_000, 3)
+    assert gc.isenabled()
+    with pytest.raises(ValidationError):
+        ops.parse_region_query(b'{"points": [[1, 2]]}')
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        ops.parse_region_query(raw)
+        assert not gc.isenabled()  # someone else's choice stays
+    finally:
+        gc.enable()
 
 
 def test_the_written_answer_is_the_models(live: Live) -> None:

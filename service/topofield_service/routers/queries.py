@@ -223,7 +223,7 @@ class RegionFastRoute(Route):
         state: ServiceState | None = getattr(app.state, "topofield", None)
         scene_id = scope["path_params"]["scene_id"]
         scene = None
-        if state is not None and _SCENE_ID.match(scene_id):
+        if state is not None and _SCENE_ID.fullmatch(scene_id):
             scene = state.registry.peek(scene_id)
         if state is None or scene is None:
             scope[self.SKIP] = True
