@@ -4,8 +4,8 @@
 The two region routes are a robot's hot path (a query per pose, ~0.3 ms of work for one
 point): :func:`install_region_fast_routes` puts a plain Starlette route in front of each
 (:class:`RegionFastRoute`), which answers a request for a loaded scene with the same code
-without FastAPI's route matching and dependency solving (~0.2 ms a request, measured by
-``benchmarks service``); anything else it hands to the documented route.
+without FastAPI's route matching and dependency solving (one point: 0.70 -> 0.48 ms of the
+app's own time, in-process); anything else it hands to the documented route.
 """
 
 from __future__ import annotations
