@@ -10,7 +10,9 @@ planning — it times the library call in this process (for regions, the scene's
 service's own operation, body bytes in and answer bytes out, as HTTP and zenoh run it), the same query over HTTP
 (``TopoFieldClient``, keep-alive) and over zenoh (``ZenohTopoFieldClient``): p50 / p99 latency,
 sequential requests per second, the overhead (p50 minus the in-process p50), and for HTTP the
-time the service itself spent in its query workers (its ``Server-Timing`` header). Everything
+time the service itself spent in its query workers (its ``Server-Timing`` header) and the CPU
+time of the service process per request (all its threads, from ``/proc``: unlike the wall
+times, it hardly moves with other work on the machine). Everything
 runs on one fresh worker thread, as the service runs queries (on the 2-core build machines
 torch's OpenMP made a 1-point field evaluation ~8 ms on the main thread, ~1 ms on a fresh
 one), and the three paths take turns call by call, so that each sees the same background
@@ -133,20 +135,37 @@ def _cold_table(
     print(table(["setting", "step", "median s", "max s"], rows))
 
 
+def _cpu_seconds(pid: int) -> float:
+    """CPU seconds the process's threads have run so far (``/proc/<pid>/task/*/schedstat``,
+    nanoseconds; 0 where Linux does not say)."""
+    total = 0
+    for stat in Path(f"/proc/{pid}/task").glob("*/schedstat"):
+        try:
+            total += int(stat.read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue  # a thread that ended meanwhile
+    return total / 1e9
+
+
 def _interleaved(
-    paths: dict[str, Callable[[], object]], n: int, warmup: int = 3
-) -> dict[str, np.ndarray]:
-    """Seconds per call of each path, the paths taking turns call by call."""
+    paths: dict[str, Callable[[], object]], n: int, pid: int, warmup: int = 3
+) -> tuple[dict[str, np.ndarray], dict[str, float]]:
+    """Seconds per call of each path, the paths taking turns call by call, and the service
+    process's CPU seconds per call of each (``pid``'s threads, read around each call: on a
+    busy machine the wall time waits for the CPU, the CPU time does not)."""
     for _ in range(warmup):
         for fn in paths.values():
             fn()
     out: dict[str, list[float]] = {p: [] for p in paths}
+    cpu = dict.fromkeys(paths, 0.0)
     for _ in range(n):
         for p, fn in paths.items():
+            c0 = _cpu_seconds(pid)
             t0 = time.perf_counter()
             fn()
             out[p].append(time.perf_counter() - t0)
-    return {p: np.asarray(v) for p, v in out.items()}
+            cpu[p] += _cpu_seconds(pid) - c0
+    return {p: np.asarray(v) for p, v in out.items()}, {p: c / n for p, c in cpu.items()}
 
 
 def _plannable(scene: Any) -> tuple[list[float], int | str]:
@@ -249,6 +268,11 @@ class _PoseRoundTrip:
 
     def ros2(self) -> None:
         self._wait(lambda t: self.robot.publish_pose(*self.position, stamp=t))
+
+
+Measured = tuple[str, dict[str, np.ndarray], dict[str, np.ndarray], dict[str, float]]
+"""A row group: query, seconds per call by path, the service's compute seconds (Server-Timing)
+by path, the service process's CPU seconds per call by path."""
 
 
 def run(argv: list[str]) -> None:
@@ -394,29 +418,30 @@ def run(argv: list[str]) -> None:
 
         # all on one fresh worker thread (as the service runs queries), interleaved so that each
         # path sees the same background load
-        def measure() -> list[tuple[str, dict[str, np.ndarray], dict[str, np.ndarray]]]:
+        def measure() -> list[Measured]:
             out = []
             for name, n, paths in work:
                 for v in compute.values():
                     v.clear()
-                times = _interleaved(paths, n)
+                times, cpu = _interleaved(paths, n, proc.pid)
                 served = {k: np.asarray(v[-n:]) / 1e3 for k, v in compute.items()}
-                out.append((name, times, served))
+                out.append((name, times, served, cpu))
             return out
 
         with ThreadPoolExecutor(1) as ex:
             timed = ex.submit(measure).result()
         rows = []
-        for name, times, served in timed:
+        for name, times, served, cpu in timed:
             base_p50 = pct(times["in-process"], 50) * 1e3
             for path, t in times.items():
                 p50 = pct(t, 50) * 1e3
-                over = "" if path.startswith("in-process") else f"{p50 - base_p50:.2f}"
+                local = path.startswith("in-process")
+                over = "" if local else f"{p50 - base_p50:.2f}"
                 got = served.get(path)
                 inside = f"{pct(got, 50) * 1e3:.2f}" if got is not None and len(got) else ""
-                rows.append(
-                    [name, path, p50, pct(t, 99) * 1e3, len(t) / float(t.sum()), over, inside]
-                )
+                used = "" if local else f"{cpu[path] * 1e3:.2f}"
+                rps = len(t) / float(t.sum())
+                rows.append([name, path, p50, pct(t, 99) * 1e3, rps, over, inside, used])
         rss, peak = process_rss_mib(proc.pid)
         size = sum(p.stat().st_size for p in (store / sid).iterdir() if p.is_file())
         http.close()
@@ -429,7 +454,7 @@ def run(argv: list[str]) -> None:
     print(f"{os.cpu_count()} CPUs, load average {load} at the end")
     print(f"plan: start {[round(x, 2) for x in start]} -> vertex {goal}\n")
     headers = ["query", "path", "p50 ms", "p99 ms", "req/s (1 client)", "overhead p50 ms"]
-    print(table([*headers, "service compute p50 ms"], rows))
+    print(table([*headers, "service compute p50 ms", "service CPU ms/req"], rows))
     print()
     print(
         table(
