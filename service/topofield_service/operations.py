@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import base64
 import binascii
+import gc
 import io
 import json
 import math
 import threading
 import weakref
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, cast
 
 import numpy as np
@@ -161,31 +164,38 @@ def _region_boxes(topomap: Any) -> _Boxes:
     return value
 
 
-def region_vertices_of(
+def region_vertex_ids(
     scene: Scene,
     vocab: list[str],
     index: np.ndarray,
     xy: np.ndarray,
     region_id: np.ndarray | None = None,
-) -> list[int | None]:
-    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the region vertex of the
-    layout polygon holding it (``region_id``, where the map's region vertices are the layout's
-    rooms), else the region vertex of that label whose box holds it (the smallest), else the
-    nearest within :data:`REGION_REACH`."""
+) -> np.ndarray:
+    """For each point (N, 2) with predicted label ``vocab[index[i]]``: the id of the region
+    vertex of the layout polygon holding it (``region_id``, the locator's, where the map's
+    region vertices are the layout's rooms: issue 27), else of the region vertex of that label
+    whose box holds it (the smallest), else of the nearest within :data:`REGION_REACH`; -1 for
+    none. (N,) int64."""
     tm = scene.topomap
     n = len(xy)
+    none = np.full(n, -1, dtype=np.int64)
     if tm is None or n == 0:
-        return [None] * n
-    rooms = {r.layout_id: r.id for r in tm.regions() if r.layout_id is not None}
-    if region_id is not None and rooms:
-        by_box = region_vertices_of(scene, vocab, index, xy)
-        return [
-            rooms.get(int(rid), by_box[k]) if rid >= 0 else by_box[k]
-            for k, rid in enumerate(region_id.tolist())
-        ]
+        return none
+    if region_id is not None:
+        rooms = {r.layout_id: r.id for r in tm.regions() if r.layout_id is not None}
+        if rooms:
+            lut = np.full(max(rooms) + 1, -1, dtype=np.int64)
+            lut[list(rooms)] = list(rooms.values())
+            rid = np.asarray(region_id, dtype=np.int64)
+            known = (rid >= 0) & (rid < len(lut))
+            room = np.full(n, -1, dtype=np.int64)
+            room[known] = lut[rid[known]]
+            if (room >= 0).all():
+                return room
+            return np.where(room >= 0, room, region_vertex_ids(scene, vocab, index, xy))
     ids, names, lo, hi = _region_boxes(tm)
     if not ids:
-        return [None] * n
+        return none
     of = {lab: i for i, lab in enumerate(vocab)}
     region_label = np.array([of.get(name, -1) for name in names])  # (R,) vocabulary index
     area = np.prod(hi - lo, axis=1)  # (R,)
@@ -202,8 +212,33 @@ def region_vertices_of(
         best[s : s + step] = b
         ok[s : s + step] = cost[np.arange(len(p)), b] <= REGION_REACH
     ok &= index >= 0  # no region: no vertex
-    vid = np.asarray(ids, dtype=np.int64)[best]
-    return [int(v) if o else None for v, o in zip(vid.tolist(), ok.tolist(), strict=True)]
+    return np.where(ok, np.asarray(ids, dtype=np.int64)[best], -1)
+
+
+def region_vertices_of(
+    scene: Scene,
+    vocab: list[str],
+    index: np.ndarray,
+    xy: np.ndarray,
+    region_id: np.ndarray | None = None,
+) -> list[int | None]:
+    """:func:`region_vertex_ids` as a list, None for none (the JSON answer's ``vertex``)."""
+    return _none_where_negative(region_vertex_ids(scene, vocab, index, xy, region_id))
+
+
+def _none_where_negative(a: np.ndarray) -> list[Any]:
+    """``a.tolist()`` with None where ``a`` is negative (one Python step per None only)."""
+    out: list[Any] = a.tolist()
+    for i in np.flatnonzero(a < 0).tolist():
+        out[i] = None
+    return out
+
+
+def _labels_of(labels: list[str], index: np.ndarray) -> list[str | None]:
+    """The label of each index (None for -1), by one array lookup rather than per point."""
+    table = np.array([*labels, None], dtype=object)  # index -1 picks the None
+    out: list[str | None] = table[index].tolist()
+    return out
 
 
 def _round(a: np.ndarray, decimals: int = 5) -> Any:
@@ -223,12 +258,35 @@ def infer_regions(scene: Scene, req: RegionQuery, limits: Limits) -> RegionResul
 _REGION_KEYS = frozenset(RegionQuery.model_fields)
 
 
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for the block (unless something else turned it
+    off already), for a parse that makes a list per point. 100k points are 100k new
+    containers: enough to start a full collection of the service's heap (~600k objects with
+    a scene loaded: 0.2-0.5 s on 2 cores) every request or two. The lists are freed by
+    reference counting when the block ends (no cycles), the collector never needs to see
+    them."""
+    enabled = gc.isenabled()
+    if enabled:
+        gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def _fast_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:
     """A :class:`RegionQuery` body read straight into numpy (orjson, then checks that accept
     exactly what the model accepts), or None when anything about it is unusual — the model
     then reads it and says what is wrong. The model refuses booleans and strings as
     coordinates, which numpy would convert: no string may appear but the keys (the body's
     quote marks are counted) and no ``true`` / ``false`` but the flags' own."""
+    with _collector_paused():  # the parse's lists are gone when it returns
+        return _read_region_query(raw)
+
+
+def _read_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:
     try:
         doc = orjson.loads(raw)
     except orjson.JSONDecodeError:
@@ -276,7 +334,7 @@ def _regions_answer(scene: Scene, pts: np.ndarray, probabilities: bool, compact:
     reason = ans.reason if none.any() else None
     doc = {
         "labels": labels,
-        "region": None if compact else ans.label,
+        "region": None if compact else _labels_of(labels, index),
         "index": index,
         "vertex": region_vertices_of(scene, labels, index, pts[:, :2], ans.region_id),
         "confidence": np.round(ans.confidence.astype(np.float64), 5),
@@ -352,11 +410,10 @@ def regions_npy(scene: Scene, pts: np.ndarray) -> tuple[bytes, list[str]]:
     JSON's ``index`` / ``confidence`` / ``vertex``)."""
     ans = scene.region_locator().locate(pts)
     labels = list(ans.labels)
-    vertex = region_vertices_of(scene, labels, ans.index, pts[:, :2], ans.region_id)
     out = np.empty(len(pts), dtype=REGION_NPY_DTYPE)
     out["index"] = ans.index
     out["confidence"] = ans.confidence
-    out["vertex"] = [-1 if v is None else v for v in vertex]
+    out["vertex"] = region_vertex_ids(scene, labels, ans.index, pts[:, :2], ans.region_id)
     buf = io.BytesIO()
     np.save(buf, out, allow_pickle=False)
     return buf.getvalue(), labels
@@ -415,7 +472,7 @@ def localize(
         if req.image_base64 is not None:
             image = _b64decode(req.image_base64, "image_base64", limits.max_image_bytes)
     if req is not None and req.text is not None:
-        loc = scene.localize_text(req.text, top_k=top_k, with_heatmap=heatmap)
+        loc = q.localize_text(req.text, top_k=top_k, with_heatmap=heatmap)
     elif image is not None:
         loc = q.localize_image(decode_image(image, limits), top_k=top_k, with_heatmap=heatmap)
     else:
