@@ -472,7 +472,7 @@ def localize(
         if req.image_base64 is not None:
             image = _b64decode(req.image_base64, "image_base64", limits.max_image_bytes)
     if req is not None and req.text is not None:
-        loc = q.localize_text(req.text, top_k=top_k, with_heatmap=heatmap)
+        loc = scene.localize_text(req.text, top_k=top_k, with_heatmap=heatmap)
     elif image is not None:
         loc = q.localize_image(decode_image(image, limits), top_k=top_k, with_heatmap=heatmap)
     else:

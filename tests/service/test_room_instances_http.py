@@ -50,14 +50,20 @@ def test_a_position_answers_with_its_rooms_vertex(http: httpx.Client, live: Live
 
 
 def test_text_clusters_name_their_room(http: httpx.Client, live: Live) -> None:
-    tm = live.state.registry.get("small").topomap
+    from topofield.store.scene_bundle import read_regions
+
+    scene = live.state.registry.get("small")
+    tm = scene.topomap
+    layout = read_regions(scene.bundle)
     o = next(o for o in tm.objects() if o.regions)
     room = tm.vertex(o.regions[0])
     r = http.post("/v1/scenes/small/localize", json={"text": f"{o.class_name} in {room.name}"})
     assert r.status_code == 200, r.text
     clusters = r.json()["clusters"]
     assert clusters
-    names = {v.id: v.name for v in tm.regions()}
-    for c in clusters:
-        assert c["room_id"] is None or c["room"] == names[c["room_id"]]
-    assert any(c["room_id"] == room.id for c in clusters)
+    vertex_of = {v.layout_id: v for v in tm.regions()}
+    for c in clusters:  # the room whose polygon holds the cluster's centre, by id and name
+        rid = int(layout.region_of(np.asarray([c["center"][:2]]))[0])
+        want = vertex_of.get(rid)
+        assert c["room_id"] == (want.id if want else None)
+        assert c["room"] == (want.name if want else None)
