@@ -12,6 +12,9 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
     ("build", "layout", "segment", "max_opening"): 3.6,
     ("build", "layout", "segment", "jamb_thickness"): 0.3,
     ("build", "layout", "segment", "min_wall_run"): 0.15,
+    # issue 27 item 4: the targets' budget (a stratified reservoir per region and per object)
+    ("targets", "max_points"): 1_500_000,
+    ("targets", "min_object_points"): 256,
 }
 
 

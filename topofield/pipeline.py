@@ -420,7 +420,16 @@ def build_scene(
             "final_loss": train.final_loss,
             "stop_reason": train.stop_reason,
         },
-        "targets": {"points": len(t.targets), "megabytes": round(t.targets.nbytes() / 1e6, 2)},
+        "targets": {
+            "points": len(t.targets),
+            "megabytes": round(t.targets.nbytes() / 1e6, 2),
+            # issue 27 item 4: what the targets' budget kept, per region (targets/budget.py)
+            **(
+                {"kept": t.targets.kept.to_dict(scan.regions.names() if scan.regions else None)}
+                if t.targets.kept is not None
+                else {}
+            ),
+        },
         "index": {"points": len(indexed.index), "megabytes": round(indexed.index.nbytes / 1e6, 2)},
         "topomap": mapped.topomap.counts(),
         "detector": chosen.record(),

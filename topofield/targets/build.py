@@ -13,6 +13,10 @@ For every sampled pixel of every training frame:
 Weights: visual exp(-c * distance to camera), semantic = detector confidence, region 1.
 Label ids (negatives with the same id are masked in the loss): same crop/view (visual), same
 text (semantic), same region (region).
+
+The samples stream through a budget (``TargetConfig.max_points``,
+:mod:`topofield.targets.budget`): a stratified reservoir per region and per object, so the
+memory of a build is bounded by the budget, not by the length of the scan.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import numpy as np
 
 from topofield.perception.protocols import Detector, ImageEncoder, TextEncoder
 from topofield.scan.scan import Scan
+from topofield.targets.budget import SampleReservoir
 from topofield.targets.config import TargetConfig
 from topofield.targets.types import Head, HeadTargets, LOPTargets
 
@@ -93,6 +98,17 @@ class _Samples:
     """Per-frame (n,) arrays of the sampled points, by field."""
     object_labels: dict[str, None] = field(default_factory=dict)
     """The detected labels, in order of first sight."""
+    reservoir: SampleReservoir = field(default_factory=lambda: SampleReservoir(None))
+    """The budget of the per-point chunks (``TargetConfig.max_points``)."""
+
+    def compact(self) -> None:
+        """Drop the samples the reservoir lets go (the chunks become one block each)."""
+        keep = self.reservoir.keep()
+        if keep is None:
+            return
+        for name, blocks in self.chunks.items():
+            if blocks:
+                self.chunks[name] = [np.concatenate(blocks)[keep]]
 
 
 def build_targets(
@@ -128,13 +144,20 @@ def build_targets(
         for r in layout:
             label_index_of_id[r.id] = region_labels.index(r.label)
 
-    samples = _Samples()
+    samples = _Samples(
+        reservoir=SampleReservoir(config.max_points, config.min_object_points, config.seed)
+    )
     for done, fi in enumerate(frames):
         _sample_frame(scan, fi, config, encoders, rng, label_index_of_id, region_labels, samples)
+        if samples.reservoir.due():  # the buffers stay within twice the budget
+            samples.compact()
         if progress is not None:
             progress((done + 1) / len(frames))
+    samples.compact()
 
     targets = _assemble(samples, config, encoders, region_labels)
+    targets.kept = samples.reservoir.report(targets.region_id)
+    log.info("targets: %s", targets.kept.to_text())
     if config.voxel_size is not None:
         targets = voxel_merge(targets, config.voxel_size)
     log.info(
@@ -217,6 +240,7 @@ def _sample_frame(
     ids = np.array([d.instance_id or 0 for d in dets] + [0], dtype=np.int64)
     chunks["iid"].append(ids[det_of])  # det_of = -1 picks the trailing 0
     chunks["frame"].append(np.full(len(idx), fi, dtype=np.int32))
+    samples.reservoir.offer(p_rid, chunks["iid"][-1])
 
 
 def _assemble(
@@ -227,12 +251,17 @@ def _assemble(
     topo = config.mode == "topofield"
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in samples.chunks.items()}
     sem_texts = samples.sem.texts()
+    visual = np.concatenate(samples.visual_rows).astype(np.float32)
+    vis = cat["vis"].astype(np.int64)
+    if samples.reservoir.sampled > len(vis):  # the budget dropped samples: only rows still used
+        used, inverse = np.unique(vis, return_inverse=True)
+        visual, vis = visual[used], inverse.ravel()
     heads: dict[str, HeadTargets] = {
         Head.VISUAL.value: HeadTargets(
-            table=np.concatenate(samples.visual_rows).astype(np.float32),
-            index=cat["vis"].astype(np.int32),
+            table=visual,
+            index=vis.astype(np.int32),
             weight=cat["vis_w"].astype(np.float32),
-            label=cat["vis"].astype(np.int64),
+            label=vis.astype(np.int64),
         ),
         Head.SEMANTIC.value: HeadTargets(
             table=encoders.text.encode_texts(sem_texts).astype(np.float32),

@@ -58,6 +58,15 @@ class TargetConfig:
     """Semantic prompt of object pixels in topofield mode."""
     seed: int = 0
     """Seed of the pixel sampling."""
+    max_points: int | None = 1_500_000
+    """Budget of sampled pixels a build keeps (:mod:`topofield.targets.budget`: a stratified
+    reservoir per region and per object), so a build's memory is bounded by it, not by the
+    scan's length; None: every sampled pixel. The default keeps every sample of the default
+    synthetic apartment (150 frames at 320x240: ~0.5 M) and of scans up to ~300 frames of that
+    size; each sample costs ~52 bytes while the frames are sampled."""
+    min_object_points: int = 256
+    """Samples every object (instance id) keeps under the budget whatever its region's share:
+    an object seen in few frames is not thinned away."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("topofield", "clipfield"):
@@ -68,6 +77,10 @@ class TargetConfig:
             raise ValueError("frame_step must be >= 1")
         if self.voxel_size is not None and self.voxel_size <= 0:
             raise ValueError("voxel_size must be positive")
+        if self.max_points is not None and self.max_points < 1:
+            raise ValueError("max_points must be >= 1, or None (no budget)")
+        if self.min_object_points < 0:
+            raise ValueError("min_object_points must be >= 0")
 
     def to_dict(self) -> dict[str, Any]:
         return config_to_dict(self)

@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from topofield.targets.budget import KeptSamples
 
 __all__ = ["Head", "HeadTargets", "LOPTargets"]
 
@@ -82,6 +86,9 @@ class LOPTargets:
     """The object vocabulary (distinct detected labels)."""
     mode: str = "topofield"
     """"topofield" (with layout) or "clipfield" (the baseline without it)."""
+    kept: KeptSamples | None = field(default=None, compare=False, repr=False)
+    """What the budget kept of the sampled pixels (set by the builder; None once subset,
+    merged or loaded from a file)."""
 
     def __post_init__(self) -> None:
         n = len(self.xyz)
