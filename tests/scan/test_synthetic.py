@@ -372,8 +372,8 @@ def test_rooms_and_objects_are_seen_by_several_frames() -> None:
 @pytest.mark.parametrize(
     ("bad", "why"),
     [
-        ({"rooms": 3}, "rooms must be 4..8, got 3"),
-        ({"rooms": 9}, "rooms must be 4..8, got 9"),
+        ({"rooms": 3}, "rooms must be 4..40, got 3"),
+        ({"rooms": 41}, "rooms must be 4..40, got 41"),
         ({"frames": 0}, "frames must be >= 1, got 0"),
         ({"width": 4}, "image must be at least 8x8, got 4x"),
         ({"camera_height": 3.0}, "camera_height must lie between 0.2 m and the ceiling"),

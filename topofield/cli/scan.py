@@ -260,7 +260,9 @@ def _add_scan_synth(ss: Subparsers) -> None:
         help="default | hard | hard-robot | hard-handheld (SyntheticConfig.preset); "
         "the options below override it",
     )
-    s.add_argument("--rooms", type=int, default=None, help="4..8 (default 6)")
+    s.add_argument(
+        "--rooms", type=int, default=None, help="4..40 (default 6; beyond 8 the rest are offices)"
+    )
     s.add_argument("--frames", type=int, default=None, help="default 150")
     s.add_argument("--width", type=int, default=None, help="default 320 (preset's)")
     s.add_argument("--height", type=int, default=None, help="default 240 (preset's)")

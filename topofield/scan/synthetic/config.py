@@ -5,7 +5,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
-__all__ = ["PRESETS", "SyntheticConfig"]
+__all__ = ["APARTMENT_AREA", "MAX_ROOMS", "PRESETS", "SyntheticConfig"]
+
+MAX_ROOMS = 40
+"""Most rooms on one floor (issue 27: office floors of 12 / 20 / 40 rooms)."""
+APARTMENT_AREA: tuple[float, float] = (60.0, 120.0)
+"""The default ``total_area``: an apartment's (up to 8 rooms)."""
 
 
 @dataclass
@@ -15,7 +20,9 @@ class SyntheticConfig:
     seed: int = 0
     """Random seed of the floor plan, furniture, looks and trajectory."""
     rooms: int = 6
-    """Number of rooms (4..8); each gets a distinct room type (unless ``duplicate_rooms``)."""
+    """Number of rooms (4..40); each gets a distinct room type (unless ``duplicate_rooms``)
+    up to the 8 types there are; beyond 8 the rooms not covered by ``duplicate_rooms`` are
+    offices (an office floor)."""
     frames: int = 150
     """Number of frames rendered along the trajectory."""
     width: int = 320
@@ -27,8 +34,9 @@ class SyntheticConfig:
     area_per_room: tuple[float, float] = (12.0, 16.0)
     """Range of the floor area drawn per room, square metres; the total is clipped to
     ``total_area``."""
-    total_area: tuple[float, float] = (60.0, 120.0)
-    """Allowed total floor area of the apartment, square metres."""
+    total_area: tuple[float, float] = APARTMENT_AREA
+    """Allowed total floor area of the apartment, square metres. Left at the default with more
+    than 8 rooms, the range is ``rooms`` x ``area_per_room`` (:meth:`area_range`)."""
     min_room_side: float = 2.5
     """Shortest side a room may have, metres (wall centreline to centreline)."""
     wall_thickness: float = 0.1
@@ -112,8 +120,8 @@ class SyntheticConfig:
     (``poses_exact.txt``). 0: exact poses."""
 
     def __post_init__(self) -> None:
-        if not 4 <= self.rooms <= 8:
-            raise ValueError(f"rooms must be 4..8, got {self.rooms}")
+        if not 4 <= self.rooms <= MAX_ROOMS:
+            raise ValueError(f"rooms must be 4..{MAX_ROOMS}, got {self.rooms}")
         if self.frames < 1:
             raise ValueError(f"frames must be >= 1, got {self.frames}")
         if self.width < 8 or self.height < 8:
@@ -150,6 +158,14 @@ class SyntheticConfig:
             raise ValueError("depth_noise must lie in [0, 10] and pose_drift in [0, 0.2]")
         if self.trajectory not in ("tour", "glance"):
             raise ValueError(f"trajectory must be 'tour' or 'glance', got {self.trajectory!r}")
+
+    def area_range(self) -> tuple[float, float]:
+        """The total floor area the plan is drawn within, square metres: ``total_area``, or,
+        for more than 8 rooms and the apartment default, ``rooms`` x ``area_per_room``."""
+        if self.rooms > 8 and tuple(self.total_area) == APARTMENT_AREA:
+            lo, hi = self.area_per_room
+            return (self.rooms * lo, self.rooms * hi)
+        return (float(self.total_area[0]), float(self.total_area[1]))
 
     @classmethod
     def preset(cls, name: str, **overrides: Any) -> SyntheticConfig:

@@ -233,10 +233,13 @@ _DUPLICATES = ("bedroom", "bathroom", "office", "kitchen")
 def _assign_types(rng: np.random.Generator, rects: list[_Rect], duplicates: int = 0) -> list[str]:
     n = len(rects)
     extra = [t for t in ROOM_TYPES if t not in CORE_ROOMS]
+    offices = max(0, n - len(ROOM_TYPES) - duplicates)  # beyond 8 rooms: an office floor
     chosen = list(CORE_ROOMS[:n]) + [
-        extra[i] for i in rng.permutation(len(extra))[: max(0, n - len(CORE_ROOMS) - duplicates)]
+        extra[i]
+        for i in rng.permutation(len(extra))[: max(0, n - len(CORE_ROOMS) - duplicates - offices)]
     ]
     chosen += [_DUPLICATES[k % len(_DUPLICATES)] for k in range(duplicates)]
+    chosen += ["office"] * offices
     score = {t: ROOM_SIZE_PREFERENCE.get(t, 0.5) + float(rng.uniform(-0.2, 0.2)) for t in chosen}
     by_size = sorted(
         range(n), key=lambda i: -(rects[i][2] - rects[i][0]) * (rects[i][3] - rects[i][1])
@@ -401,7 +404,7 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
     # the hard options draw from their own stream: the default apartments stay as they were
     hard_rng = np.random.default_rng(np.random.SeedSequence([int(config.seed), 3]))
     for _ in range(200):
-        area = float(np.clip(n * rng.uniform(*config.area_per_room), *config.total_area))
+        area = float(np.clip(n * rng.uniform(*config.area_per_room), *config.area_range()))
         aspect = float(rng.uniform(1.0, 1.6))
         width = _snap(np.sqrt(area * aspect))
         depth = _snap(area / width)
@@ -485,5 +488,5 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
         return FloorPlan(rooms, doors, walls, (0.0, 0.0, width, depth))
     raise RuntimeError(
         f"could not draw a floor plan of {n} rooms with sides >= {config.min_room_side} m "
-        f"within {config.total_area} m²; raise total_area or lower min_room_side"
+        f"within {config.area_range()} m²; raise total_area or lower min_room_side"
     )
