@@ -25,6 +25,8 @@ FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
 _PNG_VALUE = {FREE: 255, OCCUPIED: 0, UNKNOWN: 128}
+_CHUNK = 1 << 20
+"""Points :meth:`OccupancyGrid.from_points` converts and counts at a time."""
 
 
 @dataclass
@@ -161,21 +163,40 @@ class OccupancyGrid:
         floor) and is not occupied; UNKNOWN otherwise. The floor is the 2nd percentile of z
         unless given.
         """
-        pts = np.asarray(points, dtype=np.float64)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if len(pts) == 0:
+        # in chunks of a million points, each in float64 as a whole would be (issue 27 item 4:
+        # a long scan's tens of millions of points no longer take several copies of them at once)
+        pts_in = np.asarray(points)
+        chunks = range(0, len(pts_in), _CHUNK)
+
+        def finite(s: int) -> np.ndarray:
+            c = np.asarray(pts_in[s : s + _CHUNK], dtype=np.float64)
+            return c[np.all(np.isfinite(c), axis=1)]
+
+        lo, hi, zs = np.full(2, np.inf), np.full(2, -np.inf), []
+        for s in chunks:
+            c = finite(s)
+            if len(c):
+                lo, hi = np.minimum(lo, c[:, :2].min(axis=0)), np.maximum(hi, c[:, :2].max(axis=0))
+                zs.append(c[:, 2])
+        if not zs:
             raise ValueError("no points to build an occupancy grid from")
-        fz = float(np.percentile(pts[:, 2], 2)) if floor_z is None else float(floor_z)
-        lo = pts[:, :2].min(axis=0) - 2 * resolution
-        hi = pts[:, :2].max(axis=0) + 2 * resolution
+        fz = float(np.percentile(np.concatenate(zs), 2)) if floor_z is None else float(floor_z)
+        del zs
+        lo = lo - 2 * resolution
+        hi = hi + 2 * resolution
         w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
-        cells_xy = np.floor((pts[:, :2] - lo) / resolution).astype(np.int64)
-        flat = cells_xy[:, 1] * w + cells_xy[:, 0]
-        z = pts[:, 2] - fz
-        obstacle = (z > clearance) & (z < robot_height)
-        floor = np.abs(z) <= floor_band
-        occ_count = np.bincount(flat[obstacle], minlength=w * h).reshape(h, w)
-        floor_count = np.bincount(flat[floor], minlength=w * h).reshape(h, w)
+        occ_count = np.zeros(w * h, dtype=np.int64)
+        floor_count = np.zeros(w * h, dtype=np.int64)
+        for s in chunks:
+            c = finite(s)
+            cells_xy = np.floor((c[:, :2] - lo) / resolution).astype(np.int64)
+            flat = cells_xy[:, 1] * w + cells_xy[:, 0]
+            z = c[:, 2] - fz
+            obstacle = (z > clearance) & (z < robot_height)
+            floor = np.abs(z) <= floor_band
+            occ_count += np.bincount(flat[obstacle], minlength=w * h)
+            floor_count += np.bincount(flat[floor], minlength=w * h)
+        occ_count, floor_count = occ_count.reshape(h, w), floor_count.reshape(h, w)
         cells = np.full((h, w), UNKNOWN, dtype=np.uint8)
         cells[floor_count > 0] = FREE
         cells[occ_count >= min_hits] = OCCUPIED

@@ -1,0 +1,226 @@
+"""Buildings, not apartments (issue 27): one floor of 6 / 12 / 20 / 40 rooms, and long scans.
+
+``python -m benchmarks scale [--rooms 6,12,20,40] [--frames-only 640,2000,5000] [--seeds 9811]
+[--frames-per-room 32] [--work DIR] [--max-seconds S]``
+
+Per room count and seed: a synthetic floor (``SyntheticConfig(rooms=N)``: beyond 8 rooms the
+rest are offices, the floor area scales with the rooms) of ``frames-per-room`` x N frames at
+320x240, built at the ``cpu`` preset with its drawn rooms, and its build seconds, peak RSS,
+bundle MB, what the targets' budget kept, region accuracy (the field alone on held-out surface
+points; the scene's answer on surfaces and in the rooms' free space at 0.1 / 0.6 / 1.2 / 1.8 m,
+``topofield/evaluation/free_space.py``), one region vertex per room, door recall, plans success
+(the evaluation's topometric figures) and the p50 / p99 of region-to-region plans on the built
+scene (60 random pairs). Then, per ``--frames-only`` count, a 6-room apartment of that many
+frames: build seconds and peak RSS (issue 27 item 4: memory bounded by the targets' budget,
+``TargetConfig.max_points``, not by the scan).
+
+Each build runs in its own process (``python -m benchmarks scale --one ...``), so its peak RSS
+is its own (``ru_maxrss`` of the build process, taken before the plans are timed). Scans are
+written to ``--work`` (default: a temporary folder) and reused there when present (rendering
+5,000 frames takes ~15 min on two loaded cores).
+
+Measured 2026-12-22 09:30-11:00 (2-core Intel Xeon, load 8-11: the lead's and three other
+helpers' tests and builds on the same two cores, so seconds are inflated ~3-5x; peak RSS is
+not), seed 9811 (never used while developing), default ``max_points`` 1.5 M: see the tables
+in the report of branch ``scale`` (the figures are copied below when measured).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks.common import pct, peak_rss_mb, table
+
+FREE_HEIGHTS = ("0.1", "0.6", "1.2", "1.8")
+PLANS = 60
+
+
+def _args(argv: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    it = iter(argv)
+    for a in it:
+        if a.startswith("--") and "=" in a:
+            k, v = a.split("=", 1)
+            out[k] = v
+        elif a.startswith("--"):
+            out[a] = next(it, "")
+    return out
+
+
+def scan_dir(work: Path, rooms: int, frames: int, seed: int) -> Path:
+    """The synthetic floor's folder in ``work``, rendered when it is not there yet."""
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    out = work / f"floor-r{rooms}-f{frames}-s{seed}"
+    if not (out / "poses.txt").exists():
+        t0 = time.perf_counter()
+        write_synthetic_scan(out, SyntheticConfig(seed=seed, rooms=rooms, frames=frames))
+        print(f"  rendered {out.name} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return out
+
+
+def build_one(scan: Path, store: Path, out: Path, max_seconds: float | None) -> None:
+    """The child process: build ``scan`` into ``store``, write its figures to ``out`` (JSON)."""
+    import numpy as np
+
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import read_native
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+    from topofield.topomap.planning import PlanningError
+
+    config = BuildConfig().with_max_seconds(max_seconds)
+    t0 = time.perf_counter()
+    res = build_scene(read_native(scan), "floor", SceneStore(store), config)
+    seconds = time.perf_counter() - t0
+    rss = peak_rss_mb()  # the build's peak, before the plans are timed
+    ev = res.metrics.get("evaluation", {})
+    tm, fs = ev.get("topomap", {}), ev.get("free_space", {})
+    scene = Scene.load(SceneStore(store), "floor")
+    planner = scene.planner()
+    assert scene.topomap is not None
+    regions = [v.id for v in scene.topomap.regions()]
+    rng = np.random.default_rng(0)
+    pairs = [tuple(rng.choice(regions, 2, replace=False)) for _ in range(PLANS)]
+    times, failed = [], 0
+    for k, (a, b) in enumerate([*pairs[:3], *pairs]):  # three warm-ups
+        t1 = time.perf_counter()
+        try:
+            planner.plan(int(a), int(b))
+        except PlanningError:
+            failed += k >= 3
+        if k >= 3:
+            times.append(time.perf_counter() - t1)
+    ms = np.array(times) * 1e3
+    figures = {
+        "build_s": round(seconds, 1),
+        "peak_rss_mb": round(rss),
+        "bundle_mb": round(res.bundle.size_bytes / 1e6, 1),
+        "targets": res.metrics["targets"],
+        "region_accuracy": ev.get("region_accuracy"),
+        "surface_answer": fs.get("surface_answer"),
+        "free": {h: fs.get("heights", {}).get(h, {}).get("answer") for h in FREE_HEIGHTS},
+        "one_vertex_per_room": tm.get("one_vertex_per_room"),
+        "entrance_recall": tm.get("entrance_recall"),
+        "plan_success_rate": tm.get("plan_success_rate"),
+        "counts": tm.get("counts", {}),
+        "region_vertices": len(regions),
+        "plan_p50_ms": round(pct(ms, 50), 1),
+        "plan_p99_ms": round(pct(ms, 99), 1),
+        "plans_failed": failed,
+        "timings": res.timings,
+    }
+    out.write_text(json.dumps(figures, default=float))
+
+
+def _child(scan: Path, work: Path, max_seconds: float | None) -> dict[str, Any]:
+    """One build in its own process; its figures."""
+    out = work / f"{scan.name}.result.json"
+    store = Path(tempfile.mkdtemp(prefix="store-", dir=work))
+    cmd = [sys.executable, "-m", "benchmarks", "scale", "--one", str(scan), "--store", str(store)]
+    cmd += ["--out", str(out)] + (["--max-seconds", str(max_seconds)] if max_seconds else [])
+    subprocess.run(cmd, check=True)
+    return dict(json.loads(out.read_text()))
+
+
+def _kept(f: dict[str, Any]) -> str:
+    kept = f["targets"].get("kept") or {}
+    if not kept:
+        return "?"
+    return f"{kept['kept'] / 1e6:.2f} / {kept['sampled'] / 1e6:.2f} M"
+
+
+def run(argv: list[str]) -> None:
+    args = _args(argv)
+    max_seconds = float(args["--max-seconds"]) if args.get("--max-seconds") else None
+    if "--one" in args:
+        build_one(Path(args["--one"]), Path(args["--store"]), Path(args["--out"]), max_seconds)
+        return
+    rooms = [int(r) for r in args.get("--rooms", "6,12,20,40").split(",") if r]
+    frames_only = [int(f) for f in args.get("--frames-only", "640,2000,5000").split(",") if f]
+    seeds = [int(s) for s in args.get("--seeds", "9811").split(",")]
+    per_room = int(args.get("--frames-per-room", "32"))
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.get("--work") or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        rows = []
+        for n in rooms:
+            for seed in seeds:
+                scan = scan_dir(work, n, per_room * n, seed)
+                f = _child(scan, work, max_seconds)
+                free = [f["free"][h] for h in FREE_HEIGHTS]
+                rows.append(
+                    [
+                        n,
+                        seed,
+                        per_room * n,
+                        f["build_s"],
+                        f["peak_rss_mb"],
+                        f["bundle_mb"],
+                        _kept(f),
+                        f["region_accuracy"],
+                        f["surface_answer"],
+                        *free,
+                        f"{f['region_vertices']} / {f['counts'].get('gt_regions')}",
+                        f["one_vertex_per_room"],
+                        f["entrance_recall"],
+                        f["plan_success_rate"],
+                        f["plan_p50_ms"],
+                        f["plan_p99_ms"],
+                    ]
+                )
+                print(f"rooms {n} seed {seed}: {json.dumps(f, default=float)}", flush=True)
+        frame_rows = []
+        for frames in frames_only:
+            seed = seeds[0]
+            f = _child(scan_dir(work, 6, frames, seed), work, max_seconds)
+            frame_rows.append(
+                [frames, seed, f["build_s"], f["peak_rss_mb"], _kept(f), f["region_accuracy"]]
+            )
+            print(f"frames {frames} seed {seed}: {json.dumps(f, default=float)}", flush=True)
+    if rows:
+        print()
+        print(
+            table(
+                [
+                    "rooms",
+                    "seed",
+                    "frames",
+                    "build s",
+                    "peak RSS MB",
+                    "bundle MB",
+                    "targets kept",
+                    "region acc (field)",
+                    "surface answer",
+                    *(f"free {h}" for h in FREE_HEIGHTS),
+                    "region vertices / rooms",
+                    "one vertex/room",
+                    "door recall",
+                    "plan success",
+                    "plan p50 ms",
+                    "plan p99 ms",
+                ],
+                rows,
+            )
+        )
+    if frame_rows:
+        print()
+        print(
+            table(
+                [
+                    "frames (6 rooms)",
+                    "seed",
+                    "build s",
+                    "peak RSS MB",
+                    "targets kept",
+                    "region acc",
+                ],
+                frame_rows,
+            )
+        )
