@@ -148,3 +148,16 @@ def test_a_budget_keeps_every_region_and_object(tiny_scan_dir: Path, encoders: E
     np.testing.assert_array_equal(vis.label, vis.index)
     per_region = cut.kept.to_dict(scan.regions.names() if scan.regions else None)["per_region"]
     assert sum(v["kept"] for v in per_region.values()) == len(cut)
+
+
+def test_a_build_says_what_its_targets_kept(scene_store: Path) -> None:
+    from topofield.store import SceneStore, read_manifest
+
+    manifest = read_manifest(SceneStore(scene_store).open("small"))
+    targets = manifest.metrics["targets"]
+    kept = targets["kept"]
+    assert kept["max_points"] == TargetConfig().max_points
+    assert kept["kept"] == targets["points"] <= kept["sampled"]
+    per_region = kept["per_region"]
+    assert per_region and sum(v["kept"] for v in per_region.values()) == kept["kept"]
+    assert all(0 < v["kept"] <= v["sampled"] for v in per_region.values())
