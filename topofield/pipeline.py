@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-import numpy as np
-
 from topofield.config.build import BuildConfig
 from topofield.field.model import FieldConfig, TopoFieldModel
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
@@ -206,7 +204,8 @@ def occupancy_from_scan(
     for frame in scan.frames(frames):
         p, valid, _ = frame.points(stride, *scan.depth_range)
         pts.append(p[valid])
-    grid = OccupancyGrid.from_points(np.concatenate(pts), resolution=resolution)
+    # issue 27 item 4: the frames' points as they are, not one concatenated copy of them
+    grid = OccupancyGrid.from_points(pts, resolution=resolution)
     if track_radius > 0 and len(frames) > 1:
         from topofield.topomap.traversed import clear_track
 

@@ -20,6 +20,10 @@ def test_chunks_make_the_grid_points_at_once_make(monkeypatch: pytest.MonkeyPatc
     chunked = OccupancyGrid.from_points(pts)
     np.testing.assert_array_equal(whole.cells, chunked.cells)
     assert whole.origin == chunked.origin
+    # one array per frame: the grid of their concatenation, without it
+    frames = OccupancyGrid.from_points(np.array_split(pts, 13))
+    np.testing.assert_array_equal(whole.cells, frames.cells)
+    assert whole.origin == frames.origin
     assert (whole.cells == OCCUPIED).any() and (whole.cells == FREE).any()
     with pytest.raises(ValueError, match="no points"):
         OccupancyGrid.from_points(np.full((3, 3), np.nan, np.float32))

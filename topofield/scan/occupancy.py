@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -148,7 +149,7 @@ class OccupancyGrid:
     @classmethod
     def from_points(
         cls,
-        points: np.ndarray,
+        points: np.ndarray | Sequence[np.ndarray],
         resolution: float = 0.05,
         floor_z: float | None = None,
         robot_height: float = 1.2,
@@ -156,7 +157,9 @@ class OccupancyGrid:
         clearance: float = 0.1,
         min_hits: int = 2,
     ) -> OccupancyGrid:
-        """Build a grid from world points (e.g. back-projected depth).
+        """Build a grid from world points (e.g. back-projected depth): an (N, 3) array, or
+        a sequence of them (one per frame: the same grid as from their concatenation, without
+        making it).
 
         A cell is OCCUPIED when at least ``min_hits`` points lie between ``floor + clearance``
         and ``floor + robot_height``; FREE when it has floor points (within ``floor_band`` of the
@@ -165,30 +168,33 @@ class OccupancyGrid:
         """
         # in chunks of a million points, each in float64 as a whole would be (issue 27 item 4:
         # a long scan's tens of millions of points no longer take several copies of them at once)
-        pts_in = np.asarray(points)
-        chunks = range(0, len(pts_in), _CHUNK)
+        parts = [points] if isinstance(points, np.ndarray) else list(points)
+        chunks = [(a, s) for a in parts for s in range(0, len(a), _CHUNK)]
 
-        def finite(s: int) -> np.ndarray:
-            c = np.asarray(pts_in[s : s + _CHUNK], dtype=np.float64)
+        def finite(chunk: tuple[np.ndarray, int]) -> np.ndarray:
+            a, s = chunk
+            c = np.asarray(a[s : s + _CHUNK], dtype=np.float64).reshape(-1, 3)
             return c[np.all(np.isfinite(c), axis=1)]
 
-        lo, hi, zs = np.full(2, np.inf), np.full(2, -np.inf), []
-        for s in chunks:
-            c = finite(s)
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        zs, n = np.empty(sum(len(a) for a in parts), dtype=np.float64), 0
+        for chunk in chunks:
+            c = finite(chunk)
             if len(c):
                 lo, hi = np.minimum(lo, c[:, :2].min(axis=0)), np.maximum(hi, c[:, :2].max(axis=0))
-                zs.append(c[:, 2])
-        if not zs:
+                zs[n : n + len(c)] = c[:, 2]
+                n += len(c)
+        if n == 0:
             raise ValueError("no points to build an occupancy grid from")
-        fz = float(np.percentile(np.concatenate(zs), 2)) if floor_z is None else float(floor_z)
+        fz = float(np.percentile(zs[:n], 2)) if floor_z is None else float(floor_z)
         del zs
         lo = lo - 2 * resolution
         hi = hi + 2 * resolution
         w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
         occ_count = np.zeros(w * h, dtype=np.int64)
         floor_count = np.zeros(w * h, dtype=np.int64)
-        for s in chunks:
-            c = finite(s)
+        for chunk in chunks:
+            c = finite(chunk)
             cells_xy = np.floor((c[:, :2] - lo) / resolution).astype(np.int64)
             flat = cells_xy[:, 1] * w + cells_xy[:, 0]
             z = c[:, 2] - fz
