@@ -19,10 +19,35 @@ is its own (``ru_maxrss`` of the build process, taken before the plans are timed
 written to ``--work`` (default: a temporary folder) and reused there when present (rendering
 5,000 frames takes ~15 min on two loaded cores).
 
-Measured 2026-12-22 09:30-11:00 (2-core Intel Xeon, load 8-11: the lead's and three other
-helpers' tests and builds on the same two cores, so seconds are inflated ~3-5x; peak RSS is
-not), seed 9811 (never used while developing), default ``max_points`` 1.5 M: see the tables
-in the report of branch ``scale`` (the figures are copied below when measured).
+Measured 2026-12-22 09:40-10:16 (2-core Intel Xeon, load 8-13: the lead's and three other
+helpers' tests and benchmarks on the same two cores; the build seconds are inflated several
+times and the ``cpu`` preset's 40 s training budget got 5-86 steps instead of several hundred,
+so "region acc (field)", the field alone, is an undertrained field's; peak RSS does not
+depend on the load), seed 9811 (never used while developing; the 640 / 2,000-frame rows reuse
+seed 5's apartments), ``targets.max_points`` 1.5 M. Rooms 6 / 12 / 20 at commit 2927ea9, the
+rest at ed4bfc4 (the same but the occupancy grid's points no longer concatenated):
+
+| rooms | frames | build s | peak RSS MB | bundle MB | targets kept | region acc (field) | surface answer | free 0.1 / 0.6 / 1.2 / 1.8 | region vertices / rooms | door recall | plan success | plan p50 / p99 ms |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|
+| 6 | 192 | 245.8 | 1435 | 37.9 | 0.81 / 0.81 M | 0.893 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 6 / 6 | 1.0 | 1.0 (15 pairs) | 215 / 409 |
+| 12 | 384 | 252.3 | 1884 | 62.7 | 1.49 / 1.55 M | 0.949 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 12 / 12 | 1.0 | 1.0 (66) | 47 / 134 |
+| 20 | 640 | 271.7 | 2193 | 95.5 | 1.48 / 2.57 M | 0.952 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 20 / 20 | 1.0 (19 doors) | 1.0 (190) | 255 / 557 |
+| 40 | 1280 | 877.7 | 2242 | 124.3 | 1.45 / 5.14 M | 0.769 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 40 / 40 | 1.0 (39 doors) | 1.0 (780) | 102 / 208 |
+
+| frames (6 rooms) | seed | build s | peak RSS MB | targets kept | training steps | region acc (field) |
+|---|---|---|---|---|---|---|
+| 640 | 5 | 388.3 | 1774 | 1.49 / 2.63 M | 18 | 0.878 |
+| 2,000 | 5 | 560.2 | 1789 | 1.49 / 8.24 M | 15 | 0.822 |
+| 5,000 | 9811 | 1246.3 | 2385 | 1.49 / 21.08 M | 5 | 0.111 |
+
+Before the budget (main at dd48407, the same machine and load, ``topofield build``): the
+default 150-frame apartment 1,501 MB (617 k targets, all kept now too). With the budget but
+the occupancy grid still made from one float64 copy of every point: 2,000 frames 2,931 MB (the
+map stage's peak); with the grid counted in chunks of the concatenated points, 2,371 MB; with
+the frames' arrays as they are (this module's rows), 1,789 MB. What is left of the peak at
+5,000 frames is the occupancy grid's input (2,500 training frames x ~19 k points x 12 bytes
+plus their heights in float64 for the floor percentile, ~1 GB during the map stage) over the
+~1.3 GB every build holds (torch, the encoders, the field, 1.5 M targets).
 """
 
 from __future__ import annotations

@@ -138,6 +138,15 @@ def test_a_budget_keeps_every_region_and_object(tiny_scan_dir: Path, encoders: E
     rows = {tuple(p) for p in full.xyz.tolist()}
     assert all(tuple(p) in rows for p in cut.xyz[:200].tolist())
     assert set(np.unique(cut.region_id)) == set(np.unique(full.region_id))
+    # every kept sample's fields stay together: its point lies in its region, its region and
+    # semantic targets name that region
+    assert scan.regions is not None
+    np.testing.assert_array_equal(scan.regions.region_of(cut.xyz), cut.region_id)
+    region_label = np.array([scan.regions[int(r)].label for r in cut.region_id])
+    reg, sem = cut.heads["region"], cut.heads["semantic"]
+    np.testing.assert_array_equal(np.array(reg.texts)[reg.index], region_label)
+    bg = cut.instance_id == 0
+    np.testing.assert_array_equal(np.array(sem.texts)[sem.index][bg], region_label[bg])
     ids, counts = np.unique(full.instance_id[full.instance_id > 0], return_counts=True)
     kept_ids, kept_counts = np.unique(cut.instance_id[cut.instance_id > 0], return_counts=True)
     np.testing.assert_array_equal(ids, kept_ids)
