@@ -15,6 +15,9 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
     # issue 27: a region vertex per room polygon of the layout
     ("map", "regions_from_layout"): True,
     ("map", "layout_reach"): 0.3,
+    # issue 27 item 4: the targets' budget (a stratified reservoir per region and per object)
+    ("targets", "max_points"): 1_500_000,
+    ("targets", "min_object_points"): 256,
 }
 
 

@@ -272,7 +272,10 @@ def _add_scan_synth(ss: Subparsers) -> None:
         "the options below override it",
     )
     s.add_argument(
-        "--rooms", type=int, default=None, help="4..8 (default 6; per storey of a building: 5)"
+        "--rooms",
+        type=int,
+        default=None,
+        help="4..40 (default 6; beyond 8 the rest are offices; per storey of a building: 5)",
     )
     s.add_argument(
         "--frames", type=int, default=None, help="default 150 (a building: 125 per storey)"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -25,6 +26,8 @@ FREE = 0
 OCCUPIED = 1
 UNKNOWN = 2
 _PNG_VALUE = {FREE: 255, OCCUPIED: 0, UNKNOWN: 128}
+_CHUNK = 1 << 20
+"""Points :meth:`OccupancyGrid.from_points` converts and counts at a time."""
 
 
 @dataclass
@@ -146,7 +149,7 @@ class OccupancyGrid:
     @classmethod
     def from_points(
         cls,
-        points: np.ndarray,
+        points: np.ndarray | Sequence[np.ndarray],
         resolution: float = 0.05,
         floor_z: float | None = None,
         robot_height: float = 1.2,
@@ -154,28 +157,52 @@ class OccupancyGrid:
         clearance: float = 0.1,
         min_hits: int = 2,
     ) -> OccupancyGrid:
-        """Build a grid from world points (e.g. back-projected depth).
+        """Build a grid from world points (e.g. back-projected depth): an (N, 3) array, or
+        a sequence of them (one per frame: the same grid as from their concatenation, without
+        making it).
 
         A cell is OCCUPIED when at least ``min_hits`` points lie between ``floor + clearance``
         and ``floor + robot_height``; FREE when it has floor points (within ``floor_band`` of the
         floor) and is not occupied; UNKNOWN otherwise. The floor is the 2nd percentile of z
         unless given.
         """
-        pts = np.asarray(points, dtype=np.float64)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
-        if len(pts) == 0:
+        # in chunks of a million points, each in float64 as a whole would be (issue 27 item 4:
+        # a long scan's tens of millions of points no longer take several copies of them at once)
+        parts = [points] if isinstance(points, np.ndarray) else list(points)
+        chunks = [(a, s) for a in parts for s in range(0, len(a), _CHUNK)]
+
+        def finite(chunk: tuple[np.ndarray, int]) -> np.ndarray:
+            a, s = chunk
+            c = np.asarray(a[s : s + _CHUNK], dtype=np.float64).reshape(-1, 3)
+            return c[np.all(np.isfinite(c), axis=1)]
+
+        lo, hi = np.full(2, np.inf), np.full(2, -np.inf)
+        zs, n = np.empty(sum(len(a) for a in parts), dtype=np.float64), 0
+        for chunk in chunks:
+            c = finite(chunk)
+            if len(c):
+                lo, hi = np.minimum(lo, c[:, :2].min(axis=0)), np.maximum(hi, c[:, :2].max(axis=0))
+                zs[n : n + len(c)] = c[:, 2]
+                n += len(c)
+        if n == 0:
             raise ValueError("no points to build an occupancy grid from")
-        fz = float(np.percentile(pts[:, 2], 2)) if floor_z is None else float(floor_z)
-        lo = pts[:, :2].min(axis=0) - 2 * resolution
-        hi = pts[:, :2].max(axis=0) + 2 * resolution
+        fz = float(np.percentile(zs[:n], 2)) if floor_z is None else float(floor_z)
+        del zs
+        lo = lo - 2 * resolution
+        hi = hi + 2 * resolution
         w, h = (np.ceil((hi - lo) / resolution).astype(int) + 1).tolist()
-        cells_xy = np.floor((pts[:, :2] - lo) / resolution).astype(np.int64)
-        flat = cells_xy[:, 1] * w + cells_xy[:, 0]
-        z = pts[:, 2] - fz
-        obstacle = (z > clearance) & (z < robot_height)
-        floor = np.abs(z) <= floor_band
-        occ_count = np.bincount(flat[obstacle], minlength=w * h).reshape(h, w)
-        floor_count = np.bincount(flat[floor], minlength=w * h).reshape(h, w)
+        occ_count = np.zeros(w * h, dtype=np.int64)
+        floor_count = np.zeros(w * h, dtype=np.int64)
+        for chunk in chunks:
+            c = finite(chunk)
+            cells_xy = np.floor((c[:, :2] - lo) / resolution).astype(np.int64)
+            flat = cells_xy[:, 1] * w + cells_xy[:, 0]
+            z = c[:, 2] - fz
+            obstacle = (z > clearance) & (z < robot_height)
+            floor = np.abs(z) <= floor_band
+            occ_count += np.bincount(flat[obstacle], minlength=w * h)
+            floor_count += np.bincount(flat[floor], minlength=w * h)
+        occ_count, floor_count = occ_count.reshape(h, w), floor_count.reshape(h, w)
         cells = np.full((h, w), UNKNOWN, dtype=np.uint8)
         cells[floor_count > 0] = FREE
         cells[occ_count >= min_hits] = OCCUPIED
