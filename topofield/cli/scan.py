@@ -1,4 +1,5 @@
-"""``topofield scan synth|check|import|topics|regions|withhold|slice``: create and validate scans."""
+"""``topofield scan synth|check|import|topics|regions|withhold|slice|replay``: create and validate
+scans, and send one to a running service as a robot stream."""
 
 from __future__ import annotations
 
@@ -147,6 +148,62 @@ def _scan_withhold(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scan_replay(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from topofield.scan.formats import detect_format, open_scan
+
+    fmt = detect_format(args.scan) if args.format == "auto" else args.format
+    with tempfile.TemporaryDirectory(prefix="topofield-replay-") as tmp:
+        if fmt == "rosbag":  # the bag's frames paired and posed as `scan import` does
+            from topofield.scan.formats.rosbag import BagImportConfig, import_rosbag
+
+            cfg = BagImportConfig(**_bag_options(args), progress=False)  # type: ignore[arg-type]
+            import_rosbag(args.scan, Path(tmp) / "scan", cfg, None)
+            scan = open_scan(Path(tmp) / "scan", format="native")
+        else:
+            scan = open_scan(args.scan, format=fmt)
+        return _replay(args, scan)
+
+
+def _replay(args: argparse.Namespace, scan: Any) -> int:
+    import os
+    import sys
+
+    from topofield.scan.replay import ReplayFailed, replay_scan
+
+    frames = None
+    if args.frames is not None:
+        from topofield.scan.slice import parse_frame_range
+
+        start, stop = parse_frame_range(args.frames)
+        frames = list(range(len(scan)))[start:stop]
+    token = args.token or os.environ.get("TOPOFIELD_API_TOKEN") or None
+    n = len(frames) if frames is not None else len(scan)
+    print(
+        f"replaying {n} frames of {scan.name} to {args.to} scene {args.scene} "
+        f"at {args.fps:g} fps x {args.rate:g}, {args.batch} a batch",
+        flush=True,
+    )
+    try:
+        report = replay_scan(
+            scan,
+            args.to,
+            args.scene,
+            rate=args.rate,
+            fps=args.fps,
+            batch=args.batch,
+            token=token,
+            frames=frames,
+            on_batch=lambda a: print(a.summary(), flush=True),
+        )
+    except ReplayFailed as exc:
+        print(f"topofield: {exc}", file=sys.stderr)
+        return 1
+    print(f"sent {report.frames} frames in {len(report.answers)} batches in {report.seconds:.1f} s")
+    return 0
+
+
 def layout_scores(ev: dict[str, Any]) -> str:
     """A proposed layout's scores against a drawn one (``evaluate_layout``'s) in one line."""
     return (
@@ -247,6 +304,7 @@ def _add_scan(sub: Subparsers) -> None:
     _add_scan_check(ss)
     _add_scan_import(ss)
     _add_scan_copies(ss)
+    _add_scan_replay(ss)
 
 
 def _add_scan_synth(ss: Subparsers) -> None:
@@ -391,3 +449,37 @@ def _add_scan_copies(ss: Subparsers) -> None:
     tp.add_argument("bag")
     tp.add_argument("--json", action="store_true")
     tp.set_defaults(func=_scan_topics)
+
+
+def _add_scan_replay(ss: Subparsers) -> None:
+    """``scan replay``: a recorded scan streamed to a running service."""
+    from topofield.scan.replay import DEFAULT_FPS
+
+    rp = ss.add_parser(
+        "replay",
+        help="send a recorded scan's frames to a running service (POST .../frames) at its pace",
+    )
+    rp.add_argument("scan", help="a scan directory, .bag / .mcap file or ROS 2 bag directory")
+    rp.add_argument(
+        "--to", required=True, help="the service's base URL, e.g. http://127.0.0.1:8000"
+    )
+    rp.add_argument(
+        "--scene", required=True, help="the scene to feed (a live scene, or a built one to update)"
+    )
+    rp.add_argument(
+        "--rate", type=float, default=1.0, help="times the recorded pace (2: twice as fast)"
+    )
+    rp.add_argument(
+        "--fps",
+        type=float,
+        default=DEFAULT_FPS,
+        help=f"frames per second of the recording (scans keep no timestamps; default {DEFAULT_FPS:g})",
+    )
+    rp.add_argument("--batch", type=int, default=4, help="frames per request (1..256, default 4)")
+    rp.add_argument(
+        "--token", default=None, help="the service's API token (default: $TOPOFIELD_API_TOKEN)"
+    )
+    rp.add_argument("--frames", default=None, help="START:STOP, only these frames (as in slice)")
+    rp.add_argument("--format", default="auto")
+    _add_bag_arguments(rp)
+    rp.set_defaults(func=_scan_replay)
