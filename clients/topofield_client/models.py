@@ -89,6 +89,8 @@ __all__ = [
     "JobPublic",
     "JobState",
     "JobsPublic",
+    "LiveScenePublic",
+    "LiveSettings",
     "LocalizeRequest",
     "LocalizeResult",
     "MapMetaPublic",
@@ -204,10 +206,51 @@ class BuildOptions(WireModel):
     frame, which an upload's ``scan check`` report warns of."""
 
 
+class LiveSettings(WireModel):
+    """A live scene's settings (``SceneCreate.live``): it starts with no frames, takes them
+    from ``POST .../frames`` and trains while they arrive (issue 26)."""
+
+    preset: Literal["cpu", "paper"] = "cpu"
+    """Field preset (its architecture and learning rate)."""
+    regions: RegionLayoutUpdate | None = None
+    """A drawn region layout, given up front; None: rooms proposed from the growing depth."""
+    intrinsics: IntrinsicsIn | None = None
+    """The camera, when known up front: frames of another camera are refused (422). None:
+    each frame's own."""
+    steps_per_round: StrictInt = Field(40, ge=1, le=10_000)
+    """Optimizer steps between looks at new frames."""
+    batch_size: StrictInt = Field(2048, ge=64, le=65_536)
+    """Points per optimizer step."""
+    snapshot_seconds: StrictNumber = Field(5.0, gt=0, le=3600)
+    """A new snapshot (index + layout + map, a bundle revision) at most this often."""
+    new_share: StrictNumber = Field(0.5, ge=0, le=1)
+    """Share of each step's points drawn from the newest frames (the rest from all)."""
+    recent_frames: StrictInt = Field(16, ge=1, le=5000)
+    """Frames that count as new."""
+    finish_steps: StrictInt = Field(80, ge=0, le=100_000)
+    """Steps trained on all frames before the final bundle (``POST .../finish``)."""
+    pixel_probability: StrictNumber = Field(0.12, gt=0, le=1)
+    """Share of each frame's pixels sampled as training points."""
+    bounds: list[list[StrictNumber]] | None = Field(None, min_length=2, max_length=2)
+    """The field's world bounds ``[[x, y, z], [x, y, z]]`` (lo, hi), metres, when known;
+    None: the first frames' extent plus ``margin``."""
+    margin: StrictNumber = Field(4.0, ge=0, le=100)
+    """Metres added around the first frames' points (x and y) for the field's bounds."""
+
+    @model_validator(mode="after")
+    def _bounds(self) -> LiveSettings:
+        if self.bounds is not None:
+            lo, hi = self.bounds
+            if len(lo) != 3 or len(hi) != 3 or any(a >= b for a, b in zip(lo, hi, strict=True)):
+                raise ValueError("bounds must be [[x, y, z], [x, y, z]] with lo < hi")
+        return self
+
+
 class SceneCreate(WireModel):
-    """Build a scene, as a job: from a scan on the server or from a synthetic spec. Give
-    exactly one of ``scan_path``, ``synthetic`` and ``scan_id`` (null counts as not given);
-    the service answers 422 otherwise."""
+    """Build a scene, as a job: from a scan on the server or from a synthetic spec; or create
+    a live scene (``live``), trained from the frames sent to it. Give exactly one of
+    ``scan_path``, ``synthetic``, ``scan_id`` and ``live`` (null counts as not given); the
+    service answers 422 otherwise."""
 
     # A plain object: every field is a property and "exactly one source" is checked by the
     # model (422), not stated as a top-level oneOf beside the properties, of which code
@@ -228,7 +271,13 @@ class SceneCreate(WireModel):
     )
     scan_id: SceneId | None = Field(
         None,
-        description="A scan uploaded with POST /v1/scans (one of scan_path, synthetic, scan_id).",
+        description="A scan uploaded with POST /v1/scans (one of scan_path, synthetic, scan_id, "
+        "live).",
+    )
+    live: LiveSettings | None = Field(
+        None,
+        description="Create a live scene with no frames, trained from the frames sent to it "
+        "(one of scan_path, synthetic, scan_id, live).",
     )
     build: BuildOptions = Field(default_factory=BuildOptions)
     replace: StrictBool = False
@@ -237,7 +286,7 @@ class SceneCreate(WireModel):
 
     @model_validator(mode="after")
     def _one_source(self) -> SceneCreate:
-        require_one_of(self, "scan_path", "synthetic", "scan_id")
+        require_one_of(self, "scan_path", "synthetic", "scan_id", "live")
         return self
 
 
@@ -618,6 +667,29 @@ class PlanResult(OutModel):
     """Length of the waypoint path in x-y, metres."""
     goal_match: TextMatchPublic | None = None
     revision: int
+
+
+class LiveScenePublic(OutModel):
+    """Where a live scene stands (``POST /v1/scenes`` with ``live``, its frames, ``GET`` and
+    ``POST .../finish``)."""
+
+    scene_id: str
+    state: Literal["waiting", "training", "finished", "failed"]
+    """``waiting`` for frames it can train on, ``training``, ``finished`` (its final bundle is
+    written) or ``failed`` (``error`` says why)."""
+    frames_received: int
+    frames_trained: int
+    """Frames whose targets are in training."""
+    rounds: int
+    steps: int
+    """Optimizer steps so far."""
+    snapshots: int
+    revision: int | None = None
+    """The bundle revision of the latest snapshot (queries answer from it); None: none yet."""
+    rooms: int
+    """Regions of the current layout."""
+    training_seconds: float
+    error: str | None = None
 
 
 # --- map updates ----------------------------------------------------------------------------

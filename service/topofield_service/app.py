@@ -54,6 +54,7 @@ from topofield_service.dashboard import install_dashboard
 from topofield_service.deps import COMPUTE_SECONDS, ReadAuth, ServiceState, StateDep
 from topofield_service.events import EventHub
 from topofield_service.jobs import JobManager
+from topofield_service.live import LiveScenes
 from topofield_service.logs import ACCESS_LOGGER, REQUEST_ID, request_id_from
 from topofield_service.methods import MethodsMiddleware
 from topofield_service.metrics import CONTENT_TYPE_LATEST, UNMATCHED, ServiceMetrics
@@ -73,6 +74,7 @@ from topofield_service.routers import (
     frames,
     graph,
     jobs,
+    live,
     plan,
     queries,
     regions,
@@ -430,6 +432,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             threading.Thread(
                 target=_preload, args=(state, ids), name="topofield-preload", daemon=True
             ).start()
+    state.live = LiveScenes(settings, state.store, state.registry)
+    await run_in_threadpool(state.live.resume_all)
     app.state.topofield = state
     log.info("TopoField service ready: store %s", state.store.root)
     try:
@@ -442,6 +446,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             yield
     finally:
         app.state.topofield = None
+        if state.live is not None:
+            await run_in_threadpool(state.live.close)
         state.jobs.shutdown(wait=False)
         if state.ros2 is not None:
             await run_in_threadpool(state.ros2.close)
@@ -547,7 +553,7 @@ def _add_middlewares(app: FastAPI, settings: Settings, metrics: ServiceMetrics) 
 
 def _include_routers(app: FastAPI, settings: Settings) -> None:
     """The API's routers, the dashboard and (``mcp_http_enabled``) the MCP endpoint."""
-    for module in (scenes, jobs, queries, graph, topomap, plan, frames):
+    for module in (scenes, jobs, queries, graph, topomap, plan, frames, live):
         app.include_router(module.router)
     app.include_router(scans.router)
     app.include_router(events.router)

@@ -28,6 +28,7 @@ from topofield_service.settings import Settings
 from topofield_service.tasks import MapUpdates
 
 if TYPE_CHECKING:  # the transports import this module; only their types are needed here
+    from topofield_service.live import LiveScenes
     from topofield_service.ros2 import Ros2Bridge
     from topofield_service.zenoh_bridge import ZenohBridge
 
@@ -96,6 +97,8 @@ class ServiceState:
     """Readiness checks: name -> ``ok`` or what is wrong."""
     events: EventHub | None = None
     """The dashboards' event streams (``GET /v1/scenes/{id}/events``)."""
+    live: LiveScenes | None = None
+    """The live scenes (:mod:`topofield_service.live`), once the lifespan started."""
 
     busy: int = 0
     """Queries running on the worker threads now (read and written on the event loop only)."""

@@ -172,6 +172,15 @@ class Settings(BaseSettings):
     """Worker threads running builds and map updates."""
     query_workers: int = Field(4, ge=1, le=256)
     """Worker threads answering zenoh queries and robot poses."""
+    max_live_scenes: int = Field(2, ge=0, le=64)
+    """Live scenes training at once (``POST /v1/scenes`` with ``live``; one trainer thread
+    each); 0: none."""
+    live_threads: int = Field(1, ge=1, le=256)
+    """torch intra-op threads of each live scene's trainer (set on its own thread: torch's
+    count is OpenMP's per-thread setting, so query threads keep theirs)."""
+    live_checkpoint_seconds: float = Field(30.0, gt=0, le=86_400)
+    """A live scene's field and optimizer are checkpointed at least this often (its frames as
+    they arrive): a crash loses at most this much training; the service resumes it on start."""
     max_jobs_kept: int = Field(200, ge=10)
     """Finished job records kept (oldest removed first)."""
     preload_scenes: Annotated[list[str], NoDecode] = Field(default_factory=lambda: ["*"])

@@ -125,6 +125,7 @@ def test_the_document_lists_every_route() -> None:
         "POST /v1/scenes",
         "DELETE /v1/scenes/{scene_id}",
         "POST /v1/scenes/{scene_id}/frames",
+        "POST /v1/scenes/{scene_id}/finish",
         "DELETE /v1/jobs/{job_id}",
         "POST /v1/scans",
         "DELETE /v1/scans/{scan_id}",

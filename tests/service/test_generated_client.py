@@ -221,7 +221,7 @@ def test_create_scene_and_cancel_its_build(client: Any) -> None:
     create = mod("api.scenes.create_scene")
     refused = create.sync_detailed(client=client, body=two_sources)
     assert refused.status_code == 422, refused.content
-    assert "exactly one of scan_path, synthetic and scan_id" in refused.parsed.detail
+    assert "exactly one of scan_path, synthetic, scan_id and live" in refused.parsed.detail
     body = models.SceneCreate(
         scene_id="gen1",
         synthetic=models.SyntheticSpec.from_dict(TINY),

@@ -12,7 +12,13 @@ from starlette.concurrency import run_in_threadpool
 from topofield.errors import SceneNotFoundError
 from topofield.scan.formats import FORMATS
 from topofield.store import SceneBundle, read_manifest
-from topofield_client.models import JobPublic, SceneCreate, ScenePublic, ScenesPublic
+from topofield_client.models import (
+    JobPublic,
+    LiveScenePublic,
+    SceneCreate,
+    ScenePublic,
+    ScenesPublic,
+)
 from topofield_service.deps import ReadAuth, SceneIdPath, ServiceState, StateDep, WriteAuth
 from topofield_service.etags import NOT_MODIFIED, cached_response
 from topofield_service.problems import PROBLEM_RESPONSES, BusyError, ServiceError
@@ -120,13 +126,22 @@ def _scan_path(state: ServiceState, raw: str) -> Path:
     "",
     status_code=status.HTTP_202_ACCEPTED,
     dependencies=[WriteAuth],
-    responses={202: {"description": "The build job, queued"}},
+    responses={
+        202: {"description": "The build job, queued"},
+        201: {"description": "The live scene, created", "model": LiveScenePublic},
+    },
 )
-async def create_scene(body: SceneCreate, state: StateDep, response: Response) -> JobPublic:
+async def create_scene(
+    body: SceneCreate, state: StateDep, response: Response
+) -> JobPublic | LiveScenePublic:
     """Build a scene from a scan on the server (inside the allowed scan root) or a synthetic
-    spec, as a job. 409 when the scene exists (without ``replace``) or a job runs on it."""
+    spec, as a job (202). 409 when the scene exists (without ``replace``) or a job runs on it.
+    With ``live``: a live scene with no frames, trained from the frames sent to it (201; see
+    ``POST .../frames`` and ``POST .../finish``)."""
     if body.scene_id == SCANS_DIR:
         raise ServiceError(f"scene id {SCANS_DIR!r} is reserved", status=422, slug="invalid-input")
+    if body.live is not None:
+        return await _create_live(body, state, response)
     scan_path = _scan_path(state, body.scan_path) if body.scan_path is not None else None
     if body.scan_id is not None:  # an uploaded scan (POST /v1/scans)
         from topofield_service.routers.scans import uploads_of
@@ -174,6 +189,25 @@ async def create_scene(body: SceneCreate, state: StateDep, response: Response) -
     return job.public()
 
 
+async def _create_live(body: SceneCreate, state: StateDep, response: Response) -> LiveScenePublic:
+    from topofield_service.routers.live import live_scenes
+    from topofield_service.routers.regions import layout_of
+
+    assert body.live is not None
+    scenes = live_scenes(state)
+    regions = layout_of(body.live.regions) if body.live.regions is not None else None
+    active = state.jobs.active_for(body.scene_id)
+    if active is not None:
+        raise BusyError(
+            f"scene {body.scene_id} is busy: job {active.id} ({active.kind}) is {active.state}",
+            job=active.id,
+        )
+    worker = await run_in_threadpool(scenes.create, body.scene_id, body.live, regions)
+    response.status_code = status.HTTP_201_CREATED
+    response.headers["Location"] = f"/v1/scenes/{body.scene_id}/live"
+    return worker.public()
+
+
 @router.delete(
     "/{scene_id}",
     status_code=status.HTTP_204_NO_CONTENT,
@@ -191,6 +225,10 @@ async def delete_scene(scene_id: SceneIdPath, state: StateDep) -> Response:
                     f"scene {scene_id} is busy: job {active.id} ({active.kind}) is {active.state}",
                     job=active.id,
                 )
+            # a live scene stops training first (it may have no bundle yet)
+            was_live = state.live is not None and state.live.discard(scene_id)
+            if was_live and not state.store.exists(scene_id):
+                return
             state.store.delete(scene_id)
 
     await run_in_threadpool(delete)

@@ -1,0 +1,272 @@
+"""Live scenes in the service: one trainer thread per scene (:class:`topofield.live.LiveScene`),
+fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it learns.
+
+- ``POST /v1/scenes`` with ``live`` creates one (no frames, no bundle yet); queries of the
+  scene answer 404 until its first snapshot, then from the latest one: each snapshot is a new
+  bundle revision, swapped in with :meth:`SceneRegistry.reload` (which tells the listeners:
+  SSE, zenoh and ROS 2 publish the new map revision as after a rebuild).
+- ``POST .../finish`` stops the thread, trains the last steps and writes the final bundle.
+- Each scene's checkpoint folder (``<store>/.live/<id>/``) holds its frames (written as they
+  arrive) and its field and optimizer (every ``live_checkpoint_seconds``); on start the
+  service resumes every live scene it finds there.
+- Trainer threads cap torch's intra-op threads on their own thread (``live_threads``).
+"""
+
+from __future__ import annotations
+
+import contextvars
+import dataclasses
+import logging
+import shutil
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+from topofield.errors import InputError
+from topofield.live import LIVE_DIR, LiveConfig, LiveScene, live_build_config
+from topofield.scan.frame import Frame
+from topofield.scan.regions import RegionLayout
+from topofield.store import SceneBundle
+from topofield_client.models import LiveScenePublic, LiveSettings
+from topofield_service.problems import BusyError, ServiceError
+from topofield_service.registry import SceneRegistry, ServiceStore
+from topofield_service.settings import Settings
+
+__all__ = ["LiveScenes", "LiveWorker", "live_config"]
+
+log = logging.getLogger(__name__)
+
+
+def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
+    """The core config of a request's live settings and the service's settings."""
+    build = live_build_config(body.preset, body.batch_size)
+    build = dataclasses.replace(
+        build,
+        device=settings.device,
+        targets=dataclasses.replace(build.targets, pixel_probability=body.pixel_probability),
+    )
+    bounds = None
+    if body.bounds is not None:
+        lo, hi = body.bounds
+        bounds = (
+            (float(lo[0]), float(lo[1]), float(lo[2])),
+            (float(hi[0]), float(hi[1]), float(hi[2])),
+        )
+    return LiveConfig(
+        build=build,
+        steps_per_round=body.steps_per_round,
+        snapshot_seconds=float(body.snapshot_seconds),
+        checkpoint_seconds=settings.live_checkpoint_seconds,
+        new_share=float(body.new_share),
+        recent_frames=body.recent_frames,
+        margin=float(body.margin),
+        bounds=bounds,
+        threads=settings.live_threads,
+        finish_steps=body.finish_steps,
+    )
+
+
+class LiveWorker:
+    """One live scene and its trainer thread."""
+
+    def __init__(
+        self,
+        scene: LiveScene,
+        on_snapshot: Callable[[SceneBundle], None],
+        intrinsics: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        self.scene = scene
+        self.intrinsics = intrinsics
+        self._on_snapshot = on_snapshot
+        self._stop = threading.Event()
+        self.error: str | None = None
+        self._thread = threading.Thread(
+            target=contextvars.copy_context().run,
+            args=(self._run,),
+            name=f"topofield-live-{scene.scene_id}",
+            daemon=True,
+        )
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self.scene.run(self._stop, self._on_snapshot)
+        except Exception as exc:  # the scene keeps its frames: a restart resumes it
+            log.exception("live scene %s failed", self.scene.scene_id)
+            self.error = f"{type(exc).__name__}: {exc}"
+
+    def stop(self, timeout: float | None = None) -> None:
+        """Stop the trainer thread after its current round (the checkpoint stays)."""
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout)
+
+    def add(self, frames: list[Frame], labels: dict[int, str]) -> None:
+        """Queue frames (422 when a frame's camera is not the one the settings name)."""
+        if self.error is not None:
+            raise ServiceError(
+                f"live scene {self.scene.scene_id} failed: {self.error}",
+                status=409,
+                slug="live-failed",
+            )
+        if self.intrinsics is not None:
+            for i, f in enumerate(frames):
+                k = f.intrinsics
+                if any(
+                    abs(a - b) > 1e-6
+                    for a, b in zip((k.fx, k.fy, k.cx, k.cy), self.intrinsics, strict=True)
+                ):
+                    raise InputError(
+                        f"frames[{i}]: intrinsics {k.fx:g}, {k.fy:g}, {k.cx:g}, {k.cy:g} are not "
+                        "the live scene's camera"
+                    )
+        self.scene.add_frames(frames, labels)
+
+    def public(self) -> LiveScenePublic:
+        st = self.scene.status()
+        state: Literal["waiting", "training", "finished", "failed"]
+        if self.error is not None:
+            state = "failed"
+        elif st.finished:
+            state = "finished"
+        elif st.steps == 0:
+            state = "waiting"
+        else:
+            state = "training"
+        return LiveScenePublic(
+            scene_id=st.scene_id,
+            state=state,
+            frames_received=st.frames_received,
+            frames_trained=st.frames_trained,
+            rounds=st.rounds,
+            steps=st.steps,
+            snapshots=st.snapshots,
+            revision=st.revision,
+            rooms=st.rooms,
+            training_seconds=st.training_seconds,
+            error=self.error,
+        )
+
+
+class LiveScenes:
+    """The service's live scenes by id."""
+
+    def __init__(self, settings: Settings, store: ServiceStore, registry: SceneRegistry) -> None:
+        self.settings = settings
+        self.store = store
+        self.registry = registry
+        self._workers: dict[str, LiveWorker] = {}
+        self._lock = threading.Lock()
+
+    def __contains__(self, scene_id: object) -> bool:
+        with self._lock:
+            return scene_id in self._workers
+
+    def get(self, scene_id: str) -> LiveWorker | None:
+        with self._lock:
+            return self._workers.get(scene_id)
+
+    def _snapshot(self, scene_id: str) -> Callable[[SceneBundle], None]:
+        def on_snapshot(_: SceneBundle) -> None:
+            self.registry.reload(scene_id)  # swapped in whole; listeners hear "changed"
+
+        return on_snapshot
+
+    def create(self, scene_id: str, body: LiveSettings, regions: RegionLayout | None) -> LiveWorker:
+        """A new live scene, its trainer started (409 when the scene exists or is live, or
+        the service trains ``max_live_scenes`` already)."""
+        with self._lock:
+            if scene_id in self._workers:
+                raise BusyError(f"scene {scene_id} is a live scene already", slug="exists")
+            if self.store.exists(scene_id):
+                raise BusyError(
+                    f"scene {scene_id} exists; delete it first or pick another id", slug="exists"
+                )
+            if len(self._workers) >= self.settings.max_live_scenes:
+                raise BusyError(
+                    f"the service trains {len(self._workers)} live scene(s), its limit "
+                    f"(max_live_scenes); finish one first",
+                    slug="live-limit",
+                )
+            scene = LiveScene(
+                scene_id,
+                self.store,
+                live_config(body, self.settings),
+                regions=regions,
+                pool=self.registry.pool,
+            )
+            k = body.intrinsics
+            worker = LiveWorker(
+                scene,
+                self._snapshot(scene_id),
+                (float(k.fx), float(k.fy), float(k.cx), float(k.cy)) if k is not None else None,
+            )
+            self._workers[scene_id] = worker
+        worker.start()
+        log.info("live scene %s created", scene_id)
+        return worker
+
+    def finish(self, scene_id: str) -> LiveScenePublic:
+        """Stop training, write the final bundle, load it; the scene is an ordinary one after
+        (blocking: call from a worker thread)."""
+        worker = self.get(scene_id)
+        if worker is None:
+            raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
+        worker.stop()
+        worker.scene.finish()
+        self.registry.reload(scene_id)
+        with self._lock:
+            self._workers.pop(scene_id, None)
+        return worker.public()
+
+    def discard(self, scene_id: str) -> bool:
+        """Stop a live scene and remove its checkpoint (the scene is being deleted); whether
+        it was live."""
+        with self._lock:
+            worker = self._workers.pop(scene_id, None)
+        if worker is None:
+            return False
+        worker.stop(timeout=60)
+        shutil.rmtree(worker.scene.workdir, ignore_errors=True)
+        self.registry.unload(scene_id)
+        return True
+
+    def resume_all(self) -> list[str]:
+        """Start the live scenes whose checkpoints the store holds (after a restart)."""
+        root: Path = self.store.root / LIVE_DIR
+        done: list[str] = []
+        if not root.is_dir():
+            return done
+        for folder in sorted(p for p in root.iterdir() if p.is_dir()):
+            try:
+                scene = LiveScene.resume(folder, self.store, self.registry.pool)
+            except Exception:
+                log.exception("cannot resume live scene in %s", folder)
+                continue
+            scene.config = dataclasses.replace(
+                scene.config,
+                checkpoint_seconds=self.settings.live_checkpoint_seconds,
+                threads=self.settings.live_threads,
+            )
+            worker = LiveWorker(scene, self._snapshot(scene.scene_id))
+            with self._lock:
+                self._workers[scene.scene_id] = worker
+            worker.start()
+            done.append(scene.scene_id)
+            log.info("live scene %s resumed (%d frames)", scene.scene_id, scene.frames_received)
+        return done
+
+    def close(self) -> None:
+        """Stop every trainer (their checkpoints are written first, for the next start)."""
+        with self._lock:
+            workers = list(self._workers.values())
+            self._workers.clear()
+        for w in workers:
+            w.stop(timeout=60)
+            try:
+                w.scene.checkpoint()
+            except Exception:
+                log.exception("cannot checkpoint live scene %s", w.scene.scene_id)

@@ -1,0 +1,136 @@
+"""Live scenes on a real server: created empty, fed a recorded scan by ``scan replay``'s
+function, trained online, queried while they learn, finished into a bundle, resumed after the
+service stops without finishing (issue 26)."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from tests.service.live import serving_store, wait_until
+from topofield.live import LIVE_DIR
+from topofield.scan.formats import read_native
+from topofield.scan.replay import replay_scan
+from topofield.scene import Scene
+from topofield.store import SceneStore
+
+FRAMES = 16
+"""Frames of the session's small scan replayed (its first rooms)."""
+SETTINGS: dict[str, Any] = {
+    "steps_per_round": 8,
+    "batch_size": 512,
+    "snapshot_seconds": 0.5,
+    "finish_steps": 16,
+    "pixel_probability": 0.1,
+}
+"""A small live scene: few steps a round, snapshots as often as they can be made."""
+
+
+def _regions(tm: dict[str, Any]) -> list[dict[str, Any]]:
+    return [v for v in tm["vertices"] if v["node_type"] == "region"]
+
+
+def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: Path) -> None:
+    scan = read_native(small_scan_dir)
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as http:
+        r = http.post("/v1/scenes", json={"scene_id": "grow", "live": SETTINGS})
+        assert r.status_code == 201, r.text
+        assert r.json()["state"] == "waiting" and r.json()["frames_received"] == 0
+        assert http.get("/v1/scenes/grow/topomap").status_code == 404  # no snapshot yet
+        again = http.post("/v1/scenes", json={"scene_id": "grow", "live": SETTINGS})
+        assert again.status_code == 409, again.text
+
+        answers: list[Any] = []
+        sender = threading.Thread(
+            target=replay_scan,
+            args=(scan, base, "grow"),
+            kwargs={"rate": 8.0, "batch": 4, "frames": range(FRAMES), "on_batch": answers.append},
+        )
+        sender.start()
+
+        def region_vertices() -> list[dict[str, Any]]:
+            r = http.get("/v1/scenes/grow/topomap")
+            return _regions(r.json()) if r.status_code == 200 else []
+
+        assert wait_until(region_vertices, 45, interval=0.2)
+        # a query answers from a snapshot while the field trains on
+        p = scan.poses[0][:3, 3].tolist()
+        q = http.post("/v1/scenes/grow/regions", json={"points": [p]})
+        assert q.status_code == 200, q.text
+        answer = q.json()  # the camera stood in a room the scene has seen
+        assert answer["index"][0] >= 0 and answer["labels"], answer
+        assert answer["revision"] >= 1
+        sender.join(60)
+        assert [a.status for a in answers] == [202] * (FRAMES // 4)
+        assert answers[-1].body["frames_received"] == FRAMES
+
+        def trained_all() -> bool:
+            live = http.get("/v1/scenes/grow/live").json()
+            return bool(live["frames_trained"] == FRAMES and live["snapshots"] >= 2)
+
+        wait_until(trained_all, 45, interval=0.2)
+        before = http.get("/v1/scenes/grow").json()["revision"]
+        done = http.post("/v1/scenes/grow/finish")
+        assert done.status_code == 200, done.text
+        assert done.json()["state"] == "finished" and done.json()["revision"] > before
+        assert http.get("/v1/scenes/grow/live").status_code == 404  # an ordinary scene now
+        # finished: frames update its map as for any built scene (a job)
+        late = http.post("/v1/scenes/grow/frames", json=_body(scan, [FRAMES]))
+        assert late.status_code == 202 and "id" in late.json(), late.text
+        store = Path(tmp_path / "store")
+        assert not (store / LIVE_DIR / "grow").exists()
+    scene = Scene.load(SceneStore(store), "grow")  # the final bundle loads like any other
+    assert scene.manifest.metrics["live"]["finished"] is True
+    assert scene.manifest.scan.frames == FRAMES
+    assert scene.topomap is not None and scene.topomap.regions()
+
+
+def _body(scan: Any, frames: list[int]) -> dict[str, Any]:
+    from topofield.scan.replay import frames_body
+
+    return frames_body(scan, frames)
+
+
+def test_bad_live_requests_are_refused(small_scan_dir: Path, tmp_path: Path) -> None:
+    scan = read_native(small_scan_dir)
+    k = scan.intrinsics[0]
+    live = {**SETTINGS, "intrinsics": {"fx": k.fx + 10, "fy": k.fy, "cx": k.cx, "cy": k.cy}}
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as http:
+        two = {"scene_id": "x", "live": SETTINGS, "synthetic": {"seed": 1}}
+        assert http.post("/v1/scenes", json=two).status_code == 422
+        bounds = {**SETTINGS, "bounds": [[0, 0, 0], [0, 1, 1]]}
+        assert http.post("/v1/scenes", json={"scene_id": "x", "live": bounds}).status_code == 422
+        assert http.post("/v1/scenes", json={"scene_id": "cam", "live": live}).status_code == 201
+        wrong = http.post("/v1/scenes/cam/frames", json=_body(scan, [0]))
+        assert wrong.status_code == 422 and "camera" in wrong.json()["detail"], wrong.text
+        assert http.get("/v1/scenes/cam/live").json()["frames_received"] == 0
+        assert http.post("/v1/scenes/nothing/finish").status_code == 404
+        # nothing trained: nothing to finish (the scene stays live)
+        assert http.post("/v1/scenes/cam/finish").status_code == 422
+        assert http.delete("/v1/scenes/cam").status_code == 204
+        assert http.get("/v1/scenes/cam/live").status_code == 404
+        assert not (tmp_path / "store" / LIVE_DIR / "cam").exists()
+
+
+@pytest.mark.timeout(180)
+def test_a_live_scene_resumes_after_the_service_stops(small_scan_dir: Path, tmp_path: Path) -> None:
+    scan = read_native(small_scan_dir)
+    settings = {"live_checkpoint_seconds": 0.2}
+    with serving_store(tmp_path, **settings) as base, httpx.Client(base_url=base) as http:
+        assert http.post("/v1/scenes", json={"scene_id": "r", "live": SETTINGS}).status_code == 201
+        http.post("/v1/scenes/r/frames", json=_body(scan, list(range(8)))).raise_for_status()
+        wait_until(lambda: http.get("/v1/scenes/r/live").json()["steps"] > 0, 60, 0.2)
+        steps = http.get("/v1/scenes/r/live").json()["steps"]
+    checkpoint = tmp_path / "store" / LIVE_DIR / "r"
+    assert (checkpoint / "trainer.safetensors").is_file()
+    with serving_store(tmp_path, **settings) as base, httpx.Client(base_url=base) as http:
+        live = http.get("/v1/scenes/r/live")
+        assert live.status_code == 200 and live.json()["frames_received"] == 8, live.text
+        # training goes on from the checkpoint's step, not from zero
+        wait_until(lambda: http.get("/v1/scenes/r/live").json()["steps"] > steps, 60, 0.2)
+        done = http.post("/v1/scenes/r/finish")
+        assert done.status_code == 200 and done.json()["frames_trained"] == 8, done.text
