@@ -36,7 +36,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -73,6 +73,8 @@ from topofield.targets.types import Head, HeadTargets, LOPTargets
 __all__ = ["LIVE_DIR", "LiveConfig", "LiveScene", "LiveStatus", "live_build_config"]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 LIVE_DIR = ".live"
 """The store's folder of live scenes' checkpoints (``<store>/.live/<scene id>/``); a dot
@@ -175,6 +177,9 @@ class LiveStatus:
     """Regions of the current layout."""
     training_seconds: float
     finished: bool
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    """Seconds spent so far per stage: ``targets`` (new frames' samples), ``layout`` (rooms
+    proposed), ``train``, ``snapshot`` (index + map + bundle), ``checkpoint``."""
 
 
 class _LiveTrainer(Trainer):
@@ -272,6 +277,9 @@ class LiveScene:
         self.snapshots = 0
         self.revision: int | None = None
         self.training_seconds = 0.0
+        self.stage_seconds: dict[str, float] = dict.fromkeys(
+            ("targets", "layout", "train", "snapshot", "checkpoint"), 0.0
+        )
         self.finished = False
         self._trained_since_snapshot = False
         self._last_snapshot = 0.0
@@ -351,6 +359,7 @@ class LiveScene:
             rooms=len(self.layout) if self.layout is not None else 0,
             training_seconds=round(self.training_seconds, 2),
             finished=self.finished,
+            stage_seconds={k: round(v, 2) for k, v in self.stage_seconds.items()},
         )
 
     # --- the growing scan ---------------------------------------------------------------------
@@ -592,26 +601,28 @@ class LiveScene:
 
     # --- the loop -----------------------------------------------------------------------------
     def work(self) -> SceneBundle | None:
-        """One turn of the loop: take new frames in (re-proposing rooms when they came), a
-        training round, a snapshot when one is due, a checkpoint when one is due. Returns the
-        snapshot's bundle when it wrote one."""
-        came = self.ingest()
-        now = time.monotonic()
-        due = now - self._last_snapshot >= self.config.snapshot_seconds
-        if came and (self.layout is None or due):
-            self.propose_layout()
-        self.train_round()
+        """One turn of the loop: take new frames in, propose rooms again when a snapshot is
+        due and frames came since, a training round, the snapshot when due (or the first), a
+        checkpoint when due. Returns the snapshot's bundle when it wrote one."""
+        self._timed("targets", self.ingest)
+        due = time.monotonic() - self._last_snapshot >= self.config.snapshot_seconds
+        stale = self._layout_frames != len(self.frames)
+        if self.drawn is None and self.frames and stale and (self.layout is None or due):
+            self._timed("layout", self.propose_layout)
+        self._timed("train", self.train_round)
         bundle = None
-        if self._trained_since_snapshot and (
-            self.snapshots == 0
-            or time.monotonic() - self._last_snapshot >= self.config.snapshot_seconds
-        ):
-            if self.drawn is None and self._layout_frames != len(self.frames):
-                self.propose_layout()  # the snapshot's rooms from every frame trained on
-            bundle = self.snapshot()
+        if self._trained_since_snapshot and (self.snapshots == 0 or due):
+            bundle = self._timed("snapshot", self.snapshot)
         if time.monotonic() - self._last_checkpoint >= self.config.checkpoint_seconds:
-            self.checkpoint()
+            self._timed("checkpoint", self.checkpoint)
         return bundle
+
+    def _timed(self, stage: str, fn: Callable[[], T]) -> T:
+        t0 = time.perf_counter()
+        try:
+            return fn()
+        finally:
+            self.stage_seconds[stage] += time.perf_counter() - t0
 
     def idle(self) -> bool:
         """Nothing to do but train more: no frames queued."""
@@ -627,6 +638,7 @@ class LiveScene:
         """:meth:`work` until ``stop`` is set; waits on ``stop`` while there is nothing to
         train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it)."""
         self._write_state()
+        self._timed("targets", self._encoders)  # loaded before the first frames come
         while not stop.is_set():
             bundle = self.work()
             if bundle is not None and on_snapshot is not None:
@@ -637,18 +649,18 @@ class LiveScene:
     def finish(self, remove_checkpoint: bool = True) -> SceneBundle:
         """Take in the queued frames, train ``finish_steps`` more on all of them (no weight on
         the newest), write the final bundle and remove the checkpoint folder."""
-        self.ingest()
+        self._timed("targets", self.ingest)
         if self.drawn is None:
-            self.propose_layout()
+            self._timed("layout", self.propose_layout)
         if self._assemble() is None:
             raise InputError(
                 f"live scene {self.scene_id} has no frames it could train on: nothing to finish"
             )
         if self.trainer is not None:
             self.trainer.new_share = 0.0
-        self.train_round(self.config.finish_steps)
+        self._timed("train", lambda: self.train_round(self.config.finish_steps))
         self.finished = True
-        bundle = self.snapshot()
+        bundle = self._timed("snapshot", self.snapshot)
         assert bundle is not None
         if remove_checkpoint:
             shutil.rmtree(self.workdir, ignore_errors=True)

@@ -689,6 +689,9 @@ class LiveScenePublic(OutModel):
     rooms: int
     """Regions of the current layout."""
     training_seconds: float
+    stage_seconds: dict[str, float] = Field(default_factory=dict)
+    """Seconds spent so far per stage of the trainer's loop: ``targets``, ``layout``,
+    ``train``, ``snapshot``, ``checkpoint``."""
     error: str | None = None
 
 

@@ -147,6 +147,7 @@ class LiveWorker:
             revision=st.revision,
             rooms=st.rooms,
             training_seconds=st.training_seconds,
+            stage_seconds=st.stage_seconds,
             error=self.error,
         )
 

@@ -1,0 +1,424 @@
+"""A live scene fed a recorded walk at its pace, against a batch build of the same frames
+(issue 26).
+
+``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
+[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--threads 1]``
+
+For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
+``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
+figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
+scene created (``POST /v1/scenes`` with ``live``), and the stream replayed into it with
+:func:`topofield.scan.replay.replay_scan` at the walk's pace (``--fps``, the recording's; even
+frames only, so half that) times ``--rate``, while
+
+- a monitor polls the served map (``GET .../topomap``) and notes when each room first holds a
+  region vertex (its box centre inside the room), against the time the room's first frame was
+  sent (the first frame whose camera stands in it): the timeline, p50 / max;
+- a client asks region, text-localization and plan queries one after another, timing them
+  while the scene trains and, after ``POST .../finish``, while it idles: p50 / p99 each.
+
+At the end the live scene's final bundle and a batch build (``build_scene``, the cpu preset)
+of the same frames are evaluated alike on the held-out frames: region vertices per room
+(``one_vertex_per_room``), doors (``entrance_recall``), region accuracy of surface points, of
+the free space (mean over the four heights), of the first room, and text localization. Peak
+RSS is the service process's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.common import pct, peak_rss_mb, process_rss_mib, start_service, stop_process, table
+
+QUERY_TEXT = "bed in the bedroom"
+
+
+def _args(argv: list[str]) -> dict[str, str]:
+    out: dict[str, str] = {}
+    it = iter(argv)
+    for a in it:
+        if a.startswith("--"):
+            out[a] = next(it, "")
+    return out
+
+
+def _subset(scan: Any, frames: list[int]) -> Any:
+    """The scan of ``frames`` only, numbered 0.. (what the robot sent, as a batch build sees it)."""
+    poses = scan.poses[frames]
+
+    def load(i: int) -> Any:
+        return dataclasses.replace(scan[frames[i]], index=i)
+
+    return dataclasses.replace(
+        scan,
+        frame_names=[scan.frame_names[i] for i in frames],
+        poses=poses,
+        intrinsics=[scan.intrinsics[i] for i in frames],
+        loader=load,
+    )
+
+
+class _Monitor(threading.Thread):
+    """Polls the served map: when each ground-truth room first holds a region vertex."""
+
+    def __init__(self, base: str, scene: str, layout: Any) -> None:
+        super().__init__(daemon=True)
+        import httpx
+
+        self.http = httpx.Client(base_url=base, timeout=30)
+        self.scene, self.layout = scene, layout
+        self.first_vertex: dict[int, float] = {}
+        self.first_snapshot: float | None = None
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            r = self.http.get(f"/v1/scenes/{self.scene}/topomap")
+            now = time.monotonic()
+            if r.status_code == 200:
+                if self.first_snapshot is None:
+                    self.first_snapshot = now
+                verts = [v for v in r.json()["vertices"] if v["node_type"] == "region"]
+                if verts:
+                    xy = np.array([v["bbox_center"][:2] for v in verts])
+                    for rid in set(self.layout.region_of(xy).tolist()) - {-1}:
+                        self.first_vertex.setdefault(int(rid), now)
+            self.stop.wait(0.25)
+
+
+class _Queries(threading.Thread):
+    """Region, localize and plan queries one after another, each timed with its phase."""
+
+    def __init__(self, base: str, scene: str, start: list[float], bounds: Any) -> None:
+        super().__init__(daemon=True)
+        import httpx
+
+        self.http = httpx.Client(base_url=base, timeout=60)
+        self.scene, self.start_xyz = scene, start
+        self.lo, self.hi = bounds
+        self.phase = "waiting"
+        self.samples: dict[tuple[str, str], list[float]] = {}
+        self.errors = 0
+        self.stop = threading.Event()
+        self.rng = np.random.default_rng(0)
+
+    def _one(self, op: str) -> None:
+        url = f"/v1/scenes/{self.scene}"
+        if op == "region":
+            p = (self.lo + self.rng.random(3) * (self.hi - self.lo)).tolist()
+            r = self.http.post(f"{url}/regions", json={"points": [p]})
+        elif op == "localize":
+            r = self.http.post(f"{url}/localize", json={"text": QUERY_TEXT})
+        else:
+            r = self.http.post(f"{url}/plan", json={"start": self.start_xyz, "goal": "kitchen"})
+        if r.status_code >= 500:
+            self.errors += 1
+
+    def run(self) -> None:
+        ops = ("region", "localize", "plan")
+        i = 0
+        while not self.stop.is_set():
+            phase = self.phase
+            if phase == "waiting":
+                self.stop.wait(0.1)
+                continue
+            op = ops[i % 3]
+            i += 1
+            t0 = time.perf_counter()
+            self._one(op)
+            dt = time.perf_counter() - t0
+            if phase == self.phase:  # a query that straddled a phase change counts in neither
+                self.samples.setdefault((phase, op), []).append(dt)
+            self.stop.wait(0.05)
+
+
+def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict[str, Any]:
+    """The figures of a loaded scene on the held-out frames ``test`` of the full scan."""
+    from topofield.evaluation.report import evaluate_scene
+    from topofield.store.scene_bundle import read_regions
+
+    regions = read_regions(scene.bundle)
+    proposed = regions if regions is not None and regions.meta.get("proposed") else None
+    ev = evaluate_scene(
+        scene.query,
+        truth,
+        train,
+        test,
+        scene.topomap,
+        scene.planner(),
+        image=False,
+        proposed=proposed,
+        locator=scene.region_locator(),
+    )
+    fs = ev.get("free_space", {}).get("heights", {})
+    tm = ev.get("topomap", {})
+    return {
+        "vertices/room": tm.get("one_vertex_per_room"),
+        "doors": tm.get("entrance_recall"),
+        "surface acc": ev.get("region_accuracy"),
+        "free-space acc": float(np.mean([h["answer"] for h in fs.values()])) if fs else None,
+        "per_region": ev.get("per_region", {}),
+        "text acc": ev.get("text_accuracy"),
+        "text m": ev.get("text_distance_m"),
+        "layout": ev.get("layout", {}),
+    }
+
+
+def _live_run(
+    seed: int, scan: Any, stream: list[int], work: Path, opts: dict[str, Any]
+) -> dict[str, Any]:
+    import httpx
+
+    from topofield.scan.replay import replay_scan
+
+    store = work / f"store{seed}"
+    env = {
+        "TOPOFIELD_PRELOAD_SCENES": "",
+        "TOPOFIELD_LIVE_THREADS": str(opts["threads"]),
+    }
+    proc, base = start_service(store, env)
+    http = httpx.Client(base_url=base, timeout=120)
+    scene = f"live{seed}"
+    settings = {
+        "steps_per_round": opts["steps"],
+        "snapshot_seconds": opts["snapshot"],
+        "finish_steps": opts["finish_steps"],
+    }
+    try:
+        r = http.post("/v1/scenes", json={"scene_id": scene, "live": settings})
+        r.raise_for_status()
+        layout = scan.regions
+        monitor = _Monitor(base, scene, layout)
+        lo, hi = scan.bounds(stride=8, frame_step=10).lo, scan.bounds(stride=8, frame_step=10).hi
+        queries = _Queries(base, scene, scan.poses[0][:3, 3].tolist(), (lo, hi))
+        sent: dict[int, float] = {}  # stream position -> when its batch went
+
+        def on_batch(a: Any) -> None:
+            at = time.monotonic() - a.seconds
+            for k in range(a.frames[0], a.frames[1] + 1):
+                sent[k] = at
+            if monitor.first_snapshot is not None and queries.phase == "waiting":
+                queries.phase = "training"
+
+        monitor.start()
+        queries.start()
+        t0 = time.monotonic()
+        replay_scan(
+            scan,
+            base,
+            scene,
+            rate=opts["rate"],
+            fps=opts["fps"] / 2,  # every second frame of the recording
+            batch=opts["batch"],
+            frames=stream,
+            on_batch=on_batch,
+        )
+        replay_s = time.monotonic() - t0
+        queries.phase = "training"
+        # the last frames trained and snapshotted (the stream has ended): wait for it
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            st = http.get(f"/v1/scenes/{scene}/live").json()
+            if st["frames_trained"] == len(stream) and st["snapshots"] >= 1:
+                break
+            time.sleep(0.5)
+        settle = time.monotonic() + 30  # the snapshots of them all (a room may need two)
+        while time.monotonic() < settle and len(monitor.first_vertex) < len(layout):
+            time.sleep(0.25)
+        live_state = http.get(f"/v1/scenes/{scene}/live").json()
+        print(
+            f"seed {seed}: the trainer's loop so far, seconds per stage: {live_state['stage_seconds']}"
+        )
+        queries.phase = "finishing"
+        t1 = time.monotonic()
+        http.post(f"/v1/scenes/{scene}/finish").raise_for_status()
+        finish_s = time.monotonic() - t1
+        monitor.stop.set()
+        queries.phase = "idle"
+        idle_until = time.monotonic() + opts["idle_seconds"]
+        while time.monotonic() < idle_until:
+            time.sleep(0.2)
+        queries.stop.set()
+        queries.join(60)
+        monitor.join(60)
+        _, peak = process_rss_mib(proc.pid)
+    finally:
+        stop_process(proc)
+    # each room's first frame: the first streamed frame whose camera stands in it
+    cam_room = layout.region_of(scan.poses[stream][:, :2, 3])
+    first_frame: dict[int, float] = {}
+    for k, rid in enumerate(cam_room.tolist()):
+        if rid >= 0 and rid not in first_frame and k in sent:
+            first_frame[rid] = sent[k]
+    delays = {
+        rid: monitor.first_vertex[rid] - t
+        for rid, t in first_frame.items()
+        if rid in monitor.first_vertex
+    }
+    missing = sorted(set(first_frame) - set(delays))
+    return {
+        "store": store,
+        "scene": scene,
+        "delays": delays,
+        "entered": len(first_frame),
+        "missing": missing,
+        "queries": queries.samples,
+        "query_errors": queries.errors,
+        "replay_s": replay_s,
+        "finish_s": finish_s,
+        "live": live_state,
+        "peak_rss": peak,
+        "first_room": int(cam_room[cam_room >= 0][0]) if (cam_room >= 0).any() else None,
+    }
+
+
+def run(argv: list[str]) -> None:
+    from topofield.pipeline import BuildConfig, build_scene
+    from topofield.scan.formats import read_native
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+
+    a = _args(argv)
+    seeds = [int(s) for s in a.get("--seeds", "7701").split(",")]
+    width, height = (int(x) for x in a.get("--size", "160x120").split("x"))
+    opts = {
+        "frames": int(a.get("--frames", "150")),
+        "rate": float(a.get("--rate", "3")),
+        "fps": float(a.get("--fps", "2.5")),
+        "batch": int(a.get("--batch", "2")),
+        "steps": int(a.get("--steps", "20")),
+        "snapshot": float(a.get("--snapshot", "2")),
+        "finish_steps": int(a.get("--finish-steps", "100")),
+        "threads": int(a.get("--threads", "1")),
+        "idle_seconds": float(a.get("--idle-seconds", "15")),
+    }
+    timeline, compare, latency = [], [], []
+    all_delays: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for seed in seeds:
+            cfg = SyntheticConfig(seed=seed, frames=opts["frames"], width=width, height=height)
+            scan = read_native(write_synthetic_scan(work / f"scan{seed}", cfg))
+            stream = list(range(0, len(scan), 2))
+            held_out = list(range(1, len(scan), 2))[::2]
+            print(
+                f"seed {seed}: {len(scan)} frames at {width}x{height}, streaming {len(stream)} "
+                f"at {opts['fps'] / 2 * opts['rate']:g} frames/s",
+                flush=True,
+            )
+            res = _live_run(seed, scan, stream, work, opts)
+            d = np.array(list(res["delays"].values())) if res["delays"] else np.zeros(0)
+            all_delays += d.tolist()
+            live = res["live"]
+            timeline.append(
+                [
+                    seed,
+                    f"{len(res['delays'])}/{res['entered']}",
+                    round(pct(d, 50), 1) if len(d) else None,
+                    round(float(d.max()), 1) if len(d) else None,
+                    round(res["replay_s"], 1),
+                    live["steps"],
+                    live["snapshots"],
+                    round(live["training_seconds"], 1),
+                    round(res["finish_s"], 1),
+                    round(res["peak_rss"]),
+                ]
+            )
+            print(f"seed {seed}: live done, room delays {res['delays']}", flush=True)
+            for phase in ("training", "idle"):
+                for op in ("region", "localize", "plan"):
+                    s = np.array(res["queries"].get((phase, op), []))
+                    if len(s):
+                        latency.append(
+                            [
+                                seed,
+                                op,
+                                phase,
+                                len(s),
+                                round(pct(s, 50) * 1e3, 1),
+                                round(pct(s, 99) * 1e3, 1),
+                            ]
+                        )
+            # the same frames, built once
+            t0 = time.perf_counter()
+            bstore = SceneStore(res["store"])
+            config = dataclasses.replace(
+                BuildConfig(evaluate=False),
+                targets=dataclasses.replace(BuildConfig().targets, frame_step=1, holdout_every=0),
+            )
+            build_scene(_subset(scan, stream), f"batch{seed}", bstore, config)
+            batch_s = time.perf_counter() - t0
+            live_ev = _evaluate(Scene.load(bstore, res["scene"]), scan, stream, held_out)
+            batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
+            first = next((r.label for r in scan.regions if r.id == res["first_room"]), None)
+            for kind, ev in (("live", live_ev), ("batch", batch_ev)):
+                fr = ev["per_region"].get(first, {}).get("accuracy") if first else None
+                compare.append(
+                    [
+                        seed,
+                        kind,
+                        ev["vertices/room"],
+                        ev["doors"],
+                        ev["surface acc"],
+                        ev["free-space acc"],
+                        fr,
+                        ev["text acc"],
+                        ev["text m"],
+                    ]
+                )
+            print(f"seed {seed}: batch build {batch_s:.1f} s", flush=True)
+    print()
+    print("Timeline: a room's first frame sent -> its region vertex in the served map")
+    print(
+        table(
+            [
+                "seed",
+                "rooms with a vertex / entered",
+                "p50 s",
+                "max s",
+                "stream s",
+                "steps",
+                "snapshots",
+                "training s",
+                "finish s",
+                "service peak RSS MiB",
+            ],
+            timeline,
+        )
+    )
+    if all_delays:
+        ad = np.array(all_delays)
+        print(f"\npooled: p50 {pct(ad, 50):.1f} s, max {ad.max():.1f} s over {len(ad)} rooms")
+    print("\nAt the end, live vs a batch build of the same frames (held-out frames)")
+    print(
+        table(
+            [
+                "seed",
+                "scene",
+                "vertices/room",
+                "doors",
+                "surface acc",
+                "free-space acc",
+                "first room acc",
+                "text acc",
+                "text m",
+            ],
+            compare,
+        )
+    )
+    print("\nQuery latency (ms), one client, while the live scene trains and after it finished")
+    print(table(["seed", "query", "phase", "n", "p50", "p99"], latency))
+    print(f"\nbenchmark process peak RSS {peak_rss_mb():.0f} MiB")
+
+
+if __name__ == "__main__":
+    run(sys.argv[1:])
