@@ -26,6 +26,7 @@ count is OpenMP's per-thread setting, so the service's query threads keep theirs
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import io
 import json
@@ -129,6 +130,9 @@ class LiveConfig:
     """Steps trained on all frames before the final bundle."""
     max_frames: int = 5000
     """Frames a live scene takes; more is an error."""
+    background_snapshots: bool = True
+    """Build snapshots on a thread of their own from a copy of the field, while training goes
+    on (False: between training rounds, on the trainer's thread)."""
 
     def __post_init__(self) -> None:
         if self.steps_per_round < 1 or self.finish_steps < 0:
@@ -285,6 +289,9 @@ class LiveScene:
         self._last_snapshot = 0.0
         self._last_checkpoint = time.monotonic()
         self._batches_written = 0
+        self._on_snapshot: Callable[[SceneBundle], None] | None = None
+        self._snap_thread: threading.Thread | None = None
+        self._snapshot_error: BaseException | None = None
 
     # --- frames in ----------------------------------------------------------------------------
     def add_frames(self, frames: Sequence[Frame], labels: dict[int, str] | None = None) -> int:
@@ -519,85 +526,128 @@ class LiveScene:
     def snapshot(self) -> SceneBundle | None:
         """Index + layout + map of the field as it is now, written as a new bundle revision
         (None when nothing is trained yet)."""
+        job = self._capture()
+        return job() if job is not None else None
+
+    def _capture(self) -> Callable[[], SceneBundle] | None:
+        """What a snapshot needs, taken now (a copy of the field, the targets, the layout and
+        the frames so far), and the function that builds and writes it: the training goes on
+        while it runs (on another thread, see :meth:`work`)."""
         targets = self._assemble()
         if self.trainer is None or targets is None:
             return None
-        t0 = time.perf_counter()
         b = self.config.build
-        model = self.trainer.model
+        model = copy.deepcopy(self.trainer.model).eval()
+        scan, layout = self.scan(), self.layout
         frames = [f.index for f in self.frames]
-        t = TargetsResult(self._encoders(), targets, frames, [])
-        result = TrainResult(
-            steps=self.trainer.step,
-            step=self.trainer.step,
-            total_steps=self.trainer.step,
-            samples=self.trainer.step * b.train.batch_size,
-            seconds=self.training_seconds,
-            samples_per_second=self.trainer.step
-            * b.train.batch_size
-            / max(self.training_seconds, 1e-9),
-        )
-        trained = TrainedField(model, b.field, b.train, result)
-        model.eval()
-        try:
-            with torch.no_grad():
-                indexed = index_stage(trained, t, b, _noop)
-                mapped = map_stage(self.scan(), t, indexed, b, None)
-        finally:
-            model.train()
-        mapped.topomap.meta.revision = self.snapshots
-        lo, hi = targets.xyz.min(axis=0), targets.xyz.max(axis=0)
-        manifest = SceneManifest(
-            mode=b.mode,
-            preset=b.preset,
-            encoders=t.encoders.describe(),
-            heads=model.head_dims,
-            config=b.to_record(),
-            scan=ScanRecord(
-                name=self.scene_id,
-                source=None,
-                format="live",
-                frames=len(self.frames),
-                train_frames=frames,
-                test_frames=[],
-                bounds=(lo.tolist(), hi.tolist()),
-            ),
-            region_labels=targets.region_labels,
-            object_labels=targets.object_labels,
-            metrics={
-                "live": {
-                    "frames": len(self.frames),
-                    "steps": self.trainer.step,
-                    "rounds": self.rounds,
-                    "snapshot": self.snapshots,
-                    "training_seconds": round(self.training_seconds, 2),
-                    "finished": self.finished,
-                    "layout": "drawn" if self.drawn is not None else "proposed",
-                },
-                "targets": {"points": len(targets)},
-                "index": {"points": len(indexed.index)},
-                "topomap": mapped.topomap.counts(),
-            },
-            build_seconds=round(self.training_seconds, 2),
-        )
-        parts = SceneParts(
-            model, indexed.index, indexed.vocab, mapped.topomap, mapped.occupancy, self.layout
-        )
-        bundle = write_scene(self.store, self.scene_id, parts, manifest)
+        number, step, rounds = self.snapshots, self.trainer.step, self.rounds
+        seconds, finished = self.training_seconds, self.finished
         self.snapshots += 1
-        self.revision = int(bundle.manifest["revision"])
         self._trained_since_snapshot = False
         self._last_snapshot = time.monotonic()
-        log.info(
-            "live scene %s: snapshot %d (revision %d, %d frames, %d rooms) in %.1f s",
-            self.scene_id,
-            self.snapshots,
-            self.revision,
-            len(self.frames),
-            len(self.layout or []),
-            time.perf_counter() - t0,
+        threads = self.config.threads
+
+        def build() -> SceneBundle:
+            t0 = time.perf_counter()
+            t = TargetsResult(self._encoders(), targets, frames, [])
+            samples = step * b.train.batch_size
+            result = TrainResult(
+                steps=step,
+                step=step,
+                total_steps=step,
+                samples=samples,
+                seconds=seconds,
+                samples_per_second=samples / max(seconds, 1e-9),
+            )
+            trained = TrainedField(model, b.field, b.train, result)
+            old = torch.get_num_threads()
+            if threads is not None:
+                torch.set_num_threads(threads)
+            try:
+                with torch.no_grad():
+                    indexed = index_stage(trained, t, b, _noop)
+                    mapped = map_stage(scan, t, indexed, b, None)
+            finally:
+                if threads is not None:
+                    torch.set_num_threads(old)
+            mapped.topomap.meta.revision = number
+            lo, hi = targets.xyz.min(axis=0), targets.xyz.max(axis=0)
+            manifest = SceneManifest(
+                mode=b.mode,
+                preset=b.preset,
+                encoders=t.encoders.describe(),
+                heads=model.head_dims,
+                config=b.to_record(),
+                scan=ScanRecord(
+                    name=self.scene_id,
+                    source=None,
+                    format="live",
+                    frames=len(frames),
+                    train_frames=frames,
+                    test_frames=[],
+                    bounds=(lo.tolist(), hi.tolist()),
+                ),
+                region_labels=targets.region_labels,
+                object_labels=targets.object_labels,
+                metrics={
+                    "live": {
+                        "frames": len(frames),
+                        "steps": step,
+                        "rounds": rounds,
+                        "snapshot": number,
+                        "training_seconds": round(seconds, 2),
+                        "finished": finished,
+                        "layout": "drawn" if self.drawn is not None else "proposed",
+                    },
+                    "targets": {"points": len(targets)},
+                    "index": {"points": len(indexed.index)},
+                    "topomap": mapped.topomap.counts(),
+                },
+                build_seconds=round(seconds, 2),
+            )
+            parts = SceneParts(
+                model, indexed.index, indexed.vocab, mapped.topomap, mapped.occupancy, layout
+            )
+            bundle = write_scene(self.store, self.scene_id, parts, manifest)
+            self.revision = int(bundle.manifest["revision"])
+            log.info(
+                "live scene %s: snapshot %d (revision %d, %d frames, %d rooms) in %.1f s",
+                self.scene_id,
+                number + 1,
+                self.revision,
+                len(frames),
+                len(layout or []),
+                time.perf_counter() - t0,
+            )
+            return bundle
+
+        return build
+
+    def _start_snapshot(self, job: Callable[[], SceneBundle]) -> None:
+        """Run a captured snapshot on its own thread; its bundle goes to ``on_snapshot``."""
+
+        def run() -> None:
+            try:
+                bundle = self._timed("snapshot", job)
+                if self._on_snapshot is not None:
+                    self._on_snapshot(bundle)
+            except BaseException as exc:  # raised on the trainer's thread at its next turn
+                log.exception("live scene %s: snapshot failed", self.scene_id)
+                self._snapshot_error = exc
+
+        self._snap_thread = threading.Thread(
+            target=run, name=f"topofield-live-snapshot-{self.scene_id}", daemon=True
         )
-        return bundle
+        self._snap_thread.start()
+
+    def wait_snapshot(self, timeout: float | None = None) -> None:
+        """Wait for a snapshot that runs on its own thread."""
+        thread = self._snap_thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout)
+
+    def _snapshot_running(self) -> bool:
+        return self._snap_thread is not None and self._snap_thread.is_alive()
 
     # --- the loop -----------------------------------------------------------------------------
     def work(self) -> SceneBundle | None:
@@ -609,10 +659,18 @@ class LiveScene:
         stale = self._layout_frames != len(self.frames)
         if self.drawn is None and self.frames and stale and (self.layout is None or due):
             self._timed("layout", self.propose_layout)
+        if self._snapshot_error is not None:
+            error, self._snapshot_error = self._snapshot_error, None
+            raise error
         self._timed("train", self.train_round)
         bundle = None
         if self._trained_since_snapshot and (self.snapshots == 0 or due):
-            bundle = self._timed("snapshot", self.snapshot)
+            if not self.config.background_snapshots:
+                bundle = self._timed("snapshot", self.snapshot)
+            elif not self._snapshot_running():
+                job = self._capture()
+                if job is not None:
+                    self._start_snapshot(job)
         if time.monotonic() - self._last_checkpoint >= self.config.checkpoint_seconds:
             self._timed("checkpoint", self.checkpoint)
         return bundle
@@ -637,6 +695,7 @@ class LiveScene:
     ) -> None:
         """:meth:`work` until ``stop`` is set; waits on ``stop`` while there is nothing to
         train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it)."""
+        self._on_snapshot = on_snapshot
         self._write_state()
         self._timed("targets", self._encoders)  # loaded before the first frames come
         while not stop.is_set():
@@ -649,6 +708,7 @@ class LiveScene:
     def finish(self, remove_checkpoint: bool = True) -> SceneBundle:
         """Take in the queued frames, train ``finish_steps`` more on all of them (no weight on
         the newest), write the final bundle and remove the checkpoint folder."""
+        self.wait_snapshot()
         self._timed("targets", self.ingest)
         if self.drawn is None:
             self._timed("layout", self.propose_layout)

@@ -217,7 +217,7 @@ class LiveScenes:
         if worker is None:
             raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
         worker.stop()
-        worker.scene.finish()
+        worker.scene.finish()  # (waits for a snapshot in flight first)
         self.registry.reload(scene_id)
         with self._lock:
             self._workers.pop(scene_id, None)
@@ -231,6 +231,7 @@ class LiveScenes:
         if worker is None:
             return False
         worker.stop(timeout=60)
+        worker.scene.wait_snapshot(timeout=60)
         shutil.rmtree(worker.scene.workdir, ignore_errors=True)
         self.registry.unload(scene_id)
         return True
@@ -267,6 +268,7 @@ class LiveScenes:
             self._workers.clear()
         for w in workers:
             w.stop(timeout=60)
+            w.scene.wait_snapshot(timeout=60)
             try:
                 w.scene.checkpoint()
             except Exception:
