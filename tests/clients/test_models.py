@@ -71,7 +71,11 @@ ONE_OF_POSE = "give exactly one of position and pose"
         ),
         (PlanRequest, {"start": True, "goal": 1}, r"start\.list\[constrained-float\]\n"),
         (PlanRequest, {"start": [0, 0, 0], "goal": 1.5}, r"goal\.[^\n]*int[^\n]*\n.*valid integer"),
-        (SceneCreate, {"scene_id": "a"}, "give exactly one of scan_path, synthetic, scan_id and live"),
+        (
+            SceneCreate,
+            {"scene_id": "a"},
+            "give exactly one of scan_path, synthetic, scan_id and live",
+        ),
         (SceneCreate, {"scene_id": "a/b", "synthetic": {}}, r"scene_id\n.*should match pattern"),
         (RobotPose, {}, ONE_OF_POSE),
         (RobotPose, {"position": [0, 0, 0], "pose": [0] * 16}, ONE_OF_POSE),

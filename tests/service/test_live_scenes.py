@@ -4,6 +4,7 @@ service stops without finishing (issue 26)."""
 
 from __future__ import annotations
 
+import json
 import threading
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,9 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
         answer = q.json()  # the camera stood in a room the scene has seen
         assert answer["index"][0] >= 0 and answer["labels"], answer
         assert answer["revision"] >= 1
+        # each snapshot is a map revision on the scene's event stream, as after a rebuild
+        seen = http.get("/v1/scenes/grow").json()["revision"]
+        assert _next_map_event(http, "grow")["revision"] > seen
         sender.join(60)
         assert [a.status for a in answers] == [202] * (FRAMES // 4)
         assert answers[-1].body["frames_received"] == FRAMES
@@ -87,6 +91,19 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
     assert scene.manifest.metrics["live"]["finished"] is True
     assert scene.manifest.scan.frames == FRAMES
     assert scene.topomap is not None and scene.topomap.regions()
+
+
+def _next_map_event(http: httpx.Client, scene: str) -> dict[str, Any]:
+    """The data of the next ``map`` event on the scene's server-sent event stream."""
+    event = None
+    with http.stream("GET", f"/v1/scenes/{scene}/events", timeout=60) as stream:
+        for line in stream.iter_lines():
+            if line.startswith("event: "):
+                event = line[len("event: ") :]
+            elif line.startswith("data: ") and event == "map":
+                data: dict[str, Any] = json.loads(line[len("data: ") :])
+                return data
+    raise AssertionError("the event stream ended without a map event")
 
 
 def _body(scan: Any, frames: list[int]) -> dict[str, Any]:

@@ -53,7 +53,8 @@ Comment lines (``: heartbeat``) keep a quiet stream open."""
 )
 async def stream_events(scene_id: SceneIdPath, state: StateDep) -> StreamingResponse:
     """Events of one scene as they happen: map revisions, jobs, robots (server-sent events)."""
-    if not await run_in_threadpool(state.store.exists, scene_id):
+    live = state.live is not None and scene_id in state.live  # (maybe no snapshot yet)
+    if not live and not await run_in_threadpool(state.store.exists, scene_id):
         raise SceneNotFoundError(f"no scene {scene_id!r}")
     hub = state.events
     assert hub is not None
