@@ -7,7 +7,8 @@
 For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
 ``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
 figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
-scene created (``POST /v1/scenes`` with ``live``), and the stream replayed into it with
+scene created (``POST /v1/scenes`` with ``live``; the robot starts once it is past ``loading``,
+its encoders in: "ready after s"), and the stream replayed into it with
 :func:`topofield.scan.replay.replay_scan` at the walk's pace (``--fps``, the recording's; even
 frames only, so half that) times ``--rate``, while
 
@@ -195,6 +196,10 @@ def _live_run(
     try:
         r = http.post("/v1/scenes", json={"scene_id": scene, "live": settings})
         r.raise_for_status()
+        t_load = time.monotonic()  # a robot starts once the scene is ready (encoders loaded)
+        while http.get(f"/v1/scenes/{scene}/live").json()["state"] == "loading":
+            time.sleep(0.2)
+        load_s = time.monotonic() - t_load
         layout = scan.regions
         monitor = _Monitor(base, scene, layout)
         lo, hi = scan.bounds(stride=8, frame_step=10).lo, scan.bounds(stride=8, frame_step=10).hi
@@ -276,6 +281,7 @@ def _live_run(
         "finish_s": finish_s,
         "live": live_state,
         "peak_rss": peak,
+        "load_s": load_s,
         "first_room": int(cam_room[cam_room >= 0][0]) if (cam_room >= 0).any() else None,
     }
 
@@ -330,6 +336,7 @@ def run(argv: list[str]) -> None:
                     live["snapshots"],
                     round(live["training_seconds"], 1),
                     round(res["finish_s"], 1),
+                    round(res["load_s"], 1),
                     round(res["peak_rss"]),
                 ]
             )
@@ -390,6 +397,7 @@ def run(argv: list[str]) -> None:
                 "snapshots",
                 "training s",
                 "finish s",
+                "ready after s",
                 "service peak RSS MiB",
             ],
             timeline,

@@ -181,6 +181,8 @@ class LiveStatus:
     """Regions of the current layout."""
     training_seconds: float
     finished: bool
+    ready: bool = False
+    """The encoders are loaded: frames are taken in as they come."""
     stage_seconds: dict[str, float] = field(default_factory=dict)
     """Seconds spent so far per stage: ``targets`` (new frames' samples), ``layout`` (rooms
     proposed), ``train``, ``snapshot`` (index + map + bundle), ``checkpoint``."""
@@ -366,6 +368,7 @@ class LiveScene:
             rooms=len(self.layout) if self.layout is not None else 0,
             training_seconds=round(self.training_seconds, 2),
             finished=self.finished,
+            ready=self._enc is not None,
             stage_seconds={k: round(v, 2) for k, v in self.stage_seconds.items()},
         )
 

@@ -674,9 +674,10 @@ class LiveScenePublic(OutModel):
     ``POST .../finish``)."""
 
     scene_id: str
-    state: Literal["waiting", "training", "finished", "failed"]
-    """``waiting`` for frames it can train on, ``training``, ``finished`` (its final bundle is
-    written) or ``failed`` (``error`` says why)."""
+    state: Literal["loading", "waiting", "training", "finished", "failed"]
+    """``loading`` its encoders (frames sent meanwhile wait), ``waiting`` for frames it can
+    train on, ``training``, ``finished`` (its final bundle is written) or ``failed``
+    (``error`` says why)."""
     frames_received: int
     frames_trained: int
     """Frames whose targets are in training."""

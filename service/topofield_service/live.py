@@ -127,11 +127,13 @@ class LiveWorker:
 
     def public(self) -> LiveScenePublic:
         st = self.scene.status()
-        state: Literal["waiting", "training", "finished", "failed"]
+        state: Literal["loading", "waiting", "training", "finished", "failed"]
         if self.error is not None:
             state = "failed"
         elif st.finished:
             state = "finished"
+        elif not st.ready:
+            state = "loading"
         elif st.steps == 0:
             state = "waiting"
         else:
