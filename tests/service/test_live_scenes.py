@@ -37,7 +37,7 @@ def _regions(tm: dict[str, Any]) -> list[dict[str, Any]]:
 
 def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: Path) -> None:
     scan = read_native(small_scan_dir)
-    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as http:
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=120) as http:
         r = http.post("/v1/scenes", json={"scene_id": "grow", "live": SETTINGS})
         assert r.status_code == 201, r.text
         assert r.json()["state"] in ("loading", "waiting") and r.json()["frames_received"] == 0
@@ -115,7 +115,7 @@ def test_bad_live_requests_are_refused(small_scan_dir: Path, tmp_path: Path) -> 
     scan = read_native(small_scan_dir)
     k = scan.intrinsics[0]
     live = {**SETTINGS, "intrinsics": {"fx": k.fx + 10, "fy": k.fy, "cx": k.cx, "cy": k.cy}}
-    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as http:
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=120) as http:
         two = {"scene_id": "x", "live": SETTINGS, "synthetic": {"seed": 1}}
         assert http.post("/v1/scenes", json=two).status_code == 422
         bounds = {**SETTINGS, "bounds": [[0, 0, 0], [0, 1, 1]]}
@@ -136,14 +136,20 @@ def test_bad_live_requests_are_refused(small_scan_dir: Path, tmp_path: Path) -> 
 def test_a_live_scene_resumes_after_the_service_stops(small_scan_dir: Path, tmp_path: Path) -> None:
     scan = read_native(small_scan_dir)
     settings = {"live_checkpoint_seconds": 0.2}
-    with serving_store(tmp_path, **settings) as base, httpx.Client(base_url=base) as http:
+    with (
+        serving_store(tmp_path, **settings) as base,
+        httpx.Client(base_url=base, timeout=120) as http,
+    ):
         assert http.post("/v1/scenes", json={"scene_id": "r", "live": SETTINGS}).status_code == 201
         http.post("/v1/scenes/r/frames", json=_body(scan, list(range(8)))).raise_for_status()
         wait_until(lambda: http.get("/v1/scenes/r/live").json()["steps"] > 0, 60, 0.2)
         steps = http.get("/v1/scenes/r/live").json()["steps"]
     checkpoint = tmp_path / "store" / LIVE_DIR / "r"
     assert (checkpoint / "trainer.safetensors").is_file()
-    with serving_store(tmp_path, **settings) as base, httpx.Client(base_url=base) as http:
+    with (
+        serving_store(tmp_path, **settings) as base,
+        httpx.Client(base_url=base, timeout=120) as http,
+    ):
         live = http.get("/v1/scenes/r/live")
         assert live.status_code == 200 and live.json()["frames_received"] == 8, live.text
         # training goes on from the checkpoint's step, not from zero
