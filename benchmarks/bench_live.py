@@ -2,7 +2,7 @@
 (issue 26).
 
 ``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--threads 1]``
+[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 800] [--threads 1]``
 
 For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
 ``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
@@ -192,6 +192,7 @@ def _live_run(
         "steps_per_round": opts["steps"],
         "snapshot_seconds": opts["snapshot"],
         "finish_steps": opts["finish_steps"],
+        "min_steps": opts["min_steps"],
     }
     try:
         r = http.post("/v1/scenes", json={"scene_id": scene, "live": settings})
@@ -304,6 +305,7 @@ def run(argv: list[str]) -> None:
         "steps": int(a.get("--steps", "20")),
         "snapshot": float(a.get("--snapshot", "2")),
         "finish_steps": int(a.get("--finish-steps", "100")),
+        "min_steps": int(a.get("--min-steps", "800")),
         "threads": int(a.get("--threads", "1")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
     }

@@ -127,7 +127,10 @@ class LiveConfig:
     threads: int | None = 1
     """torch intra-op threads of the trainer's thread (None: torch's setting)."""
     finish_steps: int = 80
-    """Steps trained on all frames before the final bundle."""
+    """Steps trained on all frames before the final bundle (at least)."""
+    min_steps: int = 0
+    """Steps the field has in all when the final bundle is written: finishing trains on until
+    then (a stream that ended early still gets a whole training)."""
     max_frames: int = 5000
     """Frames a live scene takes; more is an error."""
     background_snapshots: bool = True
@@ -135,8 +138,8 @@ class LiveConfig:
     on (False: between training rounds, on the trainer's thread)."""
 
     def __post_init__(self) -> None:
-        if self.steps_per_round < 1 or self.finish_steps < 0:
-            raise ValueError("need steps_per_round >= 1 and finish_steps >= 0")
+        if self.steps_per_round < 1 or self.finish_steps < 0 or self.min_steps < 0:
+            raise ValueError("need steps_per_round >= 1, finish_steps >= 0 and min_steps >= 0")
         if self.snapshot_seconds <= 0 or self.checkpoint_seconds <= 0:
             raise ValueError("snapshot_seconds and checkpoint_seconds must be > 0")
         if not 0.0 <= self.new_share <= 1.0 or self.recent_frames < 1:
@@ -710,7 +713,8 @@ class LiveScene:
 
     def finish(self, remove_checkpoint: bool = True) -> SceneBundle:
         """Take in the queued frames, train ``finish_steps`` more on all of them (no weight on
-        the newest), write the final bundle and remove the checkpoint folder."""
+        the newest; on until ``min_steps`` in all), write the final bundle and remove the
+        checkpoint folder."""
         self.wait_snapshot()
         self._timed("targets", self.ingest)
         if self.drawn is None:
@@ -721,7 +725,9 @@ class LiveScene:
             )
         if self.trainer is not None:
             self.trainer.new_share = 0.0
-        self._timed("train", lambda: self.train_round(self.config.finish_steps))
+        done = self.trainer.step if self.trainer is not None else 0
+        steps = max(self.config.finish_steps, self.config.min_steps - done)
+        self._timed("train", lambda: self.train_round(steps))
         self.finished = True
         bundle = self._timed("snapshot", self.snapshot)
         assert bundle is not None

@@ -228,7 +228,10 @@ class LiveSettings(WireModel):
     recent_frames: StrictInt = Field(16, ge=1, le=5000)
     """Frames that count as new."""
     finish_steps: StrictInt = Field(80, ge=0, le=100_000)
-    """Steps trained on all frames before the final bundle (``POST .../finish``)."""
+    """Steps trained on all frames before the final bundle (``POST .../finish``), at least."""
+    min_steps: StrictInt = Field(400, ge=0, le=1_000_000)
+    """Steps the field has in all when the final bundle is written: finishing trains on until
+    then (about the cpu preset's batch build at the default batch size)."""
     pixel_probability: StrictNumber = Field(0.12, gt=0, le=1)
     """Share of each frame's pixels sampled as training points."""
     bounds: list[list[StrictNumber]] | None = Field(None, min_length=2, max_length=2)

@@ -64,6 +64,7 @@ def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
         bounds=bounds,
         threads=settings.live_threads,
         finish_steps=body.finish_steps,
+        min_steps=body.min_steps,
     )
 
 

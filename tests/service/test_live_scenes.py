@@ -26,6 +26,7 @@ SETTINGS: dict[str, Any] = {
     "batch_size": 512,
     "snapshot_seconds": 0.5,
     "finish_steps": 16,
+    "min_steps": 0,
     "pixel_probability": 0.1,
 }
 """A small live scene: few steps a round, snapshots as often as they can be made."""
