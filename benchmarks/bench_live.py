@@ -2,7 +2,7 @@
 (issue 26).
 
 ``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 800] [--threads 1]``
+[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1] [--drawn]``
 
 For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
 ``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
@@ -19,7 +19,8 @@ frames only, so half that) times ``--rate``, while
   while the scene trains and, after ``POST .../finish``, while it idles: p50 / p99 each.
 
 At the end the live scene's final bundle and a batch build (``build_scene``, the cpu preset)
-of the same frames are evaluated alike on the held-out frames: region vertices per room
+of the same frames — both proposing the rooms from the depth, or both given the apartment's
+drawn layout with ``--drawn`` — are evaluated alike on the held-out frames: region vertices per room
 (``one_vertex_per_room``), doors (``entrance_recall``), region accuracy of surface points, of
 the free space (mean over the four heights), of the first room, and text localization. Peak
 RSS is the service process's.
@@ -46,13 +47,17 @@ def _args(argv: list[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     it = iter(argv)
     for a in it:
-        if a.startswith("--"):
+        if a == "--drawn":
+            out[a] = ""
+        elif a.startswith("--"):
             out[a] = next(it, "")
     return out
 
 
-def _subset(scan: Any, frames: list[int]) -> Any:
-    """The scan of ``frames`` only, numbered 0.. (what the robot sent, as a batch build sees it)."""
+def _subset(scan: Any, frames: list[int], drawn: bool) -> Any:
+    """The scan of ``frames`` only, numbered 0.. (what the robot sent, as a batch build sees
+    it), with its drawn layout when ``drawn``, else none (the build proposes rooms, as the live
+    scene does)."""
     poses = scan.poses[frames]
 
     def load(i: int) -> Any:
@@ -64,6 +69,7 @@ def _subset(scan: Any, frames: list[int]) -> Any:
         poses=poses,
         intrinsics=[scan.intrinsics[i] for i in frames],
         loader=load,
+        regions=scan.regions if drawn else None,
     )
 
 
@@ -81,8 +87,13 @@ class _Monitor(threading.Thread):
         self.stop = threading.Event()
 
     def run(self) -> None:
+        import httpx
+
         while not self.stop.is_set():
-            r = self.http.get(f"/v1/scenes/{self.scene}/topomap")
+            try:
+                r = self.http.get(f"/v1/scenes/{self.scene}/topomap")
+            except httpx.HTTPError:  # the service is gone (the run ended or failed)
+                return
             now = time.monotonic()
             if r.status_code == 200:
                 if self.first_snapshot is None:
@@ -124,6 +135,8 @@ class _Queries(threading.Thread):
             self.errors += 1
 
     def run(self) -> None:
+        import httpx
+
         ops = ("region", "localize", "plan")
         i = 0
         while not self.stop.is_set():
@@ -134,7 +147,10 @@ class _Queries(threading.Thread):
             op = ops[i % 3]
             i += 1
             t0 = time.perf_counter()
-            self._one(op)
+            try:
+                self._one(op)
+            except httpx.HTTPError:  # the service is gone (the run ended or failed)
+                return
             dt = time.perf_counter() - t0
             if phase == self.phase:  # a query that straddled a phase change counts in neither
                 self.samples.setdefault((phase, op), []).append(dt)
@@ -194,6 +210,8 @@ def _live_run(
         "finish_steps": opts["finish_steps"],
         "min_steps": opts["min_steps"],
     }
+    if opts["drawn"]:  # the apartment's drawn layout up front (else rooms are proposed)
+        settings["regions"] = scan.regions.to_dict()
     try:
         r = http.post("/v1/scenes", json={"scene_id": scene, "live": settings})
         r.raise_for_status()
@@ -245,7 +263,7 @@ def _live_run(
         )
         queries.phase = "finishing"
         t1 = time.monotonic()
-        http.post(f"/v1/scenes/{scene}/finish").raise_for_status()
+        http.post(f"/v1/scenes/{scene}/finish", timeout=1800).raise_for_status()
         finish_s = time.monotonic() - t1
         monitor.stop.set()
         queries.phase = "idle"
@@ -305,9 +323,10 @@ def run(argv: list[str]) -> None:
         "steps": int(a.get("--steps", "20")),
         "snapshot": float(a.get("--snapshot", "2")),
         "finish_steps": int(a.get("--finish-steps", "100")),
-        "min_steps": int(a.get("--min-steps", "800")),
+        "min_steps": int(a.get("--min-steps", "500")),
         "threads": int(a.get("--threads", "1")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
+        "drawn": "--drawn" in argv,
     }
     timeline, compare, latency = [], [], []
     all_delays: list[float] = []
@@ -364,7 +383,7 @@ def run(argv: list[str]) -> None:
                 BuildConfig(evaluate=False),
                 targets=dataclasses.replace(BuildConfig().targets, frame_step=1, holdout_every=0),
             )
-            build_scene(_subset(scan, stream), f"batch{seed}", bstore, config)
+            build_scene(_subset(scan, stream, opts["drawn"]), f"batch{seed}", bstore, config)
             batch_s = time.perf_counter() - t0
             live_ev = _evaluate(Scene.load(bstore, res["scene"]), scan, stream, held_out)
             batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
