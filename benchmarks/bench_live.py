@@ -58,7 +58,13 @@ def _subset(scan: Any, frames: list[int], drawn: bool) -> Any:
     """The scan of ``frames`` only, numbered 0.. (what the robot sent, as a batch build sees
     it), with its drawn layout when ``drawn``, else none (the build proposes rooms, as the live
     scene does)."""
+    from topofield.scan.instances import InstanceInfo, InstanceTable
+
     poses = scan.poses[frames]
+    # the labels of the instance masks, as the live scene gets them (no ground-truth boxes)
+    labels = InstanceTable(
+        {i.id: InstanceInfo(id=i.id, label=i.label) for i in scan.instance_table}
+    )
 
     def load(i: int) -> Any:
         return dataclasses.replace(scan[frames[i]], index=i)
@@ -70,6 +76,7 @@ def _subset(scan: Any, frames: list[int], drawn: bool) -> Any:
         intrinsics=[scan.intrinsics[i] for i in frames],
         loader=load,
         regions=scan.regions if drawn else None,
+        instance_table=labels,
     )
 
 

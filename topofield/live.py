@@ -31,6 +31,7 @@ import dataclasses
 import io
 import json
 import logging
+import math
 import shutil
 import threading
 import time
@@ -80,6 +81,8 @@ T = TypeVar("T")
 LIVE_DIR = ".live"
 """The store's folder of live scenes' checkpoints (``<store>/.live/<scene id>/``); a dot
 folder: never listed as a scene."""
+ANNEAL_TO = 0.05
+"""Finishing anneals the learning rate down to this share of the config's."""
 _STATE_FILE = "live.json"
 _TRAINER_FILE = "trainer.safetensors"
 _BATCHES = "batches"
@@ -197,6 +200,11 @@ class _LiveTrainer(Trainer):
 
     new_from: int = 0
     new_share: float = 0.5
+    lr_scale: float = 1.0
+    """Multiplier of the config's learning rate (finishing anneals it)."""
+
+    def _set_lr(self, lr: float) -> None:
+        super()._set_lr(lr * self.lr_scale)
 
     def set_targets(self, targets: LOPTargets, new_from: int) -> None:
         """Train on ``targets`` from now on; points ``new_from:`` are the new frames'."""
@@ -473,9 +481,11 @@ class LiveScene:
         trainer.new_share = self.config.new_share
         return trainer
 
-    def train_round(self, steps: int | None = None) -> int:
+    def train_round(self, steps: int | None = None, anneal: bool = False) -> int:
         """Train ``steps`` (default ``steps_per_round``) on the targets so far; 0 when there
-        is nothing to train on yet."""
+        is nothing to train on yet. ``anneal``: the learning rate falls from the config's to
+        :data:`ANNEAL_TO` of it along a cosine over the steps (as a batch build's schedule
+        ends low)."""
         targets = self._assemble()
         if targets is None:
             return 0
@@ -490,7 +500,10 @@ class LiveScene:
         if self.config.threads is not None:
             torch.set_num_threads(self.config.threads)
         try:
-            for _ in range(n):
+            for i in range(n):
+                if anneal:
+                    cos = 0.5 * (1.0 + math.cos(math.pi * i / max(1, n - 1)))
+                    self.trainer.lr_scale = ANNEAL_TO + (1.0 - ANNEAL_TO) * cos
                 self.trainer.train_step()
         finally:
             if self.config.threads is not None:
@@ -713,8 +726,8 @@ class LiveScene:
 
     def finish(self, remove_checkpoint: bool = True) -> SceneBundle:
         """Take in the queued frames, train ``finish_steps`` more on all of them (no weight on
-        the newest; on until ``min_steps`` in all), write the final bundle and remove the
-        checkpoint folder."""
+        the newest; on until ``min_steps`` in all; the learning rate annealed), write the
+        final bundle and remove the checkpoint folder."""
         self.wait_snapshot()
         self._timed("targets", self.ingest)
         if self.drawn is None:
@@ -727,7 +740,7 @@ class LiveScene:
             self.trainer.new_share = 0.0
         done = self.trainer.step if self.trainer is not None else 0
         steps = max(self.config.finish_steps, self.config.min_steps - done)
-        self._timed("train", lambda: self.train_round(steps))
+        self._timed("train", lambda: self.train_round(steps, anneal=True))
         self.finished = True
         bundle = self._timed("snapshot", self.snapshot)
         assert bundle is not None
