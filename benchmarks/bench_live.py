@@ -24,6 +24,20 @@ drawn layout with ``--drawn`` — are evaluated alike on the held-out frames: re
 (``one_vertex_per_room``), doors (``entrance_recall``), region accuracy of surface points, of
 the free space (mean over the four heights), of the first room, and text localization. Peak
 RSS is the service process's.
+
+Measured 2026-12-22 on the 2-core Intel Xeon shared with the lead and 3-4 other helpers (load
+average 3-12 throughout, so every time is under load), defaults (150 frames at 160x120, the 75
+even ones streamed at 3.75 frames/s over 20 s, both builds proposing the rooms):
+
+- timeline, p50 / max: seed 7701 3.8 / 10.8 s (load ~3), 9.7 / 22.9 s (load ~5), 11.3 / 18.1 s
+  (load ~9); seed 7703 17.5 / 20.9 s (load ~9); every room got its vertex;
+- at the end, live vs batch: seed 7703 the same (vertices/room 1 / 1, doors 1 / 1, surface
+  0.888 / 0.888, free space 1 / 1, first room 0.815 / 0.812, text 1 / 1 at 0.01 / 0.41 m);
+  seed 7701 vertices/room 0.83 / 1, surface 0.90 / 0.98 (not understood yet), free space
+  0.995 / 0.993, first room 0.987 / 0.986, text 1 / 1;
+- query p99 while training vs idle: region 150-500 vs 25-115 ms, localize 70-160 vs 13-41 ms,
+  plan 105-230 vs 28-105 ms (2-10x: the snapshot's Python work holds the GIL);
+- service peak RSS 1.8-2.0 GiB.
 """
 
 from __future__ import annotations
