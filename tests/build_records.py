@@ -24,6 +24,8 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
 CHANGED_SINCE: dict[tuple[str, ...], Any] = {
     # issue 25: outlines simplified to 0.04 m (under half a wall), so wall faces keep their room
     ("build", "layout", "segment", "simplify"): (0.08, 0.04),
+    # issue 26: the cpu preset trains 20 s (as accurate as 40 s on the default apartments)
+    ("train", "max_seconds"): (40.0, 20.0),
 }
 """Defaults changed since: path -> (the default then, the default now)."""
 

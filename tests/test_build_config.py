@@ -52,7 +52,7 @@ def test_presets_are_whole_trees() -> None:
         assert get_preset(name) == (tree.field, tree.train)  # the thin view
     assert BuildConfig() == PRESETS["cpu"]
     assert PRESETS["paper"].field.levels == 18 and PRESETS["cpu"].field.levels == 12
-    assert PRESETS["cpu"].train.max_seconds == 40.0 and PRESETS["paper"].train.max_seconds is None
+    assert PRESETS["cpu"].train.max_seconds == 20.0 and PRESETS["paper"].train.max_seconds is None
 
 
 def test_preset_config_is_a_copy_and_unknown_names_are_listed() -> None:

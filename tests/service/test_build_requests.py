@@ -64,7 +64,7 @@ def test_a_rebuild_reads_the_config_it_was_built_with(
     assert config.preset == before["preset"] == manifest.preset
     record = config.to_record().model_dump(mode="json")
     if max_seconds is None:
-        # the one value that differs: the scene's 3 s budget (not the preset's 40 s) carries
+        # the one value that differs: the scene's 3 s budget (not the preset's) carries
         # over, and build.max_seconds now says so where before it said null (no override)
         assert record["build"]["max_seconds"] == 3.0 == config.train.max_seconds
         assert before["config"]["build"]["max_seconds"] is None

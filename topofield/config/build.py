@@ -181,7 +181,10 @@ PRESETS: dict[str, BuildConfig] = {
             lr=3e-3,
             weight_decay=0.0,
             lr_decay=0.6,
-            max_seconds=40.0,
+            # issue 26: 20 s reach the same surface region accuracy as 40 s did (default
+            # apartments 101 / 202 / 303 / 9901, idle 2-core AMD EPYC: 0.996 / 0.997 / 0.998 /
+            # 0.999 after 244 / 238 / 233 / ~216 steps; 40 s gave 0.996 / 0.997 / 0.998 / 0.999)
+            max_seconds=20.0,
             log_every=50,
         ),
     ),
