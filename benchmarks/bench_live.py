@@ -25,7 +25,7 @@ drawn layout with ``--drawn`` — are evaluated alike on the held-out frames: re
 the free space (mean over the four heights), of the first room, and text localization. Peak
 RSS is the service process's.
 
-Measured 2026-12-22 on the 2-core Intel Xeon shared with the lead and 3-4 other helpers (load
+Measured 2026-12-22 on the 2-core AMD EPYC shared with the lead and 3-4 other helpers (load
 average 3-12 throughout, so every time is under load), defaults (150 frames at 160x120, the 75
 even ones streamed at 3.75 frames/s over 20 s, both builds proposing the rooms):
 

@@ -19,7 +19,7 @@ is its own (``ru_maxrss`` of the build process, taken before the plans are timed
 written to ``--work`` (default: a temporary folder) and reused there when present (rendering
 5,000 frames takes ~15 min on two loaded cores).
 
-Measured 2026-12-22 09:40-10:16 (2-core Intel Xeon, load 8-13: the lead's and three other
+Measured 2026-12-22 09:40-10:16 (2-core AMD EPYC, load 8-13: the lead's and three other
 helpers' tests and benchmarks on the same two cores; the build seconds are inflated several
 times and the ``cpu`` preset's 40 s training budget got 5-86 steps instead of several hundred,
 so "region acc (field)", the field alone, is an undertrained field's; peak RSS does not
