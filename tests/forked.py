@@ -6,10 +6,12 @@ kills are real: a SIGKILL of a process in the middle of whatever ``child()`` doe
 from __future__ import annotations
 
 import os
+import queue
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -37,6 +39,24 @@ _PARENT = textwrap.dedent(
 )
 
 
+LINE_TIMEOUT = 60.0
+"""Seconds to wait for a line of the fork server: past it the test fails with the state of the
+processes (``/proc/<pid>/status``) instead of hanging until pytest's timeout."""
+
+
+def _state(pid: int) -> str:
+    """A process's state and wait channel, from /proc (or why it has none)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+        wchan = Path(f"/proc/{pid}/wchan").read_text().strip() or "-"
+    except OSError as exc:
+        return f"pid {pid}: {exc.strerror}"
+    state = next(
+        (x.split(":", 1)[1].strip() for x in status.splitlines() if x.startswith("State:")), "?"
+    )
+    return f"pid {pid}: {state}, waiting in {wchan}"
+
+
 @contextmanager
 def forking(code: str, *args: str) -> Iterator[Callable[[float], None]]:
     """A parent process running ``code`` (which defines ``child()``: it prints a line after
@@ -52,17 +72,31 @@ def forking(code: str, *args: str) -> Iterator[Callable[[float], None]]:
     )
     stdin, stdout = parent.stdin, parent.stdout
     assert stdin is not None and stdout is not None
+    # the parent's lines, read on a thread so that a wait for one has a deadline
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in stdout], daemon=True)
+    reader.start()
+
+    def next_line(what: str, pids: list[int]) -> str:
+        try:
+            return lines.get(timeout=LINE_TIMEOUT)
+        except queue.Empty:
+            raise AssertionError(
+                f"no line from the fork server in {LINE_TIMEOUT:g} s waiting for {what}; "
+                + "; ".join(_state(p) for p in pids)
+            ) from None
 
     def kill_after(delay: float) -> None:
         stdin.write("fork\n")
         stdin.flush()
-        head, pid = stdout.readline().split()
+        head, pid = next_line("a child's pid", [parent.pid]).split()
         assert head == "pid", head
-        stdout.readline()  # its first unit of work is done
+        watch = [parent.pid, int(pid)]
+        next_line("the child's first unit of work", watch)
         time.sleep(delay)
         os.kill(int(pid), signal.SIGKILL)
         # what it printed before it died, then its parent's word that it did
-        while not (line := stdout.readline()).startswith("killed"):
+        while not (line := next_line("the parent's word of the kill", watch)).startswith("killed"):
             assert line.strip(), "the parent process ended"
         assert line.split()[1] == str(int(signal.SIGKILL)), line
 
@@ -70,6 +104,11 @@ def forking(code: str, *args: str) -> Iterator[Callable[[float], None]]:
         yield kill_after
     finally:
         stdin.close()
-        parent.wait(30)
+        try:
+            parent.wait(30)
+        except subprocess.TimeoutExpired:  # stuck (a failure is on its way up): end it
+            parent.kill()
+            parent.wait(10)
+        reader.join(30)
         stdout.close()
     assert parent.returncode == 0, parent.returncode
