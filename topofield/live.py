@@ -208,19 +208,7 @@ class _LiveTrainer(Trainer):
 
     def set_targets(self, targets: LOPTargets, new_from: int) -> None:
         """Train on ``targets`` from now on; points ``new_from:`` are the new frames'."""
-        from topofield.field.train import _HeadData, _to_device
-
-        self.n_points = len(targets)
-        self.xyz = _to_device(targets.xyz, torch.float32, self.device)
-        self.data = {
-            h: _HeadData(
-                table=_to_device(targets.heads[h].table, torch.float32, self.device),
-                index=_to_device(targets.heads[h].index, torch.int32, self.device),
-                label=_to_device(targets.heads[h].label, torch.int64, self.device),
-                weight=_to_device(targets.heads[h].weight, torch.float32, self.device),
-            )
-            for h in self.heads
-        }
+        self._load_targets(targets)
         self.new_from = int(min(max(new_from, 0), self.n_points))
 
     def sample_batch(self) -> tuple[torch.Tensor, dict[str, Any]]:

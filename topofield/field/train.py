@@ -405,17 +405,7 @@ class Trainer:
         if untrained:
             logger.warning("heads %s have no targets and are not trained", untrained)
 
-        self.n_points = len(targets)
-        self.xyz = _to_device(targets.xyz, torch.float32, self.device)  # (N, 3)
-        self.data = {
-            h: _HeadData(
-                table=_to_device(targets.heads[h].table, torch.float32, self.device),
-                index=_to_device(targets.heads[h].index, torch.int32, self.device),
-                label=_to_device(targets.heads[h].label, torch.int64, self.device),
-                weight=_to_device(targets.heads[h].weight, torch.float32, self.device),
-            )
-            for h in self.heads
-        }
+        self._load_targets(targets)
         self.loss = (
             loss
             if loss is not None
@@ -477,6 +467,21 @@ class Trainer:
             if lazy and table is not None
             else None
         )
+
+    def _load_targets(self, targets: LOPTargets) -> None:
+        """Put ``targets`` on the training device: ``n_points``, ``xyz`` (N, 3) and one
+        :class:`_HeadData` per trained head."""
+        self.n_points = len(targets)
+        self.xyz = _to_device(targets.xyz, torch.float32, self.device)  # (N, 3)
+        self.data = {
+            h: _HeadData(
+                table=_to_device(targets.heads[h].table, torch.float32, self.device),
+                index=_to_device(targets.heads[h].index, torch.int32, self.device),
+                label=_to_device(targets.heads[h].label, torch.int64, self.device),
+                weight=_to_device(targets.heads[h].weight, torch.float32, self.device),
+            )
+            for h in self.heads
+        }
 
     def _set_lr(self, lr: float) -> None:
         for g in self.optimizer.param_groups:

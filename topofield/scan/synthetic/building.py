@@ -32,8 +32,9 @@ from topofield.scan.synthetic.floorplan import (
     Stairs,
     Wall,
     _build_walls,
+    _connected,
+    _door_walls,
     _rounded,
-    _shared_edge,
     _snap,
     _spanning_doors,
     _split,
@@ -126,21 +127,8 @@ def _storey(
         return None
     split.sort(key=lambda r: (r[1], r[0]))
     rects = [*split, (width, 0.0, round(width + hall_width, 6), depth)]
-    edges = {}
-    for i in range(n + 1):
-        for j in range(i + 1, n + 1):
-            e = _shared_edge(rects[i], rects[j])
-            if e is not None and e[3] - e[2] >= min_overlap - 1e-9:
-                edges[(i, j)] = e
-    seen, stack = {0}, [0]
-    while stack:
-        k = stack.pop()
-        for i, j in edges:
-            for a, b in ((i, j), (j, i)):
-                if a == k and b not in seen:
-                    seen.add(b)
-                    stack.append(b)
-    if len(seen) < n + 1:
+    edges = _door_walls(rects, min_overlap)
+    if not _connected(n + 1, edges):
         return None
     labels = [*_storey_types(rng, split, floor), "hallway"]
     z = float(floor * config.storey_height)

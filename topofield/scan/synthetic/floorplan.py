@@ -291,6 +291,30 @@ def _shared_edge(a: _Rect, b: _Rect) -> _Edge | None:
     return None
 
 
+def _door_walls(rects: list[_Rect], min_overlap: float) -> dict[tuple[int, int], _Edge]:
+    """(i, j) -> the wall rooms i < j share, where it is long enough for a door."""
+    edges: dict[tuple[int, int], _Edge] = {}
+    for i in range(len(rects)):
+        for j in range(i + 1, len(rects)):
+            e = _shared_edge(rects[i], rects[j])
+            if e is not None and e[3] - e[2] >= min_overlap - 1e-9:
+                edges[(i, j)] = e
+    return edges
+
+
+def _connected(n: int, edges: dict[tuple[int, int], _Edge]) -> bool:
+    """Whether the ``n`` rooms are one piece through ``edges``."""
+    seen, stack = {0}, [0]
+    while stack:
+        k = stack.pop()
+        for i, j in edges:
+            for a, b in ((i, j), (j, i)):
+                if a == k and b not in seen:
+                    seen.add(b)
+                    stack.append(b)
+    return len(seen) >= n
+
+
 _DUPLICATES = ("bedroom", "bathroom", "office", "kitchen")
 """Room types repeated, in this order, when ``SyntheticConfig.duplicate_rooms`` asks for it."""
 
@@ -477,22 +501,8 @@ def make_floor_plan(config: SyntheticConfig, rng: np.random.Generator) -> FloorP
         if rects is None:
             continue
         rects.sort(key=lambda r: (r[1], r[0]))
-        edges: dict[tuple[int, int], _Edge] = {}
-        for i in range(n):
-            for j in range(i + 1, n):
-                e = _shared_edge(rects[i], rects[j])
-                if e is not None and e[3] - e[2] >= min_overlap - 1e-9:
-                    edges[(i, j)] = e
-        # connected?
-        seen, stack = {0}, [0]
-        while stack:
-            k = stack.pop()
-            for i, j in edges:
-                for a, b in ((i, j), (j, i)):
-                    if a == k and b not in seen:
-                        seen.add(b)
-                        stack.append(b)
-        if len(seen) < n:
+        edges = _door_walls(rects, min_overlap)
+        if not _connected(len(rects), edges):
             continue
         labels = _assign_types(rng, rects, config.duplicate_rooms)
         rooms = [Room(i, labels[i], _rounded(rects[i])) for i in range(n)]
