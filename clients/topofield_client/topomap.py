@@ -55,12 +55,20 @@ __all__ = [
 ]
 
 # --- the document (GET .../topomap) ----------------------------------------------------------
-NodeTypeName = Literal["region", "object", "entrance"]
-EdgeTypeName = Literal["object_object", "object_region", "region_region", "region_entrance"]
+NodeTypeName = Literal["region", "object", "entrance", "floor", "stairs"]
+EdgeTypeName = Literal[
+    "object_object",
+    "object_region",
+    "region_region",
+    "region_entrance",
+    "floor_region",
+    "stairs_floor",
+    "stairs_region",
+]
 
 
 class VertexPublic(OutModel):
-    """A region, object or entrance vertex."""
+    """A region, object, entrance, floor or stairs vertex."""
 
     id: int
     node_type: NodeTypeName
@@ -76,6 +84,10 @@ class VertexPublic(OutModel):
     """Region: the room's name, unique in the map ("Office 2.14", "office 3")."""
     layout_id: int | None = None
     """Region: the id of its room's polygon in the scene's ``regions.json``."""
+    floor: int | None = None
+    """The storey the vertex stands on (0 the lowest; None: the map knows no floors)."""
+    floors: list[int] | None = None
+    """Stairs: the two storeys they join (lower, upper)."""
 
 
 class ValidationPublic(OutModel):
@@ -110,9 +122,10 @@ class MapMetaPublic(BaseModel):
 
 
 class TopoMapPublic(OutModel):
-    """The topometric map document (schema version 2; 1 reads the same, without room names)."""
+    """The topometric map document (schema version 3; 2 reads the same without floors, 1
+    without room names either)."""
 
-    schema_version: int = 2
+    schema_version: int = 3
     vertices: list[VertexPublic]
     edges: list[EdgePublic]
     meta: MapMetaPublic = Field(default_factory=MapMetaPublic)

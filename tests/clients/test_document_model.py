@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from tests.topomap.test_schema import small_map
+from tests.topomap.test_schema import two_floor_map
 from topofield.topomap.changes import ChangeRecord, diff_maps
 from topofield.topomap.schema import TopoMap, Validation, Vertex
 from topofield_client.models import ChangeRecordPublic, TopoMapPublic
@@ -107,7 +107,7 @@ def test_the_comparison_sees_a_difference() -> None:
 
 def _map() -> TopoMap:
     """Every node and edge type, an edge validated by a fallback, a meta key of its own."""
-    tm = small_map()
+    tm = two_floor_map()
     tm.meta.revision = 3
     tm.vertex(3).caption = "a sink in the kitchen"
     tm.edge_between(3, 0).validation = Validation(  # type: ignore[union-attr]
@@ -131,7 +131,7 @@ def test_core_change_records_replay_with_the_one_apply_changes(as_models: bool) 
     new = TopoMap.from_dict(old.to_dict())
     new.remove_vertex(3)  # the sink and its edge
     new.vertex(2).confidence = 0.9
-    chair = {"id": 4, "node_type": "object", "class": "chair", "bbox_center": (4, 2.5, 0.45)}
+    chair = {"id": 40, "node_type": "object", "class": "chair", "bbox_center": (4, 2.5, 0.45)}
     new.add_vertex(Vertex.model_validate({**chair, "bbox_extent": (0.5, 0.5, 0.9)}))
     new.bump_revision()
     mid = new.to_dict()

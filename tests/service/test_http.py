@@ -237,7 +237,7 @@ def test_localize_limits(http: httpx.Client) -> None:
 # --- the map --------------------------------------------------------------------------------
 def test_topomap_formats(http: httpx.Client, live: Live, topomap_doc: dict[str, Any]) -> None:
     on_disk = json.loads((live.store / "small" / "topomap.json").read_text())
-    assert topomap_doc["schema_version"] == 2
+    assert topomap_doc["schema_version"] == 3
     assert {v["id"] for v in topomap_doc["vertices"]} == {v["id"] for v in on_disk["vertices"]}
     assert {e["id"] for e in topomap_doc["edges"]} == {e["id"] for e in on_disk["edges"]}
     nl = http.get("/v1/scenes/small/topomap", params={"format": "node-link"}).json()

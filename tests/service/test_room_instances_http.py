@@ -31,7 +31,7 @@ def _inside(poly: np.ndarray) -> np.ndarray:
 def test_every_room_of_the_layout_is_a_named_vertex(http: httpx.Client) -> None:
     layout = http.get("/v1/scenes/small/regions.json").json()
     doc = http.get("/v1/scenes/small/topomap").json()
-    assert doc["schema_version"] == 2
+    assert doc["schema_version"] == 3
     regions = [v for v in doc["vertices"] if v["node_type"] == "region"]
     assert sorted(v["layout_id"] for v in regions) == sorted(r["id"] for r in layout["regions"])
     names = [v["name"] for v in regions]

@@ -107,7 +107,7 @@ def test_json_round_trip(tmp_path) -> None:
     tm = small_map()
     text = tm.to_json()
     doc = json.loads(text)
-    assert doc["schema_version"] == 2
+    assert doc["schema_version"] == 3
     assert set(doc) == {"schema_version", "vertices", "edges", "meta"}
     assert doc["vertices"][0]["class"] == "kitchen"
     assert doc["meta"]["scan"] == "toy"
@@ -124,7 +124,7 @@ def test_version_1_documents_load_without_room_names() -> None:
     for v in doc["vertices"]:
         v.pop("name", None), v.pop("layout_id", None)
     back = TopoMap.from_dict(doc)
-    assert back.to_dict()["schema_version"] == 2
+    assert back.to_dict()["schema_version"] == 3
     assert all(r.name is None and r.layout_id is None for r in back.regions())
     assert [r.display_name for r in back.regions()] == [r.class_name for r in back.regions()]
     # a region vertex with a name and a polygon id round-trips
@@ -133,6 +133,100 @@ def test_version_1_documents_load_without_room_names() -> None:
     again = TopoMap.from_json(back.to_json())
     assert again.vertex(r.id).name == "Kitchen 2.14" and again.vertex(r.id).layout_id == 7
     assert again.vertex(r.id).display_name == "Kitchen 2.14"
+
+
+def two_floor_map() -> TopoMap:
+    """:func:`small_map` on the ground floor, a bedroom above it, a floor vertex per storey and
+    a flight of stairs from the hallway up to the bedroom (every node and edge type)."""
+    tm = small_map()
+    for v in tm.iter_vertices():
+        v.floor = 0
+    bed = tm.add_vertex(
+        Vertex(
+            id=4,
+            node_type="region",
+            class_name="bedroom",
+            name="bedroom",
+            bbox_center=(4, 1.5, 4.3),
+            bbox_extent=(8, 3, 2.6),
+            floor=1,
+        )
+    )
+    floors = [
+        tm.add_vertex(
+            Vertex(
+                id=5 + k,
+                node_type="floor",
+                class_name="floor",
+                name=f"floor {k + 1}",
+                bbox_center=(4, 1.5, 1.5 + 3 * k),
+                bbox_extent=(8, 3, 3),
+                floor=k,
+            )
+        )
+        for k in range(2)
+    ]
+    stairs = tm.add_vertex(
+        Vertex(
+            id=7,
+            node_type="stairs",
+            class_name="stairs",
+            name="stairs 1",
+            bbox_center=(7, 1.5, 1.5),
+            bbox_extent=(1, 3, 3),
+            floor=0,
+            floors=[0, 1],
+        )
+    )
+    eid = 10
+    for f, region in ((floors[0], 0), (floors[0], 1), (floors[1], bed.id)):
+        tm.add_edge(Edge(id=eid, edge_type="floor_region", start_node=f.id, end_node=region,
+                         relationship="contains"))  # fmt: skip
+        eid += 1
+    for f in floors:
+        tm.add_edge(Edge(id=eid, edge_type="stairs_floor", start_node=stairs.id, end_node=f.id,
+                         relationship="connects"))  # fmt: skip
+        eid += 1
+    for region in (1, bed.id):
+        tm.add_edge(Edge(id=eid, edge_type="stairs_region", start_node=stairs.id,
+                         end_node=region, relationship="opens into"))  # fmt: skip
+        eid += 1
+    return tm
+
+
+def test_floors_round_trip_and_validate() -> None:
+    tm = two_floor_map()
+    doc = tm.to_dict()
+    jsonschema.validate(doc, TopoMap.json_schema())
+    back = TopoMap.from_dict(json.loads(json.dumps(doc)))
+    assert back.to_dict() == doc
+    assert [f.name for f in back.floor_vertices()] == ["floor 1", "floor 2"]
+    assert back.floor_count == 2
+    assert [s.floors for s in back.stairs()] == [[0, 1]]
+    assert [r.id for r in back.regions_on_floor(1)] == [4]
+    assert back.floor_of_vertex(4) == 1
+    assert back.counts()["floor"] == 2 and back.counts()["stairs_region"] == 2
+    assert TopoMap.from_node_link(json.loads(json.dumps(tm.to_node_link()))).to_dict() == doc
+
+
+def test_version_2_documents_load_as_one_floor() -> None:
+    doc = small_map().to_dict()
+    doc["schema_version"] = 2
+    for v in doc["vertices"]:
+        v.pop("floor"), v.pop("floors")
+    back = TopoMap.from_dict(doc)
+    assert back.to_dict()["schema_version"] == 3
+    assert all(v.floor is None for v in back.iter_vertices())
+    assert back.floor_vertices() == [] and back.floor_count == 1
+    assert [r.id for r in back.regions_on_floor(0)] == [0, 1]
+    assert back.floor_of_vertex(3) == 0
+
+
+def test_stairs_join_two_storeys() -> None:
+    doc = two_floor_map().to_dict()
+    doc["vertices"][7]["floors"] = [1, 1]
+    with pytest.raises(TopoMapFormatError, match="two different storeys"):
+        TopoMap.from_dict(doc)
 
 
 def test_node_link_round_trip() -> None:
@@ -157,7 +251,7 @@ def test_json_schema_accepts_our_documents() -> None:
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
-        (lambda d: d.update(schema_version=3), "unsupported schema_version 3"),
+        (lambda d: d.update(schema_version=4), "unsupported schema_version 4"),
         (lambda d: d.pop("schema_version"), "unsupported schema_version None"),
         (lambda d: d["vertices"][0].update(colour="red"), "vertices.0.colour: Extra inputs"),
         (lambda d: d["vertices"][1].update(id=0), "duplicate vertex id 0"),
@@ -177,6 +271,9 @@ def test_json_schema_accepts_our_documents() -> None:
         ),
         (lambda d: d["vertices"][2].update(regions=[0]), "an entrance connects two regions"),
         (lambda d: d["meta"].update(revision=-1), "meta.revision"),
+        (lambda d: d["vertices"][0].update(floor=-1), "vertices.0.floor"),
+        (lambda d: d["vertices"][0].update(floors=[0, 1]), "floors lists the two storeys"),
+        (lambda d: d["edges"][0].update(edge_type="floor_region"), "must join floor -> region"),
     ],
 )
 def test_strict_parsing(mutate, message: str) -> None:

@@ -11,10 +11,17 @@ box and ``bbox_extent`` its full size along x, y, z (not half sizes).
 
 The document on disk and on the wire::
 
-    {"schema_version": 2, "vertices": [...], "edges": [...], "meta": {"revision": 0, ...}}
+    {"schema_version": 3, "vertices": [...], "edges": [...], "meta": {"revision": 0, ...}}
 
-Version 2 gave region vertices a ``name`` and the ``layout_id`` of their room's polygon (a region
-vertex per room, not per room type); version 1 documents still load (without them).
+Version 3 added floors (issue 27): every vertex has the ``floor`` (storey index, 0 the lowest)
+it stands on; a ``floor`` vertex per storey ("floor 1" from the bottom; its box the storey's
+xy extent times its height band) with ``floor_region`` edges to its rooms; ``stairs``
+vertices (connectors: the flight's box, ``floors`` the two storeys it joins) with
+``stairs_floor`` edges to both storeys and ``stairs_region`` edges to the room it stands in or
+opens into on each. Version 2 gave region vertices a ``name`` and the ``layout_id`` of their
+room's polygon (a region vertex per room, not per room type). Version 1 and 2 documents still
+load, as one storey: their vertices keep ``floor`` None ("no floors known") and the map has no
+floor vertex; everything answers as before.
 
 Edge endpoints are vertex ids (the supplement inlines the vertex JSON; ids keep a document
 small and unambiguous). Parsing is strict: unknown keys, wrong types, non-finite numbers,
@@ -53,21 +60,41 @@ __all__ = [
     "Vertex",
 ]
 
-SCHEMA_VERSION: Final = 2
+SCHEMA_VERSION: Final = 3
 """Version of the JSON document written by :meth:`TopoMap.to_json`."""
-READ_VERSIONS: Final = (1, 2)
-"""Versions :meth:`TopoMap.from_dict` reads (1: before region vertices had names)."""
+READ_VERSIONS: Final = (1, 2, 3)
+"""Versions :meth:`TopoMap.from_dict` reads (1: before region vertices had names; 2: before
+floors)."""
 
-NodeType = Literal["region", "object", "entrance"]
-EdgeType = Literal["object_object", "object_region", "region_region", "region_entrance"]
-NODE_TYPES: tuple[str, ...] = ("region", "object", "entrance")
-EDGE_TYPES: tuple[str, ...] = ("object_object", "object_region", "region_region", "region_entrance")
+NodeType = Literal["region", "object", "entrance", "floor", "stairs"]
+EdgeType = Literal[
+    "object_object",
+    "object_region",
+    "region_region",
+    "region_entrance",
+    "floor_region",
+    "stairs_floor",
+    "stairs_region",
+]
+NODE_TYPES: tuple[str, ...] = ("region", "object", "entrance", "floor", "stairs")
+EDGE_TYPES: tuple[str, ...] = (
+    "object_object",
+    "object_region",
+    "region_region",
+    "region_entrance",
+    "floor_region",
+    "stairs_floor",
+    "stairs_region",
+)
 
 EDGE_ENDPOINT_TYPES: dict[str, tuple[str, str]] = {
     "object_object": ("object", "object"),
     "object_region": ("object", "region"),
     "region_region": ("region", "region"),
     "region_entrance": ("region", "entrance"),
+    "floor_region": ("floor", "region"),
+    "stairs_floor": ("stairs", "floor"),
+    "stairs_region": ("stairs", "region"),
 }
 """Edge type -> (node type of ``start_node``, node type of ``end_node``)."""
 
@@ -86,17 +113,17 @@ def _finite3(v: Vec3, what: str) -> Vec3:
 
 
 class Vertex(BaseModel):
-    """One vertex of the map: a region, an object or an entrance."""
+    """One vertex of the map: a region, an object, an entrance, a floor or stairs."""
 
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
     id: int = Field(ge=0)
     """Unique vertex id within the map."""
     node_type: NodeType
-    """``region``, ``object`` or ``entrance``."""
+    """``region``, ``object``, ``entrance``, ``floor`` or ``stairs``."""
     class_name: str = Field(alias="class", min_length=1)
-    """Class label: the region label ("kitchen"), the object class ("sink") or "entrance".
-    Serialised as ``"class"``."""
+    """Class label: the region label ("kitchen"), the object class ("sink"), "entrance",
+    "floor" or "stairs". Serialised as ``"class"``."""
     caption: str = ""
     """A sentence describing the vertex (template captions, or an LLM's)."""
     bbox_center: Vec3
@@ -114,10 +141,17 @@ class Vertex(BaseModel):
     name: str | None = Field(default=None, min_length=1)
     """Region: the room's name, unique in the map ("Office 2.14" from the layout, else
     "office 3" where several rooms share the label, else the label); None: unnamed (maps whose
-    rooms came from the field's labels alone, version 1 documents)."""
+    rooms came from the field's labels alone, version 1 documents). Floor: "floor 1" (the
+    lowest storey) .. "floor N". Stairs: "stairs 1" .. in the map's order."""
     layout_id: int | None = Field(default=None, ge=0)
     """Region: the id of its room's polygon in the scene's region layout (``regions.json``);
     None: the vertex came from the field's labels, not from a layout."""
+    floor: int | None = Field(default=None, ge=0)
+    """The storey (index, 0 the lowest) the vertex stands on; a floor vertex: its own index;
+    stairs: the lower storey they join. None: the map knows no floors (version 1 and 2
+    documents, maps built before floors)."""
+    floors: list[int] | None = None
+    """Stairs: the two storeys they join, (lower, upper); None on every other vertex."""
 
     @property
     def display_name(self) -> str:
@@ -223,7 +257,7 @@ class TopoMapDocument(BaseModel):
 
     model_config = ConfigDict(extra="forbid", title="TopoFieldTopoMap")
 
-    schema_version: Literal[2] = SCHEMA_VERSION
+    schema_version: Literal[3] = SCHEMA_VERSION
     """Version of this document layout."""
     vertices: list[Vertex]
     """All vertices, any order."""
@@ -354,6 +388,29 @@ class TopoMap:
         """Entrance vertices in id order."""
         return list(self.iter_vertices("entrance"))
 
+    def floor_vertices(self) -> list[Vertex]:
+        """Floor vertices, bottom up (by ``floor``; empty in a map without floors)."""
+        return sorted(self.iter_vertices("floor"), key=lambda v: (v.floor or 0, v.id))
+
+    def stairs(self) -> list[Vertex]:
+        """Stairs vertices in id order."""
+        return list(self.iter_vertices("stairs"))
+
+    @property
+    def floor_count(self) -> int:
+        """Storeys the map knows: its floor vertices, at least 1."""
+        return max(1, len(self.floor_vertices()))
+
+    def floor_of_vertex(self, vertex_id: int) -> int:
+        """The storey of a vertex: its ``floor``, 0 where the map knows no floors."""
+        f = self.vertex(vertex_id).floor
+        return 0 if f is None else f
+
+    def regions_on_floor(self, floor: int) -> list[Vertex]:
+        """Region vertices on storey ``floor`` in id order (every region where the map knows no
+        floors and ``floor`` is 0)."""
+        return [r for r in self.regions() if (r.floor or 0) == floor]
+
     def edges_of_type(self, edge_type: str) -> list[Edge]:
         """Edges of one type in id order."""
         return [e for e in self.edges if e.edge_type == edge_type]
@@ -399,7 +456,7 @@ class TopoMap:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON-ready document (``"class"`` keys, ``schema_version`` 2)."""
+        """The JSON-ready document (``"class"`` keys, ``schema_version`` 3)."""
         return self.to_document().model_dump(mode="json", by_alias=True)
 
     def to_json(self, indent: int | None = 1) -> str:
@@ -434,6 +491,15 @@ class TopoMap:
             if v.node_type == "entrance" and len(v.regions) not in (0, 2):
                 raise TopoMapFormatError(
                     f"vertex {v.id}: an entrance connects two regions, got {v.regions}"
+                )
+            if v.floors is not None and (v.node_type != "stairs" or len(v.floors) != 2):
+                raise TopoMapFormatError(
+                    f"vertex {v.id}: floors lists the two storeys stairs join, got {v.floors} "
+                    f"on a {v.node_type} vertex"
+                )
+            if v.floors is not None and (min(v.floors) < 0 or v.floors[0] == v.floors[1]):
+                raise TopoMapFormatError(
+                    f"vertex {v.id}: stairs join two different storeys >= 0, got {v.floors}"
                 )
         return tm
 
