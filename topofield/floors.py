@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy import ndimage
@@ -37,6 +37,9 @@ from scipy.signal import find_peaks
 
 from topofield.scan.frame import Frame
 from topofield.scan.scan import Scan
+
+if TYPE_CHECKING:
+    from topofield.scan.regions import RegionLayout
 
 __all__ = [
     "Floor",
@@ -47,6 +50,8 @@ __all__ = [
     "find_floors",
     "floor_of",
     "floors_from_surfaces",
+    "layout_of_floor",
+    "region_floor",
     "sample_surfaces",
 ]
 
@@ -515,3 +520,27 @@ def _merge(from_poses: list[Stairs], from_geometry: list[Stairs]) -> list[Stairs
         elif o.source != s.source:
             out[same] = Stairs(0, o.floors, o.xy_min, o.xy_max, "both")
     return sorted(out, key=lambda s: (s.floors, s.xy_min))
+
+
+def region_floor(floors: Sequence[Floor], z_min: float | None, z_max: float | None) -> int | None:
+    """The storey of a room whose heights span ``[z_min, z_max]``: the storey holding its
+    middle (its floor 0.1 m up where it has no top); None where it has no height at all (a
+    layout drawn in 2-D: its rooms are on every storey)."""
+    if z_min is None and z_max is None:
+        return None
+    if z_max is None:
+        mid = float(z_min) + 0.1  # type: ignore[arg-type]
+    elif z_min is None:
+        mid = float(z_max) - 0.1
+    else:
+        mid = 0.5 * (float(z_min) + float(z_max))
+    return int(floor_of(floors, np.array([float(mid)]))[0])
+
+
+def layout_of_floor(layout: RegionLayout, floors: Sequence[Floor], floor: int) -> RegionLayout:
+    """The rooms of ``layout`` on storey ``floor`` (:func:`region_floor`; rooms without
+    heights are on every storey), in the layout's order, with its meta."""
+    from topofield.scan.regions import RegionLayout
+
+    kept = [r for r in layout.regions if region_floor(floors, r.z_min, r.z_max) in (None, floor)]
+    return RegionLayout(kept, layout.meta)

@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 
 from topofield.config.build import BuildConfig
 from topofield.field.model import FieldConfig, TopoFieldModel
+from topofield.floors import FloorLayout
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import QueryIndex, SceneQuery, Vocabulary, embed_fn
@@ -99,7 +100,12 @@ class MapResult:
     """The map stage: occupancy at robot height and the validated topometric map."""
 
     occupancy: OccupancyGrid
+    """The scene's grid; with several storeys, the lowest storey's (``occupancies[0]``)."""
     topomap: TopoMap
+    floors: FloorLayout | None = None
+    """The storeys and stairs found (None: one storey)."""
+    occupancies: list[OccupancyGrid] | None = None
+    """One grid per storey of ``floors``, bottom up (None: one storey)."""
 
 
 @dataclass
@@ -487,6 +493,8 @@ def build_scene(
         mapped.topomap,
         mapped.occupancy,
         regions=scan.regions,  # the layout trained with: the scan's, proposed or edited
+        floors=mapped.floors,
+        occupancies=mapped.occupancies,
     )
 
     def write(_: Callable[[float], None]) -> SceneBundle:

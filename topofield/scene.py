@@ -25,6 +25,7 @@ from topofield.targets.config import TargetConfig
 
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
+    from topofield.floors import FloorLayout
     from topofield.query.free_space import RegionLocator
     from topofield.query.localize import Localization
     from topofield.query.rooms import RoomIndex
@@ -47,6 +48,10 @@ class Scene:
     occupancy: OccupancyGrid | None
     target_config: TargetConfig
     device: str = "cpu"
+    floor_layout: FloorLayout | None = None
+    """The storeys and stairs of a scene of several storeys (None: one storey)."""
+    floor_occupancies: list[OccupancyGrid] | None = None
+    """One occupancy grid per storey of :attr:`floor_layout` (None: one storey)."""
     _planner: Planner | None = field(default=None, repr=False)
     _locator: tuple[int, RegionLocator] | None = field(default=None, repr=False)
     _rooms: tuple[int, RoomIndex] | None = field(default=None, repr=False)
@@ -112,7 +117,44 @@ class Scene:
             parts.occupancy,
             targets,
             device,
+            floor_layout=parts.floors,
+            floor_occupancies=parts.occupancies,
         )
+
+    @property
+    def floors(self) -> FloorLayout | None:
+        """The scene's storeys and stairs (None: a scene of one storey, or built before
+        floors)."""
+        return self.floor_layout
+
+    @property
+    def floor_count(self) -> int:
+        """Storeys of the scene (1 without a floor layout)."""
+        return len(self.floor_layout.floors) if self.floor_layout is not None else 1
+
+    @property
+    def occupancies(self) -> list[OccupancyGrid]:
+        """One occupancy grid per storey, bottom up (``[occupancy]`` for a scene of one storey;
+        empty when the bundle has no grid)."""
+        if self.floor_occupancies:
+            return list(self.floor_occupancies)
+        return [self.occupancy] if self.occupancy is not None else []
+
+    def occupancy_of(self, floor: int) -> OccupancyGrid:
+        """Storey ``floor``'s occupancy grid (0 the lowest); :class:`~topofield.errors.InputError`
+        naming the storeys there are when it has none, :class:`BundleError` when the scene
+        keeps no grid."""
+        from topofield.errors import InputError
+
+        grids = self.occupancies
+        if not grids:
+            raise BundleError(f"scene {self.scene_id} has no occupancy grid")
+        if isinstance(floor, bool) or not 0 <= int(floor) < len(grids):
+            raise InputError(
+                f"scene {self.scene_id} has {len(grids)} storey(s) (floor 0..{len(grids) - 1}), "
+                f"got floor {floor!r}"
+            )
+        return grids[int(floor)]
 
     def replace_map(self, topomap: TopoMap, bundle: SceneBundle) -> None:
         """Swap in an updated map and the bundle revision that holds it (readers see the old
@@ -126,7 +168,8 @@ class Scene:
     def region_locator(self) -> RegionLocator:
         """Position -> region over the scene's free space (:mod:`topofield.query.free_space`):
         the bundle's region layout (the one built with, or edited since: a new revision's),
-        the field where it has none. Built per bundle revision on first use."""
+        the field where it has none; in a scene of several storeys a point on storey k is
+        answered from storey k's rooms and grid. Built per bundle revision on first use."""
         from topofield.query.free_space import RegionLocator
         from topofield.store.scene_bundle import read_regions
 
@@ -136,7 +179,12 @@ class Scene:
                 return self._locator[1]
         lo, hi = self.manifest.scan.bounds
         locator = RegionLocator(
-            self.query, read_regions(bundle), self.occupancy, (np.asarray(lo), np.asarray(hi))
+            self.query,
+            read_regions(bundle),
+            self.occupancy,
+            (np.asarray(lo), np.asarray(hi)),
+            floors=self.floor_layout,
+            occupancies=self.floor_occupancies,
         )
         with self.lock:
             self._locator = (rev, locator)

@@ -21,6 +21,11 @@ the exact point-in-polygon test (:meth:`RegionLayout.region_of`, matplotlib), so
 the polygon test's at any point. Confidence of a layout answer grows with the distance to the
 room's edge, ``1 - 0.5 exp(-d / s)``: ``s`` is the layout's uncertainty (2 cm for drawn rooms,
 6 cm for proposed ones); a field answer's is the field's probability.
+
+A scene of several storeys (a :class:`~topofield.floors.FloorLayout` of more than one floor)
+answers each point from its own storey: the storey whose height band holds it
+(:meth:`FloorLayout.floor_of`), that storey's rooms (:func:`~topofield.floors.layout_of_floor`)
+and its occupancy grid; every storey's locator answers in the scene's one label list.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from topofield.scan.occupancy import OCCUPIED, OccupancyGrid
 from topofield.scan.regions import RegionLayout
 
 if TYPE_CHECKING:
+    from topofield.floors import FloorLayout
     from topofield.query.engine import SceneQuery
 
 __all__ = [
@@ -181,6 +187,8 @@ class RegionLocator:
         occupancy: OccupancyGrid | None = None,
         bounds: tuple[np.ndarray, np.ndarray] | None = None,
         config: FreeSpaceConfig | None = None,
+        floors: FloorLayout | None = None,
+        occupancies: list[OccupancyGrid] | None = None,
     ) -> None:
         """Args:
         query: the scene's :class:`~topofield.query.engine.SceneQuery` (field answers).
@@ -189,6 +197,10 @@ class RegionLocator:
         bounds: the scanned extent ``(lo (3,), hi (3,))``, metres; default: the indexed
             points' box.
         config: how positions are answered.
+        floors: the scene's storeys; with more than one, each point is answered by its
+            storey's rooms and grid (module docstring).
+        occupancies: one occupancy grid per storey of ``floors`` (default: ``occupancy`` for
+            the lowest, none above).
         """
         self.query = query
         self.config = config or FreeSpaceConfig()
@@ -229,6 +241,38 @@ class RegionLocator:
             highs = [b for _, b in zs if b is not None]
             self._storeys = bool(lows and highs and max(lows) >= min(highs))
         self.floor, self.ceiling = floor, max(ceiling, floor + self.config.min_room_height)
+        self.floors = floors if floors is not None and len(floors.floors) > 1 else None
+        self._per_floor: list[RegionLocator] = []
+        if self.floors is not None:
+            self._per_floor = self._storey_locators(self.floors, occupancies)
+
+    def _storey_locators(
+        self, floors: FloorLayout, occupancies: list[OccupancyGrid] | None
+    ) -> list[RegionLocator]:
+        """One locator per storey: its rooms, its grid, the scene's extent cut to its band."""
+        from topofield.floors import layout_of_floor
+
+        out = []
+        n = len(floors.floors)
+        for f in floors.floors:
+            k = f.index
+            lo, hi = self.lo.copy(), self.hi.copy()
+            if k > 0:
+                lo[2] = f.z_min
+            if k < n - 1:
+                hi[2] = f.z_max
+            hi[2] = max(hi[2], lo[2])
+            grid = (
+                occupancies[k]
+                if occupancies is not None and k < len(occupancies)
+                else (self.occupancy if k == 0 else None)
+            )
+            sub = None if self.layout is None else layout_of_floor(self.layout, floors.floors, k)
+            loc = RegionLocator(self.query, sub, grid, (lo, hi), self.config)
+            if k > 0:  # the band's bottom is the slab's middle, not a floor to fall below
+                loc.floor = min(loc.floor, f.z_min)
+            out.append(loc)
+        return out
 
     def raster(self) -> _Raster:
         """The layout's lookup raster (built once)."""
@@ -262,6 +306,38 @@ class RegionLocator:
         kw = {} if max_points is None else {"max_points": max_points}
         check_points(points, **kw)  # the field's checks and errors
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)  # the polygon test in float64
+        if self.floors is not None:
+            return self._locate_per_floor(pts)
+        return self._locate(pts)
+
+    def _locate_per_floor(self, pts: np.ndarray) -> RegionAnswer:
+        """Each point answered by its storey's locator, in this locator's labels."""
+        assert self.floors is not None
+        n, r_labels = len(pts), len(self.labels)
+        index = np.full(n, -1, dtype=np.int64)
+        conf = np.zeros(n, dtype=np.float32)
+        probs = np.zeros((n, r_labels), dtype=np.float32)
+        source = np.zeros(n, dtype=np.int8)
+        reason = np.zeros(n, dtype=np.int8)
+        region_id = None if self.layout is None else np.full(n, -1, dtype=np.int64)
+        storey = self.floors.floor_of(pts)
+        for k, loc in enumerate(self._per_floor):
+            sel = np.flatnonzero(storey == k)
+            if not sel.size:
+                continue
+            a = loc._locate(pts[sel])
+            col = np.array([self.labels.index(x) for x in a.labels], dtype=np.int64)
+            index[sel] = np.where(a.index >= 0, col[np.maximum(a.index, 0)], -1)
+            conf[sel] = a.confidence
+            probs[np.ix_(sel, col)] = a.probabilities
+            source[sel], reason[sel] = a.source, a.reason_code
+            if region_id is not None and a.region_id is not None:
+                region_id[sel] = a.region_id
+        return RegionAnswer(index, self.labels, conf, probs, source, reason, region_id)
+
+    def _locate(self, pts: np.ndarray) -> RegionAnswer:
+        """:meth:`locate` of checked (N, 3) float64 points on one storey (or in a scene of
+        one)."""
         cfg = self.config
         n = len(pts)
         r_labels = len(self.labels)

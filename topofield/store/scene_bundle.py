@@ -5,6 +5,11 @@ meaning); the pipeline, :class:`~topofield.scene.Scene` and the service call its
 constants. On disk: ``<store>/<scene_id>/<name>`` for each of :data:`BUNDLE_FILES`, written
 atomically by :class:`~topofield.store.bundle.SceneStore`. A map update replaces
 ``topomap.json`` (and ``changes.json``) alone (a new revision; the other files are copied).
+
+A scene of several storeys (issue 27) adds ``floors.json`` (its
+:class:`~topofield.floors.FloorLayout`) and ``occupancy.floor<k>.{png,json}`` for every
+storey k (:func:`floor_occupancy_files`); ``occupancy.{png,json}`` holds the lowest storey's
+grid as before, so readers that know no floors read a bundle of a building as one storey.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from topofield.store.bundle import MANIFEST_FILE, FileSource, SceneBundle, Scene
 
 if TYPE_CHECKING:
     from topofield.field.model import TopoFieldModel
+    from topofield.floors import FloorLayout
     from topofield.query.index import QueryIndex
     from topofield.query.vocab import Vocabulary
     from topofield.scan.occupancy import OccupancyGrid
@@ -31,6 +37,7 @@ __all__ = [
     "BUNDLE_FILES",
     "CHANGES_FILE",
     "FIELD_FILE",
+    "FLOORS_FILE",
     "MAX_CHANGE_RECORDS",
     "INDEX_FILE",
     "MANIFEST_FILE",
@@ -44,10 +51,12 @@ __all__ = [
     "ScanRecord",
     "SceneManifest",
     "SceneParts",
+    "floor_occupancy_files",
     "map_identity",
     "memory_estimate_bytes",
     "read_changes",
     "read_manifest",
+    "read_floors",
     "read_regions",
     "read_scene_parts",
     "write_regions",
@@ -63,6 +72,7 @@ OCCUPANCY_PNG_FILE = "occupancy.png"
 OCCUPANCY_JSON_FILE = "occupancy.json"
 CHANGES_FILE = "changes.json"
 REGIONS_FILE = "regions.json"
+FLOORS_FILE = "floors.json"
 MAX_CHANGE_RECORDS = 64
 """Change records a bundle keeps (older ones are dropped: "too old, fetch the whole map")."""
 
@@ -78,8 +88,23 @@ BUNDLE_FILES: dict[str, str] = {
     CHANGES_FILE: "the latest map change records (bounded history; see write_topomap)",
     REGIONS_FILE: "the region layout the scene was built with (the scan's, a proposed one, or "
     "one edited since: see write_regions), in the scan's regions.json form",
+    FLOORS_FILE: "a scene of several storeys: its floor layout (storeys bottom up, stairs; "
+    "FloorLayout.to_dict)",
+    "occupancy.floor<k>.png": "a scene of several storeys: the occupancy grid of storey k "
+    "(k = 0, 1, ...; floor_occupancy_files)",
+    "occupancy.floor<k>.json": "its origin, resolution and size",
 }
-"""Every file a bundle may hold -> what it holds (only the first four are always there)."""
+"""Every file a bundle may hold -> what it holds (only the first four are always there;
+``<k>``: a storey's index)."""
+
+
+def floor_occupancy_files(floor: int) -> tuple[str, str]:
+    """The (image, metadata) file names of storey ``floor``'s occupancy grid in a bundle of
+    several storeys (``occupancy.floor<k>.png``, ``.json``; every storey, 0 included)."""
+    if floor < 0:
+        raise ValueError(f"a storey index is >= 0, got {floor}")
+    return (f"occupancy.floor{floor}.png", f"occupancy.floor{floor}.json")
+
 
 MEMORY_FILES: tuple[str, ...] = (FIELD_FILE, INDEX_FILE)
 """The files whose sizes estimate a scene's memory once loaded."""
@@ -220,6 +245,11 @@ class SceneParts:
     occupancy: OccupancyGrid | None
     regions: RegionLayout | None = None
     """The region layout the field was trained with (None: none, e.g. the baseline)."""
+    floors: FloorLayout | None = None
+    """The storeys and stairs (None: one storey, or a bundle written before floors)."""
+    occupancies: list[OccupancyGrid] | None = None
+    """One occupancy grid per storey of ``floors``, bottom up (None: one storey; then
+    ``occupancy`` is the scene's grid). With floors, ``occupancy`` is ``occupancies[0]``."""
 
 
 def write_scene(
@@ -242,6 +272,21 @@ def write_scene(
         files[OCCUPANCY_JSON_FILE] = json.dumps(parts.occupancy.meta(), indent=1).encode()
     if parts.regions is not None:
         files[REGIONS_FILE] = _layout_bytes(parts.regions)
+    if parts.floors is not None and len(parts.floors.floors) > 1:
+        grids = parts.occupancies or []
+        if len(grids) != len(parts.floors.floors):
+            raise ValueError(
+                f"a scene of {len(parts.floors.floors)} storeys needs as many occupancy grids, "
+                f"got {len(grids)}"
+            )
+        files[FLOORS_FILE] = json.dumps(parts.floors.to_dict(), indent=1).encode()
+        for k, grid in enumerate(grids):
+            png, meta = floor_occupancy_files(k)
+            files[png] = grid.to_png_bytes()
+            files[meta] = json.dumps(grid.meta(), indent=1).encode()
+        if OCCUPANCY_PNG_FILE not in files:
+            files[OCCUPANCY_PNG_FILE] = grids[0].to_png_bytes()
+            files[OCCUPANCY_JSON_FILE] = json.dumps(grids[0].meta(), indent=1).encode()
     return store.write(scene_id, files, manifest.content())
 
 
@@ -294,7 +339,35 @@ def read_scene_parts(
     if bundle.has(OCCUPANCY_PNG_FILE):
         meta: dict[str, Any] = bundle.read_json(OCCUPANCY_JSON_FILE)
         occupancy = OccupancyGrid.from_png_bytes(bundle.read_bytes(OCCUPANCY_PNG_FILE), meta)
-    return SceneParts(model, index, vocab, topomap, occupancy)
+    floors, occupancies = read_floors(bundle)
+    return SceneParts(
+        model, index, vocab, topomap, occupancy, floors=floors, occupancies=occupancies
+    )
+
+
+def read_floors(bundle: SceneBundle) -> tuple[FloorLayout | None, list[OccupancyGrid] | None]:
+    """The bundle's floor layout and one occupancy grid per storey, bottom up; (None, None)
+    for a bundle of one storey (or written before floors). Raises :class:`BundleError` when
+    ``floors.json`` is malformed or a storey's grid is missing."""
+    from topofield.floors import FloorLayout
+    from topofield.scan.occupancy import OccupancyGrid
+
+    if not bundle.has(FLOORS_FILE):
+        return None, None
+    try:
+        layout = FloorLayout.from_dict(bundle.read_json(FLOORS_FILE))
+    except ValueError as exc:
+        raise BundleError(f"scene {bundle.scene_id}: {FLOORS_FILE}: {exc}") from exc
+    grids = []
+    for k in range(len(layout.floors)):
+        png, meta = floor_occupancy_files(k)
+        if not (bundle.has(png) and bundle.has(meta)):
+            raise BundleError(
+                f"scene {bundle.scene_id}: {FLOORS_FILE} lists {len(layout.floors)} storeys "
+                f"but {png} or {meta} is missing"
+            )
+        grids.append(OccupancyGrid.from_png_bytes(bundle.read_bytes(png), bundle.read_json(meta)))
+    return layout, grids
 
 
 def write_topomap(
