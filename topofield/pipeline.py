@@ -16,10 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+
 from topofield.config.build import BuildConfig
 from topofield.field.model import FieldConfig, TopoFieldModel
-from topofield.floors import FloorLayout
 from topofield.field.train import TrainConfig, TrainProgress, TrainResult
+from topofield.floors import FloorLayout
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.query import QueryIndex, SceneQuery, Vocabulary, embed_fn
 from topofield.query.inference import region_scores
@@ -221,6 +223,50 @@ def occupancy_from_scan(
     return grid
 
 
+def storey_occupancies(
+    scan: Scan,
+    frames: list[int],
+    floors: FloorLayout,
+    resolution: float = 0.05,
+    stride: int = 2,
+    path_radius: float = 0.3,
+    track_radius: float = 0.15,
+) -> list[OccupancyGrid]:
+    """One occupancy grid per storey, bottom up (:func:`occupancy_from_scan` per storey): the
+    points in the storey's height band of the frames whose camera stands on it or on stairs
+    that reach it, its floor at the storey's floor height; the camera track and path that
+    clear cells are those of the storey's own frames."""
+    from topofield.topomap.floors_map import storey_frames
+
+    own = storey_frames(scan, floors, frames)
+    cams = scan.poses[:, :2, 3]
+    grids = []
+    for f in floors.floors:
+        k = f.index
+        mine = set(own[k])
+        for s in floors.stairs:  # the flight's frames see the stairwell from both ends
+            if k in s.floors:
+                lo, hi = np.asarray(s.xy_min), np.asarray(s.xy_max)
+                mine.update(i for i in frames if np.all((cams[i] >= lo) & (cams[i] <= hi)))
+        pts = []
+        for frame in scan.frames(sorted(mine)):
+            p, valid, _ = frame.points(stride, *scan.depth_range)
+            p = p[valid]
+            pts.append(
+                p[(p[:, 2] >= f.z_min) & (p[:, 2] < f.z_max)] if len(floors.floors) > 1 else p
+            )
+        grid = OccupancyGrid.from_points(pts, resolution=resolution, floor_z=f.floor_z)
+        track = own[k]
+        if track_radius > 0 and len(track) > 1:
+            from topofield.topomap.traversed import clear_track
+
+            grid, _opened = clear_track(grid, scan.poses[sorted(track), :2, 3], track_radius)
+        if path_radius > 0 and len(track) > 1:
+            grid = grid.traversed(scan.poses[sorted(track), :2, 3], path_radius)
+        grids.append(grid)
+    return grids
+
+
 def refine_stage(scan: Scan, progress: Callable[[float], None]) -> tuple[Scan, Any]:
     """The scan with refined poses (:func:`topofield.poses.refine_poses`) and its report."""
     from topofield.poses import refine_poses, with_poses
@@ -327,12 +373,40 @@ def map_stage(
     from topofield.topomap.mapping import build_topomap
 
     enc, frames = t.encoders, t.train_frames
-    occupancy = occupancy_from_scan(scan, frames, config.occupancy_resolution)
     validator = build_validator(config.validator, enc.text)
+    floors = _storeys(scan) if config.map.storeys else None
+    if floors is not None:
+        from topofield.topomap.floors_map import build_floor_topomap
+
+        grids = storey_occupancies(scan, frames, floors, config.occupancy_resolution)
+        topomap = build_floor_topomap(
+            scan, indexed.query, floors, grids, enc.text, validator, config.map, enc.detector,
+            frames,
+        )  # fmt: skip
+        return MapResult(grids[0], topomap, floors, grids)
+    occupancy = occupancy_from_scan(scan, frames, config.occupancy_resolution)
     topomap = build_topomap(
         scan, indexed.query, occupancy, enc.text, validator, config.map, enc.detector, frames
     )
     return MapResult(occupancy, topomap)
+
+
+def _storeys(scan: Scan) -> FloorLayout | None:
+    """The scan's storeys and stairs when it has more than one storey, else None."""
+    from topofield.floors import find_floors
+
+    if len(scan) < 2:
+        return None
+    floors = find_floors(scan)
+    if len(floors.floors) < 2:
+        return None
+    log.info(
+        "scan %s: %d storeys, %d stairs: mapped storey by storey",
+        scan.name,
+        len(floors.floors),
+        len(floors.stairs),
+    )
+    return floors
 
 
 def evaluate_stage(

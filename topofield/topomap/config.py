@@ -136,6 +136,11 @@ class MapConfig:
     region_height: float | None = None
     """Floor-to-ceiling height of region boxes; None = from the scan's points (99.5th
     percentile of z above the floor)."""
+    storeys: bool = True
+    """Find the scan's storeys (:func:`topofield.floors.find_floors`) and, where it has more
+    than one, map each on its own (:mod:`topofield.topomap.floors_map`: a grid, rooms,
+    entrances and objects per storey, floor and stairs vertices); False: one plane, as before
+    floors."""
 
     same_room_opening: float = 0.8
     """Pieces of one label are one room (one region vertex) when the space between them, with

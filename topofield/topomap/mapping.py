@@ -17,6 +17,10 @@ Stages (timed separately in ``meta["build_seconds"]``):
 4. edges — candidates from geometry (:mod:`topofield.topomap.edges`), validated by an
    :class:`~topofield.topomap.validators.EdgeValidator`, then template captions.
 
+A scan of several storeys is mapped one storey at a time (``storey``: the storey's frames,
+grid, rooms and objects, every vertex with its ``floor``) and the storeys' maps joined by
+:mod:`topofield.topomap.floors_map`.
+
 World frame: metres, z up, x = east, y = north.
 """
 
@@ -30,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from topofield.floors import FloorLayout, layout_of_floor
 from topofield.perception.protocols import Detector, TextEncoder
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scan.regions import RegionLayout
@@ -129,6 +134,7 @@ def build_topomap(
     detector: Detector | None = None,
     frame_indices: Sequence[int] | None = None,
     state: BuildState | None = None,
+    storey: tuple[FloorLayout, int] | None = None,
 ) -> TopoMap:
     """Build the topometric map of a scan from the field.
 
@@ -143,6 +149,11 @@ def build_topomap(
             scan has none).
         frame_indices: frames to use (default all).
         state: filled with the labelled samples, object tracks and rejected edges when given.
+        storey: (the scan's floors, k): map storey k alone — ``occupancy`` and
+            ``frame_indices`` are that storey's, its floor height and ceiling come from the
+            floor layout, its rooms are the layout's rooms on it
+            (:func:`~topofield.floors.layout_of_floor`), only objects whose points lie in its
+            height band are kept, and every vertex gets ``floor`` k.
 
     Returns:
         The map, ``meta.revision`` 0, with ``meta["build_seconds"]`` per stage.
@@ -159,6 +170,17 @@ def build_topomap(
     t0 = time.perf_counter()
     tracker, heights = track_objects(scan, used, detector, config)
     timings["objects"] = time.perf_counter() - t0
+    layout = scan.regions if config.regions_from_layout and scan.regions else None
+    if storey is not None:
+        floors, k = storey
+        floor = floors.floors[k]
+        # an object seen through the stairwell from this storey stands on another one
+        tracker.tracks = [t for t in tracker.tracks if _on_storey(t.points, t.lo, t.hi, floors, k)]
+        config = dataclasses.replace(
+            config, floor_z=floor.floor_z, region_height=_storey_height(floors, k)
+        )
+        if layout is not None:
+            layout = layout_of_floor(layout, floors.floors, k)
     floor_z, height = _floor_and_height(heights, config)
 
     topomap = TopoMap(
@@ -169,14 +191,18 @@ def build_topomap(
         )
     )
     t0 = time.perf_counter()
-    layout = scan.regions if config.regions_from_layout and scan.regions else None
     labels, occ_walls, label_walls = _add_regions(
         topomap, occupancy, oracle, tracker, floor_z, height, config, layout
     )
     timings["regions"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    counts = _add_entrances(topomap, scan, frames, labels, occupancy, occ_walls, floor_z, config)
+    rooms = scan.regions
+    if storey is not None and rooms is not None:
+        rooms = layout_of_floor(rooms, storey[0].floors, storey[1])
+    counts = _add_entrances(
+        topomap, scan, frames, labels, occupancy, occ_walls, floor_z, config, rooms
+    )
     timings["entrances"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -190,6 +216,9 @@ def build_topomap(
     timings["edges"] = time.perf_counter() - t0
 
     state.labels, state.tracker, state.floor_z, state.height = labels, tracker, floor_z, height
+    if storey is not None:
+        for v in topomap.iter_vertices():
+            v.floor = storey[1]
     meta = topomap.meta
     extra = {
         "scan": scan.name,
@@ -213,6 +242,24 @@ def build_topomap(
     for k, v in extra.items():
         setattr(meta, k, v)
     return topomap
+
+
+def _on_storey(
+    points: np.ndarray, lo: np.ndarray, hi: np.ndarray, floors: FloorLayout, k: int
+) -> bool:
+    """Whether an object track stands on storey ``k``: the median height of its points (of its
+    box where it has none) lies in the storey's band."""
+    z = float(np.median(points[:, 2])) if len(points) else 0.5 * float(lo[2] + hi[2])
+    return int(floors.floor_of(np.array([z]))[0]) == k
+
+
+def _storey_height(floors: FloorLayout, k: int) -> float:
+    """Floor-to-ceiling height of storey ``k`` (to its band's top where no ceiling was seen
+    above its cameras' heads), metres, at least 2."""
+    f = floors.floors[k]
+    head = (f.camera_z if f.camera_z is not None else f.floor_z) + 0.3
+    top = f.ceiling_z if f.ceiling_z is not None and f.ceiling_z >= head else f.z_max
+    return max(2.0, float(top - f.floor_z))
 
 
 def _floor_and_height(heights: np.ndarray, config: MapConfig) -> tuple[float, float]:
@@ -281,9 +328,11 @@ def _add_entrances(
     occ_walls: np.ndarray,
     floor_z: float,
     config: MapConfig,
+    rooms: RegionLayout | None,
 ) -> dict[str, int]:
     """Entrance vertices where region vertices meet, where the camera's path crosses between
-    them, moved into the layout's doorways; returns the counts the map's meta records."""
+    them, moved into the doorways of ``rooms`` (the layout's, or a storey's rooms); returns the
+    counts the map's meta records."""
     candidates = find_entrances(labels, config)
     refused, from_path = 0, 0
     if config.trajectory_entrances and len(frames) > 1:
@@ -295,9 +344,9 @@ def _add_entrances(
         candidates = candidates + extra
         from_path = len(extra)
     doorways = 0
-    if config.doorway_entrances and scan.regions is not None:
+    if config.doorway_entrances and rooms is not None:
         candidates, doorways = doorway_entrances(
-            candidates, topomap, scan.regions, occupancy, occ_walls, config
+            candidates, topomap, rooms, occupancy, occ_walls, config
         )
     add_entrance_vertices(topomap, candidates, floor_z, config)
     return {
