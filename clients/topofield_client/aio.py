@@ -113,6 +113,8 @@ class AsyncTopoFieldClient:
     vertex = _async(Requests.vertex)
     edge = _async(Requests.edge)
     topomap_png = _async(Requests.topomap_png)
+    floors = _async(Requests.floors)
+    occupancy = _async(Requests.occupancy)
 
     # --- graph retrieval ---------------------------------------------------------------------
     vertices = _async(Requests.vertices)

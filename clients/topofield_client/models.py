@@ -77,9 +77,12 @@ __all__ = [
     "points_payload",
     "MAX_COORD",
     "SCENE_ID_PATTERN",
+    "StairsPublic",
     "BuildOptions",
     "ClusterPublic",
     "EdgePublic",
+    "FloorPublic",
+    "FloorsPublic",
     "FrameIn",
     "FramesUpdate",
     "Health",
@@ -762,6 +765,49 @@ class OccupancyPublic(OutModel):
     height: int
     """Cells along y (image rows; row 0 = the lowest y)."""
     encoding: str = ""
+    floor: int = 0
+    """The storey this grid is of (0 the lowest; ``?floor=k`` picks a building's storey)."""
+    floor_z: float | None = None
+    """Height of that storey's floor, metres (None: a scene built before floors)."""
+
+
+class FloorPublic(OutModel):
+    """One storey of a scene (``GET /v1/scenes/{id}/floors``)."""
+
+    index: int
+    """0 the lowest; the ``floor`` of vertices, waypoints and ``?floor=`` everywhere."""
+    name: str
+    """"floor 1" for index 0, upwards: the name text goals use."""
+    z_min: float
+    """Lower end of the storey's height band, metres."""
+    z_max: float
+    """Upper end of the band, metres."""
+    floor_z: float
+    """Height of its floor, metres."""
+    vertex: int | None = None
+    """Its floor vertex in the map (None: a map without floors)."""
+    regions: list[int] = Field(default_factory=list)
+    """Its region vertices."""
+
+
+class StairsPublic(OutModel):
+    """A flight of stairs between two storeys."""
+
+    index: int
+    floors: list[int]
+    """(lower, upper) storey."""
+    xy_min: list[float]
+    """World x, y of its footprint's minimum corner, metres."""
+    xy_max: list[float]
+    vertex: int | None = None
+    """Its stairs vertex in the map."""
+
+
+class FloorsPublic(OutModel):
+    """A scene's storeys and stairs; a scene of one storey has one floor and no stairs."""
+
+    floors: list[FloorPublic]
+    stairs: list[StairsPublic]
 
 
 class RobotPose(WireModel):

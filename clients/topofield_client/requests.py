@@ -32,6 +32,7 @@ from topofield_client.models import (
     EdgePage,
     EdgePublic,
     EdgeQuery,
+    FloorsPublic,
     FrameIn,
     FramesUpdate,
     GraphSearch,
@@ -42,6 +43,7 @@ from topofield_client.models import (
     LocalizeResult,
     NeighborsResult,
     ObjectResult,
+    OccupancyPublic,
     PlanResult,
     Readiness,
     RegionContentsPublic,
@@ -540,9 +542,21 @@ class Requests:
             _model(EdgePublic),
         )
 
-    def topomap_png(self, scene_id: str) -> Call[bytes]:
-        """A top-down picture of the map (PNG bytes)."""
-        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap.png", _bytes)
+    def topomap_png(self, scene_id: str, floor: int | None = None) -> Call[bytes]:
+        """A top-down picture of the map (PNG bytes); ``floor``: one storey of a building."""
+        params = {} if floor is None else {"floor": floor}
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/topomap.png", _bytes, params=params)
+
+    def floors(self, scene_id: str) -> Call[FloorsPublic]:
+        """The scene's storeys ("floor 1" the lowest) and the stairs between them."""
+        return Call("GET", f"/v1/scenes/{_seg(scene_id)}/floors", _model(FloorsPublic))
+
+    def occupancy(self, scene_id: str, floor: int | None = None) -> Call[OccupancyPublic]:
+        """Where the occupancy image of the scene (``floor``: of that storey) lies in the world."""
+        params = {} if floor is None else {"floor": floor}
+        return Call(
+            "GET", f"/v1/scenes/{_seg(scene_id)}/occupancy", _model(OccupancyPublic), params=params
+        )
 
     # --- graph retrieval -------------------------------------------------------------------
     def vertices(

@@ -138,6 +138,8 @@ class TopoFieldClient:
     vertex = _sync(Requests.vertex)
     edge = _sync(Requests.edge)
     topomap_png = _sync(Requests.topomap_png)
+    floors = _sync(Requests.floors)
+    occupancy = _sync(Requests.occupancy)
 
     # --- graph retrieval ---------------------------------------------------------------------
     vertices = _sync(Requests.vertices)

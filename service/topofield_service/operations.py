@@ -29,6 +29,8 @@ from topofield.scene import Scene
 from topofield_client.models import (
     MAX_COORD,
     EdgePublic,
+    FloorPublic,
+    FloorsPublic,
     FramesUpdate,
     LocalizeRequest,
     LocalizeResult,
@@ -40,6 +42,7 @@ from topofield_client.models import (
     RegionResult,
     RobotPose,
     RobotRegion,
+    StairsPublic,
     VertexPublic,
 )
 from topofield_service.problems import NotFoundError, TooLargeError
@@ -548,23 +551,115 @@ def topomap_bytes(scene: Scene, fmt: str = "topofield") -> bytes:
     return data
 
 
-def topomap_png(scene: Scene) -> bytes:
-    """A top-down picture of the map (PNG), cached per revision."""
+def topomap_png(scene: Scene, floor: int | None = None) -> bytes:
+    """A top-down picture of the map (PNG), cached per revision; ``floor``: one storey of a
+    building over its own grid (404 for a storey the scene lacks)."""
     from topofield.topomap.render import render_topomap_png
 
     tm = _topomap(scene)
-    key = ("png", tm.meta.revision, tm.meta.frames_seen)
+    key = ("png", tm.meta.revision, tm.meta.frames_seen, floor)
+    grid = scene.occupancy if floor is None else storey_grid(scene, floor)
     with _DOCS_LOCK:
         hit = _DOCS.get(tm, {}).get(key)
     if hit is not None:
         return hit
+    title = f"{scene.scene_id} (revision {scene.revision})"
+    if floor is not None and scene.floor_count > 1:
+        title = f"{scene.scene_id}, floor {floor + 1} (revision {scene.revision})"
     with scene.lock:
-        data = render_topomap_png(
-            tm, scene.occupancy, title=f"{scene.scene_id} (revision {scene.revision})"
-        )
+        data = render_topomap_png(tm, grid, title=title, floor=floor)
     with _DOCS_LOCK:
         _DOCS.setdefault(tm, {})[key] = data
     return data
+
+
+def storey_grid(scene: Scene, floor: int) -> Any:
+    """Storey ``floor``'s occupancy grid (404 naming the storeys there are when the scene has
+    no such storey or no grid)."""
+    grids = scene.occupancies
+    if not grids:
+        raise NotFoundError(f"scene {scene.scene_id} has no occupancy grid")
+    if not 0 <= floor < len(grids):
+        raise NotFoundError(
+            f"scene {scene.scene_id} has {len(grids)} storey(s): floor 0..{len(grids) - 1}, "
+            f"not {floor}",
+            slug="no-such-floor",
+        )
+    return grids[floor]
+
+
+def floor_height(scene: Scene, floor: int) -> float | None:
+    """Height of storey ``floor``'s floor, metres (the map's floor height for a scene of one
+    storey; None when it knows none)."""
+    if scene.floors is not None:
+        return float(scene.floors.floors[floor].floor_z)
+    z = getattr(scene.topomap.meta, "floor_z", None) if scene.topomap is not None else None
+    return float(z) if isinstance(z, int | float) else None
+
+
+def floors_public(scene: Scene) -> FloorsPublic:
+    """The scene's storeys (bottom up) with their floor and region vertices, and its stairs; a
+    scene of one storey answers one floor and no stairs."""
+    tm = scene.topomap
+    with scene.lock:
+        fv = {v.floor: v.id for v in tm.floor_vertices()} if tm is not None else {}
+        regions = tm.regions() if tm is not None else []
+        stairs_v = tm.stairs() if tm is not None else []
+    layout = scene.floors
+    floors: list[FloorPublic] = []
+    if layout is None:
+        z = floor_height(scene, 0)
+        height = getattr(tm.meta, "region_height", None) if tm is not None else None
+        z0 = z if z is not None else 0.0
+        top = z0 + (float(height) if isinstance(height, int | float) else 2.5)
+        floors.append(
+            FloorPublic(
+                index=0,
+                name="floor 1",
+                z_min=z0,
+                z_max=top,
+                floor_z=z0,
+                vertex=fv.get(0),
+                regions=[r.id for r in regions],
+            )
+        )
+        return FloorsPublic(floors=floors, stairs=[])
+    for f in layout.floors:
+        floors.append(
+            FloorPublic(
+                index=f.index,
+                name=f"floor {f.index + 1}",
+                z_min=f.z_min,
+                z_max=f.z_max,
+                floor_z=f.floor_z,
+                vertex=fv.get(f.index),
+                regions=[r.id for r in regions if (r.floor or 0) == f.index],
+            )
+        )
+    stairs = []
+    for s in layout.stairs:
+        # the stairs vertex joining the same storeys whose box holds the flight's centre
+        cx, cy = (s.xy_min[0] + s.xy_max[0]) / 2, (s.xy_min[1] + s.xy_max[1]) / 2
+        vid = next(
+            (
+                v.id
+                for v in stairs_v
+                if list(v.floors or []) == list(s.floors)
+                and v.bbox_min[0] - 0.5 <= cx <= v.bbox_max[0] + 0.5
+                and v.bbox_min[1] - 0.5 <= cy <= v.bbox_max[1] + 0.5
+            ),
+            None,
+        )
+        stairs.append(
+            StairsPublic(
+                index=s.index,
+                floors=list(s.floors),
+                xy_min=list(s.xy_min),
+                xy_max=list(s.xy_max),
+                vertex=vid,
+            )
+        )
+    return FloorsPublic(floors=floors, stairs=stairs)
 
 
 def read_vertex(scene: Scene, vertex_id: int) -> VertexPublic:

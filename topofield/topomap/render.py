@@ -22,7 +22,7 @@ from topofield.topomap.schema import TopoMap, Vertex
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["region_colors", "render_topomap", "render_topomap_png"]
+__all__ = ["region_colors", "render_topomap", "render_topomap_png", "storey_view"]
 
 _PALETTE = (
     "#e6194b",
@@ -52,11 +52,16 @@ def render_topomap_png(
     title: str | None = None,
     dpi: int = 110,
     object_labels: bool = True,
+    floor: int | None = None,
 ) -> bytes:
     """The picture as PNG bytes: occupancy, edges, regions, entrances, objects, the plan, in
-    that order from the bottom."""
+    that order from the bottom. ``floor``: only that storey of a building (its vertices, the
+    stairs that reach it, the edges between them; pass that storey's grid as ``occupancy``)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    if floor is not None:
+        topomap = storey_view(topomap, floor)
 
     regions = topomap.regions()
     labels = list(dict.fromkeys([*topomap.meta.region_labels, *(r.class_name for r in regions)]))
@@ -72,6 +77,7 @@ def render_topomap_png(
     _draw_edges(ax, topomap, centers, plan)
     _draw_regions(ax, regions, centers, colors, on_route)
     _draw_entrances(ax, topomap, centers, on_route)
+    _draw_stairs(ax, topomap, on_route)
     _draw_objects(ax, topomap, centers, colors, on_route, object_labels)
     if plan is not None and plan.waypoints:
         _draw_plan(ax, plan, colors)
@@ -93,6 +99,22 @@ def render_topomap_png(
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+def storey_view(topomap: TopoMap, floor: int) -> TopoMap:
+    """A copy of the map with storey ``floor``'s vertices only (stairs that reach it, its floor
+    vertex) and the edges between them; a map without floors is its own storey 0."""
+
+    def on(v: dict[str, Any]) -> bool:
+        if v.get("floor") is None:
+            return floor == 0
+        return floor in (v.get("floors") or [v["floor"]])
+
+    doc = topomap.to_dict()
+    keep = {v["id"] for v in doc["vertices"] if on(v)}
+    doc["vertices"] = [v for v in doc["vertices"] if v["id"] in keep]
+    doc["edges"] = [e for e in doc["edges"] if e["start_node"] in keep and e["end_node"] in keep]
+    return TopoMap.from_dict(doc)
 
 
 def _draw_occupancy(ax: Axes, occupancy: OccupancyGrid) -> None:
@@ -128,8 +150,11 @@ def _draw_edges(
         "object_object": dict(color="#555555", lw=0.6, ls=":", alpha=0.8),
         "region_region": dict(color="#222222", lw=1.0, ls="--", alpha=0.5),
         "region_entrance": dict(color="#222222", lw=1.4, ls="-", alpha=0.8),
+        "stairs_region": dict(color="#7a3db8", lw=1.4, ls="-", alpha=0.8),
     }
     for e in topomap.edges:
+        if e.edge_type not in styles:
+            continue  # a storey's edges to its floor vertex: the floor is the whole picture
         a, b = centers[e.start_node], centers[e.end_node]
         st = dict(styles[e.edge_type])
         if frozenset((e.start_node, e.end_node)) in route_pairs:
@@ -180,6 +205,38 @@ def _draw_regions(
             fontsize=9,
             weight="bold",
             color=c,
+            zorder=6,
+        )
+
+
+def _draw_stairs(ax: Axes, topomap: TopoMap, on_route: set[int]) -> None:
+    """Stairs as hatched boxes with their name and the storeys they join."""
+    from matplotlib.patches import Rectangle
+
+    for v in topomap.stairs():
+        lo, hi = v.bbox_min, v.bbox_max
+        route = v.id in on_route
+        ax.add_patch(
+            Rectangle(
+                (lo[0], lo[1]),
+                hi[0] - lo[0],
+                hi[1] - lo[1],
+                facecolor="none",
+                edgecolor="#00a000" if route else "#7a3db8",
+                hatch="///",
+                lw=2.0 if route else 1.2,
+                zorder=3,
+            )
+        )
+        floors = "-".join(str(f + 1) for f in (v.floors or []))
+        ax.text(
+            (lo[0] + hi[0]) / 2,
+            hi[1] + 0.1,
+            f"{v.display_name} (floors {floors})",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+            color="#7a3db8",
             zorder=6,
         )
 

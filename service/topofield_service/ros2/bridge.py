@@ -4,6 +4,9 @@ zenoh network sees the node, its topics and services, with no bridge in between.
 Per scene (``<ns>`` = ``ros2_namespace``, ``<scene>`` = the scene id as a ROS name token)::
 
     <ns>/<scene>/occupancy            nav_msgs/msg/OccupancyGrid      out, transient local
+    <ns>/<scene>/floor<k>/occupancy   nav_msgs/msg/OccupancyGrid      out, transient local (k: each
+                                      storey of a building, 0 the lowest; Nav2's map per floor)
+    <ns>/<scene>/floor<k>/get_map     nav_msgs/srv/GetMap             service (a building's storey)
     <ns>/<scene>/topomap_markers      visualization_msgs/msg/MarkerArray  out, transient local
     <ns>/<scene>/topomap              std_msgs/msg/String (our JSON)  out, transient local
     <ns>/<scene>/robot/<r>/pose       geometry_msgs/msg/PoseStamped   in
@@ -162,6 +165,9 @@ class _SceneEntities:
     """Subscribers, queryables, liveliness tokens."""
     robots: dict[str, dict[str, Any]] = field(default_factory=dict)
     """robot -> its region publisher and subscription tokens."""
+    storeys: dict[int, tuple[_Publisher, list[Any]]] = field(default_factory=dict)
+    """storey -> its ``floor<k>/occupancy`` publisher and ``floor<k>/get_map`` service (its
+    queryable and token), declared once a scene of several storeys is published."""
 
 
 class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
@@ -335,16 +341,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             ("plan", GET_PLAN, self._get_plan),
             ("plan_to_text", PLAN_TO_TEXT, self._plan_to_text),
         ):
-            fq = self.fq_name(scene_id, name)
-            ents.others.append(
-                self.session.declare_queryable(
-                    self.key(fq, srv),
-                    partial(self._on_request, scene_id, srv, handler),
-                    complete=True,
-                )
-            )
-            ents.others.append(
-                self.session.liveliness().declare_token(self._token("SS", fq, srv, SENSOR))
+            ents.others += self._declare_service(
+                scene_id, self.fq_name(scene_id, name), srv, handler
             )
         return ents
 
@@ -357,6 +355,50 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 undeclare_quietly(t)
         for e in ents.others:
             undeclare_quietly(e)
+        for pub, others in ents.storeys.values():
+            pub.undeclare()
+            for e in others:
+                undeclare_quietly(e)
+
+    def _declare_service(self, scene_id: str, fq: str, srv: str, handler: Any) -> list[Any]:
+        """A service's complete queryable and its liveliness token."""
+        assert self.session is not None
+        return [
+            self.session.declare_queryable(
+                self.key(fq, srv), partial(self._on_request, scene_id, srv, handler), complete=True
+            ),
+            self.session.liveliness().declare_token(self._token("SS", fq, srv, SENSOR)),
+        ]
+
+    def _sync_storeys(self, scene: Scene, ents: _SceneEntities) -> None:
+        """Per storey of a building, ``<ns>/<scene>/floor<k>/occupancy`` (latched) and
+        ``.../floor<k>/get_map``: one map per floor, Nav2's multi-floor practice (a map server
+        per floor, the floor in the topic's name); every grid in the one fixed frame (REP 105),
+        its origin at the storey's floor height. Storeys a rebuilt scene no longer has are
+        undeclared."""
+        count = scene.floor_count if scene.occupancy is not None else 0
+        wanted = set(range(count)) if count > 1 else set()
+        with self._lock:
+            if self._scenes.get(scene.scene_id) is not ents:
+                return  # undeclared meanwhile (it undeclares what it holds)
+            for k in sorted(set(ents.storeys) - wanted):
+                pub, others = ents.storeys.pop(k)
+                pub.undeclare()
+                for e in others:
+                    undeclare_quietly(e)
+            for k in sorted(wanted - set(ents.storeys)):
+                topic = self.fq_name(scene.scene_id, f"floor{k}", "occupancy")
+                pub = self._publisher(topic, OCCUPANCY, LATCHED)
+                fq = self.fq_name(scene.scene_id, f"floor{k}", "get_map")
+                others = self._declare_service(
+                    scene.scene_id, fq, GET_MAP, partial(self._get_floor_map, k)
+                )
+                ents.storeys[k] = (pub, others)
+
+    def _storey_grid(self, scene: Scene, floor: int, stamp: float) -> Any:
+        floors = scene.floors
+        z = floors.floors[floor].floor_z if floors is not None else 0.0
+        return convert.occupancy_grid(scene.occupancy_of(floor), self.frame_id, stamp, z=z)
 
     def _scene_event(self, event: SceneEvent, scene: Scene | None) -> None:
         if event in ("changed", "loaded") and scene is not None:
@@ -375,6 +417,9 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 ents.publishers["occupancy"].put(
                     convert.occupancy_grid(scene.occupancy, self.frame_id, now)
                 )
+            self._sync_storeys(scene, ents)
+            for k, (pub, _) in sorted(ents.storeys.items()):
+                pub.put(self._storey_grid(scene, k, now))
             if scene.topomap is not None:
                 with scene.lock:
                     markers = convert.marker_array(scene.topomap, self.frame_id, now)
@@ -737,6 +782,11 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             raise _Refused(f"scene {scene.scene_id} has no occupancy grid")
         grid = convert.occupancy_grid(scene.occupancy, self.frame_id, time.time())
         return make(f"{GET_MAP}_Response", map=grid)
+
+    def _get_floor_map(self, floor: int, scene: Scene, req: Any) -> Any:
+        if scene.occupancy is None or not floor < scene.floor_count:
+            raise _Refused(f"scene {scene.scene_id} has no storey {floor}")
+        return make(f"{GET_MAP}_Response", map=self._storey_grid(scene, floor, time.time()))
 
     def _checked(self, pose_msg: Any, what: str) -> tuple[float, float, float]:
         pose = convert.read_pose(pose_msg)

@@ -4,9 +4,11 @@
   ``info.resolution`` metres per cell, ``info.origin`` the pose of the lower corner of cell
   (0, 0), ``data`` row-major from that corner (row 0 = lowest y), 0 free, 100 occupied,
   -1 unknown. Our grid's ``cells[iy, ix]`` is laid out the same way, so it is copied as is.
+  A building's storeys each have their grid, its origin at the storey's floor height.
 - The topometric map as a MarkerArray for RViz: one ``CUBE`` per region (``regions``), object
-  (``objects``) and entrance (``entrances``) with the vertex id as the marker id, one
-  ``LINE_LIST`` of all edges (``edges``), one ``TEXT_VIEW_FACING`` label per region and object
+  (``objects``), entrance (``entrances``) and flight of stairs (``stairs``) with the vertex
+  id as the marker id, one ``LINE_LIST`` of the edges (``edges``; a building's floor-region
+  edges left out: each storey's box holds its rooms), one ``TEXT_VIEW_FACING`` label per region and object
   (``labels``), after a ``DELETEALL`` so markers of removed vertices disappear.
 - Poses in: ``geometry_msgs/PoseStamped`` and ``nav_msgs/Odometry`` -> (frame id, stamp, x, y, z).
 """
@@ -38,6 +40,7 @@ _COLORS = {
     "regions": (0.2, 0.5, 1.0, 0.15),
     "objects": (1.0, 0.55, 0.1, 0.6),
     "entrances": (0.1, 0.85, 0.3, 0.8),
+    "stairs": (0.48, 0.24, 0.72, 0.5),
     "edges": (0.9, 0.9, 0.9, 0.8),
     "labels": (1.0, 1.0, 1.0, 1.0),
 }
@@ -61,8 +64,9 @@ def _pose(x: float, y: float, z: float) -> Any:
     )
 
 
-def occupancy_grid(grid: OccupancyGrid, frame_id: str, stamp: float) -> Any:
-    """``nav_msgs/OccupancyGrid`` of our grid (Nav2's conventions, module docstring)."""
+def occupancy_grid(grid: OccupancyGrid, frame_id: str, stamp: float, z: float = 0.0) -> Any:
+    """``nav_msgs/OccupancyGrid`` of our grid (Nav2's conventions, module docstring); ``z``:
+    the height of its origin (a building's storey: its floor height)."""
     h, w = grid.shape
     data = np.full((h, w), -1, dtype=np.int8)
     data[grid.cells == FREE] = 0
@@ -73,7 +77,7 @@ def occupancy_grid(grid: OccupancyGrid, frame_id: str, stamp: float) -> Any:
         resolution=float(grid.resolution),
         width=w,
         height=h,
-        origin=_pose(grid.origin[0], grid.origin[1], 0.0),
+        origin=_pose(grid.origin[0], grid.origin[1], float(z)),
     )
     return make(
         "nav_msgs/msg/OccupancyGrid",
@@ -110,6 +114,7 @@ def marker_array(tm: TopoMap, frame_id: str, stamp: float) -> Any:
         ("regions", tm.regions()),
         ("objects", tm.objects()),
         ("entrances", tm.entrances()),
+        ("stairs", tm.stairs()),
     ):
         for v in group:
             ex = [max(float(e), 0.01) for e in v.bbox_extent]
@@ -127,6 +132,8 @@ def marker_array(tm: TopoMap, frame_id: str, stamp: float) -> Any:
             )
     points = []
     for e in tm.edges:
+        if e.edge_type == "floor_region":
+            continue  # a storey's box holds its rooms: no line from its middle to each
         for vid in (e.start_node, e.end_node):
             c = vertices[vid].bbox_center
             points.append(

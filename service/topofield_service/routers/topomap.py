@@ -9,7 +9,7 @@ from fastapi import Path, Query, Request, Response
 
 from topofield.scan.occupancy import OccupancyGrid
 from topofield.scene import Scene
-from topofield_client.models import EdgePublic, OccupancyPublic, VertexPublic
+from topofield_client.models import EdgePublic, FloorsPublic, OccupancyPublic, VertexPublic
 from topofield_service import operations as ops
 from topofield_service.deps import SceneDep, StateDep
 from topofield_service.etags import CACHE_CONTROL, NOT_MODIFIED, map_tag, matches, not_modified
@@ -79,16 +79,46 @@ async def read_topomap(
     )
 
 
+FloorParam = Annotated[
+    int | None,
+    Query(
+        ge=0,
+        description="A building's storey (0 the lowest, the ``floor`` of vertices and "
+        "waypoints); omitted: the lowest storey's grid, every storey's vertices in the picture",
+    ),
+]
+
+
 @router.get("/{scene_id}/topomap.png", response_class=Response, responses=_png("Top-down picture"))
-async def render_topomap(scene: SceneDep, state: StateDep, request: Request) -> Response:
-    """A top-down picture of the map (occupancy, region boxes, entrances, objects, edges).
-    Carries an ``ETag`` (``If-None-Match`` -> 304)."""
+async def render_topomap(
+    scene: SceneDep, state: StateDep, request: Request, floor: FloorParam = None
+) -> Response:
+    """A top-down picture of the map (occupancy, region boxes, entrances, objects, edges);
+    ``?floor=k``: storey k only, over its own grid. Carries an ``ETag`` (``If-None-Match`` ->
+    304)."""
+    if floor is not None:
+        ops.storey_grid(scene, floor)  # 404 before the tag for a storey the scene lacks
     return await _tagged(
-        request, scene, "png", "image/png", lambda: state.run(ops.topomap_png, scene)
+        request,
+        scene,
+        "png" if floor is None else f"png.floor{floor}",
+        "image/png",
+        lambda: state.run(ops.topomap_png, scene, floor),
     )
 
 
-def _occupancy(scene: Scene) -> OccupancyGrid:
+@router.get("/{scene_id}/floors")
+async def read_floors(scene: SceneDep) -> FloorsPublic:
+    """The scene's storeys, bottom up ("floor 1" the lowest: the names text goals take), each
+    with its height band, floor vertex and region vertices, and the stairs between them. A
+    scene of one storey (or built before floors) answers one floor and no stairs."""
+    return ops.floors_public(scene)
+
+
+def _occupancy(scene: Scene, floor: int | None) -> OccupancyGrid:
+    if floor is not None:
+        grid: OccupancyGrid = ops.storey_grid(scene, floor)
+        return grid
     if scene.occupancy is None:
         raise ServiceError(
             f"scene {scene.scene_id} has no occupancy grid", status=404, slug="not-found"
@@ -97,11 +127,13 @@ def _occupancy(scene: Scene) -> OccupancyGrid:
 
 
 @router.get("/{scene_id}/occupancy", response_model=OccupancyPublic, responses=NOT_MODIFIED)
-async def read_occupancy(scene: SceneDep, request: Request) -> Response:
+async def read_occupancy(scene: SceneDep, request: Request, floor: FloorParam = None) -> Response:
     """Where the occupancy image lies in the world: cell size (metres), the world x, y of
-    the lower-left corner of cell (0, 0), width and height in cells. Row 0 of the image is the
-    lowest y (flip it to draw north up)."""
-    meta = _occupancy(scene).meta()
+    the lower-left corner of cell (0, 0), width and height in cells, the storey and its floor
+    height. Row 0 of the image is the lowest y (flip it to draw north up). A building has one
+    grid per storey (``?floor=k``; Nav2's map per floor)."""
+    meta = _occupancy(scene, floor).meta()
+    k = 0 if floor is None else floor
 
     async def document() -> str:
         return OccupancyPublic(
@@ -110,9 +142,12 @@ async def read_occupancy(scene: SceneDep, request: Request) -> Response:
             width=int(meta["width"]),
             height=int(meta["height"]),
             encoding=str(meta.get("encoding", "")),
+            floor=k,
+            floor_z=ops.floor_height(scene, k),
         ).model_dump_json()
 
-    return await _tagged(request, scene, "occupancy", "application/json", document)
+    what = "occupancy" if floor is None else f"occupancy.floor{floor}"
+    return await _tagged(request, scene, what, "application/json", document)
 
 
 @router.get(
@@ -120,13 +155,15 @@ async def read_occupancy(scene: SceneDep, request: Request) -> Response:
     response_class=Response,
     responses=_png("The occupancy grid as an image"),
 )
-async def read_occupancy_png(scene: SceneDep, state: StateDep, request: Request) -> Response:
+async def read_occupancy_png(
+    scene: SceneDep, state: StateDep, request: Request, floor: FloorParam = None
+) -> Response:
     """The occupancy grid as a greyscale PNG: 255 free, 0 occupied, 128 unknown; row 0 = the
-    lowest y (``GET .../occupancy`` says where it lies). Carries an ``ETag``."""
-    grid = _occupancy(scene)
-    return await _tagged(
-        request, scene, "occupancy.png", "image/png", lambda: state.run(grid.to_png_bytes)
-    )
+    lowest y (``GET .../occupancy`` says where it lies); ``?floor=k``: a building's storey k.
+    Carries an ``ETag``."""
+    grid = _occupancy(scene, floor)
+    what = "occupancy.png" if floor is None else f"occupancy.floor{floor}.png"
+    return await _tagged(request, scene, what, "image/png", lambda: state.run(grid.to_png_bytes))
 
 
 @router.get("/{scene_id}/topomap/vertices/{vertex_id}")
