@@ -323,3 +323,62 @@ def test_rooms_merge_and_split_on_the_page(page: Any, http: httpx.Client) -> Non
     halves = shoelace(parts[a["id"]]) + shoelace(parts[new_id])
     assert abs(halves - want) < 1e-6 * want
     assert page.get_attribute("#rooms-save", "disabled") is None  # an unsaved edit
+
+
+@pytest.fixture(scope="module")
+def building_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    """The two-storey building (tests/scenes.py) on a service of its own (HTTP only)."""
+    from types import SimpleNamespace
+
+    from tests.scenes import building_store
+    from tests.service.live import serving_store
+
+    root = tmp_path_factory.mktemp("dashboard-building")
+    shutil.copytree(building_store(tmp_path_factory) / "store", root / "store")
+    with serving_store(root, preload_scenes=["building"]) as base:
+        yield SimpleNamespace(base_url=base)
+
+
+def test_the_floor_switch_shows_one_storey_at_a_time(browser: Any, building_service: Any) -> None:
+    """A building's page has a floor switch: each storey shows its own grid (``?floor=k``),
+    its own rooms, objects and entrances, and the stairs that reach it; a click asks at that
+    storey's height."""
+    base = building_service.base_url
+    doc = httpx.get(f"{base}/v1/scenes/building/topomap", timeout=30).json()
+    floors = httpx.get(f"{base}/v1/scenes/building/floors", timeout=30).json()["floors"]
+    assert len(floors) == 2
+    with watched_page(
+        browser, building_service, "building", "#map [data-vertex-id]", "floor-switch"
+    ) as pg:
+        options = pg.eval_on_selector_all("#floor-switch option", "os => os.map(o => o.value)")
+        assert options == ["0", "1"] and pg.is_visible("#floor-switch")
+        for k in (0, 1):
+            if k:
+                pg.select_option("#floor-switch", "1")
+                pg.wait_for_function(
+                    "() => document.querySelector('#map image.occupancy')"
+                    ".getAttribute('href').endsWith('?floor=1')"
+                )
+            drawn = pg.eval_on_selector_all(
+                "#map [data-vertex-id]", "els => els.map(e => Number(e.dataset.vertexId))"
+            )
+            want = [
+                v["id"]
+                for v in doc["vertices"]
+                if v["node_type"] != "floor"
+                and (
+                    k in (v.get("floors") or []) if v["node_type"] == "stairs" else v["floor"] == k
+                )
+            ]
+            assert want and sorted(drawn) == sorted(want)
+            href = pg.get_attribute("#map image.occupancy", "href")
+            assert href.endswith(f"occupancy.png?floor={k}")
+            assert pg.locator("#map rect.stairs").count() == 1
+        assert "floor=1" in pg.url
+        # a click on storey 2 asks at its height
+        region = next(v for v in doc["vertices"] if v["node_type"] == "region" and v["floor"] == 1)
+        sx, sy = world_to_screen(pg, region["bbox_center"][0], region["bbox_center"][1])
+        pg.mouse.click(sx, sy)
+        answer = pg.wait_for_selector("#point-answer")
+        point = json.loads(answer.get_attribute("data-point"))
+        assert point[2] == pytest.approx(floors[1]["floor_z"] + 1.0)

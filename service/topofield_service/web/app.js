@@ -11,6 +11,7 @@ const $ = (sel) => document.querySelector(sel);
 const state = {
   scene: null, map: null, occupancy: null, colors: {}, vertices: new Map(),
   view: null, home: null, start: null, events: null, robots: new Map(), mapTag: null,
+  floors: null, floor: 0,
 };
 
 // --- the API ---------------------------------------------------------------------------------
@@ -168,14 +169,50 @@ function regionColor(cls) {
 
 function center(v) { return [v.bbox_center[0], v.bbox_center[1]]; }
 
+// --- floors: a building's storeys, one at a time (its grid, its vertices, the stairs to it) ----
+function floorQuery() { return state.floors && state.floors.length > 1 ? `?floor=${state.floor}` : ""; }
+
+function onFloor(v) {
+  if (!state.floors || state.floors.length < 2 || v.floor === null || v.floor === undefined) return true;
+  if (v.node_type === "stairs") return (v.floors || [v.floor]).includes(state.floor);
+  return v.floor === state.floor;
+}
+
+function floorSwitch() {
+  const sel = $("#floor-switch");
+  const floors = state.floors || [];
+  sel.hidden = floors.length < 2;
+  sel.replaceChildren();
+  for (const f of floors) {
+    const o = html("option", `${f.name} (${f.regions.length} rooms)`, sel);
+    o.value = String(f.index);
+  }
+  sel.value = String(state.floor);
+}
+
+async function switchFloor(k) {
+  state.floor = k;
+  const url = new URL(location.href); url.searchParams.set("floor", String(k)); history.replaceState(null, "", url);
+  state.occupancy = await api("GET", `/v1/scenes/${state.scene}/occupancy${floorQuery()}`).catch(() => null);
+  $("#floor-switch").value = String(k);
+  drawMap();
+  say(`${state.scene}: ${state.floors[k].name}`);
+}
+
 async function loadMap(id) {
-  const [map, occ] = await Promise.all([
+  const [map, floors] = await Promise.all([
     api("GET", `/v1/scenes/${id}/topomap`),
-    api("GET", `/v1/scenes/${id}/occupancy`).catch(() => null),
+    api("GET", `/v1/scenes/${id}/floors`).catch(() => null),
   ]);
+  state.floors = floors ? floors.floors : null;
+  const wanted = Number(new URL(location.href).searchParams.get("floor"));
+  if (!state.floors || !(state.floor < state.floors.length)) state.floor = 0;
+  if (state.floors && Number.isInteger(wanted) && wanted >= 0 && wanted < state.floors.length) state.floor = wanted;
+  const occ = await api("GET", `/v1/scenes/${id}/occupancy${floorQuery()}`).catch(() => null);
   state.map = map; state.occupancy = occ; state.vertices = new Map();
   state.colors = {};
   for (const lab of map.meta.region_labels || []) regionColor(lab);
+  floorSwitch();
   drawMap();
 }
 
@@ -194,12 +231,13 @@ function drawMap() {
   if (occ) {
     const g = el("g", { transform: "scale(1,-1)" }, layers.occupancy);
     const w = occ.width * occ.resolution, h = occ.height * occ.resolution;
-    el("image", { href: `/v1/scenes/${state.scene}/occupancy.png`, x: occ.origin[0], y: occ.origin[1],
+    el("image", { href: `/v1/scenes/${state.scene}/occupancy.png${floorQuery()}`, x: occ.origin[0], y: occ.origin[1],
       width: w, height: h, preserveAspectRatio: "none", class: "occupancy" }, g);
     grow(occ.origin[0], occ.origin[1]); grow(occ.origin[0] + w, occ.origin[1] + h);
   }
   const objectLabels = [];
   for (const v of map.vertices) {
+    if (v.node_type === "floor" || !onFloor(v)) continue;  // the storey is the whole picture
     state.vertices.set(v.id, v);
     const [cx, cy] = center(v);
     const [ex, ey] = v.bbox_extent;
@@ -216,6 +254,10 @@ function drawMap() {
       const t = el("text", { class: "object-label" }, layers.overlay);
       t.textContent = v.class;
       objectLabels.push({ t, box: { x: cx - w / 2, y: -cy - h / 2, w, h } });
+    } else if (v.node_type === "stairs") {
+      shape = el("rect", { x: cx - ex / 2, y: -cy - ey / 2, width: ex, height: ey }, layers.entrances);
+      const t = el("text", { x: cx - ex / 2 + 0.08, y: -cy + ey / 2 - 0.1 }, layers.overlay);
+      t.textContent = `${v.name || "stairs"}: floors ${(v.floors || []).map((f) => f + 1).join("–")}`;
     } else {
       const r = 0.14;
       shape = el("polygon", { points: `${cx},${-cy - r} ${cx + r},${-cy} ${cx},${-cy + r} ${cx - r},${-cy}` }, layers.entrances);
@@ -329,7 +371,10 @@ function installPanZoom() {
 
 function mode() { return document.querySelector("input[name=mode]:checked").value; }
 
-function queryZ() { return (state.map.meta.floor_z || 0) + 1.0; }
+function queryZ() {
+  const f = state.floors && state.floors.length > 1 ? state.floors[state.floor] : null;
+  return (f ? f.floor_z : (state.map.meta.floor_z || 0)) + 1.0;
+}
 
 async function onMapClick(evt) {
   const [x, y] = toWorld(evt);
@@ -451,9 +496,12 @@ function drawPlan(res) {
   const ov = state.layers.overlay;
   ov.querySelectorAll(".route, .waypoint").forEach((c) => c.remove());
   document.querySelectorAll("#map .route-vertex").forEach((c) => c.classList.remove("route-vertex"));
-  const pts = res.waypoints.map((w) => `${w.x},${-w.y}`).join(" ");
+  // a route across storeys: the stretch on the storey shown (the others are a floor switch away)
+  const here = (w) => w.floor === null || w.floor === undefined || !state.floors || state.floors.length < 2 || w.floor === state.floor;
+  const pts = res.waypoints.filter(here).map((w) => `${w.x},${-w.y}`).join(" ");
   el("polyline", { points: pts, class: "route", "data-route": res.route.map((s) => s.id).join(",") }, ov);
   res.waypoints.forEach((w, i) => {
+    if (!here(w)) return;
     el("circle", { cx: w.x, cy: -w.y, r: 0.06, class: "waypoint", "data-waypoint": i,
       fill: w.region ? regionColor(w.region) : "#999" }, ov);
   });
@@ -510,8 +558,10 @@ function drawRobots() {
 
 // --- start -----------------------------------------------------------------------------------
 async function openScene(id) {
+  const url = new URL(location.href);
+  if (state.scene !== null && state.scene !== id) { url.searchParams.delete("floor"); state.floor = 0; }
   state.scene = id; state.start = null; state.robots = new Map();
-  const url = new URL(location.href); url.searchParams.set("scene", id); history.replaceState(null, "", url);
+  url.searchParams.set("scene", id); history.replaceState(null, "", url);
   document.querySelectorAll("#scenes tr").forEach((tr) => tr.classList.toggle("current", tr.dataset.sceneId === id));
   say(`loading ${id}…`);
   try {
@@ -531,6 +581,7 @@ async function main() {
   $("#build-form").addEventListener("submit", submitBuild);
   $("#query-form").addEventListener("submit", localize);
   $("#plan-button").addEventListener("click", plan);
+  $("#floor-switch").addEventListener("change", (ev) => switchFloor(Number(ev.target.value)).catch((e) => say(e.message, true)));
   state.roomsUi = installRooms({ api, el, html, say, state, toWorld, regionColor, followJob, jobLine });
   installPanZoom();
   try {

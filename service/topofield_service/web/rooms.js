@@ -187,7 +187,11 @@ export function installRooms(ctx) {
     svg.classList.toggle("editing", editing());
     svg.classList.toggle("has-layout", rooms.layout !== null);
     if (!rooms.layout) return;
+    // a building: the rooms of the storey shown (those whose height range holds its floor)
+    const f = state.floors && state.floors.length > 1 ? state.floors[state.floor] : null;
+    const onStorey = (r) => !f || r.z_min == null || r.z_max == null || (r.z_min <= f.floor_z + 0.5 && f.floor_z + 0.5 < r.z_max);
     for (const r of rooms.layout.regions) {
+      if (!onStorey(r)) continue;
       const color = regionColor(r.label);
       const poly = el("polygon", { points: r.polygon.map(([x, y]) => `${x},${-y}`).join(" "),
         fill: color, stroke: color, class: "room" }, layer);
