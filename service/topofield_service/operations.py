@@ -557,7 +557,7 @@ def topomap_png(scene: Scene, floor: int | None = None) -> bytes:
     from topofield.topomap.render import render_topomap_png
 
     tm = _topomap(scene)
-    key = ("png", tm.meta.revision, tm.meta.frames_seen, floor)
+    key = ("png" if floor is None else f"png.floor{floor}", tm.meta.revision, tm.meta.frames_seen)
     grid = scene.occupancy if floor is None else storey_grid(scene, floor)
     with _DOCS_LOCK:
         hit = _DOCS.get(tm, {}).get(key)

@@ -1,4 +1,4 @@
-"""``/v1/scenes/{id}/topomap``: the topometric map, its vertices and edges, a picture."""
+"""``/v1/scenes/{id}/topomap``: the topometric map, its vertices and edges, a picture; ``.../floors`` and the occupancy grid (one per storey of a building)."""
 
 from __future__ import annotations
 
