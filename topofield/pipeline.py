@@ -420,6 +420,7 @@ def evaluate_stage(
     """:func:`~topofield.evaluation.report.evaluate_scene` of the built parts; ``proposed``:
     the layout proposed from the depth when ``scan`` carries a drawn one to measure it by."""
     from topofield.evaluation.report import evaluate_scene
+    from topofield.query.free_space import RegionLocator
     from topofield.topomap.planning import Planner
 
     # the rooms the map was built from: the proposal when there was one, else the scan's
@@ -427,6 +428,15 @@ def evaluate_stage(
     planner = Planner(
         mapped.topomap, mapped.occupancy, indexed.query, t.encoders.text, layout=built_from
     )
+    locator = None
+    if mapped.floors is not None:  # each storey answered from its rooms and grid
+        locator = RegionLocator(
+            indexed.query,
+            built_from,
+            mapped.occupancy,
+            floors=mapped.floors,
+            occupancies=mapped.occupancies,
+        )
     return evaluate_scene(
         indexed.query,
         scan,
@@ -435,6 +445,7 @@ def evaluate_stage(
         mapped.topomap,
         planner,
         proposed=proposed,
+        locator=locator,
     )
 
 
@@ -517,6 +528,12 @@ def build_scene(
         "topomap": mapped.topomap.counts(),
         "detector": chosen.record(),
     }
+    if mapped.floors is not None:
+        metrics["floors"] = {
+            "storeys": len(mapped.floors.floors),
+            "stairs": len(mapped.floors.stairs),
+            "floor_z": [round(f.floor_z, 3) for f in mapped.floors.floors],
+        }
     if refined is not None:
         metrics["poses"] = refined.to_dict()
     if proposal is not None:

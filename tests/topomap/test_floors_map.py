@@ -244,3 +244,26 @@ def test_the_locator_answers_each_storey_from_its_rooms(
     up = np.array(pts[0]) + np.array([0.0, 0.0, building.truth.floors[1].floor_z])
     (other,) = scene.region_locator().locate(up[None]).region_id.tolist()  # type: ignore[union-attr]
     assert other in building.truth.floors[1].regions and other == layout.region_of(up[None])[0]
+
+
+def test_the_scene_is_evaluated_per_storey(building: Building, built_scene: SceneStore) -> None:
+    from topofield.evaluation.floor_map import evaluate_storeys
+    from topofield.evaluation.metrics import held_out_points
+    from topofield.scene import Scene
+
+    scene = Scene.load(built_scene, "b2", defer_encoders=True)
+    pts, rid, _ = held_out_points(building.scan, scene.manifest.scan.test_frames)
+    ev = evaluate_storeys(
+        scene.query, scene.region_locator(), building.scan, building.gt, scene.topomap, (pts, rid)
+    )
+    assert ev["floor_vertices"] == ev["storeys"] == 2
+    assert ev["stairs_vertices"] == ev["stairs"] == 1 and ev["stairs_found"] == 1.0
+    assert ev["entrances_across_storeys"] == 0 and ev["region_floors_right"] == 1.0
+    for k in (0, 1):
+        per = ev["per_floor"][k]
+        assert per["one_vertex_per_room"] == 1.0, ev["failures"]
+        assert per["points"] > 1000 and per["accuracy"] > 0.8
+        # the layout answers in the rooms' free space above the storey's own floor
+        heights = per["free_space"]["heights"]
+        assert min(h["answer"] for h in heights.values()) > 0.95, heights
+        assert per["free_space"]["floor"] == building.truth.floors[k].floor_z

@@ -13,15 +13,21 @@ recall and precision, room IoU, object recall. Across the building:
 - ``region_floors_right``: region vertices of a layout room whose ``floor`` is the storey
   that room is on;
 - ``entrances_across_storeys``: entrances joining rooms on two storeys (never right).
+
+:func:`evaluate_storeys` adds, per storey, the region accuracy on its held-out surface points
+(``accuracy``) and in its free space (``free_space``: the scene's position -> region answer at
+the four heights above the storey's own floor, and where its cameras stood).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from topofield.evaluation.free_space import evaluate_free_space
+from topofield.evaluation.metrics import evaluate_regions
 from topofield.evaluation.topomap import evaluate_topomap
 from topofield.scan.ground_truth import BuildingTruth, GroundTruth
 from topofield.scan.instances import InstanceTable
@@ -29,7 +35,17 @@ from topofield.scan.regions import RegionLayout
 from topofield.scan.scan import Scan
 from topofield.topomap.schema import TopoMap
 
-__all__ = ["PER_FLOOR_KEYS", "evaluate_floor_map", "storey_map", "storey_truth"]
+if TYPE_CHECKING:
+    from topofield.query.engine import SceneQuery
+    from topofield.query.free_space import RegionLocator
+
+__all__ = [
+    "PER_FLOOR_KEYS",
+    "evaluate_floor_map",
+    "evaluate_storeys",
+    "storey_map",
+    "storey_truth",
+]
 
 PER_FLOOR_KEYS = (
     "one_vertex_per_room",
@@ -155,3 +171,43 @@ def evaluate_floor_map(
         "per_floor": per_floor,
         "failures": failures,
     }
+
+
+def evaluate_storeys(
+    query: SceneQuery,
+    locator: RegionLocator,
+    scan: Scan,
+    gt: GroundTruth,
+    topomap: TopoMap | None = None,
+    held_out: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """The building's block of a scene's evaluation: :func:`evaluate_floor_map` of ``topomap``
+    (when given) and per storey the surface accuracy of the held-out points ``(points,
+    region ids)`` on it and its free-space figures (:func:`evaluate_free_space` with the
+    storey's rooms, floor and cameras). ``failures`` is cut to 20 lines."""
+    building = gt.building
+    if building is None:
+        raise ValueError("the ground truth is of one storey (no floors.json)")
+    out: dict[str, Any] = (
+        evaluate_floor_map(topomap, gt, scan) if topomap is not None else {"per_floor": {}}
+    )
+    out["failures"] = out.get("failures", [])[:20]
+    cams = scan.camera_centers
+    frame_floor = np.asarray(building.frame_floor)
+    off_stairs = np.asarray(building.frame_stairs) < 0
+    for f in building.floors:
+        rooms = storey_truth(gt, building, f.index).regions
+        per = out["per_floor"].setdefault(f.index, {})
+        if held_out is not None:
+            pts, rid = held_out
+            mine = np.isin(rid, np.asarray(f.regions))
+            acc = evaluate_regions(query, rooms, pts[mine], rid[mine])["region_accuracy"]
+            per["accuracy"] = acc
+            per["points"] = int(mine.sum())
+            surface: tuple[np.ndarray, np.ndarray] | None = (pts[mine], rid[mine])
+        else:
+            surface = None
+        on = (frame_floor == f.index) & off_stairs
+        fs = evaluate_free_space(locator, rooms, cams[on], surface, floor=f.floor_z)
+        per["free_space"] = fs
+    return out

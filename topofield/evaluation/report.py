@@ -68,6 +68,9 @@ def evaluate_scene(
     position -> region answer (``locator``; default: one over the layout trained with, the
     proposed one or the scan's, and ``occupancy``) in the rooms' free space at four heights,
     where the camera stood, on the held-out surface points, outside, and its calibration.
+
+    ``floors`` (a building's ground truth: :func:`~topofield.evaluation.floor_map.evaluate_storeys`):
+    the map and the region answers per storey, floor and stairs vertices against the truth.
     """
     out: dict[str, Any] = {}
     step = progress or (lambda _: None)
@@ -115,6 +118,11 @@ def evaluate_scene(
         tm = evaluate_topomap(topomap, gt, planner, scan=scan)
         out["topomap"] = {k: v for k, v in tm.items() if k not in ("failures",)}
         out["topomap_failures"] = tm.get("failures", [])[:20]
+        if gt.building is not None and len(gt.building.floors) > 1:
+            from topofield.evaluation.floor_map import evaluate_storeys
+
+            held = (pts, rid) if scan.regions is not None and test_frames else None
+            out["floors"] = evaluate_storeys(query, locator, scan, gt, topomap, held)
     if topomap is not None and len(scan.instance_table) and _has_masks(scan):
         step(EVAL_STEPS[5])
         visibility = instance_visibility(scan, 50, train_frames or None)
