@@ -39,7 +39,7 @@ from topofield.scan.occupancy import UNKNOWN, OccupancyGrid
 from topofield.scan.scan import Scan
 from topofield.topomap.config import MapConfig, RegionOracle
 from topofield.topomap.mapping import BuildState, build_topomap
-from topofield.topomap.schema import Edge, MapMeta, TopoMap, Vertex
+from topofield.topomap.schema import Edge, EdgeType, MapMeta, TopoMap, Vertex
 from topofield.topomap.validators import EdgeValidator, PriorValidator
 
 __all__ = [
@@ -268,11 +268,11 @@ def _ordinal(index: int) -> str:
     return f"{n}{suffix}"
 
 
-def _edge(topomap: TopoMap, edge_type: str, a: int, b: int, rel: str, caption: str) -> None:
+def _edge(topomap: TopoMap, edge_type: EdgeType, a: int, b: int, rel: str, caption: str) -> None:
     topomap.add_edge(
         Edge(
             id=topomap.new_edge_id(),
-            edge_type=edge_type,  # type: ignore[arg-type]
+            edge_type=edge_type,
             start_node=a,
             end_node=b,
             relationship=rel,

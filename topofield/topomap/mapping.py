@@ -172,15 +172,17 @@ def build_topomap(
     timings["objects"] = time.perf_counter() - t0
     layout = scan.regions if config.regions_from_layout and scan.regions else None
     if storey is not None:
-        floors, k = storey
-        floor = floors.floors[k]
+        floors, level = storey
+        floor = floors.floors[level]
         # an object seen through the stairwell from this storey stands on another one
-        tracker.tracks = [t for t in tracker.tracks if _on_storey(t.points, t.lo, t.hi, floors, k)]
+        tracker.tracks = [
+            t for t in tracker.tracks if _on_storey(t.points, t.lo, t.hi, floors, level)
+        ]
         config = dataclasses.replace(
-            config, floor_z=floor.floor_z, region_height=_storey_height(floors, k)
+            config, floor_z=floor.floor_z, region_height=_storey_height(floors, level)
         )
         if layout is not None:
-            layout = layout_of_floor(layout, floors.floors, k)
+            layout = layout_of_floor(layout, floors.floors, level)
     floor_z, height = _floor_and_height(heights, config)
 
     topomap = TopoMap(
@@ -217,8 +219,8 @@ def build_topomap(
 
     state.labels, state.tracker, state.floor_z, state.height = labels, tracker, floor_z, height
     if storey is not None:
-        for v in topomap.iter_vertices():
-            v.floor = storey[1]
+        for vertex in topomap.iter_vertices():
+            vertex.floor = storey[1]
     meta = topomap.meta
     extra = {
         "scan": scan.name,
