@@ -18,6 +18,8 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
     # issue 27 item 4: the targets' budget (a stratified reservoir per region and per object)
     ("targets", "max_points"): 1_500_000,
     ("targets", "min_object_points"): 256,
+    # issue 27 item 2: a scan of several storeys is mapped storey by storey
+    ("map", "storeys"): True,
 }
 
 
