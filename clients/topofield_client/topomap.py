@@ -200,6 +200,8 @@ class VertexQuery(WireModel):
         None, ge=1, le=1000, description="Only with `near` (422 without it): the k nearest."
     )
     min_confidence: float | None = Field(None, ge=0.0, le=1.0)
+    floor: int | None = Field(None, ge=0, le=1000)
+    """Only vertices on this storey (0 the lowest; stairs: either storey they join)."""
     limit: int = Field(100, ge=1, le=1000)
     cursor: str | None = Field(None, max_length=400, pattern=CURSOR_PATTERN)
     """``next_cursor`` of the previous page (bound to its revision and filters): one the

@@ -158,6 +158,7 @@ def find_vertices(scene: Scene, q: VertexQuery) -> VertexPage:
         radius=q.radius,
         k=q.k,
         min_confidence=q.min_confidence,
+        floor=q.floor,
     )
     flt.check()
     embed = _embed(scene) if q.class_name is not None and q.class_match == "similar" else None

@@ -267,3 +267,23 @@ def test_the_scene_is_evaluated_per_storey(building: Building, built_scene: Scen
         heights = per["free_space"]["heights"]
         assert min(h["answer"] for h in heights.values()) > 0.95, heights
         assert per["free_space"]["floor"] == building.truth.floors[k].floor_z
+
+
+def test_retrieval_filters_by_node_type_and_floor(oracle_map: TopoMap) -> None:
+    from topofield.topomap.retrieval import VertexFilter, find_vertices
+
+    def ids(**kw: object) -> list[int]:
+        return [h.vertex.id for h in find_vertices(oracle_map, VertexFilter(**kw))]  # type: ignore[arg-type]
+
+    assert ids(node_type="floor") == [f.id for f in oracle_map.floor_vertices()]
+    assert ids(node_type="stairs") == [s.id for s in oracle_map.stairs()]
+    for k in (0, 1):
+        assert ids(node_type="region", floor=k) == [r.id for r in oracle_map.regions_on_floor(k)]
+        on = ids(floor=k)
+        assert oracle_map.stairs()[0].id in on  # the stairs reach both storeys
+        assert all(
+            oracle_map.floor_of_vertex(v) == k for v in on if v not in ids(node_type="stairs")
+        )
+    assert VertexFilter(floor=1).key() != VertexFilter().key() == VertexFilter(floor=None).key()
+    with pytest.raises(InputError, match="floor must be"):
+        find_vertices(oracle_map, VertexFilter(floor=-1))

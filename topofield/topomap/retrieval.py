@@ -146,7 +146,7 @@ class VertexFilter:
     """Which vertices :func:`find_vertices` returns (every given filter must hold)."""
 
     node_type: str | None = None
-    """``region``, ``object`` or ``entrance``."""
+    """``region``, ``object``, ``entrance``, ``floor`` or ``stairs``."""
     class_name: str | None = None
     """The class, compared case-insensitively (``class_match="exact"``) or by sentence
     similarity (``"similar"``)."""
@@ -165,6 +165,9 @@ class VertexFilter:
     """With ``near``: only the ``k`` nearest (after the other filters)."""
     min_confidence: float | None = None
     """Only vertices at least this confident."""
+    floor: int | None = None
+    """Only vertices on this storey (0 the lowest; stairs: either storey they join; in a map
+    without floors every vertex is on storey 0)."""
 
     def check(self) -> None:
         """Raise :class:`InputError` on a filter that cannot be answered."""
@@ -188,6 +191,8 @@ class VertexFilter:
             raise InputError(f"k must be >= 1, got {self.k}")
         if self.min_confidence is not None and not 0.0 <= self.min_confidence <= 1.0:
             raise InputError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
+        if self.floor is not None and (isinstance(self.floor, bool) or self.floor < 0):
+            raise InputError(f"floor must be a storey index >= 0, got {self.floor!r}")
 
     def key(self) -> str:
         """A short fingerprint of the filters (cursors are bound to it)."""
@@ -202,6 +207,7 @@ class VertexFilter:
                 self.radius,
                 self.k,
                 self.min_confidence,
+                *([] if self.floor is None else [self.floor]),
             ]
         )
 
@@ -256,6 +262,8 @@ def find_vertices(
         verts = [v for v in verts if regions.intersection(v.regions)]
     if flt.min_confidence is not None:
         verts = [v for v in verts if v.confidence >= flt.min_confidence]
+    if flt.floor is not None:
+        verts = [v for v in verts if flt.floor in (v.floors or [v.floor or 0])]
     sims: dict[int, float] = {}
     if flt.class_name is not None:
         want = flt.class_name.strip().lower()
