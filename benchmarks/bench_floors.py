@@ -6,6 +6,13 @@ building (``rooms`` 5 per storey, 125 frames per storey unless ``--frames``) int
 directory, finds its floors (:func:`topofield.floors.find_floors`) and prints one row per
 building against its ground truth (:mod:`topofield.evaluation.floors`). Aims (issue 27):
 storeys found 100 %, points' storey right >= 0.99, stairs found 100 %.
+
+With ``--map`` each building is also built (``topofield build`` at ``--build-preset``, default
+``cpu``, evaluated) and a second table prints one row per storey of its map
+(:mod:`topofield.evaluation.floor_map`): one region vertex per room, door recall and precision,
+region accuracy on held-out surface points and in the free space above the storey's floor
+(the mean over the four heights), and per building floor vertices = storeys, stairs vertices =
+true stairs and the rooms the stairs open into.
 """
 
 from __future__ import annotations
@@ -34,8 +41,11 @@ def run(argv: list[str]) -> None:
     )
     parser.add_argument("--depth-noise", type=float, default=0.0)
     parser.add_argument("--pose-drift", type=float, default=0.0)
+    parser.add_argument("--map", action="store_true", help="also build and score the map")
+    parser.add_argument("--build-preset", default="cpu", help="the build's preset (with --map)")
     args = parser.parse_args(argv)
     rows = []
+    map_rows: list[list[object]] = []
     totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
     with tempfile.TemporaryDirectory(prefix="bench-floors-") as tmp:
         for floors in args.floors:
@@ -85,6 +95,8 @@ def run(argv: list[str]) -> None:
                         " ".join(s.source for s in layout.stairs),
                     ]
                 )
+                if args.map:
+                    map_rows += _map_rows(scan, Path(tmp) / f"store-{floors}-{seed}", args)
     print(
         table(
             [
@@ -106,9 +118,71 @@ def run(argv: list[str]) -> None:
             rows,
         )
     )
+    if map_rows:
+        print()
+        print(
+            table(
+                [
+                    "storeys",
+                    "seed",
+                    "build s",
+                    "floor",
+                    "rooms",
+                    "one vertex / room",
+                    "doors",
+                    "door recall",
+                    "door precision",
+                    "surface acc",
+                    "free-space acc",
+                    "floor vertices",
+                    "stairs vertices",
+                    "stairs rooms right",
+                ],
+                map_rows,
+            )
+        )
     f_rate = totals["matched"] / max(1, totals["floors"])
     s_rate = totals["stairs_matched"] / max(1, totals["stairs"])
     print(
         f"\nstoreys found {100 * f_rate:.0f} %, stairs found {100 * s_rate:.0f} %; "
         f"peak RSS {peak_rss_mb():.0f} MiB"
     )
+
+
+def _map_rows(scan: object, store: Path, args: argparse.Namespace) -> list[list[object]]:
+    """Build ``scan`` and return one table row per storey of its map's evaluation."""
+    from topofield.config.build import preset_config
+    from topofield.pipeline import build_scene
+    from topofield.store import SceneStore
+
+    t0 = time.perf_counter()
+    res = build_scene(scan, "building", SceneStore(store), preset_config(args.build_preset))  # type: ignore[arg-type]
+    seconds = time.perf_counter() - t0
+    ev = res.metrics.get("evaluation", {}).get("floors")
+    if ev is None:
+        return [["-", "-", round(seconds, 1), "no floors block", *["-"] * 10]]
+    out: list[list[object]] = []
+    name = Path(str(getattr(scan, "source", ""))).name
+    for k, per in sorted(ev["per_floor"].items(), key=lambda kv: int(kv[0])):
+        heights = per.get("free_space", {}).get("heights", {})
+        free = [h["answer"] for h in heights.values() if h.get("answer") is not None]
+        counts = per.get("counts", {})
+        out.append(
+            [
+                ev["storeys"],
+                name,
+                round(seconds, 1),
+                int(k) + 1,
+                counts.get("gt_regions"),
+                round(per["one_vertex_per_room"], 3),
+                f"{counts.get('entrance_vertices')}/{counts.get('gt_entrances')}",
+                round(per["entrance_recall"], 3),
+                round(per["entrance_precision"], 3),
+                round(per.get("accuracy", float("nan")), 4),
+                round(sum(free) / len(free), 4) if free else "-",
+                f"{ev['floor_vertices']}/{ev['storeys']}",
+                f"{ev['stairs_vertices']}/{ev['stairs']}",
+                round(ev["stairs_rooms_right"], 2),
+            ]
+        )
+    return out

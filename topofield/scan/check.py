@@ -207,8 +207,8 @@ def check_scan(
     layout = find_floors(scan, FloorConfig(max_frames=max_frames))
     if len(layout.floors) > 1:
         warnings.append(
-            f"{len(layout.floors)} storeys: the top-down view draws them on one plane, and a "
-            "build maps the scan as one floor (occupancy, rooms, plans) for now"
+            f"{len(layout.floors)} storeys: the top-down view draws them on one plane (a build "
+            "maps each storey on its own: occupancy, rooms, entrances)"
         )
         if len(layout.stairs) < len(layout.floors) - 1:
             warnings.append("no stairs seen between some storeys: the walk may have gaps")
