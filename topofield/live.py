@@ -613,7 +613,14 @@ class LiveScene:
                 build_seconds=round(seconds, 2),
             )
             parts = SceneParts(
-                model, indexed.index, indexed.vocab, mapped.topomap, mapped.occupancy, layout
+                model,
+                indexed.index,
+                indexed.vocab,
+                mapped.topomap,
+                mapped.occupancy,
+                layout,
+                floors=mapped.floors,
+                occupancies=mapped.occupancies,
             )
             bundle = write_scene(self.store, self.scene_id, parts, manifest)
             self.revision = int(bundle.manifest["revision"])
