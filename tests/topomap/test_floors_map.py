@@ -287,3 +287,20 @@ def test_retrieval_filters_by_node_type_and_floor(oracle_map: TopoMap) -> None:
     assert VertexFilter(floor=1).key() != VertexFilter().key() == VertexFilter(floor=None).key()
     with pytest.raises(InputError, match="floor must be"):
         find_vertices(oracle_map, VertexFilter(floor=-1))
+
+
+def test_a_building_map_renders_whole_and_per_storey(
+    building: Building, oracle_map: TopoMap
+) -> None:
+    import io
+
+    from PIL import Image
+
+    from topofield.topomap.render import render_topomap_png
+
+    pngs = [render_topomap_png(oracle_map, building.grids[0], dpi=40)]
+    pngs += [render_topomap_png(oracle_map, building.grids[k], dpi=40, floor=k) for k in (0, 1)]
+    images = [np.asarray(Image.open(io.BytesIO(p)).convert("L")) for p in pngs]
+    assert all(im.shape == images[0].shape for im in images)
+    assert not np.array_equal(images[1], images[2])  # each storey its own rooms and grid
+    assert not np.array_equal(images[0], images[1])  # the whole building draws both

@@ -5,6 +5,10 @@ boxes with labels, edges as lines between box centres; a planned path drawn as w
 coloured by the region the field predicts at each, with the route's vertices highlighted.
 x (east) to the right, y (north) up. Uses matplotlib's Agg canvas directly (no pyplot, no
 global backend), and writes the PNG atomically.
+
+A map of several storeys draws one storey (``floor``: its rooms, entrances and objects, and
+the stairs that reach it, hatched), or all of them on one plane when no storey is named; the
+edges of the building level (floor-region, stairs-floor, stairs-region) are not drawn.
 """
 
 from __future__ import annotations
@@ -52,11 +56,16 @@ def render_topomap_png(
     title: str | None = None,
     dpi: int = 110,
     object_labels: bool = True,
+    floor: int | None = None,
 ) -> bytes:
     """The picture as PNG bytes: occupancy, edges, regions, entrances, objects, the plan, in
-    that order from the bottom."""
+    that order from the bottom; ``floor``: only that storey of a map of several (pass its
+    occupancy grid)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    stairs = [v for v in topomap.stairs() if floor is None or floor in (v.floors or [v.floor or 0])]
+    topomap = _drawn(topomap, floor)
 
     regions = topomap.regions()
     labels = list(dict.fromkeys([*topomap.meta.region_labels, *(r.class_name for r in regions)]))
@@ -73,6 +82,7 @@ def render_topomap_png(
     _draw_regions(ax, regions, centers, colors, on_route)
     _draw_entrances(ax, topomap, centers, on_route)
     _draw_objects(ax, topomap, centers, colors, on_route, object_labels)
+    _draw_stairs(ax, stairs)
     if plan is not None and plan.waypoints:
         _draw_plan(ax, plan, colors)
     c = topomap.counts()
@@ -93,6 +103,54 @@ def render_topomap_png(
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()
+
+
+def _drawn(topomap: TopoMap, floor: int | None) -> TopoMap:
+    """The regions, entrances and objects (of storey ``floor`` when given) with the edges
+    among them: what the picture draws (the map itself where nothing is left out)."""
+    keep = {
+        v.id
+        for v in topomap.iter_vertices()
+        if v.node_type in ("region", "entrance", "object")
+        and (floor is None or (v.floor or 0) == floor)
+    }
+    if len(keep) == len(topomap):
+        return topomap
+    out = TopoMap(topomap.meta)
+    for vid in sorted(keep):
+        out.add_vertex(topomap.vertex(vid))
+    for e in topomap.edges:
+        if e.start_node in keep and e.end_node in keep:
+            out.add_edge(e)
+    return out
+
+
+def _draw_stairs(ax: Axes, stairs: list[Vertex]) -> None:
+    """Stairs as hatched boxes, named."""
+    from matplotlib.patches import Rectangle
+
+    for v in stairs:
+        lo, hi = v.bbox_min, v.bbox_max
+        ax.add_patch(
+            Rectangle(
+                (lo[0], lo[1]),
+                hi[0] - lo[0],
+                hi[1] - lo[1],
+                facecolor="none",
+                edgecolor="#333333",
+                hatch="//",
+                lw=1.0,
+                zorder=4,
+            )
+        )
+        ax.annotate(
+            v.display_name,
+            (float(v.bbox_center[0]), float(v.bbox_center[1])),
+            fontsize=7,
+            ha="center",
+            va="center",
+            zorder=6,
+        )
 
 
 def _draw_occupancy(ax: Axes, occupancy: OccupancyGrid) -> None:
@@ -267,10 +325,12 @@ def render_topomap(
     plan: PlanResult | None = None,
     title: str | None = None,
     dpi: int = 110,
+    floor: int | None = None,
 ) -> Path:
-    """Write the picture to ``path`` (PNG, atomically) and return the path."""
+    """Write the picture to ``path`` (PNG, atomically) and return the path (``floor``: one
+    storey, as :func:`render_topomap_png`)."""
     from topofield.atomic_files import atomic_write_bytes
 
     path = Path(path)
-    atomic_write_bytes(path, render_topomap_png(topomap, occupancy, plan, title, dpi))
+    atomic_write_bytes(path, render_topomap_png(topomap, occupancy, plan, title, dpi, floor=floor))
     return path
