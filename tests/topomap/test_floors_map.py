@@ -244,3 +244,63 @@ def test_the_locator_answers_each_storey_from_its_rooms(
     up = np.array(pts[0]) + np.array([0.0, 0.0, building.truth.floors[1].floor_z])
     (other,) = scene.region_locator().locate(up[None]).region_id.tolist()  # type: ignore[union-attr]
     assert other in building.truth.floors[1].regions and other == layout.region_of(up[None])[0]
+
+
+def test_the_scene_is_evaluated_per_storey(building: Building, built_scene: SceneStore) -> None:
+    from topofield.evaluation.floor_map import evaluate_storeys
+    from topofield.evaluation.metrics import held_out_points
+    from topofield.scene import Scene
+
+    scene = Scene.load(built_scene, "b2", defer_encoders=True)
+    pts, rid, _ = held_out_points(building.scan, scene.manifest.scan.test_frames)
+    ev = evaluate_storeys(
+        scene.query, scene.region_locator(), building.scan, building.gt, scene.topomap, (pts, rid)
+    )
+    assert ev["floor_vertices"] == ev["storeys"] == 2
+    assert ev["stairs_vertices"] == ev["stairs"] == 1 and ev["stairs_found"] == 1.0
+    assert ev["entrances_across_storeys"] == 0 and ev["region_floors_right"] == 1.0
+    for k in (0, 1):
+        per = ev["per_floor"][k]
+        assert per["one_vertex_per_room"] == 1.0, ev["failures"]
+        assert per["points"] > 1000 and per["accuracy"] > 0.8
+        # the layout answers in the rooms' free space above the storey's own floor
+        heights = per["free_space"]["heights"]
+        assert min(h["answer"] for h in heights.values()) > 0.95, heights
+        assert per["free_space"]["floor"] == building.truth.floors[k].floor_z
+
+
+def test_retrieval_filters_by_node_type_and_floor(oracle_map: TopoMap) -> None:
+    from topofield.topomap.retrieval import VertexFilter, find_vertices
+
+    def ids(**kw: object) -> list[int]:
+        return [h.vertex.id for h in find_vertices(oracle_map, VertexFilter(**kw))]  # type: ignore[arg-type]
+
+    assert ids(node_type="floor") == [f.id for f in oracle_map.floor_vertices()]
+    assert ids(node_type="stairs") == [s.id for s in oracle_map.stairs()]
+    for k in (0, 1):
+        assert ids(node_type="region", floor=k) == [r.id for r in oracle_map.regions_on_floor(k)]
+        on = ids(floor=k)
+        assert oracle_map.stairs()[0].id in on  # the stairs reach both storeys
+        assert all(
+            oracle_map.floor_of_vertex(v) == k for v in on if v not in ids(node_type="stairs")
+        )
+    assert VertexFilter(floor=1).key() != VertexFilter().key() == VertexFilter(floor=None).key()
+    with pytest.raises(InputError, match="floor must be"):
+        find_vertices(oracle_map, VertexFilter(floor=-1))
+
+
+def test_a_building_map_renders_whole_and_per_storey(
+    building: Building, oracle_map: TopoMap
+) -> None:
+    import io
+
+    from PIL import Image
+
+    from topofield.topomap.render import render_topomap_png
+
+    pngs = [render_topomap_png(oracle_map, building.grids[0], dpi=40)]
+    pngs += [render_topomap_png(oracle_map, building.grids[k], dpi=40, floor=k) for k in (0, 1)]
+    images = [np.asarray(Image.open(io.BytesIO(p)).convert("L")) for p in pngs]
+    assert all(im.shape == images[0].shape for im in images)
+    assert not np.array_equal(images[1], images[2])  # each storey its own rooms and grid
+    assert not np.array_equal(images[0], images[1])  # the whole building draws both

@@ -5,6 +5,10 @@ boxes with labels, edges as lines between box centres; a planned path drawn as w
 coloured by the region the field predicts at each, with the route's vertices highlighted.
 x (east) to the right, y (north) up. Uses matplotlib's Agg canvas directly (no pyplot, no
 global backend), and writes the PNG atomically.
+
+A map of several storeys draws one storey (``floor``: its rooms, entrances and objects, and
+the stairs that reach it, hatched), or all of them on one plane when no storey is named; the
+edges of the building level (floor-region, stairs-floor, stairs-region) are not drawn.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from topofield.topomap.schema import TopoMap, Vertex
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["region_colors", "render_topomap", "render_topomap_png", "storey_view"]
+__all__ = ["region_colors", "render_topomap", "render_topomap_png"]
 
 _PALETTE = (
     "#e6194b",
@@ -55,13 +59,13 @@ def render_topomap_png(
     floor: int | None = None,
 ) -> bytes:
     """The picture as PNG bytes: occupancy, edges, regions, entrances, objects, the plan, in
-    that order from the bottom. ``floor``: only that storey of a building (its vertices, the
-    stairs that reach it, the edges between them; pass that storey's grid as ``occupancy``)."""
+    that order from the bottom; ``floor``: only that storey of a map of several (pass its
+    occupancy grid)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    if floor is not None:
-        topomap = storey_view(topomap, floor)
+    stairs = [v for v in topomap.stairs() if floor is None or floor in (v.floors or [v.floor or 0])]
+    topomap = _drawn(topomap, floor)
 
     regions = topomap.regions()
     labels = list(dict.fromkeys([*topomap.meta.region_labels, *(r.class_name for r in regions)]))
@@ -77,8 +81,8 @@ def render_topomap_png(
     _draw_edges(ax, topomap, centers, plan)
     _draw_regions(ax, regions, centers, colors, on_route)
     _draw_entrances(ax, topomap, centers, on_route)
-    _draw_stairs(ax, topomap, on_route)
     _draw_objects(ax, topomap, centers, colors, on_route, object_labels)
+    _draw_stairs(ax, stairs)
     if plan is not None and plan.waypoints:
         _draw_plan(ax, plan, colors)
     c = topomap.counts()
@@ -101,20 +105,52 @@ def render_topomap_png(
     return buf.getvalue()
 
 
-def storey_view(topomap: TopoMap, floor: int) -> TopoMap:
-    """A copy of the map with storey ``floor``'s vertices only (stairs that reach it, its floor
-    vertex) and the edges between them; a map without floors is its own storey 0."""
+def _drawn(topomap: TopoMap, floor: int | None) -> TopoMap:
+    """The regions, entrances and objects (of storey ``floor`` when given) with the edges
+    among them: what the picture draws (the map itself where nothing is left out)."""
+    keep = {
+        v.id
+        for v in topomap.iter_vertices()
+        if v.node_type in ("region", "entrance", "object")
+        and (floor is None or (v.floor or 0) == floor)
+    }
+    if len(keep) == len(topomap):
+        return topomap
+    out = TopoMap(topomap.meta)
+    for vid in sorted(keep):
+        out.add_vertex(topomap.vertex(vid))
+    for e in topomap.edges:
+        if e.start_node in keep and e.end_node in keep:
+            out.add_edge(e)
+    return out
 
-    def on(v: dict[str, Any]) -> bool:
-        if v.get("floor") is None:
-            return floor == 0
-        return floor in (v.get("floors") or [v["floor"]])
 
-    doc = topomap.to_dict()
-    keep = {v["id"] for v in doc["vertices"] if on(v)}
-    doc["vertices"] = [v for v in doc["vertices"] if v["id"] in keep]
-    doc["edges"] = [e for e in doc["edges"] if e["start_node"] in keep and e["end_node"] in keep]
-    return TopoMap.from_dict(doc)
+def _draw_stairs(ax: Axes, stairs: list[Vertex]) -> None:
+    """Stairs as hatched boxes, named."""
+    from matplotlib.patches import Rectangle
+
+    for v in stairs:
+        lo, hi = v.bbox_min, v.bbox_max
+        ax.add_patch(
+            Rectangle(
+                (lo[0], lo[1]),
+                hi[0] - lo[0],
+                hi[1] - lo[1],
+                facecolor="none",
+                edgecolor="#333333",
+                hatch="//",
+                lw=1.0,
+                zorder=4,
+            )
+        )
+        ax.annotate(
+            v.display_name,
+            (float(v.bbox_center[0]), float(v.bbox_center[1])),
+            fontsize=7,
+            ha="center",
+            va="center",
+            zorder=6,
+        )
 
 
 def _draw_occupancy(ax: Axes, occupancy: OccupancyGrid) -> None:
@@ -150,11 +186,8 @@ def _draw_edges(
         "object_object": dict(color="#555555", lw=0.6, ls=":", alpha=0.8),
         "region_region": dict(color="#222222", lw=1.0, ls="--", alpha=0.5),
         "region_entrance": dict(color="#222222", lw=1.4, ls="-", alpha=0.8),
-        "stairs_region": dict(color="#7a3db8", lw=1.4, ls="-", alpha=0.8),
     }
     for e in topomap.edges:
-        if e.edge_type not in styles:
-            continue  # a storey's edges to its floor vertex: the floor is the whole picture
         a, b = centers[e.start_node], centers[e.end_node]
         st = dict(styles[e.edge_type])
         if frozenset((e.start_node, e.end_node)) in route_pairs:
@@ -205,38 +238,6 @@ def _draw_regions(
             fontsize=9,
             weight="bold",
             color=c,
-            zorder=6,
-        )
-
-
-def _draw_stairs(ax: Axes, topomap: TopoMap, on_route: set[int]) -> None:
-    """Stairs as hatched boxes with their name and the storeys they join."""
-    from matplotlib.patches import Rectangle
-
-    for v in topomap.stairs():
-        lo, hi = v.bbox_min, v.bbox_max
-        route = v.id in on_route
-        ax.add_patch(
-            Rectangle(
-                (lo[0], lo[1]),
-                hi[0] - lo[0],
-                hi[1] - lo[1],
-                facecolor="none",
-                edgecolor="#00a000" if route else "#7a3db8",
-                hatch="///",
-                lw=2.0 if route else 1.2,
-                zorder=3,
-            )
-        )
-        floors = "-".join(str(f + 1) for f in (v.floors or []))
-        ax.text(
-            (lo[0] + hi[0]) / 2,
-            hi[1] + 0.1,
-            f"{v.display_name} (floors {floors})",
-            ha="center",
-            va="bottom",
-            fontsize=7,
-            color="#7a3db8",
             zorder=6,
         )
 
@@ -324,10 +325,12 @@ def render_topomap(
     plan: PlanResult | None = None,
     title: str | None = None,
     dpi: int = 110,
+    floor: int | None = None,
 ) -> Path:
-    """Write the picture to ``path`` (PNG, atomically) and return the path."""
+    """Write the picture to ``path`` (PNG, atomically) and return the path (``floor``: one
+    storey, as :func:`render_topomap_png`)."""
     from topofield.atomic_files import atomic_write_bytes
 
     path = Path(path)
-    atomic_write_bytes(path, render_topomap_png(topomap, occupancy, plan, title, dpi))
+    atomic_write_bytes(path, render_topomap_png(topomap, occupancy, plan, title, dpi, floor=floor))
     return path
