@@ -85,6 +85,10 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
         # finished: frames update its map as for any built scene (a job)
         late = http.post("/v1/scenes/grow/frames", json=_body(scan, [FRAMES]))
         assert late.status_code == 202 and "id" in late.json(), late.text
+        # the update job writes a revision: wait for it, or the server stops mid-write (under
+        # load it was still swapping the bundle in when the scene below was read)
+        job = f"/v1/jobs/{late.json()['id']}"
+        wait_until(lambda: http.get(job).json()["state"] in ("succeeded", "failed"), 120, 0.2)
         store = Path(tmp_path / "store")
         assert not (store / LIVE_DIR / "grow").exists()
     scene = Scene.load(SceneStore(store), "grow")  # the final bundle loads like any other
