@@ -27,7 +27,7 @@ layout.stairs          # [Stairs(index=0, floors=(0, 1), xy_min=..., xy_max=...,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -144,6 +144,12 @@ class Stairs:
     """World (x, y) maximum corner, metres."""
     source: str
     """``"poses"`` (the camera climbed), ``"geometry"`` (the surfaces ramp) or ``"both"``."""
+    foot: tuple[float, float] | None = None
+    """World (x, y) where the flight leaves the lower storey (the climb's first camera, or
+    the low end of the ramp of surface), metres; None: not known (which end is which is then
+    left to the storeys' occupancy grids)."""
+    head: tuple[float, float] | None = None
+    """World (x, y) where the flight reaches the upper storey, metres; None: not known."""
 
     @property
     def area(self) -> float:
@@ -157,17 +163,28 @@ class Stairs:
             "xy_min": list(self.xy_min),
             "xy_max": list(self.xy_max),
             "source": self.source,
+            **({"foot": list(self.foot)} if self.foot is not None else {}),
+            **({"head": list(self.head)} if self.head is not None else {}),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Stairs:
         (x0, y0), (x1, y1) = (tuple(float(v) for v in d[k]) for k in ("xy_min", "xy_max"))
+
+        def end(key: str) -> tuple[float, float] | None:
+            if d.get(key) is None:
+                return None
+            x, y = (float(v) for v in d[key])
+            return (x, y)
+
         return cls(
             int(d["index"]),
             (int(d["floors"][0]), int(d["floors"][1])),
             (x0, y0),
             (x1, y1),
             str(d["source"]),
+            end("foot"),
+            end("head"),
         )
 
 
@@ -392,7 +409,11 @@ def floors_from_surfaces(
 
 
 def _renumber(s: Stairs, index: int) -> Stairs:
-    return Stairs(index, s.floors, s.xy_min, s.xy_max, s.source)
+    return replace(s, index=index)
+
+
+def _xy(p: np.ndarray) -> tuple[float, float]:
+    return (round(float(p[0]), 3), round(float(p[1]), 3))
 
 
 def _stairs_from_poses(cameras: np.ndarray, levels: list[float], cfg: FloorConfig) -> list[Stairs]:
@@ -419,15 +440,9 @@ def _stairs_from_poses(cameras: np.ndarray, levels: list[float], cfg: FloorConfi
             m = cfg.stair_margin
             lo, hi = xy.min(axis=0) - m, xy.max(axis=0) + m
             pair = (int(min(before, after)), int(max(before, after)))
-            out.append(
-                Stairs(
-                    0,
-                    pair,
-                    (round(float(lo[0]), 3), round(float(lo[1]), 3)),
-                    (round(float(hi[0]), 3), round(float(hi[1]), 3)),
-                    "poses",
-                )
-            )
+            # the walk's first and last camera of the climb: the lower and the upper end
+            ends = (xy[0], xy[-1]) if after > before else (xy[-1], xy[0])
+            out.append(Stairs(0, pair, _xy(lo), _xy(hi), "poses", _xy(ends[0]), _xy(ends[1])))
         i = j
     return out
 
@@ -467,21 +482,21 @@ def _stairs_from_surfaces(
             centred = xy - xy.mean(axis=0)
             axis = np.linalg.svd(centred, full_matrices=False)[2][0]
             along = centred @ axis
-            if np.std(along) < 1e-6 or abs(np.corrcoef(along, zc)[0, 1]) < 0.8:
+            if np.std(along) < 1e-6:
+                continue
+            corr = float(np.corrcoef(along, zc)[0, 1])
+            if abs(corr) < 0.8:
                 continue
             a, b = (
                 cells.min(axis=0) * cfg.stair_cell + lo,
                 (cells.max(axis=0) + 1) * cfg.stair_cell + lo,
             )
-            out.append(
-                Stairs(
-                    0,
-                    (k, k + 1),
-                    (round(float(a[0]), 3), round(float(a[1]), 3)),
-                    (round(float(b[0]), 3), round(float(b[1]), 3)),
-                    "geometry",
-                )
-            )
+            # the ramp's low and high ends along its axis
+            up = axis if corr > 0 else -axis
+            mid = xy.mean(axis=0)
+            reach = centred @ up
+            foot, head = mid + up * float(reach.min()), mid + up * float(reach.max())
+            out.append(Stairs(0, (k, k + 1), _xy(a), _xy(b), "geometry", _xy(foot), _xy(head)))
     return out
 
 
@@ -505,13 +520,11 @@ def _merge(from_poses: list[Stairs], from_geometry: list[Stairs]) -> list[Stairs
             continue
         o = out[same]
         if o.source == "poses" and s.source == "poses":  # two climbs: their union
-            out[same] = Stairs(
-                0,
-                o.floors,
-                (min(o.xy_min[0], s.xy_min[0]), min(o.xy_min[1], s.xy_min[1])),
-                (max(o.xy_max[0], s.xy_max[0]), max(o.xy_max[1], s.xy_max[1])),
-                "poses",
+            out[same] = replace(
+                o,
+                xy_min=(min(o.xy_min[0], s.xy_min[0]), min(o.xy_min[1], s.xy_min[1])),
+                xy_max=(max(o.xy_max[0], s.xy_max[0]), max(o.xy_max[1], s.xy_max[1])),
             )
-        elif o.source != s.source:
-            out[same] = Stairs(0, o.floors, o.xy_min, o.xy_max, "both")
+        elif o.source != s.source:  # the ramp's footprint and ends (the walk's where unknown)
+            out[same] = replace(o, source="both", foot=o.foot or s.foot, head=o.head or s.head)
     return sorted(out, key=lambda s: (s.floors, s.xy_min))
