@@ -47,6 +47,11 @@ class Waypoint:
     """Region label the field predicts at the waypoint (None when unsure)."""
     region_vertex: int | None = None
     """The region vertex holding the waypoint, when one does."""
+    floor: int | None = None
+    """The storey the waypoint is on (index, 0 the lowest: "floor 1"); on stairs the storey
+    of the steps under it. None: the scene has one storey."""
+    stairs: int | None = None
+    """The stairs vertex the waypoint climbs or descends, None off the stairs."""
 
     def as_tuple(self) -> tuple[float, float, float, str | None]:
         return (self.x, self.y, self.z, self.region)
@@ -93,6 +98,8 @@ class TextMatch:
     """Cosine similarity of the text with the vertex text (1.0 for an exact region name)."""
     region_named: str | None = None
     """The region label the text names, if any."""
+    floor: int | None = None
+    """The storey the text names ("on the first floor": 0), if any."""
 
 
 Position: TypeAlias = Sequence[float] | np.ndarray

@@ -25,14 +25,17 @@ World frame: metres, x = east, y = north, z up. Failures raise
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+import networkx as nx
 import numpy as np
 from scipy import ndimage
 
 from topofield.errors import InputError, PlanningError
+from topofield.floors import FloorLayout
 from topofield.perception.cache import CachedEncoderMixin
 from topofield.perception.protocols import TextEncoder
 from topofield.scan.occupancy import UNKNOWN, OccupancyGrid
@@ -51,6 +54,7 @@ from topofield.topomap.pathfinding import (
 from topofield.topomap.plan import Goal, PlanResult, RouteStep, Start, TextMatch, Waypoint
 from topofield.topomap.retrieval import object_text, resolve_text
 from topofield.topomap.schema import TopoMap, Vertex
+from topofield.topomap.storeys import floor_name
 
 __all__ = ["Planner", "PlannerConfig"]
 
@@ -135,23 +139,52 @@ class Planner(CachedEncoderMixin):
         text_encoder: TextEncoder | None = None,
         config: PlannerConfig | None = None,
         layout: RegionLayout | None = None,
+        *,
+        occupancies: Sequence[OccupancyGrid] | None = None,
+        floors: FloorLayout | None = None,
+        storey: int | None = None,
     ) -> None:
         """Args:
-        topomap: the map (region, entrance and object vertices; region-entrance edges).
-        occupancy: free space at robot height.
+        topomap: the map (region, entrance and object vertices; region-entrance edges; in a
+            building also floor and stairs vertices, stairs-region edges).
+        occupancy: free space at robot height (of the lowest storey in a building).
         oracle: region inference for the waypoints' regions (the field).
         text_encoder: for text starts / goals; None loads the default sentence encoder when a
             text first needs it.
         config: planning parameters.
         layout: the region layout the map's rooms came from (region vertices with a
             ``layout_id``): a position inside a room's polygon is in that room's vertex.
+        occupancies: a building's grids, one per storey (``floors.floors`` order); None: one
+            storey, ``occupancy``.
+        floors: a building's storeys and stairs (:class:`~topofield.floors.FloorLayout`);
+            with more than one storey, plans between storeys go up or down the map's stairs.
+        storey: plan on this storey of the building only (its grid, its rooms); None: the
+            whole building.
         """
+        n_floors = len(floors.floors) if floors is not None else 1
+        multi = n_floors > 1
+        self._building = multi and storey is None
+        if self._building and (occupancies is None or len(occupancies) != n_floors):
+            raise InputError(
+                f"a building of {n_floors} floors needs one occupancy grid per floor, got "
+                f"{0 if occupancies is None else len(occupancies)}"
+            )
+        if storey is not None and not 0 <= storey < n_floors:
+            raise InputError(f"storey {storey}: the scene has {n_floors} floors")
+        if self._building:
+            storey = 0  # this planner is the lowest storey's, and the building's
+        self.floors = floors if multi else None
+        self.storey = storey if multi else None
+        if self.storey is not None and occupancies is not None:
+            occupancy = occupancies[self.storey]
+        self._occupancies = list(occupancies) if occupancies is not None else None
         self.topomap = topomap
         self.oracle = oracle
         self.layout = layout
+        self._regions = [r for r in topomap.regions() if self._on_storey(r)]
         self._rooms = {
             r.layout_id: r.id
-            for r in topomap.regions()
+            for r in self._regions
             if r.layout_id is not None and layout is not None and r.layout_id in layout.ids
         }
         self.config = config or PlannerConfig()
@@ -174,7 +207,7 @@ class Planner(CachedEncoderMixin):
         if cfg.unknown_cost > 0:
             passable = self._open
             inside = np.zeros_like(self.free)
-            for v in topomap.regions():
+            for v in self._regions:
                 inside |= self._box_mask(v.bbox_min, v.bbox_max, 0.0)
             self.unknown = passable & inside & ~self.free
         self.passable = self.free | self.unknown
@@ -187,18 +220,44 @@ class Planner(CachedEncoderMixin):
         self._main = (self._pieces == int(np.argmax(sizes))) & self.free if n else self.free.copy()
         floor = getattr(topomap.meta, "floor_z", None)
         floor_z = float(floor if isinstance(floor, int | float) else 0.0)
+        if self.floors is not None and self.storey is not None:
+            floor_z = self.floors.floors[self.storey].floor_z
         self.z = floor_z + cfg.waypoint_height
         self.query_z = floor_z + cfg.query_height
         # topological layer: regions and entrances joined by region-entrance edges
         self.positions: dict[int, np.ndarray] = {}
         self.neighbors: dict[int, list[int]] = {}
         for v in topomap.iter_vertices():
-            if v.node_type in ("region", "entrance"):
+            if v.node_type in ("region", "entrance") and self._on_storey(v):
                 self.positions[v.id] = np.asarray(v.bbox_center[:2], dtype=np.float64)
                 self.neighbors.setdefault(v.id, [])
         for e in topomap.edges_of_type("region_entrance"):
-            self.neighbors[e.start_node].append(e.end_node)
-            self.neighbors[e.end_node].append(e.start_node)
+            if e.start_node in self.neighbors and e.end_node in self.neighbors:
+                self.neighbors[e.start_node].append(e.end_node)
+                self.neighbors[e.end_node].append(e.start_node)
+        # a building: one planner per storey (this one the lowest's), the flights between them
+        self._storeys: list[Planner] = [self]
+        self._flights: dict[int, _Flight | None] = {}
+        if self._building:
+            assert self.floors is not None
+            for k in range(1, len(self.floors.floors)):
+                self._storeys.append(
+                    Planner(
+                        topomap,
+                        occupancy,
+                        oracle,
+                        text_encoder,
+                        self.config,
+                        layout,
+                        occupancies=self._occupancies,
+                        floors=floors,
+                        storey=k,
+                    )
+                )
+
+    def _on_storey(self, v: Vertex) -> bool:
+        """Whether a vertex stands on this planner's storey (every vertex without storeys)."""
+        return self.storey is None or (v.floor or 0) == self.storey
 
     # --- geometry helpers --------------------------------------------------------------------
     def _cell(self, xy: np.ndarray) -> tuple[int, int]:
@@ -275,26 +334,38 @@ class Planner(CachedEncoderMixin):
         return int(ys[k]), int(xs[k])
 
     # --- text (``encoder`` and ``_embed`` come from CachedEncoderMixin) ------------------------
-    def match_text(self, text: str, near: np.ndarray | None = None) -> TextMatch:
+    def match_text(
+        self, text: str, near: np.ndarray | None = None, floor: int | None = None
+    ) -> TextMatch:
         """The vertex a text names (:func:`~topofield.topomap.retrieval.resolve_text`, the one
         implementation the map's text search shares, with the field's text localization when
-        the oracle has one); ``near`` (x, y) breaks ties by distance. Raises
-        ``PlanningError(reason="unknown_target")``."""
+        the oracle has one); ``near`` (x, y) breaks ties by distance, after ``floor`` (the
+        storey a plan starts on: candidates on it first; "upstairs" is relative to it). A text
+        may name a storey ("kitchen on the first floor": storeys counted from the bottom,
+        :mod:`topofield.topomap.storeys`). Raises ``PlanningError(reason="unknown_target")``,
+        and :class:`InputError` for a storey the scene does not have."""
         localize = getattr(self.oracle, "localize_text", None)
         locate = (lambda t: localize(t).clusters) if callable(localize) else None
-        res = resolve_text(self.topomap, text, self._embed, self.config.min_text_similarity, locate)
+        res = resolve_text(
+            self.topomap, text, self._embed, self.config.min_text_similarity, locate, floor
+        )
         if res.kind == "region":
-            v = self._closest(res.candidates, near)
-            return TextMatch(text, v.id, "region", 1.0, res.region_named)
+            v = self._closest(res.candidates, near, floor)
+            return TextMatch(text, v.id, "region", 1.0, res.region_named, res.floor)
         best = max(res.scores)
         top = [o for o, s in zip(res.candidates, res.scores, strict=True) if s >= best - 1e-4]
-        v = self._closest(top, near)
-        return TextMatch(text, v.id, "object", best, res.region_named)
+        v = self._closest(top, near, floor)
+        return TextMatch(text, v.id, "object", best, res.region_named, res.floor)
 
     def _object_text(self, o: Vertex) -> str:
         return object_text(self.topomap, o)
 
-    def _closest(self, cands: Sequence[Vertex], near: np.ndarray | None) -> Vertex:
+    def _closest(
+        self, cands: Sequence[Vertex], near: np.ndarray | None, floor: int | None = None
+    ) -> Vertex:
+        if floor is not None and self.floors is not None:  # the start's storey first
+            here = [c for c in cands if (c.floor or 0) == floor]
+            cands = here or cands
         if near is None or len(cands) == 1:
             return cands[0]
         d = [float(np.linalg.norm(np.asarray(c.bbox_center[:2]) - near[:2])) for c in cands]
@@ -310,10 +381,13 @@ class Planner(CachedEncoderMixin):
 
     def _region_vertex(self, xy: np.ndarray, label: str | None) -> int | None:
         if self.layout is not None and self._rooms:
-            room = int(self.layout.region_of(np.asarray(xy[:2], dtype=np.float64)[None])[0])
+            p = np.asarray(xy[:2], dtype=np.float64)[None]
+            if self.storey is not None:  # the rooms of this storey (a layout's z ranges)
+                p = np.column_stack([p, [self.z]])
+            room = int(self.layout.region_of(p)[0])
             if room in self._rooms:
                 return self._rooms[room]
-        regions = self.topomap.regions()
+        regions = self._regions
         same = [r for r in regions if r.class_name == label] if label else []
         rid = region_for_point(xy, same) if same else None
         if rid is None:
@@ -354,9 +428,11 @@ class Planner(CachedEncoderMixin):
             raise InputError(f"start position must be 2 or 3 finite numbers, got {start!r}")
         return p, None
 
-    def _resolve_goal(self, goal: Goal, near: np.ndarray | None) -> tuple[Vertex, TextMatch | None]:
+    def _resolve_goal(
+        self, goal: Goal, near: np.ndarray | None, floor: int | None = None
+    ) -> tuple[Vertex, TextMatch | None]:
         if isinstance(goal, str):
-            m = self.match_text(goal, near)
+            m = self.match_text(goal, near, floor)
             return self.topomap.vertex(m.vertex), m
         if isinstance(goal, int | np.integer) and not isinstance(goal, bool):
             if int(goal) not in self.topomap:
@@ -366,7 +442,15 @@ class Planner(CachedEncoderMixin):
 
     def plan(self, start: Start, goal: Goal) -> PlanResult:
         """Plan from ``start`` (position (x, y[, z]) in metres, vertex id, or text) to ``goal``
-        (vertex id or text)."""
+        (vertex id or text). In a building a position's storey is the one its z lies in (the
+        lowest without z), a vertex's its ``floor``; between storeys the route goes up or down
+        the map's stairs (:meth:`_plan_building`)."""
+        if self._building:
+            return self._plan_building(start, goal)
+        return self._plan_storey(start, goal)
+
+    def _plan_storey(self, start: Start, goal: Goal) -> PlanResult:
+        """:meth:`plan` on this planner's storey (or on a map without storeys)."""
         if self.resolution > self._occupancy.resolution + 1e-9:
             try:
                 return self._plan(start, goal, strict=True)
@@ -388,6 +472,8 @@ class Planner(CachedEncoderMixin):
                 self._encoder,
                 replace(self.config, resolution=None),
                 self.layout,
+                floors=self.floors,
+                storey=self.storey,
             )
         return self._fine
 
@@ -461,10 +547,14 @@ class Planner(CachedEncoderMixin):
     def _vertex_route(self, s: _PlanStart, goal_v: Vertex, goal_region: int) -> list[int]:
         """The vertex route (regions and entrances) from the start's region to the goal's
         (``config.route_cost``)."""
+        goal_xy = np.asarray(goal_v.bbox_center[:2], dtype=np.float64)
+        return self._route_to(s, goal_region, goal_xy)
+
+    def _route_to(self, s: _PlanStart, goal_region: int, goal_xy: np.ndarray) -> list[int]:
+        """The vertex route from the start's region to ``goal_region`` (towards ``goal_xy``)."""
         if self.config.route_cost == "centers":
             topo = astar(self.neighbors, self.positions, s.region, goal_region)
         else:
-            goal_xy = np.asarray(goal_v.bbox_center[:2], dtype=np.float64)
             topo = self._door_route(s.region, s.xy, goal_region, goal_xy)
         if topo is None:
             a, b = self.topomap.vertex(s.region), self.topomap.vertex(goal_region)
@@ -483,17 +573,7 @@ class Planner(CachedEncoderMixin):
         (unless ``strict``) anywhere connected to the start."""
         cfg = self.config
         cell = s.cell
-        corridor = np.zeros_like(self.free)
-        for vid in topo:
-            v = self.topomap.vertex(vid)
-            pad = cfg.corridor_pad if v.node_type == "entrance" else cfg.region_pad
-            corridor |= self._box_mask(v.bbox_min, v.bbox_max, pad)
-        # free (and crossable unobserved) space connected to the start
-        reach = self._pieces == self._pieces[cell]
-        allowed = reach & corridor
-        if allowed[cell]:
-            pieces, _ = ndimage.label(allowed)
-            allowed = pieces == pieces[cell]
+        allowed, reach = self._corridor(cell, topo)
         grid_path, within = None, allowed
         if allowed[cell]:
             # within the route's corridor only when it reaches into the goal's own box: a route
@@ -523,6 +603,23 @@ class Planner(CachedEncoderMixin):
             )
         return grid_path, within
 
+    def _corridor(self, cell: tuple[int, int], topo: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """(cells of the route's corridor connected to ``cell``, passable cells connected to
+        ``cell``)."""
+        cfg = self.config
+        corridor = np.zeros_like(self.free)
+        for vid in topo:
+            v = self.topomap.vertex(vid)
+            pad = cfg.corridor_pad if v.node_type == "entrance" else cfg.region_pad
+            corridor |= self._box_mask(v.bbox_min, v.bbox_max, pad)
+        # free (and crossable unobserved) space connected to the start
+        reach = self._pieces == self._pieces[cell]
+        allowed = reach & corridor
+        if allowed[cell]:
+            pieces, _ = ndimage.label(allowed)
+            allowed = pieces == pieces[cell]
+        return allowed, reach
+
     def _waypoints(
         self, cells: np.ndarray, within: np.ndarray
     ) -> tuple[np.ndarray, list[Waypoint]]:
@@ -541,7 +638,14 @@ class Planner(CachedEncoderMixin):
         for p, k in zip(xy, li, strict=True):
             label = self.oracle.region_labels[int(k)] if k >= 0 else None
             waypoints.append(
-                Waypoint(float(p[0]), float(p[1]), self.z, label, self._region_vertex(p, label))
+                Waypoint(
+                    float(p[0]),
+                    float(p[1]),
+                    self.z,
+                    label,
+                    self._region_vertex(p, label),
+                    self.storey,
+                )
             )
         return xy, waypoints
 
@@ -568,7 +672,9 @@ class Planner(CachedEncoderMixin):
         route [start region, entrance, region, ..., goal region]."""
         if start_region == goal_region:
             return [start_region]
-        entrances = [v for v in self.topomap.entrances() if len(v.regions) == 2]
+        entrances = [
+            v for v in self.topomap.entrances() if len(v.regions) == 2 and self._on_storey(v)
+        ]
         doors_of: dict[int, list[Vertex]] = {}
         for e in entrances:
             for r in e.regions:
@@ -658,3 +764,352 @@ class Planner(CachedEncoderMixin):
         if cell is None and not within_box:
             cell = self._nearest_free(centre, allowed, size)
         return cell
+
+    # --- buildings: storeys joined by stairs ----------------------------------------------
+    def _plan_building(self, start: Start, goal: Goal) -> PlanResult:
+        """:meth:`plan` in a building. On one storey: that storey's plan. Across storeys: the
+        cheapest chain of flights (Dijkstra over the start, the goal and the flights' ends; a
+        storey's legs cost their straight-line door route, a flight its length), then per
+        storey a grid path on its own grid (start to the first flight's foot or head, flight
+        to flight, the last flight to the goal) and, between them, waypoints up or down each
+        flight (z following the steps from one storey's waypoint height to the next's)."""
+        assert self.floors is not None
+        pos, start_v = self._resolve_start(start)
+        if start_v is not None:
+            k = self._storey_of(start_v)
+            start = start_v.id
+        else:
+            assert pos is not None
+            k = int(self.floors.floor_of(pos[None])[0]) if len(pos) == 3 else 0
+        here = self._storeys[k]
+        s = here._start_of(start)
+        goal_v, match = self._resolve_goal(goal, s.xy, k)
+        g = self._storey_of(goal_v)
+        if g == k:
+            res = here._plan_storey(start, goal_v.id)
+            res.goal_match = match
+            return res
+        goal_region = self._storeys[g]._vertex_region(goal_v)
+        goal_xy = np.asarray(goal_v.bbox_center[:2], dtype=np.float64)
+        chain = self._flight_chain(k, s, g, goal_region, goal_xy)
+        xy_all: list[np.ndarray] = []
+        waypoints: list[Waypoint] = []
+        route: list[RouteStep] = []
+        cur: _PlanStart | None = s
+        cur_xy, cur_region, floor = s.xy, s.region, k
+        for flight, up in [*chain, (None, True)]:
+            planner = self._storeys[floor]
+            if flight is None:
+                target: Vertex | tuple[np.ndarray, int] = goal_v
+            else:
+                end = flight.foot if up else flight.head
+                target = (end, flight.regions[0] if up else flight.regions[1])
+            cells, within, topo, on = self._leg(planner, cur, cur_xy, cur_region, target, start)
+            xy, wps = on._waypoints(cells, within)
+            xy_all.append(xy)
+            waypoints += wps
+            route += [
+                RouteStep(v.id, v.node_type, v.class_name)
+                for v in (self.topomap.vertex(i) for i in topo)
+            ]
+            if flight is None:
+                break
+            nxt = flight.floors[1] if up else flight.floors[0]
+            after = flight.head if up else flight.foot
+            climb_xy, climb = self._climb(flight, up, xy[-1], after)
+            xy_all.append(climb_xy)
+            waypoints += climb
+            route.append(
+                RouteStep(flight.vertex.id, flight.vertex.node_type, flight.vertex.class_name)
+            )
+            cur, cur_xy, floor = None, after, nxt
+            cur_region = flight.regions[1] if up else flight.regions[0]
+        if goal_v.id != route[-1].id:
+            route.append(RouteStep(goal_v.id, goal_v.node_type, goal_v.class_name))
+        if s.vertex is not None and s.vertex.id != route[0].id:
+            route.insert(0, RouteStep(s.vertex.id, s.vertex.node_type, s.vertex.class_name))
+        path = np.concatenate(xy_all)
+        first = here._world([s.escape[0]])[0] if s.escape else s.xy
+        last = waypoints[-1]
+        return PlanResult(
+            start=(float(first[0]), float(first[1]), here.z),
+            start_vertex=s.region,
+            goal_vertex=goal_v.id,
+            goal_position=(last.x, last.y, last.z),
+            route=route,
+            waypoints=waypoints,
+            length=path_length(path),
+            goal_match=match,
+        )
+
+    def _storey_of(self, v: Vertex) -> int:
+        """The storey a vertex stands on (the lower one for stairs)."""
+        return 0 if v.floor is None else int(v.floor)
+
+    def _leg(
+        self,
+        planner: Planner,
+        start: _PlanStart | None,
+        start_xy: np.ndarray,
+        start_region: int,
+        target: Vertex | tuple[np.ndarray, int],
+        original: Start,
+    ) -> tuple[np.ndarray, np.ndarray, list[int], Planner]:
+        """(cells, the cells the path may use, vertex route, the planner whose grid the cells
+        are on) of one storey's leg: from the plan's start (``start``) or a flight's end
+        (``start_xy`` in ``start_region``) to ``target`` (the goal vertex, or a flight's end
+        and its region); on the planning grid, else on the occupancy grid's own cells."""
+        grids = [planner]
+        if planner.resolution > planner._occupancy.resolution + 1e-9:
+            grids.append(planner._fine_planner())
+        error: PlanningError | None = None
+        for on in grids:
+            try:
+                if start is not None:
+                    s = start if on is planner else on._start_of(original)
+                else:
+                    s = on._point_start(start_xy, start_region)
+                if isinstance(target, Vertex):
+                    goal_region = on._vertex_region(target)
+                    topo = on._vertex_route(s, target, goal_region)
+                    cells, within = on._grid_path(s, target, topo, strict=False)
+                else:
+                    topo = on._route_to(s, target[1], target[0])
+                    cells, within = on._grid_path_to(s, target[0], topo)
+                return np.array(s.escape[:-1] + list(cells)), within, topo, on
+            except PlanningError as exc:
+                if exc.reason not in ("unreachable", "goal_not_free", "start_not_free"):
+                    raise
+                error = exc
+        assert error is not None
+        raise error
+
+    def _point_start(self, xy: np.ndarray, region: int) -> _PlanStart:
+        """A leg's start at a flight's end (world x-y, on free space of this storey)."""
+        cell = self._nearest_free(xy, self.free, self.config.snap_distance)
+        if cell is None:
+            raise PlanningError(
+                f"no free space at ({xy[0]:.2f}, {xy[1]:.2f}) on {floor_name(self.storey or 0)} "
+                "where the stairs arrive",
+                "unreachable",
+            )
+        return _PlanStart(None, region, cell, self._world([cell])[0], [])
+
+    def _grid_path_to(
+        self, s: _PlanStart, xy: np.ndarray, topo: list[int]
+    ) -> tuple[list[tuple[int, int]], np.ndarray]:
+        """(grid cells from the start cell to the free cell nearest to ``xy``, the cells the
+        path may use): in the route's corridor, else anywhere connected to the start."""
+        goal = self._nearest_free(xy, self.free, self.config.snap_distance)
+        if goal is None:
+            raise PlanningError(
+                f"no free space at the stairs ({xy[0]:.2f}, {xy[1]:.2f}) on "
+                f"{floor_name(self.storey or 0)} for a robot of radius "
+                f"{self.config.robot_radius:g} m",
+                "goal_not_free",
+            )
+        allowed, reach = self._corridor(s.cell, topo)
+        if allowed[s.cell] and allowed[goal]:
+            path = grid_astar(allowed, s.cell, goal, cost=self._cost)
+            if path is not None:
+                return path, allowed
+        if reach[goal]:
+            path = grid_astar(reach, s.cell, goal, cost=self._cost)
+            if path is not None:
+                return path, reach
+        raise PlanningError(
+            f"the stairs at ({xy[0]:.2f}, {xy[1]:.2f}) on {floor_name(self.storey or 0)} are "
+            f"not connected to ({s.xy[0]:.2f}, {s.xy[1]:.2f}) for a robot of radius "
+            f"{self.config.robot_radius:g} m",
+            "unreachable",
+        )
+
+    def _climb(
+        self, flight: _Flight, up: bool, before: np.ndarray, after: np.ndarray
+    ) -> tuple[np.ndarray, list[Waypoint]]:
+        """((N, 2) x-y, waypoints) up (``up``) or down a flight, between the last waypoint of
+        one storey (``before``) and where the next storey's leg starts (``after``), both
+        excluded; z follows the steps from one storey's waypoint height to the other's."""
+        assert self.floors is not None
+        cfg = self.config
+        a, b = flight.floors
+        za, zb = self.floors.floors[a].floor_z, self.floors.floors[b].floor_z
+        z0, z1 = (za, zb) if up else (zb, za)
+        line = densify(np.stack([before, after]), cfg.waypoint_spacing)
+        xy = line[1:-1] if len(line) > 2 else line[:0]
+        t = np.linspace(0.0, 1.0, len(line))[1:-1] if len(line) > 2 else np.zeros(0)
+        ground = z0 + t * (z1 - z0)
+        pts = np.column_stack([xy, ground + cfg.query_height]) if len(xy) else np.zeros((0, 3))
+        li = oracle_labels(self.oracle, pts) if len(pts) else np.zeros(0, dtype=np.int64)
+        storeys = self.floors.floor_of(pts) if len(pts) else np.zeros(0, dtype=np.int64)
+        out = [
+            Waypoint(
+                float(p[0]),
+                float(p[1]),
+                float(zg + cfg.waypoint_height),
+                self.oracle.region_labels[int(k)] if k >= 0 else None,
+                None,
+                int(f),
+                flight.vertex.id,
+            )
+            for p, zg, k, f in zip(xy, ground, li, storeys, strict=True)
+        ]
+        return np.vstack([xy, after[None]]) if len(xy) else after[None], out
+
+    def _flight_chain(
+        self, k: int, s: _PlanStart, g: int, goal_region: int, goal_xy: np.ndarray
+    ) -> list[tuple[_Flight, bool]]:
+        """The flights (each with ``True`` when it is climbed) from storey ``k`` (the start) to
+        storey ``g`` (the goal) that make the shortest route: Dijkstra on a graph of the start,
+        the goal and both ends of every flight, joined on one storey by the length of their
+        door route and along a flight by its length."""
+        graph = nx.Graph()
+        places: dict[object, tuple[int, int, np.ndarray]] = {
+            "start": (k, s.region, s.xy),
+            "goal": (g, goal_region, goal_xy),
+        }
+        flights = [f for f in (self._flight(v) for v in self.topomap.stairs()) if f is not None]
+        for f in flights:
+            places[(f.vertex.id, "foot")] = (f.floors[0], f.regions[0], f.foot)
+            places[(f.vertex.id, "head")] = (f.floors[1], f.regions[1], f.head)
+            graph.add_edge((f.vertex.id, "foot"), (f.vertex.id, "head"), weight=f.length)
+        names = list(places)
+        for i, u in enumerate(names):
+            for w in names[i + 1 :]:
+                (fu, ru, xu), (fw, rw, xw) = places[u], places[w]
+                if fu != fw:
+                    continue
+                cost = self._storeys[fu]._route_length(ru, xu, rw, xw)
+                if cost is not None:
+                    graph.add_edge(u, w, weight=cost)
+        try:
+            path = nx.dijkstra_path(graph, "start", "goal")
+        except (nx.NetworkXNoPath, nx.NodeNotFound):
+            raise PlanningError(
+                f"no stairs join {floor_name(k)} to {floor_name(g)} in the map (it has "
+                f"{len(flights)} flight{'s' if len(flights) != 1 else ''} a robot can use)",
+                "unreachable",
+            ) from None
+        by_id = {f.vertex.id: f for f in flights}
+        chain = []
+        for u, w in itertools.pairwise(path):
+            if isinstance(u, tuple) and isinstance(w, tuple) and u[0] == w[0]:
+                chain.append((by_id[u[0]], u[1] == "foot"))
+        return chain
+
+    def _route_length(
+        self, region_a: int, xy_a: np.ndarray, region_b: int, xy_b: np.ndarray
+    ) -> float | None:
+        """Straight-line length of the door route from ``xy_a`` in ``region_a`` to ``xy_b`` in
+        ``region_b`` on this storey, metres; None when no route joins them."""
+        if region_a not in self.neighbors or region_b not in self.neighbors:
+            return None
+        route = self._door_route(region_a, xy_a, region_b, xy_b)
+        if route is None:
+            return None
+        pts = [xy_a] + [self.positions[v] for v in route[1::2]] + [xy_b]
+        return path_length(np.array(pts, dtype=np.float64))
+
+    def _flight(self, v: Vertex) -> _Flight | None:
+        """The flight a stairs vertex stands for, as the planner walks it (cached); None when
+        it joins storeys the scene does not have or lacks free space at an end."""
+        if v.id in self._flights:
+            return self._flights[v.id]
+        self._flights[v.id] = flight = self._make_flight(v)
+        return flight
+
+    def _make_flight(self, v: Vertex) -> _Flight | None:
+        assert self.floors is not None
+        lower = self._storey_of(v)
+        a, b = (min(v.floors), max(v.floors)) if v.floors else (lower, lower + 1)
+        if b >= len(self._storeys) or a == b:
+            return None
+        lo, hi = np.asarray(v.bbox_min[:2]), np.asarray(v.bbox_max[:2])
+        foot, head = None, None
+        best = 0.0
+        for st in self.floors.stairs:  # the floor layout's record of the flight: its ends
+            if tuple(st.floors) != (a, b) or st.foot is None or st.head is None:
+                continue
+            w = min(hi[0], st.xy_max[0]) - max(lo[0], st.xy_min[0])
+            h = min(hi[1], st.xy_max[1]) - max(lo[1], st.xy_min[1])
+            if w > 0 and h > 0 and w * h > best:
+                best, foot, head = w * h, np.array(st.foot), np.array(st.head)
+        pa, pb = self._storeys[a], self._storeys[b]
+        if foot is None or head is None:
+            foot, head = _flight_ends(lo, hi, pa, pb)
+        up = head - foot
+        n = float(np.linalg.norm(up))
+        up = up / n if n > 1e-6 else np.zeros(2)
+        foot_xy = _walk_off(pa, foot, -up)
+        head_xy = _walk_off(pb, head, up)
+        if foot_xy is None or head_xy is None:
+            return None
+        ra, rb = pa.region_at(foot_xy)[1], pb.region_at(head_xy)[1]
+        linked = [
+            self.topomap.vertex(e.end_node)
+            for e in self.topomap.edges_of_type("stairs_region")
+            if e.start_node == v.id and e.end_node in self.topomap
+        ]
+        ra = ra if ra is not None else next((r.id for r in linked if pa._on_storey(r)), None)
+        rb = rb if rb is not None else next((r.id for r in linked if pb._on_storey(r)), None)
+        if ra is None or rb is None:
+            return None
+        dz = self.floors.floors[b].floor_z - self.floors.floors[a].floor_z
+        length = math.hypot(float(np.linalg.norm(head_xy - foot_xy)), dz)
+        return _Flight(v, (a, b), foot_xy, head_xy, (ra, rb), length)
+
+
+@dataclass
+class _Flight:
+    """A flight of stairs as the planner walks it."""
+
+    vertex: Vertex
+    """The map's stairs vertex."""
+    floors: tuple[int, int]
+    """(lower, upper) storey."""
+    foot: np.ndarray
+    """(2,) world x-y of the free cell of the lower storey where the flight is entered."""
+    head: np.ndarray
+    """(2,) world x-y of the free cell of the upper storey where it is left."""
+    regions: tuple[int, int]
+    """Region vertex at the foot (lower storey) and at the head (upper storey)."""
+    length: float
+    """Length from foot to head, metres (3-D)."""
+
+
+def _walk_off(planner: Planner, xy: np.ndarray, away: np.ndarray) -> np.ndarray | None:
+    """The first free cell of ``planner``'s storey from ``xy`` along ``away`` (off the end of a
+    flight, at most 2 m), else the free cell nearest to ``xy`` within 1 m; world x-y."""
+    h, w = planner.free.shape
+    if np.any(away):
+        for d in np.arange(0.0, 2.0, planner.resolution / 2):
+            cy, cx = planner._cell(xy + away * d)
+            if 0 <= cy < h and 0 <= cx < w and planner._main[cy, cx]:
+                return np.asarray(planner._world([(cy, cx)])[0])
+    cell = planner._nearest_free(xy, planner._main, 1.0)
+    return None if cell is None else np.asarray(planner._world([cell])[0])
+
+
+def _flight_ends(
+    lo: np.ndarray, hi: np.ndarray, lower: Planner, upper: Planner
+) -> tuple[np.ndarray, np.ndarray]:
+    """(foot, head) world x-y of a straight flight known by its box alone: the middles of the
+    box's two short sides; the foot is the one with more free floor of the lower storey
+    beyond it, and the head more of the upper's (ties: the foot at the lower coordinate)."""
+    axis = 0 if hi[0] - lo[0] >= hi[1] - lo[1] else 1
+    mid = (lo + hi) / 2
+    e0, e1 = mid.copy(), mid.copy()
+    e0[axis], e1[axis] = lo[axis], hi[axis]
+    out = np.zeros(2)
+    out[axis] = 1.0
+
+    def free_beyond(p: Planner, end: np.ndarray, sign: float) -> int:
+        a = end + out * sign * 0.6
+        box_lo, box_hi = np.minimum(end, a), np.maximum(end, a)
+        other = 1 - axis
+        box_lo[other], box_hi[other] = lo[other], hi[other]
+        return int((p._box_mask(box_lo, box_hi, 0.0) & p.free).sum())
+
+    forward = free_beyond(lower, e0, -1.0) + free_beyond(upper, e1, 1.0)
+    backward = free_beyond(lower, e1, 1.0) + free_beyond(upper, e0, -1.0)
+    return (e1, e0) if backward > forward else (e0, e1)

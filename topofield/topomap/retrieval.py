@@ -41,6 +41,7 @@ from numpy.typing import ArrayLike
 
 from topofield.errors import InputError, PlanningError
 from topofield.topomap.schema import EDGE_TYPES, NODE_TYPES, Edge, TopoMap, Vertex
+from topofield.topomap.storeys import floor_name, named_floor
 
 __all__ = [
     "FIELD_SCALE",
@@ -220,7 +221,8 @@ class VertexHit:
 def resolve_region(topomap: TopoMap, region: int | str) -> list[int]:
     """Region vertex ids named by ``region``: a region vertex id, a room's name ("office 3",
     "Office 2.14": that room) or a region type ("office": every such room), exact and
-    case-insensitive. Raises :class:`InputError` when it names no region."""
+    case-insensitive, optionally on a storey ("kitchen on floor 2": the kitchens on it).
+    Raises :class:`InputError` when it names no region."""
     if isinstance(region, int) and not isinstance(region, bool):
         if region not in topomap:
             raise InputError(f"region {region}: no vertex {region} in the map")
@@ -228,17 +230,22 @@ def resolve_region(topomap: TopoMap, region: int | str) -> list[int]:
         if v.node_type != "region":
             raise InputError(f"region {region}: vertex {region} is a {v.node_type}, not a region")
         return [region]
-    name = " ".join(str(region).split()).lower()
-    ids = [r.id for r in topomap.regions() if r.name is not None and r.name.lower() == name]
+    phrase = named_floor(str(region), topomap.floor_count)
+    name = " ".join(phrase.rest.split()).lower()
+    regions = topomap.regions()
+    if phrase.floor is not None:  # "kitchen on floor 2": the kitchens on that storey
+        regions = [r for r in regions if (r.floor or 0) == phrase.floor]
+    ids = [r.id for r in regions if r.name is not None and r.name.lower() == name]
     if not ids:
-        ids = [r.id for r in topomap.regions() if r.class_name.lower() == name]
+        ids = [r.id for r in regions if r.class_name.lower() == name]
     if not ids:
         known = sorted(
-            {r.class_name for r in topomap.regions()}
-            | {r.name for r in topomap.regions() if r.name is not None}
+            {r.class_name for r in regions} | {r.name for r in regions if r.name is not None}
         )
+        where = "" if phrase.floor is None else f" on {floor_name(phrase.floor)}"
         raise InputError(
-            f"region {region!r} matches no region of the map (it has: {', '.join(known) or 'none'})"
+            f"region {region!r} matches no region of the map{where} (it has: "
+            f"{', '.join(known) or 'none'})"
         )
     return ids
 
@@ -524,6 +531,9 @@ class TextResolution:
     """Per candidate: cosine similarity of the text with its text (1.0 for a named region)."""
     region_named: str | None = None
     """The region label the text names, if any."""
+    floor: int | None = None
+    """The storey the text names (:func:`~topofield.topomap.storeys.named_floor`: "on the
+    first floor" is 0), if any: every candidate stands on it."""
     class_said: str | None = None
     """The object class the text names, if any."""
     field: list[float] | None = None
@@ -545,6 +555,7 @@ def resolve_text(
     embed: Embed,
     min_similarity: float = 0.3,
     locate: Locate | None = None,
+    from_floor: int | None = None,
 ) -> TextResolution:
     """The vertices a text names. A text naming a region (a word-exact label) constrains the
     objects to those in such a region; a text naming only a region means that region; an
@@ -552,14 +563,53 @@ def resolve_text(
     similarity of the text with "<class> in the <region>", plus, with ``locate`` (the field's
     text localization) and candidates of more than one description, ``FIELD_WEIGHT`` times the
     best :func:`field_support` of the candidate's description: the field tells apart objects
-    the text's words do not.
-    Raises ``PlanningError(reason="unknown_target")`` when nothing matches."""
+    the text's words do not. A text naming a storey ("kitchen on the first floor", "the
+    bathroom upstairs": :func:`~topofield.topomap.storeys.named_floor`, storeys counted from
+    the bottom, "floor 1" the lowest; "upstairs" from ``from_floor``) keeps to the regions and
+    objects on it.
+    Raises ``PlanningError(reason="unknown_target")`` when nothing matches and
+    :class:`InputError` when the text names a storey the map does not have."""
     if not isinstance(text, str) or not text.strip():
         raise InputError("a text target must be a non-empty string")
-    t = _words(text)
+    phrase = named_floor(text, topomap.floor_count, from_floor)
+    floor = phrase.floor
+    t = _words(phrase.rest) if phrase.rest.strip() else _words(text)
     regions = topomap.regions()
     objects = topomap.objects()
     room = named_room(regions, t)
+    if floor is not None:
+        if room is not None and (room.floor or 0) != floor:
+            raise PlanningError(
+                f"the {room.display_name} is on {floor_name(room.floor or 0)}, not on "
+                f"{floor_name(floor)} ({text!r})",
+                "unknown_target",
+            )
+        every = regions
+        regions = [r for r in regions if (r.floor or 0) == floor]
+        objects = [o for o in objects if (o.floor or 0) == floor]
+        room_named = next(
+            (
+                lab
+                for lab in sorted({r.class_name for r in every}, key=lambda s: -len(s))
+                if re.search(rf"\b{re.escape(lab.lower())}\b", t)
+            ),
+            None,
+        )
+        if (
+            room is None
+            and room_named is not None
+            and not any(r.class_name == room_named for r in regions)
+        ):
+            where = sorted({floor_name(r.floor or 0) for r in every if r.class_name == room_named})
+            raise PlanningError(
+                f"the map has no {room_named} on {floor_name(floor)} (it has one on: "
+                f"{', '.join(where)})",
+                "unknown_target",
+            )
+        if not regions and not objects:
+            raise PlanningError(
+                f"the map has nothing on {floor_name(floor)} to match {text!r}", "unknown_target"
+            )
     labels = sorted({r.class_name for r in regions}, key=lambda s: -len(s))
     rest = t
     if room is not None:  # "office 2.14": that room
@@ -579,7 +629,7 @@ def resolve_text(
             named, rest_words = labels[k], []
     if named is not None and not rest_words:
         cands = [room] if room is not None else [r for r in regions if r.class_name == named]
-        return TextResolution(text, "region", cands, [1.0] * len(cands), named)
+        return TextResolution(text, "region", cands, [1.0] * len(cands), named, floor)
     pool = objects
     if room is not None:
         pool = [o for o in objects if o.regions and o.regions[0] == room.id]
@@ -639,7 +689,7 @@ def resolve_text(
             best_of[t_o] = max(best_of.get(t_o, 0.0), f)
         support = [best_of[t_o] for t_o in texts]
         scores = [s + FIELD_WEIGHT * f for s, f in zip(scores, support, strict=True)]
-    return TextResolution(text, "object", pool, scores, named, said, support)
+    return TextResolution(text, "object", pool, scores, named, floor, said, support)
 
 
 @dataclass
@@ -694,6 +744,9 @@ def search(
     except PlanningError as exc:
         res, why = None, str(exc)
     verts = list(topomap.iter_vertices(node_type))
+    storey = named_floor(text, topomap.floor_count).floor
+    if storey is not None:  # "... on floor 2": only what stands on it
+        verts = [v for v in verts if (v.floor or 0) == storey]
     dist = box_distance3(near, verts) if near is not None else None
     dist_of = {v.id: float(d) for v, d in zip(verts, dist, strict=True)} if dist is not None else {}
     hits: list[SearchHit] = []
