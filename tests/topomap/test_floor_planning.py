@@ -280,8 +280,8 @@ def test_text_goals_name_a_storey(building) -> None:
     assert res.goal_match.floor == 1 and res.waypoints[-1].floor == 1
 
 
-def test_a_floor_the_scene_lacks_is_an_input_error(building, text_encoder) -> None:
-    planner, tm, _ = building
+def test_a_floor_the_scene_lacks_is_an_input_error(building) -> None:
+    planner, _, _ = building
     with pytest.raises(InputError, match="the scene has 2 floors"):
         planner.plan((1.0, 1.0, 0.0), "kitchen on floor 3")
     with pytest.raises(InputError, match="the scene has 2 floors"):
