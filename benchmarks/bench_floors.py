@@ -6,6 +6,10 @@ building (``rooms`` 5 per storey, 125 frames per storey unless ``--frames``) int
 directory, finds its floors (:func:`topofield.floors.find_floors`) and prints one row per
 building against its ground truth (:mod:`topofield.evaluation.floors`). Aims (issue 27):
 storeys found 100 %, points' storey right >= 0.99, stairs found 100 %.
+
+Then plans between rooms on different storeys (:mod:`benchmarks.floor_plans`; ``--plans N``
+pairs per building, 0 = none; ``--plans-build PRESET`` plans on a scene built at that preset
+instead of the map stage with the true region oracle): success, p50 / p99 ms. Aim: 100 %.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from topofield.evaluation.floors import evaluate_floors, surface_points
 from topofield.floors import find_floors
 from topofield.scan.formats import open_scan
 from topofield.scan.ground_truth import GroundTruth, load_exact_poses
+from topofield.scan.scan import Scan
 from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
 
@@ -34,8 +39,15 @@ def run(argv: list[str]) -> None:
     )
     parser.add_argument("--depth-noise", type=float, default=0.0)
     parser.add_argument("--pose-drift", type=float, default=0.0)
+    parser.add_argument(
+        "--plans", type=int, default=60, help="room pairs planned per building (0: none)"
+    )
+    parser.add_argument(
+        "--plans-build", default=None, help="plan on a scene built at this preset (e.g. cpu)"
+    )
     args = parser.parse_args(argv)
     rows = []
+    plan_rows: list[list[object]] = []
     totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
     with tempfile.TemporaryDirectory(prefix="bench-floors-") as tmp:
         for floors in args.floors:
@@ -85,6 +97,10 @@ def run(argv: list[str]) -> None:
                         " ".join(s.source for s in layout.stairs),
                     ]
                 )
+                if args.plans > 0:
+                    plan_rows.append(
+                        _plans(out, scan, floors, seed, args.plans, args.plans_build, Path(tmp))
+                    )
     print(
         table(
             [
@@ -106,9 +122,62 @@ def run(argv: list[str]) -> None:
             rows,
         )
     )
+    if plan_rows:
+        print()
+        print(
+            table(
+                [
+                    "storeys",
+                    "seed",
+                    "map",
+                    "map s",
+                    "pairs",
+                    "plans ok",
+                    "plan p50 ms",
+                    "plan p99 ms",
+                    "first failure",
+                ],
+                plan_rows,
+            )
+        )
     f_rate = totals["matched"] / max(1, totals["floors"])
     s_rate = totals["stairs_matched"] / max(1, totals["stairs"])
     print(
         f"\nstoreys found {100 * f_rate:.0f} %, stairs found {100 * s_rate:.0f} %; "
         f"peak RSS {peak_rss_mb():.0f} MiB"
     )
+
+
+def _plans(
+    out: Path,
+    scan: Scan,
+    floors: int,
+    seed: int,
+    sample: int,
+    preset: str | None,
+    tmp: Path,
+) -> list[object]:
+    """One row of the plans table for a building (:mod:`benchmarks.floor_plans`)."""
+    from benchmarks.floor_plans import built_planner, floor_plans, oracle_planner
+
+    gt = GroundTruth.load(out)
+    t0 = time.perf_counter()
+    if preset is None:
+        planner, tm = oracle_planner(scan, gt)
+        source = "map stage + true regions"
+    else:
+        planner, tm, _ = built_planner(out, preset, tmp)
+        source = f"built ({preset})"
+    seconds = time.perf_counter() - t0
+    res = floor_plans(planner, tm, gt, sample, seed)
+    return [
+        floors,
+        seed,
+        source,
+        round(seconds, 1),
+        res.planned,
+        f"{res.succeeded}/{res.planned} ({100 * res.succeeded / max(1, res.planned):.0f} %)",
+        round(res.pct(50), 1),
+        round(res.pct(99), 1),
+        res.failures[0][:90] if res.failures else "",
+    ]

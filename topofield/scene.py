@@ -216,7 +216,8 @@ class Scene:
         return localize_in_rooms(self.query, self.rooms(), text, top_k, with_heatmap)
 
     def planner(self) -> Planner:
-        """The path planner over this scene's map (built on first use)."""
+        """The path planner over this scene's map (built on first use); in a building, over
+        every storey's grid, with the stairs between them."""
         from topofield.topomap.planning import Planner
 
         with self.lock:
@@ -231,5 +232,7 @@ class Scene:
                     self.query,
                     self.query.text_encoder,
                     layout=read_regions(self.bundle),
+                    occupancies=self.occupancies if self.floor_count > 1 else None,
+                    floors=self.floors if self.floor_count > 1 else None,
                 )
             return self._planner

@@ -25,19 +25,6 @@ FLIGHT = (6.6, 0.9, 7.6, 3.1)
 """x0, y0, x1, y1 of the flight: it rises along +y from floor 1 (z 0) to floor 2 (z 3)."""
 
 
-class ZOracle(LayoutOracle):
-    """The layout as a perfect field, in 3-D: a point is in a room when it lies in its polygon
-    and in its z range (each storey's rooms have their own)."""
-
-    def region_scores(self, points: np.ndarray) -> np.ndarray:
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        li = self.layout.label_index_of(pts)
-        out = np.zeros((len(pts), len(self.region_labels)), dtype=np.float32)
-        ok = np.flatnonzero(li >= 0)
-        out[ok, li[ok]] = 1.0
-        return out
-
-
 def _grid(upper: bool) -> OccupancyGrid:
     """One storey's grid: an 8 x 4 m box, a wall at x = 4 with a door at y 1.5-2.5; below the
     flight's treads (floor 1) or the hole in the slab with a railing on its -x and -y sides
@@ -166,7 +153,7 @@ def building(text_encoder) -> tuple[Planner, TopoMap, list[OccupancyGrid]]:
     planner = Planner(
         tm,
         grids[0],
-        ZOracle(layout),
+        LayoutOracle(layout, use_height=True),
         text_encoder,
         layout=layout,
         occupancies=grids,
@@ -250,7 +237,13 @@ def test_a_plan_on_one_storey_never_takes_the_stairs(building) -> None:
 def test_the_flight_ends_come_from_the_grids_when_unknown(text_encoder) -> None:
     tm, layout, floors, grids = house(with_ends=False)
     planner = Planner(
-        tm, grids[0], ZOracle(layout), text_encoder, layout=layout, occupancies=grids, floors=floors
+        tm,
+        grids[0],
+        LayoutOracle(layout, use_height=True),
+        text_encoder,
+        layout=layout,
+        occupancies=grids,
+        floors=floors,
     )
     res = planner.plan((1.0, 1.0, 0.0), room(tm, "kitchen 2").id)
     climb = [w for w in res.waypoints if w.stairs is not None]

@@ -87,14 +87,17 @@ the flat (``plan_success_rate``)."""
 class LayoutOracle:
     """A perfect field: one-hot region scores from the layout (all zeros outside every region)."""
 
-    def __init__(self, layout: RegionLayout) -> None:
+    def __init__(self, layout: RegionLayout, use_height: bool = False) -> None:
+        """``use_height``: a point is in a room only within the room's z range too (a
+        building's layout, whose storeys' rooms share x-y)."""
         self.layout = layout
         self.region_labels: list[str] = list(layout.labels)
+        self.use_height = use_height
 
     def region_scores(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) world points -> (N, R) float32 one-hot scores."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        li = self.layout.label_index_of(pts[:, :2])
+        li = self.layout.label_index_of(pts if self.use_height else pts[:, :2])
         out = np.zeros((len(pts), len(self.region_labels)), dtype=np.float32)
         ok = np.flatnonzero(li >= 0)
         out[ok, li[ok]] = 1.0

@@ -1040,8 +1040,8 @@ class Planner(CachedEncoderMixin):
         up = head - foot
         n = float(np.linalg.norm(up))
         up = up / n if n > 1e-6 else np.zeros(2)
-        foot_xy = _walk_off(pa, foot, -up)
-        head_xy = _walk_off(pb, head, up)
+        foot_xy = _walk_off(pa, foot, -up, lo, hi)
+        head_xy = _walk_off(pb, head, up, lo, hi)
         if foot_xy is None or head_xy is None:
             return None
         ra, rb = pa.region_at(foot_xy)[1], pb.region_at(head_xy)[1]
@@ -1077,12 +1077,20 @@ class _Flight:
     """Length from foot to head, metres (3-D)."""
 
 
-def _walk_off(planner: Planner, xy: np.ndarray, away: np.ndarray) -> np.ndarray | None:
-    """The first free cell of ``planner``'s storey from ``xy`` along ``away`` (off the end of a
-    flight, at most 2 m), else the free cell nearest to ``xy`` within 1 m; world x-y."""
+def _walk_off(
+    planner: Planner, xy: np.ndarray, away: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> np.ndarray | None:
+    """The first free cell of ``planner``'s storey from ``xy`` along ``away``, beyond the
+    flight's box ``lo``-``hi`` (its top treads may look like floor) and at most 2 m past it,
+    else the free cell nearest to ``xy`` within 1 m; world x-y."""
     h, w = planner.free.shape
     if np.any(away):
-        for d in np.arange(0.0, 2.0, planner.resolution / 2):
+        # where the ray leaves the box
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(away > 0, (hi - xy) / away, np.where(away < 0, (lo - xy) / away, np.inf))
+        start = max(0.0, float(np.min(t))) if np.isfinite(np.min(t)) else 0.0
+        start += planner.resolution / 2
+        for d in np.arange(start, start + 2.0, planner.resolution / 2):
             cy, cx = planner._cell(xy + away * d)
             if 0 <= cy < h and 0 <= cx < w and planner._main[cy, cx]:
                 return np.asarray(planner._world([(cy, cx)])[0])
