@@ -620,7 +620,10 @@ class LocalizeResult(OutModel):
 # --- planning -------------------------------------------------------------------------------
 class PlanRequest(WireModel):
     """Plan a route. ``start``: a position (x, y[, z]) in metres, a vertex id or a text;
-    ``goal``: a vertex id or a text ("sink in the kitchen")."""
+    ``goal``: a vertex id or a text ("sink in the kitchen", "kitchen on the first floor", "the
+    bathroom upstairs"). In a building a position's storey is the one its z lies in (the
+    lowest without z); storeys are counted from the bottom ("floor 1", the first or ground
+    floor, is the lowest); a plan between storeys takes the stairs."""
 
     start: Point2or3 | VertexIdIn | PlaceText = Field(examples=[[1.0, 1.0, 1.0]])
     goal: VertexIdIn | PlaceText = Field(examples=["kitchen"])
@@ -653,6 +656,11 @@ class WaypointPublic(OutModel):
     z: float
     region: str | None = None
     region_vertex: int | None = None
+    floor: int | None = None
+    """The storey the waypoint is on (0 the lowest, "floor 1"); on stairs the storey of the
+    steps under it. None: the scene has one storey."""
+    stairs: int | None = None
+    """The stairs vertex the waypoint climbs or descends; None off the stairs."""
 
 
 class TextMatchPublic(OutModel):
@@ -664,6 +672,8 @@ class TextMatchPublic(OutModel):
     """``region`` or ``object``."""
     score: float
     region_named: str | None = None
+    floor: int | None = None
+    """The storey the text names ("kitchen on the first floor": 0), if any."""
 
 
 class PlanResult(OutModel):

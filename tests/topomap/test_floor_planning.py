@@ -5,6 +5,7 @@ landing — and text goals that name a storey."""
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -314,3 +315,64 @@ def test_storey_words() -> None:
     assert named_floor("Office 2.14", 2).floor is None
     with pytest.raises(InputError, match="the scene has 1 floor "):
         named_floor("kitchen on the second floor", 1)
+
+
+# --- a real building: the synthetic two-storey house of tests/topomap/test_floors_map.py,
+# built by the whole pipeline (the short training of scene "small") once per run ---------------
+def built_building(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """(the building's scan, a store root whose ``store`` holds it built as scene "b2")."""
+    from tests.scenes import made_once, small_build_config
+    from tests.topomap.test_floors_map import BUILDING
+    from topofield.pipeline import build_scene
+    from topofield.scan import open_scan
+    from topofield.scan.synthetic import write_synthetic_scan
+    from topofield.store import SceneStore
+
+    scan = made_once(
+        tmp_path_factory, "floors-map-b2", lambda d: write_synthetic_scan(d / "b2", BUILDING)
+    )
+
+    def build(d: Path) -> Path:
+        build_scene(open_scan(scan), "b2", SceneStore(d / "store"), small_build_config())
+        return d
+
+    return Path(scan), made_once(tmp_path_factory, "floor-plans-b2-store", build)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    return built_building(tmp_path_factory)
+
+
+def test_a_built_building_plans_between_its_storeys(built) -> None:
+    from topofield.scan import GroundTruth
+    from topofield.scene import Scene
+    from topofield.store import SceneStore
+
+    scan, root = built
+    gt = GroundTruth.load(scan)
+    assert gt.building is not None and gt.floor_occupancy is not None
+    scene = Scene.load(SceneStore(root / "store"), "b2")
+    planner = scene.planner()
+    tm = scene.topomap
+    assert tm is not None and len(tm.stairs()) == 1 and planner.floors is not None
+    rooms = {k: [r for r in tm.regions() if r.floor == k] for k in (0, 1)}
+    assert rooms[0] and rooms[1]
+    truth = gt.building.stairs[0]
+    for a, b in ((rooms[0][0], rooms[1][-1]), (rooms[1][0], rooms[0][-1])):
+        res = planner.plan(a.id, b.id)
+        assert [s.node_type for s in res.route].count("stairs") == 1
+        floors = [w.floor for w in res.waypoints]
+        assert floors[0] == a.floor and floors[-1] == b.floor
+        assert floors == sorted(floors, reverse=a.floor == 1)
+        climb = [w for w in res.waypoints if w.stairs is not None]
+        assert len(climb) >= 5
+        # over the true flight, z rising or falling with the steps
+        assert all(truth.box_min[0] - 0.3 <= w.x <= truth.box_max[0] + 0.3 for w in climb)
+        z = [w.z for w in climb]
+        assert all((q > p) if a.floor == 0 else (q < p) for p, q in itertools.pairwise(z))
+        # off the stairs, every waypoint stands on true free floor of its own storey
+        for w in res.waypoints:
+            if w.stairs is None:
+                assert gt.floor_occupancy[w.floor].is_free(np.array([[w.x, w.y]]))[0], w
+        assert res.waypoints[-1].region_vertex == b.id
