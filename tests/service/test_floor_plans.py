@@ -52,6 +52,6 @@ def test_a_plan_across_floors_answers_waypoints_with_their_floor(building_base: 
         bad = http.post(
             "/v1/scenes/b2/plan", json={"start": low["id"], "goal": "kitchen on floor 7"}
         )
-        assert bad.status_code in (400, 422), bad.text
+        assert bad.status_code == 422, bad.text
         assert bad.headers["content-type"].startswith("application/problem+json")
         assert "the scene has 2 floors" in bad.json()["detail"]

@@ -18,6 +18,17 @@
    line-of-sight shortcutting; densified to ``waypoint_spacing``; every waypoint carries the
    region the field predicts there.
 
+Buildings (a :class:`~topofield.floors.FloorLayout` of several storeys and a grid per storey):
+one planner per storey (its grid, its rooms and entrances, its floor height); a position's
+storey is the one its z lies in, a vertex's its ``floor``. On one storey the plan is that
+storey's (never the stairs); between storeys the cheapest chain of flights (Dijkstra over the
+start, the goal and both ends of every stairs vertex) is walked: a grid path on each storey to
+the flight's foot (or head), waypoints up (or down) the flight with z following the steps, a
+grid path on the next storey from its other end. Each flight's ends come from the floor layout's
+``Stairs.foot`` / ``head`` (else from the box and the storeys' grids) and are left beyond its
+box, where the storey's grid is free. Every waypoint carries its ``floor`` (and ``stairs`` on a
+flight). Text goals may name a storey (:mod:`topofield.topomap.storeys`).
+
 World frame: metres, x = east, y = north, z up. Failures raise
 :class:`~topofield.errors.PlanningError` with ``reason`` one of ``unknown_start``,
 ``unknown_target``, ``start_not_free``, ``goal_not_free``, ``unreachable``.
