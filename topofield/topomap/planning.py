@@ -215,6 +215,14 @@ class Planner(CachedEncoderMixin):
         self.unknown = np.zeros_like(self.free)
         # free or unobserved cells, none within the robot radius of an occupied one
         self._open = coarsen(inflated.free | (inflated.cells == UNKNOWN), factor)
+        if self.storey is not None:
+            # the hole a flight comes up through is no floor of the upper storey (its top treads
+            # may look like floor): legs never cross it, the climb walks the flight
+            for st in topomap.stairs():
+                if st.floors and max(st.floors) == self.storey:
+                    hole = self._box_mask(st.bbox_min, st.bbox_max, 0.0)
+                    self.free &= ~hole
+                    self._open &= ~hole
         if cfg.unknown_cost > 0:
             passable = self._open
             inside = np.zeros_like(self.free)
