@@ -399,13 +399,24 @@ class Planner(CachedEncoderMixin):
         return label, self._region_vertex(np.asarray(xy[:2]), label)
 
     def _region_vertex(self, xy: np.ndarray, label: str | None) -> int | None:
-        if self.layout is not None and self._rooms:
-            p = np.asarray(xy[:2], dtype=np.float64)[None]
+        return self._region_vertices(np.asarray(xy, dtype=np.float64)[None, :2], [label])[0]
+
+    def _region_vertices(self, xy: np.ndarray, labels: Sequence[str | None]) -> list[int | None]:
+        """The region vertex holding each of the (N, 2) positions (the layout's room there,
+        else the box of a region of the field's ``labels``, else any region's box)."""
+        out: list[int | None] = [None] * len(xy)
+        if self.layout is not None and self._rooms and len(xy):
+            p = np.asarray(xy[:, :2], dtype=np.float64)
             if self.storey is not None:  # the rooms of this storey (a layout's z ranges)
-                p = np.column_stack([p, [self.z]])
-            room = int(self.layout.region_of(p)[0])
-            if room in self._rooms:
-                return self._rooms[room]
+                p = np.column_stack([p, np.full(len(p), self.z)])
+            for i, room in enumerate(self.layout.region_of(p).tolist()):
+                out[i] = self._rooms.get(int(room))
+        for i, (q, label) in enumerate(zip(xy, labels, strict=True)):
+            if out[i] is None:
+                out[i] = self._region_by_box(q, label)
+        return out
+
+    def _region_by_box(self, xy: np.ndarray, label: str | None) -> int | None:
         regions = self._regions
         same = [r for r in regions if r.class_name == label] if label else []
         rid = region_for_point(xy, same) if same else None
@@ -653,19 +664,11 @@ class Planner(CachedEncoderMixin):
         xy = self._world(cells)
         xy = densify(xy, cfg.waypoint_spacing)
         li = oracle_labels(self.oracle, np.column_stack([xy, np.full(len(xy), self.query_z)]))
-        waypoints = []
-        for p, k in zip(xy, li, strict=True):
-            label = self.oracle.region_labels[int(k)] if k >= 0 else None
-            waypoints.append(
-                Waypoint(
-                    float(p[0]),
-                    float(p[1]),
-                    self.z,
-                    label,
-                    self._region_vertex(p, label),
-                    self.storey,
-                )
-            )
+        labels = [self.oracle.region_labels[int(k)] if k >= 0 else None for k in li]
+        waypoints = [
+            Waypoint(float(p[0]), float(p[1]), self.z, label, rv, self.storey)
+            for p, label, rv in zip(xy, labels, self._region_vertices(xy, labels), strict=True)
+        ]
         return xy, waypoints
 
     def _route_steps(
