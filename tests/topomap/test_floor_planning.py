@@ -376,3 +376,17 @@ def test_a_built_building_plans_between_its_storeys(built) -> None:
             if w.stairs is None:
                 assert gt.floor_occupancy[w.floor].is_free(np.array([[w.x, w.y]]))[0], w
         assert res.waypoints[-1].region_vertex == b.id
+
+
+def test_the_plan_command_says_the_floors_along_the_way(built, capsys) -> None:
+    from topofield.cli import main
+
+    _, root = built
+    store = str(root / "store")
+    args = ["plan", "b2", "--from", "1.0,1.0,1.0", "--store", store]
+    assert main([*args, "--to", "the hallway upstairs"]) == 0
+    out = capsys.readouterr().out
+    assert "floors along the way: floor 1 -> stairs -> floor 2" in out, out
+    assert "stairs[" in out
+    assert main([*args, "--to", "the kitchen on floor 3"]) == 2
+    assert "the scene has 2 floors" in capsys.readouterr().err

@@ -183,6 +183,15 @@ def _plan(args: argparse.Namespace) -> int:
         print(f"{len(result.waypoints)} waypoints, {result.length:.2f} m")
         regions = [w.region for w in result.waypoints]
         print("regions along the way: " + " -> ".join(r or "?" for r in dict.fromkeys(regions)))
+        if any(w.floor is not None for w in result.waypoints):  # a building
+            from topofield.topomap.storeys import floor_name
+
+            storeys = [
+                "stairs" if w.stairs is not None else floor_name(w.floor or 0)
+                for w in result.waypoints
+            ]
+            runs = [k for i, k in enumerate(storeys) if i == 0 or storeys[i - 1] != k]
+            print("floors along the way: " + " -> ".join(runs))
         if args.png:
             print(f"picture: {args.png}")
     return 0
