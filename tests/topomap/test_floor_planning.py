@@ -319,18 +319,27 @@ def test_storey_words() -> None:
 
 # --- a real building: the synthetic two-storey house of tests/topomap/test_floors_map.py,
 # built by the whole pipeline (the short training of scene "small") once per run ---------------
+def building_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The building's scan (written once per run)."""
+    from tests.scenes import made_once
+    from tests.topomap.test_floors_map import BUILDING
+    from topofield.scan.synthetic import write_synthetic_scan
+
+    return Path(
+        made_once(
+            tmp_path_factory, "floors-map-b2", lambda d: write_synthetic_scan(d / "b2", BUILDING)
+        )
+    )
+
+
 def built_building(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """(the building's scan, a store root whose ``store`` holds it built as scene "b2")."""
     from tests.scenes import made_once, small_build_config
-    from tests.topomap.test_floors_map import BUILDING
     from topofield.pipeline import build_scene
     from topofield.scan import open_scan
-    from topofield.scan.synthetic import write_synthetic_scan
     from topofield.store import SceneStore
 
-    scan = made_once(
-        tmp_path_factory, "floors-map-b2", lambda d: write_synthetic_scan(d / "b2", BUILDING)
-    )
+    scan = building_scan(tmp_path_factory)
 
     def build(d: Path) -> Path:
         build_scene(open_scan(scan), "b2", SceneStore(d / "store"), small_build_config())
@@ -390,3 +399,24 @@ def test_the_plan_command_says_the_floors_along_the_way(built, capsys) -> None:
     assert "stairs[" in out
     assert main([*args, "--to", "the kitchen on floor 3"]) == 2
     assert "the scene has 2 floors" in capsys.readouterr().err
+
+
+def test_found_stairs_know_their_foot_and_head(tmp_path_factory: pytest.TempPathFactory) -> None:
+    from topofield.floors import find_floors
+    from topofield.scan import GroundTruth, open_scan
+
+    scan = building_scan(tmp_path_factory)
+    truth = GroundTruth.load(scan).building
+    assert truth is not None
+    (st,) = find_floors(open_scan(scan)).stairs
+    assert st.foot is not None and st.head is not None
+    (flight,) = truth.stairs  # the generator's flight rises along +y
+    assert st.foot[1] < flight.box_min[1] + 0.6 and st.head[1] > flight.box_max[1] - 0.6
+    # floors.json keeps them; a record without them (written before) still reads
+    layout = FloorLayout([Floor(0, -0.2, 2.7, 0.0), Floor(1, 2.7, 5.7, 3.0)], [st])
+    assert FloorLayout.from_dict(layout.to_dict()).stairs == [st]
+    old = layout.to_dict()
+    for s in old["stairs"]:
+        del s["foot"], s["head"]
+    (back,) = FloorLayout.from_dict(old).stairs
+    assert back.foot is None and back.head is None and back.xy_min == st.xy_min
