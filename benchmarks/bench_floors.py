@@ -7,9 +7,16 @@ directory, finds its floors (:func:`topofield.floors.find_floors`) and prints on
 building against its ground truth (:mod:`topofield.evaluation.floors`). Aims (issue 27):
 storeys found 100 %, points' storey right >= 0.99, stairs found 100 %.
 
+With ``--map`` each building is also built (``topofield build`` at ``--build-preset``, default
+``cpu``, evaluated) and a second table prints one row per storey of its map
+(:mod:`topofield.evaluation.floor_map`): one region vertex per room, door recall and precision,
+region accuracy on held-out surface points and in the free space above the storey's floor
+(the mean over the four heights), and per building floor vertices = storeys, stairs vertices =
+true stairs and the rooms the stairs open into.
+
 Then plans between rooms on different storeys (:mod:`benchmarks.floor_plans`; ``--plans N``
-pairs per building, 0 = none; ``--plans-build PRESET`` plans on a scene built at that preset
-instead of the map stage with the true region oracle): success, p50 / p99 ms. Aim: 100 %.
+pairs per building, 0 = none), on the map stage with the true region oracle or, with ``--map``,
+on the built scene: success, p50 / p99 ms. Aim: 100 %.
 """
 
 from __future__ import annotations
@@ -39,14 +46,14 @@ def run(argv: list[str]) -> None:
     )
     parser.add_argument("--depth-noise", type=float, default=0.0)
     parser.add_argument("--pose-drift", type=float, default=0.0)
+    parser.add_argument("--map", action="store_true", help="also build and score the map")
+    parser.add_argument("--build-preset", default="cpu", help="the build's preset (with --map)")
     parser.add_argument(
         "--plans", type=int, default=60, help="room pairs planned per building (0: none)"
     )
-    parser.add_argument(
-        "--plans-build", default=None, help="plan on a scene built at this preset (e.g. cpu)"
-    )
     args = parser.parse_args(argv)
     rows = []
+    map_rows: list[list[object]] = []
     plan_rows: list[list[object]] = []
     totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
     with tempfile.TemporaryDirectory(prefix="bench-floors-") as tmp:
@@ -97,10 +104,12 @@ def run(argv: list[str]) -> None:
                         " ".join(s.source for s in layout.stairs),
                     ]
                 )
+                store = Path(tmp) / f"store-{floors}-{seed}"
+                if args.map:
+                    map_rows += _map_rows(scan, store, args)
                 if args.plans > 0:
-                    plan_rows.append(
-                        _plans(out, scan, floors, seed, args.plans, args.plans_build, Path(tmp))
-                    )
+                    built = store if args.map else None
+                    plan_rows.append(_plans(out, scan, floors, seed, args.plans, built))
     print(
         table(
             [
@@ -122,6 +131,29 @@ def run(argv: list[str]) -> None:
             rows,
         )
     )
+    if map_rows:
+        print()
+        print(
+            table(
+                [
+                    "storeys",
+                    "seed",
+                    "build s",
+                    "floor",
+                    "rooms",
+                    "one vertex / room",
+                    "doors",
+                    "door recall",
+                    "door precision",
+                    "surface acc",
+                    "free-space acc",
+                    "floor vertices",
+                    "stairs vertices",
+                    "stairs rooms right",
+                ],
+                map_rows,
+            )
+        )
     if plan_rows:
         print()
         print(
@@ -148,26 +180,61 @@ def run(argv: list[str]) -> None:
     )
 
 
+def _map_rows(scan: object, store: Path, args: argparse.Namespace) -> list[list[object]]:
+    """Build ``scan`` and return one table row per storey of its map's evaluation."""
+    from topofield.config.build import preset_config
+    from topofield.pipeline import build_scene
+    from topofield.store import SceneStore
+
+    t0 = time.perf_counter()
+    res = build_scene(scan, "building", SceneStore(store), preset_config(args.build_preset))  # type: ignore[arg-type]
+    seconds = time.perf_counter() - t0
+    ev = res.metrics.get("evaluation", {}).get("floors")
+    if ev is None:
+        return [["-", "-", round(seconds, 1), "no floors block", *["-"] * 10]]
+    out: list[list[object]] = []
+    name = Path(str(getattr(scan, "source", ""))).name
+    for k, per in sorted(ev["per_floor"].items(), key=lambda kv: int(kv[0])):
+        heights = per.get("free_space", {}).get("heights", {})
+        free = [h["answer"] for h in heights.values() if h.get("answer") is not None]
+        counts = per.get("counts", {})
+        out.append(
+            [
+                ev["storeys"],
+                name,
+                round(seconds, 1),
+                int(k) + 1,
+                counts.get("gt_regions"),
+                round(per["one_vertex_per_room"], 3),
+                f"{counts.get('entrance_vertices')}/{counts.get('gt_entrances')}",
+                round(per["entrance_recall"], 3),
+                round(per["entrance_precision"], 3),
+                round(per.get("accuracy", float("nan")), 4),
+                round(sum(free) / len(free), 4) if free else "-",
+                f"{ev['floor_vertices']}/{ev['storeys']}",
+                f"{ev['stairs_vertices']}/{ev['stairs']}",
+                round(ev["stairs_rooms_right"], 2),
+            ]
+        )
+    return out
+
+
 def _plans(
-    out: Path,
-    scan: Scan,
-    floors: int,
-    seed: int,
-    sample: int,
-    preset: str | None,
-    tmp: Path,
+    out: Path, scan: Scan, floors: int, seed: int, sample: int, built: Path | None
 ) -> list[object]:
-    """One row of the plans table for a building (:mod:`benchmarks.floor_plans`)."""
+    """One row of the plans table for a building (:mod:`benchmarks.floor_plans`): on the
+    scene built in the store ``built`` (``--map``), else on the map stage with the true
+    regions."""
     from benchmarks.floor_plans import built_planner, floor_plans, oracle_planner
 
     gt = GroundTruth.load(out)
     t0 = time.perf_counter()
-    if preset is None:
+    if built is None:
         planner, tm = oracle_planner(scan, gt)
         source = "map stage + true regions"
     else:
-        planner, tm, _ = built_planner(out, preset, tmp)
-        source = f"built ({preset})"
+        planner, tm = built_planner(built, "building")
+        source = "built scene"
     seconds = time.perf_counter() - t0
     res = floor_plans(planner, tm, gt, sample, seed)
     return [

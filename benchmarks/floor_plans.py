@@ -4,8 +4,8 @@
 The map is the build's map stage on the scan (:func:`~topofield.topomap.floors_map.
 build_floor_topomap`: storeys from :func:`~topofield.floors.find_floors`, a grid per storey
 from the scan's points, rooms, doorways, objects, stairs) with the ground-truth region oracle in
-place of a trained field (``--plans-build`` trains one at a preset instead, through the whole
-pipeline, and plans with the scene's own planner). Every ordered pair of rooms on different
+place of a trained field (with ``--map``: the scene built by the whole pipeline, planned with
+its own planner). Every ordered pair of rooms on different
 storeys is planned (or a sample of ``--plans`` pairs). A plan succeeds when
 
 - its route takes a stairs vertex for each storey it climbs or descends,
@@ -151,19 +151,11 @@ def floor_plans(
     return FloorPlans(len(pairs), ok, ms, failures)
 
 
-def built_planner(scan_dir: Path, preset: str, tmp: Path) -> tuple[Planner, TopoMap, float]:
-    """(the scene's own planner, its map, build seconds) of a building built by the whole
-    pipeline at ``preset``."""
-    from topofield.config.build import preset_config
-    from topofield.pipeline import build_scene
-    from topofield.scan.formats import open_scan
+def built_planner(store: Path, scene_id: str) -> tuple[Planner, TopoMap]:
+    """(the scene's own planner, its map) of a building built in ``store``."""
     from topofield.scene import Scene
     from topofield.store import SceneStore
 
-    store = SceneStore(tmp / f"store-{scan_dir.name}")
-    t0 = time.perf_counter()
-    build_scene(open_scan(scan_dir), "b", store, preset_config(preset))
-    seconds = time.perf_counter() - t0
-    scene = Scene.load(store, "b")
+    scene = Scene.load(SceneStore(store), scene_id)
     assert scene.topomap is not None
-    return scene.planner(), scene.topomap, seconds
+    return scene.planner(), scene.topomap
