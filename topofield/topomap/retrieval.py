@@ -18,6 +18,8 @@ service's REST routes, its zenoh queryables and its MCP tools all call these fun
 - :func:`resolve_text` / :func:`search`: a text matched to vertices. ``resolve_text`` is the
   planner's goal matching ("<object> in the <region>": a region named in the text constrains the
   objects); ``search`` ranks what it resolves first, then every other vertex by similarity.
+  A text may name a storey ("kitchen on the first floor", "floor 2", "upstairs":
+  :mod:`topofield.topomap.storeys`): only what stands on it answers (``region=`` filters too).
 
 World frame: metres, z up. Bad input raises :class:`~topofield.errors.InputError` naming what is
 wrong; a text that matches nothing raises :class:`~topofield.errors.PlanningError`
