@@ -755,8 +755,8 @@ def search(
         res, why = None, str(exc)
     verts = list(topomap.iter_vertices(node_type))
     storey = named_floor(text, topomap.floor_count).floor
-    if storey is not None:  # "... on floor 2": only what stands on it
-        verts = [v for v in verts if (v.floor or 0) == storey]
+    if storey is not None:  # "... on floor 2": only what stands on it (stairs: on both)
+        verts = [v for v in verts if storey in (v.floors or [v.floor or 0])]
     dist = box_distance3(near, verts) if near is not None else None
     dist_of = {v.id: float(d) for v, d in zip(verts, dist, strict=True)} if dist is not None else {}
     hits: list[SearchHit] = []
