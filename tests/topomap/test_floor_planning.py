@@ -301,7 +301,8 @@ def test_retrieval_filters_by_storey(building, text_encoder) -> None:
     res = resolve_text(tm, "sink on the first floor", embed)
     assert [v.floor for v in res.candidates] == [0] and res.floor == 0
     hits = search(tm, "sink on floor 2", embed).hits
-    assert hits and all((h.vertex.floor or 0) == 1 for h in hits)
+    assert hits and all(1 in (h.vertex.floors or [h.vertex.floor]) for h in hits)
+    assert any(h.vertex.node_type == "stairs" for h in hits)  # they reach floor 2 too
     assert hits[0].vertex.class_name == "sink" and hits[0].matched
 
 
