@@ -17,6 +17,17 @@ true stairs and the rooms the stairs open into.
 Then plans between rooms on different storeys (:mod:`benchmarks.floor_plans`; ``--plans N``
 pairs per building, 0 = none), on the map stage with the true region oracle or, with ``--map``,
 on the built scene: success, p50 / p99 ms. Aim: 100 %.
+
+Plans measured 2026-12-22 (2-core machine, load average 10-17 from other jobs: the ms are
+loose), seeds 9801 / 9802, every ordered pair of rooms on different storeys (2 storeys: 50,
+3 storeys: a sample of 60):
+
+| storeys | map | plans ok | p50 / p99 ms |
+|---|---|---|---|
+| 2 | built scene (`--map`, cpu preset) | 50/50, 50/50 | 106 / 218, 99 / 146 |
+| 3 | built scene (`--map`, cpu preset) | 60/60, 60/60 | 86 / 181, 93 / 168 |
+| 2 | map stage + true regions | 50/50, 50/50 | 86 / 177, 108 / 268 |
+| 3 | map stage + true regions | 60/60, 60/60 | 78 / 153, 161 / 368 |
 """
 
 from __future__ import annotations
