@@ -13,6 +13,21 @@ With ``--map`` each building is also built (``topofield build`` at ``--build-pre
 region accuracy on held-out surface points and in the free space above the storey's floor
 (the mean over the four heights), and per building floor vertices = storeys, stairs vertices =
 true stairs and the rooms the stairs open into.
+
+Then plans between rooms on different storeys (:mod:`benchmarks.floor_plans`; ``--plans N``
+pairs per building, 0 = none), on the map stage with the true region oracle or, with ``--map``,
+on the built scene: success, p50 / p99 ms. Aim: 100 %.
+
+Plans measured 2026-12-22 (2-core machine, load average 10-17 from other jobs: the ms are
+loose), seeds 9801 / 9802, every ordered pair of rooms on different storeys (2 storeys: 50,
+3 storeys: a sample of 60):
+
+| storeys | map | plans ok | p50 / p99 ms |
+|---|---|---|---|
+| 2 | built scene (`--map`, cpu preset) | 50/50, 50/50 | 106 / 218, 99 / 146 |
+| 3 | built scene (`--map`, cpu preset) | 60/60, 60/60 | 86 / 181, 93 / 168 |
+| 2 | map stage + true regions | 50/50, 50/50 | 86 / 177, 108 / 268 |
+| 3 | map stage + true regions | 60/60, 60/60 | 78 / 153, 161 / 368 |
 """
 
 from __future__ import annotations
@@ -27,6 +42,7 @@ from topofield.evaluation.floors import evaluate_floors, surface_points
 from topofield.floors import find_floors
 from topofield.scan.formats import open_scan
 from topofield.scan.ground_truth import GroundTruth, load_exact_poses
+from topofield.scan.scan import Scan
 from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
 
@@ -43,9 +59,13 @@ def run(argv: list[str]) -> None:
     parser.add_argument("--pose-drift", type=float, default=0.0)
     parser.add_argument("--map", action="store_true", help="also build and score the map")
     parser.add_argument("--build-preset", default="cpu", help="the build's preset (with --map)")
+    parser.add_argument(
+        "--plans", type=int, default=60, help="room pairs planned per building (0: none)"
+    )
     args = parser.parse_args(argv)
     rows = []
     map_rows: list[list[object]] = []
+    plan_rows: list[list[object]] = []
     totals = {"floors": 0, "matched": 0, "stairs": 0, "stairs_matched": 0}
     with tempfile.TemporaryDirectory(prefix="bench-floors-") as tmp:
         for floors in args.floors:
@@ -95,8 +115,12 @@ def run(argv: list[str]) -> None:
                         " ".join(s.source for s in layout.stairs),
                     ]
                 )
+                store = Path(tmp) / f"store-{floors}-{seed}"
                 if args.map:
-                    map_rows += _map_rows(scan, Path(tmp) / f"store-{floors}-{seed}", args)
+                    map_rows += _map_rows(scan, store, args)
+                if args.plans > 0:
+                    built = store if args.map else None
+                    plan_rows.append(_plans(out, scan, floors, seed, args.plans, built))
     print(
         table(
             [
@@ -139,6 +163,24 @@ def run(argv: list[str]) -> None:
                     "stairs rooms right",
                 ],
                 map_rows,
+            )
+        )
+    if plan_rows:
+        print()
+        print(
+            table(
+                [
+                    "storeys",
+                    "seed",
+                    "map",
+                    "map s",
+                    "pairs",
+                    "plans ok",
+                    "plan p50 ms",
+                    "plan p99 ms",
+                    "first failure",
+                ],
+                plan_rows,
             )
         )
     f_rate = totals["matched"] / max(1, totals["floors"])
@@ -186,3 +228,34 @@ def _map_rows(scan: object, store: Path, args: argparse.Namespace) -> list[list[
             ]
         )
     return out
+
+
+def _plans(
+    out: Path, scan: Scan, floors: int, seed: int, sample: int, built: Path | None
+) -> list[object]:
+    """One row of the plans table for a building (:mod:`benchmarks.floor_plans`): on the
+    scene built in the store ``built`` (``--map``), else on the map stage with the true
+    regions."""
+    from benchmarks.floor_plans import built_planner, floor_plans, oracle_planner
+
+    gt = GroundTruth.load(out)
+    t0 = time.perf_counter()
+    if built is None:
+        planner, tm = oracle_planner(scan, gt)
+        source = "map stage + true regions"
+    else:
+        planner, tm = built_planner(built, "building")
+        source = "built scene"
+    seconds = time.perf_counter() - t0
+    res = floor_plans(planner, tm, gt, sample, seed)
+    return [
+        floors,
+        seed,
+        source,
+        round(seconds, 1),
+        res.planned,
+        f"{res.succeeded}/{res.planned} ({100 * res.succeeded / max(1, res.planned):.0f} %)",
+        round(res.pct(50), 1),
+        round(res.pct(99), 1),
+        res.failures[0][:90] if res.failures else "",
+    ]
