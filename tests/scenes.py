@@ -18,6 +18,7 @@ __all__ = [
     "BUILDING",
     "SMALL",
     "TINY",
+    "building_scan",
     "building_store",
     "build_small_store",
     "made_once",
@@ -112,19 +113,29 @@ def made_once(
         return Path(done.read_text())
 
 
+def building_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The scan of :data:`BUILDING`, written once per run (:func:`made_once`)."""
+    from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+
+    return made_once(
+        tmp_path_factory,
+        "floors-map-b2",
+        lambda d: Path(write_synthetic_scan(d / "b2", SyntheticConfig(**BUILDING))),
+    )
+
+
 def building_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A scene store holding scene "building" (:data:`BUILDING`, the build of
-    :func:`small_build_config`), made once per run (:func:`made_once`); the store's root (its
-    scan beside it in ``scan/``). Read only: tests that change it copy it first."""
+    """A folder whose ``store`` holds scene "b2": :data:`BUILDING` (:func:`building_scan`) built
+    as :func:`small_build_config` builds, once per run (:func:`made_once`). Read only: tests
+    that change it copy it first."""
+    scan = building_scan(tmp_path_factory)
 
     def make(folder: Path) -> Path:
         from topofield.pipeline import build_scene
         from topofield.scan.formats import read_native
         from topofield.store import SceneStore
 
-        scan = write_scan(folder / "scan", BUILDING)
-        root = folder / "store"
-        build_scene(read_native(scan), "building", SceneStore(root), small_build_config())
+        build_scene(read_native(scan), "b2", SceneStore(folder / "store"), small_build_config())
         return folder
 
     return made_once(tmp_path_factory, "building-store", make)

@@ -335,7 +335,7 @@ def building_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 
     root = tmp_path_factory.mktemp("dashboard-building")
     shutil.copytree(building_store(tmp_path_factory) / "store", root / "store")
-    with serving_store(root, preload_scenes=["building"]) as base:
+    with serving_store(root, preload_scenes=["b2"]) as base:
         yield SimpleNamespace(base_url=base)
 
 
@@ -344,11 +344,11 @@ def test_the_floor_switch_shows_one_storey_at_a_time(browser: Any, building_serv
     its own rooms, objects and entrances, and the stairs that reach it; a click asks at that
     storey's height."""
     base = building_service.base_url
-    doc = httpx.get(f"{base}/v1/scenes/building/topomap", timeout=30).json()
-    floors = httpx.get(f"{base}/v1/scenes/building/floors", timeout=30).json()["floors"]
+    doc = httpx.get(f"{base}/v1/scenes/b2/topomap", timeout=30).json()
+    floors = httpx.get(f"{base}/v1/scenes/b2/floors", timeout=30).json()["floors"]
     assert len(floors) == 2
     with watched_page(
-        browser, building_service, "building", "#map [data-vertex-id]", "floor-switch"
+        browser, building_service, "b2", "#map [data-vertex-id]", "floor-switch"
     ) as pg:
         options = pg.eval_on_selector_all("#floor-switch option", "os => os.map(o => o.value)")
         assert options == ["0", "1"] and pg.is_visible("#floor-switch")

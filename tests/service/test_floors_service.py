@@ -28,7 +28,7 @@ GET_MAP = "nav_msgs::srv::dds_::GetMap_/" + PUBLISHED["nav_msgs/srv/GetMap"]
 
 def floor_key(k: int, what: str = "occupancy") -> str:
     """rmw_zenoh's key of storey ``k``'s grid topic (or its ``get_map`` service)."""
-    return f"0/topofield/building/floor{k}/{what}/{GRID if what == 'occupancy' else GET_MAP}"
+    return f"0/topofield/b2/floor{k}/{what}/{GRID if what == 'occupancy' else GET_MAP}"
 
 
 class Served:
@@ -36,7 +36,7 @@ class Served:
         self.base, self.scene, self.zenoh_endpoint = base, scene, zenoh_endpoint
 
     def get(self, path: str, **params: Any) -> httpx.Response:
-        return httpx.get(f"{self.base}/v1/scenes/building{path}", params=params, timeout=60)
+        return httpx.get(f"{self.base}/v1/scenes/b2{path}", params=params, timeout=60)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
     """The two-storey building served with zenoh and ROS 2 on loopback."""
     root = tmp_path_factory.mktemp("floors-service")
     shutil.copytree(building_store(tmp_path_factory) / "store", root / "store")
-    scene = Scene.load(SceneStore(root / "store"), "building")
+    scene = Scene.load(SceneStore(root / "store"), "b2")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with serving_store(
         root,
@@ -52,7 +52,7 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
         zenoh_listen=[endpoint],
         zenoh_multicast=False,
         ros2_enabled=True,
-        preload_scenes=["building"],
+        preload_scenes=["b2"],
     ) as base:
         yield Served(base, scene, endpoint)
 
@@ -181,7 +181,7 @@ def test_the_storeys_topics_are_declared_for_a_building_only(served: Served, liv
     """The building's node declares ``floor0`` and ``floor1`` entities; scene "small" (one
     storey) none: its one grid stays on ``<ns>/small/occupancy``."""
     for endpoint, scene, want in (
-        (served.zenoh_endpoint, "building", {"floor0", "floor1"}),
+        (served.zenoh_endpoint, "b2", {"floor0", "floor1"}),
         (live.zenoh_endpoint, "small", set()),
     ):
         session = zenoh.open(make_config("peer", connect=[endpoint], multicast=False))

@@ -320,33 +320,12 @@ def test_storey_words() -> None:
 
 # --- a real building: the synthetic two-storey house of tests/topomap/test_floors_map.py,
 # built by the whole pipeline (the short training of scene "small") once per run ---------------
-def building_scan(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The building's scan (written once per run)."""
-    from tests.scenes import made_once
-    from tests.topomap.test_floors_map import BUILDING
-    from topofield.scan.synthetic import write_synthetic_scan
-
-    return Path(
-        made_once(
-            tmp_path_factory, "floors-map-b2", lambda d: write_synthetic_scan(d / "b2", BUILDING)
-        )
-    )
-
-
 def built_building(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """(the building's scan, a store root whose ``store`` holds it built as scene "b2")."""
-    from tests.scenes import made_once, small_build_config
-    from topofield.pipeline import build_scene
-    from topofield.scan import open_scan
-    from topofield.store import SceneStore
+    """(the building's scan, a folder whose ``store`` holds it built as scene "b2"; the one
+    build of tests/scenes.py, made once per run)."""
+    from tests.scenes import building_scan, building_store
 
-    scan = building_scan(tmp_path_factory)
-
-    def build(d: Path) -> Path:
-        build_scene(open_scan(scan), "b2", SceneStore(d / "store"), small_build_config())
-        return d
-
-    return Path(scan), made_once(tmp_path_factory, "floor-plans-b2-store", build)
+    return building_scan(tmp_path_factory), building_store(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")
@@ -403,6 +382,7 @@ def test_the_plan_command_says_the_floors_along_the_way(built, capsys) -> None:
 
 
 def test_found_stairs_know_their_foot_and_head(tmp_path_factory: pytest.TempPathFactory) -> None:
+    from tests.scenes import building_scan
     from topofield.floors import find_floors
     from topofield.scan import GroundTruth, open_scan
 

@@ -11,22 +11,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.scenes import made_once, small_build_config
+from tests.scenes import BUILDING as BUILDING_SPEC
+from tests.scenes import building_scan
 from topofield.errors import InputError
 from topofield.evaluation.floor_map import evaluate_floor_map
 from topofield.evaluation.topomap import LayoutOracle
 from topofield.floors import FloorLayout, find_floors
-from topofield.pipeline import build_scene, storey_occupancies
+from topofield.pipeline import storey_occupancies
 from topofield.scan import GroundTruth, OccupancyGrid, Scan, open_scan
 from topofield.scan.ground_truth import BuildingTruth
 from topofield.scan.occupancy import FREE
-from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
+from topofield.scan.synthetic import SyntheticConfig
 from topofield.store import SceneStore
 from topofield.store.scene_bundle import FLOORS_FILE, floor_occupancy_files
 from topofield.topomap import MapConfig, PriorValidator, TopoMap
 from topofield.topomap.floors_map import build_floor_topomap, storey_frames
 
-BUILDING = SyntheticConfig(seed=21, floors=2, rooms=5, frames=80, width=160, height=120)
+BUILDING = SyntheticConfig(**BUILDING_SPEC)
 """Two storeys of five rooms, a straight flight between them, 80 frames at 160x120."""
 
 
@@ -46,9 +47,7 @@ class Building:
 
 @pytest.fixture(scope="module")
 def building(tmp_path_factory: pytest.TempPathFactory) -> Building:
-    path = made_once(
-        tmp_path_factory, "floors-map-b2", lambda d: write_synthetic_scan(d / "b2", BUILDING)
-    )
+    path = building_scan(tmp_path_factory)
     scan = open_scan(path)
     floors = find_floors(scan)
     grids = storey_occupancies(scan, list(range(len(scan))), floors)
@@ -189,9 +188,9 @@ def test_a_version_2_document_of_the_building_loads_as_one_storey(oracle_map: To
 @pytest.fixture(scope="module")
 def built_scene(building: Building, tmp_path_factory: pytest.TempPathFactory) -> SceneStore:
     """The building built by the real pipeline (the short training of scene "small")."""
-    store = SceneStore(tmp_path_factory.mktemp("floors-store"))
-    build_scene(building.scan, "b2", store, small_build_config())
-    return store
+    from tests.scenes import building_store
+
+    return SceneStore(building_store(tmp_path_factory) / "store")
 
 
 def test_the_bundle_keeps_a_grid_per_storey_and_the_scene_reads_them(
