@@ -221,6 +221,7 @@ def _live_run(
     env = {
         "TOPOFIELD_PRELOAD_SCENES": "",
         "TOPOFIELD_LIVE_THREADS": str(opts["threads"]),
+        "TOPOFIELD_LIVE_NICE": str(opts["nice"]),
     }
     proc, base = start_service(store, env)
     http = httpx.Client(base_url=base, timeout=120)
@@ -346,6 +347,7 @@ def run(argv: list[str]) -> None:
         "finish_steps": int(a.get("--finish-steps", "100")),
         "min_steps": int(a.get("--min-steps", "500")),
         "threads": int(a.get("--threads", "1")),
+        "nice": int(a.get("--nice", "10")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
         "drawn": "--drawn" in argv,
     }

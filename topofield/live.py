@@ -32,7 +32,9 @@ import io
 import json
 import logging
 import math
+import os
 import shutil
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -72,7 +74,14 @@ from topofield.store import (
 from topofield.targets.build import Encoders, build_targets
 from topofield.targets.types import Head, HeadTargets, LOPTargets
 
-__all__ = ["LIVE_DIR", "LiveConfig", "LiveScene", "LiveStatus", "live_build_config"]
+__all__ = [
+    "LIVE_DIR",
+    "LiveConfig",
+    "LiveScene",
+    "LiveStatus",
+    "live_build_config",
+    "lower_thread_priority",
+]
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +148,10 @@ class LiveConfig:
     background_snapshots: bool = True
     """Build snapshots on a thread of their own from a copy of the field, while training goes
     on (False: between training rounds, on the trainer's thread)."""
+    nice: int = 10
+    """Niceness added to the trainer's thread (and so to the snapshot threads it starts) by
+    :meth:`LiveScene.run`: the scheduler gives the queries' threads the cores first (Linux
+    sets it per thread; elsewhere it is not applied). 0: none."""
 
     def __post_init__(self) -> None:
         if self.steps_per_round < 1 or self.finish_steps < 0 or self.min_steps < 0:
@@ -149,6 +162,8 @@ class LiveConfig:
             raise ValueError("need 0 <= new_share <= 1 and recent_frames >= 1")
         if self.threads is not None and self.threads < 1:
             raise ValueError("threads must be >= 1 (or None)")
+        if not 0 <= self.nice <= 19:
+            raise ValueError("nice must be in 0..19")
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (the checkpoint's ``live.json``): the build config as a manifest
@@ -703,6 +718,7 @@ class LiveScene:
         """:meth:`work` until ``stop`` is set; waits on ``stop`` while there is nothing to
         train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it)."""
         self._on_snapshot = on_snapshot
+        lower_thread_priority(self.config.nice)
         self._write_state()
         self._timed("targets", self._encoders)  # loaded before the first frames come
         while not stop.is_set():
@@ -761,6 +777,21 @@ class LiveScene:
             scene._received += len(frames)
             scene._batches_written += 1
         return scene
+
+
+def lower_thread_priority(nice: int) -> bool:
+    """Add ``nice`` to the calling thread's niceness (Linux: threads have their own, and the
+    threads it starts inherit it); whether it was applied (False elsewhere, or for 0)."""
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return False
+    tid = threading.get_native_id()
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, now + nice))
+    except OSError as exc:  # not allowed here: train at the process's priority
+        log.warning("cannot lower the live trainer's priority: %s", exc)
+        return False
+    return True
 
 
 def _read_batch(path: Path, first: int) -> tuple[list[Frame], dict[int, str]]:
@@ -822,6 +853,7 @@ def assemble_targets(
     vis_tables: list[np.ndarray] = []
     offset = 0
     object_labels: dict[str, None] = {}
+    obj_code: dict[str, int] = {"": 0}
     for chunk in chunks:
         v, s = chunk.heads[Head.VISUAL.value], chunk.heads[Head.SEMANTIC.value]
         r = np.asarray(layout.region_of(chunk.xyz), dtype=np.int64)
@@ -834,8 +866,13 @@ def assemble_targets(
         vis.append(v.index[keep].astype(np.int64) + offset)
         vis_w.append(v.weight[keep])
         sem_li.append(label_of_id[r[keep]])
-        names = np.array([*texts, ""], dtype=object)
-        obj.append(np.where(point_obj, names[s.index], "")[keep])
+        # object names as codes (0: none) — one string per label, not per point
+        codes = np.array(
+            [obj_code.setdefault(t, len(obj_code)) if t != "background" else 0 for t in texts]
+            + [0],
+            dtype=np.int64,
+        )
+        obj.append(np.where(point_obj, codes[s.index], 0)[keep])
         obj_w.append(np.where(point_obj, s.weight, 1.0)[keep].astype(np.float32))
         rid.append(r[keep])
         iid.append(chunk.instance_id[keep])
@@ -849,12 +886,19 @@ def assemble_targets(
     cat_li = np.concatenate(sem_li)
     cat_obj = np.concatenate(obj)
     # semantic texts: "<object> in the <region>" or "<region>"
+    # (one per distinct pair: the points' pairs as integer codes, sorted without the GIL),
+    # in the texts' sorted order
+    n_labels = max(len(labels), 1)
+    pairs, pair_index = np.unique(cat_obj * n_labels + cat_li, return_inverse=True)
+    obj_name = dict.fromkeys(range(len(obj_code)), "")
+    obj_name.update({c: t for t, c in obj_code.items()})
     pair_text = [
-        prompt.format(label=o, region=labels[li]) if o else labels[li]
-        for o, li in zip(cat_obj.tolist(), cat_li.tolist(), strict=True)
+        prompt.format(label=obj_name[o], region=labels[li]) if o else labels[li]
+        for o, li in (divmod(int(p), n_labels) for p in pairs)
     ]
-    uniq, sem_index = np.unique(np.array(pair_text, dtype=object), return_inverse=True)
-    sem_texts = [str(u) for u in uniq]
+    sem_texts = sorted(set(pair_text))
+    position = {t: i for i, t in enumerate(sem_texts)}
+    sem_index = np.array([position[t] for t in pair_text], dtype=np.int64)[pair_index.ravel()]
     new_sem = [t for t in sem_texts if t not in cache]
     if new_sem:
         for t, e in zip(new_sem, encoders.text.encode_texts(new_sem), strict=True):

@@ -123,6 +123,23 @@ class Scene:
             self.bundle = bundle
             self.manifest = manifest
 
+    def warm(self) -> None:
+        """Build now what the first queries would build on first use: the field's label
+        cosines (region and object), the region locator and its raster, the map's rooms and
+        the planner. A scene swapped in while the service answers (a live scene's snapshot)
+        then answers its first queries as fast as the next ones."""
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in self.manifest.scan.bounds)
+        centre = ((lo + hi) / 2.0).reshape(1, 3)
+        if self.query.model is not None:
+            for kind in ("region", "object"):
+                self.query.label_cosines(centre, kind)
+        locator = self.region_locator()
+        if locator.layout is not None:
+            locator.raster()
+        self.rooms()
+        if self.topomap is not None and self.occupancy is not None:
+            self.planner()
+
     def region_locator(self) -> RegionLocator:
         """Position -> region over the scene's free space (:mod:`topofield.query.free_space`):
         the bundle's region layout (the one built with, or edited since: a new revision's),

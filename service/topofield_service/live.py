@@ -9,7 +9,8 @@ fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it l
 - Each scene's checkpoint folder (``<store>/.live/<id>/``) holds its frames (written as they
   arrive) and its field and optimizer (every ``live_checkpoint_seconds``); on start the
   service resumes every live scene it finds there.
-- Trainer threads cap torch's intra-op threads on their own thread (``live_threads``).
+- Trainer threads cap torch's intra-op threads on their own thread (``live_threads``) and
+  run at a lower priority (``live_nice``), their snapshot threads too.
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
         margin=float(body.margin),
         bounds=bounds,
         threads=settings.live_threads,
+        nice=settings.live_nice,
         finish_steps=body.finish_steps,
         min_steps=body.min_steps,
     )
@@ -175,7 +177,8 @@ class LiveScenes:
 
     def _snapshot(self, scene_id: str) -> Callable[[SceneBundle], None]:
         def on_snapshot(_: SceneBundle) -> None:
-            self.registry.reload(scene_id)  # swapped in whole; listeners hear "changed"
+            # swapped in whole, its first queries' work done first; listeners hear "changed"
+            self.registry.reload(scene_id, warm=True)
 
         return on_snapshot
 
@@ -221,7 +224,7 @@ class LiveScenes:
             raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
         worker.stop()
         worker.scene.finish()  # (waits for a snapshot in flight first)
-        self.registry.reload(scene_id)
+        self.registry.reload(scene_id, warm=True)
         with self._lock:
             self._workers.pop(scene_id, None)
         return worker.public()
@@ -255,6 +258,7 @@ class LiveScenes:
                 scene.config,
                 checkpoint_seconds=self.settings.live_checkpoint_seconds,
                 threads=self.settings.live_threads,
+                nice=self.settings.live_nice,
             )
             worker = LiveWorker(scene, self._snapshot(scene.scene_id))
             with self._lock:

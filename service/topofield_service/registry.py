@@ -198,11 +198,15 @@ class SceneRegistry:
             log.info("unloaded scene %s (least recently used)", old)
 
     # --- changes -----------------------------------------------------------------------------
-    def reload(self, scene_id: str) -> Scene:
+    def reload(self, scene_id: str, warm: bool = False) -> Scene:
         """Load the scene's current bundle and swap it in for the loaded one (after a rebuild).
-        Requests that hold the old scene finish on it."""
+        Requests that hold the old scene finish on it. ``warm``: build what its first queries
+        would (:meth:`Scene.warm`) before it is swapped in (a live scene's snapshots, swapped
+        in while queries come)."""
         with self.store.guard(scene_id):
             scene = self._load(scene_id)
+            if warm:
+                scene.warm()
             self._insert(scene_id, scene)
         self.notify("changed", scene_id, scene)
         return scene

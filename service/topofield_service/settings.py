@@ -178,6 +178,9 @@ class Settings(BaseSettings):
     live_threads: int = Field(1, ge=1, le=256)
     """torch intra-op threads of each live scene's trainer (set on its own thread: torch's
     count is OpenMP's per-thread setting, so query threads keep theirs)."""
+    live_nice: int = Field(10, ge=0, le=19)
+    """Niceness added to each live scene's trainer thread and its snapshot threads (Linux: per
+    thread): queries get the cores first while a scene trains. 0: none."""
     live_checkpoint_seconds: float = Field(30.0, gt=0, le=86_400)
     """A live scene's field and optimizer are checkpointed at least this often (its frames as
     they arrive): a crash loses at most this much training; the service resumes it on start."""

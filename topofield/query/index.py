@@ -66,12 +66,26 @@ class IndexConfig:
     seed: int = 0
 
 
+def _voxel_keys(vox: np.ndarray) -> np.ndarray:
+    """One int64 per (N, 3) voxel coordinate row, equal where the rows are (a sort of one
+    int64 column, not of rows: ~10x faster, and numpy sorts it without the GIL); the rows
+    themselves when their span does not fit in an int64."""
+    if len(vox) == 0:
+        return vox
+    lo = vox.min(axis=0)
+    span = vox.max(axis=0) - lo + 1
+    if float(np.prod(span.astype(np.float64))) >= 2.0**62:
+        return vox
+    rel = vox - lo
+    return (rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]
+
+
 def voxel_thin(points: np.ndarray, voxel_size: float, max_points: int, seed: int = 0) -> np.ndarray:
     """Indices of one point per occupied voxel (the first in a random order), at most max_points."""
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(points))
     vox = np.floor(points[order] / voxel_size).astype(np.int64)
-    _, first = np.unique(vox, axis=0, return_index=True)
+    _, first = np.unique(_voxel_keys(vox), axis=0, return_index=True)
     keep = np.sort(order[first])
     if len(keep) > max_points:
         keep = np.sort(rng.choice(keep, max_points, replace=False))
