@@ -222,6 +222,7 @@ def _live_run(
         "TOPOFIELD_PRELOAD_SCENES": "",
         "TOPOFIELD_LIVE_THREADS": str(opts["threads"]),
         "TOPOFIELD_LIVE_NICE": str(opts["nice"]),
+        "TOPOFIELD_LIVE_TRAIN_SHARE": str(opts["train_share"]),
     }
     proc, base = start_service(store, env)
     http = httpx.Client(base_url=base, timeout=120)
@@ -348,6 +349,7 @@ def run(argv: list[str]) -> None:
         "min_steps": int(a.get("--min-steps", "500")),
         "threads": int(a.get("--threads", "1")),
         "nice": int(a.get("--nice", "10")),
+        "train_share": float(a.get("--train-share", "1")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
         "drawn": "--drawn" in argv,
     }

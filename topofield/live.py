@@ -133,7 +133,13 @@ class LiveConfig:
     recent_frames: int = 16
     """Frames that count as new."""
     margin: float = 4.0
-    """Metres added around the first frames' points (x and y) for the field's bounds."""
+    """Metres added around the first frames' points (x and y) for the field's bounds; when
+    later points pass them by more than ``grow_tolerance`` the field is made anew over bounds
+    that hold them, again with this margin, and trained from the replay of every sample (a
+    field clamps what lies outside its bounds: a room there cannot be told from its
+    neighbour)."""
+    grow_tolerance: float = 0.25
+    """Metres points may lie outside the field's bounds before it is made anew."""
     bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     """The field's world bounds (lo, hi), metres, when known up front (then no margin)."""
     threads: int | None = 1
@@ -148,6 +154,18 @@ class LiveConfig:
     background_snapshots: bool = True
     """Build snapshots on a thread of their own from a copy of the field, while training goes
     on (False: between training rounds, on the trainer's thread)."""
+    train_share: float = 1.0
+    """Share of the trainer thread's time spent training, at most: after a round of ``s``
+    seconds it rests ``s * (1 / train_share - 1)`` (frames still queue up; the queries get
+    the cores). 1: no rest."""
+    refresh_steps: int = 200
+    """With no new frame and the same layout since the last snapshot, the next one waits
+    until the field has trained this many more steps (the index and map are not rebuilt
+    for a field that barely changed)."""
+    yield_seconds: float = 0.25
+    """While queries run (the service tells: :attr:`LiveScene.queries_running`), a training
+    step waits for them, at most this long: the queries get the cores and the GIL. 0: never
+    waits."""
     nice: int = 10
     """Niceness added to the trainer's thread (and so to the snapshot threads it starts) by
     :meth:`LiveScene.run`: the scheduler gives the queries' threads the cores first (Linux
@@ -162,6 +180,12 @@ class LiveConfig:
             raise ValueError("need 0 <= new_share <= 1 and recent_frames >= 1")
         if self.threads is not None and self.threads < 1:
             raise ValueError("threads must be >= 1 (or None)")
+        if not 0.0 < self.train_share <= 1.0 or self.refresh_steps < 1:
+            raise ValueError("need 0 < train_share <= 1 and refresh_steps >= 1")
+        if self.margin < 0 or self.grow_tolerance < 0:
+            raise ValueError("margin and grow_tolerance must be >= 0")
+        if not 0.0 <= self.yield_seconds <= 60.0:
+            raise ValueError("yield_seconds must be in 0..60")
         if not 0 <= self.nice <= 19:
             raise ValueError("nice must be in 0..19")
 
@@ -206,7 +230,17 @@ class LiveStatus:
     """The encoders are loaded: frames are taken in as they come."""
     stage_seconds: dict[str, float] = field(default_factory=dict)
     """Seconds spent so far per stage: ``targets`` (new frames' samples), ``layout`` (rooms
-    proposed), ``train``, ``snapshot`` (index + map + bundle), ``checkpoint``."""
+    proposed), ``train`` (``yield`` included), ``snapshot`` (index + map + bundle),
+    ``checkpoint``, ``rest`` (the trainer's rests, ``train_share``), ``yield`` (steps waiting
+    for queries, ``yield_seconds``)."""
+    yields: int = 0
+    """Training steps that waited for running queries (``yield_seconds``)."""
+    rests: int = 0
+    """Rests the trainer took after a round (``train_share`` < 1)."""
+    snapshots_skipped: int = 0
+    """Snapshots not taken when due: nothing new since the last but ``refresh_steps``."""
+    regrows: int = 0
+    """Times the field was made anew over larger bounds (``margin``)."""
 
 
 class _LiveTrainer(Trainer):
@@ -298,8 +332,23 @@ class LiveScene:
         self.revision: int | None = None
         self.training_seconds = 0.0
         self.stage_seconds: dict[str, float] = dict.fromkeys(
-            ("targets", "layout", "train", "snapshot", "checkpoint"), 0.0
+            ("targets", "layout", "train", "snapshot", "checkpoint", "rest", "yield"), 0.0
         )
+        self.queries_running: Callable[[], bool] | None = None
+        """Whether queries are being answered now (set by the service): training steps wait
+        for them (``yield_seconds``)."""
+        self.yields = 0
+        self.rests = 0
+        self.snapshots_skipped = 0
+        self.pending_rest = 0.0
+        """Seconds the trainer rests before its next turn (:meth:`run` waits them out)."""
+        self._snap_key: tuple[int, int] | None = None
+        self._snap_step = 0
+        self.field_bounds: tuple[np.ndarray, np.ndarray] | None = None
+        """The field's world bounds (lo, hi), once it exists (kept in the checkpoint)."""
+        self.regrows = 0
+        self._hold_until_step = 0
+        """After a regrow: no snapshot before the new field trained this many steps."""
         self.finished = False
         self._trained_since_snapshot = False
         self._last_snapshot = 0.0
@@ -384,6 +433,10 @@ class LiveScene:
             finished=self.finished,
             ready=self._enc is not None,
             stage_seconds={k: round(v, 2) for k, v in self.stage_seconds.items()},
+            yields=self.yields,
+            rests=self.rests,
+            snapshots_skipped=self.snapshots_skipped,
+            regrows=self.regrows,
         )
 
     # --- the growing scan ---------------------------------------------------------------------
@@ -467,19 +520,37 @@ class LiveScene:
 
     # --- training -----------------------------------------------------------------------------
     def _bounds(self, targets: LOPTargets) -> tuple[np.ndarray, np.ndarray]:
+        """The given bounds; else the targets' with the margin, and the field's so far."""
         if self.config.bounds is not None:
             lo, hi = self.config.bounds
             return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-        lo = targets.xyz.min(axis=0).astype(np.float64)
-        hi = targets.xyz.max(axis=0).astype(np.float64)
         pad = np.array([self.config.margin, self.config.margin, 0.5])
-        return lo - pad, hi + pad
+        lo = targets.xyz.min(axis=0).astype(np.float64) - pad
+        hi = targets.xyz.max(axis=0).astype(np.float64) + pad
+        if self.field_bounds is not None:
+            lo, hi = np.minimum(lo, self.field_bounds[0]), np.maximum(hi, self.field_bounds[1])
+        return lo, hi
 
-    def _make_trainer(self, targets: LOPTargets) -> _LiveTrainer:
-        b = self.config.build
-        model = TopoFieldModel(
-            b.field, targets.head_dims(), self._bounds(targets), device=b.device, seed=b.train.seed
+    def _outgrown(self, targets: LOPTargets) -> bool:
+        """Whether ``targets`` reach past the field's bounds by more than the tolerance (never
+        with bounds given up front)."""
+        if self.config.bounds is not None or self.field_bounds is None or len(targets) == 0:
+            return False
+        lo, hi = self.field_bounds
+        tol = self.config.grow_tolerance
+        return bool(
+            np.any(targets.xyz.min(axis=0) < lo - tol) or np.any(targets.xyz.max(axis=0) > hi + tol)
         )
+
+    def _make_trainer(
+        self, targets: LOPTargets, bounds: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> _LiveTrainer:
+        b = self.config.build
+        bounds = self._bounds(targets) if bounds is None else bounds
+        model = TopoFieldModel(
+            b.field, targets.head_dims(), bounds, device=b.device, seed=b.train.seed
+        )
+        self.field_bounds = bounds
         trainer = _LiveTrainer(model, targets, b.train, b.device)
         trainer.new_share = self.config.new_share
         return trainer
@@ -493,8 +564,21 @@ class LiveScene:
         if targets is None:
             return 0
         new_from = _first_of_frames(targets, len(self.frames) - self.config.recent_frames)
+        if self.trainer is not None and self._outgrown(targets):
+            old_steps = self.trainer.step
+            self.trainer = self._make_trainer(targets)  # bounds: the old ones and the new points
+            self.regrows += 1
+            self._hold_until_step = min(old_steps, self.config.refresh_steps)
+            log.info(
+                "live scene %s: points past the field's bounds; made anew over %s .. %s",
+                self.scene_id,
+                np.round(self.field_bounds[0], 2).tolist() if self.field_bounds else None,
+                np.round(self.field_bounds[1], 2).tolist() if self.field_bounds else None,
+            )
         if self.trainer is None:
-            self.trainer = self._make_trainer(targets)
+            # a checkpoint's field keeps the bounds it was trained over
+            resuming = (self.workdir / _TRAINER_FILE).is_file() and self.field_bounds is not None
+            self.trainer = self._make_trainer(targets, self.field_bounds if resuming else None)
             self._resume_trainer()
         self.trainer.set_targets(targets, new_from)
         n = self.config.steps_per_round if steps is None else steps
@@ -507,6 +591,7 @@ class LiveScene:
                 if anneal:
                     cos = 0.5 * (1.0 + math.cos(math.pi * i / max(1, n - 1)))
                     self.trainer.lr_scale = ANNEAL_TO + (1.0 - ANNEAL_TO) * cos
+                self._yield_to_queries()
                 self.trainer.train_step()
         finally:
             if self.config.threads is not None:
@@ -541,6 +626,9 @@ class LiveScene:
             "config": self.config.to_dict(),
             "regions": self.drawn.to_dict() if self.drawn is not None else None,
             "batches": self._batches_written,
+            "field_bounds": [b.tolist() for b in self.field_bounds]
+            if self.field_bounds is not None
+            else None,
         }
         atomic_write_text(self.workdir / _STATE_FILE, json.dumps(state, indent=1))
 
@@ -565,6 +653,8 @@ class LiveScene:
         number, step, rounds = self.snapshots, self.trainer.step, self.rounds
         seconds, finished = self.training_seconds, self.finished
         self.snapshots += 1
+        self._snap_key = (len(self.frames), self._layout_version)
+        self._snap_step = self.trainer.step
         self._trained_since_snapshot = False
         self._last_snapshot = time.monotonic()
         threads = self.config.threads
@@ -684,10 +774,15 @@ class LiveScene:
         if self._snapshot_error is not None:
             error, self._snapshot_error = self._snapshot_error, None
             raise error
+        trained = self.training_seconds
         self._timed("train", self.train_round)
+        self.pending_rest += self.rest_after(self.training_seconds - trained)
         bundle = None
         if self._trained_since_snapshot and (self.snapshots == 0 or due):
-            if not self.config.background_snapshots:
+            if not self._snapshot_wanted():
+                self.snapshots_skipped += 1
+                self._last_snapshot = time.monotonic()  # looked at again when due again
+            elif not self.config.background_snapshots:
                 bundle = self._timed("snapshot", self.snapshot)
             elif not self._snapshot_running():
                 job = self._capture()
@@ -696,6 +791,42 @@ class LiveScene:
         if time.monotonic() - self._last_checkpoint >= self.config.checkpoint_seconds:
             self._timed("checkpoint", self.checkpoint)
         return bundle
+
+    def _yield_to_queries(self) -> float:
+        """Wait while queries run, at most ``yield_seconds``; the seconds waited."""
+        running, cap = self.queries_running, self.config.yield_seconds
+        if running is None or cap <= 0 or not running():
+            return 0.0
+        t0 = time.perf_counter()
+        waited = 0.0
+        while waited < cap and running():
+            time.sleep(0.001)
+            waited = time.perf_counter() - t0
+        self.yields += 1
+        self.stage_seconds["yield"] += waited
+        return waited
+
+    def rest_after(self, seconds: float) -> float:
+        """The rest owed after ``seconds`` of training (``train_share``), counted in
+        :attr:`rests` and ``stage_seconds["rest"]``; 0 at share 1."""
+        share = self.config.train_share
+        if share >= 1.0 or seconds <= 0:
+            return 0.0
+        rest = seconds * (1.0 / share - 1.0)
+        self.rests += 1
+        self.stage_seconds["rest"] += rest
+        return rest
+
+    def _snapshot_wanted(self) -> bool:
+        """A due snapshot is taken when frames came or the layout changed since the last one,
+        or the field trained ``refresh_steps`` since; not while a field made anew (a regrow)
+        has trained fewer steps than its predecessor had (up to ``refresh_steps``)."""
+        step = self.trainer.step if self.trainer is not None else 0
+        if self.snapshots and step < self._hold_until_step:
+            return False
+        if self._snap_key != (len(self.frames), self._layout_version):
+            return True
+        return step - self._snap_step >= self.config.refresh_steps
 
     def _timed(self, stage: str, fn: Callable[[], T]) -> T:
         t0 = time.perf_counter()
@@ -725,6 +856,9 @@ class LiveScene:
             bundle = self.work()
             if bundle is not None and on_snapshot is not None:
                 on_snapshot(bundle)
+            rest, self.pending_rest = self.pending_rest, 0.0
+            if rest > 0:
+                stop.wait(rest)  # the duty cycle (train_share): the cores are the queries'
             if self.trainer is None and self.idle():
                 stop.wait(idle_wait)  # no field yet: wait for frames (or the stop)
 
@@ -776,6 +910,12 @@ class LiveScene:
             scene._pending.extend(frames)
             scene._received += len(frames)
             scene._batches_written += 1
+        if state.get("field_bounds"):  # the checkpoint's field was trained over these
+            lo, hi = state["field_bounds"]
+            scene.field_bounds = (
+                np.asarray(lo, dtype=np.float64),
+                np.asarray(hi, dtype=np.float64),
+            )
         return scene
 
 

@@ -432,7 +432,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             threading.Thread(
                 target=_preload, args=(state, ids), name="topofield-preload", daemon=True
             ).start()
-    state.live = LiveScenes(settings, state.store, state.registry)
+    state.live = LiveScenes(settings, state.store, state.registry, lambda: state.busy)
     await run_in_threadpool(state.live.resume_all)
     app.state.topofield = state
     log.info("TopoField service ready: store %s", state.store.root)

@@ -10,7 +10,8 @@ fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it l
   arrive) and its field and optimizer (every ``live_checkpoint_seconds``); on start the
   service resumes every live scene it finds there.
 - Trainer threads cap torch's intra-op threads on their own thread (``live_threads``) and
-  run at a lower priority (``live_nice``), their snapshot threads too.
+  run at a lower priority (``live_nice``), their snapshot threads too; they train at most
+  ``live_train_share`` of the time.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
         bounds=bounds,
         threads=settings.live_threads,
         nice=settings.live_nice,
+        train_share=settings.live_train_share,
         finish_steps=body.finish_steps,
         min_steps=body.min_steps,
     )
@@ -160,10 +162,18 @@ class LiveWorker:
 class LiveScenes:
     """The service's live scenes by id."""
 
-    def __init__(self, settings: Settings, store: ServiceStore, registry: SceneRegistry) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        store: ServiceStore,
+        registry: SceneRegistry,
+        queries: Callable[[], int] | None = None,
+    ) -> None:
         self.settings = settings
         self.store = store
         self.registry = registry
+        self.queries = queries
+        """Queries running now (the service's count): the trainers' steps wait for them."""
         self._workers: dict[str, LiveWorker] = {}
         self._lock = threading.Lock()
 
@@ -181,6 +191,11 @@ class LiveScenes:
             self.registry.reload(scene_id, warm=True)
 
         return on_snapshot
+
+    def _follow_queries(self, scene: LiveScene) -> None:
+        queries = self.queries
+        if queries is not None:
+            scene.queries_running = lambda: queries() > 0
 
     def create(self, scene_id: str, body: LiveSettings, regions: RegionLayout | None) -> LiveWorker:
         """A new live scene, its trainer started (409 when the scene exists or is live, or
@@ -205,6 +220,7 @@ class LiveScenes:
                 regions=regions,
                 pool=self.registry.pool,
             )
+            self._follow_queries(scene)
             k = body.intrinsics
             worker = LiveWorker(
                 scene,
@@ -259,7 +275,9 @@ class LiveScenes:
                 checkpoint_seconds=self.settings.live_checkpoint_seconds,
                 threads=self.settings.live_threads,
                 nice=self.settings.live_nice,
+                train_share=self.settings.live_train_share,
             )
+            self._follow_queries(scene)
             worker = LiveWorker(scene, self._snapshot(scene.scene_id))
             with self._lock:
                 self._workers[scene.scene_id] = worker

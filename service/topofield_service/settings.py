@@ -181,6 +181,10 @@ class Settings(BaseSettings):
     live_nice: int = Field(10, ge=0, le=19)
     """Niceness added to each live scene's trainer thread and its snapshot threads (Linux: per
     thread): queries get the cores first while a scene trains. 0: none."""
+    live_train_share: float = Field(1.0, gt=0, le=1)
+    """Share of its thread's time each live scene's trainer trains, at most: after a round
+    of ``s`` seconds it rests ``s * (1 / share - 1)``, leaving the cores to the queries.
+    1: no rest."""
     live_checkpoint_seconds: float = Field(30.0, gt=0, le=86_400)
     """A live scene's field and optimizer are checkpointed at least this often (its frames as
     they arrive): a crash loses at most this much training; the service resumes it on start."""

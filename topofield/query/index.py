@@ -77,7 +77,8 @@ def _voxel_keys(vox: np.ndarray) -> np.ndarray:
     if float(np.prod(span.astype(np.float64))) >= 2.0**62:
         return vox
     rel = vox - lo
-    return (rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]
+    keys: np.ndarray = (rel[:, 0] * span[1] + rel[:, 1]) * span[2] + rel[:, 2]
+    return keys
 
 
 def voxel_thin(points: np.ndarray, voxel_size: float, max_points: int, seed: int = 0) -> np.ndarray:
