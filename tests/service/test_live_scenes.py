@@ -157,3 +157,27 @@ def test_a_live_scene_resumes_after_the_service_stops(small_scan_dir: Path, tmp_
         wait_until(lambda: http.get("/v1/scenes/r/live").json()["steps"] > steps, 60, 0.2)
         done = http.post("/v1/scenes/r/finish")
         assert done.status_code == 200 and done.json()["frames_trained"] == 8, done.text
+
+
+def test_the_live_budget_settings_reach_the_trainer(tmp_path: Path) -> None:
+    from pydantic import ValidationError
+
+    from topofield.live import LiveScene
+    from topofield_client.models import LiveSettings
+    from topofield_service.live import LiveScenes, live_config
+    from topofield_service.settings import Settings
+
+    for bad in ({"live_train_share": 0}, {"live_train_share": 1.2}, {"live_nice": 20}):
+        with pytest.raises(ValidationError):
+            Settings(store_path=tmp_path / "store", **bad)
+    settings = Settings(store_path=tmp_path / "store", live_train_share=0.5, live_nice=4)
+    cfg = live_config(LiveSettings(), settings)
+    assert (cfg.train_share, cfg.nice) == (0.5, 4)
+    # the service's count of running queries: the trainer's steps wait while it is above 0
+    running = [0]
+    scenes = LiveScenes(settings, None, None, queries=lambda: running[0])  # type: ignore[arg-type]
+    scene = LiveScene("q", SceneStore(tmp_path / "store"), cfg)
+    scenes._follow_queries(scene)
+    assert scene.queries_running is not None and not scene.queries_running()
+    running[0] = 2
+    assert scene.queries_running()
