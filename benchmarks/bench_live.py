@@ -2,7 +2,9 @@
 (issue 26).
 
 ``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1] [--drawn]``
+[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1]
+[--nice 0] [--train-share 1] [--drawn]`` (``--nice`` / ``--train-share``: the service's
+``live_nice`` / ``live_train_share``)
 
 For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
 ``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
@@ -348,7 +350,7 @@ def run(argv: list[str]) -> None:
         "finish_steps": int(a.get("--finish-steps", "100")),
         "min_steps": int(a.get("--min-steps", "500")),
         "threads": int(a.get("--threads", "1")),
-        "nice": int(a.get("--nice", "10")),
+        "nice": int(a.get("--nice", "0")),
         "train_share": float(a.get("--train-share", "1")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
         "drawn": "--drawn" in argv,

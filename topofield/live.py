@@ -166,10 +166,13 @@ class LiveConfig:
     """While queries run (the service tells: :attr:`LiveScene.queries_running`), a training
     step waits for them, at most this long: the queries get the cores and the GIL. 0: never
     waits."""
-    nice: int = 10
+    nice: int = 0
     """Niceness added to the trainer's thread (and so to the snapshot threads it starts) by
     :meth:`LiveScene.run`: the scheduler gives the queries' threads the cores first (Linux
-    sets it per thread; elsewhere it is not applied). 0: none."""
+    sets it per thread; elsewhere it is not applied). 0: none. Measured on a 2-core machine
+    loaded by other processes (load 9-12), 10 made it worse: the niced thread, holding the GIL,
+    waits behind the other processes while the queries wait for it (query p99 2-3x its
+    unniced one), and the new frames' targets took 5x longer."""
 
     def __post_init__(self) -> None:
         if self.steps_per_round < 1 or self.finish_steps < 0 or self.min_steps < 0:

@@ -178,9 +178,11 @@ class Settings(BaseSettings):
     live_threads: int = Field(1, ge=1, le=256)
     """torch intra-op threads of each live scene's trainer (set on its own thread: torch's
     count is OpenMP's per-thread setting, so query threads keep theirs)."""
-    live_nice: int = Field(10, ge=0, le=19)
+    live_nice: int = Field(0, ge=0, le=19)
     """Niceness added to each live scene's trainer thread and its snapshot threads (Linux: per
-    thread): queries get the cores first while a scene trains. 0: none."""
+    thread): queries get the cores first while a scene trains, where nothing else loads the
+    machine (with other processes busy, the niced trainer holds the GIL while it waits behind
+    them, and the queries wait too). 0: none."""
     live_train_share: float = Field(1.0, gt=0, le=1)
     """Share of its thread's time each live scene's trainer trains, at most: after a round
     of ``s`` seconds it rests ``s * (1 / share - 1)``, leaving the cores to the queries.
