@@ -571,7 +571,7 @@ class LiveScene:
             old_steps = self.trainer.step
             self.trainer = self._make_trainer(targets)  # bounds: the old ones and the new points
             self.regrows += 1
-            self._hold_until_step = min(old_steps, self.config.refresh_steps)
+            self._hold_until_step = min(old_steps, 2 * self.config.steps_per_round)
             log.info(
                 "live scene %s: points past the field's bounds; made anew over %s .. %s",
                 self.scene_id,
@@ -823,7 +823,7 @@ class LiveScene:
     def _snapshot_wanted(self) -> bool:
         """A due snapshot is taken when frames came or the layout changed since the last one,
         or the field trained ``refresh_steps`` since; not while a field made anew (a regrow)
-        has trained fewer steps than its predecessor had (up to ``refresh_steps``)."""
+        has trained fewer steps than its predecessor had (up to two rounds)."""
         step = self.trainer.step if self.trainer is not None else 0
         if self.snapshots and step < self._hold_until_step:
             return False
