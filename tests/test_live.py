@@ -256,3 +256,36 @@ def test_the_trainer_thread_runs_niced_alone() -> None:
     assert seen == {"trainer": 3, "child": 3}  # its snapshot threads inherit it
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine
     assert not lower_thread_priority(0)
+
+
+def test_snapshots_track_objects_on_from_the_last_ones(tiny_scan_dir: Path, tmp_path: Path) -> None:
+    from topofield.topomap.mapping import track_objects
+
+    scan = read_native(tiny_scan_dir)
+    live = LiveScene("obj", SceneStore(tmp_path / "store"), LiveConfig(), regions=scan.regions)
+    enc = live._encoders()
+    cfg = live.config.build.map
+    frames = list(range(len(scan)))
+    live._track_objects(scan, frames[:5], enc)
+    later, z = live._track_objects(scan, frames, enc)  # frames 5.. added to the kept tracks
+    full, z_full = track_objects(scan, frames[:: cfg.frame_stride], enc.detector, cfg)
+
+    def tracks(tracker: object) -> list[tuple[object, ...]]:
+        return [
+            (
+                t.label,
+                t.lo.round(6).tolist(),
+                t.hi.round(6).tolist(),
+                sorted(t.frames),
+                len(t.points),
+            )
+            for t in tracker.tracks  # type: ignore[attr-defined]
+        ]
+
+    assert tracks(later) and tracks(later) == tracks(full)
+    np.testing.assert_array_equal(z, z_full)
+    # a list of frames that does not go on from the last: tracked anew, the same again
+    again, _ = live._track_objects(scan, frames[1:], enc)
+    assert tracks(again) == tracks(
+        track_objects(scan, frames[1:][:: cfg.frame_stride], enc.detector, cfg)[0]
+    )

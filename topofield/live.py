@@ -350,6 +350,9 @@ class LiveScene:
         self.field_bounds: tuple[np.ndarray, np.ndarray] | None = None
         """The field's world bounds (lo, hi), once it exists (kept in the checkpoint)."""
         self.regrows = 0
+        self._objects: tuple[Any, list[np.ndarray], list[int]] | None = None
+        """The snapshots' object tracker before consolidation, its frames' point heights and
+        the frames it has seen (:meth:`_track_objects`)."""
         self._hold_until_step = 0
         """After a regrow: no snapshot before the new field trained this many steps."""
         self.finished = False
@@ -681,7 +684,10 @@ class LiveScene:
             try:
                 with torch.no_grad():
                     indexed = index_stage(trained, t, b, _noop)
-                    mapped = map_stage(scan, t, indexed, b, None)
+                    # the objects: tracked on from the last snapshot's frames (the final
+                    # bundle tracks them all anew, with the labels as they are at the end)
+                    tracked = None if finished else self._track_objects(scan, frames, t.encoders)
+                    mapped = map_stage(scan, t, indexed, b, None, tracked=tracked)
             finally:
                 if threads is not None:
                     torch.set_num_threads(old)
@@ -737,6 +743,32 @@ class LiveScene:
             return bundle
 
         return build
+
+    def _track_objects(
+        self, scan: Scan, frames: Sequence[int], encoders: Encoders
+    ) -> tuple[Any, np.ndarray]:
+        """The map's object tracks over ``frames`` (``track_objects``'s result), from the
+        tracks of the last snapshot's frames and the new frames' detections: the frames
+        come in order, so this is what one pass over all of them makes, without the pass
+        (1.7 of a snapshot's 5 s at 75 frames). Called by the snapshots, one at a time."""
+        from topofield.topomap.mapping import default_detector, observe_objects
+        from topofield.topomap.objects import ObjectTracker
+
+        cfg = self.config.build.map
+        used = [int(i) for i in frames][:: cfg.frame_stride]
+        raw, heights, done = self._objects or (ObjectTracker(cfg), [], [])
+        if used[: len(done)] != done:  # not a continuation: track them all
+            raw, heights, done = ObjectTracker(cfg), [], []
+        # as build_topomap picks it
+        detector: Any = encoders.detector
+        if detector is None:
+            detector = default_detector(scan, cfg)
+        heights = heights + observe_objects(scan, used[len(done) :], detector, cfg, raw)
+        self._objects = (raw, heights, used)
+        tracked = copy.deepcopy(raw)
+        tracked.consolidate()
+        z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
+        return tracked, z
 
     def _start_snapshot(self, job: Callable[[], SceneBundle]) -> None:
         """Run a captured snapshot on its own thread; its bundle goes to ``on_snapshot``."""

@@ -316,15 +316,30 @@ def index_stage(
 
 
 def map_stage(
-    scan: Scan, t: TargetsResult, indexed: IndexedField, config: BuildConfig, _: Any
+    scan: Scan,
+    t: TargetsResult,
+    indexed: IndexedField,
+    config: BuildConfig,
+    _: Any,
+    tracked: Any = None,
 ) -> MapResult:
+    """The occupancy grid and the topometric map; ``tracked``: the objects already tracked
+    over the frames (:func:`~topofield.topomap.mapping.build_topomap`'s ``tracked``)."""
     from topofield.topomap.mapping import build_topomap
 
     enc, frames = t.encoders, t.train_frames
     occupancy = occupancy_from_scan(scan, frames, config.occupancy_resolution)
     validator = build_validator(config.validator, enc.text)
     topomap = build_topomap(
-        scan, indexed.query, occupancy, enc.text, validator, config.map, enc.detector, frames
+        scan,
+        indexed.query,
+        occupancy,
+        enc.text,
+        validator,
+        config.map,
+        enc.detector,
+        frames,
+        tracked=tracked,
     )
     return MapResult(occupancy, topomap)
 

@@ -102,6 +102,22 @@ def track_objects(
     """Detect, back-project and merge objects over the frames; also returns a sample (K,) of
     the frames' point heights (z, metres) for floor / ceiling estimates."""
     tracker = tracker or ObjectTracker(config)
+    heights = observe_objects(scan, frame_indices, detector, config, tracker)
+    tracker.consolidate()
+    z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
+    return tracker, z
+
+
+def observe_objects(
+    scan: Scan,
+    frame_indices: Sequence[int],
+    detector: Detector | None,
+    config: MapConfig,
+    tracker: ObjectTracker,
+) -> list[np.ndarray]:
+    """:func:`track_objects` without the consolidation: the frames' detections added to
+    ``tracker`` frame after frame (so frames added later, in order, to the same tracker make
+    the tracks one pass over all of them makes); returns each frame's point heights."""
     heights = []
     for frame in scan.frames(frame_indices):
         pts, valid, _ = frame.points(16, *scan.depth_range)
@@ -114,9 +130,7 @@ def track_objects(
             obs = observe_detection(frame, det, config, scan.depth_range)
             if obs is not None:
                 tracker.add(obs)
-    tracker.consolidate()
-    z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
-    return tracker, z
+    return heights
 
 
 def build_topomap(
@@ -129,6 +143,7 @@ def build_topomap(
     detector: Detector | None = None,
     frame_indices: Sequence[int] | None = None,
     state: BuildState | None = None,
+    tracked: tuple[ObjectTracker, np.ndarray] | None = None,
 ) -> TopoMap:
     """Build the topometric map of a scan from the field.
 
@@ -143,6 +158,9 @@ def build_topomap(
             scan has none).
         frame_indices: frames to use (default all).
         state: filled with the labelled samples, object tracks and rejected edges when given.
+        tracked: :func:`track_objects`'s result over the used frames (every
+            ``config.frame_stride``-th of ``frame_indices``), when the caller has it (a live
+            scene tracks its frames as they come); None: tracked here.
 
     Returns:
         The map, ``meta.revision`` 0, with ``meta["build_seconds"]`` per stage.
@@ -157,7 +175,7 @@ def build_topomap(
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    tracker, heights = track_objects(scan, used, detector, config)
+    tracker, heights = tracked or track_objects(scan, used, detector, config)
     timings["objects"] = time.perf_counter() - t0
     floor_z, height = _floor_and_height(heights, config)
 
