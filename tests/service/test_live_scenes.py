@@ -67,7 +67,7 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
         assert answer["revision"] >= 1
         # each snapshot is a map revision on the scene's event stream, as after a rebuild
         seen = http.get("/v1/scenes/grow").json()["revision"]
-        assert _next_map_event(http, "grow")["revision"] > seen
+        assert _next_map_event(http, "grow", after=seen)["revision"] > seen
         sender.join(60)
         assert [a.status for a in answers] == [202] * (FRAMES // 4)
         assert answers[-1].body["frames_received"] == FRAMES
@@ -93,8 +93,10 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
     assert scene.topomap is not None and scene.topomap.regions()
 
 
-def _next_map_event(http: httpx.Client, scene: str) -> dict[str, Any]:
-    """The data of the next ``map`` event on the scene's server-sent event stream."""
+def _next_map_event(http: httpx.Client, scene: str, after: int = 0) -> dict[str, Any]:
+    """The data of the next ``map`` event past revision ``after`` on the scene's server-sent
+    event stream (the revision the store holds may be announced just after the stream opens:
+    a snapshot is written, then loaded and warmed, then swapped in and announced)."""
     event = None
     with http.stream("GET", f"/v1/scenes/{scene}/events", timeout=60) as stream:
         for line in stream.iter_lines():
@@ -102,7 +104,8 @@ def _next_map_event(http: httpx.Client, scene: str) -> dict[str, Any]:
                 event = line[len("event: ") :]
             elif line.startswith("data: ") and event == "map":
                 data: dict[str, Any] = json.loads(line[len("data: ") :])
-                return data
+                if int(data.get("revision", 0)) > after:
+                    return data
     raise AssertionError("the event stream ended without a map event")
 
 
