@@ -32,7 +32,9 @@ import io
 import json
 import logging
 import math
+import os
 import shutil
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -72,7 +74,14 @@ from topofield.store import (
 from topofield.targets.build import Encoders, build_targets
 from topofield.targets.types import Head, HeadTargets, LOPTargets
 
-__all__ = ["LIVE_DIR", "LiveConfig", "LiveScene", "LiveStatus", "live_build_config"]
+__all__ = [
+    "LIVE_DIR",
+    "LiveConfig",
+    "LiveScene",
+    "LiveStatus",
+    "live_build_config",
+    "lower_thread_priority",
+]
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +133,13 @@ class LiveConfig:
     recent_frames: int = 16
     """Frames that count as new."""
     margin: float = 4.0
-    """Metres added around the first frames' points (x and y) for the field's bounds."""
+    """Metres added around the first frames' points (x and y) for the field's bounds; when
+    later points pass them by more than ``grow_tolerance`` the field is made anew over bounds
+    that hold them, again with this margin, and trained from the replay of every sample (a
+    field clamps what lies outside its bounds: a room there cannot be told from its
+    neighbour)."""
+    grow_tolerance: float = 0.25
+    """Metres points may lie outside the field's bounds before it is made anew."""
     bounds: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     """The field's world bounds (lo, hi), metres, when known up front (then no margin)."""
     threads: int | None = 1
@@ -139,6 +154,25 @@ class LiveConfig:
     background_snapshots: bool = True
     """Build snapshots on a thread of their own from a copy of the field, while training goes
     on (False: between training rounds, on the trainer's thread)."""
+    train_share: float = 1.0
+    """Share of the trainer thread's time spent training, at most: after a round of ``s``
+    seconds it rests ``s * (1 / train_share - 1)`` (frames still queue up; the queries get
+    the cores). 1: no rest."""
+    refresh_steps: int = 200
+    """With no new frame and the same layout since the last snapshot, the next one waits
+    until the field has trained this many more steps (the index and map are not rebuilt
+    for a field that barely changed)."""
+    yield_seconds: float = 0.25
+    """While queries run (the service tells: :attr:`LiveScene.queries_running`), a training
+    step waits for them, at most this long: the queries get the cores and the GIL. 0: never
+    waits."""
+    nice: int = 0
+    """Niceness added to the trainer's thread (and so to the snapshot threads it starts) by
+    :meth:`LiveScene.run`: the scheduler gives the queries' threads the cores first (Linux
+    sets it per thread; elsewhere it is not applied). 0: none. Measured on a 2-core machine
+    loaded by other processes (load 9-12), 10 made it worse: the niced thread, holding the GIL,
+    waits behind the other processes while the queries wait for it (query p99 2-3x its
+    unniced one), and the new frames' targets took 5x longer."""
 
     def __post_init__(self) -> None:
         if self.steps_per_round < 1 or self.finish_steps < 0 or self.min_steps < 0:
@@ -149,6 +183,14 @@ class LiveConfig:
             raise ValueError("need 0 <= new_share <= 1 and recent_frames >= 1")
         if self.threads is not None and self.threads < 1:
             raise ValueError("threads must be >= 1 (or None)")
+        if not 0.0 < self.train_share <= 1.0 or self.refresh_steps < 1:
+            raise ValueError("need 0 < train_share <= 1 and refresh_steps >= 1")
+        if self.margin < 0 or self.grow_tolerance < 0:
+            raise ValueError("margin and grow_tolerance must be >= 0")
+        if not 0.0 <= self.yield_seconds <= 60.0:
+            raise ValueError("yield_seconds must be in 0..60")
+        if not 0 <= self.nice <= 19:
+            raise ValueError("nice must be in 0..19")
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (the checkpoint's ``live.json``): the build config as a manifest
@@ -191,7 +233,17 @@ class LiveStatus:
     """The encoders are loaded: frames are taken in as they come."""
     stage_seconds: dict[str, float] = field(default_factory=dict)
     """Seconds spent so far per stage: ``targets`` (new frames' samples), ``layout`` (rooms
-    proposed), ``train``, ``snapshot`` (index + map + bundle), ``checkpoint``."""
+    proposed), ``train`` (``yield`` included), ``snapshot`` (index + map + bundle),
+    ``checkpoint``, ``rest`` (the trainer's rests, ``train_share``), ``yield`` (steps waiting
+    for queries, ``yield_seconds``)."""
+    yields: int = 0
+    """Training steps that waited for running queries (``yield_seconds``)."""
+    rests: int = 0
+    """Rests the trainer took after a round (``train_share`` < 1)."""
+    snapshots_skipped: int = 0
+    """Snapshots not taken when due: nothing new since the last but ``refresh_steps``."""
+    regrows: int = 0
+    """Times the field was made anew over larger bounds (``margin``)."""
 
 
 class _LiveTrainer(Trainer):
@@ -283,8 +335,26 @@ class LiveScene:
         self.revision: int | None = None
         self.training_seconds = 0.0
         self.stage_seconds: dict[str, float] = dict.fromkeys(
-            ("targets", "layout", "train", "snapshot", "checkpoint"), 0.0
+            ("targets", "layout", "train", "snapshot", "checkpoint", "rest", "yield"), 0.0
         )
+        self.queries_running: Callable[[], bool] | None = None
+        """Whether queries are being answered now (set by the service): training steps wait
+        for them (``yield_seconds``)."""
+        self.yields = 0
+        self.rests = 0
+        self.snapshots_skipped = 0
+        self.pending_rest = 0.0
+        """Seconds the trainer rests before its next turn (:meth:`run` waits them out)."""
+        self._snap_key: tuple[int, int] | None = None
+        self._snap_step = 0
+        self.field_bounds: tuple[np.ndarray, np.ndarray] | None = None
+        """The field's world bounds (lo, hi), once it exists (kept in the checkpoint)."""
+        self.regrows = 0
+        self._objects: tuple[Any, list[np.ndarray], list[int]] | None = None
+        """The snapshots' object tracker before consolidation, its frames' point heights and
+        the frames it has seen (:meth:`_track_objects`)."""
+        self._hold_until_step = 0
+        """After a regrow: no snapshot before the new field trained this many steps."""
         self.finished = False
         self._trained_since_snapshot = False
         self._last_snapshot = 0.0
@@ -369,6 +439,10 @@ class LiveScene:
             finished=self.finished,
             ready=self._enc is not None,
             stage_seconds={k: round(v, 2) for k, v in self.stage_seconds.items()},
+            yields=self.yields,
+            rests=self.rests,
+            snapshots_skipped=self.snapshots_skipped,
+            regrows=self.regrows,
         )
 
     # --- the growing scan ---------------------------------------------------------------------
@@ -452,19 +526,37 @@ class LiveScene:
 
     # --- training -----------------------------------------------------------------------------
     def _bounds(self, targets: LOPTargets) -> tuple[np.ndarray, np.ndarray]:
+        """The given bounds; else the targets' with the margin, and the field's so far."""
         if self.config.bounds is not None:
             lo, hi = self.config.bounds
             return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-        lo = targets.xyz.min(axis=0).astype(np.float64)
-        hi = targets.xyz.max(axis=0).astype(np.float64)
         pad = np.array([self.config.margin, self.config.margin, 0.5])
-        return lo - pad, hi + pad
+        lo = targets.xyz.min(axis=0).astype(np.float64) - pad
+        hi = targets.xyz.max(axis=0).astype(np.float64) + pad
+        if self.field_bounds is not None:
+            lo, hi = np.minimum(lo, self.field_bounds[0]), np.maximum(hi, self.field_bounds[1])
+        return lo, hi
 
-    def _make_trainer(self, targets: LOPTargets) -> _LiveTrainer:
-        b = self.config.build
-        model = TopoFieldModel(
-            b.field, targets.head_dims(), self._bounds(targets), device=b.device, seed=b.train.seed
+    def _outgrown(self, targets: LOPTargets) -> bool:
+        """Whether ``targets`` reach past the field's bounds by more than the tolerance (never
+        with bounds given up front)."""
+        if self.config.bounds is not None or self.field_bounds is None or len(targets) == 0:
+            return False
+        lo, hi = self.field_bounds
+        tol = self.config.grow_tolerance
+        return bool(
+            np.any(targets.xyz.min(axis=0) < lo - tol) or np.any(targets.xyz.max(axis=0) > hi + tol)
         )
+
+    def _make_trainer(
+        self, targets: LOPTargets, bounds: tuple[np.ndarray, np.ndarray] | None = None
+    ) -> _LiveTrainer:
+        b = self.config.build
+        bounds = self._bounds(targets) if bounds is None else bounds
+        model = TopoFieldModel(
+            b.field, targets.head_dims(), bounds, device=b.device, seed=b.train.seed
+        )
+        self.field_bounds = bounds
         trainer = _LiveTrainer(model, targets, b.train, b.device)
         trainer.new_share = self.config.new_share
         return trainer
@@ -478,8 +570,21 @@ class LiveScene:
         if targets is None:
             return 0
         new_from = _first_of_frames(targets, len(self.frames) - self.config.recent_frames)
+        if self.trainer is not None and self._outgrown(targets):
+            old_steps = self.trainer.step
+            self.trainer = self._make_trainer(targets)  # bounds: the old ones and the new points
+            self.regrows += 1
+            self._hold_until_step = min(old_steps, 2 * self.config.steps_per_round)
+            log.info(
+                "live scene %s: points past the field's bounds; made anew over %s .. %s",
+                self.scene_id,
+                np.round(self.field_bounds[0], 2).tolist() if self.field_bounds else None,
+                np.round(self.field_bounds[1], 2).tolist() if self.field_bounds else None,
+            )
         if self.trainer is None:
-            self.trainer = self._make_trainer(targets)
+            # a checkpoint's field keeps the bounds it was trained over
+            resuming = (self.workdir / _TRAINER_FILE).is_file() and self.field_bounds is not None
+            self.trainer = self._make_trainer(targets, self.field_bounds if resuming else None)
             self._resume_trainer()
         self.trainer.set_targets(targets, new_from)
         n = self.config.steps_per_round if steps is None else steps
@@ -492,6 +597,7 @@ class LiveScene:
                 if anneal:
                     cos = 0.5 * (1.0 + math.cos(math.pi * i / max(1, n - 1)))
                     self.trainer.lr_scale = ANNEAL_TO + (1.0 - ANNEAL_TO) * cos
+                self._yield_to_queries()
                 self.trainer.train_step()
         finally:
             if self.config.threads is not None:
@@ -526,6 +632,9 @@ class LiveScene:
             "config": self.config.to_dict(),
             "regions": self.drawn.to_dict() if self.drawn is not None else None,
             "batches": self._batches_written,
+            "field_bounds": [b.tolist() for b in self.field_bounds]
+            if self.field_bounds is not None
+            else None,
         }
         atomic_write_text(self.workdir / _STATE_FILE, json.dumps(state, indent=1))
 
@@ -550,6 +659,8 @@ class LiveScene:
         number, step, rounds = self.snapshots, self.trainer.step, self.rounds
         seconds, finished = self.training_seconds, self.finished
         self.snapshots += 1
+        self._snap_key = (len(self.frames), self._layout_version)
+        self._snap_step = self.trainer.step
         self._trained_since_snapshot = False
         self._last_snapshot = time.monotonic()
         threads = self.config.threads
@@ -573,7 +684,10 @@ class LiveScene:
             try:
                 with torch.no_grad():
                     indexed = index_stage(trained, t, b, _noop)
-                    mapped = map_stage(scan, t, indexed, b, None)
+                    # the objects: tracked on from the last snapshot's frames (the final
+                    # bundle tracks them all anew, with the labels as they are at the end)
+                    tracked = None if finished else self._track_objects(scan, frames, t.encoders)
+                    mapped = map_stage(scan, t, indexed, b, None, tracked=tracked)
             finally:
                 if threads is not None:
                     torch.set_num_threads(old)
@@ -637,6 +751,32 @@ class LiveScene:
 
         return build
 
+    def _track_objects(
+        self, scan: Scan, frames: Sequence[int], encoders: Encoders
+    ) -> tuple[Any, np.ndarray]:
+        """The map's object tracks over ``frames`` (``track_objects``'s result), from the
+        tracks of the last snapshot's frames and the new frames' detections: the frames
+        come in order, so this is what one pass over all of them makes, without the pass
+        (1.7 of a snapshot's 5 s at 75 frames). Called by the snapshots, one at a time."""
+        from topofield.topomap.mapping import default_detector, observe_objects
+        from topofield.topomap.objects import ObjectTracker
+
+        cfg = self.config.build.map
+        used = [int(i) for i in frames][:: cfg.frame_stride]
+        raw, heights, done = self._objects or (ObjectTracker(cfg), [], [])
+        if used[: len(done)] != done:  # not a continuation: track them all
+            raw, heights, done = ObjectTracker(cfg), [], []
+        # as build_topomap picks it
+        detector: Any = encoders.detector
+        if detector is None:
+            detector = default_detector(scan, cfg)
+        heights = heights + observe_objects(scan, used[len(done) :], detector, cfg, raw)
+        self._objects = (raw, heights, used)
+        tracked = copy.deepcopy(raw)
+        tracked.consolidate()
+        z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
+        return tracked, z
+
     def _start_snapshot(self, job: Callable[[], SceneBundle]) -> None:
         """Run a captured snapshot on its own thread; its bundle goes to ``on_snapshot``."""
 
@@ -676,10 +816,15 @@ class LiveScene:
         if self._snapshot_error is not None:
             error, self._snapshot_error = self._snapshot_error, None
             raise error
+        trained = self.training_seconds
         self._timed("train", self.train_round)
+        self.pending_rest += self.rest_after(self.training_seconds - trained)
         bundle = None
         if self._trained_since_snapshot and (self.snapshots == 0 or due):
-            if not self.config.background_snapshots:
+            if not self._snapshot_wanted():
+                self.snapshots_skipped += 1
+                self._last_snapshot = time.monotonic()  # looked at again when due again
+            elif not self.config.background_snapshots:
                 bundle = self._timed("snapshot", self.snapshot)
             elif not self._snapshot_running():
                 job = self._capture()
@@ -688,6 +833,42 @@ class LiveScene:
         if time.monotonic() - self._last_checkpoint >= self.config.checkpoint_seconds:
             self._timed("checkpoint", self.checkpoint)
         return bundle
+
+    def _yield_to_queries(self) -> float:
+        """Wait while queries run, at most ``yield_seconds``; the seconds waited."""
+        running, cap = self.queries_running, self.config.yield_seconds
+        if running is None or cap <= 0 or not running():
+            return 0.0
+        t0 = time.perf_counter()
+        waited = 0.0
+        while waited < cap and running():
+            time.sleep(0.001)
+            waited = time.perf_counter() - t0
+        self.yields += 1
+        self.stage_seconds["yield"] += waited
+        return waited
+
+    def rest_after(self, seconds: float) -> float:
+        """The rest owed after ``seconds`` of training (``train_share``), counted in
+        :attr:`rests` and ``stage_seconds["rest"]``; 0 at share 1."""
+        share = self.config.train_share
+        if share >= 1.0 or seconds <= 0:
+            return 0.0
+        rest = seconds * (1.0 / share - 1.0)
+        self.rests += 1
+        self.stage_seconds["rest"] += rest
+        return rest
+
+    def _snapshot_wanted(self) -> bool:
+        """A due snapshot is taken when frames came or the layout changed since the last one,
+        or the field trained ``refresh_steps`` since; not while a field made anew (a regrow)
+        has trained fewer steps than its predecessor had (up to two rounds)."""
+        step = self.trainer.step if self.trainer is not None else 0
+        if self.snapshots and step < self._hold_until_step:
+            return False
+        if self._snap_key != (len(self.frames), self._layout_version):
+            return True
+        return step - self._snap_step >= self.config.refresh_steps
 
     def _timed(self, stage: str, fn: Callable[[], T]) -> T:
         t0 = time.perf_counter()
@@ -710,12 +891,16 @@ class LiveScene:
         """:meth:`work` until ``stop`` is set; waits on ``stop`` while there is nothing to
         train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it)."""
         self._on_snapshot = on_snapshot
+        lower_thread_priority(self.config.nice)
         self._write_state()
         self._timed("targets", self._encoders)  # loaded before the first frames come
         while not stop.is_set():
             bundle = self.work()
             if bundle is not None and on_snapshot is not None:
                 on_snapshot(bundle)
+            rest, self.pending_rest = self.pending_rest, 0.0
+            if rest > 0:
+                stop.wait(rest)  # the duty cycle (train_share): the cores are the queries'
             if self.trainer is None and self.idle():
                 stop.wait(idle_wait)  # no field yet: wait for frames (or the stop)
 
@@ -767,7 +952,28 @@ class LiveScene:
             scene._pending.extend(frames)
             scene._received += len(frames)
             scene._batches_written += 1
+        if state.get("field_bounds"):  # the checkpoint's field was trained over these
+            lo, hi = state["field_bounds"]
+            scene.field_bounds = (
+                np.asarray(lo, dtype=np.float64),
+                np.asarray(hi, dtype=np.float64),
+            )
         return scene
+
+
+def lower_thread_priority(nice: int) -> bool:
+    """Add ``nice`` to the calling thread's niceness (Linux: threads have their own, and the
+    threads it starts inherit it); whether it was applied (False elsewhere, or for 0)."""
+    if nice <= 0 or not sys.platform.startswith("linux"):
+        return False
+    tid = threading.get_native_id()
+    try:
+        now = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, now + nice))
+    except OSError as exc:  # not allowed here: train at the process's priority
+        log.warning("cannot lower the live trainer's priority: %s", exc)
+        return False
+    return True
 
 
 def _read_batch(path: Path, first: int) -> tuple[list[Frame], dict[int, str]]:
@@ -829,6 +1035,7 @@ def assemble_targets(
     vis_tables: list[np.ndarray] = []
     offset = 0
     object_labels: dict[str, None] = {}
+    obj_code: dict[str, int] = {"": 0}
     for chunk in chunks:
         v, s = chunk.heads[Head.VISUAL.value], chunk.heads[Head.SEMANTIC.value]
         r = np.asarray(layout.region_of(chunk.xyz), dtype=np.int64)
@@ -841,8 +1048,13 @@ def assemble_targets(
         vis.append(v.index[keep].astype(np.int64) + offset)
         vis_w.append(v.weight[keep])
         sem_li.append(label_of_id[r[keep]])
-        names = np.array([*texts, ""], dtype=object)
-        obj.append(np.where(point_obj, names[s.index], "")[keep])
+        # object names as codes (0: none) — one string per label, not per point
+        codes = np.array(
+            [obj_code.setdefault(t, len(obj_code)) if t != "background" else 0 for t in texts]
+            + [0],
+            dtype=np.int64,
+        )
+        obj.append(np.where(point_obj, codes[s.index], 0)[keep])
         obj_w.append(np.where(point_obj, s.weight, 1.0)[keep].astype(np.float32))
         rid.append(r[keep])
         iid.append(chunk.instance_id[keep])
@@ -856,12 +1068,19 @@ def assemble_targets(
     cat_li = np.concatenate(sem_li)
     cat_obj = np.concatenate(obj)
     # semantic texts: "<object> in the <region>" or "<region>"
+    # (one per distinct pair: the points' pairs as integer codes, sorted without the GIL),
+    # in the texts' sorted order
+    n_labels = max(len(labels), 1)
+    pairs, pair_index = np.unique(cat_obj * n_labels + cat_li, return_inverse=True)
+    obj_name = dict.fromkeys(range(len(obj_code)), "")
+    obj_name.update({c: t for t, c in obj_code.items()})
     pair_text = [
-        prompt.format(label=o, region=labels[li]) if o else labels[li]
-        for o, li in zip(cat_obj.tolist(), cat_li.tolist(), strict=True)
+        prompt.format(label=obj_name[o], region=labels[li]) if o else labels[li]
+        for o, li in (divmod(int(p), n_labels) for p in pairs)
     ]
-    uniq, sem_index = np.unique(np.array(pair_text, dtype=object), return_inverse=True)
-    sem_texts = [str(u) for u in uniq]
+    sem_texts = sorted(set(pair_text))
+    position = {t: i for i, t in enumerate(sem_texts)}
+    sem_index = np.array([position[t] for t in pair_text], dtype=np.int64)[pair_index.ravel()]
     new_sem = [t for t in sem_texts if t not in cache]
     if new_sem:
         for t, e in zip(new_sem, encoders.text.encode_texts(new_sem), strict=True):

@@ -368,8 +368,15 @@ def index_stage(
 
 
 def map_stage(
-    scan: Scan, t: TargetsResult, indexed: IndexedField, config: BuildConfig, _: Any
+    scan: Scan,
+    t: TargetsResult,
+    indexed: IndexedField,
+    config: BuildConfig,
+    _: Any,
+    tracked: Any = None,
 ) -> MapResult:
+    """The occupancy grid and the topometric map; ``tracked``: the objects already tracked
+    over the frames (:func:`~topofield.topomap.mapping.build_topomap`'s ``tracked``)."""
     from topofield.topomap.mapping import build_topomap
 
     enc, frames = t.encoders, t.train_frames
@@ -386,7 +393,15 @@ def map_stage(
         return MapResult(grids[0], topomap, floors, grids)
     occupancy = occupancy_from_scan(scan, frames, config.occupancy_resolution)
     topomap = build_topomap(
-        scan, indexed.query, occupancy, enc.text, validator, config.map, enc.detector, frames
+        scan,
+        indexed.query,
+        occupancy,
+        enc.text,
+        validator,
+        config.map,
+        enc.detector,
+        frames,
+        tracked=tracked,
     )
     return MapResult(occupancy, topomap)
 

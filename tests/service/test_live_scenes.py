@@ -67,7 +67,7 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
         assert answer["revision"] >= 1
         # each snapshot is a map revision on the scene's event stream, as after a rebuild
         seen = http.get("/v1/scenes/grow").json()["revision"]
-        assert _next_map_event(http, "grow")["revision"] > seen
+        assert _next_map_event(http, "grow", after=seen)["revision"] > seen
         sender.join(60)
         assert [a.status for a in answers] == [202] * (FRAMES // 4)
         assert answers[-1].body["frames_received"] == FRAMES
@@ -97,8 +97,10 @@ def test_a_live_scene_learns_while_it_is_served(small_scan_dir: Path, tmp_path: 
     assert scene.topomap is not None and scene.topomap.regions()
 
 
-def _next_map_event(http: httpx.Client, scene: str) -> dict[str, Any]:
-    """The data of the next ``map`` event on the scene's server-sent event stream."""
+def _next_map_event(http: httpx.Client, scene: str, after: int = 0) -> dict[str, Any]:
+    """The data of the next ``map`` event past revision ``after`` on the scene's server-sent
+    event stream (the revision the store holds may be announced just after the stream opens:
+    a snapshot is written, then loaded and warmed, then swapped in and announced)."""
     event = None
     with http.stream("GET", f"/v1/scenes/{scene}/events", timeout=60) as stream:
         for line in stream.iter_lines():
@@ -106,7 +108,8 @@ def _next_map_event(http: httpx.Client, scene: str) -> dict[str, Any]:
                 event = line[len("event: ") :]
             elif line.startswith("data: ") and event == "map":
                 data: dict[str, Any] = json.loads(line[len("data: ") :])
-                return data
+                if int(data.get("revision", 0)) > after:
+                    return data
     raise AssertionError("the event stream ended without a map event")
 
 
@@ -161,3 +164,27 @@ def test_a_live_scene_resumes_after_the_service_stops(small_scan_dir: Path, tmp_
         wait_until(lambda: http.get("/v1/scenes/r/live").json()["steps"] > steps, 60, 0.2)
         done = http.post("/v1/scenes/r/finish")
         assert done.status_code == 200 and done.json()["frames_trained"] == 8, done.text
+
+
+def test_the_live_budget_settings_reach_the_trainer(tmp_path: Path) -> None:
+    from pydantic import ValidationError
+
+    from topofield.live import LiveScene
+    from topofield_client.models import LiveSettings
+    from topofield_service.live import LiveScenes, live_config
+    from topofield_service.settings import Settings
+
+    for bad in ({"live_train_share": 0}, {"live_train_share": 1.2}, {"live_nice": 20}):
+        with pytest.raises(ValidationError):
+            Settings(store_path=tmp_path / "store", **bad)
+    settings = Settings(store_path=tmp_path / "store", live_train_share=0.5, live_nice=4)
+    cfg = live_config(LiveSettings(), settings)
+    assert (cfg.train_share, cfg.nice) == (0.5, 4)
+    # the service's count of running queries: the trainer's steps wait while it is above 0
+    running = [0]
+    scenes = LiveScenes(settings, None, None, queries=lambda: running[0])  # type: ignore[arg-type]
+    scene = LiveScene("q", SceneStore(tmp_path / "store"), cfg)
+    scenes._follow_queries(scene)
+    assert scene.queries_running is not None and not scene.queries_running()
+    running[0] = 2
+    assert scene.queries_running()

@@ -26,6 +26,7 @@ World frame: metres, z up, x = east, y = north.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Sequence
@@ -107,6 +108,22 @@ def track_objects(
     """Detect, back-project and merge objects over the frames; also returns a sample (K,) of
     the frames' point heights (z, metres) for floor / ceiling estimates."""
     tracker = tracker or ObjectTracker(config)
+    heights = observe_objects(scan, frame_indices, detector, config, tracker)
+    tracker.consolidate()
+    z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
+    return tracker, z
+
+
+def observe_objects(
+    scan: Scan,
+    frame_indices: Sequence[int],
+    detector: Detector | None,
+    config: MapConfig,
+    tracker: ObjectTracker,
+) -> list[np.ndarray]:
+    """:func:`track_objects` without the consolidation: the frames' detections added to
+    ``tracker`` frame after frame (so frames added later, in order, to the same tracker make
+    the tracks one pass over all of them makes); returns each frame's point heights."""
     heights = []
     for frame in scan.frames(frame_indices):
         pts, valid, _ = frame.points(16, *scan.depth_range)
@@ -119,9 +136,7 @@ def track_objects(
             obs = observe_detection(frame, det, config, scan.depth_range)
             if obs is not None:
                 tracker.add(obs)
-    tracker.consolidate()
-    z = np.concatenate(heights) if heights else np.zeros(0, np.float32)
-    return tracker, z
+    return heights
 
 
 def build_topomap(
@@ -135,6 +150,7 @@ def build_topomap(
     frame_indices: Sequence[int] | None = None,
     state: BuildState | None = None,
     storey: tuple[FloorLayout, int] | None = None,
+    tracked: tuple[ObjectTracker, np.ndarray] | None = None,
 ) -> TopoMap:
     """Build the topometric map of a scan from the field.
 
@@ -154,6 +170,10 @@ def build_topomap(
             floor layout, its rooms are the layout's rooms on it
             (:func:`~topofield.floors.layout_of_floor`), only objects whose points lie in its
             height band are kept, and every vertex gets ``floor`` k.
+        tracked: :func:`track_objects`'s result over the used frames (every
+            ``config.frame_stride``-th of ``frame_indices``), when the caller has it (a live
+            scene tracks its frames as they come); None: tracked here. Not changed: a storey
+            keeps its objects in a copy of the tracker.
 
     Returns:
         The map, ``meta.revision`` 0, with ``meta["build_seconds"]`` per stage.
@@ -168,13 +188,15 @@ def build_topomap(
     timings: dict[str, float] = {}
 
     t0 = time.perf_counter()
-    tracker, heights = track_objects(scan, used, detector, config)
+    tracker, heights = tracked or track_objects(scan, used, detector, config)
     timings["objects"] = time.perf_counter() - t0
     layout = scan.regions if config.regions_from_layout and scan.regions else None
     if storey is not None:
         floors, level = storey
         floor = floors.floors[level]
-        # an object seen through the stairwell from this storey stands on another one
+        # an object seen through the stairwell from this storey stands on another one (the
+        # caller's tracker, a live scene's, keeps every storey's tracks)
+        tracker = copy.copy(tracker)
         tracker.tracks = [
             t for t in tracker.tracks if _on_storey(t.points, t.lo, t.hi, floors, level)
         ]
