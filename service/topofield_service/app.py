@@ -356,12 +356,17 @@ def _preload(state: ServiceState, ids: list[str]) -> None:
 def _submit_live_frames(
     state: ServiceState, scene_id: str, frames: list[Frame], labels: dict[int, str]
 ) -> None:
-    """Queue frames the ROS 2 node took from a robot's camera as a map update job (as
-    ``POST .../frames`` does; refused while the scene builds)."""
+    """Frames the ROS 2 node took from a robot's camera, handled as ``POST .../frames``
+    handles them: a live scene takes them into its training; any other scene queues them as a
+    map update job (refused while the scene builds)."""
     import dataclasses
 
     from topofield_service.problems import BusyError
 
+    worker = state.live.get(scene_id) if state.live is not None else None
+    if worker is not None:
+        worker.add(frames, labels)
+        return
     scene = state.registry.get(scene_id)
     first = state.updates.reserve_frame_indices(scene, len(frames))
     frames = [
@@ -382,6 +387,31 @@ def _submit_live_frames(
     )
 
 
+def _start_live_scene(state: ServiceState, scene_id: str) -> None:
+    """A live scene that a robot's first ROS 2 frames start (``ros2_live_start``): created as
+    ``POST /v1/scenes`` with ``live`` creates it, with the settings' ``ros2_live`` (409 when
+    a job runs on the id, the scene exists, or ``max_live_scenes`` train already)."""
+    from topofield_service.problems import BusyError
+    from topofield_service.routers.regions import layout_of
+
+    assert state.live is not None
+    body = state.settings.ros2_live
+    active = state.jobs.active_for(scene_id)
+    if active is not None:
+        raise BusyError(
+            f"scene {scene_id} is busy: job {active.id} ({active.kind}) is {active.state}",
+            job=active.id,
+        )
+    regions = layout_of(body.regions) if body.regions is not None else None
+    state.live.create(scene_id, body, regions)
+    log.info("live scene %s started by ROS 2 frames", scene_id)
+
+
+def _live_scene_ids(state: ServiceState) -> list[str]:
+    """The ids of the live scenes (those without a bundle yet too)."""
+    return state.live.ids() if state.live is not None else []
+
+
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the service's parts; stop them on shutdown."""
@@ -389,6 +419,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state = await run_in_threadpool(_start, settings)
     assert state.events is not None
     state.events.bind(asyncio.get_running_loop())
+    # made before the transports (ROS 2 frames reach live scenes), resumed after them
+    state.live = LiveScenes(settings, state.store, state.registry)
     if settings.zenoh_enabled:
         from topofield_service.zenoh_bridge import ZenohBridge
 
@@ -408,6 +440,8 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             state.executor,
             session=state.bridge.session if state.bridge is not None else None,
             submit_frames=partial(_submit_live_frames, state),
+            live_ids=partial(_live_scene_ids, state),
+            start_live=partial(_start_live_scene, state) if settings.ros2_live_start else None,
         )
         state.checks["ros2"] = "starting"
         await run_in_threadpool(ros2.start)
@@ -432,7 +466,6 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             threading.Thread(
                 target=_preload, args=(state, ids), name="topofield-preload", daemon=True
             ).start()
-    state.live = LiveScenes(settings, state.store, state.registry)
     await run_in_threadpool(state.live.resume_all)
     app.state.topofield = state
     log.info("TopoField service ready: store %s", state.store.root)

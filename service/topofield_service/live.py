@@ -173,6 +173,11 @@ class LiveScenes:
         with self._lock:
             return self._workers.get(scene_id)
 
+    def ids(self) -> list[str]:
+        """The ids of the live scenes (with or without a snapshot yet)."""
+        with self._lock:
+            return sorted(self._workers)
+
     def _snapshot(self, scene_id: str) -> Callable[[SceneBundle], None]:
         def on_snapshot(_: SceneBundle) -> None:
             self.registry.reload(scene_id)  # swapped in whole; listeners hear "changed"

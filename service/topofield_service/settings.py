@@ -27,6 +27,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from topofield_client.models import LiveSettings
+
 __all__ = ["Settings", "load_settings"]
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
@@ -252,6 +254,16 @@ class Settings(BaseSettings):
     """Live frames gathered per map update job."""
     ros2_depth_scale: float = Field(1000.0, gt=0.0)
     """Units per metre of 16-bit depth images (1000: millimetres, the ROS convention)."""
+    ros2_live_start: bool = False
+    """Live frames (``ros2_frames``) of a scene id the service does not know start a live scene
+    of that id (the ROS name token of the topics, ``<ns>/<scene>/robot/<r>/...``) with the
+    settings ``ros2_live``, as ``POST /v1/scenes`` with ``live`` would; at most
+    ``max_live_scenes`` train at once (frames beyond are refused and logged). With an API
+    token only authenticated zenoh peers can start one (their puts are the only ones that
+    reach the node)."""
+    ros2_live: LiveSettings = Field(default_factory=LiveSettings)
+    """The live settings of scenes that ROS 2 frames start (``ros2_live_start``), as JSON:
+    ``TOPOFIELD_ROS2_LIVE='{"snapshot_seconds": 2}'`` (``SceneCreate.live``'s fields)."""
     llm_url: str | None = None
     """OpenAI-compatible chat-completions base URL of the edge validator (builds with
     ``validator: llm`` and map updates use it)."""
@@ -402,6 +414,10 @@ class Settings(BaseSettings):
         ):
             raise ValueError("zenoh client mode needs zenoh_connect endpoints")
         self._zenoh_consistent()
+        if self.ros2_live_start and not (self.ros2_enabled and self.ros2_frames):
+            raise ValueError("ros2_live_start needs ros2_enabled and ros2_frames (live frames)")
+        if self.ros2_live_start and self.max_live_scenes == 0:
+            raise ValueError("ros2_live_start needs max_live_scenes >= 1")
         if self.mcp_http_enabled and importlib.util.find_spec("mcp") is None:
             raise ValueError("mcp_http_enabled needs the MCP SDK: pip install 'topofield[mcp]'")
         if not self.loopback and self.api_token is None and not self.allow_open_mutations:

@@ -3,6 +3,7 @@ robot program following its region over the live service's ROS 2 topics."""
 
 from __future__ import annotations
 
+import math
 import struct
 from typing import Any
 
@@ -124,3 +125,55 @@ def test_the_example_follows_a_robot(live: Live) -> None:
     assert p.returncode == 0, p.stderr
     lines = [line for line in p.stdout.splitlines() if "->" in line]
     assert lines and all("(vertex" in line for line in lines)
+
+
+def test_camera_messages_are_what_rosbags_reads() -> None:
+    rgb = bytes(range(2 * 3 * 3))  # 3x2 rgb8
+    img = TS.deserialize_cdr(
+        ros2.encode_image(3, 2, "rgb8", rgb, "camera_optical", 7.5), "sensor_msgs/msg/Image"
+    )
+    assert (img.width, img.height, img.encoding, img.step) == (3, 2, "rgb8", 9)
+    assert bytes(img.data) == rgb and img.header.stamp.nanosec == 500_000_000
+    info = TS.deserialize_cdr(
+        ros2.encode_camera_info(160, 120, (100.0, 101.0, 80.5, 60.5), "cam", 1.0),
+        "sensor_msgs/msg/CameraInfo",
+    )
+    assert (info.width, info.height) == (160, 120)
+    assert info.k.tolist() == [100.0, 0.0, 80.5, 0.0, 101.0, 60.5, 0.0, 0.0, 1.0]
+    assert info.d.tolist() == [0.0] * 5 and info.p[5] == 101.0
+    theta = 0.7
+    rot = [
+        [math.cos(theta), -math.sin(theta), 0.0],
+        [math.sin(theta), math.cos(theta), 0.0],
+        [0.0, 0.0, 1.0],
+    ]
+    q = ros2.quaternion_of(rot)
+    assert q == pytest.approx((0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2)))
+    data = ros2.encode_tf_message([("map", "cam", 2.0, (1.0, 2.0, 3.0), q)])
+    tf = TS.deserialize_cdr(data, "tf2_msgs/msg/TFMessage")
+    (t,) = tf.transforms
+    assert (t.header.frame_id, t.child_frame_id) == ("map", "cam")
+    assert (t.transform.translation.x, t.transform.rotation.w) == (1.0, q[3])
+    assert ros2.decode_string(ros2.encode_string('{"3": "bed"}')) == '{"3": "bed"}'
+    with pytest.raises(ValueError, match="rows"):
+        ros2.encode_image(3, 2, "rgb8", rgb[:-1], "c", 0.0)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_quaternions_of_half_turns(axis: int) -> None:
+    """A half turn has trace -1: the branches of Shepperd's method without the trace."""
+    from scipy.spatial.transform import Rotation
+
+    rotvec = np.zeros(3)
+    rotvec[axis] = np.pi
+    m = Rotation.from_rotvec(rotvec).as_matrix()
+    q = np.array(ros2.quaternion_of(m.tolist()))
+    want = Rotation.from_matrix(m).as_quat()
+    assert min(np.abs(q - want).max(), np.abs(q + want).max()) < 1e-12
+
+
+def test_scene_ids_become_ros_names() -> None:
+    assert ros2.ros_name("living-room") == "living_room" and ros2.ros_name("7701") == "s_7701"
+    key = ros2.topic_key("a-b", "robot", "r", "depth", ros_type="sensor_msgs/msg/Image")
+    assert key.startswith("0/topofield/a_b/robot/r/depth/sensor_msgs::msg::dds_::Image_/RIHS01_")
+    assert ros2.tf_key().startswith("0/tf/tf2_msgs::msg::dds_::TFMessage_/")

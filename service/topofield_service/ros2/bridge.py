@@ -22,8 +22,18 @@ subscriber with ``detect_late_publishers`` queries.
 Access (:mod:`topofield_service.zenoh_auth`): with an API token or zenoh authentication,
 the session's access control drops every put from a peer without credentials before it reaches
 a callback here: poses and odometry (their answers reach the dashboards' event streams), live
-frames (map update jobs), ``/tf`` and ``/tf_static`` (they pose the frames). Services
-(``get_map``, ``plan``) are queries and stay open to every peer unless ``protect_reads``.
+frames (map update jobs, live scenes' training), ``/tf`` and ``/tf_static`` (they pose the
+frames). Services (``get_map``, ``plan``) are queries and stay open to every peer unless
+``protect_reads``.
+
+Live frames (``ros2_frames``): each robot's ``color`` / ``depth`` / ``camera_info`` /
+``instances`` / ``instance_labels`` under ``<ns>/*/robot/*/`` (one wildcard subscriber each,
+so that a scene with no bundle yet hears them too), posed from ``/tf``. Frames of a live
+scene (``POST /v1/scenes`` with ``live``) feed its training as ``POST .../frames`` does,
+those of a built scene go into a map update job; with ``ros2_live_start`` the first frames
+of a scene id the service does not know start a live scene of that id (``ros2_live``; at most
+``max_live_scenes``). A live scene is finished over HTTP (``POST .../finish``): a ROS 2
+service is a query, which every peer may make, and finishing writes the scene.
 
 Lifecycle, scenes following the registry, robot admission (at most ``MAX_ROBOTS`` per scene)
 and pose coalescing are :class:`~topofield_service.endpoints.SceneEndpoints`' (shared with the
@@ -175,10 +185,19 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         executor: ThreadPoolExecutor,
         session: zenoh.Session | None = None,
         submit_frames: Callable[[str, list[Frame], dict[int, str]], Any] | None = None,
+        live_ids: Callable[[], list[str]] | None = None,
+        start_live: Callable[[str], Any] | None = None,
     ) -> None:
         super().__init__(settings, store, registry, executor, session, max_robots=MAX_ROBOTS)
         self.submit_frames = submit_frames
-        """Queues live frames for a map update (the service's frames job); None: no live frames."""
+        """Hands live frames on: a live scene's training, or a map update (the service's frames
+        job); None: no live frames."""
+        self.live_ids = live_ids
+        """The ids of the service's live scenes (those without a bundle yet too)."""
+        self.start_live = start_live
+        """Starts a live scene of an id the service does not know (raises when it cannot);
+        None: frames of unknown scenes are refused (``ros2_live_start`` off)."""
+        self._start_lock = threading.Lock()
         self.domain = settings.ros2_domain_id
         self.namespace = settings.ros2_namespace
         self.node_name = settings.ros2_node_name
@@ -256,6 +275,12 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                     sub,
                     session.liveliness().declare_token(self._token("MS", name, TF, qos)),
                 ]
+            ns = self.namespace.rstrip("/")
+            for topic in CAMERA_INPUTS:  # every scene's robots, known to the registry or not
+                wild = topic_key(self.domain, f"{ns}/*/robot/*/{topic}", "*", "*")
+                self._global.append(
+                    session.declare_subscriber(wild, partial(self._on_camera, topic))
+                )
 
     def _start_scene(self, scene_id: str) -> None:
         scene = self.registry.peek(scene_id)
@@ -324,12 +349,6 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             ents.others.append(
                 self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
             )
-        if self.live_frames:
-            for topic in CAMERA_INPUTS:
-                wild = topic_key(self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*")
-                ents.others.append(
-                    self.session.declare_subscriber(wild, partial(self._on_camera, scene_id, topic))
-                )
         for name, srv, handler in (
             ("get_map", GET_MAP, self._get_map),
             ("plan", GET_PLAN, self._get_plan),
@@ -470,12 +489,30 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             if self._tf_count % 1000 == 0:  # a live buffer: keep the last TF_HORIZON_NS
                 self._tf.prune(self._tf_newest - TF_HORIZON_NS)
 
-    def _on_camera(self, scene_id: str, topic: str, sample: zenoh.Sample) -> None:
+    def scene_of(self, name: str) -> str | None:
+        """The scene whose topics are under the ROS name token ``name`` (a scene of the
+        registry's, or a live one without a bundle yet); None when none is, or when several
+        scene ids share the name (``a-b`` and ``a_b``: refused as ambiguous)."""
+        with self._lock:
+            ids = {sid for sid, ents in self._scenes.items() if ents.name == name}
+        if self.live_ids is not None:
+            ids.update(sid for sid in self.live_ids() if ros_name(sid) == name)
+        if name in ids:
+            return name
+        return next(iter(ids)) if len(ids) == 1 else None
+
+    def _on_camera(self, topic: str, sample: zenoh.Sample) -> None:
         """zenoh thread: keep the newest colour / depth / camera info of a robot; a depth image
         at least ``ros2_frame_period_s`` after the last frame taken starts the next one."""
         try:
             parts = str(sample.key_expr).split("/")
-            robot, dds, thash = parts[-4], parts[-2], parts[-1]
+            name, robot, dds, thash = parts[-6], parts[-4], parts[-2], parts[-1]
+            scene_id = self.scene_of(name)
+            if scene_id is None:
+                if self.start_live is None:
+                    self.refuse(f"{name}/{robot}/{topic}: no scene {name} (ros2_live_start is off)")
+                    return
+                scene_id = name  # a live scene of this id is started by its first frame
             ros_type = next(
                 (
                     t
@@ -536,6 +573,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 frame = self._with_instances(where, frame, depth, cam)
                 if frame is None:
                     return
+            if not self._scene_started(scene_id, where):
+                return
             self._robot(scene_id, robot)  # its subscription tokens
             with self._lock:
                 batch = self._frames.setdefault(scene_id, [])
@@ -559,6 +598,23 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             with self._lock:
                 if slot in self._camera:
                     self._camera[slot]["busy"] = False
+
+    def _scene_started(self, scene_id: str, where: str) -> bool:
+        """Whether frames of ``scene_id`` have a scene to go to: it is known, or a live scene of
+        that id was started now (``ros2_live_start``); refused (logged) when it cannot be."""
+        with self._start_lock:  # one start per id, however many robots send at once
+            if self.scene_of(ros_name(scene_id)) is not None:
+                return True
+            if self.start_live is None:
+                self.refuse(f"{where}: no scene {scene_id}")
+                return False
+            try:
+                self.start_live(scene_id)
+            except Exception as exc:
+                p = problem_for(exc, where)
+                self.refuse(f"{where}: no live scene started: {p.title}: {p.detail or ''}")
+                return False
+        return True
 
     def _parse_labels(self, where: str, raw: bytes) -> dict[int, str]:
         import json
