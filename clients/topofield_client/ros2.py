@@ -457,9 +457,20 @@ class Ros2Camera:
         self.gid = os.urandom(16)
         self._seq = itertools.count(1)
         self.frames_sent = 0
+        import zenoh  # the session's own library (the ``zenoh`` extra)
+
+        self._block = zenoh.CongestionControl.BLOCK
+        """Frames are put with congestion control BLOCK (rmw_zenoh's for a reliable, keep-all
+        publisher): zenoh's default for a put drops a sample when the link is congested, and
+        a depth image paired with the previous frame's colour is refused."""
 
     def _put(self, topic: str, data: bytes) -> None:
-        self.session.put(self.keys[topic], data, attachment=attachment(next(self._seq), self.gid))
+        self.session.put(
+            self.keys[topic],
+            data,
+            attachment=attachment(next(self._seq), self.gid),
+            congestion_control=self._block,
+        )
 
     def publish_labels(self, labels: Mapping[int, str]) -> None:
         """The labels of the instance ids the ``instances`` images hold (what the service's

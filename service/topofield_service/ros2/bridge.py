@@ -52,6 +52,7 @@ import itertools
 import logging
 import math
 import re
+import struct
 import threading
 import time
 from collections import Counter
@@ -124,6 +125,12 @@ image's stamp, ``instance_labels`` a String of JSON ``{"<id>": "<label>"}`` (wha
 ``annotations`` detector needs; an open-vocabulary detector does without)."""
 PAIR_TOLERANCE_NS = 50_000_000
 """Most a colour and a depth image of one frame may be apart (their header stamps)."""
+PAIR_WAIT_S = 1.0
+"""Longest a depth image that is due waits for its colour image (within
+:data:`PAIR_TOLERANCE_NS`), its instance mask (when the robot sends masks) and its transform at
+its stamp: zenoh hands messages of different keys to different threads, so a large colour image
+published before a depth image may arrive after it. Past the wait the frame goes (or is
+refused) with what is there."""
 MAX_IMAGE_BYTES = 32 * 1024 * 1024
 TF_HORIZON_NS = 30 * 1_000_000_000
 """Moving transforms kept this long (by stamp) behind the newest."""
@@ -198,6 +205,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         """Starts a live scene of an id the service does not know (raises when it cannot);
         None: frames of unknown scenes are refused (``ros2_live_start`` off)."""
         self._start_lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        """Notified when a camera message or a transform arrives (a due depth image waits)."""
         self.domain = settings.ros2_domain_id
         self.namespace = settings.ros2_namespace
         self.node_name = settings.ros2_node_name
@@ -488,6 +497,7 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             self._tf_count += 1
             if self._tf_count % 1000 == 0:  # a live buffer: keep the last TF_HORIZON_NS
                 self._tf.prune(self._tf_newest - TF_HORIZON_NS)
+            self._arrived.notify_all()
 
     def scene_of(self, name: str) -> str | None:
         """The scene whose topics are under the ROS name token ``name`` (a scene of the
@@ -541,6 +551,7 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                     cam["labels"] = self._parse_labels(f"{scene_id}/{robot}/{topic}", raw)
                     return
                 cam[topic] = (raw, ros_type)
+                self._arrived.notify_all()
                 due = now - cam["taken"] >= self.settings.ros2_frame_period_s
                 if topic != "depth" or not due or cam["busy"] or "color" not in cam:
                     return
@@ -554,7 +565,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         scene_id, robot = slot
         where = f"{scene_id}/{robot}"
         try:
-            with self._lock:
+            with self._arrived:  # (the lock) until the depth image's companions are in
+                self._arrived.wait_for(lambda: self._paired(slot), timeout=PAIR_WAIT_S)
                 cam = dict(self._camera.get(slot, {}))
             if "camera_info" not in cam:
                 self.refuse(f"{where}: images without a camera_info")
@@ -598,6 +610,27 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             with self._lock:
                 if slot in self._camera:
                     self._camera[slot]["busy"] = False
+
+    def _paired(self, slot: tuple[str, str]) -> bool:
+        """Whether the robot's newest depth image has its colour image, camera info, instance
+        mask (when it has sent masks) and transform (call with the lock held)."""
+        cam = self._camera.get(slot, {})
+        if "depth" not in cam or "color" not in cam or "camera_info" not in cam:
+            return False
+        depth = _header(cam["depth"][0])
+        color = _header(cam["color"][0])
+        if depth is None or color is None:
+            return True  # undecodable: refused by the take
+        if abs(depth[0] - color[0]) > PAIR_TOLERANCE_NS:
+            return False
+        if "instances" in cam:
+            mask = _header(cam["instances"][0])
+            if mask is not None and mask[0] != depth[0]:
+                return False
+        camera_frame = depth[1].lstrip("/")
+        return (
+            self._tf is None or self._tf.lookup(self.frame_id, camera_frame, depth[0]) is not None
+        )
 
     def _scene_started(self, scene_id: str, where: str) -> bool:
         """Whether frames of ``scene_id`` have a scene to go to: it is known, or a live scene of
@@ -834,6 +867,21 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         start = self._checked(req.start, "start")
         path, result = self._route(scene, start, str(req.goal))
         return make(f"{PLAN_TO_TEXT}_Response", plan=path, result=result)
+
+
+def _header(raw: bytes) -> tuple[int, str] | None:
+    """(stamp in ns, frame id) of a CDR message that starts with a ``std_msgs/Header`` (images,
+    camera infos), read without decoding the rest; None when the bytes are not one."""
+    if len(raw) < 16 or raw[:2] != b"\x00\x01":
+        return None
+    sec, nsec, n = struct.unpack_from("<iII", raw, 4)
+    if n == 0 or 16 + n > len(raw):
+        return None
+    try:
+        frame = raw[16 : 16 + n - 1].decode()
+    except UnicodeDecodeError:
+        return None
+    return sec * 1_000_000_000 + nsec, frame
 
 
 class _Refused(Exception):
