@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from topofield.cli import build, scan, scene
+from topofield.cli import build, live, scan, scene
 from topofield.cli.build import build_config_from_args
 from topofield.errors import PlanningError, TopoFieldError
 
@@ -67,6 +67,7 @@ REGISTRARS: list[Callable[[Subparsers], None]] = [
     scan._add_scan,
     build.register,
     scene.register,
+    live.register,
 ]
 
 PLUGIN_GROUP = "topofield.cli"

@@ -35,6 +35,7 @@ __all__ = [
     "ReplayReport",
     "frame_body",
     "frames_body",
+    "problem_text",
     "replay_scan",
 ]
 
@@ -140,7 +141,8 @@ def frames_body(scan: Scan, indices: Sequence[int]) -> dict[str, Any]:
     return {"frames": frames, "instance_labels": labels}
 
 
-def _problem(response: httpx.Response) -> str:
+def problem_text(response: httpx.Response) -> str:
+    """The detail (or title) of a service's problem answer, at most 300 characters."""
     try:
         body = response.json()
     except ValueError:
@@ -199,11 +201,11 @@ def replay_scan(
                 raise ReplayFailed(f"replay: cannot post frames to {endpoint}: {exc}") from exc
             if response.status_code >= 500:
                 raise ReplayFailed(
-                    f"replay: {endpoint} answered {response.status_code}: {_problem(response)}"
+                    f"replay: {endpoint} answered {response.status_code}: {problem_text(response)}"
                 )
             if response.status_code >= 400:
                 raise InputError(
-                    f"replay: {endpoint} answered {response.status_code}: {_problem(response)}"
+                    f"replay: {endpoint} answered {response.status_code}: {problem_text(response)}"
                 )
             try:
                 answer = response.json()
