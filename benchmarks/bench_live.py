@@ -2,15 +2,20 @@
 (issue 26).
 
 ``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1] [--drawn]``
+[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1] [--drawn]
+[--transport http|ros2]``
 
 For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
 ``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
 figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
 scene created (``POST /v1/scenes`` with ``live``; the robot starts once it is past ``loading``,
-its encoders in: "ready after s"), and the stream replayed into it with
-:func:`topofield.scan.replay.replay_scan` at the walk's pace (``--fps``, the recording's; even
-frames only, so half that) times ``--rate``, while
+its encoders in: "ready after s"), and the stream replayed into it at the walk's pace
+(``--fps``, the recording's; even frames only, so half that) times ``--rate``: with
+``--transport http`` (the default) by :func:`topofield.scan.replay.replay_scan` (``POST
+.../frames``, ``--batch`` frames a request), with ``--transport ros2`` as a ROS 2 robot sends
+them (``topofield_client.ros2.Ros2Camera``: colour, depth, camera info and instance masks on
+the rmw_zenoh keys, the pose on ``/tf``) to the service's ROS 2 node (``ros2_frames``), which
+hands each frame to the live scene; while
 
 - a monitor polls the served map (``GET .../topomap``) and notes when each room first holds a
   region vertex (its box centre inside the room), against the time the room's first frame was
@@ -22,8 +27,10 @@ At the end the live scene's final bundle and a batch build (``build_scene``, the
 of the same frames — both proposing the rooms from the depth, or both given the apartment's
 drawn layout with ``--drawn`` — are evaluated alike on the held-out frames: region vertices per room
 (``one_vertex_per_room``), doors (``entrance_recall``), region accuracy of surface points, of
-the free space (mean over the four heights), of the first room, and text localization. Peak
-RSS is the service process's.
+the free space (mean over the four heights), of the first room, text localization and image
+localization (the view query as the batch build's evaluation measures it: the
+similarity-weighted distance from the answer's points to the view's own points, and the share
+of views placed in the camera's room). Peak RSS is the service process's.
 
 Measured 2026-12-22 on the 2-core AMD EPYC shared with the lead and 3-4 other helpers (load
 average 3-12 throughout, so every time is under load), defaults (150 frames at 160x120, the 75
@@ -61,7 +68,7 @@ def _args(argv: list[str]) -> dict[str, str]:
     out: dict[str, str] = {}
     it = iter(argv)
     for a in it:
-        if a == "--drawn":
+        if a in ("--drawn",):
             out[a] = ""
         elif a.startswith("--"):
             out[a] = next(it, "")
@@ -192,7 +199,7 @@ def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict
         test,
         scene.topomap,
         scene.planner(),
-        image=False,
+        image=True,
         proposed=proposed,
         locator=scene.region_locator(),
     )
@@ -206,8 +213,65 @@ def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict
         "per_region": ev.get("per_region", {}),
         "text acc": ev.get("text_accuracy"),
         "text m": ev.get("text_distance_m"),
+        "image m": ev.get("image_distance_m"),
+        "image room acc": ev.get("image_region_accuracy"),
         "layout": ev.get("layout", {}),
     }
+
+
+def _ros2_stream(
+    scan: Any,
+    endpoint: str,
+    scene: str,
+    frames: list[int],
+    fps: float,
+    on_frame: Any,
+) -> None:
+    """``frames`` of ``scan`` published as a ROS 2 robot's camera on a zenoh session connected
+    to ``endpoint``, frame ``k`` due ``k / fps`` s after the first; ``on_frame(k, t)`` with the
+    monotonic time each went. Each frame is encoded before its wait (sent on time)."""
+    import zenoh
+
+    from topofield_client.ros2 import Ros2Camera
+    from topofield_client.zenoh import make_config
+
+    session = zenoh.open(make_config("peer", connect=[endpoint], multicast=False))
+    try:
+        camera = Ros2Camera(session, scene, "bench")
+        probe = session.declare_publisher(
+            camera.keys["depth"], allowed_destination=zenoh.Locality.REMOTE
+        )
+        deadline = time.monotonic() + 60
+        while not probe.matching_status.matching:  # the node's subscribers are known
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"no ROS 2 node subscribes to {camera.keys['depth']}")
+            time.sleep(0.05)
+        probe.undeclare()
+        camera.publish_labels({i.id: i.label for i in scan.instance_table if i.id > 0})
+        t0 = time.monotonic()
+        for k, i in enumerate(frames):
+            f = scan[i]
+            h, w = f.depth.shape
+            depth = np.clip(np.round(np.nan_to_num(f.depth) * 1000), 0, 65535).astype("<u2")
+            ids = None
+            if f.instances is not None and f.instances.min() >= 0 and f.instances.max() <= 65535:
+                ids = f.instances.astype("<u2").tobytes()
+            k_ = f.intrinsics
+            args = (
+                np.ascontiguousarray(f.rgb, dtype=np.uint8).tobytes(),
+                depth.tobytes(),
+                w,
+                h,
+                (k_.fx, k_.fy, k_.cx, k_.cy),
+                np.asarray(f.pose, dtype=np.float64).reshape(16).tolist(),
+            )
+            delay = t0 + k / fps - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)  # the recorded pace, not a wait for a condition
+            camera.publish_frame(*args, stamp=1000.0 + k / fps, instances=ids)
+            on_frame(k, time.monotonic())
+    finally:
+        session.close()
 
 
 def _live_run(
@@ -222,6 +286,18 @@ def _live_run(
         "TOPOFIELD_PRELOAD_SCENES": "",
         "TOPOFIELD_LIVE_THREADS": str(opts["threads"]),
     }
+    zenoh_at = None
+    if opts["transport"] == "ros2":  # the service's ROS 2 node takes the robot's frames
+        from benchmarks.common import free_port
+
+        zenoh_at = f"tcp/127.0.0.1:{free_port()}"
+        env |= {
+            "TOPOFIELD_ROS2_ENABLED": "true",
+            "TOPOFIELD_ROS2_FRAMES": "true",
+            "TOPOFIELD_ROS2_FRAME_PERIOD_S": "0.01",
+            "TOPOFIELD_ZENOH_LISTEN": zenoh_at,
+            "TOPOFIELD_ZENOH_MULTICAST": "false",
+        }
     proc, base = start_service(store, env)
     http = httpx.Client(base_url=base, timeout=120)
     scene = f"live{seed}"
@@ -256,16 +332,25 @@ def _live_run(
         monitor.start()
         queries.start()
         t0 = time.monotonic()
-        replay_scan(
-            scan,
-            base,
-            scene,
-            rate=opts["rate"],
-            fps=opts["fps"] / 2,  # every second frame of the recording
-            batch=opts["batch"],
-            frames=stream,
-            on_batch=on_batch,
-        )
+        if zenoh_at is None:
+            replay_scan(
+                scan,
+                base,
+                scene,
+                rate=opts["rate"],
+                fps=opts["fps"] / 2,  # every second frame of the recording
+                batch=opts["batch"],
+                frames=stream,
+                on_batch=on_batch,
+            )
+        else:
+
+            def on_frame(k: int, at: float) -> None:
+                sent[k] = at
+                if monitor.first_snapshot is not None and queries.phase == "waiting":
+                    queries.phase = "training"
+
+            _ros2_stream(scan, zenoh_at, scene, stream, opts["fps"] / 2 * opts["rate"], on_frame)
         replay_s = time.monotonic() - t0
         queries.phase = "training"
         # the last frames trained and snapshotted (the stream has ended): wait for it
@@ -275,6 +360,10 @@ def _live_run(
             if st["frames_trained"] == len(stream) and st["snapshots"] >= 1:
                 break
             time.sleep(0.5)
+        if st["frames_received"] != len(stream):
+            print(
+                f"seed {seed}: the scene received {st['frames_received']} of {len(stream)} frames"
+            )
         settle = time.monotonic() + 30  # the snapshots of them all (a room may need two)
         while time.monotonic() < settle and len(monitor.first_vertex) < len(layout):
             time.sleep(0.25)
@@ -348,7 +437,10 @@ def run(argv: list[str]) -> None:
         "threads": int(a.get("--threads", "1")),
         "idle_seconds": float(a.get("--idle-seconds", "15")),
         "drawn": "--drawn" in argv,
+        "transport": a.get("--transport", "http"),
     }
+    if opts["transport"] not in ("http", "ros2"):
+        raise SystemExit(f"--transport must be http or ros2, got {opts['transport']!r}")
     timeline, compare, latency = [], [], []
     all_delays: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -360,7 +452,7 @@ def run(argv: list[str]) -> None:
             held_out = list(range(1, len(scan), 2))[::2]
             print(
                 f"seed {seed}: {len(scan)} frames at {width}x{height}, streaming {len(stream)} "
-                f"at {opts['fps'] / 2 * opts['rate']:g} frames/s",
+                f"at {opts['fps'] / 2 * opts['rate']:g} frames/s over {opts['transport']}",
                 flush=True,
             )
             res = _live_run(seed, scan, stream, work, opts)
@@ -422,6 +514,8 @@ def run(argv: list[str]) -> None:
                         fr,
                         ev["text acc"],
                         ev["text m"],
+                        ev["image m"],
+                        ev["image room acc"],
                     ]
                 )
             print(f"seed {seed}: batch build {batch_s:.1f} s", flush=True)
@@ -461,6 +555,8 @@ def run(argv: list[str]) -> None:
                 "first room acc",
                 "text acc",
                 "text m",
+                "image m",
+                "image room acc",
             ],
             compare,
         )

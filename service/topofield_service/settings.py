@@ -251,7 +251,7 @@ class Settings(BaseSettings):
     ros2_frame_period_s: float = Field(1.0, gt=0.0, le=3600.0)
     """At most one live frame per robot in this many seconds (the rest are dropped unread)."""
     ros2_frames_per_update: int = Field(4, ge=1, le=256)
-    """Live frames gathered per map update job."""
+    """Live frames gathered per map update job (a live scene takes each frame as it comes)."""
     ros2_depth_scale: float = Field(1000.0, gt=0.0)
     """Units per metre of 16-bit depth images (1000: millimetres, the ROS convention)."""
     ros2_live_start: bool = False

@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from tests.service.live import free_port, serving, wait_until
-from tests.zenoh_wait import REGION_PROBE, wait_for_queryable, wait_for_subscriber
+from tests.zenoh_wait import REGION_PROBE, wait_for_queryable
 from topofield.live import LIVE_DIR
 from topofield.scan.formats import read_native
 from topofield.scene import Scene
@@ -73,6 +73,16 @@ def _serving(root: Path, token: str | None = None, **settings: Any) -> Iterator[
     )
     with serving(app) as base:
         yield base, app.state.topofield
+
+
+def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float = 30.0) -> None:
+    """Wait until ``session`` knows a remote subscriber of ``key`` (zenoh's matching status:
+    ``MatchingStatus.matching``; the object itself is always truthy)."""
+    publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+    try:
+        wait_until(lambda: publisher.matching_status.matching, timeout)
+    finally:
+        publisher.undeclare()
 
 
 class _Robot:
@@ -154,11 +164,12 @@ def test_ros2_frames_train_live_scenes(small_scan_dir: Path, tmp_path: Path) -> 
             assert wait_until(region_vertices, 180, interval=0.2)
             # a robot's first frames start a live scene of an unknown id (ros2_live_start)
             assert http.get("/v1/scenes/roamer/live").status_code == 404
-            _Robot(session, ros2, "roamer", "r2").send(scan, range(8))
+            # 7 frames: a live scene takes each as it comes (ros2_frames_per_update is 4)
+            _Robot(session, ros2, "roamer", "r2").send(scan, range(7))
             started = wait_until(
                 lambda: (
                     (r := http.get("/v1/scenes/roamer/live")).status_code == 200
-                    and r.json()["frames_received"] == 8
+                    and r.json()["frames_received"] == 7
                     and r.json()
                 ),
                 60,
@@ -179,17 +190,20 @@ def test_ros2_frames_train_live_scenes(small_scan_dir: Path, tmp_path: Path) -> 
                     c.startswith("crowd/r3") and "max_live_scenes" in c for c in ros2.refusals
                 )
 
-            wait_until(limit_refused, 30)
+            try:
+                wait_until(limit_refused, 30)
+            except AssertionError:
+                raise AssertionError(f"refusals: {dict(ros2.refusals)}") from None
             assert http.get("/v1/scenes/crowd/live").status_code == 404
         finally:
             session.close()
         wait_until(lambda: http.get("/v1/scenes/roamer/live").json()["steps"] > 0, 120, 0.2)
-        for scene, frames in (("grow", FRAMES), ("roamer", 8)):
+        for scene, frames in (("grow", FRAMES), ("roamer", 7)):
             done = http.post(f"/v1/scenes/{scene}/finish")
             assert done.status_code == 200, done.text
             assert done.json()["state"] == "finished" and done.json()["frames_trained"] == frames
     store = SceneStore(tmp_path / "store")
-    for scene, frames in (("grow", FRAMES), ("roamer", 8)):
+    for scene, frames in (("grow", FRAMES), ("roamer", 7)):
         loaded = Scene.load(store, scene)  # the final bundles load like any other
         assert loaded.manifest.metrics["live"]["finished"] is True
         assert loaded.manifest.scan.frames == frames

@@ -553,7 +553,7 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 cam[topic] = (raw, ros_type)
                 self._arrived.notify_all()
                 due = now - cam["taken"] >= self.settings.ros2_frame_period_s
-                if topic != "depth" or not due or cam["busy"] or "color" not in cam:
+                if topic != "depth" or not due or cam["busy"]:
                     return
                 cam["busy"] = True
                 cam["taken"] = now
@@ -570,6 +570,9 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 cam = dict(self._camera.get(slot, {}))
             if "camera_info" not in cam:
                 self.refuse(f"{where}: images without a camera_info")
+                return
+            if "color" not in cam:
+                self.refuse(f"{where}: a depth image without a colour image")
                 return
             try:
                 color = deserialize(*cam["color"])
@@ -588,13 +591,16 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             if not self._scene_started(scene_id, where):
                 return
             self._robot(scene_id, robot)  # its subscription tokens
+            # a live scene takes each frame now (its trainer gathers what came each round);
+            # a built scene's frames are gathered into update jobs of ros2_frames_per_update
+            live = self.live_ids is not None and scene_id in self.live_ids()
             with self._lock:
                 batch = self._frames.setdefault(scene_id, [])
                 batch.append(frame)
                 self.frames_taken += 1
                 labels = self._labels.setdefault(scene_id, {})
                 labels.update(cam.get("labels", {}))
-                if len(batch) < self.settings.ros2_frames_per_update:
+                if len(batch) < self.settings.ros2_frames_per_update and not live:
                     return
                 self._frames[scene_id] = []
                 labels = dict(labels)
