@@ -277,3 +277,20 @@ def test_ros2_live_frames_need_credentials_where_the_token_is_set(
             robot.close()
         wait_until(lambda: http.get("/v1/scenes/guarded/live").json()["frames_received"] == 2, 60)
         assert http.delete("/v1/scenes/guarded").status_code == 204  # its trainer stopped
+
+
+def test_ros2_live_settings_are_checked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from pydantic import ValidationError
+
+    base: dict[str, Any] = {"store_path": tmp_path / "s"}
+    node = {**base, "ros2_enabled": True, "ros2_frames": True, "ros2_live_start": True}
+    with pytest.raises(ValidationError, match="ros2_live_start needs ros2_enabled"):
+        Settings(**base, ros2_live_start=True)
+    with pytest.raises(ValidationError, match="max_live_scenes >= 1"):
+        Settings(**node, max_live_scenes=0)
+    monkeypatch.setenv("TOPOFIELD_ROS2_LIVE", '{"snapshot_seconds": 2, "min_steps": 0}')
+    live = Settings(**node).ros2_live
+    assert (live.snapshot_seconds, live.min_steps, live.preset) == (2, 0, "cpu")
+    monkeypatch.setenv("TOPOFIELD_ROS2_LIVE", '{"snapshot_seconds": -1}')
+    with pytest.raises(ValidationError, match="snapshot_seconds"):
+        Settings(**node)
