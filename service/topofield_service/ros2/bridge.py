@@ -553,6 +553,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 cam[topic] = (raw, ros_type)
                 self._arrived.notify_all()
                 due = now - cam["taken"] >= self.settings.ros2_frame_period_s
+                if topic == "depth" and due and cam["busy"]:
+                    cam["again"] = True  # taken when the frame in hand is done (the newest)
                 if topic != "depth" or not due or cam["busy"]:
                     return
                 cam["busy"] = True
@@ -568,6 +570,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             with self._arrived:  # (the lock) until the depth image's companions are in
                 self._arrived.wait_for(lambda: self._paired(slot), timeout=PAIR_WAIT_S)
                 cam = dict(self._camera.get(slot, {}))
+                if "depth" in cam:
+                    self._camera[slot]["taken_depth"] = cam["depth"][0]
             if "camera_info" not in cam:
                 self.refuse(f"{where}: images without a camera_info")
                 return
@@ -613,9 +617,29 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         except Exception:
             log.exception("live frame of %s failed", where)
         finally:
+            self._taken(slot)
+
+    def _taken(self, slot: tuple[str, str]) -> None:
+        """A frame of ``slot`` is done: the robot's next one may start; a depth image that came
+        meanwhile (newer than the one taken, and due) starts it now."""
+        with self._lock:
+            cam = self._camera.get(slot)
+            if cam is None:
+                return
+            cam["busy"] = False
+            again = cam.pop("again", False) and cam.get("depth", (None,))[0] is not cam.get(
+                "taken_depth"
+            )
+            now = time.monotonic()
+            if not again or now - cam["taken"] < self.settings.ros2_frame_period_s:
+                return
+            cam["busy"] = True
+            cam["taken"] = now
+        try:
+            self._pool.submit(self._take_frame, slot)
+        except RuntimeError:  # shutting down
             with self._lock:
-                if slot in self._camera:
-                    self._camera[slot]["busy"] = False
+                cam["busy"] = False
 
     def _paired(self, slot: tuple[str, str]) -> bool:
         """Whether the robot's newest depth image has its colour image, camera info, instance
