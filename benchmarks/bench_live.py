@@ -364,6 +364,13 @@ def _live_run(
             print(
                 f"seed {seed}: the scene received {st['frames_received']} of {len(stream)} frames"
             )
+        if zenoh_at is not None:  # inputs the ROS 2 node refused (their causes are logged)
+            refused = [
+                line.split()[-1]
+                for line in http.get("/metrics").text.splitlines()
+                if line.startswith('topofield_ros2_poses_total{outcome="refused"}')
+            ]
+            print(f"seed {seed}: ROS 2 inputs refused: {refused[0] if refused else '?'}")
         settle = time.monotonic() + 30  # the snapshots of them all (a room may need two)
         while time.monotonic() < settle and len(monitor.first_vertex) < len(layout):
             time.sleep(0.25)
