@@ -391,10 +391,13 @@ def _start_live_scene(state: ServiceState, scene_id: str) -> None:
     """A live scene that a robot's first ROS 2 frames start (``ros2_live_start``): created as
     ``POST /v1/scenes`` with ``live`` creates it, with the settings' ``ros2_live`` (409 when
     a job runs on the id, the scene exists, or ``max_live_scenes`` train already)."""
-    from topofield_service.problems import BusyError
+    from topofield_service.problems import BusyError, ServiceError
     from topofield_service.routers.regions import layout_of
+    from topofield_service.tasks import SCANS_DIR
 
     assert state.live is not None
+    if scene_id == SCANS_DIR:
+        raise ServiceError(f"scene id {SCANS_DIR!r} is reserved", status=422, slug="invalid-input")
     body = state.settings.ros2_live
     active = state.jobs.active_for(scene_id)
     if active is not None:
