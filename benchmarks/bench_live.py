@@ -354,10 +354,15 @@ def _live_run(
         replay_s = time.monotonic() - t0
         queries.phase = "training"
         # the last frames trained and snapshotted (the stream has ended): wait for it
+        # (every frame sent arrived, or none came for 5 s: ROS 2 frames may be dropped)
         deadline = time.monotonic() + 120
+        last, since = -1, time.monotonic()
         while time.monotonic() < deadline:
             st = http.get(f"/v1/scenes/{scene}/live").json()
-            if st["frames_trained"] == len(stream) and st["snapshots"] >= 1:
+            if st["frames_received"] != last:
+                last, since = st["frames_received"], time.monotonic()
+            arrived = last == len(stream) or time.monotonic() - since > 5
+            if arrived and st["frames_trained"] == last and st["snapshots"] >= 1:
                 break
             time.sleep(0.5)
         if st["frames_received"] != len(stream):

@@ -52,7 +52,7 @@ def _ros2(**extra: Any) -> dict[str, Any]:
         "zenoh_multicast": False,
         "ros2_enabled": True,
         "ros2_frames": True,
-        "ros2_frame_period_s": 0.001,  # each robot waits for its frame to be taken
+        "ros2_frame_period_s": 1e-6,  # no rate limit: the robots send what the test needs
         "ros2_frames_per_update": 4,
         **extra,
     }
@@ -94,9 +94,9 @@ class _Robot:
         for topic in ("depth", "tf"):
             wait_for_subscriber(session, self.camera.keys[topic])
 
-    def send(self, scan: Any, indices: range, labels: bool = True) -> None:
-        """Each frame published, then waited for until the node has taken it (so that none
-        is dropped by the rate limit or as busy)."""
+    def send(self, scan: Any, indices: range, labels: bool = True, burst: bool = False) -> None:
+        """Each frame published, then waited for until the node has taken it; ``burst``: all
+        at once (the node queues the depth images it has not taken yet)."""
         if labels:
             self.camera.publish_labels({i.id: i.label for i in scan.instance_table if i.id > 0})
         for i in indices:
@@ -115,6 +115,8 @@ class _Robot:
                 stamp=100.0 + i,
                 instances=None if f.instances is None else f.instances.astype("<u2").tobytes(),
             )
+            if burst:
+                continue
             try:
                 wait_until(lambda b=before: self.taken(b), 30)
             except AssertionError:
@@ -164,8 +166,9 @@ def test_ros2_frames_train_live_scenes(small_scan_dir: Path, tmp_path: Path) -> 
             assert wait_until(region_vertices, 180, interval=0.2)
             # a robot's first frames start a live scene of an unknown id (ros2_live_start)
             assert http.get("/v1/scenes/roamer/live").status_code == 404
-            # 7 frames: a live scene takes each as it comes (ros2_frames_per_update is 4)
-            _Robot(session, ros2, "roamer", "r2").send(scan, range(7))
+            # 7 frames at once: the node queues them, and a live scene takes each as it comes
+            # (ros2_frames_per_update is 4)
+            _Robot(session, ros2, "roamer", "r2").send(scan, range(7), burst=True)
             started = wait_until(
                 lambda: (
                     (r := http.get("/v1/scenes/roamer/live")).status_code == 200

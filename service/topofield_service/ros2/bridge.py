@@ -55,7 +55,7 @@ import re
 import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -131,6 +131,11 @@ PAIR_WAIT_S = 1.0
 its stamp: zenoh hands messages of different keys to different threads, so a large colour image
 published before a depth image may arrive after it. Past the wait the frame goes (or is
 refused) with what is there."""
+RECENT_IMAGES = 8
+"""Colour images and masks kept per robot (by stamp) for the depth images to pick theirs."""
+MAX_QUEUED_FRAMES = 8
+"""Due depth images that wait per robot while the node takes the ones before (beyond, the
+oldest is dropped and counted): a busy machine queues frames instead of losing them."""
 MAX_IMAGE_BYTES = 32 * 1024 * 1024
 TF_HORIZON_NS = 30 * 1_000_000_000
 """Moving transforms kept this long (by stamp) behind the newest."""
@@ -512,8 +517,9 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         return next(iter(ids)) if len(ids) == 1 else None
 
     def _on_camera(self, topic: str, sample: zenoh.Sample) -> None:
-        """zenoh thread: keep the newest colour / depth / camera info of a robot; a depth image
-        at least ``ros2_frame_period_s`` after the last frame taken starts the next one."""
+        """zenoh thread: keep a robot's recent colour images and masks and its newest camera
+        info; a depth image at least ``ros2_frame_period_s`` after the last one taken waits
+        for a worker to make it a frame (at most :data:`MAX_QUEUED_FRAMES` wait)."""
         try:
             parts = str(sample.key_expr).split("/")
             name, robot, dds, thash = parts[-6], parts[-4], parts[-2], parts[-1]
@@ -546,32 +552,58 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             with self._lock:
                 if not self._admit(scene_id, robot):
                     return
-                cam = self._camera.setdefault(slot, {"taken": -math.inf, "busy": False})
+                cam = self._camera.setdefault(slot, _new_camera())
                 if topic == "instance_labels":
                     cam["labels"] = self._parse_labels(f"{scene_id}/{robot}/{topic}", raw)
                     return
-                cam[topic] = (raw, ros_type)
+                if topic in ("color", "instances"):  # kept by stamp, the depth images pick theirs
+                    cam["colors" if topic == "color" else "masks"].append((raw, ros_type))
+                elif topic == "camera_info":
+                    cam[topic] = (raw, ros_type)
                 self._arrived.notify_all()
-                due = now - cam["taken"] >= self.settings.ros2_frame_period_s
-                if topic == "depth" and due and cam["busy"]:
-                    cam["again"] = True  # taken when the frame in hand is done (the newest)
-                if topic != "depth" or not due or cam["busy"]:
+                if topic != "depth" or now - cam["taken"] < self.settings.ros2_frame_period_s:
+                    return
+                cam["taken"] = now
+                if len(cam["depths"]) >= MAX_QUEUED_FRAMES:
+                    cam["depths"].popleft()
+                    self.refuse(
+                        f"{scene_id}/{robot}: a frame dropped, {MAX_QUEUED_FRAMES} wait already"
+                    )
+                cam["depths"].append((raw, ros_type))
+                if cam["busy"]:
                     return
                 cam["busy"] = True
-                cam["taken"] = now
-            self._pool.submit(self._take_frame, slot)
+            self._pool.submit(self._take_frames, slot)
         except Exception:
             log.exception("camera message on %s dropped", sample.key_expr)
 
-    def _take_frame(self, slot: tuple[str, str]) -> None:
+    def _take_frames(self, slot: tuple[str, str]) -> None:
+        """Worker: take the robot's waiting depth images one after another, oldest first."""
+        try:
+            while True:
+                with self._lock:
+                    cam = self._camera.get(slot)
+                    if cam is None or not cam["depths"]:
+                        if cam is not None:
+                            cam["busy"] = False
+                        return
+                    depth = cam["depths"].popleft()
+                self._take_frame(slot, depth)
+        except BaseException:
+            with self._lock:
+                if slot in self._camera:
+                    self._camera[slot]["busy"] = False
+            raise
+
+    def _take_frame(self, slot: tuple[str, str], depth_msg: tuple[bytes, str]) -> None:
         scene_id, robot = slot
         where = f"{scene_id}/{robot}"
         try:
             with self._arrived:  # (the lock) until the depth image's companions are in
-                self._arrived.wait_for(lambda: self._paired(slot), timeout=PAIR_WAIT_S)
-                cam = dict(self._camera.get(slot, {}))
-                if "depth" in cam:
-                    self._camera[slot]["taken_depth"] = cam["depth"][0]
+                self._arrived.wait_for(
+                    lambda: self._paired(slot, depth_msg[0]), timeout=PAIR_WAIT_S
+                )
+                cam = self._companions(slot, depth_msg)
             if "camera_info" not in cam:
                 self.refuse(f"{where}: images without a camera_info")
                 return
@@ -616,46 +648,46 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 self.refuse(f"{where}: live frames not queued: {p.title}")
         except Exception:
             log.exception("live frame of %s failed", where)
-        finally:
-            self._taken(slot)
 
-    def _taken(self, slot: tuple[str, str]) -> None:
-        """A frame of ``slot`` is done: the robot's next one may start; a depth image that came
-        meanwhile (newer than the one taken, and due) starts it now."""
-        with self._lock:
-            cam = self._camera.get(slot)
-            if cam is None:
-                return
-            cam["busy"] = False
-            again = cam.pop("again", False) and cam.get("depth", (None,))[0] is not cam.get(
-                "taken_depth"
-            )
-            now = time.monotonic()
-            if not again or now - cam["taken"] < self.settings.ros2_frame_period_s:
-                return
-            cam["busy"] = True
-            cam["taken"] = now
-        try:
-            self._pool.submit(self._take_frame, slot)
-        except RuntimeError:  # shutting down
-            with self._lock:
-                cam["busy"] = False
-
-    def _paired(self, slot: tuple[str, str]) -> bool:
-        """Whether the robot's newest depth image has its colour image, camera info, instance
-        mask (when it has sent masks) and transform (call with the lock held)."""
+    def _companions(self, slot: tuple[str, str], depth_msg: tuple[bytes, str]) -> dict[str, Any]:
+        """What a frame is made of (call with the lock held): the depth image, the colour image
+        nearest its stamp, the mask of its stamp (if any), the newest camera info, the labels."""
         cam = self._camera.get(slot, {})
-        if "depth" not in cam or "color" not in cam or "camera_info" not in cam:
+        out: dict[str, Any] = {"depth": depth_msg, "labels": dict(cam.get("labels", {}))}
+        if "camera_info" in cam:
+            out["camera_info"] = cam["camera_info"]
+        stamp = _header(depth_msg[0])
+        if stamp is None:  # undecodable: refused by the take
+            if cam.get("colors"):
+                out["color"] = cam["colors"][-1]
+            return out
+        colors = [(abs(h[0] - stamp[0]), m) for m in cam.get("colors", ()) if (h := _header(m[0]))]
+        if colors:
+            out["color"] = min(colors, key=lambda c: c[0])[1]
+        elif cam.get("colors"):
+            out["color"] = cam["colors"][-1]
+        for m in cam.get("masks", ()):
+            h = _header(m[0])
+            if h is not None and h[0] == stamp[0]:
+                out["instances"] = m
+        return out
+
+    def _paired(self, slot: tuple[str, str], depth_raw: bytes) -> bool:
+        """Whether a depth image has its colour image (within :data:`PAIR_TOLERANCE_NS`),
+        camera info, instance mask (when the robot sends masks) and transform (call with the
+        lock held)."""
+        cam = self._camera.get(slot, {})
+        if not cam.get("colors") or "camera_info" not in cam:
             return False
-        depth = _header(cam["depth"][0])
-        color = _header(cam["color"][0])
-        if depth is None or color is None:
+        depth = _header(depth_raw)
+        if depth is None:
             return True  # undecodable: refused by the take
-        if abs(depth[0] - color[0]) > PAIR_TOLERANCE_NS:
+        stamps = [h[0] for m in cam["colors"] if (h := _header(m[0])) is not None]
+        if not any(abs(depth[0] - t) <= PAIR_TOLERANCE_NS for t in stamps):
             return False
-        if "instances" in cam:
-            mask = _header(cam["instances"][0])
-            if mask is not None and mask[0] != depth[0]:
+        if cam["masks"]:
+            masks = {h[0] for m in cam["masks"] if (h := _header(m[0])) is not None}
+            if depth[0] not in masks:
                 return False
         camera_frame = depth[1].lstrip("/")
         return (
@@ -897,6 +929,18 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         start = self._checked(req.start, "start")
         path, result = self._route(scene, start, str(req.goal))
         return make(f"{PLAN_TO_TEXT}_Response", plan=path, result=result)
+
+
+def _new_camera() -> dict[str, Any]:
+    """A robot's camera state: recent colour images and masks, waiting depth images, the
+    newest camera info (``camera_info``) and labels (``labels``), when the last frame was due."""
+    return {
+        "taken": -math.inf,
+        "busy": False,
+        "colors": deque(maxlen=RECENT_IMAGES),
+        "masks": deque(maxlen=RECENT_IMAGES),
+        "depths": deque(),
+    }
 
 
 def _header(raw: bytes) -> tuple[int, str] | None:
