@@ -226,10 +226,13 @@ def _ros2_stream(
     frames: list[int],
     fps: float,
     on_frame: Any,
+    received: Any,
 ) -> None:
     """``frames`` of ``scan`` published as a ROS 2 robot's camera on a zenoh session connected
     to ``endpoint``, frame ``k`` due ``k / fps`` s after the first; ``on_frame(k, t)`` with the
-    monotonic time each went. Each frame is encoded before its wait (sent on time)."""
+    monotonic time each went. Each frame is encoded before its wait (sent on time). The session
+    stays open until ``received()`` (the live scene's frames) counts them all, at most 30 s: a
+    session closed right after its last put may not deliver it."""
     import zenoh
 
     from topofield_client.ros2 import Ros2Camera
@@ -270,6 +273,9 @@ def _ros2_stream(
                 time.sleep(delay)  # the recorded pace, not a wait for a condition
             camera.publish_frame(*args, stamp=1000.0 + k / fps, instances=ids)
             on_frame(k, time.monotonic())
+        deadline = time.monotonic() + 30
+        while received() < len(frames) and time.monotonic() < deadline:
+            time.sleep(0.2)
     finally:
         session.close()
 
@@ -350,7 +356,12 @@ def _live_run(
                 if monitor.first_snapshot is not None and queries.phase == "waiting":
                     queries.phase = "training"
 
-            _ros2_stream(scan, zenoh_at, scene, stream, opts["fps"] / 2 * opts["rate"], on_frame)
+            def received() -> int:
+                return int(http.get(f"/v1/scenes/{scene}/live").json()["frames_received"])
+
+            _ros2_stream(
+                scan, zenoh_at, scene, stream, opts["fps"] / 2 * opts["rate"], on_frame, received
+            )
         replay_s = time.monotonic() - t0
         queries.phase = "training"
         # the last frames trained and snapshotted (the stream has ended): wait for it
