@@ -249,7 +249,8 @@ class Settings(BaseSettings):
     (sensor_msgs Image / CompressedImage, CameraInfo) and the domain's ``/tf`` and
     ``/tf_static``, and fold the posed frames into the scene's map (update jobs)."""
     ros2_frame_period_s: float = Field(1.0, gt=0.0, le=3600.0)
-    """At most one live frame per robot in this many seconds (the rest are dropped unread)."""
+    """At most one live frame per robot in this many seconds of its depth images' stamps (the
+    rest are dropped unread)."""
     ros2_frames_per_update: int = Field(4, ge=1, le=256)
     """Live frames gathered per map update job (a live scene takes each frame as it comes)."""
     ros2_depth_scale: float = Field(1000.0, gt=0.0)

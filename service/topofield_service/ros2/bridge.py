@@ -561,9 +561,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 elif topic == "camera_info":
                     cam[topic] = (raw, ros_type)
                 self._arrived.notify_all()
-                if topic != "depth" or now - cam["taken"] < self.settings.ros2_frame_period_s:
+                if topic != "depth" or not self._due(cam, raw, now):
                     return
-                cam["taken"] = now
                 if len(cam["depths"]) >= MAX_QUEUED_FRAMES:
                     cam["depths"].popleft()
                     self.refuse(
@@ -576,6 +575,26 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             self._pool.submit(self._take_frames, slot)
         except Exception:
             log.exception("camera message on %s dropped", sample.key_expr)
+
+    def _due(self, cam: dict[str, Any], raw: bytes, now: float) -> bool:
+        """Whether a depth image starts a frame (``ros2_frame_period_s`` after the last one),
+        by its header stamp: zenoh may hand over several frames at once when the machine is
+        busy, and arrival times would then drop all but the first; a stamp that goes back (a
+        replay restarted) starts anew. By arrival time when the stamp is unreadable. Noted as
+        taken when due (call with the lock held)."""
+        period = self.settings.ros2_frame_period_s
+        header = _header(raw)
+        if header is None:
+            if now - cam["taken"] < period:
+                return False
+        else:
+            last = cam.get("taken_stamp")
+            stamp = header[0]
+            if last is not None and 0 <= stamp - last < period * 1e9:
+                return False
+            cam["taken_stamp"] = stamp
+        cam["taken"] = now
+        return True
 
     def _take_frames(self, slot: tuple[str, str]) -> None:
         """Worker: take the robot's waiting depth images one after another, oldest first."""
