@@ -45,6 +45,20 @@ even ones streamed at 3.75 frames/s over 20 s, both builds proposing the rooms):
 - query p99 while training vs idle: region 150-500 vs 25-115 ms, localize 70-160 vs 13-41 ms,
   plan 105-230 vs 28-105 ms (2-10x: the snapshot's Python work holds the GIL);
 - service peak RSS 1.8-2.0 GiB.
+
+Measured 2026-12-22 afternoon, same machine and load (load average 8-16 throughout), seed 7705,
+defaults, over HTTP and over ROS 2 (``--transport ros2``, all 75 frames arrived, none refused):
+
+| | vertices/room | doors | surface | free space | text acc / m | image m / room acc |
+|---|---|---|---|---|---|---|
+| live over HTTP | 1 | 1 | 0.985 | 0.992 | 1 / 0.010 | 0.28 / 0.947 |
+| live over ROS 2 | 1 | 1 | 0.986 | 0.995 | 1 / 0.010 | 0.31 / 0.947 |
+| batch build (two runs) | 1 | 1 | 0.966-0.971 | 0.990 | 0.79-0.86 / 2.0-2.4 | 1.32 / 0.92-0.95 |
+
+Timeline p50 / max 19.4 / 28.2 s (HTTP), 23.0 / 32.1 s (ROS 2); query p99 while training
+region 483 / 533 ms, localize 144 / 127 ms, plan 293 / 509 ms (idle 142 / 13, 37 / 33, 93 /
+99 ms); service peak RSS 1874 / 1740 MiB. The "first room acc" column printed None for both
+scenes (its room's label is not a key of the evaluation's per-region table): not looked into.
 """
 
 from __future__ import annotations
