@@ -25,8 +25,18 @@ subscriber with ``detect_late_publishers`` queries.
 Access (:mod:`topofield_service.zenoh_auth`): with an API token or zenoh authentication,
 the session's access control drops every put from a peer without credentials before it reaches
 a callback here: poses and odometry (their answers reach the dashboards' event streams), live
-frames (map update jobs), ``/tf`` and ``/tf_static`` (they pose the frames). Services
-(``get_map``, ``plan``) are queries and stay open to every peer unless ``protect_reads``.
+frames (map update jobs, live scenes' training), ``/tf`` and ``/tf_static`` (they pose the
+frames). Services (``get_map``, ``plan``) are queries and stay open to every peer unless
+``protect_reads``.
+
+Live frames (``ros2_frames``): each robot's ``color`` / ``depth`` / ``camera_info`` /
+``instances`` / ``instance_labels`` under ``<ns>/*/robot/*/`` (one wildcard subscriber each,
+so that a scene with no bundle yet hears them too), posed from ``/tf``. Frames of a live
+scene (``POST /v1/scenes`` with ``live``) feed its training as ``POST .../frames`` does,
+those of a built scene go into a map update job; with ``ros2_live_start`` the first frames
+of a scene id the service does not know start a live scene of that id (``ros2_live``; at most
+``max_live_scenes``). A live scene is finished over HTTP (``POST .../finish``): a ROS 2
+service is a query, which every peer may make, and finishing writes the scene.
 
 Lifecycle, scenes following the registry, robot admission (at most ``MAX_ROBOTS`` per scene)
 and pose coalescing are :class:`~topofield_service.endpoints.SceneEndpoints`' (shared with the
@@ -45,9 +55,10 @@ import itertools
 import logging
 import math
 import re
+import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -117,6 +128,17 @@ image's stamp, ``instance_labels`` a String of JSON ``{"<id>": "<label>"}`` (wha
 ``annotations`` detector needs; an open-vocabulary detector does without)."""
 PAIR_TOLERANCE_NS = 50_000_000
 """Most a colour and a depth image of one frame may be apart (their header stamps)."""
+PAIR_WAIT_S = 1.0
+"""Longest a depth image that is due waits for its colour image (within
+:data:`PAIR_TOLERANCE_NS`), its instance mask (when the robot sends masks) and its transform at
+its stamp: zenoh hands messages of different keys to different threads, so a large colour image
+published before a depth image may arrive after it. Past the wait the frame goes (or is
+refused) with what is there."""
+RECENT_IMAGES = 8
+"""Colour images and masks kept per robot (by stamp) for the depth images to pick theirs."""
+MAX_QUEUED_FRAMES = 8
+"""Due depth images that wait per robot while the node takes the ones before (beyond, the
+oldest is dropped and counted): a busy machine queues frames instead of losing them."""
 MAX_IMAGE_BYTES = 32 * 1024 * 1024
 TF_HORIZON_NS = 30 * 1_000_000_000
 """Moving transforms kept this long (by stamp) behind the newest."""
@@ -181,10 +203,21 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         executor: ThreadPoolExecutor,
         session: zenoh.Session | None = None,
         submit_frames: Callable[[str, list[Frame], dict[int, str]], Any] | None = None,
+        live_ids: Callable[[], list[str]] | None = None,
+        start_live: Callable[[str], Any] | None = None,
     ) -> None:
         super().__init__(settings, store, registry, executor, session, max_robots=MAX_ROBOTS)
         self.submit_frames = submit_frames
-        """Queues live frames for a map update (the service's frames job); None: no live frames."""
+        """Hands live frames on: a live scene's training, or a map update (the service's frames
+        job); None: no live frames."""
+        self.live_ids = live_ids
+        """The ids of the service's live scenes (those without a bundle yet too)."""
+        self.start_live = start_live
+        """Starts a live scene of an id the service does not know (raises when it cannot);
+        None: frames of unknown scenes are refused (``ros2_live_start`` off)."""
+        self._start_lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        """Notified when a camera message or a transform arrives (a due depth image waits)."""
         self.domain = settings.ros2_domain_id
         self.namespace = settings.ros2_namespace
         self.node_name = settings.ros2_node_name
@@ -262,6 +295,12 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                     sub,
                     session.liveliness().declare_token(self._token("MS", name, TF, qos)),
                 ]
+            ns = self.namespace.rstrip("/")
+            for topic in CAMERA_INPUTS:  # every scene's robots, known to the registry or not
+                wild = topic_key(self.domain, f"{ns}/*/robot/*/{topic}", "*", "*")
+                self._global.append(
+                    session.declare_subscriber(wild, partial(self._on_camera, topic))
+                )
 
     def _start_scene(self, scene_id: str) -> None:
         scene = self.registry.peek(scene_id)
@@ -330,12 +369,6 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             ents.others.append(
                 self.session.declare_subscriber(wild, partial(self._on_pose, scene_id, topic))
             )
-        if self.live_frames:
-            for topic in CAMERA_INPUTS:
-                wild = topic_key(self.domain, self.fq_name(scene_id, "robot", "*", topic), "*", "*")
-                ents.others.append(
-                    self.session.declare_subscriber(wild, partial(self._on_camera, scene_id, topic))
-                )
         for name, srv, handler in (
             ("get_map", GET_MAP, self._get_map),
             ("plan", GET_PLAN, self._get_plan),
@@ -514,13 +547,33 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             self._tf_count += 1
             if self._tf_count % 1000 == 0:  # a live buffer: keep the last TF_HORIZON_NS
                 self._tf.prune(self._tf_newest - TF_HORIZON_NS)
+            self._arrived.notify_all()
 
-    def _on_camera(self, scene_id: str, topic: str, sample: zenoh.Sample) -> None:
-        """zenoh thread: keep the newest colour / depth / camera info of a robot; a depth image
-        at least ``ros2_frame_period_s`` after the last frame taken starts the next one."""
+    def scene_of(self, name: str) -> str | None:
+        """The scene whose topics are under the ROS name token ``name`` (a scene of the
+        registry's, or a live one without a bundle yet); None when none is, or when several
+        scene ids share the name (``a-b`` and ``a_b``: refused as ambiguous)."""
+        with self._lock:
+            ids = {sid for sid, ents in self._scenes.items() if ents.name == name}
+        if self.live_ids is not None:
+            ids.update(sid for sid in self.live_ids() if ros_name(sid) == name)
+        if name in ids:
+            return name
+        return next(iter(ids)) if len(ids) == 1 else None
+
+    def _on_camera(self, topic: str, sample: zenoh.Sample) -> None:
+        """zenoh thread: keep a robot's recent colour images and masks and its newest camera
+        info; a depth image at least ``ros2_frame_period_s`` after the last one taken waits
+        for a worker to make it a frame (at most :data:`MAX_QUEUED_FRAMES` wait)."""
         try:
             parts = str(sample.key_expr).split("/")
-            robot, dds, thash = parts[-4], parts[-2], parts[-1]
+            name, robot, dds, thash = parts[-6], parts[-4], parts[-2], parts[-1]
+            scene_id = self.scene_of(name)
+            if scene_id is None:
+                if self.start_live is None:
+                    self.refuse(f"{name}/{robot}/{topic}: no scene {name} (ros2_live_start is off)")
+                    return
+                scene_id = name  # a live scene of this id is started by its first frame
             ros_type = next(
                 (
                     t
@@ -544,28 +597,82 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
             with self._lock:
                 if not self._admit(scene_id, robot):
                     return
-                cam = self._camera.setdefault(slot, {"taken": -math.inf, "busy": False})
+                cam = self._camera.setdefault(slot, _new_camera())
                 if topic == "instance_labels":
                     cam["labels"] = self._parse_labels(f"{scene_id}/{robot}/{topic}", raw)
                     return
-                cam[topic] = (raw, ros_type)
-                due = now - cam["taken"] >= self.settings.ros2_frame_period_s
-                if topic != "depth" or not due or cam["busy"] or "color" not in cam:
+                if topic in ("color", "instances"):  # kept by stamp, the depth images pick theirs
+                    cam["colors" if topic == "color" else "masks"].append((raw, ros_type))
+                elif topic == "camera_info":
+                    cam[topic] = (raw, ros_type)
+                self._arrived.notify_all()
+                if topic != "depth" or not self._due(cam, raw, now):
+                    return
+                if len(cam["depths"]) >= MAX_QUEUED_FRAMES:
+                    cam["depths"].popleft()
+                    self.refuse(
+                        f"{scene_id}/{robot}: a frame dropped, {MAX_QUEUED_FRAMES} wait already"
+                    )
+                cam["depths"].append((raw, ros_type))
+                if cam["busy"]:
                     return
                 cam["busy"] = True
-                cam["taken"] = now
-            self._pool.submit(self._take_frame, slot)
+            self._pool.submit(self._take_frames, slot)
         except Exception:
             log.exception("camera message on %s dropped", sample.key_expr)
 
-    def _take_frame(self, slot: tuple[str, str]) -> None:
+    def _due(self, cam: dict[str, Any], raw: bytes, now: float) -> bool:
+        """Whether a depth image starts a frame (``ros2_frame_period_s`` after the last one),
+        by its header stamp: zenoh may hand over several frames at once when the machine is
+        busy, and arrival times would then drop all but the first; a stamp that goes back (a
+        replay restarted) starts anew. By arrival time when the stamp is unreadable. Noted as
+        taken when due (call with the lock held)."""
+        period = self.settings.ros2_frame_period_s
+        header = _header(raw)
+        if header is None:
+            if now - cam["taken"] < period:
+                return False
+        else:
+            last = cam.get("taken_stamp")
+            stamp = header[0]
+            if last is not None and 0 <= stamp - last < period * 1e9:
+                return False
+            cam["taken_stamp"] = stamp
+        cam["taken"] = now
+        return True
+
+    def _take_frames(self, slot: tuple[str, str]) -> None:
+        """Worker: take the robot's waiting depth images one after another, oldest first."""
+        try:
+            while True:
+                with self._lock:
+                    cam = self._camera.get(slot)
+                    if cam is None or not cam["depths"]:
+                        if cam is not None:
+                            cam["busy"] = False
+                        return
+                    depth = cam["depths"].popleft()
+                self._take_frame(slot, depth)
+        except BaseException:
+            with self._lock:
+                if slot in self._camera:
+                    self._camera[slot]["busy"] = False
+            raise
+
+    def _take_frame(self, slot: tuple[str, str], depth_msg: tuple[bytes, str]) -> None:
         scene_id, robot = slot
         where = f"{scene_id}/{robot}"
         try:
-            with self._lock:
-                cam = dict(self._camera.get(slot, {}))
+            with self._arrived:  # (the lock) until the depth image's companions are in
+                self._arrived.wait_for(
+                    lambda: self._paired(slot, depth_msg[0]), timeout=PAIR_WAIT_S
+                )
+                cam = self._companions(slot, depth_msg)
             if "camera_info" not in cam:
                 self.refuse(f"{where}: images without a camera_info")
+                return
+            if "color" not in cam:
+                self.refuse(f"{where}: a depth image without a colour image")
                 return
             try:
                 color = deserialize(*cam["color"])
@@ -581,14 +688,19 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 frame = self._with_instances(where, frame, depth, cam)
                 if frame is None:
                     return
+            if not self._scene_started(scene_id, where):
+                return
             self._robot(scene_id, robot)  # its subscription tokens
+            # a live scene takes each frame now (its trainer gathers what came each round);
+            # a built scene's frames are gathered into update jobs of ros2_frames_per_update
+            live = self.live_ids is not None and scene_id in self.live_ids()
             with self._lock:
                 batch = self._frames.setdefault(scene_id, [])
                 batch.append(frame)
                 self.frames_taken += 1
                 labels = self._labels.setdefault(scene_id, {})
                 labels.update(cam.get("labels", {}))
-                if len(batch) < self.settings.ros2_frames_per_update:
+                if len(batch) < self.settings.ros2_frames_per_update and not live:
                     return
                 self._frames[scene_id] = []
                 labels = dict(labels)
@@ -600,10 +712,68 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
                 self.refuse(f"{where}: live frames not queued: {p.title}")
         except Exception:
             log.exception("live frame of %s failed", where)
-        finally:
-            with self._lock:
-                if slot in self._camera:
-                    self._camera[slot]["busy"] = False
+
+    def _companions(self, slot: tuple[str, str], depth_msg: tuple[bytes, str]) -> dict[str, Any]:
+        """What a frame is made of (call with the lock held): the depth image, the colour image
+        nearest its stamp, the mask of its stamp (if any), the newest camera info, the labels."""
+        cam = self._camera.get(slot, {})
+        out: dict[str, Any] = {"depth": depth_msg, "labels": dict(cam.get("labels", {}))}
+        if "camera_info" in cam:
+            out["camera_info"] = cam["camera_info"]
+        stamp = _header(depth_msg[0])
+        if stamp is None:  # undecodable: refused by the take
+            if cam.get("colors"):
+                out["color"] = cam["colors"][-1]
+            return out
+        colors = [(abs(h[0] - stamp[0]), m) for m in cam.get("colors", ()) if (h := _header(m[0]))]
+        if colors:
+            out["color"] = min(colors, key=lambda c: c[0])[1]
+        elif cam.get("colors"):
+            out["color"] = cam["colors"][-1]
+        for m in cam.get("masks", ()):
+            h = _header(m[0])
+            if h is not None and h[0] == stamp[0]:
+                out["instances"] = m
+        return out
+
+    def _paired(self, slot: tuple[str, str], depth_raw: bytes) -> bool:
+        """Whether a depth image has its colour image (within :data:`PAIR_TOLERANCE_NS`),
+        camera info, instance mask (when the robot sends masks) and transform (call with the
+        lock held)."""
+        cam = self._camera.get(slot, {})
+        if not cam.get("colors") or "camera_info" not in cam:
+            return False
+        depth = _header(depth_raw)
+        if depth is None:
+            return True  # undecodable: refused by the take
+        stamps = [h[0] for m in cam["colors"] if (h := _header(m[0])) is not None]
+        if not any(abs(depth[0] - t) <= PAIR_TOLERANCE_NS for t in stamps):
+            return False
+        if cam["masks"]:
+            masks = {h[0] for m in cam["masks"] if (h := _header(m[0])) is not None}
+            if depth[0] not in masks:
+                return False
+        camera_frame = depth[1].lstrip("/")
+        return (
+            self._tf is None or self._tf.lookup(self.frame_id, camera_frame, depth[0]) is not None
+        )
+
+    def _scene_started(self, scene_id: str, where: str) -> bool:
+        """Whether frames of ``scene_id`` have a scene to go to: it is known, or a live scene of
+        that id was started now (``ros2_live_start``); refused (logged) when it cannot be."""
+        with self._start_lock:  # one start per id, however many robots send at once
+            if self.scene_of(ros_name(scene_id)) is not None:
+                return True
+            if self.start_live is None:
+                self.refuse(f"{where}: no scene {scene_id}")
+                return False
+            try:
+                self.start_live(scene_id)
+            except Exception as exc:
+                p = problem_for(exc, where)
+                self.refuse(f"{where}: no live scene started: {p.title}: {p.detail or ''}")
+                return False
+        return True
 
     def _parse_labels(self, where: str, raw: bytes) -> dict[int, str]:
         import json
@@ -828,6 +998,33 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         start = self._checked(req.start, "start")
         path, result = self._route(scene, start, str(req.goal))
         return make(f"{PLAN_TO_TEXT}_Response", plan=path, result=result)
+
+
+def _new_camera() -> dict[str, Any]:
+    """A robot's camera state: recent colour images and masks, waiting depth images, the
+    newest camera info (``camera_info``) and labels (``labels``), when the last frame was due."""
+    return {
+        "taken": -math.inf,
+        "busy": False,
+        "colors": deque(maxlen=RECENT_IMAGES),
+        "masks": deque(maxlen=RECENT_IMAGES),
+        "depths": deque(),
+    }
+
+
+def _header(raw: bytes) -> tuple[int, str] | None:
+    """(stamp in ns, frame id) of a CDR message that starts with a ``std_msgs/Header`` (images,
+    camera infos), read without decoding the rest; None when the bytes are not one."""
+    if len(raw) < 16 or raw[:2] != b"\x00\x01":
+        return None
+    sec, nsec, n = struct.unpack_from("<iII", raw, 4)
+    if n == 0 or 16 + n > len(raw):
+        return None
+    try:
+        frame = raw[16 : 16 + n - 1].decode()
+    except UnicodeDecodeError:
+        return None
+    return sec * 1_000_000_000 + nsec, frame
 
 
 class _Refused(Exception):
