@@ -1,7 +1,7 @@
 """Buildings, not apartments (issue 27): one floor of 6 / 12 / 20 / 40 rooms, and long scans.
 
 ``python -m benchmarks scale [--rooms 6,12,20,40] [--frames-only 640,2000,5000] [--seeds 9811]
-[--frames-per-room 32] [--work DIR] [--max-seconds S]``
+[--frames-per-room 32] [--withhold regions] [--work DIR] [--max-seconds S]``
 
 Per room count and seed: a synthetic floor (``SyntheticConfig(rooms=N)``: beyond 8 rooms the
 rest are offices, the floor area scales with the rooms) of ``frames-per-room`` x N frames at
@@ -13,6 +13,14 @@ points; the scene's answer on surfaces and in the rooms' free space at 0.1 / 0.6
 scene (60 random pairs). Then, per ``--frames-only`` count, a 6-room apartment of that many
 frames: build seconds and peak RSS (issue 27 item 4: memory bounded by the targets' budget,
 ``TargetConfig.max_points``, not by the scan).
+
+``--withhold regions``: each floor is built from a copy without its drawn rooms
+(:func:`~topofield.scan.withhold.withhold_answers`, as ``benchmarks build --withhold regions``),
+so the build proposes the rooms from the depth; the scene is then evaluated against the scan
+with its answers (:func:`~topofield.evaluation.report.evaluate_built_scene`): the proposed rooms
+matched one to one to the drawn ones (``evaluation/rooms.py``: matched / drawn, extra rooms,
+mean IoU), and every other figure after the matching (a room found under the wrong name counts
+as found). Peak RSS is the build's, before the evaluation.
 
 Each build runs in its own process (``python -m benchmarks scale --one ...``), so its peak RSS
 is its own (``ru_maxrss`` of the build process, taken before the plans are timed). Scans are
@@ -90,24 +98,43 @@ def scan_dir(work: Path, rooms: int, frames: int, seed: int) -> Path:
     return out
 
 
-def build_one(scan: Path, store: Path, out: Path, max_seconds: float | None) -> None:
-    """The child process: build ``scan`` into ``store``, write its figures to ``out`` (JSON)."""
+def withheld_dir(work: Path, scan: Path) -> Path:
+    """A copy of ``scan`` in ``work`` without its drawn rooms (``--withhold regions``: the
+    build proposes the rooms from the depth), made when it is not there yet."""
+    from topofield.scan.withhold import withhold_answers
+
+    out = work / f"{scan.name}-noregions"
+    if not (out / "poses.txt").exists():
+        withhold_answers(scan, out, ("regions",))
+    return out
+
+
+def build_one(
+    scan: Path, store: Path, out: Path, max_seconds: float | None, truth: Path | None = None
+) -> None:
+    """The child process: build ``scan`` into ``store``, write its figures to ``out`` (JSON).
+    With ``truth`` (the scan with its answers; ``scan`` a copy without its rooms) the built
+    scene is evaluated against it, its proposed rooms matched to the drawn ones."""
     import numpy as np
 
+    from topofield.evaluation.report import evaluate_built_scene
     from topofield.pipeline import BuildConfig, build_scene
     from topofield.scan.formats import read_native
     from topofield.scene import Scene
     from topofield.store import SceneStore
     from topofield.topomap.planning import PlanningError
 
-    config = BuildConfig().with_max_seconds(max_seconds)
+    config = BuildConfig(evaluate=truth is None).with_max_seconds(max_seconds)
     t0 = time.perf_counter()
     res = build_scene(read_native(scan), "floor", SceneStore(store), config)
     seconds = time.perf_counter() - t0
-    rss = peak_rss_mb()  # the build's peak, before the plans are timed
-    ev = res.metrics.get("evaluation", {})
-    tm, fs = ev.get("topomap", {}), ev.get("free_space", {})
+    rss = peak_rss_mb()  # the build's peak, before the evaluation and the plans
     scene = Scene.load(SceneStore(store), "floor")
+    if truth is None:
+        ev = res.metrics.get("evaluation", {})
+    else:
+        ev = evaluate_built_scene(scene, read_native(truth))
+    tm, fs = ev.get("topomap", {}), ev.get("free_space", {})
     planner = scene.planner()
     assert scene.topomap is not None
     regions = [v.id for v in scene.topomap.regions()]
@@ -132,6 +159,7 @@ def build_one(scan: Path, store: Path, out: Path, max_seconds: float | None) -> 
         "surface_answer": fs.get("surface_answer"),
         "free": {h: fs.get("heights", {}).get(h, {}).get("answer") for h in FREE_HEIGHTS},
         "one_vertex_per_room": tm.get("one_vertex_per_room"),
+        "layout": {k: v for k, v in (ev.get("layout") or {}).items() if k != "pairs"},
         "entrance_recall": tm.get("entrance_recall"),
         "plan_success_rate": tm.get("plan_success_rate"),
         "counts": tm.get("counts", {}),
@@ -144,14 +172,28 @@ def build_one(scan: Path, store: Path, out: Path, max_seconds: float | None) -> 
     out.write_text(json.dumps(figures, default=float))
 
 
-def _child(scan: Path, work: Path, max_seconds: float | None) -> dict[str, Any]:
-    """One build in its own process; its figures."""
-    out = work / f"{scan.name}.result.json"
+def _child(
+    scan: Path, work: Path, max_seconds: float | None, withhold: bool = False
+) -> dict[str, Any]:
+    """One build in its own process (of a copy without the drawn rooms when ``withhold``);
+    its figures."""
+    src = withheld_dir(work, scan) if withhold else scan
+    out = work / f"{src.name}.result.json"
     store = Path(tempfile.mkdtemp(prefix="store-", dir=work))
-    cmd = [sys.executable, "-m", "benchmarks", "scale", "--one", str(scan), "--store", str(store)]
+    cmd = [sys.executable, "-m", "benchmarks", "scale", "--one", str(src), "--store", str(store)]
     cmd += ["--out", str(out)] + (["--max-seconds", str(max_seconds)] if max_seconds else [])
+    cmd += ["--truth", str(scan)] if withhold else []
     subprocess.run(cmd, check=True)
     return dict(json.loads(out.read_text()))
+
+
+def _rooms(f: dict[str, Any]) -> str:
+    """Proposed rooms matched to the drawn ones ("matched / drawn (+extra)", mean IoU); "drawn"
+    where the build had the drawn rooms."""
+    lay = f.get("layout") or {}
+    if not lay:
+        return "drawn"
+    return f"{lay['matched']} / {lay['rooms_true']} (+{lay['extra']}), IoU {lay['mean_iou']:.2f}"
 
 
 def _kept(f: dict[str, Any]) -> str:
@@ -165,8 +207,14 @@ def run(argv: list[str]) -> None:
     args = _args(argv)
     max_seconds = float(args["--max-seconds"]) if args.get("--max-seconds") else None
     if "--one" in args:
-        build_one(Path(args["--one"]), Path(args["--store"]), Path(args["--out"]), max_seconds)
+        truth = Path(args["--truth"]) if args.get("--truth") else None
+        build_one(
+            Path(args["--one"]), Path(args["--store"]), Path(args["--out"]), max_seconds, truth
+        )
         return
+    withhold = [w for w in args.get("--withhold", "").split(",") if w]
+    if set(withhold) - {"regions"}:
+        raise SystemExit(f"--withhold: only 'regions' can be withheld here, got {withhold}")
     rooms = [int(r) for r in args.get("--rooms", "6,12,20,40").split(",") if r]
     frames_only = [int(f) for f in args.get("--frames-only", "640,2000,5000").split(",") if f]
     seeds = [int(s) for s in args.get("--seeds", "9811").split(",")]
@@ -178,13 +226,14 @@ def run(argv: list[str]) -> None:
         for n in rooms:
             for seed in seeds:
                 scan = scan_dir(work, n, per_room * n, seed)
-                f = _child(scan, work, max_seconds)
+                f = _child(scan, work, max_seconds, bool(withhold))
                 free = [f["free"][h] for h in FREE_HEIGHTS]
                 rows.append(
                     [
                         n,
                         seed,
                         per_room * n,
+                        _rooms(f),
                         f["build_s"],
                         f["peak_rss_mb"],
                         f["bundle_mb"],
@@ -217,6 +266,7 @@ def run(argv: list[str]) -> None:
                     "rooms",
                     "seed",
                     "frames",
+                    "rooms (proposed matched)",
                     "build s",
                     "peak RSS MB",
                     "bundle MB",
