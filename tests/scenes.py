@@ -14,12 +14,31 @@ from typing import Any
 
 import pytest
 
-__all__ = ["SMALL", "TINY", "build_small_store", "made_once", "small_build_config", "write_scan"]
+__all__ = [
+    "BUILDING",
+    "SMALL",
+    "TINY",
+    "building_store",
+    "build_small_store",
+    "made_once",
+    "small_build_config",
+    "write_scan",
+]
 
 TINY: dict[str, Any] = {"seed": 11, "rooms": 4, "frames": 16, "width": 96, "height": 72}
 """A small synthetic apartment (4 rooms, 16 frames at 96x72): readers, writers, CLI checks."""
 SMALL: dict[str, Any] = {"seed": 5, "rooms": 4, "frames": 40, "width": 128, "height": 96}
 """A synthetic apartment big enough for a usable map (4 rooms, 40 frames at 128x96)."""
+BUILDING: dict[str, Any] = {
+    "seed": 21,
+    "floors": 2,
+    "rooms": 5,
+    "frames": 80,
+    "width": 160,
+    "height": 120,
+}
+"""A two-storey synthetic building (5 rooms a storey, a straight flight between them, 80 frames
+at 160x120): the map, the planner and the service across floors."""
 
 
 def write_scan(out: Path, spec: dict[str, Any]) -> Path:
@@ -91,3 +110,21 @@ def made_once(
             # written last: a worker that fails in make() leaves no path for the others
             done.write_text(str(make(folder)))
         return Path(done.read_text())
+
+
+def building_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A scene store holding scene "building" (:data:`BUILDING`, the build of
+    :func:`small_build_config`), made once per run (:func:`made_once`); the store's root (its
+    scan beside it in ``scan/``). Read only: tests that change it copy it first."""
+
+    def make(folder: Path) -> Path:
+        from topofield.pipeline import build_scene
+        from topofield.scan.formats import read_native
+        from topofield.store import SceneStore
+
+        scan = write_scan(folder / "scan", BUILDING)
+        root = folder / "store"
+        build_scene(read_native(scan), "building", SceneStore(root), small_build_config())
+        return folder
+
+    return made_once(tmp_path_factory, "building-store", make)

@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from topofield.cli import main
@@ -87,3 +88,83 @@ def test_update_of_an_unknown_scene_is_one_clear_error(
     argv = ["update", "nope", str(small_scan_dir), "--store", str(store.root), "--quiet"]
     assert main(argv) == 2
     assert "no scene 'nope'" in capsys.readouterr().err
+
+
+@pytest.fixture
+def building(tmp_path_factory: pytest.TempPathFactory, tmp_path: Path) -> tuple[SceneStore, Path]:
+    """A copy of the two-storey building's store, and its scan."""
+    from tests.scenes import building_store
+
+    made = building_store(tmp_path_factory)
+    return SceneStore(shutil.copytree(made / "store", tmp_path / "store")), made / "scan"
+
+
+def test_update_of_a_building_puts_new_vertices_on_their_storey(
+    building: tuple[SceneStore, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    store, scan_dir = building
+    scene = Scene.load(store, "building")
+    assert scene.topomap is not None and scene.floors is not None
+    assert scene.floor_count == 2
+    scan = read_native(scan_dir)
+    storey = scene.floors.floor_of(scan.poses[:, :3, 3])
+    upstairs = [i for i, k in enumerate(storey.tolist()) if k == 1]
+    assert len(upstairs) >= 10
+    # the longest run of frames whose camera walks storey 1, cut out with `topofield scan slice`
+    runs: list[list[int]] = []
+    for i in upstairs:
+        if runs and runs[-1][-1] == i - 1:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    run = max(runs, key=len)
+    part = tmp_path / "upstairs"
+    argv = ["scan", "slice", str(scan_dir), str(part), "--frames", f"{run[0]}:{run[-1] + 1}"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    frames = read_native(part)
+    assert len(frames) == len(run)
+
+    # a map that lost the upstairs object its frames see most
+    tm = scene.topomap
+    seen: dict[int, int] = {}
+    for frame in frames.frames(range(len(frames))):
+        assert frame.instances is not None
+        for inst, n in zip(*np.unique(frame.instances, return_counts=True), strict=True):
+            seen[int(inst)] = seen.get(int(inst), 0) + int(n)
+    labels = {i.id: i.label for i in scan.instance_table}
+    upstairs_objects = [o for o in tm.objects() if o.floor == 1]
+    assert upstairs_objects and all(o.floor in (0, 1) for o in tm.objects())
+    gone = max(
+        upstairs_objects,
+        key=lambda o: max((n for i, n in seen.items() if labels.get(i) == o.class_name), default=0),
+    )
+    tm.remove_vertex(gone.id)
+    write_topomap(store, "building", tm)
+    before = TopoMap.from_json(store.open("building").read_bytes("topomap.json"))
+
+    def storey_0(m: TopoMap) -> dict[int, tuple[object, ...]]:
+        return {
+            v.id: (v.node_type, v.bbox_center, v.bbox_extent, v.regions)
+            for v in m.iter_vertices()
+            if v.floor == 0
+        }
+
+    downstairs = storey_0(before)
+
+    result = update_scene(
+        store, "building", frames.frames(range(len(frames))), labels=scan.instance_table
+    )
+    after = result.scene.topomap
+    assert after is not None and result.report.frames == len(run)
+    new = [after.vertex(v) for v in result.report.new_vertices]
+    assert gone.class_name in {v.class_name for v in new}
+    for v in new:  # on storey 1, in a room of storey 1
+        assert v.floor == 1, (v.name, v.class_name, v.floor)
+        assert all(after.vertex(r).floor == 1 for r in v.regions)
+    for rid in result.report.grown_regions:
+        assert after.vertex(rid).floor == 1
+    # nothing on storey 0 moved, and nothing new landed there
+    assert storey_0(after) == downstairs
+    saved = TopoMap.from_json(store.open("building").read_bytes("topomap.json"))
+    assert saved.to_dict() == after.to_dict()

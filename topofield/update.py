@@ -89,7 +89,8 @@ def make_updater(
     scene: Scene, config: SceneUpdateConfig | None = None, pool: EncoderPool | None = None
 ) -> MapUpdater:
     """A :class:`MapUpdater` of the scene's map with the scene's own map config (plus the
-    config's overrides), detector and validator."""
+    config's overrides), detector and validator; a building's updater works storey by storey
+    (the scene's floors)."""
     config = config or SceneUpdateConfig()
     pool = pool or DEFAULT_POOL
     if scene.topomap is None:
@@ -99,7 +100,9 @@ def make_updater(
     update_config = config_from_dict(UpdateConfig, saved, strict=False)
     detector = pool.detector(config.detector, {}, update_config.min_detection_score)
     validator = build_validator(config.validator, scene.query.text_encoder)
-    return MapUpdater(scene.topomap, scene.query, detector, update_config, validator)
+    return MapUpdater(
+        scene.topomap, scene.query, detector, update_config, validator, floors=scene.floors
+    )
 
 
 def next_frame_index(scene: Scene) -> int:

@@ -84,6 +84,7 @@ def object_region_votes(
     config: MapConfig,
     points: Mapping[int, np.ndarray] | None = None,
     layout: RegionLayout | None = None,
+    regions: Sequence[Vertex] | None = None,
 ) -> dict[int, list[tuple[int, float]]]:
     """Object vertex id -> [(region vertex id, share of probe points), ...], best first.
 
@@ -91,9 +92,10 @@ def object_region_votes(
     holds it, or lies within 0.3 m of it. Ranking adds a quarter vote for the region whose box
     alone holds the object's centre. With ``layout`` (the map's region vertices are its rooms,
     ``layout_id``), a point votes for the room whose polygon holds it, and the quarter vote goes
-    to the room holding the object's centre.
+    to the room holding the object's centre. ``regions``: the region vertices that may be
+    voted for (default every one of the map; a building's updater passes one storey's).
     """
-    regions = topomap.regions()
+    regions = list(topomap.regions() if regions is None else regions)
     vocab = list(oracle.region_labels)
     probes = [object_probe_points(o, None if points is None else points.get(o.id)) for o in objects]
     if not probes:

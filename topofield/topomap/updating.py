@@ -12,15 +12,22 @@ retrained.
   ``growth_frames`` frames per ``growth_cell``-sized cell).
 - Edges: object-region and object-object edges are rebuilt and validated again every
   ``revalidate_every`` frames (the paper calls the LLM every 50 frames).
+- Buildings (a map of several storeys, the scene's :class:`~topofield.floors.FloorLayout`
+  given): everything happens per storey. A new object vertex stands on the storey of its
+  points' median height (``floor``) and joins a room of that storey only; a point grows only
+  the rooms of its own storey, within that storey's height band above its floor (the
+  per-storey ``floor_z`` / ``region_height`` the build recorded); a grown room's floor vertex
+  grows with it. The updater adds no entrances or stairs, so those stay on their storeys. A
+  one-storey map is updated as before.
 
 Every call that changes the map bumps ``meta.revision``. World frame: metres, z up.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -38,6 +45,9 @@ from topofield.topomap.edges import (
 from topofield.topomap.objects import ObjectTracker, observe_detection, track_vertex
 from topofield.topomap.schema import TopoMap, Vertex
 from topofield.topomap.validators import EdgeValidator, PriorValidator
+
+if TYPE_CHECKING:
+    from topofield.floors import FloorLayout
 
 __all__ = ["MapUpdater", "UpdateConfig", "UpdateReport"]
 
@@ -108,6 +118,7 @@ class MapUpdater:
         validator: EdgeValidator | None = None,
         instance_table: InstanceTable | None = None,
         depth_range: tuple[float, float] = (0.1, 10.0),
+        floors: FloorLayout | None = None,
     ) -> None:
         """Args:
         topomap: the map to update in place.
@@ -117,6 +128,8 @@ class MapUpdater:
         validator: edge validator; None = :class:`PriorValidator` with the default encoder.
         instance_table: labels for an annotation detector.
         depth_range: depth readings outside (min, max] metres are missing.
+        floors: the scene's storeys (:attr:`Scene.floors <topofield.scene.Scene.floors>`);
+            with two or more, the map is updated storey by storey (module docstring).
         """
         if config is None:
             config = UpdateConfig()
@@ -137,6 +150,8 @@ class MapUpdater:
         self.floor_z = float(floor) if isinstance(floor, int | float) else 0.0
         height = getattr(topomap.meta, "region_height", None)
         self.height = float(height) if isinstance(height, int | float) else 2.5
+        self.floors = floors if floors is not None and len(floors.floors) > 1 else None
+        self.bands = self._storey_bands()
         # per region, per growth cell: [points, frame indices, lo (2,), hi (2,)]
         self._growth: dict[int, dict[tuple[int, int], list[Any]]] = {}
 
@@ -155,6 +170,8 @@ class MapUpdater:
         self.tracker.consolidate()
         self._promote(report)
         self._grow_regions(report)
+        if self.floors is not None and report.grown_regions:
+            self._grow_floors(report)
         if due:
             self.frames_since_validation = 0
             self.revalidate(report)
@@ -184,20 +201,82 @@ class MapUpdater:
                     report.observed_vertices.get(track.vertex_id, 0) + 1
                 )
 
+    # --- storeys -----------------------------------------------------------------------------
+    def _storey_bands(self) -> list[tuple[float, float]]:
+        """Per storey (bottom up): (floor z, floor-to-ceiling height) that region growth takes
+        points in; the build's per-storey figures (``meta.floors``), else the floor layout's
+        (its floor and the top of its band). One entry, the map's own, without floors."""
+        if self.floors is None:
+            return [(self.floor_z, self.height)]
+        recorded = {
+            int(f["floor"]): f
+            for f in getattr(self.topomap.meta, "floors", None) or []
+            if isinstance(f, dict) and isinstance(f.get("floor"), int)
+        }
+        bands = []
+        for f in self.floors.floors:
+            rec = recorded.get(f.index, {})
+            z = rec.get("floor_z")
+            h = rec.get("region_height")
+            z = float(z) if isinstance(z, int | float) else f.floor_z
+            h = float(h) if isinstance(h, int | float) else max(2.0, f.z_max - z)
+            bands.append((z, h))
+        return bands
+
+    def storey_of(self, points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int | None:
+        """The storey an object stands on: that of its points' median height (its box's middle
+        where it has no points), as the build decides; None where the map knows no floors."""
+        if self.floors is None:
+            return None
+        z = float(np.median(points[:, 2])) if len(points) else 0.5 * float(lo[2] + hi[2])
+        return int(self.floors.floor_of(np.array([z]))[0])
+
+    def _votes(
+        self, objects: Sequence[Vertex], points: dict[int, np.ndarray]
+    ) -> dict[int, list[tuple[int, float]]]:
+        """Object-region votes (:func:`object_region_votes`); on a building each object votes
+        for the rooms of its own storey only."""
+        tm, cfg = self.topomap, self.config
+        if self.floors is None:
+            return object_region_votes(tm, objects, self.oracle, cfg, points)
+        votes: dict[int, list[tuple[int, float]]] = {}
+        for k in sorted({o.floor or 0 for o in objects}):
+            group = [o for o in objects if (o.floor or 0) == k]
+            rooms = tm.regions_on_floor(k)
+            votes.update(object_region_votes(tm, group, self.oracle, cfg, points, regions=rooms))
+        return votes
+
+    def _grow_floors(self, report: UpdateReport) -> None:
+        """A floor vertex's box takes in its rooms' grown boxes (x-y; its height band stays)."""
+        for fv in self.topomap.floor_vertices():
+            rooms = [
+                self.topomap.vertex(rid)
+                for rid in report.grown_regions
+                if rid in self.topomap and (self.topomap.vertex(rid).floor or 0) == fv.floor
+            ]
+            if not rooms:
+                continue
+            lo, hi = fv.bbox_min.copy(), fv.bbox_max.copy()
+            lo[:2] = np.minimum(lo[:2], np.min([r.bbox_min[:2] for r in rooms], axis=0))
+            hi[:2] = np.maximum(hi[:2], np.max([r.bbox_max[:2] for r in rooms], axis=0))
+            fv.set_box(lo, hi)
+
     def _promote(self, report: UpdateReport) -> None:
         cfg = self.config
         new: list[Vertex] = []
         points = {}
         for t in self.tracker.tracks:
             if t.vertex_id is None and t.observations >= cfg.min_new_observations:
-                v = self.topomap.add_vertex(track_vertex(self.topomap, t))
+                vertex = track_vertex(self.topomap, t)
+                vertex.floor = self.storey_of(t.points, t.lo, t.hi)
+                v = self.topomap.add_vertex(vertex)
                 t.vertex_id = v.id
                 new.append(v)
                 points[v.id] = t.points
         if not new:
             return
         report.new_vertices.extend(v.id for v in new)
-        votes = object_region_votes(self.topomap, new, self.oracle, cfg, points)
+        votes = self._votes(new, points)
         added, _ = assign_objects(self.topomap, new, votes, self.validator, cfg)
         report.edges_added.extend(e.id for e in added)
         ids = {v.id for v in new}
@@ -227,7 +306,7 @@ class MapUpdater:
             for t in self.tracker.tracks
             if t.vertex_id is not None and len(t.points)
         }
-        votes = object_region_votes(tm, objects, self.oracle, cfg, points)
+        votes = self._votes(objects, points)
         assign_objects(tm, objects, votes, self.validator, cfg)
         add_validated(tm, object_object_candidates(tm, cfg), self.validator, cfg)
         after = {
@@ -243,12 +322,27 @@ class MapUpdater:
     # --- regions -----------------------------------------------------------------------------
     def _region_points_of(self, frame: Frame) -> None:
         cfg = self.config
-        regions = self.topomap.regions()
-        if not regions:
+        if not self.topomap.regions():
             return
         pts, valid, _ = frame.points(cfg.region_point_stride, *self.depth_range)
         pts = pts[valid]
-        z_ok = (pts[:, 2] >= self.floor_z - 0.1) & (pts[:, 2] <= self.floor_z + self.height + 0.1)
+        if self.floors is None:
+            self._region_evidence(frame, pts, self.topomap.regions(), self.bands[0])
+            return
+        storey = self.floors.floor_of(pts)
+        for k, band in enumerate(self.bands):
+            rooms = self.topomap.regions_on_floor(k)
+            if rooms:
+                self._region_evidence(frame, pts[storey == k], rooms, band)
+
+    def _region_evidence(
+        self, frame: Frame, pts: np.ndarray, regions: list[Vertex], band: tuple[float, float]
+    ) -> None:
+        """Gather the growth evidence of ``regions`` (one storey's) from a frame's points
+        (those of that storey), taking the points ``band`` (floor z, height) holds."""
+        cfg = self.config
+        floor_z, height = band
+        z_ok = (pts[:, 2] >= floor_z - 0.1) & (pts[:, 2] <= floor_z + height + 0.1)
         pts = pts[z_ok]
         if not len(pts):
             return
