@@ -12,6 +12,11 @@ where the camera stood, on surfaces, outside every room, and the answer's calibr
 
 Each figure for the scene's answer (:class:`~topofield.query.free_space.RegionLocator`, what
 the service answers) and, beside it, the field alone (the paper's position inference).
+
+A building is measured storey by storey (each storey's rooms above its own floor, its own
+cameras: :func:`~topofield.evaluation.floor_map.evaluate_storeys`), and its scene-wide block is
+those blocks pooled (:func:`pool_free_space`): one floor height for every room would measure
+the upper storeys' rooms in the slab and the storey below.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ __all__ = [
     "evaluate_free_space",
     "free_space_points",
     "outside_points",
+    "pool_free_space",
 ]
 
 HEIGHTS: tuple[float, ...] = (0.1, 0.6, 1.2, 1.8)
@@ -217,6 +223,81 @@ def evaluate_free_space(
         out["calibration"] = _calibration(np.concatenate(conf_all), np.concatenate(ok_all))
     if fconf_all:
         out["calibration_field"] = _calibration(np.concatenate(fconf_all), np.concatenate(fok_all))
+    worst = [v["answer"] for v in heights.values() if v["points"]]
+    out["worst_height"] = min(worst) if worst else float("nan")
+    return out
+
+
+def _pooled(parts: list[tuple[float, int]]) -> float:
+    """The mean of figures weighted by their point counts (NaN: no points)."""
+    n = sum(k for v, k in parts if k and v == v)
+    return sum(v * k for v, k in parts if k and v == v) / n if n else float("nan")
+
+
+def pool_free_space(
+    blocks: list[dict[str, Any]], surface_points: list[int] | None = None
+) -> dict[str, Any]:
+    """One ``free_space`` block of several storeys' (:func:`evaluate_free_space` of each
+    storey's rooms above its own floor): every figure the point-weighted mean of the storeys'
+    (``surface_answer`` weighted by ``surface_points``, each storey's held-out surface points),
+    the outside counts and the calibration bands summed, ``floor`` the storeys' floors
+    (a list) and ``storeys`` their count."""
+    if not blocks:
+        raise ValueError("pool_free_space needs at least one storey's block")
+    heights: dict[str, dict[str, Any]] = {}
+    for h in blocks[0]["heights"]:
+        rows = [b["heights"][h] for b in blocks if h in b["heights"]]
+        heights[h] = {
+            "answer": _pooled([(r["answer"], r["points"]) for r in rows]),
+            "field": _pooled([(r["field"], r["points"]) for r in rows]),
+            "points": sum(r["points"] for r in rows),
+        }
+    out: dict[str, Any] = {
+        "heights": heights,
+        "floor": [b["floor"] for b in blocks],
+        "storeys": len(blocks),
+    }
+    poses = [b["poses"] for b in blocks if "poses" in b]
+    if poses:
+        out["poses"] = {
+            "answer": _pooled([(r["answer"], r["points"]) for r in poses]),
+            "field": _pooled([(r["field"], r["points"]) for r in poses]),
+            "points": sum(r["points"] for r in poses),
+        }
+    weights = surface_points or [1] * len(blocks)
+    surf = [
+        (b["surface_answer"], n)
+        for b, n in zip(blocks, weights, strict=True)
+        if "surface_answer" in b
+    ]
+    if surf:
+        out["surface_answer"] = _pooled(surf)
+    outside = [b["outside"] for b in blocks]
+    reasons: dict[str, int] = {}
+    for o in outside:
+        for k, n in o["reasons"].items():
+            reasons[k] = reasons.get(k, 0) + n
+    out["outside"] = {
+        "none": _pooled([(o["none"], o["points"]) for o in outside]),
+        "points": sum(o["points"] for o in outside),
+        "reasons": dict(sorted(reasons.items())),
+    }
+    for key in ("calibration", "calibration_field"):
+        tables = [b[key] for b in blocks if key in b]
+        if not tables:
+            continue
+        rows = []
+        for k, first in enumerate(tables[0]):
+            band = [t[k] for t in tables]
+            rows.append(
+                {
+                    "band": first["band"],
+                    "points": sum(r["points"] for r in band),
+                    "accuracy": _pooled([(r["accuracy"], r["points"]) for r in band]),
+                    "confidence": _pooled([(r["confidence"], r["points"]) for r in band]),
+                }
+            )
+        out[key] = rows
     worst = [v["answer"] for v in heights.values() if v["points"]]
     out["worst_height"] = min(worst) if worst else float("nan")
     return out

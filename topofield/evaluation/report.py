@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from topofield.evaluation.free_space import evaluate_free_space
+from topofield.evaluation.free_space import evaluate_free_space, pool_free_space
 from topofield.evaluation.metrics import (
     evaluate_image_queries,
     evaluate_regions,
@@ -67,7 +67,10 @@ def evaluate_scene(
     ``free_space`` (:func:`~topofield.evaluation.free_space.evaluate_free_space`): the scene's
     position -> region answer (``locator``; default: one over the layout trained with, the
     proposed one or the scan's, and ``occupancy``) in the rooms' free space at four heights,
-    where the camera stood, on the held-out surface points, outside, and its calibration.
+    where the camera stood, on the held-out surface points, outside, and its calibration. A
+    building's (its ground truth has storeys): its storeys' blocks pooled
+    (:func:`~topofield.evaluation.free_space.pool_free_space`), each room measured above its
+    own storey's floor.
 
     ``floors`` (a building's ground truth: :func:`~topofield.evaluation.floor_map.evaluate_storeys`):
     the map and the region answers per storey, floor and stairs vertices against the truth.
@@ -123,6 +126,12 @@ def evaluate_scene(
 
             held = (pts, rid) if scan.regions is not None and test_frames else None
             out["floors"] = evaluate_storeys(query, locator, scan, gt, topomap, held)
+            per = [out["floors"]["per_floor"][f.index] for f in gt.building.floors]
+            if "free_space" in out:  # the building's figure: its storeys' pooled
+                out["free_space"] = pool_free_space(
+                    [p["free_space"] for p in per],
+                    [int(p.get("points", 0)) for p in per] if held is not None else None,
+                )
     if topomap is not None and len(scan.instance_table) and _has_masks(scan):
         step(EVAL_STEPS[5])
         visibility = instance_visibility(scan, 50, train_frames or None)
