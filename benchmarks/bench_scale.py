@@ -1,7 +1,7 @@
 """Buildings, not apartments (issue 27): one floor of 6 / 12 / 20 / 40 rooms, and long scans.
 
 ``python -m benchmarks scale [--rooms 6,12,20,40] [--frames-only 640,2000,5000] [--seeds 9811]
-[--frames-per-room 32] [--withhold regions] [--work DIR] [--max-seconds S]``
+[--frames-per-room 32] [--withhold regions] [--floors 2] [--work DIR] [--max-seconds S]``
 
 Per room count and seed: a synthetic floor (``SyntheticConfig(rooms=N)``: beyond 8 rooms the
 rest are offices, the floor area scales with the rooms) of ``frames-per-room`` x N frames at
@@ -13,6 +13,12 @@ points; the scene's answer on surfaces and in the rooms' free space at 0.1 / 0.6
 scene (60 random pairs). Then, per ``--frames-only`` count, a 6-room apartment of that many
 frames: build seconds and peak RSS (issue 27 item 4: memory bounded by the targets' budget,
 ``TargetConfig.max_points``, not by the scan).
+
+``--floors N``: each floor is a building of N storeys of that many rooms each (frames: per room
+and storey), and a second table gives per storey its rows of the evaluation's ``floors`` block
+(one region vertex per room, door recall, region accuracy on its surfaces and above its own
+floor) with the building's figures (floor vertices, stairs found, stairs' rooms right, rooms on
+their storey).
 
 ``--withhold regions``: each floor is built from a copy without its drawn rooms
 (:func:`~topofield.scan.withhold.withhold_answers`, as ``benchmarks build --withhold regions``),
@@ -86,14 +92,17 @@ def _args(argv: list[str]) -> dict[str, str]:
     return out
 
 
-def scan_dir(work: Path, rooms: int, frames: int, seed: int) -> Path:
-    """The synthetic floor's folder in ``work``, rendered when it is not there yet."""
+def scan_dir(work: Path, rooms: int, frames: int, seed: int, floors: int = 1) -> Path:
+    """The synthetic floor's (``floors`` > 1: building's, ``rooms`` a storey) folder in
+    ``work``, rendered when it is not there yet."""
     from topofield.scan.synthetic import SyntheticConfig, write_synthetic_scan
 
-    out = work / f"floor-r{rooms}-f{frames}-s{seed}"
+    name = f"floor-r{rooms}-f{frames}-s{seed}" + (f"-x{floors}" if floors > 1 else "")
+    out = work / name
     if not (out / "poses.txt").exists():
         t0 = time.perf_counter()
-        write_synthetic_scan(out, SyntheticConfig(seed=seed, rooms=rooms, frames=frames))
+        config = SyntheticConfig(seed=seed, rooms=rooms, frames=frames, floors=floors)
+        write_synthetic_scan(out, config)
         print(f"  rendered {out.name} in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
@@ -164,6 +173,7 @@ def build_one(
         "plan_success_rate": tm.get("plan_success_rate"),
         "counts": tm.get("counts", {}),
         "region_vertices": len(regions),
+        "floors": _storeys(ev.get("floors")),
         "plan_p50_ms": round(pct(ms, 50), 1),
         "plan_p99_ms": round(pct(ms, 99), 1),
         "plans_failed": failed,
@@ -185,6 +195,27 @@ def _child(
     cmd += ["--truth", str(scan)] if withhold else []
     subprocess.run(cmd, check=True)
     return dict(json.loads(out.read_text()))
+
+
+def _storeys(block: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The building's figures of the evaluation's ``floors`` block (None: one storey): stairs
+    found, rooms on the right storey, and per storey its map and region figures."""
+    if not block:
+        return None
+    per = {}
+    for k, p in block.get("per_floor", {}).items():
+        fs = p.get("free_space", {})
+        per[str(k)] = {
+            "one_vertex_per_room": p.get("one_vertex_per_room"),
+            "entrance_recall": p.get("entrance_recall"),
+            "rooms": p.get("counts", {}).get("gt_regions"),
+            "region_vertices": p.get("counts", {}).get("region_vertices"),
+            "accuracy": p.get("accuracy"),
+            "surface_answer": fs.get("surface_answer"),
+            "free": {h: fs.get("heights", {}).get(h, {}).get("answer") for h in FREE_HEIGHTS},
+        }
+    keys = ("storeys", "floor_vertices", "stairs_found", "stairs_rooms_right")
+    return {k: block.get(k) for k in (*keys, "region_floors_right")} | {"per_floor": per}
 
 
 def _rooms(f: dict[str, Any]) -> str:
@@ -219,20 +250,42 @@ def run(argv: list[str]) -> None:
     frames_only = [int(f) for f in args.get("--frames-only", "640,2000,5000").split(",") if f]
     seeds = [int(s) for s in args.get("--seeds", "9811").split(",")]
     per_room = int(args.get("--frames-per-room", "32"))
+    floors = int(args.get("--floors", "1"))
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.get("--work") or tmp)
         work.mkdir(parents=True, exist_ok=True)
-        rows = []
+        rows: list[list[Any]] = []
+        storey_rows: list[list[Any]] = []
         for n in rooms:
             for seed in seeds:
-                scan = scan_dir(work, n, per_room * n, seed)
+                frames = per_room * n * floors
+                scan = scan_dir(work, n, frames, seed, floors)
                 f = _child(scan, work, max_seconds, bool(withhold))
+                for k, p in sorted((f.get("floors") or {}).get("per_floor", {}).items()):
+                    b = f["floors"]
+                    storey_rows.append(
+                        [
+                            n,
+                            seed,
+                            int(k) + 1,
+                            f"{p['region_vertices']} / {p['rooms']}",
+                            p["one_vertex_per_room"],
+                            p["entrance_recall"],
+                            p["accuracy"],
+                            p["surface_answer"],
+                            *(p["free"][h] for h in FREE_HEIGHTS),
+                            f"{b['floor_vertices']} / {b['storeys']}",
+                            b["stairs_found"],
+                            b["stairs_rooms_right"],
+                            b["region_floors_right"],
+                        ]
+                    )
                 free = [f["free"][h] for h in FREE_HEIGHTS]
                 rows.append(
                     [
                         n,
                         seed,
-                        per_room * n,
+                        frames,
                         _rooms(f),
                         f["build_s"],
                         f["peak_rss_mb"],
@@ -282,6 +335,28 @@ def run(argv: list[str]) -> None:
                     "plan p99 ms",
                 ],
                 rows,
+            )
+        )
+    if storey_rows:
+        print()
+        print(
+            table(
+                [
+                    "rooms a storey",
+                    "seed",
+                    "storey",
+                    "region vertices / rooms",
+                    "one vertex/room",
+                    "door recall",
+                    "region acc (field)",
+                    "surface answer",
+                    *(f"free {h}" for h in FREE_HEIGHTS),
+                    "floor vertices / storeys",
+                    "stairs found",
+                    "stairs rooms right",
+                    "rooms on their storey",
+                ],
+                storey_rows,
             )
         )
     if frame_rows:
