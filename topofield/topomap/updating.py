@@ -129,7 +129,8 @@ class MapUpdater:
         instance_table: labels for an annotation detector.
         depth_range: depth readings outside (min, max] metres are missing.
         floors: the scene's storeys (:attr:`Scene.floors <topofield.scene.Scene.floors>`);
-            with two or more, the map is updated storey by storey (module docstring).
+            with two or more, and floor vertices in the map, the map is updated storey by
+            storey (module docstring).
         """
         if config is None:
             config = UpdateConfig()
@@ -150,7 +151,10 @@ class MapUpdater:
         self.floor_z = float(floor) if isinstance(floor, int | float) else 0.0
         height = getattr(topomap.meta, "region_height", None)
         self.height = float(height) if isinstance(height, int | float) else 2.5
-        self.floors = floors if floors is not None and len(floors.floors) > 1 else None
+        # storey by storey only where the map itself is a building's (a scan of several
+        # storeys mapped as one plane, ``MapConfig.storeys=False``, is updated as one)
+        several = floors is not None and len(floors.floors) > 1 and topomap.floor_count() > 1
+        self.floors = floors if several else None
         self.bands = self._storey_bands()
         # per region, per growth cell: [points, frame indices, lo (2,), hi (2,)]
         self._growth: dict[int, dict[tuple[int, int], list[Any]]] = {}
