@@ -153,7 +153,7 @@ class MapUpdater:
         self.height = float(height) if isinstance(height, int | float) else 2.5
         # storey by storey only where the map itself is a building's (a scan of several
         # storeys mapped as one plane, ``MapConfig.storeys=False``, is updated as one)
-        several = floors is not None and len(floors.floors) > 1 and topomap.floor_count() > 1
+        several = floors is not None and len(floors.floors) > 1 and topomap.floor_count > 1
         self.floors = floors if several else None
         self.bands = self._storey_bands()
         # per region, per growth cell: [points, frame indices, lo (2,), hi (2,)]
