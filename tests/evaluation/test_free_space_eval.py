@@ -161,3 +161,8 @@ def test_a_buildings_free_space_figure_pools_its_storeys(
     want = sum(p["free_space"]["surface_answer"] * n for p, n in zip(per, surface, strict=True))
     assert abs(fs["surface_answer"] - want / sum(surface)) < 1e-12
     assert fs["poses"]["points"] == sum(p["free_space"]["poses"]["points"] for p in per)
+    # one region vertex per room: each room counts the vertices of its own storey only
+    rooms = [p["counts"]["gt_regions"] for p in per]
+    want = sum(p["one_vertex_per_room"] * n for p, n in zip(per, rooms, strict=True))
+    assert abs(ev["topomap"]["one_vertex_per_room"] - want / sum(rooms)) < 1e-12
+    assert ev["topomap"]["counts"]["gt_regions"] == sum(rooms)

@@ -15,7 +15,7 @@ Metrics of :func:`evaluate_topomap` (synthetic scans carry the ground truth):
 - ``object_region_edge_accuracy``: share of matched objects whose object-region edge points to
   the region vertex matched to the object's GT room.
 - ``one_vertex_per_room``: share of GT rooms holding the box centre of exactly one region
-  vertex, of the room's label.
+  vertex, of the room's label (in a building: in 3-D, the room's own storey).
 - ``entrances_through_walls``: unmatched entrance vertices centred on a GT wall (occupied
   cells under no object), away from every door.
 - ``plan_success_rate``: for every pair of rooms that a door path connects in the ground truth
@@ -489,11 +489,13 @@ def _entrances_through_walls(
 def _one_vertex_per_room(topomap: TopoMap, layout: RegionLayout, failures: list[str]) -> float:
     """Share of ground-truth rooms that hold the box centre of exactly one region vertex, of
     the room's label (a room split in two by a sofa, or two rooms merged into one vertex,
-    fails)."""
+    fails). In a building's map (floor vertices) the centre is taken in 3-D, so a room holds
+    only the vertices of its own storey (rooms stacked on two storeys share their x-y)."""
     if len(layout) == 0:
         return 1.0
     verts = topomap.regions()
-    centres = np.array([v.bbox_center[:2] for v in verts]).reshape(-1, 2)
+    dims = 3 if topomap.floor_count > 1 else 2
+    centres = np.array([v.bbox_center[:dims] for v in verts]).reshape(-1, dims)
     inside = layout.region_of(centres) if len(verts) else np.zeros(0, dtype=np.int64)
     good = 0
     for r in layout:
