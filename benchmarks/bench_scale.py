@@ -62,6 +62,32 @@ the frames' arrays as they are (this module's rows), 1,789 MB. What is left of t
 5,000 frames is the occupancy grid's input (2,500 training frames x ~19 k points x 12 bytes
 plus their heights in float64 for the floor percentile, ~1 GB during the map stage) over the
 ~1.3 GB every build holds (torch, the encoders, the field, 1.5 M targets).
+
+Drawn against proposed rooms, measured 2026-12-22 12:25-13:00 (2-core AMD EPYC, load 8-16: the
+lead's and other helpers' work, the two runs side by side; the ``cpu`` preset's 20 s of
+training got few steps, hence "region acc (field)"), seed 9812 (unseen), commit ba582e4 (the
+floors rows at 9cab762), ``--rooms 6,12,20 --frames-only '' --seeds 9812`` with and without
+``--withhold regions``. "build s" of the drawn rows includes the build's own evaluation
+(37 / 89 / 189 s); of the proposed rows it includes proposing the rooms (62 / 102 / 123 s) but
+not the evaluation, run after the build:
+
+| rooms | frames | rooms (proposed matched) | build s | peak RSS MB | bundle MB | targets kept | region acc (field) | surface answer | free 0.1 / 0.6 / 1.2 / 1.8 | region vertices / rooms | one vertex/room | door recall | plan success | plan p50 / p99 ms |
+|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|
+| 6 | 192 | drawn | 187.0 | 1270 | 36.8 | 0.80 / 0.80 M | 0.811 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 6 / 6 | 1.0 | 1.0 | 1.0 | 150 / 264 |
+| 6 | 192 | 6 / 6 (+0), IoU 0.95 | 181.3 | 1410 | 42.0 | 0.88 / 0.88 M | 0.770 | 0.978 | 1.0 / 1.0 / 1.0 / 0.993 | 6 / 6 | 1.0 | 1.0 | 1.0 | 214 / 689 |
+| 12 | 384 | drawn | 345.6 | 1732 | 57.3 | 1.48 / 1.60 M | 0.472 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 12 / 12 | 1.0 | 1.0 | 1.0 | 321 / 694 |
+| 12 | 384 | 12 / 12 (+0), IoU 0.94 | 318.8 | 1776 | 66.8 | 1.48 / 1.76 M | 0.472 | 0.970 | 0.993 / 0.993 / 0.993 / 0.993 | 12 / 12 | 1.0 | 1.0 | 1.0 | 231 / 593 |
+| 20 | 640 | drawn | 516.1 | 2022 | 85.2 | 1.48 / 2.63 M | 0.579 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 20 / 20 | 1.0 | 1.0 | 1.0 | 287 / 814 |
+| 20 | 640 | 20 / 20 (+0), IoU 0.94 | 420.4 | 2006 | 101.3 | 1.48 / 2.94 M | 0.579 | 0.986 | 0.998 / 0.998 / 0.998 / 0.998 | 20 / 20 | 1.0 | 1.0 | 1.0 | 183 / 491 |
+
+``--rooms 6 --floors 2`` (drawn; 384 frames, build 90.7 s at load 8, peak RSS 1742 MB, bundle
+60.9 MB; the building: 12 / 12 region vertices, one vertex per room 1.0, door recall 1.0, plans
+1.0, p50 / p99 11 / 90 ms):
+
+| storey | region vertices / rooms | one vertex/room | door recall | region acc (field) | surface answer | free 0.1 / 0.6 / 1.2 / 1.8 | floor vertices / storeys | stairs found | stairs rooms right | rooms on their storey |
+|---|---|---|---|---|---|---|---|---|---|---|
+| 1 | 6 / 6 | 1.0 | 1.0 | 0.994 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 2 / 2 | 1.0 | 1.0 | 1.0 |
+| 2 | 6 / 6 | 1.0 | 1.0 | 0.993 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 2 / 2 | 1.0 | 1.0 | 1.0 |
 """
 
 from __future__ import annotations
