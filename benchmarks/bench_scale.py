@@ -88,6 +88,13 @@ not the evaluation, run after the build:
 |---|---|---|---|---|---|---|---|---|---|---|
 | 1 | 6 / 6 | 1.0 | 1.0 | 0.994 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 2 / 2 | 1.0 | 1.0 | 1.0 |
 | 2 | 6 / 6 | 1.0 | 1.0 | 0.993 | 1.0 | 1.0 / 1.0 / 1.0 / 1.0 | 2 / 2 | 1.0 | 1.0 | 1.0 |
+
+The same building with ``--withhold regions`` (9cab762, load 8) is not there yet: the rooms are
+proposed on one plane, not per storey (``pipeline.py``'s layout stage, ``rooms/segment.py``), so
+6 of the 12 rooms are matched (+1 extra, mean IoU 0.44), all on the lowest storey: storey 1
+7 region vertices for 6 rooms (one vertex per room 0.83, door recall 1.0, free 0.91), storey 2
+none (free 0.42-0.54, the answer from the lowest storey's rooms); stairs found 1.0, their rooms
+0.0.
 """
 
 from __future__ import annotations
