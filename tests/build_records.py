@@ -12,6 +12,10 @@ ADDED_SINCE: dict[tuple[str, ...], Any] = {
     ("build", "layout", "segment", "max_opening"): 3.6,
     ("build", "layout", "segment", "jamb_thickness"): 0.3,
     ("build", "layout", "segment", "min_wall_run"): 0.15,
+    # issue 25: a wall seen in pieces, or behind furniture, still parts two rooms
+    ("build", "layout", "segment", "narrow_gap"): 0.5,
+    ("build", "layout", "segment", "line_tolerance"): 0.05,
+    ("build", "layout", "segment", "wall_break"): 0.1,
     # issue 27: a region vertex per room polygon of the layout
     ("map", "regions_from_layout"): True,
     ("map", "layout_reach"): 0.3,

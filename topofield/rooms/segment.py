@@ -59,6 +59,7 @@ __all__ = [
     "enclosed_unseen",
     "structure_grid",
     "structure_grid_from_scan",
+    "wall_line_cuts",
 ]
 
 _FOUR = ndimage.generate_binary_structure(2, 1)
@@ -93,6 +94,17 @@ class SegmentConfig:
     min_wall_run: float = 0.15
     """Shortest piece of wall along its line that may bound a doorway, metres (a wall's own
     thickness seen end-on is shorter)."""
+    narrow_gap: float = 0.5
+    """Gaps in a wall line narrower than this (metres) are closed whatever their ends look
+    like: no door is so narrow (a bathroom's is 0.6 m or more), so it is wall the camera did
+    not see (behind a wardrobe standing against it, or seen only below ``wall_band``), and
+    without it a cluttered room leaked into its neighbour (issue 25; 0: off)."""
+    line_tolerance: float = 0.05
+    """How far apart across a wall line (metres) two pieces of wall may lie and still be one
+    line: a wall's face falls into one cell or its neighbour along its length."""
+    wall_break: float = 0.1
+    """Breaks along a wall line at most this long (metres) are wall seen in pieces: the runs
+    either side are one run (a stub of wall seen in fragments still bounds its opening)."""
     simplify: float = 0.04
     """Tolerance of the outline simplification, metres: under half a wall's thickness (0.1 m
     walls), so a polygon's edge stays inside the wall it follows and the points on each face
@@ -112,6 +124,8 @@ class SegmentConfig:
             raise ValueError("areas and the simplification tolerance must be >= 0")
         if self.max_opening < 0 or self.jamb_thickness <= 0 or self.min_wall_run <= 0:
             raise ValueError("need max_opening >= 0, jamb_thickness > 0 and min_wall_run > 0")
+        if self.narrow_gap < 0 or self.line_tolerance < 0 or self.wall_break < 0:
+            raise ValueError("need narrow_gap, line_tolerance and wall_break >= 0")
 
 
 @dataclass
@@ -147,7 +161,8 @@ def segment_rooms(
     footprint = ndimage.binary_fill_holes(
         ndimage.binary_closing(np.pad(seen, gap), structure=_disk(gap))
     )[gap:-gap, gap:-gap]
-    cuts = doorway_cuts(wall, res, cfg, unseen=~seen)
+    cuts, hidden_wall = wall_line_cuts(wall, res, cfg, unseen=~seen)
+    wall = wall | hidden_wall
     free = _clean_free(footprint & ~wall & ~cuts, max(1, round(cfg.min_room_area / cell_area)))
     if not free.any():
         raise InputError(
@@ -478,51 +493,129 @@ def doorway_cuts(
     unseen: np.ndarray | None = None,
 ) -> np.ndarray:
     """Virtual walls across the doorways of wall lines: (H, W) bool, True on the cells that
-    close a gap.
+    close a doorway (:func:`wall_line_cuts`, its first half)."""
+    return wall_line_cuts(wall, resolution, config, unseen)[0]
+
+
+def wall_line_cuts(
+    wall: np.ndarray,
+    resolution: float,
+    config: SegmentConfig,
+    unseen: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gaps of wall lines, closed: ``(doorways, hidden walls)``, two (H, W) bool masks of
+    the cells that close them.
 
     Wall-line evidence, as floor-plan room segmentation uses it (doors as gaps between
     collinear wall segments: Bormann et al. 2016, section II; the door hypotheses of Ambrus
-    et al. 2017 and of Kakuma et al. 2016): along every row and column of the grid, two runs
-    of wall of at least ``min_wall_run`` whose ends face each other across at most
-    ``max_opening`` of unwalled cells (free or unseen) are jambs of one opening when each end
-    is thin across the line (at most ``jamb_thickness``: the end of a wall, not a corner, a
-    T-junction or the side of a block); the gap between them is closed. A wall seen in pieces
-    is closed the same way; ``unseen`` cells between two wall cells (a wall's inside, seen from
-    both faces) count as wall here. Only axis-aligned lines of the grid are searched.
+    et al. 2017 and of Kakuma et al. 2016). Along every row and column of the grid, runs of
+    wall of at least ``min_wall_run`` (longer than they are thick unless they meet a wall across
+    them: a wall crossing the line, seen end-on, is no run along it) are taken in order:
+
+    - two runs whose ends face each other across at most ``max_opening`` of unwalled cells
+      (free or unseen) are jambs of one opening when each end is thin across the line (at
+      most ``jamb_thickness`` for at least half of ``min_wall_run``: the end of a wall or a
+      stub beside a corner, not a corner, a T-junction, the side of a block or a stray cell):
+      the gap is a *doorway* (two rooms meet there, or a wall was seen in pieces);
+    - a gap narrower than ``narrow_gap`` is a *hidden wall* whatever its ends: no door is so
+      narrow, so it is wall the camera did not see (behind a wardrobe standing against it, or
+      seen only below the band of heights), and breaks of at most ``wall_break`` inside a
+      run are hidden wall too.
+
+    ``unseen`` cells between two wall cells (a wall's inside, seen from both faces) count as
+    wall here. A line is ``line_tolerance`` wide across (a wall's face falls into one cell or
+    its neighbour along its length); each cut lies in the columns of the wall it joins, so it
+    is as thick as that wall. Only axis-aligned lines of the grid are searched.
     """
-    out = np.zeros_like(wall, dtype=bool)
+    doorways = np.zeros_like(wall, dtype=bool)
+    hidden = np.zeros_like(wall, dtype=bool)
     if config.max_opening <= 0 or not wall.any():
-        return out
+        return doorways, hidden
     closed = wall
     if unseen is not None:
         closed = wall | (ndimage.binary_closing(wall, structure=_EIGHT) & unseen)
-    wall = closed
     max_gap = int(np.floor(config.max_opening / resolution + 1e-9))
     min_run = max(2, int(np.ceil(config.min_wall_run / resolution - 1e-9)))
     max_thick = max(1, int(np.floor(config.jamb_thickness / resolution + 1e-9)))
-    for grid in (wall, wall.T):
-        cut = np.zeros_like(grid, dtype=bool)
-        thick = _run_lengths(grid, axis=1)  # thickness across the line (lines run along axis 0)
-        along = _run_lengths(grid, axis=0)
-        w = grid.shape[1]
-        for x in range(w):
-            col = grid[:, x]
-            if col.sum() < 2 * min_run:
+    narrow = int(np.ceil(config.narrow_gap / resolution - 1e-9))
+    tol = int(np.floor(config.line_tolerance / resolution + 1e-9))
+    bridge = int(np.floor(config.wall_break / resolution + 1e-9))
+    min_jamb = max(2, -(-min_run // 2))
+    for transposed, grid in ((False, closed), (True, closed.T)):
+        door = np.zeros_like(grid, dtype=bool)
+        wall_cut = np.zeros_like(grid, dtype=bool)
+        # lines run along axis 0; the line at column x holds the wall of columns x +- tol
+        band = ndimage.maximum_filter1d(grid, size=2 * tol + 1, axis=1)
+        # thickness across the line of the wall at a band cell (its thickest column there)
+        thick = ndimage.maximum_filter1d(_run_lengths(grid, axis=1), size=2 * tol + 1, axis=1)
+        for x in range(grid.shape[1]):
+            line = band[:, x]
+            if line.sum() < 2 * min_run:
                 continue
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(np.int8), [0]])))
-            starts, ends = edges[0::2], edges[1::2] - 1  # inclusive run ends
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], line.astype(np.int8), [0]])))
+            starts, ends = _bridged(edges[0::2], edges[1::2] - 1, bridge)  # inclusive ends
+            own = grid[:, x]  # this column's own wall
+            across = thick[:, x]
+            for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+                mine = a + np.flatnonzero(own[a : b + 1])
+                if len(mine) > 1:  # the breaks between this column's pieces of the run
+                    wall_cut[mine[0] : mine[-1] + 1, x] = True
             for k in range(len(starts) - 1):
-                e1, s2 = int(ends[k]), int(starts[k + 1])
+                s1, e1, s2, e2 = int(starts[k]), int(ends[k]), int(starts[k + 1]), int(ends[k + 1])
                 gap = s2 - e1 - 1
-                if not 1 <= gap <= max_gap:
+                if gap > max_gap or not (own[e1] or own[s2]):
+                    continue  # too wide, or the wall line passes beside this column
+                if not (
+                    _along(across, s1, e1, min_run, max_thick)
+                    and _along(across, s2, e2, min_run, max_thick)
+                ):
                     continue
-                if along[e1, x] < min_run or along[s2, x] < min_run:
-                    continue
-                if thick[e1, x] > max_thick or thick[s2, x] > max_thick:
-                    continue
-                cut[e1 + 1 : s2, x] = True
-        out |= cut if grid is wall else cut.T
-    return np.asarray(out & ~wall, dtype=bool)
+                is_door = gap >= narrow
+                if is_door and (
+                    _thin_run(line, across, e1, s1, max_thick) < min_jamb
+                    or _thin_run(line, across, s2, e2, max_thick) < min_jamb
+                ):
+                    continue  # a doorway wants jambs either side
+                # from this column's own wall either side (the band's ends may lie beyond)
+                mine1 = np.flatnonzero(own[s1 : e1 + 1])
+                mine2 = np.flatnonzero(own[s2 : e2 + 1])
+                lo = s1 + int(mine1[-1]) + 1 if len(mine1) else e1 + 1
+                hi = s2 + int(mine2[0]) if len(mine2) else s2
+                (door if is_door else wall_cut)[lo:hi, x] = True
+        doorways |= door.T if transposed else door
+        hidden |= wall_cut.T if transposed else wall_cut
+    hidden &= ~closed
+    return np.asarray(doorways & ~closed & ~hidden, dtype=bool), np.asarray(hidden, dtype=bool)
+
+
+def _along(thick: np.ndarray, start: int, end: int, min_run: int, max_thick: int) -> bool:
+    """Whether the run ``start..end`` (inclusive) of a line is wall along it: at least
+    ``min_run`` long, and longer than it is thick across (``thick``) unless it meets a wall
+    across it (a stub beside a corner). A wall crossing the line, seen end-on, is not."""
+    n = end - start + 1
+    across = thick[start : end + 1]
+    return n >= min_run and (n > int(across.max()) or bool((across > max_thick).any()))
+
+
+def _thin_run(col: np.ndarray, thick: np.ndarray, end: int, other: int, max_thick: int) -> int:
+    """Wall cells of ``col`` from ``end`` towards ``other`` (the run's far end) before the
+    first one thicker than ``max_thick`` across: how long the jamb at ``end`` is (a wall seen
+    end-on, or a stray cell beside it, is thick at once)."""
+    step = -1 if other < end else 1
+    seg = np.arange(end, other + step, step)
+    on = col[seg]
+    fat = np.flatnonzero(on & (thick[seg] > max_thick))
+    stop = int(fat[0]) if len(fat) else len(seg)
+    return int(on[:stop].sum())
+
+
+def _bridged(starts: np.ndarray, ends: np.ndarray, bridge: int) -> tuple[np.ndarray, np.ndarray]:
+    """Runs (inclusive ``starts``/``ends``) with the breaks of at most ``bridge`` cells between
+    them closed: one run each."""
+    if bridge <= 0 or len(starts) < 2:
+        return starts, ends
+    keep = (starts[1:] - ends[:-1] - 1) > bridge  # the breaks that stay
+    return starts[np.concatenate([[True], keep])], ends[np.concatenate([keep, [True]])]
 
 
 def _run_lengths(mask: np.ndarray, axis: int) -> np.ndarray:
