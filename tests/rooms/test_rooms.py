@@ -212,6 +212,85 @@ def test_same_type_rooms_behind_a_door_by_a_corner_stay_two() -> None:
     assert len(seg.doors) == 1 and abs(seg.doors[0][2][1] - 3.5) < 0.1
 
 
+def _cells_where(
+    g: OccupancyGrid, value: int, boxes: list[tuple[float, float, float, float]]
+) -> OccupancyGrid:
+    """``g`` with the cells whose centres lie in each (x0, y0, x1, y1) box set to ``value``."""
+    x = g.origin[0] + (np.arange(g.shape[1]) + 0.5) * g.resolution
+    y = g.origin[1] + (np.arange(g.shape[0]) + 0.5) * g.resolution
+    cells = g.cells.copy()
+    for x0, y0, x1, y1 in boxes:
+        cells[np.ix_((y > y0) & (y < y1), (x > x0) & (x < x1))] = value
+    return OccupancyGrid(cells, g.resolution, g.origin)
+
+
+def test_a_weakly_seen_wall_parts_two_rooms() -> None:
+    """Seed 9742's laundry room (issue 25): a narrow room (1 m wide, too narrow for a core)
+    beside a big one, the doorless wall between them unseen for 0.3 m where a wardrobe stands
+    against it (its end is thick: no jamb). No door is that narrow: the gap is wall, and the
+    narrow room stays a room of its own (it was flooded from its neighbour's core before)."""
+    g = _grid(5.1, 3, [(3.95, 0, 4.05, 3), (4.05, 0.7, 4.4, 1.7)])
+    g = _cells_where(g, UNKNOWN, [(3.9, 0.4, 4.1, 0.7)])
+    seg = segment_rooms(g)
+    truth = RegionLayout.from_boxes([("bedroom", 0, 0, 4, 3), ("laundry room", 4, 0, 5.1, 3)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.8, ev  # the wardrobe splits
+    assert seg.doors == []  # the hidden wall is no door
+
+
+@pytest.mark.parametrize("stub", ["one face each", "in pieces"])
+def test_an_opening_whose_stubs_were_barely_seen_parts_two_rooms(stub: str) -> None:
+    """Seeds 9741 / 9743 hard-robot (issue 25): an open-plan opening (2.5 m) between two
+    rooms, with a stub of wall either side that the camera saw on one face each (in
+    neighbouring cells across the wall line), or in pieces along the line: still two rooms
+    with one doorway between them (one room before)."""
+    g = _grid(8, 3, [])
+    if stub == "one face each":
+        g = _cells_where(g, OCCUPIED, [(3.95, 0, 4.0, 0.3), (4.0, 2.7, 4.05, 3)])
+    else:
+        g = _cells_where(g, OCCUPIED, [(3.95, 0, 4.05, 0.3), (3.95, 2.75, 4.05, 2.85)])
+        g = _cells_where(g, OCCUPIED, [(3.95, 2.9, 4.05, 3)])
+    seg = segment_rooms(g)
+    truth = RegionLayout.from_boxes([("kitchen", 0, 0, 4, 3), ("living room", 4, 0, 8, 3)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev
+    assert len(seg.doors) == 1 and abs(seg.doors[0][2][0] - 4) < 0.1, seg.doors
+
+
+def test_a_wall_seen_in_pieces_is_wall_not_doors() -> None:
+    """A wall between two rooms seen with breaks of one cell along it (every 0.5 m) and a
+    door in it: two rooms, one door (each break was a doorway of its own before)."""
+    g = _cells_where(_two_rooms(0.9), FREE, [(3.9, y, 4.1, y + 0.05) for y in (0.3, 0.8, 2.2, 2.7)])
+    seg = segment_rooms(g)
+    truth = RegionLayout.from_boxes([("a", 0, 0, 4, 3), ("b", 4, 0, 8, 3)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev
+    assert len(seg.doors) == 1 and abs(seg.doors[0][2][1] - 1.5) < 0.3, seg.doors
+
+
+@pytest.mark.parametrize(
+    "furniture",
+    [
+        [(1.0, 1.3, 2.0, 1.7), (2.4, 1.3, 3.4, 1.7)],
+        [(2.2, 0.05, 2.25, 1.0), (2.15, 2.0, 2.3, 2.15)],
+        [(2.2, 0.05, 2.25, 0.25), (2.15, 2.9, 2.2, 2.95)],
+    ],
+    ids=["wardrobes in a row", "a shelf in line with a pillar", "a stray cell by a wall"],
+)
+def test_furniture_in_line_does_not_split_a_room(
+    furniture: list[tuple[float, float, float, float]],
+) -> None:
+    """Pieces of furniture on one line are no wall across the room: two wardrobes 0.4 m apart
+    (the gap between them closed, as narrower than a door, but nothing is parted by it); a
+    thin shelf and a pillar on its line (the pillar is as long as it is thick: no jamb, so no
+    doorway from the shelf to it, which left a door-wide passage and two rooms); a shelf
+    against a wall and a stray occupied cell beside the opposite wall (a one-cell jamb). One
+    room, no door."""
+    seg = segment_rooms(_grid(4.5, 3, furniture))
+    assert len(seg.layout) == 1 and not seg.doors, seg.doors
+    assert seg.layout.regions[0].area > 4.6 * 3.1 - 1.0
+
+
 def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:
     """An L (a solid block in one corner) has wall ends on lines across the room, but they are
     corners of a block, not jambs: one room."""

@@ -5,13 +5,18 @@ The distance-transform / watershed family of room segmentation (the survey of th
 same way): walls and furniture at robot height are obstacles, and doors are the narrow passages
 between free-space basins.
 
-0. Doorways are closed (:func:`doorway_cuts`, wall-line evidence): where two collinear runs of
-   wall end in thin jambs facing each other across at most ``max_opening`` of unwalled cells
-   (a door, a double door, the stubs either side of an open-plan opening, a wall seen in
-   pieces), a virtual wall joins them. A door wider than ``door_width`` holds the cores of both
-   rooms, so without this two rooms behind a double door (two bedrooms of one type included)
-   became one; a corner, a T-junction or a block's end (an L-shaped room) is thicker than
-   ``jamb_thickness`` across the line and never a jamb.
+0. Doorways are closed (:func:`wall_line_cuts`, wall-line evidence): where two collinear runs
+   of wall end in thin jambs facing each other across at most ``max_opening`` of unwalled
+   cells (a door, a double door, the stubs either side of an open-plan opening), a virtual
+   wall joins them. A door wider than ``door_width`` holds the cores of both rooms, so without
+   this two rooms behind a double door (two bedrooms of one type included) became one; a
+   corner, a T-junction or a block's end (an L-shaped room) is thicker than
+   ``jamb_thickness`` across the line and never a jamb. Gaps in a wall line narrower than any
+   door (``narrow_gap``; a wall seen in pieces, or unseen behind a wardrobe against it) are
+   closed as wall, not as doorways: a room parted from its neighbour by a weakly seen wall
+   stays a room (issue 25: a cluttered room too narrow for a core was flooded from its
+   neighbour's through such a gap). A line is ``line_tolerance`` wide, so a wall whose faces
+   were seen in neighbouring cells along it is one line.
 1. Free space (unknown counts as blocked); specks smaller than ``min_room_area`` are dropped.
 2. The Euclidean distance of every free cell to the nearest blocked one. Cells farther than
    half the widest door (``door_width / 2``) are room *cores*: a door is too narrow to hold one,
