@@ -545,7 +545,7 @@ def wall_line_cuts(
     narrow = int(np.ceil(config.narrow_gap / resolution - 1e-9))
     tol = int(np.floor(config.line_tolerance / resolution + 1e-9))
     bridge = int(np.floor(config.wall_break / resolution + 1e-9))
-    min_jamb = max(2, -(-min_run // 2))
+    min_jamb = max(2, -(-min_run // 2))  # half of min_run: a stub beside a corner
     for transposed, grid in ((False, closed), (True, closed.T)):
         door = np.zeros_like(grid, dtype=bool)
         wall_cut = np.zeros_like(grid, dtype=bool)
@@ -576,9 +576,9 @@ def wall_line_cuts(
                 ):
                     continue
                 is_door = gap >= narrow
-                if is_door and (
-                    _thin_run(line, across, e1, s1, max_thick) < min_jamb
-                    or _thin_run(line, across, s2, e2, max_thick) < min_jamb
+                if is_door and not (
+                    _is_jamb(line, across, e1, s1, max_thick, min_jamb)
+                    and _is_jamb(line, across, s2, e2, max_thick, min_jamb)
                 ):
                     continue  # a doorway wants jambs either side
                 # from this column's own wall either side (the band's ends may lie beyond)
@@ -602,16 +602,19 @@ def _along(thick: np.ndarray, start: int, end: int, min_run: int, max_thick: int
     return n >= min_run and (n > int(across.max()) or bool((across > max_thick).any()))
 
 
-def _thin_run(col: np.ndarray, thick: np.ndarray, end: int, other: int, max_thick: int) -> int:
-    """Wall cells of ``col`` from ``end`` towards ``other`` (the run's far end) before the
-    first one thicker than ``max_thick`` across: how long the jamb at ``end`` is (a wall seen
-    end-on, or a stray cell beside it, is thick at once)."""
+def _is_jamb(
+    col: np.ndarray, thick: np.ndarray, end: int, other: int, max_thick: int, min_jamb: int
+) -> bool:
+    """Whether the end ``end`` of the run ``end..other`` of a line is a jamb: its wall is thin
+    across (``thick`` at most ``max_thick``) for ``min_jamb`` cells along the line, or for one
+    cell as thick as a wall (two cells) across it, a stub beside a T-junction. A corner or a
+    wall seen end-on is thick at once; a stray cell beside a wall is one cell either way."""
     step = -1 if other < end else 1
     seg = np.arange(end, other + step, step)
     on = col[seg]
     fat = np.flatnonzero(on & (thick[seg] > max_thick))
-    stop = int(fat[0]) if len(fat) else len(seg)
-    return int(on[:stop].sum())
+    thin = int(on[: int(fat[0]) if len(fat) else len(seg)].sum())
+    return thin >= min_jamb or (thin >= 1 and int(thick[end]) >= 2)
 
 
 def _bridged(starts: np.ndarray, ends: np.ndarray, bridge: int) -> tuple[np.ndarray, np.ndarray]:
