@@ -257,6 +257,21 @@ def test_an_opening_whose_stubs_were_barely_seen_parts_two_rooms(stub: str) -> N
     assert len(seg.doors) == 1 and abs(seg.doors[0][2][0] - 4) < 0.1, seg.doors
 
 
+def test_an_open_plan_opening_by_an_outer_wall_parts_two_rooms() -> None:
+    """Seed 9745 (issue 25; 12-room hard 9741 too): an open-plan opening (3.2 m) whose stub
+    of wall by the outer wall is one cell beyond it, the outer wall seen on its inner face
+    only. The stub faces a wall (2.7 m of it) across the opening: a jamb, so two rooms with
+    one doorway (one room before: the stub was shorter than ``min_wall_run``)."""
+    g = _grid(6, 6, [(0, 2.92, 6, 3.06)])
+    g = _cells_where(g, UNKNOWN, [(-0.05, 0, 0, 6)])  # the outer wall's outer face
+    g = _cells_where(g, FREE, [(0.1, 2.9, 3.3, 3.1)])
+    seg = segment_rooms(g)
+    truth = RegionLayout.from_boxes([("kitchen", 0, 0, 6, 3), ("living room", 0, 3, 6, 6)])
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 2 and ev["worst_iou"] >= 0.9, ev
+    assert len(seg.doors) == 1 and abs(seg.doors[0][2][1] - 3) < 0.1, seg.doors
+
+
 def test_a_wall_seen_in_pieces_is_wall_not_doors() -> None:
     """A wall between two rooms seen with breaks of one cell along it (every 0.5 m) and a
     door in it: two rooms, one door (each break was a doorway of its own before)."""
@@ -289,6 +304,16 @@ def test_furniture_in_line_does_not_split_a_room(
     seg = segment_rooms(_grid(4.5, 3, furniture))
     assert len(seg.layout) == 1 and not seg.doors, seg.doors
     assert seg.layout.regions[0].area > 4.6 * 3.1 - 1.0
+
+
+def test_a_box_by_a_wall_in_line_with_a_shelf_is_no_stub() -> None:
+    """Seeds 9745 / 9746: a box one cell deep against a wall seen on its inner face only looks
+    like the stub of the open-plan test above, and a short shelf across the room lies on its
+    line; but the box faces no wall (the shelf is 0.15 m long), so it is no jamb and the room
+    is not cut in two (it was, with a door-wide passage left beside the shelf)."""
+    g = _grid(4.0, 3, [(0.05, 1.45, 0.1, 1.6), (3.0, 1.5, 3.15, 1.55)])
+    seg = segment_rooms(_cells_where(g, UNKNOWN, [(-0.05, 0, 0, 3)]))
+    assert len(seg.layout) == 1 and not seg.doors, seg.doors
 
 
 def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:

@@ -519,9 +519,11 @@ def wall_line_cuts(
 
     - two runs whose ends face each other across at most ``max_opening`` of unwalled cells
       (free or unseen) are jambs of one opening when each end is thin across the line (at
-      most ``jamb_thickness`` for at least half of ``min_wall_run``: the end of a wall or a
-      stub beside a corner, not a corner, a T-junction, the side of a block or a stray cell):
-      the gap is a *doorway* (two rooms meet there, or a wall was seen in pieces);
+      most ``jamb_thickness`` for at least half of ``min_wall_run``, or for one cell as thick
+      as a wall: the end of a wall or a stub beside a corner or a T-junction, not a corner, a
+      T-junction, the side of a block or a stray cell): the gap is a *doorway*. A stub one
+      cell beyond a wall seen on its inner face only (shorter than ``min_wall_run``) bounds
+      a doorway where it faces a wall, a run as long as ``door_width`` in the same column;
     - a gap narrower than ``narrow_gap`` is a *hidden wall* whatever its ends: no door is so
       narrow, so it is wall the camera did not see (behind a wardrobe standing against it, or
       seen only below the band of heights), and breaks of at most ``wall_break`` inside a
@@ -545,6 +547,7 @@ def wall_line_cuts(
     narrow = int(np.ceil(config.narrow_gap / resolution - 1e-9))
     tol = int(np.floor(config.line_tolerance / resolution + 1e-9))
     bridge = int(np.floor(config.wall_break / resolution + 1e-9))
+    door_run = int(np.ceil(config.door_width / resolution - 1e-9))
     min_jamb = max(2, -(-min_run // 2))  # half of min_run: a stub beside a corner
     for transposed, grid in ((False, closed), (True, closed.T)):
         door = np.zeros_like(grid, dtype=bool)
@@ -570,12 +573,15 @@ def wall_line_cuts(
                 gap = s2 - e1 - 1
                 if gap > max_gap or not (own[e1] or own[s2]):
                     continue  # too wide, or the wall line passes beside this column
+                is_door = gap >= narrow
+                # a stub beside a corner may be one cell long where it faces a wall (a run as
+                # long as the widest door, in this very column: not a piece of furniture)
+                wall_run = door_run if own[e1] and own[s2] else len(line) + 1
                 if not (
-                    _along(across, s1, e1, min_run, max_thick)
-                    and _along(across, s2, e2, min_run, max_thick)
+                    _along(across, s1, e1, min_run, max_thick, is_door and e2 - s2 >= wall_run)
+                    and _along(across, s2, e2, min_run, max_thick, is_door and e1 - s1 >= wall_run)
                 ):
                     continue
-                is_door = gap >= narrow
                 if is_door and not (
                     _is_jamb(line, across, e1, s1, max_thick, min_jamb)
                     and _is_jamb(line, across, s2, e2, max_thick, min_jamb)
@@ -593,13 +599,18 @@ def wall_line_cuts(
     return np.asarray(doorways & ~closed & ~hidden, dtype=bool), np.asarray(hidden, dtype=bool)
 
 
-def _along(thick: np.ndarray, start: int, end: int, min_run: int, max_thick: int) -> bool:
+def _along(
+    thick: np.ndarray, start: int, end: int, min_run: int, max_thick: int, stub: bool
+) -> bool:
     """Whether the run ``start..end`` (inclusive) of a line is wall along it: at least
-    ``min_run`` long, and longer than it is thick across (``thick``) unless it meets a wall
-    across it (a stub beside a corner). A wall crossing the line, seen end-on, is not."""
+    ``min_run`` long and longer than it is thick across (``thick``) unless it meets a wall
+    across it, or, with ``stub``, any run that meets a wall across it (a stub beside a
+    corner, which may be one cell beyond a wall seen on its inner face only; whether its end
+    is a jamb is for :func:`_is_jamb`). A wall crossing the line, seen end-on, is not."""
     n = end - start + 1
     across = thick[start : end + 1]
-    return n >= min_run and (n > int(across.max()) or bool((across > max_thick).any()))
+    meets = bool((across > max_thick).any())
+    return (n >= min_run and (n > int(across.max()) or meets)) or (stub and meets)
 
 
 def _is_jamb(
