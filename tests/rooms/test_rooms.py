@@ -316,6 +316,21 @@ def test_a_box_by_a_wall_in_line_with_a_shelf_is_no_stub() -> None:
     assert len(seg.layout) == 1 and not seg.doors, seg.doors
 
 
+def test_three_offices_in_a_column_stay_three() -> None:
+    """Issue 27 item 1: rooms of one type in a row ("three offices in a column became one
+    vertex over two of them"), each behind a plain door from the next: three rooms, two
+    doors, each in its wall."""
+    g = _grid(4, 9, [(0, 2.95, 1.0, 3.05), (1.9, 2.95, 4, 3.05), (0, 5.95, 2.6, 6.05)])
+    g = _cells_where(g, OCCUPIED, [(3.5, 5.95, 4, 6.05)])
+    seg = segment_rooms(g)
+    truth = RegionLayout.from_boxes(
+        [("office", 0, 0, 4, 3), ("office", 0, 3, 4, 6), ("office", 0, 6, 4, 9)]
+    )
+    ev = evaluate_layout(seg.layout, truth)
+    assert len(seg.layout) == 3 and ev["worst_iou"] >= 0.9, ev
+    assert sorted(round(d[2][1]) for d in seg.doors) == [3, 6], seg.doors
+
+
 def test_an_l_shaped_room_is_not_cut_at_its_corner() -> None:
     """An L (a solid block in one corner) has wall ends on lines across the room, but they are
     corners of a block, not jambs: one room."""
