@@ -25,7 +25,56 @@ def layout_iou(
     proposed: RegionLayout, truth: RegionLayout, resolution: float = 0.05
 ) -> tuple[np.ndarray, list[int], list[int]]:
     """IoU of every (true, proposed) pair of regions on a common grid: ``(iou (T, P), true ids,
-    proposed ids)``."""
+    proposed ids)``. Layouts of several storeys (regions bounded in z) are compared storey by
+    storey: rooms whose height ranges overlap by less than half the shorter one have IoU 0."""
+    t_groups, p_groups = _storeys(truth), _storeys(proposed)
+    if len(t_groups) == 1 and len(p_groups) == 1:
+        return _flat_iou(proposed, truth, resolution)
+    tid, pid = truth.ids, proposed.ids
+    iou = np.zeros((len(tid), len(pid)))
+    ti = {r: i for i, r in enumerate(tid)}
+    pi = {r: i for i, r in enumerate(pid)}
+    for tz, tids in t_groups.items():
+        for pz, pids in p_groups.items():
+            if not _same_storey(tz, pz):
+                continue
+            sub, sub_t, sub_p = _flat_iou(_subset(proposed, pids), _subset(truth, tids), resolution)
+            for a, t in enumerate(sub_t):
+                for b, q in enumerate(sub_p):
+                    iou[ti[t], pi[q]] = sub[a, b]
+    return iou, tid, pid
+
+
+def _storeys(layout: RegionLayout) -> dict[tuple[float | None, float | None], list[int]]:
+    """Region ids grouped by their height range."""
+    out: dict[tuple[float | None, float | None], list[int]] = {}
+    for r in layout:
+        out.setdefault((r.z_min, r.z_max), []).append(r.id)
+    return out
+
+
+def _same_storey(
+    a: tuple[float | None, float | None], b: tuple[float | None, float | None]
+) -> bool:
+    """Whether two height ranges overlap by at least half the shorter one (an open range
+    overlaps everything)."""
+    a0, a1 = a
+    b0, b1 = b
+    if a0 is None or a1 is None or b0 is None or b1 is None:
+        return True
+    lo, hi = max(a0, b0), min(a1, b1)
+    return bool(hi - lo >= 0.5 * min(a1 - a0, b1 - b0))
+
+
+def _subset(layout: RegionLayout, ids: list[int]) -> RegionLayout:
+    keep = set(ids)
+    return RegionLayout([r for r in layout if r.id in keep], meta=layout.meta)
+
+
+def _flat_iou(
+    proposed: RegionLayout, truth: RegionLayout, resolution: float
+) -> tuple[np.ndarray, list[int], list[int]]:
+    """:func:`layout_iou` on one plane (heights ignored)."""
     boxes = [r.bounds for r in [*proposed, *truth]]
     lo = np.min([b[0] for b in boxes], axis=0) - resolution
     hi = np.max([b[1] for b in boxes], axis=0) + resolution

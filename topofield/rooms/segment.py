@@ -50,6 +50,7 @@ import numpy as np
 from scipy import ndimage
 
 from topofield.errors import InputError
+from topofield.floors import FloorLayout, find_floors
 from topofield.scan.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from topofield.scan.regions import Region, RegionLayout
 from topofield.scan.scan import Scan
@@ -59,6 +60,7 @@ __all__ = [
     "SegmentConfig",
     "mask_outline",
     "propose_layout",
+    "propose_storeys",
     "segment_rooms",
     "doorway_cuts",
     "enclosed_unseen",
@@ -271,13 +273,66 @@ def propose_layout(
     scan: Scan, frames: list[int] | None = None, config: SegmentConfig | None = None
 ) -> RoomSegmentation:
     """Rooms of ``scan`` from its depth alone (:func:`structure_grid_from_scan` +
-    :func:`segment_rooms`), each region spanning the scan's floor to ceiling."""
+    :func:`segment_rooms`), each region spanning the scan's floor to ceiling; a scan of several
+    storeys (:func:`topofield.floors.find_floors`) is proposed storey by storey
+    (:func:`propose_storeys`)."""
     cfg = config or SegmentConfig()
+    if cfg.z_range is None:
+        floors = find_floors(scan)
+        if len(floors.floors) > 1:
+            return propose_storeys(scan, floors, frames, cfg)
     grid = structure_grid_from_scan(scan, frames, cfg.resolution, band=cfg.wall_band)
     if cfg.z_range is None:
         b = scan.bounds(stride=8, frame_step=max(1, len(scan) // 40))
         cfg = dataclasses.replace(cfg, z_range=(float(b.lo[2]), float(b.hi[2])))
     return segment_rooms(grid, cfg)
+
+
+def propose_storeys(
+    scan: Scan,
+    floors: FloorLayout,
+    frames: list[int] | None = None,
+    config: SegmentConfig | None = None,
+    stride: int = 2,
+) -> RoomSegmentation:
+    """Rooms of a scan of several storeys, each storey on its own (issue 27): the structure grid
+    of the points in its height band seen from the frames whose camera stands on it, its floor
+    at the storey's floor height, and its rooms bounded to its band (``z_min`` / ``z_max``). The
+    regions are numbered across the storeys bottom up ("room 1".. continuing); the doors join
+    rooms of one storey; ``rooms``, ``free_rooms`` and ``grid`` are the lowest storey's.
+
+    Raises:
+        InputError: a storey has no room (no free space of a room's size seen on it).
+    """
+    cfg = config or SegmentConfig()
+    frames = list(range(len(scan))) if frames is None else [int(i) for i in frames]
+    storey = floors.floor_of(scan.poses[frames, :3, 3]) if frames else np.zeros(0, np.int64)
+    regions: list[Region] = []
+    doors: list[tuple[int, int, tuple[float, float]]] = []
+    first: RoomSegmentation | None = None
+    for f in floors.floors:
+        own = [i for i, k in zip(frames, storey.tolist(), strict=True) if k == f.index]
+        pts = []
+        for frame in scan.frames(own):
+            q, valid, _ = frame.points(stride, *scan.depth_range)
+            q = q[valid]
+            pts.append(q[(q[:, 2] >= f.z_min) & (q[:, 2] < f.z_max)])
+        if not pts or not sum(len(q) for q in pts):
+            raise InputError(
+                f"storey {f.index + 1} of scan {scan.name} has no depth to propose rooms from"
+            )
+        grid = structure_grid(np.concatenate(pts), cfg.resolution, cfg.wall_band, f.floor_z)
+        try:
+            seg = segment_rooms(grid, dataclasses.replace(cfg, z_range=(f.z_min, f.z_max)))
+        except InputError as exc:
+            raise InputError(f"storey {f.index + 1}: {exc}") from exc
+        first = first or seg
+        base = len(regions)
+        for r in seg.layout.regions:
+            regions.append(dataclasses.replace(r, id=base + r.id, label=f"room {base + r.id + 1}"))
+        doors += [(a + base, b + base, xy) for a, b, xy in seg.doors]
+    assert first is not None  # a floor layout has at least one storey
+    return RoomSegmentation(RegionLayout(regions), first.rooms, first.free_rooms, doors, first.grid)
 
 
 # --- steps ----------------------------------------------------------------------------------
