@@ -381,6 +381,35 @@ def test_the_plan_command_says_the_floors_along_the_way(built, capsys) -> None:
     assert "the scene has 2 floors" in capsys.readouterr().err
 
 
+def test_the_pictures_of_a_building_are_one_per_storey(built, tmp_path, capsys) -> None:
+    """``topofield map --png`` draws each storey in its own file; ``plan --png`` the storeys the
+    route visits, each with its own stretch of the route; ``--floor`` picks one."""
+    from PIL import Image
+
+    from topofield.cli import main
+
+    _, root = built
+    store = str(root / "store")
+    assert main(["map", "b2", "--store", store, "--png", str(tmp_path / "m.png")]) == 0
+    shots = [tmp_path / "m.floor0.png", tmp_path / "m.floor1.png"]
+    for shot in shots:
+        with Image.open(shot) as im:
+            assert im.format == "PNG"
+    assert shots[0].read_bytes() != shots[1].read_bytes()
+    assert f"picture: {shots[1]}" in capsys.readouterr().out
+    plan = ["plan", "b2", "--from", "1.0,1.0,1.0", "--store", store, "--to", "the hallway upstairs"]
+    assert main([*plan, "--png", str(tmp_path / "p.png")]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "p.floor0.png").is_file() and (tmp_path / "p.floor1.png").is_file(), out
+    assert main([*plan, "--png", str(tmp_path / "one.png"), "--floor", "1"]) == 0
+    assert (tmp_path / "one.png").is_file() and not (tmp_path / "one.floor1.png").exists()
+    capsys.readouterr()
+    assert (
+        main(["map", "b2", "--store", store, "--png", str(tmp_path / "x.png"), "--floor", "5"]) == 2
+    )
+    assert "storey" in capsys.readouterr().err
+
+
 def test_found_stairs_know_their_foot_and_head(tmp_path_factory: pytest.TempPathFactory) -> None:
     from tests.scenes import building_scan
     from topofield.floors import find_floors

@@ -11,6 +11,7 @@ from topofield.errors import InputError
 
 if TYPE_CHECKING:  # the commands import the library when they run (a fast --help)
     from topofield.cli.options import Subparsers
+    from topofield.scene import Scene
 
 from topofield.cli.options import _store
 
@@ -120,9 +121,14 @@ def _map(args: argparse.Namespace) -> int:
     scene = Scene.load(_store(args), args.scene_id, defer_encoders=True)
     if scene.topomap is None:
         raise InputError(f"scene {args.scene_id} has no map")
-    if args.png:
+    pictures = _pictures(scene, args.png, args.floor)
+    for k, path in pictures:
         render_topomap(
-            scene.topomap, args.png, scene.occupancy, title=f"{args.scene_id}: topometric map"
+            scene.topomap,
+            path,
+            scene.occupancy if k is None else scene.occupancy_of(k),
+            title=f"{args.scene_id}: topometric map" + ("" if k is None else f", floor {k + 1}"),
+            floor=k,
         )
     if args.json:
         print(scene.topomap.to_json())
@@ -139,9 +145,25 @@ def _map(args: argparse.Namespace) -> int:
         for v in scene.topomap.regions():
             objs = ", ".join(o.class_name for o in scene.topomap.objects_in_region(v.id))
             print(f"  [{v.id}] {v.class_name}: {objs or 'no objects'}")
-        if args.png:
-            print(f"picture: {args.png}")
+        for _, path in pictures:
+            print(f"picture: {path}")
     return 0
+
+
+def _pictures(scene: Scene, png: str | None, floor: int | None) -> list[tuple[int | None, Path]]:
+    """Where the pictures of ``--png`` go: the one file for a scene of one storey (or the storey
+    ``--floor`` names: 0 the lowest), else one per storey, ``<stem>.floor<k>.png`` beside it."""
+    if not png:
+        return []
+    if floor is not None:
+        scene.occupancy_of(floor)  # InputError naming the storeys there are
+        return [(floor, Path(png))]
+    if scene.floor_count < 2:
+        return [(None, Path(png))]
+    p = Path(png)
+    return [
+        (k, p.with_name(f"{p.stem}.floor{k}{p.suffix or '.png'}")) for k in range(scene.floor_count)
+    ]
 
 
 def _parse_place(text: str) -> tuple[float, ...] | int | str:
@@ -167,13 +189,20 @@ def _plan(args: argparse.Namespace) -> int:
         raise InputError("--to takes a vertex id or a text, not a position")
     # no route raises PlanningError: exit 1, or 2 for a --from / --to naming nothing in the map
     result = scene.planner().plan(_parse_place(args.start), goal)
-    if args.png and scene.topomap is not None:  # (it has one: the planner plans on it)
+    topomap = scene.topomap  # (it has one: the planner plans on it)
+    pictures = _pictures(scene, args.png, args.floor) if topomap is not None else []
+    if scene.floor_count > 1 and args.floor is None:  # only the storeys the route visits
+        on_route = {w.floor or 0 for w in result.waypoints}
+        pictures = [(k, path) for k, path in pictures if k in on_route]
+    for k, path in pictures:
+        assert topomap is not None
         render_topomap(
-            scene.topomap,
-            args.png,
-            scene.occupancy,
+            topomap,
+            path,
+            scene.occupancy if k is None else scene.occupancy_of(k),
             plan=result,
-            title=f"{args.start} -> {args.to}",
+            title=f"{args.start} -> {args.to}" + ("" if k is None else f" (floor {k + 1})"),
+            floor=k,
         )
     if args.json:
         print(json.dumps(result.to_dict(), indent=1, default=float))
@@ -192,8 +221,8 @@ def _plan(args: argparse.Namespace) -> int:
             ]
             runs = [k for i, k in enumerate(storeys) if i == 0 or storeys[i - 1] != k]
             print("floors along the way: " + " -> ".join(runs))
-        if args.png:
-            print(f"picture: {args.png}")
+        for _, path in pictures:
+            print(f"picture: {path}")
     return 0
 
 
@@ -226,7 +255,10 @@ def register(sub: Subparsers) -> None:
     mp.add_argument("--store", default=None)
     mp.add_argument("--json", action="store_true", help="our topomap JSON")
     mp.add_argument("--node-link", action="store_true", help="networkx node-link JSON")
-    mp.add_argument("--png", default=None, help="write a top-down picture here")
+    mp.add_argument(
+        "--png", default=None, help="write a top-down picture here (a building: one per storey)"
+    )
+    mp.add_argument("--floor", type=int, default=None, help="the storey to draw (0 the lowest)")
     mp.set_defaults(func=_map)
 
     pl = sub.add_parser("plan", help="plan a route: --from X,Y,Z|VERTEX|TEXT --to VERTEX|TEXT")
@@ -235,5 +267,8 @@ def register(sub: Subparsers) -> None:
     pl.add_argument("--to", required=True)
     pl.add_argument("--store", default=None)
     pl.add_argument("--json", action="store_true")
-    pl.add_argument("--png", default=None, help="draw the route on the map")
+    pl.add_argument(
+        "--png", default=None, help="draw the route on the map (a building: per storey visited)"
+    )
+    pl.add_argument("--floor", type=int, default=None, help="the storey to draw (0 the lowest)")
     pl.set_defaults(func=_plan)

@@ -83,6 +83,8 @@ def render_topomap_png(
     _draw_entrances(ax, topomap, centers, on_route)
     _draw_objects(ax, topomap, centers, colors, on_route, object_labels)
     _draw_stairs(ax, stairs)
+    if plan is not None and floor is not None:
+        plan = _plan_on(plan, floor)
     if plan is not None and plan.waypoints:
         _draw_plan(ax, plan, colors)
     c = topomap.counts()
@@ -295,6 +297,15 @@ def _draw_objects(
                 color="#222222",
                 zorder=6,
             )
+
+
+def _plan_on(plan: PlanResult, floor: int) -> PlanResult:
+    """The plan with the waypoints on storey ``floor`` only (a waypoint without a storey is on
+    every one; those on a flight of stairs on both storeys it joins are kept by their ``floor``)."""
+    import dataclasses
+
+    kept = [w for w in plan.waypoints if w.floor is None or w.floor == floor]
+    return dataclasses.replace(plan, waypoints=kept)
 
 
 def _draw_plan(ax: Axes, plan: PlanResult, colors: dict[str, str]) -> None:
