@@ -38,7 +38,7 @@ def test_each_storey_gets_its_own_rooms_in_its_height_band(
     # against the drawn rooms, storey by storey: every room found
     ev = evaluate_layout(seg.layout, truth)
     assert ev["matched"] == ev["rooms_true"] == len(truth), ev
-    assert ev["mean_iou"] >= 0.8, ev
+    assert ev["extra"] == 0 and ev["mean_iou"] >= 0.9, ev  # the flight parts no hallway
     for pair in ev["pairs"]:  # a room matched to a room of its own storey
         t, p = truth[pair["true"]], seg.layout[pair["proposed"]]
         assert t.z_min is not None and t.z_max is not None and p.z_min is not None

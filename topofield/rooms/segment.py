@@ -322,6 +322,16 @@ def propose_storeys(
                 f"storey {f.index + 1} of scan {scan.name} has no depth to propose rooms from"
             )
         grid = structure_grid(np.concatenate(pts), cfg.resolution, cfg.wall_band, f.floor_z)
+        # a flight rises through its storeys' wall band: its footprint is part of the room it
+        # stands in (a hallway), not a wall that parts it
+        for st in floors.stairs:
+            if f.index in st.floors:
+                lo = grid.world_to_cell(np.asarray([st.xy_min]))[0]
+                hi = grid.world_to_cell(np.asarray([st.xy_max]))[0]
+                h, w = grid.shape
+                x0, x1 = max(0, int(lo[0])), min(w, int(hi[0]) + 1)
+                y0, y1 = max(0, int(lo[1])), min(h, int(hi[1]) + 1)
+                grid.cells[y0:y1, x0:x1] = FREE
         try:
             seg = segment_rooms(grid, dataclasses.replace(cfg, z_range=(f.z_min, f.z_max)))
         except InputError as exc:
