@@ -64,7 +64,8 @@ def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float = 30.0)
     remote subscribers only). Raises AssertionError after ``timeout`` seconds."""
     publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
     try:
-        wait_until(lambda: publisher.matching_status, timeout)
+        # (matching_status is an object, always true: its .matching says whether one is known)
+        wait_until(lambda: publisher.matching_status.matching, timeout)
     except AssertionError:
         raise AssertionError(f"no subscriber of {key} became known within {timeout} s") from None
     finally:

@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from tests.service.live import free_port, serving, wait_until
-from tests.zenoh_wait import REGION_PROBE, wait_for_queryable
+from tests.zenoh_wait import REGION_PROBE, wait_for_queryable, wait_for_subscriber
 from topofield.live import LIVE_DIR
 from topofield.scan.formats import read_native
 from topofield.scene import Scene
@@ -73,16 +73,6 @@ def _serving(root: Path, token: str | None = None, **settings: Any) -> Iterator[
     )
     with serving(app) as base:
         yield base, app.state.topofield
-
-
-def wait_for_subscriber(session: zenoh.Session, key: str, timeout: float = 30.0) -> None:
-    """Wait until ``session`` knows a remote subscriber of ``key`` (zenoh's matching status:
-    ``MatchingStatus.matching``; the object itself is always truthy)."""
-    publisher = session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
-    try:
-        wait_until(lambda: publisher.matching_status.matching, timeout)
-    finally:
-        publisher.undeclare()
 
 
 class _Robot:
