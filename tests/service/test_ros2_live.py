@@ -19,6 +19,7 @@ import pytest
 import zenoh
 
 from tests.service.live import free_port, serving, wait_until
+from tests.service.test_live_scenes import SETTINGS as LIVE_SETTINGS
 from tests.zenoh_wait import REGION_PROBE, wait_for_queryable, wait_for_subscriber
 from topofield.live import LIVE_DIR
 from topofield.scan.formats import read_native
@@ -30,14 +31,8 @@ from topofield_client.zenoh import make_config
 from topofield_service.app import create_app
 from topofield_service.settings import Settings
 
-SETTINGS: dict[str, Any] = {
-    "steps_per_round": 8,
-    "batch_size": 512,
-    "snapshot_seconds": 0.5,
-    "finish_steps": 16,
-    "min_steps": 0,
-    "pixel_probability": 0.1,
-}
+SETTINGS = LIVE_SETTINGS
+"""The live settings of tests/service/test_live_scenes.py (a short training)."""
 """A small live scene (as tests/service/test_live_scenes.py has it)."""
 FRAMES = 16
 """Frames of the small scan the first robot streams (its first rooms)."""
