@@ -24,6 +24,10 @@ REPO = Path(__file__).resolve().parents[1]
 _PARENT = textwrap.dedent(
     """
     import os, sys
+    # one write(2) per line (atomic on a pipe), whatever PYTHONUNBUFFERED says: unbuffered, a
+    # print is several writes, and a child killed between two left half a line that the next
+    # line ("killed 9") was appended to
+    sys.stdout = open(1, "w", buffering=1, closefd=False)
     exec(sys.argv[1])  # the test's code: its imports, and child()
     for _ in sys.stdin:  # a child per line
         pid = os.fork()
@@ -67,7 +71,10 @@ def forking(code: str, *args: str) -> Iterator[Callable[[float], None]]:
         [sys.executable, "-c", _PARENT, code, *args],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
+        env={
+            **{k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"},
+            "PYTHONPATH": str(REPO),
+        },
         text=True,
     )
     stdin, stdout = parent.stdin, parent.stdout
@@ -96,9 +103,10 @@ def forking(code: str, *args: str) -> Iterator[Callable[[float], None]]:
         time.sleep(delay)
         os.kill(int(pid), signal.SIGKILL)
         # what it printed before it died, then its parent's word that it did
-        while not (line := next_line("the parent's word of the kill", watch)).startswith("killed"):
+        # (the word ends its line: a line the child was killed in the middle of comes first)
+        while "killed " not in (line := next_line("the parent's word of the kill", watch)):
             assert line.strip(), "the parent process ended"
-        assert line.split()[1] == str(int(signal.SIGKILL)), line
+        assert line.split("killed ")[-1].split() == [str(int(signal.SIGKILL))], line
 
     try:
         yield kill_after
