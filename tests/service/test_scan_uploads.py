@@ -232,16 +232,27 @@ def test_large_upload_streams_with_bounded_memory(
     with tarfile.open(warm, "w") as tf:
         tf.add(tiny_scan_dir, arcname="tiny")
     client.delete_scan(client.upload_scan(warm).scan_id)
-    before = _rss_mb()
-    peak = [before]
-    scan = client.upload_scan(path, progress=lambda s, t: peak.append(_rss_mb()))
-    peak.append(_rss_mb())
-    assert scan.frames == 16 and scan.upload_bytes == path.stat().st_size
-    grown = max(peak) - before
-    assert grown < 50, (
-        f"RSS grew by {grown:.0f} MB during a {scan.upload_bytes / 1e6:.0f} MB upload"
+    # the process is shared (under xdist a session's service and its job threads run beside
+    # this test and may load a scene meanwhile: +51 MB seen once): the smaller growth of two
+    # uploads counts; a body held whole would grow both by 100 MB
+    growth = []
+    for _ in range(2):
+        before = _rss_mb()
+        peak = [before]
+
+        def sample(_sent: int, _total: int, peak: list[float] = peak) -> None:
+            peak.append(_rss_mb())
+
+        scan = client.upload_scan(path, progress=sample)
+        peak.append(_rss_mb())
+        assert scan.frames == 16 and scan.upload_bytes == path.stat().st_size
+        client.delete_scan(scan.scan_id)
+        growth.append(max(peak) - before)
+        if growth[-1] < 50:
+            break
+    assert min(growth) < 50, (
+        f"RSS grew by {min(growth):.0f} MB during a {scan.upload_bytes / 1e6:.0f} MB upload"
     )
-    client.delete_scan(scan.scan_id)
     # over the limit: 413 before the body is read (a raw request that never sends its body)
     import socket
 
