@@ -35,7 +35,7 @@ import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Final, Literal, cast
+from typing import Any, Final, Literal, cast, get_args
 
 import networkx as nx
 import numpy as np
@@ -76,16 +76,8 @@ EdgeType = Literal[
     "stairs_floor",
     "stairs_region",
 ]
-NODE_TYPES: tuple[str, ...] = ("region", "object", "entrance", "floor", "stairs")
-EDGE_TYPES: tuple[str, ...] = (
-    "object_object",
-    "object_region",
-    "region_region",
-    "region_entrance",
-    "floor_region",
-    "stairs_floor",
-    "stairs_region",
-)
+NODE_TYPES: tuple[str, ...] = get_args(NodeType)
+EDGE_TYPES: tuple[str, ...] = get_args(EdgeType)
 
 EDGE_ENDPOINT_TYPES: dict[str, tuple[str, str]] = {
     "object_object": ("object", "object"),
