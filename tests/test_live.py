@@ -289,3 +289,22 @@ def test_snapshots_track_objects_on_from_the_last_ones(tiny_scan_dir: Path, tmp_
     assert tracks(again) == tracks(
         track_objects(scan, frames[1:][:: cfg.frame_stride], enc.detector, cfg)[0]
     )
+
+
+def test_a_frame_without_its_mask_trains_with_no_objects(
+    tiny_scan_dir: Path, tmp_path: Path
+) -> None:
+    """A stream's frame whose mask was lost (a robot's mask late or dropped on the wire) among
+    frames with masks: the scene's annotations detector finds no objects in it instead of the
+    whole live scene failing on it (seen in CI: a ROS 2 burst)."""
+    import dataclasses
+
+    scan = read_native(tiny_scan_dir)
+    live = LiveScene("nomask", SceneStore(tmp_path / "store"), LiveConfig())
+    labels = {i.id: i.label for i in scan.instance_table}
+    bare = dataclasses.replace(scan[0], instances=None)
+    live.add_frames([bare, scan[1]], labels)
+    assert live.ingest() == 2
+    assert live.frames[0].instances is not None and not live.frames[0].instances.any()
+    assert scan[1].instances is not None
+    np.testing.assert_array_equal(live.frames[1].instances, scan[1].instances)

@@ -50,6 +50,7 @@ from topofield.config.build import BuildConfig, preset_config
 from topofield.errors import InputError
 from topofield.field.model import TopoFieldModel
 from topofield.field.train import Trainer, TrainResult
+from topofield.perception.detectors import AnnotationDetector
 from topofield.perception.pool import DEFAULT_POOL, EncoderPool
 from topofield.pipeline import (
     TargetsResult,
@@ -474,11 +475,22 @@ class LiveScene:
             new, self._pending = self._pending, []
         if not new:
             return 0
+        enc = self._encoders()
+        if isinstance(enc.detector, AnnotationDetector):
+            # a stream's frame that came without its mask (a robot's mask lost or late on the
+            # wire) has no objects annotated: its regions and views still train (the detector
+            # refuses a frame without a mask, which stopped the whole scene)
+            new = [
+                f
+                if f.instances is not None
+                else dataclasses.replace(f, instances=np.zeros(f.depth.shape, np.int32))
+                for f in new
+            ]
         self.frames.extend(new)
         scan = dataclasses.replace(self.scan(), regions=None)
         cfg = self.config.build.targets
         clip = dataclasses.replace(cfg, mode="clipfield", seed=cfg.seed + len(self._chunks))
-        chunk = build_targets(scan, clip, self._encoders(), [f.index for f in new])
+        chunk = build_targets(scan, clip, enc, [f.index for f in new])
         if len(chunk):
             self._chunks.append(chunk)
         return len(new)
