@@ -308,3 +308,31 @@ def test_a_frame_without_its_mask_trains_with_no_objects(
     assert live.frames[0].instances is not None and not live.frames[0].instances.any()
     assert scan[1].instances is not None
     np.testing.assert_array_equal(live.frames[1].instances, scan[1].instances)
+
+
+def test_a_snapshot_without_objects_warms_and_answers_regions(
+    tiny_scan_dir: Path, tmp_path: Path
+) -> None:
+    """Every frame of a stream without its mask (seen in CI: a ROS 2 burst whose masks came
+    late): the snapshot has no object vocabulary; warming it builds the region side and does
+    not fail the live scene; an object query is one clear error."""
+    from topofield.errors import InputError
+
+    scan = read_native(tiny_scan_dir)
+    assert scan.regions is not None
+    cfg = LiveConfig(
+        steps_per_round=2, snapshot_seconds=1e-6, refresh_steps=1000, background_snapshots=False
+    )
+    store = SceneStore(tmp_path / "store")
+    live = LiveScene("bare", store, cfg, regions=scan.regions)
+    live.add_frames([dataclasses.replace(scan[i], instances=None) for i in range(3)], {})
+    assert live.work() is not None
+    scene = Scene.load(store, "bare")
+    assert not scene.query.vocab.object_labels
+    scene.warm()
+    assert set(scene.query._cosines) == {"region"} and scene._locator is not None
+    lo, hi = (np.asarray(b) for b in scene.manifest.scan.bounds)
+    centre = ((lo + hi) / 2).reshape(1, 3)
+    assert len(scene.query.label_cosines(centre, "region")) >= 1
+    with pytest.raises(InputError, match="no object vocabulary"):
+        scene.query.label_cosines(centre, "object")

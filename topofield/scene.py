@@ -173,7 +173,10 @@ class Scene:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.manifest.scan.bounds)
         centre = ((lo + hi) / 2.0).reshape(1, 3)
         if self.query.model is not None:
-            for kind in ("region", "object"):
+            # a scene without objects yet (a live scene whose frames came without instance
+            # masks) has no object labels: object queries answer a clear error, not warmed
+            kinds = ("region", "object") if self.query.vocab.object_labels else ("region",)
+            for kind in kinds:
                 self.query.label_cosines(centre, kind)
         locator = self.region_locator()
         if locator.layout is not None:

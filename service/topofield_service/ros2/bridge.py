@@ -738,7 +738,8 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
 
     def _paired(self, slot: tuple[str, str], depth_raw: bytes) -> bool:
         """Whether a depth image has its colour image (within :data:`PAIR_TOLERANCE_NS`),
-        camera info, instance mask (when the robot sends masks) and transform (call with the
+        camera info, instance mask (when the robot sends masks or has named its instances: a
+        burst's first depth images may come before any mask) and transform (call with the
         lock held)."""
         cam = self._camera.get(slot, {})
         if not cam.get("colors") or "camera_info" not in cam:
@@ -749,7 +750,7 @@ class Ros2Bridge(SceneEndpoints[_SceneEntities, tuple[str, bytes]]):
         stamps = [h[0] for m in cam["colors"] if (h := _header(m[0])) is not None]
         if not any(abs(depth[0] - t) <= PAIR_TOLERANCE_NS for t in stamps):
             return False
-        if cam["masks"]:
+        if cam["masks"] or cam.get("labels"):  # a robot that names instances sends masks
             masks = {h[0] for m in cam["masks"] if (h := _header(m[0])) is not None}
             if depth[0] not in masks:
                 return False
