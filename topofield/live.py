@@ -174,6 +174,10 @@ class LiveConfig:
     loaded by other processes (load 9-12), 10 made it worse: the niced thread, holding the GIL,
     waits behind the other processes while the queries wait for it (query p99 2-3x its
     unniced one), and the new frames' targets took 5x longer."""
+    finish_idle_seconds: float | None = None
+    """The stream's end: once frames came and then none for this many seconds, the service
+    finishes the scene as ``POST .../finish`` does (a robot's ROS 2 stream has no last
+    message). None: only an explicit finish. Kept in the checkpoint."""
 
     def __post_init__(self) -> None:
         if self.steps_per_round < 1 or self.finish_steps < 0 or self.min_steps < 0:
@@ -192,6 +196,8 @@ class LiveConfig:
             raise ValueError("yield_seconds must be in 0..60")
         if not 0 <= self.nice <= 19:
             raise ValueError("nice must be in 0..19")
+        if self.finish_idle_seconds is not None and not self.finish_idle_seconds > 0:
+            raise ValueError("finish_idle_seconds must be > 0 (or None)")
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON form (the checkpoint's ``live.json``): the build config as a manifest

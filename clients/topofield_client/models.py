@@ -242,6 +242,10 @@ class LiveSettings(WireModel):
     None: the first frames' extent plus ``margin``."""
     margin: StrictNumber = Field(4.0, ge=0, le=100)
     """Metres added around the first frames' points (x and y) for the field's bounds."""
+    finish_idle_seconds: StrictNumber | None = Field(None, gt=0, le=86_400)
+    """The stream's end: once frames came and then none for this many seconds, the service
+    finishes the scene itself as ``POST .../finish`` does (a ROS 2 robot's stream has no last
+    message; later frames update the finished scene's map). None: only an explicit finish."""
 
     @model_validator(mode="after")
     def _bounds(self) -> LiveSettings:

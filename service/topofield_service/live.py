@@ -5,7 +5,9 @@ fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it l
   scene answer 404 until its first snapshot, then from the latest one: each snapshot is a new
   bundle revision, swapped in with :meth:`SceneRegistry.reload` (which tells the listeners:
   SSE, zenoh and ROS 2 publish the new map revision as after a rebuild).
-- ``POST .../finish`` stops the thread, trains the last steps and writes the final bundle.
+- ``POST .../finish`` stops the thread, trains the last steps and writes the final bundle; so
+  does the stream's end, for a scene with ``finish_idle_seconds`` (frames came, then none for
+  that long: a watcher thread looks every ``WATCH_SECONDS``).
 - Each scene's checkpoint folder (``<store>/.live/<id>/``) holds its frames (written as they
   arrive) and its field and optimizer (every ``live_checkpoint_seconds``); on start the
   service resumes every live scene it finds there.
@@ -21,6 +23,7 @@ import dataclasses
 import logging
 import shutil
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
@@ -35,9 +38,12 @@ from topofield_service.problems import BusyError, ServiceError
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
 
-__all__ = ["LiveScenes", "LiveWorker", "live_config"]
+__all__ = ["WATCH_SECONDS", "LiveScenes", "LiveWorker", "live_config"]
 
 log = logging.getLogger(__name__)
+
+WATCH_SECONDS = 0.5
+"""How often the watcher looks for live scenes whose stream ended (``finish_idle_seconds``)."""
 
 
 def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
@@ -69,6 +75,9 @@ def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
         train_share=settings.live_train_share,
         finish_steps=body.finish_steps,
         min_steps=body.min_steps,
+        finish_idle_seconds=(
+            None if body.finish_idle_seconds is None else float(body.finish_idle_seconds)
+        ),
     )
 
 
@@ -86,6 +95,11 @@ class LiveWorker:
         self._on_snapshot = on_snapshot
         self._stop = threading.Event()
         self.error: str | None = None
+        self.last_frame: float | None = time.monotonic() if scene.frames_received else None
+        """When frames last came (monotonic; a resumed scene: when it was resumed), for
+        ``finish_idle_seconds``; None: none yet."""
+        self.finish_lock = threading.Lock()
+        """Held while the scene is finished (one finish at a time: HTTP or the stream's end)."""
         self._thread = threading.Thread(
             target=contextvars.copy_context().run,
             args=(self._run,),
@@ -129,6 +143,14 @@ class LiveWorker:
                         "the live scene's camera"
                     )
         self.scene.add_frames(frames, labels)
+        self.last_frame = time.monotonic()
+
+    def stream_ended(self, now: float) -> bool:
+        """Whether the scene's stream has ended: frames came, then none for the scene's
+        ``finish_idle_seconds`` (never when that is None or the scene failed)."""
+        idle = self.scene.config.finish_idle_seconds
+        last = self.last_frame
+        return idle is not None and last is not None and self.error is None and now - last >= idle
 
     def public(self) -> LiveScenePublic:
         st = self.scene.status()
@@ -176,6 +198,8 @@ class LiveScenes:
         """Queries running now (the service's count): the trainers' steps wait for them."""
         self._workers: dict[str, LiveWorker] = {}
         self._lock = threading.Lock()
+        self._closed = threading.Event()
+        self._watcher: threading.Thread | None = None
 
     def __contains__(self, scene_id: object) -> bool:
         with self._lock:
@@ -234,6 +258,7 @@ class LiveScenes:
             )
             self._workers[scene_id] = worker
         worker.start()
+        self._watch(worker)
         log.info("live scene %s created", scene_id)
         return worker
 
@@ -243,12 +268,54 @@ class LiveScenes:
         worker = self.get(scene_id)
         if worker is None:
             raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
-        worker.stop()
-        worker.scene.finish()  # (waits for a snapshot in flight first)
-        self.registry.reload(scene_id, warm=True)
-        with self._lock:
-            self._workers.pop(scene_id, None)
+        with worker.finish_lock:  # a second finish (HTTP and the stream's end) waits, then
+            if self.get(scene_id) is not worker:  # answers the first one's result
+                return worker.public()
+            worker.stop()
+            worker.scene.finish()  # (waits for a snapshot in flight first)
+            self.registry.reload(scene_id, warm=True)
+            with self._lock:
+                self._workers.pop(scene_id, None)
         return worker.public()
+
+    def finish_ended(self, now: float | None = None) -> list[str]:
+        """Finish the live scenes whose stream has ended (:meth:`LiveWorker.stream_ended`:
+        ``finish_idle_seconds`` without a frame); the ids finished. Run by the watcher
+        thread every ``WATCH_SECONDS``."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            ended = [i for i, w in self._workers.items() if w.stream_ended(now)]
+        done: list[str] = []
+        for scene_id in ended:
+            try:
+                self.finish(scene_id)
+            except ServiceError:
+                continue  # finished or deleted meanwhile
+            except Exception:
+                log.exception("live scene %s: finishing at its stream's end failed", scene_id)
+                continue
+            log.info("live scene %s finished: its stream ended", scene_id)
+            done.append(scene_id)
+        return done
+
+    def _watch(self, worker: LiveWorker) -> None:
+        """Start the watcher thread (once) when a scene finishes at its stream's end."""
+        if worker.scene.config.finish_idle_seconds is None:
+            return
+        with self._lock:
+            if self._watcher is not None or self._closed.is_set():
+                return
+            self._watcher = threading.Thread(
+                target=self._watch_loop, name="topofield-live-watch", daemon=True
+            )
+        self._watcher.start()
+
+    def _watch_loop(self) -> None:
+        while not self._closed.wait(WATCH_SECONDS):
+            try:
+                self.finish_ended()
+            except Exception:  # the watcher outlives one bad scene
+                log.exception("live scene watcher")
 
     def discard(self, scene_id: str) -> bool:
         """Stop a live scene and remove its checkpoint (the scene is being deleted); whether
@@ -287,12 +354,14 @@ class LiveScenes:
             with self._lock:
                 self._workers[scene.scene_id] = worker
             worker.start()
+            self._watch(worker)
             done.append(scene.scene_id)
             log.info("live scene %s resumed (%d frames)", scene.scene_id, scene.frames_received)
         return done
 
     def close(self) -> None:
         """Stop every trainer (their checkpoints are written first, for the next start)."""
+        self._closed.set()
         with self._lock:
             workers = list(self._workers.values())
             self._workers.clear()

@@ -29,7 +29,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from topofield_client.models import LiveSettings
 
-__all__ = ["Settings", "load_settings"]
+__all__ = ["ROS2_LIVE_FINISH_IDLE_S", "Settings", "load_settings"]
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 _ORIGIN = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(:\d+)?$")
@@ -112,6 +112,11 @@ def _split_list(value: Any) -> Any:
             return json.loads(text)
         return [v.strip() for v in text.split(",") if v.strip()]
     return value
+
+
+ROS2_LIVE_FINISH_IDLE_S = 120.0
+"""Seconds without a frame after which a live scene that ROS 2 frames started finishes (the
+default ``ros2_live.finish_idle_seconds``: a ROS 2 stream has no last message)."""
 
 
 class Settings(BaseSettings):
@@ -271,9 +276,14 @@ class Settings(BaseSettings):
     ``max_live_scenes`` train at once (frames beyond are refused and logged). With an API
     token only authenticated zenoh peers can start one (their puts are the only ones that
     reach the node)."""
-    ros2_live: LiveSettings = Field(default_factory=LiveSettings)
+    ros2_live: LiveSettings = Field(
+        default_factory=lambda: LiveSettings(finish_idle_seconds=ROS2_LIVE_FINISH_IDLE_S)
+    )
     """The live settings of scenes that ROS 2 frames start (``ros2_live_start``), as JSON:
-    ``TOPOFIELD_ROS2_LIVE='{"snapshot_seconds": 2}'`` (``SceneCreate.live``'s fields)."""
+    ``TOPOFIELD_ROS2_LIVE='{"snapshot_seconds": 2}'`` (``SceneCreate.live``'s fields). By
+    default such a scene finishes when its robots' stream ends (``finish_idle_seconds`` =
+    :data:`ROS2_LIVE_FINISH_IDLE_S`: no frame for that long); frames after that update the
+    finished scene's map. ``{"finish_idle_seconds": null}``: only ``POST .../finish``."""
     llm_url: str | None = None
     """OpenAI-compatible chat-completions base URL of the edge validator (builds with
     ``validator: llm`` and map updates use it)."""

@@ -67,6 +67,33 @@ def test_live_commands_start_feed_and_finish_a_scene(
     assert scene.manifest.scan.frames == 8
 
 
+@pytest.mark.timeout(300)
+def test_a_live_scene_finishes_at_its_streams_end(
+    small_scan_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The stream's end finishes a live scene: ``scan replay --finish`` after its last frame,
+    or the service itself once no frame came for ``--finish-idle`` seconds."""
+    with serving_store(tmp_path) as base, httpx.Client(base_url=base, timeout=60) as http:
+        frames = ["--frames", "0:6", "--rate", "50"]
+        fin = ["--to", base, "--scene", "fin"]
+        assert main(["live", "start", *fin, *SMALL]) == 0
+        assert main(["scan", "replay", str(small_scan_dir), *fin, *frames, "--finish"]) == 0
+        out = capsys.readouterr().out
+        assert "finished scene fin: finished" in out and "6 trained" in out, out
+        assert http.get("/v1/scenes/fin/live").status_code == 404  # an ordinary scene now
+        idle = ["--to", base, "--scene", "idle"]
+        assert main(["live", "start", *idle, *SMALL, "--finish-idle", "1"]) == 0
+        assert main(["scan", "replay", str(small_scan_dir), *idle, *frames]) == 0
+        capsys.readouterr()
+        # no `live finish`: the service finishes it a second after its last frame
+        wait_until(lambda: http.get("/v1/scenes/idle/live").status_code == 404, 240, 0.2)
+        assert http.get("/v1/scenes/idle").status_code == 200
+    for scene in ("fin", "idle"):
+        loaded = Scene.load(SceneStore(tmp_path / "store"), scene)
+        assert loaded.manifest.metrics["live"]["finished"] is True
+        assert loaded.manifest.scan.frames == 6
+
+
 def test_live_commands_exit_statuses(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     with serving_store(tmp_path, TOKEN) as base:
         to = ["--to", base, "--scene", "locked"]

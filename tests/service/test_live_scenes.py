@@ -188,3 +188,37 @@ def test_the_live_budget_settings_reach_the_trainer(tmp_path: Path) -> None:
     assert scene.queries_running is not None and not scene.queries_running()
     running[0] = 2
     assert scene.queries_running()
+
+
+def test_a_stream_ends_after_finish_idle_seconds_without_a_frame(tmp_path: Path) -> None:
+    """``finish_idle_seconds``: the setting reaches the scene (and its checkpoint); the stream
+    has ended once frames came and then none for that long; never without the setting, before
+    the first frame or for a failed scene. ROS 2-started scenes have it by default."""
+    from pydantic import ValidationError
+
+    from topofield.live import LiveConfig, LiveScene
+    from topofield_client.models import LiveSettings
+    from topofield_service.live import LiveWorker, live_config
+    from topofield_service.settings import ROS2_LIVE_FINISH_IDLE_S, Settings
+
+    for bad in (0, -1, 86_401):
+        with pytest.raises(ValidationError):
+            LiveSettings(finish_idle_seconds=bad)
+    settings = Settings(store_path=tmp_path / "store")
+    assert settings.ros2_live.finish_idle_seconds == ROS2_LIVE_FINISH_IDLE_S
+    cfg = live_config(LiveSettings(finish_idle_seconds=2.5), settings)
+    assert cfg.finish_idle_seconds == 2.5
+    assert LiveConfig.from_dict(cfg.to_dict()).finish_idle_seconds == 2.5  # kept on resume
+    assert live_config(LiveSettings(), settings).finish_idle_seconds is None
+    worker = LiveWorker(LiveScene("idle", SceneStore(tmp_path / "store"), cfg), lambda _: None)
+    assert worker.last_frame is None and not worker.stream_ended(1e9)  # no frame yet
+    worker.last_frame = 100.0
+    assert not worker.stream_ended(102.4) and worker.stream_ended(102.5)
+    worker.error = "RuntimeError: boom"
+    assert not worker.stream_ended(1e9)  # a failed scene keeps its checkpoint for a restart
+    never = LiveWorker(
+        LiveScene("never", SceneStore(tmp_path / "store"), live_config(LiveSettings(), settings)),
+        lambda _: None,
+    )
+    never.last_frame = 0.0
+    assert not never.stream_ended(1e9)

@@ -110,7 +110,14 @@ def _live_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The request's ``live`` object: the options given (the service's defaults for the rest)
     and the drawn layout, read and checked here first."""
     live: dict[str, Any] = {"preset": args.preset}
-    for name in ("snapshot_seconds", "steps_per_round", "batch_size", "finish_steps", "min_steps"):
+    for name in (
+        "snapshot_seconds",
+        "steps_per_round",
+        "batch_size",
+        "finish_steps",
+        "min_steps",
+        "finish_idle_seconds",
+    ):
         value = getattr(args, name)
         if value is not None:
             live[name] = value
@@ -145,17 +152,19 @@ def _live_status(args: argparse.Namespace) -> int:
     return 1 if state.get("state") == "failed" else 0
 
 
+def finish_live(
+    url: str, scene_id: str, token: str | None = None, timeout: float = 1800.0
+) -> dict[str, Any]:
+    """``POST .../finish`` of a live scene: its state once the final bundle is written (see
+    :func:`live_request` for the errors)."""
+    return live_request("POST", url, f"/v1/scenes/{scene_id}/finish", token=token, timeout=timeout)
+
+
 def _live_finish(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"finishing scene {args.scene} (its last training steps, then the bundle)")
     try:
-        state = live_request(
-            "POST",
-            args.to,
-            f"/v1/scenes/{args.scene}/finish",
-            token=_token(args),
-            timeout=args.timeout,
-        )
+        state = finish_live(args.to, args.scene, _token(args), args.timeout)
     except LiveRequestFailed as exc:
         return _failed(exc)
     _print(args, state, "finished ")
@@ -197,6 +206,15 @@ def register(sub: Subparsers) -> None:
         "--finish-steps", type=int, default=None, help="steps trained at finish, at least"
     )
     st.add_argument("--min-steps", type=int, default=None, help="steps in all before the bundle")
+    st.add_argument(
+        "--finish-idle",
+        dest="finish_idle_seconds",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="finish by itself when no frame came for this long (its stream ended); "
+        "default: only `topofield live finish`",
+    )
     st.set_defaults(func=_live_start)
     ss = ls.add_parser("status", help="where a live scene stands (GET .../live)")
     common(ss)

@@ -212,6 +212,16 @@ def _replay(args: argparse.Namespace, scan: Any) -> int:
         print(f"topofield: {exc}", file=sys.stderr)
         return 1
     print(f"sent {report.frames} frames in {len(report.answers)} batches in {report.seconds:.1f} s")
+    if args.finish:  # the stream's end: the live scene trains its last steps, writes its bundle
+        from topofield.cli.live import LiveRequestFailed, finish_live, summary
+
+        print(f"finishing live scene {args.scene} (its last training steps, then the bundle)")
+        try:
+            state = finish_live(args.to, args.scene, token)
+        except LiveRequestFailed as exc:
+            print(f"topofield: {exc}", file=sys.stderr)
+            return 1
+        print(f"finished {summary(state)}")
     return 0
 
 
@@ -505,6 +515,11 @@ def _add_scan_replay(ss: Subparsers) -> None:
         "--token", default=None, help="the service's API token (default: $TOPOFIELD_API_TOKEN)"
     )
     rp.add_argument("--frames", default=None, help="START:STOP, only these frames (as in slice)")
+    rp.add_argument(
+        "--finish",
+        action="store_true",
+        help="finish the live scene after the last frame (POST .../finish: its bundle)",
+    )
     rp.add_argument("--format", default="auto")
     _add_bag_arguments(rp)
     rp.set_defaults(func=_scan_replay)
