@@ -1,14 +1,18 @@
 """A live scene fed a recorded walk at its pace, against a batch build of the same frames
 (issue 26).
 
-``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1]
-[--nice 0] [--train-share 1] [--drawn] [--transport http|ros2]`` (``--nice`` / ``--train-share``:
-the service's ``live_nice`` / ``live_train_share``)
+``python -m benchmarks live [--seeds 7701,7702] [--presets default,hard,hard-robot,hard-handheld]
+[--frames 150] [--size WxH] [--rate 3] [--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps
+100] [--min-steps 500] [--threads 1] [--nice 0] [--train-share 1] [--drawn] [--transport
+http|ros2] [--work DIR]`` (``--nice`` / ``--train-share``: the service's ``live_nice`` /
+``live_train_share``; ``--work``: the scans and stores are kept there, not in a temporary folder)
 
-For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
-``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
-figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
+For each preset and seed (every seed of every preset, one after another; ``--presets``:
+:data:`~topofield.scan.synthetic.config.PRESETS`, default ``default``): a synthetic apartment
+(``topofield scan synth --preset``; ``--frames`` frames) is rendered at ``--size``, else at the
+preset's own camera size where it has one (``hard-robot`` 256x192 at 90 degrees, ``hard-handheld``
+240x180 at 60 degrees: :func:`run_size`), else at 160x120; its even frames are the robot's stream,
+its odd ones held out for the figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
 scene created (``POST /v1/scenes`` with ``live``; the robot starts once it is past ``loading``,
 its encoders in: "ready after s"), and the stream replayed into it at the walk's pace
 (``--fps``, the recording's; even frames only, so half that) times ``--rate``: with
@@ -75,8 +79,59 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import pct, peak_rss_mb, process_rss_mib, start_service, stop_process, table
+from topofield.scan.synthetic.config import PRESETS
 
 QUERY_TEXT = "bed in the bedroom"
+BENCH_SIZE = (160, 120)
+"""The scan's size of a preset that sets none (``default``, ``hard``), without ``--size``."""
+TEXT_GAP_M = 0.05
+"""Text queries whose distance differs by more than this, live vs batch, are listed."""
+
+
+def run_size(preset: str, size: tuple[int, ...] | None) -> tuple[int, int]:
+    """The scan's (width, height) for ``preset``: ``--size`` when given, else the preset's own
+    camera size where it sets one (``hard-robot`` 256x192, ``hard-handheld`` 240x180: their
+    cameras), else :data:`BENCH_SIZE`."""
+    if size is not None:
+        w, h = size
+        return int(w), int(h)
+    own = PRESETS[preset]
+    return int(own.get("width", BENCH_SIZE[0])), int(own.get("height", BENCH_SIZE[1]))
+
+
+def _first_room_accuracy(ev: dict[str, Any], truth: Any, first_room: int | None) -> Any:
+    """The region accuracy of the room the walk starts in: its row of ``per_region``, which
+    names the true rooms after the matching (a proposed layout: the matched room's label)."""
+    if first_room is None:
+        return None
+    label = next((r.label for r in truth if r.id == first_room), None)
+    for pair in ev["layout"].get("pairs", []):
+        if int(pair["true"]) == first_room:
+            label = pair["proposed_label"]
+    return ev["per_region"].get(label, {}).get("accuracy") if label is not None else None
+
+
+def _text_differences(
+    preset: str, seed: int, live: dict[str, Any], batch: dict[str, Any]
+) -> list[list[Any]]:
+    """The text queries whose distance differs by more than :data:`TEXT_GAP_M`."""
+    theirs = {r["text"]: r for r in batch.get("text_results", [])}
+    rows = []
+    for r in live.get("text_results", []):
+        b = theirs.get(r["text"])
+        if b is not None and abs(r["distance_m"] - b["distance_m"]) > TEXT_GAP_M:
+            rows.append(
+                [
+                    preset,
+                    seed,
+                    r["text"],
+                    round(r["distance_m"], 3),
+                    r["predicted_region"],
+                    round(b["distance_m"], 3),
+                    b["predicted_region"],
+                ]
+            )
+    return rows
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -227,6 +282,7 @@ def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict
         "free-space acc": float(np.mean([h["answer"] for h in fs.values()])) if fs else None,
         "per_region": ev.get("per_region", {}),
         "text acc": ev.get("text_accuracy"),
+        "text_results": ev.get("text_results", []),
         "text m": ev.get("text_distance_m"),
         "image m": ev.get("image_distance_m"),
         "image room acc": ev.get("image_region_accuracy"),
@@ -464,7 +520,11 @@ def run(argv: list[str]) -> None:
 
     a = _args(argv)
     seeds = [int(s) for s in a.get("--seeds", "7701").split(",")]
-    width, height = (int(x) for x in a.get("--size", "160x120").split("x"))
+    presets = a.get("--presets", "default").split(",")
+    for p in presets:
+        if p not in PRESETS:
+            raise SystemExit(f"unknown synthetic preset {p!r}; known: {', '.join(PRESETS)}")
+    size = tuple(int(x) for x in a["--size"].split("x")) if "--size" in a else None
     opts = {
         "frames": int(a.get("--frames", "150")),
         "rate": float(a.get("--rate", "3")),
@@ -483,26 +543,35 @@ def run(argv: list[str]) -> None:
     }
     if opts["transport"] not in ("http", "ros2"):
         raise SystemExit(f"--transport must be http or ros2, got {opts['transport']!r}")
-    timeline, compare, latency = [], [], []
+    timeline, compare, latency, runs = [], [], [], []
     all_delays: list[float] = []
+    text_rows: list[list[Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        for seed in seeds:
-            cfg = SyntheticConfig(seed=seed, frames=opts["frames"], width=width, height=height)
-            scan = read_native(write_synthetic_scan(work / f"scan{seed}", cfg))
+        work = Path(a.get("--work") or tmp)  # --work: kept (scans, stores: live and batch)
+        for preset, seed in ((p, s) for p in presets for s in seeds):
+            t_run = time.perf_counter()
+            width, height = run_size(preset, size)
+            cfg = SyntheticConfig.preset(
+                preset, seed=seed, frames=opts["frames"], width=width, height=height
+            )
+            name = f"{preset}-{seed}"
+            scan = read_native(write_synthetic_scan(work / f"scan-{name}", cfg))
             stream = list(range(0, len(scan), 2))
             held_out = list(range(1, len(scan), 2))[::2]
             print(
-                f"seed {seed}: {len(scan)} frames at {width}x{height}, streaming {len(stream)} "
-                f"at {opts['fps'] / 2 * opts['rate']:g} frames/s over {opts['transport']}",
+                f"{name}: {len(scan)} frames at {width}x{height} (hfov {cfg.hfov_deg:g}, camera "
+                f"{cfg.camera_height:g} m), streaming {len(stream)} at "
+                f"{opts['fps'] / 2 * opts['rate']:g} frames/s over {opts['transport']}",
                 flush=True,
             )
-            res = _live_run(seed, scan, stream, work, opts)
+            (work / name).mkdir(parents=True)
+            res = _live_run(seed, scan, stream, work / name, opts)
             d = np.array(list(res["delays"].values())) if res["delays"] else np.zeros(0)
             all_delays += d.tolist()
             live = res["live"]
             timeline.append(
                 [
+                    preset,
                     seed,
                     f"{len(res['delays'])}/{res['entered']}",
                     round(pct(d, 50), 1) if len(d) else None,
@@ -516,13 +585,14 @@ def run(argv: list[str]) -> None:
                     round(res["peak_rss"]),
                 ]
             )
-            print(f"seed {seed}: live done, room delays {res['delays']}", flush=True)
+            print(f"{name}: live done, room delays {res['delays']}", flush=True)
             for phase in ("training", "idle"):
                 for op in ("region", "localize", "plan"):
                     s = np.array(res["queries"].get((phase, op), []))
                     if len(s):
                         latency.append(
                             [
+                                preset,
                                 seed,
                                 op,
                                 phase,
@@ -542,30 +612,35 @@ def run(argv: list[str]) -> None:
             batch_s = time.perf_counter() - t0
             live_ev = _evaluate(Scene.load(bstore, res["scene"]), scan, stream, held_out)
             batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
-            first = next((r.label for r in scan.regions if r.id == res["first_room"]), None)
             for kind, ev in (("live", live_ev), ("batch", batch_ev)):
-                fr = ev["per_region"].get(first, {}).get("accuracy") if first else None
                 compare.append(
                     [
+                        preset,
                         seed,
                         kind,
                         ev["vertices/room"],
                         ev["doors"],
                         ev["surface acc"],
                         ev["free-space acc"],
-                        fr,
+                        _first_room_accuracy(ev, scan.regions, res["first_room"]),
                         ev["text acc"],
                         ev["text m"],
                         ev["image m"],
                         ev["image room acc"],
                     ]
                 )
-            print(f"seed {seed}: batch build {batch_s:.1f} s", flush=True)
+            text_rows += _text_differences(preset, seed, live_ev, batch_ev)
+            runs.append([preset, seed, width, height, round(batch_s, 1)])
+            runs[-1].append(round(time.perf_counter() - t_run, 1))
+            print(f"{name}: batch build {batch_s:.1f} s", flush=True)
     print()
-    print("Timeline: a room's first frame sent -> its region vertex in the served map")
+    print("Runs: the scan's size, the batch build, the whole run (scan, live, batch, evaluation)")
+    print(table(["preset", "seed", "width", "height", "batch build s", "run s"], runs))
+    print("\nTimeline: a room's first frame sent -> its region vertex in the served map")
     print(
         table(
             [
+                "preset",
                 "seed",
                 "rooms with a vertex / entered",
                 "p50 s",
@@ -588,6 +663,7 @@ def run(argv: list[str]) -> None:
     print(
         table(
             [
+                "preset",
                 "seed",
                 "scene",
                 "vertices/room",
@@ -603,8 +679,16 @@ def run(argv: list[str]) -> None:
             compare,
         )
     )
+    if text_rows:
+        print(f"\nText queries whose distance differs by more than {TEXT_GAP_M} m, live vs batch")
+        print(
+            table(
+                ["preset", "seed", "query", "live m", "live region", "batch m", "batch region"],
+                text_rows,
+            )
+        )
     print("\nQuery latency (ms), one client, while the live scene trains and after it finished")
-    print(table(["seed", "query", "phase", "n", "p50", "p99"], latency))
+    print(table(["preset", "seed", "query", "phase", "n", "p50", "p99"], latency))
     print(f"\nbenchmark process peak RSS {peak_rss_mb():.0f} MiB")
 
 
