@@ -99,16 +99,19 @@ def run_size(preset: str, size: tuple[int, ...] | None) -> tuple[int, int]:
     return int(own.get("width", BENCH_SIZE[0])), int(own.get("height", BENCH_SIZE[1]))
 
 
-def _first_room_accuracy(ev: dict[str, Any], truth: Any, first_room: int | None) -> Any:
-    """The region accuracy of the room the walk starts in: its row of ``per_region``, which
-    names the true rooms after the matching (a proposed layout: the matched room's label)."""
+def _first_room(ev: dict[str, Any], truth: Any, first_room: int | None) -> tuple[Any, Any]:
+    """The region accuracy of the room the walk starts in and its proposed room's IoU with it
+    (None: drawn rooms, or none matched): its row of ``per_region``, which names the true rooms
+    after the matching (a proposed layout: the matched room's label)."""
     if first_room is None:
-        return None
+        return None, None
     label = next((r.label for r in truth if r.id == first_room), None)
+    iou = None
     for pair in ev["layout"].get("pairs", []):
         if int(pair["true"]) == first_room:
-            label = pair["proposed_label"]
-    return ev["per_region"].get(label, {}).get("accuracy") if label is not None else None
+            label, iou = pair["proposed_label"], pair["iou"]
+    acc = ev["per_region"].get(label, {}).get("accuracy") if label is not None else None
+    return acc, iou
 
 
 def _text_differences(
@@ -608,9 +611,15 @@ def run(argv: list[str]) -> None:
                 BuildConfig(evaluate=False),
                 targets=dataclasses.replace(BuildConfig().targets, frame_step=1, holdout_every=0),
             )
-            build_scene(_subset(scan, stream, opts["drawn"]), f"batch{seed}", bstore, config)
+            built = build_scene(
+                _subset(scan, stream, opts["drawn"]), f"batch{seed}", bstore, config
+            )
             batch_s = time.perf_counter() - t0
-            live_ev = _evaluate(Scene.load(bstore, res["scene"]), scan, stream, held_out)
+            batch_steps = built.metrics["train"]["steps"]
+            live_scene = Scene.load(bstore, res["scene"])
+            live_steps = live_scene.manifest.metrics["live"]["steps"]
+            live_ev = _evaluate(live_scene, scan, stream, held_out)
+            del live_scene
             batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
             for kind, ev in (("live", live_ev), ("batch", batch_ev)):
                 compare.append(
@@ -622,7 +631,7 @@ def run(argv: list[str]) -> None:
                         ev["doors"],
                         ev["surface acc"],
                         ev["free-space acc"],
-                        _first_room_accuracy(ev, scan.regions, res["first_room"]),
+                        *_first_room(ev, scan.regions, res["first_room"]),
                         ev["text acc"],
                         ev["text m"],
                         ev["image m"],
@@ -630,12 +639,16 @@ def run(argv: list[str]) -> None:
                     ]
                 )
             text_rows += _text_differences(preset, seed, live_ev, batch_ev)
-            runs.append([preset, seed, width, height, round(batch_s, 1)])
+            runs.append([preset, seed, width, height, live_steps, batch_steps, round(batch_s, 1)])
             runs[-1].append(round(time.perf_counter() - t_run, 1))
             print(f"{name}: batch build {batch_s:.1f} s", flush=True)
     print()
-    print("Runs: the scan's size, the batch build, the whole run (scan, live, batch, evaluation)")
-    print(table(["preset", "seed", "width", "height", "batch build s", "run s"], runs))
+    print(
+        "Runs: the scan's size, the steps the fields trained (the live scene's in all, the batch "
+        "build's in its time budget), the batch build, the whole run (scan, live, batch, evaluation)"
+    )
+    headers = ["preset", "seed", "width", "height", "live steps", "batch steps", "batch build s"]
+    print(table([*headers, "run s"], runs))
     print("\nTimeline: a room's first frame sent -> its region vertex in the served map")
     print(
         table(
@@ -671,6 +684,7 @@ def run(argv: list[str]) -> None:
                 "surface acc",
                 "free-space acc",
                 "first room acc",
+                "first room IoU",
                 "text acc",
                 "text m",
                 "image m",
