@@ -86,6 +86,9 @@ BENCH_SIZE = (160, 120)
 """The scan's size of a preset that sets none (``default``, ``hard``), without ``--size``."""
 TEXT_GAP_M = 0.05
 """Text queries whose distance differs by more than this, live vs batch, are listed."""
+TEXT_MISS_M = 0.5
+"""A text query whose best cluster lies farther than this from its objects is a miss (the
+mean distance is mostly its misses': a hit is ~0.01 m, a miss 0.5-8 m)."""
 
 
 def run_size(preset: str, size: tuple[int, ...] | None) -> tuple[int, int]:
@@ -112,6 +115,17 @@ def _first_room(ev: dict[str, Any], truth: Any, first_room: int | None) -> tuple
             label, iou = pair["proposed_label"], pair["iou"]
     acc = ev["per_region"].get(label, {}).get("accuracy") if label is not None else None
     return acc, iou
+
+
+def _text_spread(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median text distance and the misses (:data:`TEXT_MISS_M`) of a scene's queries."""
+    d = np.array([r["distance_m"] for r in rows], dtype=np.float64)
+    if not len(d):
+        return {"text m median": None, "text misses": None}
+    return {
+        "text m median": round(float(np.median(d)), 4),
+        "text misses": f"{int((d > TEXT_MISS_M).sum())}/{len(d)}",
+    }
 
 
 def _text_differences(
@@ -287,6 +301,7 @@ def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict
         "text acc": ev.get("text_accuracy"),
         "text_results": ev.get("text_results", []),
         "text m": ev.get("text_distance_m"),
+        **_text_spread(ev.get("text_results", [])),
         "image m": ev.get("image_distance_m"),
         "image room acc": ev.get("image_region_accuracy"),
         "layout": ev.get("layout", {}),
@@ -634,6 +649,8 @@ def run(argv: list[str]) -> None:
                         *_first_room(ev, scan.regions, res["first_room"]),
                         ev["text acc"],
                         ev["text m"],
+                        ev["text m median"],
+                        ev["text misses"],
                         ev["image m"],
                         ev["image room acc"],
                     ]
@@ -687,6 +704,8 @@ def run(argv: list[str]) -> None:
                 "first room IoU",
                 "text acc",
                 "text m",
+                "text m median",
+                f"text > {TEXT_MISS_M} m",
                 "image m",
                 "image room acc",
             ],
