@@ -64,6 +64,34 @@ Timeline p50 / max 19.4 / 28.2 s (HTTP), 23.0 / 32.1 s (ROS 2); query p99 while 
 region 483 / 533 ms, localize 144 / 127 ms, plan 293 / 509 ms (idle 142 / 13, 37 / 33, 93 /
 99 ms); service peak RSS 1874 / 1740 MiB. The "first room acc" column printed None for both
 scenes (its room's label is not a key of the evaluation's per-region table): not looked into.
+(Fixed since: the row is the matched proposed room's, ``first room IoU`` beside it.)
+
+Measured 2026-12-22 evening, same machine (2-core AMD EPYC; load average 1.6-3.0, the lead and
+another helper running), ``--seeds 7709 --presets default,hard,hard-robot,hard-handheld`` (an
+unseen seed; each run 110-137 s; live 500 steps in all, the batch build 140-210 in its 20 s):
+
+| preset | rooms p50 / max s | vertices/room, doors | surface live / batch | free space | first room acc (IoU) live / batch | text m live / batch (misses) | image m live / batch |
+|---|---|---|---|---|---|---|---|
+| default | 4.3 / 7.5 | 1, 1 / 1, 1 | 0.985 / 0.986 | 0.992 / 0.992 | 0.972 / 0.976 (0.969) | 0.011 / 0.301 (0 / 2 of 27) | 0.33 / 0.46 |
+| hard | 4.9 / 14.5 | 1, 1 / 1, 1 | 0.989 / 0.990 | 0.991 / 0.991 | 0.990 / 0.992 (0.951) | 0.010 / 0.010 | 0.25 / 0.31 |
+| hard-robot (256x192) | 3.5 / 9.8 | 1, 1 / 1, 1 | 0.991 / 0.991 | 0.993 / 0.991 | 0.996 / 0.995 (0.951) | 0.007 / 0.524 (0 / 3 of 23) | 0.16 / 0.25 |
+| hard-handheld (240x180) | 6.2 / 15.8 | 1, 1 / 1, 1 | 0.988 / 0.988 | 0.993 / 0.996 | 0.991 / 0.992 (0.951) | 0.007 / 0.424 (0 / 4 of 22) | 0.30 / 0.43 |
+
+Every room got its vertex on every preset (24/24); query p99 training / idle: region 13.9-23.3 /
+5.4-8.4 ms (2.3-4.0x), localize 32.6-107 / 13.1-170.8 ms, plan 80.3-102 / 37-68.8 ms; service
+peak RSS 1677-1907 MiB. The text distance is a mean over 22-27 queries in which a hit lies
+~0.01 m from its objects (the median, live and batch alike: 0.005-0.009 m) and a miss 0.4-6 m:
+the mean is its misses' (``text > 0.5 m``). A miss is a query whose best cluster is another
+place in the right room, of nearly the same similarity (7708's "rug in the bathroom", live: the
+rug's cluster 0.419, a cluster 0.6 m up at 0.416, ranked by its 71 points against 49). Which
+queries miss changes with the steps and the schedule, live and batch alike (the batch build's
+steps fall with the load). Over the twelve runs of the evening (7707 twice, 7708 twice, 7709 on
+every preset twice) the live text distance was 0.007-0.195 m, the batch's 0.010-1.115 m: the
+live scene never more than 0.052 m behind (7708: 0.063 / 0.011), ahead by 0.2-1.1 m on eight.
+In-process (a :class:`~topofield.live.LiveScene` fed the same frames without a service, no
+timing: 0-760 steps while streaming, 500-860 in all, margin 0 or 4 m, 1 or 2 threads, snapshots
+or none) 7707 and 7708 gave 0.010-0.015 m on each of seven runs; the batch build, 240 steps,
+0.039 / 0.296.
 """
 
 from __future__ import annotations
