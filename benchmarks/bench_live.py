@@ -83,17 +83,20 @@ peak RSS 1677-1907 MiB. The text distance is a mean over 22-27 queries in which 
 ~0.01 m from its objects (the median, live and batch alike: 0.005-0.009 m) and a miss 0.4-6 m:
 the mean is its misses' (``text > 0.5 m``). A miss is a query whose best cluster is another
 place in the right room, of nearly the same similarity (7708's "rug in the bathroom", live: the
-rug's cluster 0.419, a cluster 0.6 m up at 0.416, ranked by its 71 points against 49). Which
+rug's cluster 0.419, one 1.5 m away and 0.55 m up at 0.416, ranked first by its 71 points
+against 49). Which
 queries miss changes with the steps and the schedule, live and batch alike (the batch build's
 steps fall with the load). Over the thirteen runs of the evening (7707 twice, 7708 three times,
 7709 on every preset twice) the live text distance was 0.007-0.276 m, the batch's 0.010-1.115 m:
 the live scene never more than 0.052 m behind (7708: 0.063 / 0.011), ahead by 0.2-1.1 m on
 eight; 7708's live misses were the rug, the rug and a mirror, then a mirror and a picture (0.063,
 0.128, 0.276 m; batch 0.011, 0.353, 0.267).
-In-process (a :class:`~topofield.live.LiveScene` fed the same frames without a service, no
-timing: 0-760 steps while streaming, 500-860 in all, margin 0 or 4 m, 1 or 2 threads, snapshots
-or none) 7707 and 7708 gave 0.010-0.015 m on each of seven runs; the batch build, 240 steps,
-0.039 / 0.296.
+In-process (a :class:`~topofield.live.LiveScene` fed the same frames without a service: 0-760
+steps while streaming, 500-860 in all, margin 0 or 4 m, 1 or 2 threads, snapshots or none, once
+paced at 3.75 frames/s with the trainer on its own thread as the service runs it) 7707 and 7708
+gave 0.010-0.015 m on each of nine runs; the batch build, 240 steps, 0.039 / 0.296. The frames
+the service decodes are bit-identical to the scan's (colour, depth, masks, poses): what differs
+is only the schedule.
 """
 
 from __future__ import annotations
