@@ -1,14 +1,18 @@
 """A live scene fed a recorded walk at its pace, against a batch build of the same frames
 (issue 26).
 
-``python -m benchmarks live [--seeds 7701,7702] [--frames 150] [--size 160x120] [--rate 3]
-[--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps 100] [--min-steps 500] [--threads 1]
-[--nice 0] [--train-share 1] [--drawn] [--transport http|ros2]`` (``--nice`` / ``--train-share``:
-the service's ``live_nice`` / ``live_train_share``)
+``python -m benchmarks live [--seeds 7701,7702] [--presets default,hard,hard-robot,hard-handheld]
+[--frames 150] [--size WxH] [--rate 3] [--fps 2.5] [--steps 20] [--snapshot 2] [--finish-steps
+100] [--min-steps 500] [--threads 1] [--nice 0] [--train-share 1] [--drawn] [--transport
+http|ros2] [--work DIR]`` (``--nice`` / ``--train-share``: the service's ``live_nice`` /
+``live_train_share``; ``--work``: the scans and stores are kept there, not in a temporary folder)
 
-For each seed: a synthetic apartment (``topofield scan synth``; ``--frames`` frames at
-``--size``) is rendered; its even frames are the robot's stream, its odd ones held out for the
-figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
+For each preset and seed (every seed of every preset, one after another; ``--presets``:
+:data:`~topofield.scan.synthetic.config.PRESETS`, default ``default``): a synthetic apartment
+(``topofield scan synth --preset``; ``--frames`` frames) is rendered at ``--size``, else at the
+preset's own camera size where it has one (``hard-robot`` 256x192 at 90 degrees, ``hard-handheld``
+240x180 at 60 degrees: :func:`run_size`), else at 160x120; its even frames are the robot's stream,
+its odd ones held out for the figures. A service (``topofield serve``, its own process) is started on a fresh store, a live
 scene created (``POST /v1/scenes`` with ``live``; the robot starts once it is past ``loading``,
 its encoders in: "ready after s"), and the stream replayed into it at the walk's pace
 (``--fps``, the recording's; even frames only, so half that) times ``--rate``: with
@@ -60,6 +64,39 @@ Timeline p50 / max 19.4 / 28.2 s (HTTP), 23.0 / 32.1 s (ROS 2); query p99 while 
 region 483 / 533 ms, localize 144 / 127 ms, plan 293 / 509 ms (idle 142 / 13, 37 / 33, 93 /
 99 ms); service peak RSS 1874 / 1740 MiB. The "first room acc" column printed None for both
 scenes (its room's label is not a key of the evaluation's per-region table): not looked into.
+(Fixed since: the row is the matched proposed room's, ``first room IoU`` beside it.)
+
+Measured 2026-12-22 evening, same machine (2-core AMD EPYC; load average 1.6-3.0, the lead and
+another helper running), ``--seeds 7709 --presets default,hard,hard-robot,hard-handheld`` (an
+unseen seed; each run 110-137 s; live 500 steps in all, the batch build 140-210 in its 20 s):
+
+| preset | rooms p50 / max s | vertices/room, doors | surface live / batch | free space | first room acc (IoU) live / batch | text m live / batch (misses) | image m live / batch |
+|---|---|---|---|---|---|---|---|
+| default | 4.3 / 7.5 | 1, 1 / 1, 1 | 0.985 / 0.986 | 0.992 / 0.992 | 0.972 / 0.976 (0.969) | 0.011 / 0.301 (0 / 2 of 27) | 0.33 / 0.46 |
+| hard | 4.9 / 14.5 | 1, 1 / 1, 1 | 0.989 / 0.990 | 0.991 / 0.991 | 0.990 / 0.992 (0.951) | 0.010 / 0.010 | 0.25 / 0.31 |
+| hard-robot (256x192) | 3.5 / 9.8 | 1, 1 / 1, 1 | 0.991 / 0.991 | 0.993 / 0.991 | 0.996 / 0.995 (0.951) | 0.007 / 0.524 (0 / 3 of 23) | 0.16 / 0.25 |
+| hard-handheld (240x180) | 6.2 / 15.8 | 1, 1 / 1, 1 | 0.988 / 0.988 | 0.993 / 0.996 | 0.991 / 0.992 (0.951) | 0.007 / 0.424 (0 / 4 of 22) | 0.30 / 0.43 |
+
+Every room got its vertex on every preset (24/24); query p99 training / idle: region 13.9-23.3 /
+5.4-8.4 ms (2.3-4.0x), localize 32.6-107 / 13.1-170.8 ms, plan 80.3-102 / 37-68.8 ms; service
+peak RSS 1677-1907 MiB. The text distance is a mean over 22-27 queries in which a hit lies
+~0.01 m from its objects (the median, live and batch alike: 0.005-0.009 m) and a miss 0.4-6 m:
+the mean is its misses' (``text > 0.5 m``). A miss is a query whose best cluster is another
+place in the right room, of nearly the same similarity (7708's "rug in the bathroom", live: the
+rug's cluster 0.419, one 1.5 m away and 0.55 m up at 0.416, ranked first by its 71 points
+against 49). Which
+queries miss changes with the steps and the schedule, live and batch alike (the batch build's
+steps fall with the load). Over the thirteen runs of the evening (7707 twice, 7708 three times,
+7709 on every preset twice) the live text distance was 0.007-0.276 m, the batch's 0.010-1.115 m:
+the live scene never more than 0.052 m behind (7708: 0.063 / 0.011), ahead by 0.2-1.1 m on
+eight; 7708's live misses were the rug, the rug and a mirror, then a mirror and a picture (0.063,
+0.128, 0.276 m; batch 0.011, 0.353, 0.267).
+In-process (a :class:`~topofield.live.LiveScene` fed the same frames without a service: 0-760
+steps while streaming, 500-860 in all, margin 0 or 4 m, 1 or 2 threads, snapshots or none, once
+paced at 3.75 frames/s with the trainer on its own thread as the service runs it) 7707 and 7708
+gave 0.010-0.015 m on each of nine runs; the batch build, 240 steps, 0.039 / 0.296. The frames
+the service decodes are bit-identical to the scan's (colour, depth, masks, poses): what differs
+is only the schedule.
 """
 
 from __future__ import annotations
@@ -75,8 +112,76 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import pct, peak_rss_mb, process_rss_mib, start_service, stop_process, table
+from topofield.scan.synthetic.config import PRESETS
 
 QUERY_TEXT = "bed in the bedroom"
+BENCH_SIZE = (160, 120)
+"""The scan's size of a preset that sets none (``default``, ``hard``), without ``--size``."""
+TEXT_GAP_M = 0.05
+"""Text queries whose distance differs by more than this, live vs batch, are listed."""
+TEXT_MISS_M = 0.5
+"""A text query whose best cluster lies farther than this from its objects is a miss (the
+mean distance is mostly its misses': a hit is ~0.01 m, a miss 0.5-8 m)."""
+
+
+def run_size(preset: str, size: tuple[int, ...] | None) -> tuple[int, int]:
+    """The scan's (width, height) for ``preset``: ``--size`` when given, else the preset's own
+    camera size where it sets one (``hard-robot`` 256x192, ``hard-handheld`` 240x180: their
+    cameras), else :data:`BENCH_SIZE`."""
+    if size is not None:
+        w, h = size
+        return int(w), int(h)
+    own = PRESETS[preset]
+    return int(own.get("width", BENCH_SIZE[0])), int(own.get("height", BENCH_SIZE[1]))
+
+
+def _first_room(ev: dict[str, Any], truth: Any, first_room: int | None) -> tuple[Any, Any]:
+    """The region accuracy of the room the walk starts in and its proposed room's IoU with it
+    (None: drawn rooms, or none matched): its row of ``per_region``, which names the true rooms
+    after the matching (a proposed layout: the matched room's label)."""
+    if first_room is None:
+        return None, None
+    label = next((r.label for r in truth if r.id == first_room), None)
+    iou = None
+    for pair in ev["layout"].get("pairs", []):
+        if int(pair["true"]) == first_room:
+            label, iou = pair["proposed_label"], pair["iou"]
+    acc = ev["per_region"].get(label, {}).get("accuracy") if label is not None else None
+    return acc, iou
+
+
+def _text_spread(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The median text distance and the misses (:data:`TEXT_MISS_M`) of a scene's queries."""
+    d = np.array([r["distance_m"] for r in rows], dtype=np.float64)
+    if not len(d):
+        return {"text m median": None, "text misses": None}
+    return {
+        "text m median": round(float(np.median(d)), 4),
+        "text misses": f"{int((d > TEXT_MISS_M).sum())}/{len(d)}",
+    }
+
+
+def _text_differences(
+    preset: str, seed: int, live: dict[str, Any], batch: dict[str, Any]
+) -> list[list[Any]]:
+    """The text queries whose distance differs by more than :data:`TEXT_GAP_M`."""
+    theirs = {r["text"]: r for r in batch.get("text_results", [])}
+    rows = []
+    for r in live.get("text_results", []):
+        b = theirs.get(r["text"])
+        if b is not None and abs(r["distance_m"] - b["distance_m"]) > TEXT_GAP_M:
+            rows.append(
+                [
+                    preset,
+                    seed,
+                    r["text"],
+                    round(r["distance_m"], 3),
+                    r["predicted_region"],
+                    round(b["distance_m"], 3),
+                    b["predicted_region"],
+                ]
+            )
+    return rows
 
 
 def _args(argv: list[str]) -> dict[str, str]:
@@ -227,7 +332,9 @@ def _evaluate(scene: Any, truth: Any, train: list[int], test: list[int]) -> dict
         "free-space acc": float(np.mean([h["answer"] for h in fs.values()])) if fs else None,
         "per_region": ev.get("per_region", {}),
         "text acc": ev.get("text_accuracy"),
+        "text_results": ev.get("text_results", []),
         "text m": ev.get("text_distance_m"),
+        **_text_spread(ev.get("text_results", [])),
         "image m": ev.get("image_distance_m"),
         "image room acc": ev.get("image_region_accuracy"),
         "layout": ev.get("layout", {}),
@@ -464,7 +571,11 @@ def run(argv: list[str]) -> None:
 
     a = _args(argv)
     seeds = [int(s) for s in a.get("--seeds", "7701").split(",")]
-    width, height = (int(x) for x in a.get("--size", "160x120").split("x"))
+    presets = a.get("--presets", "default").split(",")
+    for p in presets:
+        if p not in PRESETS:
+            raise SystemExit(f"unknown synthetic preset {p!r}; known: {', '.join(PRESETS)}")
+    size = tuple(int(x) for x in a["--size"].split("x")) if "--size" in a else None
     opts = {
         "frames": int(a.get("--frames", "150")),
         "rate": float(a.get("--rate", "3")),
@@ -483,26 +594,35 @@ def run(argv: list[str]) -> None:
     }
     if opts["transport"] not in ("http", "ros2"):
         raise SystemExit(f"--transport must be http or ros2, got {opts['transport']!r}")
-    timeline, compare, latency = [], [], []
+    timeline, compare, latency, runs = [], [], [], []
     all_delays: list[float] = []
+    text_rows: list[list[Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        for seed in seeds:
-            cfg = SyntheticConfig(seed=seed, frames=opts["frames"], width=width, height=height)
-            scan = read_native(write_synthetic_scan(work / f"scan{seed}", cfg))
+        work = Path(a.get("--work") or tmp)  # --work: kept (scans, stores: live and batch)
+        for preset, seed in ((p, s) for p in presets for s in seeds):
+            t_run = time.perf_counter()
+            width, height = run_size(preset, size)
+            cfg = SyntheticConfig.preset(
+                preset, seed=seed, frames=opts["frames"], width=width, height=height
+            )
+            name = f"{preset}-{seed}"
+            scan = read_native(write_synthetic_scan(work / f"scan-{name}", cfg))
             stream = list(range(0, len(scan), 2))
             held_out = list(range(1, len(scan), 2))[::2]
             print(
-                f"seed {seed}: {len(scan)} frames at {width}x{height}, streaming {len(stream)} "
-                f"at {opts['fps'] / 2 * opts['rate']:g} frames/s over {opts['transport']}",
+                f"{name}: {len(scan)} frames at {width}x{height} (hfov {cfg.hfov_deg:g}, camera "
+                f"{cfg.camera_height:g} m), streaming {len(stream)} at "
+                f"{opts['fps'] / 2 * opts['rate']:g} frames/s over {opts['transport']}",
                 flush=True,
             )
-            res = _live_run(seed, scan, stream, work, opts)
+            (work / name).mkdir(parents=True)
+            res = _live_run(seed, scan, stream, work / name, opts)
             d = np.array(list(res["delays"].values())) if res["delays"] else np.zeros(0)
             all_delays += d.tolist()
             live = res["live"]
             timeline.append(
                 [
+                    preset,
                     seed,
                     f"{len(res['delays'])}/{res['entered']}",
                     round(pct(d, 50), 1) if len(d) else None,
@@ -516,13 +636,14 @@ def run(argv: list[str]) -> None:
                     round(res["peak_rss"]),
                 ]
             )
-            print(f"seed {seed}: live done, room delays {res['delays']}", flush=True)
+            print(f"{name}: live done, room delays {res['delays']}", flush=True)
             for phase in ("training", "idle"):
                 for op in ("region", "localize", "plan"):
                     s = np.array(res["queries"].get((phase, op), []))
                     if len(s):
                         latency.append(
                             [
+                                preset,
                                 seed,
                                 op,
                                 phase,
@@ -538,34 +659,51 @@ def run(argv: list[str]) -> None:
                 BuildConfig(evaluate=False),
                 targets=dataclasses.replace(BuildConfig().targets, frame_step=1, holdout_every=0),
             )
-            build_scene(_subset(scan, stream, opts["drawn"]), f"batch{seed}", bstore, config)
+            built = build_scene(
+                _subset(scan, stream, opts["drawn"]), f"batch{seed}", bstore, config
+            )
             batch_s = time.perf_counter() - t0
-            live_ev = _evaluate(Scene.load(bstore, res["scene"]), scan, stream, held_out)
+            batch_steps = built.metrics["train"]["steps"]
+            live_scene = Scene.load(bstore, res["scene"])
+            live_steps = live_scene.manifest.metrics["live"]["steps"]
+            live_ev = _evaluate(live_scene, scan, stream, held_out)
+            del live_scene
             batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
-            first = next((r.label for r in scan.regions if r.id == res["first_room"]), None)
             for kind, ev in (("live", live_ev), ("batch", batch_ev)):
-                fr = ev["per_region"].get(first, {}).get("accuracy") if first else None
                 compare.append(
                     [
+                        preset,
                         seed,
                         kind,
                         ev["vertices/room"],
                         ev["doors"],
                         ev["surface acc"],
                         ev["free-space acc"],
-                        fr,
+                        *_first_room(ev, scan.regions, res["first_room"]),
                         ev["text acc"],
                         ev["text m"],
+                        ev["text m median"],
+                        ev["text misses"],
                         ev["image m"],
                         ev["image room acc"],
                     ]
                 )
-            print(f"seed {seed}: batch build {batch_s:.1f} s", flush=True)
+            text_rows += _text_differences(preset, seed, live_ev, batch_ev)
+            runs.append([preset, seed, width, height, live_steps, batch_steps, round(batch_s, 1)])
+            runs[-1].append(round(time.perf_counter() - t_run, 1))
+            print(f"{name}: batch build {batch_s:.1f} s", flush=True)
     print()
-    print("Timeline: a room's first frame sent -> its region vertex in the served map")
+    print(
+        "Runs: the scan's size, the steps the fields trained (the live scene's in all, the batch "
+        "build's in its time budget), the batch build, the whole run (scan, live, batch, evaluation)"
+    )
+    headers = ["preset", "seed", "width", "height", "live steps", "batch steps", "batch build s"]
+    print(table([*headers, "run s"], runs))
+    print("\nTimeline: a room's first frame sent -> its region vertex in the served map")
     print(
         table(
             [
+                "preset",
                 "seed",
                 "rooms with a vertex / entered",
                 "p50 s",
@@ -588,6 +726,7 @@ def run(argv: list[str]) -> None:
     print(
         table(
             [
+                "preset",
                 "seed",
                 "scene",
                 "vertices/room",
@@ -595,16 +734,27 @@ def run(argv: list[str]) -> None:
                 "surface acc",
                 "free-space acc",
                 "first room acc",
+                "first room IoU",
                 "text acc",
                 "text m",
+                "text m median",
+                f"text > {TEXT_MISS_M} m",
                 "image m",
                 "image room acc",
             ],
             compare,
         )
     )
+    if text_rows:
+        print(f"\nText queries whose distance differs by more than {TEXT_GAP_M} m, live vs batch")
+        print(
+            table(
+                ["preset", "seed", "query", "live m", "live region", "batch m", "batch region"],
+                text_rows,
+            )
+        )
     print("\nQuery latency (ms), one client, while the live scene trains and after it finished")
-    print(table(["seed", "query", "phase", "n", "p50", "p99"], latency))
+    print(table(["preset", "seed", "query", "phase", "n", "p50", "p99"], latency))
     print(f"\nbenchmark process peak RSS {peak_rss_mb():.0f} MiB")
 
 
