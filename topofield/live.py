@@ -366,10 +366,13 @@ class LiveScene:
         self._snapshot_error: BaseException | None = None
 
     # --- frames in ----------------------------------------------------------------------------
-    def add_frames(self, frames: Sequence[Frame], labels: dict[int, str] | None = None) -> int:
+    def add_frames(
+        self, frames: Sequence[Frame], labels: dict[int, str] | None = None, *, queue: bool = True
+    ) -> int:
         """Queue ``frames`` (posed, world frame) with the labels of their instance ids; they
         are written to the checkpoint folder now and trained on from the next round. Returns
-        the frames received so far."""
+        the frames received so far. ``queue=False``: written and counted only (a trainer in
+        another process reads the batch: :meth:`read_batches`)."""
         if self.finished:
             raise InputError(f"live scene {self.scene_id} is finished; it takes no frames")
         with self._lock:
@@ -385,7 +388,8 @@ class LiveScene:
             self._write_batch(numbered, labels or {})
             for iid, label in (labels or {}).items():
                 self.instance_table = _with_label(self.instance_table, int(iid), label)
-            self._pending.extend(numbered)
+            if queue:
+                self._pending.extend(numbered)
             self._received += len(numbered)
             return self._received
 
@@ -419,6 +423,27 @@ class LiveScene:
         np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]
         atomic_write_bytes(folder / f"{self._batches_written:06d}.npz", buf.getvalue())
         self._batches_written += 1
+
+    def read_batches(self, queue: bool = True) -> int:
+        """Read the checkpoint folder's frame batches from the next one not read yet on (those
+        another process wrote, or a crashed run's), their frames queued (``queue=False``:
+        counted only); returns how many frames came in."""
+        n = 0
+        with self._lock:
+            folder = self.workdir / _BATCHES
+            while (path := folder / f"{self._batches_written:06d}.npz").is_file():
+                if queue:
+                    frames, labels = _read_batch(path, self._received)
+                    count = len(frames)
+                    self._pending.extend(frames)
+                else:
+                    count, labels = _count_batch(path)
+                for iid, label in labels.items():
+                    self.instance_table = _with_label(self.instance_table, iid, label)
+                self._received += count
+                self._batches_written += 1
+                n += count
+        return n
 
     @property
     def frames_received(self) -> int:
@@ -899,9 +924,11 @@ class LiveScene:
         stop: threading.Event,
         on_snapshot: Callable[[SceneBundle], None] | None = None,
         idle_wait: float = 0.5,
+        on_round: Callable[[], None] | None = None,
     ) -> None:
         """:meth:`work` until ``stop`` is set; waits on ``stop`` while there is nothing to
-        train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it)."""
+        train on yet. ``on_snapshot(bundle)`` after each snapshot (the service reloads it);
+        ``on_round()`` after each turn (a trainer process sends its status)."""
         self._on_snapshot = on_snapshot
         lower_thread_priority(self.config.nice)
         self._write_state()
@@ -910,6 +937,8 @@ class LiveScene:
             bundle = self.work()
             if bundle is not None and on_snapshot is not None:
                 on_snapshot(bundle)
+            if on_round is not None:
+                on_round()
             rest, self.pending_rest = self.pending_rest, 0.0
             if rest > 0:
                 stop.wait(rest)  # the duty cycle (train_share): the cores are the queries'
@@ -942,9 +971,17 @@ class LiveScene:
 
     # --- after a crash ------------------------------------------------------------------------
     @classmethod
-    def resume(cls, workdir: Path, store: SceneStore, pool: EncoderPool | None = None) -> LiveScene:
+    def resume(
+        cls,
+        workdir: Path,
+        store: SceneStore,
+        pool: EncoderPool | None = None,
+        queue: bool = True,
+    ) -> LiveScene:
         """The live scene of a checkpoint folder: its settings, every frame batch written and
-        the field and optimizer of its last checkpoint (training goes on from there)."""
+        the field and optimizer of its last checkpoint (training goes on from there).
+        ``queue=False``: the batches counted, not read (a trainer in another process reads
+        them)."""
         state = json.loads((workdir / _STATE_FILE).read_text())
         if state.get("format") != "topofield-live":
             raise InputError(f"{workdir} is not a live scene's checkpoint")
@@ -957,13 +994,7 @@ class LiveScene:
             pool=pool,
             workdir=workdir,
         )
-        for path in sorted((workdir / _BATCHES).glob("*.npz")):
-            frames, labels = _read_batch(path, scene._received)
-            for iid, label in labels.items():
-                scene.instance_table = _with_label(scene.instance_table, iid, label)
-            scene._pending.extend(frames)
-            scene._received += len(frames)
-            scene._batches_written += 1
+        scene.read_batches(queue)
         if state.get("field_bounds"):  # the checkpoint's field was trained over these
             lo, hi = state["field_bounds"]
             scene.field_bounds = (
@@ -1008,6 +1039,13 @@ def _read_batch(path: Path, first: int) -> tuple[list[Frame], dict[int, str]]:
             )
         )
     return frames, labels
+
+
+def _count_batch(path: Path) -> tuple[int, dict[int, str]]:
+    """A batch's frame count and labels, its images not read."""
+    with np.load(path, allow_pickle=False) as z:
+        labels = {int(k): str(v) for k, v in json.loads(str(z["labels"])).items()}
+        return len(z["pose"]), labels
 
 
 def _with_label(table: InstanceTable, iid: int, label: str) -> InstanceTable:

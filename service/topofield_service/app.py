@@ -424,6 +424,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     state.events.bind(asyncio.get_running_loop())
     # made before the transports (ROS 2 frames reach live scenes), resumed after them
     state.live = LiveScenes(settings, state.store, state.registry, lambda: state.busy)
+    state.busy_shared = state.live.queries_shared  # the trainer processes read it
     if settings.zenoh_enabled:
         from topofield_service.zenoh_bridge import ZenohBridge
 

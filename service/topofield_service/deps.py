@@ -10,7 +10,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Annotated, TypeVar, cast
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar, cast
 
 from fastapi import Depends, Path, Request, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -102,6 +102,9 @@ class ServiceState:
 
     busy: int = 0
     """Queries running on the worker threads now (read and written on the event loop only)."""
+    busy_shared: Any = None
+    """``busy`` mirrored into a shared integer (``multiprocessing.RawValue``) that the live
+    scenes' trainer processes read (None: not mirrored)."""
 
     async def run(self, fn: Callable[..., T], *args: object) -> T:
         """``fn(*args)`` on a query worker thread, awaited (the event loop stays free); the
@@ -111,10 +114,15 @@ class ServiceState:
         # executor.submit would run fn without the caller's context variables
         ctx = contextvars.copy_context()
         self.busy += 1
+        shared = self.busy_shared
+        if shared is not None:
+            shared.value = self.busy
         try:
             return await asyncio.wrap_future(self.executor.submit(ctx.run, _timed, fn, args, sink))
         finally:
             self.busy -= 1
+            if shared is not None:
+                shared.value = self.busy
 
     async def run_small(self, fn: Callable[..., T], *args: object) -> T:
         """As :meth:`run` for a small query (a robot's point, a thousand points: at most ~2 ms

@@ -1,5 +1,7 @@
-"""Live scenes in the service: one trainer thread per scene (:class:`topofield.live.LiveScene`),
-fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it learns.
+"""Live scenes in the service: one trainer per scene (:class:`topofield.live.LiveScene`), in a
+child process of its own (:mod:`topofield_service.live_process`, ``live_process``, the
+default) or on a thread of the serving process, fed by ``POST /v1/scenes/{id}/frames``,
+snapshotted into the registry while it learns.
 
 - ``POST /v1/scenes`` with ``live`` creates one (no frames, no bundle yet); queries of the
   scene answer 404 until its first snapshot, then from the latest one: each snapshot is a new
@@ -9,9 +11,9 @@ fed by ``POST /v1/scenes/{id}/frames``, snapshotted into the registry while it l
 - Each scene's checkpoint folder (``<store>/.live/<id>/``) holds its frames (written as they
   arrive) and its field and optimizer (every ``live_checkpoint_seconds``); on start the
   service resumes every live scene it finds there.
-- Trainer threads cap torch's intra-op threads on their own thread (``live_threads``) and
-  run at a lower priority (``live_nice``), their snapshot threads too; they train at most
-  ``live_train_share`` of the time.
+- Trainers cap torch's intra-op threads (``live_threads``) and run at a lower priority
+  (``live_process_nice`` for a process, ``live_nice`` for a thread and its snapshot
+  threads); they train at most ``live_train_share`` of the time.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import shutil
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import Protocol
 
 from topofield.errors import InputError
 from topofield.live import LIVE_DIR, LiveConfig, LiveScene, live_build_config
@@ -31,11 +33,12 @@ from topofield.scan.frame import Frame
 from topofield.scan.regions import RegionLayout
 from topofield.store import SceneBundle
 from topofield_client.models import LiveScenePublic, LiveSettings
+from topofield_service.live_process import LiveProcess, public_of, shared_count
 from topofield_service.problems import BusyError, ServiceError
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
 
-__all__ = ["LiveScenes", "LiveWorker", "live_config"]
+__all__ = ["LiveScenes", "LiveWorker", "Worker", "check_intrinsics", "live_config"]
 
 log = logging.getLogger(__name__)
 
@@ -72,8 +75,43 @@ def live_config(body: LiveSettings, settings: Settings) -> LiveConfig:
     )
 
 
+def check_intrinsics(
+    frames: list[Frame], intrinsics: tuple[float, float, float, float] | None
+) -> None:
+    """InputError (422) when a frame's camera is not ``intrinsics`` (None: any camera)."""
+    if intrinsics is None:
+        return
+    for i, f in enumerate(frames):
+        k = f.intrinsics
+        if any(
+            abs(a - b) > 1e-6 for a, b in zip((k.fx, k.fy, k.cx, k.cy), intrinsics, strict=True)
+        ):
+            raise InputError(
+                f"frames[{i}]: intrinsics {k.fx:g}, {k.fy:g}, {k.cx:g}, {k.cy:g} are not "
+                "the live scene's camera"
+            )
+
+
+class Worker(Protocol):
+    """A live scene's trainer, in a thread (:class:`LiveWorker`) or a process
+    (:class:`~topofield_service.live_process.LiveProcess`)."""
+
+    scene: LiveScene
+    error: str | None
+
+    def start(self) -> None: ...
+
+    def add(self, frames: list[Frame], labels: dict[int, str]) -> None: ...
+
+    def public(self) -> LiveScenePublic: ...
+
+    def finish_scene(self) -> None: ...
+
+    def close(self, timeout: float = 60.0, checkpoint: bool = True) -> None: ...
+
+
 class LiveWorker:
-    """One live scene and its trainer thread."""
+    """One live scene and its trainer thread (``live_process`` off)."""
 
     def __init__(
         self,
@@ -117,46 +155,27 @@ class LiveWorker:
                 status=409,
                 slug="live-failed",
             )
-        if self.intrinsics is not None:
-            for i, f in enumerate(frames):
-                k = f.intrinsics
-                if any(
-                    abs(a - b) > 1e-6
-                    for a, b in zip((k.fx, k.fy, k.cx, k.cy), self.intrinsics, strict=True)
-                ):
-                    raise InputError(
-                        f"frames[{i}]: intrinsics {k.fx:g}, {k.fy:g}, {k.cx:g}, {k.cy:g} are not "
-                        "the live scene's camera"
-                    )
+        check_intrinsics(frames, self.intrinsics)
         self.scene.add_frames(frames, labels)
 
     def public(self) -> LiveScenePublic:
         st = self.scene.status()
-        state: Literal["loading", "waiting", "training", "finished", "failed"]
-        if self.error is not None:
-            state = "failed"
-        elif st.finished:
-            state = "finished"
-        elif not st.ready:
-            state = "loading"
-        elif st.steps == 0:
-            state = "waiting"
-        else:
-            state = "training"
-        return LiveScenePublic(
-            scene_id=st.scene_id,
-            state=state,
-            frames_received=st.frames_received,
-            frames_trained=st.frames_trained,
-            rounds=st.rounds,
-            steps=st.steps,
-            snapshots=st.snapshots,
-            revision=st.revision,
-            rooms=st.rooms,
-            training_seconds=st.training_seconds,
-            stage_seconds=st.stage_seconds,
-            error=self.error,
-        )
+        return public_of(st, st.scene_id, st.frames_received, self.error)
+
+    def finish_scene(self) -> None:
+        """Stop the thread, train the last steps and write the final bundle (blocking)."""
+        self.stop()
+        self.scene.finish()  # (waits for a snapshot in flight first)
+
+    def close(self, timeout: float = 60.0, checkpoint: bool = True) -> None:
+        """Stop the thread and its snapshot; checkpoint (unless ``checkpoint`` is False)."""
+        self.stop(timeout=timeout)
+        self.scene.wait_snapshot(timeout=timeout)
+        if checkpoint:
+            try:
+                self.scene.checkpoint()
+            except Exception:
+                log.exception("cannot checkpoint live scene %s", self.scene.scene_id)
 
 
 class LiveScenes:
@@ -174,14 +193,17 @@ class LiveScenes:
         self.registry = registry
         self.queries = queries
         """Queries running now (the service's count): the trainers' steps wait for them."""
-        self._workers: dict[str, LiveWorker] = {}
+        self.queries_shared = shared_count()
+        """The same count shared with the trainer processes (the service updates it:
+        :attr:`topofield_service.deps.ServiceState.busy_shared`)."""
+        self._workers: dict[str, Worker] = {}
         self._lock = threading.Lock()
 
     def __contains__(self, scene_id: object) -> bool:
         with self._lock:
             return scene_id in self._workers
 
-    def get(self, scene_id: str) -> LiveWorker | None:
+    def get(self, scene_id: str) -> Worker | None:
         with self._lock:
             return self._workers.get(scene_id)
 
@@ -197,12 +219,34 @@ class LiveScenes:
 
         return on_snapshot
 
+    def _worker(
+        self, scene: LiveScene, intrinsics: tuple[float, float, float, float] | None = None
+    ) -> Worker:
+        """The scene's trainer: a child process (``live_process``) or a thread."""
+        if self.settings.live_process:
+            scene_id = scene.scene_id
+
+            def swap_in(_revision: int) -> None:
+                # swapped in whole, its first queries' work done first; listeners hear it
+                self.registry.reload(scene_id, warm=True)
+
+            return LiveProcess(
+                scene,
+                swap_in,
+                intrinsics,
+                queries=self.queries_shared,
+                nice=self.settings.live_process_nice,
+                threads=self.settings.live_threads,
+            )
+        self._follow_queries(scene)
+        return LiveWorker(scene, self._snapshot(scene.scene_id), intrinsics)
+
     def _follow_queries(self, scene: LiveScene) -> None:
         queries = self.queries
         if queries is not None:
             scene.queries_running = lambda: queries() > 0
 
-    def create(self, scene_id: str, body: LiveSettings, regions: RegionLayout | None) -> LiveWorker:
+    def create(self, scene_id: str, body: LiveSettings, regions: RegionLayout | None) -> Worker:
         """A new live scene, its trainer started (409 when the scene exists or is live, or
         the service trains ``max_live_scenes`` already)."""
         with self._lock:
@@ -225,11 +269,9 @@ class LiveScenes:
                 regions=regions,
                 pool=self.registry.pool,
             )
-            self._follow_queries(scene)
             k = body.intrinsics
-            worker = LiveWorker(
+            worker = self._worker(
                 scene,
-                self._snapshot(scene_id),
                 (float(k.fx), float(k.fy), float(k.cx), float(k.cy)) if k is not None else None,
             )
             self._workers[scene_id] = worker
@@ -243,8 +285,7 @@ class LiveScenes:
         worker = self.get(scene_id)
         if worker is None:
             raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
-        worker.stop()
-        worker.scene.finish()  # (waits for a snapshot in flight first)
+        worker.finish_scene()
         self.registry.reload(scene_id, warm=True)
         with self._lock:
             self._workers.pop(scene_id, None)
@@ -257,8 +298,7 @@ class LiveScenes:
             worker = self._workers.pop(scene_id, None)
         if worker is None:
             return False
-        worker.stop(timeout=60)
-        worker.scene.wait_snapshot(timeout=60)
+        worker.close(timeout=60, checkpoint=False)
         shutil.rmtree(worker.scene.workdir, ignore_errors=True)
         self.registry.unload(scene_id)
         return True
@@ -271,7 +311,9 @@ class LiveScenes:
             return done
         for folder in sorted(p for p in root.iterdir() if p.is_dir()):
             try:
-                scene = LiveScene.resume(folder, self.store, self.registry.pool)
+                # a trainer process reads the frames itself: here they are counted only
+                read = not self.settings.live_process
+                scene = LiveScene.resume(folder, self.store, self.registry.pool, queue=read)
             except Exception:
                 log.exception("cannot resume live scene in %s", folder)
                 continue
@@ -282,8 +324,7 @@ class LiveScenes:
                 nice=self.settings.live_nice,
                 train_share=self.settings.live_train_share,
             )
-            self._follow_queries(scene)
-            worker = LiveWorker(scene, self._snapshot(scene.scene_id))
+            worker = self._worker(scene)
             with self._lock:
                 self._workers[scene.scene_id] = worker
             worker.start()
@@ -297,9 +338,4 @@ class LiveScenes:
             workers = list(self._workers.values())
             self._workers.clear()
         for w in workers:
-            w.stop(timeout=60)
-            w.scene.wait_snapshot(timeout=60)
-            try:
-                w.scene.checkpoint()
-            except Exception:
-                log.exception("cannot checkpoint live scene %s", w.scene.scene_id)
+            w.close(timeout=60)

@@ -175,14 +175,21 @@ class Settings(BaseSettings):
     query_workers: int = Field(4, ge=1, le=256)
     """Worker threads answering zenoh queries and robot poses."""
     max_live_scenes: int = Field(2, ge=0, le=64)
-    """Live scenes training at once (``POST /v1/scenes`` with ``live``; one trainer thread
-    each); 0: none."""
+    """Live scenes training at once (``POST /v1/scenes`` with ``live``; one trainer process
+    each, ``live_process``); 0: none."""
+    live_process: bool = True
+    """Each live scene's trainer runs in a child process of its own (spawned), at
+    ``live_process_nice``: its Python work (targets, snapshots) never holds the serving
+    process's GIL, and the kernel gives the queries the cores first. False: a trainer
+    thread in the serving process (``live_nice``)."""
+    live_process_nice: int = Field(10, ge=0, le=19)
+    """Niceness of each live scene's trainer process (``live_process``): 0 none."""
     live_threads: int = Field(1, ge=1, le=256)
     """torch intra-op threads of each live scene's trainer (set on its own thread: torch's
     count is OpenMP's per-thread setting, so query threads keep theirs)."""
     live_nice: int = Field(0, ge=0, le=19)
-    """Niceness added to each live scene's trainer thread and its snapshot threads (Linux: per
-    thread): queries get the cores first while a scene trains, where nothing else loads the
+    """Niceness added to each live scene's trainer thread and its snapshot threads where
+    they run in the serving process (``live_process`` off; Linux: per thread): queries get the cores first while a scene trains, where nothing else loads the
     machine (with other processes busy, the niced trainer holds the GIL while it waits behind
     them, and the queries wait too). 0: none."""
     live_train_share: float = Field(1.0, gt=0, le=1)

@@ -109,12 +109,13 @@ class SceneStore:
     """All scene bundles under one directory. Safe for concurrent readers and one writer per
     scene (writes serialise on a per-scene lock within the process)."""
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, recover: bool = True) -> None:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
-        _recover_folder(self.root)
+        if recover:  # False: another process writes to the store now (a live trainer's)
+            _recover_folder(self.root)
 
     def _lock(self, scene_id: str) -> threading.Lock:
         with self._guard:

@@ -9,7 +9,7 @@ from starlette.concurrency import run_in_threadpool
 
 from topofield_client.models import LiveScenePublic
 from topofield_service.deps import ReadAuth, SceneIdPath, ServiceState, StateDep, WriteAuth
-from topofield_service.live import LiveScenes, LiveWorker
+from topofield_service.live import LiveScenes, Worker
 from topofield_service.problems import PROBLEM_RESPONSES, ServiceError
 
 __all__ = ["live_scenes", "router"]
@@ -24,7 +24,7 @@ def live_scenes(state: ServiceState) -> LiveScenes:
     return state.live
 
 
-def _worker(state: ServiceState, scene_id: str) -> LiveWorker:
+def _worker(state: ServiceState, scene_id: str) -> Worker:
     worker = live_scenes(state).get(scene_id)
     if worker is None:
         raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
