@@ -31,7 +31,8 @@ drawn layout with ``--drawn`` — are evaluated alike on the held-out frames: re
 the free space (mean over the four heights), of the first room, text localization and image
 localization (the view query as the batch build's evaluation measures it: the
 similarity-weighted distance from the answer's points to the view's own points, and the share
-of views placed in the camera's room). Peak RSS is the service process's.
+of views placed in the camera's room). Peak RSS is the service process's, and its live trainer
+process's (``live_process``; 0 with ``TOPOFIELD_LIVE_PROCESS=false``: a thread in the service).
 
 Measured 2026-12-22 on the 2-core AMD EPYC shared with the lead and 3-4 other helpers (load
 average 3-12 throughout, so every time is under load), defaults (150 frames at 160x120, the 75
@@ -322,6 +323,8 @@ def _live_run(
             "TOPOFIELD_ZENOH_MULTICAST": "false",
         }
     proc, base = start_service(store, env)
+    children = _ChildRss(proc.pid)
+    children.start()
     http = httpx.Client(base_url=base, timeout=120)
     scene = f"live{seed}"
     settings = {
@@ -425,6 +428,7 @@ def _live_run(
         monitor.join(60)
         _, peak = process_rss_mib(proc.pid)
     finally:
+        children.stop.set()
         stop_process(proc)
     # each room's first frame: the first streamed frame whose camera stands in it
     cam_room = layout.region_of(scan.poses[stream][:, :2, 3])
@@ -450,9 +454,39 @@ def _live_run(
         "finish_s": finish_s,
         "live": live_state,
         "peak_rss": peak,
+        "trainer_rss": max(children.peak.values(), default=0.0),
         "load_s": load_s,
         "first_room": int(cam_room[cam_room >= 0][0]) if (cam_room >= 0).any() else None,
     }
+
+
+class _ChildRss(threading.Thread):
+    """Peak RSS (MiB) of a process's children (the service's live trainer processes), sampled
+    every half second while they live (their VmHWM: the peak, read until they exit)."""
+
+    def __init__(self, pid: int) -> None:
+        super().__init__(daemon=True)
+        self.pid = pid
+        self.peak: dict[int, float] = {}
+        self.stop = threading.Event()
+
+    def _children(self) -> list[int]:
+        out: list[int] = []
+        try:
+            for task in Path(f"/proc/{self.pid}/task").iterdir():
+                out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+        return out
+
+    def run(self) -> None:
+        while not self.stop.wait(0.5):
+            for child in self._children():
+                try:
+                    _, hwm = process_rss_mib(child)
+                except (OSError, KeyError, ValueError):
+                    continue
+                self.peak[child] = max(self.peak.get(child, 0.0), hwm)
 
 
 def run(argv: list[str]) -> None:
@@ -514,6 +548,7 @@ def run(argv: list[str]) -> None:
                     round(res["finish_s"], 1),
                     round(res["load_s"], 1),
                     round(res["peak_rss"]),
+                    round(res["trainer_rss"]),
                 ]
             )
             print(f"seed {seed}: live done, room delays {res['delays']}", flush=True)
@@ -577,6 +612,7 @@ def run(argv: list[str]) -> None:
                 "finish s",
                 "ready after s",
                 "service peak RSS MiB",
+                "trainer process peak RSS MiB",
             ],
             timeline,
         )
