@@ -225,6 +225,7 @@ class LiveScenes:
         """The scene's trainer: a child process (``live_process``) or a thread."""
         if self.settings.live_process:
             scene_id = scene.scene_id
+            self.store.written_elsewhere.add(scene_id)  # the child writes its bundles
 
             def swap_in(_revision: int) -> None:
                 # swapped in whole, its first queries' work done first; listeners hear it
@@ -286,6 +287,7 @@ class LiveScenes:
         if worker is None:
             raise ServiceError(f"scene {scene_id} is not a live scene", status=404, slug="not-live")
         worker.finish_scene()
+        self.store.written_elsewhere.discard(scene_id)  # the trainer wrote its last
         self.registry.reload(scene_id, warm=True)
         with self._lock:
             self._workers.pop(scene_id, None)
@@ -299,6 +301,7 @@ class LiveScenes:
         if worker is None:
             return False
         worker.close(timeout=60, checkpoint=False)
+        self.store.written_elsewhere.discard(scene_id)
         shutil.rmtree(worker.scene.workdir, ignore_errors=True)
         self.registry.unload(scene_id)
         return True

@@ -51,6 +51,7 @@ from topofield.scan.frame import Frame
 from topofield.store import SceneBundle, SceneStore
 from topofield_client.models import LiveScenePublic
 from topofield_service.problems import ServiceError
+from topofield_service.registry import BUNDLE_LOCK, bundle_lock
 
 __all__ = ["LiveProcess", "SharedCount", "public_of", "shared_count"]
 
@@ -299,6 +300,21 @@ class LiveProcess:
 
 
 # --- the child ------------------------------------------------------------------------------
+class _ChildStore(SceneStore):
+    """The store as the trainer process writes to it: no recovery of the service's folders
+    at start (the service writes to the store now), each bundle written under the scene's
+    :func:`~topofield_service.registry.bundle_lock` (the service loads it under that lock)."""
+
+    def __init__(self, root: str | Path) -> None:
+        super().__init__(root, recover=False)
+
+    def write(self, scene_id: str, *args: Any, **kwargs: Any) -> SceneBundle:
+        from topofield.live import LIVE_DIR
+
+        with bundle_lock(self.root / LIVE_DIR / scene_id / BUNDLE_LOCK):
+            return super().write(scene_id, *args, **kwargs)
+
+
 def _renice(nice: int) -> None:
     """Add ``nice`` to every thread of this process (Linux sets it per thread; the threads
     started later inherit the main thread's)."""
@@ -342,8 +358,7 @@ def child_main(
 
         if threads is not None:
             torch.set_num_threads(threads)
-        # another process (the service) writes to the store: no recovery of its folders here
-        scene = LiveScene.resume(Path(workdir), SceneStore(store_root, recover=False))
+        scene = LiveScene.resume(Path(workdir), _ChildStore(store_root))
         scene.config = dataclasses.replace(scene.config, nice=0)  # the process is niced
         if queries is not None:
             scene.queries_running = lambda: queries.value > 0

@@ -14,18 +14,22 @@
 
 from __future__ import annotations
 
+import contextlib
 import contextvars
+import fcntl
 import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
 from starlette.concurrency import run_in_threadpool
 
+from topofield.errors import SceneNotFoundError
+from topofield.live import LIVE_DIR
 from topofield.scene import EncoderPool, Scene
 from topofield.store import SceneBundle, SceneStore, validate_scene_id
 from topofield.store.bundle import FileSource
@@ -39,6 +43,26 @@ SceneEvent = str
 Listener = Callable[[SceneEvent, str, Scene | None], None]
 
 
+BUNDLE_LOCK = "bundle.lock"
+"""The file in a live scene's checkpoint folder that its trainer process locks while it writes
+the scene's bundle, and the service while it loads it (:func:`bundle_lock`)."""
+
+
+@contextlib.contextmanager
+def bundle_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock between processes (``flock`` on ``path``, created); none when
+    ``path``'s folder is gone (the live scene finished or was deleted: nobody writes)."""
+    if not path.parent.is_dir():
+        yield
+        return
+    with open(path, "a+b") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 class ServiceStore(SceneStore):
     """A :class:`SceneStore` whose writes and deletes hold the scene's guard lock, which loads
     hold too: a load sees one complete revision."""
@@ -47,6 +71,21 @@ class ServiceStore(SceneStore):
         super().__init__(root)
         self._guards: dict[str, threading.RLock] = {}
         self._guards_lock = threading.Lock()
+        self.written_elsewhere: set[str] = set()
+        """Scenes whose bundles another process writes (live scenes' trainer processes):
+        never recovered here (a missing bundle is one being written: not found), loaded
+        under :func:`bundle_lock`."""
+
+    def open(self, scene_id: str, verify: bool = False) -> SceneBundle:
+        if scene_id in self.written_elsewhere and not self.exists(scene_id):
+            raise SceneNotFoundError(f"no scene {scene_id!r} in store {self.root} yet")
+        return super().open(scene_id, verify)
+
+    def reading(self, scene_id: str) -> contextlib.AbstractContextManager[None]:
+        """Held while a scene is loaded: the lock of the process that writes it, if any."""
+        if scene_id in self.written_elsewhere:
+            return bundle_lock(self.root / LIVE_DIR / scene_id / BUNDLE_LOCK)
+        return contextlib.nullcontext()
 
     def guard(self, scene_id: str) -> threading.RLock:
         """The per-scene lock between loading and writing."""
@@ -169,9 +208,10 @@ class SceneRegistry:
 
     def _load(self, scene_id: str) -> Scene:
         t0 = time.perf_counter()
-        scene = _on_fresh_thread(
-            lambda: Scene.load(self.store, scene_id, device=self.device, pool=self.pool)
-        )
+        with self.store.reading(scene_id):
+            scene = _on_fresh_thread(
+                lambda: Scene.load(self.store, scene_id, device=self.device, pool=self.pool)
+            )
         self.loads += 1
         log.info(
             "loaded scene %s (revision %d, %.1f MB) in %.2f s",
