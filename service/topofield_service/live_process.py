@@ -40,6 +40,7 @@ import queue
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -168,6 +169,11 @@ class LiveProcess:
         self.scene_id = scene.scene_id
         self.intrinsics = intrinsics
         self.error: str | None = None
+        self.last_frame: float | None = time.monotonic() if scene.frames_received else None
+        """When frames last came (monotonic; a resumed scene: when it was resumed), for
+        ``finish_idle_seconds``; None: none yet."""
+        self.finish_lock = threading.Lock()
+        """Held while the scene is finished (one finish at a time: HTTP or the stream's end)."""
         self._on_snapshot = on_snapshot
         self._status: LiveStatus | None = None
         self._closing = False
@@ -261,7 +267,15 @@ class LiveProcess:
             )
         check_intrinsics(frames, self.intrinsics)
         self.scene.add_frames(frames, labels, queue=False)
+        self.last_frame = time.monotonic()
         self._send(("batch",))
+
+    def stream_ended(self, now: float) -> bool:
+        """Whether the scene's stream has ended: frames came, then none for the scene's
+        ``finish_idle_seconds`` (never when that is None or the trainer failed)."""
+        idle = self.scene.config.finish_idle_seconds
+        last = self.last_frame
+        return idle is not None and last is not None and self.error is None and now - last >= idle
 
     def public(self) -> LiveScenePublic:
         return public_of(self._status, self.scene_id, self.scene.frames_received, self.error)
