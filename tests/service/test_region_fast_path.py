@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gc
 import json
+import threading
 from typing import Any
 
 import httpx
@@ -75,9 +76,23 @@ def test_the_parse_keeps_its_lists_from_the_collector() -> None:
     was found, after refusals too."""
     raw = json.dumps({"points": [[1.0, 2.0, 1.0]] * 20_000}).encode()
     assert gc.isenabled()
-    before = [g["collections"] for g in gc.get_stats()]
-    pts, _, _ = ops.parse_region_query(raw)
-    assert [g["collections"] for g in gc.get_stats()] == before and pts.shape == (20_000, 3)
+    # collections this thread runs (a callback runs in the thread that collects; the process's
+    # other threads — a test server's, a live scene's listener — may collect meanwhile)
+    me, mine = threading.get_ident(), []
+
+    def note(phase: str, info: dict[str, int]) -> None:
+        if phase == "start" and threading.get_ident() == me:
+            mine.append(info["generation"])
+
+    gc.callbacks.append(note)
+    try:
+        pts, _, _ = ops.parse_region_query(raw)
+        assert not mine and pts.shape == (20_000, 3)
+        # the check can fail: the same lists made here, with the collector on, are collected
+        _ = [[1.0, 2.0, 1.0] for _ in range(20_000)]
+        assert mine
+    finally:
+        gc.callbacks.remove(note)
     assert gc.isenabled()
     with pytest.raises(ValidationError):
         ops.parse_region_query(b'{"points": [[1, 2]]}')
