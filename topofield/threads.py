@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["configure_threads"]
+__all__ = ["configure_threads", "set_torch_threads"]
 
 
 def configure_threads() -> None:
@@ -20,3 +20,11 @@ def configure_threads() -> None:
     """
     if "numpy" not in sys.modules:
         os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", "4")
+
+
+def set_torch_threads(threads: int) -> None:
+    """Cap torch's intra-op threads of this process (a worker process's entry point: a live
+    scene's trainer), so that callers outside the core need not import torch themselves."""
+    import torch
+
+    torch.set_num_threads(int(threads))

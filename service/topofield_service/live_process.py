@@ -368,10 +368,10 @@ def child_main(
             conn.send(msg)
 
     try:
-        import torch
+        from topofield.threads import set_torch_threads
 
         if threads is not None:
-            torch.set_num_threads(threads)
+            set_torch_threads(threads)
         scene = LiveScene.resume(Path(workdir), _ChildStore(store_root))
         scene.config = dataclasses.replace(scene.config, nice=0)  # the process is niced
         if queries is not None:

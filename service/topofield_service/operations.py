@@ -261,6 +261,11 @@ def infer_regions(scene: Scene, req: RegionQuery, limits: Limits) -> RegionResul
 _REGION_KEYS = frozenset(RegionQuery.model_fields)
 
 
+_collector = threading.Lock()
+_collector_holders = 0
+_collector_was_on = False
+
+
 @contextmanager
 def _collector_paused() -> Iterator[None]:
     """Python's cyclic garbage collector off for the block (unless something else turned it
@@ -268,15 +273,22 @@ def _collector_paused() -> Iterator[None]:
     containers: enough to start a full collection of the service's heap (~600k objects with
     a scene loaded: 0.2-0.5 s on 2 cores) every request or two. The lists are freed by
     reference counting when the block ends (no cycles), the collector never needs to see
-    them."""
-    enabled = gc.isenabled()
-    if enabled:
-        gc.disable()
+    them. The collector is process-wide: the first of concurrent parses turns it off, the
+    last turns it back on (one parse ending must not turn it on under another)."""
+    global _collector_holders, _collector_was_on
+    with _collector:
+        if _collector_holders == 0:
+            _collector_was_on = gc.isenabled()
+            if _collector_was_on:
+                gc.disable()
+        _collector_holders += 1
     try:
         yield
     finally:
-        if enabled:
-            gc.enable()
+        with _collector:
+            _collector_holders -= 1
+            if _collector_holders == 0 and _collector_was_on:
+                gc.enable()
 
 
 def _fast_region_query(raw: bytes) -> tuple[np.ndarray, bool, bool] | None:

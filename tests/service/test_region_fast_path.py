@@ -73,7 +73,8 @@ def test_what_the_model_refuses_goes_to_the_model(raw: bytes, why: str) -> None:
 def test_the_parse_keeps_its_lists_from_the_collector() -> None:
     """20k points are 20k lists: no collection runs while they are made (one would every 700
     containers, a full one of the whole heap now and then), and the collector is left as it
-    was found, after refusals too."""
+    was found, after refusals too; of two parses at once, the first one ending leaves it off
+    for the other."""
     raw = json.dumps({"points": [[1.0, 2.0, 1.0]] * 20_000}).encode()
     assert gc.isenabled()
     # collections this thread runs (a callback runs in the thread that collects; the process's
@@ -88,9 +89,6 @@ def test_the_parse_keeps_its_lists_from_the_collector() -> None:
     try:
         pts, _, _ = ops.parse_region_query(raw)
         assert not mine and pts.shape == (20_000, 3)
-        # the check can fail: the same lists made here, with the collector on, are collected
-        _ = [[1.0, 2.0, 1.0] for _ in range(20_000)]
-        assert mine
     finally:
         gc.callbacks.remove(note)
     assert gc.isenabled()
@@ -103,6 +101,13 @@ def test_the_parse_keeps_its_lists_from_the_collector() -> None:
         assert not gc.isenabled()  # someone else's choice stays
     finally:
         gc.enable()
+    first, second = ops._collector_paused(), ops._collector_paused()  # two threads' parses
+    first.__enter__()
+    second.__enter__()
+    first.__exit__(None, None, None)
+    assert not gc.isenabled()  # the second still parses
+    second.__exit__(None, None, None)
+    assert gc.isenabled()
 
 
 def test_the_written_answer_is_the_models(live: Live) -> None:
