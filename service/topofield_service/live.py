@@ -36,7 +36,7 @@ from topofield.scan.frame import Frame
 from topofield.scan.regions import RegionLayout
 from topofield.store import SceneBundle
 from topofield_client.models import LiveScenePublic, LiveSettings
-from topofield_service.live_process import LiveProcess, public_of, shared_count
+from topofield_service.live_process import LiveProcess, public_of, shared_count, stream_ended
 from topofield_service.problems import BusyError, ServiceError
 from topofield_service.registry import SceneRegistry, ServiceStore
 from topofield_service.settings import Settings
@@ -185,11 +185,8 @@ class LiveWorker:
         self.last_frame = time.monotonic()
 
     def stream_ended(self, now: float) -> bool:
-        """Whether the scene's stream has ended: frames came, then none for the scene's
-        ``finish_idle_seconds`` (never when that is None or the scene failed)."""
-        idle = self.scene.config.finish_idle_seconds
-        last = self.last_frame
-        return idle is not None and last is not None and self.error is None and now - last >= idle
+        """Whether the scene's stream has ended (:func:`~topofield_service.live_process.stream_ended`)."""
+        return stream_ended(self.scene.config, self.last_frame, self.error, now)
 
     def public(self) -> LiveScenePublic:
         st = self.scene.status()

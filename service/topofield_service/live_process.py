@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any, Literal, Protocol
 
 from topofield.errors import InputError
-from topofield.live import LiveScene, LiveStatus
+from topofield.live import LiveConfig, LiveScene, LiveStatus
 from topofield.scan.frame import Frame
 from topofield.store import SceneBundle, SceneStore
 from topofield_client.models import LiveScenePublic
@@ -73,6 +73,18 @@ def shared_count() -> SharedCount:
     """A shared integer for the running queries, 0 (a spawned child can be given it)."""
     value: SharedCount = _CTX.RawValue("i", 0)
     return value
+
+
+def stream_ended(
+    config: LiveConfig, last_frame: float | None, error: str | None, now: float
+) -> bool:
+    """Whether a live scene's stream has ended at ``now`` (monotonic): frames came (the last at
+    ``last_frame``), then none for its ``finish_idle_seconds``; never when that is None or the
+    scene failed (its checkpoint waits for a restart)."""
+    idle = config.finish_idle_seconds
+    return (
+        idle is not None and last_frame is not None and error is None and now - last_frame >= idle
+    )
 
 
 def public_of(
@@ -271,11 +283,8 @@ class LiveProcess:
         self._send(("batch",))
 
     def stream_ended(self, now: float) -> bool:
-        """Whether the scene's stream has ended: frames came, then none for the scene's
-        ``finish_idle_seconds`` (never when that is None or the trainer failed)."""
-        idle = self.scene.config.finish_idle_seconds
-        last = self.last_frame
-        return idle is not None and last is not None and self.error is None and now - last >= idle
+        """Whether the scene's stream has ended (:func:`stream_ended`)."""
+        return stream_ended(self.scene.config, self.last_frame, self.error, now)
 
     def public(self) -> LiveScenePublic:
         return public_of(self._status, self.scene_id, self.scene.frames_received, self.error)

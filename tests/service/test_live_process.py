@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from tests.service.live import free_port, serving, wait_until
+from tests.service.test_live_scenes import SETTINGS
 from topofield.live import LIVE_DIR
 from topofield.scan.formats import read_native
 from topofield.scan.replay import frames_body
@@ -23,14 +24,6 @@ from topofield_service.live import LiveWorker
 from topofield_service.live_process import LiveProcess
 from topofield_service.settings import Settings
 
-SETTINGS: dict[str, Any] = {
-    "steps_per_round": 8,
-    "batch_size": 512,
-    "snapshot_seconds": 0.5,
-    "finish_steps": 16,
-    "min_steps": 0,
-    "pixel_probability": 0.1,
-}
 FRAMES = 8
 
 
