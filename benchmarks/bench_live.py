@@ -98,6 +98,18 @@ paced at 3.75 frames/s with the trainer on its own thread as the service runs it
 gave 0.010-0.015 m on each of nine runs; the batch build, 240 steps, 0.039 / 0.296. The frames
 the service decodes are bit-identical to the scan's (colour, depth, masks, poses): what differs
 is only the schedule.
+
+Measured 2026-12-22 late evening, the final code (the trainer in its own process, niced 10), the
+same 2-core AMD EPYC with nothing else running (load average 1.2-1.6), ``--seeds 7711,7712
+--presets default,hard,hard-robot,hard-handheld`` (unseen seeds; each run 104-114 s): every
+room got its vertex (48/48), timeline p50 2.6-5.7 s per run, max 5.6-15.4 s (pooled 4.7 /
+15.4 s); vertices per room and doors 1 / 1 live and batch everywhere; surface, free-space and
+first-room accuracy live within 0.003 of the batch on every run; query p99 training / idle
+region 1.2-2.4x, localize 0.9-2.3x, plan 0.8-1.9x except hard-robot 7711 (142 / 32 ms, 4.5x;
+rerun 104 / 31 ms, 3.3x: one slow plan query of ~75 while snapshots are swapped in); service
+peak RSS 875-1030 MiB plus the trainer process 1343-1618 MiB. Over ROS 2 (``--transport ros2``,
+7711 default, twice): 75/75 frames, none refused; the figures of HTTP (surface 0.989 / 0.989,
+text 1 / 0.010 m, image 0.17 m, 0.92 of views in their room), timeline 4.1 / 7.8 s.
 """
 
 from __future__ import annotations
