@@ -102,21 +102,8 @@ def public_of(
         state = "waiting"
     else:
         state = "training"
-    if st is None:
-        return LiveScenePublic(
-            scene_id=scene_id,
-            state=state,
-            frames_received=frames_received,
-            frames_trained=0,
-            rounds=0,
-            steps=0,
-            snapshots=0,
-            revision=None,
-            rooms=0,
-            training_seconds=0.0,
-            stage_seconds={},
-            error=error,
-        )
+    if st is None:  # nothing trained yet
+        st = LiveStatus(scene_id, frames_received, 0, 0, 0, 0, None, 0, 0.0, False)
     return LiveScenePublic(
         scene_id=st.scene_id,
         state=state,
