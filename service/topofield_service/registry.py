@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
-import fcntl
 import logging
 import threading
 import time
@@ -26,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
+from filelock import FileLock
 from starlette.concurrency import run_in_threadpool
 
 from topofield.errors import SceneNotFoundError
@@ -50,17 +50,13 @@ the scene's bundle, and the service while it loads it (:func:`bundle_lock`)."""
 
 @contextlib.contextmanager
 def bundle_lock(path: Path) -> Iterator[None]:
-    """An exclusive lock between processes (``flock`` on ``path``, created); none when
+    """An exclusive lock between processes (``filelock`` on ``path``, created); none when
     ``path``'s folder is gone (the live scene finished or was deleted: nobody writes)."""
     if not path.parent.is_dir():
         yield
         return
-    with open(path, "a+b") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+    with FileLock(path):
+        yield
 
 
 class ServiceStore(SceneStore):
