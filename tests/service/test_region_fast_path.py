@@ -70,21 +70,32 @@ def test_what_the_model_refuses_goes_to_the_model(raw: bytes, why: str) -> None:
         ops.parse_region_query(raw)
 
 
-def test_the_parse_keeps_its_lists_from_the_collector() -> None:
+def test_the_parse_keeps_its_lists_from_the_collector(monkeypatch: pytest.MonkeyPatch) -> None:
     """20k points are 20k lists: no collection runs while they are made (one would every 700
     containers, a full one of the whole heap now and then), and the collector is left as it
     was found, after refusals too; of two parses at once, the first one ending leaves it off
     for the other."""
     raw = json.dumps({"points": [[1.0, 2.0, 1.0]] * 20_000}).encode()
     assert gc.isenabled()
-    # collections this thread runs (a callback runs in the thread that collects; the process's
-    # other threads — a test server's, a live scene's listener — may collect meanwhile)
-    me, mine = threading.get_ident(), []
+    # collections this thread runs while the lists are made (a callback runs in the thread that
+    # collects: the process's other threads — a test server's, a live scene's listener — may
+    # collect meanwhile; and this thread may just before the parse's block, the young
+    # generation's count being the process's)
+    me, mine, reading = threading.get_ident(), [], [False]
+    read = ops._read_region_query
+
+    def reading_query(body: bytes) -> Any:
+        reading[0] = True
+        try:
+            return read(body)
+        finally:
+            reading[0] = False
 
     def note(phase: str, info: dict[str, int]) -> None:
-        if phase == "start" and threading.get_ident() == me:
+        if phase == "start" and threading.get_ident() == me and reading[0]:
             mine.append(info["generation"])
 
+    monkeypatch.setattr(ops, "_read_region_query", reading_query)
     gc.callbacks.append(note)
     try:
         pts, _, _ = ops.parse_region_query(raw)
