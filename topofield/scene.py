@@ -168,7 +168,7 @@ class Scene:
     def warm(self) -> None:
         """Build now what the first queries would build on first use: the field's label
         cosines (region and object), the region locator and its raster, the map's rooms and
-        the planner. A scene swapped in while the service answers (a live scene's snapshot)
+        the planner (and its compiled grid search). A scene swapped in while the service answers (a live scene's snapshot)
         then answers its first queries as fast as the next ones."""
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.manifest.scan.bounds)
         centre = ((lo + hi) / 2.0).reshape(1, 3)
@@ -183,6 +183,9 @@ class Scene:
             locator.raster()
         self.rooms()
         if self.topomap is not None and self.occupancy is not None:
+            from topofield.topomap import grid_kernel
+
+            grid_kernel.warm_up()  # the compiled grid search (numba's cache: ~0.1 s, once)
             self.planner()
 
     def region_locator(self) -> RegionLocator:

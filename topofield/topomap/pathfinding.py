@@ -11,14 +11,18 @@ import math
 
 import numpy as np
 
+from topofield.topomap import grid_kernel
+
 __all__ = [
     "SQRT2",
     "astar",
     "coarsen",
     "densify",
     "grid_astar",
+    "grid_astar_python",
     "path_length",
     "shortcut",
+    "shortcut_python",
 ]
 
 SQRT2 = math.sqrt(2.0)
@@ -95,7 +99,25 @@ def grid_astar(
     Returns:
         The cells from start to the goal, or None when unreachable. Step costs are 1 and
         sqrt(2) cells (times ``cost`` of the cell stepped into).
+
+    The search runs compiled (:mod:`topofield.topomap.grid_kernel`, the same steps and the same
+    answer) where numba is installed, else in Python (:func:`grid_astar_python`).
     """
+    if grid_kernel.available():
+        return grid_kernel.grid_astar_compiled(free, start, goal, goal_mask, slack, cost)
+    return grid_astar_python(free, start, goal, goal_mask, slack, cost)
+
+
+def grid_astar_python(
+    free: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    goal_mask: np.ndarray | None = None,
+    slack: float = 0.0,
+    cost: np.ndarray | None = None,
+) -> list[tuple[int, int]] | None:
+    """:func:`grid_astar` in Python (without numba, and the reference the compiled search is
+    tested against)."""
     h, w = free.shape
     if not free[start]:
         return None
@@ -193,7 +215,17 @@ def _line_free(free: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def shortcut(cells: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Greedy line-of-sight shortcutting of a cell path."""
+    """Greedy line-of-sight shortcutting of a cell path: from each kept cell, the farthest
+    later cell in sight (searched at doubling strides, then refined). Compiled
+    (:mod:`topofield.topomap.grid_kernel`) where numba is installed, else
+    :func:`shortcut_python`."""
+    if grid_kernel.available():
+        return grid_kernel.shortcut_compiled(cells, free)
+    return shortcut_python(cells, free)
+
+
+def shortcut_python(cells: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """:func:`shortcut` in Python (without numba, and the compiled one's reference)."""
     out = [cells[0]]
     i = 0
     n = len(cells)
