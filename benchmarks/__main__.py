@@ -33,7 +33,12 @@ def main(argv: list[str]) -> int:
         if argv[0] not in names:
             print(f"unknown benchmark {argv[0]!r}; known: {', '.join(names)}", file=sys.stderr)
             return 2
-        importlib.import_module(f"benchmarks.bench_{argv[0]}").run(argv[1:])
+        module = importlib.import_module(f"benchmarks.bench_{argv[0]}")
+        if any(a in ("-h", "--help") for a in argv[1:]):
+            # each benchmark's docstring names its options; `--help` must never start a run
+            print(module.__doc__ or f"python -m benchmarks {argv[0]}: no help")
+            return 0
+        module.run(argv[1:])
         return 0
     for name in names:
         t0 = time.perf_counter()
