@@ -174,6 +174,32 @@ def _text_spread(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def pooled_row(kind: str, evs: list[dict[str, Any]]) -> list[Any]:
+    """One row of the pooled table: ``evs`` are a scene kind's end figures, one per run (each
+    with its ``first room acc``). Text: over every query of every run; image and the first
+    room: the runs' mean (a run's image figure is already a mean over its views)."""
+
+    def mean(key: str) -> float | None:
+        v = [float(e[key]) for e in evs if e.get(key) is not None and np.isfinite(e[key])]
+        return round(float(np.mean(v)), 4) if v else None
+
+    rows = [r for e in evs for r in e.get("text_results", [])]
+    d = np.array([r["distance_m"] for r in rows], dtype=np.float64)
+    first = [float(e["first room acc"]) for e in evs if e.get("first room acc") is not None]
+    return [
+        kind,
+        len(evs),
+        len(rows),
+        round(float(np.mean([bool(r["correct_region"]) for r in rows])), 4) if rows else None,
+        round(float(d.mean()), 4) if len(d) else None,
+        f"{int((d > TEXT_MISS_M).sum())}/{len(d)}",
+        mean("image m"),
+        mean("image room acc"),
+        f"{np.mean(first):.4f} / {min(first):.4f}" if first else None,
+        f"{sum(f >= 0.97 for f in first)}/{len(first)}",
+    ]
+
+
 def _text_differences(
     preset: str, seed: int, live: dict[str, Any], batch: dict[str, Any]
 ) -> list[list[Any]]:
@@ -643,6 +669,7 @@ def run(argv: list[str]) -> None:
     timeline, compare, latency, runs = [], [], [], []
     all_delays: list[float] = []
     text_rows: list[list[Any]] = []
+    pooled: dict[str, list[dict[str, Any]]] = {"live": [], "batch": []}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.get("--work") or tmp)  # --work: kept (scans, stores: live and batch)
         for preset, seed in ((p, s) for p in presets for s in seeds):
@@ -717,6 +744,9 @@ def run(argv: list[str]) -> None:
             del live_scene
             batch_ev = _evaluate(Scene.load(bstore, f"batch{seed}"), scan, stream, held_out)
             for kind, ev in (("live", live_ev), ("batch", batch_ev)):
+                pooled[kind].append(
+                    {**ev, "first room acc": _first_room(ev, scan.regions, res["first_room"])[0]}
+                )
                 compare.append(
                     [
                         preset,
@@ -793,6 +823,28 @@ def run(argv: list[str]) -> None:
             compare,
         )
     )
+    if len(pooled["live"]) > 1:
+        print(
+            "\nPooled over the runs (every text query of every run; the image figures and the "
+            "first room's accuracy averaged over the runs)"
+        )
+        print(
+            table(
+                [
+                    "scene",
+                    "runs",
+                    "text queries",
+                    "text acc",
+                    "text m",
+                    f"text > {TEXT_MISS_M} m",
+                    "image m",
+                    "image room acc",
+                    "first room acc mean / min",
+                    "first room >= 0.97",
+                ],
+                [pooled_row(kind, pooled[kind]) for kind in ("live", "batch")],
+            )
+        )
     if text_rows:
         print(f"\nText queries whose distance differs by more than {TEXT_GAP_M} m, live vs batch")
         print(

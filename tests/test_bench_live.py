@@ -13,6 +13,7 @@ from benchmarks.bench_live import (
     _first_room,
     _text_differences,
     _text_spread,
+    pooled_row,
     run_size,
 )
 from topofield.scan.regions import Region, RegionLayout
@@ -85,3 +86,31 @@ def test_only_the_queries_that_differ_are_listed() -> None:
     batch = {"text_results": _rows(0.01, 0.01, 0.02 + TEXT_GAP_M / 2)}
     rows = _text_differences("default", 7, live, batch)
     assert rows == [["default", 7, "q1", 1.5, "hallway", 0.01, "hallway"]]
+
+
+def test_the_pooled_row_counts_every_query_and_averages_the_runs() -> None:
+    """Text over every query of every run (a run of 3 queries and one of 1 weigh 3:1), image and
+    the first room over the runs, the runs at >= 0.97 counted; a missing figure is skipped."""
+
+    def q(d: float, hit: bool) -> dict[str, object]:
+        return {"distance_m": d, "correct_region": hit}
+
+    runs = [
+        {
+            "text_results": [q(0.01, True), q(0.02, True), q(3.0, False)],
+            "image m": 0.2,
+            "image room acc": 0.9,
+            "first room acc": 0.98,
+        },
+        {
+            "text_results": [q(0.01, True)],
+            "image m": 0.4,
+            "image room acc": float("nan"),
+            "first room acc": 0.95,
+        },
+    ]
+    row = pooled_row("live", runs)
+    assert row[:3] == ["live", 2, 4]
+    assert row[3] == 0.75 and row[4] == pytest.approx((0.04 + 3.0) / 4, abs=1e-4)
+    assert row[5] == "1/4" and row[6] == pytest.approx(0.3) and row[7] == 0.9
+    assert row[8] == "0.9650 / 0.9500" and row[9] == "1/2"
