@@ -174,6 +174,29 @@ def _text_spread(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def slowest_queries(
+    log: list[tuple[str, str, float, float, float | None]], new_maps: list[float], per_op: int = 2
+) -> list[list[Any]]:
+    """The ``per_op`` slowest queries of each kind while the scene trained: (query, ms, the
+    service's compute ms, s since the last new map revision seen before it began — None before
+    the first): a tail in the service's compute is the query's own work; one outside it is
+    waiting (the event loop, the GIL, the cores)."""
+    out: list[list[Any]] = []
+    for op in ("region", "localize", "plan"):
+        rows = sorted((r for r in log if r[0] == "training" and r[1] == op), key=lambda r: -r[3])
+        for _, _, began, dt, compute in rows[:per_op]:
+            seen = [t for t in new_maps if t <= began]
+            out.append(
+                [
+                    op,
+                    round(dt * 1e3, 1),
+                    None if compute is None else round(compute * 1e3, 1),
+                    round(began - seen[-1], 2) if seen else None,
+                ]
+            )
+    return out
+
+
 def pooled_row(kind: str, evs: list[dict[str, Any]]) -> list[Any]:
     """One row of the pooled table: ``evs`` are a scene kind's end figures, one per run (each
     with its ``first room acc``). Text: over every query of every run; image and the first
@@ -271,6 +294,8 @@ class _Monitor(threading.Thread):
         self.scene, self.layout = scene, layout
         self.first_vertex: dict[int, float] = {}
         self.first_snapshot: float | None = None
+        self.new_maps: list[float] = []  # when a new map revision was first seen (its ETag)
+        self._etag: str | None = None
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -283,6 +308,9 @@ class _Monitor(threading.Thread):
                 return
             now = time.monotonic()
             if r.status_code == 200:
+                if r.headers.get("etag") != self._etag:
+                    self._etag = r.headers.get("etag")
+                    self.new_maps.append(now)
                 if self.first_snapshot is None:
                     self.first_snapshot = now
                 verts = [v for v in r.json()["vertices"] if v["node_type"] == "region"]
@@ -305,11 +333,14 @@ class _Queries(threading.Thread):
         self.lo, self.hi = bounds
         self.phase = "waiting"
         self.samples: dict[tuple[str, str], list[float]] = {}
+        # every timed query: (phase, op, when it began (monotonic), seconds, the service's own
+        # compute seconds from its Server-Timing header, None when it sent none)
+        self.log: list[tuple[str, str, float, float, float | None]] = []
         self.errors = 0
         self.stop = threading.Event()
         self.rng = np.random.default_rng(0)
 
-    def _one(self, op: str) -> None:
+    def _one(self, op: str) -> float | None:
         url = f"/v1/scenes/{self.scene}"
         if op == "region":
             p = (self.lo + self.rng.random(3) * (self.hi - self.lo)).tolist()
@@ -320,6 +351,8 @@ class _Queries(threading.Thread):
             r = self.http.post(f"{url}/plan", json={"start": self.start_xyz, "goal": "kitchen"})
         if r.status_code >= 500:
             self.errors += 1
+        timing = r.headers.get("server-timing", "")
+        return float(timing.split("dur=")[1]) / 1e3 if "dur=" in timing else None
 
     def run(self) -> None:
         import httpx
@@ -333,14 +366,15 @@ class _Queries(threading.Thread):
                 continue
             op = ops[i % 3]
             i += 1
-            t0 = time.perf_counter()
+            t0, began = time.perf_counter(), time.monotonic()
             try:
-                self._one(op)
+                compute = self._one(op)
             except httpx.HTTPError:  # the service is gone (the run ended or failed)
                 return
             dt = time.perf_counter() - t0
             if phase == self.phase:  # a query that straddled a phase change counts in neither
                 self.samples.setdefault((phase, op), []).append(dt)
+                self.log.append((phase, op, began, dt, compute))
             self.stop.wait(0.05)
 
 
@@ -594,6 +628,7 @@ def _live_run(
         "entered": len(first_frame),
         "missing": missing,
         "queries": queries.samples,
+        "slowest": slowest_queries(queries.log, monitor.new_maps),
         "query_errors": queries.errors,
         "replay_s": replay_s,
         "finish_s": finish_s,
@@ -670,6 +705,7 @@ def run(argv: list[str]) -> None:
     all_delays: list[float] = []
     text_rows: list[list[Any]] = []
     pooled: dict[str, list[dict[str, Any]]] = {"live": [], "batch": []}
+    slow_rows: list[list[Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(a.get("--work") or tmp)  # --work: kept (scans, stores: live and batch)
         for preset, seed in ((p, s) for p in presets for s in seeds):
@@ -711,6 +747,7 @@ def run(argv: list[str]) -> None:
                 ]
             )
             print(f"{name}: live done, room delays {res['delays']}", flush=True)
+            slow_rows += [[preset, seed, *row] for row in res["slowest"]]
             for phase in ("training", "idle"):
                 for op in ("region", "localize", "plan"):
                     s = np.array(res["queries"].get((phase, op), []))
@@ -853,6 +890,12 @@ def run(argv: list[str]) -> None:
                 text_rows,
             )
         )
+    if slow_rows:
+        print(
+            "\nThe slowest queries while training: all of it, the service's compute "
+            "(Server-Timing), seconds since the last new map revision the monitor saw"
+        )
+        print(table(["preset", "seed", "query", "ms", "compute ms", "since new map s"], slow_rows))
     print("\nQuery latency (ms), one client, while the live scene trains and after it finished")
     print(table(["preset", "seed", "query", "phase", "n", "p50", "p99"], latency))
     print(f"\nbenchmark process peak RSS {peak_rss_mb():.0f} MiB")

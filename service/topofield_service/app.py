@@ -419,6 +419,10 @@ def _live_scene_ids(state: ServiceState) -> list[str]:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the service's parts; stop them on shutdown."""
     settings: Settings = app.state.settings
+    if settings.freeze_heap:  # before anything loads, builds or trains (heap.py says why)
+        from topofield_service.heap import freeze_libraries
+
+        await run_in_threadpool(freeze_libraries)
     state = await run_in_threadpool(_start, settings)
     assert state.events is not None
     state.events.bind(asyncio.get_running_loop())

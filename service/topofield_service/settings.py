@@ -182,6 +182,12 @@ class Settings(BaseSettings):
     max_live_scenes: int = Field(2, ge=0, le=64)
     """Live scenes training at once (``POST /v1/scenes`` with ``live``; one trainer process
     each, ``live_process``); 0: none."""
+    freeze_heap: bool = True
+    """At start, before anything loads: import the encoders' libraries, collect, and freeze
+    what is alive out of the garbage collector's full passes (``gc.freeze``,
+    :mod:`topofield_service.heap`): a full collection then walks the scenes and requests only
+    (~1 ms instead of 130-280 ms with the GIL held, the tail of the queries it met). Startup
+    takes the libraries' import (~3 s) that the first scene would."""
     live_process: bool = True
     """Each live scene's trainer runs in a child process of its own (spawned), at
     ``live_process_nice``: its Python work (targets, snapshots) never holds the serving
