@@ -168,7 +168,7 @@ class Scene:
     def warm(self) -> None:
         """Build now what the first queries would build on first use: the field's label
         cosines (region and object), the region locator and its raster, the map's rooms and
-        the planner (and its compiled grid search). A scene swapped in while the service answers (a live scene's snapshot)
+        the planner (its compiled grid search, the map's texts it matches goals against). A scene swapped in while the service answers (a live scene's snapshot)
         then answers its first queries as fast as the next ones."""
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.manifest.scan.bounds)
         centre = ((lo + hi) / 2.0).reshape(1, 3)
@@ -186,7 +186,7 @@ class Scene:
             from topofield.topomap import grid_kernel
 
             grid_kernel.warm_up()  # the compiled grid search (numba's cache: ~0.1 s, once)
-            self.planner()
+            self.planner().warm_texts()  # the map's texts a text goal is matched against
 
     def region_locator(self) -> RegionLocator:
         """Position -> region over the scene's free space (:mod:`topofield.query.free_space`):

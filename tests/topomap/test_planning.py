@@ -206,3 +206,38 @@ def test_goal_without_free_space(topomap: TopoMap, apartment) -> None:
     with pytest.raises(PlanningError, match="no free space near the safe") as err:
         planner.plan(topomap.regions()[0].id, ghost.id)
     assert err.value.reason == "goal_not_free"
+
+
+class _Counting:
+    """A text encoder that records what it is asked to embed."""
+
+    def __init__(self, encoder) -> None:  # type: ignore[no-untyped-def]
+        self.encoder, self.asked = encoder, []
+        self.name, self.dim = encoder.name, encoder.dim
+
+    def encode_texts(self, texts: list[str]) -> np.ndarray:
+        self.asked.append(list(texts))
+        return self.encoder.encode_texts(texts)
+
+
+def test_warmed_texts_leave_a_text_goal_only_its_own(
+    topomap: TopoMap, apartment, text_encoder
+) -> None:
+    """After ``warm_texts`` (what ``Scene.warm`` does to a new snapshot's planner) a plan to
+    "the sofa" embeds only that text: the region names and the objects' descriptions are in
+    the cache already; without the warm-up its first plan embeds them."""
+    oracle = LayoutOracle(apartment.gt.regions)
+    start = next(r for r in topomap.regions() if r.class_name != "living room").id
+    goal = "the sofa"
+    cold = _Counting(text_encoder)
+    want = Planner(topomap, apartment.occupancy, oracle, cold).plan(start, goal)
+    embedded = {t for call in cold.asked for t in call}
+    assert embedded - {goal} and {r.class_name.lower() for r in topomap.regions()} <= embedded
+    warm = _Counting(text_encoder)
+    planner = Planner(topomap, apartment.occupancy, oracle, warm)
+    n = planner.warm_texts()
+    assert n == len(warm.asked[0]) and n >= len(topomap.regions()) + 1
+    warm.asked.clear()
+    got = planner.plan(start, goal)
+    assert {t for call in warm.asked for t in call} == {goal}
+    assert got.goal_vertex == want.goal_vertex and got.length == pytest.approx(want.length)

@@ -376,6 +376,20 @@ class Planner(CachedEncoderMixin):
         v = self._closest(top, near, floor)
         return TextMatch(text, v.id, "object", best, res.region_named, res.floor)
 
+    def warm_texts(self) -> int:
+        """Embed now what matching a text goal against this map embeds (its region names,
+        every object's "<class> in the <region>"): the encoder's cache keeps them, and the
+        first text goal on this map embeds only its own text. A live scene's new snapshot
+        holds new objects: measured in the service (``benchmarks live``, hard 7713), its first
+        plans spent 55-75 ms of their 66-89 ms encoding them. Returns how many texts."""
+        texts = sorted(
+            {r.class_name.lower() for r in self.topomap.regions()}
+            | {object_text(self.topomap, o) for o in self.topomap.objects()}
+        )
+        if texts:
+            self._embed(texts)
+        return len(texts)
+
     def _object_text(self, o: Vertex) -> str:
         return object_text(self.topomap, o)
 
