@@ -128,6 +128,10 @@ from benchmarks.common import pct, peak_rss_mb, process_rss_mib, start_service, 
 from topofield.scan.synthetic.config import PRESETS
 
 QUERY_TEXT = "bed in the bedroom"
+QUERY_KINDS = ("region", "localize", "plan", "plan mapped")
+"""The timed queries, one after another: a position's region, :data:`QUERY_TEXT` localized, a
+plan from the walk's start to "kitchen" (the same text at every revision), and a plan to the
+served map's room farthest from the start (a room the map has at every revision)."""
 BENCH_SIZE = (160, 120)
 """The scan's size of a preset that sets none (``default``, ``hard``), without ``--size``."""
 TEXT_GAP_M = 0.05
@@ -182,7 +186,7 @@ def slowest_queries(
     the first): a tail in the service's compute is the query's own work; one outside it is
     waiting (the event loop, the GIL, the cores)."""
     out: list[list[Any]] = []
-    for op in ("region", "localize", "plan"):
+    for op in QUERY_KINDS:
         rows = sorted((r for r in log if r[0] == "training" and r[1] == op), key=lambda r: -r[3])
         for _, _, began, dt, compute in rows[:per_op]:
             seen = [t for t in new_maps if t <= began]
@@ -295,6 +299,7 @@ class _Monitor(threading.Thread):
         self.first_vertex: dict[int, float] = {}
         self.first_snapshot: float | None = None
         self.new_maps: list[float] = []  # when a new map revision was first seen (its ETag)
+        self.rooms: list[tuple[str, list[float]]] = []  # the served map's rooms: (name, x-y)
         self._etag: str | None = None
         self.stop = threading.Event()
 
@@ -314,6 +319,8 @@ class _Monitor(threading.Thread):
                 if self.first_snapshot is None:
                     self.first_snapshot = now
                 verts = [v for v in r.json()["vertices"] if v["node_type"] == "region"]
+                # a room's own name ("bedroom 2") where the map gives one, else its class
+                self.rooms = [(v.get("name") or v["class"], v["bbox_center"][:2]) for v in verts]
                 if verts:
                     xy = np.array([v["bbox_center"][:2] for v in verts])
                     for rid in set(self.layout.region_of(xy).tolist()) - {-1}:
@@ -321,8 +328,12 @@ class _Monitor(threading.Thread):
             self.stop.wait(0.25)
 
 
+class _NoGoal(Exception):
+    """A "plan mapped" query before the served map has a room."""
+
+
 class _Queries(threading.Thread):
-    """Region, localize and plan queries one after another, each timed with its phase."""
+    """The :data:`QUERY_KINDS` one after another, each timed with its phase."""
 
     def __init__(self, base: str, scene: str, start: list[float], bounds: Any) -> None:
         super().__init__(daemon=True)
@@ -339,6 +350,7 @@ class _Queries(threading.Thread):
         self.errors = 0
         self.stop = threading.Event()
         self.rng = np.random.default_rng(0)
+        self.monitor: _Monitor | None = None  # the map's rooms, for "plan mapped"
 
     def _one(self, op: str) -> float | None:
         url = f"/v1/scenes/{self.scene}"
@@ -347,30 +359,48 @@ class _Queries(threading.Thread):
             r = self.http.post(f"{url}/regions", json={"points": [p]})
         elif op == "localize":
             r = self.http.post(f"{url}/localize", json={"text": QUERY_TEXT})
-        else:
+        elif op == "plan":
             r = self.http.post(f"{url}/plan", json={"start": self.start_xyz, "goal": "kitchen"})
+        else:  # "plan mapped": to the map's room farthest from the start, one it has already
+            goal = self._mapped_goal()
+            if goal is None:
+                raise _NoGoal
+            r = self.http.post(f"{url}/plan", json={"start": self.start_xyz, "goal": goal})
         if r.status_code >= 500:
             self.errors += 1
         timing = r.headers.get("server-timing", "")
         return float(timing.split("dur=")[1]) / 1e3 if "dur=" in timing else None
 
+    def _mapped_goal(self) -> str | None:
+        """The name of the served map's room whose centre is farthest from the start (a room
+        the map has, at every revision: "kitchen" is none until the kitchen is mapped, and
+        its plan then matches the text to objects through the field's localization)."""
+        rooms = list(self.monitor.rooms) if self.monitor is not None else []
+        if not rooms:
+            return None
+        xy = np.asarray(self.start_xyz[:2], dtype=np.float64)
+        return max(rooms, key=lambda r: float(np.linalg.norm(np.asarray(r[1]) - xy)))[0]
+
     def run(self) -> None:
         import httpx
 
-        ops = ("region", "localize", "plan")
+        ops = QUERY_KINDS
         i = 0
         while not self.stop.is_set():
             phase = self.phase
             if phase == "waiting":
                 self.stop.wait(0.1)
                 continue
-            op = ops[i % 3]
+            op = ops[i % len(ops)]
             i += 1
             t0, began = time.perf_counter(), time.monotonic()
             try:
                 compute = self._one(op)
             except httpx.HTTPError:  # the service is gone (the run ended or failed)
                 return
+            except _NoGoal:  # no room in the served map yet: nothing timed
+                self.stop.wait(0.05)
+                continue
             dt = time.perf_counter() - t0
             if phase == self.phase:  # a query that straddled a phase change counts in neither
                 self.samples.setdefault((phase, op), []).append(dt)
@@ -525,6 +555,7 @@ def _live_run(
         monitor = _Monitor(base, scene, layout)
         lo, hi = scan.bounds(stride=8, frame_step=10).lo, scan.bounds(stride=8, frame_step=10).hi
         queries = _Queries(base, scene, scan.poses[0][:3, 3].tolist(), (lo, hi))
+        queries.monitor = monitor
         sent: dict[int, float] = {}  # stream position -> when its batch went
 
         def on_batch(a: Any) -> None:
@@ -749,7 +780,7 @@ def run(argv: list[str]) -> None:
             print(f"{name}: live done, room delays {res['delays']}", flush=True)
             slow_rows += [[preset, seed, *row] for row in res["slowest"]]
             for phase in ("training", "idle"):
-                for op in ("region", "localize", "plan"):
+                for op in QUERY_KINDS:
                     s = np.array(res["queries"].get((phase, op), []))
                     if len(s):
                         latency.append(
