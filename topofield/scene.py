@@ -168,8 +168,9 @@ class Scene:
     def warm(self) -> None:
         """Build now what the first queries would build on first use: the field's label
         cosines (region and object), the region locator and its raster, the map's rooms and
-        the planner (its compiled grid search, the map's texts it matches goals against). A scene swapped in while the service answers (a live scene's snapshot)
-        then answers its first queries as fast as the next ones."""
+        the planner (its compiled grid search, the map's texts it matches goals against). A
+        scene swapped in while the service answers (a live scene's snapshot) then answers its
+        first queries as fast as the next ones."""
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.manifest.scan.bounds)
         centre = ((lo + hi) / 2.0).reshape(1, 3)
         if self.query.model is not None:

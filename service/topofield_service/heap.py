@@ -3,10 +3,11 @@
 A serving process holds ~530k objects the collector tracks before it loads a scene: torch,
 transformers and sentence-transformers (their modules, functions, classes), the service. They
 live as long as the process, yet every full collection walks them all: 130-280 ms with the GIL
-held on the 2-core EPYC, and a full collection comes every few scene swaps and requests. A
-query that meets one waits that long — measured as the slowest plans of a live scene
-(``benchmarks live``: 55-94 ms of a plan's own compute right after a new snapshot, against
-10-13 ms).
+held on the 2-core EPYC (measured: four while the first scene loads, an explicit one 278 ms),
+and a query that meets one waits that long. (The live benchmark's slowest plans turned out to
+be something else, the map's texts encoded by the first plan on each snapshot:
+:meth:`~topofield.topomap.planning.Planner.warm_texts`; how often a full collection meets a
+query in the service was not separated.)
 
 So the service, once per process and before it loads or builds anything, imports those
 libraries, collects, and freezes what is alive (:func:`gc.freeze`: the permanent generation, never

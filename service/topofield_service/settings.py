@@ -186,7 +186,7 @@ class Settings(BaseSettings):
     """At start, before anything loads: import the encoders' libraries, collect, and freeze
     what is alive out of the garbage collector's full passes (``gc.freeze``,
     :mod:`topofield_service.heap`): a full collection then walks the scenes and requests only
-    (~1 ms instead of 130-280 ms with the GIL held, the tail of the queries it met). Startup
+    (~1 ms instead of 130-280 ms with the GIL held, which a query meeting one waits). Startup
     takes the libraries' import (~3 s) that the first scene would."""
     live_process: bool = True
     """Each live scene's trainer runs in a child process of its own (spawned), at
